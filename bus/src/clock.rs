@@ -1,0 +1,127 @@
+//! The shared simulated clock.
+//!
+//! The launcher picks one instant (CLOCK_MONOTONIC, which every process on the machine shares)
+//! as sim time zero and one speed factor, and hands both to every process. Sim time is then
+//! `(monotonic_now - epoch) * speed`, identical in every process without any messages. The
+//! seed's constants (1 Hz heartbeat, 60 Hz servo, ...) are all in sim time. The Unix wall time
+//! of sim zero is carried too, so recordings can be stamped with absolute times.
+
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// A point in sim time, microseconds since sim zero.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct SimTime(pub u64);
+
+impl SimTime {
+    pub const ZERO: SimTime = SimTime(0);
+    pub const MAX: SimTime = SimTime(u64::MAX);
+
+    pub fn from_secs_f64(s: f64) -> Self {
+        SimTime((s.max(0.0) * 1e6).round() as u64)
+    }
+    pub fn from_millis(ms: u64) -> Self {
+        SimTime(ms * 1000)
+    }
+    pub fn as_secs_f64(self) -> f64 {
+        self.0 as f64 / 1e6
+    }
+    pub fn micros(self) -> u64 {
+        self.0
+    }
+    pub fn plus_us(self, us: u64) -> Self {
+        SimTime(self.0.saturating_add(us))
+    }
+    pub fn since(self, earlier: SimTime) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// The parameters every process needs to agree on sim time.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimClock {
+    /// CLOCK_MONOTONIC nanoseconds at sim time zero.
+    pub epoch_mono_ns: u64,
+    /// Unix time in microseconds at sim time zero (for absolute timestamps in recordings).
+    pub epoch_unix_us: u64,
+    /// Sim seconds per wall second.
+    pub speed: f64,
+}
+
+/// Nanoseconds on CLOCK_MONOTONIC, the clock every process on this machine shares.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+impl SimClock {
+    /// A clock whose sim zero is `lead` of wall time from now, at `speed`.
+    pub fn starting_in(lead: Duration, speed: f64) -> Self {
+        let lead_ns = lead.as_nanos() as u64;
+        SimClock {
+            epoch_mono_ns: monotonic_ns() + lead_ns,
+            epoch_unix_us: unix_us() + lead_ns / 1000,
+            speed,
+        }
+    }
+
+    /// Current sim time (zero before the epoch).
+    pub fn now(&self) -> SimTime {
+        let wall = monotonic_ns().saturating_sub(self.epoch_mono_ns);
+        SimTime((wall as f64 * self.speed / 1000.0) as u64)
+    }
+
+    /// Wall time to wait from now until sim time `t` (zero if already past).
+    pub fn wall_until(&self, t: SimTime) -> Duration {
+        let target_ns = self.epoch_mono_ns as f64 + t.0 as f64 * 1000.0 / self.speed;
+        let now = monotonic_ns() as f64;
+        if target_ns <= now {
+            Duration::ZERO
+        } else {
+            Duration::from_nanos((target_ns - now).min(u64::MAX as f64 / 2.0) as u64)
+        }
+    }
+
+    /// A sim-time span as wall time.
+    pub fn wall_span(&self, sim_us: u64) -> Duration {
+        Duration::from_nanos((sim_us as f64 * 1000.0 / self.speed) as u64)
+    }
+
+    /// Absolute Unix microseconds of sim time `t` (for candump and trace timestamps).
+    pub fn unix_us_at(&self, t: SimTime) -> u64 {
+        self.epoch_unix_us + t.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sim_time_runs_at_speed() {
+        let clock = SimClock::starting_in(Duration::ZERO, 1000.0);
+        let a = clock.now();
+        let t = clock.now().plus_us(50_000);
+        let wait = clock.wall_until(t);
+        // 50 ms of sim at 1000x is 50 us of wall.
+        assert!(wait <= Duration::from_micros(50));
+        assert!(a <= clock.now());
+        assert_eq!(clock.wall_span(1_000_000), Duration::from_millis(1));
+    }
+
+    #[test]
+    fn before_epoch_is_zero() {
+        let clock = SimClock::starting_in(Duration::from_secs(3600), 1.0);
+        assert_eq!(clock.now(), SimTime::ZERO);
+        assert!(clock.wall_until(SimTime::ZERO) > Duration::from_secs(3500));
+    }
+}

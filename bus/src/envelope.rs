@@ -1,0 +1,154 @@
+//! The envelope around every sample on the shared-memory bus.
+//!
+//! A sample is postcard bytes of [`Envelope`]: who sent it, its sequence number (per origin, so a
+//! receiver can count what it missed) and the sim time it was sent at. Anything that arrives from
+//! another process is untrusted: [`Envelope::decode`] never panics, rejects trailing bytes, and
+//! re-validates frames (an 11-bit id, at most 8 data bytes, IR ports 1..=10).
+
+use serde::{Deserialize, Serialize};
+
+use crate::frame::{CanFrame, IrFrame, NodeId, PortSet};
+
+/// Largest encoded envelope; sizes the shared-memory slices.
+pub const MAX_ENVELOPE_LEN: usize = 64;
+
+/// Which process a sample comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum Origin {
+    /// A CKBot module, by CAN node id.
+    Node(NodeId),
+    /// The wire process of a CAN segment.
+    Wire(u8),
+    /// The world process (floor, light, IR).
+    World,
+    /// The launcher, acting as the user's PC on the bus (the seed's ZigBee bridge).
+    Launcher,
+    /// Any other tool attached to a bus (dump, replay, benchmarks, tests), with a free tag.
+    Tool(u32),
+}
+
+/// What a sample carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Body {
+    /// A frame a node puts on its segment (node -> wire).
+    Can(CanFrame),
+    /// A frame the wire delivers to every node of the segment, with its original sender.
+    CanDelivered { from: Origin, frame: CanFrame },
+    /// A module blinking one byte on a set of its IR ports (module -> world).
+    IrTx { ports: PortSet, byte: u8 },
+    /// An IR byte arriving on one port of a module (world -> module).
+    IrRx(IrFrame),
+}
+
+/// One sample on the bus.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Envelope {
+    pub origin: Origin,
+    pub seq: u32,
+    /// Sim time in microseconds when the sample was sent.
+    pub sim_us: u64,
+    pub body: Body,
+}
+
+/// Why received bytes were not an envelope.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("malformed envelope: {0}")]
+    Malformed(String),
+    #[error("{0} trailing bytes after the envelope")]
+    Trailing(usize),
+    #[error("sample of {0} bytes is larger than any envelope ({MAX_ENVELOPE_LEN})")]
+    TooLong(usize),
+}
+
+impl Envelope {
+    /// Encodes into `buf` and returns the used part.
+    pub fn encode<'b>(&self, buf: &'b mut [u8; MAX_ENVELOPE_LEN]) -> &'b [u8] {
+        // An envelope is at most ~40 bytes; the buffer is sized for every variant, so this
+        // cannot fail for a well-formed value.
+        postcard::to_slice(self, buf).expect("envelope fits MAX_ENVELOPE_LEN")
+    }
+
+    pub fn to_vec(&self) -> Vec<u8> {
+        let mut buf = [0u8; MAX_ENVELOPE_LEN];
+        self.encode(&mut buf).to_vec()
+    }
+
+    /// Decodes untrusted bytes. Never panics.
+    pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
+        if bytes.len() > MAX_ENVELOPE_LEN {
+            return Err(DecodeError::TooLong(bytes.len()));
+        }
+        let (env, rest): (Envelope, &[u8]) =
+            postcard::take_from_bytes(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+        if !rest.is_empty() {
+            return Err(DecodeError::Trailing(rest.len()));
+        }
+        if let Body::IrTx { ports, .. } = env.body
+            && ports != ports.sanitized()
+        {
+            return Err(DecodeError::Malformed("IR port set outside 1..=10".into()));
+        }
+        Ok(env)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples() -> Vec<Envelope> {
+        let f = CanFrame::new(0x7FF, &[0xFF; 8]).unwrap();
+        vec![
+            Envelope { origin: Origin::Node(0x12), seq: 1, sim_us: 5, body: Body::Can(f) },
+            Envelope {
+                origin: Origin::Wire(3),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::CanDelivered { from: Origin::Tool(u32::MAX), frame: f },
+            },
+            Envelope {
+                origin: Origin::Node(0xFF),
+                seq: 7,
+                sim_us: 9,
+                body: Body::IrTx { ports: PortSet::ALL_FACES, byte: 0xEE },
+            },
+            Envelope {
+                origin: Origin::World,
+                seq: 0,
+                sim_us: 0,
+                body: Body::IrRx(IrFrame::new(10, 0xFF).unwrap()),
+            },
+        ]
+    }
+
+    #[test]
+    fn round_trips_and_fits() {
+        for e in samples() {
+            let bytes = e.to_vec();
+            assert!(bytes.len() <= MAX_ENVELOPE_LEN);
+            assert_eq!(Envelope::decode(&bytes), Ok(e));
+        }
+    }
+
+    #[test]
+    fn rejects_trailing_truncated_and_invalid() {
+        let bytes = samples()[0].to_vec();
+        let mut long = bytes.clone();
+        long.push(0);
+        assert_eq!(Envelope::decode(&long), Err(DecodeError::Trailing(1)));
+        for cut in 0..bytes.len() {
+            assert!(Envelope::decode(&bytes[..cut]).is_err());
+        }
+        // origin Node(1), seq 0, sim 0, Can{id 0x800}
+        let bad_id = [0u8, 1, 0, 0, 0, 0x80, 0x10, 0, 0, 0, 0, 0, 0, 0, 0, 0];
+        assert!(Envelope::decode(&bad_id).is_err());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn random_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..80)) {
+            let _ = Envelope::decode(&bytes);
+        }
+    }
+}

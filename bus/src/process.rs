@@ -1,0 +1,177 @@
+//! What every process shell shares (run context, logging, stats files), and the wire shell.
+//!
+//! A shell is the thin I/O layer around a sans-IO state machine: it owns the iceoryx2 ports and
+//! the WaitSet, feeds inputs to the state machine, carries out its outputs and sleeps until the
+//! next deadline or notification. It never spins.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::Context as _;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde::{Deserialize, Serialize};
+
+use crate::candump;
+use crate::clock::SimClock;
+use crate::envelope::{Body, Origin};
+use crate::stats::ProcessStats;
+use crate::transport::{self, Receiver, Sender, Shape};
+use crate::wire::{Delivery, Timing, Wire};
+
+/// What the launcher tells every child process.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Context {
+    /// iceoryx2 prefix of this run; nothing of another run is visible.
+    pub prefix: String,
+    /// The run folder (`logs/`, `bus/`, `stats/` ...).
+    pub run_dir: PathBuf,
+    pub clock: SimClock,
+    /// Process name, e.g. `module-0x12`, `wire-can0`, `world`.
+    pub name: String,
+}
+
+impl Context {
+    pub fn stats_path(&self) -> PathBuf {
+        self.run_dir.join("stats").join(format!("{}.json", self.name))
+    }
+}
+
+/// JSON-lines logging into `<run>/logs/<name>.jsonl`, level from `RUST_LOG` (default info).
+pub fn init_logging(ctx: &Context, role: &str) -> anyhow::Result<()> {
+    let dir = ctx.run_dir.join("logs");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(format!("{}.jsonl", ctx.name));
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .json()
+        .with_env_filter(filter)
+        .with_writer(std::sync::Mutex::new(file))
+        .with_current_span(false)
+        .with_span_list(false)
+        .try_init()
+        .map_err(|e| anyhow::anyhow!("logging init: {e}"))?;
+    tracing::info!(role, name = %ctx.name, pid = std::process::id(), prefix = %ctx.prefix, "process start");
+    Ok(())
+}
+
+/// Reads a JSON spec given as the argument itself or as `@path`.
+pub fn read_spec<T: for<'de> Deserialize<'de>>(arg: &str) -> anyhow::Result<T> {
+    let text = match arg.strip_prefix('@') {
+        Some(path) => std::fs::read_to_string(path).with_context(|| format!("reading spec {path}"))?,
+        None => arg.to_string(),
+    };
+    serde_json::from_str(&text).context("parsing process spec JSON")
+}
+
+/// Makes this process die with its parent (the launcher), so no child outlives a SIGKILLed
+/// launcher. Called first thing in every child.
+pub fn die_with_parent() {
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag of this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
+    // If the parent already died before prctl, we were re-parented: leave now.
+    if std::env::var("CKBOT_PARENT_PID").ok().and_then(|p| p.parse::<i32>().ok())
+        .is_some_and(|ppid| ppid != unsafe { libc::getppid() })
+    {
+        std::process::exit(1);
+    }
+}
+
+/// Spec of a wire process: one CAN segment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WireSpec {
+    pub ctx: Context,
+    pub segment: u8,
+    pub timing: Timing,
+}
+
+/// Interface name of a segment in recordings (`can0`, `can1`, ...).
+pub fn iface(segment: u8) -> String {
+    format!("can{segment}")
+}
+
+/// Path of the candump recording of a segment.
+pub fn bus_log_path(run_dir: &Path, segment: u8) -> PathBuf {
+    run_dir.join("bus").join(format!("{}.log", iface(segment)))
+}
+
+/// Runs a wire until SIGTERM/SIGINT.
+pub fn run_wire(spec: WireSpec) -> anyhow::Result<()> {
+    let ctx = &spec.ctx;
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let inbox = Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?;
+    let mut fanout =
+        Sender::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany, Origin::Wire(spec.segment))?;
+    let bus_dir = ctx.run_dir.join("bus");
+    std::fs::create_dir_all(&bus_dir)?;
+    let log_path = bus_log_path(&ctx.run_dir, spec.segment);
+    let mut record = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?,
+    );
+    let iface = iface(spec.segment);
+    let mut wire = Wire::new(spec.timing);
+    let waitset = transport::create_waitset()?;
+    let _inbox_guard = waitset.attach_notification(inbox.listener()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut stats = ProcessStats { role: "wire".into(), name: ctx.name.clone(), pid: std::process::id(), ..Default::default() };
+    let mut deliveries: Vec<Delivery> = Vec::new();
+    let mut unexpected = 0u64;
+    tracing::info!(segment = spec.segment, timing = ?spec.timing, "wire up");
+    loop {
+        let timeout = wire.next_deadline().map(|t| ctx.clock.wall_until(t)).unwrap_or(Duration::from_secs(1));
+        let mut flush_stats = false;
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    flush_stats |= id.has_event_from(&stats_tick);
+                    iceoryx2::prelude::CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+            break;
+        }
+        let now = ctx.clock.now();
+        inbox.drain(|env| match env.body {
+            Body::Can(frame) => wire.submit(now, env.origin, frame),
+            _ => unexpected += 1,
+        });
+        wire.poll(ctx.clock.now(), &mut deliveries);
+        for d in deliveries.drain(..) {
+            fanout.publish(d.at.micros(), Body::CanDelivered { from: d.from, frame: d.frame })?;
+            writeln!(record, "{}", candump::format_line(ctx.clock.unix_us_at(d.at), &iface, &d.frame))?;
+        }
+        let delivered_now = fanout.sent - stats.frames_tx;
+        stats.frames_tx = fanout.sent;
+        if delivered_now > 0 {
+            fanout.notify().ok();
+            record.flush()?;
+        }
+        let rx = inbox.counters();
+        stats.frames_rx = rx.received;
+        stats.decode_errors = rx.decode_errors;
+        stats.rx_dropped = rx.dropped;
+        stats.sim_s = now.as_secs_f64();
+        stats.extra = serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
+        if flush_stats {
+            let _ = stats.write_to(&ctx.stats_path());
+        }
+    }
+    let _ = stats.write_to(&ctx.stats_path());
+    record.flush()?;
+    tracing::info!(frames = wire.counters.frames, "wire down");
+    Ok(())
+}

@@ -1,0 +1,49 @@
+//! Per-process counters, written to `<run>/stats/<name>.json` so the launcher can summarise a
+//! run even for processes that were killed (the file is rewritten every sim second, atomically).
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProcessStats {
+    pub role: String,
+    pub name: String,
+    pub pid: u32,
+    pub node_id: Option<u8>,
+    pub virtual_id: Option<u8>,
+    pub sim_s: f64,
+    pub frames_tx: u64,
+    pub frames_rx: u64,
+    /// Samples the subscriber lost to overflow, found from gaps in the wire's sequence numbers.
+    pub rx_dropped: u64,
+    pub decode_errors: u64,
+    /// Frames that decoded but are not catalog messages.
+    pub unknown_messages: u64,
+    pub ir_tx: u64,
+    pub ir_rx: u64,
+    pub servo_ticks: u64,
+    /// Servo periods that passed without a tick (the process woke too late).
+    pub servo_ticks_missed: u64,
+    pub live_nodes: Vec<u8>,
+    pub coordinator: Option<u8>,
+    /// Sim time at which this process first saw the full expected membership.
+    pub membership_complete_sim_s: Option<f64>,
+    pub position_centideg: Option<i16>,
+    /// Free-form extra counters of a role (wire counters, IR routing counts...).
+    #[serde(default)]
+    pub extra: serde_json::Value,
+}
+
+impl ProcessStats {
+    /// Writes atomically (temp file + rename), so a reader never sees half a file.
+    pub fn write_to(&self, path: &Path) -> std::io::Result<()> {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?)?;
+        std::fs::rename(tmp, path)
+    }
+
+    pub fn read_from(path: &Path) -> std::io::Result<Self> {
+        let bytes = std::fs::read(path)?;
+        serde_json::from_slice(&bytes).map_err(std::io::Error::other)
+    }
+}

@@ -1,0 +1,317 @@
+//! iceoryx2 plumbing: nodes under a run's prefix, service names, sizing, send and drain.
+//!
+//! Every channel is an iceoryx2 publish-subscribe service of `[u8]` (postcard envelopes) paired
+//! with an event service of the same name + `.ev`, so a receiver can block in a WaitSet until a
+//! sender notifies it. Safe overflow is on: a full subscriber loses its oldest sample and the
+//! publisher never blocks; receivers count the loss from gaps in the sender's sequence numbers.
+//!
+//! Channels of one run (one `prefix`):
+//! * `ckbot/can<N>/tx`   nodes -> wire of segment N (many publishers, one subscriber);
+//! * `ckbot/can<N>/rx`   wire -> every node of segment N (fan-out);
+//! * `ckbot/ir/tx`       modules -> world (IR blinks);
+//! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports).
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::envelope::{DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
+
+pub type IpcNode = Node<ipc::Service>;
+pub type IpcWaitSet = WaitSet<ipc::Service>;
+
+/// Upper bound of processes on one channel: 256 modules plus the wire, world, launcher, tools.
+pub const MAX_PROCESSES: usize = 288;
+/// Samples a subscriber can hold per publisher before the oldest is lost.
+pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Side ports a channel allows beside its main senders or receivers (dump, replay, tests).
+const SIDE_PORTS: usize = 8;
+
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("iceoryx2 {what} failed for '{name}': {detail}")]
+    Ipc { what: &'static str, name: String, detail: String },
+    #[error("invalid name '{0}' for iceoryx2")]
+    Name(String),
+}
+
+fn ipc_err(what: &'static str, name: &str, e: impl std::fmt::Debug) -> TransportError {
+    TransportError::Ipc { what, name: name.to_string(), detail: format!("{e:?}") }
+}
+
+/// The shape of a channel: who may publish and who may subscribe.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Shape {
+    /// Many senders, few receivers (node -> wire, module -> world).
+    ManyToOne,
+    /// Few senders, many receivers (wire fan-out).
+    OneToMany,
+    /// Few senders, few receivers (world -> one module).
+    OneToOne,
+}
+
+impl Shape {
+    fn limits(self) -> (usize, usize) {
+        match self {
+            Shape::ManyToOne => (MAX_PROCESSES, SIDE_PORTS),
+            Shape::OneToMany => (SIDE_PORTS, MAX_PROCESSES),
+            Shape::OneToOne => (SIDE_PORTS, SIDE_PORTS),
+        }
+    }
+}
+
+pub fn can_tx(segment: u8) -> String {
+    format!("ckbot/can{segment}/tx")
+}
+pub fn can_rx(segment: u8) -> String {
+    format!("ckbot/can{segment}/rx")
+}
+pub fn ir_tx() -> String {
+    "ckbot/ir/tx".to_string()
+}
+pub fn ir_rx(node: u8) -> String {
+    format!("ckbot/ir/rx/{node:02x}")
+}
+
+/// The iceoryx2 config of a run: everything lives under `prefix`.
+pub fn config_for(prefix: &str) -> Result<Config, TransportError> {
+    let mut config = Config::default();
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|_| TransportError::Name(prefix.to_string()))?;
+    Ok(config)
+}
+
+/// Creates this process's iceoryx2 node under the run's prefix.
+pub fn create_node(prefix: &str, name: &str) -> Result<IpcNode, TransportError> {
+    let config = config_for(prefix)?;
+    let node_name = NodeName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
+    retry(name, || {
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("node create", name, e))
+    })
+}
+
+/// A WaitSet that returns on SIGTERM/SIGINT so processes can exit cleanly.
+pub fn create_waitset() -> Result<IpcWaitSet, TransportError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(|e| ipc_err("waitset create", "waitset", e))
+}
+
+/// Retries an operation for a while: opening a service can fail transiently while another
+/// process is creating it or cleaning up after a dead node.
+fn retry<T>(name: &str, mut f: impl FnMut() -> Result<T, TransportError>) -> Result<T, TransportError> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        match f() {
+            Ok(v) => return Ok(v),
+            Err(e) if Instant::now() >= deadline => {
+                tracing::error!(name, error = %e, "giving up after retries");
+                return Err(e);
+            }
+            Err(e) => {
+                tracing::debug!(name, error = %e, "retrying iceoryx2 open");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+}
+
+type PubSub = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, TransportError> {
+    let service_name = ServiceName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
+    let (pubs, subs) = shape.limits();
+    retry(name, || {
+        node.service_builder(&service_name)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(pubs)
+            .max_subscribers(subs)
+            .max_nodes(MAX_PROCESSES + SIDE_PORTS)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| ipc_err("publish-subscribe open", name, e))
+    })
+}
+
+fn open_event(node: &IpcNode, name: &str, shape: Shape) -> Result<Event, TransportError> {
+    let ev_name = format!("{name}.ev");
+    let service_name = ServiceName::new(&ev_name).map_err(|_| TransportError::Name(ev_name.clone()))?;
+    let (pubs, subs) = shape.limits();
+    retry(&ev_name, || {
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(pubs)
+            .max_listeners(subs)
+            .max_nodes(MAX_PROCESSES + SIDE_PORTS)
+            .open_or_create()
+            .map_err(|e| ipc_err("event open", &ev_name, e))
+    })
+}
+
+/// The sending end of a channel: publisher + notifier, stamping origin and sequence numbers.
+pub struct Sender {
+    name: String,
+    origin: Origin,
+    seq: u32,
+    publisher: Publisher<ipc::Service, [u8], ()>,
+    notifier: Notifier<ipc::Service>,
+    pub sent: u64,
+}
+
+impl Sender {
+    pub fn open(node: &IpcNode, name: &str, shape: Shape, origin: Origin) -> Result<Self, TransportError> {
+        let pubsub = open_pubsub(node, name, shape)?;
+        let event = open_event(node, name, shape)?;
+        let publisher = retry(name, || {
+            pubsub
+                .publisher_builder()
+                .initial_max_slice_len(MAX_ENVELOPE_LEN)
+                .create()
+                .map_err(|e| ipc_err("publisher create", name, e))
+        })?;
+        let notifier = retry(name, || {
+            event.notifier_builder().create().map_err(|e| ipc_err("notifier create", name, e))
+        })?;
+        Ok(Sender { name: name.to_string(), origin, seq: 0, publisher, notifier, sent: 0 })
+    }
+
+    /// Stamps origin and the next sequence number, then publishes (without waking anyone).
+    pub fn publish(&mut self, sim_us: u64, body: crate::envelope::Body) -> Result<(), TransportError> {
+        self.seq = self.seq.wrapping_add(1);
+        let env = Envelope { origin: self.origin, seq: self.seq, sim_us, body };
+        let mut buf = [0u8; MAX_ENVELOPE_LEN];
+        let bytes = env.encode(&mut buf);
+        self.publish_raw(bytes)
+    }
+
+    /// Publishes raw bytes as they are (tests and fuzzing use this to inject garbage).
+    pub fn publish_raw(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+        let sample = self
+            .publisher
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| ipc_err("loan", &self.name, e))?;
+        let sample = sample.write_from_slice(bytes);
+        sample.send().map_err(|e| ipc_err("send", &self.name, e))?;
+        self.sent += 1;
+        Ok(())
+    }
+
+    /// Wakes every receiver of the channel. Call once after a batch of publishes.
+    pub fn notify(&self) -> Result<(), TransportError> {
+        self.notifier.notify().map(|_| ()).map_err(|e| ipc_err("notify", &self.name, e))
+    }
+}
+
+/// Counters of a receiving end.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RxCounters {
+    pub received: u64,
+    pub decode_errors: u64,
+    /// Samples lost before we read them (gaps in a sender's sequence numbers).
+    pub dropped: u64,
+}
+
+/// The receiving end of a channel: subscriber + listener, decoding and counting.
+pub struct Receiver {
+    name: String,
+    subscriber: Subscriber<ipc::Service, [u8], ()>,
+    listener: Listener<ipc::Service>,
+    // Interior mutability: the WaitSet guard borrows the listener for the life of the loop,
+    // so draining must work through a shared reference.
+    last_seq: RefCell<HashMap<Origin, u32>>,
+    counters: RefCell<RxCounters>,
+}
+
+impl Receiver {
+    pub fn open(node: &IpcNode, name: &str, shape: Shape) -> Result<Self, TransportError> {
+        let pubsub = open_pubsub(node, name, shape)?;
+        let event = open_event(node, name, shape)?;
+        let subscriber = retry(name, || {
+            pubsub
+                .subscriber_builder()
+                .buffer_size(SUBSCRIBER_BUFFER)
+                .create()
+                .map_err(|e| ipc_err("subscriber create", name, e))
+        })?;
+        let listener = retry(name, || {
+            event.listener_builder().create().map_err(|e| ipc_err("listener create", name, e))
+        })?;
+        Ok(Receiver {
+            name: name.to_string(),
+            subscriber,
+            listener,
+            last_seq: RefCell::new(HashMap::new()),
+            counters: RefCell::new(RxCounters::default()),
+        })
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-ups and every waiting sample. Valid envelopes go to `on_envelope`;
+    /// malformed ones are counted and dropped. Returns how many samples were read.
+    pub fn drain(&self, mut on_envelope: impl FnMut(Envelope)) -> usize {
+        // Reset the event so the WaitSet blocks again; the count itself does not matter.
+        let _ = self.listener.try_wait(|_| {});
+        let mut n = 0;
+        loop {
+            let sample = match self.subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(channel = %self.name, error = ?e, "receive failed");
+                    break;
+                }
+            };
+            n += 1;
+            self.counters.borrow_mut().received += 1;
+            match Envelope::decode(sample.payload()) {
+                Ok(env) => {
+                    self.track_sequence(&env);
+                    on_envelope(env);
+                }
+                Err(e) => {
+                    self.counters.borrow_mut().decode_errors += 1;
+                    tracing::debug!(channel = %self.name, error = %e, "dropped malformed sample");
+                }
+            }
+        }
+        n
+    }
+
+    pub fn counters(&self) -> RxCounters {
+        self.counters.borrow().clone()
+    }
+
+    fn track_sequence(&self, env: &Envelope) {
+        if let Some(prev) = self.last_seq.borrow_mut().insert(env.origin, env.seq) {
+            let gap = env.seq.wrapping_sub(prev).wrapping_sub(1);
+            // A restarted sender starts again at 1: that is a new life, not a loss.
+            if env.seq > prev && gap < u32::MAX / 2 {
+                self.counters.borrow_mut().dropped += gap as u64;
+            }
+        }
+    }
+}
+
+/// Decodes outside the transport (for tools reading raw samples).
+pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
+    Envelope::decode(bytes)
+}

@@ -1,0 +1,193 @@
+//! One CAN segment as a sans-IO state machine: the physical bus between the nodes.
+//!
+//! Nodes submit frames; the wire delivers each frame to every node of the segment. Frames that
+//! are pending at the same moment are delivered in CAN priority order (lowest id wins
+//! arbitration, ties by arrival). With [`Timing::Real`] a frame occupies the bus for its bit
+//! count at 250 kbit/s, so a busy bus delays and reorders traffic as real CAN does; with
+//! [`Timing::Ideal`] (the default) delivery is immediate and only the ordering applies.
+
+use std::collections::BinaryHeap;
+use std::cmp::Reverse;
+
+use serde::{Deserialize, Serialize};
+
+use crate::catalog::timing::CAN_BITRATE;
+use crate::clock::SimTime;
+use crate::envelope::Origin;
+use crate::frame::CanFrame;
+
+/// How the wire models time on the bus.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Timing {
+    /// Instant delivery; only priority ordering within one batch.
+    #[default]
+    Ideal,
+    /// Each frame holds the bus for its bit time at 250 kbit/s.
+    Real,
+}
+
+impl std::str::FromStr for Timing {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ideal" => Ok(Timing::Ideal),
+            "real" => Ok(Timing::Real),
+            other => Err(format!("unknown CAN timing '{other}' (expected real or ideal)")),
+        }
+    }
+}
+
+/// A frame the wire hands to every node.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Delivery {
+    pub at: SimTime,
+    pub from: Origin,
+    pub frame: CanFrame,
+}
+
+/// What the wire has carried.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WireCounters {
+    pub frames: u64,
+    pub bytes: u64,
+    /// Sim microseconds the bus was occupied (real timing only).
+    pub busy_us: u64,
+    /// Times a pending frame lost arbitration to a lower id.
+    pub arbitration_losses: u64,
+    pub decode_errors: u64,
+}
+
+/// A frame waiting for the bus. Ordered by (id, arrival sequence): the lowest id wins
+/// arbitration and equal ids go in arrival order; the sequence is unique, so the remaining
+/// fields never decide the order.
+type Pending = (u16, u64, SimTime, Origin, CanFrame);
+
+pub struct Wire {
+    timing: Timing,
+    pending: BinaryHeap<Reverse<Pending>>,
+    arrivals: u64,
+    busy_until: SimTime,
+    in_flight: Option<Delivery>,
+    pub counters: WireCounters,
+}
+
+impl Wire {
+    pub fn new(timing: Timing) -> Self {
+        Wire {
+            timing,
+            pending: BinaryHeap::new(),
+            arrivals: 0,
+            busy_until: SimTime::ZERO,
+            in_flight: None,
+            counters: WireCounters::default(),
+        }
+    }
+
+    /// A node puts `frame` on the bus at `now`.
+    pub fn submit(&mut self, now: SimTime, from: Origin, frame: CanFrame) {
+        self.arrivals += 1;
+        self.pending.push(Reverse((frame.id(), self.arrivals, now, from, frame)));
+    }
+
+    /// Delivers, in bus order, every frame whose transmission has finished by `now`.
+    pub fn poll(&mut self, now: SimTime, out: &mut Vec<Delivery>) {
+        match self.timing {
+            Timing::Ideal => {
+                while let Some(Reverse((_, _, _, from, frame))) = self.pending.pop() {
+                    self.counters.arbitration_losses += self.pending.len() as u64;
+                    self.deliver(Delivery { at: now, from, frame }, out);
+                }
+            }
+            Timing::Real => loop {
+                if let Some(d) = self.in_flight {
+                    if d.at > now {
+                        return;
+                    }
+                    self.in_flight = None;
+                    self.deliver(d, out);
+                }
+                // Arbitration happens when the bus is free: among the frames there by then,
+                // the lowest id wins. If nothing is there yet, the earliest arrival goes first.
+                let Some(free_at) = self.pending.iter().map(|Reverse(p)| p.2).min() else { return };
+                let start = self.busy_until.max(free_at);
+                let winner = self
+                    .pending
+                    .iter()
+                    .filter(|Reverse(p)| p.2 <= start)
+                    .map(|Reverse(p)| (p.0, p.1))
+                    .min()
+                    .expect("the earliest arrival is always a contender");
+                let contenders = self.pending.iter().filter(|Reverse(p)| p.2 <= start).count() - 1;
+                let mut rest = std::mem::take(&mut self.pending).into_vec();
+                let at = rest.iter().position(|Reverse(p)| (p.0, p.1) == winner).expect("winner is pending");
+                let Reverse((_, _, _, from, frame)) = rest.swap_remove(at);
+                self.pending = rest.into();
+                self.counters.arbitration_losses += contenders as u64;
+                let bit_us = frame.wire_bits() as u64 * 1_000_000 / CAN_BITRATE as u64;
+                let end = start.plus_us(bit_us);
+                self.busy_until = end;
+                self.counters.busy_us += bit_us;
+                self.in_flight = Some(Delivery { at: end, from, frame });
+            },
+        }
+    }
+
+    fn deliver(&mut self, d: Delivery, out: &mut Vec<Delivery>) {
+        self.counters.frames += 1;
+        self.counters.bytes += d.frame.data().len() as u64;
+        out.push(d);
+    }
+
+    /// When `poll` must run next if nothing new is submitted.
+    pub fn next_deadline(&self) -> Option<SimTime> {
+        self.in_flight.map(|d| d.at)
+    }
+
+    pub fn pending(&self) -> usize {
+        self.pending.len() + self.in_flight.is_some() as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(id: u16) -> CanFrame {
+        CanFrame::new(id, &[0; 8]).unwrap()
+    }
+
+    #[test]
+    fn ideal_orders_a_batch_by_priority() {
+        let mut w = Wire::new(Timing::Ideal);
+        for id in [0x723, 0x112, 0x200, 0x112] {
+            w.submit(SimTime(5), Origin::Node(id as u8), f(id));
+        }
+        let mut out = vec![];
+        w.poll(SimTime(5), &mut out);
+        let ids: Vec<u16> = out.iter().map(|d| d.frame.id()).collect();
+        assert_eq!(ids, vec![0x112, 0x112, 0x200, 0x723]);
+        // ties keep arrival order: the first 0x112 came from node 0x12 submitted second
+        assert!(out.iter().all(|d| d.at == SimTime(5)));
+        assert_eq!(w.counters.frames, 4);
+    }
+
+    #[test]
+    fn real_timing_serialises_frames_at_250_kbit() {
+        let mut w = Wire::new(Timing::Real);
+        w.submit(SimTime(0), Origin::Node(1), f(0x701));
+        w.submit(SimTime(0), Origin::Node(2), f(0x102));
+        let mut out = vec![];
+        w.poll(SimTime(0), &mut out);
+        assert!(out.is_empty());
+        let bits = f(0x102).wire_bits() as u64;
+        let one = bits * 4; // 4 us per bit at 250 kbit/s
+        assert_eq!(w.next_deadline(), Some(SimTime(one)));
+        w.poll(SimTime(10 * one), &mut out);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].frame.id(), 0x102, "lower id wins arbitration");
+        assert_eq!(out[0].at, SimTime(one));
+        assert_eq!(out[1].at, SimTime(2 * one), "second frame waits for the bus");
+        assert_eq!(w.counters.busy_us, 2 * one);
+    }
+}
