@@ -1,1 +1,411 @@
-//! placeholder
+//! Scenario files: which modules a run has, how they touch, and what happens when.
+//!
+//! A scenario is a TOML file (`scenarios/<name>.toml` for the built-in ones) or a generated
+//! shape (`chain:N`). Loading validates everything a run depends on and rejects a bad file with
+//! an error naming the file and the line. The timeline (`[[at]]` tables, `--at T:ACTION[:ARG...]`
+//! on the command line) is parsed here too, so the launcher and the simulation share one parser.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+/// Folder of the built-in scenario files.
+pub fn builtin_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{path}:{line}: {msg}")]
+    Invalid { path: String, line: usize, msg: String },
+    #[error("{path}: {msg}")]
+    Io { path: String, msg: String },
+    #[error("unknown scenario '{name}': no file {tried} (built-in: {known}); give a path to a .toml file or chain:N")]
+    Unknown { name: String, tried: String, known: String },
+}
+
+/// One module of the robot.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ModuleSpec {
+    pub id: u8,
+    pub label: Option<String>,
+    /// CAN segment (one per cluster); 0 for a single robot.
+    pub segment: u8,
+}
+
+/// Port `a.1` of module `a.0` touches port `b.1` of module `b.0`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Link {
+    pub a: (u8, u8),
+    pub b: (u8, u8),
+}
+
+/// Who a timeline action is aimed at.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Target {
+    Node(u8),
+    /// 1-based virtual id.
+    Virtual(u8),
+    Coordinator,
+    Random,
+    Minority,
+    Majority,
+    All,
+    Wire(u8),
+    World,
+}
+
+/// Something the timeline makes happen.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Action {
+    /// Command servo positions over CAN (the launcher acts as the user's PC on the bus).
+    Servo { target: Target, centideg: i16 },
+    /// SIGKILL; the process stays dead.
+    Kill(Target),
+    /// SIGKILL and start again with the same identity.
+    Restart(Target),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimedAction {
+    pub t: f64,
+    pub action: Action,
+    /// The text it was parsed from, for logs and the summary.
+    pub text: String,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    pub source: String,
+    pub duration_s: f64,
+    pub speed: f64,
+    /// `ideal` or `real` CAN bit timing.
+    pub can_timing: String,
+    pub dead_after_periods: f64,
+    pub modules: Vec<ModuleSpec>,
+    pub links: Vec<Link>,
+    pub timeline: Vec<TimedAction>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: String,
+    #[serde(default)]
+    description: String,
+    duration: Option<Spanned<f64>>,
+    speed: Option<Spanned<f64>>,
+    bus: Option<RawBus>,
+    modules: Spanned<Vec<Spanned<RawModule>>>,
+    #[serde(default)]
+    links: Vec<Spanned<RawLink>>,
+    #[serde(default)]
+    at: Vec<Spanned<RawAt>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBus {
+    timing: Option<Spanned<String>>,
+    dead_after_periods: Option<Spanned<f64>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawModule {
+    id: i64,
+    label: Option<String>,
+    #[serde(default)]
+    segment: i64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLink {
+    a: (i64, i64),
+    b: (i64, i64),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAt {
+    t: f64,
+    action: String,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1
+}
+
+impl Scenario {
+    /// Resolves a scenario argument: `chain:N`, a path to a file, or a built-in name.
+    pub fn resolve(arg: &str) -> Result<Scenario, ScenarioError> {
+        if let Some(n) = arg.strip_prefix("chain:") {
+            let n: usize = n.parse().ok().filter(|n| (1..=256).contains(n)).ok_or_else(|| ScenarioError::Invalid {
+                path: arg.to_string(),
+                line: 1,
+                msg: "chain:N needs N in 1..=256 (node ids are one byte)".into(),
+            })?;
+            return Ok(Scenario::chain(n));
+        }
+        let as_path = Path::new(arg);
+        if arg.ends_with(".toml") || as_path.components().count() > 1 {
+            return Scenario::load(as_path);
+        }
+        let builtin = builtin_dir().join(format!("{arg}.toml"));
+        if builtin.exists() {
+            return Scenario::load(&builtin);
+        }
+        let mut known: Vec<String> = std::fs::read_dir(builtin_dir())
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .filter_map(|e| e.file_name().to_str()?.strip_suffix(".toml").map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default();
+        known.sort();
+        Err(ScenarioError::Unknown { name: arg.into(), tried: builtin.display().to_string(), known: known.join(", ") })
+    }
+
+    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ScenarioError::Io { path: path.display().to_string(), msg: e.to_string() })?;
+        Scenario::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates scenario text; `path` names it in errors.
+    pub fn parse(text: &str, path: &str) -> Result<Scenario, ScenarioError> {
+        let err = |offset: usize, msg: String| ScenarioError::Invalid { path: path.to_string(), line: line_of(text, offset), msg };
+        let raw: RawScenario = toml::from_str(text).map_err(|e| {
+            let offset = e.span().map(|s| s.start).unwrap_or(0);
+            err(offset, e.message().to_string())
+        })?;
+        let mut modules = Vec::new();
+        let mut ids = BTreeSet::new();
+        if raw.modules.get_ref().is_empty() {
+            return Err(err(raw.modules.span().start, "a scenario needs at least one module".into()));
+        }
+        for m in raw.modules.get_ref() {
+            let at = m.span().start;
+            let m = m.get_ref();
+            let id = u8::try_from(m.id).map_err(|_| err(at, format!("module id {} is not a one-byte CAN node id (0..=255)", m.id)))?;
+            if !ids.insert(id) {
+                return Err(err(at, format!("module id {id:#04x} appears twice")));
+            }
+            let segment = u8::try_from(m.segment).map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
+            modules.push(ModuleSpec { id, label: m.label.clone(), segment });
+        }
+        let mut used_ports: BTreeMap<(u8, u8), usize> = BTreeMap::new();
+        let mut links = Vec::new();
+        for l in &raw.links {
+            let at = l.span().start;
+            let end = |(node, port): (i64, i64)| -> Result<(u8, u8), ScenarioError> {
+                let node = u8::try_from(node).ok().filter(|n| ids.contains(n)).ok_or_else(|| err(at, format!("link names module {node:#x}, which is not in modules")))?;
+                let port = u8::try_from(port).ok().filter(|p| (1..=10).contains(p)).ok_or_else(|| err(at, format!("IR port {port} is not in 1..=10")))?;
+                Ok((node, port))
+            };
+            let a = end(l.get_ref().a)?;
+            let b = end(l.get_ref().b)?;
+            if a.0 == b.0 {
+                return Err(err(at, format!("module {:#04x} cannot touch itself", a.0)));
+            }
+            for p in [a, b] {
+                if let Some(prev) = used_ports.insert(p, line_of(text, at)) {
+                    return Err(err(at, format!("port {} of module {:#04x} is already linked on line {prev}", p.1, p.0)));
+                }
+            }
+            links.push(Link { a, b });
+        }
+        let mut timeline = Vec::new();
+        for a in &raw.at {
+            let at = a.span().start;
+            let r = a.get_ref();
+            if !(r.t.is_finite() && r.t >= 0.0) {
+                return Err(err(at, format!("timeline time {} must be >= 0", r.t)));
+            }
+            let action = parse_action(&r.action).map_err(|m| err(at, m))?;
+            timeline.push(TimedAction { t: r.t, action, text: format!("{}:{}", r.t, r.action) });
+        }
+        let positive = |v: &Option<Spanned<f64>>, default: f64, what: &str| -> Result<f64, ScenarioError> {
+            match v {
+                None => Ok(default),
+                Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => Ok(*s.get_ref()),
+                Some(s) => Err(err(s.span().start, format!("{what} must be a positive number"))),
+            }
+        };
+        let duration_s = positive(&raw.duration, 30.0, "duration")?;
+        let speed = positive(&raw.speed, 1.0, "speed")?;
+        let (can_timing, dead_after_periods) = match &raw.bus {
+            None => ("ideal".to_string(), 2.5),
+            Some(b) => {
+                let timing = match &b.timing {
+                    None => "ideal".to_string(),
+                    Some(t) if t.get_ref() == "ideal" || t.get_ref() == "real" => t.get_ref().clone(),
+                    Some(t) => return Err(err(t.span().start, format!("bus timing '{}' is not ideal or real", t.get_ref()))),
+                };
+                (timing, positive(&b.dead_after_periods, 2.5, "dead_after_periods")?)
+            }
+        };
+        timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+        Ok(Scenario {
+            name: raw.name,
+            description: raw.description,
+            source: path.to_string(),
+            duration_s,
+            speed,
+            can_timing,
+            dead_after_periods,
+            modules,
+            links,
+            timeline,
+        })
+    }
+
+    /// A generated chain of `n` modules (node ids 0..n), port 7 of each touching port 1 of the next.
+    pub fn chain(n: usize) -> Scenario {
+        let n = n.clamp(1, 256);
+        let modules = (0..n).map(|i| ModuleSpec { id: i as u8, label: None, segment: 0 }).collect();
+        let links = (1..n).map(|i| Link { a: ((i - 1) as u8, 7), b: (i as u8, 1) }).collect();
+        Scenario {
+            name: format!("chain{n}"),
+            description: format!("generated chain of {n} modules"),
+            source: format!("chain:{n}"),
+            duration_s: 30.0,
+            speed: 1.0,
+            can_timing: "ideal".into(),
+            dead_after_periods: 2.5,
+            modules,
+            links,
+            timeline: Vec::new(),
+        }
+    }
+
+    pub fn module_ids(&self) -> Vec<u8> {
+        let mut v: Vec<u8> = self.modules.iter().map(|m| m.id).collect();
+        v.sort_unstable();
+        v
+    }
+
+    pub fn segments(&self) -> Vec<u8> {
+        let s: BTreeSet<u8> = self.modules.iter().map(|m| m.segment).collect();
+        s.into_iter().collect()
+    }
+}
+
+fn parse_u8(s: &str) -> Option<u8> {
+    match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(hex) => u8::from_str_radix(hex, 16).ok(),
+        None => s.parse().ok(),
+    }
+}
+
+/// Parses a target and returns it with the number of tokens it used.
+fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
+    let first = *tokens.first().ok_or("missing target")?;
+    let t = match first {
+        "coordinator" => Target::Coordinator,
+        "random" => Target::Random,
+        "minority" => Target::Minority,
+        "majority" => Target::Majority,
+        "all" => Target::All,
+        "world" => Target::World,
+        "wire" => {
+            let seg = tokens.get(1).and_then(|s| parse_u8(s)).ok_or("wire target needs a segment: wire:<N>")?;
+            return Ok((Target::Wire(seg), 2));
+        }
+        v if v.starts_with('v') && v.len() > 1 => {
+            Target::Virtual(v[1..].parse().ok().filter(|n| *n >= 1).ok_or(format!("bad virtual id '{v}' (v1, v2, ...)"))?)
+        }
+        n => Target::Node(parse_u8(n).ok_or(format!(
+            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world)"
+        ))?),
+    };
+    Ok((t, 1))
+}
+
+/// Parses `ACTION[:ARG...]` (the part after `T:`).
+pub fn parse_action(text: &str) -> Result<Action, String> {
+    let tokens: Vec<&str> = text.split(':').collect();
+    let (name, rest) = tokens.split_first().ok_or("empty action")?;
+    let action = match *name {
+        "servo" => {
+            let (target, used) = parse_target(rest)?;
+            let angle = rest.get(used).ok_or("servo needs an angle: servo:<target>:<centidegrees>")?;
+            let centideg: i16 = angle.parse().ok().filter(|a: &i16| (-9000..=9000).contains(a)).ok_or(format!("servo angle '{angle}' is not in -9000..=9000 centidegrees"))?;
+            if rest.len() > used + 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Servo { target, centideg });
+        }
+        "kill" => Action::Kill(parse_target(rest)?.0),
+        "restart" => Action::Restart(parse_target(rest)?.0),
+        other => return Err(format!("unknown action '{other}' (known: servo, kill, restart)")),
+    };
+    let used = parse_target(rest)?.1;
+    if rest.len() > used {
+        return Err(format!("too many arguments in '{text}'"));
+    }
+    Ok(action)
+}
+
+/// Parses a command-line `--at T:ACTION[:ARG...]`.
+pub fn parse_at(text: &str) -> Result<TimedAction, String> {
+    let (t, action) = text.split_once(':').ok_or(format!("'{text}' is not T:ACTION[:ARG...]"))?;
+    let t: f64 = t.parse().ok().filter(|t: &f64| t.is_finite() && *t >= 0.0).ok_or(format!("'{t}' is not a time in sim seconds"))?;
+    Ok(TimedAction { t, action: parse_action(action)?, text: text.to_string() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_load() {
+        let q = Scenario::resolve("quadruped16").unwrap();
+        assert_eq!(q.modules.len(), 16);
+        assert_eq!(q.links.len(), 15, "a tree of 16 modules has 15 links");
+        let c = Scenario::resolve("caterpillar7").unwrap();
+        assert_eq!(c.modules.len(), 7);
+        let ids = q.module_ids();
+        assert!(ids.windows(2).any(|w| w[1] - w[0] > 1), "ids are not contiguous");
+    }
+
+    #[test]
+    fn errors_name_file_and_line() {
+        let text = "name = \"x\"\nmodules = [\n  { id = 1 },\n  { id = 1 },\n]\n";
+        let e = Scenario::parse(text, "bad.toml").unwrap_err().to_string();
+        assert!(e.starts_with("bad.toml:4:"), "{e}");
+        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\nlinks = [\n{ a = [1, 7], b = [9, 1] }]\n", "l.toml").unwrap_err().to_string();
+        assert!(e.starts_with("l.toml:4:") && e.contains("not in modules"), "{e}");
+        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\nbogus = 3\n", "u.toml").unwrap_err().to_string();
+        assert!(e.starts_with("u.toml:3:"), "{e}");
+        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 300 }]\n", "i.toml").unwrap_err().to_string();
+        assert!(e.contains("i.toml:2:") && e.contains("one-byte"), "{e}");
+        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"explode:all\"\n", "a.toml").unwrap_err().to_string();
+        assert!(e.starts_with("a.toml:") && e.contains("unknown action"), "{e}");
+    }
+
+    #[test]
+    fn timeline_parses_targets() {
+        let a = parse_at("8:kill:coordinator").unwrap();
+        assert_eq!(a.action, Action::Kill(Target::Coordinator));
+        assert_eq!(parse_at("1.5:servo:0x15:4500").unwrap().action, Action::Servo { target: Target::Node(0x15), centideg: 4500 });
+        assert_eq!(parse_at("3:restart:wire:0").unwrap().action, Action::Restart(Target::Wire(0)));
+        assert_eq!(parse_at("3:kill:v3").unwrap().action, Action::Kill(Target::Virtual(3)));
+        assert!(parse_at("3:servo:all:9001").is_err());
+        assert!(parse_at("x:kill:all").is_err());
+        assert!(parse_at("3:kill:nobody").is_err());
+    }
+
+    #[test]
+    fn chain_is_generated() {
+        let c = Scenario::resolve("chain:256").unwrap();
+        assert_eq!(c.modules.len(), 256);
+        assert_eq!(c.links.len(), 255);
+        assert!(Scenario::resolve("chain:257").is_err());
+    }
+}
