@@ -1,0 +1,153 @@
+//! The module's process shell: iceoryx2 in, [`Module`] state machine, iceoryx2 out.
+//!
+//! It blocks in a WaitSet on two notifications (the wire's fan-out of its CAN segment and the
+//! world's IR deliveries to this module) and a 1 s interval for its stats file, with a timeout
+//! set to the state machine's next deadline. It never spins.
+
+use std::time::Duration;
+
+use iceoryx2::prelude::CallbackProgression;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde::{Deserialize, Serialize};
+
+use bus::process::Context;
+use bus::stats::ProcessStats;
+use bus::transport::{self, Receiver, Sender, Shape};
+use bus::{Body, NodeId, Origin};
+
+use crate::{Input, Module, ModuleConfig, Output};
+
+/// What the launcher tells a module process.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ModuleSpec {
+    pub ctx: Context,
+    pub node: NodeId,
+    pub segment: u8,
+    pub dead_after_periods: f64,
+}
+
+fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("waitset: {e:?}")
+}
+
+/// Runs one module until SIGTERM/SIGINT.
+pub fn run(spec: ModuleSpec) -> anyhow::Result<()> {
+    let ctx = &spec.ctx;
+    let me = Origin::Node(spec.node);
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let mut can_out = Sender::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne, me)?;
+    let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
+    let mut ir_out = Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?;
+    let ir_in = Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?;
+
+    let waitset = transport::create_waitset()?;
+    let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
+    let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
+    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+
+    let mut module = Module::new(ModuleConfig { node: spec.node, dead_after_periods: spec.dead_after_periods });
+    let mut stats = ProcessStats {
+        role: "module".into(),
+        name: ctx.name.clone(),
+        pid: std::process::id(),
+        node_id: Some(spec.node),
+        ..Default::default()
+    };
+    let mut out: Vec<Output> = Vec::new();
+    let mut frames_rx = 0u64;
+    let mut live_before = Vec::new();
+    tracing::info!(node = spec.node, segment = spec.segment, "module up");
+    loop {
+        let timeout = ctx.clock.wall_until(module.next_deadline());
+        let mut flush_stats = false;
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    flush_stats |= id.has_event_from(&stats_tick);
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(ws)?;
+        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+            break;
+        }
+        let now = ctx.clock.now();
+        can_in.drain(|env| {
+            if let Body::CanDelivered { from, frame } = env.body
+                && from != me
+            {
+                frames_rx += 1;
+                module.handle(now, Input::Can { from, frame }, &mut out);
+            }
+        });
+        ir_in.drain(|env| {
+            if let Body::IrRx(ir) = env.body {
+                module.handle(now, Input::Ir(ir), &mut out);
+            }
+        });
+        module.handle(now, Input::Timer, &mut out);
+
+        let mut sent_can = false;
+        let mut sent_ir = false;
+        for o in out.drain(..) {
+            match o {
+                Output::Can(frame) => {
+                    can_out.publish(now.micros(), Body::Can(frame))?;
+                    sent_can = true;
+                }
+                Output::Ir { ports, byte } => {
+                    ir_out.publish(now.micros(), Body::IrTx { ports, byte })?;
+                    sent_ir = true;
+                }
+                Output::Servo(_) => {}
+                Output::Event(e) => tracing::info!(sim_s = now.as_secs_f64(), event = ?e, "event"),
+            }
+        }
+        if sent_can {
+            can_out.notify()?;
+        }
+        if sent_ir {
+            ir_out.notify()?;
+        }
+        let live = module.live();
+        let membership_changed = live != live_before;
+        if flush_stats || membership_changed {
+            live_before = live.clone();
+            fill_stats(&mut stats, &module, &can_in, &ir_in, frames_rx, can_out.sent + ir_out.sent, now.as_secs_f64());
+            let _ = stats.write_to(&ctx.stats_path());
+        }
+    }
+    fill_stats(&mut stats, &module, &can_in, &ir_in, frames_rx, can_out.sent + ir_out.sent, ctx.clock.now().as_secs_f64());
+    let _ = stats.write_to(&ctx.stats_path());
+    tracing::info!(node = spec.node, "module down");
+    Ok(())
+}
+
+fn fill_stats(
+    stats: &mut ProcessStats,
+    module: &Module,
+    can_in: &Receiver,
+    ir_in: &Receiver,
+    frames_rx: u64,
+    frames_tx: u64,
+    sim_s: f64,
+) {
+    let can = can_in.counters();
+    let ir = ir_in.counters();
+    stats.sim_s = sim_s;
+    stats.frames_tx = frames_tx;
+    stats.frames_rx = frames_rx;
+    stats.rx_dropped = can.dropped + ir.dropped;
+    stats.decode_errors = can.decode_errors + ir.decode_errors;
+    stats.unknown_messages = module.counters.unknown_frames;
+    stats.ir_rx = module.counters.ir_rx;
+    stats.servo_ticks = module.counters.servo_ticks;
+    stats.servo_ticks_missed = module.counters.servo_ticks_missed;
+    stats.live_nodes = module.live();
+    stats.virtual_id = module.virtual_id();
+    stats.coordinator = Some(module.coordinator());
+    stats.membership_complete_sim_s = Some(module.membership_changed_at.as_secs_f64());
+    stats.position_centideg = Some(module.position());
+    stats.extra = serde_json::json!({ "coordinator_changes": module.counters.coordinator_changes });
+}
