@@ -1,0 +1,87 @@
+//! The world's process shell: IR blinks in from every module, deliveries out to the touching
+//! modules' own IR channels. Blocks in a WaitSet on the IR notification.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use iceoryx2::prelude::CallbackProgression;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde::{Deserialize, Serialize};
+
+use bus::process::Context;
+use bus::stats::ProcessStats;
+use bus::transport::{self, Receiver, Sender, Shape};
+use bus::{Body, NodeId, Origin};
+
+use crate::{IrDelivery, World};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WorldSpec {
+    pub ctx: Context,
+    /// The scenario file (or `chain:N`) whose topology is the ground truth.
+    pub scenario: String,
+}
+
+fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("waitset: {e:?}")
+}
+
+pub fn run(spec: WorldSpec) -> anyhow::Result<()> {
+    let ctx = &spec.ctx;
+    let scenario = scenarios::Scenario::resolve(&spec.scenario)?;
+    let mut world = World::new(&scenario.links);
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let ir_in = Receiver::open(&node, &transport::ir_tx(), Shape::ManyToOne)?;
+    let mut ir_out: BTreeMap<NodeId, Sender> = BTreeMap::new();
+    for m in &scenario.modules {
+        ir_out.insert(m.id, Sender::open(&node, &transport::ir_rx(m.id), Shape::OneToOne, Origin::World)?);
+    }
+    let waitset = transport::create_waitset()?;
+    let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
+    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+    let mut stats = ProcessStats { role: "world".into(), name: ctx.name.clone(), pid: std::process::id(), ..Default::default() };
+    let mut deliveries: Vec<IrDelivery> = Vec::new();
+    tracing::info!(modules = scenario.modules.len(), links = scenario.links.len(), "world up");
+    loop {
+        let mut flush_stats = false;
+        let result = waitset
+            .wait_and_process_once(|id| {
+                flush_stats |= id.has_event_from(&stats_tick);
+                CallbackProgression::Continue
+            })
+            .map_err(ws)?;
+        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+            break;
+        }
+        let now = ctx.clock.now();
+        ir_in.drain(|env| {
+            if let (Origin::Node(from), Body::IrTx { ports, byte }) = (env.origin, env.body) {
+                world.transmit(from, ports, byte, &mut deliveries);
+            }
+        });
+        for d in deliveries.drain(..) {
+            if let Some(tx) = ir_out.get_mut(&d.to) {
+                tracing::debug!(to = d.to, port = d.frame.port(), byte = d.frame.byte(), "ir delivery");
+                tx.publish(now.micros(), Body::IrRx(d.frame))?;
+                tx.notify()?;
+            }
+        }
+        if flush_stats {
+            fill(&mut stats, &world, &ir_in, now.as_secs_f64());
+            let _ = stats.write_to(&ctx.stats_path());
+        }
+    }
+    fill(&mut stats, &world, &ir_in, ctx.clock.now().as_secs_f64());
+    let _ = stats.write_to(&ctx.stats_path());
+    Ok(())
+}
+
+fn fill(stats: &mut ProcessStats, world: &World, ir_in: &Receiver, sim_s: f64) {
+    let rx = ir_in.counters();
+    stats.sim_s = sim_s;
+    stats.frames_rx = rx.received;
+    stats.decode_errors = rx.decode_errors;
+    stats.rx_dropped = rx.dropped;
+    stats.ir_tx = world.counters.ir_delivered;
+    stats.extra = serde_json::json!({ "ir": world.counters });
+}
