@@ -1,0 +1,97 @@
+//! The `ckbot` command line: launch scenarios as swarms of processes, inspect runs, recognise
+//! configurations. Internal subcommands (`wire`, `world`, `module`) run one child process each;
+//! the launcher starts its children by re-executing its own binary, so one build has everything.
+
+pub mod cmd_recognize;
+pub mod ps;
+pub mod run;
+pub mod shm;
+pub mod summary;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Exit code for bad input (file, flag, target), as the command-line contract says.
+pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a run that did not hold its checks.
+pub const EXIT_RUN_FAILED: u8 = 1;
+
+#[derive(Parser, Debug)]
+#[command(name = "ckbot", version, about = "CKBot modular robot swarm runtime: every module its own process")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Launch a scenario: one wire per CAN segment, the world, one process per module.
+    Launch(run::LaunchArgs),
+    /// Show the processes of a run (live or finished).
+    Ps(ps::PsArgs),
+    /// Recognise a .ckbot configuration against the configuration library.
+    Recognize(cmd_recognize::RecognizeArgs),
+    /// (internal) Run the wire of one CAN segment.
+    #[command(hide = true)]
+    Wire { spec: String },
+    /// (internal) Run the world process.
+    #[command(hide = true)]
+    World { spec: String },
+    /// (internal) Run one module process.
+    #[command(hide = true)]
+    Module { spec: String },
+}
+
+fn child<T: for<'de> serde::Deserialize<'de>>(
+    spec: &str,
+    role: &str,
+    ctx: impl Fn(&T) -> &bus::process::Context,
+    run: impl FnOnce(T) -> anyhow::Result<()>,
+) -> ExitCode {
+    bus::process::die_with_parent();
+    let result = bus::process::read_spec::<T>(spec).and_then(|s| {
+        bus::process::init_logging(ctx(&s), role)?;
+        run(s)
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = format!("{e:#}"), "process failed");
+            eprintln!("ckbot {role}: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Entry point of the `ckbot` binary (also used by test harness binaries).
+pub fn main_entry() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_BAD_INPUT } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match cli.command {
+        Command::Wire { spec } => child(&spec, "wire", |s: &bus::process::WireSpec| &s.ctx, bus::process::run_wire),
+        Command::World { spec } => child(&spec, "world", |s: &world::process::WorldSpec| &s.ctx, world::process::run),
+        Command::Module { spec } => {
+            child(&spec, "module", |s: &module_actor::process::ModuleSpec| &s.ctx, module_actor::process::run)
+        }
+        Command::Launch(args) => exit(run::launch(&args)),
+        Command::Ps(args) => exit(ps::ps(&args)),
+        Command::Recognize(args) => exit(cmd_recognize::run(&args)),
+    }
+}
+
+fn exit(result: anyhow::Result<i32>) -> ExitCode {
+    match result {
+        Ok(code) => ExitCode::from(code as u8),
+        Err(e) => {
+            eprintln!("ckbot: {e:#}");
+            ExitCode::from(EXIT_RUN_FAILED)
+        }
+    }
+}

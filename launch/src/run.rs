@@ -1,0 +1,693 @@
+//! `ckbot launch`: start a scenario as real processes, drive its timeline, stop it cleanly.
+//!
+//! Order of life: wires (one per CAN segment), then the world, then the modules; stop in
+//! reverse order with SIGTERM and, after a grace period, SIGKILL. Every child gets
+//! `PR_SET_PDEATHSIG = SIGKILL`, so a SIGKILLed launcher takes its children with it. At the end
+//! the run's `/dev/shm` files are removed and `summary.json` is written.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{IsTerminal, Write};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use clap::Args;
+
+use bus::catalog::Message;
+use bus::process::{Context, WireSpec};
+use bus::stats::ProcessStats;
+use bus::transport::{self, Sender, Shape};
+use bus::wire::Timing;
+use bus::{Body, Origin, SimClock};
+use scenarios::{Action, Scenario, Target, TimedAction};
+
+use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
+use crate::{EXIT_BAD_INPUT, EXIT_RUN_FAILED};
+
+#[derive(Args, Debug, Clone)]
+pub struct LaunchArgs {
+    /// Scenario name (scenarios/<name>.toml), a path to a .toml file, or chain:N.
+    pub scenario: String,
+    /// Sim seconds per wall second.
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Sim seconds to run (default: the scenario's duration).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Seed for every random choice of the run (targets like `random`).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Run folder (default runs/<utc-timestamp>-<scenario>/).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Timeline entry T:ACTION[:ARG...] (T in sim seconds), repeatable.
+    #[arg(long = "at", value_name = "T:ACTION[:ARG...]")]
+    pub at: Vec<String>,
+    /// CAN bit timing of the wires: ideal (instant) or real (250 kbit/s).
+    #[arg(long)]
+    pub can_timing: Option<String>,
+    /// Print the summary as one JSON object on stdout and nothing else.
+    #[arg(long)]
+    pub json: bool,
+}
+
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_stop_signal(sig: libc::c_int) {
+    STOP_SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+fn install_stop_handlers() {
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_stop_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_stop_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// A tiny deterministic generator (splitmix64) for seeded target choices.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn pick(&mut self, from: &[u8], k: usize) -> Vec<u8> {
+        let mut pool = from.to_vec();
+        let mut out = Vec::new();
+        while out.len() < k && !pool.is_empty() {
+            let i = (self.next() % pool.len() as u64) as usize;
+            out.push(pool.swap_remove(i));
+        }
+        out.sort_unstable();
+        out
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Role {
+    Wire,
+    World,
+    Module,
+}
+
+impl Role {
+    fn as_str(self) -> &'static str {
+        match self {
+            Role::Wire => "wire",
+            Role::World => "world",
+            Role::Module => "module",
+        }
+    }
+}
+
+/// One supervised child.
+struct Child {
+    name: String,
+    role: Role,
+    node_id: Option<u8>,
+    spec_json: String,
+    pid: Option<u32>,
+    restarts: u32,
+    cpu_seconds: f64,
+    max_rss_kb: u64,
+    last_exit: String,
+}
+
+#[derive(serde::Serialize)]
+struct ProcessRow<'a> {
+    name: &'a str,
+    role: &'a str,
+    pid: Option<u32>,
+    node_id: Option<u8>,
+    restarts: u32,
+    state: &'a str,
+    last_exit: &'a str,
+}
+
+fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let mut tm: libc::tm = unsafe { std::mem::zeroed() };
+    let t = secs as libc::time_t;
+    // SAFETY: gmtime_r writes into our tm.
+    unsafe { libc::gmtime_r(&t, &mut tm) };
+    format!(
+        "{:04}{:02}{:02}T{:02}{:02}{:02}Z",
+        tm.tm_year + 1900,
+        tm.tm_mon + 1,
+        tm.tm_mday,
+        tm.tm_hour,
+        tm.tm_min,
+        tm.tm_sec
+    )
+}
+
+fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<i32> {
+    eprintln!("ckbot launch: {msg}");
+    Ok(EXIT_BAD_INPUT as i32)
+}
+
+/// Runs `ckbot launch`; returns the exit code.
+pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
+    let mut scenario = match Scenario::resolve(&args.scenario) {
+        Ok(s) => s,
+        Err(e) => return bad_input(e),
+    };
+    for at in &args.at {
+        match scenarios::parse_at(at) {
+            Ok(a) => scenario.timeline.push(a),
+            Err(e) => return bad_input(format!("--at {at}: {e}")),
+        }
+    }
+    scenario.timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
+    let segments = scenario.segments();
+    for a in &scenario.timeline {
+        let target = match &a.action {
+            Action::Servo { target, .. } | Action::Kill(target) | Action::Restart(target) => target,
+        };
+        let ok = match target {
+            Target::Node(n) => ids.contains(n),
+            Target::Virtual(v) => (*v as usize) <= ids.len(),
+            Target::Wire(s) => segments.contains(s),
+            _ => true,
+        };
+        if !ok {
+            return bad_input(format!("timeline '{}': target {target:?} is not in scenario {}", a.text, scenario.name));
+        }
+        if matches!((&a.action, target), (Action::Servo { .. }, Target::Wire(_) | Target::World)) {
+            return bad_input(format!("timeline '{}': servo commands go to modules", a.text));
+        }
+    }
+    let speed = args.speed.unwrap_or(scenario.speed);
+    if !(speed.is_finite() && speed > 0.0) {
+        return bad_input(format!("--speed {speed}: must be a positive number"));
+    }
+    let duration = args.duration.unwrap_or(scenario.duration_s);
+    if !(duration.is_finite() && duration > 0.0) {
+        return bad_input(format!("--duration {duration}: must be a positive number of sim seconds"));
+    }
+    let timing_text = args.can_timing.clone().unwrap_or(scenario.can_timing.clone());
+    let timing: Timing = match timing_text.parse() {
+        Ok(t) => t,
+        Err(e) => return bad_input(format!("--can-timing: {e}")),
+    };
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", utc_stamp(), scenario.name)));
+    for sub in ["logs", "bus", "stats", "trace"] {
+        std::fs::create_dir_all(run_dir.join(sub)).with_context(|| format!("creating {}", run_dir.join(sub).display()))?;
+    }
+    let run_dir = run_dir.canonicalize()?;
+    let prefix = format!("ckb{:x}{:04x}_", std::process::id(), bus::clock::monotonic_ns() & 0xffff);
+    let quiet = args.json || !std::io::stderr().is_terminal();
+    install_stop_handlers();
+    let mut sup = Supervisor::new(&scenario, &run_dir, &prefix, speed, timing, args.seed)?;
+    let result = sup.run(duration, quiet);
+    let stopped_by = match &result {
+        Ok(s) => s.clone(),
+        Err(e) => format!("error: {e:#}"),
+    };
+    let sim_at_stop = sup.clock.now().as_secs_f64();
+    sup.stop_all();
+    let summary = sup.summarise(&scenario, sim_at_stop, &timing_text, stopped_by.clone());
+    std::fs::write(run_dir.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print_report(&summary);
+    }
+    result?;
+    if summary.membership_agreed_sim_s.is_none() {
+        eprintln!("ckbot launch: the modules never agreed on membership (see {}/logs)", run_dir.display());
+        return Ok(EXIT_RUN_FAILED as i32);
+    }
+    Ok(0)
+}
+
+fn print_report(s: &Summary) {
+    let agreed = s.membership_agreed_sim_s.map(|t| format!("{t:.2} s sim")).unwrap_or("never".into());
+    println!("run       {}", s.run_dir);
+    println!("scenario  {} ({} modules, speed {}x, {:.1} s sim in {:.1} s wall)", s.scenario, s.modules.len(), s.speed, s.sim_seconds, s.wall_seconds);
+    println!("membership agreed at {agreed}; coordinator {:?}", s.coordinator.map(|c| format!("{c:#04x}")));
+    println!("{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}", "node", "vid", "alive", "tx", "rx", "dropped", "decerr", "cpu s");
+    for m in &s.modules {
+        println!(
+            "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8.3}",
+            format!("{:#04x}", m.node_id),
+            m.virtual_id.map(|v| v.to_string()).unwrap_or("-".into()),
+            m.alive_at_end,
+            m.frames_tx,
+            m.frames_rx,
+            m.rx_dropped,
+            m.decode_errors,
+            m.cpu_seconds
+        );
+    }
+    println!("total cpu {:.3} s; leftover processes {}, leftover shm files {}", s.total_cpu_seconds, s.leftover_processes.len(), s.leftover_shm_files.len());
+}
+
+struct Supervisor {
+    run_dir: PathBuf,
+    prefix: String,
+    clock: SimClock,
+    children: Vec<Child>,
+    labels: BTreeMap<u8, Option<String>>,
+    segment_of: BTreeMap<u8, u8>,
+    timeline: Vec<TimedAction>,
+    next_action: usize,
+    faults: Vec<FaultRecord>,
+    rng: Rng,
+    seed: u64,
+    bus_node: Option<transport::IpcNode>,
+    bus_tx: BTreeMap<u8, Sender>,
+    membership_agreed: Option<f64>,
+    agreed_coordinator: Option<u8>,
+    coordinator_changes: u32,
+    started: Instant,
+}
+
+impl Supervisor {
+    fn new(scenario: &Scenario, run_dir: &Path, prefix: &str, speed: f64, timing: Timing, seed: u64) -> anyhow::Result<Self> {
+        // Sim zero a little in the future so the first processes are up when time starts.
+        let clock = SimClock::starting_in(Duration::from_millis(200), speed);
+        let ctx = |name: &str| Context { prefix: prefix.to_string(), run_dir: run_dir.to_path_buf(), clock, name: name.to_string() };
+        let mut children = Vec::new();
+        for seg in scenario.segments() {
+            let name = format!("wire-{}", bus::process::iface(seg));
+            let spec = WireSpec { ctx: ctx(&name), segment: seg, timing };
+            children.push(Child::new(name, Role::Wire, None, serde_json::to_string(&spec)?));
+        }
+        let world = world::process::WorldSpec { ctx: ctx("world"), scenario: scenario.source.clone() };
+        children.push(Child::new("world".into(), Role::World, None, serde_json::to_string(&world)?));
+        for m in &scenario.modules {
+            let name = format!("module-{:#04x}", m.id);
+            let spec = module_actor::process::ModuleSpec {
+                ctx: ctx(&name),
+                node: m.id,
+                segment: m.segment,
+                dead_after_periods: scenario.dead_after_periods,
+            };
+            children.push(Child::new(name, Role::Module, Some(m.id), serde_json::to_string(&spec)?));
+        }
+        Ok(Supervisor {
+            run_dir: run_dir.to_path_buf(),
+            prefix: prefix.to_string(),
+            clock,
+            children,
+            labels: scenario.modules.iter().map(|m| (m.id, m.label.clone())).collect(),
+            segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
+            timeline: scenario.timeline.clone(),
+            next_action: 0,
+            faults: Vec::new(),
+            rng: Rng(seed),
+            seed,
+            bus_node: None,
+            bus_tx: BTreeMap::new(),
+            membership_agreed: None,
+            agreed_coordinator: None,
+            coordinator_changes: 0,
+            started: Instant::now(),
+        })
+    }
+
+    fn run(&mut self, duration: f64, quiet: bool) -> anyhow::Result<String> {
+        for i in 0..self.children.len() {
+            self.spawn(i)?;
+        }
+        self.write_processes();
+        let mut last_progress = String::new();
+        let mut last_poll = Instant::now() - Duration::from_secs(1);
+        loop {
+            let sig = STOP_SIGNAL.load(Ordering::SeqCst);
+            if sig != 0 {
+                return Ok(if sig == libc::SIGINT { "SIGINT".into() } else { "SIGTERM".into() });
+            }
+            self.reap(false);
+            let now = self.clock.now().as_secs_f64();
+            if now >= duration {
+                if !quiet {
+                    eprintln!();
+                }
+                return Ok("duration".into());
+            }
+            while let Some(a) = self.timeline.get(self.next_action).cloned() {
+                if a.t > now {
+                    break;
+                }
+                self.next_action += 1;
+                self.execute(&a, now)?;
+            }
+            if last_poll.elapsed() >= Duration::from_millis(100) {
+                last_poll = Instant::now();
+                let (agreeing, alive) = self.poll_membership();
+                if !quiet {
+                    let state = match self.membership_agreed {
+                        Some(t) => format!("membership agreed at {t:.2} s sim"),
+                        None => format!("membership {agreeing}/{alive} modules agree"),
+                    };
+                    let line = format!("\r[{now:7.1}/{duration:.0} s sim] {state}   ");
+                    if line != last_progress {
+                        eprint!("{line}");
+                        let _ = std::io::stderr().flush();
+                        last_progress = line;
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn spawn(&mut self, i: usize) -> anyhow::Result<()> {
+        let exe = std::env::current_exe().context("locating the ckbot binary")?;
+        let c = &mut self.children[i];
+        let stderr_path = self.run_dir.join("logs").join(format!("{}.stderr", c.name));
+        let stderr = std::fs::OpenOptions::new().create(true).append(true).open(&stderr_path)?;
+        let mut cmd = Command::new(exe);
+        cmd.arg(c.role.as_str())
+            .arg(&c.spec_json)
+            .env("CKBOT_PREFIX", &self.prefix)
+            .env("CKBOT_PARENT_PID", std::process::id().to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr);
+        // SAFETY: prctl is async-signal-safe; it makes the child die when the launcher dies.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| format!("starting {}", c.name))?;
+        c.pid = Some(child.id());
+        // The std handle is dropped without waiting; we reap with wait4 to get rusage.
+        std::mem::forget(child);
+        Ok(())
+    }
+
+    /// Reaps exited children; with `block`, waits for each one that has a pid.
+    fn reap(&mut self, block: bool) {
+        for c in &mut self.children {
+            let Some(pid) = c.pid else { continue };
+            let mut status = 0;
+            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+            let flags = if block { 0 } else { libc::WNOHANG };
+            // SAFETY: wait4 on our own child writes into status and usage.
+            let r = unsafe { libc::wait4(pid as i32, &mut status, flags, &mut usage) };
+            if r == pid as i32 {
+                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
+                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
+                c.last_exit = if libc::WIFSIGNALED(status) {
+                    format!("signal {}", libc::WTERMSIG(status))
+                } else {
+                    format!("exit {}", libc::WEXITSTATUS(status))
+                };
+                c.pid = None;
+                if !block {
+                    eprintln!("\nckbot launch: {} ({}) ended: {}", c.name, pid, c.last_exit);
+                }
+            }
+        }
+        if !block {
+            self.write_processes();
+        }
+    }
+
+    fn write_processes(&self) {
+        let rows: Vec<ProcessRow> = self
+            .children
+            .iter()
+            .map(|c| ProcessRow {
+                name: &c.name,
+                role: c.role.as_str(),
+                pid: c.pid,
+                node_id: c.node_id,
+                restarts: c.restarts,
+                state: if c.pid.is_some() { "running" } else { "exited" },
+                last_exit: &c.last_exit,
+            })
+            .collect();
+        let tmp = self.run_dir.join("processes.json.tmp");
+        if std::fs::write(&tmp, serde_json::to_vec_pretty(&serde_json::json!({ "launcher_pid": std::process::id(), "prefix": self.prefix, "processes": rows })).unwrap_or_default()).is_ok() {
+            let _ = std::fs::rename(tmp, self.run_dir.join("processes.json"));
+        }
+    }
+
+    fn read_stats(&self, name: &str) -> Option<ProcessStats> {
+        ProcessStats::read_from(&self.run_dir.join("stats").join(format!("{name}.json"))).ok()
+    }
+
+    fn alive_modules(&self) -> Vec<u8> {
+        self.children.iter().filter(|c| c.role == Role::Module && c.pid.is_some()).filter_map(|c| c.node_id).collect()
+    }
+
+    /// Reads the modules' stats; records the first moment all live modules agree on the full
+    /// list and any later change of the agreed coordinator. Returns (agreeing, alive).
+    fn poll_membership(&mut self) -> (usize, usize) {
+        let alive = self.alive_modules();
+        let stats: Vec<ProcessStats> = self
+            .children
+            .iter()
+            .filter(|c| c.role == Role::Module && c.pid.is_some())
+            .filter_map(|c| self.read_stats(&c.name))
+            .collect();
+        let agreeing: Vec<&ProcessStats> = stats.iter().filter(|s| s.live_nodes == alive).collect();
+        if agreeing.len() == alive.len() && !alive.is_empty() {
+            let t = agreeing.iter().filter_map(|s| s.membership_complete_sim_s).fold(0.0, f64::max);
+            if self.membership_agreed.is_none() {
+                self.membership_agreed = Some(t);
+            }
+            let coord = alive[0];
+            if let Some(prev) = self.agreed_coordinator
+                && prev != coord
+            {
+                self.coordinator_changes += 1;
+            }
+            self.agreed_coordinator = Some(coord);
+        }
+        (agreeing.len(), alive.len())
+    }
+
+    fn resolve(&mut self, target: &Target) -> Vec<usize> {
+        let alive = self.alive_modules();
+        let index_of = |children: &[Child], id: u8| children.iter().position(|c| c.node_id == Some(id));
+        let ids: Vec<u8> = match target {
+            Target::Node(n) => vec![*n],
+            Target::Virtual(v) => alive.get(*v as usize - 1).copied().into_iter().collect(),
+            Target::Coordinator => alive.first().copied().into_iter().collect(),
+            Target::Random => self.rng.pick(&alive, 1),
+            Target::Minority => self.rng.pick(&alive, (alive.len().saturating_sub(1)) / 2),
+            Target::Majority => self.rng.pick(&alive, alive.len() / 2 + 1),
+            Target::All => alive.clone(),
+            Target::Wire(seg) => {
+                let name = format!("wire-{}", bus::process::iface(*seg));
+                return self.children.iter().position(|c| c.name == name).into_iter().collect();
+            }
+            Target::World => return self.children.iter().position(|c| c.role == Role::World).into_iter().collect(),
+        };
+        ids.into_iter().filter_map(|id| index_of(&self.children, id)).collect()
+    }
+
+    fn execute(&mut self, a: &TimedAction, now: f64) -> anyhow::Result<()> {
+        let (kind, target) = match &a.action {
+            Action::Servo { target, .. } => ("servo", target),
+            Action::Kill(t) => ("kill", t),
+            Action::Restart(t) => ("restart", t),
+        };
+        let idx = self.resolve(target);
+        let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
+        tracing::info!(sim_s = now, action = %a.text, targets = ?names, "timeline");
+        match &a.action {
+            Action::Servo { centideg, .. } => {
+                for i in &idx {
+                    if let Some(node) = self.children[*i].node_id {
+                        self.send_can(node, Message::ServoCommand { target: node, centideg: *centideg })?;
+                    }
+                }
+                for tx in self.bus_tx.values() {
+                    tx.notify()?;
+                }
+            }
+            Action::Kill(_) | Action::Restart(_) => {
+                for i in &idx {
+                    if let Some(pid) = self.children[*i].pid {
+                        // SAFETY: signalling our own child.
+                        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+                    }
+                }
+                self.reap_these(&idx);
+                if kind == "restart" {
+                    for i in &idx {
+                        self.children[*i].restarts += 1;
+                        self.spawn(*i)?;
+                    }
+                }
+                self.write_processes();
+            }
+        }
+        self.faults.push(FaultRecord { sim_s: now, action: a.text.clone(), targets: names });
+        Ok(())
+    }
+
+    fn reap_these(&mut self, idx: &[usize]) {
+        for i in idx {
+            let c = &mut self.children[*i];
+            let Some(pid) = c.pid else { continue };
+            let mut status = 0;
+            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+            // SAFETY: blocking wait for a child we just SIGKILLed.
+            if unsafe { libc::wait4(pid as i32, &mut status, 0, &mut usage) } == pid as i32 {
+                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
+                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
+                c.last_exit = format!("signal {}", libc::WTERMSIG(status));
+            }
+            c.pid = None;
+        }
+    }
+
+    /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge).
+    fn send_can(&mut self, node: u8, msg: Message) -> anyhow::Result<()> {
+        if self.bus_node.is_none() {
+            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
+        }
+        let seg = self.segment_of.get(&node).copied().unwrap_or(0);
+        if !self.bus_tx.contains_key(&seg) {
+            let node_ref = self.bus_node.as_ref().expect("created above");
+            let tx = Sender::open(node_ref, &transport::can_tx(seg), Shape::ManyToOne, Origin::Launcher)?;
+            self.bus_tx.insert(seg, tx);
+        }
+        let now = self.clock.now().micros();
+        let tx = self.bus_tx.get_mut(&seg).expect("inserted above");
+        tx.publish(now, Body::Can(msg.to_frame()))?;
+        Ok(())
+    }
+
+    /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
+    fn stop_all(&mut self) {
+        self.bus_tx.clear();
+        self.bus_node = None;
+        for role in [Role::Module, Role::World, Role::Wire] {
+            for c in self.children.iter().rev().filter(|c| c.role == role) {
+                if let Some(pid) = c.pid {
+                    // SAFETY: signalling our own child.
+                    unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+                }
+            }
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < deadline && self.children.iter().any(|c| c.role == role && c.pid.is_some()) {
+                self.reap_quiet();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        for c in &self.children {
+            if let Some(pid) = c.pid {
+                // SAFETY: signalling our own child that ignored SIGTERM.
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            }
+        }
+        self.reap(true);
+        self.write_processes();
+    }
+
+    fn reap_quiet(&mut self) {
+        let idx: Vec<usize> = (0..self.children.len()).collect();
+        for i in idx {
+            let c = &mut self.children[i];
+            let Some(pid) = c.pid else { continue };
+            let mut status = 0;
+            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+            // SAFETY: non-blocking wait on our own child.
+            if unsafe { libc::wait4(pid as i32, &mut status, libc::WNOHANG, &mut usage) } == pid as i32 {
+                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
+                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
+                c.last_exit = if libc::WIFSIGNALED(status) { format!("signal {}", libc::WTERMSIG(status)) } else { format!("exit {}", libc::WEXITSTATUS(status)) };
+                c.pid = None;
+            }
+        }
+    }
+
+    fn summarise(&mut self, scenario: &Scenario, sim_at_stop: f64, timing: &str, stopped_by: String) -> Summary {
+        // Services of the run are gone once every process has closed its node; remove what a
+        // SIGKILLed process could not.
+        let _ = crate::shm::remove(&self.prefix);
+        let leftover_shm_files: Vec<String> = crate::shm::files_of(&self.prefix).iter().map(|p| p.display().to_string()).collect();
+        let leftover_processes = crate::shm::processes_of(&self.prefix);
+        let mut modules = Vec::new();
+        let mut processes = Vec::new();
+        for c in &self.children {
+            let s = self.read_stats(&c.name).unwrap_or_default();
+            if let Some(node) = c.node_id {
+                modules.push(ModuleSummary {
+                    node_id: node,
+                    label: self.labels.get(&node).cloned().flatten(),
+                    virtual_id: s.virtual_id,
+                    alive_at_end: c.last_exit.starts_with("exit 0"),
+                    restarts: c.restarts,
+                    frames_tx: s.frames_tx,
+                    frames_rx: s.frames_rx,
+                    rx_dropped: s.rx_dropped,
+                    decode_errors: s.decode_errors,
+                    unknown_messages: s.unknown_messages,
+                    cpu_seconds: c.cpu_seconds,
+                    max_rss_kb: c.max_rss_kb,
+                    servo_ticks: s.servo_ticks,
+                    servo_ticks_missed: s.servo_ticks_missed,
+                    position_centideg: s.position_centideg,
+                    live_nodes: s.live_nodes.clone(),
+                    coordinator: s.coordinator,
+                    ir_rx: s.ir_rx,
+                });
+            }
+            processes.push(ProcessSummary {
+                name: c.name.clone(),
+                role: c.role.as_str().into(),
+                pid: s.pid,
+                restarts: c.restarts,
+                cpu_seconds: c.cpu_seconds,
+                max_rss_kb: c.max_rss_kb,
+                exit: c.last_exit.clone(),
+                frames_tx: s.frames_tx,
+                frames_rx: s.frames_rx,
+                decode_errors: s.decode_errors,
+                rx_dropped: s.rx_dropped,
+                extra: s.extra.clone(),
+            });
+        }
+        modules.sort_by_key(|m| m.node_id);
+        Summary {
+            scenario: scenario.name.clone(),
+            source: scenario.source.clone(),
+            seed: self.seed,
+            speed: self.clock.speed,
+            can_timing: timing.to_string(),
+            sim_seconds: sim_at_stop,
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            prefix: self.prefix.clone(),
+            run_dir: self.run_dir.display().to_string(),
+            total_cpu_seconds: processes.iter().map(|p| p.cpu_seconds).sum(),
+            modules,
+            membership_agreed_sim_s: self.membership_agreed,
+            coordinator: self.agreed_coordinator,
+            coordinator_changes: self.coordinator_changes,
+            decisions: Vec::new(),
+            faults: self.faults.clone(),
+            processes,
+            leftover_processes,
+            leftover_shm_files,
+            stopped_by,
+        }
+    }
+}
+
+impl Child {
+    fn new(name: String, role: Role, node_id: Option<u8>, spec_json: String) -> Self {
+        Child { name, role, node_id, spec_json, pid: None, restarts: 0, cpu_seconds: 0.0, max_rss_kb: 0, last_exit: String::new() }
+    }
+}

@@ -1,0 +1,82 @@
+//! `summary.json`: what a run did, in the shape the command-line contract fixes.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ModuleSummary {
+    pub node_id: u8,
+    pub label: Option<String>,
+    pub virtual_id: Option<u8>,
+    pub alive_at_end: bool,
+    pub restarts: u32,
+    pub frames_tx: u64,
+    pub frames_rx: u64,
+    pub rx_dropped: u64,
+    pub decode_errors: u64,
+    pub unknown_messages: u64,
+    pub cpu_seconds: f64,
+    pub max_rss_kb: u64,
+    pub servo_ticks: u64,
+    pub servo_ticks_missed: u64,
+    pub position_centideg: Option<i16>,
+    pub live_nodes: Vec<u8>,
+    pub coordinator: Option<u8>,
+    pub ir_rx: u64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct ProcessSummary {
+    pub name: String,
+    pub role: String,
+    pub pid: u32,
+    pub restarts: u32,
+    pub cpu_seconds: f64,
+    pub max_rss_kb: u64,
+    pub exit: String,
+    pub frames_tx: u64,
+    pub frames_rx: u64,
+    pub decode_errors: u64,
+    pub rx_dropped: u64,
+    pub extra: serde_json::Value,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct FaultRecord {
+    pub sim_s: f64,
+    pub action: String,
+    pub targets: Vec<String>,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Decision {
+    pub command: String,
+    pub sim_s: f64,
+    pub decided_sim_s: std::collections::BTreeMap<String, f64>,
+    pub step_skew_ms: Option<f64>,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub source: String,
+    pub seed: u64,
+    pub speed: f64,
+    pub can_timing: String,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub prefix: String,
+    pub run_dir: String,
+    pub modules: Vec<ModuleSummary>,
+    /// Sim time at which every live module first had the same, complete module list.
+    pub membership_agreed_sim_s: Option<f64>,
+    pub coordinator: Option<u8>,
+    /// Changes of the agreed coordinator after membership was first agreed.
+    pub coordinator_changes: u32,
+    pub decisions: Vec<Decision>,
+    pub faults: Vec<FaultRecord>,
+    pub processes: Vec<ProcessSummary>,
+    pub total_cpu_seconds: f64,
+    pub leftover_processes: Vec<u32>,
+    pub leftover_shm_files: Vec<String>,
+    pub stopped_by: String,
+}
