@@ -346,9 +346,11 @@ impl Walker {
 // General path: individualisation-refinement.
 
 /// Refines a colouring (colours 0..k, order-preserving) to the coarsest equitable one.
-fn refine(g: &Graph, col: &mut Vec<u32>) {
+fn refine(g: &Graph, col: &mut [u32]) {
     let n = g.n;
-    let mut sig: Vec<(u32, Vec<(u8, u32)>, u32)> = Vec::with_capacity(n);
+    // (own colour, sorted (label, neighbour colour) multiset, vertex)
+    type Signature = (u32, Vec<(u8, u32)>, u32);
+    let mut sig: Vec<Signature> = Vec::with_capacity(n);
     let mut classes = count_classes(col);
     loop {
         sig.clear();

@@ -30,9 +30,9 @@
 //!    `m = n` in sec. 3.10) it is the naive n! search and gives up rather than run for ever.
 //!
 //! Mappings follow the crate convention: `mapping[i]` is the library module that detected
-//! module `i` plays, `A[i][k] == A_lib[mapping[i]][mapping[k]]`; in the seed's notation that is
-//! the permutation matrix `P` with `P[i][mapping[i]] = 1` and `A = P A_lib P^T`... read with
-//! the seed's `A_2 = P A_1 P^T`, `A_1 = A_lib`, `A_2 = A`.
+//! module `i` plays, `A[i][k] == A_lib[mapping[i]][mapping[k]]`. In the seed's notation
+//! (`A_2 = P A_1 P^T`, eq. 3.1, with `A_1 = A_lib` and `A_2 = A`) that is the permutation
+//! matrix with `P[i][mapping[i]] = 1`, and the seed's `pi_{1->2}` is the inverse of `mapping`.
 
 use nalgebra::DMatrix;
 
@@ -68,13 +68,13 @@ fn is_prime(n: u64) -> bool {
         return false;
     }
     for q in [2u64, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37] {
-        if n % q == 0 {
+        if n.is_multiple_of(q) {
             return n == q;
         }
     }
     let mut d = n - 1;
     let mut s = 0;
-    while d % 2 == 0 {
+    while d.is_multiple_of(2) {
         d /= 2;
         s += 1;
     }
@@ -100,7 +100,7 @@ fn primes(k: usize) -> Vec<u64> {
     static CACHE: Mutex<Vec<u64>> = Mutex::new(Vec::new());
     let mut c = CACHE.lock().unwrap_or_else(|e| e.into_inner());
     let mut cand = c.last().map_or(1u64 << 61, |&p| p - 2);
-    if cand % 2 == 0 {
+    if cand.is_multiple_of(2) {
         cand -= 1;
     }
     while c.len() < k {
@@ -161,9 +161,10 @@ fn charpoly_mod(a: &[Vec<u8>], p: u64) -> Vec<u64> {
             }
             let u = mul_mod(h[r][j], inv, p);
             // row_r -= u * row_{j+1}
-            for c in 0..n {
-                let t = mul_mod(u, h[j + 1][c], p);
-                h[r][c] = (h[r][c] + p - t) % p;
+            let (top, bottom) = h.split_at_mut(r);
+            for (x, &y) in bottom[0].iter_mut().zip(&top[j + 1]) {
+                let t = mul_mod(u, y, p);
+                *x = (*x + p - t) % p;
             }
             // col_{j+1} += u * col_r
             for row in h.iter_mut() {
