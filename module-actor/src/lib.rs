@@ -85,6 +85,9 @@ pub struct Module {
     next_servo: SimTime,
     last_reported: Option<i16>,
     ticks_since_report: u64,
+    /// The servo sat at its goal on the last tick: nothing changes until a new goal arrives, so
+    /// the 60 Hz tick needs no wake-up (the PWM holds the same pulse). Saves idle CPU.
+    servo_resting: bool,
     coordinator: NodeId,
     /// Sim time of the last change of the live set (for "membership agreed" figures).
     pub membership_changed_at: SimTime,
@@ -103,6 +106,7 @@ impl Module {
             next_servo: SimTime::ZERO,
             last_reported: None,
             ticks_since_report: 0,
+            servo_resting: false,
             membership_changed_at: SimTime::ZERO,
             config,
             counters: ModuleCounters::default(),
@@ -147,7 +151,10 @@ impl Module {
 
     /// When the shell must call [`Module::handle`] next if nothing arrives.
     pub fn next_deadline(&self) -> SimTime {
-        let mut t = self.next_heartbeat.min(self.next_servo);
+        let mut t = self.next_heartbeat;
+        if !self.servo_resting {
+            t = t.min(self.next_servo);
+        }
         if let Some(e) = self.membership.next_expiry() {
             t = t.min(e);
         }
@@ -165,6 +172,11 @@ impl Module {
             }
             Ok(Message::ServoCommand { target, centideg }) if target == self.config.node => {
                 let goal = self.servo.set_goal(centideg);
+                if self.servo_resting && goal != self.servo.position() {
+                    // Wake from rest: re-align the tick grid to now, nothing was missed.
+                    self.servo_resting = false;
+                    self.next_servo = now;
+                }
                 out.push(Output::Event(Event::ServoGoal(goal)));
             }
             Ok(_) => {}
@@ -192,13 +204,14 @@ impl Module {
             let periods = now.since(self.next_heartbeat) / timing::HEARTBEAT_PERIOD_US + 1;
             self.next_heartbeat = self.next_heartbeat.plus_us(periods * timing::HEARTBEAT_PERIOD_US);
         }
-        if now >= self.next_servo {
+        if now >= self.next_servo && !self.servo_resting {
             let due = now.since(self.next_servo) / SERVO_PERIOD_US + 1;
             // A tick that runs more than a period late means the periods in between were lost.
             self.counters.servo_ticks += 1;
             self.counters.servo_ticks_missed += due - 1;
             self.next_servo = self.next_servo.plus_us(due * SERVO_PERIOD_US);
             let moved = self.servo.step(due * SERVO_PERIOD_US);
+            self.servo_resting = !moved && self.servo.position() == self.servo.goal();
             if moved {
                 out.push(Output::Servo(self.servo.position()));
             }
@@ -247,7 +260,7 @@ mod tests {
         let beats = frames(&out).iter().filter(|f| f.id() == 0x723).count();
         assert_eq!(beats, 11, "t = 0, 1, ..., 10 s");
         assert_eq!(m.counters.servo_ticks_missed, 0);
-        assert!(m.counters.servo_ticks >= 600);
+        assert!(m.counters.servo_ticks < 5, "a servo at rest needs no 60 Hz wake-ups");
     }
 
     #[test]
@@ -300,9 +313,31 @@ mod tests {
     fn a_late_wakeup_counts_missed_ticks() {
         let mut m = Module::new(ModuleConfig::new(1));
         let mut out = vec![];
-        m.handle(SimTime(0), Input::Timer, &mut out);
+        let cmd = Message::ServoCommand { target: 1, centideg: 9000 }.to_frame();
+        m.handle(SimTime(0), Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
         m.handle(SimTime(SERVO_PERIOD_US * 5), Input::Timer, &mut out);
         assert_eq!(m.counters.servo_ticks_missed, 4);
+    }
+
+    #[test]
+    fn moving_servo_ticks_at_60_hz_and_rests_after() {
+        let mut m = Module::new(ModuleConfig::new(1));
+        let mut out = vec![];
+        m.handle(SimTime(0), Input::Timer, &mut out);
+        let t0 = SimTime::from_secs_f64(5.0);
+        let cmd = Message::ServoCommand { target: 1, centideg: -9000 }.to_frame();
+        m.handle(t0, Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
+        let before = m.counters.servo_ticks;
+        let mut t = t0;
+        while t < SimTime::from_secs_f64(6.0) {
+            t = m.next_deadline();
+            m.handle(t, Input::Timer, &mut out);
+        }
+        // -90 deg at 300 deg/s is 0.3 s: about 18 ticks of motion, then rest.
+        let moving = m.counters.servo_ticks - before;
+        assert!((17..=21).contains(&moving), "{moving}");
+        assert_eq!(m.counters.servo_ticks_missed, 0, "waking from rest is not a miss");
+        assert_eq!(m.position(), -9000);
     }
 
     #[test]
