@@ -26,12 +26,51 @@ pub struct Context {
     pub prefix: String,
     /// The run folder (`logs/`, `bus/`, `stats/` ...).
     pub run_dir: PathBuf,
+    /// The shared clock. At spawn this is a placeholder: the real one is read from
+    /// `<run>/clock.json` by [`Context::ready_and_await_clock`].
     pub clock: SimClock,
     /// Process name, e.g. `module-0x12`, `wire-can0`, `world`.
     pub name: String,
 }
 
+/// Path of the run's clock file, written once by the launcher when every child is ready.
+pub fn clock_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("clock.json")
+}
+
+/// Path of the marker a child writes when its ports are open.
+pub fn ready_path(run_dir: &Path, name: &str) -> PathBuf {
+    run_dir.join("ready").join(name)
+}
+
 impl Context {
+    /// Power-on barrier: says "my ports are open" and waits for the launcher's clock, so every
+    /// module of a run boots at the same sim instant (the seed's 2 s boot window assumes the
+    /// robot is switched on at once). A restarted process finds the clock already there.
+    /// Polls a file for the few hundred milliseconds of start-up only; never afterwards.
+    pub fn ready_and_await_clock(&mut self) -> anyhow::Result<()> {
+        let ready = ready_path(&self.run_dir, &self.name);
+        if let Some(dir) = ready.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
+        std::fs::write(&ready, std::process::id().to_string())?;
+        let path = clock_path(&self.run_dir);
+        let deadline = std::time::Instant::now() + Duration::from_secs(120);
+        loop {
+            if let Ok(text) = std::fs::read_to_string(&path)
+                && let Ok(clock) = serde_json::from_str::<SimClock>(&text)
+            {
+                self.clock = clock;
+                tracing::info!(speed = clock.speed, "clock received");
+                return Ok(());
+            }
+            if std::time::Instant::now() > deadline {
+                anyhow::bail!("no clock at {} after 120 s: is the launcher alive?", path.display());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     pub fn stats_path(&self) -> PathBuf {
         self.run_dir.join("stats").join(format!("{}.json", self.name))
     }
@@ -104,7 +143,7 @@ pub fn bus_log_path(run_dir: &Path, segment: u8) -> PathBuf {
 }
 
 /// Runs a wire until SIGTERM/SIGINT.
-pub fn run_wire(spec: WireSpec) -> anyhow::Result<()> {
+pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inbox = Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?;
@@ -122,6 +161,8 @@ pub fn run_wire(spec: WireSpec) -> anyhow::Result<()> {
     );
     let iface = iface(spec.segment);
     let mut wire = Wire::new(spec.timing);
+    spec.ctx.ready_and_await_clock()?;
+    let ctx = &spec.ctx;
     let waitset = transport::create_waitset()?;
     let _inbox_guard = waitset.attach_notification(inbox.listener()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(|e| anyhow::anyhow!("{e:?}"))?;

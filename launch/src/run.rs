@@ -273,8 +273,9 @@ struct Supervisor {
 
 impl Supervisor {
     fn new(scenario: &Scenario, run_dir: &Path, prefix: &str, speed: f64, timing: Timing, seed: u64) -> anyhow::Result<Self> {
-        // Sim zero a little in the future so the first processes are up when time starts.
-        let clock = SimClock::starting_in(Duration::from_millis(200), speed);
+        // A placeholder with the right speed: sim zero is set by `power_on` once every child is
+        // ready, and children read it from the run's clock file.
+        let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
         let ctx = |name: &str| Context { prefix: prefix.to_string(), run_dir: run_dir.to_path_buf(), clock, name: name.to_string() };
         let mut children = Vec::new();
         for seg in scenario.segments() {
@@ -320,16 +321,19 @@ impl Supervisor {
             self.spawn(i)?;
         }
         self.write_processes();
+        self.power_on(quiet)?;
         let mut last_progress = String::new();
         let mut last_poll = Instant::now() - Duration::from_secs(1);
         loop {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
+                self.poll_membership();
                 return Ok(if sig == libc::SIGINT { "SIGINT".into() } else { "SIGTERM".into() });
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();
             if now >= duration {
+                self.poll_membership();
                 if !quiet {
                     eprintln!();
                 }
@@ -360,6 +364,38 @@ impl Supervisor {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// Waits until every child has its ports open, then starts sim time for all of them at
+    /// once by writing the clock file (the robot is switched on).
+    fn power_on(&mut self, quiet: bool) -> anyhow::Result<()> {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let ready = self.children.iter().filter(|c| bus::process::ready_path(&self.run_dir, &c.name).exists()).count();
+            if ready == self.children.len() {
+                break;
+            }
+            if STOP_SIGNAL.load(Ordering::SeqCst) != 0 {
+                break;
+            }
+            self.reap(false);
+            if let Some(dead) = self.children.iter().find(|c| c.pid.is_none()) {
+                anyhow::bail!("{} died while starting ({}); see {}/logs/{}.stderr", dead.name, dead.last_exit, self.run_dir.display(), dead.name);
+            }
+            if Instant::now() > deadline {
+                anyhow::bail!("only {ready} of {} processes were ready after 60 s", self.children.len());
+            }
+            if !quiet {
+                eprint!("\rstarting: {ready}/{} processes ready   ", self.children.len());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.clock = SimClock::starting_in(Duration::from_millis(20), self.clock.speed);
+        let tmp = self.run_dir.join("clock.json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec(&self.clock)?)?;
+        std::fs::rename(&tmp, bus::process::clock_path(&self.run_dir))?;
+        self.started = Instant::now();
+        Ok(())
     }
 
     fn spawn(&mut self, i: usize) -> anyhow::Result<()> {

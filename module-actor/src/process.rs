@@ -31,8 +31,8 @@ fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 }
 
 /// Runs one module until SIGTERM/SIGINT.
-pub fn run(spec: ModuleSpec) -> anyhow::Result<()> {
-    let ctx = &spec.ctx;
+pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
+    let ctx = spec.ctx.clone();
     let me = Origin::Node(spec.node);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let mut can_out = Sender::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne, me)?;
@@ -44,6 +44,8 @@ pub fn run(spec: ModuleSpec) -> anyhow::Result<()> {
     let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
     let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+    spec.ctx.ready_and_await_clock()?;
+    let ctx = &spec.ctx;
 
     let mut module = Module::new(ModuleConfig { node: spec.node, dead_after_periods: spec.dead_after_periods });
     let mut stats = ProcessStats {

@@ -1,1 +1,117 @@
-//! placeholder
+//! Helpers for end-to-end tests that start real swarms: run folders, waiting for conditions
+//! with a deadline (never fixed sleeps), reading a run's files, and cleaning `/dev/shm`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A fresh run folder for one test.
+pub fn run_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ckbot-e2e-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp run dir");
+    dir
+}
+
+/// Waits until `cond` holds or `timeout` passes; returns whether it held.
+pub fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if cond() {
+            return true;
+        }
+        if Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+/// Starts `ckbot launch` in the background with the given extra arguments.
+pub fn spawn_launch(exe: &str, scenario: &str, dir: &Path, extra: &[&str]) -> Child {
+    Command::new(exe)
+        .arg("launch")
+        .arg(scenario)
+        .arg("--run-dir")
+        .arg(dir)
+        .arg("--json")
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start ckbot launch")
+}
+
+/// `processes.json` of a run, once it exists.
+pub fn processes(dir: &Path) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("processes.json")).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Pids of the run's children as the launcher last wrote them.
+pub fn child_pids(dir: &Path) -> Vec<u32> {
+    processes(dir)
+        .and_then(|v| v["processes"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|p| p["pid"].as_u64().map(|p| p as u32))
+        .collect()
+}
+
+/// Whether a pid is a live (non-zombie) process.
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            let state = stat.rsplit(')').next().and_then(|s| s.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        }
+        Err(_) => false,
+    }
+}
+
+/// Stats file of one process of a run.
+pub fn stats(dir: &Path, name: &str) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(dir.join("stats").join(format!("{name}.json"))).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Waits until every module named in processes.json reports `expected` as its live list.
+pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
+    wait_for(timeout, || {
+        expected.iter().all(|id| {
+            stats(dir, &format!("module-{id:#04x}"))
+                .and_then(|s| s["live_nodes"].as_array().cloned())
+                .map(|l| l.iter().filter_map(|v| v.as_u64()).map(|v| v as u8).collect::<Vec<_>>() == expected)
+                .unwrap_or(false)
+        })
+    })
+}
+
+/// Files of an iceoryx2 prefix in `/dev/shm` and under `/tmp/iceoryx2`.
+pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
+    launch::shm::files_of(prefix)
+}
+
+/// Removes what a test's run left (used after tests that SIGKILL the launcher).
+pub fn clean_shm(prefix: &str) {
+    launch::shm::remove(prefix);
+}
+
+/// Waits for a child and returns (exit code, stdout, stderr).
+pub fn finish(child: Child, timeout: Duration) -> (Option<i32>, String, String) {
+    let pid = child.id();
+    let waiter = std::thread::spawn(move || child.wait_with_output());
+    let done = wait_for(timeout, || waiter.is_finished());
+    if !done {
+        // SAFETY: killing the launcher we started.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    }
+    let out = waiter.join().expect("join").expect("wait");
+    (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// Quadruped16 node ids in order.
+pub const QUADRUPED_IDS: [u8; 16] =
+    [0x12, 0x15, 0x23, 0x2A, 0x31, 0x34, 0x38, 0x41, 0x45, 0x47, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C];
+/// Caterpillar7 node ids in order.
+pub const CATERPILLAR_IDS: [u8; 7] = [0x12, 0x17, 0x1C, 0x21, 0x2B, 0x30, 0x3E];

@@ -26,8 +26,8 @@ fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow::anyhow!("waitset: {e:?}")
 }
 
-pub fn run(spec: WorldSpec) -> anyhow::Result<()> {
-    let ctx = &spec.ctx;
+pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
+    let ctx = spec.ctx.clone();
     let scenario = scenarios::Scenario::resolve(&spec.scenario)?;
     let mut world = World::new(&scenario.links);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
@@ -39,6 +39,8 @@ pub fn run(spec: WorldSpec) -> anyhow::Result<()> {
     let waitset = transport::create_waitset()?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
     let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+    spec.ctx.ready_and_await_clock()?;
+    let ctx = &spec.ctx;
     let mut stats = ProcessStats { role: "world".into(), name: ctx.name.clone(), pid: std::process::id(), ..Default::default() };
     let mut deliveries: Vec<IrDelivery> = Vec::new();
     tracing::info!(modules = scenario.modules.len(), links = scenario.links.len(), "world up");
