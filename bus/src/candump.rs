@@ -7,7 +7,13 @@ use crate::frame::CanFrame;
 
 /// Formats one log line (without the newline).
 pub fn format_line(unix_us: u64, iface: &str, frame: &CanFrame) -> String {
-    let mut s = format!("({}.{:06}) {} {:03X}#", unix_us / 1_000_000, unix_us % 1_000_000, iface, frame.id());
+    let mut s = format!(
+        "({}.{:06}) {} {:03X}#",
+        unix_us / 1_000_000,
+        unix_us % 1_000_000,
+        iface,
+        frame.id()
+    );
     for b in frame.data() {
         s.push_str(&format!("{b:02X}"));
     }
@@ -24,16 +30,23 @@ pub fn parse_line(line: &str) -> Result<(u64, String, CanFrame), ParseError> {
     let line = line.trim_end();
     let rest = line.strip_prefix('(').ok_or(ParseError("missing '('"))?;
     let (ts, rest) = rest.split_once(')').ok_or(ParseError("missing ')'"))?;
-    let (secs, micros) = ts.split_once('.').ok_or(ParseError("timestamp without '.'"))?;
+    let (secs, micros) = ts
+        .split_once('.')
+        .ok_or(ParseError("timestamp without '.'"))?;
     let secs: u64 = secs.parse().map_err(|_| ParseError("bad seconds"))?;
     if micros.len() != 6 {
         return Err(ParseError("timestamp needs 6 fractional digits"));
     }
     let micros: u64 = micros.parse().map_err(|_| ParseError("bad microseconds"))?;
     let mut parts = rest.split_whitespace();
-    let iface = parts.next().ok_or(ParseError("missing interface"))?.to_string();
+    let iface = parts
+        .next()
+        .ok_or(ParseError("missing interface"))?
+        .to_string();
     let frame = parts.next().ok_or(ParseError("missing frame"))?;
-    let (id, data) = frame.split_once('#').ok_or(ParseError("frame without '#'"))?;
+    let (id, data) = frame
+        .split_once('#')
+        .ok_or(ParseError("frame without '#'"))?;
     if id.len() != 3 {
         return Err(ParseError("standard ids have 3 hex digits"));
     }
@@ -41,8 +54,10 @@ pub fn parse_line(line: &str) -> Result<(u64, String, CanFrame), ParseError> {
     if data.len() % 2 != 0 {
         return Err(ParseError("odd number of data digits"));
     }
-    let bytes: Result<Vec<u8>, _> =
-        (0..data.len()).step_by(2).map(|i| u8::from_str_radix(&data[i..i + 2], 16)).collect();
+    let bytes: Result<Vec<u8>, _> = (0..data.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&data[i..i + 2], 16))
+        .collect();
     let bytes = bytes.map_err(|_| ParseError("bad data"))?;
     let frame = CanFrame::new(id, &bytes).map_err(|_| ParseError("id or length out of range"))?;
     Ok((secs * 1_000_000 + micros, iface, frame))
@@ -55,7 +70,10 @@ mod tests {
     #[test]
     fn formats_like_candump() {
         let f = CanFrame::new(0x3A1, &[0x08]).unwrap();
-        assert_eq!(format_line(1_436_509_052_249_713, "can0", &f), "(1436509052.249713) can0 3A1#08");
+        assert_eq!(
+            format_line(1_436_509_052_249_713, "can0", &f),
+            "(1436509052.249713) can0 3A1#08"
+        );
         let empty = CanFrame::new(0x001, &[]).unwrap();
         assert_eq!(format_line(5, "can1", &empty), "(0.000005) can1 001#");
     }
@@ -64,7 +82,10 @@ mod tests {
     fn parses_what_it_writes() {
         let f = CanFrame::new(0x7FF, &[1, 2, 0xAB]).unwrap();
         let line = format_line(1_700_000_000_000_001, "can0", &f);
-        assert_eq!(parse_line(&line), Ok((1_700_000_000_000_001, "can0".into(), f)));
+        assert_eq!(
+            parse_line(&line),
+            Ok((1_700_000_000_000_001, "can0".into(), f))
+        );
         assert!(parse_line("(1.5) can0 123#").is_err());
         assert!(parse_line("(1.000000) can0 800#").is_err());
         assert!(parse_line("(1.000000) can0 123#0").is_err());

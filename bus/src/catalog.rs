@@ -94,7 +94,10 @@ fn frame(id: u16, data: &[u8]) -> CanFrame {
 fn angle(id: u16, data: &[u8]) -> Result<i16, CatalogError> {
     match data {
         [_, lo, hi] => Ok(i16::from_le_bytes([*lo, *hi])),
-        _ => Err(CatalogError::BadPayload { id, why: "expected [op, lo, hi]" }),
+        _ => Err(CatalogError::BadPayload {
+            id,
+            why: "expected [op, lo, hi]",
+        }),
     }
 }
 
@@ -104,7 +107,10 @@ impl Message {
             Message::Heartbeat { node, state } => frame(class::HEARTBEAT | node as u16, &[state]),
             Message::ServoCommand { target, centideg } => {
                 let [lo, hi] = centideg.to_le_bytes();
-                frame(class::COMMAND | target as u16, &[command_op::SET_POSITION, lo, hi])
+                frame(
+                    class::COMMAND | target as u16,
+                    &[command_op::SET_POSITION, lo, hi],
+                )
             }
             Message::PositionReport { node, centideg } => {
                 let [lo, hi] = centideg.to_le_bytes();
@@ -119,15 +125,23 @@ impl Message {
         let data = f.data();
         match (id & class::MASK, data.first()) {
             (class::HEARTBEAT, _) => match data {
-                [state] => Ok(Message::Heartbeat { node, state: *state }),
-                _ => Err(CatalogError::BadPayload { id, why: "heartbeat carries one state byte" }),
+                [state] => Ok(Message::Heartbeat {
+                    node,
+                    state: *state,
+                }),
+                _ => Err(CatalogError::BadPayload {
+                    id,
+                    why: "heartbeat carries one state byte",
+                }),
             },
-            (class::COMMAND, Some(&command_op::SET_POSITION)) => {
-                Ok(Message::ServoCommand { target: node, centideg: angle(id, data)? })
-            }
-            (class::SENSOR, Some(&sensor_op::POSITION)) => {
-                Ok(Message::PositionReport { node, centideg: angle(id, data)? })
-            }
+            (class::COMMAND, Some(&command_op::SET_POSITION)) => Ok(Message::ServoCommand {
+                target: node,
+                centideg: angle(id, data)?,
+            }),
+            (class::SENSOR, Some(&sensor_op::POSITION)) => Ok(Message::PositionReport {
+                node,
+                centideg: angle(id, data)?,
+            }),
             _ => Err(CatalogError::UnknownId(id)),
         }
     }
@@ -144,11 +158,23 @@ mod tests {
 
     #[test]
     fn ids_follow_robotics_bus_layout() {
-        let hb = Message::Heartbeat { node: 0x23, state: node_state::OPERATIONAL }.to_frame();
+        let hb = Message::Heartbeat {
+            node: 0x23,
+            state: node_state::OPERATIONAL,
+        }
+        .to_frame();
         assert_eq!(hb.id(), 0x723);
-        let cmd = Message::ServoCommand { target: 0x12, centideg: -9000 }.to_frame();
+        let cmd = Message::ServoCommand {
+            target: 0x12,
+            centideg: -9000,
+        }
+        .to_frame();
         assert_eq!(cmd.id(), 0x112);
-        let rep = Message::PositionReport { node: 0xFF, centideg: 4500 }.to_frame();
+        let rep = Message::PositionReport {
+            node: 0xFF,
+            centideg: 4500,
+        }
+        .to_frame();
         assert_eq!(rep.id(), 0x2FF);
         assert_eq!(class_of(rep.id()), class::SENSOR);
     }
@@ -157,9 +183,18 @@ mod tests {
     fn round_trip_every_message() {
         for m in [
             Message::Heartbeat { node: 0, state: 0 },
-            Message::Heartbeat { node: 0xFF, state: node_state::OPERATIONAL },
-            Message::ServoCommand { target: 0x15, centideg: i16::MIN },
-            Message::PositionReport { node: 0x15, centideg: 9000 },
+            Message::Heartbeat {
+                node: 0xFF,
+                state: node_state::OPERATIONAL,
+            },
+            Message::ServoCommand {
+                target: 0x15,
+                centideg: i16::MIN,
+            },
+            Message::PositionReport {
+                node: 0x15,
+                centideg: 9000,
+            },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
         }
@@ -170,6 +205,9 @@ mod tests {
         let f = CanFrame::new(0x512, &[1]).unwrap();
         assert_eq!(Message::from_frame(&f), Err(CatalogError::UnknownId(0x512)));
         let short = CanFrame::new(0x112, &[command_op::SET_POSITION, 1]).unwrap();
-        assert!(matches!(Message::from_frame(&short), Err(CatalogError::BadPayload { .. })));
+        assert!(matches!(
+            Message::from_frame(&short),
+            Err(CatalogError::BadPayload { .. })
+        ));
     }
 }

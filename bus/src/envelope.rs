@@ -100,18 +100,29 @@ mod tests {
     fn samples() -> Vec<Envelope> {
         let f = CanFrame::new(0x7FF, &[0xFF; 8]).unwrap();
         vec![
-            Envelope { origin: Origin::Node(0x12), seq: 1, sim_us: 5, body: Body::Can(f) },
+            Envelope {
+                origin: Origin::Node(0x12),
+                seq: 1,
+                sim_us: 5,
+                body: Body::Can(f),
+            },
             Envelope {
                 origin: Origin::Wire(3),
                 seq: u32::MAX,
                 sim_us: u64::MAX,
-                body: Body::CanDelivered { from: Origin::Tool(u32::MAX), frame: f },
+                body: Body::CanDelivered {
+                    from: Origin::Tool(u32::MAX),
+                    frame: f,
+                },
             },
             Envelope {
                 origin: Origin::Node(0xFF),
                 seq: 7,
                 sim_us: 9,
-                body: Body::IrTx { ports: PortSet::ALL_FACES, byte: 0xEE },
+                body: Body::IrTx {
+                    ports: PortSet::ALL_FACES,
+                    byte: 0xEE,
+                },
             },
             Envelope {
                 origin: Origin::World,

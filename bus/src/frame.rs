@@ -64,7 +64,11 @@ impl CanFrame {
         }
         let mut buf = [0u8; MAX_CAN_DATA];
         buf[..data.len()].copy_from_slice(data);
-        Ok(CanFrame { id, len: data.len() as u8, data: buf })
+        Ok(CanFrame {
+            id,
+            len: data.len() as u8,
+            data: buf,
+        })
     }
 
     pub fn id(&self) -> u16 {
@@ -173,8 +177,14 @@ mod tests {
 
     #[test]
     fn rejects_ids_over_11_bits_and_long_data() {
-        assert_eq!(CanFrame::new(0x800, &[]), Err(FrameError::IdTooLarge(0x800)));
-        assert_eq!(CanFrame::new(0x7FF, &[0; 9]), Err(FrameError::DataTooLong(9)));
+        assert_eq!(
+            CanFrame::new(0x800, &[]),
+            Err(FrameError::IdTooLarge(0x800))
+        );
+        assert_eq!(
+            CanFrame::new(0x7FF, &[0; 9]),
+            Err(FrameError::DataTooLong(9))
+        );
         let f = CanFrame::new(0x7FF, &[1, 2, 3]).unwrap();
         assert_eq!(f.data(), &[1, 2, 3]);
         assert_eq!(format!("{f:?}"), "7FF#010203");

@@ -28,7 +28,11 @@ pub struct Membership {
 impl Membership {
     pub fn new(me: NodeId, dead_after_periods: f64) -> Self {
         let dead_after_us = (timing::HEARTBEAT_PERIOD_US as f64 * dead_after_periods) as u64;
-        Membership { me, dead_after_us, last_seen: BTreeMap::new() }
+        Membership {
+            me,
+            dead_after_us,
+            last_seen: BTreeMap::new(),
+        }
     }
 
     /// Records a heartbeat of `node` at `now`; returns a join if it was not alive.

@@ -65,14 +65,19 @@ impl Context {
                 return Ok(());
             }
             if std::time::Instant::now() > deadline {
-                anyhow::bail!("no clock at {} after 120 s: is the launcher alive?", path.display());
+                anyhow::bail!(
+                    "no clock at {} after 120 s: is the launcher alive?",
+                    path.display()
+                );
             }
             std::thread::sleep(Duration::from_millis(5));
         }
     }
 
     pub fn stats_path(&self) -> PathBuf {
-        self.run_dir.join("stats").join(format!("{}.json", self.name))
+        self.run_dir
+            .join("stats")
+            .join(format!("{}.json", self.name))
     }
 }
 
@@ -103,7 +108,9 @@ pub fn init_logging(ctx: &Context, role: &str) -> anyhow::Result<()> {
 /// Reads a JSON spec given as the argument itself or as `@path`.
 pub fn read_spec<T: for<'de> Deserialize<'de>>(arg: &str) -> anyhow::Result<T> {
     let text = match arg.strip_prefix('@') {
-        Some(path) => std::fs::read_to_string(path).with_context(|| format!("reading spec {path}"))?,
+        Some(path) => {
+            std::fs::read_to_string(path).with_context(|| format!("reading spec {path}"))?
+        }
         None => arg.to_string(),
     };
     serde_json::from_str(&text).context("parsing process spec JSON")
@@ -117,7 +124,9 @@ pub fn die_with_parent() {
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
     }
     // If the parent already died before prctl, we were re-parented: leave now.
-    if std::env::var("CKBOT_PARENT_PID").ok().and_then(|p| p.parse::<i32>().ok())
+    if std::env::var("CKBOT_PARENT_PID")
+        .ok()
+        .and_then(|p| p.parse::<i32>().ok())
         .is_some_and(|ppid| ppid != unsafe { libc::getppid() })
     {
         std::process::exit(1);
@@ -147,8 +156,12 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inbox = Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?;
-    let mut fanout =
-        Sender::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany, Origin::Wire(spec.segment))?;
+    let mut fanout = Sender::open(
+        &node,
+        &transport::can_rx(spec.segment),
+        Shape::OneToMany,
+        Origin::Wire(spec.segment),
+    )?;
     let bus_dir = ctx.run_dir.join("bus");
     std::fs::create_dir_all(&bus_dir)?;
     let log_path = bus_log_path(&ctx.run_dir, spec.segment);
@@ -164,14 +177,26 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     spec.ctx.ready_and_await_clock()?;
     let ctx = &spec.ctx;
     let waitset = transport::create_waitset()?;
-    let _inbox_guard = waitset.attach_notification(inbox.listener()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let mut stats = ProcessStats { role: "wire".into(), name: ctx.name.clone(), pid: std::process::id(), ..Default::default() };
+    let _inbox_guard = waitset
+        .attach_notification(inbox.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let stats_tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut stats = ProcessStats {
+        role: "wire".into(),
+        name: ctx.name.clone(),
+        pid: std::process::id(),
+        ..Default::default()
+    };
     let mut deliveries: Vec<Delivery> = Vec::new();
     let mut unexpected = 0u64;
     tracing::info!(segment = spec.segment, timing = ?spec.timing, "wire up");
     loop {
-        let timeout = wire.next_deadline().map(|t| ctx.clock.wall_until(t)).unwrap_or(Duration::from_secs(1));
+        let timeout = wire
+            .next_deadline()
+            .map(|t| ctx.clock.wall_until(t))
+            .unwrap_or(Duration::from_secs(1));
         let mut flush_stats = false;
         let result = waitset
             .wait_and_process_once_with_timeout(
@@ -182,7 +207,10 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
                 timeout,
             )
             .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
-        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
+        ) {
             break;
         }
         let now = ctx.clock.now();
@@ -192,8 +220,18 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         });
         wire.poll(ctx.clock.now(), &mut deliveries);
         for d in deliveries.drain(..) {
-            fanout.publish(d.at.micros(), Body::CanDelivered { from: d.from, frame: d.frame })?;
-            writeln!(record, "{}", candump::format_line(ctx.clock.unix_us_at(d.at), &iface, &d.frame))?;
+            fanout.publish(
+                d.at.micros(),
+                Body::CanDelivered {
+                    from: d.from,
+                    frame: d.frame,
+                },
+            )?;
+            writeln!(
+                record,
+                "{}",
+                candump::format_line(ctx.clock.unix_us_at(d.at), &iface, &d.frame)
+            )?;
         }
         let delivered_now = fanout.sent - stats.frames_tx;
         stats.frames_tx = fanout.sent;

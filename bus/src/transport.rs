@@ -36,13 +36,21 @@ const SIDE_PORTS: usize = 8;
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     #[error("iceoryx2 {what} failed for '{name}': {detail}")]
-    Ipc { what: &'static str, name: String, detail: String },
+    Ipc {
+        what: &'static str,
+        name: String,
+        detail: String,
+    },
     #[error("invalid name '{0}' for iceoryx2")]
     Name(String),
 }
 
 fn ipc_err(what: &'static str, name: &str, e: impl std::fmt::Debug) -> TransportError {
-    TransportError::Ipc { what, name: name.to_string(), detail: format!("{e:?}") }
+    TransportError::Ipc {
+        what,
+        name: name.to_string(),
+        detail: format!("{e:?}"),
+    }
 }
 
 /// The shape of a channel: who may publish and who may subscribe.
@@ -111,7 +119,10 @@ pub fn create_waitset() -> Result<IpcWaitSet, TransportError> {
 
 /// Retries an operation for a while: opening a service can fail transiently while another
 /// process is creating it or cleaning up after a dead node.
-fn retry<T>(name: &str, mut f: impl FnMut() -> Result<T, TransportError>) -> Result<T, TransportError> {
+fn retry<T>(
+    name: &str,
+    mut f: impl FnMut() -> Result<T, TransportError>,
+) -> Result<T, TransportError> {
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
         match f() {
@@ -128,11 +139,13 @@ fn retry<T>(name: &str, mut f: impl FnMut() -> Result<T, TransportError>) -> Res
     }
 }
 
-type PubSub = iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
+type PubSub =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [u8], ()>;
 type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 
 fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, TransportError> {
-    let service_name = ServiceName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
+    let service_name =
+        ServiceName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
     let (pubs, subs) = shape.limits();
     retry(name, || {
         node.service_builder(&service_name)
@@ -150,7 +163,8 @@ fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, Trans
 
 fn open_event(node: &IpcNode, name: &str, shape: Shape) -> Result<Event, TransportError> {
     let ev_name = format!("{name}.ev");
-    let service_name = ServiceName::new(&ev_name).map_err(|_| TransportError::Name(ev_name.clone()))?;
+    let service_name =
+        ServiceName::new(&ev_name).map_err(|_| TransportError::Name(ev_name.clone()))?;
     let (pubs, subs) = shape.limits();
     retry(&ev_name, || {
         node.service_builder(&service_name)
@@ -174,7 +188,12 @@ pub struct Sender {
 }
 
 impl Sender {
-    pub fn open(node: &IpcNode, name: &str, shape: Shape, origin: Origin) -> Result<Self, TransportError> {
+    pub fn open(
+        node: &IpcNode,
+        name: &str,
+        shape: Shape,
+        origin: Origin,
+    ) -> Result<Self, TransportError> {
         let pubsub = open_pubsub(node, name, shape)?;
         let event = open_event(node, name, shape)?;
         let publisher = retry(name, || {
@@ -185,15 +204,34 @@ impl Sender {
                 .map_err(|e| ipc_err("publisher create", name, e))
         })?;
         let notifier = retry(name, || {
-            event.notifier_builder().create().map_err(|e| ipc_err("notifier create", name, e))
+            event
+                .notifier_builder()
+                .create()
+                .map_err(|e| ipc_err("notifier create", name, e))
         })?;
-        Ok(Sender { name: name.to_string(), origin, seq: 0, publisher, notifier, sent: 0 })
+        Ok(Sender {
+            name: name.to_string(),
+            origin,
+            seq: 0,
+            publisher,
+            notifier,
+            sent: 0,
+        })
     }
 
     /// Stamps origin and the next sequence number, then publishes (without waking anyone).
-    pub fn publish(&mut self, sim_us: u64, body: crate::envelope::Body) -> Result<(), TransportError> {
+    pub fn publish(
+        &mut self,
+        sim_us: u64,
+        body: crate::envelope::Body,
+    ) -> Result<(), TransportError> {
         self.seq = self.seq.wrapping_add(1);
-        let env = Envelope { origin: self.origin, seq: self.seq, sim_us, body };
+        let env = Envelope {
+            origin: self.origin,
+            seq: self.seq,
+            sim_us,
+            body,
+        };
         let mut buf = [0u8; MAX_ENVELOPE_LEN];
         let bytes = env.encode(&mut buf);
         self.publish_raw(bytes)
@@ -213,7 +251,10 @@ impl Sender {
 
     /// Wakes every receiver of the channel. Call once after a batch of publishes.
     pub fn notify(&self) -> Result<(), TransportError> {
-        self.notifier.notify().map(|_| ()).map_err(|e| ipc_err("notify", &self.name, e))
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| ipc_err("notify", &self.name, e))
     }
 }
 
@@ -249,7 +290,10 @@ impl Receiver {
                 .map_err(|e| ipc_err("subscriber create", name, e))
         })?;
         let listener = retry(name, || {
-            event.listener_builder().create().map_err(|e| ipc_err("listener create", name, e))
+            event
+                .listener_builder()
+                .create()
+                .map_err(|e| ipc_err("listener create", name, e))
         })?;
         Ok(Receiver {
             name: name.to_string(),

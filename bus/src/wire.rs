@@ -6,8 +6,8 @@
 //! count at 250 kbit/s, so a busy bus delays and reorders traffic as real CAN does; with
 //! [`Timing::Ideal`] (the default) delivery is immediate and only the ordering applies.
 
-use std::collections::BinaryHeap;
 use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 
 use serde::{Deserialize, Serialize};
 
@@ -33,7 +33,9 @@ impl std::str::FromStr for Timing {
         match s {
             "ideal" => Ok(Timing::Ideal),
             "real" => Ok(Timing::Real),
-            other => Err(format!("unknown CAN timing '{other}' (expected real or ideal)")),
+            other => Err(format!(
+                "unknown CAN timing '{other}' (expected real or ideal)"
+            )),
         }
     }
 }
@@ -87,7 +89,8 @@ impl Wire {
     /// A node puts `frame` on the bus at `now`.
     pub fn submit(&mut self, now: SimTime, from: Origin, frame: CanFrame) {
         self.arrivals += 1;
-        self.pending.push(Reverse((frame.id(), self.arrivals, now, from, frame)));
+        self.pending
+            .push(Reverse((frame.id(), self.arrivals, now, from, frame)));
     }
 
     /// Delivers, in bus order, every frame whose transmission has finished by `now`.
@@ -96,7 +99,14 @@ impl Wire {
             Timing::Ideal => {
                 while let Some(Reverse((_, _, _, from, frame))) = self.pending.pop() {
                     self.counters.arbitration_losses += self.pending.len() as u64;
-                    self.deliver(Delivery { at: now, from, frame }, out);
+                    self.deliver(
+                        Delivery {
+                            at: now,
+                            from,
+                            frame,
+                        },
+                        out,
+                    );
                 }
             }
             Timing::Real => loop {
@@ -109,7 +119,9 @@ impl Wire {
                 }
                 // Arbitration happens when the bus is free: among the frames there by then,
                 // the lowest id wins. If nothing is there yet, the earliest arrival goes first.
-                let Some(free_at) = self.pending.iter().map(|Reverse(p)| p.2).min() else { return };
+                let Some(free_at) = self.pending.iter().map(|Reverse(p)| p.2).min() else {
+                    return;
+                };
                 let start = self.busy_until.max(free_at);
                 let winner = self
                     .pending
@@ -118,9 +130,17 @@ impl Wire {
                     .map(|Reverse(p)| (p.0, p.1))
                     .min()
                     .expect("the earliest arrival is always a contender");
-                let contenders = self.pending.iter().filter(|Reverse(p)| p.2 <= start).count() - 1;
+                let contenders = self
+                    .pending
+                    .iter()
+                    .filter(|Reverse(p)| p.2 <= start)
+                    .count()
+                    - 1;
                 let mut rest = std::mem::take(&mut self.pending).into_vec();
-                let at = rest.iter().position(|Reverse(p)| (p.0, p.1) == winner).expect("winner is pending");
+                let at = rest
+                    .iter()
+                    .position(|Reverse(p)| (p.0, p.1) == winner)
+                    .expect("winner is pending");
                 let Reverse((_, _, _, from, frame)) = rest.swap_remove(at);
                 self.pending = rest.into();
                 self.counters.arbitration_losses += contenders as u64;
@@ -128,7 +148,11 @@ impl Wire {
                 let end = start.plus_us(bit_us);
                 self.busy_until = end;
                 self.counters.busy_us += bit_us;
-                self.in_flight = Some(Delivery { at: end, from, frame });
+                self.in_flight = Some(Delivery {
+                    at: end,
+                    from,
+                    frame,
+                });
             },
         }
     }
@@ -187,7 +211,11 @@ mod tests {
         assert_eq!(out.len(), 2);
         assert_eq!(out[0].frame.id(), 0x102, "lower id wins arbitration");
         assert_eq!(out[0].at, SimTime(one));
-        assert_eq!(out[1].at, SimTime(2 * one), "second frame waits for the bus");
+        assert_eq!(
+            out[1].at,
+            SimTime(2 * one),
+            "second frame waits for the bus"
+        );
         assert_eq!(w.counters.busy_us, 2 * one);
     }
 }

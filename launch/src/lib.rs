@@ -18,7 +18,11 @@ pub const EXIT_BAD_INPUT: u8 = 2;
 pub const EXIT_RUN_FAILED: u8 = 1;
 
 #[derive(Parser, Debug)]
-#[command(name = "ckbot", version, about = "CKBot modular robot swarm runtime: every module its own process")]
+#[command(
+    name = "ckbot",
+    version,
+    about = "CKBot modular robot swarm runtime: every module its own process"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -75,11 +79,24 @@ pub fn main_entry() -> ExitCode {
         }
     };
     match cli.command {
-        Command::Wire { spec } => child(&spec, "wire", |s: &bus::process::WireSpec| &s.ctx, bus::process::run_wire),
-        Command::World { spec } => child(&spec, "world", |s: &world::process::WorldSpec| &s.ctx, world::process::run),
-        Command::Module { spec } => {
-            child(&spec, "module", |s: &module_actor::process::ModuleSpec| &s.ctx, module_actor::process::run)
-        }
+        Command::Wire { spec } => child(
+            &spec,
+            "wire",
+            |s: &bus::process::WireSpec| &s.ctx,
+            bus::process::run_wire,
+        ),
+        Command::World { spec } => child(
+            &spec,
+            "world",
+            |s: &world::process::WorldSpec| &s.ctx,
+            world::process::run,
+        ),
+        Command::Module { spec } => child(
+            &spec,
+            "module",
+            |s: &module_actor::process::ModuleSpec| &s.ctx,
+            module_actor::process::run,
+        ),
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),

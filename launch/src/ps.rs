@@ -16,7 +16,12 @@ pub struct PsArgs {
 
 /// The newest run folder under `runs/` (names start with a UTC timestamp, so they sort by time).
 pub fn newest_run() -> Option<PathBuf> {
-    let mut runs: Vec<PathBuf> = std::fs::read_dir("runs").ok()?.flatten().map(|e| e.path()).filter(|p| p.join("processes.json").exists()).collect();
+    let mut runs: Vec<PathBuf> = std::fs::read_dir("runs")
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("processes.json").exists())
+        .collect();
     runs.sort();
     runs.pop()
 }
@@ -41,7 +46,9 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
         let pid = p["pid"].as_u64();
         // The file says what the launcher last saw; check the process table now.
         let running = pid.is_some_and(|pid| std::path::Path::new(&format!("/proc/{pid}")).exists());
-        let stats = bus::stats::ProcessStats::read_from(&dir.join("stats").join(format!("{name}.json"))).ok();
+        let stats =
+            bus::stats::ProcessStats::read_from(&dir.join("stats").join(format!("{name}.json")))
+                .ok();
         rows.push(serde_json::json!({
             "name": name,
             "role": p["role"],
@@ -61,10 +68,22 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
         return Ok(0);
     }
     println!("run {}", dir.display());
-    println!("{:<16} {:<7} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}", "NAME", "ROLE", "PID", "NODE", "VID", "STATE", "RESTARTS", "TX", "RX");
+    println!(
+        "{:<16} {:<7} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
+        "NAME", "ROLE", "PID", "NODE", "VID", "STATE", "RESTARTS", "TX", "RX"
+    );
     for r in rows {
-        let opt = |v: &serde_json::Value| if v.is_null() { "-".to_string() } else { v.to_string() };
-        let node = r["node_id"].as_u64().map(|n| format!("{n:#04x}")).unwrap_or("-".into());
+        let opt = |v: &serde_json::Value| {
+            if v.is_null() {
+                "-".to_string()
+            } else {
+                v.to_string()
+            }
+        };
+        let node = r["node_id"]
+            .as_u64()
+            .map(|n| format!("{n:#04x}"))
+            .unwrap_or("-".into());
         println!(
             "{:<16} {:<7} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
             r["name"].as_str().unwrap_or("?"),

@@ -63,8 +63,14 @@ extern "C" fn on_stop_signal(sig: libc::c_int) {
 fn install_stop_handlers() {
     // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
     unsafe {
-        libc::signal(libc::SIGINT, on_stop_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_stop_signal as *const () as libc::sighandler_t);
+        libc::signal(
+            libc::SIGINT,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
     }
 }
 
@@ -132,7 +138,10 @@ struct ProcessRow<'a> {
 }
 
 fn utc_stamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     let mut tm: libc::tm = unsafe { std::mem::zeroed() };
     let t = secs as libc::time_t;
     // SAFETY: gmtime_r writes into our tm.
@@ -179,10 +188,19 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             _ => true,
         };
         if !ok {
-            return bad_input(format!("timeline '{}': target {target:?} is not in scenario {}", a.text, scenario.name));
+            return bad_input(format!(
+                "timeline '{}': target {target:?} is not in scenario {}",
+                a.text, scenario.name
+            ));
         }
-        if matches!((&a.action, target), (Action::Servo { .. }, Target::Wire(_) | Target::World)) {
-            return bad_input(format!("timeline '{}': servo commands go to modules", a.text));
+        if matches!(
+            (&a.action, target),
+            (Action::Servo { .. }, Target::Wire(_) | Target::World)
+        ) {
+            return bad_input(format!(
+                "timeline '{}': servo commands go to modules",
+                a.text
+            ));
         }
     }
     let speed = args.speed.unwrap_or(scenario.speed);
@@ -191,19 +209,31 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     }
     let duration = args.duration.unwrap_or(scenario.duration_s);
     if !(duration.is_finite() && duration > 0.0) {
-        return bad_input(format!("--duration {duration}: must be a positive number of sim seconds"));
+        return bad_input(format!(
+            "--duration {duration}: must be a positive number of sim seconds"
+        ));
     }
-    let timing_text = args.can_timing.clone().unwrap_or(scenario.can_timing.clone());
+    let timing_text = args
+        .can_timing
+        .clone()
+        .unwrap_or(scenario.can_timing.clone());
     let timing: Timing = match timing_text.parse() {
         Ok(t) => t,
         Err(e) => return bad_input(format!("--can-timing: {e}")),
     };
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{}", utc_stamp(), scenario.name)));
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from("runs").join(format!("{}-{}", utc_stamp(), scenario.name))
+    });
     for sub in ["logs", "bus", "stats", "trace"] {
-        std::fs::create_dir_all(run_dir.join(sub)).with_context(|| format!("creating {}", run_dir.join(sub).display()))?;
+        std::fs::create_dir_all(run_dir.join(sub))
+            .with_context(|| format!("creating {}", run_dir.join(sub).display()))?;
     }
     let run_dir = run_dir.canonicalize()?;
-    let prefix = format!("ckb{:x}{:04x}_", std::process::id(), bus::clock::monotonic_ns() & 0xffff);
+    let prefix = format!(
+        "ckb{:x}{:04x}_",
+        std::process::id(),
+        bus::clock::monotonic_ns() & 0xffff
+    );
     let quiet = args.json || !std::io::stderr().is_terminal();
     install_stop_handlers();
     let mut sup = Supervisor::new(&scenario, &run_dir, &prefix, speed, timing, args.seed)?;
@@ -215,7 +245,10 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let sim_at_stop = sup.clock.now().as_secs_f64();
     sup.stop_all();
     let summary = sup.summarise(&scenario, sim_at_stop, &timing_text, stopped_by.clone());
-    std::fs::write(run_dir.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+    std::fs::write(
+        run_dir.join("summary.json"),
+        serde_json::to_vec_pretty(&summary)?,
+    )?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -223,18 +256,37 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     }
     result?;
     if summary.membership_agreed_sim_s.is_none() {
-        eprintln!("ckbot launch: the modules never agreed on membership (see {}/logs)", run_dir.display());
+        eprintln!(
+            "ckbot launch: the modules never agreed on membership (see {}/logs)",
+            run_dir.display()
+        );
         return Ok(EXIT_RUN_FAILED as i32);
     }
     Ok(0)
 }
 
 fn print_report(s: &Summary) {
-    let agreed = s.membership_agreed_sim_s.map(|t| format!("{t:.2} s sim")).unwrap_or("never".into());
+    let agreed = s
+        .membership_agreed_sim_s
+        .map(|t| format!("{t:.2} s sim"))
+        .unwrap_or("never".into());
     println!("run       {}", s.run_dir);
-    println!("scenario  {} ({} modules, speed {}x, {:.1} s sim in {:.1} s wall)", s.scenario, s.modules.len(), s.speed, s.sim_seconds, s.wall_seconds);
-    println!("membership agreed at {agreed}; coordinator {:?}", s.coordinator.map(|c| format!("{c:#04x}")));
-    println!("{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}", "node", "vid", "alive", "tx", "rx", "dropped", "decerr", "cpu s");
+    println!(
+        "scenario  {} ({} modules, speed {}x, {:.1} s sim in {:.1} s wall)",
+        s.scenario,
+        s.modules.len(),
+        s.speed,
+        s.sim_seconds,
+        s.wall_seconds
+    );
+    println!(
+        "membership agreed at {agreed}; coordinator {:?}",
+        s.coordinator.map(|c| format!("{c:#04x}"))
+    );
+    println!(
+        "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}",
+        "node", "vid", "alive", "tx", "rx", "dropped", "decerr", "cpu s"
+    );
     for m in &s.modules {
         println!(
             "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8.3}",
@@ -248,7 +300,12 @@ fn print_report(s: &Summary) {
             m.cpu_seconds
         );
     }
-    println!("total cpu {:.3} s; leftover processes {}, leftover shm files {}", s.total_cpu_seconds, s.leftover_processes.len(), s.leftover_shm_files.len());
+    println!(
+        "total cpu {:.3} s; leftover processes {}, leftover shm files {}",
+        s.total_cpu_seconds,
+        s.leftover_processes.len(),
+        s.leftover_shm_files.len()
+    );
 }
 
 struct Supervisor {
@@ -272,19 +329,48 @@ struct Supervisor {
 }
 
 impl Supervisor {
-    fn new(scenario: &Scenario, run_dir: &Path, prefix: &str, speed: f64, timing: Timing, seed: u64) -> anyhow::Result<Self> {
+    fn new(
+        scenario: &Scenario,
+        run_dir: &Path,
+        prefix: &str,
+        speed: f64,
+        timing: Timing,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
         // A placeholder with the right speed: sim zero is set by `power_on` once every child is
         // ready, and children read it from the run's clock file.
         let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
-        let ctx = |name: &str| Context { prefix: prefix.to_string(), run_dir: run_dir.to_path_buf(), clock, name: name.to_string() };
+        let ctx = |name: &str| Context {
+            prefix: prefix.to_string(),
+            run_dir: run_dir.to_path_buf(),
+            clock,
+            name: name.to_string(),
+        };
         let mut children = Vec::new();
         for seg in scenario.segments() {
             let name = format!("wire-{}", bus::process::iface(seg));
-            let spec = WireSpec { ctx: ctx(&name), segment: seg, timing };
-            children.push(Child::new(name, Role::Wire, None, serde_json::to_string(&spec)?));
+            let spec = WireSpec {
+                ctx: ctx(&name),
+                segment: seg,
+                timing,
+            };
+            children.push(Child::new(
+                name,
+                Role::Wire,
+                None,
+                serde_json::to_string(&spec)?,
+            ));
         }
-        let world = world::process::WorldSpec { ctx: ctx("world"), scenario: scenario.source.clone() };
-        children.push(Child::new("world".into(), Role::World, None, serde_json::to_string(&world)?));
+        let world = world::process::WorldSpec {
+            ctx: ctx("world"),
+            scenario: scenario.source.clone(),
+        };
+        children.push(Child::new(
+            "world".into(),
+            Role::World,
+            None,
+            serde_json::to_string(&world)?,
+        ));
         for m in &scenario.modules {
             let name = format!("module-{:#04x}", m.id);
             let spec = module_actor::process::ModuleSpec {
@@ -293,14 +379,23 @@ impl Supervisor {
                 segment: m.segment,
                 dead_after_periods: scenario.dead_after_periods,
             };
-            children.push(Child::new(name, Role::Module, Some(m.id), serde_json::to_string(&spec)?));
+            children.push(Child::new(
+                name,
+                Role::Module,
+                Some(m.id),
+                serde_json::to_string(&spec)?,
+            ));
         }
         Ok(Supervisor {
             run_dir: run_dir.to_path_buf(),
             prefix: prefix.to_string(),
             clock,
             children,
-            labels: scenario.modules.iter().map(|m| (m.id, m.label.clone())).collect(),
+            labels: scenario
+                .modules
+                .iter()
+                .map(|m| (m.id, m.label.clone()))
+                .collect(),
             segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
             timeline: scenario.timeline.clone(),
             next_action: 0,
@@ -328,7 +423,11 @@ impl Supervisor {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
                 self.poll_membership();
-                return Ok(if sig == libc::SIGINT { "SIGINT".into() } else { "SIGTERM".into() });
+                return Ok(if sig == libc::SIGINT {
+                    "SIGINT".into()
+                } else {
+                    "SIGTERM".into()
+                });
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();
@@ -371,7 +470,11 @@ impl Supervisor {
     fn power_on(&mut self, quiet: bool) -> anyhow::Result<()> {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
-            let ready = self.children.iter().filter(|c| bus::process::ready_path(&self.run_dir, &c.name).exists()).count();
+            let ready = self
+                .children
+                .iter()
+                .filter(|c| bus::process::ready_path(&self.run_dir, &c.name).exists())
+                .count();
             if ready == self.children.len() {
                 break;
             }
@@ -380,13 +483,25 @@ impl Supervisor {
             }
             self.reap(false);
             if let Some(dead) = self.children.iter().find(|c| c.pid.is_none()) {
-                anyhow::bail!("{} died while starting ({}); see {}/logs/{}.stderr", dead.name, dead.last_exit, self.run_dir.display(), dead.name);
+                anyhow::bail!(
+                    "{} died while starting ({}); see {}/logs/{}.stderr",
+                    dead.name,
+                    dead.last_exit,
+                    self.run_dir.display(),
+                    dead.name
+                );
             }
             if Instant::now() > deadline {
-                anyhow::bail!("only {ready} of {} processes were ready after 60 s", self.children.len());
+                anyhow::bail!(
+                    "only {ready} of {} processes were ready after 60 s",
+                    self.children.len()
+                );
             }
             if !quiet {
-                eprint!("\rstarting: {ready}/{} processes ready   ", self.children.len());
+                eprint!(
+                    "\rstarting: {ready}/{} processes ready   ",
+                    self.children.len()
+                );
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -402,7 +517,10 @@ impl Supervisor {
         let exe = std::env::current_exe().context("locating the ckbot binary")?;
         let c = &mut self.children[i];
         let stderr_path = self.run_dir.join("logs").join(format!("{}.stderr", c.name));
-        let stderr = std::fs::OpenOptions::new().create(true).append(true).open(&stderr_path)?;
+        let stderr = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&stderr_path)?;
         let mut cmd = Command::new(exe);
         cmd.arg(c.role.as_str())
             .arg(&c.spec_json)
@@ -418,7 +536,9 @@ impl Supervisor {
                 Ok(())
             });
         }
-        let child = cmd.spawn().with_context(|| format!("starting {}", c.name))?;
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {}", c.name))?;
         c.pid = Some(child.id());
         // The std handle is dropped without waiting; we reap with wait4 to get rusage.
         std::mem::forget(child);
@@ -445,7 +565,10 @@ impl Supervisor {
                 };
                 c.pid = None;
                 if !block {
-                    eprintln!("\nckbot launch: {} ({}) ended: {}", c.name, pid, c.last_exit);
+                    eprintln!(
+                        "\nckbot launch: {} ({}) ended: {}",
+                        c.name, pid, c.last_exit
+                    );
                 }
             }
         }
@@ -479,7 +602,11 @@ impl Supervisor {
     }
 
     fn alive_modules(&self) -> Vec<u8> {
-        self.children.iter().filter(|c| c.role == Role::Module && c.pid.is_some()).filter_map(|c| c.node_id).collect()
+        self.children
+            .iter()
+            .filter(|c| c.role == Role::Module && c.pid.is_some())
+            .filter_map(|c| c.node_id)
+            .collect()
     }
 
     /// Reads the modules' stats; records the first moment all live modules agree on the full
@@ -494,7 +621,10 @@ impl Supervisor {
             .collect();
         let agreeing: Vec<&ProcessStats> = stats.iter().filter(|s| s.live_nodes == alive).collect();
         if agreeing.len() == alive.len() && !alive.is_empty() {
-            let t = agreeing.iter().filter_map(|s| s.membership_complete_sim_s).fold(0.0, f64::max);
+            let t = agreeing
+                .iter()
+                .filter_map(|s| s.membership_complete_sim_s)
+                .fold(0.0, f64::max);
             if self.membership_agreed.is_none() {
                 self.membership_agreed = Some(t);
             }
@@ -511,7 +641,8 @@ impl Supervisor {
 
     fn resolve(&mut self, target: &Target) -> Vec<usize> {
         let alive = self.alive_modules();
-        let index_of = |children: &[Child], id: u8| children.iter().position(|c| c.node_id == Some(id));
+        let index_of =
+            |children: &[Child], id: u8| children.iter().position(|c| c.node_id == Some(id));
         let ids: Vec<u8> = match target {
             Target::Node(n) => vec![*n],
             Target::Virtual(v) => alive.get(*v as usize - 1).copied().into_iter().collect(),
@@ -522,11 +653,25 @@ impl Supervisor {
             Target::All => alive.clone(),
             Target::Wire(seg) => {
                 let name = format!("wire-{}", bus::process::iface(*seg));
-                return self.children.iter().position(|c| c.name == name).into_iter().collect();
+                return self
+                    .children
+                    .iter()
+                    .position(|c| c.name == name)
+                    .into_iter()
+                    .collect();
             }
-            Target::World => return self.children.iter().position(|c| c.role == Role::World).into_iter().collect(),
+            Target::World => {
+                return self
+                    .children
+                    .iter()
+                    .position(|c| c.role == Role::World)
+                    .into_iter()
+                    .collect();
+            }
         };
-        ids.into_iter().filter_map(|id| index_of(&self.children, id)).collect()
+        ids.into_iter()
+            .filter_map(|id| index_of(&self.children, id))
+            .collect()
     }
 
     fn execute(&mut self, a: &TimedAction, now: f64) -> anyhow::Result<()> {
@@ -542,7 +687,13 @@ impl Supervisor {
             Action::Servo { centideg, .. } => {
                 for i in &idx {
                     if let Some(node) = self.children[*i].node_id {
-                        self.send_can(node, Message::ServoCommand { target: node, centideg: *centideg })?;
+                        self.send_can(
+                            node,
+                            Message::ServoCommand {
+                                target: node,
+                                centideg: *centideg,
+                            },
+                        )?;
                     }
                 }
                 for tx in self.bus_tx.values() {
@@ -566,7 +717,11 @@ impl Supervisor {
                 self.write_processes();
             }
         }
-        self.faults.push(FaultRecord { sim_s: now, action: a.text.clone(), targets: names });
+        self.faults.push(FaultRecord {
+            sim_s: now,
+            action: a.text.clone(),
+            targets: names,
+        });
         Ok(())
     }
 
@@ -595,7 +750,12 @@ impl Supervisor {
         let seg = self.segment_of.get(&node).copied().unwrap_or(0);
         if !self.bus_tx.contains_key(&seg) {
             let node_ref = self.bus_node.as_ref().expect("created above");
-            let tx = Sender::open(node_ref, &transport::can_tx(seg), Shape::ManyToOne, Origin::Launcher)?;
+            let tx = Sender::open(
+                node_ref,
+                &transport::can_tx(seg),
+                Shape::ManyToOne,
+                Origin::Launcher,
+            )?;
             self.bus_tx.insert(seg, tx);
         }
         let now = self.clock.now().micros();
@@ -616,7 +776,12 @@ impl Supervisor {
                 }
             }
             let deadline = Instant::now() + Duration::from_secs(3);
-            while Instant::now() < deadline && self.children.iter().any(|c| c.role == role && c.pid.is_some()) {
+            while Instant::now() < deadline
+                && self
+                    .children
+                    .iter()
+                    .any(|c| c.role == role && c.pid.is_some())
+            {
                 self.reap_quiet();
                 std::thread::sleep(Duration::from_millis(10));
             }
@@ -639,21 +804,36 @@ impl Supervisor {
             let mut status = 0;
             let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
             // SAFETY: non-blocking wait on our own child.
-            if unsafe { libc::wait4(pid as i32, &mut status, libc::WNOHANG, &mut usage) } == pid as i32 {
+            if unsafe { libc::wait4(pid as i32, &mut status, libc::WNOHANG, &mut usage) }
+                == pid as i32
+            {
                 let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
                 c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
                 c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
-                c.last_exit = if libc::WIFSIGNALED(status) { format!("signal {}", libc::WTERMSIG(status)) } else { format!("exit {}", libc::WEXITSTATUS(status)) };
+                c.last_exit = if libc::WIFSIGNALED(status) {
+                    format!("signal {}", libc::WTERMSIG(status))
+                } else {
+                    format!("exit {}", libc::WEXITSTATUS(status))
+                };
                 c.pid = None;
             }
         }
     }
 
-    fn summarise(&mut self, scenario: &Scenario, sim_at_stop: f64, timing: &str, stopped_by: String) -> Summary {
+    fn summarise(
+        &mut self,
+        scenario: &Scenario,
+        sim_at_stop: f64,
+        timing: &str,
+        stopped_by: String,
+    ) -> Summary {
         // Services of the run are gone once every process has closed its node; remove what a
         // SIGKILLed process could not.
         let _ = crate::shm::remove(&self.prefix);
-        let leftover_shm_files: Vec<String> = crate::shm::files_of(&self.prefix).iter().map(|p| p.display().to_string()).collect();
+        let leftover_shm_files: Vec<String> = crate::shm::files_of(&self.prefix)
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect();
         let leftover_processes = crate::shm::processes_of(&self.prefix);
         let mut modules = Vec::new();
         let mut processes = Vec::new();
@@ -724,6 +904,16 @@ impl Supervisor {
 
 impl Child {
     fn new(name: String, role: Role, node_id: Option<u8>, spec_json: String) -> Self {
-        Child { name, role, node_id, spec_json, pid: None, restarts: 0, cpu_seconds: 0.0, max_rss_kb: 0, last_exit: String::new() }
+        Child {
+            name,
+            role,
+            node_id,
+            spec_json,
+            pid: None,
+            restarts: 0,
+            cpu_seconds: 0.0,
+            max_rss_kb: 0,
+            last_exit: String::new(),
+        }
     }
 }

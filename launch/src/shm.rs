@@ -18,7 +18,9 @@ pub fn files_of(prefix: &str) -> Vec<std::path::PathBuf> {
 }
 
 fn walk(dir: &Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for e in entries.flatten() {
         let p = e.path();
         if p.is_dir() {
@@ -31,21 +33,30 @@ fn walk(dir: &Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
 
 /// Removes the run's files; returns how many could not be removed.
 pub fn remove(prefix: &str) -> usize {
-    files_of(prefix).into_iter().filter(|p| std::fs::remove_file(p).is_err()).count()
+    files_of(prefix)
+        .into_iter()
+        .filter(|p| std::fs::remove_file(p).is_err())
+        .count()
 }
 
 /// Processes that carry `CKBOT_PREFIX=<prefix>` in their environment (children of the run).
 pub fn processes_of(prefix: &str) -> Vec<u32> {
     let needle = format!("CKBOT_PREFIX={prefix}");
     let mut pids = Vec::new();
-    let Ok(proc_dir) = std::fs::read_dir("/proc") else { return pids };
+    let Ok(proc_dir) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
     let me = std::process::id();
     for e in proc_dir.flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
         if pid == me {
             continue;
         }
-        let Ok(env) = std::fs::read(e.path().join("environ")) else { continue };
+        let Ok(env) = std::fs::read(e.path().join("environ")) else {
+            continue;
+        };
         // Zombies have an empty environment; a reaped child is gone entirely.
         if env.split(|b| *b == 0).any(|kv| kv == needle.as_bytes()) {
             pids.push(pid);

@@ -24,7 +24,10 @@ pub struct ModuleConfig {
 
 impl ModuleConfig {
     pub fn new(node: NodeId) -> Self {
-        ModuleConfig { node, dead_after_periods: timing::DEAD_AFTER_PERIODS }
+        ModuleConfig {
+            node,
+            dead_after_periods: timing::DEAD_AFTER_PERIODS,
+        }
     }
 }
 
@@ -44,7 +47,10 @@ pub enum Input {
 pub enum Event {
     PeerJoined(NodeId),
     PeerLeft(NodeId),
-    CoordinatorChanged { from: NodeId, to: NodeId },
+    CoordinatorChanged {
+        from: NodeId,
+        to: NodeId,
+    },
     ServoGoal(i16),
     IrReceived(IrFrame),
     /// A frame that is not in the catalog (counted, otherwise ignored).
@@ -55,7 +61,10 @@ pub enum Event {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Output {
     Can(CanFrame),
-    Ir { ports: PortSet, byte: u8 },
+    Ir {
+        ports: PortSet,
+        byte: u8,
+    },
     /// New servo position (centidegrees) after a 60 Hz update.
     Servo(i16),
     Event(Event),
@@ -197,12 +206,18 @@ impl Module {
         self.check_coordinator(out);
         if now >= self.next_heartbeat {
             out.push(Output::Can(
-                Message::Heartbeat { node: self.config.node, state: node_state::OPERATIONAL }.to_frame(),
+                Message::Heartbeat {
+                    node: self.config.node,
+                    state: node_state::OPERATIONAL,
+                }
+                .to_frame(),
             ));
             self.counters.heartbeats_sent += 1;
             // After a pause (SIGSTOP) do not burst the missed beats: resume the 1 Hz rhythm.
             let periods = now.since(self.next_heartbeat) / timing::HEARTBEAT_PERIOD_US + 1;
-            self.next_heartbeat = self.next_heartbeat.plus_us(periods * timing::HEARTBEAT_PERIOD_US);
+            self.next_heartbeat = self
+                .next_heartbeat
+                .plus_us(periods * timing::HEARTBEAT_PERIOD_US);
         }
         if now >= self.next_servo && !self.servo_resting {
             let due = now.since(self.next_servo) / SERVO_PERIOD_US + 1;
@@ -221,7 +236,13 @@ impl Module {
             if arrived || (moved && self.ticks_since_report >= REPORT_EVERY_TICKS) {
                 self.ticks_since_report = 0;
                 self.last_reported = Some(pos);
-                out.push(Output::Can(Message::PositionReport { node: self.config.node, centideg: pos }.to_frame()));
+                out.push(Output::Can(
+                    Message::PositionReport {
+                        node: self.config.node,
+                        centideg: pos,
+                    }
+                    .to_frame(),
+                ));
             }
         }
     }
@@ -229,7 +250,10 @@ impl Module {
     fn check_coordinator(&mut self, out: &mut Vec<Output>) {
         let c = self.membership.coordinator();
         if c != self.coordinator {
-            out.push(Output::Event(Event::CoordinatorChanged { from: self.coordinator, to: c }));
+            out.push(Output::Event(Event::CoordinatorChanged {
+                from: self.coordinator,
+                to: c,
+            }));
             self.coordinator = c;
             self.counters.coordinator_changes += 1;
         }
@@ -241,11 +265,22 @@ mod tests {
     use super::*;
 
     fn hb(node: NodeId) -> Input {
-        Input::Can { from: Origin::Node(node), frame: Message::Heartbeat { node, state: 5 }.to_frame() }
+        Input::Can {
+            from: Origin::Node(node),
+            frame: Message::Heartbeat { node, state: 5 }.to_frame(),
+        }
     }
 
     fn frames(out: &[Output]) -> Vec<CanFrame> {
-        out.iter().filter_map(|o| if let Output::Can(f) = o { Some(*f) } else { None }).collect()
+        out.iter()
+            .filter_map(|o| {
+                if let Output::Can(f) = o {
+                    Some(*f)
+                } else {
+                    None
+                }
+            })
+            .collect()
     }
 
     #[test]
@@ -260,7 +295,10 @@ mod tests {
         let beats = frames(&out).iter().filter(|f| f.id() == 0x723).count();
         assert_eq!(beats, 11, "t = 0, 1, ..., 10 s");
         assert_eq!(m.counters.servo_ticks_missed, 0);
-        assert!(m.counters.servo_ticks < 5, "a servo at rest needs no 60 Hz wake-ups");
+        assert!(
+            m.counters.servo_ticks < 5,
+            "a servo at rest needs no 60 Hz wake-ups"
+        );
     }
 
     #[test]
@@ -277,22 +315,42 @@ mod tests {
         m.handle(SimTime::from_secs_f64(2.6), Input::Timer, &mut out);
         assert_eq!(m.live(), vec![0x23, 0x40]);
         assert_eq!(m.coordinator(), 0x23);
-        assert!(out.contains(&Output::Event(Event::CoordinatorChanged { from: 0x15, to: 0x23 })));
+        assert!(out.contains(&Output::Event(Event::CoordinatorChanged {
+            from: 0x15,
+            to: 0x23
+        })));
     }
 
     #[test]
     fn servo_moves_at_a_limited_rate_and_reports() {
         let mut m = Module::new(ModuleConfig::new(0x12));
         let mut out = vec![];
-        let cmd = Message::ServoCommand { target: 0x12, centideg: 12_000 }.to_frame();
-        m.handle(SimTime(0), Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
-        assert!(out.contains(&Output::Event(Event::ServoGoal(9000))), "clamped to +-90 deg");
+        let cmd = Message::ServoCommand {
+            target: 0x12,
+            centideg: 12_000,
+        }
+        .to_frame();
+        m.handle(
+            SimTime(0),
+            Input::Can {
+                from: Origin::Launcher,
+                frame: cmd,
+            },
+            &mut out,
+        );
+        assert!(
+            out.contains(&Output::Event(Event::ServoGoal(9000))),
+            "clamped to +-90 deg"
+        );
         let mut t = SimTime(0);
         while t < SimTime::from_secs_f64(0.1) {
             t = m.next_deadline();
             m.handle(t, Input::Timer, &mut out);
         }
-        assert!(m.position() > 0 && m.position() < 9000, "rate limited, not a jump");
+        assert!(
+            m.position() > 0 && m.position() < 9000,
+            "rate limited, not a jump"
+        );
         while t < SimTime::from_secs_f64(2.0) {
             t = m.next_deadline();
             m.handle(t, Input::Timer, &mut out);
@@ -313,8 +371,19 @@ mod tests {
     fn a_late_wakeup_counts_missed_ticks() {
         let mut m = Module::new(ModuleConfig::new(1));
         let mut out = vec![];
-        let cmd = Message::ServoCommand { target: 1, centideg: 9000 }.to_frame();
-        m.handle(SimTime(0), Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
+        let cmd = Message::ServoCommand {
+            target: 1,
+            centideg: 9000,
+        }
+        .to_frame();
+        m.handle(
+            SimTime(0),
+            Input::Can {
+                from: Origin::Launcher,
+                frame: cmd,
+            },
+            &mut out,
+        );
         m.handle(SimTime(SERVO_PERIOD_US * 5), Input::Timer, &mut out);
         assert_eq!(m.counters.servo_ticks_missed, 4);
     }
@@ -325,8 +394,19 @@ mod tests {
         let mut out = vec![];
         m.handle(SimTime(0), Input::Timer, &mut out);
         let t0 = SimTime::from_secs_f64(5.0);
-        let cmd = Message::ServoCommand { target: 1, centideg: -9000 }.to_frame();
-        m.handle(t0, Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
+        let cmd = Message::ServoCommand {
+            target: 1,
+            centideg: -9000,
+        }
+        .to_frame();
+        m.handle(
+            t0,
+            Input::Can {
+                from: Origin::Launcher,
+                frame: cmd,
+            },
+            &mut out,
+        );
         let before = m.counters.servo_ticks;
         let mut t = t0;
         while t < SimTime::from_secs_f64(6.0) {
@@ -336,7 +416,10 @@ mod tests {
         // -90 deg at 300 deg/s is 0.3 s: about 18 ticks of motion, then rest.
         let moving = m.counters.servo_ticks - before;
         assert!((17..=21).contains(&moving), "{moving}");
-        assert_eq!(m.counters.servo_ticks_missed, 0, "waking from rest is not a miss");
+        assert_eq!(
+            m.counters.servo_ticks_missed, 0,
+            "waking from rest is not a miss"
+        );
         assert_eq!(m.position(), -9000);
     }
 
@@ -345,7 +428,14 @@ mod tests {
         let mut m = Module::new(ModuleConfig::new(1));
         let mut out = vec![];
         let f = CanFrame::new(0x555, &[1, 2]).unwrap();
-        m.handle(SimTime(0), Input::Can { from: Origin::Node(9), frame: f }, &mut out);
+        m.handle(
+            SimTime(0),
+            Input::Can {
+                from: Origin::Node(9),
+                frame: f,
+            },
+            &mut out,
+        );
         assert_eq!(m.counters.unknown_frames, 1);
     }
 }

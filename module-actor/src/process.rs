@@ -35,7 +35,12 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let ctx = spec.ctx.clone();
     let me = Origin::Node(spec.node);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
-    let mut can_out = Sender::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne, me)?;
+    let mut can_out = Sender::open(
+        &node,
+        &transport::can_tx(spec.segment),
+        Shape::ManyToOne,
+        me,
+    )?;
     let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
     let mut ir_out = Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?;
     let ir_in = Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?;
@@ -43,11 +48,16 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let waitset = transport::create_waitset()?;
     let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
-    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+    let stats_tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(ws)?;
     spec.ctx.ready_and_await_clock()?;
     let ctx = &spec.ctx;
 
-    let mut module = Module::new(ModuleConfig { node: spec.node, dead_after_periods: spec.dead_after_periods });
+    let mut module = Module::new(ModuleConfig {
+        node: spec.node,
+        dead_after_periods: spec.dead_after_periods,
+    });
     let mut stats = ProcessStats {
         role: "module".into(),
         name: ctx.name.clone(),
@@ -71,7 +81,10 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
                 timeout,
             )
             .map_err(ws)?;
-        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
+        ) {
             break;
         }
         let now = ctx.clock.now();
@@ -116,11 +129,27 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         let membership_changed = live != live_before;
         if flush_stats || membership_changed {
             live_before = live.clone();
-            fill_stats(&mut stats, &module, &can_in, &ir_in, frames_rx, can_out.sent + ir_out.sent, now.as_secs_f64());
+            fill_stats(
+                &mut stats,
+                &module,
+                &can_in,
+                &ir_in,
+                frames_rx,
+                can_out.sent + ir_out.sent,
+                now.as_secs_f64(),
+            );
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
-    fill_stats(&mut stats, &module, &can_in, &ir_in, frames_rx, can_out.sent + ir_out.sent, ctx.clock.now().as_secs_f64());
+    fill_stats(
+        &mut stats,
+        &module,
+        &can_in,
+        &ir_in,
+        frames_rx,
+        can_out.sent + ir_out.sent,
+        ctx.clock.now().as_secs_f64(),
+    );
     let _ = stats.write_to(&ctx.stats_path());
     tracing::info!(node = spec.node, "module down");
     Ok(())

@@ -19,11 +19,21 @@ pub fn builtin_dir() -> PathBuf {
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     #[error("{path}:{line}: {msg}")]
-    Invalid { path: String, line: usize, msg: String },
+    Invalid {
+        path: String,
+        line: usize,
+        msg: String,
+    },
     #[error("{path}: {msg}")]
     Io { path: String, msg: String },
-    #[error("unknown scenario '{name}': no file {tried} (built-in: {known}); give a path to a .toml file or chain:N")]
-    Unknown { name: String, tried: String, known: String },
+    #[error(
+        "unknown scenario '{name}': no file {tried} (built-in: {known}); give a path to a .toml file or chain:N"
+    )]
+    Unknown {
+        name: String,
+        tried: String,
+        known: String,
+    },
 }
 
 /// One module of the robot.
@@ -138,18 +148,26 @@ struct RawAt {
 }
 
 fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1
+    text[..offset.min(text.len())]
+        .bytes()
+        .filter(|b| *b == b'\n')
+        .count()
+        + 1
 }
 
 impl Scenario {
     /// Resolves a scenario argument: `chain:N`, a path to a file, or a built-in name.
     pub fn resolve(arg: &str) -> Result<Scenario, ScenarioError> {
         if let Some(n) = arg.strip_prefix("chain:") {
-            let n: usize = n.parse().ok().filter(|n| (1..=256).contains(n)).ok_or_else(|| ScenarioError::Invalid {
-                path: arg.to_string(),
-                line: 1,
-                msg: "chain:N needs N in 1..=256 (node ids are one byte)".into(),
-            })?;
+            let n: usize = n
+                .parse()
+                .ok()
+                .filter(|n| (1..=256).contains(n))
+                .ok_or_else(|| ScenarioError::Invalid {
+                    path: arg.to_string(),
+                    line: 1,
+                    msg: "chain:N needs N in 1..=256 (node ids are one byte)".into(),
+                })?;
             return Ok(Scenario::chain(n));
         }
         let as_path = Path::new(arg);
@@ -163,23 +181,38 @@ impl Scenario {
         let mut known: Vec<String> = std::fs::read_dir(builtin_dir())
             .map(|d| {
                 d.filter_map(|e| e.ok())
-                    .filter_map(|e| e.file_name().to_str()?.strip_suffix(".toml").map(str::to_string))
+                    .filter_map(|e| {
+                        e.file_name()
+                            .to_str()?
+                            .strip_suffix(".toml")
+                            .map(str::to_string)
+                    })
                     .collect()
             })
             .unwrap_or_default();
         known.sort();
-        Err(ScenarioError::Unknown { name: arg.into(), tried: builtin.display().to_string(), known: known.join(", ") })
+        Err(ScenarioError::Unknown {
+            name: arg.into(),
+            tried: builtin.display().to_string(),
+            known: known.join(", "),
+        })
     }
 
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ScenarioError::Io { path: path.display().to_string(), msg: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
         Scenario::parse(&text, &path.display().to_string())
     }
 
     /// Parses and validates scenario text; `path` names it in errors.
     pub fn parse(text: &str, path: &str) -> Result<Scenario, ScenarioError> {
-        let err = |offset: usize, msg: String| ScenarioError::Invalid { path: path.to_string(), line: line_of(text, offset), msg };
+        let err = |offset: usize, msg: String| ScenarioError::Invalid {
+            path: path.to_string(),
+            line: line_of(text, offset),
+            msg,
+        };
         let raw: RawScenario = toml::from_str(text).map_err(|e| {
             let offset = e.span().map(|s| s.start).unwrap_or(0);
             err(offset, e.message().to_string())
@@ -187,25 +220,49 @@ impl Scenario {
         let mut modules = Vec::new();
         let mut ids = BTreeSet::new();
         if raw.modules.get_ref().is_empty() {
-            return Err(err(raw.modules.span().start, "a scenario needs at least one module".into()));
+            return Err(err(
+                raw.modules.span().start,
+                "a scenario needs at least one module".into(),
+            ));
         }
         for m in raw.modules.get_ref() {
             let at = m.span().start;
             let m = m.get_ref();
-            let id = u8::try_from(m.id).map_err(|_| err(at, format!("module id {} is not a one-byte CAN node id (0..=255)", m.id)))?;
+            let id = u8::try_from(m.id).map_err(|_| {
+                err(
+                    at,
+                    format!("module id {} is not a one-byte CAN node id (0..=255)", m.id),
+                )
+            })?;
             if !ids.insert(id) {
                 return Err(err(at, format!("module id {id:#04x} appears twice")));
             }
-            let segment = u8::try_from(m.segment).map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
-            modules.push(ModuleSpec { id, label: m.label.clone(), segment });
+            let segment = u8::try_from(m.segment)
+                .map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
+            modules.push(ModuleSpec {
+                id,
+                label: m.label.clone(),
+                segment,
+            });
         }
         let mut used_ports: BTreeMap<(u8, u8), usize> = BTreeMap::new();
         let mut links = Vec::new();
         for l in &raw.links {
             let at = l.span().start;
             let end = |(node, port): (i64, i64)| -> Result<(u8, u8), ScenarioError> {
-                let node = u8::try_from(node).ok().filter(|n| ids.contains(n)).ok_or_else(|| err(at, format!("link names module {node:#x}, which is not in modules")))?;
-                let port = u8::try_from(port).ok().filter(|p| (1..=10).contains(p)).ok_or_else(|| err(at, format!("IR port {port} is not in 1..=10")))?;
+                let node = u8::try_from(node)
+                    .ok()
+                    .filter(|n| ids.contains(n))
+                    .ok_or_else(|| {
+                        err(
+                            at,
+                            format!("link names module {node:#x}, which is not in modules"),
+                        )
+                    })?;
+                let port = u8::try_from(port)
+                    .ok()
+                    .filter(|p| (1..=10).contains(p))
+                    .ok_or_else(|| err(at, format!("IR port {port} is not in 1..=10")))?;
                 Ok((node, port))
             };
             let a = end(l.get_ref().a)?;
@@ -215,7 +272,13 @@ impl Scenario {
             }
             for p in [a, b] {
                 if let Some(prev) = used_ports.insert(p, line_of(text, at)) {
-                    return Err(err(at, format!("port {} of module {:#04x} is already linked on line {prev}", p.1, p.0)));
+                    return Err(err(
+                        at,
+                        format!(
+                            "port {} of module {:#04x} is already linked on line {prev}",
+                            p.1, p.0
+                        ),
+                    ));
                 }
             }
             links.push(Link { a, b });
@@ -228,15 +291,23 @@ impl Scenario {
                 return Err(err(at, format!("timeline time {} must be >= 0", r.t)));
             }
             let action = parse_action(&r.action).map_err(|m| err(at, m))?;
-            timeline.push(TimedAction { t: r.t, action, text: format!("{}:{}", r.t, r.action) });
+            timeline.push(TimedAction {
+                t: r.t,
+                action,
+                text: format!("{}:{}", r.t, r.action),
+            });
         }
-        let positive = |v: &Option<Spanned<f64>>, default: f64, what: &str| -> Result<f64, ScenarioError> {
-            match v {
-                None => Ok(default),
-                Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => Ok(*s.get_ref()),
-                Some(s) => Err(err(s.span().start, format!("{what} must be a positive number"))),
-            }
-        };
+        let positive =
+            |v: &Option<Spanned<f64>>, default: f64, what: &str| -> Result<f64, ScenarioError> {
+                match v {
+                    None => Ok(default),
+                    Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => Ok(*s.get_ref()),
+                    Some(s) => Err(err(
+                        s.span().start,
+                        format!("{what} must be a positive number"),
+                    )),
+                }
+            };
         let duration_s = positive(&raw.duration, 30.0, "duration")?;
         let speed = positive(&raw.speed, 1.0, "speed")?;
         let (can_timing, dead_after_periods) = match &raw.bus {
@@ -244,10 +315,20 @@ impl Scenario {
             Some(b) => {
                 let timing = match &b.timing {
                     None => "ideal".to_string(),
-                    Some(t) if t.get_ref() == "ideal" || t.get_ref() == "real" => t.get_ref().clone(),
-                    Some(t) => return Err(err(t.span().start, format!("bus timing '{}' is not ideal or real", t.get_ref()))),
+                    Some(t) if t.get_ref() == "ideal" || t.get_ref() == "real" => {
+                        t.get_ref().clone()
+                    }
+                    Some(t) => {
+                        return Err(err(
+                            t.span().start,
+                            format!("bus timing '{}' is not ideal or real", t.get_ref()),
+                        ));
+                    }
                 };
-                (timing, positive(&b.dead_after_periods, 2.5, "dead_after_periods")?)
+                (
+                    timing,
+                    positive(&b.dead_after_periods, 2.5, "dead_after_periods")?,
+                )
             }
         };
         timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
@@ -268,8 +349,19 @@ impl Scenario {
     /// A generated chain of `n` modules (node ids 0..n), port 7 of each touching port 1 of the next.
     pub fn chain(n: usize) -> Scenario {
         let n = n.clamp(1, 256);
-        let modules = (0..n).map(|i| ModuleSpec { id: i as u8, label: None, segment: 0 }).collect();
-        let links = (1..n).map(|i| Link { a: ((i - 1) as u8, 7), b: (i as u8, 1) }).collect();
+        let modules = (0..n)
+            .map(|i| ModuleSpec {
+                id: i as u8,
+                label: None,
+                segment: 0,
+            })
+            .collect();
+        let links = (1..n)
+            .map(|i| Link {
+                a: ((i - 1) as u8, 7),
+                b: (i as u8, 1),
+            })
+            .collect();
         Scenario {
             name: format!("chain{n}"),
             description: format!("generated chain of {n} modules"),
@@ -334,8 +426,16 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
     let action = match *name {
         "servo" => {
             let (target, used) = parse_target(rest)?;
-            let angle = rest.get(used).ok_or("servo needs an angle: servo:<target>:<centidegrees>")?;
-            let centideg: i16 = angle.parse().ok().filter(|a: &i16| (-9000..=9000).contains(a)).ok_or(format!("servo angle '{angle}' is not in -9000..=9000 centidegrees"))?;
+            let angle = rest
+                .get(used)
+                .ok_or("servo needs an angle: servo:<target>:<centidegrees>")?;
+            let centideg: i16 = angle
+                .parse()
+                .ok()
+                .filter(|a: &i16| (-9000..=9000).contains(a))
+                .ok_or(format!(
+                    "servo angle '{angle}' is not in -9000..=9000 centidegrees"
+                ))?;
             if rest.len() > used + 1 {
                 return Err(format!("too many arguments in '{text}'"));
             }
@@ -343,7 +443,11 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
         }
         "kill" => Action::Kill(parse_target(rest)?.0),
         "restart" => Action::Restart(parse_target(rest)?.0),
-        other => return Err(format!("unknown action '{other}' (known: servo, kill, restart)")),
+        other => {
+            return Err(format!(
+                "unknown action '{other}' (known: servo, kill, restart)"
+            ));
+        }
     };
     let used = parse_target(rest)?.1;
     if rest.len() > used {
@@ -354,9 +458,19 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
 
 /// Parses a command-line `--at T:ACTION[:ARG...]`.
 pub fn parse_at(text: &str) -> Result<TimedAction, String> {
-    let (t, action) = text.split_once(':').ok_or(format!("'{text}' is not T:ACTION[:ARG...]"))?;
-    let t: f64 = t.parse().ok().filter(|t: &f64| t.is_finite() && *t >= 0.0).ok_or(format!("'{t}' is not a time in sim seconds"))?;
-    Ok(TimedAction { t, action: parse_action(action)?, text: text.to_string() })
+    let (t, action) = text
+        .split_once(':')
+        .ok_or(format!("'{text}' is not T:ACTION[:ARG...]"))?;
+    let t: f64 = t
+        .parse()
+        .ok()
+        .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+        .ok_or(format!("'{t}' is not a time in sim seconds"))?;
+    Ok(TimedAction {
+        t,
+        action: parse_action(action)?,
+        text: text.to_string(),
+    })
 }
 
 #[cfg(test)]
@@ -371,7 +485,10 @@ mod tests {
         let c = Scenario::resolve("caterpillar7").unwrap();
         assert_eq!(c.modules.len(), 7);
         let ids = q.module_ids();
-        assert!(ids.windows(2).any(|w| w[1] - w[0] > 1), "ids are not contiguous");
+        assert!(
+            ids.windows(2).any(|w| w[1] - w[0] > 1),
+            "ids are not contiguous"
+        );
     }
 
     #[test]
@@ -379,23 +496,58 @@ mod tests {
         let text = "name = \"x\"\nmodules = [\n  { id = 1 },\n  { id = 1 },\n]\n";
         let e = Scenario::parse(text, "bad.toml").unwrap_err().to_string();
         assert!(e.starts_with("bad.toml:4:"), "{e}");
-        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\nlinks = [\n{ a = [1, 7], b = [9, 1] }]\n", "l.toml").unwrap_err().to_string();
-        assert!(e.starts_with("l.toml:4:") && e.contains("not in modules"), "{e}");
-        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\nbogus = 3\n", "u.toml").unwrap_err().to_string();
+        let e = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\nlinks = [\n{ a = [1, 7], b = [9, 1] }]\n",
+            "l.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("l.toml:4:") && e.contains("not in modules"),
+            "{e}"
+        );
+        let e = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\nbogus = 3\n",
+            "u.toml",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.starts_with("u.toml:3:"), "{e}");
-        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 300 }]\n", "i.toml").unwrap_err().to_string();
+        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 300 }]\n", "i.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("i.toml:2:") && e.contains("one-byte"), "{e}");
-        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"explode:all\"\n", "a.toml").unwrap_err().to_string();
-        assert!(e.starts_with("a.toml:") && e.contains("unknown action"), "{e}");
+        let e = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"explode:all\"\n",
+            "a.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("a.toml:") && e.contains("unknown action"),
+            "{e}"
+        );
     }
 
     #[test]
     fn timeline_parses_targets() {
         let a = parse_at("8:kill:coordinator").unwrap();
         assert_eq!(a.action, Action::Kill(Target::Coordinator));
-        assert_eq!(parse_at("1.5:servo:0x15:4500").unwrap().action, Action::Servo { target: Target::Node(0x15), centideg: 4500 });
-        assert_eq!(parse_at("3:restart:wire:0").unwrap().action, Action::Restart(Target::Wire(0)));
-        assert_eq!(parse_at("3:kill:v3").unwrap().action, Action::Kill(Target::Virtual(3)));
+        assert_eq!(
+            parse_at("1.5:servo:0x15:4500").unwrap().action,
+            Action::Servo {
+                target: Target::Node(0x15),
+                centideg: 4500
+            }
+        );
+        assert_eq!(
+            parse_at("3:restart:wire:0").unwrap().action,
+            Action::Restart(Target::Wire(0))
+        );
+        assert_eq!(
+            parse_at("3:kill:v3").unwrap().action,
+            Action::Kill(Target::Virtual(3))
+        );
         assert!(parse_at("3:servo:all:9001").is_err());
         assert!(parse_at("x:kill:all").is_err());
         assert!(parse_at("3:kill:nobody").is_err());

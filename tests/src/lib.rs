@@ -62,7 +62,10 @@ pub fn child_pids(dir: &Path) -> Vec<u32> {
 pub fn alive(pid: u32) -> bool {
     match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
         Ok(stat) => {
-            let state = stat.rsplit(')').next().and_then(|s| s.split_whitespace().next());
+            let state = stat
+                .rsplit(')')
+                .next()
+                .and_then(|s| s.split_whitespace().next());
             !matches!(state, Some("Z") | Some("X"))
         }
         Err(_) => false,
@@ -81,7 +84,13 @@ pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
         expected.iter().all(|id| {
             stats(dir, &format!("module-{id:#04x}"))
                 .and_then(|s| s["live_nodes"].as_array().cloned())
-                .map(|l| l.iter().filter_map(|v| v.as_u64()).map(|v| v as u8).collect::<Vec<_>>() == expected)
+                .map(|l| {
+                    l.iter()
+                        .filter_map(|v| v.as_u64())
+                        .map(|v| v as u8)
+                        .collect::<Vec<_>>()
+                        == expected
+                })
                 .unwrap_or(false)
         })
     })
@@ -107,11 +116,16 @@ pub fn finish(child: Child, timeout: Duration) -> (Option<i32>, String, String) 
         unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     }
     let out = waiter.join().expect("join").expect("wait");
-    (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 /// Quadruped16 node ids in order.
-pub const QUADRUPED_IDS: [u8; 16] =
-    [0x12, 0x15, 0x23, 0x2A, 0x31, 0x34, 0x38, 0x41, 0x45, 0x47, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C];
+pub const QUADRUPED_IDS: [u8; 16] = [
+    0x12, 0x15, 0x23, 0x2A, 0x31, 0x34, 0x38, 0x41, 0x45, 0x47, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C,
+];
 /// Caterpillar7 node ids in order.
 pub const CATERPILLAR_IDS: [u8; 7] = [0x12, 0x17, 0x1C, 0x21, 0x2B, 0x30, 0x3E];

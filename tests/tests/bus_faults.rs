@@ -10,7 +10,10 @@ use tests::*;
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
 fn prefix_of(dir: &std::path::Path) -> String {
-    processes(dir).unwrap()["prefix"].as_str().unwrap().to_string()
+    processes(dir).unwrap()["prefix"]
+        .as_str()
+        .unwrap()
+        .to_string()
 }
 
 fn stop(child: std::process::Child) -> serde_json::Value {
@@ -43,16 +46,35 @@ fn garbage(seed: u64, n: usize) -> Vec<Vec<u8>> {
 fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     let dir = run_dir("garbage");
     let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)));
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
     let prefix = prefix_of(&dir);
     let node = transport::create_node(&prefix, "test-garbage").unwrap();
     let samples = garbage(0xC0FFEE, 200);
-    let invalid = samples.iter().filter(|s| Envelope::decode(s).is_err()).count() as u64;
+    let invalid = samples
+        .iter()
+        .filter(|s| Envelope::decode(s).is_err())
+        .count() as u64;
     assert!(invalid > 150, "most random bytes are not envelopes");
     // Straight onto the fan-out side, so every module receives them...
-    let mut fanout = Sender::open(&node, &transport::can_rx(0), Shape::OneToMany, Origin::Tool(1)).unwrap();
+    let mut fanout = Sender::open(
+        &node,
+        &transport::can_rx(0),
+        Shape::OneToMany,
+        Origin::Tool(1),
+    )
+    .unwrap();
     // ...and onto the wire's input.
-    let mut to_wire = Sender::open(&node, &transport::can_tx(0), Shape::ManyToOne, Origin::Tool(2)).unwrap();
+    let mut to_wire = Sender::open(
+        &node,
+        &transport::can_tx(0),
+        Shape::ManyToOne,
+        Origin::Tool(2),
+    )
+    .unwrap();
     for s in &samples {
         if Envelope::decode(s).is_err() {
             fanout.publish_raw(s).unwrap();
@@ -64,19 +86,36 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     // Keep the publishers alive until the samples are read: a vanished publisher's unread
     // samples go with it (as frames on a CAN bus whose sender lost power mid-frame would).
     let counted = wait_for(Duration::from_secs(20), || {
-        CATERPILLAR_IDS.iter().all(|id| stats(&dir, &format!("module-{id:#04x}")).is_some_and(|s| s["decode_errors"].as_u64() == Some(invalid)))
+        CATERPILLAR_IDS.iter().all(|id| {
+            stats(&dir, &format!("module-{id:#04x}"))
+                .is_some_and(|s| s["decode_errors"].as_u64() == Some(invalid))
+        })
     });
     assert!(counted, "every module counts exactly the malformed samples");
     drop((fanout, to_wire, node));
     // The swarm still works: membership holds and heartbeats flow.
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(10)));
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(10)
+    ));
     let s = stop(child);
     for m in s["modules"].as_array().unwrap() {
         assert_eq!(m["decode_errors"].as_u64(), Some(invalid));
         assert_eq!(m["alive_at_end"], true, "no module crashed");
     }
-    let wire = s["processes"].as_array().unwrap().iter().find(|p| p["role"] == "wire").unwrap().clone();
-    assert_eq!(wire["decode_errors"].as_u64(), Some(invalid), "the wire rejects them too");
+    let wire = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "wire")
+        .unwrap()
+        .clone();
+    assert_eq!(
+        wire["decode_errors"].as_u64(),
+        Some(invalid),
+        "the wire rejects them too"
+    );
     assert!(wire["exit"].as_str().unwrap().starts_with("exit 0"));
 }
 
@@ -84,48 +123,120 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
 fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     let dir = run_dir("ir");
     let child = spawn_launch(EXE, "quadruped16", &dir, &["--duration", "600"]);
-    assert!(wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)));
+    assert!(wait_membership(
+        &dir,
+        &QUADRUPED_IDS,
+        Duration::from_secs(60)
+    ));
     let prefix = prefix_of(&dir);
     let node = transport::create_node(&prefix, "test-ir").unwrap();
     // This test stands in for the front shoulder's (0x12) IR transmitter: the bytes go
     // module -> world -> neighbour exactly as the module's own blinks would.
-    let mut ir = Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, Origin::Node(0x12)).unwrap();
+    let mut ir = Sender::open(
+        &node,
+        &transport::ir_tx(),
+        Shape::ManyToOne,
+        Origin::Node(0x12),
+    )
+    .unwrap();
     // Port 3 of 0x12 touches port 1 of 0x31 (quadruped16.toml).
-    ir.publish(0, Body::IrTx { ports: PortSet::single(3).unwrap(), byte: 0xA5 }).unwrap();
+    ir.publish(
+        0,
+        Body::IrTx {
+            ports: PortSet::single(3).unwrap(),
+            byte: 0xA5,
+        },
+    )
+    .unwrap();
     ir.notify().unwrap();
-    let arrived = wait_for(Duration::from_secs(20), || stats(&dir, "module-0x31").is_some_and(|s| s["ir_rx"] == 1));
+    let arrived = wait_for(Duration::from_secs(20), || {
+        stats(&dir, "module-0x31").is_some_and(|s| s["ir_rx"] == 1)
+    });
     assert!(arrived, "leg-fl-1 received the byte");
     let log = std::fs::read_to_string(dir.join("logs/module-0x31.jsonl")).unwrap();
-    assert!(log.contains("port: 1") && log.contains("byte: 165"), "on its port 1, byte 0xA5");
+    assert!(
+        log.contains("port: 1") && log.contains("byte: 165"),
+        "on its port 1, byte 0xA5"
+    );
     // Give any stray delivery a chance to show, then check nobody else heard it.
-    assert!(wait_for(Duration::from_secs(3), || stats(&dir, "world").is_some_and(|s| s["extra"]["ir"]["ir_tx"] == 1)));
+    assert!(wait_for(Duration::from_secs(3), || stats(&dir, "world")
+        .is_some_and(|s| s["extra"]["ir"]["ir_tx"] == 1)));
     let s = stop(child);
     for m in s["modules"].as_array().unwrap() {
         let want = if m["node_id"] == 0x31 { 1 } else { 0 };
-        assert_eq!(m["ir_rx"], want, "module {} heard {} IR bytes", m["node_id"], m["ir_rx"]);
+        assert_eq!(
+            m["ir_rx"], want,
+            "module {} heard {} IR bytes",
+            m["node_id"], m["ir_rx"]
+        );
     }
-    let world = s["processes"].as_array().unwrap().iter().find(|p| p["role"] == "world").unwrap().clone();
+    let world = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "world")
+        .unwrap()
+        .clone();
     assert_eq!(world["extra"]["ir"]["ir_delivered"], 1);
 }
 
 #[test]
 fn a_wire_killed_and_restarted_resumes_the_segment() {
     let dir = run_dir("wire-restart");
-    let child = spawn_launch(EXE, "caterpillar7", &dir, &["--speed", "2", "--duration", "600", "--at", "3:kill:wire:0", "--at", "8:restart:wire:0"]);
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)), "formed before the cut");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "2",
+            "--duration",
+            "600",
+            "--at",
+            "3:kill:wire:0",
+            "--at",
+            "8:restart:wire:0",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "formed before the cut"
+    );
     // During the silence every module marks its peers dead...
     let alone = wait_for(Duration::from_secs(30), || {
         CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, &format!("module-{id:#04x}")).is_some_and(|s| s["live_nodes"].as_array().map(|l| l.len()) == Some(1))
+            stats(&dir, &format!("module-{id:#04x}"))
+                .is_some_and(|s| s["live_nodes"].as_array().map(|l| l.len()) == Some(1))
         })
     });
     assert!(alone, "modules noticed the silent bus");
     // ...and rebuilds the membership once the restarted wire carries heartbeats again.
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)), "membership rebuilt");
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "membership rebuilt"
+    );
     let s = stop(child);
-    assert!(s["modules"].as_array().unwrap().iter().all(|m| m["alive_at_end"] == true), "modules survived the silence");
-    let wire = s["processes"].as_array().unwrap().iter().find(|p| p["role"] == "wire").unwrap().clone();
+    assert!(
+        s["modules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|m| m["alive_at_end"] == true),
+        "modules survived the silence"
+    );
+    let wire = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "wire")
+        .unwrap()
+        .clone();
     assert_eq!(wire["restarts"], 1);
-    let faults: Vec<&str> = s["faults"].as_array().unwrap().iter().map(|f| f["action"].as_str().unwrap()).collect();
+    let faults: Vec<&str> = s["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["action"].as_str().unwrap())
+        .collect();
     assert_eq!(faults, vec!["3:kill:wire:0", "8:restart:wire:0"]);
 }

@@ -8,37 +8,74 @@ use tests::*;
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
 fn summary_of(stdout: &str) -> serde_json::Value {
-    serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {stdout}"))
+    serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {stdout}"))
 }
 
 #[test]
 fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
     let dir = run_dir("quadruped");
-    let child = spawn_launch(EXE, "quadruped16", &dir, &["--speed", "4", "--duration", "8", "--seed", "7"]);
+    let child = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dir,
+        &["--speed", "4", "--duration", "8", "--seed", "7"],
+    );
     let (code, stdout, stderr) = finish(child, Duration::from_secs(90));
     assert_eq!(code, Some(0), "stderr: {stderr}");
     let s = summary_of(&stdout);
-    let on_disk: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let on_disk: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s, on_disk, "stdout and summary.json agree");
     for key in [
-        "scenario", "seed", "speed", "sim_seconds", "prefix", "modules", "membership_agreed_sim_s", "coordinator",
-        "coordinator_changes", "decisions", "faults", "leftover_processes", "leftover_shm_files",
+        "scenario",
+        "seed",
+        "speed",
+        "sim_seconds",
+        "prefix",
+        "modules",
+        "membership_agreed_sim_s",
+        "coordinator",
+        "coordinator_changes",
+        "decisions",
+        "faults",
+        "leftover_processes",
+        "leftover_shm_files",
     ] {
         assert!(s.get(key).is_some(), "summary lacks {key}");
     }
     assert_eq!(s["scenario"], "quadruped16");
     assert_eq!(s["seed"], 7);
-    let agreed = s["membership_agreed_sim_s"].as_f64().expect("membership agreed");
-    assert!(agreed <= 3.0, "membership agreed at {agreed} s sim, want <= 3");
+    let agreed = s["membership_agreed_sim_s"]
+        .as_f64()
+        .expect("membership agreed");
+    assert!(
+        agreed <= 3.0,
+        "membership agreed at {agreed} s sim, want <= 3"
+    );
     assert_eq!(s["coordinator"], 0x12, "coordinator is the lowest id");
     let modules = s["modules"].as_array().unwrap();
     assert_eq!(modules.len(), 16);
     for (i, m) in modules.iter().enumerate() {
-        for key in ["node_id", "virtual_id", "alive_at_end", "restarts", "frames_tx", "frames_rx", "rx_dropped", "decode_errors", "cpu_seconds"] {
+        for key in [
+            "node_id",
+            "virtual_id",
+            "alive_at_end",
+            "restarts",
+            "frames_tx",
+            "frames_rx",
+            "rx_dropped",
+            "decode_errors",
+            "cpu_seconds",
+        ] {
             assert!(m.get(key).is_some(), "module lacks {key}");
         }
         assert_eq!(m["node_id"], QUADRUPED_IDS[i]);
-        assert_eq!(m["virtual_id"], i as u64 + 1, "virtual ids follow node id order");
+        assert_eq!(
+            m["virtual_id"],
+            i as u64 + 1,
+            "virtual ids follow node id order"
+        );
         assert_eq!(m["alive_at_end"], true);
         assert_eq!(m["rx_dropped"], 0, "a 16-module swarm drops nothing");
         assert_eq!(m["decode_errors"], 0);
@@ -53,18 +90,30 @@ fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
     let log = std::fs::read_to_string(dir.join("bus/can0.log")).unwrap();
     let first = log.lines().next().expect("recorded frames");
     bus::candump::parse_line(first).expect("candump -l line");
-    assert!(log.lines().any(|l| l.contains(" can0 712#05")), "heartbeat of 0x12 recorded");
+    assert!(
+        log.lines().any(|l| l.contains(" can0 712#05")),
+        "heartbeat of 0x12 recorded"
+    );
 }
 
 #[test]
 fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     let dir = run_dir("sigint");
     let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)), "caterpillar formed");
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "caterpillar formed"
+    );
     let pids = child_pids(&dir);
     assert_eq!(pids.len(), 9, "wire + world + 7 modules");
-    let prefix = processes(&dir).unwrap()["prefix"].as_str().unwrap().to_string();
-    assert!(!shm_files(&prefix).is_empty(), "a live run has shared memory");
+    let prefix = processes(&dir).unwrap()["prefix"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        !shm_files(&prefix).is_empty(),
+        "a live run has shared memory"
+    );
     // SAFETY: signalling the launcher we started.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
@@ -74,23 +123,44 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     for pid in pids {
         assert!(!alive(pid), "child {pid} outlived the launcher");
     }
-    assert!(shm_files(&prefix).is_empty(), "shm left: {:?}", shm_files(&prefix));
-    assert!(s["modules"].as_array().unwrap().iter().all(|m| m["alive_at_end"] == true), "all exited cleanly on SIGTERM");
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "shm left: {:?}",
+        shm_files(&prefix)
+    );
+    assert!(
+        s["modules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|m| m["alive_at_end"] == true),
+        "all exited cleanly on SIGTERM"
+    );
 }
 
 #[test]
 fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
     let dir = run_dir("sigkill");
     let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)), "caterpillar formed");
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "caterpillar formed"
+    );
     let pids = child_pids(&dir);
-    let prefix = processes(&dir).unwrap()["prefix"].as_str().unwrap().to_string();
+    let prefix = processes(&dir).unwrap()["prefix"]
+        .as_str()
+        .unwrap()
+        .to_string();
     // SAFETY: killing the launcher we started.
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = finish(child, Duration::from_secs(5));
     let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
     clean_shm(&prefix);
-    assert!(gone, "children still alive 2 s after the launcher died: {:?}", pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>());
+    assert!(
+        gone,
+        "children still alive 2 s after the launcher died: {:?}",
+        pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -98,8 +168,18 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
     // Both robots use node id 0x12: any leak would show up in the other's membership.
     let dq = run_dir("iso-q");
     let dc = run_dir("iso-c");
-    let q = spawn_launch(EXE, "quadruped16", &dq, &["--speed", "4", "--duration", "8"]);
-    let c = spawn_launch(EXE, "caterpillar7", &dc, &["--speed", "4", "--duration", "8"]);
+    let q = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dq,
+        &["--speed", "4", "--duration", "8"],
+    );
+    let c = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dc,
+        &["--speed", "4", "--duration", "8"],
+    );
     let (qc, qout, qerr) = finish(q, Duration::from_secs(90));
     let (cc, cout, cerr) = finish(c, Duration::from_secs(90));
     assert_eq!(qc, Some(0), "{qerr}");
@@ -107,15 +187,44 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
     let (qs, cs) = (summary_of(&qout), summary_of(&cout));
     assert_ne!(qs["prefix"], cs["prefix"]);
     let ids = |s: &serde_json::Value| -> Vec<Vec<u64>> {
-        s["modules"].as_array().unwrap().iter().map(|m| m["live_nodes"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect()).collect()
+        s["modules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| {
+                m["live_nodes"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_u64().unwrap())
+                    .collect()
+            })
+            .collect()
     };
     let qexp: Vec<u64> = QUADRUPED_IDS.iter().map(|v| *v as u64).collect();
     let cexp: Vec<u64> = CATERPILLAR_IDS.iter().map(|v| *v as u64).collect();
-    assert!(ids(&qs).iter().all(|l| *l == qexp), "quadruped saw foreign modules: {:?}", ids(&qs));
-    assert!(ids(&cs).iter().all(|l| *l == cexp), "caterpillar saw foreign modules: {:?}", ids(&cs));
+    assert!(
+        ids(&qs).iter().all(|l| *l == qexp),
+        "quadruped saw foreign modules: {:?}",
+        ids(&qs)
+    );
+    assert!(
+        ids(&cs).iter().all(|l| *l == cexp),
+        "caterpillar saw foreign modules: {:?}",
+        ids(&cs)
+    );
     // Heartbeats only from its own 7 modules: frames_rx of a caterpillar module stays far below
     // what 16 more heart-beating modules would add.
-    let wire_frames = |s: &serde_json::Value| s["processes"].as_array().unwrap().iter().find(|p| p["role"] == "wire").unwrap()["frames_tx"].as_u64().unwrap();
+    let wire_frames = |s: &serde_json::Value| {
+        s["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["role"] == "wire")
+            .unwrap()["frames_tx"]
+            .as_u64()
+            .unwrap()
+    };
     assert!(wire_frames(&cs) < wire_frames(&qs));
 }
 
@@ -123,14 +232,34 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
 fn a_malformed_scenario_is_rejected_with_exit_2_naming_the_line() {
     let dir = run_dir("badfile");
     let path = dir.join("broken.toml");
-    std::fs::write(&path, "name = \"broken\"\nmodules = [\n  { id = 0x12 },\n  { id = 0x12 },\n]\n").unwrap();
-    let out = std::process::Command::new(EXE).arg("launch").arg(&path).output().unwrap();
+    std::fs::write(
+        &path,
+        "name = \"broken\"\nmodules = [\n  { id = 0x12 },\n  { id = 0x12 },\n]\n",
+    )
+    .unwrap();
+    let out = std::process::Command::new(EXE)
+        .arg("launch")
+        .arg(&path)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains(&format!("{}:4:", path.display())) && err.contains("appears twice"), "{err}");
-    let out = std::process::Command::new(EXE).args(["launch", "quadruped16", "--at", "2:kill:0x99"]).output().unwrap();
+    assert!(
+        err.contains(&format!("{}:4:", path.display())) && err.contains("appears twice"),
+        "{err}"
+    );
+    let out = std::process::Command::new(EXE)
+        .args(["launch", "quadruped16", "--at", "2:kill:0x99"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2), "unknown target is bad input");
-    let out = std::process::Command::new(EXE).args(["launch", "no-such-scenario"]).output().unwrap();
+    let out = std::process::Command::new(EXE)
+        .args(["launch", "no-such-scenario"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("quadruped16"), "lists the built-in scenarios");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("quadruped16"),
+        "lists the built-in scenarios"
+    );
 }

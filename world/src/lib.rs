@@ -50,7 +50,10 @@ impl World {
             touching.insert(l.a, l.b);
             touching.insert(l.b, l.a);
         }
-        World { touching, counters: WorldCounters::default() }
+        World {
+            touching,
+            counters: WorldCounters::default(),
+        }
     }
 
     /// Which (module, port) the port `port` of `node` touches, if any.
@@ -65,7 +68,11 @@ impl World {
         for p in ports.iter() {
             let mut candidates = vec![p];
             // A face port also lights the two-face link that spans it, and vice versa.
-            candidates.extend([8u8, 9, 10].into_iter().filter(|l| faces_of(*l).contains(&p)));
+            candidates.extend(
+                [8u8, 9, 10]
+                    .into_iter()
+                    .filter(|l| faces_of(*l).contains(&p)),
+            );
             candidates.extend_from_slice(faces_of(p));
             let mut hit = false;
             for c in candidates {
@@ -100,7 +107,13 @@ mod tests {
         let mut out = vec![];
         // front shoulder's port 3 touches leg-fl-1's port 1
         w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
-        assert_eq!(out, vec![IrDelivery { to: 0x31, frame: IrFrame::new(1, 0xAB).unwrap() }]);
+        assert_eq!(
+            out,
+            vec![IrDelivery {
+                to: 0x31,
+                frame: IrFrame::new(1, 0xAB).unwrap()
+            }]
+        );
         out.clear();
         // all faces of the front shoulder: torso-2 (port 1), two legs (port 1 each)
         w.transmit(0x12, PortSet::ALL_FACES, 0x01, &mut out);
@@ -115,10 +128,19 @@ mod tests {
 
     #[test]
     fn two_face_links_are_lit_by_either_face() {
-        let links = [Link { a: (1, 8), b: (2, 8) }];
+        let links = [Link {
+            a: (1, 8),
+            b: (2, 8),
+        }];
         let mut w = World::new(&links);
         let mut out = vec![];
         w.transmit(1, PortSet::single(2).unwrap(), 9, &mut out);
-        assert_eq!(out, vec![IrDelivery { to: 2, frame: IrFrame::new(8, 9).unwrap() }]);
+        assert_eq!(
+            out,
+            vec![IrDelivery {
+                to: 2,
+                frame: IrFrame::new(8, 9).unwrap()
+            }]
+        );
     }
 }

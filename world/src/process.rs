@@ -34,16 +34,35 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
     let ir_in = Receiver::open(&node, &transport::ir_tx(), Shape::ManyToOne)?;
     let mut ir_out: BTreeMap<NodeId, Sender> = BTreeMap::new();
     for m in &scenario.modules {
-        ir_out.insert(m.id, Sender::open(&node, &transport::ir_rx(m.id), Shape::OneToOne, Origin::World)?);
+        ir_out.insert(
+            m.id,
+            Sender::open(
+                &node,
+                &transport::ir_rx(m.id),
+                Shape::OneToOne,
+                Origin::World,
+            )?,
+        );
     }
     let waitset = transport::create_waitset()?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
-    let stats_tick = waitset.attach_interval(Duration::from_secs(1)).map_err(ws)?;
+    let stats_tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(ws)?;
     spec.ctx.ready_and_await_clock()?;
     let ctx = &spec.ctx;
-    let mut stats = ProcessStats { role: "world".into(), name: ctx.name.clone(), pid: std::process::id(), ..Default::default() };
+    let mut stats = ProcessStats {
+        role: "world".into(),
+        name: ctx.name.clone(),
+        pid: std::process::id(),
+        ..Default::default()
+    };
     let mut deliveries: Vec<IrDelivery> = Vec::new();
-    tracing::info!(modules = scenario.modules.len(), links = scenario.links.len(), "world up");
+    tracing::info!(
+        modules = scenario.modules.len(),
+        links = scenario.links.len(),
+        "world up"
+    );
     loop {
         let mut flush_stats = false;
         let result = waitset
@@ -52,7 +71,10 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
                 CallbackProgression::Continue
             })
             .map_err(ws)?;
-        if matches!(result, WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest) {
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
+        ) {
             break;
         }
         let now = ctx.clock.now();
@@ -63,7 +85,12 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         });
         for d in deliveries.drain(..) {
             if let Some(tx) = ir_out.get_mut(&d.to) {
-                tracing::debug!(to = d.to, port = d.frame.port(), byte = d.frame.byte(), "ir delivery");
+                tracing::debug!(
+                    to = d.to,
+                    port = d.frame.port(),
+                    byte = d.frame.byte(),
+                    "ir delivery"
+                );
                 tx.publish(now.micros(), Body::IrRx(d.frame))?;
                 tx.notify()?;
             }
