@@ -90,4 +90,18 @@ mod tests {
         assert!(parse_line("(1.000000) can0 800#").is_err());
         assert!(parse_line("(1.000000) can0 123#0").is_err());
     }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_lines_never_panic(line in "\\PC{0,60}") {
+            let _ = parse_line(&line);
+        }
+
+        #[test]
+        fn every_frame_round_trips(id in 0u16..=0x7FF, data in proptest::collection::vec(proptest::num::u8::ANY, 0..=8), us in 0u64..4_000_000_000_000_000) {
+            let f = CanFrame::new(id, &data).unwrap();
+            let line = format_line(us, "can3", &f);
+            proptest::prop_assert_eq!(parse_line(&line), Ok((us, "can3".to_string(), f)));
+        }
+    }
 }

@@ -560,4 +560,36 @@ mod tests {
         assert_eq!(c.links.len(), 255);
         assert!(Scenario::resolve("chain:257").is_err());
     }
+
+    #[test]
+    fn arbitrary_text_never_panics() {
+        // A deterministic stream of mutations of a real file: parse must return, never panic.
+        let base = std::fs::read_to_string(builtin_dir().join("quadruped16.toml")).unwrap();
+        let bytes = base.as_bytes();
+        let mut x: u64 = 0x5EED;
+        for _ in 0..2000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let mut m = bytes.to_vec();
+            for k in 0..(1 + x % 4) {
+                let at = ((x >> (8 * k)) as usize) % m.len();
+                m[at] = (x >> (3 * k)) as u8;
+            }
+            let text = String::from_utf8_lossy(&m);
+            let _ = Scenario::parse(&text, "mutated.toml");
+        }
+        for a in [
+            "",
+            ":",
+            "1:",
+            "1:kill",
+            "1:kill:wire",
+            "1:servo:all",
+            "1:servo:v0:1",
+            "1e999:kill:all",
+        ] {
+            assert!(parse_at(a).is_err(), "{a}");
+        }
+    }
 }
