@@ -40,6 +40,54 @@ pub mod sensor_op {
     pub const POSITION: u8 = 0x01;
 }
 
+/// First data byte of an IR_RELAY frame.
+pub mod relay_op {
+    /// "I saw this byte on my IR receivers": `[op, byte]` (seed 4.4, the shared observation).
+    pub const OBSERVATION: u8 = 0x01;
+}
+
+/// First data byte of an NMT-class frame.
+pub mod nmt_op {
+    /// The coordinator's synchronised gait step: `[op, command, step lo, step hi]` (seed 4.4).
+    /// NMT ids win arbitration over everything else, so steps are never queued behind votes.
+    pub const GO: u8 = 0x01;
+}
+
+/// IR command bytes the broadcaster boards send (seed 4.4: limp = 0xFF, stop = 0xEE). The
+/// others are chosen far apart in Hamming distance so a one-bit misread of one command is
+/// never another command.
+pub mod ir_command {
+    pub const WALK: u8 = 0xA5;
+    pub const BACKWARD: u8 = 0x5A;
+    pub const TURN_LEFT: u8 = 0x3C;
+    pub const TURN_RIGHT: u8 = 0xC3;
+    pub const STOP: u8 = 0xEE;
+    pub const LIMP: u8 = 0xFF;
+
+    /// Every command with its command-line name.
+    pub const ALL: [(u8, &str); 6] = [
+        (WALK, "walk"),
+        (BACKWARD, "backward"),
+        (TURN_LEFT, "turn-left"),
+        (TURN_RIGHT, "turn-right"),
+        (STOP, "stop"),
+        (LIMP, "limp"),
+    ];
+
+    pub fn name(byte: u8) -> Option<&'static str> {
+        ALL.iter().find(|(b, _)| *b == byte).map(|(_, n)| *n)
+    }
+
+    pub fn from_name(name: &str) -> Option<u8> {
+        ALL.iter().find(|(_, n)| *n == name).map(|(b, _)| *b)
+    }
+
+    /// Names for display, with unknown (misread) bytes in hex.
+    pub fn describe(byte: u8) -> String {
+        name(byte).map(str::to_string).unwrap_or_else(|| format!("{byte:#04x}"))
+    }
+}
+
 /// Node state byte carried by heartbeats (CANopen NMT states).
 pub mod node_state {
     pub const BOOTING: u8 = 0x00;
@@ -64,6 +112,16 @@ pub mod timing {
     pub const IR_BAUD: u32 = 2_400;
     /// Servo range in centidegrees: +-90 degrees.
     pub const SERVO_LIMIT_CENTIDEG: i16 = 9_000;
+    /// A broadcaster board sends its command as 14 identical messages in series ...
+    pub const BOARD_MESSAGES_PER_BURST: u32 = 14;
+    /// ... every 100 ms (seed 4.4).
+    pub const BOARD_BURST_PERIOD_US: u64 = 100_000;
+    /// How long boards keep repeating a command after it is given: long enough for two full
+    /// 7-port scans (2 x 1.4 s). Not in the seed (its boards repeated while a joystick was held).
+    pub const BOARD_REPEAT_US: u64 = 3_000_000;
+    /// One gait step (one row of a gait table) lasts this long. The seed gives no step time;
+    /// 300 ms makes the 6-row walk a 1.8 s cycle, within what the servo rate allows.
+    pub const GAIT_STEP_US: u64 = 300_000;
 }
 
 /// A frame that is not a catalog message.
@@ -84,6 +142,10 @@ pub enum Message {
     ServoCommand { target: NodeId, centideg: i16 },
     /// The servo of `node` is at `centideg`.
     PositionReport { node: NodeId, centideg: i16 },
+    /// `node` saw `byte` on its IR receivers (a new observation, its vote).
+    Observation { node: NodeId, byte: u8 },
+    /// The coordinator `coordinator` says: play step `step` of the gait for `command`.
+    Go { coordinator: NodeId, command: u8, step: u16 },
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -116,6 +178,13 @@ impl Message {
                 let [lo, hi] = centideg.to_le_bytes();
                 frame(class::SENSOR | node as u16, &[sensor_op::POSITION, lo, hi])
             }
+            Message::Observation { node, byte } => {
+                frame(class::IR_RELAY | node as u16, &[relay_op::OBSERVATION, byte])
+            }
+            Message::Go { coordinator, command, step } => {
+                let [lo, hi] = step.to_le_bytes();
+                frame(class::NMT | coordinator as u16, &[nmt_op::GO, command, lo, hi])
+            }
         }
     }
 
@@ -142,6 +211,18 @@ impl Message {
                 node,
                 centideg: angle(id, data)?,
             }),
+            (class::IR_RELAY, Some(&relay_op::OBSERVATION)) => match data {
+                [_, byte] => Ok(Message::Observation { node, byte: *byte }),
+                _ => Err(CatalogError::BadPayload { id, why: "observation is [op, byte]" }),
+            },
+            (class::NMT, Some(&nmt_op::GO)) => match data {
+                [_, command, lo, hi] => Ok(Message::Go {
+                    coordinator: node,
+                    command: *command,
+                    step: u16::from_le_bytes([*lo, *hi]),
+                }),
+                _ => Err(CatalogError::BadPayload { id, why: "go is [op, command, step lo, step hi]" }),
+            },
             _ => Err(CatalogError::UnknownId(id)),
         }
     }
@@ -195,6 +276,8 @@ mod tests {
                 node: 0x15,
                 centideg: 9000,
             },
+            Message::Observation { node: 0x2A, byte: 0xEE },
+            Message::Go { coordinator: 0x12, command: ir_command::WALK, step: 513 },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
         }

@@ -38,6 +38,13 @@ pub enum Body {
     IrTx { ports: PortSet, byte: u8 },
     /// An IR byte arriving on one port of a module (world -> module).
     IrRx(IrFrame),
+    /// A module's joints playing a gait step (module -> world): the physical push that moves
+    /// the body on the floor.
+    Actuation { command: u8, step: u16 },
+    /// The user sets what the broadcaster boards send (launcher or `ckbot broadcast` -> world).
+    BoardCommand { byte: u8 },
+    /// The hand-held jammer board: `Some(byte)` switches it on sending `byte`, `None` off.
+    Jammer { byte: Option<u8> },
 }
 
 /// One sample on the bus.

@@ -29,9 +29,36 @@ pub struct ProcessStats {
     /// Sim time at which this process first saw the full expected membership.
     pub membership_complete_sim_s: Option<f64>,
     pub position_centideg: Option<i16>,
+    /// This module's current vote (its last shared IR observation), by command name.
+    #[serde(default)]
+    pub vote: Option<String>,
+    /// The decision it acts on.
+    #[serde(default)]
+    pub decision: Option<String>,
+    /// The last gait step it played.
+    #[serde(default)]
+    pub gait_step: Option<u16>,
+    /// Enthusiasm scale of the decision (1 outside that mode).
+    #[serde(default)]
+    pub scale: Option<f64>,
+    /// Every decision it took, in order.
+    #[serde(default)]
+    pub decisions: Vec<DecisionStat>,
     /// Free-form extra counters of a role (wire counters, IR routing counts...).
     #[serde(default)]
     pub extra: serde_json::Value,
+}
+
+/// One decision of one module.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DecisionStat {
+    pub command: String,
+    pub decided_sim_s: f64,
+    pub agreeing: usize,
+    pub total: usize,
+    /// The first Go step it played for this decision, and when.
+    pub first_step: Option<u16>,
+    pub first_step_sim_s: Option<f64>,
 }
 
 impl ProcessStats {

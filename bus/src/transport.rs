@@ -9,7 +9,8 @@
 //! * `ckbot/can<N>/tx`   nodes -> wire of segment N (many publishers, one subscriber);
 //! * `ckbot/can<N>/rx`   wire -> every node of segment N (fan-out);
 //! * `ckbot/ir/tx`       modules -> world (IR blinks);
-//! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports).
+//! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
+//! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send).
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -85,6 +86,10 @@ pub fn ir_tx() -> String {
 }
 pub fn ir_rx(node: u8) -> String {
     format!("ckbot/ir/rx/{node:02x}")
+}
+/// Control of the world by the user: board commands, the jammer.
+pub fn world_ctl() -> String {
+    "ckbot/world/ctl".to_string()
 }
 
 /// The iceoryx2 config of a run: everything lives under `prefix`.

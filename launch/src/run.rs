@@ -52,6 +52,10 @@ pub struct LaunchArgs {
     /// Print the summary as one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,
+    /// Log level of every process (error, warn, info, debug, trace, or a RUST_LOG filter);
+    /// default: RUST_LOG, else info. `debug` records a span per state machine step.
+    #[arg(long)]
+    pub log_level: Option<String>,
 }
 
 static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
@@ -235,6 +239,11 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         bus::clock::monotonic_ns() & 0xffff
     );
     let quiet = args.json || !std::io::stderr().is_terminal();
+    if let Some(level) = &args.log_level {
+        // SAFETY: still single-threaded here (no child, no iceoryx2 node yet); the children
+        // inherit the variable and read it in `bus::logfmt::filter_from_env`.
+        unsafe { std::env::set_var("RUST_LOG", level) };
+    }
     install_stop_handlers();
     let mut sup = Supervisor::new(&scenario, &run_dir, &prefix, speed, timing, args.seed)?;
     let result = sup.run(duration, quiet);
@@ -378,6 +387,11 @@ impl Supervisor {
                 node: m.id,
                 segment: m.segment,
                 dead_after_periods: scenario.dead_after_periods,
+                vote_mode: module_actor::VoteMode::Majority,
+                designated: None,
+                gaits: scenario.name.clone(),
+                modules: scenario.modules.len(),
+                seed,
             };
             children.push(Child::new(
                 name,
@@ -717,11 +731,13 @@ impl Supervisor {
                 self.write_processes();
             }
         }
-        self.faults.push(FaultRecord {
+        let record = FaultRecord {
             sim_s: now,
             action: a.text.clone(),
             targets: names,
-        });
+        };
+        crate::views::faults::append(&self.run_dir, &record);
+        self.faults.push(record);
         Ok(())
     }
 

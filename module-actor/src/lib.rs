@@ -1,18 +1,33 @@
-//! One CKBot module: heartbeat, membership and the servo, as a sans-IO state machine.
+//! One CKBot module as a sans-IO state machine: heartbeat and membership, the servo, and the
+//! distributed IR fault tolerance of seed chapter 4 (fig 4.6).
 //!
 //! [`Module`] takes inputs (a CAN frame from the wire, an IR byte from the world, or a timer
 //! wake-up) at a sim time and pushes what must happen into an output list. It owns no sockets,
-//! clocks or threads: [`process`] is the thin iceoryx2 shell that runs it as an OS process, and a
-//! simulation can drive the very same code on virtual time.
+//! clocks or threads: [`process`] is the thin iceoryx2 shell that runs it as an OS process, and
+//! the simulation drives the very same code on virtual time.
+//!
+//! The fault-tolerance loop (seed 4.4): the module list comes from heartbeats (2 s boot
+//! window, kept up to date afterwards); the IR receiver listens to one of the 7 ports for
+//! 200 ms at a time; a *new* observation (different from the last one shared) is broadcast on
+//! CAN as this module's vote; every module keeps the latest vote of every module and decides by
+//! the configured [`VoteMode`]; a decision holds until a new one wins. The coordinator (lowest
+//! live id) broadcasts a synchronised "Go" for every gait step and every module, the
+//! coordinator included, steps on it, playing its own column of the gait table by virtual id.
 
+pub mod gaits;
 pub mod process;
 pub mod servo;
+pub mod vote;
 
-use bus::catalog::{Message, node_state, timing};
+use std::collections::BTreeMap;
+
+use bus::catalog::{Message, ir_command, node_state, timing};
 use bus::membership::{Change, Membership};
 use bus::{CanFrame, IrFrame, NodeId, Origin, PortSet, SimTime};
 
+pub use gaits::{GaitLibrary, GaitTable};
 pub use servo::Servo;
+pub use vote::{Tally, VoteMode};
 
 /// What a module is told at boot.
 #[derive(Clone, Debug)]
@@ -20,6 +35,12 @@ pub struct ModuleConfig {
     pub node: NodeId,
     /// Missed heartbeat periods after which a peer counts as dead (2.5 by default).
     pub dead_after_periods: f64,
+    pub vote_mode: VoteMode,
+    /// The centralized mode's voter; `None` = the coordinator.
+    pub designated: Option<NodeId>,
+    pub gaits: GaitLibrary,
+    /// Offset of this module's RX port scan (real modules do not scan in lockstep).
+    pub scan_phase_us: u64,
 }
 
 impl ModuleConfig {
@@ -27,8 +48,20 @@ impl ModuleConfig {
         ModuleConfig {
             node,
             dead_after_periods: timing::DEAD_AFTER_PERIODS,
+            vote_mode: VoteMode::Majority,
+            designated: None,
+            gaits: GaitLibrary::default(),
+            scan_phase_us: scan_phase(node, 0),
         }
     }
+}
+
+/// A deterministic per-module scan phase in 0..1.4 s from the node id and the run's seed.
+pub fn scan_phase(node: NodeId, seed: u64) -> u64 {
+    let mut z = seed ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)) % (7 * timing::IR_PORT_DWELL_US)
 }
 
 /// Inputs of the state machine.
@@ -43,30 +76,32 @@ pub enum Input {
 }
 
 /// Things that happen in the module's own world.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Event {
     PeerJoined(NodeId),
     PeerLeft(NodeId),
-    CoordinatorChanged {
-        from: NodeId,
-        to: NodeId,
-    },
+    CoordinatorChanged { from: NodeId, to: NodeId },
     ServoGoal(i16),
     IrReceived(IrFrame),
+    /// A new observation became this module's vote and was shared.
+    Observed(u8),
+    /// A new decision won.
+    Decided { command: u8, agreeing: usize, total: usize },
+    /// A gait step was played.
+    Stepped { command: u8, step: u16 },
     /// A frame that is not in the catalog (counted, otherwise ignored).
     UnknownFrame(CanFrame),
 }
 
 /// Outputs the shell must carry out.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Output {
     Can(CanFrame),
-    Ir {
-        ports: PortSet,
-        byte: u8,
-    },
+    Ir { ports: PortSet, byte: u8 },
     /// New servo position (centidegrees) after a 60 Hz update.
     Servo(i16),
+    /// The joints play a gait step: the physical push the world turns into motion.
+    Actuate { command: u8, step: u16 },
     Event(Event),
 }
 
@@ -78,18 +113,40 @@ pub struct ModuleCounters {
     pub heartbeats_sent: u64,
     pub unknown_frames: u64,
     pub ir_rx: u64,
+    /// IR bytes on a port the multiplexer was not listening to.
+    pub ir_ignored: u64,
+    pub observations_shared: u64,
+    pub go_sent: u64,
     pub coordinator_changes: u64,
+}
+
+/// One decision as this module lived it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DecisionRecord {
+    pub command: u8,
+    pub decided_at: SimTime,
+    pub agreeing: usize,
+    pub total: usize,
+    /// The first Go step played for this decision, and when.
+    pub first_step: Option<(u16, SimTime)>,
 }
 
 const SERVO_PERIOD_US: u64 = 1_000_000 / timing::SERVO_HZ;
 /// While moving, report the position every this many servo ticks (10 Hz).
 const REPORT_EVERY_TICKS: u64 = 6;
+/// At most this many decisions are remembered (for summaries).
+const HISTORY: usize = 64;
+
+fn is_gait(command: u8) -> bool {
+    command != ir_command::STOP && command != ir_command::LIMP
+}
 
 pub struct Module {
     config: ModuleConfig,
     membership: Membership,
     servo: Servo,
     booted: bool,
+    boot_at: SimTime,
     next_heartbeat: SimTime,
     next_servo: SimTime,
     last_reported: Option<i16>,
@@ -98,6 +155,19 @@ pub struct Module {
     /// the 60 Hz tick needs no wake-up (the PWM holds the same pulse). Saves idle CPU.
     servo_resting: bool,
     coordinator: NodeId,
+    last_shared: Option<u8>,
+    votes: BTreeMap<NodeId, u8>,
+    decision: Option<u8>,
+    scale: f64,
+    /// The last Go step seen on the bus (or sent), so a new coordinator continues the count.
+    last_go_step: Option<u16>,
+    /// Coordinator only: when the next Go is due (None = nothing to step).
+    next_go: Option<SimTime>,
+    gait_step: Option<u16>,
+    limp: bool,
+    /// The boot window has closed and the votes gathered in it were counted.
+    boot_closed: bool,
+    pub history: Vec<DecisionRecord>,
     /// Sim time of the last change of the live set (for "membership agreed" figures).
     pub membership_changed_at: SimTime,
     pub counters: ModuleCounters,
@@ -111,11 +181,22 @@ impl Module {
             membership,
             servo: Servo::default(),
             booted: false,
+            boot_at: SimTime::ZERO,
             next_heartbeat: SimTime::ZERO,
             next_servo: SimTime::ZERO,
             last_reported: None,
             ticks_since_report: 0,
             servo_resting: false,
+            last_shared: None,
+            votes: BTreeMap::new(),
+            decision: None,
+            scale: 1.0,
+            last_go_step: None,
+            next_go: None,
+            gait_step: None,
+            limp: false,
+            boot_closed: false,
+            history: Vec::new(),
             membership_changed_at: SimTime::ZERO,
             config,
             counters: ModuleCounters::default(),
@@ -137,22 +218,47 @@ impl Module {
     pub fn position(&self) -> i16 {
         self.servo.position()
     }
+    /// This module's own current vote (its last shared observation).
+    pub fn vote(&self) -> Option<u8> {
+        self.last_shared
+    }
+    /// Every vote this module knows, its own included.
+    pub fn votes(&self) -> &BTreeMap<NodeId, u8> {
+        &self.votes
+    }
+    pub fn decision(&self) -> Option<u8> {
+        self.decision
+    }
+    /// Enthusiasm scale of the current decision (1.0 in other modes).
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+    pub fn gait_step(&self) -> Option<u16> {
+        self.gait_step
+    }
+    pub fn is_limp(&self) -> bool {
+        self.limp
+    }
+
+    /// The IR port the receiver multiplexer listens to at `now` (1..=7, 200 ms each).
+    pub fn listening_port(&self, now: SimTime) -> u8 {
+        let t = now.since(self.boot_at) + self.config.scan_phase_us;
+        1 + ((t / timing::IR_PORT_DWELL_US) % 7) as u8
+    }
 
     /// Advances to `now`, takes one input, pushes what must happen to `out`.
     pub fn handle(&mut self, now: SimTime, input: Input, out: &mut Vec<Output>) {
         if !self.booted {
             // First call: heartbeat at once so peers learn of us, servo ticks from now on.
             self.booted = true;
+            self.boot_at = now;
             self.next_heartbeat = now;
             self.next_servo = now;
             self.membership_changed_at = now;
         }
         match input {
             Input::Can { frame, .. } => self.on_frame(now, frame, out),
-            Input::Ir(ir) => {
-                self.counters.ir_rx += 1;
-                out.push(Output::Event(Event::IrReceived(ir)));
-            }
+            Input::Ir(ir) => self.on_ir(now, ir, out),
             Input::Timer => {}
         }
         self.run_timers(now, out);
@@ -167,7 +273,40 @@ impl Module {
         if let Some(e) = self.membership.next_expiry() {
             t = t.min(e);
         }
+        if let Some(g) = self.next_go {
+            t = t.min(g);
+        }
+        if self.booted && !self.boot_closed {
+            // Votes that arrived during the boot window are counted when it closes.
+            t = t.min(self.boot_at.plus_us(timing::BOOT_WINDOW_US));
+        }
         t
+    }
+
+    fn in_boot_window(&self, now: SimTime) -> bool {
+        now.since(self.boot_at) < timing::BOOT_WINDOW_US
+    }
+
+    fn on_ir(&mut self, now: SimTime, ir: IrFrame, out: &mut Vec<Output>) {
+        self.counters.ir_rx += 1;
+        let listening = self.listening_port(now);
+        let port = ir.port();
+        let two_face_covers = matches!((port, listening), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6));
+        if port != listening && !two_face_covers {
+            // The USART is multiplexed to one port; bytes on the others are never seen.
+            self.counters.ir_ignored += 1;
+            return;
+        }
+        out.push(Output::Event(Event::IrReceived(ir)));
+        if self.last_shared == Some(ir.byte()) {
+            return; // the boards repeat; only a *new* observation is shared
+        }
+        self.last_shared = Some(ir.byte());
+        self.votes.insert(self.config.node, ir.byte());
+        self.counters.observations_shared += 1;
+        out.push(Output::Can(Message::Observation { node: self.config.node, byte: ir.byte() }.to_frame()));
+        out.push(Output::Event(Event::Observed(ir.byte())));
+        self.recompute(now, out);
     }
 
     fn on_frame(&mut self, now: SimTime, frame: CanFrame, out: &mut Vec<Output>) {
@@ -176,17 +315,23 @@ impl Module {
                 if let Some(Change::Joined(n)) = self.membership.observe(node, now) {
                     self.membership_changed_at = now;
                     out.push(Output::Event(Event::PeerJoined(n)));
-                    self.check_coordinator(out);
+                    self.check_coordinator(now, out);
+                    self.recompute(now, out);
                 }
             }
             Ok(Message::ServoCommand { target, centideg }) if target == self.config.node => {
-                let goal = self.servo.set_goal(centideg);
-                if self.servo_resting && goal != self.servo.position() {
-                    // Wake from rest: re-align the tick grid to now, nothing was missed.
-                    self.servo_resting = false;
-                    self.next_servo = now;
-                }
+                let goal = self.set_goal(now, centideg);
                 out.push(Output::Event(Event::ServoGoal(goal)));
+            }
+            Ok(Message::Observation { node, byte }) if node != self.config.node => {
+                self.votes.insert(node, byte);
+                self.recompute(now, out);
+            }
+            Ok(Message::Go { command, step, .. }) => {
+                self.last_go_step = Some(step);
+                if self.decision == Some(command) {
+                    self.play(now, command, step, out);
+                }
             }
             Ok(_) => {}
             Err(_) => {
@@ -196,246 +341,168 @@ impl Module {
         }
     }
 
+    fn set_goal(&mut self, now: SimTime, centideg: i16) -> i16 {
+        self.limp = false;
+        let goal = self.servo.set_goal(centideg);
+        if self.servo_resting && goal != self.servo.position() {
+            // Wake from rest: re-align the tick grid to now, nothing was missed.
+            self.servo_resting = false;
+            self.next_servo = now;
+        }
+        goal
+    }
+
+    /// Counts the votes; a new winner becomes the decision (and holds until another wins).
+    fn recompute(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        if self.in_boot_window(now) {
+            return; // the module list is still being built
+        }
+        let live = self.membership.live();
+        let designated = self.config.designated.unwrap_or(self.coordinator);
+        let Some(tally) = vote::decide(self.config.vote_mode, &self.votes, &live, designated) else { return };
+        if self.config.vote_mode == VoteMode::Enthusiasm && self.decision == Some(tally.winner) {
+            self.scale = tally.share();
+        }
+        // Only known commands can be acted on; a majority of misreads changes nothing.
+        if ir_command::name(tally.winner).is_none() || self.decision == Some(tally.winner) {
+            return;
+        }
+        self.decision = Some(tally.winner);
+        self.scale = if self.config.vote_mode == VoteMode::Enthusiasm { tally.share() } else { 1.0 };
+        self.history.push(DecisionRecord {
+            command: tally.winner,
+            decided_at: now,
+            agreeing: tally.agreeing,
+            total: tally.total,
+            first_step: None,
+        });
+        if self.history.len() > HISTORY {
+            self.history.remove(0);
+        }
+        out.push(Output::Event(Event::Decided { command: tally.winner, agreeing: tally.agreeing, total: tally.total }));
+        if self.coordinator == self.config.node {
+            self.next_go = Some(now);
+        }
+    }
+
+    /// Plays `step` of `command`: this module's column of the gait, or stop / limp.
+    fn play(&mut self, now: SimTime, command: u8, step: u16, out: &mut Vec<Output>) {
+        self.gait_step = Some(step);
+        if let Some(rec) = self.history.last_mut()
+            && rec.command == command
+            && rec.first_step.is_none()
+        {
+            rec.first_step = Some((step, now));
+        }
+        match command {
+            ir_command::STOP => {
+                let here = self.servo.position();
+                self.set_goal(now, here);
+            }
+            ir_command::LIMP => {
+                // Servo slack: the joint holds no goal and no longer moves by itself.
+                let here = self.servo.position();
+                self.set_goal(now, here);
+                self.limp = true;
+            }
+            _ => {
+                let vid = self.virtual_id().unwrap_or(0);
+                if let Some(angle) = self.config.gaits.get(command).and_then(|g| g.angle(step, vid)) {
+                    let scaled = (angle as f64 * self.scale).round() as i16;
+                    self.set_goal(now, scaled);
+                }
+            }
+        }
+        out.push(Output::Actuate { command, step });
+        out.push(Output::Event(Event::Stepped { command, step }));
+    }
+
     fn run_timers(&mut self, now: SimTime, out: &mut Vec<Output>) {
         for change in self.membership.expire(now) {
             if let Change::Left(n) = change {
                 self.membership_changed_at = now;
+                self.votes.remove(&n);
                 out.push(Output::Event(Event::PeerLeft(n)));
             }
         }
-        self.check_coordinator(out);
+        self.check_coordinator(now, out);
+        if !self.boot_closed && !self.in_boot_window(now) {
+            self.boot_closed = true;
+            self.recompute(now, out);
+        }
         if now >= self.next_heartbeat {
             out.push(Output::Can(
-                Message::Heartbeat {
-                    node: self.config.node,
-                    state: node_state::OPERATIONAL,
-                }
-                .to_frame(),
+                Message::Heartbeat { node: self.config.node, state: node_state::OPERATIONAL }.to_frame(),
             ));
             self.counters.heartbeats_sent += 1;
             // After a pause (SIGSTOP) do not burst the missed beats: resume the 1 Hz rhythm.
             let periods = now.since(self.next_heartbeat) / timing::HEARTBEAT_PERIOD_US + 1;
-            self.next_heartbeat = self
-                .next_heartbeat
-                .plus_us(periods * timing::HEARTBEAT_PERIOD_US);
+            self.next_heartbeat = self.next_heartbeat.plus_us(periods * timing::HEARTBEAT_PERIOD_US);
         }
-        if now >= self.next_servo && !self.servo_resting {
-            let due = now.since(self.next_servo) / SERVO_PERIOD_US + 1;
-            // A tick that runs more than a period late means the periods in between were lost.
-            self.counters.servo_ticks += 1;
-            self.counters.servo_ticks_missed += due - 1;
-            self.next_servo = self.next_servo.plus_us(due * SERVO_PERIOD_US);
-            let moved = self.servo.step(due * SERVO_PERIOD_US);
-            self.servo_resting = !moved && self.servo.position() == self.servo.goal();
-            if moved {
-                out.push(Output::Servo(self.servo.position()));
-            }
-            self.ticks_since_report += 1;
-            let pos = self.servo.position();
-            let arrived = !moved && self.last_reported != Some(pos);
-            if arrived || (moved && self.ticks_since_report >= REPORT_EVERY_TICKS) {
-                self.ticks_since_report = 0;
-                self.last_reported = Some(pos);
-                out.push(Output::Can(
-                    Message::PositionReport {
-                        node: self.config.node,
-                        centideg: pos,
-                    }
-                    .to_frame(),
-                ));
-            }
+        self.run_go(now, out);
+        self.run_servo(now, out);
+    }
+
+    /// Coordinator only: the synchronised "Go" for every gait step.
+    fn run_go(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        let Some(due) = self.next_go else { return };
+        if now < due {
+            return;
+        }
+        if self.coordinator != self.config.node {
+            self.next_go = None;
+            return;
+        }
+        let Some(command) = self.decision else {
+            self.next_go = None;
+            return;
+        };
+        let step = self.last_go_step.map(|s| s.wrapping_add(1)).unwrap_or(0);
+        self.last_go_step = Some(step);
+        self.counters.go_sent += 1;
+        out.push(Output::Can(Message::Go { coordinator: self.config.node, command, step }.to_frame()));
+        self.play(now, command, step, out);
+        // Gaits step on; stop and limp need a single synchronised Go.
+        self.next_go = is_gait(command).then(|| now.plus_us(timing::GAIT_STEP_US));
+    }
+
+    fn run_servo(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        if now < self.next_servo || self.servo_resting {
+            return;
+        }
+        let due = now.since(self.next_servo) / SERVO_PERIOD_US + 1;
+        // A tick that runs more than a period late means the periods in between were lost.
+        self.counters.servo_ticks += 1;
+        self.counters.servo_ticks_missed += due - 1;
+        self.next_servo = self.next_servo.plus_us(due * SERVO_PERIOD_US);
+        let moved = !self.limp && self.servo.step(due * SERVO_PERIOD_US);
+        self.servo_resting = !moved && (self.limp || self.servo.position() == self.servo.goal());
+        if moved {
+            out.push(Output::Servo(self.servo.position()));
+        }
+        self.ticks_since_report += 1;
+        let pos = self.servo.position();
+        let arrived = !moved && self.last_reported != Some(pos);
+        if arrived || (moved && self.ticks_since_report >= REPORT_EVERY_TICKS) {
+            self.ticks_since_report = 0;
+            self.last_reported = Some(pos);
+            out.push(Output::Can(Message::PositionReport { node: self.config.node, centideg: pos }.to_frame()));
         }
     }
 
-    fn check_coordinator(&mut self, out: &mut Vec<Output>) {
+    fn check_coordinator(&mut self, now: SimTime, out: &mut Vec<Output>) {
         let c = self.membership.coordinator();
         if c != self.coordinator {
-            out.push(Output::Event(Event::CoordinatorChanged {
-                from: self.coordinator,
-                to: c,
-            }));
+            out.push(Output::Event(Event::CoordinatorChanged { from: self.coordinator, to: c }));
             self.coordinator = c;
             self.counters.coordinator_changes += 1;
+            if c == self.config.node && self.decision.is_some_and(is_gait) {
+                // Take over the Go sync at once; the step count continues from the last Go.
+                self.next_go = Some(now);
+            }
         }
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn hb(node: NodeId) -> Input {
-        Input::Can {
-            from: Origin::Node(node),
-            frame: Message::Heartbeat { node, state: 5 }.to_frame(),
-        }
-    }
-
-    fn frames(out: &[Output]) -> Vec<CanFrame> {
-        out.iter()
-            .filter_map(|o| {
-                if let Output::Can(f) = o {
-                    Some(*f)
-                } else {
-                    None
-                }
-            })
-            .collect()
-    }
-
-    #[test]
-    fn heartbeats_at_one_hertz_in_sim_time() {
-        let mut m = Module::new(ModuleConfig::new(0x23));
-        let mut out = vec![];
-        let mut t = SimTime::ZERO;
-        while t <= SimTime::from_secs_f64(10.0) {
-            m.handle(t, Input::Timer, &mut out);
-            t = m.next_deadline();
-        }
-        let beats = frames(&out).iter().filter(|f| f.id() == 0x723).count();
-        assert_eq!(beats, 11, "t = 0, 1, ..., 10 s");
-        assert_eq!(m.counters.servo_ticks_missed, 0);
-        assert!(
-            m.counters.servo_ticks < 5,
-            "a servo at rest needs no 60 Hz wake-ups"
-        );
-    }
-
-    #[test]
-    fn membership_virtual_ids_and_coordinator() {
-        let mut m = Module::new(ModuleConfig::new(0x23));
-        let mut out = vec![];
-        m.handle(SimTime(0), hb(0x40), &mut out);
-        m.handle(SimTime(10), hb(0x15), &mut out);
-        assert_eq!(m.live(), vec![0x15, 0x23, 0x40]);
-        assert_eq!(m.virtual_id(), Some(2));
-        assert_eq!(m.coordinator(), 0x15);
-        // 0x15 stops heart-beating: dead after 2.5 s, coordinator moves to us.
-        m.handle(SimTime::from_secs_f64(2.0), hb(0x40), &mut out);
-        m.handle(SimTime::from_secs_f64(2.6), Input::Timer, &mut out);
-        assert_eq!(m.live(), vec![0x23, 0x40]);
-        assert_eq!(m.coordinator(), 0x23);
-        assert!(out.contains(&Output::Event(Event::CoordinatorChanged {
-            from: 0x15,
-            to: 0x23
-        })));
-    }
-
-    #[test]
-    fn servo_moves_at_a_limited_rate_and_reports() {
-        let mut m = Module::new(ModuleConfig::new(0x12));
-        let mut out = vec![];
-        let cmd = Message::ServoCommand {
-            target: 0x12,
-            centideg: 12_000,
-        }
-        .to_frame();
-        m.handle(
-            SimTime(0),
-            Input::Can {
-                from: Origin::Launcher,
-                frame: cmd,
-            },
-            &mut out,
-        );
-        assert!(
-            out.contains(&Output::Event(Event::ServoGoal(9000))),
-            "clamped to +-90 deg"
-        );
-        let mut t = SimTime(0);
-        while t < SimTime::from_secs_f64(0.1) {
-            t = m.next_deadline();
-            m.handle(t, Input::Timer, &mut out);
-        }
-        assert!(
-            m.position() > 0 && m.position() < 9000,
-            "rate limited, not a jump"
-        );
-        while t < SimTime::from_secs_f64(2.0) {
-            t = m.next_deadline();
-            m.handle(t, Input::Timer, &mut out);
-        }
-        assert_eq!(m.position(), 9000);
-        let reports: Vec<i16> = frames(&out)
-            .iter()
-            .filter_map(|f| match Message::from_frame(f) {
-                Ok(Message::PositionReport { centideg, .. }) => Some(centideg),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(reports.last(), Some(&9000), "final position is reported");
-        assert!(reports.windows(2).all(|w| w[0] <= w[1]));
-    }
-
-    #[test]
-    fn a_late_wakeup_counts_missed_ticks() {
-        let mut m = Module::new(ModuleConfig::new(1));
-        let mut out = vec![];
-        let cmd = Message::ServoCommand {
-            target: 1,
-            centideg: 9000,
-        }
-        .to_frame();
-        m.handle(
-            SimTime(0),
-            Input::Can {
-                from: Origin::Launcher,
-                frame: cmd,
-            },
-            &mut out,
-        );
-        m.handle(SimTime(SERVO_PERIOD_US * 5), Input::Timer, &mut out);
-        assert_eq!(m.counters.servo_ticks_missed, 4);
-    }
-
-    #[test]
-    fn moving_servo_ticks_at_60_hz_and_rests_after() {
-        let mut m = Module::new(ModuleConfig::new(1));
-        let mut out = vec![];
-        m.handle(SimTime(0), Input::Timer, &mut out);
-        let t0 = SimTime::from_secs_f64(5.0);
-        let cmd = Message::ServoCommand {
-            target: 1,
-            centideg: -9000,
-        }
-        .to_frame();
-        m.handle(
-            t0,
-            Input::Can {
-                from: Origin::Launcher,
-                frame: cmd,
-            },
-            &mut out,
-        );
-        let before = m.counters.servo_ticks;
-        let mut t = t0;
-        while t < SimTime::from_secs_f64(6.0) {
-            t = m.next_deadline();
-            m.handle(t, Input::Timer, &mut out);
-        }
-        // -90 deg at 300 deg/s is 0.3 s: about 18 ticks of motion, then rest.
-        let moving = m.counters.servo_ticks - before;
-        assert!((17..=21).contains(&moving), "{moving}");
-        assert_eq!(
-            m.counters.servo_ticks_missed, 0,
-            "waking from rest is not a miss"
-        );
-        assert_eq!(m.position(), -9000);
-    }
-
-    #[test]
-    fn unknown_frames_are_counted_not_fatal() {
-        let mut m = Module::new(ModuleConfig::new(1));
-        let mut out = vec![];
-        let f = CanFrame::new(0x555, &[1, 2]).unwrap();
-        m.handle(
-            SimTime(0),
-            Input::Can {
-                from: Origin::Node(9),
-                frame: f,
-            },
-            &mut out,
-        );
-        assert_eq!(m.counters.unknown_frames, 1);
-    }
-}
+mod tests;

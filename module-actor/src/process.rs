@@ -15,7 +15,9 @@ use bus::stats::ProcessStats;
 use bus::transport::{self, Receiver, Sender, Shape};
 use bus::{Body, NodeId, Origin};
 
-use crate::{Input, Module, ModuleConfig, Output};
+use crate::{GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+use bus::catalog::ir_command;
+use bus::stats::DecisionStat;
 
 /// What the launcher tells a module process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -24,6 +26,30 @@ pub struct ModuleSpec {
     pub node: NodeId,
     pub segment: u8,
     pub dead_after_periods: f64,
+    #[serde(default)]
+    pub vote_mode: VoteMode,
+    #[serde(default)]
+    pub designated: Option<NodeId>,
+    /// Gait library name (`quadruped16`, or a chain of `modules`).
+    #[serde(default)]
+    pub gaits: String,
+    #[serde(default)]
+    pub modules: usize,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl ModuleSpec {
+    pub fn config(&self) -> ModuleConfig {
+        ModuleConfig {
+            node: self.node,
+            dead_after_periods: self.dead_after_periods,
+            vote_mode: self.vote_mode,
+            designated: self.designated,
+            gaits: GaitLibrary::named(&self.gaits, self.modules),
+            scan_phase_us: crate::scan_phase(self.node, self.seed),
+        }
+    }
 }
 
 fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
@@ -54,10 +80,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     spec.ctx.ready_and_await_clock()?;
     let ctx = &spec.ctx;
 
-    let mut module = Module::new(ModuleConfig {
-        node: spec.node,
-        dead_after_periods: spec.dead_after_periods,
-    });
+    let mut module = Module::new(spec.config());
     let mut stats = ProcessStats {
         role: "module".into(),
         name: ctx.name.clone(),
@@ -68,6 +91,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let mut out: Vec<Output> = Vec::new();
     let mut frames_rx = 0u64;
     let mut live_before = Vec::new();
+    let mut decisions_before = 0usize;
+    let mut stepped_before = false;
     tracing::info!(node = spec.node, segment = spec.segment, "module up");
     loop {
         let timeout = ctx.clock.wall_until(module.next_deadline());
@@ -88,6 +113,14 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             break;
         }
         let now = ctx.clock.now();
+        // One state machine step; a debug span, so it costs nothing at the default level.
+        let step = tracing::debug_span!(
+            "step",
+            inputs = tracing::field::Empty,
+            outputs = tracing::field::Empty
+        )
+        .entered();
+        let inputs_before = frames_rx + module.counters.ir_rx;
         can_in.drain(|env| {
             if let Body::CanDelivered { from, frame } = env.body
                 && from != me
@@ -102,6 +135,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             }
         });
         module.handle(now, Input::Timer, &mut out);
+        step.record("inputs", frames_rx + module.counters.ir_rx - inputs_before);
+        step.record("outputs", out.len());
 
         let mut sent_can = false;
         let mut sent_ir = false;
@@ -115,8 +150,12 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
                     ir_out.publish(now.micros(), Body::IrTx { ports, byte })?;
                     sent_ir = true;
                 }
+                Output::Actuate { command, step } => {
+                    ir_out.publish(now.micros(), Body::Actuation { command, step })?;
+                    sent_ir = true;
+                }
                 Output::Servo(_) => {}
-                Output::Event(e) => tracing::info!(sim_s = now.as_secs_f64(), event = ?e, "event"),
+                Output::Event(e) => log_event(&e),
             }
         }
         if sent_can {
@@ -127,7 +166,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         }
         let live = module.live();
         let membership_changed = live != live_before;
-        if flush_stats || membership_changed {
+        let decision_changed = module.history.len() != decisions_before
+            || module.history.last().and_then(|d| d.first_step).is_some() != stepped_before;
+        if flush_stats || membership_changed || decision_changed {
+            decisions_before = module.history.len();
+            stepped_before = module.history.last().and_then(|d| d.first_step).is_some();
             live_before = live.clone();
             fill_stats(
                 &mut stats,
@@ -155,6 +198,20 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Membership changes and servo goals at info (rare); per-byte IR and unknown frames at debug.
+fn log_event(e: &crate::Event) {
+    use crate::Event;
+    match e {
+        Event::PeerJoined(n) => tracing::info!(peer = n, "peer joined"),
+        Event::PeerLeft(n) => tracing::info!(peer = n, "peer left"),
+        Event::CoordinatorChanged { from, to } => {
+            tracing::info!(from, to, "coordinator changed")
+        }
+        Event::ServoGoal(goal) => tracing::info!(goal, "servo goal"),
+        other => tracing::debug!(event = ?other, "event"),
+    }
+}
+
 fn fill_stats(
     stats: &mut ProcessStats,
     module: &Module,
@@ -180,5 +237,27 @@ fn fill_stats(
     stats.coordinator = Some(module.coordinator());
     stats.membership_complete_sim_s = Some(module.membership_changed_at.as_secs_f64());
     stats.position_centideg = Some(module.position());
-    stats.extra = serde_json::json!({ "coordinator_changes": module.counters.coordinator_changes });
+    stats.vote = module.vote().map(ir_command::describe);
+    stats.decision = module.decision().map(ir_command::describe);
+    stats.gait_step = module.gait_step();
+    stats.scale = module.decision().map(|_| module.scale());
+    stats.decisions = module
+        .history
+        .iter()
+        .map(|d| DecisionStat {
+            command: ir_command::describe(d.command),
+            decided_sim_s: d.decided_at.as_secs_f64(),
+            agreeing: d.agreeing,
+            total: d.total,
+            first_step: d.first_step.map(|(s, _)| s),
+            first_step_sim_s: d.first_step.map(|(_, t)| t.as_secs_f64()),
+        })
+        .collect();
+    stats.extra = serde_json::json!({
+        "coordinator_changes": module.counters.coordinator_changes,
+        "observations_shared": module.counters.observations_shared,
+        "go_sent": module.counters.go_sent,
+        "ir_ignored": module.counters.ir_ignored,
+        "limp": module.is_limp(),
+    });
 }

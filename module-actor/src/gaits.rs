@@ -1,0 +1,156 @@
+//! Gait tables: rows are steps, columns are modules by virtual id (seed 4.4.1), angles in
+//! centidegrees. Every module carries the whole library and plays its own column.
+//!
+//! The quadruped walk is fig 4.7 of the dissertation. Its first row reads 17 values in the
+//! text; the table has 16 columns, and row 5 mirrors row 1 (-28 <-> 28 at columns 1, 5, 10, 15
+//! and 7/5 at columns 12, 14) once one of the zeros between columns 5 and 11 is dropped, so
+//! that is the row used here. Backward plays the walk rows in reverse order. Turning is not
+//! given in the seed: turn-left plays the walk forward on columns 9-16 and backward on
+//! columns 1-8, turn-right the other way round. The caterpillar walk is a travelling wave
+//! of +-30 degrees over 8 steps, one seventh of a period apart from module to module.
+
+use std::collections::BTreeMap;
+
+use bus::catalog::ir_command;
+
+/// One gait: `rows[step][virtual_id - 1]` in centidegrees.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GaitTable {
+    pub rows: Vec<Vec<i16>>,
+}
+
+impl GaitTable {
+    /// The angle module `virtual_id` (1-based) holds at `step` (wrapping), if it has a column.
+    pub fn angle(&self, step: u16, virtual_id: u8) -> Option<i16> {
+        if self.rows.is_empty() || virtual_id == 0 {
+            return None;
+        }
+        let row = &self.rows[step as usize % self.rows.len()];
+        row.get(virtual_id as usize - 1).copied()
+    }
+
+    pub fn columns(&self) -> usize {
+        self.rows.first().map(|r| r.len()).unwrap_or(0)
+    }
+}
+
+/// The gaits of one configuration, by IR command byte.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct GaitLibrary {
+    pub name: String,
+    pub gaits: BTreeMap<u8, GaitTable>,
+}
+
+/// Fig 4.7, degrees (row 1 reconstructed as described in the module doc).
+const QUADRUPED_WALK_DEG: [[i16; 16]; 6] = [
+    [-28, 0, 0, 0, 28, 0, 0, 0, 0, -28, 0, 7, 0, 7, 28, 0],
+    [-30, 0, 28, -28, 0, 0, 28, 0, 0, -30, 0, 0, -28, 0, 0, 0],
+    [-30, 0, 0, 0, 0, 0, 0, 0, 0, -30, 0, 0, 0, 0, 0, 0],
+    [0, 0, -28, 28, 0, 0, -28, 0, 0, 0, 0, 0, 28, 0, 0, 0],
+    [28, 0, -30, 0, -28, 0, -30, 0, 0, 28, 0, 5, 0, 5, -28, 0],
+    [0, 0, -30, 0, 0, 0, -30, 0, 0, 0, 0, 0, 0, 0, 0, 0],
+];
+
+fn to_centideg(rows: &[[i16; 16]]) -> Vec<Vec<i16>> {
+    rows.iter().map(|r| r.iter().map(|d| d * 100).collect()).collect()
+}
+
+fn reversed(rows: &[Vec<i16>]) -> Vec<Vec<i16>> {
+    rows.iter().rev().cloned().collect()
+}
+
+/// Columns in `back` play the rows in reverse order, the others forward.
+fn split(rows: &[Vec<i16>], back: impl Fn(usize) -> bool) -> Vec<Vec<i16>> {
+    let n = rows.len();
+    (0..n)
+        .map(|step| {
+            (0..rows[step].len())
+                .map(|col| if back(col) { rows[n - 1 - step][col] } else { rows[step][col] })
+                .collect()
+        })
+        .collect()
+}
+
+/// A travelling wave over `columns` modules: +-`amplitude_deg`, `steps` rows per period.
+pub fn travelling_wave(columns: usize, steps: usize, amplitude_deg: f64) -> GaitTable {
+    let rows = (0..steps)
+        .map(|s| {
+            (0..columns)
+                .map(|c| {
+                    let phase = s as f64 / steps as f64 - c as f64 / columns.max(1) as f64;
+                    (amplitude_deg * 100.0 * (std::f64::consts::TAU * phase).sin()).round() as i16
+                })
+                .collect()
+        })
+        .collect();
+    GaitTable { rows }
+}
+
+impl GaitLibrary {
+    /// The seed's 16-module quadruped: walk (fig 4.7), backward, turn left and right.
+    pub fn quadruped16() -> Self {
+        let walk = to_centideg(&QUADRUPED_WALK_DEG);
+        let mut gaits = BTreeMap::new();
+        gaits.insert(ir_command::BACKWARD, GaitTable { rows: reversed(&walk) });
+        gaits.insert(ir_command::TURN_LEFT, GaitTable { rows: split(&walk, |c| c < 8) });
+        gaits.insert(ir_command::TURN_RIGHT, GaitTable { rows: split(&walk, |c| c >= 8) });
+        gaits.insert(ir_command::WALK, GaitTable { rows: walk });
+        GaitLibrary { name: "quadruped16".into(), gaits }
+    }
+
+    /// A chain (the 7-module caterpillar, or any generated chain): travelling waves.
+    pub fn chain(columns: usize) -> Self {
+        let walk = travelling_wave(columns, 8, 30.0);
+        let mut gaits = BTreeMap::new();
+        gaits.insert(ir_command::BACKWARD, GaitTable { rows: reversed(&walk.rows) });
+        gaits.insert(ir_command::TURN_LEFT, GaitTable { rows: split(&walk.rows, |c| c < columns / 2) });
+        gaits.insert(ir_command::TURN_RIGHT, GaitTable { rows: split(&walk.rows, |c| c >= columns / 2) });
+        gaits.insert(ir_command::WALK, walk);
+        GaitLibrary { name: format!("chain{columns}"), gaits }
+    }
+
+    /// The library for a scenario's gait name (`quadruped16`, `caterpillar7`, `chainN`).
+    pub fn named(name: &str, modules: usize) -> Self {
+        match name {
+            "quadruped16" => Self::quadruped16(),
+            _ => Self::chain(modules),
+        }
+    }
+
+    pub fn get(&self, command: u8) -> Option<&GaitTable> {
+        self.gaits.get(&command)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quadruped_walk_is_16_columns_by_6_steps() {
+        let lib = GaitLibrary::quadruped16();
+        let walk = lib.get(ir_command::WALK).unwrap();
+        assert_eq!(walk.rows.len(), 6);
+        assert_eq!(walk.columns(), 16);
+        assert_eq!(walk.angle(0, 1), Some(-2800));
+        assert_eq!(walk.angle(4, 1), Some(2800), "row 5 mirrors row 1");
+        assert_eq!(walk.angle(6, 1), Some(-2800), "steps wrap");
+        assert_eq!(walk.angle(0, 17), None);
+        let back = lib.get(ir_command::BACKWARD).unwrap();
+        assert_eq!(back.angle(0, 3), walk.angle(5, 3));
+        for g in lib.gaits.values() {
+            assert!(g.rows.iter().flatten().all(|a| a.abs() <= 9000));
+        }
+    }
+
+    #[test]
+    fn caterpillar_wave_travels() {
+        let lib = GaitLibrary::chain(7);
+        let w = lib.get(ir_command::WALK).unwrap();
+        assert_eq!(w.columns(), 7);
+        assert_eq!(w.rows.len(), 8);
+        // Module 2 at step s is module 1 a seventh of a period earlier: a wave, not a unison.
+        assert_ne!(w.rows[0][0], w.rows[0][1]);
+        assert!(w.rows.iter().flatten().all(|a| a.abs() <= 3000));
+    }
+}
