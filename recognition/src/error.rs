@@ -105,7 +105,7 @@ pub enum MatrixError {
 
 /// A `.ckbot` file that could not be read, with its path and 1-based line.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("{}:{line}: {message}", file.display())]
+#[error("{}{}: {message}", file.display(), if *line > 0 { format!(":{line}") } else { String::new() })]
 pub struct ParseError {
     /// The file (or a label such as `<input>` when parsing a string).
     pub file: PathBuf,

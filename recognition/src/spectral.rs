@@ -10,23 +10,37 @@
 //!    mean equal integer polynomials. Integer coefficients are reconstructed by CRT when they fit
 //!    in an `i128` (the worked examples).
 //! 2. **Eigenvectors, the route chosen.** nalgebra has no eigenvectors for non-symmetric
-//!    matrices, and port matrices are usually non-symmetric. Eigenvalues come from nalgebra's real
-//!    Schur decomposition (the QR algorithm, as the seed's Matlab `eig`). Which eigenvalues are
-//!    simple is decided with the exact polynomial: `deg gcd(p, p')` over Z_p is the total excess
+//!    matrices, and port matrices are usually non-symmetric. The matrix is first balanced
+//!    (`B = D^-1 A D`, diagonal `D`: a spanning-tree pass that makes tree links symmetric, then
+//!    Parlett-Reinsch sweeps), because port matrices are extremely non-normal: a head-to-tail
+//!    snake is similar to a symmetric matrix only through `D_i = 7^(i/2)`, and without balancing
+//!    a relabelled 50-module snake comes back with order-one imaginary parts on real simple
+//!    eigenvalues (the seed's "numerical stability" limit, sec. 3.11, whose remedy it names).
+//!    Eigenvalues then come from nalgebra's real Schur decomposition (the QR algorithm, as the
+//!    seed's Matlab `eig`), with an iteration cap and shifted retries because nalgebra's Francis
+//!    iteration can cycle on circulant-like matrices (rings). Which eigenvalues are simple is
+//!    decided with the exact polynomial: `deg gcd(p, p')` over Z_p is the total excess
 //!    multiplicity, and exactly that many closest-pair merges of the numerical eigenvalues form
 //!    the multiple clusters (a defective triple zero, as in sec. 3.8, scatters by ~1e-5 and
-//!    would otherwise look simple). For each simple real eigenvalue the eigenvector is computed
-//!    by inverse iteration on `A - (lambda + delta) I` with an LU factorisation, and normalised to
-//!    unit length. Symmetric matrices use nalgebra's symmetric eigensolver directly. Only simple
-//!    eigenvalues are used: their eigenvectors are unique up to sign, so `|Q|` entries are
+//!    would otherwise look simple). Eigenvalues closer than 1e-4 to another are not used either.
+//!    For each simple real eigenvalue the eigenvector is computed by inverse iteration on
+//!    `B - (lambda + delta) I` (LU) from two different starts, rejected if they disagree (a
+//!    multiple eigenvalue in disguise), mapped back by `D` and normalised to unit length.
+//!    Symmetric matrices use nalgebra's symmetric eigensolver directly. Only simple eigenvalues
+//!    are used: their eigenvectors are unique up to sign, so `|Q|` entries are
 //!    permutation-invariant (`Q_2 = P Q_1`, eq. 3.2); degenerate ones are not (sec. 3.9).
-//! 3. **P and P\*.** Per simple column `j`, candidate pairs are the entries with equal absolute
-//!    value (within 1e-6). The column with the fewest redundant ones is `w` (as in Algorithm 2);
-//!    `P*` is column `w`'s candidates intersected with every other simple column's (a valid `P`
-//!    satisfies every column, so no valid permutation is lost and the search shrinks).
-//! 4. **Search and exact check.** Permutations inside `P*` are searched depth-first, rows with
-//!    fewest candidates first, and every link is checked exactly (`A_lib = P A P^T`) before
-//!    anything is returned. The search has a node budget: for highly symmetric robots (a torus,
+//! 3. **P and P\*.** Columns of the two robots are paired by eigenvalue (each value must have
+//!    exactly one partner). Per column pair, candidate entries are those with equal absolute
+//!    value (within 1e-6 relative, 1e-7 absolute). The column with the fewest redundant ones is
+//!    `w` (as in Algorithm 2); `P*` is column `w`'s candidates intersected with every other
+//!    simple column's (a valid `P` satisfies every column, so no valid permutation is lost and
+//!    the search shrinks).
+//! 4. **Search and exact check.** Permutations inside `P*` are searched depth-first (the seed
+//!    tries the `m!` combinations of each block). Rows are taken from the one with fewest
+//!    candidates outward along the robot's links, and a row with a placed neighbour only tries
+//!    the library neighbours reached through the same ports; this prunes without ever excluding
+//!    a valid `P`. Every link is checked exactly (`A_lib = P A P^T`) before anything is
+//!    returned. The search has a node budget: for highly symmetric robots (a torus,
 //!    `m = n` in sec. 3.10) it is the naive n! search and gives up rather than run for ever.
 //!
 //! Mappings follow the crate convention: `mapping[i]` is the library module that detected
@@ -341,9 +355,19 @@ impl EigenData {
                 Some(se.eigenvectors),
             )
         } else {
-            let ce = a.clone().complex_eigenvalues();
-            (ce.iter().map(|c| (c.re, c.im)).collect(), None)
+            (Vec::new(), None)
         };
+        let balanced = (!symmetric).then(|| balance(&a));
+        if let Some((b, _)) = &balanced {
+            ev = schur_eigenvalues(b, scale);
+        }
+        if ev.len() != n {
+            // The Schur iteration stalled on every shift: no spectral information.
+            return EigenData {
+                eigenvalues: ev,
+                simple: Vec::new(),
+            };
+        }
         // Sort indices by eigenvalue so the symmetric eigenvectors follow their values.
         let mut idx: Vec<usize> = (0..n).collect();
         idx.sort_by(|&x, &y| {
@@ -387,9 +411,27 @@ impl EigenData {
             if size[r] != 1 || im.abs() > 1e-9 * scale {
                 continue;
             }
-            let v: Vec<f64> = match &sym_vectors {
-                Some(vecs) => vecs.column(idx[i]).iter().map(|x| x.abs()).collect(),
-                None => inverse_iteration(&a, re, scale),
+            // A simple eigenvalue that nearly touches another has an ill-determined eigenvector
+            // (error ~ eps |A| / gap); such columns would only exclude valid permutations.
+            let gap = (0..n)
+                .filter(|&k| k != i)
+                .map(|k| dist(ev[i], ev[k]))
+                .fold(f64::INFINITY, f64::min);
+            if gap < 1e-4 * (1.0 + re.abs()) {
+                continue;
+            }
+            let v: Vec<f64> = match (&sym_vectors, &balanced) {
+                (Some(vecs), _) => vecs.column(idx[i]).iter().map(|x| x.abs()).collect(),
+                (None, Some((b, d))) => {
+                    let Some(xb) = inverse_iteration(b, re, scale) else {
+                        continue;
+                    };
+                    // A = D B D^-1, so A's eigenvector is D times B's.
+                    let x: Vec<f64> = xb.iter().zip(d).map(|(v, s)| v * s).collect();
+                    let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+                    x.iter().map(|v| (v / norm).abs()).collect()
+                }
+                (None, None) => unreachable!("non-symmetric matrices are balanced"),
             };
             simple.push((re, v));
         }
@@ -400,6 +442,32 @@ impl EigenData {
     }
 }
 
+/// Eigenvalues by the real Schur decomposition with an iteration cap. nalgebra's Francis
+/// double-shift QR has no exceptional shifts, so it can cycle for ever on circulant-like
+/// matrices (a ring robot's is one: all eigenvalues on one ellipse). On a stall we retry on
+/// `A + cI` for a few irrational shifts `c` (same eigenvectors, eigenvalues moved by `c`, which
+/// breaks the equal-modulus structure) and subtract `c` again. If every try stalls, no
+/// eigenvalue is reported and the method falls back to the plain permutation search.
+fn schur_eigenvalues(a: &DMatrix<f64>, scale: f64) -> Vec<(f64, f64)> {
+    let n = a.nrows();
+    for k in 0..6 {
+        let c = if k == 0 {
+            0.0
+        } else {
+            scale * 0.1 * (k as f64 * 0.618_033_988_75).fract() + 0.37 * k as f64
+        };
+        let m = a + DMatrix::identity(n, n) * c;
+        if let Some(s) = nalgebra::Schur::try_new(m, f64::EPSILON, 200 * n.max(10)) {
+            return s
+                .complex_eigenvalues()
+                .iter()
+                .map(|z| (z.re - c, z.im))
+                .collect();
+        }
+    }
+    Vec::new()
+}
+
 fn root(g: &mut [usize], mut x: usize) -> usize {
     while g[x] != x {
         g[x] = g[g[x]];
@@ -408,26 +476,115 @@ fn root(g: &mut [usize], mut x: usize) -> usize {
     x
 }
 
-fn inverse_iteration(a: &DMatrix<f64>, lambda: f64, scale: f64) -> Vec<f64> {
+/// Parlett-Reinsch balancing with powers of two: `B = D^-1 A D` with row and column norms
+/// equalised. Port matrices are very non-normal (a head-to-tail snake is similar to a
+/// symmetric matrix only through `D_i = 7^(i/2)`), which makes their eigenvalues so
+/// ill-conditioned that an unbalanced Schur iteration on a relabelled copy returns complex
+/// values of order one for real simple eigenvalues. Balancing is the remedy the seed names.
+///
+/// Plain Parlett-Reinsch needs very many sweeps to spread a 7^(n/2) range along a chain, so a
+/// first pass sets `D` along a breadth-first spanning tree so that every tree link becomes
+/// symmetric (`d_j = d_i sqrt(A_ji / A_ij)`, possible because links are always seen from both
+/// sides); the sweeps then even out what cycles leave.
+fn balance(a: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
+    let n = a.nrows();
+    let mut d = vec![0.0f64; n];
+    for s in 0..n {
+        if d[s] != 0.0 {
+            continue;
+        }
+        d[s] = 1.0;
+        let mut queue = vec![s];
+        let mut head = 0;
+        while head < queue.len() {
+            let i = queue[head];
+            head += 1;
+            for j in 0..n {
+                if d[j] == 0.0 && a[(i, j)] != 0.0 && a[(j, i)] != 0.0 {
+                    d[j] = d[i] * (a[(j, i)] / a[(i, j)]).sqrt();
+                    queue.push(j);
+                }
+            }
+        }
+    }
+    // B = D^-1 A D
+    let mut b = DMatrix::from_fn(n, n, |i, j| a[(i, j)] * d[j] / d[i]);
+    for _sweep in 0..100 {
+        let mut converged = true;
+        for i in 0..n {
+            let mut c = 0.0;
+            let mut r = 0.0;
+            for j in 0..n {
+                if j != i {
+                    c += b[(j, i)].abs();
+                    r += b[(i, j)].abs();
+                }
+            }
+            if c == 0.0 || r == 0.0 {
+                continue;
+            }
+            let s = c + r;
+            let mut f = 1.0;
+            let (mut cc, g_lo, g_hi) = (c, r / 2.0, r * 2.0);
+            while cc < g_lo {
+                f *= 2.0;
+                cc *= 4.0;
+            }
+            while cc > g_hi {
+                f /= 2.0;
+                cc /= 4.0;
+            }
+            if (c * f + r / f) < 0.95 * s {
+                converged = false;
+                d[i] *= f;
+                for j in 0..n {
+                    b[(i, j)] /= f;
+                    b[(j, i)] *= f;
+                }
+            }
+        }
+        if converged {
+            break;
+        }
+    }
+    (b, d)
+}
+
+/// Inverse iteration for the eigenvector of a simple eigenvalue, from two different starts.
+/// A truly simple eigenvalue gives the same vector (up to sign) from both; a multiple or
+/// defective one that numerical noise made look simple does not, and is rejected (`None`).
+fn inverse_iteration(a: &DMatrix<f64>, lambda: f64, scale: f64) -> Option<Vec<f64>> {
     let n = a.nrows();
     let shift = lambda + 1e-10 * scale;
     let m = a - DMatrix::identity(n, n) * shift;
     let lu = m.lu();
-    // A deterministic start with no symmetry of its own.
-    let mut x = nalgebra::DVector::from_fn(n, |i, _| 1.0 + (i as f64 * 0.618_033_988_75).fract());
-    for _ in 0..4 {
-        match lu.solve(&x) {
-            Some(y) => x = y,
-            // Exactly singular at the shift: the current vector is already in the null space.
-            None => break,
+    let run = |mut x: nalgebra::DVector<f64>| -> nalgebra::DVector<f64> {
+        for _ in 0..5 {
+            match lu.solve(&x) {
+                Some(y) => x = y,
+                // Exactly singular at the shift: the current vector is already in the null space.
+                None => break,
+            }
+            let norm = x.norm();
+            if norm == 0.0 || !norm.is_finite() {
+                break;
+            }
+            x /= norm;
         }
-        let norm = x.norm();
-        if norm == 0.0 || !norm.is_finite() {
-            break;
-        }
-        x /= norm;
-    }
-    x.iter().map(|v| v.abs()).collect()
+        x
+    };
+    // Deterministic starts with no symmetry of their own.
+    let x1 = run(nalgebra::DVector::from_fn(n, |i, _| {
+        1.0 + (i as f64 * 0.618_033_988_75).fract()
+    }));
+    let x2 = run(nalgebra::DVector::from_fn(n, |i, _| {
+        1.0 + (i as f64 * 0.414_213_562_37 + 0.3).fract()
+    }));
+    let agree = x1
+        .iter()
+        .zip(x2.iter())
+        .all(|(p, q)| (p.abs() - q.abs()).abs() < 1e-9);
+    agree.then(|| x1.iter().copied().collect())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -509,10 +666,7 @@ pub fn spectral_match(
         opts,
         gave_up: false,
     };
-    // Rows with fewest candidates first; ties by index.
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by_key(|&i| (cands[i].len(), i));
-    s.go(&order, 0);
+    s.go(&search_order(det, &cands), 0);
     if !s.found.is_empty() {
         SpectralOutcome::Match(s.found)
     } else if s.gave_up {
@@ -536,14 +690,29 @@ pub fn spectral_match_matrices(
 /// `P*` as candidate lists: `cands[i]` = library modules detected module `i` may play.
 /// `None` if some row has no candidate (no permutation can exist).
 pub fn p_star(lib: &EigenData, det: &EigenData, n: usize) -> Option<Vec<Vec<usize>>> {
-    let cols = lib.simple.len().min(det.simple.len());
+    // Pair columns by eigenvalue (not by position): numerical noise may drop a simple
+    // eigenvalue on one side only. A pair is used only if each value has exactly one partner.
+    let near = |x: f64, y: f64| (x - y).abs() <= 1e-6 * (1.0 + x.abs().max(y.abs()));
+    let pairs: Vec<(usize, usize)> = (0..lib.simple.len())
+        .filter_map(|l| {
+            let ds: Vec<usize> = (0..det.simple.len())
+                .filter(|&d| near(lib.simple[l].0, det.simple[d].0))
+                .collect();
+            let [d] = ds[..] else { return None };
+            let ls = (0..lib.simple.len())
+                .filter(|&l2| near(lib.simple[l2].0, det.simple[d].0))
+                .count();
+            (ls == 1).then_some((l, d))
+        })
+        .collect();
+    let cols = pairs.len();
     let col_cands = |j: usize| -> Vec<Vec<usize>> {
-        let (_, ql) = &lib.simple[j];
-        let (_, qd) = &det.simple[j];
+        let (_, ql) = &lib.simple[pairs[j].0];
+        let (_, qd) = &det.simple[pairs[j].1];
         (0..n)
             .map(|i| {
                 (0..n)
-                    .filter(|&k| (qd[i] - ql[k]).abs() < ABS_TOL)
+                    .filter(|&k| (qd[i] - ql[k]).abs() < ABS_TOL * qd[i].max(ql[k]) + 1e-7)
                     .collect()
             })
             .collect()
@@ -571,6 +740,35 @@ pub fn p_star(lib: &EigenData, det: &EigenData, n: usize) -> Option<Vec<Vec<usiz
     cands.iter().all(|c| !c.is_empty()).then_some(cands)
 }
 
+/// Rows in search order: start from the row with fewest candidates, then grow breadth-first
+/// through the robot's links so each next row has a placed neighbour (which pins it down).
+fn search_order(det: &PortAdjacencyMatrix, cands: &[Vec<usize>]) -> Vec<usize> {
+    let n = det.len();
+    let mut seen = vec![false; n];
+    let mut by_cands: Vec<usize> = (0..n).collect();
+    by_cands.sort_by_key(|&i| (cands[i].len(), i));
+    let mut order = Vec::with_capacity(n);
+    for &s in &by_cands {
+        if seen[s] {
+            continue;
+        }
+        seen[s] = true;
+        let mut head = order.len();
+        order.push(s);
+        while head < order.len() {
+            let v = order[head];
+            head += 1;
+            for (u, _, _) in det.links_of(v) {
+                if !seen[u] {
+                    seen[u] = true;
+                    order.push(u);
+                }
+            }
+        }
+    }
+    order
+}
+
 struct PermSearch<'a> {
     lib: &'a PortAdjacencyMatrix,
     det: &'a PortAdjacencyMatrix,
@@ -595,7 +793,24 @@ impl PermSearch<'_> {
             return false;
         }
         let i = order[depth];
-        for &k in &self.cands[i] {
+        // With a neighbour j already placed, module i can only play a library neighbour of
+        // mapping[j] through the same ports; otherwise every candidate of P* row i is tried.
+        let placed = self
+            .det
+            .links_of(i)
+            .find(|&(j, _, _)| self.mapping[j] != usize::MAX);
+        let options: Vec<usize> = match placed {
+            Some((j, p, q)) => self
+                .lib
+                .links_of(self.mapping[j])
+                .filter(|&(k, back, port)| {
+                    back == q && port == p && self.cands[i].binary_search(&k).is_ok()
+                })
+                .map(|(k, _, _)| k)
+                .collect(),
+            None => self.cands[i].clone(),
+        };
+        for k in options {
             if self.used[k] {
                 continue;
             }

@@ -158,3 +158,20 @@ fn sec_3_9_snake_exactly_p1_and_p2() {
     all.sort();
     assert_eq!(all, ms);
 }
+
+#[test]
+fn ring_spectrum_terminates_and_matches() {
+    // Circulant-like matrices stall an unshifted Schur iteration; the method must still finish.
+    use recognition::families::{Family, SeedRng, relabel};
+    for n in [10usize, 12, 31] {
+        let a = Family::Ring.build(n, 0);
+        let (b, _) = relabel(&a, &mut SeedRng::new(n as u64));
+        let s = Spectrum::of(&a);
+        assert_eq!(s.eigen.eigenvalues.len(), n);
+        let out = spectral_match_matrices(&a, &b, SpectralOptions::default());
+        let SpectralOutcome::Match(ms) = out else {
+            panic!("{out:?}")
+        };
+        assert!(b.maps_onto(&a, &ms[0]));
+    }
+}

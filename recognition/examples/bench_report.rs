@@ -1,0 +1,440 @@
+//! The benchmark report: times the exact method, the spectral method and Traces side by side
+//! on every family and size, plus library matching, then writes
+//! `benches/results/results.csv`, `results.md` and one SVG plot per family (plotters).
+//!
+//! Run (release, a few minutes on 2 cores):
+//! `cargo run --release -p recognition --features traces --example bench_report`
+//! Without `--features traces` the Traces columns are left empty.
+//!
+//! Each figure is the median of repeated runs (at least 3, until 0.3 s of work or 500 runs).
+//! The spectral method is run while it stays within a few seconds per robot; larger sizes are
+//! skipped once its measured time extrapolates (cubically) past 5 s.
+
+#[path = "../benches/support/mod.rs"]
+mod support;
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use plotters::prelude::*;
+use recognition::canon::canonical_form;
+use recognition::ckbot::CkbotConfig;
+use recognition::families::{Family, SeedRng, random_robot, relabel};
+use recognition::spectral::{SpectralOptions, SpectralOutcome, Spectrum, spectral_match};
+use recognition::{Library, Method, PortAdjacencyMatrix};
+
+const SIZES: [usize; 6] = [10, 50, 100, 200, 1000, 10_000];
+
+/// Median wall time of `f`, which returns the duration it measured itself.
+fn median(mut f: impl FnMut() -> Duration) -> Duration {
+    let mut v = Vec::new();
+    let start = Instant::now();
+    while v.len() < 3 || (start.elapsed() < Duration::from_millis(300) && v.len() < 500) {
+        v.push(f());
+    }
+    v.sort();
+    v[v.len() / 2]
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (Duration, T) {
+    let t0 = Instant::now();
+    let r = f();
+    (t0.elapsed(), r)
+}
+
+fn us(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
+}
+
+struct Row {
+    family: &'static str,
+    n: usize,
+    links: usize,
+    exact_us: f64,
+    automorphisms: String,
+    spectral_us: Option<f64>,
+    spectral_status: String,
+    traces_us: Option<f64>,
+    nauty_pet_us: Option<f64>,
+}
+
+fn config(name: String, matrix: PortAdjacencyMatrix) -> (CkbotConfig, Option<PathBuf>) {
+    (
+        CkbotConfig {
+            name,
+            matrix,
+            relative_offset: None,
+            relative_rotation: Vec::new(),
+            forward_vector: None,
+            gaits: None,
+        },
+        None,
+    )
+}
+
+fn main() {
+    let out_dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/results");
+    std::fs::create_dir_all(&out_dir).expect("results folder");
+    let mut rows: Vec<Row> = Vec::new();
+    for fam in Family::ALL {
+        let mut spectral_alive = true;
+        let mut last_spectral: Option<(usize, f64)> = None;
+        for &n in &SIZES {
+            let a = fam.build(n, 7);
+            let (b, _) = relabel(&a, &mut SeedRng::new(8));
+            let real_n = a.len();
+            // Exact: canonical form of the relabelled robot, then the mapping onto the original.
+            let ca = canonical_form(&a);
+            let exact = median(|| {
+                let (d, c) = timed(|| canonical_form(&b));
+                assert!(c.mapping_to(&ca).is_some());
+                d
+            });
+            let automorphisms = ca.group.order().to_string();
+            // Spectral: spectrum of the detected robot + Algorithm 2 against the stored one.
+            let (mut spectral_us, mut spectral_status) = (None, "skipped (> few s)".to_string());
+            if let Some((pn, pt)) = last_spectral
+                && pt * (real_n as f64 / pn as f64).powi(3) > 5e6
+            {
+                spectral_alive = false;
+            }
+            if spectral_alive {
+                let lib_spec = Spectrum::of(&a);
+                let mut status = String::new();
+                let d = median(|| {
+                    let (d, out) = timed(|| {
+                        let s = Spectrum::of(&b);
+                        spectral_match(&a, &lib_spec, &b, &s, SpectralOptions::default())
+                    });
+                    status = match out {
+                        SpectralOutcome::Match(_) => "matched".into(),
+                        SpectralOutcome::GaveUp => "gave up (search budget)".into(),
+                        SpectralOutcome::NoPermutation => "failed (no permutation)".into(),
+                        SpectralOutcome::DifferentSpectrum => "failed (spectrum)".into(),
+                    };
+                    d
+                });
+                spectral_us = Some(us(d));
+                spectral_status = status;
+                last_spectral = Some((real_n, us(d)));
+            }
+            let g = support::gadget(&b);
+            #[cfg(feature = "traces")]
+            let (traces_us, nauty_pet_us) = {
+                let p = support::traces::prepare(&g);
+                let t = median(|| support::traces::run(&p).0);
+                let np = median(|| support::traces::run_nauty_pet(&g));
+                (Some(us(t)), Some(us(np)))
+            };
+            #[cfg(not(feature = "traces"))]
+            let (traces_us, nauty_pet_us): (Option<f64>, Option<f64>) = {
+                let _ = &g;
+                (None, None)
+            };
+            eprintln!(
+                "{:>13} n={:>6} exact {:>10.1} us  spectral {:>12}  traces {:>10}",
+                fam.name(),
+                real_n,
+                us(exact),
+                spectral_us.map_or(spectral_status.clone(), |v| format!("{v:.1} us")),
+                traces_us.map_or("-".into(), |v| format!("{v:.1} us"))
+            );
+            rows.push(Row {
+                family: fam.name(),
+                n: real_n,
+                links: a.link_count(),
+                exact_us: us(exact),
+                automorphisms,
+                spectral_us,
+                spectral_status,
+                traces_us,
+                nauty_pet_us,
+            });
+        }
+    }
+
+    // Library matching (seed fig. 3.8): recognise one member of 200 random configurations.
+    let mut lib_rows: Vec<(usize, f64, Option<f64>)> = Vec::new();
+    for &n in &[10usize, 20, 50, 100, 200] {
+        let mut rng = SeedRng::new(n as u64);
+        let configs: Vec<_> = (0..200)
+            .map(|i| config(format!("R{i:03}"), random_robot(n, &mut rng)))
+            .collect();
+        let target = configs[123].0.matrix.clone();
+        let lib = Library::from_configs(configs);
+        let (m, _) = relabel(&target, &mut rng);
+        let exact = median(|| {
+            let (d, r) = timed(|| lib.recognize(&m, Method::Exact));
+            assert!(r.matched.is_some());
+            d
+        });
+        let spectral = if n <= 100 {
+            let _ = lib.recognize_spectral(&m); // load the library's spectra once, as at start-up
+            Some(us(median(|| {
+                let (d, r) = timed(|| lib.recognize_spectral(&m));
+                assert!(r.matched.is_some());
+                d
+            })))
+        } else {
+            None
+        };
+        eprintln!(
+            "library of 200, n={n}: exact {:.1} us, spectral {:?}",
+            us(exact),
+            spectral
+        );
+        lib_rows.push((n, us(exact), spectral));
+    }
+
+    // Lookup after canonisation among 10^4 stored configurations.
+    let mut rng = SeedRng::new(99);
+    let configs: Vec<_> = (0..10_000)
+        .map(|i| {
+            let n = 8 + rng.below(33);
+            config(format!("S{i:05}"), random_robot(n, &mut rng))
+        })
+        .collect();
+    let probe = configs[4321].0.matrix.clone();
+    let (t_build, lib) = timed(|| Library::from_configs(configs));
+    let (pm, _) = relabel(&probe, &mut rng);
+    let pc = canonical_form(&pm);
+    let miss = canonical_form(&Family::Ring.build(37, 0));
+    let iters = 200_000u32;
+    let t0 = Instant::now();
+    let mut hits = 0;
+    for _ in 0..iters {
+        hits += usize::from(
+            std::hint::black_box(&lib)
+                .lookup_first(std::hint::black_box(&pc))
+                .is_some(),
+        );
+    }
+    let lookup_ns = t0.elapsed().as_secs_f64() * 1e9 / f64::from(iters);
+    let t0 = Instant::now();
+    for _ in 0..iters {
+        hits += usize::from(
+            std::hint::black_box(&lib)
+                .lookup_first(std::hint::black_box(&miss))
+                .is_some(),
+        );
+    }
+    let miss_ns = t0.elapsed().as_secs_f64() * 1e9 / f64::from(iters);
+    assert_eq!(hits, iters as usize);
+    let full = median(|| timed(|| lib.recognize(&pm, Method::Exact)).0);
+    eprintln!(
+        "10^4 library: built in {:.2} s, lookup hit {lookup_ns:.0} ns, miss {miss_ns:.0} ns, canonise+lookup {:.1} us",
+        t_build.as_secs_f64(),
+        us(full)
+    );
+
+    write_outputs(
+        &out_dir,
+        &rows,
+        &lib_rows,
+        (t_build, lookup_ns, miss_ns, us(full)),
+    );
+}
+
+fn write_outputs(
+    dir: &std::path::Path,
+    rows: &[Row],
+    lib_rows: &[(usize, f64, Option<f64>)],
+    lookup: (Duration, f64, f64, f64),
+) {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.2}"));
+    let mut csv = String::from(
+        "family,modules,links,exact_us,spectral_us,spectral_status,traces_us,nauty_pet_us,automorphisms\n",
+    );
+    for r in rows {
+        let _ = writeln!(
+            csv,
+            "{},{},{},{:.2},{},{},{},{},{}",
+            r.family,
+            r.n,
+            r.links,
+            r.exact_us,
+            opt(r.spectral_us),
+            r.spectral_status,
+            opt(r.traces_us),
+            opt(r.nauty_pet_us),
+            r.automorphisms
+        );
+    }
+    std::fs::write(dir.join("results.csv"), csv).expect("write csv");
+
+    let mut md = String::from("# Recognition benchmark\n\n");
+    let _ = writeln!(
+        md,
+        "Generated by `cargo run --release -p recognition --features traces --example bench_report`.\n\
+         Times are medians in microseconds for one relabelled robot: exact = canonical form with \
+         automorphism group; spectral = spectrum of the robot + Algorithm 2 against the stored \
+         one; Traces = the Traces C call alone (nauty 2.9.3) on the port gadget (n + 2m \
+         vertices, colours = ports), computing canonical labelling and automorphisms; nauty-pet = \
+         `try_into_canon_traces` end to end. ratio = exact / Traces.\n"
+    );
+    md.push_str("| family | modules | exact us | spectral us | spectral | Traces us | nauty-pet us | exact/Traces | |Aut| |\n");
+    md.push_str("|---|---:|---:|---:|---|---:|---:|---:|---:|\n");
+    for r in rows {
+        let ratio = r
+            .traces_us
+            .map_or(String::new(), |t| format!("{:.2}", r.exact_us / t));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.1} | {} | {} | {} | {} | {} | {} |",
+            r.family,
+            r.n,
+            r.exact_us,
+            r.spectral_us.map_or("-".into(), |v| format!("{v:.1}")),
+            r.spectral_status,
+            r.traces_us.map_or("-".into(), |v| format!("{v:.1}")),
+            r.nauty_pet_us.map_or("-".into(), |v| format!("{v:.1}")),
+            ratio,
+            r.automorphisms
+        );
+    }
+    md.push_str(
+        "\n## Library matching (seed fig. 3.8): one robot among 200 random configurations\n\n",
+    );
+    md.push_str("| modules | exact us (canonise + lookup + mapping) | spectral us (Algorithm 2 over the library) |\n|---:|---:|---:|\n");
+    for (n, e, s) in lib_rows {
+        let _ = writeln!(
+            md,
+            "| {n} | {e:.1} | {} |",
+            s.map_or("-".into(), |v| format!("{v:.1}"))
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n## Lookup among 10^4 stored configurations (8-40 modules)\n\n\
+         - library built (canonical forms of all 10^4) in {:.2} s\n\
+         - lookup after canonisation: hit {:.0} ns, miss {:.0} ns\n\
+         - canonise + lookup + mapping of a relabelled member: {:.1} us\n",
+        lookup.0.as_secs_f64(),
+        lookup.1,
+        lookup.2,
+        lookup.3
+    );
+    std::fs::write(dir.join("results.md"), md).expect("write md");
+
+    // One log-log plot per family: time against module count, per method.
+    let mut by_family: BTreeMap<&str, Vec<&Row>> = BTreeMap::new();
+    for r in rows {
+        by_family.entry(r.family).or_default().push(r);
+    }
+    for (fam, rs) in &by_family {
+        let path = dir.join(format!("{fam}.svg"));
+        plot_family(&path, fam, rs).expect("plot");
+    }
+    plot_library(&dir.join("library.svg"), lib_rows).expect("plot");
+}
+
+fn series(rs: &[&Row], f: impl Fn(&Row) -> Option<f64>) -> Vec<(f64, f64)> {
+    rs.iter()
+        .filter_map(|r| f(r).map(|t| (r.n as f64, t.max(0.01))))
+        .collect()
+}
+
+fn plot_family(
+    path: &std::path::Path,
+    fam: &str,
+    rs: &[&Row],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let exact = series(rs, |r| Some(r.exact_us));
+    let spectral = series(rs, |r| {
+        r.spectral_us.filter(|_| r.spectral_status == "matched")
+    });
+    let traces = series(rs, |r| r.traces_us);
+    let all: Vec<f64> = exact
+        .iter()
+        .chain(&spectral)
+        .chain(&traces)
+        .map(|p| p.1)
+        .collect();
+    let ymax = all.iter().copied().fold(1.0, f64::max) * 2.0;
+    let ymin = all.iter().copied().fold(f64::INFINITY, f64::min).max(0.01) / 2.0;
+    let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("{fam}: recognition time vs modules"),
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((8f64..12_000f64).log_scale(), (ymin..ymax).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("modules")
+        .y_desc("time (us)")
+        .draw()?;
+    for (name, pts, colour) in [
+        ("exact (this crate)", &exact, BLUE),
+        ("spectral (Algorithm 2)", &spectral, RED),
+        ("Traces (nauty 2.9.3)", &traces, BLACK),
+    ] {
+        if pts.is_empty() {
+            continue;
+        }
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn plot_library(
+    path: &std::path::Path,
+    rows: &[(usize, f64, Option<f64>)],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let exact: Vec<(f64, f64)> = rows.iter().map(|r| (r.0 as f64, r.1)).collect();
+    let spectral: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| r.2.map(|s| (r.0 as f64, s)))
+        .collect();
+    let all: Vec<f64> = exact.iter().chain(&spectral).map(|p| p.1).collect();
+    let ymax = all.iter().copied().fold(1.0, f64::max) * 2.0;
+    let ymin = all.iter().copied().fold(f64::INFINITY, f64::min).max(0.01) / 2.0;
+    let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "matching in a library of 200 random configurations",
+            ("sans-serif", 20),
+        )
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((8f64..250f64).log_scale(), (ymin..ymax).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("modules")
+        .y_desc("time (us)")
+        .draw()?;
+    for (name, pts, colour) in [("exact", &exact, BLUE), ("spectral", &spectral, RED)] {
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
