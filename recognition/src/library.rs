@@ -238,7 +238,10 @@ impl Library {
 
     /// Runs Algorithm 2 against every cospectral entry, in name order.
     pub fn recognize_spectral(&self, m: &PortAdjacencyMatrix) -> SpectralReport {
-        let spec = Spectrum::of(m);
+        self.recognize_spectral_with(m, &Spectrum::of(m))
+    }
+
+    fn recognize_spectral_with(&self, m: &PortAdjacencyMatrix, spec: &Spectrum) -> SpectralReport {
         let cands: Vec<usize> = self
             .poly_index()
             .get(spec.poly.fingerprint())
@@ -259,7 +262,7 @@ impl Library {
                 &e.config.matrix,
                 e.spectrum(),
                 m,
-                &spec,
+                spec,
                 SpectralOptions::default(),
             ) {
                 SpectralOutcome::Match(mut ms) => {
@@ -277,7 +280,8 @@ impl Library {
     /// Recognises a detected robot.
     pub fn recognize(&self, m: &PortAdjacencyMatrix, method: Method) -> Recognition {
         let canon = canonical_form(m);
-        let spectral = (method != Method::Exact).then(|| self.recognize_spectral(m));
+        let spec = (method != Method::Exact).then(|| Spectrum::of(m));
+        let spectral = spec.as_ref().map(|sp| self.recognize_spectral_with(m, sp));
         let (matched, same_shape, mapping) = match (method, &spectral) {
             (Method::Spectral, Some(s)) => {
                 // Twins of the spectral match share its matrix up to relabelling; list those the
@@ -294,7 +298,7 @@ impl Library {
                                         &self.entries[j].config.matrix,
                                         self.entries[j].spectrum(),
                                         m,
-                                        &Spectrum::of(m),
+                                        spec.as_ref().expect("computed for this method"),
                                         SpectralOptions::default()
                                     ),
                                     SpectralOutcome::Match(_)

@@ -175,3 +175,21 @@ fn ring_spectrum_terminates_and_matches() {
         assert!(b.maps_onto(&a, &ms[0]));
     }
 }
+
+#[test]
+fn non_normal_robots_stay_recognisable_by_the_spectral_method() {
+    // A relabelled head-to-tail snake is similar to a symmetric matrix only through
+    // diag(7^(i/2)); without balancing its real eigenvalues come back complex and the spectral
+    // method wrongly finds no permutation (the seed's numerical-stability limit).
+    use recognition::families::{Family, SeedRng, relabel};
+    for (fam, n) in [(Family::Snake, 40), (Family::Centipede, 40), (Family::Plane, 36)] {
+        let a = fam.build(n, 7);
+        let (b, _) = relabel(&a, &mut SeedRng::new(8));
+        let out = spectral_match_matrices(&a, &b, SpectralOptions::default());
+        let SpectralOutcome::Match(ms) = out else {
+            panic!("{}: {out:?}", fam.name())
+        };
+        assert!(b.maps_onto(&a, &ms[0]));
+        assert!(Spectrum::of(&b).eigen.simple.len() > n / 3);
+    }
+}
