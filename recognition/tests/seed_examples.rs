@@ -182,7 +182,11 @@ fn non_normal_robots_stay_recognisable_by_the_spectral_method() {
     // diag(7^(i/2)); without balancing its real eigenvalues come back complex and the spectral
     // method wrongly finds no permutation (the seed's numerical-stability limit).
     use recognition::families::{Family, SeedRng, relabel};
-    for (fam, n) in [(Family::Snake, 40), (Family::Centipede, 40), (Family::Plane, 36)] {
+    for (fam, n) in [
+        (Family::Snake, 40),
+        (Family::Centipede, 40),
+        (Family::Plane, 36),
+    ] {
         let a = fam.build(n, 7);
         let (b, _) = relabel(&a, &mut SeedRng::new(8));
         let out = spectral_match_matrices(&a, &b, SpectralOptions::default());
