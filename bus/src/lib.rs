@@ -19,6 +19,7 @@ pub mod envelope;
 pub mod frame;
 pub mod membership;
 pub mod process;
+pub mod rng;
 pub mod stats;
 pub mod transport;
 pub mod wire;

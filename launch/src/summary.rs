@@ -49,9 +49,17 @@ pub struct FaultRecord {
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Decision {
+    /// The command the boards broadcast.
     pub command: String,
+    /// When it was broadcast.
     pub sim_s: f64,
+    /// How many modules decided on it.
+    pub agreeing_modules: usize,
+    /// Per module: when it decided on this command.
     pub decided_sim_s: std::collections::BTreeMap<String, f64>,
+    /// Per module: when it first played a (Go-synchronised) step of it.
+    pub acted_sim_s: std::collections::BTreeMap<String, f64>,
+    /// Spread of the moments the modules played their first common step.
     pub step_skew_ms: Option<f64>,
 }
 

@@ -37,12 +37,112 @@ pub enum ScenarioError {
 }
 
 /// One module of the robot.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ModuleSpec {
     pub id: u8,
     pub label: Option<String>,
     /// CAN segment (one per cluster); 0 for a single robot.
     pub segment: u8,
+    /// Where it sits in the body and how its receivers face (only the world reads this).
+    pub body: ModuleBody,
+}
+
+/// A module's place in the body frame (x forward along the torso, y to the left, units of one
+/// module length) and the state of its IR receivers.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModuleBody {
+    pub pos: [f64; 2],
+    /// Body-frame azimuth (degrees) that port 3 faces; port 5 faces the opposite way, port 7
+    /// faces `facing - 90` and port 1 `facing + 90`. Ports 2, 4, 6 face up or down.
+    pub facing_deg: f64,
+    /// The chain axis is vertical (a standing leg): ports 1 and 7 face up and down.
+    pub hanging: bool,
+    /// Body-frame bearings (degrees, `[from, to]`) from which this module cannot be reached:
+    /// occlusion by the 3D body that the planar layout does not capture.
+    pub occluded: Vec<[f64; 2]>,
+    /// The IR receiver is broken (flaked off, seed fig 4.5): it hears nothing.
+    pub broken: bool,
+    /// Extra probability of misreading any received byte (a noisy receiver).
+    pub noise: f64,
+}
+
+impl Default for ModuleBody {
+    fn default() -> Self {
+        ModuleBody { pos: [0.0, 0.0], facing_deg: 90.0, hanging: false, occluded: Vec::new(), broken: false, noise: 0.0 }
+    }
+}
+
+/// An IR broadcaster board: an LED array on the floor that blinks the user's command.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Board {
+    pub name: String,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// The hand-held jammer: sends a different command, reaches only modules within `range`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JammerSpec {
+    pub x: f64,
+    pub y: f64,
+    pub range: f64,
+    pub command: String,
+    #[serde(default)]
+    pub on: bool,
+}
+
+/// The IR reception and bit-error model (seed figs 4.8-4.10).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IrParams {
+    /// A receiver sees a board within this angle of its port's normal.
+    pub half_angle_deg: f64,
+    /// Chance of missing a burst even when facing the board.
+    pub base_miss: f64,
+    /// Extra miss chance at the edge of the field of view (grows over its outer quarter).
+    pub edge_miss: f64,
+    /// Peak misread chance at glancing incidence (about 45 degrees) for a byte with zero bits.
+    pub misread_glancing: f64,
+    /// Peak misread chance dead-on (saturation) for a byte with zero bits.
+    pub misread_dead_on: f64,
+    pub glancing_width_deg: f64,
+    pub dead_on_width_deg: f64,
+}
+
+impl Default for IrParams {
+    fn default() -> Self {
+        IrParams {
+            half_angle_deg: 60.0,
+            base_miss: 0.02,
+            edge_miss: 0.6,
+            misread_glancing: 0.35,
+            misread_dead_on: 0.25,
+            glancing_width_deg: 8.0,
+            dead_on_width_deg: 6.0,
+        }
+    }
+}
+
+/// The body's pose on the floor (world frame), and how far gait steps move it.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Pose {
+    pub x: f64,
+    pub y: f64,
+    pub heading_deg: f64,
+    /// Distance one step of walk/backward moves the body when every module plays it.
+    pub step_length: f64,
+    /// Rotation one step of a turn gait gives when every module plays it.
+    pub turn_step_deg: f64,
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Pose { x: 0.0, y: 0.0, heading_deg: 0.0, step_length: 0.05, turn_step_deg: 5.0 }
+    }
 }
 
 /// Port `a.1` of module `a.0` touches port `b.1` of module `b.0`.
@@ -76,6 +176,10 @@ pub enum Action {
     Kill(Target),
     /// SIGKILL and start again with the same identity.
     Restart(Target),
+    /// The broadcaster boards send this IR command byte.
+    Broadcast(u8),
+    /// The hand-held jammer sends this byte (`None`: off).
+    Jam(Option<u8>),
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -99,6 +203,26 @@ pub struct Scenario {
     pub modules: Vec<ModuleSpec>,
     pub links: Vec<Link>,
     pub timeline: Vec<TimedAction>,
+    pub boards: Vec<Board>,
+    pub jammer: Option<JammerSpec>,
+    pub ir: IrParams,
+    pub pose: Pose,
+    /// `centralized`, `majority`, `two-thirds`, `unanimous`, `enthusiasm`.
+    pub vote_mode: String,
+    /// The centralized mode's voter (default: the coordinator).
+    pub designated: Option<u8>,
+    /// Gait library: `quadruped16`, or a chain of travelling waves.
+    pub gaits: String,
+}
+
+/// Vote modes a scenario may name.
+pub const VOTE_MODES: [&str; 5] = ["centralized", "majority", "two-thirds", "unanimous", "enthusiasm"];
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVote {
+    mode: Option<Spanned<String>>,
+    designated: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]
@@ -115,6 +239,15 @@ struct RawScenario {
     links: Vec<Spanned<RawLink>>,
     #[serde(default)]
     at: Vec<Spanned<RawAt>>,
+    #[serde(default)]
+    board: Vec<Spanned<Board>>,
+    jammer: Option<Spanned<JammerSpec>>,
+    #[serde(default)]
+    ir: IrParams,
+    #[serde(default)]
+    pose: Pose,
+    vote: Option<RawVote>,
+    gaits: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -131,6 +264,8 @@ struct RawModule {
     label: Option<String>,
     #[serde(default)]
     segment: i64,
+    #[serde(flatten)]
+    body: ModuleBody,
 }
 
 #[derive(Deserialize)]
@@ -239,10 +374,14 @@ impl Scenario {
             }
             let segment = u8::try_from(m.segment)
                 .map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
+            if !(0.0..=1.0).contains(&m.body.noise) {
+                return Err(err(at, format!("receiver noise {} must be in 0..=1", m.body.noise)));
+            }
             modules.push(ModuleSpec {
                 id,
                 label: m.label.clone(),
                 segment,
+                body: m.body.clone(),
             });
         }
         let mut used_ports: BTreeMap<(u8, u8), usize> = BTreeMap::new();
@@ -332,7 +471,49 @@ impl Scenario {
             }
         };
         timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+        let command = |name: &str, at: usize| -> Result<(), ScenarioError> {
+            match bus::catalog::ir_command::from_name(name) {
+                Some(_) => Ok(()),
+                None => Err(err(at, format!("unknown command '{name}' ({})", command_names()))),
+            }
+        };
+        if let Some(j) = &raw.jammer {
+            command(&j.get_ref().command, j.span().start)?;
+            if !(j.get_ref().range > 0.0) {
+                return Err(err(j.span().start, "jammer range must be positive".into()));
+            }
+        }
+        let (vote_mode, designated) = match &raw.vote {
+            None => ("majority".to_string(), None),
+            Some(v) => {
+                let mode = match &v.mode {
+                    None => "majority".to_string(),
+                    Some(m) if VOTE_MODES.contains(&m.get_ref().as_str()) => m.get_ref().clone(),
+                    Some(m) => return Err(err(m.span().start, format!("unknown vote mode '{}' ({})", m.get_ref(), VOTE_MODES.join(", ")))),
+                };
+                let designated = match &v.designated {
+                    None => None,
+                    Some(d) => Some(u8::try_from(*d.get_ref()).ok().filter(|n| ids.contains(n)).ok_or_else(|| {
+                        err(d.span().start, format!("designated voter {} is not a module of the scenario", d.get_ref()))
+                    })?),
+                };
+                (mode, designated)
+            }
+        };
+        let p = &raw.ir;
+        for (what, v) in [("base_miss", p.base_miss), ("edge_miss", p.edge_miss), ("misread_glancing", p.misread_glancing), ("misread_dead_on", p.misread_dead_on)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(err(0, format!("[ir] {what} = {v} must be in 0..=1")));
+            }
+        }
         Ok(Scenario {
+            boards: raw.board.iter().map(|b| b.get_ref().clone()).collect(),
+            jammer: raw.jammer.as_ref().map(|j| j.get_ref().clone()),
+            ir: raw.ir.clone(),
+            pose: raw.pose.clone(),
+            vote_mode,
+            designated,
+            gaits: raw.gaits.clone().unwrap_or_else(|| raw.name.clone()),
             name: raw.name,
             description: raw.description,
             source: path.to_string(),
@@ -354,6 +535,7 @@ impl Scenario {
                 id: i as u8,
                 label: None,
                 segment: 0,
+                body: ModuleBody { pos: [i as f64, 0.0], ..ModuleBody::default() },
             })
             .collect();
         let links = (1..n)
@@ -373,6 +555,13 @@ impl Scenario {
             modules,
             links,
             timeline: Vec::new(),
+            boards: vec![Board { name: "north".into(), x: (n as f64 - 1.0) / 2.0, y: 10.0 }],
+            jammer: None,
+            ir: IrParams::default(),
+            pose: Pose::default(),
+            vote_mode: "majority".into(),
+            designated: None,
+            gaits: format!("chain{n}"),
         }
     }
 
@@ -419,6 +608,15 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
     Ok((t, 1))
 }
 
+fn command_names() -> String {
+    bus::catalog::ir_command::ALL.iter().map(|(_, n)| *n).collect::<Vec<_>>().join(", ")
+}
+
+fn parse_command(name: Option<&&str>) -> Result<u8, String> {
+    let name = name.ok_or_else(|| format!("missing command ({})", command_names()))?;
+    bus::catalog::ir_command::from_name(name).ok_or_else(|| format!("unknown command '{name}' ({})", command_names()))
+}
+
 /// Parses `ACTION[:ARG...]` (the part after `T:`).
 pub fn parse_action(text: &str) -> Result<Action, String> {
     let tokens: Vec<&str> = text.split(':').collect();
@@ -441,11 +639,28 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
             }
             return Ok(Action::Servo { target, centideg });
         }
+        "broadcast" => {
+            let byte = parse_command(rest.first())?;
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Broadcast(byte));
+        }
+        "jam" => {
+            let byte = match rest.first() {
+                Some(&"off") => None,
+                other => Some(parse_command(other)?),
+            };
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Jam(byte));
+        }
         "kill" => Action::Kill(parse_target(rest)?.0),
         "restart" => Action::Restart(parse_target(rest)?.0),
         other => {
             return Err(format!(
-                "unknown action '{other}' (known: servo, kill, restart)"
+                "unknown action '{other}' (known: broadcast, jam, servo, kill, restart)"
             ));
         }
     };

@@ -2,14 +2,16 @@
 //!
 //! [`World`] is a sans-IO state machine. A module blinking a byte on a set of its IR ports is
 //! an input; the outputs are the bytes arriving on the touching ports of its neighbours, and
-//! nowhere else. Two-face links (ports 8, 9, 10 = faces 1+2, 3+4, 5+6) are reached by blinking
+//! nowhere else; the [`floor`] adds broadcaster boards, the jammer, the reception and
+//! bit-error model and planar kinematics. Two-face links (ports 8, 9, 10 = faces 1+2, 3+4, 5+6) are reached by blinking
 //! on either of their faces. [`process`] is the iceoryx2 shell.
 
+pub mod floor;
 pub mod process;
 
 use std::collections::BTreeMap;
 
-use bus::{IrFrame, NodeId, PortSet};
+use bus::{IrFrame, NodeId, PortSet, SimTime};
 use scenarios::Link;
 
 /// An IR byte to deliver to one module's port.
@@ -31,6 +33,24 @@ pub struct WorldCounters {
 pub struct World {
     touching: BTreeMap<(NodeId, u8), (NodeId, u8)>,
     pub counters: WorldCounters,
+    /// Boards, reception and kinematics (absent for a topology-only world).
+    pub floor: Option<floor::Floor>,
+    modules: usize,
+}
+
+/// Inputs of the world state machine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WorldInput {
+    /// A module blinks `byte` on `ports` (module-to-module IR).
+    IrTx { from: NodeId, ports: PortSet, byte: u8 },
+    /// A module's joints played a gait step.
+    Actuation { from: NodeId, command: u8, step: u16 },
+    /// The user sets the boards' command.
+    BoardCommand(u8),
+    /// The user switches the jammer.
+    Jammer(Option<u8>),
+    /// A deadline (the next board burst) may have passed.
+    Timer,
 }
 
 /// The face ports a two-face link port spans.
@@ -53,7 +73,55 @@ impl World {
         World {
             touching,
             counters: WorldCounters::default(),
+            floor: None,
+            modules: 0,
         }
+    }
+
+    /// The whole ground truth of a scenario: topology, boards, receivers, pose.
+    pub fn from_scenario(scenario: &scenarios::Scenario, seed: u64) -> Self {
+        let mut w = World::new(&scenario.links);
+        w.floor = Some(floor::Floor::new(scenario, seed));
+        w.modules = scenario.modules.len();
+        w
+    }
+
+    /// Advances to `now`, takes one input, pushes IR deliveries to `out`.
+    pub fn handle(&mut self, now: SimTime, input: WorldInput, out: &mut Vec<IrDelivery>) {
+        match input {
+            WorldInput::IrTx { from, ports, byte } => self.transmit(from, ports, byte, out),
+            WorldInput::Actuation { command, .. } => {
+                if let Some(f) = &mut self.floor {
+                    f.actuate(command, self.modules);
+                }
+            }
+            WorldInput::BoardCommand(byte) => {
+                if let Some(f) = &mut self.floor {
+                    f.broadcast(now, byte);
+                }
+            }
+            WorldInput::Jammer(byte) => {
+                if let Some(f) = &mut self.floor {
+                    f.jam(now, byte);
+                }
+            }
+            WorldInput::Timer => {}
+        }
+        if let Some(f) = &mut self.floor {
+            let mut bursts = Vec::new();
+            f.run(now, &mut bursts);
+            for (to, port, byte) in bursts {
+                if let Ok(frame) = IrFrame::new(port, byte) {
+                    self.counters.ir_delivered += 1;
+                    out.push(IrDelivery { to, frame });
+                }
+            }
+        }
+    }
+
+    /// When the world must run next if nothing arrives (the next board burst).
+    pub fn next_deadline(&self) -> Option<SimTime> {
+        self.floor.as_ref().and_then(|f| f.next_deadline())
     }
 
     /// Which (module, port) the port `port` of `node` touches, if any.

@@ -1,0 +1,289 @@
+//! Deterministic simulation: the world, the CAN wire and every module's state machine in one
+//! thread on virtual time.
+//!
+//! These are the very state machines the processes run ([`module_actor::Module`],
+//! [`world::World`], [`bus::wire::Wire`]); only the transport differs: a delivery queue ordered by
+//! sim time replaces iceoryx2. A run is a pure function of its scenario and seed, so thousands
+//! of seeded trials take seconds and any failure replays from its seed.
+//!
+//! Time advances from event to event: the earliest of the pending deliveries, the modules'
+//! deadlines, the world's next board burst and the wire's end of transmission.
+
+pub mod experiments;
+
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap};
+
+use bus::catalog::{Message, class_of};
+use bus::wire::{Delivery, Timing, Wire};
+use bus::{CanFrame, IrFrame, NodeId, Origin, SimTime};
+use module_actor::{GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+use scenarios::Scenario;
+use world::{IrDelivery, World, WorldInput};
+
+/// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
+pub const CAN_LATENCY_US: u64 = 100;
+pub const IR_LATENCY_US: u64 = 50;
+
+/// What the simulation is asked to run.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    pub scenario: Scenario,
+    pub seed: u64,
+    pub timing: Timing,
+    pub vote_mode: VoteMode,
+}
+
+impl SimConfig {
+    pub fn new(scenario: Scenario, seed: u64) -> Self {
+        let vote_mode = scenario.vote_mode.parse().unwrap_or_default();
+        SimConfig { scenario, seed, timing: Timing::Ideal, vote_mode }
+    }
+}
+
+#[derive(Clone, Debug)]
+enum Pending {
+    /// A frame the wire delivers to every live module but its sender.
+    Can { from: Origin, frame: CanFrame },
+    /// An IR byte arriving on a module's port.
+    Ir { to: NodeId, frame: IrFrame },
+    /// Something for the world (user commands, scheduled by the timeline).
+    World(WorldInput),
+}
+
+/// Counts of CAN traffic by message kind.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Traffic {
+    pub frames: u64,
+    pub observations: u64,
+    pub go: u64,
+    pub heartbeats: u64,
+}
+
+pub struct Slot {
+    pub module: Module,
+    pub alive: bool,
+}
+
+pub struct Sim {
+    pub now: SimTime,
+    pub modules: BTreeMap<NodeId, Slot>,
+    pub world: World,
+    wire: Wire,
+    queue: BinaryHeap<Reverse<(SimTime, u64, usize)>>,
+    items: BTreeMap<usize, Pending>,
+    next_id: usize,
+    seq: u64,
+    pub traffic: Traffic,
+    outputs: Vec<Output>,
+    deliveries: Vec<Delivery>,
+    ir: Vec<IrDelivery>,
+}
+
+impl Sim {
+    pub fn new(config: &SimConfig) -> Self {
+        let s = &config.scenario;
+        let gaits = GaitLibrary::named(&s.gaits, s.modules.len());
+        let modules = s
+            .modules
+            .iter()
+            .map(|m| {
+                let cfg = ModuleConfig {
+                    node: m.id,
+                    dead_after_periods: s.dead_after_periods,
+                    vote_mode: config.vote_mode,
+                    designated: s.designated,
+                    gaits: gaits.clone(),
+                    scan_phase_us: module_actor::scan_phase(m.id, config.seed),
+                };
+                (m.id, Slot { module: Module::new(cfg), alive: true })
+            })
+            .collect();
+        let mut sim = Sim {
+            now: SimTime::ZERO,
+            modules,
+            world: World::from_scenario(s, config.seed),
+            wire: Wire::new(config.timing),
+            queue: BinaryHeap::new(),
+            items: BTreeMap::new(),
+            next_id: 0,
+            seq: 0,
+            traffic: Traffic::default(),
+            outputs: Vec::new(),
+            deliveries: Vec::new(),
+            ir: Vec::new(),
+        };
+        // Power on: every module boots at sim zero, as the launcher's clock barrier does.
+        let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
+        for id in ids {
+            sim.step_module(id, Input::Timer);
+        }
+        sim.flush_wire();
+        sim
+    }
+
+    fn push(&mut self, at: SimTime, p: Pending) {
+        self.seq += 1;
+        let id = self.next_id;
+        self.next_id += 1;
+        self.items.insert(id, p);
+        self.queue.push(Reverse((at, self.seq, id)));
+    }
+
+    /// Schedules the boards to broadcast `byte` at `at`.
+    pub fn broadcast_at(&mut self, at: SimTime, byte: u8) {
+        self.push(at, Pending::World(WorldInput::BoardCommand(byte)));
+    }
+
+    /// Schedules the jammer at `at`.
+    pub fn jam_at(&mut self, at: SimTime, byte: Option<u8>) {
+        self.push(at, Pending::World(WorldInput::Jammer(byte)));
+    }
+
+    /// Kills a module now: it stops heart-beating and hears nothing more.
+    pub fn kill(&mut self, node: NodeId) {
+        if let Some(s) = self.modules.get_mut(&node) {
+            s.alive = false;
+        }
+    }
+
+    pub fn module(&self, node: NodeId) -> &Module {
+        &self.modules[&node].module
+    }
+
+    fn next_event(&self) -> Option<SimTime> {
+        let mut t = self.queue.peek().map(|Reverse((t, _, _))| *t);
+        let mut take = |c: Option<SimTime>| {
+            if let Some(c) = c {
+                t = Some(t.map_or(c, |t| t.min(c)));
+            }
+        };
+        for s in self.modules.values().filter(|s| s.alive) {
+            take(Some(s.module.next_deadline()));
+        }
+        take(self.world.next_deadline());
+        take(self.wire.next_deadline());
+        t
+    }
+
+    /// Runs every event up to and including `until`.
+    pub fn run_until(&mut self, until: SimTime) {
+        self.run_while(until, |_| true);
+    }
+
+    /// Runs until `until` or until `keep_going` returns false (checked after each instant).
+    pub fn run_while(&mut self, until: SimTime, mut keep_going: impl FnMut(&Sim) -> bool) {
+        while let Some(t) = self.next_event() {
+            if t > until {
+                break;
+            }
+            self.now = self.now.max(t);
+            self.run_instant();
+            if !keep_going(self) {
+                return;
+            }
+        }
+        self.now = self.now.max(until);
+    }
+
+    fn run_instant(&mut self) {
+        let now = self.now;
+        while let Some(Reverse((t, _, id))) = self.queue.peek().copied() {
+            if t > now {
+                break;
+            }
+            self.queue.pop();
+            match self.items.remove(&id).expect("queued item exists") {
+                Pending::Can { from, frame } => {
+                    let ids: Vec<NodeId> = self.modules.keys().copied().collect();
+                    for n in ids {
+                        if Origin::Node(n) != from && self.modules[&n].alive {
+                            self.step_module(n, Input::Can { from, frame });
+                        }
+                    }
+                }
+                Pending::Ir { to, frame } => {
+                    if self.modules.get(&to).is_some_and(|s| s.alive) {
+                        self.step_module(to, Input::Ir(frame));
+                    }
+                }
+                Pending::World(input) => self.step_world(input),
+            }
+        }
+        let due: Vec<NodeId> =
+            self.modules.iter().filter(|(_, s)| s.alive && s.module.next_deadline() <= now).map(|(n, _)| *n).collect();
+        for n in due {
+            self.step_module(n, Input::Timer);
+        }
+        if self.world.next_deadline().is_some_and(|t| t <= now) {
+            self.step_world(WorldInput::Timer);
+        }
+        self.flush_wire();
+    }
+
+    fn step_world(&mut self, input: WorldInput) {
+        let mut ir = std::mem::take(&mut self.ir);
+        self.world.handle(self.now, input, &mut ir);
+        for d in ir.drain(..) {
+            self.push(self.now.plus_us(IR_LATENCY_US), Pending::Ir { to: d.to, frame: d.frame });
+        }
+        self.ir = ir;
+    }
+
+    fn step_module(&mut self, node: NodeId, input: Input) {
+        let now = self.now;
+        let mut out = std::mem::take(&mut self.outputs);
+        if let Some(slot) = self.modules.get_mut(&node) {
+            slot.module.handle(now, input, &mut out);
+        }
+        for o in out.drain(..) {
+            match o {
+                Output::Can(frame) => {
+                    self.traffic.frames += 1;
+                    match Message::from_frame(&frame) {
+                        Ok(Message::Observation { .. }) => self.traffic.observations += 1,
+                        Ok(Message::Go { .. }) => self.traffic.go += 1,
+                        _ if class_of(frame.id()) == bus::catalog::class::HEARTBEAT => self.traffic.heartbeats += 1,
+                        _ => {}
+                    }
+                    self.wire.submit(now, Origin::Node(node), frame);
+                }
+                Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx { from: node, ports, byte }),
+                Output::Actuate { command, step } => {
+                    self.step_world(WorldInput::Actuation { from: node, command, step })
+                }
+                Output::Servo(_) | Output::Event(_) => {}
+            }
+        }
+        self.outputs = out;
+    }
+
+    fn flush_wire(&mut self) {
+        let mut d = std::mem::take(&mut self.deliveries);
+        self.wire.poll(self.now, &mut d);
+        for x in d.drain(..) {
+            self.push(x.at.plus_us(CAN_LATENCY_US), Pending::Can { from: x.from, frame: x.frame });
+        }
+        self.deliveries = d;
+    }
+
+    /// Live modules' current decisions.
+    pub fn decisions(&self) -> BTreeMap<NodeId, Option<u8>> {
+        self.modules.iter().filter(|(_, s)| s.alive).map(|(n, s)| (*n, s.module.decision())).collect()
+    }
+
+    /// Whether every live module has decided `command`.
+    pub fn all_decided(&self, command: u8) -> bool {
+        self.modules.values().filter(|s| s.alive).all(|s| s.module.decision() == Some(command))
+    }
+
+    /// Whether every live module has played a step of its decision `command`.
+    pub fn all_acting(&self, command: u8) -> bool {
+        self.modules.values().filter(|s| s.alive).all(|s| {
+            s.module.decision() == Some(command) && s.module.history.last().is_some_and(|d| d.first_step.is_some())
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests;

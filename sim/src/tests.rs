@@ -1,0 +1,101 @@
+//! The simulation runs the real state machines: membership, decisions, Go sync, gaits.
+
+use super::*;
+use bus::catalog::ir_command::{STOP, WALK};
+
+fn secs(s: f64) -> SimTime {
+    SimTime::from_secs_f64(s)
+}
+
+#[test]
+fn the_caterpillar_decides_walk_and_every_module_plays_its_own_column() {
+    let s = Scenario::resolve("caterpillar7").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 1));
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.run_until(secs(6.0));
+    assert!(sim.all_acting(WALK), "{:?}", sim.decisions());
+    let walk = GaitLibrary::chain(7).get(WALK).unwrap().clone();
+    let steps: Vec<Option<u16>> = sim.modules.values().map(|s| s.module.gait_step()).collect();
+    assert!(steps.windows(2).all(|w| w[0] == w[1]), "one step for all: {steps:?}");
+    for (i, slot) in sim.modules.values().enumerate() {
+        assert_eq!(slot.module.virtual_id(), Some(i as u8 + 1));
+        let goal = walk.angle(slot.module.gait_step().unwrap(), i as u8 + 1).unwrap();
+        assert!((slot.module.position() - goal).abs() <= 500, "module {i} follows its column");
+    }
+    assert!(sim.world.floor.as_ref().unwrap().pose.x > 0.0, "walking moved the body");
+}
+
+#[test]
+fn the_quadruped_decides_walk_then_stop_and_all_16_agree() {
+    let s = Scenario::resolve("quadruped16").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 3));
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.broadcast_at(secs(8.0), STOP);
+    sim.run_until(secs(7.9));
+    assert!(sim.all_acting(WALK));
+    sim.run_until(secs(12.0));
+    assert!(sim.all_decided(STOP), "{:?}", sim.decisions());
+    for slot in sim.modules.values() {
+        let cmds: Vec<u8> = slot.module.history.iter().map(|d| d.command).collect();
+        assert_eq!(cmds, vec![WALK, STOP]);
+    }
+}
+
+#[test]
+fn three_broken_receivers_of_seven_are_outvoted() {
+    let s = Scenario::resolve("caterpillar7").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 9));
+    for n in [0x12, 0x1C, 0x30] {
+        sim.world.floor.as_mut().unwrap().set_broken(n, true);
+    }
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.run_until(secs(6.0));
+    assert!(sim.all_acting(WALK), "{:?}", sim.decisions());
+    assert_eq!(sim.module(0x12).vote(), None, "a broken receiver has no vote of its own");
+}
+
+#[test]
+fn steps_are_synchronised_and_a_decision_costs_at_most_n_plus_2_frames() {
+    let s = Scenario::resolve("quadruped16").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 5));
+    sim.run_until(secs(2.5));
+    let before = sim.traffic.clone();
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.run_while(secs(8.0), |s| !s.all_acting(WALK));
+    let obs = sim.traffic.observations - before.observations;
+    let go = sim.traffic.go - before.go;
+    assert!(obs + go.min(1) <= 16 + 2, "{obs} observations + first Go");
+    let firsts: Vec<(u16, SimTime)> = sim.modules.values().filter_map(|s| s.module.history.last()?.first_step).collect();
+    let step = firsts.iter().map(|f| f.0).min().unwrap();
+    let times: Vec<u64> = firsts.iter().filter(|f| f.0 == step).map(|f| f.1.micros()).collect();
+    let skew = times.iter().max().unwrap() - times.iter().min().unwrap();
+    assert!(skew <= 16_667, "skew {skew} us exceeds one servo tick");
+}
+
+#[test]
+fn the_next_lowest_id_takes_over_the_go_sync() {
+    let s = Scenario::resolve("caterpillar7").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 2));
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.run_until(secs(6.0));
+    let go_before = sim.module(0x17).counters.go_sent;
+    sim.kill(0x12);
+    sim.run_until(secs(6.0 + 2.5 + 2.0));
+    assert_eq!(sim.module(0x17).coordinator(), 0x17);
+    assert!(sim.module(0x17).counters.go_sent > go_before, "0x17 sends Go");
+    let before = sim.module(0x3E).gait_step();
+    sim.run_until(secs(12.0));
+    assert_ne!(sim.module(0x3E).gait_step(), before, "walking resumed");
+}
+
+#[test]
+fn a_run_is_a_function_of_its_seed() {
+    let run = |seed| {
+        let s = Scenario::resolve("quadruped16").unwrap();
+        let mut sim = Sim::new(&SimConfig::new(s, seed));
+        sim.broadcast_at(secs(2.5), WALK);
+        sim.run_until(secs(5.0));
+        sim.modules.values().map(|s| s.module.history.first().map(|d| d.decided_at)).collect::<Vec<_>>()
+    };
+    assert_eq!(run(11), run(11));
+}
