@@ -84,7 +84,9 @@ pub mod ir_command {
 
     /// Names for display, with unknown (misread) bytes in hex.
     pub fn describe(byte: u8) -> String {
-        name(byte).map(str::to_string).unwrap_or_else(|| format!("{byte:#04x}"))
+        name(byte)
+            .map(str::to_string)
+            .unwrap_or_else(|| format!("{byte:#04x}"))
     }
 }
 
@@ -119,6 +121,12 @@ pub mod timing {
     /// How long boards keep repeating a command after it is given: long enough for two full
     /// 7-port scans (2 x 1.4 s). Not in the seed (its boards repeated while a joystick was held).
     pub const BOARD_REPEAT_US: u64 = 3_000_000;
+    /// Identical consecutive readings an IR byte needs before a module shares it as its vote.
+    /// A misread is a one-off glitch of one reading (seed fig 4.4) while the boards repeat the
+    /// command 14 times a burst, so two agreeing readings filter most misreads before they
+    /// cost CAN frames. (The seed shared every new reading; this keeps a decision within
+    /// n + 2 frames.)
+    pub const IR_CONFIRMATIONS: u8 = 2;
     /// One gait step (one row of a gait table) lasts this long. The seed gives no step time;
     /// 300 ms makes the 6-row walk a 1.8 s cycle, within what the servo rate allows.
     pub const GAIT_STEP_US: u64 = 300_000;
@@ -145,7 +153,11 @@ pub enum Message {
     /// `node` saw `byte` on its IR receivers (a new observation, its vote).
     Observation { node: NodeId, byte: u8 },
     /// The coordinator `coordinator` says: play step `step` of the gait for `command`.
-    Go { coordinator: NodeId, command: u8, step: u16 },
+    Go {
+        coordinator: NodeId,
+        command: u8,
+        step: u16,
+    },
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -178,12 +190,20 @@ impl Message {
                 let [lo, hi] = centideg.to_le_bytes();
                 frame(class::SENSOR | node as u16, &[sensor_op::POSITION, lo, hi])
             }
-            Message::Observation { node, byte } => {
-                frame(class::IR_RELAY | node as u16, &[relay_op::OBSERVATION, byte])
-            }
-            Message::Go { coordinator, command, step } => {
+            Message::Observation { node, byte } => frame(
+                class::IR_RELAY | node as u16,
+                &[relay_op::OBSERVATION, byte],
+            ),
+            Message::Go {
+                coordinator,
+                command,
+                step,
+            } => {
                 let [lo, hi] = step.to_le_bytes();
-                frame(class::NMT | coordinator as u16, &[nmt_op::GO, command, lo, hi])
+                frame(
+                    class::NMT | coordinator as u16,
+                    &[nmt_op::GO, command, lo, hi],
+                )
             }
         }
     }
@@ -213,7 +233,10 @@ impl Message {
             }),
             (class::IR_RELAY, Some(&relay_op::OBSERVATION)) => match data {
                 [_, byte] => Ok(Message::Observation { node, byte: *byte }),
-                _ => Err(CatalogError::BadPayload { id, why: "observation is [op, byte]" }),
+                _ => Err(CatalogError::BadPayload {
+                    id,
+                    why: "observation is [op, byte]",
+                }),
             },
             (class::NMT, Some(&nmt_op::GO)) => match data {
                 [_, command, lo, hi] => Ok(Message::Go {
@@ -221,7 +244,10 @@ impl Message {
                     command: *command,
                     step: u16::from_le_bytes([*lo, *hi]),
                 }),
-                _ => Err(CatalogError::BadPayload { id, why: "go is [op, command, step lo, step hi]" }),
+                _ => Err(CatalogError::BadPayload {
+                    id,
+                    why: "go is [op, command, step lo, step hi]",
+                }),
             },
             _ => Err(CatalogError::UnknownId(id)),
         }
@@ -276,8 +302,15 @@ mod tests {
                 node: 0x15,
                 centideg: 9000,
             },
-            Message::Observation { node: 0x2A, byte: 0xEE },
-            Message::Go { coordinator: 0x12, command: ir_command::WALK, step: 513 },
+            Message::Observation {
+                node: 0x2A,
+                byte: 0xEE,
+            },
+            Message::Go {
+                coordinator: 0x12,
+                command: ir_command::WALK,
+                step: 513,
+            },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
         }

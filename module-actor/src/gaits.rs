@@ -52,7 +52,9 @@ const QUADRUPED_WALK_DEG: [[i16; 16]; 6] = [
 ];
 
 fn to_centideg(rows: &[[i16; 16]]) -> Vec<Vec<i16>> {
-    rows.iter().map(|r| r.iter().map(|d| d * 100).collect()).collect()
+    rows.iter()
+        .map(|r| r.iter().map(|d| d * 100).collect())
+        .collect()
 }
 
 fn reversed(rows: &[Vec<i16>]) -> Vec<Vec<i16>> {
@@ -65,7 +67,13 @@ fn split(rows: &[Vec<i16>], back: impl Fn(usize) -> bool) -> Vec<Vec<i16>> {
     (0..n)
         .map(|step| {
             (0..rows[step].len())
-                .map(|col| if back(col) { rows[n - 1 - step][col] } else { rows[step][col] })
+                .map(|col| {
+                    if back(col) {
+                        rows[n - 1 - step][col]
+                    } else {
+                        rows[step][col]
+                    }
+                })
                 .collect()
         })
         .collect()
@@ -91,22 +99,58 @@ impl GaitLibrary {
     pub fn quadruped16() -> Self {
         let walk = to_centideg(&QUADRUPED_WALK_DEG);
         let mut gaits = BTreeMap::new();
-        gaits.insert(ir_command::BACKWARD, GaitTable { rows: reversed(&walk) });
-        gaits.insert(ir_command::TURN_LEFT, GaitTable { rows: split(&walk, |c| c < 8) });
-        gaits.insert(ir_command::TURN_RIGHT, GaitTable { rows: split(&walk, |c| c >= 8) });
+        gaits.insert(
+            ir_command::BACKWARD,
+            GaitTable {
+                rows: reversed(&walk),
+            },
+        );
+        gaits.insert(
+            ir_command::TURN_LEFT,
+            GaitTable {
+                rows: split(&walk, |c| c < 8),
+            },
+        );
+        gaits.insert(
+            ir_command::TURN_RIGHT,
+            GaitTable {
+                rows: split(&walk, |c| c >= 8),
+            },
+        );
         gaits.insert(ir_command::WALK, GaitTable { rows: walk });
-        GaitLibrary { name: "quadruped16".into(), gaits }
+        GaitLibrary {
+            name: "quadruped16".into(),
+            gaits,
+        }
     }
 
     /// A chain (the 7-module caterpillar, or any generated chain): travelling waves.
     pub fn chain(columns: usize) -> Self {
         let walk = travelling_wave(columns, 8, 30.0);
         let mut gaits = BTreeMap::new();
-        gaits.insert(ir_command::BACKWARD, GaitTable { rows: reversed(&walk.rows) });
-        gaits.insert(ir_command::TURN_LEFT, GaitTable { rows: split(&walk.rows, |c| c < columns / 2) });
-        gaits.insert(ir_command::TURN_RIGHT, GaitTable { rows: split(&walk.rows, |c| c >= columns / 2) });
+        gaits.insert(
+            ir_command::BACKWARD,
+            GaitTable {
+                rows: reversed(&walk.rows),
+            },
+        );
+        gaits.insert(
+            ir_command::TURN_LEFT,
+            GaitTable {
+                rows: split(&walk.rows, |c| c < columns / 2),
+            },
+        );
+        gaits.insert(
+            ir_command::TURN_RIGHT,
+            GaitTable {
+                rows: split(&walk.rows, |c| c >= columns / 2),
+            },
+        );
         gaits.insert(ir_command::WALK, walk);
-        GaitLibrary { name: format!("chain{columns}"), gaits }
+        GaitLibrary {
+            name: format!("chain{columns}"),
+            gaits,
+        }
     }
 
     /// The library for a scenario's gait name (`quadruped16`, `caterpillar7`, `chainN`).

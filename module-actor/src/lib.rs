@@ -80,15 +80,25 @@ pub enum Input {
 pub enum Event {
     PeerJoined(NodeId),
     PeerLeft(NodeId),
-    CoordinatorChanged { from: NodeId, to: NodeId },
+    CoordinatorChanged {
+        from: NodeId,
+        to: NodeId,
+    },
     ServoGoal(i16),
     IrReceived(IrFrame),
     /// A new observation became this module's vote and was shared.
     Observed(u8),
     /// A new decision won.
-    Decided { command: u8, agreeing: usize, total: usize },
+    Decided {
+        command: u8,
+        agreeing: usize,
+        total: usize,
+    },
     /// A gait step was played.
-    Stepped { command: u8, step: u16 },
+    Stepped {
+        command: u8,
+        step: u16,
+    },
     /// A frame that is not in the catalog (counted, otherwise ignored).
     UnknownFrame(CanFrame),
 }
@@ -97,11 +107,17 @@ pub enum Event {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Output {
     Can(CanFrame),
-    Ir { ports: PortSet, byte: u8 },
+    Ir {
+        ports: PortSet,
+        byte: u8,
+    },
     /// New servo position (centidegrees) after a 60 Hz update.
     Servo(i16),
     /// The joints play a gait step: the physical push the world turns into motion.
-    Actuate { command: u8, step: u16 },
+    Actuate {
+        command: u8,
+        step: u16,
+    },
     Event(Event),
 }
 
@@ -156,6 +172,8 @@ pub struct Module {
     servo_resting: bool,
     coordinator: NodeId,
     last_shared: Option<u8>,
+    /// A new byte being confirmed: (byte, identical readings so far).
+    confirming: Option<(u8, u8)>,
     votes: BTreeMap<NodeId, u8>,
     decision: Option<u8>,
     scale: f64,
@@ -188,6 +206,7 @@ impl Module {
             ticks_since_report: 0,
             servo_resting: false,
             last_shared: None,
+            confirming: None,
             votes: BTreeMap::new(),
             decision: None,
             scale: 1.0,
@@ -299,12 +318,28 @@ impl Module {
         }
         out.push(Output::Event(Event::IrReceived(ir)));
         if self.last_shared == Some(ir.byte()) {
+            self.confirming = None;
             return; // the boards repeat; only a *new* observation is shared
         }
+        let readings = match self.confirming {
+            Some((b, n)) if b == ir.byte() => n + 1,
+            _ => 1,
+        };
+        if readings < timing::IR_CONFIRMATIONS {
+            self.confirming = Some((ir.byte(), readings));
+            return;
+        }
+        self.confirming = None;
         self.last_shared = Some(ir.byte());
         self.votes.insert(self.config.node, ir.byte());
         self.counters.observations_shared += 1;
-        out.push(Output::Can(Message::Observation { node: self.config.node, byte: ir.byte() }.to_frame()));
+        out.push(Output::Can(
+            Message::Observation {
+                node: self.config.node,
+                byte: ir.byte(),
+            }
+            .to_frame(),
+        ));
         out.push(Output::Event(Event::Observed(ir.byte())));
         self.recompute(now, out);
     }
@@ -359,7 +394,10 @@ impl Module {
         }
         let live = self.membership.live();
         let designated = self.config.designated.unwrap_or(self.coordinator);
-        let Some(tally) = vote::decide(self.config.vote_mode, &self.votes, &live, designated) else { return };
+        let Some(tally) = vote::decide(self.config.vote_mode, &self.votes, &live, designated)
+        else {
+            return;
+        };
         if self.config.vote_mode == VoteMode::Enthusiasm && self.decision == Some(tally.winner) {
             self.scale = tally.share();
         }
@@ -368,7 +406,11 @@ impl Module {
             return;
         }
         self.decision = Some(tally.winner);
-        self.scale = if self.config.vote_mode == VoteMode::Enthusiasm { tally.share() } else { 1.0 };
+        self.scale = if self.config.vote_mode == VoteMode::Enthusiasm {
+            tally.share()
+        } else {
+            1.0
+        };
         self.history.push(DecisionRecord {
             command: tally.winner,
             decided_at: now,
@@ -379,7 +421,11 @@ impl Module {
         if self.history.len() > HISTORY {
             self.history.remove(0);
         }
-        out.push(Output::Event(Event::Decided { command: tally.winner, agreeing: tally.agreeing, total: tally.total }));
+        out.push(Output::Event(Event::Decided {
+            command: tally.winner,
+            agreeing: tally.agreeing,
+            total: tally.total,
+        }));
         if self.coordinator == self.config.node {
             self.next_go = Some(now);
         }
@@ -407,7 +453,12 @@ impl Module {
             }
             _ => {
                 let vid = self.virtual_id().unwrap_or(0);
-                if let Some(angle) = self.config.gaits.get(command).and_then(|g| g.angle(step, vid)) {
+                if let Some(angle) = self
+                    .config
+                    .gaits
+                    .get(command)
+                    .and_then(|g| g.angle(step, vid))
+                {
                     let scaled = (angle as f64 * self.scale).round() as i16;
                     self.set_goal(now, scaled);
                 }
@@ -432,12 +483,18 @@ impl Module {
         }
         if now >= self.next_heartbeat {
             out.push(Output::Can(
-                Message::Heartbeat { node: self.config.node, state: node_state::OPERATIONAL }.to_frame(),
+                Message::Heartbeat {
+                    node: self.config.node,
+                    state: node_state::OPERATIONAL,
+                }
+                .to_frame(),
             ));
             self.counters.heartbeats_sent += 1;
             // After a pause (SIGSTOP) do not burst the missed beats: resume the 1 Hz rhythm.
             let periods = now.since(self.next_heartbeat) / timing::HEARTBEAT_PERIOD_US + 1;
-            self.next_heartbeat = self.next_heartbeat.plus_us(periods * timing::HEARTBEAT_PERIOD_US);
+            self.next_heartbeat = self
+                .next_heartbeat
+                .plus_us(periods * timing::HEARTBEAT_PERIOD_US);
         }
         self.run_go(now, out);
         self.run_servo(now, out);
@@ -460,7 +517,14 @@ impl Module {
         let step = self.last_go_step.map(|s| s.wrapping_add(1)).unwrap_or(0);
         self.last_go_step = Some(step);
         self.counters.go_sent += 1;
-        out.push(Output::Can(Message::Go { coordinator: self.config.node, command, step }.to_frame()));
+        out.push(Output::Can(
+            Message::Go {
+                coordinator: self.config.node,
+                command,
+                step,
+            }
+            .to_frame(),
+        ));
         self.play(now, command, step, out);
         // Gaits step on; stop and limp need a single synchronised Go.
         self.next_go = is_gait(command).then(|| now.plus_us(timing::GAIT_STEP_US));
@@ -486,14 +550,23 @@ impl Module {
         if arrived || (moved && self.ticks_since_report >= REPORT_EVERY_TICKS) {
             self.ticks_since_report = 0;
             self.last_reported = Some(pos);
-            out.push(Output::Can(Message::PositionReport { node: self.config.node, centideg: pos }.to_frame()));
+            out.push(Output::Can(
+                Message::PositionReport {
+                    node: self.config.node,
+                    centideg: pos,
+                }
+                .to_frame(),
+            ));
         }
     }
 
     fn check_coordinator(&mut self, now: SimTime, out: &mut Vec<Output>) {
         let c = self.membership.coordinator();
         if c != self.coordinator {
-            out.push(Output::Event(Event::CoordinatorChanged { from: self.coordinator, to: c }));
+            out.push(Output::Event(Event::CoordinatorChanged {
+                from: self.coordinator,
+                to: c,
+            }));
             self.coordinator = c;
             self.counters.coordinator_changes += 1;
             if c == self.config.node && self.decision.is_some_and(is_gait) {

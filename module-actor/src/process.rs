@@ -198,7 +198,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Membership changes and servo goals at info (rare); per-byte IR and unknown frames at debug.
+/// Membership changes, votes, decisions and servo goals at info (rare); gait steps, per-byte
+/// IR and unknown frames at debug.
 fn log_event(e: &crate::Event) {
     use crate::Event;
     match e {
@@ -208,6 +209,24 @@ fn log_event(e: &crate::Event) {
             tracing::info!(from, to, "coordinator changed")
         }
         Event::ServoGoal(goal) => tracing::info!(goal, "servo goal"),
+        Event::Observed(byte) => {
+            tracing::info!(vote = %bus::catalog::ir_command::describe(*byte), "vote")
+        }
+        Event::Decided {
+            command,
+            agreeing,
+            total,
+        } => tracing::info!(
+            decision = %bus::catalog::ir_command::describe(*command),
+            agreeing,
+            total,
+            "decided"
+        ),
+        Event::Stepped { command, step } => tracing::debug!(
+            command = %bus::catalog::ir_command::describe(*command),
+            step,
+            "gait step"
+        ),
         other => tracing::debug!(event = ?other, "event"),
     }
 }

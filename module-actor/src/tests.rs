@@ -4,23 +4,48 @@ use super::*;
 use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, WALK};
 
 fn hb(node: NodeId) -> Input {
-    Input::Can { from: Origin::Node(node), frame: Message::Heartbeat { node, state: 5 }.to_frame() }
+    Input::Can {
+        from: Origin::Node(node),
+        frame: Message::Heartbeat { node, state: 5 }.to_frame(),
+    }
 }
 
 fn obs(node: NodeId, byte: u8) -> Input {
-    Input::Can { from: Origin::Node(node), frame: Message::Observation { node, byte }.to_frame() }
+    Input::Can {
+        from: Origin::Node(node),
+        frame: Message::Observation { node, byte }.to_frame(),
+    }
 }
 
 fn go(coordinator: NodeId, command: u8, step: u16) -> Input {
-    Input::Can { from: Origin::Node(coordinator), frame: Message::Go { coordinator, command, step }.to_frame() }
+    Input::Can {
+        from: Origin::Node(coordinator),
+        frame: Message::Go {
+            coordinator,
+            command,
+            step,
+        }
+        .to_frame(),
+    }
 }
 
 fn frames(out: &[Output]) -> Vec<CanFrame> {
-    out.iter().filter_map(|o| if let Output::Can(f) = o { Some(*f) } else { None }).collect()
+    out.iter()
+        .filter_map(|o| {
+            if let Output::Can(f) = o {
+                Some(*f)
+            } else {
+                None
+            }
+        })
+        .collect()
 }
 
 fn messages(out: &[Output]) -> Vec<Message> {
-    frames(out).iter().filter_map(|f| Message::from_frame(f).ok()).collect()
+    frames(out)
+        .iter()
+        .filter_map(|f| Message::from_frame(f).ok())
+        .collect()
 }
 
 fn secs(s: f64) -> SimTime {
@@ -75,7 +100,10 @@ fn heartbeats_at_one_hertz_in_sim_time() {
     let beats = frames(&out).iter().filter(|f| f.id() == 0x723).count();
     assert_eq!(beats, 11, "t = 0, 1, ..., 10 s");
     assert_eq!(m.counters.servo_ticks_missed, 0);
-    assert!(m.counters.servo_ticks < 5, "a servo at rest needs no 60 Hz wake-ups");
+    assert!(
+        m.counters.servo_ticks < 5,
+        "a servo at rest needs no 60 Hz wake-ups"
+    );
 }
 
 #[test]
@@ -92,22 +120,42 @@ fn membership_virtual_ids_and_coordinator() {
     m.handle(secs(2.6), Input::Timer, &mut out);
     assert_eq!(m.live(), vec![0x23, 0x40]);
     assert_eq!(m.coordinator(), 0x23);
-    assert!(out.contains(&Output::Event(Event::CoordinatorChanged { from: 0x15, to: 0x23 })));
+    assert!(out.contains(&Output::Event(Event::CoordinatorChanged {
+        from: 0x15,
+        to: 0x23
+    })));
 }
 
 #[test]
 fn servo_moves_at_a_limited_rate_and_reports() {
     let mut m = Module::new(ModuleConfig::new(0x12));
     let mut out = vec![];
-    let cmd = Message::ServoCommand { target: 0x12, centideg: 12_000 }.to_frame();
-    m.handle(SimTime(0), Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
-    assert!(out.contains(&Output::Event(Event::ServoGoal(9000))), "clamped to +-90 deg");
+    let cmd = Message::ServoCommand {
+        target: 0x12,
+        centideg: 12_000,
+    }
+    .to_frame();
+    m.handle(
+        SimTime(0),
+        Input::Can {
+            from: Origin::Launcher,
+            frame: cmd,
+        },
+        &mut out,
+    );
+    assert!(
+        out.contains(&Output::Event(Event::ServoGoal(9000))),
+        "clamped to +-90 deg"
+    );
     let mut t = SimTime(0);
     while t < secs(0.1) {
         t = m.next_deadline();
         m.handle(t, Input::Timer, &mut out);
     }
-    assert!(m.position() > 0 && m.position() < 9000, "rate limited, not a jump");
+    assert!(
+        m.position() > 0 && m.position() < 9000,
+        "rate limited, not a jump"
+    );
     while t < secs(2.0) {
         t = m.next_deadline();
         m.handle(t, Input::Timer, &mut out);
@@ -115,7 +163,13 @@ fn servo_moves_at_a_limited_rate_and_reports() {
     assert_eq!(m.position(), 9000);
     let reports: Vec<i16> = messages(&out)
         .iter()
-        .filter_map(|m| if let Message::PositionReport { centideg, .. } = m { Some(*centideg) } else { None })
+        .filter_map(|m| {
+            if let Message::PositionReport { centideg, .. } = m {
+                Some(*centideg)
+            } else {
+                None
+            }
+        })
         .collect();
     assert_eq!(reports.last(), Some(&9000), "final position is reported");
     assert!(reports.windows(2).all(|w| w[0] <= w[1]));
@@ -125,8 +179,19 @@ fn servo_moves_at_a_limited_rate_and_reports() {
 fn a_late_wakeup_counts_missed_ticks() {
     let mut m = Module::new(ModuleConfig::new(1));
     let mut out = vec![];
-    let cmd = Message::ServoCommand { target: 1, centideg: 9000 }.to_frame();
-    m.handle(SimTime(0), Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
+    let cmd = Message::ServoCommand {
+        target: 1,
+        centideg: 9000,
+    }
+    .to_frame();
+    m.handle(
+        SimTime(0),
+        Input::Can {
+            from: Origin::Launcher,
+            frame: cmd,
+        },
+        &mut out,
+    );
     m.handle(SimTime(SERVO_PERIOD_US * 5), Input::Timer, &mut out);
     assert_eq!(m.counters.servo_ticks_missed, 4);
 }
@@ -137,8 +202,19 @@ fn moving_servo_ticks_at_60_hz_and_rests_after() {
     let mut out = vec![];
     m.handle(SimTime(0), Input::Timer, &mut out);
     let t0 = secs(5.0);
-    let cmd = Message::ServoCommand { target: 1, centideg: -9000 }.to_frame();
-    m.handle(t0, Input::Can { from: Origin::Launcher, frame: cmd }, &mut out);
+    let cmd = Message::ServoCommand {
+        target: 1,
+        centideg: -9000,
+    }
+    .to_frame();
+    m.handle(
+        t0,
+        Input::Can {
+            from: Origin::Launcher,
+            frame: cmd,
+        },
+        &mut out,
+    );
     let before = m.counters.servo_ticks;
     let mut t = t0;
     while t < secs(6.0) {
@@ -148,7 +224,10 @@ fn moving_servo_ticks_at_60_hz_and_rests_after() {
     // -90 deg at 300 deg/s is 0.3 s: about 18 ticks of motion, then rest.
     let moving = m.counters.servo_ticks - before;
     assert!((17..=21).contains(&moving), "{moving}");
-    assert_eq!(m.counters.servo_ticks_missed, 0, "waking from rest is not a miss");
+    assert_eq!(
+        m.counters.servo_ticks_missed, 0,
+        "waking from rest is not a miss"
+    );
     assert_eq!(m.position(), -9000);
 }
 
@@ -157,7 +236,14 @@ fn unknown_frames_are_counted_not_fatal() {
     let mut m = Module::new(ModuleConfig::new(1));
     let mut out = vec![];
     let f = CanFrame::new(0x555, &[1, 2]).unwrap();
-    m.handle(SimTime(0), Input::Can { from: Origin::Node(9), frame: f }, &mut out);
+    m.handle(
+        SimTime(0),
+        Input::Can {
+            from: Origin::Node(9),
+            frame: f,
+        },
+        &mut out,
+    );
     assert_eq!(m.counters.unknown_frames, 1);
 }
 
@@ -170,18 +256,48 @@ fn the_receiver_listens_to_one_port_for_200_ms_at_a_time() {
     assert_eq!(m.listening_port(secs(0.2)), 2);
     assert_eq!(m.listening_port(secs(1.4)), 1, "7 ports, then around again");
     // A byte on port 3 while listening to port 1 is not seen.
-    m.handle(secs(3.0), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
+    m.handle(
+        secs(3.0),
+        Input::Ir(IrFrame::new(3, WALK).unwrap()),
+        &mut out,
+    );
     assert_eq!(m.vote(), None);
     assert_eq!(m.counters.ir_ignored, 1);
-    // On the port being listened to it is, and it is shared once.
+    // On the port being listened to it is: confirmed by a second identical reading (a lone
+    // glitch is never shared), then shared once however often the boards repeat it.
     assert_eq!(m.listening_port(secs(3.3)), 3);
     m.handle(secs(3.3), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
-    m.handle(secs(3.35), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
+    assert_eq!(m.vote(), None, "one reading is not yet an observation");
+    m.handle(secs(3.32), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
+    m.handle(
+        secs(3.35),
+        Input::Ir(IrFrame::new(3, WALK).unwrap()),
+        &mut out,
+    );
     assert_eq!(m.vote(), Some(WALK));
-    let shared: Vec<_> = messages(&out).into_iter().filter(|m| matches!(m, Message::Observation { .. })).collect();
-    assert_eq!(shared, vec![Message::Observation { node: 3, byte: WALK }], "only a new observation is shared");
+    let shared: Vec<_> = messages(&out)
+        .into_iter()
+        .filter(|m| matches!(m, Message::Observation { .. }))
+        .collect();
+    assert_eq!(
+        shared,
+        vec![Message::Observation {
+            node: 3,
+            byte: WALK
+        }],
+        "only a new observation is shared"
+    );
     // Two-face port 9 (faces 3 + 4) is heard while listening to port 3 or 4.
-    m.handle(secs(3.38), Input::Ir(IrFrame::new(9, STOP).unwrap()), &mut out);
+    m.handle(
+        secs(3.37),
+        Input::Ir(IrFrame::new(9, STOP).unwrap()),
+        &mut out,
+    );
+    m.handle(
+        secs(3.38),
+        Input::Ir(IrFrame::new(9, STOP).unwrap()),
+        &mut out,
+    );
     assert_eq!(m.vote(), Some(STOP));
 }
 
@@ -233,9 +349,21 @@ fn the_coordinator_sends_go_and_everyone_plays_its_own_column() {
     }
     assert_eq!(c.decision(), Some(WALK));
     run_until(&mut c, secs(3.0), secs(3.0 + 0.3 * 3.5), &mut out);
-    let gos: Vec<u16> = messages(&out).iter().filter_map(|m| if let Message::Go { step, .. } = m { Some(*step) } else { None }).collect();
+    let gos: Vec<u16> = messages(&out)
+        .iter()
+        .filter_map(|m| {
+            if let Message::Go { step, .. } = m {
+                Some(*step)
+            } else {
+                None
+            }
+        })
+        .collect();
     assert_eq!(gos, vec![0, 1, 2, 3], "a Go every 300 ms step");
-    assert!(out.contains(&Output::Actuate { command: WALK, step: 3 }));
+    assert!(out.contains(&Output::Actuate {
+        command: WALK,
+        step: 3
+    }));
     // A follower with virtual id 4 plays column 4 on the coordinator's Go.
     let mut f = caterpillar_member(4, VoteMode::Majority);
     let mut fout = vec![];
@@ -246,7 +374,11 @@ fn the_coordinator_sends_go_and_everyone_plays_its_own_column() {
     assert_eq!(f.gait_step(), Some(2));
     assert_eq!(f.virtual_id(), Some(4));
     run_until(&mut f, secs(3.0), secs(4.0), &mut fout);
-    assert_eq!(Some(f.position()), walk.angle(2, 4), "its own column, step 2");
+    assert_eq!(
+        Some(f.position()),
+        walk.angle(2, 4),
+        "its own column, step 2"
+    );
     // A Go for a command this module has not decided is not played.
     f.handle(secs(4.0), go(1, TURN_LEFT, 3), &mut fout);
     assert_eq!(f.gait_step(), Some(2));
@@ -272,7 +404,16 @@ fn a_new_coordinator_takes_over_the_go_count() {
         m.handle(t, Input::Timer, &mut out);
     }
     assert_eq!(m.coordinator(), 2);
-    let first_go = messages(&out).into_iter().find_map(|m| if let Message::Go { step, coordinator, .. } = m { Some((coordinator, step)) } else { None });
+    let first_go = messages(&out).into_iter().find_map(|m| {
+        if let Message::Go {
+            step, coordinator, ..
+        } = m
+        {
+            Some((coordinator, step))
+        } else {
+            None
+        }
+    });
     assert_eq!(first_go, Some((2, 8)), "continues after the last Go it saw");
 }
 
@@ -286,9 +427,16 @@ fn enthusiasm_scales_the_gait_by_agreement() {
     assert!((m.scale() - 2.0 / 7.0).abs() < 1e-9);
     m.handle(secs(3.0), obs(4, WALK), &mut out);
     m.handle(secs(3.0), obs(5, WALK), &mut out);
-    assert!((m.scale() - 4.0 / 7.0).abs() < 1e-9, "more agreement, more amplitude");
+    assert!(
+        (m.scale() - 4.0 / 7.0).abs() < 1e-9,
+        "more agreement, more amplitude"
+    );
     run_until(&mut m, secs(3.0), secs(4.0), &mut out);
-    let full = GaitLibrary::chain(7).get(WALK).unwrap().angle(m.gait_step().unwrap(), 1).unwrap();
+    let full = GaitLibrary::chain(7)
+        .get(WALK)
+        .unwrap()
+        .angle(m.gait_step().unwrap(), 1)
+        .unwrap();
     assert_eq!(m.servo.goal(), (full as f64 * 4.0 / 7.0).round() as i16);
 }
 
@@ -306,7 +454,10 @@ fn stop_holds_and_limp_goes_slack() {
     assert_eq!(m.decision(), Some(STOP));
     run_until(&mut m, secs(3.5), secs(5.0), &mut out);
     let held = m.position();
-    let gos_after: Vec<Message> = messages(&out).into_iter().filter(|m| matches!(m, Message::Go { command: STOP, .. })).collect();
+    let gos_after: Vec<Message> = messages(&out)
+        .into_iter()
+        .filter(|m| matches!(m, Message::Go { command: STOP, .. }))
+        .collect();
     assert_eq!(gos_after.len(), 1, "stop needs one synchronised Go");
     run_until(&mut m, secs(5.0), secs(6.0), &mut out);
     assert_eq!(m.position(), held);

@@ -60,7 +60,12 @@ impl Tally {
 }
 
 /// Counts `votes` of the `live` modules under `mode`; `designated` is the centralized voter.
-pub fn decide(mode: VoteMode, votes: &BTreeMap<NodeId, u8>, live: &[NodeId], designated: NodeId) -> Option<Tally> {
+pub fn decide(
+    mode: VoteMode,
+    votes: &BTreeMap<NodeId, u8>,
+    live: &[NodeId],
+    designated: NodeId,
+) -> Option<Tally> {
     let total = live.len();
     if total == 0 {
         return None;
@@ -72,12 +77,25 @@ pub fn decide(mode: VoteMode, votes: &BTreeMap<NodeId, u8>, live: &[NodeId], des
         }
     }
     // The most common vote; ties go to the lower byte so every module picks the same one.
-    let (winner, agreeing) = counts.iter().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0))).map(|(b, c)| (*b, *c))?;
-    let tally = Tally { winner, agreeing, total };
+    let (winner, agreeing) = counts
+        .iter()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
+        .map(|(b, c)| (*b, *c))?;
+    let tally = Tally {
+        winner,
+        agreeing,
+        total,
+    };
     let holds = match mode {
         VoteMode::Centralized => {
-            let v = votes.get(&designated).filter(|_| live.contains(&designated))?;
-            return Some(Tally { winner: *v, agreeing: counts[v], total });
+            let v = votes
+                .get(&designated)
+                .filter(|_| live.contains(&designated))?;
+            return Some(Tally {
+                winner: *v,
+                agreeing: counts[v],
+                total,
+            });
         }
         VoteMode::Majority => agreeing * 2 > total,
         VoteMode::TwoThirds => agreeing * 3 > total * 2,
@@ -99,27 +117,50 @@ mod tests {
     fn table_4_2_semantics() {
         let live = [1, 2, 3, 4, 5, 6, 7];
         let four_walk = votes(&[(1, 0xA5), (2, 0xA5), (3, 0xA5), (4, 0xA5), (5, 0x3C)]);
-        assert_eq!(decide(VoteMode::Majority, &four_walk, &live, 1).map(|t| t.winner), Some(0xA5));
-        assert_eq!(decide(VoteMode::TwoThirds, &four_walk, &live, 1), None, "4 of 7 is not > 2/3");
+        assert_eq!(
+            decide(VoteMode::Majority, &four_walk, &live, 1).map(|t| t.winner),
+            Some(0xA5)
+        );
+        assert_eq!(
+            decide(VoteMode::TwoThirds, &four_walk, &live, 1),
+            None,
+            "4 of 7 is not > 2/3"
+        );
         assert_eq!(decide(VoteMode::Unanimous, &four_walk, &live, 1), None);
         let five = votes(&[(1, 0xA5), (2, 0xA5), (3, 0xA5), (4, 0xA5), (5, 0xA5)]);
-        assert_eq!(decide(VoteMode::TwoThirds, &five, &live, 1).map(|t| t.winner), Some(0xA5));
+        assert_eq!(
+            decide(VoteMode::TwoThirds, &five, &live, 1).map(|t| t.winner),
+            Some(0xA5)
+        );
         let three = votes(&[(1, 0xA5), (2, 0xA5), (3, 0xA5)]);
-        assert_eq!(decide(VoteMode::Majority, &three, &live, 1), None, "3 of 7 is no majority");
+        assert_eq!(
+            decide(VoteMode::Majority, &three, &live, 1),
+            None,
+            "3 of 7 is no majority"
+        );
         let t = decide(VoteMode::Enthusiasm, &three, &live, 1).unwrap();
         assert_eq!((t.winner, t.agreeing, t.total), (0xA5, 3, 7));
         assert!((t.share() - 3.0 / 7.0).abs() < 1e-9);
         // Centralized: the designated module alone, right or wrong.
         let lone = votes(&[(4, 0x3C), (1, 0xA5), (2, 0xA5)]);
-        assert_eq!(decide(VoteMode::Centralized, &lone, &live, 4).map(|t| t.winner), Some(0x3C));
+        assert_eq!(
+            decide(VoteMode::Centralized, &lone, &live, 4).map(|t| t.winner),
+            Some(0x3C)
+        );
         assert_eq!(decide(VoteMode::Centralized, &lone, &live, 6), None);
         let all = votes(&live.iter().map(|n| (*n, 0xEE)).collect::<Vec<_>>());
-        assert_eq!(decide(VoteMode::Unanimous, &all, &live, 1).map(|t| t.winner), Some(0xEE));
+        assert_eq!(
+            decide(VoteMode::Unanimous, &all, &live, 1).map(|t| t.winner),
+            Some(0xEE)
+        );
     }
 
     #[test]
     fn dead_modules_do_not_vote() {
         let v = votes(&[(1, 0xA5), (2, 0xA5), (9, 0x3C), (8, 0x3C), (7, 0x3C)]);
-        assert_eq!(decide(VoteMode::Majority, &v, &[1, 2, 3], 1).map(|t| t.winner), Some(0xA5));
+        assert_eq!(
+            decide(VoteMode::Majority, &v, &[1, 2, 3], 1).map(|t| t.winner),
+            Some(0xA5)
+        );
     }
 }

@@ -69,7 +69,14 @@ pub struct ModuleBody {
 
 impl Default for ModuleBody {
     fn default() -> Self {
-        ModuleBody { pos: [0.0, 0.0], facing_deg: 90.0, hanging: false, occluded: Vec::new(), broken: false, noise: 0.0 }
+        ModuleBody {
+            pos: [0.0, 0.0],
+            facing_deg: 90.0,
+            hanging: false,
+            occluded: Vec::new(),
+            broken: false,
+            noise: 0.0,
+        }
     }
 }
 
@@ -141,7 +148,13 @@ pub struct Pose {
 
 impl Default for Pose {
     fn default() -> Self {
-        Pose { x: 0.0, y: 0.0, heading_deg: 0.0, step_length: 0.05, turn_step_deg: 5.0 }
+        Pose {
+            x: 0.0,
+            y: 0.0,
+            heading_deg: 0.0,
+            step_length: 0.05,
+            turn_step_deg: 5.0,
+        }
     }
 }
 
@@ -216,7 +229,13 @@ pub struct Scenario {
 }
 
 /// Vote modes a scenario may name.
-pub const VOTE_MODES: [&str; 5] = ["centralized", "majority", "two-thirds", "unanimous", "enthusiasm"];
+pub const VOTE_MODES: [&str; 5] = [
+    "centralized",
+    "majority",
+    "two-thirds",
+    "unanimous",
+    "enthusiasm",
+];
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -375,7 +394,10 @@ impl Scenario {
             let segment = u8::try_from(m.segment)
                 .map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
             if !(0.0..=1.0).contains(&m.body.noise) {
-                return Err(err(at, format!("receiver noise {} must be in 0..=1", m.body.noise)));
+                return Err(err(
+                    at,
+                    format!("receiver noise {} must be in 0..=1", m.body.noise),
+                ));
             }
             modules.push(ModuleSpec {
                 id,
@@ -474,7 +496,10 @@ impl Scenario {
         let command = |name: &str, at: usize| -> Result<(), ScenarioError> {
             match bus::catalog::ir_command::from_name(name) {
                 Some(_) => Ok(()),
-                None => Err(err(at, format!("unknown command '{name}' ({})", command_names()))),
+                None => Err(err(
+                    at,
+                    format!("unknown command '{name}' ({})", command_names()),
+                )),
             }
         };
         if let Some(j) = &raw.jammer {
@@ -489,19 +514,44 @@ impl Scenario {
                 let mode = match &v.mode {
                     None => "majority".to_string(),
                     Some(m) if VOTE_MODES.contains(&m.get_ref().as_str()) => m.get_ref().clone(),
-                    Some(m) => return Err(err(m.span().start, format!("unknown vote mode '{}' ({})", m.get_ref(), VOTE_MODES.join(", ")))),
+                    Some(m) => {
+                        return Err(err(
+                            m.span().start,
+                            format!(
+                                "unknown vote mode '{}' ({})",
+                                m.get_ref(),
+                                VOTE_MODES.join(", ")
+                            ),
+                        ));
+                    }
                 };
                 let designated = match &v.designated {
                     None => None,
-                    Some(d) => Some(u8::try_from(*d.get_ref()).ok().filter(|n| ids.contains(n)).ok_or_else(|| {
-                        err(d.span().start, format!("designated voter {} is not a module of the scenario", d.get_ref()))
-                    })?),
+                    Some(d) => Some(
+                        u8::try_from(*d.get_ref())
+                            .ok()
+                            .filter(|n| ids.contains(n))
+                            .ok_or_else(|| {
+                                err(
+                                    d.span().start,
+                                    format!(
+                                        "designated voter {} is not a module of the scenario",
+                                        d.get_ref()
+                                    ),
+                                )
+                            })?,
+                    ),
                 };
                 (mode, designated)
             }
         };
         let p = &raw.ir;
-        for (what, v) in [("base_miss", p.base_miss), ("edge_miss", p.edge_miss), ("misread_glancing", p.misread_glancing), ("misread_dead_on", p.misread_dead_on)] {
+        for (what, v) in [
+            ("base_miss", p.base_miss),
+            ("edge_miss", p.edge_miss),
+            ("misread_glancing", p.misread_glancing),
+            ("misread_dead_on", p.misread_dead_on),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(err(0, format!("[ir] {what} = {v} must be in 0..=1")));
             }
@@ -535,7 +585,10 @@ impl Scenario {
                 id: i as u8,
                 label: None,
                 segment: 0,
-                body: ModuleBody { pos: [i as f64, 0.0], ..ModuleBody::default() },
+                body: ModuleBody {
+                    pos: [i as f64, 0.0],
+                    ..ModuleBody::default()
+                },
             })
             .collect();
         let links = (1..n)
@@ -555,7 +608,11 @@ impl Scenario {
             modules,
             links,
             timeline: Vec::new(),
-            boards: vec![Board { name: "north".into(), x: (n as f64 - 1.0) / 2.0, y: 10.0 }],
+            boards: vec![Board {
+                name: "north".into(),
+                x: (n as f64 - 1.0) / 2.0,
+                y: 10.0,
+            }],
             jammer: None,
             ir: IrParams::default(),
             pose: Pose::default(),
@@ -609,12 +666,17 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
 }
 
 fn command_names() -> String {
-    bus::catalog::ir_command::ALL.iter().map(|(_, n)| *n).collect::<Vec<_>>().join(", ")
+    bus::catalog::ir_command::ALL
+        .iter()
+        .map(|(_, n)| *n)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn parse_command(name: Option<&&str>) -> Result<u8, String> {
     let name = name.ok_or_else(|| format!("missing command ({})", command_names()))?;
-    bus::catalog::ir_command::from_name(name).ok_or_else(|| format!("unknown command '{name}' ({})", command_names()))
+    bus::catalog::ir_command::from_name(name)
+        .ok_or_else(|| format!("unknown command '{name}' ({})", command_names()))
 }
 
 /// Parses `ACTION[:ARG...]` (the part after `T:`).

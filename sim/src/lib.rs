@@ -37,7 +37,12 @@ pub struct SimConfig {
 impl SimConfig {
     pub fn new(scenario: Scenario, seed: u64) -> Self {
         let vote_mode = scenario.vote_mode.parse().unwrap_or_default();
-        SimConfig { scenario, seed, timing: Timing::Ideal, vote_mode }
+        SimConfig {
+            scenario,
+            seed,
+            timing: Timing::Ideal,
+            vote_mode,
+        }
     }
 }
 
@@ -75,6 +80,8 @@ pub struct Sim {
     next_id: usize,
     seq: u64,
     pub traffic: Traffic,
+    /// Every observation each module shared, in order.
+    pub observed: BTreeMap<NodeId, Vec<u8>>,
     outputs: Vec<Output>,
     deliveries: Vec<Delivery>,
     ir: Vec<IrDelivery>,
@@ -96,7 +103,13 @@ impl Sim {
                     gaits: gaits.clone(),
                     scan_phase_us: module_actor::scan_phase(m.id, config.seed),
                 };
-                (m.id, Slot { module: Module::new(cfg), alive: true })
+                (
+                    m.id,
+                    Slot {
+                        module: Module::new(cfg),
+                        alive: true,
+                    },
+                )
             })
             .collect();
         let mut sim = Sim {
@@ -109,6 +122,7 @@ impl Sim {
             next_id: 0,
             seq: 0,
             traffic: Traffic::default(),
+            observed: BTreeMap::new(),
             outputs: Vec::new(),
             deliveries: Vec::new(),
             ir: Vec::new(),
@@ -210,8 +224,12 @@ impl Sim {
                 Pending::World(input) => self.step_world(input),
             }
         }
-        let due: Vec<NodeId> =
-            self.modules.iter().filter(|(_, s)| s.alive && s.module.next_deadline() <= now).map(|(n, _)| *n).collect();
+        let due: Vec<NodeId> = self
+            .modules
+            .iter()
+            .filter(|(_, s)| s.alive && s.module.next_deadline() <= now)
+            .map(|(n, _)| *n)
+            .collect();
         for n in due {
             self.step_module(n, Input::Timer);
         }
@@ -225,7 +243,13 @@ impl Sim {
         let mut ir = std::mem::take(&mut self.ir);
         self.world.handle(self.now, input, &mut ir);
         for d in ir.drain(..) {
-            self.push(self.now.plus_us(IR_LATENCY_US), Pending::Ir { to: d.to, frame: d.frame });
+            self.push(
+                self.now.plus_us(IR_LATENCY_US),
+                Pending::Ir {
+                    to: d.to,
+                    frame: d.frame,
+                },
+            );
         }
         self.ir = ir;
     }
@@ -243,14 +267,25 @@ impl Sim {
                     match Message::from_frame(&frame) {
                         Ok(Message::Observation { .. }) => self.traffic.observations += 1,
                         Ok(Message::Go { .. }) => self.traffic.go += 1,
-                        _ if class_of(frame.id()) == bus::catalog::class::HEARTBEAT => self.traffic.heartbeats += 1,
+                        _ if class_of(frame.id()) == bus::catalog::class::HEARTBEAT => {
+                            self.traffic.heartbeats += 1
+                        }
                         _ => {}
                     }
                     self.wire.submit(now, Origin::Node(node), frame);
                 }
-                Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx { from: node, ports, byte }),
-                Output::Actuate { command, step } => {
-                    self.step_world(WorldInput::Actuation { from: node, command, step })
+                Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx {
+                    from: node,
+                    ports,
+                    byte,
+                }),
+                Output::Actuate { command, step } => self.step_world(WorldInput::Actuation {
+                    from: node,
+                    command,
+                    step,
+                }),
+                Output::Event(module_actor::Event::Observed(b)) => {
+                    self.observed.entry(node).or_default().push(b)
                 }
                 Output::Servo(_) | Output::Event(_) => {}
             }
@@ -262,25 +297,42 @@ impl Sim {
         let mut d = std::mem::take(&mut self.deliveries);
         self.wire.poll(self.now, &mut d);
         for x in d.drain(..) {
-            self.push(x.at.plus_us(CAN_LATENCY_US), Pending::Can { from: x.from, frame: x.frame });
+            self.push(
+                x.at.plus_us(CAN_LATENCY_US),
+                Pending::Can {
+                    from: x.from,
+                    frame: x.frame,
+                },
+            );
         }
         self.deliveries = d;
     }
 
     /// Live modules' current decisions.
     pub fn decisions(&self) -> BTreeMap<NodeId, Option<u8>> {
-        self.modules.iter().filter(|(_, s)| s.alive).map(|(n, s)| (*n, s.module.decision())).collect()
+        self.modules
+            .iter()
+            .filter(|(_, s)| s.alive)
+            .map(|(n, s)| (*n, s.module.decision()))
+            .collect()
     }
 
     /// Whether every live module has decided `command`.
     pub fn all_decided(&self, command: u8) -> bool {
-        self.modules.values().filter(|s| s.alive).all(|s| s.module.decision() == Some(command))
+        self.modules
+            .values()
+            .filter(|s| s.alive)
+            .all(|s| s.module.decision() == Some(command))
     }
 
     /// Whether every live module has played a step of its decision `command`.
     pub fn all_acting(&self, command: u8) -> bool {
         self.modules.values().filter(|s| s.alive).all(|s| {
-            s.module.decision() == Some(command) && s.module.history.last().is_some_and(|d| d.first_step.is_some())
+            s.module.decision() == Some(command)
+                && s.module
+                    .history
+                    .last()
+                    .is_some_and(|d| d.first_step.is_some())
         })
     }
 }

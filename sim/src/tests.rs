@@ -16,13 +16,24 @@ fn the_caterpillar_decides_walk_and_every_module_plays_its_own_column() {
     assert!(sim.all_acting(WALK), "{:?}", sim.decisions());
     let walk = GaitLibrary::chain(7).get(WALK).unwrap().clone();
     let steps: Vec<Option<u16>> = sim.modules.values().map(|s| s.module.gait_step()).collect();
-    assert!(steps.windows(2).all(|w| w[0] == w[1]), "one step for all: {steps:?}");
+    assert!(
+        steps.windows(2).all(|w| w[0] == w[1]),
+        "one step for all: {steps:?}"
+    );
     for (i, slot) in sim.modules.values().enumerate() {
         assert_eq!(slot.module.virtual_id(), Some(i as u8 + 1));
-        let goal = walk.angle(slot.module.gait_step().unwrap(), i as u8 + 1).unwrap();
-        assert!((slot.module.position() - goal).abs() <= 500, "module {i} follows its column");
+        let goal = walk
+            .angle(slot.module.gait_step().unwrap(), i as u8 + 1)
+            .unwrap();
+        assert!(
+            (slot.module.position() - goal).abs() <= 500,
+            "module {i} follows its column"
+        );
     }
-    assert!(sim.world.floor.as_ref().unwrap().pose.x > 0.0, "walking moved the body");
+    assert!(
+        sim.world.floor.as_ref().unwrap().pose.x > 0.0,
+        "walking moved the body"
+    );
 }
 
 #[test]
@@ -51,7 +62,11 @@ fn three_broken_receivers_of_seven_are_outvoted() {
     sim.broadcast_at(secs(2.5), WALK);
     sim.run_until(secs(6.0));
     assert!(sim.all_acting(WALK), "{:?}", sim.decisions());
-    assert_eq!(sim.module(0x12).vote(), None, "a broken receiver has no vote of its own");
+    assert_eq!(
+        sim.module(0x12).vote(),
+        None,
+        "a broken receiver has no vote of its own"
+    );
 }
 
 #[test]
@@ -65,9 +80,17 @@ fn steps_are_synchronised_and_a_decision_costs_at_most_n_plus_2_frames() {
     let obs = sim.traffic.observations - before.observations;
     let go = sim.traffic.go - before.go;
     assert!(obs + go.min(1) <= 16 + 2, "{obs} observations + first Go");
-    let firsts: Vec<(u16, SimTime)> = sim.modules.values().filter_map(|s| s.module.history.last()?.first_step).collect();
+    let firsts: Vec<(u16, SimTime)> = sim
+        .modules
+        .values()
+        .filter_map(|s| s.module.history.last()?.first_step)
+        .collect();
     let step = firsts.iter().map(|f| f.0).min().unwrap();
-    let times: Vec<u64> = firsts.iter().filter(|f| f.0 == step).map(|f| f.1.micros()).collect();
+    let times: Vec<u64> = firsts
+        .iter()
+        .filter(|f| f.0 == step)
+        .map(|f| f.1.micros())
+        .collect();
     let skew = times.iter().max().unwrap() - times.iter().min().unwrap();
     assert!(skew <= 16_667, "skew {skew} us exceeds one servo tick");
 }
@@ -82,7 +105,10 @@ fn the_next_lowest_id_takes_over_the_go_sync() {
     sim.kill(0x12);
     sim.run_until(secs(6.0 + 2.5 + 2.0));
     assert_eq!(sim.module(0x17).coordinator(), 0x17);
-    assert!(sim.module(0x17).counters.go_sent > go_before, "0x17 sends Go");
+    assert!(
+        sim.module(0x17).counters.go_sent > go_before,
+        "0x17 sends Go"
+    );
     let before = sim.module(0x3E).gait_step();
     sim.run_until(secs(12.0));
     assert_ne!(sim.module(0x3E).gait_step(), before, "walking resumed");
@@ -95,7 +121,10 @@ fn a_run_is_a_function_of_its_seed() {
         let mut sim = Sim::new(&SimConfig::new(s, seed));
         sim.broadcast_at(secs(2.5), WALK);
         sim.run_until(secs(5.0));
-        sim.modules.values().map(|s| s.module.history.first().map(|d| d.decided_at)).collect::<Vec<_>>()
+        sim.modules
+            .values()
+            .map(|s| s.module.history.first().map(|d| d.decided_at))
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(11), run(11));
 }

@@ -93,7 +93,11 @@ pub fn port_azimuth(body: &ModuleBody, port: u8) -> Option<f64> {
 /// How a received byte goes wrong: a bit shift or a zero bit read as one (seed fig 4.4).
 fn misread(byte: u8, rng: &mut Rng) -> u8 {
     let zeros: Vec<u8> = (0..8).filter(|b| byte & (1 << b) == 0).collect();
-    let candidates = [byte.rotate_left(1) | 1, (byte >> 1) | 0x80, zeros.first().map(|z| byte | (1 << z)).unwrap_or(byte)];
+    let candidates = [
+        byte.rotate_left(1) | 1,
+        (byte >> 1) | 0x80,
+        zeros.first().map(|z| byte | (1 << z)).unwrap_or(byte),
+    ];
     let wrong: Vec<u8> = candidates.into_iter().filter(|c| *c != byte).collect();
     if wrong.is_empty() {
         // 0xFF: only raw noise can corrupt it, by dropping a bit.
@@ -113,7 +117,9 @@ impl Floor {
         let covered = |node: NodeId, port: u8| {
             let u = used.get(&node).map(Vec::as_slice).unwrap_or(&[]);
             // A two-face link covers both of its faces.
-            u.contains(&port) || u.iter().any(|l| matches!((l, port), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6)))
+            u.contains(&port)
+                || u.iter()
+                    .any(|l| matches!((l, port), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6)))
         };
         let free_ports = scenario
             .modules
@@ -121,7 +127,11 @@ impl Floor {
             .map(|m| (m.id, (1..=7).filter(|p| !covered(m.id, *p)).collect()))
             .collect();
         Floor {
-            modules: scenario.modules.iter().map(|m| (m.id, m.body.clone())).collect(),
+            modules: scenario
+                .modules
+                .iter()
+                .map(|m| (m.id, m.body.clone()))
+                .collect(),
             free_ports,
             boards: scenario.boards.clone(),
             jammer: scenario.jammer.clone(),
@@ -130,7 +140,11 @@ impl Floor {
             rng: Rng::new(seed ^ 0x00F1_00F1),
             board_byte: None,
             board_until: SimTime::ZERO,
-            jammer_byte: scenario.jammer.as_ref().filter(|j| j.on).and_then(|j| ir_command::from_name(&j.command)),
+            jammer_byte: scenario
+                .jammer
+                .as_ref()
+                .filter(|j| j.on)
+                .and_then(|j| ir_command::from_name(&j.command)),
             next_burst: None,
             fates: None,
             reception: BTreeMap::new(),
@@ -183,7 +197,10 @@ impl Floor {
     fn world_pos(&self, body: &ModuleBody) -> (f64, f64) {
         let h = self.pose.heading_deg.to_radians();
         let (x, y) = (body.pos[0], body.pos[1]);
-        (self.pose.x + x * h.cos() - y * h.sin(), self.pose.y + x * h.sin() + y * h.cos())
+        (
+            self.pose.x + x * h.cos() - y * h.sin(),
+            self.pose.y + x * h.sin() + y * h.cos(),
+        )
     }
 
     /// Runs the bursts due by `now`; pushes (module, port, byte) deliveries.
@@ -211,7 +228,13 @@ impl Floor {
         }
     }
 
-    fn burst_from(&mut self, source: (f64, f64), byte: u8, range: Option<f64>, out: &mut Vec<(NodeId, u8, u8)>) {
+    fn burst_from(
+        &mut self,
+        source: (f64, f64),
+        byte: u8,
+        range: Option<f64>,
+        out: &mut Vec<(NodeId, u8, u8)>,
+    ) {
         let ids: Vec<NodeId> = self.modules.keys().copied().collect();
         for id in ids {
             let body = self.modules[&id].clone();
@@ -230,21 +253,26 @@ impl Floor {
                     Some(_) => counts.misread += 1,
                     None => counts.missed += 1,
                 }
+                // Fates model a board facing every module's port 3 (the side face).
                 if let Some(b) = got {
-                    for p in 1..=7 {
-                        out.push((id, p, b));
-                    }
+                    out.push((id, 3, b));
                 }
                 continue;
             }
             let (mx, my) = self.world_pos(&body);
-            if range.is_some_and(|r| ((source.0 - mx).powi(2) + (source.1 - my).powi(2)).sqrt() > r) {
+            if range.is_some_and(|r| ((source.0 - mx).powi(2) + (source.1 - my).powi(2)).sqrt() > r)
+            {
                 continue;
             }
-            let bearing_body = norm_deg((source.1 - my).atan2(source.0 - mx).to_degrees() - self.pose.heading_deg);
+            let bearing_body =
+                norm_deg((source.1 - my).atan2(source.0 - mx).to_degrees() - self.pose.heading_deg);
             let occluded = body.occluded.iter().any(|[a, b]| {
                 let (a, b) = (norm_deg(*a), norm_deg(*b));
-                if a <= b { (a..=b).contains(&bearing_body) } else { bearing_body >= a || bearing_body <= b }
+                if a <= b {
+                    (a..=b).contains(&bearing_body)
+                } else {
+                    bearing_body >= a || bearing_body <= b
+                }
             });
             if occluded {
                 continue;
@@ -253,7 +281,9 @@ impl Floor {
             let mut best: Option<bool> = None; // Some(true) correct, Some(false) misread
             let ports = self.free_ports.get(&id).cloned().unwrap_or_default();
             for p in ports {
-                let Some(az) = port_azimuth(&body, p) else { continue };
+                let Some(az) = port_azimuth(&body, p) else {
+                    continue;
+                };
                 let rel = ang_diff(bearing_body, az);
                 match self.receive(byte, rel, body.noise) {
                     None => {}
@@ -282,7 +312,10 @@ impl Floor {
             return None;
         }
         let edge = ((rel - 0.75 * h) / (0.25 * h)).clamp(0.0, 1.0);
-        if self.rng.chance(self.ir.base_miss + self.ir.edge_miss * edge) {
+        if self
+            .rng
+            .chance(self.ir.base_miss + self.ir.edge_miss * edge)
+        {
             return Some(PortOutcome::Missed);
         }
         let zero_weight = (byte.count_zeros() as f64 / 2.0).min(1.0);
@@ -304,12 +337,22 @@ impl Floor {
         let h = self.pose.heading_deg.to_radians();
         match command {
             ir_command::WALK | ir_command::BACKWARD => {
-                let sign = if command == ir_command::WALK { 1.0 } else { -1.0 };
+                let sign = if command == ir_command::WALK {
+                    1.0
+                } else {
+                    -1.0
+                };
                 self.pose.x += sign * self.pose.step_length * share * h.cos();
                 self.pose.y += sign * self.pose.step_length * share * h.sin();
             }
-            ir_command::TURN_LEFT => self.pose.heading_deg = norm_deg(self.pose.heading_deg + self.pose.turn_step_deg * share),
-            ir_command::TURN_RIGHT => self.pose.heading_deg = norm_deg(self.pose.heading_deg - self.pose.turn_step_deg * share),
+            ir_command::TURN_LEFT => {
+                self.pose.heading_deg =
+                    norm_deg(self.pose.heading_deg + self.pose.turn_step_deg * share)
+            }
+            ir_command::TURN_RIGHT => {
+                self.pose.heading_deg =
+                    norm_deg(self.pose.heading_deg - self.pose.turn_step_deg * share)
+            }
             _ => {}
         }
     }
@@ -317,7 +360,12 @@ impl Floor {
     /// Which modules a burst of `byte` from the boards would reach right now, per module the
     /// outcome over many bursts (no delivery, no side effects on the run's own RNG stream).
     pub fn survey(&self, byte: u8, bursts: u32, seed: u64) -> BTreeMap<NodeId, ReceptionCounts> {
-        let mut probe = Floor { rng: Rng::new(seed), reception: BTreeMap::new(), next_burst: None, ..self.clone_shallow() };
+        let mut probe = Floor {
+            rng: Rng::new(seed),
+            reception: BTreeMap::new(),
+            next_burst: None,
+            ..self.clone_shallow()
+        };
         let mut sink = Vec::new();
         for _ in 0..bursts {
             for b in probe.boards.clone() {
@@ -358,7 +406,11 @@ mod tests {
     }
 
     fn receiving(f: &Floor, byte: u8) -> Vec<NodeId> {
-        f.survey(byte, 50, 3).into_iter().filter(|(_, c)| c.correct + c.misread > 0).map(|(n, _)| n).collect()
+        f.survey(byte, 50, 3)
+            .into_iter()
+            .filter(|(_, c)| c.correct + c.misread > 0)
+            .map(|(n, _)| n)
+            .collect()
     }
 
     #[test]
@@ -368,7 +420,10 @@ mod tests {
             f.set_heading(heading);
             let r = receiving(&f, LIMP);
             assert_eq!(r.len(), 13, "heading {heading}: {r:x?}");
-            let torso: Vec<NodeId> = [0x12, 0x15, 0x23, 0x2A].into_iter().filter(|t| r.contains(t)).collect();
+            let torso: Vec<NodeId> = [0x12, 0x15, 0x23, 0x2A]
+                .into_iter()
+                .filter(|t| r.contains(t))
+                .collect();
             assert_eq!(torso.len(), 1, "3 of the 4 torso modules are shadowed");
         }
     }
@@ -386,7 +441,12 @@ mod tests {
     #[test]
     fn limp_is_never_misread_and_stop_is_at_glancing_and_dead_on_angles() {
         let mut f = quadruped();
-        let misreads = |f: &Floor, byte| f.survey(byte, 400, 5).values().map(|c| c.misread).sum::<u64>();
+        let misreads = |f: &Floor, byte| {
+            f.survey(byte, 400, 5)
+                .values()
+                .map(|c| c.misread)
+                .sum::<u64>()
+        };
         for heading in [0.0, 20.0, 45.0, 90.0] {
             f.set_heading(heading);
             assert_eq!(misreads(&f, LIMP), 0, "0xFF at {heading}");
@@ -397,7 +457,10 @@ mod tests {
         let glancing = misreads(&f, STOP);
         f.set_heading(20.0);
         let between = misreads(&f, STOP);
-        assert!(dead_on > 3 * between.max(1) && glancing > 3 * between.max(1), "dead-on {dead_on}, glancing {glancing}, 20 deg {between}");
+        assert!(
+            dead_on > 3 * between.max(1) && glancing > 3 * between.max(1),
+            "dead-on {dead_on}, glancing {glancing}, 20 deg {between}"
+        );
     }
 
     #[test]
@@ -410,7 +473,12 @@ mod tests {
         f.run(SimTime::ZERO, &mut out);
         let reached: std::collections::BTreeSet<NodeId> = out.iter().map(|(n, _, _)| *n).collect();
         assert!(!reached.is_empty());
-        assert!(reached.iter().all(|n| [0x2A, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C, 0x23].contains(n)), "{reached:x?}");
+        assert!(
+            reached
+                .iter()
+                .all(|n| [0x2A, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C, 0x23].contains(n)),
+            "{reached:x?}"
+        );
         assert!(out.iter().all(|(_, _, b)| *b != LIMP));
     }
 

@@ -42,9 +42,17 @@ pub struct World {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WorldInput {
     /// A module blinks `byte` on `ports` (module-to-module IR).
-    IrTx { from: NodeId, ports: PortSet, byte: u8 },
+    IrTx {
+        from: NodeId,
+        ports: PortSet,
+        byte: u8,
+    },
     /// A module's joints played a gait step.
-    Actuation { from: NodeId, command: u8, step: u16 },
+    Actuation {
+        from: NodeId,
+        command: u8,
+        step: u16,
+    },
     /// The user sets the boards' command.
     BoardCommand(u8),
     /// The user switches the jammer.

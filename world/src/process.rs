@@ -70,7 +70,10 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
     loop {
         let mut flush_stats = false;
         // Board bursts are timed: sleep until the next one, or until something arrives.
-        let timeout = world.next_deadline().map(|t| ctx.clock.wall_until(t)).unwrap_or(Duration::MAX);
+        let timeout = world
+            .next_deadline()
+            .map(|t| ctx.clock.wall_until(t))
+            .unwrap_or(Duration::MAX);
         let result = waitset
             .wait_and_process_once_with_timeout(
                 |id| {
@@ -99,8 +102,14 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         });
         ir_in.drain(|env| {
             let input = match (env.origin, env.body) {
-                (Origin::Node(from), Body::IrTx { ports, byte }) => WorldInput::IrTx { from, ports, byte },
-                (Origin::Node(from), Body::Actuation { command, step }) => WorldInput::Actuation { from, command, step },
+                (Origin::Node(from), Body::IrTx { ports, byte }) => {
+                    WorldInput::IrTx { from, ports, byte }
+                }
+                (Origin::Node(from), Body::Actuation { command, step }) => WorldInput::Actuation {
+                    from,
+                    command,
+                    step,
+                },
                 _ => return,
             };
             world.handle(now, input, &mut deliveries);
