@@ -184,6 +184,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     for a in &scenario.timeline {
         let target = match &a.action {
             Action::Servo { target, .. } | Action::Kill(target) | Action::Restart(target) => target,
+            Action::Broadcast(_) | Action::Jam(_) => continue,
         };
         let ok = match target {
             Target::Node(n) => ids.contains(n),
@@ -331,6 +332,8 @@ struct Supervisor {
     seed: u64,
     bus_node: Option<transport::IpcNode>,
     bus_tx: BTreeMap<u8, Sender>,
+    world_ctl: Option<Sender>,
+    broadcasts: Vec<(f64, u8)>,
     membership_agreed: Option<f64>,
     agreed_coordinator: Option<u8>,
     coordinator_changes: u32,
@@ -373,6 +376,7 @@ impl Supervisor {
         let world = world::process::WorldSpec {
             ctx: ctx("world"),
             scenario: scenario.source.clone(),
+            seed,
         };
         children.push(Child::new(
             "world".into(),
@@ -387,9 +391,10 @@ impl Supervisor {
                 node: m.id,
                 segment: m.segment,
                 dead_after_periods: scenario.dead_after_periods,
-                vote_mode: module_actor::VoteMode::Majority,
-                designated: None,
-                gaits: scenario.name.clone(),
+                // The scenario loader has validated the name already.
+                vote_mode: scenario.vote_mode.parse().unwrap_or_default(),
+                designated: scenario.designated,
+                gaits: scenario.gaits.clone(),
                 modules: scenario.modules.len(),
                 seed,
             };
@@ -418,6 +423,8 @@ impl Supervisor {
             seed,
             bus_node: None,
             bus_tx: BTreeMap::new(),
+            world_ctl: None,
+            broadcasts: Vec::new(),
             membership_agreed: None,
             agreed_coordinator: None,
             coordinator_changes: 0,
@@ -693,6 +700,16 @@ impl Supervisor {
             Action::Servo { target, .. } => ("servo", target),
             Action::Kill(t) => ("kill", t),
             Action::Restart(t) => ("restart", t),
+            Action::Broadcast(byte) => {
+                tracing::info!(sim_s = now, action = %a.text, "broadcast");
+                self.send_world(Body::BoardCommand { byte: *byte })?;
+                self.broadcasts.push((now, *byte));
+                return Ok(());
+            }
+            Action::Jam(byte) => {
+                self.send_world(Body::Jammer { byte: *byte })?;
+                ("jam", &Target::World)
+            }
         };
         let idx = self.resolve(target);
         let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
@@ -714,6 +731,7 @@ impl Supervisor {
                     tx.notify()?;
                 }
             }
+            Action::Broadcast(_) | Action::Jam(_) => {}
             Action::Kill(_) | Action::Restart(_) => {
                 for i in &idx {
                     if let Some(pid) = self.children[*i].pid {
@@ -736,7 +754,6 @@ impl Supervisor {
             action: a.text.clone(),
             targets: names,
         };
-        crate::views::faults::append(&self.run_dir, &record);
         self.faults.push(record);
         Ok(())
     }
@@ -756,6 +773,27 @@ impl Supervisor {
             }
             c.pid = None;
         }
+    }
+
+    /// The user's hand on the world: board commands and the jammer.
+    fn send_world(&mut self, body: Body) -> anyhow::Result<()> {
+        if self.bus_node.is_none() {
+            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
+        }
+        if self.world_ctl.is_none() {
+            let node = self.bus_node.as_ref().expect("created above");
+            self.world_ctl = Some(Sender::open(
+                node,
+                &transport::world_ctl(),
+                Shape::ManyToOne,
+                Origin::Launcher,
+            )?);
+        }
+        let now = self.clock.now().micros();
+        let tx = self.world_ctl.as_mut().expect("opened above");
+        tx.publish(now, body)?;
+        tx.notify()?;
+        Ok(())
     }
 
     /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge).
@@ -783,6 +821,7 @@ impl Supervisor {
     /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
     fn stop_all(&mut self) {
         self.bus_tx.clear();
+        self.world_ctl = None;
         self.bus_node = None;
         for role in [Role::Module, Role::World, Role::Wire] {
             for c in self.children.iter().rev().filter(|c| c.role == role) {
@@ -834,6 +873,59 @@ impl Supervisor {
                 c.pid = None;
             }
         }
+    }
+
+    /// Per broadcast: when each module decided on it and when it first stepped on it.
+    fn decisions(&self) -> Vec<crate::summary::Decision> {
+        let stats: Vec<(String, ProcessStats)> = self
+            .children
+            .iter()
+            .filter(|c| c.role == Role::Module)
+            .filter_map(|c| self.read_stats(&c.name).map(|s| (c.name.clone(), s)))
+            .collect();
+        let mut out = Vec::new();
+        for (i, (t, byte)) in self.broadcasts.iter().enumerate() {
+            let until = self
+                .broadcasts
+                .get(i + 1)
+                .map(|b| b.0)
+                .unwrap_or(f64::INFINITY);
+            let name = bus::catalog::ir_command::describe(*byte);
+            let mut decided = BTreeMap::new();
+            let mut acted = BTreeMap::new();
+            let mut first_steps: Vec<(u16, f64)> = Vec::new();
+            for (module, s) in &stats {
+                let Some(d) = s.decisions.iter().find(|d| {
+                    d.command == name && d.decided_sim_s >= *t - 1e-6 && d.decided_sim_s < until
+                }) else {
+                    continue;
+                };
+                decided.insert(module.clone(), d.decided_sim_s);
+                if let (Some(step), Some(at)) = (d.first_step, d.first_step_sim_s) {
+                    acted.insert(module.clone(), at);
+                    first_steps.push((step, at));
+                }
+            }
+            // Skew: spread of the moments the modules played the same (most common) first step.
+            let mut by_step: BTreeMap<u16, Vec<f64>> = BTreeMap::new();
+            for (step, at) in &first_steps {
+                by_step.entry(*step).or_default().push(*at);
+            }
+            let step_skew_ms = by_step.values().max_by_key(|v| v.len()).map(|v| {
+                let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
+                let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                (hi - lo) * 1000.0
+            });
+            out.push(crate::summary::Decision {
+                command: name,
+                sim_s: *t,
+                agreeing_modules: decided.len(),
+                decided_sim_s: decided,
+                acted_sim_s: acted,
+                step_skew_ms,
+            });
+        }
+        out
     }
 
     fn summarise(
@@ -908,7 +1000,7 @@ impl Supervisor {
             membership_agreed_sim_s: self.membership_agreed,
             coordinator: self.agreed_coordinator,
             coordinator_changes: self.coordinator_changes,
-            decisions: Vec::new(),
+            decisions: self.decisions(),
             faults: self.faults.clone(),
             processes,
             leftover_processes,
