@@ -9,6 +9,7 @@
 //! * [`membership`]: heartbeat-driven list of live nodes, virtual ids and the coordinator.
 //! * [`wire`]: the sans-IO model of one CAN segment (arbitration, bit timing, counters).
 //! * [`candump`]: the `candump -l` line format the wire records.
+//! * [`logfmt`]: the JSON-lines log format of every process (`<run>/logs/<name>.jsonl`).
 //! * [`transport`]: iceoryx2 publish-subscribe + event plumbing, service names and sizing.
 //! * [`process`]: the thin shell that runs a wire as its own OS process.
 
@@ -17,6 +18,7 @@ pub mod catalog;
 pub mod clock;
 pub mod envelope;
 pub mod frame;
+pub mod logfmt;
 pub mod membership;
 pub mod process;
 pub mod rng;

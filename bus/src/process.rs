@@ -61,6 +61,7 @@ impl Context {
                 && let Ok(clock) = serde_json::from_str::<SimClock>(&text)
             {
                 self.clock = clock;
+                crate::logfmt::set_clock(clock);
                 tracing::info!(speed = clock.speed, "clock received");
                 return Ok(());
             }
@@ -81,8 +82,11 @@ impl Context {
     }
 }
 
-/// JSON-lines logging into `<run>/logs/<name>.jsonl`, level from `RUST_LOG` (default info).
+/// JSON-lines logging into `<run>/logs/<name>.jsonl` in the [`crate::logfmt`] format (sim
+/// time, wall time, node id, role, level, target, message, fields; closed spans too). Level
+/// from `RUST_LOG` (the launcher's `--log-level` arrives that way), default info.
 pub fn init_logging(ctx: &Context, role: &str) -> anyhow::Result<()> {
+    use tracing_subscriber::layer::SubscriberExt;
     let dir = ctx.run_dir.join("logs");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join(format!("{}.jsonl", ctx.name));
@@ -91,15 +95,10 @@ pub fn init_logging(ctx: &Context, role: &str) -> anyhow::Result<()> {
         .append(true)
         .open(&path)
         .with_context(|| format!("opening {}", path.display()))?;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .json()
-        .with_env_filter(filter)
-        .with_writer(std::sync::Mutex::new(file))
-        .with_current_span(false)
-        .with_span_list(false)
-        .try_init()
+    let subscriber = tracing_subscriber::registry()
+        .with(crate::logfmt::filter_from_env())
+        .with(crate::logfmt::JsonLines::new(file, role, &ctx.name));
+    tracing::subscriber::set_global_default(subscriber)
         .map_err(|e| anyhow::anyhow!("logging init: {e}"))?;
     tracing::info!(role, name = %ctx.name, pid = std::process::id(), prefix = %ctx.prefix, "process start");
     Ok(())
@@ -214,6 +213,7 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
             break;
         }
         let now = ctx.clock.now();
+        let _step = tracing::debug_span!("step").entered();
         inbox.drain(|env| match env.body {
             Body::Can(frame) => wire.submit(now, env.origin, frame),
             _ => unexpected += 1,

@@ -1,0 +1,278 @@
+//! The JSON-lines log format every process writes to `<run>/logs/<name>.jsonl`.
+//!
+//! One line per event and one line per closed span, each a JSON object:
+//!
+//! ```json
+//! {"kind":"event","wall_us":1736000000123456,"sim_s":12.5,"node":18,"role":"module",
+//!  "name":"module-0x12","level":"INFO","target":"module_actor::process",
+//!  "message":"peer joined","fields":{"peer":21},"span":"step"}
+//! {"kind":"span","wall_us":1736000000123000,"dur_us":42,"sim_s":12.5,"node":18,...,
+//!  "message":"step","fields":{"inputs":1,"outputs":0}}
+//! ```
+//!
+//! `wall_us` is Unix microseconds (CLOCK_REALTIME, shared by every process of the machine), so
+//! lines of different processes merge into one timeline; `sim_s` is the run's sim time (null
+//! before the launcher's power-on clock arrives). A span line is written when the span closes
+//! and carries its start in `wall_us`/`sim_s` and its length in `dur_us`. `ckbot logs` merges
+//! these files and `ckbot trace` turns them into a Chrome trace.
+
+use std::io::Write;
+use std::sync::{Mutex, OnceLock};
+
+use serde_json::{Map, Value};
+use tracing::field::{Field, Visit};
+use tracing::span::{Attributes, Id, Record};
+use tracing::{Event, Subscriber};
+use tracing_subscriber::layer::Context as LayerContext;
+use tracing_subscriber::registry::LookupSpan;
+
+use crate::clock::SimClock;
+
+static CLOCK: OnceLock<SimClock> = OnceLock::new();
+
+/// Gives the log layer the run's clock, so lines carry sim time from now on.
+pub fn set_clock(clock: SimClock) {
+    let _ = CLOCK.set(clock);
+}
+
+/// Unix microseconds now.
+pub fn wall_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+fn sim_s() -> Value {
+    match CLOCK.get() {
+        Some(c) if crate::clock::monotonic_ns() >= c.epoch_mono_ns => {
+            Value::from(c.now().micros() as f64 / 1e6)
+        }
+        Some(_) => Value::from(0.0),
+        None => Value::Null,
+    }
+}
+
+/// Node id from a process name `module-0x12` (other roles have none).
+pub fn node_of_name(name: &str) -> Option<u8> {
+    let hex = name.strip_prefix("module-")?;
+    let hex = hex.strip_prefix("0x").unwrap_or(hex);
+    u8::from_str_radix(hex, 16).ok()
+}
+
+struct Fields<'a>(&'a mut Map<String, Value>, Option<&'a mut String>);
+
+impl Visit for Fields<'_> {
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        let text = format!("{value:?}");
+        if field.name() == "message"
+            && let Some(m) = self.1.as_deref_mut()
+        {
+            *m = text;
+            return;
+        }
+        self.0.insert(field.name().to_string(), Value::from(text));
+    }
+    fn record_str(&mut self, field: &Field, value: &str) {
+        if field.name() == "message"
+            && let Some(m) = self.1.as_deref_mut()
+        {
+            *m = value.to_string();
+            return;
+        }
+        self.0.insert(field.name().to_string(), Value::from(value));
+    }
+    fn record_i64(&mut self, field: &Field, value: i64) {
+        self.0.insert(field.name().to_string(), Value::from(value));
+    }
+    fn record_u64(&mut self, field: &Field, value: u64) {
+        self.0.insert(field.name().to_string(), Value::from(value));
+    }
+    fn record_f64(&mut self, field: &Field, value: f64) {
+        self.0.insert(field.name().to_string(), Value::from(value));
+    }
+    fn record_bool(&mut self, field: &Field, value: bool) {
+        self.0.insert(field.name().to_string(), Value::from(value));
+    }
+}
+
+/// What a span keeps until it closes.
+struct SpanData {
+    wall_us: u64,
+    mono_ns: u64,
+    sim_s: Value,
+    fields: Map<String, Value>,
+}
+
+/// The layer: writes each event and each closed span as one JSON line.
+pub struct JsonLines {
+    out: Mutex<std::fs::File>,
+    role: String,
+    name: String,
+    node: Option<u8>,
+}
+
+impl JsonLines {
+    pub fn new(out: std::fs::File, role: &str, name: &str) -> Self {
+        JsonLines {
+            out: Mutex::new(out),
+            role: role.to_string(),
+            name: name.to_string(),
+            node: node_of_name(name),
+        }
+    }
+
+    fn line(&self, mut obj: Map<String, Value>) {
+        obj.insert(
+            "node".into(),
+            self.node.map(Value::from).unwrap_or(Value::Null),
+        );
+        obj.insert("role".into(), Value::from(self.role.as_str()));
+        obj.insert("name".into(), Value::from(self.name.as_str()));
+        let mut text = Value::Object(obj).to_string();
+        text.push('\n');
+        if let Ok(mut f) = self.out.lock() {
+            // One write per line: lines of a live run are complete when `logs -f` reads them.
+            let _ = f.write_all(text.as_bytes());
+        }
+    }
+}
+
+impl<S> tracing_subscriber::Layer<S> for JsonLines
+where
+    S: Subscriber + for<'a> LookupSpan<'a>,
+{
+    fn on_new_span(&self, attrs: &Attributes<'_>, id: &Id, ctx: LayerContext<'_, S>) {
+        let mut fields = Map::new();
+        attrs.record(&mut Fields(&mut fields, None));
+        if let Some(span) = ctx.span(id) {
+            span.extensions_mut().insert(SpanData {
+                wall_us: wall_us(),
+                mono_ns: crate::clock::monotonic_ns(),
+                sim_s: sim_s(),
+                fields,
+            });
+        }
+    }
+
+    fn on_record(&self, id: &Id, values: &Record<'_>, ctx: LayerContext<'_, S>) {
+        if let Some(span) = ctx.span(id)
+            && let Some(data) = span.extensions_mut().get_mut::<SpanData>()
+        {
+            values.record(&mut Fields(&mut data.fields, None));
+        }
+    }
+
+    fn on_event(&self, event: &Event<'_>, ctx: LayerContext<'_, S>) {
+        let mut fields = Map::new();
+        let mut message = String::new();
+        event.record(&mut Fields(&mut fields, Some(&mut message)));
+        let meta = event.metadata();
+        let mut obj = Map::new();
+        obj.insert("kind".into(), Value::from("event"));
+        obj.insert("wall_us".into(), Value::from(wall_us()));
+        obj.insert("sim_s".into(), sim_s());
+        obj.insert("level".into(), Value::from(meta.level().as_str()));
+        obj.insert("target".into(), Value::from(meta.target()));
+        obj.insert("message".into(), Value::from(message));
+        obj.insert("fields".into(), Value::Object(fields));
+        if let Some(span) = ctx.event_span(event) {
+            obj.insert("span".into(), Value::from(span.name()));
+        }
+        self.line(obj);
+    }
+
+    fn on_close(&self, id: Id, ctx: LayerContext<'_, S>) {
+        let Some(span) = ctx.span(&id) else { return };
+        let mut ext = span.extensions_mut();
+        let Some(data) = ext.remove::<SpanData>() else {
+            return;
+        };
+        let meta = span.metadata();
+        let mut obj = Map::new();
+        obj.insert("kind".into(), Value::from("span"));
+        obj.insert("wall_us".into(), Value::from(data.wall_us));
+        obj.insert(
+            "dur_us".into(),
+            Value::from(crate::clock::monotonic_ns().saturating_sub(data.mono_ns) / 1000),
+        );
+        obj.insert("sim_s".into(), data.sim_s);
+        obj.insert("level".into(), Value::from(meta.level().as_str()));
+        obj.insert("target".into(), Value::from(meta.target()));
+        obj.insert("message".into(), Value::from(meta.name()));
+        obj.insert("fields".into(), Value::Object(data.fields));
+        self.line(obj);
+    }
+}
+
+/// The filter of a process: `RUST_LOG` if set (the launcher passes `--log-level` down that
+/// way), else `info`. A bare level keeps iceoryx2's own chatter at `warn`.
+pub fn filter_from_env() -> tracing_subscriber::EnvFilter {
+    let spec = std::env::var("RUST_LOG").unwrap_or_default();
+    let spec = spec.trim();
+    let spec = if spec.is_empty() {
+        "info".to_string()
+    } else {
+        spec.to_string()
+    };
+    let spec = if spec.contains('=') || spec.contains(',') {
+        spec
+    } else {
+        format!("{spec},iceoryx2=warn,iceoryx2_bb_posix=warn,iceoryx2_cal=warn")
+    };
+    tracing_subscriber::EnvFilter::try_new(&spec)
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn node_ids_come_from_module_names() {
+        assert_eq!(node_of_name("module-0x12"), Some(0x12));
+        assert_eq!(node_of_name("module-ff"), Some(0xff));
+        assert_eq!(node_of_name("wire-can0"), None);
+        assert_eq!(node_of_name("world"), None);
+    }
+
+    #[test]
+    fn events_and_spans_become_json_lines() {
+        use tracing_subscriber::layer::SubscriberExt;
+        let dir = std::env::temp_dir().join(format!("ckbot-logfmt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("module-0x15.jsonl");
+        let file = std::fs::File::create(&path).unwrap();
+        let sub =
+            tracing_subscriber::registry().with(JsonLines::new(file, "module", "module-0x15"));
+        tracing::subscriber::with_default(sub, || {
+            let span = tracing::info_span!("step", outputs = tracing::field::Empty);
+            let _g = span.enter();
+            tracing::info!(peer = 0x12u8, why = "test", "peer joined");
+            span.record("outputs", 3u64);
+        });
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2);
+        let ev = &lines[0];
+        assert_eq!(ev["kind"], "event");
+        assert_eq!(ev["message"], "peer joined");
+        assert_eq!(ev["fields"]["peer"], 0x12);
+        assert_eq!(ev["fields"]["why"], "test");
+        assert_eq!(ev["node"], 0x15);
+        assert_eq!(ev["role"], "module");
+        assert_eq!(ev["level"], "INFO");
+        assert_eq!(ev["span"], "step");
+        assert!(ev["sim_s"].is_null(), "no clock yet");
+        assert!(ev["wall_us"].as_u64().unwrap() > 1_600_000_000_000_000);
+        let sp = &lines[1];
+        assert_eq!(sp["kind"], "span");
+        assert_eq!(sp["message"], "step");
+        assert_eq!(sp["fields"]["outputs"], 3);
+        assert!(sp["dur_us"].is_u64());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -1,0 +1,344 @@
+//! `ckbot dump [--bus NAME] [-f]`: bus traffic in candump `-l` format,
+//! `(1436509052.249713) can0 3A1#08`. Without `-f` it prints what the wires recorded
+//! (`<run>/bus/<bus>.log`); with `-f` it attaches to the live bus as one more listener of the
+//! wire's fan-out and prints every frame as the wire delivers it, until the wire goes away.
+//!
+//! `ckbot replay <file> [--speed F]`: plays a candump log onto a live run's bus (through its
+//! wire, like any node), keeping the recorded gaps divided by `F`.
+//!
+//! Timestamps are `unix time of sim zero + sim time`, the same the wire records, so a live dump
+//! and the recording of the same run agree line for line.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use iceoryx2::prelude::CallbackProgression;
+use iceoryx2::waitset::WaitSetRunResult;
+
+use bus::transport::{self, Receiver, Sender, Shape};
+use bus::{Body, Origin, SimTime};
+
+#[derive(Args, Debug, Clone)]
+pub struct DumpArgs {
+    /// Run folder (default: the newest under runs/).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Bus to show (can0, can1, ...); default every bus of the run.
+    #[arg(long, value_name = "NAME")]
+    pub bus: Option<String>,
+    /// Follow the live bus (attach to the wire's fan-out) until the run ends or Ctrl-C.
+    #[arg(short = 'f', long)]
+    pub follow: bool,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ReplayArgs {
+    /// A candump -l log (e.g. a run's bus/can0.log).
+    pub file: PathBuf,
+    /// Run folder of the live run to play onto (default: the newest under runs/).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Playback speed: recorded gaps are divided by this (0 = as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Put every frame on this bus instead of the interface named in each line.
+    #[arg(long, value_name = "NAME")]
+    pub bus: Option<String>,
+}
+
+fn buses(dir: &Path, only: &Option<String>) -> Result<Vec<(String, u8)>, String> {
+    let mut all: Vec<(String, u8)> = super::bus_logs(dir)
+        .into_iter()
+        .filter_map(|(name, _)| super::segment_of_bus(&name).map(|s| (name, s)))
+        .collect();
+    if let Some(b) = only {
+        let Some(seg) = super::segment_of_bus(b) else {
+            return Err(format!(
+                "ckbot dump: --bus {b}: bus names are can0, can1, ..."
+            ));
+        };
+        if !all.is_empty() && !all.iter().any(|(_, s)| *s == seg) {
+            let known: Vec<&str> = all.iter().map(|(n, _)| n.as_str()).collect();
+            return Err(format!(
+                "ckbot dump: --bus {b}: this run has {}",
+                known.join(", ")
+            ));
+        }
+        all = vec![(b.clone(), seg)];
+    }
+    if all.is_empty() {
+        return Err(format!(
+            "ckbot dump: {} has no recorded bus (bus/*.log)",
+            dir.display()
+        ));
+    }
+    Ok(all)
+}
+
+pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
+    let dir = match super::run_dir(&args.run_dir, "dump") {
+        Ok(d) => d,
+        Err(e) => return super::bad_input(e),
+    };
+    let chosen = match buses(&dir, &args.bus) {
+        Ok(b) => b,
+        Err(e) => return super::bad_input(e),
+    };
+    if args.follow {
+        return follow(&dir, &chosen);
+    }
+    // The recordings, merged by timestamp (a stable sort keeps each bus's own order).
+    let mut lines: Vec<(u64, String)> = Vec::new();
+    for (name, _) in &chosen {
+        let path = dir.join("bus").join(format!("{name}.log"));
+        let text = std::fs::read_to_string(&path).unwrap_or_default();
+        for l in text.lines() {
+            if let Ok((ts, _, _)) = bus::candump::parse_line(l) {
+                lines.push((ts, l.to_string()));
+            }
+        }
+    }
+    if chosen.len() > 1 {
+        lines.sort_by_key(|(ts, _)| *ts);
+    }
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    for (_, l) in lines {
+        if writeln!(out, "{l}").is_err() {
+            return Ok(0);
+        }
+    }
+    out.flush().ok();
+    Ok(0)
+}
+
+/// The pid of the wire of a segment, from `processes.json`.
+fn wire_pid(dir: &Path, seg: u8) -> Option<u32> {
+    let name = format!("wire-{}", bus::process::iface(seg));
+    super::processes(dir)?["processes"]
+        .as_array()?
+        .iter()
+        .find(|p| p["name"] == name.as_str())?["pid"]
+        .as_u64()
+        .map(|p| p as u32)
+}
+
+fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
+    let Some(procs) = super::processes(dir) else {
+        return super::bad_input(format!(
+            "ckbot dump -f: {} has no processes.json: not a run folder",
+            dir.display()
+        ));
+    };
+    let Some(prefix) = procs["prefix"].as_str().map(str::to_string) else {
+        return super::bad_input("ckbot dump -f: processes.json has no prefix");
+    };
+    if !super::launcher_alive(dir) {
+        return super::bad_input(format!(
+            "ckbot dump -f: the run in {} is not live (use `ckbot dump` for its recording)",
+            dir.display()
+        ));
+    }
+    let clock = super::clock(dir);
+    let node = transport::create_node(&prefix, &format!("dump-{}", std::process::id()))?;
+    let mut rx = Vec::new();
+    for (name, seg) in chosen {
+        let r = Receiver::open(&node, &transport::can_rx(*seg), Shape::OneToMany)?;
+        rx.push((name.clone(), *seg, r));
+    }
+    let waitset = transport::create_waitset()?;
+    let mut guards = Vec::new();
+    for (_, _, r) in &rx {
+        guards.push(
+            waitset
+                .attach_notification(r.listener())
+                .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?,
+        );
+    }
+    let check = waitset
+        .attach_interval(Duration::from_millis(100))
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::with_capacity(1 << 16, stdout.lock());
+    let mut clock = clock;
+    let mut printed = 0u64;
+    let mut broken_pipe = false;
+    loop {
+        let mut do_check = false;
+        let result = waitset
+            .wait_and_process_once(|id| {
+                do_check |= id.has_event_from(&check);
+                CallbackProgression::Continue
+            })
+            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
+        ) {
+            break;
+        }
+        if clock.is_none() {
+            clock = super::clock(dir);
+        }
+        for (name, _, r) in &rx {
+            r.drain(|env| {
+                if let Body::CanDelivered { frame, .. } = env.body {
+                    let ts = clock
+                        .map(|c| c.unix_us_at(SimTime(env.sim_us)))
+                        .unwrap_or(env.sim_us);
+                    if !broken_pipe {
+                        broken_pipe =
+                            writeln!(out, "{}", bus::candump::format_line(ts, name, &frame))
+                                .is_err();
+                        printed += 1;
+                    }
+                }
+            });
+        }
+        if broken_pipe || out.flush().is_err() {
+            break;
+        }
+        if do_check
+            && (!super::launcher_alive(dir)
+                || rx
+                    .iter()
+                    .all(|(_, seg, _)| !wire_pid(dir, *seg).is_some_and(super::pid_alive)))
+        {
+            break;
+        }
+    }
+    out.flush().ok();
+    let dropped: u64 = rx.iter().map(|(_, _, r)| r.counters().dropped).sum();
+    let decode: u64 = rx.iter().map(|(_, _, r)| r.counters().decode_errors).sum();
+    if std::io::stderr().is_terminal() || dropped > 0 || decode > 0 {
+        eprintln!("ckbot dump: {printed} frames, {dropped} lost before read, {decode} undecodable");
+    }
+    Ok(0)
+}
+
+pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
+    if !(args.speed.is_finite() && args.speed >= 0.0) {
+        return super::bad_input(format!(
+            "ckbot replay: --speed {}: must be >= 0",
+            args.speed
+        ));
+    }
+    let text = match std::fs::read_to_string(&args.file) {
+        Ok(t) => t,
+        Err(e) => return super::bad_input(format!("ckbot replay: {}: {e}", args.file.display())),
+    };
+    let forced = match &args.bus {
+        Some(b) => match super::segment_of_bus(b) {
+            Some(s) => Some(s),
+            None => {
+                return super::bad_input(format!(
+                    "ckbot replay: --bus {b}: bus names are can0, can1, ..."
+                ));
+            }
+        },
+        None => None,
+    };
+    let mut frames = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match bus::candump::parse_line(line) {
+            Ok((ts, iface, frame)) => {
+                let seg = match forced.or_else(|| super::segment_of_bus(&iface)) {
+                    Some(s) => s,
+                    None => {
+                        return super::bad_input(format!(
+                            "ckbot replay: {}:{}: interface '{iface}' is not canN (use --bus)",
+                            args.file.display(),
+                            i + 1
+                        ));
+                    }
+                };
+                frames.push((ts, seg, frame));
+            }
+            Err(e) => {
+                return super::bad_input(format!(
+                    "ckbot replay: {}:{}: {e}",
+                    args.file.display(),
+                    i + 1
+                ));
+            }
+        }
+    }
+    let dir = match super::run_dir(&args.run_dir, "replay") {
+        Ok(d) => d,
+        Err(e) => return super::bad_input(e),
+    };
+    let (Some(procs), true) = (super::processes(&dir), super::launcher_alive(&dir)) else {
+        return super::bad_input(format!(
+            "ckbot replay: the run in {} is not live",
+            dir.display()
+        ));
+    };
+    let prefix = procs["prefix"].as_str().unwrap_or_default().to_string();
+    let clock = super::clock(&dir);
+    let pid = std::process::id();
+    let node = transport::create_node(&prefix, &format!("replay-{pid}"))?;
+    let mut senders: std::collections::BTreeMap<u8, Sender> = Default::default();
+    let start = Instant::now();
+    let t0 = frames.first().map(|f| f.0).unwrap_or(0);
+    let progress = std::io::stderr().is_terminal();
+    let total = frames.len();
+    let mut i = 0;
+    while i < frames.len() {
+        let due_us = frames[i].0.saturating_sub(t0);
+        if args.speed > 0.0 {
+            let due = Duration::from_secs_f64(due_us as f64 / 1e6 / args.speed);
+            let elapsed = start.elapsed();
+            if due > elapsed {
+                std::thread::sleep(due - elapsed);
+            }
+        }
+        // Every frame due now, at most 64 before the wire gets a chance to drain.
+        let mut touched = Vec::new();
+        let mut n = 0;
+        while i < frames.len() && n < 64 {
+            let (ts, seg, frame) = frames[i];
+            if args.speed > 0.0
+                && Duration::from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
+                    > start.elapsed()
+            {
+                break;
+            }
+            if let std::collections::btree_map::Entry::Vacant(e) = senders.entry(seg) {
+                e.insert(Sender::open(
+                    &node,
+                    &transport::can_tx(seg),
+                    Shape::ManyToOne,
+                    Origin::Tool(pid),
+                )?);
+            }
+            let now = clock.map(|c| c.now().micros()).unwrap_or(0);
+            senders
+                .get_mut(&seg)
+                .expect("inserted above")
+                .publish(now, Body::Can(frame))?;
+            if !touched.contains(&seg) {
+                touched.push(seg);
+            }
+            i += 1;
+            n += 1;
+        }
+        for seg in touched {
+            senders[&seg].notify().ok();
+        }
+        if n == 64 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if progress {
+            eprint!("\rreplay: {i}/{total} frames");
+        }
+    }
+    if progress {
+        eprintln!();
+    }
+    Ok(0)
+}

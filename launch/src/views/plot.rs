@@ -1,0 +1,492 @@
+//! `ckbot plot [--run-dir DIR] [--out FILE.svg]`: one SVG of a run, three panels on one sim
+//! time axis:
+//!
+//! 1. joint angles (degrees) per module, from the position reports (0x2yy) in the recordings;
+//! 2. a timeline row per process: decisions (log events carrying a `decision` field, coloured
+//!    bars labelled with the value), servo goals (ticks), and fault windows shaded (kill until
+//!    restart, pause until resume; a restart is a vertical bar);
+//! 3. bus traffic, frames per second by message class, per bus.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use clap::Args;
+use plotters::prelude::*;
+
+#[derive(Args, Debug, Clone)]
+pub struct PlotArgs {
+    /// Run folder (default: the newest under runs/).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Where to write the SVG (default <run>/plot.svg).
+    #[arg(long, value_name = "FILE.svg")]
+    pub out: Option<PathBuf>,
+    /// Print a JSON object {"out", "modules", "position_reports", "decisions", "faults"}.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What the plot shows, gathered from the run folder.
+#[derive(Default, Debug)]
+pub struct PlotData {
+    pub end_s: f64,
+    /// node -> (sim s, degrees)
+    pub angles: BTreeMap<u8, Vec<(f64, f64)>>,
+    /// timeline rows (process names), modules first
+    pub rows: Vec<String>,
+    /// process -> (sim s, decision text)
+    pub decisions: BTreeMap<String, Vec<(f64, String)>>,
+    /// process -> sim s of servo goals
+    pub goals: BTreeMap<String, Vec<f64>>,
+    pub windows: Vec<super::faults::Window>,
+    /// (bus, class) -> frames/s, a step line (two points per bin)
+    pub traffic: BTreeMap<(String, &'static str), Vec<(f64, f64)>>,
+    pub bin_s: f64,
+}
+
+const FINE_S: f64 = 0.1;
+
+fn class_label(id: u16) -> &'static str {
+    match bus::catalog::class_of(id) {
+        bus::catalog::class::HEARTBEAT => "heartbeat 0x7yy",
+        bus::catalog::class::SENSOR => "sensor 0x2yy",
+        bus::catalog::class::COMMAND => "command 0x1yy",
+        bus::catalog::class::IR_RELAY => "ir relay 0x3yy",
+        bus::catalog::class::NMT => "nmt 0x0yy",
+        _ => "other",
+    }
+}
+
+pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
+    let clock = super::clock(dir).ok_or_else(|| {
+        format!(
+            "ckbot plot: {} has no clock.json: the run never powered on",
+            dir.display()
+        )
+    })?;
+    let mut d = PlotData::default();
+    let summary_end = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["sim_seconds"].as_f64());
+    let mut end: f64 = summary_end.unwrap_or(0.0);
+    let mut counts: BTreeMap<(String, &'static str), BTreeMap<u64, u64>> = BTreeMap::new();
+    for (bus_name, path) in super::bus_logs(dir) {
+        let text = std::fs::read_to_string(&path).unwrap_or_default();
+        for line in text.lines() {
+            let Ok((ts, _, frame)) = bus::candump::parse_line(line) else {
+                continue;
+            };
+            let t = super::sim_of_candump(&clock, ts);
+            end = end.max(t);
+            *counts
+                .entry((bus_name.clone(), class_label(frame.id())))
+                .or_default()
+                .entry((t / FINE_S) as u64)
+                .or_insert(0) += 1;
+            if let Ok(bus::catalog::Message::PositionReport { node, centideg }) =
+                bus::catalog::Message::from_frame(&frame)
+            {
+                d.angles
+                    .entry(node)
+                    .or_default()
+                    .push((t, centideg as f64 / 100.0));
+            }
+        }
+    }
+    // Counted in 0.1 s bins, shown in bins of at least one heartbeat period (1 s), so 1 Hz
+    // heartbeats read as a flat rate, not a saw.
+    let bin_s = (end / 150.0).max(1.0);
+    d.bin_s = bin_s;
+    for (key, fine) in counts {
+        let mut coarse: BTreeMap<u64, u64> = BTreeMap::new();
+        for (b, n) in fine {
+            *coarse
+                .entry(((b as f64 * FINE_S + FINE_S / 2.0) / bin_s) as u64)
+                .or_insert(0) += n;
+        }
+        let last = (end / bin_s) as u64;
+        let mut pts = Vec::new();
+        for b in 0..=last {
+            let rate = coarse.get(&b).copied().unwrap_or(0) as f64 / bin_s;
+            let t1 = ((b + 1) as f64 * bin_s).min(end.max(b as f64 * bin_s));
+            pts.push((b as f64 * bin_s, rate));
+            pts.push((t1, rate));
+        }
+        d.traffic.insert(key, pts);
+    }
+    let mut rows: Vec<String> = super::processes(dir)
+        .and_then(|p| p["processes"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|p| p["name"].as_str().map(str::to_string))
+        .collect();
+    for node in d.angles.keys() {
+        let name = format!("module-{node:#04x}");
+        if !rows.contains(&name) {
+            rows.push(name);
+        }
+    }
+    // Modules first (in id order), then wires and the world.
+    rows.sort_by_key(|n| (bus::logfmt::node_of_name(n).is_none(), n.clone()));
+    for l in super::read_all_logs(dir) {
+        let Some(t) = l.sim_s() else { continue };
+        if let Some(dec) = l.value["fields"].get("decision").filter(|v| !v.is_null()) {
+            let text = dec
+                .as_str()
+                .map(str::to_string)
+                .unwrap_or_else(|| dec.to_string());
+            d.decisions
+                .entry(l.name.clone())
+                .or_default()
+                .push((t, text));
+        } else if l.message() == "servo goal" {
+            d.goals.entry(l.name.clone()).or_default().push(t);
+        }
+        end = end.max(t);
+    }
+    let faults = super::faults::read(dir);
+    for f in &faults {
+        end = end.max(f.sim_s);
+    }
+    d.windows = super::faults::windows(&faults);
+    d.rows = rows;
+    d.end_s = end.max(1.0);
+    Ok(d)
+}
+
+fn module_colour(i: usize) -> RGBColor {
+    // Distinct, print-safe colours; Palette99 for more than twelve.
+    const C: [RGBColor; 12] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+        RGBColor(0, 0, 128),
+        RGBColor(128, 0, 0),
+    ];
+    if i < C.len() {
+        C[i]
+    } else {
+        let c = Palette99::pick(i).to_rgba();
+        RGBColor(c.0, c.1, c.2)
+    }
+}
+
+fn fault_colour(kind: &str) -> RGBColor {
+    match kind {
+        "kill" => RGBColor(220, 50, 47),
+        "pause" | "stop" => RGBColor(230, 160, 0),
+        "restart" => RGBColor(40, 40, 40),
+        _ => RGBColor(150, 80, 200),
+    }
+}
+
+type DrawResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
+    const W: u32 = 1500;
+    let row_h = 26u32;
+    let angles_h = 420u32;
+    let timeline_h = 90 + row_h * d.rows.len().max(1) as u32;
+    let traffic_h = 320u32;
+    let root =
+        SVGBackend::new(out, (W, angles_h + timeline_h + traffic_h + 40)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (title, rest) = root.split_vertically(40);
+    title.draw(&Text::new(
+        "ckbot run: joint angles, decisions and faults, bus traffic (x: sim seconds)",
+        (20, 10),
+        ("sans-serif", 22).into_font().style(FontStyle::Bold),
+    ))?;
+    let (top, rest) = rest.split_vertically(angles_h);
+    let (mid, bottom) = rest.split_vertically(timeline_h);
+    let legend_w = 200;
+    let label_font = ("sans-serif", 14).into_font();
+
+    // 1. Joint angles.
+    let (plot_area, legend_area) = top.split_horizontally(W - legend_w);
+    let mut chart = ChartBuilder::on(&plot_area)
+        .caption(
+            "Joint angles per module (position reports 0x2yy)",
+            ("sans-serif", 18),
+        )
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0f64..d.end_s, -95f64..95f64)?;
+    chart
+        .configure_mesh()
+        .x_desc("sim time (s)")
+        .y_desc("angle (degrees)")
+        .label_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    let nodes: Vec<u8> = d.angles.keys().copied().collect();
+    for (i, node) in nodes.iter().enumerate() {
+        let pts = &d.angles[node];
+        let colour = module_colour(i);
+        // Hold each reported angle until the next report (a servo holds its position).
+        let mut stepped = Vec::with_capacity(pts.len() * 2 + 1);
+        for (j, (t, a)) in pts.iter().enumerate() {
+            if j > 0 {
+                stepped.push((*t, pts[j - 1].1));
+            }
+            stepped.push((*t, *a));
+        }
+        if let Some((_, a)) = pts.last() {
+            stepped.push((d.end_s, *a));
+        }
+        chart.draw_series(LineSeries::new(stepped, colour.stroke_width(2)))?;
+        chart.draw_series(
+            pts.iter()
+                .map(|(t, a)| Circle::new((*t, *a), 2, colour.filled())),
+        )?;
+    }
+    if nodes.is_empty() {
+        chart.draw_series(std::iter::once(Text::new(
+            "no position reports recorded (servos never moved)",
+            (d.end_s * 0.3, 0.0),
+            label_font.clone(),
+        )))?;
+    }
+    for (i, node) in nodes.iter().enumerate() {
+        let y = 40 + i as i32 * 20;
+        let colour = module_colour(i);
+        legend_area.draw(&PathElement::new(
+            vec![(8, y), (36, y)],
+            colour.stroke_width(3),
+        ))?;
+        legend_area.draw(&Text::new(
+            format!("m{node:02x}"),
+            (44, y - 7),
+            label_font.clone(),
+        ))?;
+    }
+
+    // 2. Timeline: decisions, servo goals, fault windows.
+    let (tl_area, tl_legend) = mid.split_horizontally(W - legend_w);
+    let n = d.rows.len().max(1) as f64;
+    let mut tl = ChartBuilder::on(&tl_area)
+        .caption(
+            "Decisions per process, fault windows shaded",
+            ("sans-serif", 18),
+        )
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(110)
+        .build_cartesian_2d(0f64..d.end_s, 0f64..n)?;
+    let row_of = |name: &str| d.rows.iter().position(|r| r == name);
+    // Row bands and labels, then the mesh over them.
+    for (i, name) in d.rows.iter().enumerate() {
+        let y0 = n - i as f64 - 1.0;
+        if i % 2 == 0 {
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(0.0, y0), (d.end_s, y0 + 1.0)],
+                RGBColor(246, 246, 246).filled(),
+            )))?;
+        }
+        let (px, py) = tl.backend_coord(&(0.0, y0 + 0.5));
+        root.draw(&Text::new(
+            format!("{} {}", super::short_name(name), name),
+            (px - 105, py - 7),
+            ("sans-serif", 12).into_font(),
+        ))?;
+    }
+    tl.configure_mesh()
+        .disable_y_mesh()
+        .y_labels(0)
+        .x_desc("sim time (s)")
+        .label_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235).mix(0.0))
+        .draw()?;
+    for w in &d.windows {
+        let Some(i) = row_of(&w.target) else { continue };
+        let y0 = n - i as f64 - 1.0;
+        let to = w.to_s.unwrap_or(d.end_s);
+        let colour = fault_colour(&w.kind);
+        if w.kind == "restart" || to - w.from_s < d.end_s / 400.0 {
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(w.from_s, y0), (w.from_s + d.end_s / 400.0, y0 + 1.0)],
+                colour.filled(),
+            )))?;
+        } else {
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(w.from_s, y0), (to, y0 + 1.0)],
+                colour.mix(0.35).filled(),
+            )))?;
+            tl.draw_series(std::iter::once(Text::new(
+                w.kind.clone(),
+                (w.from_s, y0 + 0.8),
+                ("sans-serif", 12).into_font(),
+            )))?;
+        }
+    }
+    let mut decision_colours: BTreeMap<String, RGBColor> = BTreeMap::new();
+    for (name, list) in &d.decisions {
+        let Some(i) = row_of(name) else { continue };
+        let y0 = n - i as f64 - 1.0;
+        for (j, (t, text)) in list.iter().enumerate() {
+            let next = decision_colours.len();
+            let colour = *decision_colours
+                .entry(text.clone())
+                .or_insert_with(|| module_colour(next + 3));
+            let to = list.get(j + 1).map(|x| x.0).unwrap_or(d.end_s);
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(*t, y0 + 0.2), (to, y0 + 0.8)],
+                colour.mix(0.8).filled(),
+            )))?;
+            tl.draw_series(std::iter::once(Text::new(
+                text.clone(),
+                (*t, y0 + 0.75),
+                ("sans-serif", 11).into_font().color(&WHITE),
+            )))?;
+        }
+    }
+    for (name, list) in &d.goals {
+        let Some(i) = row_of(name) else { continue };
+        let y0 = n - i as f64 - 1.0;
+        tl.draw_series(
+            list.iter()
+                .map(|t| TriangleMarker::new((*t, y0 + 0.5), 5, RGBColor(30, 30, 30).filled())),
+        )?;
+    }
+    let mut ly = 40;
+    let mut legend = |area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
+                      colour: RGBColor,
+                      text: &str,
+                      marker: bool|
+     -> DrawResult<()> {
+        if marker {
+            area.draw(&TriangleMarker::new((20, ly), 5, colour.filled()))?;
+        } else {
+            area.draw(&Rectangle::new(
+                [(8, ly - 6), (34, ly + 6)],
+                colour.mix(0.6).filled(),
+            ))?;
+        }
+        area.draw(&Text::new(
+            text.to_string(),
+            (42, ly - 7),
+            label_font.clone(),
+        ))?;
+        ly += 20;
+        Ok(())
+    };
+    for kind in ["kill", "pause", "restart"] {
+        legend(
+            &tl_legend,
+            fault_colour(kind),
+            &format!("fault: {kind}"),
+            false,
+        )?;
+    }
+    legend(&tl_legend, RGBColor(30, 30, 30), "servo goal", true)?;
+    for (text, colour) in &decision_colours {
+        legend(&tl_legend, *colour, &format!("decision {text}"), false)?;
+    }
+
+    // 3. Bus traffic.
+    let (bus_area, bus_legend) = bottom.split_horizontally(W - legend_w);
+    let max_rate = d
+        .traffic
+        .values()
+        .flat_map(|v| v.iter().map(|p| p.1))
+        .fold(1.0f64, f64::max);
+    let mut bc = ChartBuilder::on(&bus_area)
+        .caption(
+            format!(
+                "Bus traffic, frames/s by message class ({:.1} s bins)",
+                d.bin_s
+            ),
+            ("sans-serif", 18),
+        )
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0f64..d.end_s, 0f64..max_rate * 1.1)?;
+    bc.configure_mesh()
+        .x_desc("sim time (s)")
+        .y_desc("frames / s")
+        .label_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    for (i, ((bus_name, class), pts)) in d.traffic.iter().enumerate() {
+        let colour = module_colour(i);
+        // Earlier series wider, so a series hidden under another still shows at its edges.
+        let width = (d.traffic.len() - i) as u32 * 2;
+        bc.draw_series(LineSeries::new(
+            pts.iter().copied(),
+            colour.stroke_width(width),
+        ))?;
+        let y = 40 + i as i32 * 20;
+        bus_legend.draw(&PathElement::new(
+            vec![(8, y), (36, y)],
+            colour.stroke_width(3),
+        ))?;
+        bus_legend.draw(&Text::new(
+            format!("{bus_name} {class}"),
+            (44, y - 7),
+            ("sans-serif", 12).into_font(),
+        ))?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+pub fn run(args: &PlotArgs) -> anyhow::Result<i32> {
+    let dir = match super::run_dir(&args.run_dir, "plot") {
+        Ok(d) => d,
+        Err(e) => return super::bad_input(e),
+    };
+    let progress = !args.json && std::io::stderr().is_terminal();
+    if progress {
+        eprint!("plot: reading the run...");
+    }
+    let data = match gather(&dir) {
+        Ok(d) => d,
+        Err(e) => return super::bad_input(e),
+    };
+    let out = args.out.clone().unwrap_or_else(|| dir.join("plot.svg"));
+    if let Some(parent) = out.parent()
+        && !parent.as_os_str().is_empty()
+    {
+        std::fs::create_dir_all(parent)?;
+    }
+    if progress {
+        eprint!("\rplot: drawing...           ");
+    }
+    draw(&data, &out).map_err(|e| anyhow::anyhow!("drawing {}: {e}", out.display()))?;
+    if progress {
+        eprintln!("\r{:30}", "");
+    }
+    let reports: usize = data.angles.values().map(Vec::len).sum();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "out": out.display().to_string(),
+                "modules": data.angles.len(),
+                "position_reports": reports,
+                "decisions": data.decisions.values().map(Vec::len).sum::<usize>(),
+                "faults": data.windows.len(),
+                "rows": data.rows,
+            })
+        );
+    } else {
+        println!(
+            "wrote {} ({} modules with {reports} position reports, {} fault windows)",
+            out.display(),
+            data.angles.len(),
+            data.windows.len()
+        );
+    }
+    Ok(0)
+}
