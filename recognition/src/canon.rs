@@ -27,10 +27,16 @@
 //!   first and best leaves, automorphisms from equal certificates, pruning by orbits of the
 //!   pointwise stabiliser of the current prefix, and jumps back to the divergence point. The
 //!   first path gives a base; the generators are a strong generating set for it.
+//! * **Tree path** (a tree with repeated labels, e.g. a star of identical arms): AHU-style
+//!   canonical naming of rooted subtrees from the centre (Aho, Hopcroft & Ullman), O(n log n).
+//!   Identical sibling subtrees give the automorphisms: adjacent swaps per class of identical
+//!   children (plus the swap of the two halves of a symmetric bicentre) form a strong generating
+//!   set for the top-down base of class representatives, so a star of k identical arms has k!
+//!   automorphisms counted in O(n) generators.
 
 use std::cmp::Ordering;
 
-use crate::group::{AutomorphismGroup, Perm, orbits_of};
+use crate::group::{AutomorphismGroup, Perm};
 use crate::matrix::PortAdjacencyMatrix;
 
 /// A canonical form with its labelling and the robot's automorphism group.
@@ -65,8 +71,11 @@ impl CanonicalForm {
 /// Computes the canonical form of a robot.
 pub fn canonical_form(m: &PortAdjacencyMatrix) -> CanonicalForm {
     let g = Graph::new(m);
-    if g.port_distinct() && m.components().len() == 1 {
+    let connected = m.components().len() == 1;
+    if g.port_distinct() && connected {
         fast_path(&g)
+    } else if connected && m.link_count() + 1 == m.len() {
+        tree_path(&g)
     } else {
         general_path(&g)
     }
@@ -345,27 +354,31 @@ impl Walker {
 // ---------------------------------------------------------------------------------------------
 // General path: individualisation-refinement.
 
-/// Refines a colouring (colours 0..k, order-preserving) to the coarsest equitable one.
+/// Refines a colouring (colours 0..k, order-preserving) until no cell splits.
+///
+/// A vertex's signature is its colour and a commutative hash of its (label, neighbour colour)
+/// multiset; cells split by signature and the new cells are ordered by it. The hash is a
+/// function of isomorphism-invariant data only, so the refined colouring stays invariant (a
+/// collision merely leaves a cell coarser, never breaks canonicity; leaf certificates are exact).
 fn refine(g: &Graph, col: &mut [u32]) {
     let n = g.n;
-    // (own colour, sorted (label, neighbour colour) multiset, vertex)
-    type Signature = (u32, Vec<(u8, u32)>, u32);
-    let mut sig: Vec<Signature> = Vec::with_capacity(n);
+    let mut sig: Vec<(u32, u64, u32)> = Vec::with_capacity(n);
     let mut classes = count_classes(col);
     loop {
         sig.clear();
         for v in 0..n {
-            let mut s: Vec<(u8, u32)> = g
-                .adj(v)
-                .map(|k| (g.lab[k], col[g.nbr[k] as usize]))
-                .collect();
-            s.sort_unstable();
-            sig.push((col[v], s, v as u32));
+            let mut h = 0u64;
+            for k in g.adj(v) {
+                h = h.wrapping_add(mix(
+                    (u64::from(g.lab[k]) << 32) | u64::from(col[g.nbr[k] as usize])
+                ));
+            }
+            sig.push((col[v], h, v as u32));
         }
         sig.sort_unstable();
         let mut c = 0u32;
         for i in 0..n {
-            if i > 0 && (sig[i].0, &sig[i].1) != (sig[i - 1].0, &sig[i - 1].1) {
+            if i > 0 && (sig[i].0, sig[i].1) != (sig[i - 1].0, sig[i - 1].1) {
                 c += 1;
             }
             col[sig[i].2 as usize] = c;
@@ -445,16 +458,30 @@ impl Search<'_> {
             self.base.push(cell[0]);
         }
         let mut explored: Vec<u32> = Vec::new();
+        // Orbits of the generators fixing `path`, kept incrementally: built at the second
+        // child, then extended by each generator found since.
+        let mut uf: Vec<u32> = Vec::new();
+        let mut applied = 0;
         for (idx, &v) in cell.iter().enumerate() {
             if idx > 0 {
+                if uf.is_empty() {
+                    uf = (0..n as u32).collect();
+                }
+                for g in &self.gens[applied..] {
+                    if path.iter().all(|&x| g[x as usize] == x) {
+                        for (i, &j) in g.iter().enumerate() {
+                            let a = uf_find(&mut uf, i as u32);
+                            let b = uf_find(&mut uf, j);
+                            if a != b {
+                                uf[b as usize] = a;
+                            }
+                        }
+                    }
+                }
+                applied = self.gens.len();
                 // Prune v if an explored child lies in its orbit under the stabiliser of `path`.
-                let stab: Vec<&Perm> = self
-                    .gens
-                    .iter()
-                    .filter(|g| path.iter().all(|&x| g[x as usize] == x))
-                    .collect();
-                let orb = orbits_of(n, &stab);
-                if explored.iter().any(|&w| orb[w as usize] == orb[v as usize]) {
+                let rv = uf_find(&mut uf, v);
+                if explored.iter().any(|&w| uf_find(&mut uf, w) == rv) {
                     continue;
                 }
             }
@@ -545,6 +572,191 @@ fn general_path(g: &Graph) -> CanonicalForm {
     let hash = hash_code(&code);
     CanonicalForm {
         labelling: bcol,
+        code,
+        hash,
+        group,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Tree path: canonical naming of rooted subtrees.
+
+const TAG_TREE: u32 = 0x7EE5;
+
+fn tree_path(g: &Graph) -> CanonicalForm {
+    let n = g.n;
+    // Centres by peeling leaves.
+    let mut deg: Vec<usize> = (0..n).map(|v| g.adj(v).len()).collect();
+    let mut layer: Vec<usize> = (0..n).filter(|&v| deg[v] <= 1).collect();
+    let mut left = n;
+    while left > 2 {
+        left -= layer.len();
+        let mut next = Vec::new();
+        for &v in &layer {
+            for k in g.adj(v) {
+                let u = g.nbr[k] as usize;
+                deg[u] -= 1;
+                if deg[u] == 1 {
+                    next.push(u);
+                }
+            }
+        }
+        layer = next;
+    }
+    let centres = layer; // one or two
+    // Parent pointers and BFS order from the centre(s); a bicentre's two halves exclude each other.
+    let mut parent = vec![u32::MAX; n];
+    let mut order: Vec<usize> = centres.clone();
+    for &c in &centres {
+        parent[c] = c as u32;
+    }
+    let mut head = 0;
+    while head < order.len() {
+        let v = order[head];
+        head += 1;
+        for k in g.adj(v) {
+            let u = g.nbr[k] as usize;
+            if parent[u] == u32::MAX {
+                parent[u] = v as u32;
+                order.push(u);
+            }
+        }
+    }
+    let is_child = |v: usize, u: usize| parent[u] as usize == v && u != v;
+    // Heights bottom-up, then canonical names height by height (names ordered by (height, key)).
+    let mut height = vec![0u32; n];
+    for &v in order.iter().rev() {
+        let p = parent[v] as usize;
+        if p != v {
+            height[p] = height[p].max(height[v] + 1);
+        }
+    }
+    let mut by_height: Vec<usize> = (0..n).collect();
+    by_height.sort_by_key(|&v| height[v]);
+    let mut name = vec![0u32; n];
+    let mut next_name = 0u32;
+    let mut i = 0;
+    while i < n {
+        let h = height[by_height[i]];
+        let mut j = i;
+        let mut keyed: Vec<(Vec<u32>, usize)> = Vec::new();
+        while j < n && height[by_height[j]] == h {
+            let v = by_height[j];
+            let mut key: Vec<(u32, u32)> = g
+                .adj(v)
+                .filter(|&k| is_child(v, g.nbr[k] as usize))
+                .map(|k| (u32::from(g.lab[k]), name[g.nbr[k] as usize]))
+                .collect();
+            key.sort_unstable();
+            keyed.push((key.into_iter().flat_map(|(a, b)| [a, b]).collect(), v));
+            j += 1;
+        }
+        keyed.sort();
+        for t in 0..keyed.len() {
+            if t > 0 && keyed[t].0 != keyed[t - 1].0 {
+                next_name += 1;
+            }
+            name[keyed[t].1] = next_name;
+        }
+        next_name += 1;
+        i = j;
+    }
+    // Children of each vertex in canonical order: (link label, name, vertex id as tie-break).
+    let children = |v: usize| -> Vec<(u32, u32, usize)> {
+        let mut c: Vec<(u32, u32, usize)> = g
+            .adj(v)
+            .filter(|&k| is_child(v, g.nbr[k] as usize))
+            .map(|k| {
+                (
+                    u32::from(g.lab[k]),
+                    name[g.nbr[k] as usize],
+                    g.nbr[k] as usize,
+                )
+            })
+            .collect();
+        c.sort_unstable();
+        c
+    };
+    // Root order: a bicentre's halves by (label towards the other centre, name).
+    let link_label = |a: usize, b: usize| -> u32 {
+        g.adj(a)
+            .find(|&k| g.nbr[k] as usize == b)
+            .map_or(0, |k| u32::from(g.lab[k]))
+    };
+    let mut roots = centres.clone();
+    let mut symmetric_halves = false;
+    if roots.len() == 2 {
+        let (a, b) = (roots[0], roots[1]);
+        let ka = (link_label(a, b), name[a]);
+        let kb = (link_label(b, a), name[b]);
+        if kb < ka {
+            roots.swap(0, 1);
+        }
+        symmetric_halves = ka == kb;
+    }
+    // Canonical labelling: breadth-first from the roots, children in canonical order.
+    let mut pos = vec![u32::MAX; n];
+    let mut bfs: Vec<usize> = roots.clone();
+    for (i, &r) in roots.iter().enumerate() {
+        pos[r] = i as u32;
+    }
+    let mut head = 0;
+    while head < bfs.len() {
+        let v = bfs[head];
+        head += 1;
+        for (_, _, u) in children(v) {
+            pos[u] = bfs.len() as u32;
+            bfs.push(u);
+        }
+    }
+    let mut code = leaf_code(g, &pos);
+    code[0] = TAG_TREE;
+    // Generators: swaps of identical sibling subtrees (and of symmetric halves), with the
+    // top-down base of class representatives.
+    let preorder = |r: usize| -> Vec<u32> {
+        let mut out = Vec::new();
+        let mut stack = vec![r];
+        while let Some(v) = stack.pop() {
+            out.push(v as u32);
+            for (_, _, u) in children(v).into_iter().rev() {
+                stack.push(u);
+            }
+        }
+        out
+    };
+    let swap = |a: usize, b: usize| -> Perm {
+        let mut p: Perm = (0..n as u32).collect();
+        for (&x, &y) in preorder(a).iter().zip(&preorder(b)) {
+            p[x as usize] = y;
+            p[y as usize] = x;
+        }
+        p
+    };
+    let mut base = Vec::new();
+    let mut gens = Vec::new();
+    if symmetric_halves {
+        base.push(roots[0] as u32);
+        gens.push(swap(roots[0], roots[1]));
+    }
+    for &v in &bfs {
+        let ch = children(v);
+        let mut s = 0;
+        while s < ch.len() {
+            let mut e = s + 1;
+            while e < ch.len() && (ch[e].0, ch[e].1) == (ch[s].0, ch[s].1) {
+                e += 1;
+            }
+            for t in s..e.saturating_sub(1) {
+                base.push(ch[t].2 as u32);
+                gens.push(swap(ch[t].2, ch[t + 1].2));
+            }
+            s = e;
+        }
+    }
+    let group = AutomorphismGroup::from_base(n, base, gens);
+    let hash = hash_code(&code);
+    CanonicalForm {
+        labelling: pos,
         code,
         hash,
         group,

@@ -128,12 +128,21 @@ impl AutomorphismGroup {
     fn levels(&self) -> Vec<Level> {
         let mut out = Vec::with_capacity(self.base.len());
         let mut pos = vec![u32::MAX; self.n];
+        // A generator belongs to level i and deeper iff it fixes base[..i]: compute the first
+        // base point each one moves once, instead of re-testing prefixes per level.
+        let first_moved: Vec<usize> = self
+            .generators
+            .iter()
+            .map(|g| {
+                self.base
+                    .iter()
+                    .position(|&x| g[x as usize] != x)
+                    .unwrap_or(self.base.len())
+            })
+            .collect();
         for (i, &b) in self.base.iter().enumerate() {
             let gens: Vec<u32> = (0..self.generators.len() as u32)
-                .filter(|&gi| {
-                    let g = &self.generators[gi as usize];
-                    self.base[..i].iter().all(|&x| g[x as usize] == x)
-                })
+                .filter(|&gi| first_moved[gi as usize] >= i)
                 .collect();
             let mut orbit = vec![b];
             let mut parent = vec![(0, 0)];

@@ -33,6 +33,11 @@ proptest! {
         prop_assert_eq!(&ca.code, &cb.code);
         let map = cb.mapping_to(&ca).unwrap();
         prop_assert!(b.maps_onto(&a, &map));
+        // Another robot of the same family and size: an equal code must be a real isomorphism.
+        let other = Family::ALL[fam].build(n, seed.wrapping_add(1));
+        if let Some(m) = canonical_form(&other).mapping_to(&ca) {
+            prop_assert!(other.maps_onto(&a, &m));
+        }
         prop_assert_eq!(ca.group.order(), cb.group.order());
         // Every generator is an automorphism.
         for g in cb.group.generators() {
@@ -68,6 +73,44 @@ proptest! {
             let out = spectral_match_matrices(&a, &b, SpectralOptions::default());
             prop_assert!(!matches!(out, SpectralOutcome::Match(_)));
         }
+    }
+
+    #[test]
+    #[allow(clippy::needless_range_loop)] // (i, j) index a pair of cells, not one row
+    fn mixed_labels_match_brute_force(n in 1usize..8, bits: u64, seed: u64) {
+        // Links with ports drawn from {1, 7} on each side: some modules port-distinct, some not,
+        // directed labels; exercises the general path against the oracle.
+        let mut rows = vec![vec![0i64; n]; n];
+        let mut k = 0;
+        for i in 0..n {
+            for j in i + 1..n {
+                if bits >> (k % 64) & 1 == 1 {
+                    rows[i][j] = if bits >> ((k + 17) % 64) & 1 == 1 { 7 } else { 1 };
+                    rows[j][i] = if bits >> ((k + 33) % 64) & 1 == 1 { 7 } else { 1 };
+                }
+                k += 1;
+            }
+        }
+        let a = PortAdjacencyMatrix::from_rows_unconnected(&rows).unwrap();
+        let (b, _) = relabel(&a, &mut SeedRng::new(seed));
+        let (ca, cb) = (canonical_form(&a), canonical_form(&b));
+        prop_assert_eq!(&ca.code, &cb.code);
+        prop_assert!(b.maps_onto(&a, &cb.mapping_to(&ca).unwrap()));
+        let autos = common::brute_isomorphisms(&a, &a);
+        prop_assert_eq!(ca.group.order().to_u64(), Some(autos.len() as u64));
+        prop_assert_eq!(ca.group.iter().count(), autos.len());
+        // A different robot: equal codes only if brute force finds an isomorphism.
+        let c = PortAdjacencyMatrix::from_rows_unconnected(&{
+            let mut r = rows.clone();
+            if n >= 2 {
+                r[0][1] = if r[0][1] == 0 { 7 } else { 0 };
+                r[1][0] = if r[0][1] == 0 { 0 } else { 1 };
+            }
+            r
+        })
+        .unwrap();
+        let iso = !common::brute_isomorphisms(&c, &a).is_empty();
+        prop_assert_eq!(canonical_form(&c).code == ca.code, iso);
     }
 
     #[test]
@@ -168,4 +211,52 @@ fn large_robots_canonise_consistently() {
         assert!(b.maps_onto(&a, &cb.mapping_to(&ca).unwrap()));
     }
     let _: Option<PortAdjacencyMatrix> = None;
+}
+
+#[test]
+fn tree_path_counts_identical_subtrees() {
+    // Two spiders of 5 identical 3-module legs, centres joined: a symmetric bicentre.
+    // |Aut| = 2 * 5! * 5! = 28800; labels all 7/7 so the port-distinct fast path cannot apply.
+    let mut edges = Vec::new();
+    let spider = |c: usize, first: usize, edges: &mut Vec<(usize, usize)>| {
+        for leg in 0..5 {
+            let a = first + 3 * leg;
+            edges.push((c, a));
+            edges.push((a, a + 1));
+            edges.push((a + 1, a + 2));
+        }
+    };
+    spider(0, 2, &mut edges);
+    spider(1, 17, &mut edges);
+    edges.push((0, 1));
+    let t = common::uniform(32, &edges, 7);
+    let c = canonical_form(&t);
+    assert_eq!(c.group.order().to_u64(), Some(28_800));
+    let mut rng = SeedRng::new(77);
+    for _ in 0..20 {
+        let (r, _) = relabel(&t, &mut rng);
+        let cr = canonical_form(&r);
+        assert_eq!(cr.code, c.code);
+        assert!(r.maps_onto(&t, &cr.mapping_to(&c).unwrap()));
+        assert_eq!(cr.group.order().to_u64(), Some(28_800));
+        for g in cr.group.generators() {
+            let g: Vec<usize> = g.iter().map(|&x| x as usize).collect();
+            assert!(r.maps_onto(&r, &g));
+        }
+    }
+    // Lazily enumerated elements are automorphisms and distinct (first 500).
+    let els: Vec<_> = c.group.iter().take(500).collect();
+    let mut d = els.clone();
+    d.sort();
+    d.dedup();
+    assert_eq!(d.len(), 500);
+    for g in &els {
+        let g: Vec<usize> = g.iter().map(|&x| x as usize).collect();
+        assert!(t.maps_onto(&t, &g));
+    }
+    // One leg of the second spider one module shorter: the halves differ, 4! * 5! remain.
+    let e2: Vec<_> = edges.iter().copied().filter(|&e| e != (30, 31)).collect();
+    let t2 = common::uniform(31, &e2, 7);
+    assert_eq!(canonical_form(&t2).group.order().to_u64(), Some(2880));
+    assert_ne!(canonical_form(&t2).code, c.code);
 }
