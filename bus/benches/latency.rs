@@ -61,7 +61,9 @@
 //! `CKBENCH_ROUNDS`, `CKBENCH_FANOUT_ROUNDS`, `CKBENCH_WARMUP`, `CKBENCH_SPACING_US` change the
 //! sample counts and spacing; `CKBENCH_FIFO=<prio>` runs every child under SCHED_FIFO (an
 //! experiment: isolates the paths from other load, but also changes where the kernel places a
-//! woken process); `CKBENCH_LOG=1` shows the children's tracing on stderr.
+//! woken process); `CKBENCH_WIRE_FIFO=<prio>` does so for the wire processes only (then a
+//! receiver the wire wakes cannot preempt it before it has notified every listener);
+//! `CKBENCH_LOG=1` shows the children's tracing on stderr.
 //!
 //! Percentiles are computed here (sort + nearest rank) rather than with a histogram crate: a few
 //! thousand samples per path sort in microseconds and the exact values go into the JSON.
@@ -154,6 +156,9 @@ enum DriverPath {
 #[derive(Debug, Default, Serialize, Deserialize)]
 struct RxReport {
     samples: Vec<(u32, u64)>,
+    /// iceoryx2 receivers only: (sample index, ns from the send stamp until the WaitSet
+    /// returned), i.e. the latency without the receiver's own drain and decode.
+    woken: Vec<(u32, u64)>,
     dropped: u64,
     decode_errors: u64,
 }
@@ -256,6 +261,7 @@ fn ice_rx(spec: &ChildSpec, channel: &str, fanout: bool) -> anyhow::Result<()> {
                 Duration::from_secs(1),
             )
             .map_err(ws_err)?;
+        let woke = since_epoch(&spec.clock);
         // EINTR (a debugger or profiler attaching) is not a reason to stop; SIGTERM/SIGINT are,
         // and the WaitSet reports them as a termination request on the next call.
         if matches!(
@@ -271,6 +277,7 @@ fn ice_rx(spec: &ChildSpec, channel: &str, fanout: bool) -> anyhow::Result<()> {
                 done = true;
             } else if let Some((index, sent)) = parse_sample(&frame) {
                 report.samples.push((index, now.saturating_sub(sent)));
+                report.woken.push((index, woke.saturating_sub(sent)));
             }
         });
     }
@@ -596,6 +603,8 @@ struct Harness {
     run_dir: PathBuf,
     clock: SimClock,
     fifo: i32,
+    /// SCHED_FIFO priority for the wire processes only (0: same as every child).
+    wire_fifo: i32,
     children: Vec<(String, Child)>,
     lines_tx: mpsc::Sender<(String, String)>,
     lines_rx: mpsc::Receiver<(String, String)>,
@@ -622,6 +631,7 @@ impl Harness {
             run_dir,
             clock,
             fifo: 0,
+            wire_fifo: 0,
             children: Vec::new(),
             lines_tx,
             lines_rx,
@@ -635,7 +645,10 @@ impl Harness {
             prefix: self.prefix.clone(),
             run_dir: self.run_dir.clone(),
             clock: self.clock,
-            fifo: self.fifo,
+            fifo: match role {
+                Role::Wire { .. } | Role::LeanWire { .. } if self.wire_fifo > 0 => self.wire_fifo,
+                _ => self.fifo,
+            },
             role,
         };
         let exe = std::env::current_exe().context("finding the bench executable")?;
@@ -803,6 +816,8 @@ struct PathResult {
     /// Indices the driver sent on this path after the warm-up.
     expected: Vec<u32>,
     dropped: u64,
+    /// First receiver, iceoryx2 only: latency until its WaitSet returned.
+    woken: Dist,
     /// Time the driver spent in the send call(s) themselves.
     send_cost: Dist,
 }
@@ -964,10 +979,15 @@ fn run_phase(h: &mut Harness, phase: Phase) -> anyhow::Result<PhaseResult> {
             .collect();
         let mut per_receiver = Vec::new();
         let mut dropped = 0;
+        let mut woken = Vec::new();
         for r in &p.receivers {
             let report: RxReport =
                 serde_json::from_str(&results[r]).with_context(|| format!("report of {r}"))?;
             dropped += report.dropped;
+            if woken.is_empty() {
+                let w: HashMap<u32, u64> = report.woken.into_iter().collect();
+                woken = expected.iter().filter_map(|i| w.get(i).copied()).collect();
+            }
             per_receiver.push(
                 report
                     .samples
@@ -983,6 +1003,7 @@ fn run_phase(h: &mut Harness, phase: Phase) -> anyhow::Result<PhaseResult> {
             .collect();
         out.push(PathResult {
             label: p.label,
+            woken: dist(woken, 0),
             per_receiver,
             expected,
             dropped,
@@ -1137,6 +1158,7 @@ struct Settings {
     warmup: u32,
     spacing_us: u64,
     fifo: i32,
+    wire_fifo: i32,
 }
 
 fn settings() -> Settings {
@@ -1155,6 +1177,7 @@ fn settings() -> Settings {
         warmup,
         spacing_us: env("CKBENCH_SPACING_US").unwrap_or(1000),
         fifo: env("CKBENCH_FIFO").unwrap_or(0) as i32,
+        wire_fifo: env("CKBENCH_WIRE_FIFO").unwrap_or(0) as i32,
     }
 }
 
@@ -1164,6 +1187,7 @@ fn run_parent() -> anyhow::Result<()> {
     let started = Instant::now();
     let mut h = Harness::new()?;
     h.fifo = s.fifo;
+    h.wire_fifo = s.wire_fifo;
     eprintln!(
         "latency bench: prefix {}, {} + {} rounds (warm-up {}), spacing {} us{}",
         h.prefix,
@@ -1446,6 +1470,15 @@ fn run_parent() -> anyhow::Result<()> {
             c.cpu_us, c.runqueue_wait_us
         );
     }
+    println!(
+        "iceoryx2 receivers: latency until the WaitSet returned (before drain), p50 / p99 us:"
+    );
+    for p in r1.paths.iter().filter(|p| p.woken.samples > 0) {
+        println!(
+            "  {:10} {:6.1} / {:6.1}",
+            p.label, p.woken.p50_us, p.woken.p99_us
+        );
+    }
     println!("driver send cost (stamp to return of publish+notify / send), p50 / p99 us:");
     for p in r1.paths.iter().chain(&r2.paths) {
         println!(
@@ -1478,11 +1511,18 @@ fn run_parent() -> anyhow::Result<()> {
             },
             "cpu_busy_fraction": { "benchmark1": r1.cpu_busy, "benchmark2": r2.cpu_busy },
             "driver_send_cost": send_costs,
+            "until_waitset_returned": r1
+                .paths
+                .iter()
+                .filter(|p| p.woken.samples > 0)
+                .map(|p| (p.label.to_string(), serde_json::to_value(&p.woken).expect("numbers")))
+                .collect::<serde_json::Map<_, _>>(),
             "sched_per_frame": {
                 "benchmark1": r1.sched.iter().map(|(g, c)| (g.clone(), serde_json::to_value(c).expect("numbers"))).collect::<serde_json::Map<_, _>>(),
                 "benchmark2": r2.sched.iter().map(|(g, c)| (g.clone(), serde_json::to_value(c).expect("numbers"))).collect::<serde_json::Map<_, _>>(),
             },
             "fifo_priority": s.fifo,
+            "wire_fifo_priority": s.wire_fifo,
             "one_way": {
                 "wire": wire,
                 "anchor_uds_one_hop": uds1,
