@@ -130,6 +130,11 @@ fn primes(k: usize) -> Vec<u64> {
 // Exact characteristic polynomial.
 
 /// `det(xI - A)` of an integer matrix, as residues modulo enough primes to be exact.
+///
+/// The number of primes follows from the module and link counts, so equality is exact between
+/// robots with the same counts (all that recognition compares: isomorphic robots share them);
+/// robots with different link counts always compare unequal, even in the rare case that their
+/// polynomials coincide.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CharPoly {
     n: usize,

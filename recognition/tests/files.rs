@@ -166,3 +166,30 @@ fn tee_and_teestationary_are_twins() {
     let rs = lib.recognize(&lib.entries()[tee].config.matrix, Method::Spectral);
     assert_eq!(rs.same_shape, r.same_shape);
 }
+
+#[test]
+fn library_copies_match_the_shared_folder_when_present() {
+    // The shared folder sits beside the repository on the development machine; elsewhere this
+    // test has nothing to compare and passes trivially.
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/ckbot-configs");
+    let Ok(rd) = std::fs::read_dir(&shared) else {
+        return;
+    };
+    let mut seen = 0;
+    for e in rd {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "ckbot") {
+            continue;
+        }
+        seen += 1;
+        let name = p.file_name().unwrap();
+        if name == "Loop6.ckbot" {
+            assert_eq!(ckbot::load(&p).unwrap_err().line, 8);
+            continue;
+        }
+        ckbot::load(&p).unwrap_or_else(|e| panic!("{e}"));
+        let copy = library_dir().join(name);
+        assert_eq!(std::fs::read(&p).unwrap(), std::fs::read(copy).unwrap());
+    }
+    assert_eq!(seen, 14);
+}
