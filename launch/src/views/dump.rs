@@ -283,6 +283,15 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     let pid = std::process::id();
     let node = transport::create_node(&prefix, &format!("replay-{pid}"))?;
     let mut senders: std::collections::BTreeMap<u8, Sender> = Default::default();
+    // Where each recording ends now: the frames we put on the bus show up after this.
+    let mut offsets: std::collections::BTreeMap<u8, u64> = Default::default();
+    for (_, seg, _) in &frames {
+        offsets.entry(*seg).or_insert_with(|| {
+            std::fs::metadata(bus::process::bus_log_path(&dir, *seg))
+                .map(|m| m.len())
+                .unwrap_or(0)
+        });
+    }
     let start = Instant::now();
     let t0 = frames.first().map(|f| f.0).unwrap_or(0);
     let progress = std::io::stderr().is_terminal();
@@ -340,5 +349,37 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     if progress {
         eprintln!();
     }
+    // A publisher's samples go with it: stay until the wires have delivered (recorded) what
+    // we sent, so the last frames are not lost when this process exits.
+    let mut missing: std::collections::HashMap<(u8, String), usize> = Default::default();
+    for (_, seg, frame) in &frames {
+        *missing.entry((*seg, frame_text(frame))).or_insert(0) += 1;
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while missing.values().any(|n| *n > 0) && Instant::now() < deadline {
+        for (seg, off) in offsets.iter_mut() {
+            for line in super::read_new_lines(&bus::process::bus_log_path(&dir, *seg), off) {
+                if let Ok((_, _, f)) = bus::candump::parse_line(&line)
+                    && let Some(n) = missing.get_mut(&(*seg, frame_text(&f)))
+                {
+                    *n = n.saturating_sub(1);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let lost: usize = missing.values().sum();
+    if lost > 0 {
+        eprintln!(
+            "ckbot replay: {lost} of {total} frames were not recorded by the wire within 5 s"
+        );
+        return Ok(crate::EXIT_RUN_FAILED as i32);
+    }
     Ok(0)
+}
+
+/// `ID#DATA` of a frame, as in a candump line.
+fn frame_text(f: &bus::CanFrame) -> String {
+    let line = bus::candump::format_line(0, "x", f);
+    line.rsplit(' ').next().unwrap_or_default().to_string()
 }
