@@ -2,11 +2,14 @@
 //! configurations. Internal subcommands (`wire`, `world`, `module`) run one child process each;
 //! the launcher starts its children by re-executing its own binary, so one build has everything.
 
+pub mod cmd_broadcast;
 pub mod cmd_recognize;
+pub mod experiment;
 pub mod ps;
 pub mod run;
 pub mod shm;
 pub mod summary;
+pub mod views;
 
 use std::process::ExitCode;
 
@@ -36,6 +39,22 @@ pub enum Command {
     Ps(ps::PsArgs),
     /// Recognise a .ckbot configuration against the configuration library.
     Recognize(cmd_recognize::RecognizeArgs),
+    /// Make a live run's broadcaster boards send a command.
+    Broadcast(cmd_broadcast::BroadcastArgs),
+    /// Run an IR fault-tolerance experiment on the deterministic simulation.
+    Experiment(experiment::ExperimentArgs),
+    /// Merged JSON logs of every process in time order ([m12] prefixes); -f follows.
+    Logs(views::logs::LogsArgs),
+    /// Bus traffic in candump -l format: the recording, or live with -f.
+    Dump(views::dump::DumpArgs),
+    /// Play a candump -l log onto a live run's bus.
+    Replay(views::dump::ReplayArgs),
+    /// Write one Chrome/Perfetto trace JSON of the whole run.
+    Trace(views::trace::TraceArgs),
+    /// Live view of a run's processes, buses and faults (keys: kill, pause, resume, restart).
+    Top(views::top::TopArgs),
+    /// SVG plot: joint angles, decisions with fault windows, bus traffic.
+    Plot(views::plot::PlotArgs),
     /// (internal) Run the wire of one CAN segment.
     #[command(hide = true)]
     Wire { spec: String },
@@ -100,6 +119,14 @@ pub fn main_entry() -> ExitCode {
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),
+        Command::Broadcast(args) => exit(cmd_broadcast::run(&args)),
+        Command::Experiment(args) => exit(experiment::run(&args)),
+        Command::Logs(args) => exit(views::logs::run(&args)),
+        Command::Dump(args) => exit(views::dump::dump(&args)),
+        Command::Replay(args) => exit(views::dump::replay(&args)),
+        Command::Trace(args) => exit(views::trace::run(&args)),
+        Command::Top(args) => exit(views::top::run(&args)),
+        Command::Plot(args) => exit(views::plot::run(&args)),
     }
 }
 

@@ -754,6 +754,7 @@ impl Supervisor {
             action: a.text.clone(),
             targets: names,
         };
+        crate::views::faults::append(&self.run_dir, &record);
         self.faults.push(record);
         Ok(())
     }
@@ -883,13 +884,21 @@ impl Supervisor {
             .filter(|c| c.role == Role::Module)
             .filter_map(|c| self.read_stats(&c.name).map(|s| (c.name.clone(), s)))
             .collect();
+        // Timeline broadcasts plus those `ckbot broadcast` made on the live run.
+        let mut broadcasts = self.broadcasts.clone();
+        if let Ok(text) = std::fs::read_to_string(self.run_dir.join("broadcasts.jsonl")) {
+            for line in text.lines() {
+                if let Ok(v) = serde_json::from_str::<serde_json::Value>(line)
+                    && let (Some(t), Some(b)) = (v["sim_s"].as_f64(), v["byte"].as_u64())
+                {
+                    broadcasts.push((t, b as u8));
+                }
+            }
+        }
+        broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut out = Vec::new();
-        for (i, (t, byte)) in self.broadcasts.iter().enumerate() {
-            let until = self
-                .broadcasts
-                .get(i + 1)
-                .map(|b| b.0)
-                .unwrap_or(f64::INFINITY);
+        for (i, (t, byte)) in broadcasts.iter().enumerate() {
+            let until = broadcasts.get(i + 1).map(|b| b.0).unwrap_or(f64::INFINITY);
             let name = bus::catalog::ir_command::describe(*byte);
             let mut decided = BTreeMap::new();
             let mut acted = BTreeMap::new();
