@@ -22,32 +22,62 @@ pub struct BroadcastArgs {
 pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
     let Some(byte) = ir_command::from_name(&args.command) else {
         let names: Vec<&str> = ir_command::ALL.iter().map(|(_, n)| *n).collect();
-        eprintln!("ckbot broadcast: unknown command '{}' ({})", args.command, names.join(", "));
+        eprintln!(
+            "ckbot broadcast: unknown command '{}' ({})",
+            args.command,
+            names.join(", ")
+        );
         return Ok(crate::EXIT_BAD_INPUT as i32);
     };
     let Some(dir) = args.run_dir.clone().or_else(crate::ps::newest_run) else {
         eprintln!("ckbot broadcast: no run folder given and none under runs/");
         return Ok(crate::EXIT_BAD_INPUT as i32);
     };
-    let procs: serde_json::Value = match std::fs::read_to_string(dir.join("processes.json")).map(|t| serde_json::from_str(&t)) {
+    let procs: serde_json::Value = match std::fs::read_to_string(dir.join("processes.json"))
+        .map(|t| serde_json::from_str(&t))
+    {
         Ok(Ok(v)) => v,
         _ => {
-            eprintln!("ckbot broadcast: {} has no readable processes.json", dir.display());
+            eprintln!(
+                "ckbot broadcast: {} has no readable processes.json",
+                dir.display()
+            );
             return Ok(crate::EXIT_BAD_INPUT as i32);
         }
     };
     let Some(prefix) = procs["prefix"].as_str() else {
-        eprintln!("ckbot broadcast: {}/processes.json names no prefix", dir.display());
+        eprintln!(
+            "ckbot broadcast: {}/processes.json names no prefix",
+            dir.display()
+        );
         return Ok(crate::EXIT_BAD_INPUT as i32);
     };
-    let clock: SimClock = serde_json::from_str(&std::fs::read_to_string(bus::process::clock_path(&dir))?)?;
+    let clock: SimClock =
+        serde_json::from_str(&std::fs::read_to_string(bus::process::clock_path(&dir))?)?;
     let node = transport::create_node(prefix, &format!("broadcast-{}", std::process::id()))?;
-    let mut tx = Sender::open(&node, &transport::world_ctl(), Shape::ManyToOne, Origin::Tool(std::process::id()))?;
+    let mut tx = Sender::open(
+        &node,
+        &transport::world_ctl(),
+        Shape::ManyToOne,
+        Origin::Tool(std::process::id()),
+    )?;
     let now = clock.now();
     tx.publish(now.micros(), Body::BoardCommand { byte })?;
     tx.notify()?;
-    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("broadcasts.jsonl"))?;
-    writeln!(log, "{}", serde_json::json!({ "sim_s": now.as_secs_f64(), "command": args.command, "byte": byte }))?;
-    println!("boards of {} send {} ({byte:#04x}) from {:.2} s sim", dir.display(), args.command, now.as_secs_f64());
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("broadcasts.jsonl"))?;
+    writeln!(
+        log,
+        "{}",
+        serde_json::json!({ "sim_s": now.as_secs_f64(), "command": args.command, "byte": byte })
+    )?;
+    println!(
+        "boards of {} send {} ({byte:#04x}) from {:.2} s sim",
+        dir.display(),
+        args.command,
+        now.as_secs_f64()
+    );
     Ok(0)
 }

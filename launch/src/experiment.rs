@@ -99,7 +99,13 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                 if !args.json {
                     println!(
                         "n = {:>3}  p = {:.2}  {:<10}  measured {:.4}  theory {:.4}  diff {:+.4}  ({} trials)",
-                        r.n, r.p, args.mode, r.measured, r.theory, r.measured - r.theory, r.trials
+                        r.n,
+                        r.p,
+                        args.mode,
+                        r.measured,
+                        r.theory,
+                        r.measured - r.theory,
+                        r.trials
                     );
                 }
                 results.push(r);
@@ -124,9 +130,15 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
             for b in bytes {
                 let rows = experiments::angle(b, 5.0, args.seed);
                 if !args.json {
-                    println!("{} ({b:#04x}): heading correct misread missed", ir_command::describe(b));
+                    println!(
+                        "{} ({b:#04x}): heading correct misread missed",
+                        ir_command::describe(b)
+                    );
                     for r in rows.iter().step_by(3) {
-                        println!("  {:>5.0}  {:>3} {:>3} {:>3}", r.heading_deg, r.correct, r.misread, r.missed);
+                        println!(
+                            "  {:>5.0}  {:>3} {:>3} {:>3}",
+                            r.heading_deg, r.correct, r.misread, r.missed
+                        );
                     }
                 }
                 series.push((b, rows));
@@ -142,17 +154,32 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
         Kind::Faulty => {
             let ns: Vec<usize> = args.n.map(|n| vec![n]).unwrap_or_else(|| vec![7, 16]);
             let trials = args.trials.unwrap_or(50);
-            let modes = [VoteMode::Centralized, VoteMode::Majority, VoteMode::TwoThirds, VoteMode::Unanimous, VoteMode::Enthusiasm];
+            let modes = [
+                VoteMode::Centralized,
+                VoteMode::Majority,
+                VoteMode::TwoThirds,
+                VoteMode::Unanimous,
+                VoteMode::Enthusiasm,
+            ];
             let mut all = Vec::new();
             for n in ns {
                 let rows = experiments::faulty(n, &modes, trials, args.seed, progress(quiet));
                 if !args.json {
                     println!("n = {n}: correct-decision rate by broken receivers k");
-                    println!("  {:>3} {}", "k", modes.map(|m| format!("{:>12}", format!("{m:?}"))).join(""));
+                    println!(
+                        "  {:>3} {}",
+                        "k",
+                        modes.map(|m| format!("{:>12}", format!("{m:?}"))).join("")
+                    );
                     for k in 0..=n {
                         let cells: String = modes
                             .iter()
-                            .map(|m| rows.iter().find(|r| r.broken == k && r.mode == *m).map(|r| format!("{:>12.2}", r.correct_rate)).unwrap_or_default())
+                            .map(|m| {
+                                rows.iter()
+                                    .find(|r| r.broken == k && r.mode == *m)
+                                    .map(|r| format!("{:>12.2}", r.correct_rate))
+                                    .unwrap_or_default()
+                            })
                             .collect();
                         println!("  {k:>3} {cells}");
                     }
@@ -183,7 +210,13 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
             if !args.json {
                 println!(
                     "{}: broadcast -> first step p50 {:.3} s, p95 {:.3} s, max {:.3} s; max step skew {:.3} ms; max frames per decision {} (n = {})",
-                    r.scenario, r.p50_s, r.p95_s, r.max_s, r.max_step_skew_ms, r.max_frames_per_decision, r.modules
+                    r.scenario,
+                    r.p50_s,
+                    r.p95_s,
+                    r.max_s,
+                    r.max_step_skew_ms,
+                    r.max_frames_per_decision,
+                    r.modules
                 );
             }
             serde_json::json!({ "experiment": "latency", "result": r })
@@ -204,23 +237,49 @@ fn plot_binomial(path: &Path, results: &[experiments::BinomialResult]) -> anyhow
     root.fill(&WHITE).map_err(svg_err)?;
     let max_n = results.iter().map(|r| r.n).max().unwrap_or(16) as f64 + 1.0;
     let mut chart = ChartBuilder::on(&root)
-        .caption("Swarm decides the broadcast command (p = receiver reliability)", ("sans-serif", 18))
+        .caption(
+            "Swarm decides the broadcast command (p = receiver reliability)",
+            ("sans-serif", 18),
+        )
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..max_n, 0.0..1.05)
         .map_err(svg_err)?;
-    chart.configure_mesh().x_desc("modules n").y_desc("share of correct decisions").draw().map_err(svg_err)?;
-    let theory: Vec<(f64, f64)> = (1..=max_n as usize - 1)
-        .map(|n| (n as f64, experiments::binomial_theory(n, results[0].p, results[0].mode)))
-        .collect();
-    chart.draw_series(LineSeries::new(theory, &BLUE)).map_err(svg_err)?.label("binomial theory").legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
     chart
-        .draw_series(results.iter().map(|r| Circle::new((r.n as f64, r.measured), 5, RED.filled())))
+        .configure_mesh()
+        .x_desc("modules n")
+        .y_desc("share of correct decisions")
+        .draw()
+        .map_err(svg_err)?;
+    let theory: Vec<(f64, f64)> = (1..=max_n as usize - 1)
+        .map(|n| {
+            (
+                n as f64,
+                experiments::binomial_theory(n, results[0].p, results[0].mode),
+            )
+        })
+        .collect();
+    chart
+        .draw_series(LineSeries::new(theory, &BLUE))
+        .map_err(svg_err)?
+        .label("binomial theory")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
+    chart
+        .draw_series(
+            results
+                .iter()
+                .map(|r| Circle::new((r.n as f64, r.measured), 5, RED.filled())),
+        )
         .map_err(svg_err)?
         .label("simulated swarm")
         .legend(|(x, y)| Circle::new((x + 10, y), 4, RED.filled()));
-    chart.configure_series_labels().background_style(WHITE).border_style(BLACK).draw().map_err(svg_err)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()
+        .map_err(svg_err)?;
     root.present().map_err(svg_err)?;
     Ok(())
 }
@@ -232,7 +291,10 @@ fn plot_angle(path: &Path, series: &[(u8, Vec<experiments::AngleRow>)]) -> anyho
     for ((byte, rows), area) in series.iter().zip(areas) {
         let mut chart = ChartBuilder::on(&area)
             .caption(
-                format!("\"{}\" ({byte:#04x}) vs quadruped heading (0 = torso parallel to the boards)", ir_command::describe(*byte)),
+                format!(
+                    "\"{}\" ({byte:#04x}) vs quadruped heading (0 = torso parallel to the boards)",
+                    ir_command::describe(*byte)
+                ),
                 ("sans-serif", 16),
             )
             .margin(12)
@@ -240,12 +302,39 @@ fn plot_angle(path: &Path, series: &[(u8, Vec<experiments::AngleRow>)]) -> anyho
             .y_label_area_size(45)
             .build_cartesian_2d(0.0..360.0, 0.0..17.0)
             .map_err(svg_err)?;
-        chart.configure_mesh().x_desc("heading (degrees)").y_desc("modules").draw().map_err(svg_err)?;
-        let line = |f: fn(&experiments::AngleRow) -> usize| rows.iter().map(move |r| (r.heading_deg, f(r) as f64)).collect::<Vec<_>>();
-        chart.draw_series(LineSeries::new(line(|r| r.correct), GREEN.stroke_width(2))).map_err(svg_err)?.label("received correctly").legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], GREEN));
-        chart.draw_series(LineSeries::new(line(|r| r.missed), BLUE)).map_err(svg_err)?.label("missed").legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
-        chart.draw_series(LineSeries::new(line(|r| r.misread), RED.stroke_width(2))).map_err(svg_err)?.label("misread").legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-        chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE).border_style(BLACK).draw().map_err(svg_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("heading (degrees)")
+            .y_desc("modules")
+            .draw()
+            .map_err(svg_err)?;
+        let line = |f: fn(&experiments::AngleRow) -> usize| {
+            rows.iter()
+                .map(move |r| (r.heading_deg, f(r) as f64))
+                .collect::<Vec<_>>()
+        };
+        chart
+            .draw_series(LineSeries::new(line(|r| r.correct), GREEN.stroke_width(2)))
+            .map_err(svg_err)?
+            .label("received correctly")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], GREEN));
+        chart
+            .draw_series(LineSeries::new(line(|r| r.missed), BLUE))
+            .map_err(svg_err)?
+            .label("missed")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
+        chart
+            .draw_series(LineSeries::new(line(|r| r.misread), RED.stroke_width(2)))
+            .map_err(svg_err)?
+            .label("misread")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .draw()
+            .map_err(svg_err)?;
     }
     root.present().map_err(svg_err)?;
     Ok(())
@@ -262,21 +351,43 @@ fn plot_faulty(path: &Path, rows: &[experiments::FaultyRow]) -> anyhow::Result<(
     let colours = [MAGENTA, BLUE, GREEN, RED, BLACK];
     for (n, area) in ns.iter().zip(root.split_evenly((ns.len(), 1))) {
         let mut chart = ChartBuilder::on(&area)
-            .caption(format!("{n} modules: correct decisions with k broken receivers"), ("sans-serif", 16))
+            .caption(
+                format!("{n} modules: correct decisions with k broken receivers"),
+                ("sans-serif", 16),
+            )
             .margin(12)
             .x_label_area_size(35)
             .y_label_area_size(45)
             .build_cartesian_2d(0.0..*n as f64, 0.0..1.05)
             .map_err(svg_err)?;
-        chart.configure_mesh().x_desc("broken receivers k").y_desc("correct-decision rate").draw().map_err(svg_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("broken receivers k")
+            .y_desc("correct-decision rate")
+            .draw()
+            .map_err(svg_err)?;
         let mut modes: Vec<VoteMode> = rows.iter().filter(|r| r.n == *n).map(|r| r.mode).collect();
         modes.dedup();
         for (i, m) in modes.iter().enumerate() {
             let c = colours[i % colours.len()];
-            let pts: Vec<(f64, f64)> = rows.iter().filter(|r| r.n == *n && r.mode == *m).map(|r| (r.broken as f64, r.correct_rate)).collect();
-            chart.draw_series(LineSeries::new(pts, c.stroke_width(2))).map_err(svg_err)?.label(format!("{m:?}")).legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c));
+            let pts: Vec<(f64, f64)> = rows
+                .iter()
+                .filter(|r| r.n == *n && r.mode == *m)
+                .map(|r| (r.broken as f64, r.correct_rate))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+                .map_err(svg_err)?
+                .label(format!("{m:?}"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c));
         }
-        chart.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE).border_style(BLACK).draw().map_err(svg_err)?;
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .draw()
+            .map_err(svg_err)?;
     }
     root.present().map_err(svg_err)?;
     Ok(())

@@ -150,6 +150,8 @@ pub struct DecisionRecord {
 const SERVO_PERIOD_US: u64 = 1_000_000 / timing::SERVO_HZ;
 /// While moving, report the position every this many servo ticks (10 Hz).
 const REPORT_EVERY_TICKS: u64 = 6;
+/// How long a Go for a not-yet-decided command is kept in case the deciding vote follows.
+const GO_GRACE_US: u64 = 50_000;
 /// At most this many decisions are remembered (for summaries).
 const HISTORY: usize = 64;
 
@@ -179,6 +181,9 @@ pub struct Module {
     scale: f64,
     /// The last Go step seen on the bus (or sent), so a new coordinator continues the count.
     last_go_step: Option<u16>,
+    /// A Go for a command not (yet) decided here: the wire orders Go frames before vote frames,
+    /// so the Go of the step that follows the deciding vote can arrive just before that vote.
+    pending_go: Option<(u8, u16, SimTime)>,
     /// Coordinator only: when the next Go is due (None = nothing to step).
     next_go: Option<SimTime>,
     gait_step: Option<u16>,
@@ -211,6 +216,7 @@ impl Module {
             decision: None,
             scale: 1.0,
             last_go_step: None,
+            pending_go: None,
             next_go: None,
             gait_step: None,
             limp: false,
@@ -366,6 +372,8 @@ impl Module {
                 self.last_go_step = Some(step);
                 if self.decision == Some(command) {
                     self.play(now, command, step, out);
+                } else {
+                    self.pending_go = Some((command, step, now));
                 }
             }
             Ok(_) => {}
@@ -426,6 +434,13 @@ impl Module {
             agreeing: tally.agreeing,
             total: tally.total,
         }));
+        // A Go that overtook the deciding vote on the bus is played now, not a step later.
+        if let Some((command, step, at)) = self.pending_go.take()
+            && command == tally.winner
+            && now.since(at) <= GO_GRACE_US
+        {
+            self.play(now, command, step, out);
+        }
         if self.coordinator == self.config.node {
             self.next_go = Some(now);
         }

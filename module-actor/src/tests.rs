@@ -266,9 +266,17 @@ fn the_receiver_listens_to_one_port_for_200_ms_at_a_time() {
     // On the port being listened to it is: confirmed by a second identical reading (a lone
     // glitch is never shared), then shared once however often the boards repeat it.
     assert_eq!(m.listening_port(secs(3.3)), 3);
-    m.handle(secs(3.3), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
+    m.handle(
+        secs(3.3),
+        Input::Ir(IrFrame::new(3, WALK).unwrap()),
+        &mut out,
+    );
     assert_eq!(m.vote(), None, "one reading is not yet an observation");
-    m.handle(secs(3.32), Input::Ir(IrFrame::new(3, WALK).unwrap()), &mut out);
+    m.handle(
+        secs(3.32),
+        Input::Ir(IrFrame::new(3, WALK).unwrap()),
+        &mut out,
+    );
     m.handle(
         secs(3.35),
         Input::Ir(IrFrame::new(3, WALK).unwrap()),
@@ -466,4 +474,23 @@ fn stop_holds_and_limp_goes_slack() {
     }
     run_until(&mut m, secs(6.0), secs(6.5), &mut out);
     assert!(m.is_limp());
+}
+
+#[test]
+fn a_go_that_overtakes_the_deciding_vote_is_still_played() {
+    let mut m = caterpillar_member(4, VoteMode::Majority);
+    let mut out = vec![];
+    for n in [2, 3, 5] {
+        m.handle(secs(3.0), obs(n, WALK), &mut out);
+    }
+    // The coordinator decided on the fourth vote and its Go won arbitration over that vote.
+    m.handle(secs(3.0), go(1, WALK, 0), &mut out);
+    assert_eq!(m.gait_step(), None);
+    m.handle(secs(3.0), obs(6, WALK), &mut out);
+    assert_eq!(m.decision(), Some(WALK));
+    assert_eq!(
+        m.gait_step(),
+        Some(0),
+        "played in the same instant, not 300 ms later"
+    );
 }
