@@ -243,6 +243,10 @@ impl Module {
     pub fn position(&self) -> i16 {
         self.servo.position()
     }
+    /// Where the servo is heading (its current goal).
+    pub fn servo_goal(&self) -> i16 {
+        self.servo.goal()
+    }
     /// This module's own current vote (its last shared observation).
     pub fn vote(&self) -> Option<u8> {
         self.last_shared

@@ -278,5 +278,6 @@ fn fill_stats(
         "go_sent": module.counters.go_sent,
         "ir_ignored": module.counters.ir_ignored,
         "limp": module.is_limp(),
+        "servo_goal": module.servo_goal(),
     });
 }

@@ -1,0 +1,167 @@
+//! IR fault tolerance with real processes: boards broadcast, modules share observations over
+//! the CAN wire, vote, and step on the coordinator's Go.
+
+use std::time::Duration;
+
+use module_actor::GaitLibrary;
+use tests::*;
+
+const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
+
+fn summary(dir: &std::path::Path, scenario: &str, extra: &[&str]) -> serde_json::Value {
+    let child = spawn_launch(EXE, scenario, dir, extra);
+    let (code, stdout, stderr) = finish(child, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "stderr: {stderr}");
+    serde_json::from_str(stdout.trim()).expect("summary JSON")
+}
+
+#[test]
+fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_columns() {
+    let dir = run_dir("ft-caterpillar");
+    let s = summary(
+        &dir,
+        "caterpillar7-faulty",
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "9",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    let d = &s["decisions"].as_array().unwrap()[0];
+    assert_eq!(d["command"], "walk");
+    assert_eq!(d["agreeing_modules"], 7, "{d}");
+    assert_eq!(
+        d["acted_sim_s"].as_object().unwrap().len(),
+        7,
+        "every module stepped: {d}"
+    );
+    let walk = GaitLibrary::chain(7).gaits[&bus::catalog::ir_command::WALK].clone();
+    let mut goals = Vec::new();
+    for (i, id) in CATERPILLAR_IDS.iter().enumerate() {
+        let st = stats(&dir, &format!("module-{id:#04x}")).unwrap();
+        assert_eq!(st["decision"], "walk");
+        assert_eq!(st["virtual_id"], i as u64 + 1);
+        let step = st["gait_step"].as_u64().expect("a gait step") as u16;
+        let goal = st["extra"]["servo_goal"].as_i64().unwrap() as i16;
+        assert_eq!(
+            Some(goal),
+            walk.angle(step, i as u8 + 1),
+            "module {id:#04x} plays column {}",
+            i + 1
+        );
+        goals.push(goal);
+        let broken = [0x12, 0x1C, 0x30].contains(id);
+        assert_eq!(
+            st["vote"].is_null(),
+            broken,
+            "broken receivers have no vote of their own"
+        );
+    }
+    assert!(
+        goals.windows(2).any(|w| w[0] != w[1]),
+        "a travelling wave, not one column for all"
+    );
+    let world = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "world")
+        .unwrap()
+        .clone();
+    assert!(
+        world["extra"]["floor"]["pose"]["x"].as_f64().unwrap() > 0.0,
+        "the caterpillar moved forward"
+    );
+}
+
+#[test]
+fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
+    let dir = run_dir("ft-quadruped");
+    let s = summary(
+        &dir,
+        "quadruped16",
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "14",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            "8:broadcast:stop",
+        ],
+    );
+    let decisions = s["decisions"].as_array().unwrap();
+    let commands: Vec<&str> = decisions
+        .iter()
+        .map(|d| d["command"].as_str().unwrap())
+        .collect();
+    assert_eq!(commands, vec!["walk", "stop"]);
+    for d in decisions {
+        assert_eq!(d["agreeing_modules"], 16, "{d}");
+        assert_eq!(d["acted_sim_s"].as_object().unwrap().len(), 16, "{d}");
+        assert!(d["step_skew_ms"].as_f64().is_some());
+    }
+    for m in s["modules"].as_array().unwrap() {
+        assert_eq!(m["alive_at_end"], true);
+    }
+    for id in QUADRUPED_IDS {
+        let st = stats(&dir, &format!("module-{id:#04x}")).unwrap();
+        let cmds: Vec<&str> = st["decisions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| d["command"].as_str().unwrap())
+            .collect();
+        assert_eq!(cmds, vec!["walk", "stop"], "module {id:#04x}");
+    }
+}
+
+#[test]
+fn ckbot_broadcast_commands_a_live_run() {
+    let dir = run_dir("ft-broadcast");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &["--speed", "2", "--duration", "600"],
+    );
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    let out = std::process::Command::new(EXE)
+        .args(["broadcast", "turn-left", "--run-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let decided = wait_for(Duration::from_secs(60), || {
+        CATERPILLAR_IDS.iter().all(|id| {
+            stats(&dir, &format!("module-{id:#04x}")).is_some_and(|s| s["decision"] == "turn-left")
+        })
+    });
+    assert!(decided, "every module decided turn-left");
+    let bad = std::process::Command::new(EXE)
+        .args(["broadcast", "dance", "--run-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    // SAFETY: signalling the launcher we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let (code, stdout, _) = finish(child, Duration::from_secs(30));
+    assert_eq!(code, Some(0));
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let d = &s["decisions"].as_array().unwrap()[0];
+    assert_eq!(d["command"], "turn-left");
+    assert_eq!(d["agreeing_modules"], 7);
+}
