@@ -283,15 +283,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     let pid = std::process::id();
     let node = transport::create_node(&prefix, &format!("replay-{pid}"))?;
     let mut senders: std::collections::BTreeMap<u8, Sender> = Default::default();
-    // Where each recording ends now: the frames we put on the bus show up after this.
-    let mut offsets: std::collections::BTreeMap<u8, u64> = Default::default();
-    for (_, seg, _) in &frames {
-        offsets.entry(*seg).or_insert_with(|| {
-            std::fs::metadata(bus::process::bus_log_path(&dir, *seg))
-                .map(|m| m.len())
-                .unwrap_or(0)
-        });
-    }
+    let mut delivered = Delivered::new(&dir, &frames);
     let start = Instant::now();
     let t0 = frames.first().map(|f| f.0).unwrap_or(0);
     let progress = std::io::stderr().is_terminal();
@@ -306,10 +298,18 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
                 std::thread::sleep(due - elapsed);
             }
         }
-        // Every frame due now, at most 64 before the wire gets a chance to drain.
+        // Never more than WINDOW frames ahead of what the wire recorded: its inbox holds
+        // SUBSCRIBER_BUFFER samples per publisher and would lose the oldest beyond that.
+        let stalled = Instant::now() + Duration::from_secs(2);
+        while i - delivered.count >= WINDOW && Instant::now() < stalled {
+            if !delivered.poll() {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        let room = WINDOW.saturating_sub(i - delivered.count).max(1);
         let mut touched = Vec::new();
         let mut n = 0;
-        while i < frames.len() && n < 64 {
+        while i < frames.len() && n < room {
             let (ts, seg, frame) = frames[i];
             if args.speed > 0.0
                 && Duration::from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
@@ -339,9 +339,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         for seg in touched {
             senders[&seg].notify().ok();
         }
-        if n == 64 {
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        delivered.poll();
         if progress {
             eprint!("\rreplay: {i}/{total} frames");
         }
@@ -351,24 +349,13 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     }
     // A publisher's samples go with it: stay until the wires have delivered (recorded) what
     // we sent, so the last frames are not lost when this process exits.
-    let mut missing: std::collections::HashMap<(u8, String), usize> = Default::default();
-    for (_, seg, frame) in &frames {
-        *missing.entry((*seg, frame_text(frame))).or_insert(0) += 1;
-    }
     let deadline = Instant::now() + Duration::from_secs(5);
-    while missing.values().any(|n| *n > 0) && Instant::now() < deadline {
-        for (seg, off) in offsets.iter_mut() {
-            for line in super::read_new_lines(&bus::process::bus_log_path(&dir, *seg), off) {
-                if let Ok((_, _, f)) = bus::candump::parse_line(&line)
-                    && let Some(n) = missing.get_mut(&(*seg, frame_text(&f)))
-                {
-                    *n = n.saturating_sub(1);
-                }
-            }
+    while delivered.count < total && Instant::now() < deadline {
+        if !delivered.poll() {
+            std::thread::sleep(Duration::from_millis(5));
         }
-        std::thread::sleep(Duration::from_millis(10));
     }
-    let lost: usize = missing.values().sum();
+    let lost = total - delivered.count;
     if lost > 0 {
         eprintln!(
             "ckbot replay: {lost} of {total} frames were not recorded by the wire within 5 s"
@@ -376,6 +363,56 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         return Ok(crate::EXIT_RUN_FAILED as i32);
     }
     Ok(0)
+}
+
+/// Frames a replay may have on the bus that the wire has not recorded yet.
+const WINDOW: usize = 192;
+
+/// Follows the recordings to count which of the replayed frames the wires delivered.
+struct Delivered {
+    paths: Vec<(PathBuf, u64)>,
+    missing: std::collections::HashMap<(String, String), usize>,
+    count: usize,
+}
+
+impl Delivered {
+    fn new(dir: &Path, frames: &[(u64, u8, bus::CanFrame)]) -> Self {
+        let mut paths: Vec<(PathBuf, u64)> = Vec::new();
+        let mut missing = std::collections::HashMap::new();
+        for (_, seg, frame) in frames {
+            let path = bus::process::bus_log_path(dir, *seg);
+            if !paths.iter().any(|(p, _)| *p == path) {
+                // Where the recording ends now: our frames show up after this.
+                let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+                paths.push((path, len));
+            }
+            *missing
+                .entry((bus::process::iface(*seg), frame_text(frame)))
+                .or_insert(0) += 1;
+        }
+        Delivered {
+            paths,
+            missing,
+            count: 0,
+        }
+    }
+
+    /// Reads what the wires recorded since the last call; whether anything of ours was new.
+    fn poll(&mut self) -> bool {
+        let before = self.count;
+        for (path, off) in self.paths.iter_mut() {
+            for line in super::read_new_lines(path, off) {
+                if let Ok((_, iface, f)) = bus::candump::parse_line(&line)
+                    && let Some(n) = self.missing.get_mut(&(iface, frame_text(&f)))
+                    && *n > 0
+                {
+                    *n -= 1;
+                    self.count += 1;
+                }
+            }
+        }
+        self.count > before
+    }
 }
 
 /// `ID#DATA` of a frame, as in a candump line.
