@@ -198,8 +198,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Membership changes, votes, decisions and servo goals at info (rare); gait steps, per-byte
-/// IR and unknown frames at debug.
+/// Membership changes, votes, decisions, servo goals and IR bytes at info (rare); gait steps
+/// and unknown frames at debug.
 fn log_event(e: &crate::Event) {
     use crate::Event;
     match e {
@@ -209,6 +209,10 @@ fn log_event(e: &crate::Event) {
             tracing::info!(from, to, "coordinator changed")
         }
         Event::ServoGoal(goal) => tracing::info!(goal, "servo goal"),
+        // A few a second while a board broadcasts; the Debug form is what tests look for.
+        Event::IrReceived(ir) => {
+            tracing::info!(port = ir.port(), byte = ir.byte(), event = ?e, "ir received")
+        }
         Event::Observed(byte) => {
             tracing::info!(vote = %bus::catalog::ir_command::describe(*byte), "vote")
         }
