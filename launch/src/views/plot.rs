@@ -144,7 +144,11 @@ pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
         } else if l.message() == "servo goal" {
             d.goals.entry(l.name.clone()).or_default().push(t);
         }
-        end = end.max(t);
+        // A finished run ends at its summary's sim time (plus the frames of the stop);
+        // shutdown lines after that do not stretch the axis.
+        if summary_end.is_none() {
+            end = end.max(t);
+        }
     }
     let faults = super::faults::read(dir);
     for f in &faults {
@@ -178,6 +182,19 @@ fn module_colour(i: usize) -> RGBColor {
         let c = Palette99::pick(i).to_rgba();
         RGBColor(c.0, c.1, c.2)
     }
+}
+
+/// Decision colours: greens, blues and purples, never the reds and oranges of faults.
+fn decision_colour(i: usize) -> RGBColor {
+    const C: [RGBColor; 6] = [
+        RGBColor(44, 160, 44),
+        RGBColor(31, 119, 180),
+        RGBColor(148, 103, 189),
+        RGBColor(23, 190, 207),
+        RGBColor(140, 86, 75),
+        RGBColor(188, 189, 34),
+    ];
+    C[i % C.len()]
 }
 
 fn fault_colour(kind: &str) -> RGBColor {
@@ -307,28 +324,6 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
         .label_style(("sans-serif", 14))
         .light_line_style(RGBColor(235, 235, 235).mix(0.0))
         .draw()?;
-    for w in &d.windows {
-        let Some(i) = row_of(&w.target) else { continue };
-        let y0 = n - i as f64 - 1.0;
-        let to = w.to_s.unwrap_or(d.end_s);
-        let colour = fault_colour(&w.kind);
-        if w.kind == "restart" || to - w.from_s < d.end_s / 400.0 {
-            tl.draw_series(std::iter::once(Rectangle::new(
-                [(w.from_s, y0), (w.from_s + d.end_s / 400.0, y0 + 1.0)],
-                colour.filled(),
-            )))?;
-        } else {
-            tl.draw_series(std::iter::once(Rectangle::new(
-                [(w.from_s, y0), (to, y0 + 1.0)],
-                colour.mix(0.35).filled(),
-            )))?;
-            tl.draw_series(std::iter::once(Text::new(
-                w.kind.clone(),
-                (w.from_s, y0 + 0.8),
-                ("sans-serif", 12).into_font(),
-            )))?;
-        }
-    }
     let mut decision_colours: BTreeMap<String, RGBColor> = BTreeMap::new();
     for (name, list) in &d.decisions {
         let Some(i) = row_of(name) else { continue };
@@ -337,7 +332,7 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
             let next = decision_colours.len();
             let colour = *decision_colours
                 .entry(text.clone())
-                .or_insert_with(|| module_colour(next + 3));
+                .or_insert_with(|| decision_colour(next));
             let to = list.get(j + 1).map(|x| x.0).unwrap_or(d.end_s);
             tl.draw_series(std::iter::once(Rectangle::new(
                 [(*t, y0 + 0.2), (to, y0 + 0.8)],
@@ -357,6 +352,29 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
             list.iter()
                 .map(|t| TriangleMarker::new((*t, y0 + 0.5), 5, RGBColor(30, 30, 30).filled())),
         )?;
+    }
+    // Fault windows last, over the decisions they interrupt.
+    for w in &d.windows {
+        let Some(i) = row_of(&w.target) else { continue };
+        let y0 = n - i as f64 - 1.0;
+        let to = w.to_s.unwrap_or(d.end_s);
+        let colour = fault_colour(&w.kind);
+        if w.kind == "restart" || to - w.from_s < d.end_s / 400.0 {
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(w.from_s, y0), (w.from_s + d.end_s / 400.0, y0 + 1.0)],
+                colour.filled(),
+            )))?;
+        } else {
+            tl.draw_series(std::iter::once(Rectangle::new(
+                [(w.from_s, y0), (to, y0 + 1.0)],
+                colour.mix(0.55).filled(),
+            )))?;
+            tl.draw_series(std::iter::once(Text::new(
+                w.kind.clone(),
+                (w.from_s, y0 + 0.8),
+                ("sans-serif", 12).into_font(),
+            )))?;
+        }
     }
     let mut ly = 40;
     let mut legend = |area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
