@@ -212,7 +212,7 @@ fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
     out.flush().ok();
     let dropped: u64 = rx.iter().map(|(_, _, r)| r.counters().dropped).sum();
     let decode: u64 = rx.iter().map(|(_, _, r)| r.counters().decode_errors).sum();
-    if std::io::stderr().is_terminal() || dropped > 0 || decode > 0 {
+    if std::io::stdout().is_terminal() || dropped > 0 || decode > 0 {
         eprintln!("ckbot dump: {printed} frames, {dropped} lost before read, {decode} undecodable");
     }
     Ok(0)
@@ -286,7 +286,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     let mut delivered = Delivered::new(&dir, &frames);
     let start = Instant::now();
     let t0 = frames.first().map(|f| f.0).unwrap_or(0);
-    let progress = std::io::stderr().is_terminal();
+    let progress = std::io::stdout().is_terminal() && std::io::stderr().is_terminal();
     let total = frames.len();
     let mut i = 0;
     while i < frames.len() {

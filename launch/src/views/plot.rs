@@ -464,7 +464,7 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<i32> {
         Ok(d) => d,
         Err(e) => return super::bad_input(e),
     };
-    let progress = !args.json && std::io::stderr().is_terminal();
+    let progress = !args.json && std::io::stdout().is_terminal() && std::io::stderr().is_terminal();
     if progress {
         eprint!("plot: reading the run...");
     }

@@ -65,7 +65,7 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
             dir.display()
         ));
     };
-    let progress = !args.json && std::io::stderr().is_terminal();
+    let progress = !args.json && std::io::stdout().is_terminal() && std::io::stderr().is_terminal();
     // Tracks: wires, world, modules (processes.json order), then anything else that logged.
     let mut names: Vec<String> = super::processes(&dir)
         .and_then(|p| p["processes"].as_array().cloned())
