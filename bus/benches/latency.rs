@@ -60,8 +60,9 @@
 //! # Knobs (environment)
 //! `CKBENCH_ROUNDS`, `CKBENCH_FANOUT_ROUNDS`, `CKBENCH_WARMUP`, `CKBENCH_SPACING_US` change the
 //! sample counts and spacing; `CKBENCH_FIFO=<prio>` runs every child under SCHED_FIFO (an
-//! experiment: isolates the paths from other load, but also changes where the kernel places a
-//! woken process); `CKBENCH_WIRE_FIFO=<prio>` does so for the wire processes only (then a
+//! experiment that isolates the paths from other load on a shared machine: driver at `prio`,
+//! wire and relay at `prio + 1`, receivers at `prio + 2`, so each woken process preempts its
+//! waker on the same CPU; results then go to `latency-fifo.{json,md}`); `CKBENCH_WIRE_FIFO=<prio>` does so for the wire processes only (then a
 //! receiver the wire wakes cannot preempt it before it has notified every listener);
 //! `CKBENCH_LOG=1` shows the children's tracing on stderr.
 //!
@@ -647,7 +648,13 @@ impl Harness {
             clock: self.clock,
             fifo: match role {
                 Role::Wire { .. } | Role::LeanWire { .. } if self.wire_fifo > 0 => self.wire_fifo,
-                _ => self.fifo,
+                _ if self.fifo == 0 => 0,
+                // Each hop wakes a process of higher priority than the waker, so the woken one
+                // runs at once on the waker's CPU, as an idle machine's wake-affine placement
+                // does, instead of being pushed to the other CPU.
+                Role::Driver(_) => self.fifo,
+                Role::Wire { .. } | Role::LeanWire { .. } | Role::UdsRelay { .. } => self.fifo + 1,
+                Role::IceRx { .. } | Role::UdsRx { .. } => self.fifo + 2,
             },
             role,
         };
@@ -1056,6 +1063,29 @@ fn dist(mut ns: Vec<u64>, lost: usize) -> Dist {
     }
 }
 
+/// p50(a) / p50(b) over consecutive blocks of `block` samples (the paths are interleaved, so
+/// a block covers the same stretch of time for both): how stable the ratio is within one run.
+fn block_ratios(a: &PathResult, b: &PathResult, block: usize) -> Vec<f64> {
+    let (ra, rb) = (&a.per_receiver[0], &b.per_receiver[0]);
+    a.expected
+        .chunks(block)
+        .zip(b.expected.chunks(block))
+        .filter(|(x, _)| x.len() == block)
+        .map(|(x, y)| {
+            let da = dist(x.iter().filter_map(|i| ra.get(i).copied()).collect(), 0);
+            let db = dist(y.iter().filter_map(|i| rb.get(i).copied()).collect(), 0);
+            (da.p50_us / db.p50_us * 100.0).round() / 100.0
+        })
+        .collect()
+}
+
+fn by_label<'a>(r: &'a PhaseResult, label: &str) -> &'a PathResult {
+    r.paths
+        .iter()
+        .find(|p| p.label == label)
+        .expect("path of the phase")
+}
+
 /// Latency of the one receiver of a path.
 fn single(p: &PathResult) -> Dist {
     let rx = &p.per_receiver[0];
@@ -1397,6 +1427,10 @@ fn run_parent() -> anyhow::Result<()> {
     let removed = h.clean_files();
     let elapsed = started.elapsed().as_secs_f64();
 
+    let block = (by_label(&r1, "wire").expected.len() / 10).max(1);
+    let blocks = block_ratios(by_label(&r1, "wire"), by_label(&r1, "uds1"), block);
+    let bmin = blocks.iter().copied().fold(f64::NAN, f64::min);
+    let bmax = blocks.iter().copied().fold(f64::NAN, f64::max);
     let ratio50 = wire.p50_us / uds1.p50_us;
     let ratio99 = wire.p99_us / uds1.p99_us;
     let ratio_two = wire.p50_us / uds2.p50_us;
@@ -1434,6 +1468,7 @@ fn run_parent() -> anyhow::Result<()> {
         "\n| goal | measured | goal | |\n|---|---|---|---|\n\
          | p50(ours) / p50(one socket hop) | {ratio50:.2}x | <= {GOAL_RATIO_ONE_HOP}x | {} |\n\
          | p50(ours) / p50(two socket hops) | {ratio_two:.2}x | <= {GOAL_RATIO_TWO_HOPS}x | {} |\n\
+         | same, in 10 blocks of {block} samples | {bmin:.2}x .. {bmax:.2}x | | |\n\
          | p99(ours) / p99(one socket hop) | {ratio99:.2}x | (no goal) | |\n\
          | fan-out p99, last of 16 receivers | {:.1} us | <= {GOAL_FANOUT_P99_US} us | {} |\n",
         yes(ratio_met),
@@ -1545,6 +1580,7 @@ fn run_parent() -> anyhow::Result<()> {
                 "p50_wire_over_one_socket_hop": ratio50,
                 "p99_wire_over_one_socket_hop": ratio99,
                 "p50_wire_over_two_socket_hops": ratio_two,
+                "p50_wire_over_one_socket_hop_per_block": { "block_samples": block, "ratios": blocks },
             },
             "goals": {
                 "p50_ratio_one_hop": { "goal": GOAL_RATIO_ONE_HOP, "measured": ratio50, "met": ratio_met },
@@ -1558,12 +1594,21 @@ fn run_parent() -> anyhow::Result<()> {
             .join("benches")
             .join("results");
         std::fs::create_dir_all(&dir)?;
+        // Experiment runs never overwrite the figures of the plain command.
+        let stem = match (s.fifo, s.wire_fifo) {
+            (0, 0) => "latency",
+            (_, 0) => "latency-fifo",
+            _ => "latency-wire-fifo",
+        };
         std::fs::write(
-            dir.join("latency.json"),
+            dir.join(format!("{stem}.json")),
             serde_json::to_string_pretty(&json)? + "\n",
         )?;
-        std::fs::write(dir.join("latency.md"), md)?;
-        println!("wrote {}", dir.join("latency.{json,md}").display());
+        std::fs::write(dir.join(format!("{stem}.md")), md)?;
+        println!(
+            "wrote {}",
+            dir.join(format!("{stem}.{{json,md}}")).display()
+        );
     }
     Ok(())
 }
