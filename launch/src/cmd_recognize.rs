@@ -7,8 +7,9 @@
 //! shape, in name order; `matched` is the first), `method`, `mapping` (`mapping[i]` = 0-based
 //! library module that detected module `i` plays, so `A[i][k] == A_lib[mapping[i]][mapping[k]]`),
 //! `automorphisms` (the robot's automorphism count; a number, or a decimal string when it exceeds
-//! 2^53), `micros` (recognition time), plus `file`, `library`, `warnings` and, for the spectral
-//! and both methods, `spectral` (what Algorithm 2 concluded).
+//! 2^53), `micros` (recognition time, library loading and preparation excluded), plus `file`,
+//! `library`, `warnings` and, for the spectral and both methods, `spectral` (what Algorithm 2
+//! concluded).
 //!
 //! Exit codes: 0 when recognition ran (also when nothing matched: `matched` is null); 2 for bad
 //! input, with a message naming the file and line (and, with `--json`, an `error` object).
@@ -95,6 +96,10 @@ pub fn run(args: &RecognizeArgs) -> anyhow::Result<i32> {
         MethodArg::Spectral => Method::Spectral,
         MethodArg::Both => Method::Both,
     };
+    if method != Method::Exact {
+        // Library-side spectra are preparation, like loading; `micros` times recognition only.
+        library.prepare_spectral();
+    }
     let t0 = Instant::now();
     let r = library.recognize(&loaded.config.matrix, method);
     let micros = t0.elapsed().as_micros() as u64;

@@ -224,6 +224,12 @@ impl Library {
             .find(|&i| self.entries[i].canon.code == canon.code)
     }
 
+    /// Computes every entry's spectral data and the polynomial index now (they are otherwise
+    /// built on the first spectral lookup), so that lookup timings exclude library preparation.
+    pub fn prepare_spectral(&self) {
+        let _ = self.poly_index();
+    }
+
     fn poly_index(&self) -> &HashMap<Vec<u64>, Vec<usize>> {
         self.by_poly.get_or_init(|| {
             let mut h: HashMap<Vec<u64>, Vec<usize>> = HashMap::new();
