@@ -704,6 +704,12 @@ impl Supervisor {
                 tracing::info!(sim_s = now, action = %a.text, "broadcast");
                 self.send_world(Body::BoardCommand { byte: *byte })?;
                 self.broadcasts.push((now, *byte));
+                let record = FaultRecord {
+                    sim_s: now,
+                    action: a.text.clone(),
+                    targets: vec!["world".into()],
+                };
+                crate::views::faults::append(&self.run_dir, &record);
                 return Ok(());
             }
             Action::Jam(byte) => {

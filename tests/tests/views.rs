@@ -121,7 +121,22 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
     let (code, out, err) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap(), "--json"]);
     assert_eq!(code, 0, "{err}");
     let merged = json_lines(&out);
-    assert_eq!(merged.len(), events, "spans are left out unless --spans");
+    let timeline = std::fs::read_to_string(dir.join("faults.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(timeline, 4, "four timeline actions");
+    assert_eq!(
+        merged.len(),
+        events + timeline,
+        "every event and timeline action once; spans are left out unless --spans"
+    );
+    assert!(
+        merged
+            .iter()
+            .any(|l| l["name"] == "launcher" && l["message"] == "fault kill"),
+        "the kill is in the merged log"
+    );
     let ts: Vec<u64> = merged
         .iter()
         .map(|l| l["wall_us"].as_u64().unwrap())
@@ -129,7 +144,7 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
     assert!(ts.windows(2).all(|w| w[0] <= w[1]), "merged in time order");
     // Text form: a [prefix] per process.
     let (_, text, _) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap()]);
-    for prefix in ["[m12]", "[m17]", "[m3e]", "[w0]", "[world]"] {
+    for prefix in ["[m12]", "[m17]", "[m3e]", "[w0]", "[world]", "[launcher]"] {
         assert!(
             text.lines().any(|l| l.starts_with(prefix)),
             "no {prefix} line"

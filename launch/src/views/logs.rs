@@ -162,6 +162,36 @@ fn render(l: &LogLine, colour: bool) -> (String, String) {
     (plain, coloured)
 }
 
+/// The launcher's timeline (and `ckbot top`'s actions) from `faults.jsonl`, as `[launcher]`
+/// lines: faults at WARN, commands at INFO, so a merged log says what was done to the swarm.
+fn fault_lines(dir: &std::path::Path, offset: &mut u64) -> Vec<LogLine> {
+    let path = super::faults::path(dir);
+    super::read_new_lines(&path, offset)
+        .iter()
+        .filter_map(|t| serde_json::from_str::<super::faults::FaultLine>(t).ok())
+        .filter(|f| f.wall_us > 0)
+        .map(|f| {
+            let command = super::faults::is_command(&f.kind);
+            LogLine {
+                wall_us: f.wall_us,
+                name: "launcher".into(),
+                value: serde_json::json!({
+                    "kind": "event",
+                    "wall_us": f.wall_us,
+                    "sim_s": f.sim_s,
+                    "node": null,
+                    "role": "launcher",
+                    "name": "launcher",
+                    "level": if command { "INFO" } else { "WARN" },
+                    "target": "ckbot::timeline",
+                    "message": format!("{} {}", if command { "command" } else { "fault" }, f.kind),
+                    "fields": {"action": f.action, "targets": f.targets.join(","), "source": f.source},
+                }),
+            }
+        })
+        .collect()
+}
+
 pub fn run(args: &LogsArgs) -> anyhow::Result<i32> {
     let dir = match super::run_dir(&args.run_dir, "logs") {
         Ok(d) => d,
@@ -204,7 +234,11 @@ pub fn run(args: &LogsArgs) -> anyhow::Result<i32> {
         }
     };
     if !args.follow {
-        for l in super::read_all_logs(&dir) {
+        let mut all = super::read_all_logs(&dir);
+        let mut off = 0;
+        all.extend(fault_lines(&dir, &mut off));
+        all.sort_by_key(|l| l.wall_us);
+        for l in all {
             if emit(&l, &mut out).is_err() {
                 return Ok(0); // reader went away (a pipe into head)
             }
@@ -216,8 +250,10 @@ pub fn run(args: &LogsArgs) -> anyhow::Result<i32> {
     const HOLD_US: u64 = 300_000;
     let mut offsets: HashMap<PathBuf, u64> = HashMap::new();
     let mut pending: Vec<LogLine> = Vec::new();
+    let mut faults_offset = 0;
     loop {
         let live = super::launcher_alive(&dir);
+        pending.extend(fault_lines(&dir, &mut faults_offset));
         for (name, path) in super::log_files(&dir) {
             let off = offsets.entry(path.clone()).or_insert(0);
             for text in super::read_new_lines(&path, off) {
