@@ -13,8 +13,11 @@
 //!
 //! Exit codes: 0 when recognition ran (also when nothing matched: `matched` is null); 2 for bad
 //! input, with a message naming the file and line (and, with `--json`, an `error` object).
+//!
+//! The work is in [`evaluate`], which returns the exit code, the JSON object and the text lines
+//! without printing, so the contract is unit-tested; [`run`] only prints.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use recognition::{Library, Method, ckbot};
@@ -48,49 +51,50 @@ pub struct RecognizeArgs {
     pub json: bool,
 }
 
-/// Fails with exit code 2, naming what was bad.
-fn bad_input(
-    args: &RecognizeArgs,
-    file: Option<&std::path::Path>,
-    line: Option<usize>,
-    msg: &str,
-) -> i32 {
-    eprintln!("error: {msg}");
-    if args.json {
-        let obj = json!({
+/// What the command decided, before printing.
+#[derive(Debug)]
+pub struct Outcome {
+    /// Process exit code.
+    pub code: i32,
+    /// The JSON object (the result, or `{"error", "file", "line"}` for bad input).
+    pub json: Value,
+    /// Human-readable stdout lines (used without `--json`).
+    pub text: Vec<String>,
+    /// Lines for stderr (warnings, errors).
+    pub stderr: Vec<String>,
+}
+
+fn bad_input(file: Option<&Path>, line: Option<usize>, msg: &str) -> Outcome {
+    Outcome {
+        code: 2,
+        json: json!({
             "error": msg,
             "file": file.map(|f| f.display().to_string()),
             "line": line,
-        });
-        println!("{obj}");
+        }),
+        text: Vec::new(),
+        stderr: vec![format!("error: {msg}")],
     }
-    2
 }
 
-/// Runs the command; returns the process exit code (0 ok, 2 bad input).
-pub fn run(args: &RecognizeArgs) -> anyhow::Result<i32> {
+/// Recognises `args.file`; never prints.
+pub fn evaluate(args: &RecognizeArgs) -> Outcome {
     let loaded = match ckbot::load(&args.file) {
         Ok(l) => l,
         Err(e) => {
             let line = (e.line > 0).then_some(e.line);
-            return Ok(bad_input(args, Some(&e.file), line, &e.to_string()));
+            return bad_input(Some(&e.file), line, &e.to_string());
         }
     };
     let lib_dir = args.library.clone().unwrap_or_else(Library::default_dir);
     let (library, skipped) = match Library::load_dir(&lib_dir) {
         Ok(x) => x,
-        Err(e) => {
-            return Ok(bad_input(
-                args,
-                Some(&lib_dir),
-                None,
-                &format!("--library: {e}"),
-            ));
-        }
+        Err(e) => return bad_input(Some(&lib_dir), None, &format!("--library: {e}")),
     };
-    for s in &skipped {
-        eprintln!("warning: library file skipped: {s}");
-    }
+    let mut stderr: Vec<String> = skipped
+        .iter()
+        .map(|s| format!("warning: library file skipped: {s}"))
+        .collect();
     let method = match args.method {
         MethodArg::Exact => Method::Exact,
         MethodArg::Spectral => Method::Spectral,
@@ -126,67 +130,191 @@ pub fn run(args: &RecognizeArgs) -> anyhow::Result<i32> {
         "micros": micros,
         "warnings": warnings,
     });
+    let agrees = r.spectral.as_ref().map(|s| {
+        s.matched.is_some() == r.matched.is_some()
+            && s.matched.is_none_or(|i| r.same_shape.contains(&i))
+    });
     if let Some(s) = &r.spectral {
         obj["spectral"] = json!({
             "matched": s.matched.map(name),
             "mapping": s.mapping,
             "cospectral": s.cospectral.iter().map(|&i| name(i)).collect::<Vec<_>>(),
             "gave_up": s.gave_up,
-            "agrees": s.matched.is_some() == r.matched.is_some()
-                && s.matched.is_none_or(|i| r.same_shape.contains(&i)),
+            "agrees": agrees,
         });
     }
-    if args.json {
-        println!("{obj}");
-    } else {
-        for w in &warnings {
-            eprintln!("warning: {w}");
-        }
-        match r.matched {
-            Some(i) => {
-                println!(
-                    "{}: matches {} ({} method)",
-                    args.file.display(),
-                    name(i),
-                    method.name()
-                );
-                if r.same_shape.len() > 1 {
-                    let all: Vec<String> = r.same_shape.iter().map(|&j| name(j)).collect();
-                    println!("same shape: {}", all.join(", "));
-                }
-                if let Some(m) = &r.mapping {
-                    let cells: Vec<String> = m.iter().map(|x| x.to_string()).collect();
-                    println!(
-                        "mapping (detected module -> library module): [{}]",
-                        cells.join(", ")
-                    );
-                }
-                println!("automorphisms: {count}");
-            }
-            None => println!(
-                "{}: no match in {} ({} configurations, {} method)",
+    stderr.extend(warnings.iter().map(|w| format!("warning: {w}")));
+    let mut text = Vec::new();
+    match r.matched {
+        Some(i) => {
+            text.push(format!(
+                "{}: matches {} ({} method)",
                 args.file.display(),
-                lib_dir.display(),
-                library.len(),
+                name(i),
                 method.name()
-            ),
+            ));
+            if r.same_shape.len() > 1 {
+                let all: Vec<String> = r.same_shape.iter().map(|&j| name(j)).collect();
+                text.push(format!("same shape: {}", all.join(", ")));
+            }
+            if let Some(m) = &r.mapping {
+                let cells: Vec<String> = m.iter().map(|x| x.to_string()).collect();
+                text.push(format!(
+                    "mapping (detected module -> library module): [{}]",
+                    cells.join(", ")
+                ));
+            }
+            text.push(format!("automorphisms: {count}"));
         }
-        if let Some(s) = &r.spectral
-            && method == Method::Both
-        {
-            let agree = s.matched.is_some() == r.matched.is_some();
-            println!(
-                "spectral method: {}{}",
-                s.matched
-                    .map_or("no match".to_string(), |i| format!("matches {}", name(i))),
-                if agree {
-                    ""
-                } else {
-                    " (disagrees with the exact method)"
-                }
-            );
-        }
-        println!("took {micros} us");
+        None => text.push(format!(
+            "{}: no match in {} ({} configurations, {} method)",
+            args.file.display(),
+            lib_dir.display(),
+            library.len(),
+            method.name()
+        )),
     }
-    Ok(0)
+    if let (Some(s), Method::Both) = (&r.spectral, method) {
+        text.push(format!(
+            "spectral method: {}{}",
+            s.matched
+                .map_or("no match".to_string(), |i| format!("matches {}", name(i))),
+            if agrees == Some(true) {
+                ""
+            } else {
+                " (disagrees with the exact method)"
+            }
+        ));
+    }
+    text.push(format!("took {micros} us"));
+    Outcome {
+        code: 0,
+        json: obj,
+        text,
+        stderr,
+    }
+}
+
+/// Runs the command; returns the process exit code (0 ok, 2 bad input).
+pub fn run(args: &RecognizeArgs) -> anyhow::Result<i32> {
+    let out = evaluate(args);
+    for line in &out.stderr {
+        eprintln!("{line}");
+    }
+    if args.json {
+        println!("{}", out.json);
+    } else {
+        for line in &out.text {
+            println!("{line}");
+        }
+    }
+    Ok(out.code)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lib_file(name: &str) -> PathBuf {
+        Library::default_dir().join(name)
+    }
+
+    fn args(file: PathBuf, method: MethodArg) -> RecognizeArgs {
+        RecognizeArgs {
+            file,
+            library: None,
+            method,
+            json: true,
+        }
+    }
+
+    fn temp_file(tag: &str, text: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!(
+            "ckbot-recognize-{tag}-{}.ckbot",
+            std::process::id()
+        ));
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn tee_matches_with_its_twin() {
+        for method in [MethodArg::Exact, MethodArg::Spectral, MethodArg::Both] {
+            let o = evaluate(&args(lib_file("Tee.ckbot"), method));
+            assert_eq!(o.code, 0);
+            assert_eq!(o.json["matched"], "Tee");
+            assert_eq!(o.json["same_shape"], json!(["Tee", "TeeStationary"]));
+            assert_eq!(o.json["mapping"], json!([0, 1, 2, 3, 4, 5]));
+            assert_eq!(o.json["automorphisms"], 1);
+            assert!(o.json["micros"].is_u64());
+        }
+        let o = evaluate(&args(lib_file("Tee.ckbot"), MethodArg::Both));
+        assert_eq!(o.json["method"], "both");
+        assert_eq!(o.json["spectral"]["agrees"], true);
+    }
+
+    #[test]
+    fn relabelled_robot_gets_a_valid_mapping() {
+        // Snake.ckbot with modules renumbered 0 1 2 3 -> 2 0 3 1.
+        let text = "ConfigName:\nMySnake\nConnMatrix:\n0 0 0 4\n0 0 7 0\n0 1 0 7\n7 0 1 0\n";
+        let p = temp_file("relabel", text);
+        let o = evaluate(&args(p.clone(), MethodArg::Exact));
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(o.code, 0);
+        assert_eq!(o.json["matched"], "Snake");
+        let mapping: Vec<usize> = serde_json::from_value(o.json["mapping"].clone()).unwrap();
+        let det = [[0, 0, 0, 4], [0, 0, 7, 0], [0, 1, 0, 7], [7, 0, 1, 0]];
+        let lib = [[0, 7, 0, 0], [1, 0, 7, 0], [0, 1, 0, 7], [0, 0, 4, 0]];
+        for i in 0..4 {
+            for k in 0..4 {
+                assert_eq!(det[i][k], lib[mapping[i]][mapping[k]]);
+            }
+        }
+    }
+
+    #[test]
+    fn no_match_is_exit_0_with_null() {
+        let p = temp_file("nomatch", "ConfigName:\nPair\nConnMatrix:\n0 5\n5 0\n");
+        let o = evaluate(&args(p.clone(), MethodArg::Exact));
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(o.code, 0);
+        assert!(o.json["matched"].is_null());
+        assert!(o.json["mapping"].is_null());
+        assert_eq!(o.json["same_shape"], json!([]));
+        assert_eq!(o.json["automorphisms"], 2);
+    }
+
+    #[test]
+    fn bad_input_is_exit_2_with_file_and_line() {
+        let p = temp_file("bad", "ConfigName:\nX\nConnMatrix:\n0 7 0\n1 0 7\n");
+        let o = evaluate(&args(p.clone(), MethodArg::Exact));
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(o.code, 2);
+        assert_eq!(o.json["line"], 4);
+        let msg = o.json["error"].as_str().unwrap();
+        assert!(msg.contains(":4: ") && msg.contains("not square"), "{msg}");
+        let mut a = args(lib_file("Tee.ckbot"), MethodArg::Exact);
+        a.library = Some(PathBuf::from("/nonexistent/ckbot/library"));
+        assert_eq!(evaluate(&a).code, 2);
+    }
+
+    #[test]
+    fn huge_automorphism_counts_are_strings() {
+        // A star of 25 arms all linked through port 7: 25! automorphisms, beyond 2^53.
+        let n = 26;
+        let mut rows = vec![vec!["0"; n]; n];
+        for k in 1..n {
+            rows[0][k] = "7";
+            rows[k][0] = "7";
+        }
+        let m: Vec<String> = rows.iter().map(|r| r.join(" ")).collect();
+        let p = temp_file(
+            "star",
+            &format!("ConfigName:\nStar\nConnMatrix:\n{}\n", m.join("\n")),
+        );
+        let o = evaluate(&args(p.clone(), MethodArg::Exact));
+        std::fs::remove_file(&p).unwrap();
+        assert_eq!(o.code, 0);
+        assert_eq!(o.json["automorphisms"], "15511210043330985984000000");
+    }
 }
