@@ -118,9 +118,11 @@ pub mod timing {
     pub const BOARD_MESSAGES_PER_BURST: u32 = 14;
     /// ... every 100 ms (seed 4.4).
     pub const BOARD_BURST_PERIOD_US: u64 = 100_000;
-    /// How long boards keep repeating a command after it is given: long enough for two full
-    /// 7-port scans (2 x 1.4 s). Not in the seed (its boards repeated while a joystick was held).
-    pub const BOARD_REPEAT_US: u64 = 3_000_000;
+    /// How long boards keep repeating a command after it is given: four full 7-port scans
+    /// (4 x 1.4 s), so even a receiver facing a board dead-on (where saturation misreads a
+    /// third of the bytes) confirms the command. Not in the seed (its boards repeated while a
+    /// joystick was held).
+    pub const BOARD_REPEAT_US: u64 = 6_000_000;
     /// Identical consecutive readings an IR byte needs before a module shares it as its vote.
     /// A misread is a one-off glitch of one reading (seed fig 4.4) while the boards repeat the
     /// command 14 times a burst, so two agreeing readings filter most misreads before they

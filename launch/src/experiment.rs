@@ -165,11 +165,13 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
             for n in ns {
                 let rows = experiments::faulty(n, &modes, trials, args.seed, progress(quiet));
                 if !args.json {
-                    println!("n = {n}: correct-decision rate by broken receivers k");
+                    println!(
+                        "n = {n}: correct-decision rate by broken receivers k (in brackets: when every working receiver got the command)"
+                    );
                     println!(
                         "  {:>3} {}",
                         "k",
-                        modes.map(|m| format!("{:>12}", format!("{m:?}"))).join("")
+                        modes.map(|m| format!("{:>15}", format!("{m:?}"))).join("")
                     );
                     for k in 0..=n {
                         let cells: String = modes
@@ -177,7 +179,13 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                             .map(|m| {
                                 rows.iter()
                                     .find(|r| r.broken == k && r.mode == *m)
-                                    .map(|r| format!("{:>12.2}", r.correct_rate))
+                                    .map(|r| {
+                                        let given = r
+                                            .correct_when_received
+                                            .map(|c| format!("{c:.2}"))
+                                            .unwrap_or("-".into());
+                                        format!("{:>7.2} ({given:>4})", r.correct_rate)
+                                    })
                                     .unwrap_or_default()
                             })
                             .collect();
@@ -305,12 +313,12 @@ fn plot_angle(path: &Path, series: &[(u8, Vec<experiments::AngleRow>)]) -> anyho
         chart
             .configure_mesh()
             .x_desc("heading (degrees)")
-            .y_desc("modules")
+            .y_desc("modules per message")
             .draw()
             .map_err(svg_err)?;
-        let line = |f: fn(&experiments::AngleRow) -> usize| {
+        let line = |f: fn(&experiments::AngleRow) -> f64| {
             rows.iter()
-                .map(move |r| (r.heading_deg, f(r) as f64))
+                .map(move |r| (r.heading_deg, f(r)))
                 .collect::<Vec<_>>()
         };
         chart

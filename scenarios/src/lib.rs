@@ -504,7 +504,7 @@ impl Scenario {
         };
         if let Some(j) = &raw.jammer {
             command(&j.get_ref().command, j.span().start)?;
-            if !(j.get_ref().range > 0.0) {
+            if !(j.get_ref().range.is_finite() && j.get_ref().range > 0.0) {
                 return Err(err(j.span().start, "jammer range must be positive".into()));
             }
         }

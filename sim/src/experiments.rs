@@ -23,8 +23,8 @@ use crate::{Sim, SimConfig};
 
 /// The broadcast goes out during the boot window; votes are counted when it closes (2 s).
 const BROADCAST_AT_S: f64 = 0.5;
-/// A trial that has not decided by now has failed (boot window + two full port scans).
-const TRIAL_LIMIT_S: f64 = 5.5;
+/// A trial that has not decided by now has failed (the boards repeat for 6 s).
+const TRIAL_LIMIT_S: f64 = 7.0;
 
 fn secs(s: f64) -> SimTime {
     SimTime::from_secs_f64(s)
@@ -124,12 +124,13 @@ pub fn binomial(
 #[derive(Clone, Debug, Serialize)]
 pub struct AngleRow {
     pub heading_deg: f64,
-    /// Modules whose receivers got the byte right in every reception.
-    pub correct: usize,
-    /// Modules whose receivers got a wrong byte at least once.
-    pub misread: usize,
-    /// Modules that received nothing (shadowed, out of view or every burst lost).
-    pub missed: usize,
+    /// Expected number of modules that read one broadcast message correctly: each module's
+    /// share of correct receptions over the sweep window, summed over modules.
+    pub correct: f64,
+    /// Expected number of modules that misread one message.
+    pub misread: f64,
+    /// The rest: shadowed, out of view, or the message lost.
+    pub missed: f64,
 }
 
 /// The quadruped at headings 0, step, 2 step, ... < 360 degrees; per heading one broadcast of
@@ -151,14 +152,15 @@ pub fn angle(byte: u8, step_deg: f64, seed: u64) -> Vec<AngleRow> {
         // Receptions as the world delivered them to each module's ports (figs 4.8-4.10
         // count messages on the receivers, before any vote).
         let floor = sim.world.floor.as_ref().expect("scenario world");
-        let (mut correct, mut misread, mut missed) = (0, 0, 0);
+        let bursts = floor.bursts.max(1) as f64 * 2.0; // two boards per burst
+        let (mut correct, mut misread) = (0.0, 0.0);
         for id in sim.modules.keys() {
-            match floor.reception.get(id) {
-                Some(c) if c.misread > 0 => misread += 1,
-                Some(c) if c.correct > 0 => correct += 1,
-                _ => missed += 1,
+            if let Some(c) = floor.reception.get(id) {
+                correct += c.correct as f64 / bursts;
+                misread += c.misread as f64 / bursts;
             }
         }
+        let missed = sim.modules.len() as f64 - correct - misread;
         rows.push(AngleRow {
             heading_deg: heading,
             correct,
@@ -180,6 +182,10 @@ pub struct FaultyRow {
     pub correct_rate: f64,
     /// Share of trials in which some module decided something else.
     pub wrong_rate: f64,
+    /// Trials in which every working receiver got the command.
+    pub received_trials: usize,
+    /// Share of those in which every module decided it.
+    pub correct_when_received: Option<f64>,
 }
 
 /// k = 0..=n broken receivers (chosen at random per trial) in a chain of n under two boards.
@@ -197,12 +203,13 @@ pub fn faulty(
     let total = modes.len() * (n + 1);
     for (mi, mode) in modes.iter().enumerate() {
         for k in 0..=n {
-            let (mut ok, mut wrong) = (0, 0);
+            let (mut ok, mut wrong, mut received, mut ok_received) = (0, 0, 0, 0);
             for _ in 0..trials {
                 let mut cfg = SimConfig::new(base.clone(), rng.next_u64());
                 cfg.vote_mode = *mode;
                 let mut sim = Sim::new(&cfg);
-                for b in rng.pick(&ids, k) {
+                let broken = rng.pick(&ids, k);
+                for b in broken.iter().copied() {
                     sim.world
                         .floor
                         .as_mut()
@@ -210,7 +217,21 @@ pub fn faulty(
                         .set_broken(b, true);
                 }
                 sim.broadcast_at(secs(BROADCAST_AT_S), WALK);
-                sim.run_while(secs(TRIAL_LIMIT_S), |s| !s.all_decided(WALK));
+                // The whole window, so "did every working receiver get it" is known at the end.
+                sim.run_until(secs(TRIAL_LIMIT_S));
+                // Did every working receiver get the command? (The condition of the claim
+                // "with k < n/2, majority decides right whenever the others receive".)
+                let others_received = sim
+                    .modules
+                    .values()
+                    .filter(|s| !broken.contains(&s.module.node()))
+                    .all(|s| s.module.vote() == Some(WALK));
+                if others_received {
+                    received += 1;
+                    if sim.all_decided(WALK) {
+                        ok_received += 1;
+                    }
+                }
                 if sim.all_decided(WALK) {
                     ok += 1;
                 } else if sim
@@ -228,6 +249,8 @@ pub fn faulty(
                 trials,
                 correct_rate: ok as f64 / trials.max(1) as f64,
                 wrong_rate: wrong as f64 / trials.max(1) as f64,
+                received_trials: received,
+                correct_when_received: (received > 0).then(|| ok_received as f64 / received as f64),
             });
             progress(mi * (n + 1) + k + 1, total);
         }
@@ -380,20 +403,25 @@ mod tests {
     fn the_angle_sweep_shows_the_seed_pattern() {
         let limp = angle(LIMP, 45.0, 1);
         assert_eq!(limp.len(), 8);
-        assert!(limp.iter().all(|r| r.misread == 0), "0xFF is never misread");
         assert!(
-            limp[0].correct >= 12,
+            limp.iter().all(|r| r.misread == 0.0),
+            "0xFF is never misread"
+        );
+        assert!(
+            limp[0].correct >= 11.0,
             "near parallel most receive: {:?}",
             limp[0]
         );
         assert!(
-            limp[2].correct + limp[2].misread <= 3,
+            limp[2].correct + limp[2].misread <= 3.0,
             "across, a couple: {:?}",
             limp[2]
         );
         let stop = angle(STOP, 45.0, 1);
-        let misreads: usize = stop.iter().map(|r| r.misread).sum();
-        assert!(misreads > 0, "0xEE gets misread: {stop:?}");
+        assert!(
+            stop[0].misread > 1.0 && stop[1].misread > 1.0,
+            "0xEE misread dead-on and glancing: {stop:?}"
+        );
     }
 
     #[test]
@@ -407,7 +435,7 @@ mod tests {
         );
         for r in &rows {
             if r.mode == VoteMode::Majority && r.broken < 4 {
-                assert_eq!(r.correct_rate, 1.0, "{r:?}");
+                assert_eq!(r.correct_when_received, Some(1.0), "{r:?}");
             }
             if r.mode == VoteMode::Unanimous && r.broken >= 1 {
                 assert_eq!(
