@@ -890,6 +890,12 @@ impl Supervisor {
             .filter(|c| c.role == Role::Module)
             .filter_map(|c| self.read_stats(&c.name).map(|s| (c.name.clone(), s)))
             .collect();
+        let bus_log =
+            if self.broadcasts.is_empty() && !self.run_dir.join("broadcasts.jsonl").exists() {
+                Vec::new()
+            } else {
+                self.bus_frames()
+            };
         // Timeline broadcasts plus those `ckbot broadcast` made on the live run.
         let mut broadcasts = self.broadcasts.clone();
         if let Ok(text) = std::fs::read_to_string(self.run_dir.join("broadcasts.jsonl")) {
@@ -931,6 +937,29 @@ impl Supervisor {
                 let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
                 (hi - lo) * 1000.0
             });
+            // CAN frames the decision cost: votes and Go frames on the recorded bus between
+            // the broadcast and the last module's first step.
+            let done = acted
+                .values()
+                .chain(decided.values())
+                .cloned()
+                .fold(*t, f64::max);
+            let can_frames = bus_log.iter().filter(|(at, id)| {
+                *at >= *t - 1e-6
+                    && *at <= done + 1e-6
+                    && matches!(
+                        bus::catalog::class_of(*id),
+                        bus::catalog::class::IR_RELAY | bus::catalog::class::NMT
+                    )
+            });
+            let (mut votes, mut gos) = (0u64, 0u64);
+            for (_, id) in can_frames {
+                if bus::catalog::class_of(*id) == bus::catalog::class::NMT {
+                    gos += 1;
+                } else {
+                    votes += 1;
+                }
+            }
             out.push(crate::summary::Decision {
                 command: name,
                 sim_s: *t,
@@ -938,9 +967,32 @@ impl Supervisor {
                 decided_sim_s: decided,
                 acted_sim_s: acted,
                 step_skew_ms,
+                can_frames: votes + gos,
+                vote_frames: votes,
+                go_frames: gos,
             });
         }
         out
+    }
+
+    /// (sim seconds, CAN id) of every frame the wires recorded.
+    fn bus_frames(&self) -> Vec<(f64, u16)> {
+        let mut frames = Vec::new();
+        let Ok(dir) = std::fs::read_dir(self.run_dir.join("bus")) else {
+            return frames;
+        };
+        for e in dir.flatten() {
+            let Ok(text) = std::fs::read_to_string(e.path()) else {
+                continue;
+            };
+            for line in text.lines() {
+                if let Ok((unix_us, _, frame)) = bus::candump::parse_line(line) {
+                    let sim_s = unix_us.saturating_sub(self.clock.epoch_unix_us) as f64 / 1e6;
+                    frames.push((sim_s, frame.id()));
+                }
+            }
+        }
+        frames
     }
 
     fn summarise(

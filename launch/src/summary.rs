@@ -61,6 +61,10 @@ pub struct Decision {
     pub acted_sim_s: std::collections::BTreeMap<String, f64>,
     /// Spread of the moments the modules played their first common step.
     pub step_skew_ms: Option<f64>,
+    /// CAN frames between the broadcast and the last module's first step: votes + Go.
+    pub can_frames: u64,
+    pub vote_frames: u64,
+    pub go_frames: u64,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
