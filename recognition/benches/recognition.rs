@@ -1,8 +1,9 @@
 //! Criterion benchmarks: the exact method, the spectral method and (with `--features traces`)
 //! Traces, per family and size, plus library matching and lookup.
 //!
-//! `cargo bench -p recognition --features traces` (a few minutes). The committed numbers and
-//! plots come from the `bench_report` example, which measures the same things in one run.
+//! `cargo bench -p recognition --features traces -- --noplot` (about two minutes; `--noplot`
+//! skips criterion's per-benchmark HTML plots). The committed numbers and plots come from the
+//! `bench_report` example, which measures all sizes in one run.
 
 mod support;
 
@@ -15,14 +16,16 @@ use recognition::families::{Family, SeedRng, random_robot, relabel};
 use recognition::spectral::{SpectralOptions, Spectrum, spectral_match};
 use recognition::{Library, Method};
 
-const SIZES: [usize; 6] = [10, 50, 100, 200, 1000, 10_000];
+// A subset of the report's sizes keeps `cargo bench` to a couple of minutes; the report
+// (`bench_report` example) covers all of 10, 50, 100, 200, 1000, 10^4.
+const SIZES: [usize; 4] = [10, 100, 1000, 10_000];
 
 fn families(c: &mut Criterion) {
     for fam in Family::ALL {
         let mut g = c.benchmark_group(format!("family/{}", fam.name()));
         g.sample_size(10)
-            .warm_up_time(Duration::from_millis(200))
-            .measurement_time(Duration::from_millis(800));
+            .warm_up_time(Duration::from_millis(100))
+            .measurement_time(Duration::from_millis(500));
         for &n in &SIZES {
             let a = fam.build(n, 7);
             let (b, _) = relabel(&a, &mut SeedRng::new(8));
@@ -72,7 +75,7 @@ fn library(c: &mut Criterion) {
     g.sample_size(20)
         .warm_up_time(Duration::from_millis(200))
         .measurement_time(Duration::from_secs(1));
-    for &n in &[10usize, 50, 100] {
+    for &n in &[10usize, 50] {
         let mut rng = SeedRng::new(n as u64);
         let configs: Vec<_> = (0..200)
             .map(|i| config(format!("R{i:03}"), random_robot(n, &mut rng)))
