@@ -255,7 +255,7 @@ mod tests {
 
     #[test]
     fn relabelled_robot_gets_a_valid_mapping() {
-        // Snake.ckbot with modules renumbered 0 1 2 3 -> 2 0 3 1.
+        // Snake.ckbot with its modules numbered in another order.
         let text = "ConfigName:\nMySnake\nConnMatrix:\n0 0 0 4\n0 0 7 0\n0 1 0 7\n7 0 1 0\n";
         let p = temp_file("relabel", text);
         let o = evaluate(&args(p.clone(), MethodArg::Exact));
