@@ -148,8 +148,11 @@ pub struct DecisionRecord {
 }
 
 const SERVO_PERIOD_US: u64 = 1_000_000 / timing::SERVO_HZ;
-/// While moving, report the position every this many servo ticks (10 Hz).
-const REPORT_EVERY_TICKS: u64 = 6;
+/// While moving, report the position every this many servo ticks (2 Hz), and always on
+/// arrival. Every report reaches every node of the segment, so the rate is what limits a big
+/// swarm (a real 250 kbit/s CAN carries about 2000 frames/s in all): 256 modules at 2 Hz use a
+/// quarter of that, at 10 Hz they would saturate it.
+const REPORT_EVERY_TICKS: u64 = 30;
 /// How long a Go for a not-yet-decided command is kept in case the deciding vote follows.
 const GO_GRACE_US: u64 = 50_000;
 /// At most this many decisions are remembered (for summaries).
