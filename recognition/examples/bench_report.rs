@@ -375,10 +375,23 @@ fn plot_family(
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d((8f64..12_000f64).log_scale(), (ymin..ymax).log_scale())?;
+        .build_cartesian_2d(
+            (8f64..12_000f64)
+                .log_scale()
+                .with_key_points(vec![10.0, 100.0, 1000.0, 10_000.0]),
+            (ymin..ymax).log_scale(),
+        )?;
     chart
         .configure_mesh()
         .x_desc("modules")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| {
+            if *y >= 1.0 {
+                format!("{y:.0}")
+            } else {
+                format!("{y:.2}")
+            }
+        })
         .y_desc("time (us)")
         .draw()?;
     for (name, pts, colour) in [
@@ -427,10 +440,23 @@ fn plot_library(
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d((8f64..250f64).log_scale(), (ymin..ymax).log_scale())?;
+        .build_cartesian_2d(
+            (8f64..250f64)
+                .log_scale()
+                .with_key_points(vec![10.0, 20.0, 50.0, 100.0, 200.0]),
+            (ymin..ymax).log_scale(),
+        )?;
     chart
         .configure_mesh()
         .x_desc("modules")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| {
+            if *y >= 1.0 {
+                format!("{y:.0}")
+            } else {
+                format!("{y:.2}")
+            }
+        })
         .y_desc("time (us)")
         .draw()?;
     for (name, pts, colour) in [("exact", &exact, BLUE), ("spectral", &spectral, RED)] {
