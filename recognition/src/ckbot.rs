@@ -7,7 +7,8 @@
 //! with its own `Type Periodic` (three rows: amplitude, frequency, phase) or `Type Fixed` (rows of
 //! angles, then one line with the loop period).
 //!
-//! The reader is deliberately tolerant of what real files contain (comments, commented-out gaits,
+//! The reader is deliberately tolerant of what real files contain (comments, commented-out gaits
+//! (a `#Gait N` header with its rows left in: the rows are skipped with a warning),
 //! CRLF, trailing spaces, no final newline, `Gait 1:` with a colon, a `ForwardVector:` section in
 //! the middle of the gaits, gait rows longer or shorter than the module count) and strict about
 //! what would make the robot wrong: a matrix that is not square, bad entries, unreadable numbers.
@@ -247,6 +248,19 @@ struct PendingGait {
     rows: Vec<(usize, Vec<f64>)>,
 }
 
+/// `#Gait 3` or `# Gait 3:` with nothing else: a gait switched off by commenting its header.
+/// (Comment titles such as `# Gait 1 -- make a loop` carry text and are just comments.)
+fn is_commented_gait_header(raw: &str) -> bool {
+    let Some(rest) = raw.trim().strip_prefix('#') else {
+        return false;
+    };
+    let mut words = rest.split_whitespace();
+    matches!(
+        (words.next(), words.next(), words.next()),
+        (Some("Gait"), Some(num), None) if num.trim_end_matches(':').parse::<u32>().is_ok()
+    )
+}
+
 fn parse_numbers(s: &str) -> Option<Vec<f64>> {
     let mut out = Vec::new();
     for tok in s.split_whitespace() {
@@ -276,12 +290,29 @@ pub fn parse_str(text: &str, file: &Path) -> Result<Loaded, ParseError> {
     let mut pending: Vec<PendingGait> = Vec::new();
     let mut seen_sections: Vec<&'static str> = Vec::new();
 
+    // Inside a gait whose header alone was commented out (`#Gait 3`): its rows are not data.
+    let mut disabled_gait: Option<usize> = None;
     for (idx, raw) in text.split('\n').enumerate() {
         let lineno = idx + 1;
+        if section == Section::Gaits && is_commented_gait_header(raw) {
+            disabled_gait = Some(lineno);
+            continue;
+        }
         // CRLF and trailing spaces are layout, not data; `#` starts a comment anywhere.
         let line = raw.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
             continue;
+        }
+        if let Some(from) = disabled_gait {
+            let word = line.split_whitespace().next().unwrap_or("");
+            if word == "Type" || parse_numbers(line).is_some() {
+                p.warn(
+                    lineno,
+                    format!("ignored: belongs to the gait commented out on line {from}"),
+                );
+                continue;
+            }
+            disabled_gait = None;
         }
         if let Some(head) = line.strip_suffix(':') {
             let key = head.trim();

@@ -153,3 +153,28 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn commented_out_gait_rows_are_skipped() {
+    let text = "ConfigName:\nX\nConnMatrix:\n0 7\n1 0\nGaits:\nGain 1\n\
+                Gait 1\nType Fixed\n0 0\n9000 9000\n2\n\n\
+                #Gait 2\nType Fixed\n1 1\n5\n\n\
+                # Gait 3 -- a titled comment, not a switch\nGait 3\nType Periodic\n1 2\n3 4\n5 6\n";
+    let l = parse_str(text, Path::new("c.ckbot")).unwrap();
+    let g = &l.config.gaits.unwrap().gaits;
+    assert_eq!(g.iter().map(|g| g.number).collect::<Vec<_>>(), [1, 3]);
+    assert_eq!(
+        g[0].motion,
+        recognition::GaitMotion::Fixed {
+            rows: vec![vec![0.0, 0.0], vec![9000.0, 9000.0]],
+            period: 2.0
+        }
+    );
+    assert_eq!(
+        l.warnings
+            .iter()
+            .filter(|w| w.message.contains("line 14"))
+            .count(),
+        3
+    );
+}
