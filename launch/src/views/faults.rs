@@ -1,6 +1,7 @@
 //! `<run>/faults.jsonl`: one line per executed timeline action (written by the launcher as it
 //! acts) or per fault a view injected (`ckbot top` keys), so live views see faults at once.
-//! A finished run without that file falls back to `summary.json`'s `faults`.
+//! A finished run without that file falls back to `summary.json`'s `faults`; live board
+//! commands of `ckbot broadcast` (its own `broadcasts.jsonl`) are read as commands too.
 //!
 //! A line: `{"wall_us":..,"sim_s":8.0,"action":"8:kill:0x12","kind":"kill",
 //! "targets":["module-0x12"],"source":"launcher"}`.
@@ -88,6 +89,28 @@ pub fn read(run_dir: &Path) -> Vec<FaultLine> {
                     source: "summary".into(),
                 });
             }
+        }
+    }
+    // Live board commands given with `ckbot broadcast` (it keeps its own file).
+    if let Ok(text) = std::fs::read_to_string(run_dir.join("broadcasts.jsonl")) {
+        let clock = super::clock(run_dir);
+        for v in text
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        {
+            let (Some(sim_s), Some(command)) = (v["sim_s"].as_f64(), v["command"].as_str()) else {
+                continue;
+            };
+            out.push(FaultLine {
+                wall_us: clock
+                    .map(|c| super::wall_of_sim(&c, sim_s) as u64)
+                    .unwrap_or(0),
+                sim_s,
+                action: format!("{sim_s:.3}:broadcast:{command}"),
+                kind: "broadcast".into(),
+                targets: vec!["world".into()],
+                source: "ckbot broadcast".into(),
+            });
         }
     }
     out.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
