@@ -303,9 +303,11 @@ mod tests {
         // A star of 25 arms all linked through port 7: 25! automorphisms, beyond 2^53.
         let n = 26;
         let mut rows = vec![vec!["0"; n]; n];
-        for k in 1..n {
-            rows[0][k] = "7";
-            rows[k][0] = "7";
+        for row in rows.iter_mut().skip(1) {
+            row[0] = "7";
+        }
+        for cell in rows[0].iter_mut().skip(1) {
+            *cell = "7";
         }
         let m: Vec<String> = rows.iter().map(|r| r.join(" ")).collect();
         let p = temp_file(
