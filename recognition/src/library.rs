@@ -20,6 +20,11 @@ use crate::gait::remap_gait;
 use crate::matrix::PortAdjacencyMatrix;
 use crate::spectral::{SpectralOptions, SpectralOutcome, Spectrum, spectral_match};
 
+/// Largest robot the spectral method is attempted on: its exact polynomial costs O(n^3) per
+/// prime with O(n) primes and its eigenvectors O(n^4), about 1 s at 200 modules and hours at
+/// 10^4, so beyond this it reports `gave_up` instead of hanging the caller.
+pub const SPECTRAL_MAX_MODULES: usize = 400;
+
 /// Which recognition method to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
@@ -81,6 +86,17 @@ pub struct SpectralReport {
     pub cospectral: Vec<usize>,
     /// True if the permutation search hit its budget for some candidate.
     pub gave_up: bool,
+}
+
+impl SpectralReport {
+    fn too_large() -> Self {
+        SpectralReport {
+            matched: None,
+            mapping: None,
+            cospectral: Vec::new(),
+            gave_up: true,
+        }
+    }
 }
 
 /// The result of recognising a robot.
@@ -234,6 +250,9 @@ impl Library {
         self.by_poly.get_or_init(|| {
             let mut h: HashMap<Vec<u64>, Vec<usize>> = HashMap::new();
             for (i, e) in self.entries.iter().enumerate() {
+                if e.config.matrix.len() > SPECTRAL_MAX_MODULES {
+                    continue;
+                }
                 h.entry(e.spectrum().poly.fingerprint().to_vec())
                     .or_default()
                     .push(i);
@@ -242,12 +261,19 @@ impl Library {
         })
     }
 
-    /// Runs Algorithm 2 against every cospectral entry, in name order.
+    /// Runs Algorithm 2 against every cospectral entry, in name order. Robots (and entries)
+    /// above [`SPECTRAL_MAX_MODULES`] are not attempted: the report says `gave_up`.
     pub fn recognize_spectral(&self, m: &PortAdjacencyMatrix) -> SpectralReport {
+        if m.len() > SPECTRAL_MAX_MODULES {
+            return SpectralReport::too_large();
+        }
         self.recognize_spectral_with(m, &Spectrum::of(m))
     }
 
     fn recognize_spectral_with(&self, m: &PortAdjacencyMatrix, spec: &Spectrum) -> SpectralReport {
+        if m.len() > SPECTRAL_MAX_MODULES {
+            return SpectralReport::too_large();
+        }
         let cands: Vec<usize> = self
             .poly_index()
             .get(spec.poly.fingerprint())
@@ -286,8 +312,12 @@ impl Library {
     /// Recognises a detected robot.
     pub fn recognize(&self, m: &PortAdjacencyMatrix, method: Method) -> Recognition {
         let canon = canonical_form(m);
-        let spec = (method != Method::Exact).then(|| Spectrum::of(m));
-        let spectral = spec.as_ref().map(|sp| self.recognize_spectral_with(m, sp));
+        let spec =
+            (method != Method::Exact && m.len() <= SPECTRAL_MAX_MODULES).then(|| Spectrum::of(m));
+        let spectral = (method != Method::Exact).then(|| match &spec {
+            Some(sp) => self.recognize_spectral_with(m, sp),
+            None => SpectralReport::too_large(),
+        });
         let (matched, same_shape, mapping) = match (method, &spectral) {
             (Method::Spectral, Some(s)) => {
                 // Twins of the spectral match share its matrix up to relabelling; list those the
@@ -304,7 +334,7 @@ impl Library {
                                         &self.entries[j].config.matrix,
                                         self.entries[j].spectrum(),
                                         m,
-                                        spec.as_ref().expect("computed for this method"),
+                                        spec.as_ref().expect("a match implies a spectrum"),
                                         SpectralOptions::default()
                                     ),
                                     SpectralOutcome::Match(_)

@@ -92,3 +92,25 @@ fn symmetric_robot_exposes_every_mapping() {
     let again = lib.recognize(&det, Method::Exact);
     assert_eq!(again.mapping, r.mapping);
 }
+
+#[test]
+fn spectral_method_declines_huge_robots_instead_of_hanging() {
+    use recognition::families::Family;
+    let big = Family::RandomTree.build(recognition::library::SPECTRAL_MAX_MODULES + 1, 1);
+    let lib = Library::from_configs(vec![(
+        CkbotConfig {
+            name: "Big".into(),
+            matrix: big.clone(),
+            relative_offset: None,
+            relative_rotation: Vec::new(),
+            forward_vector: None,
+            gaits: None,
+        },
+        None,
+    )]);
+    let r = lib.recognize(&big, Method::Spectral);
+    assert_eq!(r.matched, None);
+    assert!(r.spectral.unwrap().gave_up);
+    // The exact method still matches it, and `both` reports the exact result.
+    assert_eq!(lib.recognize(&big, Method::Both).matched, Some(0));
+}
