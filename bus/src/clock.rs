@@ -96,6 +96,12 @@ impl SimClock {
         }
     }
 
+    /// CLOCK_MONOTONIC nanoseconds at which sim time reaches `t` (for absolute timers).
+    pub fn mono_ns_at(&self, t: SimTime) -> u64 {
+        self.epoch_mono_ns
+            .saturating_add((t.0 as f64 * 1000.0 / self.speed).min(u64::MAX as f64 / 2.0) as u64)
+    }
+
     /// A sim-time span as wall time.
     pub fn wall_span(&self, sim_us: u64) -> Duration {
         Duration::from_nanos((sim_us as f64 * 1000.0 / self.speed) as u64)

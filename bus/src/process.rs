@@ -190,12 +190,22 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     };
     let mut deliveries: Vec<Delivery> = Vec::new();
     let mut unexpected = 0u64;
+    // Frames nobody has to act on at once (heartbeats, position reports) do not wake the
+    // segment by themselves: they ride along with the next wake-up, at most LAZY_WAKE later.
+    // Every wake-up costs every node a context switch; in a big swarm those frames are most
+    // of the traffic.
+    const LAZY_WAKE: Duration = Duration::from_millis(20);
+    let mut last_notify = std::time::Instant::now();
+    let mut lazy_pending = false;
     tracing::info!(segment = spec.segment, timing = ?spec.timing, "wire up");
     loop {
-        let timeout = wire
+        let mut timeout = wire
             .next_deadline()
             .map(|t| ctx.clock.wall_until(t))
             .unwrap_or(Duration::from_secs(1));
+        if lazy_pending {
+            timeout = timeout.min(LAZY_WAKE.saturating_sub(last_notify.elapsed()));
+        }
         let mut flush_stats = false;
         let result = waitset
             .wait_and_process_once_with_timeout(
@@ -219,7 +229,10 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
             _ => unexpected += 1,
         });
         wire.poll(ctx.clock.now(), &mut deliveries);
+        let mut urgent = false;
         for d in deliveries.drain(..) {
+            let class = crate::catalog::class_of(d.frame.id());
+            urgent |= class != crate::catalog::class::HEARTBEAT && class != crate::catalog::class::SENSOR;
             fanout.publish(
                 d.at.micros(),
                 Body::CanDelivered {
@@ -236,8 +249,13 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         let delivered_now = fanout.sent - stats.frames_tx;
         stats.frames_tx = fanout.sent;
         if delivered_now > 0 {
-            fanout.notify().ok();
             record.flush()?;
+            lazy_pending = true;
+        }
+        if lazy_pending && (urgent || last_notify.elapsed() >= LAZY_WAKE) {
+            fanout.notify().ok();
+            last_notify = std::time::Instant::now();
+            lazy_pending = false;
         }
         let rx = inbox.counters();
         stats.frames_rx = rx.received;

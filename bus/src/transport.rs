@@ -364,3 +364,79 @@ impl Receiver {
 pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
     Envelope::decode(bytes)
 }
+
+/// An absolute-time wake-up the WaitSet can wait on: a `timerfd` on CLOCK_MONOTONIC.
+///
+/// The WaitSet's own timeout goes through `epoll_wait`, which counts whole milliseconds and
+/// rounds up, so above ~16x speed every 60 Hz servo tick (under 1 ms of wall time) would wake
+/// late. A timerfd armed at the deadline's absolute monotonic time fires to the microsecond.
+#[derive(Debug)]
+pub struct DeadlineTimer {
+    fd: FileDescriptor,
+}
+
+impl FileDescriptorBased for DeadlineTimer {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.fd
+    }
+}
+
+impl SynchronousMultiplexing for DeadlineTimer {}
+
+impl DeadlineTimer {
+    pub fn new() -> Result<Self, TransportError> {
+        // SAFETY: timerfd_create returns a new descriptor we own (or -1).
+        let raw = unsafe {
+            libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_NONBLOCK | libc::TFD_CLOEXEC,
+            )
+        };
+        let fd = FileDescriptor::new(raw).ok_or_else(|| {
+            ipc_err(
+                "timerfd_create",
+                "deadline timer",
+                std::io::Error::last_os_error(),
+            )
+        })?;
+        Ok(DeadlineTimer { fd })
+    }
+
+    /// Fires once at CLOCK_MONOTONIC `mono_ns` (at once if that is past).
+    pub fn arm_at(&self, mono_ns: u64) {
+        let spec = libc::itimerspec {
+            it_interval: libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            },
+            // A zero it_value would disarm: the earliest representable instant fires at once.
+            it_value: libc::timespec {
+                tv_sec: (mono_ns / 1_000_000_000) as libc::time_t,
+                tv_nsec: (mono_ns % 1_000_000_000).max(1) as libc::c_long,
+            },
+        };
+        // SAFETY: a valid timerfd and a fully initialised itimerspec.
+        unsafe {
+            libc::timerfd_settime(
+                self.raw(),
+                libc::TFD_TIMER_ABSTIME,
+                &spec,
+                std::ptr::null_mut(),
+            );
+        }
+    }
+
+    /// Consumes an expiry so the descriptor stops being readable.
+    pub fn clear(&self) {
+        let mut buf = [0u8; 8];
+        // SAFETY: reading 8 bytes into our buffer from a non-blocking timerfd.
+        unsafe {
+            libc::read(self.raw(), buf.as_mut_ptr().cast(), buf.len());
+        }
+    }
+
+    fn raw(&self) -> i32 {
+        // SAFETY: the descriptor stays owned by self.fd; we only borrow its number.
+        unsafe { self.fd.native_handle() }
+    }
+}

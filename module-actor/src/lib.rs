@@ -237,6 +237,10 @@ impl Module {
     pub fn live(&self) -> Vec<NodeId> {
         self.membership.live()
     }
+    /// Changes whenever the live set changes (cheap change detection for the shell).
+    pub fn membership_version(&self) -> u64 {
+        self.membership.version()
+    }
     pub fn virtual_id(&self) -> Option<u8> {
         self.membership.virtual_id(self.config.node)
     }

@@ -74,6 +74,10 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let waitset = transport::create_waitset()?;
     let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
+    // The state machine's deadlines (60 Hz servo ticks, heartbeats) wake us through a timerfd
+    // at their exact monotonic time; the WaitSet timeout is only a backstop.
+    let timer = transport::DeadlineTimer::new()?;
+    let _timer_guard = waitset.attach_notification(&timer).map_err(ws)?;
     let stats_tick = waitset
         .attach_interval(Duration::from_secs(1))
         .map_err(ws)?;
@@ -90,12 +94,14 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     };
     let mut out: Vec<Output> = Vec::new();
     let mut frames_rx = 0u64;
-    let mut live_before = Vec::new();
+    let mut membership_before = u64::MAX;
     let mut decisions_before = 0usize;
     let mut stepped_before = false;
     tracing::info!(node = spec.node, segment = spec.segment, "module up");
     loop {
-        let timeout = ctx.clock.wall_until(module.next_deadline());
+        let deadline = module.next_deadline();
+        timer.arm_at(ctx.clock.mono_ns_at(deadline));
+        let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
         let mut flush_stats = false;
         let result = waitset
             .wait_and_process_once_with_timeout(
@@ -112,6 +118,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         ) {
             break;
         }
+        timer.clear();
         let now = ctx.clock.now();
         // One state machine step; a debug span, so it costs nothing at the default level.
         let step = tracing::debug_span!(
@@ -164,14 +171,13 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         if sent_ir {
             ir_out.notify()?;
         }
-        let live = module.live();
-        let membership_changed = live != live_before;
+        let membership_changed = module.membership_version() != membership_before;
         let decision_changed = module.history.len() != decisions_before
             || module.history.last().and_then(|d| d.first_step).is_some() != stepped_before;
         if flush_stats || membership_changed || decision_changed {
             decisions_before = module.history.len();
             stepped_before = module.history.last().and_then(|d| d.first_step).is_some();
-            live_before = live.clone();
+            membership_before = module.membership_version();
             fill_stats(
                 &mut stats,
                 &module,
