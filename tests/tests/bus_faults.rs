@@ -122,7 +122,12 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
 #[test]
 fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     let dir = run_dir("ir");
-    let child = spawn_launch(EXE, "quadruped16", &dir, &["--duration", "600"]);
+    let child = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dir,
+        &["--duration", "600", "--log-level", "debug"],
+    );
     assert!(wait_membership(
         &dir,
         &QUADRUPED_IDS,
@@ -153,10 +158,21 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
         stats(&dir, "module-0x31").is_some_and(|s| s["ir_rx"] == 1)
     });
     assert!(arrived, "leg-fl-1 received the byte");
-    let log = std::fs::read_to_string(dir.join("logs/module-0x31.jsonl")).unwrap();
-    assert!(
-        log.contains("port: 1") && log.contains("byte: 165"),
-        "on its port 1, byte 0xA5"
+    // The world delivered it to port 1 of 0x31 (its debug log names every delivery); the
+    // module's receiver may not have been listening to that port just then (seed 4.4: one
+    // port at a time), but the byte reached its process (ir_rx above).
+    let world_log = std::fs::read_to_string(dir.join("logs/world.jsonl")).unwrap();
+    let deliveries: Vec<serde_json::Value> = world_log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["message"] == "ir delivery")
+        .collect();
+    assert_eq!(deliveries.len(), 1, "exactly one delivery: {deliveries:?}");
+    let f = &deliveries[0]["fields"];
+    assert_eq!(
+        (f["to"].as_u64(), f["port"].as_u64(), f["byte"].as_u64()),
+        (Some(0x31), Some(1), Some(0xA5)),
+        "{f}"
     );
     // Give any stray delivery a chance to show, then check nobody else heard it.
     assert!(wait_for(Duration::from_secs(3), || stats(&dir, "world")
