@@ -232,7 +232,8 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         let mut urgent = false;
         for d in deliveries.drain(..) {
             let class = crate::catalog::class_of(d.frame.id());
-            urgent |= class != crate::catalog::class::HEARTBEAT && class != crate::catalog::class::SENSOR;
+            urgent |=
+                class != crate::catalog::class::HEARTBEAT && class != crate::catalog::class::SENSOR;
             fanout.publish(
                 d.at.micros(),
                 Body::CanDelivered {

@@ -468,7 +468,11 @@ impl Supervisor {
             }
             // Poll the stats files often until the swarm has formed, then once a second (a big
             // swarm's files are many; the launcher must stay cheap).
-            let poll_every = if self.membership_agreed.is_some() { 1000 } else { 100 };
+            let poll_every = if self.membership_agreed.is_some() {
+                1000
+            } else {
+                100
+            };
             if last_poll.elapsed() >= Duration::from_millis(poll_every) {
                 last_poll = Instant::now();
                 let (agreeing, alive) = self.poll_membership();
