@@ -61,9 +61,40 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
         Shape::ManyToOne,
         Origin::Tool(std::process::id()),
     )?;
+    // A sample whose publisher goes away before the subscriber read it is lost with it, so
+    // keep publishing (boards repeat anyway) until the world acknowledges it in its stats.
+    let world_stats = dir.join("stats").join("world.json");
+    let acked = || {
+        bus::stats::ProcessStats::read_from(&world_stats)
+            .ok()
+            .and_then(|s| s.extra["control_received"].as_u64())
+            .unwrap_or(0)
+    };
+    let before = acked();
     let now = clock.now();
-    tx.publish(now.micros(), Body::BoardCommand { byte })?;
-    tx.notify()?;
+    let mut delivered = false;
+    for _ in 0..20 {
+        tx.publish(clock.now().micros(), Body::BoardCommand { byte })?;
+        tx.notify()?;
+        let deadline = std::time::Instant::now() + std::time::Duration::from_millis(250);
+        while std::time::Instant::now() < deadline {
+            if acked() > before {
+                delivered = true;
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        if delivered {
+            break;
+        }
+    }
+    if !delivered {
+        eprintln!(
+            "ckbot broadcast: the world of {} did not acknowledge the command within 5 s (is the run alive?)",
+            dir.display()
+        );
+        return Ok(crate::EXIT_RUN_FAILED as i32);
+    }
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)

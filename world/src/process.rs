@@ -62,6 +62,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         ..Default::default()
     };
     let mut deliveries: Vec<IrDelivery> = Vec::new();
+    let (mut control_received, mut control_acked) = (0u64, 0u64);
     tracing::info!(
         modules = scenario.modules.len(),
         links = scenario.links.len(),
@@ -99,6 +100,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
             };
             tracing::info!(sim_s = now.as_secs_f64(), input = ?input, "control");
             world.handle(now, input, &mut deliveries);
+            control_received += 1;
         });
         ir_in.drain(|env| {
             let input = match (env.origin, env.body) {
@@ -136,17 +138,38 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
                 tx.notify()?;
             }
         }
-        if flush_stats {
-            fill(&mut stats, &world, &ir_in, now.as_secs_f64());
+        // A control command is acknowledged at once through the stats file: the tool that
+        // sent it waits for that before it lets its publisher (and the sample) go.
+        if flush_stats || control_received != control_acked {
+            control_acked = control_received;
+            fill(
+                &mut stats,
+                &world,
+                &ir_in,
+                now.as_secs_f64(),
+                control_received,
+            );
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
-    fill(&mut stats, &world, &ir_in, ctx.clock.now().as_secs_f64());
+    fill(
+        &mut stats,
+        &world,
+        &ir_in,
+        ctx.clock.now().as_secs_f64(),
+        control_received,
+    );
     let _ = stats.write_to(&ctx.stats_path());
     Ok(())
 }
 
-fn fill(stats: &mut ProcessStats, world: &World, ir_in: &Receiver, sim_s: f64) {
+fn fill(
+    stats: &mut ProcessStats,
+    world: &World,
+    ir_in: &Receiver,
+    sim_s: f64,
+    control_received: u64,
+) {
     let rx = ir_in.counters();
     stats.sim_s = sim_s;
     stats.frames_rx = rx.received;
@@ -162,5 +185,5 @@ fn fill(stats: &mut ProcessStats, world: &World, ir_in: &Receiver, sim_s: f64) {
             "reception": f.reception,
         })
     });
-    stats.extra = serde_json::json!({ "ir": world.counters, "floor": floor });
+    stats.extra = serde_json::json!({ "ir": world.counters, "floor": floor, "control_received": control_received });
 }
