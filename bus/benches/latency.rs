@@ -92,12 +92,14 @@ use bus::{Body, CanFrame, Envelope, Origin};
 const SPEC_ENV: &str = "CKBENCH_SPEC";
 /// Direct iceoryx2 channel (driver -> one receiver, no wire) of the diagnostic path.
 const DIRECT: &str = "ckbench/direct";
+// All ids are of the COMMAND class (0x100 | node): the wire wakes the segment at once for them,
+// while heartbeat and sensor frames ride on its next wake-up (up to 20 ms later).
 /// CAN id of a measured sample; data = index (u16 LE) + send stamp (48-bit ns since epoch, LE).
-const SAMPLE_ID: u16 = 0x210;
+const SAMPLE_ID: u16 = bus::catalog::class::COMMAND | 0x20;
 /// CAN id of the driver's probe (waits until the wire echoes it back).
-const PROBE_ID: u16 = 0x211;
+const PROBE_ID: u16 = bus::catalog::class::COMMAND | 0x21;
 /// CAN id that tells receivers the run is over.
-const END_ID: u16 = 0x7FF;
+const END_ID: u16 = bus::catalog::class::COMMAND | 0x7F;
 /// Socket datagram index that tells receivers the run is over.
 const UDS_END: u32 = u32::MAX;
 /// Receivers of the fan-out benchmark.
