@@ -8,6 +8,11 @@
 use crate::frame::{CanFrame, NodeId};
 
 /// Message classes (bits 8..=10 of the CAN id).
+/// The CAN CRC-15 generator x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1 (ISO 11898-1),
+/// computed over id, DLC and data bits as a CAN controller does; a receiver rejects a frame
+/// whose CRC does not match and counts a `crc_error`.
+pub const CAN_CRC15_POLY: u16 = 0x4599;
+
 pub mod class {
     /// Network management, addressed to a node (0x000 | node).
     pub const NMT: u16 = 0x000;
@@ -146,8 +151,15 @@ pub enum CatalogError {
 /// Typed messages of the catalog.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Message {
-    /// "I am alive", once per second.
-    Heartbeat { node: NodeId, state: u8 },
+    /// "I am alive", once per second, with the sender's current vote (its last shared
+    /// observation), so a module that missed a vote frame (restarted, paused, a lost frame)
+    /// learns every vote within a heartbeat period at no extra frame: `[state]` or
+    /// `[state, vote]`.
+    Heartbeat {
+        node: NodeId,
+        state: u8,
+        vote: Option<u8>,
+    },
     /// Move the servo of `target` to `centideg` (clamped to +-9000 by the receiver).
     ServoCommand { target: NodeId, centideg: i16 },
     /// The servo of `node` is at `centideg`.
@@ -180,7 +192,10 @@ fn angle(id: u16, data: &[u8]) -> Result<i16, CatalogError> {
 impl Message {
     pub fn to_frame(&self) -> CanFrame {
         match *self {
-            Message::Heartbeat { node, state } => frame(class::HEARTBEAT | node as u16, &[state]),
+            Message::Heartbeat { node, state, vote } => match vote {
+                None => frame(class::HEARTBEAT | node as u16, &[state]),
+                Some(v) => frame(class::HEARTBEAT | node as u16, &[state, v]),
+            },
             Message::ServoCommand { target, centideg } => {
                 let [lo, hi] = centideg.to_le_bytes();
                 frame(
@@ -219,10 +234,16 @@ impl Message {
                 [state] => Ok(Message::Heartbeat {
                     node,
                     state: *state,
+                    vote: None,
+                }),
+                [state, vote] => Ok(Message::Heartbeat {
+                    node,
+                    state: *state,
+                    vote: Some(*vote),
                 }),
                 _ => Err(CatalogError::BadPayload {
                     id,
-                    why: "heartbeat carries one state byte",
+                    why: "heartbeat carries [state] or [state, vote]",
                 }),
             },
             (class::COMMAND, Some(&command_op::SET_POSITION)) => Ok(Message::ServoCommand {
@@ -270,6 +291,7 @@ mod tests {
         let hb = Message::Heartbeat {
             node: 0x23,
             state: node_state::OPERATIONAL,
+            vote: None,
         }
         .to_frame();
         assert_eq!(hb.id(), 0x723);
@@ -291,10 +313,15 @@ mod tests {
     #[test]
     fn round_trip_every_message() {
         for m in [
-            Message::Heartbeat { node: 0, state: 0 },
+            Message::Heartbeat {
+                node: 0,
+                state: 0,
+                vote: None,
+            },
             Message::Heartbeat {
                 node: 0xFF,
                 state: node_state::OPERATIONAL,
+                vote: Some(ir_command::WALK),
             },
             Message::ServoCommand {
                 target: 0x15,

@@ -24,9 +24,11 @@ pub enum FrameError {
 }
 
 /// A CAN 2.0A data frame. Fields are private so an invalid frame cannot exist.
-/// On the wire a frame is `(id, len, data[8])`; decoding re-validates it, so malformed
-/// bytes can never produce an id above 0x7FF or a length above 8.
-type RawCanFrame = (u16, u8, [u8; MAX_CAN_DATA]);
+/// On the wire a frame is `(id, len, data[8], crc)`; decoding re-validates id and length, so
+/// malformed bytes can never produce an id above 0x7FF or a length above 8. The CRC-15 travels
+/// as sent: a frame whose bits were flipped after the sender computed it still decodes, and
+/// [`CanFrame::crc_ok`] tells the receiver to reject it, as a CAN controller does.
+type RawCanFrame = (u16, u8, [u8; MAX_CAN_DATA], u16);
 
 #[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(try_from = "RawCanFrame", into = "RawCanFrame")]
@@ -34,23 +36,51 @@ pub struct CanFrame {
     id: u16,
     len: u8,
     data: [u8; MAX_CAN_DATA],
+    crc: u16,
 }
 
 impl TryFrom<RawCanFrame> for CanFrame {
     type Error = FrameError;
-    fn try_from((id, len, data): RawCanFrame) -> Result<Self, FrameError> {
+    fn try_from((id, len, data, crc): RawCanFrame) -> Result<Self, FrameError> {
         let len = len as usize;
         if len > MAX_CAN_DATA {
             return Err(FrameError::DataTooLong(len));
         }
-        CanFrame::new(id, &data[..len])
+        let mut f = CanFrame::new(id, &data[..len])?;
+        f.crc = crc & 0x7FFF;
+        Ok(f)
     }
 }
 
 impl From<CanFrame> for RawCanFrame {
     fn from(f: CanFrame) -> Self {
-        (f.id, f.len, f.data)
+        (f.id, f.len, f.data, f.crc)
     }
+}
+
+/// CAN's CRC-15 over the frame's id (11 bits), DLC (4 bits) and data bytes, MSB first.
+pub fn crc15(id: u16, data: &[u8]) -> u16 {
+    let poly = crate::catalog::CAN_CRC15_POLY;
+    let mut crc: u16 = 0;
+    let mut feed = |bit: bool| {
+        let top = (crc >> 14) & 1 == 1;
+        crc = (crc << 1) & 0x7FFF;
+        if top ^ bit {
+            crc ^= poly;
+        }
+    };
+    for i in (0..11).rev() {
+        feed((id >> i) & 1 == 1);
+    }
+    for i in (0..4).rev() {
+        feed((data.len() >> i) & 1 == 1);
+    }
+    for b in data {
+        for i in (0..8).rev() {
+            feed((b >> i) & 1 == 1);
+        }
+    }
+    crc
 }
 
 impl CanFrame {
@@ -68,7 +98,34 @@ impl CanFrame {
             id,
             len: data.len() as u8,
             data: buf,
+            crc: crc15(id, data),
         })
+    }
+
+    /// The CRC-15 the sender computed.
+    pub fn crc(&self) -> u16 {
+        self.crc
+    }
+
+    /// Whether the frame's bits still match its CRC (a receiver drops it otherwise).
+    pub fn crc_ok(&self) -> bool {
+        self.crc == crc15(self.id, self.data())
+    }
+
+    /// The frame with one bit of its id or data flipped on the way, CRC unchanged. `bit`
+    /// counts over the 11 id bits then the data bits (modulo their number), so any value picks
+    /// a bit. The DLC is left alone: a frame of a different length is another frame.
+    pub fn with_bit_flipped(&self, bit: u32) -> CanFrame {
+        let mut f = *self;
+        let n = 11 + 8 * self.len as u32;
+        let b = bit % n;
+        if b < 11 {
+            f.id ^= 1 << b;
+        } else {
+            let k = (b - 11) as usize;
+            f.data[k / 8] ^= 1 << (k % 8);
+        }
+        f
     }
 
     pub fn id(&self) -> u16 {
@@ -204,5 +261,33 @@ mod tests {
         let empty = CanFrame::new(1, &[]).unwrap().wire_bits();
         let full = CanFrame::new(1, &[0; 8]).unwrap().wire_bits();
         assert!(empty >= 47 && full > empty + 64 && full <= 135);
+    }
+
+    #[test]
+    fn crc15_catches_every_single_bit_flip() {
+        let f = CanFrame::new(0x3A1, &[0x01, 0xA5, 0x00, 0xFF]).unwrap();
+        assert!(f.crc_ok());
+        assert!(f.crc() <= 0x7FFF);
+        for bit in 0..(11 + 32) {
+            let g = f.with_bit_flipped(bit);
+            assert_ne!(g, f);
+            assert!(!g.crc_ok(), "bit {bit}");
+        }
+        // The CRC survives the envelope: a corrupted frame decodes and is caught after.
+        let bad = f.with_bit_flipped(12);
+        let e = crate::Envelope {
+            origin: crate::Origin::Node(1),
+            seq: 0,
+            sim_us: 0,
+            body: crate::Body::Can(bad),
+        };
+        let back = crate::Envelope::decode(&e.to_vec()).unwrap();
+        assert_eq!(back.body, crate::Body::Can(bad));
+        let crate::Body::Can(g) = back.body else {
+            unreachable!()
+        };
+        assert!(!g.crc_ok());
+        // Empty frames still carry id and DLC in the CRC.
+        assert_ne!(crc15(0x700, &[]), crc15(0x701, &[]));
     }
 }

@@ -58,6 +58,43 @@ pub struct WireCounters {
     /// Times a pending frame lost arbitration to a lower id.
     pub arbitration_losses: u64,
     pub decode_errors: u64,
+    /// Frames whose CRC-15 did not match their bits (corrupted by the sender's fault): the
+    /// receivers reject them.
+    #[serde(default)]
+    pub crc_errors: u64,
+    /// Deliveries a cut kept from the nodes on the other side.
+    #[serde(default)]
+    pub cut_deliveries: u64,
+}
+
+/// A cut of the segment's fan-out: nodes in `a` and nodes on the other side no longer hear
+/// each other (`b` empty: every node not in `a`). Nodes in neither group of an explicit cut,
+/// and non-module origins (launcher, tools), hear and are heard by both.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Cut {
+    pub a: std::collections::BTreeSet<crate::NodeId>,
+    pub b: std::collections::BTreeSet<crate::NodeId>,
+}
+
+impl Cut {
+    fn side(&self, n: crate::NodeId) -> Option<bool> {
+        if self.a.contains(&n) {
+            Some(true)
+        } else if self.b.is_empty() || self.b.contains(&n) {
+            Some(false)
+        } else {
+            None
+        }
+    }
+
+    /// Whether a frame from `from` reaches node `to` across this cut.
+    pub fn passes(&self, from: Origin, to: crate::NodeId) -> bool {
+        let Origin::Node(f) = from else { return true };
+        match (self.side(f), self.side(to)) {
+            (Some(x), Some(y)) => x == y,
+            _ => true,
+        }
+    }
 }
 
 /// A frame waiting for the bus. Ordered by (id, arrival sequence): the lowest id wins
@@ -71,6 +108,7 @@ pub struct Wire {
     arrivals: u64,
     busy_until: SimTime,
     in_flight: Option<Delivery>,
+    cut: Option<Cut>,
     pub counters: WireCounters,
 }
 
@@ -82,12 +120,16 @@ impl Wire {
             arrivals: 0,
             busy_until: SimTime::ZERO,
             in_flight: None,
+            cut: None,
             counters: WireCounters::default(),
         }
     }
 
     /// A node puts `frame` on the bus at `now`.
     pub fn submit(&mut self, now: SimTime, from: Origin, frame: CanFrame) {
+        if !frame.crc_ok() {
+            self.counters.crc_errors += 1;
+        }
         self.arrivals += 1;
         self.pending
             .push(Reverse((frame.id(), self.arrivals, now, from, frame)));
@@ -168,6 +210,25 @@ impl Wire {
         self.in_flight.map(|d| d.at)
     }
 
+    /// Splits the fan-out (a `cut` fault); `None` heals it.
+    pub fn set_cut(&mut self, cut: Option<Cut>) {
+        self.cut = cut;
+    }
+
+    pub fn cut(&self) -> Option<&Cut> {
+        self.cut.as_ref()
+    }
+
+    /// Whether the delivery of a frame from `from` reaches node `to` (the shell asks before
+    /// handing a delivery to a node; a cut frame is counted).
+    pub fn reaches(&mut self, from: Origin, to: crate::NodeId) -> bool {
+        let ok = self.cut.as_ref().is_none_or(|c| c.passes(from, to));
+        if !ok {
+            self.counters.cut_deliveries += 1;
+        }
+        ok
+    }
+
     pub fn pending(&self) -> usize {
         self.pending.len() + self.in_flight.is_some() as usize
     }
@@ -217,5 +278,25 @@ mod tests {
             "second frame waits for the bus"
         );
         assert_eq!(w.counters.busy_us, 2 * one);
+    }
+
+    #[test]
+    fn cut_splits_fan_out_and_crc_errors_are_counted() {
+        let mut w = Wire::new(Timing::Ideal);
+        w.set_cut(Some(Cut {
+            a: [1, 2].into(),
+            b: Default::default(),
+        }));
+        assert!(w.reaches(Origin::Node(1), 2));
+        assert!(!w.reaches(Origin::Node(1), 3));
+        assert!(!w.reaches(Origin::Node(4), 2));
+        assert!(w.reaches(Origin::Node(4), 3));
+        assert!(w.reaches(Origin::Launcher, 1));
+        assert_eq!(w.counters.cut_deliveries, 2);
+        w.set_cut(None);
+        assert!(w.reaches(Origin::Node(1), 3));
+        w.submit(SimTime(0), Origin::Node(1), f(0x301).with_bit_flipped(3));
+        w.submit(SimTime(0), Origin::Node(1), f(0x301));
+        assert_eq!(w.counters.crc_errors, 1);
     }
 }

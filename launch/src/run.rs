@@ -182,9 +182,25 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
     let segments = scenario.segments();
     for a in &scenario.timeline {
-        let target = match &a.action {
-            Action::Servo { target, .. } | Action::Kill(target) | Action::Restart(target) => target,
-            Action::Broadcast(_) | Action::Jam(_) => continue,
+        if !matches!(
+            a.action,
+            Action::Servo { .. }
+                | Action::Kill(_)
+                | Action::Restart(_)
+                | Action::Pause(_)
+                | Action::Resume(_)
+                | Action::Broadcast(_)
+                | Action::Jam(_)
+                | Action::Heal
+        ) {
+            return bad_input(format!(
+                "--at/timeline '{}': '{}' runs in the simulation (sim crate) but not yet on live processes",
+                a.text,
+                a.action.name()
+            ));
+        }
+        let Some(target) = a.action.target() else {
+            continue;
         };
         let ok = match target {
             Target::Node(n) => ids.contains(n),
@@ -201,10 +217,12 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         if matches!(
             (&a.action, target),
             (Action::Servo { .. }, Target::Wire(_) | Target::World)
-        ) {
+        ) || (a.action.module_only() && matches!(target, Target::Wire(_) | Target::World))
+        {
             return bad_input(format!(
-                "timeline '{}': servo commands go to modules",
-                a.text
+                "timeline '{}': {} goes to modules",
+                a.text,
+                a.action.name()
             ));
         }
     }
@@ -723,6 +741,13 @@ impl Supervisor {
                 self.send_world(Body::Jammer { byte: *byte })?;
                 ("jam", &Target::World)
             }
+            Action::Pause(t) => ("pause", t),
+            Action::Resume(t) => ("resume", t),
+            Action::Heal => ("heal", &Target::All),
+            other => anyhow::bail!(
+                "'{}' is not carried out on live processes yet",
+                other.name()
+            ),
         };
         let idx = self.resolve(target);
         let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
@@ -744,6 +769,25 @@ impl Supervisor {
                     tx.notify()?;
                 }
             }
+            Action::Pause(_) | Action::Resume(_) | Action::Heal => {
+                // Heal resumes every process (SIGCONT to a running one is harmless).
+                let sig = if kind == "pause" {
+                    libc::SIGSTOP
+                } else {
+                    libc::SIGCONT
+                };
+                let idx = if kind == "heal" {
+                    (0..self.children.len()).collect()
+                } else {
+                    idx.clone()
+                };
+                for i in &idx {
+                    if let Some(pid) = self.children[*i].pid {
+                        // SAFETY: signalling our own child.
+                        unsafe { libc::kill(pid as i32, sig) };
+                    }
+                }
+            }
             Action::Broadcast(_) | Action::Jam(_) => {}
             Action::Kill(_) | Action::Restart(_) => {
                 for i in &idx {
@@ -761,6 +805,12 @@ impl Supervisor {
                 }
                 self.write_processes();
             }
+            Action::Drop { .. }
+            | Action::Corrupt { .. }
+            | Action::Lie { .. }
+            | Action::IrBreak { .. }
+            | Action::IrNoise { .. }
+            | Action::Cut { .. } => {}
         }
         let record = FaultRecord {
             sim_s: now,

@@ -73,6 +73,22 @@ pub enum Input {
     Ir(IrFrame),
     /// Nothing arrived; a deadline may have passed.
     Timer,
+    /// A fault injected from outside (chaos): it changes what the module sends or says.
+    Fault(Fault),
+}
+
+/// Faults a module carries out on itself (the control channel or the simulation hands them
+/// in). Rates are parts per million; `seed` drives the module's fault coin, so a run replays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fault {
+    /// Lose this share of the outgoing CAN frames.
+    Drop { rate_ppm: u32, seed: u64 },
+    /// Flip one bit (after the CRC) in this share of the outgoing CAN frames.
+    Corrupt { rate_ppm: u32, seed: u64 },
+    /// Report `byte` as the observation whatever the receivers hear (Byzantine).
+    Lie(u8),
+    /// Undo every fault above.
+    Heal,
 }
 
 /// Things that happen in the module's own world.
@@ -134,6 +150,14 @@ pub struct ModuleCounters {
     pub observations_shared: u64,
     pub go_sent: u64,
     pub coordinator_changes: u64,
+    /// Received frames whose CRC-15 did not match (rejected, as a CAN controller does).
+    pub crc_errors: u64,
+    /// Own frames lost to a `drop` fault.
+    pub fault_dropped: u64,
+    /// Own frames sent with a flipped bit by a `corrupt` fault.
+    pub fault_corrupted: u64,
+    /// Go steps withheld because this module hears too few of the swarm it knew.
+    pub go_withheld: u64,
 }
 
 /// One decision as this module lived it.
@@ -197,6 +221,15 @@ pub struct Module {
     /// Sim time of the last change of the live set (for "membership agreed" figures).
     pub membership_changed_at: SimTime,
     pub counters: ModuleCounters,
+    /// Active faults (chaos).
+    drop_ppm: u32,
+    corrupt_ppm: u32,
+    lie: Option<u8>,
+    fault_rng: bus::rng::Rng,
+    /// The largest live set this module has seen: the coordinator only sends Go while it
+    /// hears more than half of it, so a module cut off (a dead wire, the minority side of a
+    /// cut, a resumed paused module) holds still instead of walking on a stale decision.
+    peak_live: usize,
 }
 
 impl Module {
@@ -228,6 +261,11 @@ impl Module {
             membership_changed_at: SimTime::ZERO,
             config,
             counters: ModuleCounters::default(),
+            drop_ppm: 0,
+            corrupt_ppm: 0,
+            lie: None,
+            fault_rng: bus::rng::Rng::new(0),
+            peak_live: 1,
         }
     }
 
@@ -292,12 +330,86 @@ impl Module {
             self.next_servo = now;
             self.membership_changed_at = now;
         }
+        let first_new = out.len();
         match input {
             Input::Can { frame, .. } => self.on_frame(now, frame, out),
             Input::Ir(ir) => self.on_ir(now, ir, out),
             Input::Timer => {}
+            Input::Fault(f) => self.on_fault(now, f, out),
         }
         self.run_timers(now, out);
+        if self.drop_ppm > 0 || self.corrupt_ppm > 0 {
+            self.apply_send_faults(first_new, out);
+        }
+    }
+
+    /// The faults this module carries (for stats and views).
+    pub fn faults(&self) -> (u32, u32, Option<u8>) {
+        (self.drop_ppm, self.corrupt_ppm, self.lie)
+    }
+
+    /// Whether the module hears more than half of the largest swarm it has seen.
+    pub fn has_quorum(&self) -> bool {
+        self.membership.live().len() * 2 > self.peak_live
+    }
+
+    fn on_fault(&mut self, now: SimTime, fault: Fault, out: &mut Vec<Output>) {
+        match fault {
+            Fault::Drop { rate_ppm, seed } => {
+                self.drop_ppm = rate_ppm;
+                self.fault_rng = bus::rng::Rng::new(seed);
+            }
+            Fault::Corrupt { rate_ppm, seed } => {
+                self.corrupt_ppm = rate_ppm;
+                self.fault_rng = bus::rng::Rng::new(seed ^ 0xC0);
+            }
+            Fault::Lie(byte) => {
+                self.lie = Some(byte);
+                self.confirming = None;
+                self.share(now, byte, out);
+            }
+            Fault::Heal => {
+                self.drop_ppm = 0;
+                self.corrupt_ppm = 0;
+                self.lie = None;
+            }
+        }
+    }
+
+    /// Drops or corrupts the CAN frames pushed from `first` on (a fault's coin per frame).
+    fn apply_send_faults(&mut self, first: usize, out: &mut Vec<Output>) {
+        let mut i = first;
+        while i < out.len() {
+            if let Output::Can(frame) = out[i] {
+                if self.fault_rng.below(1_000_000) < self.drop_ppm as u64 {
+                    self.counters.fault_dropped += 1;
+                    out.remove(i);
+                    continue;
+                }
+                if self.fault_rng.below(1_000_000) < self.corrupt_ppm as u64 {
+                    self.counters.fault_corrupted += 1;
+                    let bit = self.fault_rng.next_u64() as u32;
+                    out[i] = Output::Can(frame.with_bit_flipped(bit));
+                }
+            }
+            i += 1;
+        }
+    }
+
+    /// Makes `byte` this module's vote and shares it on CAN.
+    fn share(&mut self, now: SimTime, byte: u8, out: &mut Vec<Output>) {
+        self.last_shared = Some(byte);
+        self.votes.insert(self.config.node, byte);
+        self.counters.observations_shared += 1;
+        out.push(Output::Can(
+            Message::Observation {
+                node: self.config.node,
+                byte,
+            }
+            .to_frame(),
+        ));
+        out.push(Output::Event(Event::Observed(byte)));
+        self.recompute(now, out);
     }
 
     /// When the shell must call [`Module::handle`] next if nothing arrives.
@@ -334,6 +446,9 @@ impl Module {
             return;
         }
         out.push(Output::Event(Event::IrReceived(ir)));
+        if self.lie.is_some() {
+            return; // a liar keeps reporting its lie whatever it hears
+        }
         if self.last_shared == Some(ir.byte()) {
             self.confirming = None;
             return; // the boards repeat; only a *new* observation is shared
@@ -347,27 +462,31 @@ impl Module {
             return;
         }
         self.confirming = None;
-        self.last_shared = Some(ir.byte());
-        self.votes.insert(self.config.node, ir.byte());
-        self.counters.observations_shared += 1;
-        out.push(Output::Can(
-            Message::Observation {
-                node: self.config.node,
-                byte: ir.byte(),
-            }
-            .to_frame(),
-        ));
-        out.push(Output::Event(Event::Observed(ir.byte())));
-        self.recompute(now, out);
+        self.share(now, ir.byte(), out);
     }
 
     fn on_frame(&mut self, now: SimTime, frame: CanFrame, out: &mut Vec<Output>) {
+        if !frame.crc_ok() {
+            // The CAN controller rejects it: bits changed after the sender computed the CRC.
+            self.counters.crc_errors += 1;
+            return;
+        }
         match Message::from_frame(&frame) {
-            Ok(Message::Heartbeat { node, .. }) if node != self.config.node => {
-                if let Some(Change::Joined(n)) = self.membership.observe(node, now) {
+            Ok(Message::Heartbeat { node, vote, .. }) if node != self.config.node => {
+                let joined = matches!(self.membership.observe(node, now), Some(Change::Joined(_)));
+                if joined {
                     self.membership_changed_at = now;
-                    out.push(Output::Event(Event::PeerJoined(n)));
+                    self.peak_live = self.peak_live.max(self.membership.live().len());
+                    out.push(Output::Event(Event::PeerJoined(node)));
                     self.check_coordinator(now, out);
+                }
+                // The heartbeat repeats the sender's vote: a vote frame this module missed
+                // (restart, pause, loss) is learnt here.
+                let learnt = vote.is_some_and(|v| self.votes.get(&node) != Some(&v));
+                if let Some(v) = vote.filter(|_| learnt) {
+                    self.votes.insert(node, v);
+                }
+                if joined || learnt {
                     self.recompute(now, out);
                 }
             }
@@ -379,10 +498,26 @@ impl Module {
                 self.votes.insert(node, byte);
                 self.recompute(now, out);
             }
-            Ok(Message::Go { command, step, .. }) => {
+            Ok(Message::Go {
+                coordinator,
+                command,
+                step,
+            }) => {
                 self.last_go_step = Some(step);
                 if self.decision == Some(command) {
                     self.play(now, command, step, out);
+                } else if self.follows_go(now, coordinator, command) {
+                    // The votes as this module holds them name no winner (it missed the
+                    // moment one won: cut off, paused, restarted): it resumes the swarm's
+                    // current decision from the coordinator's Go.
+                    let agreeing = self.votes.values().filter(|v| **v == command).count();
+                    let tally = Tally {
+                        winner: command,
+                        agreeing,
+                        total: self.membership.live().len(),
+                    };
+                    self.pending_go = Some((command, step, now));
+                    self.take_decision(now, tally, out);
                 } else {
                     self.pending_go = Some((command, step, now));
                 }
@@ -411,10 +546,18 @@ impl Module {
         if self.in_boot_window(now) {
             return; // the module list is still being built
         }
+        if !self.has_quorum() {
+            return; // cut off from most of the swarm: hold the decision until it returns
+        }
         let live = self.membership.live();
         let designated = self.config.designated.unwrap_or(self.coordinator);
-        let Some(tally) = vote::decide(self.config.vote_mode, &self.votes, &live, designated)
-        else {
+        let Some(tally) = vote::decide_of(
+            self.config.vote_mode,
+            &self.votes,
+            &live,
+            designated,
+            self.peak_live,
+        ) else {
             return;
         };
         if self.config.vote_mode == VoteMode::Enthusiasm && self.decision == Some(tally.winner) {
@@ -424,6 +567,23 @@ impl Module {
         if ir_command::name(tally.winner).is_none() || self.decision == Some(tally.winner) {
             return;
         }
+        self.take_decision(now, tally, out);
+    }
+
+    /// The winner of the votes as they stand, if any (quorum and boot window apart).
+    fn tally(&self) -> Option<Tally> {
+        let designated = self.config.designated.unwrap_or(self.coordinator);
+        vote::decide_of(
+            self.config.vote_mode,
+            &self.votes,
+            &self.membership.live(),
+            designated,
+            self.peak_live,
+        )
+    }
+
+    /// `tally.winner` becomes the decision.
+    fn take_decision(&mut self, now: SimTime, tally: Tally, out: &mut Vec<Output>) {
         self.decision = Some(tally.winner);
         self.scale = if self.config.vote_mode == VoteMode::Enthusiasm {
             tally.share()
@@ -455,6 +615,18 @@ impl Module {
         if self.coordinator == self.config.node {
             self.next_go = Some(now);
         }
+    }
+
+    /// Whether a Go for `command` from `coordinator` makes it this module's decision: the
+    /// coordinator is the one this module knows, the module hears a quorum, its boot window
+    /// is over, and its own count names no other winner.
+    fn follows_go(&self, now: SimTime, coordinator: NodeId, command: u8) -> bool {
+        coordinator == self.coordinator
+            && coordinator != self.config.node
+            && ir_command::name(command).is_some()
+            && !self.in_boot_window(now)
+            && self.has_quorum()
+            && self.tally().is_none_or(|t| t.winner == command)
     }
 
     /// Plays `step` of `command`: this module's column of the gait, or stop / limp.
@@ -512,6 +684,7 @@ impl Module {
                 Message::Heartbeat {
                     node: self.config.node,
                     state: node_state::OPERATIONAL,
+                    vote: self.last_shared,
                 }
                 .to_frame(),
             ));
@@ -540,6 +713,12 @@ impl Module {
             self.next_go = None;
             return;
         };
+        if !self.has_quorum() {
+            // Cut off from most of the swarm: hold still, look again a step later.
+            self.counters.go_withheld += 1;
+            self.next_go = Some(now.plus_us(timing::GAIT_STEP_US));
+            return;
+        }
         let step = self.last_go_step.map(|s| s.wrapping_add(1)).unwrap_or(0);
         self.last_go_step = Some(step);
         self.counters.go_sent += 1;

@@ -1,12 +1,17 @@
 //! Unit tests of the module state machine, on virtual time.
 
 use super::*;
-use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, WALK};
+use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, TURN_RIGHT, WALK};
 
 fn hb(node: NodeId) -> Input {
     Input::Can {
         from: Origin::Node(node),
-        frame: Message::Heartbeat { node, state: 5 }.to_frame(),
+        frame: Message::Heartbeat {
+            node,
+            state: 5,
+            vote: None,
+        }
+        .to_frame(),
     }
 }
 
@@ -484,8 +489,9 @@ fn a_go_that_overtakes_the_deciding_vote_is_still_played() {
         m.handle(secs(3.0), obs(n, WALK), &mut out);
     }
     // The coordinator decided on the fourth vote and its Go won arbitration over that vote.
+    // The module's own count names no winner yet, so it follows the coordinator's Go at once.
     m.handle(secs(3.0), go(1, WALK, 0), &mut out);
-    assert_eq!(m.gait_step(), None);
+    assert_eq!(m.gait_step(), Some(0));
     m.handle(secs(3.0), obs(6, WALK), &mut out);
     assert_eq!(m.decision(), Some(WALK));
     assert_eq!(
@@ -493,4 +499,90 @@ fn a_go_that_overtakes_the_deciding_vote_is_still_played() {
         Some(0),
         "played in the same instant, not 300 ms later"
     );
+}
+
+#[test]
+fn a_go_against_a_standing_majority_is_not_followed() {
+    let mut m = caterpillar_member(4, VoteMode::Majority);
+    let mut out = vec![];
+    for n in [2, 3, 5, 6] {
+        m.handle(secs(3.0), obs(n, WALK), &mut out);
+    }
+    assert_eq!(m.decision(), Some(WALK));
+    m.handle(secs(3.1), go(1, STOP, 7), &mut out);
+    assert_eq!(m.decision(), Some(WALK), "its own majority says walk");
+}
+
+#[test]
+fn corrupted_frames_are_rejected_and_counted() {
+    let mut m = caterpillar_member(4, VoteMode::Majority);
+    let mut out = vec![];
+    let bad = Message::Observation {
+        node: 2,
+        byte: WALK,
+    }
+    .to_frame()
+    .with_bit_flipped(14);
+    m.handle(
+        secs(3.0),
+        Input::Can {
+            from: Origin::Node(2),
+            frame: bad,
+        },
+        &mut out,
+    );
+    assert_eq!(m.counters.crc_errors, 1);
+    assert_eq!(m.votes().get(&2), None);
+}
+
+#[test]
+fn send_faults_drop_corrupt_and_lie_then_heal() {
+    let mut m = caterpillar_member(4, VoteMode::Majority);
+    let mut out = vec![];
+    m.handle(
+        secs(3.0),
+        Input::Fault(Fault::Corrupt {
+            rate_ppm: 1_000_000,
+            seed: 1,
+        }),
+        &mut out,
+    );
+    out.clear();
+    run_until(&mut m, secs(3.0), secs(5.0), &mut out);
+    let sent: Vec<CanFrame> = out
+        .iter()
+        .filter_map(|o| match o {
+            Output::Can(f) => Some(*f),
+            _ => None,
+        })
+        .collect();
+    assert!(!sent.is_empty() && sent.iter().all(|f| !f.crc_ok()));
+    m.handle(
+        secs(5.0),
+        Input::Fault(Fault::Drop {
+            rate_ppm: 1_000_000,
+            seed: 2,
+        }),
+        &mut out,
+    );
+    out.clear();
+    run_until(&mut m, secs(5.0), secs(7.0), &mut out);
+    assert!(!out.iter().any(|o| matches!(o, Output::Can(_))));
+    m.handle(secs(7.0), Input::Fault(Fault::Heal), &mut out);
+    m.handle(secs(7.0), Input::Fault(Fault::Lie(TURN_RIGHT)), &mut out);
+    assert_eq!(m.vote(), Some(TURN_RIGHT));
+    let shared = messages(&out);
+    assert!(shared.contains(&Message::Observation {
+        node: 4,
+        byte: TURN_RIGHT
+    }));
+    // A liar keeps its lie whatever it hears.
+    for _ in 0..4 {
+        m.handle(
+            secs(7.1),
+            Input::Ir(IrFrame::new(m.listening_port(secs(7.1)), WALK).unwrap()),
+            &mut out,
+        );
+    }
+    assert_eq!(m.vote(), Some(TURN_RIGHT));
 }

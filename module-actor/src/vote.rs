@@ -66,7 +66,25 @@ pub fn decide(
     live: &[NodeId],
     designated: NodeId,
 ) -> Option<Tally> {
-    let total = live.len();
+    decide_of(mode, votes, live, designated, 0)
+}
+
+/// As [`decide`], but the majority and two-thirds thresholds count against at least `known`
+/// modules (the largest swarm this module has seen), not only the live ones. While the swarm
+/// reassembles (a heal, a cut, a rejoin) the live set grows peer by peer; against the live set
+/// alone a lying minority that happens to be heard first could win. Against the known swarm a
+/// lying minority never can, and a cut-off minority side cannot decide at all.
+pub fn decide_of(
+    mode: VoteMode,
+    votes: &BTreeMap<NodeId, u8>,
+    live: &[NodeId],
+    designated: NodeId,
+    known: usize,
+) -> Option<Tally> {
+    let total = match mode {
+        VoteMode::Majority | VoteMode::TwoThirds => live.len().max(known),
+        _ => live.len(),
+    };
     if total == 0 {
         return None;
     }
@@ -160,6 +178,22 @@ mod tests {
         let v = votes(&[(1, 0xA5), (2, 0xA5), (9, 0x3C), (8, 0x3C), (7, 0x3C)]);
         assert_eq!(
             decide(VoteMode::Majority, &v, &[1, 2, 3], 1).map(|t| t.winner),
+            Some(0xA5)
+        );
+    }
+
+    #[test]
+    fn a_lying_minority_heard_first_does_not_win_against_the_known_swarm() {
+        // 5 known, 2 liars (0xC3) rejoin first: 2 of 3 live, but not 2 of 5.
+        let v = votes(&[(1, 0xC3), (3, 0xC3), (0, 0xA5)]);
+        assert_eq!(
+            decide(VoteMode::Majority, &v, &[0, 1, 3], 0).map(|t| t.winner),
+            Some(0xC3)
+        );
+        assert_eq!(decide_of(VoteMode::Majority, &v, &[0, 1, 3], 0, 5), None);
+        let all = votes(&[(1, 0xC3), (3, 0xC3), (0, 0xA5), (2, 0xA5), (4, 0xA5)]);
+        assert_eq!(
+            decide_of(VoteMode::Majority, &all, &[0, 1, 2, 3, 4], 0, 5).map(|t| t.winner),
             Some(0xA5)
         );
     }

@@ -193,7 +193,108 @@ pub enum Action {
     Broadcast(u8),
     /// The hand-held jammer sends this byte (`None`: off).
     Jam(Option<u8>),
+    /// SIGSTOP: the process freezes (its peers see it fall silent).
+    Pause(Target),
+    /// SIGCONT: a paused process runs on.
+    Resume(Target),
+    /// The module loses this share of its outgoing CAN frames.
+    Drop { target: Target, rate: Rate },
+    /// The module flips one bit in this share of its outgoing CAN frames (after the CRC was
+    /// computed, so receivers reject them as a CAN controller does).
+    Corrupt { target: Target, rate: Rate },
+    /// The module reports this command as its observation, whatever it hears (Byzantine).
+    Lie { target: Target, byte: u8 },
+    /// The module's IR receivers on these ports (empty: all) hear nothing.
+    IrBreak { target: Target, ports: Vec<u8> },
+    /// The module's IR receivers misread bits with this extra probability.
+    IrNoise { target: Target, rate: Rate },
+    /// Segment `segment`'s wire splits its fan-out: `a` and `b` no longer hear each other
+    /// (`b` empty: every other node of the segment).
+    Cut { segment: u8, a: Vec<u8>, b: Vec<u8> },
+    /// Undo every fault still active (paused processes resume, dead ones are not revived).
+    Heal,
 }
+
+/// A probability in parts per million (integer, so faults compare and replay exactly).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Rate(pub u32);
+
+impl Rate {
+    pub const ONE: Rate = Rate(1_000_000);
+    pub fn as_f64(self) -> f64 {
+        self.0 as f64 / 1e6
+    }
+    /// Parses a probability `0..=1` (`0.2`, `1`, `20%`).
+    pub fn parse(s: &str) -> Result<Rate, String> {
+        let (num, scale) = match s.strip_suffix('%') {
+            Some(p) => (p, 100.0),
+            None => (s, 1.0),
+        };
+        num.parse::<f64>()
+            .ok()
+            .map(|r| r / scale)
+            .filter(|r| r.is_finite() && (0.0..=1.0).contains(r))
+            .map(|r| Rate((r * 1e6).round() as u32))
+            .ok_or(format!(
+                "rate '{s}' is not a probability in 0..=1 (or 0..=100%)"
+            ))
+    }
+}
+
+impl Action {
+    /// The fault's name as written in a timeline or on `ckbot chaos`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Action::Servo { .. } => "servo",
+            Action::Kill(_) => "kill",
+            Action::Restart(_) => "restart",
+            Action::Broadcast(_) => "broadcast",
+            Action::Jam(_) => "jam",
+            Action::Pause(_) => "pause",
+            Action::Resume(_) => "resume",
+            Action::Drop { .. } => "drop",
+            Action::Corrupt { .. } => "corrupt",
+            Action::Lie { .. } => "lie",
+            Action::IrBreak { .. } => "ir-break",
+            Action::IrNoise { .. } => "ir-noise",
+            Action::Cut { .. } => "cut",
+            Action::Heal => "heal",
+        }
+    }
+
+    /// The process target, for actions aimed at one (modules, a wire, the world).
+    pub fn target(&self) -> Option<&Target> {
+        match self {
+            Action::Servo { target, .. }
+            | Action::Kill(target)
+            | Action::Restart(target)
+            | Action::Pause(target)
+            | Action::Resume(target)
+            | Action::Drop { target, .. }
+            | Action::Corrupt { target, .. }
+            | Action::Lie { target, .. }
+            | Action::IrBreak { target, .. }
+            | Action::IrNoise { target, .. } => Some(target),
+            Action::Broadcast(_) | Action::Jam(_) | Action::Cut { .. } | Action::Heal => None,
+        }
+    }
+
+    /// Whether the action only makes sense on modules (not on a wire or the world).
+    pub fn module_only(&self) -> bool {
+        matches!(
+            self,
+            Action::Servo { .. }
+                | Action::Drop { .. }
+                | Action::Corrupt { .. }
+                | Action::Lie { .. }
+                | Action::IrBreak { .. }
+                | Action::IrNoise { .. }
+        )
+    }
+}
+
+/// Names of every action, for error messages.
+pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal";
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct TimedAction {
@@ -720,10 +821,78 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
         }
         "kill" => Action::Kill(parse_target(rest)?.0),
         "restart" => Action::Restart(parse_target(rest)?.0),
+        "pause" => Action::Pause(parse_target(rest)?.0),
+        "resume" => Action::Resume(parse_target(rest)?.0),
+        "heal" => {
+            if !rest.is_empty() {
+                return Err(format!("too many arguments in '{text}' (heal takes none)"));
+            }
+            return Ok(Action::Heal);
+        }
+        "drop" | "corrupt" | "ir-noise" => {
+            let (target, used) = parse_target(rest)?;
+            let rate = rest
+                .get(used)
+                .ok_or(format!("{name} needs a rate: {name}:<target>:<0..1>"))?;
+            let rate = Rate::parse(rate)?;
+            if rest.len() > used + 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(match *name {
+                "drop" => Action::Drop { target, rate },
+                "corrupt" => Action::Corrupt { target, rate },
+                _ => Action::IrNoise { target, rate },
+            });
+        }
+        "lie" => {
+            let (target, used) = parse_target(rest)?;
+            let byte = parse_command(rest.get(used))?;
+            if rest.len() > used + 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Lie { target, byte });
+        }
+        "ir-break" => {
+            let (target, used) = parse_target(rest)?;
+            let ports = match rest.get(used) {
+                None => Vec::new(),
+                Some(list) => parse_list(list, "IR port")?,
+            };
+            if let Some(p) = ports.iter().find(|p| !(1..=10).contains(*p)) {
+                return Err(format!("IR port {p} is not in 1..=10"));
+            }
+            if rest.len() > used + 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::IrBreak { target, ports });
+        }
+        "cut" => {
+            let seg = rest
+                .first()
+                .and_then(|s| parse_u8(s))
+                .ok_or("cut needs a segment and groups: cut:<segment>:<id,id..>[:<id,id..>]")?;
+            let a = parse_list(
+                rest.get(1)
+                    .ok_or("cut needs group A: cut:<segment>:<id,id..>")?,
+                "node id",
+            )?;
+            let b = match rest.get(2) {
+                None | Some(&"rest") => Vec::new(),
+                Some(list) => parse_list(list, "node id")?,
+            };
+            if a.is_empty() {
+                return Err("cut: group A is empty".into());
+            }
+            if let Some(n) = a.iter().find(|n| b.contains(n)) {
+                return Err(format!("cut: node {n:#04x} is in both groups"));
+            }
+            if rest.len() > 3 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Cut { segment: seg, a, b });
+        }
         other => {
-            return Err(format!(
-                "unknown action '{other}' (known: broadcast, jam, servo, kill, restart)"
-            ));
+            return Err(format!("unknown action '{other}' (known: {ACTIONS})"));
         }
     };
     let used = parse_target(rest)?.1;
@@ -731,6 +900,14 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
         return Err(format!("too many arguments in '{text}'"));
     }
     Ok(action)
+}
+
+/// Parses `a,b,c` of one-byte numbers (hex `0x..` or decimal).
+fn parse_list(text: &str, what: &str) -> Result<Vec<u8>, String> {
+    text.split(',')
+        .filter(|s| !s.is_empty())
+        .map(|s| parse_u8(s).ok_or(format!("bad {what} '{s}' in '{text}'")))
+        .collect()
 }
 
 /// Parses a command-line `--at T:ACTION[:ARG...]`.
@@ -868,5 +1045,102 @@ mod tests {
         ] {
             assert!(parse_at(a).is_err(), "{a}");
         }
+    }
+
+    #[test]
+    fn fault_actions_parse() {
+        let a = |t: &str| parse_at(t).unwrap().action;
+        assert_eq!(a("1:pause:0x15"), Action::Pause(Target::Node(0x15)));
+        assert_eq!(a("1:resume:all"), Action::Resume(Target::All));
+        assert_eq!(
+            a("12:corrupt:minority:0.1"),
+            Action::Corrupt {
+                target: Target::Minority,
+                rate: Rate(100_000)
+            }
+        );
+        assert_eq!(
+            a("2:drop:v2:20%"),
+            Action::Drop {
+                target: Target::Virtual(2),
+                rate: Rate(200_000)
+            }
+        );
+        assert_eq!(
+            a("3:lie:0x12:turn-left"),
+            Action::Lie {
+                target: Target::Node(0x12),
+                byte: bus::catalog::ir_command::TURN_LEFT
+            }
+        );
+        assert_eq!(
+            a("9:ir-break:0x15"),
+            Action::IrBreak {
+                target: Target::Node(0x15),
+                ports: vec![]
+            }
+        );
+        assert_eq!(
+            a("9:ir-break:random:1,2,10"),
+            Action::IrBreak {
+                target: Target::Random,
+                ports: vec![1, 2, 10]
+            }
+        );
+        assert_eq!(
+            a("9:ir-noise:all:0.05"),
+            Action::IrNoise {
+                target: Target::All,
+                rate: Rate(50_000)
+            }
+        );
+        assert_eq!(
+            a("5:cut:0:0x11,0x12:rest"),
+            Action::Cut {
+                segment: 0,
+                a: vec![0x11, 0x12],
+                b: vec![]
+            }
+        );
+        assert_eq!(
+            a("5:cut:0:1:2,3"),
+            Action::Cut {
+                segment: 0,
+                a: vec![1],
+                b: vec![2, 3]
+            }
+        );
+        assert_eq!(a("20:heal"), Action::Heal);
+        assert_eq!(a("20:heal").name(), "heal");
+        assert!(a("1:corrupt:all:0.5").module_only());
+        for bad in [
+            "1:drop:all",
+            "1:drop:all:1.5",
+            "1:corrupt:all:x",
+            "1:lie:all",
+            "1:lie:all:dance",
+            "1:ir-break:all:11",
+            "1:cut:0",
+            "1:cut:0:1:1",
+            "1:heal:all",
+            "1:pause",
+        ] {
+            assert!(parse_at(bad).is_err(), "{bad}");
+        }
+        let e = parse_at("1:nemesis:all").unwrap_err();
+        assert!(e.contains("ir-break") && e.contains("heal"), "{e}");
+        // The same parser reads a scenario's [[at]] table.
+        let s = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"corrupt:1:0.2\"\n",
+            "c.toml",
+        )
+        .unwrap();
+        assert_eq!(
+            s.timeline[0].action,
+            Action::Corrupt {
+                target: Target::Node(1),
+                rate: Rate(200_000)
+            }
+        );
     }
 }

@@ -9,16 +9,18 @@
 //! Time advances from event to event: the earliest of the pending deliveries, the modules'
 //! deadlines, the world's next board burst and the wire's end of transmission.
 
+pub mod chaos;
 pub mod experiments;
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap};
 
 use bus::catalog::{Message, class_of};
-use bus::wire::{Delivery, Timing, Wire};
+use bus::rng::Rng;
+use bus::wire::{Cut, Delivery, Timing, Wire};
 use bus::{CanFrame, IrFrame, NodeId, Origin, SimTime};
-use module_actor::{GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
-use scenarios::Scenario;
+use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+use scenarios::{Action, Scenario, Target, TimedAction};
 use world::{IrDelivery, World, WorldInput};
 
 /// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
@@ -54,6 +56,8 @@ enum Pending {
     Ir { to: NodeId, frame: IrFrame },
     /// Something for the world (user commands, scheduled by the timeline).
     World(WorldInput),
+    /// A timeline action (a fault, a broadcast...), carried out by [`Sim::apply`].
+    Action(Action),
 }
 
 /// Counts of CAN traffic by message kind.
@@ -67,7 +71,27 @@ pub struct Traffic {
 
 pub struct Slot {
     pub module: Module,
+    /// False once killed (until restarted).
     pub alive: bool,
+    /// SIGSTOP: the module neither runs nor hears anything until resumed.
+    pub paused: bool,
+    config: ModuleConfig,
+}
+
+impl Slot {
+    /// Alive and not paused: the module runs and hears the bus.
+    pub fn running(&self) -> bool {
+        self.alive && !self.paused
+    }
+}
+
+/// A module's step as the simulation saw it (for the chaos checks).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StepRecord {
+    pub at: SimTime,
+    pub node: NodeId,
+    pub command: u8,
+    pub step: u16,
 }
 
 pub struct Sim {
@@ -85,6 +109,15 @@ pub struct Sim {
     outputs: Vec<Output>,
     deliveries: Vec<Delivery>,
     ir: Vec<IrDelivery>,
+    rng: Rng,
+    seed: u64,
+    /// Every gait step played, when `record_steps` is on.
+    pub steps: Vec<StepRecord>,
+    pub record_steps: bool,
+    /// Every decision taken: (when, node, command).
+    pub decided: Vec<(SimTime, NodeId, u8)>,
+    /// Every action applied: (when, action, the modules it resolved to).
+    pub applied: Vec<(SimTime, Action, Vec<NodeId>)>,
 }
 
 impl Sim {
@@ -106,8 +139,10 @@ impl Sim {
                 (
                     m.id,
                     Slot {
-                        module: Module::new(cfg),
+                        module: Module::new(cfg.clone()),
                         alive: true,
+                        paused: false,
+                        config: cfg,
                     },
                 )
             })
@@ -126,6 +161,12 @@ impl Sim {
             outputs: Vec::new(),
             deliveries: Vec::new(),
             ir: Vec::new(),
+            rng: Rng::new(config.seed ^ 0xC4A0_5EED),
+            seed: config.seed,
+            steps: Vec::new(),
+            record_steps: false,
+            decided: Vec::new(),
+            applied: Vec::new(),
         };
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
@@ -161,6 +202,152 @@ impl Sim {
         }
     }
 
+    /// Schedules a timeline action (`T:ACTION`) at its sim time.
+    pub fn schedule(&mut self, a: &TimedAction) {
+        self.push(
+            SimTime((a.t * 1e6).round() as u64),
+            Pending::Action(a.action.clone()),
+        );
+    }
+
+    /// Schedules every action of the scenario's timeline.
+    pub fn schedule_timeline(&mut self, timeline: &[TimedAction]) {
+        for a in timeline {
+            self.schedule(a);
+        }
+    }
+
+    /// The modules a target names, as the launcher resolves it on live processes (random
+    /// choices from the run's seed).
+    pub fn resolve(&mut self, target: &Target) -> Vec<NodeId> {
+        let running: Vec<NodeId> = self
+            .modules
+            .iter()
+            .filter(|(_, s)| s.running())
+            .map(|(n, _)| *n)
+            .collect();
+        let n = running.len();
+        match target {
+            Target::Node(id) => vec![*id]
+                .into_iter()
+                .filter(|i| self.modules.contains_key(i))
+                .collect(),
+            Target::Virtual(v) => running.get(*v as usize - 1).copied().into_iter().collect(),
+            Target::Coordinator => running.first().copied().into_iter().collect(),
+            Target::Random => self.rng.pick(&running, 1),
+            Target::Minority => self.rng.pick(&running, n.saturating_sub(1) / 2),
+            Target::Majority => self.rng.pick(&running, n / 2 + 1),
+            Target::All => running,
+            Target::Wire(_) | Target::World => Vec::new(),
+        }
+    }
+
+    /// Carries out one timeline action now: the same fault values the launcher executes on
+    /// live processes (kill, pause, restart, drop, corrupt, lie, ir-break, ir-noise, jam, cut,
+    /// heal, broadcast; servo commands are not simulated).
+    pub fn apply(&mut self, action: &Action) {
+        let now = self.now;
+        let targets = action.target().map(|t| self.resolve(t)).unwrap_or_default();
+        let fault_seed = self.seed ^ self.rng.next_u64();
+        match action {
+            Action::Kill(_) => targets.iter().for_each(|n| self.kill(*n)),
+            Action::Restart(_) => {
+                for n in &targets {
+                    self.restart(*n);
+                }
+            }
+            Action::Pause(_) => targets.iter().for_each(|n| {
+                if let Some(s) = self.modules.get_mut(n) {
+                    s.paused = true;
+                }
+            }),
+            Action::Resume(_) => {
+                for n in &targets {
+                    self.resume(*n);
+                }
+            }
+            Action::Drop { rate, .. } | Action::Corrupt { rate, .. } => {
+                for n in &targets {
+                    let f = match action {
+                        Action::Drop { .. } => Fault::Drop {
+                            rate_ppm: rate.0,
+                            seed: fault_seed ^ *n as u64,
+                        },
+                        _ => Fault::Corrupt {
+                            rate_ppm: rate.0,
+                            seed: fault_seed ^ *n as u64,
+                        },
+                    };
+                    self.fault_to(*n, f);
+                }
+            }
+            Action::Lie { byte, .. } => {
+                for n in &targets {
+                    self.fault_to(*n, Fault::Lie(*byte));
+                }
+            }
+            Action::IrBreak { ports, .. } => {
+                if let Some(f) = &mut self.world.floor {
+                    targets.iter().for_each(|n| f.break_ports(*n, ports));
+                }
+            }
+            Action::IrNoise { rate, .. } => {
+                if let Some(f) = &mut self.world.floor {
+                    targets.iter().for_each(|n| f.set_noise(*n, rate.as_f64()));
+                }
+            }
+            Action::Cut { a, b, .. } => self.wire.set_cut(Some(Cut {
+                a: a.iter().copied().collect(),
+                b: b.iter().copied().collect(),
+            })),
+            Action::Heal => {
+                self.wire.set_cut(None);
+                if let Some(f) = &mut self.world.floor {
+                    f.heal();
+                }
+                let ids: Vec<NodeId> = self.modules.keys().copied().collect();
+                for n in ids {
+                    self.resume(n);
+                    if self.modules[&n].alive {
+                        self.step_module(n, Input::Fault(Fault::Heal));
+                    }
+                }
+            }
+            Action::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
+            Action::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
+            Action::Servo { .. } => {}
+        }
+        self.applied.push((now, action.clone(), targets));
+    }
+
+    /// A fresh process with the same identity boots now (a supervisor's restart).
+    pub fn restart(&mut self, node: NodeId) {
+        let Some(s) = self.modules.get_mut(&node) else {
+            return;
+        };
+        s.module = Module::new(s.config.clone());
+        s.alive = true;
+        s.paused = false;
+        self.step_module(node, Input::Timer);
+    }
+
+    fn fault_to(&mut self, node: NodeId, f: Fault) {
+        if self.modules.get(&node).is_some_and(|s| s.running()) {
+            self.step_module(node, Input::Fault(f));
+        }
+    }
+
+    fn resume(&mut self, node: NodeId) {
+        if let Some(s) = self.modules.get_mut(&node)
+            && s.paused
+        {
+            s.paused = false;
+            if s.alive {
+                self.step_module(node, Input::Timer);
+            }
+        }
+    }
+
     pub fn module(&self, node: NodeId) -> &Module {
         &self.modules[&node].module
     }
@@ -172,7 +359,7 @@ impl Sim {
                 t = Some(t.map_or(c, |t| t.min(c)));
             }
         };
-        for s in self.modules.values().filter(|s| s.alive) {
+        for s in self.modules.values().filter(|s| s.running()) {
             take(Some(s.module.next_deadline()));
         }
         take(self.world.next_deadline());
@@ -211,23 +398,27 @@ impl Sim {
                 Pending::Can { from, frame } => {
                     let ids: Vec<NodeId> = self.modules.keys().copied().collect();
                     for n in ids {
-                        if Origin::Node(n) != from && self.modules[&n].alive {
+                        if Origin::Node(n) != from
+                            && self.modules[&n].running()
+                            && self.wire.reaches(from, n)
+                        {
                             self.step_module(n, Input::Can { from, frame });
                         }
                     }
                 }
                 Pending::Ir { to, frame } => {
-                    if self.modules.get(&to).is_some_and(|s| s.alive) {
+                    if self.modules.get(&to).is_some_and(|s| s.running()) {
                         self.step_module(to, Input::Ir(frame));
                     }
                 }
                 Pending::World(input) => self.step_world(input),
+                Pending::Action(a) => self.apply(&a),
             }
         }
         let due: Vec<NodeId> = self
             .modules
             .iter()
-            .filter(|(_, s)| s.alive && s.module.next_deadline() <= now)
+            .filter(|(_, s)| s.running() && s.module.next_deadline() <= now)
             .map(|(n, _)| *n)
             .collect();
         for n in due {
@@ -287,6 +478,21 @@ impl Sim {
                 Output::Event(module_actor::Event::Observed(b)) => {
                     self.observed.entry(node).or_default().push(b)
                 }
+                Output::Event(module_actor::Event::Stepped { command, step }) => {
+                    if self.record_steps {
+                        self.steps.push(StepRecord {
+                            at: now,
+                            node,
+                            command,
+                            step,
+                        });
+                    }
+                }
+                Output::Event(module_actor::Event::Decided { command, .. }) => {
+                    if self.record_steps {
+                        self.decided.push((now, node, command));
+                    }
+                }
                 Output::Servo(_) | Output::Event(_) => {}
             }
         }
@@ -312,7 +518,7 @@ impl Sim {
     pub fn decisions(&self) -> BTreeMap<NodeId, Option<u8>> {
         self.modules
             .iter()
-            .filter(|(_, s)| s.alive)
+            .filter(|(_, s)| s.running())
             .map(|(n, s)| (*n, s.module.decision()))
             .collect()
     }
@@ -321,13 +527,13 @@ impl Sim {
     pub fn all_decided(&self, command: u8) -> bool {
         self.modules
             .values()
-            .filter(|s| s.alive)
+            .filter(|s| s.running())
             .all(|s| s.module.decision() == Some(command))
     }
 
     /// Whether every live module has played a step of its decision `command`.
     pub fn all_acting(&self, command: u8) -> bool {
-        self.modules.values().filter(|s| s.alive).all(|s| {
+        self.modules.values().filter(|s| s.running()).all(|s| {
             s.module.decision() == Some(command)
                 && s.module
                     .history

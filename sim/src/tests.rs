@@ -128,3 +128,66 @@ fn a_run_is_a_function_of_its_seed() {
     };
     assert_eq!(run(11), run(11));
 }
+
+/// How many seeded chaos schedules the normal suite plays (`CKBOT_CHAOS_RUNS` overrides).
+const CHAOS_RUNS: u64 = 1000;
+
+fn chaos_fail(o: &chaos::Outcome) -> String {
+    format!(
+        "chaos seed {} failed: {:#?}\n{}\nreplay: CKBOT_CHAOS_SEED={} cargo test -p sim chaos_replay -- --nocapture",
+        o.seed,
+        o.violations,
+        chaos::describe(&chaos::schedule(o.seed)),
+        o.seed
+    )
+}
+
+#[test]
+fn chaos_schedules_keep_safety_and_liveness() {
+    let runs = std::env::var("CKBOT_CHAOS_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(CHAOS_RUNS);
+    let (mut faults, mut decisions, mut steps) = (0, 0, 0);
+    let mut recover = Vec::new();
+    let mut kill_recover = Vec::new();
+    let mut crc = 0;
+    for seed in 0..runs {
+        let o = chaos::run(seed);
+        assert!(o.violations.is_empty(), "{}", chaos_fail(&o));
+        faults += o.faults;
+        decisions += o.decisions_checked;
+        steps += o.steps_checked;
+        crc += o.crc_errors;
+        recover.extend(o.heal_to_decided_s);
+        kill_recover.extend(o.kill_to_step_s);
+    }
+    let pct = |v: &mut Vec<f64>, p: f64| {
+        v.sort_by(f64::total_cmp);
+        v.get(((v.len() as f64 - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    println!(
+        "chaos: {runs} schedules, {faults} faults injected, {decisions} decisions and {steps} steps checked, 0 violations, {crc} CRC errors caught; heal->decided p50 {:.2} s p95 {:.2} s; kill->stepping p50 {:.2} s p95 {:.2} s ({} kills)",
+        pct(&mut recover, 0.5),
+        pct(&mut recover, 0.95),
+        pct(&mut kill_recover, 0.5),
+        pct(&mut kill_recover, 0.95),
+        kill_recover.len()
+    );
+}
+
+#[test]
+fn chaos_replay() {
+    let Some(seed) = std::env::var("CKBOT_CHAOS_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    else {
+        return;
+    };
+    let o = chaos::run(seed);
+    println!("{}", chaos::describe(&chaos::schedule(seed)));
+    println!("{o:#?}");
+    assert!(o.violations.is_empty(), "{}", chaos_fail(&o));
+}

@@ -67,6 +67,10 @@ pub struct Floor {
     fates: Option<BTreeMap<NodeId, Fate>>,
     pub reception: BTreeMap<NodeId, ReceptionCounts>,
     pub bursts: u64,
+    /// Receivers broken by an `ir-break` fault on some ports only.
+    broken_ports: BTreeMap<NodeId, Vec<u8>>,
+    /// The bodies as the scenario built them, for `heal`.
+    healthy: BTreeMap<NodeId, ModuleBody>,
 }
 
 fn norm_deg(a: f64) -> f64 {
@@ -104,6 +108,21 @@ fn misread(byte: u8, rng: &mut Rng) -> u8 {
         byte ^ (1 << rng.below(8))
     } else {
         wrong[rng.below(wrong.len() as u64) as usize]
+    }
+}
+
+fn faces_or_self(port: u8) -> &'static [u8] {
+    match port {
+        8 => &[1, 2],
+        9 => &[3, 4],
+        10 => &[5, 6],
+        1 => &[1],
+        2 => &[2],
+        3 => &[3],
+        4 => &[4],
+        5 => &[5],
+        6 => &[6],
+        _ => &[7],
     }
 }
 
@@ -149,7 +168,45 @@ impl Floor {
             fates: None,
             reception: BTreeMap::new(),
             bursts: 0,
+            broken_ports: BTreeMap::new(),
+            healthy: scenario
+                .modules
+                .iter()
+                .map(|m| (m.id, m.body.clone()))
+                .collect(),
         }
+    }
+
+    /// An `ir-break` fault: the module's receivers on `ports` hear nothing (empty: all).
+    pub fn break_ports(&mut self, node: NodeId, ports: &[u8]) {
+        if ports.is_empty() {
+            self.set_broken(node, true);
+        } else {
+            let set = self.broken_ports.entry(node).or_default();
+            for p in ports {
+                // A two-face link port breaks both of its faces.
+                set.extend_from_slice(faces_or_self(*p));
+            }
+        }
+    }
+
+    /// An `ir-noise` fault: the module's receivers misread with this extra probability.
+    pub fn set_noise(&mut self, node: NodeId, noise: f64) {
+        if let Some(b) = self.modules.get_mut(&node) {
+            b.noise = noise.clamp(0.0, 1.0);
+        }
+    }
+
+    /// Undoes every receiver fault and switches the jammer off (the `heal` fault).
+    pub fn heal(&mut self) {
+        self.broken_ports.clear();
+        for (n, b) in &self.healthy {
+            if let Some(cur) = self.modules.get_mut(n) {
+                cur.broken = b.broken;
+                cur.noise = b.noise;
+            }
+        }
+        self.jammer_byte = None;
     }
 
     /// Replaces the reception model by fixed per-module fates (binomial experiments).
@@ -281,6 +338,9 @@ impl Floor {
             let mut best: Option<bool> = None; // Some(true) correct, Some(false) misread
             let ports = self.free_ports.get(&id).cloned().unwrap_or_default();
             for p in ports {
+                if self.broken_ports.get(&id).is_some_and(|b| b.contains(&p)) {
+                    continue;
+                }
                 let Some(az) = port_azimuth(&body, p) else {
                     continue;
                 };
@@ -392,6 +452,8 @@ impl Floor {
             fates: self.fates.clone(),
             reception: self.reception.clone(),
             bursts: self.bursts,
+            broken_ports: self.broken_ports.clone(),
+            healthy: self.healthy.clone(),
         }
     }
 }

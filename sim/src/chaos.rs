@@ -1,0 +1,302 @@
+//! Seeded chaos schedules on virtual time (Jepsen's nemesis, FoundationDB's simulation).
+//!
+//! [`schedule`] turns a seed into a swarm (a chain of 4..=7 modules) and a timeline of fault
+//! values, exactly the [`Action`]s a scenario or `ckbot launch --at` names: kills followed by a
+//! supervisor's restart, pauses and resumes, dropped and corrupted frames, liars, broken and
+//! noisy receivers, all on fewer than half of the modules, and sometimes a cut of the bus; then
+//! a final `heal`. [`run`] plays it on the real state machines and checks:
+//!
+//! - **safety**: no two correct modules (never touched by a fault) play different gaits at the same step (same Go step number
+//!   within [`SAME_STEP_US`]), and no module that never lied decides a command nobody
+//!   broadcast (the liars' command in particular: a lying minority never wins a majority);
+//! - **liveness**: within [`LIVENESS_US`] after `heal`, every running module (restarted ones
+//!   included) holds the same decision and, for a gait, plays a step of it after the heal. (Which
+//!   command depends on what the IR let through; that chapter-4 question has its own tests.)
+//!
+//! A failure names its seed; `cargo test -p sim chaos_replay -- --nocapture` with
+//! `CKBOT_CHAOS_SEED=<seed>` replays it and prints its timeline.
+
+use bus::SimTime;
+use bus::catalog::ir_command::{TURN_LEFT, TURN_RIGHT, WALK};
+use bus::catalog::timing;
+use bus::rng::Rng;
+use scenarios::{Action, Rate, Scenario, Target, TimedAction};
+
+use crate::{Sim, SimConfig};
+
+/// After `heal`, every running module must have decided within this (sim microseconds).
+pub const LIVENESS_US: u64 = 3_000_000;
+/// Two plays of one step number this close are the same step (one Go frame, or two Go frames
+/// sent at once by two coordinators); a coordinator handing over a step later is a new step.
+pub const SAME_STEP_US: u64 = 20_000;
+/// Sim time of the final heal.
+const HEAL_S: f64 = 11.0;
+/// The liars' command: never broadcast, so deciding it is always wrong.
+const LIE: u8 = TURN_RIGHT;
+
+/// One seed's swarm and timeline.
+#[derive(Clone, Debug)]
+pub struct Schedule {
+    pub seed: u64,
+    pub scenario: Scenario,
+    pub timeline: Vec<TimedAction>,
+    /// The modules faults may touch (fewer than half).
+    pub faulty: Vec<u8>,
+    pub liars: Vec<u8>,
+    /// Commands broadcast, in order; the last one follows the heal.
+    pub broadcasts: Vec<u8>,
+}
+
+/// What one run found.
+#[derive(Clone, Debug, Default)]
+pub struct Outcome {
+    pub seed: u64,
+    pub faults: usize,
+    pub decisions_checked: usize,
+    pub steps_checked: usize,
+    pub violations: Vec<String>,
+    /// Sim seconds from the heal until every running module agrees and steps.
+    pub heal_to_decided_s: Option<f64>,
+    /// Sim seconds from each kill until a module of the swarm steps again.
+    pub kill_to_step_s: Vec<f64>,
+    /// CAN frames per decision (observations + Go + heartbeats are counted apart).
+    pub frames: u64,
+    pub crc_errors: u64,
+}
+
+fn at(t: f64, action: Action) -> TimedAction {
+    TimedAction {
+        t,
+        text: format!("{t:.3}:{}", action.name()),
+        action,
+    }
+}
+
+fn round_ms(t: f64) -> f64 {
+    (t * 1000.0).round() / 1000.0
+}
+
+/// The seed's swarm and fault timeline.
+pub fn schedule(seed: u64) -> Schedule {
+    let mut rng = Rng::new(seed ^ 0x0C4A_0500);
+    let n = 4 + rng.below(4) as usize;
+    let scenario = Scenario::chain(n);
+    let ids = scenario.module_ids();
+    let k = 1 + rng.below(((n - 1) / 2) as u64) as usize;
+    let faulty = rng.pick(&ids, k);
+    let mut timeline = vec![
+        at(3.0, Action::Broadcast(WALK)),
+        at(6.5, Action::Broadcast(TURN_LEFT)),
+    ];
+    let mut liars = Vec::new();
+    let window = |rng: &mut Rng| round_ms(3.5 + rng.unit() * 5.0);
+    for &m in &faulty {
+        let node = Target::Node(m);
+        for _ in 0..1 + rng.below(2) {
+            let t = window(&mut rng);
+            let d = round_ms(0.3 + rng.unit() * 2.5);
+            let rate = Rate((100_000 + rng.below(500_000)) as u32);
+            match rng.below(7) {
+                0 => {
+                    timeline.push(at(t, Action::Kill(node.clone())));
+                    timeline.push(at(t + d, Action::Restart(node.clone())));
+                }
+                1 => {
+                    timeline.push(at(t, Action::Pause(node.clone())));
+                    timeline.push(at(t + d, Action::Resume(node.clone())));
+                }
+                2 => timeline.push(at(
+                    t,
+                    Action::Drop {
+                        target: node.clone(),
+                        rate,
+                    },
+                )),
+                3 => timeline.push(at(
+                    t,
+                    Action::Corrupt {
+                        target: node.clone(),
+                        rate,
+                    },
+                )),
+                4 => {
+                    liars.push(m);
+                    timeline.push(at(
+                        t,
+                        Action::Lie {
+                            target: node.clone(),
+                            byte: LIE,
+                        },
+                    ));
+                }
+                5 => timeline.push(at(
+                    t,
+                    Action::IrBreak {
+                        target: node.clone(),
+                        ports: Vec::new(),
+                    },
+                )),
+                _ => timeline.push(at(
+                    t,
+                    Action::IrNoise {
+                        target: node.clone(),
+                        rate,
+                    },
+                )),
+            }
+        }
+    }
+    if rng.chance(0.5) {
+        let size = 1 + rng.below(n as u64 - 1) as usize;
+        let a = rng.pick(&ids, size);
+        timeline.push(at(
+            window(&mut rng),
+            Action::Cut {
+                segment: 0,
+                a,
+                b: Vec::new(),
+            },
+        ));
+    }
+    timeline.push(at(HEAL_S, Action::Heal));
+    timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+    liars.sort_unstable();
+    liars.dedup();
+    Schedule {
+        seed,
+        scenario,
+        timeline,
+        faulty,
+        liars,
+        broadcasts: vec![WALK, TURN_LEFT],
+    }
+}
+
+/// Plays one seed's schedule and checks safety and liveness.
+pub fn run(seed: u64) -> Outcome {
+    let sched = schedule(seed);
+    let mut sim = Sim::new(&SimConfig::new(sched.scenario.clone(), seed));
+    sim.record_steps = true;
+    sim.schedule_timeline(&sched.timeline);
+    let heal = SimTime::from_secs_f64(HEAL_S);
+    let deadline = heal.plus_us(LIVENESS_US);
+    let mut out = Outcome {
+        seed,
+        faults: sched
+            .timeline
+            .iter()
+            .filter(|a| !matches!(a.action, Action::Broadcast(_)))
+            .count(),
+        ..Outcome::default()
+    };
+    sim.run_while(deadline, |s| !(s.now > heal && converged(s, heal)));
+    if sim.now > heal && converged(&sim, heal) {
+        out.heal_to_decided_s = Some(sim.now.since(heal) as f64 / 1e6);
+    } else {
+        out.violations.push(format!(
+            "liveness: {:.1} s after heal the running modules do not agree and step: {:?}",
+            LIVENESS_US as f64 / 1e6,
+            sim.decisions()
+        ));
+    }
+    // Let the swarm step on a little so the last Go steps are checked too.
+    let end = sim.now.plus_us(4 * timing::GAIT_STEP_US);
+    sim.run_until(end);
+    // Safety 1: one gait per step.
+    // Modules playing one Go frame play it within the same few milliseconds; two Go frames
+    // with one step number from two coordinators at once (a split brain) land together too.
+    let half = SAME_STEP_US;
+    // Among correct modules: a faulty one (dropping its own frames, say) may believe itself
+    // coordinator and step alone; what matters is that it never splits the correct ones.
+    let mut steps: Vec<_> = sim
+        .steps
+        .iter()
+        .filter(|r| !sched.faulty.contains(&r.node))
+        .copied()
+        .collect();
+    steps.sort_by_key(|r| (r.step, r.at));
+    out.steps_checked = steps.len();
+    for (i, a) in steps.iter().enumerate() {
+        for b in steps[i + 1..].iter().take_while(|b| b.step == a.step) {
+            if b.at.since(a.at) <= half && a.command != b.command && a.node != b.node {
+                out.violations.push(format!(
+                    "safety: step {} played as {:#04x} by {:#04x} at {:.3} s and as {:#04x} by {:#04x} at {:.3} s",
+                    a.step,
+                    a.command,
+                    a.node,
+                    a.at.0 as f64 / 1e6,
+                    b.command,
+                    b.node,
+                    b.at.0 as f64 / 1e6
+                ));
+            }
+        }
+    }
+    // Safety 2: an honest module only decides what was broadcast.
+    for (t, node, command) in &sim.decided {
+        if sched.liars.contains(node) {
+            continue;
+        }
+        out.decisions_checked += 1;
+        if !sched.broadcasts.contains(command) {
+            out.violations.push(format!(
+                "safety: honest {node:#04x} decided {command:#04x} at {:.3} s (never broadcast)",
+                t.0 as f64 / 1e6
+            ));
+        }
+    }
+    for (t, a, _) in &sim.applied {
+        if matches!(a, Action::Kill(_))
+            && let Some(s) = sim.steps.iter().find(|s| s.at > *t)
+        {
+            out.kill_to_step_s.push(s.at.since(*t) as f64 / 1e6);
+        }
+    }
+    out.frames = sim.traffic.frames;
+    out.crc_errors = sim
+        .modules
+        .values()
+        .map(|s| s.module.counters.crc_errors)
+        .sum();
+    out
+}
+
+/// Every running module holds the same decision, and for a gait has stepped since `since`.
+fn converged(sim: &Sim, since: SimTime) -> bool {
+    let d = sim.decisions();
+    let mut values = d.values();
+    let Some(first) = values.next() else {
+        return true;
+    };
+    if values.any(|v| v != first) {
+        return false;
+    }
+    match first {
+        Some(c) if *c != bus::catalog::ir_command::STOP && *c != bus::catalog::ir_command::LIMP => {
+            d.keys().all(|n| {
+                sim.steps
+                    .iter()
+                    .rev()
+                    .take_while(|s| s.at > since)
+                    .any(|s| s.node == *n && s.command == *c)
+            })
+        }
+        _ => true,
+    }
+}
+
+/// A schedule as text, for a failure message.
+pub fn describe(s: &Schedule) -> String {
+    let mut t = format!(
+        "seed {} : {} modules {:?}, faulty {:?}, liars {:?}\n",
+        s.seed,
+        s.scenario.modules.len(),
+        s.scenario.module_ids(),
+        s.faulty,
+        s.liars
+    );
+    for a in &s.timeline {
+        t.push_str(&format!("  {:>7.3} s  {:?}\n", a.t, a.action));
+    }
+    t
+}
