@@ -54,10 +54,12 @@ fn finished_run() -> &'static Path {
                 "debug",
                 "--at",
                 "1:servo:all:4500",
+                // Dead after 2.5 heartbeat periods: the last beat before the kill is at 2 s,
+                // so the others see 0x17 leave at 4.5 s, well before it restarts at 6 s.
                 "--at",
-                "3:kill:0x17",
+                "2.5:kill:0x17",
                 "--at",
-                "4.5:restart:0x17",
+                "6:restart:0x17",
                 "--at",
                 "5:servo:0x12:-3000",
             ],
@@ -336,8 +338,8 @@ fn trace_has_a_track_per_process_monotonic_timestamps_and_the_faults() {
         .iter()
         .map(|e| e["args"]["action"].as_str().unwrap())
         .collect();
-    assert!(actions.contains(&"3:kill:0x17"), "{actions:?}");
-    assert!(actions.contains(&"4.5:restart:0x17"), "{actions:?}");
+    assert!(actions.contains(&"2.5:kill:0x17"), "{actions:?}");
+    assert!(actions.contains(&"6:restart:0x17"), "{actions:?}");
     let m17 = pid_of["module-0x17"];
     assert!(
         events
