@@ -230,7 +230,7 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         });
         wire.poll(ctx.clock.now(), &mut deliveries);
         let mut urgent = false;
-        for d in deliveries.drain(..) {
+        for d in &deliveries {
             let class = crate::catalog::class_of(d.frame.id());
             urgent |=
                 class != crate::catalog::class::HEARTBEAT && class != crate::catalog::class::SENSOR;
@@ -241,33 +241,46 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
                     frame: d.frame,
                 },
             )?;
-            writeln!(
-                record,
-                "{}",
-                candump::format_line(ctx.clock.unix_us_at(d.at), &iface, &d.frame)
-            )?;
         }
         let delivered_now = fanout.sent - stats.frames_tx;
         stats.frames_tx = fanout.sent;
         if delivered_now > 0 {
-            record.flush()?;
             lazy_pending = true;
         }
+        // Wake the nodes first; the recording is written after, off the latency path.
         if lazy_pending && (urgent || last_notify.elapsed() >= LAZY_WAKE) {
             fanout.notify().ok();
             last_notify = std::time::Instant::now();
             lazy_pending = false;
         }
-        let rx = inbox.counters();
-        stats.frames_rx = rx.received;
-        stats.decode_errors = rx.decode_errors;
-        stats.rx_dropped = rx.dropped;
-        stats.sim_s = now.as_secs_f64();
-        stats.extra = serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
+        if !deliveries.is_empty() {
+            for d in deliveries.drain(..) {
+                writeln!(
+                    record,
+                    "{}",
+                    candump::format_line(ctx.clock.unix_us_at(d.at), &iface, &d.frame)
+                )?;
+            }
+            // Flushed every batch: a SIGKILLed wire loses no recorded frame.
+            record.flush()?;
+        }
         if flush_stats {
+            let rx = inbox.counters();
+            stats.frames_rx = rx.received;
+            stats.decode_errors = rx.decode_errors;
+            stats.rx_dropped = rx.dropped;
+            stats.sim_s = now.as_secs_f64();
+            stats.extra =
+                serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
+    let rx = inbox.counters();
+    stats.frames_rx = rx.received;
+    stats.decode_errors = rx.decode_errors;
+    stats.rx_dropped = rx.dropped;
+    stats.sim_s = ctx.clock.now().as_secs_f64();
+    stats.extra = serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
     let _ = stats.write_to(&ctx.stats_path());
     record.flush()?;
     tracing::info!(frames = wire.counters.frames, "wire down");
