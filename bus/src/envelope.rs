@@ -45,6 +45,26 @@ pub enum Body {
     BoardCommand { byte: u8 },
     /// The hand-held jammer board: `Some(byte)` switches it on sending `byte`, `None` off.
     Jammer { byte: Option<u8> },
+    /// A fault for one process over its control channel (launcher or `ckbot chaos` -> a
+    /// module's `ckbot/ctl/<id>` or the world's control channel).
+    Fault(FaultCmd),
+}
+
+/// A fault as it travels to the process that carries it out (rates in parts per million).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FaultCmd {
+    /// Module: lose this share of its outgoing CAN frames.
+    Drop { rate_ppm: u32, seed: u64 },
+    /// Module: flip a bit in this share of its outgoing CAN frames (after the CRC).
+    Corrupt { rate_ppm: u32, seed: u64 },
+    /// Module: report `byte` as its observation.
+    Lie { byte: u8 },
+    /// World: `node`'s receivers on `ports` hear nothing (empty set: all of them).
+    IrBreak { node: NodeId, ports: PortSet },
+    /// World: `node`'s receivers misread with this extra probability.
+    IrNoise { node: NodeId, rate_ppm: u32 },
+    /// Undo every fault this process carries.
+    Heal,
 }
 
 /// One sample on the bus.

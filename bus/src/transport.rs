@@ -87,6 +87,10 @@ pub fn ir_tx() -> String {
 pub fn ir_rx(node: u8) -> String {
     format!("ckbot/ir/rx/{node:02x}")
 }
+/// Faults for one module (launcher or `ckbot chaos` -> module).
+pub fn module_ctl(node: u8) -> String {
+    format!("ckbot/ctl/{node:02x}")
+}
 /// Control of the world by the user: board commands, the jammer.
 pub fn world_ctl() -> String {
     "ckbot/world/ctl".to_string()

@@ -3,6 +3,7 @@
 //! the launcher starts its children by re-executing its own binary, so one build has everything.
 
 pub mod cmd_broadcast;
+pub mod cmd_chaos;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
@@ -41,6 +42,9 @@ pub enum Command {
     Recognize(cmd_recognize::RecognizeArgs),
     /// Make a live run's broadcaster boards send a command.
     Broadcast(cmd_broadcast::BroadcastArgs),
+    /// Inject a fault into a live run: kill, pause, resume, drop, corrupt, lie, ir-break,
+    /// ir-noise, jam, heal (e.g. `ckbot chaos corrupt 0x15 0.2`).
+    Chaos(cmd_chaos::ChaosArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),
     /// Merged JSON logs of every process in time order ([m12] prefixes); -f follows.
@@ -120,6 +124,7 @@ pub fn main_entry() -> ExitCode {
         Command::Ps(args) => exit(ps::ps(&args)),
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),
         Command::Broadcast(args) => exit(cmd_broadcast::run(&args)),
+        Command::Chaos(args) => exit(cmd_chaos::run(&args)),
         Command::Experiment(args) => exit(experiment::run(&args)),
         Command::Logs(args) => exit(views::logs::run(&args)),
         Command::Dump(args) => exit(views::dump::dump(&args)),

@@ -21,7 +21,7 @@ use bus::process::{Context, WireSpec};
 use bus::stats::ProcessStats;
 use bus::transport::{self, Sender, Shape};
 use bus::wire::Timing;
-use bus::{Body, Origin, SimClock};
+use bus::{Body, FaultCmd, Origin, SimClock};
 use scenarios::{Action, Scenario, Target, TimedAction};
 
 use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
@@ -182,17 +182,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
     let segments = scenario.segments();
     for a in &scenario.timeline {
-        if !matches!(
-            a.action,
-            Action::Servo { .. }
-                | Action::Kill(_)
-                | Action::Restart(_)
-                | Action::Pause(_)
-                | Action::Resume(_)
-                | Action::Broadcast(_)
-                | Action::Jam(_)
-                | Action::Heal
-        ) {
+        if matches!(a.action, Action::Cut { .. }) {
             return bad_input(format!(
                 "--at/timeline '{}': '{}' runs in the simulation (sim crate) but not yet on live processes",
                 a.text,
@@ -351,6 +341,8 @@ struct Supervisor {
     bus_node: Option<transport::IpcNode>,
     bus_tx: BTreeMap<u8, Sender>,
     world_ctl: Option<Sender>,
+    /// Per-module fault channels (`ckbot/ctl/<id>`), opened on first use.
+    module_ctl: BTreeMap<u8, Sender>,
     broadcasts: Vec<(f64, u8)>,
     membership_agreed: Option<f64>,
     agreed_coordinator: Option<u8>,
@@ -442,6 +434,7 @@ impl Supervisor {
             bus_node: None,
             bus_tx: BTreeMap::new(),
             world_ctl: None,
+            module_ctl: BTreeMap::new(),
             broadcasts: Vec::new(),
             membership_agreed: None,
             agreed_coordinator: None,
@@ -744,10 +737,12 @@ impl Supervisor {
             Action::Pause(t) => ("pause", t),
             Action::Resume(t) => ("resume", t),
             Action::Heal => ("heal", &Target::All),
-            other => anyhow::bail!(
-                "'{}' is not carried out on live processes yet",
-                other.name()
-            ),
+            Action::Drop { target, .. }
+            | Action::Corrupt { target, .. }
+            | Action::Lie { target, .. }
+            | Action::IrBreak { target, .. }
+            | Action::IrNoise { target, .. } => (a.action.name(), target),
+            Action::Cut { .. } => anyhow::bail!("'cut' is not carried out on live processes yet"),
         };
         let idx = self.resolve(target);
         let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
@@ -787,6 +782,13 @@ impl Supervisor {
                         unsafe { libc::kill(pid as i32, sig) };
                     }
                 }
+                if kind == "heal" {
+                    // Receiver faults live in the world, send faults in each module.
+                    self.send_world(Body::Fault(FaultCmd::Heal))?;
+                    for node in self.alive_modules() {
+                        self.send_module_ctl(node, FaultCmd::Heal)?;
+                    }
+                }
             }
             Action::Broadcast(_) | Action::Jam(_) => {}
             Action::Kill(_) | Action::Restart(_) => {
@@ -809,8 +811,22 @@ impl Supervisor {
             | Action::Corrupt { .. }
             | Action::Lie { .. }
             | Action::IrBreak { .. }
-            | Action::IrNoise { .. }
-            | Action::Cut { .. } => {}
+            | Action::IrNoise { .. } => {
+                let nodes: Vec<u8> = idx
+                    .iter()
+                    .filter_map(|i| self.children[*i].node_id)
+                    .collect();
+                for node in nodes {
+                    match fault_cmd(&a.action, node, self.seed ^ (now * 1e6) as u64) {
+                        Some(cmd @ (FaultCmd::IrBreak { .. } | FaultCmd::IrNoise { .. })) => {
+                            self.send_world(Body::Fault(cmd))?
+                        }
+                        Some(cmd) => self.send_module_ctl(node, cmd)?,
+                        None => {}
+                    }
+                }
+            }
+            Action::Cut { .. } => {}
         }
         let record = FaultRecord {
             sim_s: now,
@@ -837,6 +853,28 @@ impl Supervisor {
             }
             c.pid = None;
         }
+    }
+
+    /// A fault for one module over its control channel `ckbot/ctl/<id>`.
+    fn send_module_ctl(&mut self, node: u8, cmd: FaultCmd) -> anyhow::Result<()> {
+        if self.bus_node.is_none() {
+            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
+        }
+        if !self.module_ctl.contains_key(&node) {
+            let n = self.bus_node.as_ref().expect("created above");
+            let tx = Sender::open(
+                n,
+                &transport::module_ctl(node),
+                Shape::ManyToOne,
+                Origin::Launcher,
+            )?;
+            self.module_ctl.insert(node, tx);
+        }
+        let now = self.clock.now().micros();
+        let tx = self.module_ctl.get_mut(&node).expect("opened above");
+        tx.publish(now, Body::Fault(cmd))?;
+        tx.notify()?;
+        Ok(())
     }
 
     /// The user's hand on the world: board commands and the jammer.
@@ -1125,7 +1163,22 @@ impl Supervisor {
             coordinator: self.agreed_coordinator,
             coordinator_changes: self.coordinator_changes,
             decisions: self.decisions(),
-            faults: self.faults.clone(),
+            faults: {
+                // The launcher's own timeline plus what `ckbot chaos` injected live.
+                let mut f = self.faults.clone();
+                f.extend(
+                    crate::views::faults::read(&self.run_dir)
+                        .into_iter()
+                        .filter(|l| l.source == "chaos")
+                        .map(|l| FaultRecord {
+                            sim_s: l.sim_s,
+                            action: l.action,
+                            targets: l.targets,
+                        }),
+                );
+                f.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
+                f
+            },
             processes,
             leftover_processes,
             leftover_shm_files,
@@ -1148,4 +1201,34 @@ impl Child {
             last_exit: String::new(),
         }
     }
+}
+
+/// The control-channel form of a module or receiver fault aimed at `node` (`None` for the
+/// actions that are not carried by a control channel).
+pub fn fault_cmd(action: &Action, node: u8, seed: u64) -> Option<FaultCmd> {
+    let seed = seed ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    Some(match action {
+        Action::Drop { rate, .. } => FaultCmd::Drop {
+            rate_ppm: rate.0,
+            seed,
+        },
+        Action::Corrupt { rate, .. } => FaultCmd::Corrupt {
+            rate_ppm: rate.0,
+            seed,
+        },
+        Action::Lie { byte, .. } => FaultCmd::Lie { byte: *byte },
+        Action::IrBreak { ports, .. } => {
+            let mut set = bus::PortSet::empty();
+            for p in ports {
+                set.insert(*p).ok()?;
+            }
+            FaultCmd::IrBreak { node, ports: set }
+        }
+        Action::IrNoise { rate, .. } => FaultCmd::IrNoise {
+            node,
+            rate_ppm: rate.0,
+        },
+        Action::Heal => FaultCmd::Heal,
+        _ => return None,
+    })
 }

@@ -13,9 +13,9 @@ use serde::{Deserialize, Serialize};
 use bus::process::Context;
 use bus::stats::ProcessStats;
 use bus::transport::{self, Receiver, Sender, Shape};
-use bus::{Body, NodeId, Origin};
+use bus::{Body, FaultCmd, NodeId, Origin};
 
-use crate::{GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+use crate::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
 use bus::catalog::ir_command;
 use bus::stats::DecisionStat;
 
@@ -70,10 +70,13 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
     let mut ir_out = Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?;
     let ir_in = Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?;
+    // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
+    let ctl_in = Receiver::open(&node, &transport::module_ctl(spec.node), Shape::ManyToOne)?;
 
     let waitset = transport::create_waitset()?;
     let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
     let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
+    let _ctl_guard = waitset.attach_notification(ctl_in.listener()).map_err(ws)?;
     // The state machine's deadlines (60 Hz servo ticks, heartbeats) wake us through a timerfd
     // at their exact monotonic time; the WaitSet timeout is only a backstop.
     let timer = transport::DeadlineTimer::new()?;
@@ -94,6 +97,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     };
     let mut out: Vec<Output> = Vec::new();
     let mut frames_rx = 0u64;
+    let mut faults_applied = 0u64;
+    let mut faults_before = 0u64;
     let mut membership_before = u64::MAX;
     let mut decisions_before = 0usize;
     let mut stepped_before = false;
@@ -141,6 +146,20 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
                 module.handle(now, Input::Ir(ir), &mut out);
             }
         });
+        ctl_in.drain(|env| {
+            let fault = match env.body {
+                Body::Fault(FaultCmd::Drop { rate_ppm, seed }) => Fault::Drop { rate_ppm, seed },
+                Body::Fault(FaultCmd::Corrupt { rate_ppm, seed }) => {
+                    Fault::Corrupt { rate_ppm, seed }
+                }
+                Body::Fault(FaultCmd::Lie { byte }) => Fault::Lie(byte),
+                Body::Fault(FaultCmd::Heal) => Fault::Heal,
+                _ => return,
+            };
+            tracing::warn!(fault = ?fault, from = ?env.origin, "fault injected");
+            faults_applied += 1;
+            module.handle(now, Input::Fault(fault), &mut out);
+        });
         module.handle(now, Input::Timer, &mut out);
         step.record("inputs", frames_rx + module.counters.ir_rx - inputs_before);
         step.record("outputs", out.len());
@@ -174,7 +193,9 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         let membership_changed = module.membership_version() != membership_before;
         let decision_changed = module.history.len() != decisions_before
             || module.history.last().and_then(|d| d.first_step).is_some() != stepped_before;
-        if flush_stats || membership_changed || decision_changed {
+        let fault_applied = faults_applied != faults_before;
+        faults_before = faults_applied;
+        if flush_stats || membership_changed || decision_changed || fault_applied {
             decisions_before = module.history.len();
             stepped_before = module.history.last().and_then(|d| d.first_step).is_some();
             membership_before = module.membership_version();
@@ -187,6 +208,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
                 can_out.sent + ir_out.sent,
                 now.as_secs_f64(),
             );
+            // `ckbot chaos` reads this to know its fault arrived.
+            stats.extra["faults_applied"] = serde_json::json!(faults_applied);
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
@@ -289,5 +312,12 @@ fn fill_stats(
         "ir_ignored": module.counters.ir_ignored,
         "limp": module.is_limp(),
         "servo_goal": module.servo_goal(),
+        "crc_errors": module.counters.crc_errors,
+        "fault_dropped": module.counters.fault_dropped,
+        "fault_corrupted": module.counters.fault_corrupted,
+        "go_withheld": module.counters.go_withheld,
+        "fault_drop_ppm": module.faults().0,
+        "fault_corrupt_ppm": module.faults().1,
+        "lie": module.faults().2.and_then(ir_command::name),
     });
 }

@@ -59,6 +59,8 @@ pub enum WorldInput {
     Jammer(Option<u8>),
     /// A deadline (the next board burst) may have passed.
     Timer,
+    /// A receiver fault (`ir-break`, `ir-noise`) or `heal`, from the control channel.
+    Fault(bus::FaultCmd),
 }
 
 /// The face ports a two-face link port spans.
@@ -114,6 +116,24 @@ impl World {
                 }
             }
             WorldInput::Timer => {}
+            WorldInput::Fault(f) => {
+                if let Some(floor) = &mut self.floor {
+                    match f {
+                        bus::FaultCmd::IrBreak { node, ports } => {
+                            let ports: Vec<u8> = ports.iter().collect();
+                            floor.break_ports(node, &ports);
+                        }
+                        bus::FaultCmd::IrNoise { node, rate_ppm } => {
+                            floor.set_noise(node, rate_ppm as f64 / 1e6)
+                        }
+                        bus::FaultCmd::Heal => floor.heal(),
+                        // Send faults are the modules' own.
+                        bus::FaultCmd::Drop { .. }
+                        | bus::FaultCmd::Corrupt { .. }
+                        | bus::FaultCmd::Lie { .. } => {}
+                    }
+                }
+            }
         }
         if let Some(f) = &mut self.floor {
             let mut bursts = Vec::new();

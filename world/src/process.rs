@@ -96,6 +96,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
             let input = match env.body {
                 Body::BoardCommand { byte } => WorldInput::BoardCommand(byte),
                 Body::Jammer { byte } => WorldInput::Jammer(byte),
+                Body::Fault(f) => WorldInput::Fault(f),
                 _ => return,
             };
             tracing::info!(sim_s = now.as_secs_f64(), input = ?input, "control");

@@ -1,0 +1,255 @@
+//! Chaos on real processes: faults from the timeline and from `ckbot chaos` on a live run.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use tests::*;
+
+const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
+
+fn summary_of(child: std::process::Child) -> serde_json::Value {
+    let (code, stdout, stderr) = finish(child, Duration::from_secs(180));
+    assert_eq!(code, Some(0), "stderr: {stderr}");
+    serde_json::from_str(stdout.trim()).expect("summary JSON")
+}
+
+fn chaos(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = Command::new(EXE)
+        .arg("chaos")
+        .args(args)
+        .arg("--run-dir")
+        .arg(dir)
+        .output()
+        .expect("run ckbot chaos");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
+    stats(dir, &format!("module-{id:#04x}")).expect("module stats")
+}
+
+fn prefix_of(s: &serde_json::Value) -> String {
+    s["prefix"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_decides_walk() {
+    let dir = run_dir("chaos-corrupt");
+    let s = summary_of(spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "10",
+            "--at",
+            "2.2:corrupt:0x12:0.2",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    ));
+    let crc: u64 = CATERPILLAR_IDS
+        .iter()
+        .filter(|id| **id != 0x12)
+        .map(|id| {
+            module_stats(&dir, *id)["extra"]["crc_errors"]
+                .as_u64()
+                .unwrap()
+        })
+        .sum();
+    let corrupted = module_stats(&dir, 0x12)["extra"]["fault_corrupted"]
+        .as_u64()
+        .unwrap();
+    assert!(corrupted > 0, "0x12 corrupted frames");
+    // Every corrupted frame reaches the six others, each rejects it.
+    assert_eq!(crc, 6 * corrupted, "the others counted CRC errors");
+    for id in CATERPILLAR_IDS {
+        assert_eq!(module_stats(&dir, id)["decision"], "walk", "{id:#04x}");
+    }
+    assert!(
+        s["faults"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|f| f["action"] == "2.2:corrupt:0x12:0.2"),
+        "{}",
+        s["faults"]
+    );
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
+
+#[test]
+fn the_coordinator_killed_mid_walk_hands_over_and_rejoins_on_restart_with_the_decision() {
+    let dir = run_dir("chaos-coordinator");
+    let s = summary_of(spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "14",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            "6:kill:coordinator",
+            "--at",
+            "9:restart:0x12",
+        ],
+    ));
+    // 0x17 (next-lowest) took over the Go sync, then handed it back to the restarted 0x12.
+    let m17 = module_stats(&dir, 0x17);
+    assert!(
+        m17["extra"]["coordinator_changes"].as_u64().unwrap() >= 2,
+        "{m17}"
+    );
+    assert!(m17["extra"]["go_sent"].as_u64().unwrap() > 0, "{m17}");
+    for id in CATERPILLAR_IDS {
+        let st = module_stats(&dir, id);
+        assert_eq!(st["decision"], "walk", "{id:#04x} walks: {st}");
+        assert!(st["gait_step"].as_u64().is_some(), "{id:#04x} steps");
+        let live: Vec<u64> = st["live_nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|v| v.as_u64())
+            .collect();
+        assert_eq!(live.len(), 7, "{id:#04x} sees all 7 again");
+    }
+    // The restarted 0x12 took the decision from the bus (heartbeat votes / Go), then led again.
+    let m12 = module_stats(&dir, 0x12);
+    assert_eq!(m12["coordinator"], 0x12);
+    let procs = s["modules"].as_array().unwrap();
+    let r = procs.iter().find(|m| m["node_id"] == 0x12).unwrap();
+    assert_eq!(r["restarts"], 1, "{r}");
+}
+
+#[test]
+fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
+    let dir = run_dir("chaos-live");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "16",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "swarm formed"
+    );
+    // Bad input names what is wrong and exits 2.
+    let (code, _, err) = chaos(&dir, &["explode", "all"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("<fault>") && err.contains("unknown action"),
+        "{err}"
+    );
+    let (code, _, err) = chaos(&dir, &["lie", "0x99", "walk"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("<target>"), "{err}");
+    let (code, _, err) = chaos(&dir, &["cut", "0", "0x12"]);
+    assert_eq!(code, Some(2), "{err}");
+    // A lying minority of two: the honest majority still decides walk.
+    for id in ["0x21", "0x3e"] {
+        let (code, out, err) = chaos(&dir, &["lie", id, "turn-right"]);
+        assert_eq!(code, Some(0), "{out} {err}");
+    }
+    assert!(wait_for(Duration::from_secs(30), || {
+        module_stats(&dir, 0x21)["extra"]["lie"] == "turn-right"
+    }));
+    let (code, _, err) = chaos(&dir, &["pause", "0x17"]);
+    assert_eq!(code, Some(0), "{err}");
+    let (code, _, err) = chaos(&dir, &["resume", "0x17"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(wait_for(Duration::from_secs(60), || {
+        [0x12u8, 0x17, 0x1C, 0x2B, 0x30]
+            .iter()
+            .all(|id| module_stats(&dir, *id)["decision"] == "walk")
+    }));
+    let (code, _, err) = chaos(&dir, &["heal"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(wait_for(Duration::from_secs(30), || {
+        module_stats(&dir, 0x21)["extra"]["lie"].is_null()
+    }));
+    let s = summary_of(child);
+    let faults = s["faults"].as_array().unwrap();
+    for kind in ["lie", "pause", "resume", "heal"] {
+        assert!(
+            faults
+                .iter()
+                .any(|f| f["action"].as_str().unwrap().contains(&format!(":{kind}"))),
+            "{kind} recorded: {faults:?}"
+        );
+    }
+    let merged = faults::read_lines(&dir);
+    assert!(merged.iter().any(|l| l.contains("\"source\":\"chaos\"")));
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
+
+mod faults {
+    pub fn read_lines(dir: &std::path::Path) -> Vec<String> {
+        std::fs::read_to_string(dir.join("faults.jsonl"))
+            .unwrap_or_default()
+            .lines()
+            .map(String::from)
+            .collect()
+    }
+}
+
+#[test]
+fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
+    let dir = run_dir("chaos-sigkill");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "60",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            "3.5:pause:0x1c",
+            "--at",
+            "4:corrupt:0x21:0.3",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "swarm formed"
+    );
+    assert!(wait_for(Duration::from_secs(30), || {
+        std::fs::read_to_string(dir.join("faults.jsonl")).is_ok_and(|t| t.contains("corrupt"))
+    }));
+    let pids = child_pids(&dir);
+    assert!(pids.len() >= 9, "{pids:?}");
+    let prefix = processes(&dir).unwrap()["prefix"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    let _ = finish(child, Duration::from_secs(5));
+    assert!(
+        wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p))),
+        "children left: {:?}",
+        pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+    );
+    clean_shm(&prefix);
+}
