@@ -558,12 +558,16 @@ mod tests {
     }
 
     #[test]
-    fn boards_burst_every_100_ms_for_3_s() {
+    fn boards_burst_every_100_ms_while_they_repeat() {
         let mut f = quadruped();
         let mut out = Vec::new();
         f.broadcast(SimTime::ZERO, LIMP);
         f.run(SimTime::from_secs_f64(10.0), &mut out);
-        assert_eq!(f.bursts, 30);
+        assert_eq!(
+            f.bursts,
+            timing::BOARD_REPEAT_US / timing::BOARD_BURST_PERIOD_US,
+            "6 s of bursts"
+        );
         assert_eq!(f.next_deadline(), None);
     }
 }
