@@ -55,7 +55,13 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
             "pid": pid,
             "node_id": p["node_id"],
             "virtual_id": stats.as_ref().and_then(|s| s.virtual_id),
-            "state": if running { "running" } else { "exited" },
+            // running / paused (SIGSTOP) / backoff (the supervisor restarts it soon) / exited.
+            "state": match (running, p["state"].as_str()) {
+                (true, Some("paused")) => "paused",
+                (true, _) => "running",
+                (false, Some("backoff")) => "backoff",
+                (false, _) => "exited",
+            },
             "restarts": p["restarts"],
             "last_exit": p["last_exit"],
             "sim_s": stats.as_ref().map(|s| s.sim_s),

@@ -22,7 +22,7 @@ use bus::stats::ProcessStats;
 use bus::transport::{self, Sender, Shape};
 use bus::wire::Timing;
 use bus::{Body, FaultCmd, Origin, SimClock};
-use scenarios::{Action, Scenario, Target, TimedAction};
+use scenarios::{Action, RestartPolicy, Scenario, Supervision, Target, TimedAction};
 
 use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
 use crate::{EXIT_BAD_INPUT, EXIT_RUN_FAILED};
@@ -128,6 +128,17 @@ struct Child {
     cpu_seconds: f64,
     max_rss_kb: u64,
     last_exit: String,
+    policy: RestartPolicy,
+    /// Killed on purpose by the timeline (not a failure; `on-failure` leaves it dead).
+    held: bool,
+    /// SIGSTOPped by the timeline.
+    paused: bool,
+    /// Sim time at which the supervisor starts it again (backoff).
+    restart_at: Option<f64>,
+    /// Sim times of the supervisor's restarts of it (restart intensity).
+    restart_log: Vec<f64>,
+    /// Wall clock (µs) of its last death, to match an operator's kill in `faults.jsonl`.
+    died_wall_us: u64,
 }
 
 #[derive(serde::Serialize)]
@@ -348,6 +359,10 @@ struct Supervisor {
     agreed_coordinator: Option<u8>,
     coordinator_changes: u32,
     started: Instant,
+    supervision: Supervision,
+    /// Set when a process exceeded its restart intensity: the run fails (exit 1).
+    failed: Option<String>,
+    stopping: bool,
 }
 
 impl Supervisor {
@@ -368,7 +383,7 @@ impl Supervisor {
             clock,
             name: name.to_string(),
         };
-        let mut children = Vec::new();
+        let mut children: Vec<Child> = Vec::new();
         for seg in scenario.segments() {
             let name = format!("wire-{}", bus::process::iface(seg));
             let spec = WireSpec {
@@ -415,6 +430,13 @@ impl Supervisor {
                 serde_json::to_string(&spec)?,
             ));
         }
+        for c in &mut children {
+            c.policy = match c.role {
+                Role::Wire => scenario.supervisor.wire,
+                Role::World => scenario.supervisor.world,
+                Role::Module => scenario.supervisor.modules,
+            };
+        }
         Ok(Supervisor {
             run_dir: run_dir.to_path_buf(),
             prefix: prefix.to_string(),
@@ -440,6 +462,9 @@ impl Supervisor {
             agreed_coordinator: None,
             coordinator_changes: 0,
             started: Instant::now(),
+            supervision: scenario.supervisor.clone(),
+            failed: None,
+            stopping: false,
         })
     }
 
@@ -463,6 +488,11 @@ impl Supervisor {
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();
+            if let Some(why) = self.failed.take() {
+                self.poll_membership();
+                anyhow::bail!("{why}");
+            }
+            self.restart_due(now)?;
             if now >= duration {
                 self.poll_membership();
                 if !quiet {
@@ -609,11 +639,97 @@ impl Supervisor {
                         c.name, pid, c.last_exit
                     );
                 }
+                c.died_wall_us = bus::logfmt::wall_us();
+                let failure = !c.last_exit.starts_with("exit 0");
+                let restart = !block
+                    && !self.stopping
+                    && match c.policy {
+                        RestartPolicy::Never => false,
+                        RestartPolicy::OnFailure => failure && !c.held,
+                        RestartPolicy::Always => true,
+                    };
+                if restart {
+                    let now = self.clock.now().as_secs_f64();
+                    let sv = &self.supervision;
+                    c.restart_log.retain(|t| now - t < sv.window_s);
+                    if c.restart_log.len() as u32 >= sv.max_restarts {
+                        let why = format!(
+                            "{} ended {} times in {} s sim (last: {}): restart intensity {} in {} s exceeded, the run fails",
+                            c.name,
+                            c.restart_log.len() + 1,
+                            sv.window_s,
+                            c.last_exit,
+                            sv.max_restarts,
+                            sv.window_s
+                        );
+                        tracing::error!(sim_s = now, process = %c.name, "{why}");
+                        self.failed = Some(why);
+                    } else {
+                        // Exponential backoff: base, 2x, 4x ... capped.
+                        let backoff = (sv.backoff_s * 2f64.powi(c.restart_log.len() as i32))
+                            .min(sv.backoff_max_s);
+                        c.restart_at = Some(now + backoff);
+                        tracing::warn!(
+                            sim_s = now,
+                            process = %c.name,
+                            exit = %c.last_exit,
+                            backoff_s = backoff,
+                            "supervisor restarts it after backoff"
+                        );
+                    }
+                }
             }
         }
         if !block {
             self.write_processes();
         }
+    }
+
+    /// Starts again the children whose backoff has passed (same name, node id and services).
+    fn restart_due(&mut self, now: f64) -> anyhow::Result<()> {
+        let due: Vec<usize> = (0..self.children.len())
+            .filter(|i| self.children[*i].restart_at.is_some_and(|t| t <= now))
+            .collect();
+        // A kill the operator gave with `ckbot top` is deliberate, like a timeline kill.
+        let operator_kills: Vec<(u64, Vec<String>)> = if due.is_empty() {
+            Vec::new()
+        } else {
+            crate::views::faults::read(&self.run_dir)
+                .into_iter()
+                .filter(|l| l.source == "top" && l.kind == "kill")
+                .map(|l| (l.wall_us, l.targets))
+                .collect()
+        };
+        for i in due {
+            let c = &mut self.children[i];
+            c.restart_at = None;
+            if c.pid.is_some() {
+                continue;
+            }
+            if c.policy == RestartPolicy::OnFailure
+                && operator_kills
+                    .iter()
+                    .any(|(w, t)| t.contains(&c.name) && *w + 5_000_000 >= c.died_wall_us)
+            {
+                c.held = true;
+                continue;
+            }
+            c.restarts += 1;
+            c.restart_log.push(now);
+            let record = FaultRecord {
+                sim_s: now,
+                action: format!(
+                    "{now:.3}:restart:{} (supervisor, after {})",
+                    c.name, c.last_exit
+                ),
+                targets: vec![c.name.clone()],
+            };
+            self.spawn(i)?;
+            crate::views::faults::append(&self.run_dir, &record);
+            self.faults.push(record);
+        }
+        self.write_processes();
+        Ok(())
     }
 
     fn write_processes(&self) {
@@ -626,7 +742,12 @@ impl Supervisor {
                 pid: c.pid,
                 node_id: c.node_id,
                 restarts: c.restarts,
-                state: if c.pid.is_some() { "running" } else { "exited" },
+                state: match (c.pid.is_some(), c.paused, c.restart_at.is_some()) {
+                    (true, true, _) => "paused",
+                    (true, false, _) => "running",
+                    (false, _, true) => "backoff",
+                    (false, _, false) => "exited",
+                },
                 last_exit: &c.last_exit,
             })
             .collect();
@@ -781,7 +902,9 @@ impl Supervisor {
                         // SAFETY: signalling our own child.
                         unsafe { libc::kill(pid as i32, sig) };
                     }
+                    self.children[*i].paused = kind == "pause";
                 }
+                self.write_processes();
                 if kind == "heal" {
                     // Receiver faults live in the world, send faults in each module.
                     self.send_world(Body::Fault(FaultCmd::Heal))?;
@@ -801,8 +924,23 @@ impl Supervisor {
                 self.reap_these(&idx);
                 if kind == "restart" {
                     for i in &idx {
-                        self.children[*i].restarts += 1;
+                        let c = &mut self.children[*i];
+                        c.restarts += 1;
+                        c.held = false;
+                        c.paused = false;
+                        c.restart_at = None;
                         self.spawn(*i)?;
+                    }
+                } else {
+                    // A deliberate kill: `on-failure` leaves it dead, `always` restarts it.
+                    for i in &idx {
+                        let backoff = self.supervision.backoff_s;
+                        let c = &mut self.children[*i];
+                        c.held = true;
+                        c.paused = false;
+                        if c.policy == RestartPolicy::Always {
+                            c.restart_at = Some(now + backoff);
+                        }
                     }
                 }
                 self.write_processes();
@@ -922,6 +1060,7 @@ impl Supervisor {
 
     /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
     fn stop_all(&mut self) {
+        self.stopping = true;
         self.bus_tx.clear();
         self.world_ctl = None;
         self.bus_node = None;
@@ -1199,6 +1338,12 @@ impl Child {
             cpu_seconds: 0.0,
             max_rss_kb: 0,
             last_exit: String::new(),
+            policy: RestartPolicy::OnFailure,
+            held: false,
+            paused: false,
+            restart_at: None,
+            restart_log: Vec::new(),
+            died_wall_us: 0,
         }
     }
 }

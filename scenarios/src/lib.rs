@@ -327,6 +327,52 @@ pub struct Scenario {
     pub designated: Option<u8>,
     /// Gait library: `quadruped16`, or a chain of travelling waves.
     pub gaits: String,
+    /// Restart policies and intensity of the launcher's supervisor.
+    pub supervisor: Supervision,
+}
+
+/// When the launcher restarts a process that ended (Erlang/OTP's restart types).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Never: a dead process stays dead.
+    Never,
+    /// When it ended by a signal or a non-zero exit that the launcher did not cause (a crash,
+    /// an OOM kill, `ckbot chaos kill`). A timeline `kill` is the operator's deliberate fault:
+    /// the process stays dead until a timeline `restart`.
+    #[default]
+    OnFailure,
+    /// Whenever it ends before the run does, a timeline `kill` included.
+    Always,
+}
+
+/// The scenario's `[supervisor]` table: restart policy per role, restart intensity (at most
+/// `max_restarts` restarts of one process in `window_s` sim seconds, then the run fails with
+/// exit 1), and the exponential backoff between restarts (sim seconds).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Supervision {
+    pub modules: RestartPolicy,
+    pub wire: RestartPolicy,
+    pub world: RestartPolicy,
+    pub max_restarts: u32,
+    pub window_s: f64,
+    pub backoff_s: f64,
+    pub backoff_max_s: f64,
+}
+
+impl Default for Supervision {
+    fn default() -> Self {
+        Supervision {
+            modules: RestartPolicy::OnFailure,
+            wire: RestartPolicy::OnFailure,
+            world: RestartPolicy::OnFailure,
+            max_restarts: 5,
+            window_s: 30.0,
+            backoff_s: 0.1,
+            backoff_max_s: 3.2,
+        }
+    }
 }
 
 /// Vote modes a scenario may name.
@@ -368,6 +414,7 @@ struct RawScenario {
     pose: Pose,
     vote: Option<RawVote>,
     gaits: Option<String>,
+    supervisor: Option<Spanned<Supervision>>,
 }
 
 #[derive(Deserialize)]
@@ -665,6 +712,20 @@ impl Scenario {
             vote_mode,
             designated,
             gaits: raw.gaits.clone().unwrap_or_else(|| raw.name.clone()),
+            supervisor: match &raw.supervisor {
+                None => Supervision::default(),
+                Some(s) => {
+                    let v = s.get_ref();
+                    if !(v.window_s > 0.0 && v.backoff_s >= 0.0 && v.backoff_max_s >= v.backoff_s) {
+                        return Err(err(
+                            s.span().start,
+                            "[supervisor] needs window_s > 0 and 0 <= backoff_s <= backoff_max_s"
+                                .into(),
+                        ));
+                    }
+                    v.clone()
+                }
+            },
             name: raw.name,
             description: raw.description,
             source: path.to_string(),
@@ -720,6 +781,7 @@ impl Scenario {
             vote_mode: "majority".into(),
             designated: None,
             gaits: format!("chain{n}"),
+            supervisor: Supervision::default(),
         }
     }
 
@@ -1142,5 +1204,34 @@ mod tests {
                 rate: Rate(200_000)
             }
         );
+    }
+
+    #[test]
+    fn supervisor_table_parses_with_defaults_and_rejects_bad_values() {
+        let s = Scenario::parse("name = \"x\"\nmodules = [{ id = 1 }]\n", "d.toml").unwrap();
+        assert_eq!(s.supervisor, Supervision::default());
+        assert_eq!(s.supervisor.modules, RestartPolicy::OnFailure);
+        let s = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwire = \"always\"\nmodules = \"never\"\nmax_restarts = 2\n",
+            "s.toml",
+        )
+        .unwrap();
+        assert_eq!(s.supervisor.wire, RestartPolicy::Always);
+        assert_eq!(s.supervisor.modules, RestartPolicy::Never);
+        assert_eq!(s.supervisor.max_restarts, 2);
+        let e = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwire = \"sometimes\"\n",
+            "b.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("b.toml:"), "{e}");
+        let e = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwindow_s = 0\n",
+            "w.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("w.toml:") && e.contains("window_s"), "{e}");
     }
 }

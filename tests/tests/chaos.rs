@@ -253,3 +253,188 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     );
     clean_shm(&prefix);
 }
+
+/// caterpillar7 with a `[supervisor]` table appended (a scenario file of the test's own).
+fn caterpillar_with(dir: &Path, supervisor: &str) -> String {
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/caterpillar7.toml"),
+    )
+    .unwrap();
+    let path = dir.join("caterpillar7-supervised.toml");
+    std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+fn ps_row(dir: &Path, name: &str) -> serde_json::Value {
+    let out = Command::new(EXE)
+        .args(["ps", "--json", "--run-dir"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    rows.as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == name)
+        .cloned()
+        .unwrap()
+}
+
+#[test]
+fn a_crashed_module_is_restarted_by_the_supervisor_and_rejoins_with_the_decision() {
+    let dir = run_dir("chaos-crash");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "14",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    assert!(wait_for(Duration::from_secs(60), || {
+        module_stats(&dir, 0x21)["decision"] == "walk"
+    }));
+    // SIGKILL from outside the launcher: a failure, so `on-failure` restarts it.
+    let (code, _, err) = chaos(&dir, &["kill", "0x21"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        wait_for(
+            Duration::from_secs(30),
+            || ps_row(&dir, "module-0x21")["restarts"] == 1
+        ),
+        "restarted: {}",
+        ps_row(&dir, "module-0x21")
+    );
+    assert_eq!(ps_row(&dir, "module-0x21")["state"], "running");
+    let s = summary_of(child);
+    let st = module_stats(&dir, 0x21);
+    assert_eq!(st["decision"], "walk", "it resumed the decision: {st}");
+    assert_eq!(st["live_nodes"].as_array().unwrap().len(), 7);
+    assert!(
+        s["faults"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|f| f["action"].as_str().unwrap().contains("supervisor")),
+        "the supervisor's restart is recorded: {}",
+        s["faults"]
+    );
+}
+
+#[test]
+fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_and_walk_back() {
+    let dir = run_dir("chaos-wire");
+    // Back off 4 s sim so the modules notice the silent bus (2.5 heartbeat periods).
+    let scenario = caterpillar_with(&dir, "backoff_s = 4.0\nbackoff_max_s = 4.0");
+    let child = spawn_launch(
+        EXE,
+        &scenario,
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "20",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    assert!(wait_for(Duration::from_secs(60), || {
+        CATERPILLAR_IDS
+            .iter()
+            .all(|id| module_stats(&dir, *id)["gait_step"].as_u64().is_some())
+    }));
+    let (code, _, err) = chaos(&dir, &["kill", "wire:0"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        wait_for(
+            Duration::from_secs(30),
+            || ps_row(&dir, "wire-can0")["state"] == "backoff"
+        ),
+        "{}",
+        ps_row(&dir, "wire-can0")
+    );
+    // Alone, the coordinator withholds Go: nobody walks on a stale decision.
+    assert!(
+        wait_for(Duration::from_secs(30), || {
+            module_stats(&dir, 0x12)["extra"]["go_withheld"]
+                .as_u64()
+                .unwrap_or(0)
+                > 0
+        }),
+        "{}",
+        module_stats(&dir, 0x12)
+    );
+    let held: Vec<u64> = CATERPILLAR_IDS
+        .iter()
+        .map(|id| module_stats(&dir, *id)["gait_step"].as_u64().unwrap())
+        .collect();
+    // The supervisor restarts the wire; membership and the walk come back.
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    assert!(
+        wait_for(Duration::from_secs(30), || {
+            CATERPILLAR_IDS.iter().zip(&held).all(|(id, h)| {
+                module_stats(&dir, *id)["gait_step"]
+                    .as_u64()
+                    .is_some_and(|s| s > *h)
+            })
+        }),
+        "walking resumed"
+    );
+    let s = summary_of(child);
+    let wire = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "wire")
+        .unwrap()
+        .clone();
+    assert_eq!(wire["restarts"], 1, "{wire}");
+    for id in CATERPILLAR_IDS {
+        assert_eq!(module_stats(&dir, id)["decision"], "walk");
+    }
+}
+
+#[test]
+fn restart_intensity_exceeded_fails_the_run_with_exit_1() {
+    let dir = run_dir("chaos-intensity");
+    let scenario = caterpillar_with(&dir, "max_restarts = 1\nwindow_s = 60.0");
+    let child = spawn_launch(EXE, &scenario, &dir, &["--speed", "4", "--duration", "30"]);
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    let (code, _, err) = chaos(&dir, &["kill", "0x2b"]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(wait_for(Duration::from_secs(30), || {
+        ps_row(&dir, "module-0x2b")["restarts"] == 1
+            && ps_row(&dir, "module-0x2b")["state"] == "running"
+    }));
+    let (code, _, err) = chaos(&dir, &["kill", "0x2b"]);
+    assert_eq!(code, Some(0), "{err}");
+    let (code, _, stderr) = finish(child, Duration::from_secs(60));
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("restart intensity"), "{stderr}");
+    let procs = child_pids(&dir);
+    assert!(procs.iter().all(|p| !alive(*p)), "no orphans");
+}
