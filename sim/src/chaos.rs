@@ -300,3 +300,89 @@ pub fn describe(s: &Schedule) -> String {
     }
     t
 }
+
+/// What one Byzantine agreement trial found.
+#[derive(Clone, Debug, Default)]
+pub struct Agreement {
+    pub modules: usize,
+    pub liars: usize,
+    /// Decisions taken by correct modules.
+    pub decisions: usize,
+    /// Correct modules that decided something other than the broadcast command.
+    pub wrong: usize,
+    /// Distinct commands decided by correct modules (agreement: at most one).
+    pub distinct: usize,
+    /// Correct modules that decided the broadcast command by the end.
+    pub decided_right: usize,
+    /// CAN frames of votes and Go per decision (observations, heartbeats apart).
+    pub frames_per_decision: f64,
+}
+
+/// Seed 4.5's Byzantine case on the simulation: `liars` modules report a wrong command and
+/// switch it every 1.5 s (the worst a liar on a broadcast bus can do: it cannot tell receivers
+/// different things, so it changes its story over time), while a random half of the correct
+/// modules lose 30% of the frames they receive (frames lost at some receivers but not others).
+/// `liars = None` takes the mode's bound: floor((n-1)/3) for two-thirds, floor((n-1)/2) for
+/// majority.
+pub fn byzantine(seed: u64, mode: module_actor::VoteMode, liars: Option<usize>) -> Agreement {
+    let mut rng = Rng::new(seed ^ 0xB1_2A47);
+    let n = [4usize, 7, 10, 13][rng.below(4) as usize];
+    let f = liars.unwrap_or(match mode {
+        module_actor::VoteMode::TwoThirds => (n - 1) / 3,
+        _ => (n - 1) / 2,
+    });
+    let scenario = Scenario::chain(n);
+    let ids = scenario.module_ids();
+    let liar_ids = rng.pick(&ids, f);
+    let correct: Vec<u8> = ids
+        .iter()
+        .copied()
+        .filter(|i| !liar_ids.contains(i))
+        .collect();
+    let mut config = SimConfig::new(scenario, seed);
+    config.vote_mode = mode;
+    let mut sim = Sim::new(&config);
+    sim.record_steps = true;
+    let lossy = rng.pick(&correct, correct.len() / 2);
+    for m in &lossy {
+        sim.rx_loss.insert(*m, 300_000);
+    }
+    let mut timeline = vec![at(3.0, Action::Broadcast(WALK))];
+    for (k, t) in [2.5, 4.0, 5.5, 7.0, 8.5].iter().enumerate() {
+        let byte = if k % 2 == 0 { TURN_RIGHT } else { TURN_LEFT };
+        for l in &liar_ids {
+            timeline.push(at(
+                *t,
+                Action::Lie {
+                    target: Target::Node(*l),
+                    byte,
+                },
+            ));
+        }
+    }
+    sim.schedule_timeline(&timeline);
+    sim.run_until(SimTime::from_secs_f64(12.0));
+    let mut out = Agreement {
+        modules: n,
+        liars: f,
+        ..Agreement::default()
+    };
+    let mut commands = std::collections::BTreeSet::new();
+    for (_, node, command) in &sim.decided {
+        if correct.contains(node) {
+            out.decisions += 1;
+            commands.insert(*command);
+            if *command != WALK {
+                out.wrong += 1;
+            }
+        }
+    }
+    out.distinct = commands.len();
+    out.decided_right = correct
+        .iter()
+        .filter(|c| sim.module(**c).decision() == Some(WALK))
+        .count();
+    let per = (sim.traffic.observations + sim.traffic.go) as f64;
+    out.frames_per_decision = per / (out.decisions.max(1) as f64 / correct.len() as f64).max(1.0);
+    out
+}

@@ -118,6 +118,10 @@ pub struct Sim {
     pub decided: Vec<(SimTime, NodeId, u8)>,
     /// Every action applied: (when, action, the modules it resolved to).
     pub applied: Vec<(SimTime, Action, Vec<NodeId>)>,
+    /// Receiver-side loss (parts per million) per module: frames lost at some receivers but
+    /// not at others, the case that splits views (two-thirds agreement experiments).
+    pub rx_loss: BTreeMap<NodeId, u32>,
+    rx_rng: Rng,
 }
 
 impl Sim {
@@ -167,6 +171,8 @@ impl Sim {
             record_steps: false,
             decided: Vec::new(),
             applied: Vec::new(),
+            rx_loss: BTreeMap::new(),
+            rx_rng: Rng::new(config.seed ^ 0x5EC0_4D10),
         };
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
@@ -398,9 +404,14 @@ impl Sim {
                 Pending::Can { from, frame } => {
                     let ids: Vec<NodeId> = self.modules.keys().copied().collect();
                     for n in ids {
+                        let lost = self
+                            .rx_loss
+                            .get(&n)
+                            .is_some_and(|ppm| self.rx_rng.below(1_000_000) < *ppm as u64);
                         if Origin::Node(n) != from
                             && self.modules[&n].running()
                             && self.wire.reaches(from, n)
+                            && !lost
                         {
                             self.step_module(n, Input::Can { from, frame });
                         }

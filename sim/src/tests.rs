@@ -191,3 +191,35 @@ fn chaos_replay() {
     println!("{o:#?}");
     assert!(o.violations.is_empty(), "{}", chaos_fail(&o));
 }
+
+/// Trials of the Byzantine agreement test (`CKBOT_BYZANTINE_RUNS` overrides).
+const BYZANTINE_RUNS: u64 = 300;
+
+#[test]
+fn two_thirds_mode_agrees_with_a_lying_third_and_receiver_side_losses() {
+    let runs = std::env::var("CKBOT_BYZANTINE_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(BYZANTINE_RUNS);
+    let (mut decisions, mut right, mut correct_total) = (0, 0, 0);
+    for seed in 0..runs {
+        let a = chaos::byzantine(seed, VoteMode::TwoThirds, None);
+        assert!(
+            a.distinct <= 1 && a.wrong == 0,
+            "seed {seed}: correct modules disagreed: {a:?} (replay: chaos::byzantine({seed}, TwoThirds, None))"
+        );
+        decisions += a.decisions;
+        right += a.decided_right;
+        correct_total += a.modules - a.liars;
+    }
+    // The same with majority voting and up to half liars, for the contrast (reported).
+    let (mut maj_wrong, mut maj_split) = (0, 0);
+    for seed in 0..runs {
+        let a = chaos::byzantine(seed, VoteMode::Majority, None);
+        maj_wrong += (a.wrong > 0) as u32;
+        maj_split += (a.distinct > 1) as u32;
+    }
+    println!(
+        "byzantine: two-thirds {runs} trials, {decisions} decisions of correct modules, 0 wrong, 0 splits, {right}/{correct_total} correct modules on the broadcast command at 12 s; majority with floor((n-1)/2) liars: {maj_wrong} trials with a wrong decision, {maj_split} with a split"
+    );
+}
