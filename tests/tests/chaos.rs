@@ -438,3 +438,85 @@ fn restart_intensity_exceeded_fails_the_run_with_exit_1() {
     let procs = child_pids(&dir);
     assert!(procs.iter().all(|p| !alive(*p)), "no orphans");
 }
+
+fn quadruped_with(dir: &Path, supervisor: &str) -> String {
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/quadruped16.toml"),
+    )
+    .unwrap();
+    let path = dir.join("quadruped16-supervised.toml");
+    std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+#[test]
+fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orphan_no_shm() {
+    let dir = run_dir("chaos-twenty");
+    // `always`: the supervisor restarts even the timeline's deliberate kills.
+    let scenario = quadruped_with(&dir, "modules = \"always\"");
+    // A seeded schedule: 20 events in 5..55 s sim on virtual ids v1..v16.
+    let mut state = 0x5EED_u64;
+    let mut next = || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    };
+    let mut at: Vec<String> = vec!["--at".into(), "3:broadcast:walk".into()];
+    let mut events = 0;
+    while events < 20 {
+        let t = 5.0 + (next() % 5000) as f64 / 100.0;
+        let v = 2 + next() % 15; // v2..v16 (the coordinator has its own test)
+        match next() % 2 {
+            0 => at.extend(["--at".into(), format!("{t:.2}:kill:v{v}")]),
+            _ => {
+                let d = 0.5 + (next() % 200) as f64 / 100.0;
+                at.extend(["--at".into(), format!("{t:.2}:pause:v{v}")]);
+                at.extend(["--at".into(), format!("{:.2}:resume:all", t + d)]);
+                events += 1;
+            }
+        }
+        events += 1;
+    }
+    let mut args: Vec<&str> = vec!["--speed", "6", "--duration", "60"];
+    args.extend(at.iter().map(String::as_str));
+    let child = spawn_launch(EXE, &scenario, &dir, &args);
+    let (code, stdout, stderr) = finish(child, Duration::from_secs(240));
+    assert_eq!(code, Some(0), "no hang, exit 0: {stderr}");
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert!(
+        s["faults"].as_array().unwrap().len() >= 20,
+        "{}",
+        s["faults"]
+    );
+    let modules = s["modules"].as_array().unwrap();
+    assert_eq!(modules.len(), 16);
+    let restarted = modules
+        .iter()
+        .filter(|m| m["restarts"].as_u64().unwrap() > 0)
+        .count();
+    assert!(restarted > 0, "kills were restarted");
+    // Every module, restarted or not, is back in everyone's membership at the end.
+    for m in modules {
+        let name = format!("module-{:#04x}", m["node_id"].as_u64().unwrap());
+        let st = stats(&dir, &name).unwrap();
+        assert_eq!(
+            st["live_nodes"].as_array().unwrap().len(),
+            16,
+            "{name} rejoined and sees all: {st}"
+        );
+    }
+    assert!(child_pids(&dir).iter().all(|p| !alive(*p)), "no orphans");
+    assert!(
+        s["leftover_processes"]
+            .as_array()
+            .is_none_or(|v| v.is_empty()),
+        "{}",
+        s["leftover_processes"]
+    );
+    assert!(
+        shm_files(s["prefix"].as_str().unwrap()).is_empty(),
+        "no leftover /dev/shm file of the run"
+    );
+}
