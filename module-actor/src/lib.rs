@@ -179,6 +179,10 @@ const SERVO_PERIOD_US: u64 = 1_000_000 / timing::SERVO_HZ;
 const REPORT_EVERY_TICKS: u64 = 30;
 /// How long a Go for a not-yet-decided command is kept in case the deciding vote follows.
 const GO_GRACE_US: u64 = 50_000;
+/// A walking swarm whose coordinator sent no Go for this long has lost it: the next-lowest
+/// live id stands in at once instead of waiting 2.5 heartbeat periods for the membership to
+/// notice (three gait steps: a Go lost on the bus does not trigger it).
+pub const GO_TAKEOVER_US: u64 = 3 * timing::GAIT_STEP_US;
 /// At most this many decisions are remembered (for summaries).
 const HISTORY: usize = 64;
 
@@ -230,6 +234,10 @@ pub struct Module {
     /// hears more than half of it, so a module cut off (a dead wire, the minority side of a
     /// cut, a resumed paused module) holds still instead of walking on a stale decision.
     peak_live: usize,
+    /// The last Go heard on the bus: when, and from whom.
+    go_heard: Option<(SimTime, NodeId)>,
+    /// Sending the Go sync in place of a silent coordinator (until a lower id is heard).
+    standing_in: bool,
 }
 
 impl Module {
@@ -266,6 +274,8 @@ impl Module {
             lie: None,
             fault_rng: bus::rng::Rng::new(0),
             peak_live: 1,
+            go_heard: None,
+            standing_in: false,
         }
     }
 
@@ -424,6 +434,9 @@ impl Module {
         if let Some(g) = self.next_go {
             t = t.min(g);
         }
+        if let Some(w) = self.go_watchdog() {
+            t = t.min(w);
+        }
         if self.booted && !self.boot_closed {
             // Votes that arrived during the boot window are counted when it closes.
             t = t.min(self.boot_at.plus_us(timing::BOOT_WINDOW_US));
@@ -504,6 +517,10 @@ impl Module {
                 step,
             }) => {
                 self.last_go_step = Some(step);
+                self.go_heard = Some((now, coordinator));
+                if coordinator < self.config.node {
+                    self.standing_in = false;
+                }
                 if self.decision == Some(command) {
                     self.play(now, command, step, out);
                 } else if self.follows_go(now, coordinator, command) {
@@ -585,6 +602,8 @@ impl Module {
     /// `tally.winner` becomes the decision.
     fn take_decision(&mut self, now: SimTime, tally: Tally, out: &mut Vec<Output>) {
         self.decision = Some(tally.winner);
+        // The watchdog on the Go sync counts from the decision: give the coordinator its turn.
+        self.go_heard = Some((now, self.coordinator));
         self.scale = if self.config.vote_mode == VoteMode::Enthusiasm {
             tally.share()
         } else {
@@ -695,6 +714,7 @@ impl Module {
                 .next_heartbeat
                 .plus_us(periods * timing::HEARTBEAT_PERIOD_US);
         }
+        self.check_go_watchdog(now);
         self.run_go(now, out);
         self.run_servo(now, out);
     }
@@ -705,7 +725,7 @@ impl Module {
         if now < due {
             return;
         }
-        if self.coordinator != self.config.node {
+        if self.coordinator != self.config.node && !self.standing_in {
             self.next_go = None;
             return;
         }
@@ -733,6 +753,43 @@ impl Module {
         self.play(now, command, step, out);
         // Gaits step on; stop and limp need a single synchronised Go.
         self.next_go = is_gait(command).then(|| now.plus_us(timing::GAIT_STEP_US));
+    }
+
+    /// When the watchdog on the coordinator's Go sync fires, if it is armed.
+    fn go_watchdog(&self) -> Option<SimTime> {
+        let (at, _) = self.go_heard?;
+        (self.coordinator != self.config.node
+            && !self.standing_in
+            && self.decision.is_some_and(is_gait))
+        .then(|| at.plus_us(GO_TAKEOVER_US))
+    }
+
+    /// The coordinator went silent mid-walk: the next-lowest live id takes over the Go sync.
+    fn check_go_watchdog(&mut self, now: SimTime) {
+        let Some(due) = self.go_watchdog() else {
+            return;
+        };
+        if now < due {
+            return;
+        }
+        let silent = self.go_heard.map(|(_, n)| n).unwrap_or(self.coordinator);
+        if !self.has_quorum() {
+            // Cut off: nothing to take over; look again later (never a deadline in the past).
+            self.go_heard = Some((now, silent));
+            return;
+        }
+        let next = self
+            .membership
+            .live()
+            .into_iter()
+            .find(|n| *n != silent && *n != self.coordinator);
+        if next == Some(self.config.node) {
+            self.standing_in = true;
+            self.next_go = Some(now);
+        } else {
+            // Not ours to take; look again a step later.
+            self.go_heard = Some((now, silent));
+        }
     }
 
     fn run_servo(&mut self, now: SimTime, out: &mut Vec<Output>) {

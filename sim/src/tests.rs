@@ -223,3 +223,28 @@ fn two_thirds_mode_agrees_with_a_lying_third_and_receiver_side_losses() {
         "byzantine: two-thirds {runs} trials, {decisions} decisions of correct modules, 0 wrong, 0 splits, {right}/{correct_total} correct modules on the broadcast command at 12 s; majority with floor((n-1)/2) liars: {maj_wrong} trials with a wrong decision, {maj_split} with a split"
     );
 }
+
+#[test]
+fn the_coordinator_killed_mid_walk_the_next_lowest_sends_go_within_2_s() {
+    let s = Scenario::resolve("caterpillar7").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 4));
+    sim.record_steps = true;
+    sim.broadcast_at(secs(2.5), WALK);
+    sim.run_until(secs(6.0));
+    assert!(sim.all_acting(WALK));
+    sim.kill(0x12);
+    let killed = sim.now;
+    sim.run_until(secs(12.0));
+    let first = sim
+        .steps
+        .iter()
+        .find(|r| r.at > killed && r.node == 0x17)
+        .expect("0x17 steps again");
+    assert!(
+        first.at.since(killed) <= 2_000_000,
+        "next Go {:.2} s after the kill",
+        first.at.since(killed) as f64 / 1e6
+    );
+    assert!(sim.module(0x17).counters.go_sent > 0, "0x17 sends the Go");
+    assert!(sim.all_acting(WALK));
+}
