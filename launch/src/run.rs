@@ -618,21 +618,7 @@ impl Supervisor {
     fn reap(&mut self, block: bool) {
         for c in &mut self.children {
             let Some(pid) = c.pid else { continue };
-            let mut status = 0;
-            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-            let flags = if block { 0 } else { libc::WNOHANG };
-            // SAFETY: wait4 on our own child writes into status and usage.
-            let r = unsafe { libc::wait4(pid as i32, &mut status, flags, &mut usage) };
-            if r == pid as i32 {
-                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
-                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
-                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
-                c.last_exit = if libc::WIFSIGNALED(status) {
-                    format!("signal {}", libc::WTERMSIG(status))
-                } else {
-                    format!("exit {}", libc::WEXITSTATUS(status))
-                };
-                c.pid = None;
+            if c.wait(block) {
                 if !block {
                     eprintln!(
                         "\nckbot launch: {} ({}) ended: {}",
@@ -978,17 +964,9 @@ impl Supervisor {
 
     fn reap_these(&mut self, idx: &[usize]) {
         for i in idx {
+            // A child we just SIGKILLed: wait for it.
             let c = &mut self.children[*i];
-            let Some(pid) = c.pid else { continue };
-            let mut status = 0;
-            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-            // SAFETY: blocking wait for a child we just SIGKILLed.
-            if unsafe { libc::wait4(pid as i32, &mut status, 0, &mut usage) } == pid as i32 {
-                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
-                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
-                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
-                c.last_exit = format!("signal {}", libc::WTERMSIG(status));
-            }
+            c.wait(true);
             c.pid = None;
         }
     }
@@ -1093,26 +1071,8 @@ impl Supervisor {
     }
 
     fn reap_quiet(&mut self) {
-        let idx: Vec<usize> = (0..self.children.len()).collect();
-        for i in idx {
-            let c = &mut self.children[i];
-            let Some(pid) = c.pid else { continue };
-            let mut status = 0;
-            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-            // SAFETY: non-blocking wait on our own child.
-            if unsafe { libc::wait4(pid as i32, &mut status, libc::WNOHANG, &mut usage) }
-                == pid as i32
-            {
-                let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
-                c.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
-                c.max_rss_kb = c.max_rss_kb.max(usage.ru_maxrss as u64);
-                c.last_exit = if libc::WIFSIGNALED(status) {
-                    format!("signal {}", libc::WTERMSIG(status))
-                } else {
-                    format!("exit {}", libc::WEXITSTATUS(status))
-                };
-                c.pid = None;
-            }
+        for c in &mut self.children {
+            c.wait(false);
         }
     }
 
@@ -1327,6 +1287,30 @@ impl Supervisor {
 }
 
 impl Child {
+    /// Reaps this child if it has ended (waits for it with `block`): adds its CPU time and peak
+    /// memory from wait4's rusage, records how it ended, clears the pid. True if reaped.
+    fn wait(&mut self, block: bool) -> bool {
+        let Some(pid) = self.pid else { return false };
+        let mut status = 0;
+        // SAFETY: rusage is plain old data; zero is a valid value.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        let flags = if block { 0 } else { libc::WNOHANG };
+        // SAFETY: wait4 on our own child writes into status and usage.
+        if unsafe { libc::wait4(pid as i32, &mut status, flags, &mut usage) } != pid as i32 {
+            return false;
+        }
+        let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+        self.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
+        self.max_rss_kb = self.max_rss_kb.max(usage.ru_maxrss as u64);
+        self.last_exit = if libc::WIFSIGNALED(status) {
+            format!("signal {}", libc::WTERMSIG(status))
+        } else {
+            format!("exit {}", libc::WEXITSTATUS(status))
+        };
+        self.pid = None;
+        true
+    }
+
     fn new(name: String, role: Role, node_id: Option<u8>, spec_json: String) -> Self {
         Child {
             name,
