@@ -129,3 +129,26 @@ pub const QUADRUPED_IDS: [u8; 16] = [
 ];
 /// Caterpillar7 node ids in order.
 pub const CATERPILLAR_IDS: [u8; 7] = [0x12, 0x17, 0x1C, 0x21, 0x2B, 0x30, 0x3E];
+
+/// Waits for a launcher started with `--json` to end, checks it exited 0, returns its summary.
+pub fn summary_when_done(child: Child, timeout: Duration) -> serde_json::Value {
+    let (code, stdout, stderr) = finish(child, timeout);
+    assert_eq!(code, Some(0), "launcher failed; stderr: {stderr}");
+    serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {stdout}"))
+}
+
+/// Stops a running launcher with SIGINT (as Ctrl-C would) and returns its summary.
+pub fn stop_launcher(child: Child) -> serde_json::Value {
+    // SAFETY: signalling the launcher this test started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    summary_when_done(child, Duration::from_secs(30))
+}
+
+/// The iceoryx2 prefix of a run, from its processes.json.
+pub fn run_prefix(dir: &Path) -> String {
+    processes(dir).expect("processes.json")["prefix"]
+        .as_str()
+        .expect("prefix")
+        .to_string()
+}

@@ -9,21 +9,6 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-fn prefix_of(dir: &std::path::Path) -> String {
-    processes(dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string()
-}
-
-fn stop(child: std::process::Child) -> serde_json::Value {
-    // SAFETY: signalling the launcher we started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
-    assert_eq!(code, Some(0), "{stderr}");
-    serde_json::from_str(stdout.trim()).expect("summary")
-}
-
 /// Deterministic pseudo-random bytes (xorshift), some of which might even decode.
 fn garbage(seed: u64, n: usize) -> Vec<Vec<u8>> {
     let mut x = seed;
@@ -51,7 +36,7 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
         &CATERPILLAR_IDS,
         Duration::from_secs(60)
     ));
-    let prefix = prefix_of(&dir);
+    let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-garbage").unwrap();
     let samples = garbage(0xC0FFEE, 200);
     let invalid = samples
@@ -99,7 +84,7 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
         &CATERPILLAR_IDS,
         Duration::from_secs(10)
     ));
-    let s = stop(child);
+    let s = stop_launcher(child);
     for m in s["modules"].as_array().unwrap() {
         assert_eq!(m["decode_errors"].as_u64(), Some(invalid));
         assert_eq!(m["alive_at_end"], true, "no module crashed");
@@ -133,7 +118,7 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
         &QUADRUPED_IDS,
         Duration::from_secs(60)
     ));
-    let prefix = prefix_of(&dir);
+    let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-ir").unwrap();
     // This test stands in for the front shoulder's (0x12) IR transmitter: the bytes go
     // module -> world -> neighbour exactly as the module's own blinks would.
@@ -177,7 +162,7 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     // Give any stray delivery a chance to show, then check nobody else heard it.
     assert!(wait_for(Duration::from_secs(3), || stats(&dir, "world")
         .is_some_and(|s| s["extra"]["ir"]["ir_tx"] == 1)));
-    let s = stop(child);
+    let s = stop_launcher(child);
     for m in s["modules"].as_array().unwrap() {
         let want = if m["node_id"] == 0x31 { 1 } else { 0 };
         assert_eq!(
@@ -231,7 +216,7 @@ fn a_wire_killed_and_restarted_resumes_the_segment() {
         wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
         "membership rebuilt"
     );
-    let s = stop(child);
+    let s = stop_launcher(child);
     assert!(
         s["modules"]
             .as_array()

@@ -9,9 +9,7 @@ use tests::*;
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
 fn summary_of(child: std::process::Child) -> serde_json::Value {
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(180));
-    assert_eq!(code, Some(0), "stderr: {stderr}");
-    serde_json::from_str(stdout.trim()).expect("summary JSON")
+    summary_when_done(child, Duration::from_secs(180))
 }
 
 fn chaos(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {

@@ -9,10 +9,10 @@ use tests::*;
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
 fn summary(dir: &std::path::Path, scenario: &str, extra: &[&str]) -> serde_json::Value {
-    let child = spawn_launch(EXE, scenario, dir, extra);
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(120));
-    assert_eq!(code, Some(0), "stderr: {stderr}");
-    serde_json::from_str(stdout.trim()).expect("summary JSON")
+    summary_when_done(
+        spawn_launch(EXE, scenario, dir, extra),
+        Duration::from_secs(120),
+    )
 }
 
 #[test]
@@ -156,11 +156,7 @@ fn ckbot_broadcast_commands_a_live_run() {
         .output()
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
-    // SAFETY: signalling the launcher we started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let (code, stdout, _) = finish(child, Duration::from_secs(30));
-    assert_eq!(code, Some(0));
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let s = stop_launcher(child);
     let d = &s["decisions"].as_array().unwrap()[0];
     assert_eq!(d["command"], "turn-left");
     assert_eq!(d["agreeing_modules"], 7);
