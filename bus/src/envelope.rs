@@ -25,6 +25,8 @@ pub enum Origin {
     Launcher,
     /// Any other tool attached to a bus (dump, replay, benchmarks, tests), with a free tag.
     Tool(u32),
+    /// The submodule controller of a cluster (by cluster number), seed section 3.4.
+    Submodule(u8),
 }
 
 /// What a sample carries.
@@ -48,6 +50,54 @@ pub enum Body {
     /// A fault for one process over its control channel (launcher or `ckbot chaos` -> a
     /// module's `ckbot/ctl/<id>` or the world's control channel).
     Fault(FaultCmd),
+    /// World -> module: the module is plugged into the robot's power and bus chain (`true`) or
+    /// unplugged (`false`). An unplugged module falls silent; plugged in again it boots afresh,
+    /// as a real module does when a person re-plugs it.
+    Power { on: bool },
+    /// User -> world: re-plug the modules into the shape of the `.ckbot` configuration named
+    /// `name` (looked up in the scenario's library folder).
+    Reconfigure { name: ShortName },
+}
+
+/// A short name (a `.ckbot` configuration name) that travels inside a fixed-size envelope.
+#[derive(Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShortName {
+    len: u8,
+    bytes: [u8; ShortName::MAX],
+}
+
+impl ShortName {
+    /// Longest name that fits.
+    pub const MAX: usize = 24;
+
+    /// `None` if `name` is longer than [`ShortName::MAX`] bytes.
+    pub fn new(name: &str) -> Option<ShortName> {
+        let b = name.as_bytes();
+        if b.len() > Self::MAX {
+            return None;
+        }
+        let mut bytes = [0u8; Self::MAX];
+        bytes[..b.len()].copy_from_slice(b);
+        Some(ShortName {
+            len: b.len() as u8,
+            bytes,
+        })
+    }
+
+    /// The name; bytes from outside that are not UTF-8 (or a bad length) read as `None`.
+    pub fn as_str(&self) -> Option<&str> {
+        let len = self.len as usize;
+        if len > Self::MAX {
+            return None;
+        }
+        std::str::from_utf8(&self.bytes[..len]).ok()
+    }
+}
+
+impl std::fmt::Debug for ShortName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str().unwrap_or("<invalid>"))
+    }
 }
 
 /// A fault as it travels to the process that carries it out (rates in parts per million).
@@ -116,6 +166,13 @@ impl Envelope {
         {
             return Err(DecodeError::Malformed("IR port set outside 1..=10".into()));
         }
+        if let Body::Reconfigure { name } = env.body
+            && name.as_str().is_none()
+        {
+            return Err(DecodeError::Malformed(
+                "configuration name is not UTF-8 or too long".into(),
+            ));
+        }
         Ok(env)
     }
 }
@@ -156,6 +213,20 @@ mod tests {
                 seq: 0,
                 sim_us: 0,
                 body: Body::IrRx(IrFrame::new(10, 0xFF).unwrap()),
+            },
+            Envelope {
+                origin: Origin::Submodule(u8::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::Reconfigure {
+                    name: ShortName::new("TeeStationaryLongerName1").unwrap(),
+                },
+            },
+            Envelope {
+                origin: Origin::World,
+                seq: 3,
+                sim_us: 4,
+                body: Body::Power { on: false },
             },
         ]
     }

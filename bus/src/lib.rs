@@ -27,5 +27,5 @@ pub mod transport;
 pub mod wire;
 
 pub use clock::{SimClock, SimTime};
-pub use envelope::{Body, DecodeError, Envelope, FaultCmd, Origin};
+pub use envelope::{Body, DecodeError, Envelope, FaultCmd, Origin, ShortName};
 pub use frame::{CanFrame, FrameError, IrFrame, NodeId, PortSet};
