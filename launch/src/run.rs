@@ -422,6 +422,7 @@ impl Supervisor {
                 gaits: scenario.gaits.clone(),
                 modules: scenario.modules.len(),
                 seed,
+                powered: true,
             };
             children.push(Child::new(
                 name,

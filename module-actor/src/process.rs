@@ -37,6 +37,14 @@ pub struct ModuleSpec {
     pub modules: usize,
     #[serde(default)]
     pub seed: u64,
+    /// Plugged into the robot at start. An unplugged module's process waits silently until
+    /// the world plugs it in (`Body::Power`), as a spare module in a box would.
+    #[serde(default = "plugged_in")]
+    pub powered: bool,
+}
+
+fn plugged_in() -> bool {
+    true
 }
 
 impl ModuleSpec {
