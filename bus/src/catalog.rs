@@ -37,6 +37,22 @@ pub mod class {
 pub mod command_op {
     /// Set the servo goal: `[op, angle lo, angle hi]`, centidegrees, little endian.
     pub const SET_POSITION: u8 = 0x01;
+    /// Discovery (seed Algorithm 1), controller -> the talker: "Talk on all ports", blink your
+    /// own id on all 7 ports: `[op, epoch, dwells]` (for `dwells` IR port dwells).
+    pub const TALK: u8 = 0x10;
+    /// Discovery, controller -> each listener: "Listen on all ports", one port at a time for
+    /// one dwell each: `[op, epoch, talker, dwells]` (talker 0 = whoever talks).
+    pub const LISTEN: u8 = 0x11;
+    /// Discovery, controller -> a module: "Give me all of your neighbor data": `[op, epoch]`.
+    pub const REPORT: u8 = 0x12;
+    /// Gait download, controller -> a module: its column of a periodic gait
+    /// (ref = A sin(w t + phi)): `[op, gait, A lo, A hi, w lo, w hi, phi lo, phi hi]`,
+    /// A and phi in centidegrees, w in centiradians per second.
+    pub const GAIT_PERIODIC: u8 = 0x13;
+    /// Gait download, controller -> a module: one keyframe of its column of a fixed gait:
+    /// `[op, gait, row, rows, angle lo, angle hi, period lo, period hi]`, the angle in
+    /// centidegrees, the loop period in centiseconds (rows spread evenly over it).
+    pub const GAIT_KEYFRAME: u8 = 0x14;
 }
 
 /// First data byte of a SENSOR frame.
@@ -56,6 +72,40 @@ pub mod nmt_op {
     /// The coordinator's synchronised gait step: `[op, command, step lo, step hi]` (seed 4.4).
     /// NMT ids win arbitration over everything else, so steps are never queued behind votes.
     pub const GO: u8 = 0x01;
+    /// The submodule controller: every module starts the downloaded gait now: `[op, gait]`.
+    /// One broadcast frame, so the modules start within the bus skew of each other.
+    pub const GAIT_START: u8 = 0x02;
+    /// The submodule controller: stop any downloaded gait and hold still: `[op]`.
+    pub const GAIT_STOP: u8 = 0x03;
+}
+
+/// The submodule controller's node id on its cluster's segment. 0 is no module's id (the
+/// scenarios never give it out), so its NMT frames win every arbitration and a sighting
+/// array can use 0 for "nothing seen".
+pub const CONTROLLER_NODE: NodeId = 0x00;
+
+/// Configuration discovery (seed 3.4, Algorithm 1), all in sim time.
+pub mod discovery {
+    /// A listener selects each of its 7 ports for one IR dwell: a talk round lasts 7 dwells.
+    pub const DWELLS_PER_ROUND: u8 = 7;
+    /// A talker blinks its id this often: four blinks per 200 ms dwell, so a listener's
+    /// dwell on the touching port always holds whole bytes (one byte at 2400 bps is 4.2 ms).
+    pub const TALK_BLINK_PERIOD_US: u64 = 50_000;
+    /// Slack between rounds: the CAN commands of the next round reach every module first.
+    pub const ROUND_MARGIN_US: u64 = 100_000;
+    /// How long the controller waits for a module's neighbour report before asking again.
+    pub const REPORT_TIMEOUT_US: u64 = 200_000;
+    /// Report requests per module before it is reported as silent.
+    pub const REPORT_ATTEMPTS: u8 = 3;
+    /// Extra talk rounds for the modules a missing or contradictory sighting implicates,
+    /// before the controller reports the sighting missing instead of guessing.
+    pub const RETRIES: u8 = 2;
+    /// After the module list changes (a join, a leave, a module's boot-up heartbeat), wait
+    /// this long for it to settle: longer than the 2.5 s after which a silent module counts
+    /// as gone and than a newcomer's 2 s boot window.
+    pub const SETTLE_US: u64 = 3_000_000;
+    /// The first discovery waits for the module list from heartbeats this long (seed 4.4).
+    pub const BOOT_WAIT_US: u64 = 2_000_000;
 }
 
 /// IR command bytes the broadcaster boards send (seed 4.4: limp = 0xFF, stop = 0xEE). The
@@ -172,10 +222,55 @@ pub enum Message {
         command: u8,
         step: u16,
     },
+    /// Discovery: `target` blinks its id on all 7 ports for `dwells` dwells.
+    Talk {
+        target: NodeId,
+        epoch: u8,
+        dwells: u8,
+    },
+    /// Discovery: `target` listens for `talker` (0 = anyone) on every port it has not
+    /// sighted yet, one dwell each, for at most `dwells` dwells.
+    Listen {
+        target: NodeId,
+        epoch: u8,
+        talker: NodeId,
+        dwells: u8,
+    },
+    /// Discovery: `target` reports its sightings of `epoch`.
+    ReportRequest { target: NodeId, epoch: u8 },
+    /// Discovery: `node` saw `sighted[p - 1]` through port p (0 = nothing), in `epoch`: the
+    /// seed's 1 x 7 sighting array. The same id on ports 1 and 2 is a port-8 link, 3 and 4
+    /// port 9, 5 and 6 port 10.
+    NeighbourReport {
+        node: NodeId,
+        epoch: u8,
+        sighted: [NodeId; 7],
+    },
+    /// Gait download: `target`'s column of periodic gait `gait`.
+    GaitPeriodic {
+        target: NodeId,
+        gait: u8,
+        amplitude: i16,
+        frequency_centirad: i16,
+        phase: i16,
+    },
+    /// Gait download: keyframe `row` of `rows` of `target`'s column of fixed gait `gait`.
+    GaitKeyframe {
+        target: NodeId,
+        gait: u8,
+        row: u8,
+        rows: u8,
+        centideg: i16,
+        period_cs: u16,
+    },
+    /// Every module starts downloaded gait `gait` now.
+    GaitStart { controller: NodeId, gait: u8 },
+    /// Every module stops its downloaded gait and holds still.
+    GaitStop { controller: NodeId },
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
-    // Ids built here are class | u8, always <= 0x7FF, and payloads are <= 3 bytes.
+    // Ids built here are class | u8, always <= 0x7FF, and payloads are <= 8 bytes.
     CanFrame::new(id, data).expect("catalog frames are valid by construction")
 }
 
@@ -221,6 +316,72 @@ impl Message {
                     class::NMT | coordinator as u16,
                     &[nmt_op::GO, command, lo, hi],
                 )
+            }
+            Message::Talk {
+                target,
+                epoch,
+                dwells,
+            } => frame(
+                class::COMMAND | target as u16,
+                &[command_op::TALK, epoch, dwells],
+            ),
+            Message::Listen {
+                target,
+                epoch,
+                talker,
+                dwells,
+            } => frame(
+                class::COMMAND | target as u16,
+                &[command_op::LISTEN, epoch, talker, dwells],
+            ),
+            Message::ReportRequest { target, epoch } => {
+                frame(class::COMMAND | target as u16, &[command_op::REPORT, epoch])
+            }
+            Message::NeighbourReport {
+                node,
+                epoch,
+                sighted,
+            } => {
+                let mut d = [0u8; 8];
+                d[0] = epoch;
+                d[1..].copy_from_slice(&sighted);
+                frame(class::NEIGHBOUR | node as u16, &d)
+            }
+            Message::GaitPeriodic {
+                target,
+                gait,
+                amplitude,
+                frequency_centirad,
+                phase,
+            } => {
+                let [a0, a1] = amplitude.to_le_bytes();
+                let [w0, w1] = frequency_centirad.to_le_bytes();
+                let [p0, p1] = phase.to_le_bytes();
+                frame(
+                    class::COMMAND | target as u16,
+                    &[command_op::GAIT_PERIODIC, gait, a0, a1, w0, w1, p0, p1],
+                )
+            }
+            Message::GaitKeyframe {
+                target,
+                gait,
+                row,
+                rows,
+                centideg,
+                period_cs,
+            } => {
+                let [a0, a1] = centideg.to_le_bytes();
+                let [t0, t1] = period_cs.to_le_bytes();
+                frame(
+                    class::COMMAND | target as u16,
+                    &[command_op::GAIT_KEYFRAME, gait, row, rows, a0, a1, t0, t1],
+                )
+            }
+            Message::GaitStart { controller, gait } => {
+                frame(class::NMT | controller as u16, &[nmt_op::GAIT_START, gait])
+            }
+            Message::GaitStop { controller } => {
+                frame(class::NMT | controller as u16, &[nmt_op::GAIT_STOP])
             }
         }
     }
@@ -272,9 +433,84 @@ impl Message {
                     why: "go is [op, command, step lo, step hi]",
                 }),
             },
+            (class::NMT, Some(&nmt_op::GAIT_START)) => match data {
+                [_, gait] => Ok(Message::GaitStart {
+                    controller: node,
+                    gait: *gait,
+                }),
+                _ => Err(bad(id, "gait start is [op, gait]")),
+            },
+            (class::NMT, Some(&nmt_op::GAIT_STOP)) => match data {
+                [_] => Ok(Message::GaitStop { controller: node }),
+                _ => Err(bad(id, "gait stop is [op]")),
+            },
+            (class::COMMAND, Some(&command_op::TALK)) => match data {
+                [_, epoch, dwells] => Ok(Message::Talk {
+                    target: node,
+                    epoch: *epoch,
+                    dwells: *dwells,
+                }),
+                _ => Err(bad(id, "talk is [op, epoch, dwells]")),
+            },
+            (class::COMMAND, Some(&command_op::LISTEN)) => match data {
+                [_, epoch, talker, dwells] => Ok(Message::Listen {
+                    target: node,
+                    epoch: *epoch,
+                    talker: *talker,
+                    dwells: *dwells,
+                }),
+                _ => Err(bad(id, "listen is [op, epoch, talker, dwells]")),
+            },
+            (class::COMMAND, Some(&command_op::REPORT)) => match data {
+                [_, epoch] => Ok(Message::ReportRequest {
+                    target: node,
+                    epoch: *epoch,
+                }),
+                _ => Err(bad(id, "report request is [op, epoch]")),
+            },
+            (class::COMMAND, Some(&command_op::GAIT_PERIODIC)) => match data {
+                [_, gait, a0, a1, w0, w1, p0, p1] => Ok(Message::GaitPeriodic {
+                    target: node,
+                    gait: *gait,
+                    amplitude: i16::from_le_bytes([*a0, *a1]),
+                    frequency_centirad: i16::from_le_bytes([*w0, *w1]),
+                    phase: i16::from_le_bytes([*p0, *p1]),
+                }),
+                _ => Err(bad(id, "periodic gait is [op, gait, A, w, phi] (i16 LE each)")),
+            },
+            (class::COMMAND, Some(&command_op::GAIT_KEYFRAME)) => match data {
+                [_, gait, row, rows, a0, a1, t0, t1] if row < rows => Ok(Message::GaitKeyframe {
+                    target: node,
+                    gait: *gait,
+                    row: *row,
+                    rows: *rows,
+                    centideg: i16::from_le_bytes([*a0, *a1]),
+                    period_cs: u16::from_le_bytes([*t0, *t1]),
+                }),
+                _ => Err(bad(
+                    id,
+                    "keyframe is [op, gait, row < rows, rows, angle, period] (i16/u16 LE)",
+                )),
+            },
+            (class::NEIGHBOUR, _) => match data {
+                [epoch, s @ ..] if s.len() == 7 => {
+                    let mut sighted = [0u8; 7];
+                    sighted.copy_from_slice(s);
+                    Ok(Message::NeighbourReport {
+                        node,
+                        epoch: *epoch,
+                        sighted,
+                    })
+                }
+                _ => Err(bad(id, "neighbour report is [epoch, 7 sighted ids]")),
+            },
             _ => Err(CatalogError::UnknownId(id)),
         }
     }
+}
+
+fn bad(id: u16, why: &'static str) -> CatalogError {
+    CatalogError::BadPayload { id, why }
 }
 
 /// The class of a CAN id (e.g. [`class::HEARTBEAT`]).
@@ -340,8 +576,87 @@ mod tests {
                 command: ir_command::WALK,
                 step: 513,
             },
+            Message::Talk {
+                target: 0x21,
+                epoch: 3,
+                dwells: 7,
+            },
+            Message::Listen {
+                target: 0x22,
+                epoch: 255,
+                talker: 0x21,
+                dwells: 7,
+            },
+            Message::ReportRequest {
+                target: 0x7E,
+                epoch: 0,
+            },
+            Message::NeighbourReport {
+                node: 0x33,
+                epoch: 9,
+                sighted: [0x21, 0x21, 0, 0, 0x40, 0, 0x7E],
+            },
+            Message::GaitPeriodic {
+                target: 0x33,
+                gait: 1,
+                amplitude: -6000,
+                frequency_centirad: 600,
+                phase: -18000,
+            },
+            Message::GaitKeyframe {
+                target: 0x33,
+                gait: 2,
+                row: 3,
+                rows: 8,
+                centideg: 4500,
+                period_cs: 400,
+            },
+            Message::GaitStart {
+                controller: CONTROLLER_NODE,
+                gait: 1,
+            },
+            Message::GaitStop {
+                controller: CONTROLLER_NODE,
+            },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
+        }
+    }
+
+    #[test]
+    fn discovery_commands_are_addressed_and_the_controller_wins_arbitration() {
+        let talk = Message::Talk {
+            target: 0x21,
+            epoch: 1,
+            dwells: 7,
+        }
+        .to_frame();
+        assert_eq!(talk.id(), 0x121);
+        let start = Message::GaitStart {
+            controller: CONTROLLER_NODE,
+            gait: 1,
+        }
+        .to_frame();
+        assert_eq!(start.id(), 0x000, "the lowest id on the bus");
+        let rep = Message::NeighbourReport {
+            node: 0x21,
+            epoch: 1,
+            sighted: [0; 7],
+        }
+        .to_frame();
+        assert_eq!(class_of(rep.id()), class::NEIGHBOUR);
+        // A keyframe whose row is past its row count is refused, not stored out of range.
+        let f = CanFrame::new(0x121, &[command_op::GAIT_KEYFRAME, 1, 8, 8, 0, 0, 0, 0]).unwrap();
+        assert!(Message::from_frame(&f).is_err());
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn any_frame_decodes_or_errs_and_round_trips(id in 0u16..0x800, data in proptest::collection::vec(proptest::num::u8::ANY, 0..=8)) {
+            let f = CanFrame::new(id, &data).unwrap();
+            if let Ok(m) = Message::from_frame(&f) {
+                proptest::prop_assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
+            }
         }
     }
 
