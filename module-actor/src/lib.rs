@@ -13,7 +13,14 @@
 //! the configured [`VoteMode`]; a decision holds until a new one wins. The coordinator (lowest
 //! live id) broadcasts a synchronised "Go" for every gait step and every module, the
 //! coordinator included, steps on it, playing its own column of the gait table by virtual id.
+//!
+//! Configuration discovery (seed 3.4): on the submodule controller's commands the module
+//! talks (blinks its id on all ports), listens (records which id it sees through which port)
+//! and reports its sightings; it then plays the gait column the controller downloads for it
+//! ([`discovery`]). Its first heartbeat after a boot says `BOOTING` (CANopen's boot-up
+//! message), so the controller notices a module that was re-plugged.
 
+pub mod discovery;
 pub mod gaits;
 pub mod process;
 pub mod servo;
@@ -24,6 +31,8 @@ use std::collections::BTreeMap;
 use bus::catalog::{Message, ir_command, node_state, timing};
 use bus::membership::{Change, Membership};
 use bus::{CanFrame, IrFrame, NodeId, Origin, PortSet, SimTime};
+
+pub use discovery::{Column, Discovery, GaitPlayer};
 
 pub use gaits::{GaitLibrary, GaitTable};
 pub use servo::Servo;
@@ -117,6 +126,10 @@ pub enum Event {
     },
     /// A frame that is not in the catalog (counted, otherwise ignored).
     UnknownFrame(CanFrame),
+    /// The controller started the downloaded gait.
+    GaitStarted(u8),
+    /// The downloaded gait stopped; the joint holds still.
+    GaitStopped,
 }
 
 /// Outputs the shell must carry out.
@@ -238,6 +251,10 @@ pub struct Module {
     go_heard: Option<(SimTime, NodeId)>,
     /// Sending the Go sync in place of a silent coordinator (until a lower id is heard).
     standing_in: bool,
+    /// Talk, listen and sightings for the submodule controller's discovery.
+    pub discovery: Discovery,
+    /// The gait column the controller downloaded, and whether it plays.
+    pub gait_player: GaitPlayer,
 }
 
 impl Module {
@@ -276,6 +293,8 @@ impl Module {
             peak_live: 1,
             go_heard: None,
             standing_in: false,
+            discovery: Discovery::default(),
+            gait_player: GaitPlayer::default(),
         }
     }
 
@@ -437,6 +456,9 @@ impl Module {
         if let Some(w) = self.go_watchdog() {
             t = t.min(w);
         }
+        if let Some(d) = self.discovery.next_deadline() {
+            t = t.min(d);
+        }
         if self.booted && !self.boot_closed {
             // Votes that arrived during the boot window are counted when it closes.
             t = t.min(self.boot_at.plus_us(timing::BOOT_WINDOW_US));
@@ -450,6 +472,12 @@ impl Module {
 
     fn on_ir(&mut self, now: SimTime, ir: IrFrame, out: &mut Vec<Output>) {
         self.counters.ir_rx += 1;
+        if self.discovery.is_listening(now) {
+            // The receiver is switched to discovery: these bytes are ids, not commands.
+            self.discovery.on_ir(now, self.config.node, ir);
+            out.push(Output::Event(Event::IrReceived(ir)));
+            return;
+        }
         let listening = self.listening_port(now);
         let port = ir.port();
         let two_face_covers = matches!((port, listening), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6));
@@ -539,12 +567,89 @@ impl Module {
                     self.pending_go = Some((command, step, now));
                 }
             }
+            Ok(Message::Talk {
+                target,
+                epoch,
+                dwells,
+            }) if target == self.config.node => {
+                self.enter_discovery(now, epoch, out);
+                self.discovery.talk(now, epoch, dwells);
+            }
+            Ok(Message::Listen {
+                target,
+                epoch,
+                talker,
+                dwells,
+            }) if target == self.config.node => {
+                self.enter_discovery(now, epoch, out);
+                self.discovery.listen(now, epoch, talker, dwells);
+            }
+            Ok(Message::ReportRequest { target, .. }) if target == self.config.node => {
+                let (epoch, sighted) = self.discovery.report();
+                out.push(Output::Can(
+                    Message::NeighbourReport {
+                        node: self.config.node,
+                        epoch,
+                        sighted,
+                    }
+                    .to_frame(),
+                ));
+            }
+            Ok(Message::GaitPeriodic {
+                target,
+                gait,
+                amplitude,
+                frequency_centirad,
+                phase,
+            }) if target == self.config.node => {
+                self.gait_player
+                    .store_periodic(gait, amplitude, frequency_centirad, phase);
+            }
+            Ok(Message::GaitKeyframe {
+                target,
+                gait,
+                row,
+                rows,
+                centideg,
+                period_cs,
+            }) if target == self.config.node => {
+                self.gait_player
+                    .store_keyframe(gait, row, rows, centideg, period_cs);
+            }
+            Ok(Message::GaitStart { gait, .. }) => {
+                if self.gait_player.start(now, gait) {
+                    self.limp = false;
+                    self.servo_resting = false;
+                    self.next_servo = now;
+                    out.push(Output::Event(Event::GaitStarted(gait)));
+                }
+            }
+            Ok(Message::GaitStop { .. }) => self.hold_still(now, out),
             Ok(_) => {}
             Err(_) => {
                 self.counters.unknown_frames += 1;
                 out.push(Output::Event(Event::UnknownFrame(frame)));
             }
         }
+    }
+
+    /// A talk or listen of a new epoch: the shape may have changed, so the old gait column
+    /// is forgotten and the joints hold still until the controller says otherwise.
+    fn enter_discovery(&mut self, now: SimTime, epoch: u8, out: &mut Vec<Output>) {
+        if self.discovery.epoch() != Some(epoch) {
+            self.gait_player.clear();
+            self.hold_still(now, out);
+        }
+    }
+
+    /// Stops a downloaded gait where the joint is.
+    fn hold_still(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        if self.gait_player.is_playing() {
+            self.gait_player.stop();
+            out.push(Output::Event(Event::GaitStopped));
+        }
+        let here = self.servo.position();
+        self.set_goal(now, here);
     }
 
     fn set_goal(&mut self, now: SimTime, centideg: i16) -> i16 {
@@ -702,7 +807,12 @@ impl Module {
             out.push(Output::Can(
                 Message::Heartbeat {
                     node: self.config.node,
-                    state: node_state::OPERATIONAL,
+                    // The first beat after power-on is the boot-up message.
+                    state: if self.counters.heartbeats_sent == 0 {
+                        node_state::BOOTING
+                    } else {
+                        node_state::OPERATIONAL
+                    },
                     vote: self.last_shared,
                 }
                 .to_frame(),
@@ -716,6 +826,13 @@ impl Module {
         }
         self.check_go_watchdog(now);
         self.run_go(now, out);
+        self.discovery.expire(now);
+        if self.discovery.due_blink(now) {
+            out.push(Output::Ir {
+                ports: PortSet::ALL_FACES,
+                byte: self.config.node,
+            });
+        }
         self.run_servo(now, out);
     }
 
@@ -797,12 +914,18 @@ impl Module {
             return;
         }
         let due = now.since(self.next_servo) / SERVO_PERIOD_US + 1;
+        if let Some(goal) = self.gait_player.goal_at(now) {
+            // A downloaded gait moves the goal every tick.
+            self.servo.set_goal(goal);
+        }
         // A tick that runs more than a period late means the periods in between were lost.
         self.counters.servo_ticks += 1;
         self.counters.servo_ticks_missed += due - 1;
         self.next_servo = self.next_servo.plus_us(due * SERVO_PERIOD_US);
         let moved = !self.limp && self.servo.step(due * SERVO_PERIOD_US);
-        self.servo_resting = !moved && (self.limp || self.servo.position() == self.servo.goal());
+        self.servo_resting = !moved
+            && !self.gait_player.is_playing()
+            && (self.limp || self.servo.position() == self.servo.goal());
         if moved {
             out.push(Output::Servo(self.servo.position()));
         }

@@ -96,6 +96,9 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
 
     let mut module = Module::new(spec.config());
+    // An unplugged module (a spare, or one a reconfiguration took off the robot) is silent:
+    // no heartbeat, no servo, nothing heard. Plugged in, it boots afresh.
+    let mut powered = spec.powered;
     let mut stats = ProcessStats {
         role: "module".into(),
         name: ctx.name.clone(),
@@ -112,7 +115,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let mut stepped_before = false;
     tracing::info!(node = spec.node, segment = spec.segment, "module up");
     loop {
-        let deadline = module.next_deadline();
+        let deadline = if powered {
+            module.next_deadline()
+        } else {
+            bus::SimTime::MAX
+        };
         timer.arm_at(ctx.clock.mono_ns_at(deadline));
         let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
         let mut flush_stats = false;
@@ -141,17 +148,34 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         )
         .entered();
         let inputs_before = frames_rx + module.counters.ir_rx;
+        let mut power: Option<bool> = None;
+        ir_in.drain(|env| match env.body {
+            Body::Power { on } if env.origin == Origin::World => power = Some(on),
+            Body::IrRx(ir) if powered && power != Some(false) => {
+                module.handle(now, Input::Ir(ir), &mut out)
+            }
+            _ => {}
+        });
+        match power {
+            Some(true) if !powered => {
+                tracing::info!(node = spec.node, "plugged in: booting");
+                module = Module::new(spec.config());
+                powered = true;
+            }
+            Some(false) if powered => {
+                tracing::info!(node = spec.node, "unplugged: silent");
+                powered = false;
+                out.clear();
+            }
+            _ => {}
+        }
         can_in.drain(|env| {
             if let Body::CanDelivered { from, frame } = env.body
                 && from != me
+                && powered
             {
                 frames_rx += 1;
                 module.handle(now, Input::Can { from, frame }, &mut out);
-            }
-        });
-        ir_in.drain(|env| {
-            if let Body::IrRx(ir) = env.body {
-                module.handle(now, Input::Ir(ir), &mut out);
             }
         });
         ctl_in.drain(|env| {
@@ -168,7 +192,9 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             faults_applied += 1;
             module.handle(now, Input::Fault(fault), &mut out);
         });
-        module.handle(now, Input::Timer, &mut out);
+        if powered {
+            module.handle(now, Input::Timer, &mut out);
+        }
         step.record("inputs", frames_rx + module.counters.ir_rx - inputs_before);
         step.record("outputs", out.len());
 
@@ -201,7 +227,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         let membership_changed = module.membership_version() != membership_before;
         let decision_changed = module.history.len() != decisions_before
             || module.history.last().and_then(|d| d.first_step).is_some() != stepped_before;
-        let fault_applied = faults_applied != faults_before;
+        let fault_applied = faults_applied != faults_before || power.is_some();
         faults_before = faults_applied;
         if flush_stats || membership_changed || decision_changed || fault_applied {
             decisions_before = module.history.len();
@@ -218,6 +244,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             );
             // `ckbot chaos` reads this to know its fault arrived.
             stats.extra["faults_applied"] = serde_json::json!(faults_applied);
+            stats.extra["powered"] = serde_json::json!(powered);
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
@@ -230,6 +257,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         can_out.sent + ir_out.sent,
         ctx.clock.now().as_secs_f64(),
     );
+    let _ = stats.write_to(&ctx.stats_path());
+    stats.extra["powered"] = serde_json::json!(powered);
     let _ = stats.write_to(&ctx.stats_path());
     tracing::info!(node = spec.node, "module down");
     Ok(())
@@ -327,5 +356,42 @@ fn fill_stats(
         "fault_drop_ppm": module.faults().0,
         "fault_corrupt_ppm": module.faults().1,
         "lie": module.faults().2.and_then(ir_command::name),
+        "discovery": {
+            "epoch": module.discovery.epoch(),
+            "sighted": module.discovery.sighted(),
+            "counters": module.discovery.counters,
+        },
+        "gait": gait_json(module),
     });
+}
+
+/// The downloaded gait column, as the end-to-end tests compare it with the library's.
+fn gait_json(module: &Module) -> serde_json::Value {
+    let Some((number, column)) = module.gait_player.column() else {
+        return serde_json::Value::Null;
+    };
+    let column = match column {
+        crate::Column::Periodic {
+            amplitude,
+            frequency_centirad,
+            phase,
+        } => serde_json::json!({
+            "type": "periodic",
+            "amplitude": amplitude,
+            "frequency_centirad": frequency_centirad,
+            "phase": phase,
+        }),
+        crate::Column::Fixed { rows, period_cs } => serde_json::json!({
+            "type": "fixed",
+            "rows": rows,
+            "period_cs": period_cs,
+        }),
+    };
+    serde_json::json!({
+        "number": number,
+        "column": column,
+        "playing": module.gait_player.is_playing(),
+        "started_sim_s": module.gait_player.started().map(|t| t.as_secs_f64()),
+        "starts_without_column": module.gait_player.starts_without_column,
+    })
 }
