@@ -106,6 +106,9 @@ pub mod discovery {
     pub const SETTLE_US: u64 = 3_000_000;
     /// The first discovery waits for the module list from heartbeats this long (seed 4.4).
     pub const BOOT_WAIT_US: u64 = 2_000_000;
+    /// The gait start follows the column download after this long (plus 1 ms per frame of
+    /// the download): the start frame would otherwise win arbitration over the columns.
+    pub const START_DELAY_US: u64 = 20_000;
 }
 
 /// IR command bytes the broadcaster boards send (seed 4.4: limp = 0xFF, stop = 0xEE). The
@@ -476,7 +479,10 @@ impl Message {
                     frequency_centirad: i16::from_le_bytes([*w0, *w1]),
                     phase: i16::from_le_bytes([*p0, *p1]),
                 }),
-                _ => Err(bad(id, "periodic gait is [op, gait, A, w, phi] (i16 LE each)")),
+                _ => Err(bad(
+                    id,
+                    "periodic gait is [op, gait, A, w, phi] (i16 LE each)",
+                )),
             },
             (class::COMMAND, Some(&command_op::GAIT_KEYFRAME)) => match data {
                 [_, gait, row, rows, a0, a1, t0, t1] if row < rows => Ok(Message::GaitKeyframe {

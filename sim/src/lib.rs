@@ -10,6 +10,7 @@
 //! deadlines, the world's next board burst and the wire's end of transmission.
 
 pub mod chaos;
+pub mod discovery;
 pub mod experiments;
 
 use std::cmp::Reverse;
@@ -26,6 +27,8 @@ use world::{IrDelivery, World, WorldInput};
 /// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
 pub const CAN_LATENCY_US: u64 = 100;
 pub const IR_LATENCY_US: u64 = 50;
+/// The simulated cluster's controller on the bus.
+const CONTROLLER_ORIGIN: Origin = Origin::Submodule(0);
 
 /// What the simulation is asked to run.
 #[derive(Clone, Debug)]
@@ -122,6 +125,9 @@ pub struct Sim {
     /// not at others, the case that splits views (two-thirds agreement experiments).
     pub rx_loss: BTreeMap<NodeId, u32>,
     rx_rng: Rng,
+    /// The cluster's submodule controller, when the run recognises its shape.
+    pub controller: Option<submodule_actor::Controller>,
+    controller_out: Vec<submodule_actor::Output>,
 }
 
 impl Sim {
@@ -173,6 +179,8 @@ impl Sim {
             applied: Vec::new(),
             rx_loss: BTreeMap::new(),
             rx_rng: Rng::new(config.seed ^ 0x5EC0_4D10),
+            controller: None,
+            controller_out: Vec::new(),
         };
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
@@ -244,7 +252,7 @@ impl Sim {
             Target::Minority => self.rng.pick(&running, n.saturating_sub(1) / 2),
             Target::Majority => self.rng.pick(&running, n / 2 + 1),
             Target::All => running,
-            Target::Wire(_) | Target::World => Vec::new(),
+            Target::Wire(_) | Target::World | Target::Submodule(_) => Vec::new(),
         }
     }
 
@@ -321,7 +329,8 @@ impl Sim {
             }
             Action::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
             Action::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
-            Action::Servo { .. } => {}
+            // Servo commands and reconfigurations (robot scenarios) are not simulated yet.
+            Action::Servo { .. } | Action::Reconfigure(_) => {}
         }
         self.applied.push((now, action.clone(), targets));
     }
@@ -370,7 +379,30 @@ impl Sim {
         }
         take(self.world.next_deadline());
         take(self.wire.next_deadline());
+        take(self.controller.as_ref().map(|c| c.next_deadline()));
         t
+    }
+
+    /// Puts a submodule controller on the bus; it powers on now, as the modules did.
+    pub fn attach_controller(&mut self, controller: submodule_actor::Controller) {
+        self.controller = Some(controller);
+        self.step_controller(submodule_actor::Input::Timer);
+        self.flush_wire();
+    }
+
+    fn step_controller(&mut self, input: submodule_actor::Input) {
+        let Some(c) = self.controller.as_mut() else {
+            return;
+        };
+        let mut out = std::mem::take(&mut self.controller_out);
+        c.handle(self.now, input, &mut out);
+        for o in out.drain(..) {
+            if let submodule_actor::Output::Can(frame) = o {
+                self.traffic.frames += 1;
+                self.wire.submit(self.now, CONTROLLER_ORIGIN, frame);
+            }
+        }
+        self.controller_out = out;
     }
 
     /// Runs every event up to and including `until`.
@@ -402,6 +434,9 @@ impl Sim {
             self.queue.pop();
             match self.items.remove(&id).expect("queued item exists") {
                 Pending::Can { from, frame } => {
+                    if from != CONTROLLER_ORIGIN && self.controller.is_some() {
+                        self.step_controller(submodule_actor::Input::Can(frame));
+                    }
                     let ids: Vec<NodeId> = self.modules.keys().copied().collect();
                     for n in ids {
                         let lost = self
@@ -434,6 +469,13 @@ impl Sim {
             .collect();
         for n in due {
             self.step_module(n, Input::Timer);
+        }
+        if self
+            .controller
+            .as_ref()
+            .is_some_and(|c| c.next_deadline() <= now)
+        {
+            self.step_controller(submodule_actor::Input::Timer);
         }
         if self.world.next_deadline().is_some_and(|t| t <= now) {
             self.step_world(WorldInput::Timer);

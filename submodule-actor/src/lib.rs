@@ -3,7 +3,13 @@
 //! The modules do not know their shape. The controller finds it out: it waits for the module
 //! list from heartbeats, runs Algorithm 1 (each module in turn talks, blinking its id on all 7
 //! IR ports, while the others listen; then every module reports its 1 x 7 sighting array),
-//! builds the port adjacency matrix, recognises it against the configuration library and
-//! sends every module its column of the matched gait through the mapping.
+//! builds the port adjacency matrix ([`sightings`]), recognises it against the configuration
+//! library and sends every module its column of the matched gait through the mapping
+//! ([`controller`]). [`process`] is the thin iceoryx2 shell that runs it as an OS process.
 
+pub mod controller;
 pub mod process;
+pub mod sightings;
+
+pub use controller::{Controller, ControllerConfig, DiscoveryReport, Event, Input, Output, Plan};
+pub use sightings::{Assembled, Problem};

@@ -1,10 +1,22 @@
-//! The controller's process shell (placeholder until the state machine lands).
+//! The controller's process shell: the cluster's CAN segment in and out, [`Controller`] in
+//! between. It blocks in a WaitSet on the wire's fan-out and a timerfd armed at the state
+//! machine's next deadline (the end of a talk round, a report timeout), and never spins.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
 
+use iceoryx2::prelude::CallbackProgression;
+use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
 use bus::process::Context;
+use bus::stats::ProcessStats;
+use bus::transport::{self, Receiver, Sender, Shape};
+use bus::{Body, Origin};
+use recognition::{Library, Method};
+
+use crate::{Controller, ControllerConfig, Event, Input, Output, Plan};
 
 /// What the launcher tells a submodule controller process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -39,7 +51,188 @@ fn default_discovery() -> String {
     "sequential".into()
 }
 
+impl SubmoduleSpec {
+    /// The state machine's configuration; a bad method or plan name is an error naming it.
+    pub fn config(&self) -> anyhow::Result<ControllerConfig> {
+        let method = match self.method.as_str() {
+            "exact" => Method::Exact,
+            "spectral" => Method::Spectral,
+            "both" => Method::Both,
+            other => anyhow::bail!("unknown recognition method {other:?} (exact | spectral)"),
+        };
+        let plan: Plan = self.discovery.parse().map_err(anyhow::Error::msg)?;
+        Ok(ControllerConfig {
+            method,
+            gait: self.gait,
+            plan,
+            ..ControllerConfig::new(self.cluster)
+        })
+    }
+}
+
+fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("waitset: {e:?}")
+}
+
 /// Runs the controller until SIGTERM/SIGINT.
-pub fn run(spec: SubmoduleSpec) -> anyhow::Result<()> {
-    anyhow::bail!("submodule controller for cluster {} not built yet", spec.cluster)
+pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
+    let config = spec.config()?;
+    let (library, bad_files) = Library::load_dir(&spec.library)
+        .map_err(|e| anyhow::anyhow!("library {}: {e}", spec.library.display()))?;
+    for e in &bad_files {
+        tracing::warn!(error = %e, "library file skipped");
+    }
+    tracing::info!(
+        library = %spec.library.display(),
+        configurations = library.len(),
+        "library loaded"
+    );
+    let ctx = spec.ctx.clone();
+    let me = Origin::Submodule(spec.cluster);
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let mut can_out = Sender::open(
+        &node,
+        &transport::can_tx(spec.segment),
+        Shape::ManyToOne,
+        me,
+    )?;
+    let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
+    let waitset = transport::create_waitset()?;
+    let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
+    let timer = transport::DeadlineTimer::new()?;
+    let _timer_guard = waitset.attach_notification(&timer).map_err(ws)?;
+    let stats_tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(ws)?;
+    spec.ctx.ready_and_await_clock()?;
+    let ctx = &spec.ctx;
+    let mut controller = Controller::new(config, Arc::new(library));
+    let mut stats = ProcessStats {
+        role: "submodule".into(),
+        name: ctx.name.clone(),
+        pid: std::process::id(),
+        ..Default::default()
+    };
+    let mut out: Vec<Output> = Vec::new();
+    let mut frames_rx = 0u64;
+    let mut reports_written = usize::MAX;
+    tracing::info!(
+        cluster = spec.cluster,
+        segment = spec.segment,
+        "submodule up"
+    );
+    loop {
+        let deadline = controller.next_deadline();
+        timer.arm_at(ctx.clock.mono_ns_at(deadline));
+        let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
+        let mut flush_stats = false;
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    flush_stats |= id.has_event_from(&stats_tick);
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(ws)?;
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
+        ) {
+            break;
+        }
+        timer.clear();
+        let now = ctx.clock.now();
+        can_in.drain(|env| {
+            if let Body::CanDelivered { from, frame } = env.body
+                && from != me
+            {
+                frames_rx += 1;
+                controller.handle(now, Input::Can(frame), &mut out);
+            }
+        });
+        controller.handle(now, Input::Timer, &mut out);
+        let mut sent = false;
+        for o in out.drain(..) {
+            match o {
+                Output::Can(frame) => {
+                    can_out.publish(now.micros(), Body::Can(frame))?;
+                    sent = true;
+                }
+                Output::Event(e) => log_event(&e, &controller),
+            }
+        }
+        if sent {
+            can_out.notify()?;
+        }
+        if flush_stats || controller.reports.len() != reports_written {
+            reports_written = controller.reports.len();
+            fill(
+                &mut stats,
+                &controller,
+                &can_in,
+                frames_rx,
+                can_out.sent,
+                now.as_secs_f64(),
+            );
+            let _ = stats.write_to(&ctx.stats_path());
+        }
+    }
+    fill(
+        &mut stats,
+        &controller,
+        &can_in,
+        frames_rx,
+        can_out.sent,
+        ctx.clock.now().as_secs_f64(),
+    );
+    let _ = stats.write_to(&ctx.stats_path());
+    tracing::info!(cluster = spec.cluster, "submodule down");
+    Ok(())
+}
+
+fn log_event(e: &Event, controller: &Controller) {
+    match e {
+        Event::Settling { modules, reason } => {
+            tracing::info!(modules, reason = %reason, "module list changed: settling")
+        }
+        Event::DiscoveryStarted { epoch, modules } => {
+            tracing::info!(epoch, modules = ?modules, "discovery started")
+        }
+        Event::Retrying { talkers, problems } => {
+            tracing::warn!(talkers = ?talkers, problems = ?problems, "sightings missing: retrying")
+        }
+        Event::Finished { matched, complete } => {
+            let r = controller.reports.last();
+            tracing::info!(
+                matched = matched.as_deref().unwrap_or("unknown"),
+                complete,
+                discovery_sim_s = r.map(|r| r.discovery_sim_s),
+                can_frames = r.map(|r| r.can_frames),
+                missing = ?r.map(|r| &r.missing_sightings),
+                "recognition"
+            )
+        }
+    }
+}
+
+fn fill(
+    stats: &mut ProcessStats,
+    controller: &Controller,
+    can_in: &Receiver,
+    frames_rx: u64,
+    frames_tx: u64,
+    sim_s: f64,
+) {
+    let can = can_in.counters();
+    stats.sim_s = sim_s;
+    stats.frames_tx = frames_tx;
+    stats.frames_rx = frames_rx;
+    stats.rx_dropped = can.dropped;
+    stats.decode_errors = can.decode_errors;
+    stats.live_nodes = controller.modules();
+    stats.extra = serde_json::json!({
+        "phase": controller.phase_name(),
+        "recognition": controller.reports,
+    });
 }

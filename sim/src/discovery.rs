@@ -1,0 +1,209 @@
+//! Configuration discovery on virtual time: a robot of any port adjacency matrix, random node
+//! ids, the real module and controller state machines, and the world's IR routing.
+//!
+//! This is where discovery time and CAN frames are measured against module count
+//! (`ckbot experiment discovery`), and where the controller's retry and report paths are
+//! tested deterministically.
+
+use std::sync::Arc;
+
+use bus::{NodeId, SimTime};
+use recognition::{Library, Method, PortAdjacencyMatrix};
+use scenarios::{Link, Scenario};
+use submodule_actor::{Controller, ControllerConfig, DiscoveryReport, Plan};
+
+use crate::{Sim, SimConfig};
+
+/// `n` distinct node ids in 1..=0xFE drawn from `seed` (0 is the controller's), so the
+/// robot's labels have nothing to do with the library's order.
+pub fn random_ids(n: usize, seed: u64) -> Vec<NodeId> {
+    assert!(n <= 0xFE, "a CAN segment has at most 254 module ids");
+    let mut pool: Vec<NodeId> = (1..=0xFE).collect();
+    let mut rng = recognition::families::SeedRng::new(seed ^ 0x1D5);
+    rng.shuffle(&mut pool);
+    pool.truncate(n);
+    pool
+}
+
+/// The links of `matrix` with row i played by `ids[i]`.
+pub fn links_of(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Vec<Link> {
+    matrix
+        .links()
+        .into_iter()
+        .map(|(i, j, pi, pj)| Link {
+            a: (ids[i], pi),
+            b: (ids[j], pj),
+        })
+        .collect()
+}
+
+/// `matrix` rewritten in ascending node-id order: what a correct discovery must report.
+pub fn truth_by_node(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> (Vec<NodeId>, Vec<Vec<u8>>) {
+    let mut order: Vec<usize> = (0..ids.len()).collect();
+    order.sort_by_key(|i| ids[*i]);
+    let rows = order
+        .iter()
+        .map(|i| order.iter().map(|j| matrix.get(*i, *j)).collect())
+        .collect();
+    (order.iter().map(|i| ids[*i]).collect(), rows)
+}
+
+/// A scenario with one module per row of `matrix` and its links as the world's truth.
+pub fn robot_scenario(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Scenario {
+    let mut s = Scenario::chain(ids.len());
+    for (m, id) in s.modules.iter_mut().zip(ids) {
+        m.id = *id;
+        m.label = None;
+    }
+    s.links = links_of(matrix, ids);
+    s.name = "discovery".into();
+    s
+}
+
+/// What one simulated discovery found, with the truth to compare it with.
+pub struct Outcome {
+    pub report: Option<DiscoveryReport>,
+    pub truth_ids: Vec<NodeId>,
+    pub truth_rows: Vec<Vec<u8>>,
+    pub sim: Sim,
+}
+
+/// Runs one discovery of `matrix` (random ids from `seed`) until its report or `limit_s`.
+/// `broken` breaks IR receivers: (row of the matrix, port).
+pub fn discover(
+    matrix: &PortAdjacencyMatrix,
+    library: Arc<Library>,
+    plan: Plan,
+    seed: u64,
+    broken: &[(usize, u8)],
+    limit_s: f64,
+) -> Outcome {
+    let ids = random_ids(matrix.len(), seed);
+    let scenario = robot_scenario(matrix, &ids);
+    let mut sim = Sim::new(&SimConfig::new(scenario, seed));
+    if let Some(floor) = sim.world.floor.as_mut() {
+        for (row, port) in broken {
+            floor.break_ports(ids[*row], &[*port]);
+        }
+    }
+    let config = ControllerConfig {
+        plan,
+        method: Method::Exact,
+        ..ControllerConfig::new(0)
+    };
+    sim.attach_controller(Controller::new(config, library));
+    sim.run_while(SimTime::from_secs_f64(limit_s), |s| {
+        s.controller.as_ref().is_some_and(|c| c.reports.is_empty())
+    });
+    let report = sim
+        .controller
+        .as_ref()
+        .and_then(|c| c.reports.first().cloned());
+    let (truth_ids, truth_rows) = truth_by_node(matrix, &ids);
+    Outcome {
+        report,
+        truth_ids,
+        truth_rows,
+        sim,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use recognition::families::Family;
+
+    fn shared_library() -> Arc<Library> {
+        let (lib, _) = Library::load_dir(&Library::default_dir()).expect("the crate's library");
+        Arc::new(lib)
+    }
+
+    #[test]
+    fn every_library_shape_is_discovered_exactly_and_matched() {
+        let lib = shared_library();
+        for (k, entry) in lib.entries().iter().enumerate() {
+            let m = &entry.config.matrix;
+            let o = discover(m, lib.clone(), Plan::Sequential, 11 + k as u64, &[], 120.0);
+            let r = o
+                .report
+                .unwrap_or_else(|| panic!("{}: no report", entry.config.name));
+            assert_eq!(r.node_ids, o.truth_ids, "{}", entry.config.name);
+            assert_eq!(r.matrix, o.truth_rows, "{}", entry.config.name);
+            assert!(r.missing_sightings.is_empty(), "{:?}", r.missing_sightings);
+            assert!(
+                r.same_shape.contains(&entry.config.name),
+                "{} recognised as {:?}",
+                entry.config.name,
+                r.same_shape
+            );
+            // n talk rounds of 7 dwells: Algorithm 1's cost in time.
+            assert_eq!(r.talk_rounds as usize, m.len());
+        }
+    }
+
+    #[test]
+    fn parallel_rounds_find_the_same_matrix_in_one_round() {
+        let lib = shared_library();
+        let m = Family::RandomTree.build(24, 5);
+        let seq = discover(&m, lib.clone(), Plan::Sequential, 3, &[], 200.0);
+        let par = discover(&m, lib, Plan::Parallel, 3, &[], 200.0);
+        let (s, p) = (seq.report.unwrap(), par.report.unwrap());
+        assert_eq!(s.matrix, seq.truth_rows);
+        assert_eq!(p.matrix, par.truth_rows);
+        assert_eq!(p.talk_rounds, 1);
+        assert!(p.discovery_sim_s * 5.0 < s.discovery_sim_s);
+        assert!(p.can_frames < s.can_frames);
+    }
+
+    #[test]
+    fn a_broken_receiver_is_reported_after_the_retries_not_guessed() {
+        let lib = shared_library();
+        let tee = &lib.entries()[lib.find("Tee").unwrap()].config.matrix;
+        // Row 1 sees row 0 through port 1 (Tee's ConnMatrix); break that receiver.
+        assert_eq!(tee.get(1, 0), 1);
+        let o = discover(tee, lib.clone(), Plan::Sequential, 7, &[(1, 1)], 120.0);
+        let r = o.report.expect("a report");
+        assert_eq!(r.matched, None, "no shape is claimed from a partial matrix");
+        assert_eq!(r.retries, 2);
+        let ids = random_ids(tee.len(), 7);
+        let expected = format!("{:#04x} never saw {:#04x}", ids[1], ids[0]);
+        assert!(
+            r.missing_sightings.iter().any(|m| m.contains(&expected)),
+            "{:?} lacks {expected}",
+            r.missing_sightings
+        );
+        // The modules keep still: no gait column was downloaded.
+        assert!(
+            o.sim
+                .modules
+                .values()
+                .all(|s| !s.module.gait_player.is_playing())
+        );
+    }
+
+    #[test]
+    fn the_matched_gait_column_reaches_every_module_through_the_mapping() {
+        let lib = shared_library();
+        let entry = lib.find("Tee").unwrap();
+        let tee = lib.entries()[entry].config.matrix.clone();
+        let mut o = discover(&tee, lib.clone(), Plan::Sequential, 21, &[], 120.0);
+        let r = o.report.clone().unwrap();
+        let mapping = r.mapping.clone().unwrap();
+        let gait = lib.entries()[entry].config.gaits.as_ref().unwrap().gaits[0].clone();
+        let until = o.sim.now.plus_us(500_000);
+        o.sim.run_until(until);
+        for (i, node) in r.node_ids.iter().enumerate() {
+            let col = recognition::gait::column_for(&gait, &mapping, i);
+            let m = &o.sim.modules[node].module;
+            assert!(m.gait_player.is_playing(), "{node:#04x} plays");
+            let Some((_, module_actor::Column::Periodic { amplitude, .. })) =
+                m.gait_player.column()
+            else {
+                panic!("periodic column expected")
+            };
+            assert_eq!(*amplitude as f64, col[0].round(), "{node:#04x}");
+        }
+        // Some joint with a non-zero amplitude moved.
+        assert!(o.sim.modules.values().any(|s| s.module.position() != 0));
+    }
+}
