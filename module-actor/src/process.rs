@@ -157,7 +157,9 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             _ => {}
         });
         match power {
-            Some(true) if !powered => {
+            // Plugged in, or re-plugged into another place of the robot: a fresh boot either
+            // way (its boot-up heartbeat tells the controller the shape may have changed).
+            Some(true) => {
                 tracing::info!(node = spec.node, "plugged in: booting");
                 module = Module::new(spec.config());
                 powered = true;
