@@ -4,12 +4,20 @@
 //! shape (`chain:N`). Loading validates everything a run depends on and rejects a bad file with
 //! an error naming the file and the line. The timeline (`[[at]]` tables, `--at T:ACTION[:ARG...]`
 //! on the command line) is parsed here too, so the launcher and the simulation share one parser.
+//!
+//! A scenario may also place its modules by a `.ckbot` file (a `[robot]` table, or a `.ckbot`
+//! path given as the scenario itself): the file's ConnMatrix is the physical truth and the
+//! node ids are drawn from the run's seed ([`robot`]).
+
+pub mod robot;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use toml::Spanned;
+
+pub use robot::{Placement, Robot};
 
 /// Folder of the built-in scenario files.
 pub fn builtin_dir() -> PathBuf {
@@ -178,6 +186,8 @@ pub enum Target {
     All,
     Wire(u8),
     World,
+    /// The submodule controller of a cluster.
+    Submodule(u8),
 }
 
 /// Something the timeline makes happen.
@@ -213,6 +223,9 @@ pub enum Action {
     Cut { segment: u8, a: Vec<u8>, b: Vec<u8> },
     /// Undo every fault still active (paused processes resume, dead ones are not revived).
     Heal,
+    /// A person re-plugs the robot's modules into the shape of this `.ckbot` ConfigName (looked
+    /// up in the scenario's library folder); the world's truth changes, the modules do not know.
+    Reconfigure(String),
 }
 
 /// A probability in parts per million (integer, so faults compare and replay exactly).
@@ -259,6 +272,7 @@ impl Action {
             Action::IrNoise { .. } => "ir-noise",
             Action::Cut { .. } => "cut",
             Action::Heal => "heal",
+            Action::Reconfigure(_) => "reconfigure",
         }
     }
 
@@ -275,7 +289,11 @@ impl Action {
             | Action::Lie { target, .. }
             | Action::IrBreak { target, .. }
             | Action::IrNoise { target, .. } => Some(target),
-            Action::Broadcast(_) | Action::Jam(_) | Action::Cut { .. } | Action::Heal => None,
+            Action::Broadcast(_)
+            | Action::Jam(_)
+            | Action::Cut { .. }
+            | Action::Heal
+            | Action::Reconfigure(_) => None,
         }
     }
 
@@ -294,7 +312,7 @@ impl Action {
 }
 
 /// Names of every action, for error messages.
-pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal";
+pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal, reconfigure";
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct TimedAction {
@@ -329,6 +347,11 @@ pub struct Scenario {
     pub gaits: String,
     /// Restart policies and intensity of the launcher's supervisor.
     pub supervisor: Supervision,
+    /// Set when the modules are placed by a `.ckbot` file: the robot's shape, library and
+    /// controller settings (the launcher then starts a submodule controller too).
+    pub robot: Option<Robot>,
+    /// Where the robot's modules sit (node ids per row, links) for the seed it was placed with.
+    pub placement: Option<Placement>,
 }
 
 /// When the launcher restarts a process that ended (Erlang/OTP's restart types).
@@ -355,6 +378,8 @@ pub struct Supervision {
     pub modules: RestartPolicy,
     pub wire: RestartPolicy,
     pub world: RestartPolicy,
+    /// The submodule controller (of a robot scenario).
+    pub submodule: RestartPolicy,
     pub max_restarts: u32,
     pub window_s: f64,
     pub backoff_s: f64,
@@ -367,6 +392,7 @@ impl Default for Supervision {
             modules: RestartPolicy::OnFailure,
             wire: RestartPolicy::OnFailure,
             world: RestartPolicy::OnFailure,
+            submodule: RestartPolicy::OnFailure,
             max_restarts: 5,
             window_s: 30.0,
             backoff_s: 0.1,
@@ -400,7 +426,8 @@ struct RawScenario {
     duration: Option<Spanned<f64>>,
     speed: Option<Spanned<f64>>,
     bus: Option<RawBus>,
-    modules: Spanned<Vec<Spanned<RawModule>>>,
+    modules: Option<Spanned<Vec<Spanned<RawModule>>>>,
+    robot: Option<Spanned<RawRobot>>,
     #[serde(default)]
     links: Vec<Spanned<RawLink>>,
     #[serde(default)]
@@ -444,6 +471,17 @@ struct RawLink {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RawRobot {
+    config: String,
+    library: Option<String>,
+    modules: Option<i64>,
+    method: Option<String>,
+    gait: Option<i64>,
+    discovery: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct RawAt {
     t: f64,
     action: String,
@@ -473,6 +511,9 @@ impl Scenario {
             return Ok(Scenario::chain(n));
         }
         let as_path = Path::new(arg);
+        if arg.ends_with(".ckbot") {
+            return Scenario::from_ckbot(as_path);
+        }
         if arg.ends_with(".toml") || as_path.components().count() > 1 {
             return Scenario::load(as_path);
         }
@@ -521,13 +562,37 @@ impl Scenario {
         })?;
         let mut modules = Vec::new();
         let mut ids = BTreeSet::new();
-        if raw.modules.get_ref().is_empty() {
+        match (&raw.modules, &raw.robot) {
+            (Some(_), Some(r)) => {
+                return Err(err(
+                    r.span().start,
+                    "a scenario places its modules either by `modules` and `links` or by a [robot] .ckbot file, not both".into(),
+                ));
+            }
+            (None, None) => {
+                return Err(err(
+                    0,
+                    "a scenario needs `modules` (or a [robot] table with config = \"<file>.ckbot\")".into(),
+                ));
+            }
+            (Some(m), None) if m.get_ref().is_empty() => {
+                return Err(err(
+                    m.span().start,
+                    "a scenario needs at least one module".into(),
+                ));
+            }
+            _ => {}
+        }
+        if let (Some(r), Some(l)) = (&raw.robot, raw.links.first()) {
             return Err(err(
-                raw.modules.span().start,
-                "a scenario needs at least one module".into(),
+                l.span().start,
+                format!(
+                    "links come from the [robot] config (line {}); remove `links`",
+                    line_of(text, r.span().start)
+                ),
             ));
         }
-        for m in raw.modules.get_ref() {
+        for m in raw.modules.iter().flat_map(|m| m.get_ref()) {
             let at = m.span().start;
             let m = m.get_ref();
             let id = u8::try_from(m.id).map_err(|_| {
@@ -640,6 +705,63 @@ impl Scenario {
                 )
             }
         };
+        // Reconfigurations name library configurations: check them here, where the [[at]]
+        // line is known, and size a robot's pool to its largest shape.
+        let base = Path::new(path)
+            .parent()
+            .unwrap_or(Path::new(""))
+            .to_path_buf();
+        let mut robot = match &raw.robot {
+            None => None,
+            Some(r) => Some(
+                build_robot(r.get_ref(), &base, path, line_of(text, r.span().start))
+                    .map_err(|e| e.at(|m| err(r.span().start, m)))?,
+            ),
+        };
+        let reconfigs: Vec<(usize, &str)> = raw
+            .at
+            .iter()
+            .zip(&timeline)
+            .filter_map(|(a, t)| match &t.action {
+                Action::Reconfigure(name) => Some((a.span().start, name.as_str())),
+                _ => None,
+            })
+            .collect();
+        if !reconfigs.is_empty() {
+            let library = robot
+                .as_ref()
+                .map(|r| r.library.clone())
+                .unwrap_or_else(recognition::Library::default_dir);
+            let index = library_index(&library).map_err(|m| err(reconfigs[0].0, m))?;
+            let is_robot = robot.is_some();
+            let pool_now = robot
+                .as_ref()
+                .and_then(|r| r.modules)
+                .unwrap_or(modules.len());
+            for (at, name) in &reconfigs {
+                let (n, _) = index
+                    .get(*name)
+                    .ok_or_else(|| err(*at, unknown_config(name, &library, &index)))?;
+                match &mut robot {
+                    // An explicit pool must hold every shape; the default grows to the largest.
+                    Some(r) if r.modules.is_none() => r.pool = r.pool.max(*n),
+                    _ if *n > pool_now => {
+                        return Err(err(
+                            *at,
+                            format!(
+                                "reconfigure:{name} needs {n} modules but the scenario has {pool_now}{}",
+                                if is_robot {
+                                    " (raise [robot] modules)"
+                                } else {
+                                    ""
+                                }
+                            ),
+                        ));
+                    }
+                    _ => {}
+                }
+            }
+        }
         timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
         let command = |name: &str, at: usize| -> Result<(), ScenarioError> {
             match bus::catalog::ir_command::from_name(name) {
@@ -711,7 +833,14 @@ impl Scenario {
             pose: raw.pose.clone(),
             vote_mode,
             designated,
-            gaits: raw.gaits.clone().unwrap_or_else(|| raw.name.clone()),
+            // A robot's gaits come from its .ckbot library, downloaded by the controller.
+            gaits: raw.gaits.clone().unwrap_or_else(|| {
+                if raw.robot.is_some() {
+                    "ckbot".into()
+                } else {
+                    raw.name.clone()
+                }
+            }),
             supervisor: match &raw.supervisor {
                 None => Supervision::default(),
                 Some(s) => {
@@ -736,7 +865,10 @@ impl Scenario {
             modules,
             links,
             timeline,
-        })
+            robot,
+            placement: None,
+        }
+        .placed(DEFAULT_SEED))
     }
 
     /// A generated chain of `n` modules (node ids 0..n), port 7 of each touching port 1 of the next.
@@ -782,6 +914,168 @@ impl Scenario {
             designated: None,
             gaits: format!("chain{n}"),
             supervisor: Supervision::default(),
+            robot: None,
+            placement: None,
+        }
+    }
+
+    /// A robot scenario straight from a `.ckbot` file (`ckbot launch recognize --config F`):
+    /// the file's shape with random node ids, recognised against the project's library.
+    pub fn from_ckbot(path: &Path) -> Result<Scenario, ScenarioError> {
+        let raw = RawRobot {
+            config: path.display().to_string(),
+            library: None,
+            modules: None,
+            method: None,
+            gait: None,
+            discovery: None,
+        };
+        let label = path.display().to_string();
+        let robot = build_robot(&raw, Path::new(""), &label, 1).map_err(|e| {
+            e.at(|msg| ScenarioError::Invalid {
+                path: label.clone(),
+                line: 1,
+                msg,
+            })
+        })?;
+        let n = robot.rows.len();
+        let mut s = Scenario::chain(1);
+        s.name = "recognize".into();
+        s.description = format!("{} ({n} modules) from {label}", robot.name);
+        s.source = label;
+        // Algorithm 1 takes about 1.5 s sim per module after the 2 s boot window; leave time
+        // for the gait to run.
+        s.duration_s = (20.0 + 2.0 * n as f64).max(30.0);
+        s.boards.clear();
+        s.gaits = "ckbot".into();
+        s.robot = Some(robot);
+        Ok(s.placed(DEFAULT_SEED))
+    }
+
+    /// Places the robot (if any) for `seed`: fresh pool ids, the starting shape at epoch 0,
+    /// its modules (the whole pool) and links. Other scenarios are returned unchanged.
+    pub fn placed(mut self, seed: u64) -> Scenario {
+        let Some(r) = &self.robot else {
+            return self;
+        };
+        let pool = robot::pool_ids(r.pool, seed);
+        let placement = robot::assign(&r.rows, &pool, seed, 0);
+        self.modules = pool
+            .iter()
+            .enumerate()
+            .map(|(i, id)| ModuleSpec {
+                id: *id,
+                label: None,
+                segment: 0,
+                body: ModuleBody {
+                    pos: [i as f64, 0.0],
+                    ..ModuleBody::default()
+                },
+            })
+            .collect();
+        self.links = placement.links.clone();
+        self.placement = Some(placement);
+        self
+    }
+
+    /// Applies command-line robot options, checks every `reconfigure` of the (complete)
+    /// timeline against the library and the pool, and places the robot for `seed`. The
+    /// launcher calls this after adding `--at` entries; the world with the options the launcher
+    /// settled on, so both arrive at the same placement. Errors name the option or action.
+    pub fn configure_robot(&mut self, opts: &RobotOptions, seed: u64) -> Result<(), String> {
+        let names: Vec<String> = self
+            .timeline
+            .iter()
+            .filter_map(|a| match &a.action {
+                Action::Reconfigure(n) => Some(n.clone()),
+                _ => None,
+            })
+            .collect();
+        let pool_plain = self.modules.len();
+        match &mut self.robot {
+            None => {
+                if let Some(o) = opts.first_set() {
+                    return Err(format!(
+                        "{o} applies to robot scenarios ([robot] table, .ckbot file, or recognize --config); {} has none",
+                        self.name
+                    ));
+                }
+                if !names.is_empty() {
+                    let library = recognition::Library::default_dir();
+                    let index = library_index(&library)?;
+                    for name in &names {
+                        let (n, _) = index
+                            .get(name)
+                            .ok_or_else(|| unknown_config(name, &library, &index))?;
+                        if *n > pool_plain {
+                            return Err(format!(
+                                "reconfigure:{name} needs {n} modules but {} has {pool_plain}",
+                                self.name
+                            ));
+                        }
+                    }
+                }
+                return Ok(());
+            }
+            Some(r) => {
+                if let Some(l) = &opts.library {
+                    r.library = l.clone();
+                }
+                if let Some(m) = &opts.method {
+                    check_method(m)?;
+                    r.method = m.clone();
+                }
+                if let Some(d) = &opts.discovery {
+                    check_discovery(d)?;
+                    r.discovery = d.clone();
+                }
+                if let Some(g) = opts.gait {
+                    r.gait = g;
+                }
+                if let Some(m) = opts.modules {
+                    r.modules = Some(m);
+                }
+                let mut need = r.rows.len();
+                if !names.is_empty() {
+                    let index = library_index(&r.library)?;
+                    for name in &names {
+                        let (n, _) = index
+                            .get(name)
+                            .ok_or_else(|| unknown_config(name, &r.library, &index))?;
+                        need = need.max(*n);
+                    }
+                }
+                r.pool = match r.modules {
+                    Some(m) if m < need => {
+                        return Err(format!(
+                            "modules = {m}: the robot needs {need} (its largest shape)"
+                        ));
+                    }
+                    Some(m) if m > robot::MAX_POOL => {
+                        return Err(format!(
+                            "modules = {m}: at most {} robot modules (one-byte node ids 0x01..=0x7E)",
+                            robot::MAX_POOL
+                        ));
+                    }
+                    Some(m) => m,
+                    None => need,
+                };
+            }
+        }
+        let placed = std::mem::replace(self, Scenario::chain(1)).placed(seed);
+        *self = placed;
+        Ok(())
+    }
+
+    /// The modules plugged in at start (all of them, except a robot's spares).
+    pub fn plugged(&self) -> Vec<u8> {
+        match &self.placement {
+            Some(p) => {
+                let mut ids = p.ids.clone();
+                ids.sort_unstable();
+                ids
+            }
+            None => self.module_ids(),
         }
     }
 
@@ -795,6 +1089,195 @@ impl Scenario {
         let s: BTreeSet<u8> = self.modules.iter().map(|m| m.segment).collect();
         s.into_iter().collect()
     }
+}
+
+/// Seed a scenario's robot is placed with until the launcher places it for the run's seed
+/// (the launcher's default `--seed`).
+pub const DEFAULT_SEED: u64 = 1;
+
+/// Robot settings from the command line (`--library`, `--method` ...), also what the launcher
+/// hands the world so that both place the robot alike.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RobotOptions {
+    #[serde(default)]
+    pub library: Option<PathBuf>,
+    /// The pool of module processes.
+    #[serde(default)]
+    pub modules: Option<usize>,
+    #[serde(default)]
+    pub method: Option<String>,
+    #[serde(default)]
+    pub gait: Option<u32>,
+    #[serde(default)]
+    pub discovery: Option<String>,
+}
+
+impl RobotOptions {
+    /// The first option that is set, as its flag (for "applies to robots only" errors).
+    fn first_set(&self) -> Option<&'static str> {
+        [
+            (self.library.is_some(), "--library"),
+            (self.modules.is_some(), "--modules"),
+            (self.method.is_some(), "--method"),
+            (self.gait.is_some(), "--gait"),
+            (self.discovery.is_some(), "--discovery"),
+        ]
+        .into_iter()
+        .find(|(set, _)| *set)
+        .map(|(_, f)| f)
+    }
+}
+
+fn check_method(m: &str) -> Result<(), String> {
+    match m {
+        "exact" | "spectral" => Ok(()),
+        _ => Err(format!("recognition method '{m}' is not exact or spectral")),
+    }
+}
+
+fn check_discovery(d: &str) -> Result<(), String> {
+    match d {
+        "sequential" | "parallel" => Ok(()),
+        _ => Err(format!("discovery '{d}' is not sequential or parallel")),
+    }
+}
+
+/// Why a [robot] table could not be built: a message for the table's line, or the `.ckbot`
+/// file's own error (which names that file and its line).
+enum RobotError {
+    Here(String),
+    File(ScenarioError),
+}
+
+impl RobotError {
+    fn at(self, here: impl FnOnce(String) -> ScenarioError) -> ScenarioError {
+        match self {
+            RobotError::Here(m) => here(m),
+            RobotError::File(e) => e,
+        }
+    }
+}
+
+/// The library's configurations by ConfigName: (module count, file).
+fn library_index(dir: &Path) -> Result<BTreeMap<String, (usize, Option<PathBuf>)>, String> {
+    let (lib, _skipped) =
+        recognition::Library::load_dir(dir).map_err(|e| format!("library: {e}"))?;
+    Ok(lib
+        .entries()
+        .iter()
+        .map(|e| {
+            (
+                e.config.name.clone(),
+                (e.config.matrix.len(), e.path.clone()),
+            )
+        })
+        .collect())
+}
+
+fn unknown_config(
+    name: &str,
+    library: &Path,
+    index: &BTreeMap<String, (usize, Option<PathBuf>)>,
+) -> String {
+    format!(
+        "no configuration named '{name}' in library {} (known: {})",
+        library.display(),
+        index.keys().cloned().collect::<Vec<_>>().join(", ")
+    )
+}
+
+/// Reads a [robot] table: resolves its paths against the scenario's folder `base`, loads the
+/// `.ckbot` file, validates the controller settings. The pool is the shape's size unless given.
+fn build_robot(
+    raw: &RawRobot,
+    base: &Path,
+    scenario: &str,
+    line: usize,
+) -> Result<Robot, RobotError> {
+    let here = |m: String| RobotError::Here(m);
+    let library = match &raw.library {
+        Some(l) => base.join(l),
+        None => recognition::Library::default_dir(),
+    };
+    let c = raw.config.as_str();
+    let config = if c.ends_with(".ckbot") || c.contains('/') {
+        let p = base.join(c);
+        if !p.exists() {
+            return Err(here(format!(
+                "[robot] config '{c}': no such file {}",
+                p.display()
+            )));
+        }
+        p
+    } else {
+        // A bare ConfigName, looked up in the library folder.
+        let index = library_index(&library).map_err(here)?;
+        match index.get(c) {
+            Some((_, Some(p))) => p.clone(),
+            _ => {
+                return Err(here(format!(
+                    "[robot] config: {}",
+                    unknown_config(c, &library, &index)
+                )));
+            }
+        }
+    };
+    let loaded = recognition::ckbot::load(&config).map_err(|e| {
+        if e.line > 0 {
+            RobotError::File(ScenarioError::Invalid {
+                path: e.file.display().to_string(),
+                line: e.line,
+                msg: format!("{} (the [robot] config of {scenario}:{line})", e.message),
+            })
+        } else {
+            here(format!(
+                "[robot] config {}: {}",
+                e.file.display(),
+                e.message
+            ))
+        }
+    })?;
+    let rows = loaded.config.matrix.to_rows();
+    let modules = match raw.modules {
+        None => None,
+        Some(m) if m >= rows.len() as i64 && m <= robot::MAX_POOL as i64 => Some(m as usize),
+        Some(m) => {
+            return Err(here(format!(
+                "[robot] modules = {m}: needs {}..={} (the shape has {} modules; node ids are 0x01..=0x7E)",
+                rows.len(),
+                robot::MAX_POOL,
+                rows.len()
+            )));
+        }
+    };
+    if rows.len() > robot::MAX_POOL {
+        return Err(here(format!(
+            "[robot] config {} has {} modules; at most {} fit in one-byte node ids",
+            config.display(),
+            rows.len(),
+            robot::MAX_POOL
+        )));
+    }
+    let method = raw.method.clone().unwrap_or_else(|| "exact".into());
+    check_method(&method).map_err(here)?;
+    let discovery = raw.discovery.clone().unwrap_or_else(|| "sequential".into());
+    check_discovery(&discovery).map_err(here)?;
+    let gait = match raw.gait {
+        None => 1,
+        Some(g) if (1..=u32::MAX as i64).contains(&g) => g as u32,
+        Some(g) => return Err(here(format!("[robot] gait = {g}: gait numbers start at 1"))),
+    };
+    Ok(Robot {
+        config,
+        name: loaded.config.name,
+        pool: modules.unwrap_or(rows.len()),
+        modules,
+        rows,
+        library,
+        method,
+        gait,
+        discovery,
+    })
 }
 
 fn parse_u8(s: &str) -> Option<u8> {
@@ -814,6 +1297,10 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
         "majority" => Target::Majority,
         "all" => Target::All,
         "world" => Target::World,
+        "submodule" => {
+            let c = tokens.get(1).and_then(|s| parse_u8(s)).ok_or("submodule target needs a cluster: submodule:<N>")?;
+            return Ok((Target::Submodule(c), 2));
+        }
         "wire" => {
             let seg = tokens.get(1).and_then(|s| parse_u8(s)).ok_or("wire target needs a segment: wire:<N>")?;
             return Ok((Target::Wire(seg), 2));
@@ -822,7 +1309,7 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
             Target::Virtual(v[1..].parse().ok().filter(|n| *n >= 1).ok_or(format!("bad virtual id '{v}' (v1, v2, ...)"))?)
         }
         n => Target::Node(parse_u8(n).ok_or(format!(
-            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world)"
+            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world, submodule:N)"
         ))?),
     };
     Ok((t, 1))
@@ -885,6 +1372,22 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
         "restart" => Action::Restart(parse_target(rest)?.0),
         "pause" => Action::Pause(parse_target(rest)?.0),
         "resume" => Action::Resume(parse_target(rest)?.0),
+        "reconfigure" => {
+            let name = rest
+                .first()
+                .filter(|n| !n.is_empty())
+                .ok_or("reconfigure needs a configuration name: reconfigure:<ConfigName>")?;
+            if name.len() > bus::ShortName::MAX {
+                return Err(format!(
+                    "configuration name '{name}' is longer than {} bytes",
+                    bus::ShortName::MAX
+                ));
+            }
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Reconfigure(name.to_string()));
+        }
         "heal" => {
             if !rest.is_empty() {
                 return Err(format!("too many arguments in '{text}' (heal takes none)"));
@@ -1204,6 +1707,165 @@ mod tests {
                 rate: Rate(200_000)
             }
         );
+    }
+
+    fn shared_configs() -> PathBuf {
+        builtin_dir().join("../../shared/ckbot-configs")
+    }
+
+    #[test]
+    fn robot_scenarios_place_the_ckbot_shape_on_random_ids() {
+        let s = Scenario::resolve("recognize-tee").unwrap();
+        let r = s.robot.as_ref().unwrap();
+        assert_eq!(r.name, "Tee");
+        assert_eq!((r.pool, r.method.as_str(), r.gait), (6, "exact", 1));
+        assert_eq!(s.modules.len(), 6);
+        assert_eq!(s.links.len(), 5, "a tree of 6 modules");
+        assert!(s.module_ids().iter().all(|id| (0x01..=0x7E).contains(id)));
+        assert_ne!(s.module_ids(), vec![1, 2, 3, 4, 5, 6]);
+        // The run's seed decides the ids; the same seed gives the same placement.
+        let mut a = s.clone();
+        a.configure_robot(&RobotOptions::default(), 42).unwrap();
+        let mut b = Scenario::resolve("recognize-tee").unwrap();
+        b.configure_robot(&RobotOptions::default(), 42).unwrap();
+        assert_eq!(a.placement, b.placement);
+        assert_ne!(a.module_ids(), s.module_ids());
+        // Row 0 of Tee touches rows 1, 4, 5 through its ports 7, 3, 5.
+        let p = a.placement.as_ref().unwrap();
+        assert!(a.links.contains(&Link {
+            a: (p.ids[0], 3),
+            b: (p.ids[4], 7)
+        }));
+        for name in ["recognize-snake", "recognize-plus2", "recognize-unknown"] {
+            let s = Scenario::resolve(name).unwrap();
+            assert!(s.robot.is_some(), "{name}");
+            assert_eq!(s.plugged().len(), s.modules.len(), "{name}");
+        }
+        assert_eq!(
+            Scenario::resolve("recognize-plus2").unwrap().modules.len(),
+            8
+        );
+    }
+
+    #[test]
+    fn a_reconfigurable_robot_gets_a_pool_and_spares_are_unplugged() {
+        let s = Scenario::resolve("reconfigure").unwrap();
+        let r = s.robot.as_ref().unwrap();
+        assert_eq!((r.name.as_str(), r.pool), ("Snake", 6));
+        assert_eq!(s.modules.len(), 6);
+        assert_eq!(s.plugged().len(), 4, "two spares wait unplugged");
+        assert_eq!(s.timeline[0].action, Action::Reconfigure("Tee".into()));
+        // Without an explicit pool the robot is sized to its largest shape.
+        let text = "name = \"r\"\n[robot]\nconfig = \"Snake\"\n[[at]]\nt = 5\naction = \"reconfigure:Plus2\"\n";
+        let s = Scenario::parse(text, "r.toml").unwrap();
+        assert_eq!(s.modules.len(), 8);
+        // An explicit pool too small for a shape of the timeline, an unknown name: file and line.
+        let text = "name = \"r\"\n[robot]\nconfig = \"Snake\"\nmodules = 4\n[[at]]\nt = 5\naction = \"reconfigure:Tee\"\n";
+        let e = Scenario::parse(text, "p.toml").unwrap_err().to_string();
+        assert!(e.starts_with("p.toml:5:") && e.contains("needs 6"), "{e}");
+        let text = "name = \"r\"\n[robot]\nconfig = \"Snake\"\n[[at]]\nt = 5\naction = \"reconfigure:Hexapod\"\n";
+        let e = Scenario::parse(text, "u.toml").unwrap_err().to_string();
+        assert!(
+            e.starts_with("u.toml:4:") && e.contains("Hexapod") && e.contains("Tee"),
+            "{e}"
+        );
+        // Command-line options: --at entries are checked and grow the default pool.
+        let mut s = Scenario::resolve("recognize-snake").unwrap();
+        s.timeline.push(parse_at("9:reconfigure:Tee").unwrap());
+        s.configure_robot(&RobotOptions::default(), 3).unwrap();
+        assert_eq!((s.modules.len(), s.plugged().len()), (6, 4));
+        let e = s
+            .configure_robot(
+                &RobotOptions {
+                    modules: Some(5),
+                    ..Default::default()
+                },
+                3,
+            )
+            .unwrap_err();
+        assert!(e.contains("needs 6"), "{e}");
+        let mut q = Scenario::resolve("quadruped16").unwrap();
+        let e = q
+            .configure_robot(
+                &RobotOptions {
+                    method: Some("exact".into()),
+                    ..Default::default()
+                },
+                1,
+            )
+            .unwrap_err();
+        assert!(e.contains("--method"), "{e}");
+    }
+
+    #[test]
+    fn a_ckbot_file_is_a_scenario_and_a_bad_one_names_its_file_and_line() {
+        let s = Scenario::resolve(shared_configs().join("Plus2.ckbot").to_str().unwrap()).unwrap();
+        assert_eq!(s.name, "recognize");
+        assert_eq!(s.modules.len(), 8);
+        assert_eq!(s.links.len(), 7);
+        let loop6 = shared_configs().join("Loop6.ckbot");
+        let e = Scenario::resolve(loop6.to_str().unwrap()).unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("Loop6.ckbot:8:"), "{msg}");
+        // The same file named by a scenario: the error is the .ckbot file's, with its line,
+        // and says which scenario line pointed at it.
+        let text = format!("name = \"x\"\n[robot]\nconfig = \"{}\"\n", loop6.display());
+        let msg = Scenario::parse(&text, "l.toml").unwrap_err().to_string();
+        assert!(
+            msg.contains("Loop6.ckbot:8:") && msg.contains("l.toml:2"),
+            "{msg}"
+        );
+        let msg = Scenario::parse(
+            "name = \"x\"\n[robot]\nconfig = \"nowhere/none.ckbot\"\n",
+            "n.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.starts_with("n.toml:2:") && msg.contains("no such file"),
+            "{msg}"
+        );
+        let msg = Scenario::parse(
+            "name = \"x\"\nmodules = [{ id = 1 }]\n[robot]\nconfig = \"Snake\"\n",
+            "b.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.starts_with("b.toml:3:") && msg.contains("not both"),
+            "{msg}"
+        );
+        let msg = Scenario::parse(
+            "name = \"x\"\n[robot]\nconfig = \"Snake\"\nmethod = \"guess\"\n",
+            "m.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            msg.starts_with("m.toml:2:") && msg.contains("guess"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn reconfigure_and_submodule_targets_parse() {
+        assert_eq!(
+            parse_at("20:reconfigure:Tee").unwrap().action,
+            Action::Reconfigure("Tee".into())
+        );
+        assert_eq!(
+            parse_at("3:kill:submodule:0").unwrap().action,
+            Action::Kill(Target::Submodule(0))
+        );
+        for bad in [
+            "1:reconfigure",
+            "1:reconfigure:",
+            "1:reconfigure:Tee:x",
+            "1:reconfigure:ANameThatIsFarTooLongForTheBus",
+            "1:kill:submodule",
+        ] {
+            assert!(parse_at(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]
