@@ -24,7 +24,7 @@ use std::collections::BTreeMap;
 use bus::catalog::{ir_command, timing};
 use bus::rng::Rng;
 use bus::{NodeId, SimTime};
-use scenarios::{Board, IrParams, JammerSpec, ModuleBody, Pose, Scenario};
+use scenarios::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, Scenario};
 
 /// What one port of one module got from one burst.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -126,25 +126,31 @@ fn faces_or_self(port: u8) -> &'static [u8] {
     }
 }
 
+/// Per module, the face ports no neighbour covers (those alone can see a board).
+fn free_ports_of(
+    modules: impl Iterator<Item = NodeId>,
+    links: &[Link],
+) -> BTreeMap<NodeId, Vec<u8>> {
+    let mut used: BTreeMap<NodeId, Vec<u8>> = BTreeMap::new();
+    for l in links {
+        used.entry(l.a.0).or_default().push(l.a.1);
+        used.entry(l.b.0).or_default().push(l.b.1);
+    }
+    let covered = |node: NodeId, port: u8| {
+        let u = used.get(&node).map(Vec::as_slice).unwrap_or(&[]);
+        // A two-face link covers both of its faces.
+        u.contains(&port)
+            || u.iter()
+                .any(|l| matches!((l, port), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6)))
+    };
+    modules
+        .map(|id| (id, (1..=7).filter(|p| !covered(id, *p)).collect()))
+        .collect()
+}
+
 impl Floor {
     pub fn new(scenario: &Scenario, seed: u64) -> Self {
-        let mut used: BTreeMap<NodeId, Vec<u8>> = BTreeMap::new();
-        for l in &scenario.links {
-            used.entry(l.a.0).or_default().push(l.a.1);
-            used.entry(l.b.0).or_default().push(l.b.1);
-        }
-        let covered = |node: NodeId, port: u8| {
-            let u = used.get(&node).map(Vec::as_slice).unwrap_or(&[]);
-            // A two-face link covers both of its faces.
-            u.contains(&port)
-                || u.iter()
-                    .any(|l| matches!((l, port), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6)))
-        };
-        let free_ports = scenario
-            .modules
-            .iter()
-            .map(|m| (m.id, (1..=7).filter(|p| !covered(m.id, *p)).collect()))
-            .collect();
+        let free_ports = free_ports_of(scenario.modules.iter().map(|m| m.id), &scenario.links);
         Floor {
             modules: scenario
                 .modules
@@ -174,6 +180,23 @@ impl Floor {
                 .iter()
                 .map(|m| (m.id, m.body.clone()))
                 .collect(),
+        }
+    }
+
+    /// The modules were re-plugged: which face ports are covered changes with the links.
+    pub fn set_links(&mut self, links: &[Link]) {
+        self.free_ports = free_ports_of(self.modules.keys().copied(), links);
+    }
+
+    /// Whether the module's receiver on `port` works (not broken by the scenario or an
+    /// `ir-break`). A two-face port (8-10) hears while either of its faces does.
+    pub fn hears(&self, node: NodeId, port: u8) -> bool {
+        if self.modules.get(&node).is_some_and(|b| b.broken) {
+            return false;
+        }
+        match self.broken_ports.get(&node) {
+            None => true,
+            Some(broken) => faces_or_self(port).iter().any(|f| !broken.contains(f)),
         }
     }
 

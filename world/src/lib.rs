@@ -4,15 +4,69 @@
 //! an input; the outputs are the bytes arriving on the touching ports of its neighbours, and
 //! nowhere else; the [`floor`] adds broadcaster boards, the jammer, the reception and
 //! bit-error model and planar kinematics. Two-face links (ports 8, 9, 10 = faces 1+2, 3+4, 5+6) are reached by blinking
-//! on either of their faces. [`process`] is the iceoryx2 shell.
+//! on either of their faces. A receiver broken by the scenario or an `ir-break` hears no
+//! blink, as it hears no board burst.
+//!
+//! A robot placed by a `.ckbot` file can be re-plugged into another shape at runtime
+//! ([`World::reconfigure`]): the links (the truth) are replaced, spare modules are unplugged
+//! and others plugged in, and [`World::shape`] says what the truth now is, so a test can
+//! compare what the modules discovered with it. [`process`] is the iceoryx2 shell.
 
 pub mod floor;
 pub mod process;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 use bus::{IrFrame, NodeId, PortSet, SimTime};
 use scenarios::Link;
+
+/// The physical shape right now: the ground truth recognition is checked against.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Shape {
+    /// The `.ckbot` ConfigName (or the scenario's name for hand-written topologies).
+    pub name: String,
+    /// 0 as the scenario starts; +1 per reconfiguration.
+    pub epoch: u32,
+    /// Node id playing each row of the configuration's matrix.
+    pub node_ids: Vec<NodeId>,
+    pub links: Vec<Link>,
+}
+
+impl Shape {
+    /// The plugged modules in ascending node-id order and the port adjacency matrix among them
+    /// in that order (`rows[i][j]`: the port of the i-th lowest id that touches the j-th).
+    pub fn matrix_by_node_id(&self) -> (Vec<NodeId>, Vec<Vec<u8>>) {
+        scenarios::robot::matrix_by_node_id(&self.links, &self.node_ids)
+    }
+
+    /// The shape as JSON for the world's stats (and from there `summary.json`).
+    pub fn to_json(&self) -> serde_json::Value {
+        let (plugged, rows) = self.matrix_by_node_id();
+        serde_json::json!({
+            "name": self.name,
+            "epoch": self.epoch,
+            "node_ids": self.node_ids,
+            "plugged": plugged,
+            "matrix_by_node_id": rows,
+            "links": self.links.iter().map(|l| serde_json::json!({
+                "a": [l.a.0, l.a.1], "b": [l.b.0, l.b.1]
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// Why a reconfiguration was not carried out (the world goes on in its old shape).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReconfigureError {
+    #[error("no configuration named '{0}' in the library")]
+    Unknown(String),
+    #[error("configuration '{name}' has {needs} modules but the robot has only {pool}")]
+    TooLarge {
+        name: String,
+        needs: usize,
+        pool: usize,
+    },
+}
 
 /// An IR byte to deliver to one module's port.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,6 +82,8 @@ pub struct WorldCounters {
     pub ir_delivered: u64,
     /// Blinks on ports that touch nothing.
     pub ir_into_air: u64,
+    /// Blinks that reached a neighbour's broken receiver.
+    pub ir_lost_broken: u64,
 }
 
 pub struct World {
@@ -36,6 +92,12 @@ pub struct World {
     /// Boards, reception and kinematics (absent for a topology-only world).
     pub floor: Option<floor::Floor>,
     modules: usize,
+    /// Every module process, in pool order (a robot's pool order decides its placements).
+    pool: Vec<NodeId>,
+    /// Modules plugged into the robot; the others are silent spares.
+    plugged: BTreeSet<NodeId>,
+    shape: Shape,
+    seed: u64,
 }
 
 /// Inputs of the world state machine.
@@ -75,25 +137,100 @@ fn faces_of(port: u8) -> &'static [u8] {
 
 impl World {
     pub fn new(links: &[Link]) -> Self {
-        let mut touching = BTreeMap::new();
-        for l in links {
-            touching.insert(l.a, l.b);
-            touching.insert(l.b, l.a);
-        }
-        World {
-            touching,
+        let mut nodes: Vec<NodeId> = links.iter().flat_map(|l| [l.a.0, l.b.0]).collect();
+        nodes.sort_unstable();
+        nodes.dedup();
+        let mut w = World {
+            touching: BTreeMap::new(),
             counters: WorldCounters::default(),
             floor: None,
             modules: 0,
+            plugged: nodes.iter().copied().collect(),
+            shape: Shape {
+                name: String::new(),
+                epoch: 0,
+                node_ids: nodes.clone(),
+                links: Vec::new(),
+            },
+            pool: nodes,
+            seed: 0,
+        };
+        w.set_links(links);
+        w
+    }
+
+    fn set_links(&mut self, links: &[Link]) {
+        self.touching.clear();
+        for l in links {
+            self.touching.insert(l.a, l.b);
+            self.touching.insert(l.b, l.a);
+        }
+        self.shape.links = links.to_vec();
+        if let Some(f) = &mut self.floor {
+            f.set_links(links);
         }
     }
 
-    /// The whole ground truth of a scenario: topology, boards, receivers, pose.
+    /// The whole ground truth of a scenario: topology, boards, receivers, pose; for a robot
+    /// scenario (placed for `seed`), its shape and which modules are plugged in.
     pub fn from_scenario(scenario: &scenarios::Scenario, seed: u64) -> Self {
         let mut w = World::new(&scenario.links);
         w.floor = Some(floor::Floor::new(scenario, seed));
         w.modules = scenario.modules.len();
+        w.pool = scenario.modules.iter().map(|m| m.id).collect();
+        w.plugged = scenario.plugged().into_iter().collect();
+        w.seed = seed;
+        w.shape.name = scenario
+            .robot
+            .as_ref()
+            .map(|r| r.name.clone())
+            .unwrap_or_else(|| scenario.name.clone());
+        w.shape.node_ids = match &scenario.placement {
+            Some(p) => p.ids.clone(),
+            None => scenario.module_ids(),
+        };
         w
+    }
+
+    /// The shape the modules are in now.
+    pub fn shape(&self) -> &Shape {
+        &self.shape
+    }
+
+    /// Whether a module is plugged into the robot (spares are not).
+    pub fn is_plugged(&self, node: NodeId) -> bool {
+        self.plugged.contains(&node)
+    }
+
+    /// Re-plugs the modules into the configuration `name` with matrix `rows`: a fresh seeded
+    /// choice of pool modules per row (the same [`scenarios::robot::assign`] the launcher
+    /// uses), new links, the next epoch. Returns the power changes to send: `(node, false)` for
+    /// modules unplugged, `(node, true)` for modules plugged in (they boot afresh); modules in
+    /// both shapes stay powered and only their links change.
+    pub fn reconfigure(
+        &mut self,
+        name: &str,
+        rows: &[Vec<u8>],
+    ) -> Result<Vec<(NodeId, bool)>, ReconfigureError> {
+        if rows.len() > self.pool.len() {
+            return Err(ReconfigureError::TooLarge {
+                name: name.to_string(),
+                needs: rows.len(),
+                pool: self.pool.len(),
+            });
+        }
+        let epoch = self.shape.epoch + 1;
+        let placement = scenarios::robot::assign(rows, &self.pool, self.seed, epoch);
+        let now: BTreeSet<NodeId> = placement.ids.iter().copied().collect();
+        let mut power: Vec<(NodeId, bool)> =
+            self.plugged.difference(&now).map(|n| (*n, false)).collect();
+        power.extend(now.difference(&self.plugged).map(|n| (*n, true)));
+        self.plugged = now;
+        self.shape.name = name.to_string();
+        self.shape.epoch = epoch;
+        self.shape.node_ids = placement.ids;
+        self.set_links(&placement.links);
+        Ok(power)
     }
 
     /// Advances to `now`, takes one input, pushes IR deliveries to `out`.
@@ -139,6 +276,10 @@ impl World {
             let mut bursts = Vec::new();
             f.run(now, &mut bursts);
             for (to, port, byte) in bursts {
+                // A spare in its box sees no board.
+                if !self.plugged.contains(&to) {
+                    continue;
+                }
                 if let Ok(frame) = IrFrame::new(port, byte) {
                     self.counters.ir_delivered += 1;
                     out.push(IrDelivery { to, frame });
@@ -184,6 +325,11 @@ impl World {
             }
         }
         for (to, port) in reached {
+            // The light reaches the port, but a broken receiver does not read it.
+            if self.floor.as_ref().is_some_and(|f| !f.hears(to, port)) {
+                self.counters.ir_lost_broken += 1;
+                continue;
+            }
             if let Ok(frame) = IrFrame::new(port, byte) {
                 self.counters.ir_delivered += 1;
                 out.push(IrDelivery { to, frame });
@@ -220,6 +366,93 @@ mod tests {
         w.transmit(0x15, PortSet::single(2).unwrap(), 1, &mut out);
         assert!(out.is_empty(), "port 2 of torso-2 touches nothing");
         assert_eq!(w.counters.ir_into_air, 5);
+    }
+
+    #[test]
+    fn a_broken_receiver_hears_no_blink_on_that_port_only() {
+        let q = scenarios::Scenario::resolve("quadruped16").unwrap();
+        let mut w = World::from_scenario(&q, 1);
+        let mut out = vec![];
+        // 0x12's port 3 lights leg-fl-1's port 1; break that receiver.
+        w.handle(
+            SimTime::ZERO,
+            WorldInput::Fault(bus::FaultCmd::IrBreak {
+                node: 0x31,
+                ports: PortSet::single(1).unwrap(),
+            }),
+            &mut out,
+        );
+        w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
+        assert!(out.is_empty(), "{out:?}");
+        assert_eq!(w.counters.ir_lost_broken, 1);
+        // The other direction still works: 0x31 blinking reaches 0x12.
+        w.transmit(0x31, PortSet::single(1).unwrap(), 0xCD, &mut out);
+        assert_eq!(out.len(), 1);
+        w.handle(
+            SimTime::ZERO,
+            WorldInput::Fault(bus::FaultCmd::Heal),
+            &mut out,
+        );
+        out.clear();
+        w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
+        assert_eq!(out.len(), 1, "healed");
+    }
+
+    #[test]
+    fn reconfiguration_replaces_the_truth_and_plugs_spares() {
+        let s = scenarios::Scenario::resolve("reconfigure").unwrap();
+        let mut w = World::from_scenario(&s, 1);
+        let snake = s.robot.as_ref().unwrap().rows.clone();
+        assert_eq!(w.shape().name, "Snake");
+        assert_eq!(w.shape().node_ids, s.placement.as_ref().unwrap().ids);
+        let spares: Vec<NodeId> = s
+            .module_ids()
+            .into_iter()
+            .filter(|id| !w.is_plugged(*id))
+            .collect();
+        assert_eq!(spares.len(), 2);
+        let (ids, rows) = w.shape().matrix_by_node_id();
+        assert_eq!(ids.len(), 4);
+        assert_eq!(rows.iter().flatten().filter(|p| **p != 0).count(), 6);
+        let tee = recognition::ckbot::load(&s.robot.as_ref().unwrap().library.join("Tee.ckbot"))
+            .unwrap()
+            .config
+            .matrix
+            .to_rows();
+        let power = w.reconfigure("Tee", &tee).unwrap();
+        assert_eq!(w.shape().epoch, 1);
+        assert_eq!(w.shape().links.len(), 5);
+        let on: Vec<NodeId> = power.iter().filter(|p| p.1).map(|p| p.0).collect();
+        assert_eq!(on, spares, "the two spares are plugged in");
+        assert!(
+            power.iter().all(|p| p.1),
+            "nothing is unplugged going 4 -> 6"
+        );
+        // Every link of the new truth routes.
+        for l in w.shape().links.clone() {
+            let mut out = vec![];
+            w.transmit(l.a.0, PortSet::ALL_FACES, 1, &mut out);
+            assert!(out.iter().any(|d| d.to == l.b.0 && d.frame.port() == l.b.1));
+        }
+        let power = w.reconfigure("Snake", &snake).unwrap();
+        assert_eq!(power.iter().filter(|p| !p.1).count(), 2, "two unplugged");
+        assert_eq!(w.shape().epoch, 2);
+        assert!(matches!(
+            w.reconfigure("Big", &vec![vec![0u8; 7]; 7]),
+            Err(ReconfigureError::TooLarge {
+                needs: 7,
+                pool: 6,
+                ..
+            })
+        ));
+        assert_eq!(
+            w.shape().epoch,
+            2,
+            "a refused reconfiguration changes nothing"
+        );
+        let j = w.shape().to_json();
+        assert_eq!(j["plugged"].as_array().unwrap().len(), 4);
+        assert_eq!(j["matrix_by_node_id"].as_array().unwrap().len(), 4);
     }
 
     #[test]
