@@ -7,7 +7,9 @@
 //! `lie` go to the module's control channel `ckbot/ctl/<id>`, `ir-break` and `ir-noise` to the
 //! world's; `heal` resumes paused processes and clears every send and receiver fault. Every
 //! fault is appended to `<run>/faults.jsonl` (source `chaos`), so it shows in `ckbot logs`, the
-//! views and `summary.json` `faults`. `restart` and `cut` are timeline-only for now (the
+//! views and `summary.json` `faults`. `reconfigure <ConfigName>` asks the world to re-plug a
+//! robot into another library shape (the world acknowledges it through its stats; an unknown
+//! name is counted there, not a crash). `restart` and `cut` are timeline-only for now (the
 //! launcher owns the children; the wire has no control channel yet): exit 2 says so.
 
 use std::path::{Path, PathBuf};
@@ -23,7 +25,7 @@ use crate::views::faults::{self, FaultLine};
 
 #[derive(Args, Debug)]
 pub struct ChaosArgs {
-    /// kill, pause, resume, drop, corrupt, lie, ir-break, ir-noise, jam, heal.
+    /// kill, pause, resume, drop, corrupt, lie, ir-break, ir-noise, jam, heal, reconfigure.
     pub fault: String,
     /// Node id (0x15 or 21), v3, coordinator, random, minority, majority, all; then the
     /// fault's arguments (a rate, a command, ports like 1,2).
@@ -136,6 +138,9 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
                 Target::World => (0..procs.len())
                     .filter(|i| procs[*i].name == "world")
                     .collect(),
+                Target::Submodule(c) => (0..procs.len())
+                    .filter(|i| procs[*i].name == format!("submodule-{c}"))
+                    .collect(),
             };
             if chosen.is_empty() {
                 return bad(format!(
@@ -165,6 +170,40 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
         Action::Jam(byte) => {
             let mut tx = Sender::open(&node, &transport::world_ctl(), Shape::ManyToOne, me)?;
             publish_until_acked(&dir, "world", &mut tx, Body::Jammer { byte: *byte }, &clock)?;
+        }
+        Action::Reconfigure(name) => {
+            let Some(short) = bus::ShortName::new(name) else {
+                return bad(format!(
+                    "<config> '{name}': longer than {} bytes",
+                    bus::ShortName::MAX
+                ));
+            };
+            let mut tx = Sender::open(&node, &transport::world_ctl(), Shape::ManyToOne, me)?;
+            if !publish_until_acked(
+                &dir,
+                "world",
+                &mut tx,
+                Body::Reconfigure { name: short },
+                &clock,
+            )? {
+                eprintln!(
+                    "ckbot chaos: the world of {} did not acknowledge the reconfiguration within 5 s (is the run alive?)",
+                    dir.display()
+                );
+                return Ok(crate::EXIT_RUN_FAILED as i32);
+            }
+            // Say whether the world took it: an unknown name is refused there, not here (the
+            // library is the run's, which only the world reads).
+            let world =
+                bus::stats::ProcessStats::read_from(&dir.join("stats").join("world.json")).ok();
+            if let Some(last) = world.as_ref().and_then(|w| {
+                w.extra["reconfigurations"]
+                    .as_array()
+                    .and_then(|a| a.last().cloned())
+            }) && let Some(err) = last["error"].as_str()
+            {
+                eprintln!("ckbot chaos: the world refused reconfigure {name}: {err}");
+            }
         }
         Action::Heal => {
             for (i, p) in procs.iter().enumerate() {
@@ -207,6 +246,8 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
     }
     let names: Vec<String> = if matches!(action, Action::Heal) {
         vec!["all".into()]
+    } else if matches!(action, Action::Reconfigure(_)) {
+        vec!["world".into()]
     } else {
         targets.iter().map(|i| procs[*i].name.clone()).collect()
     };

@@ -1,5 +1,5 @@
 //! The `ckbot` command line: launch scenarios as swarms of processes, inspect runs, recognise
-//! configurations. Internal subcommands (`wire`, `world`, `module`) run one child process each;
+//! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`) run one child process each;
 //! the launcher starts its children by re-executing its own binary, so one build has everything.
 
 pub mod cmd_broadcast;
@@ -34,7 +34,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Launch a scenario: one wire per CAN segment, the world, one process per module.
+    /// Launch a scenario: one wire per CAN segment, the world, one process per module (and a
+    /// submodule controller for a robot placed by a .ckbot file; `recognize --config F`).
     Launch(run::LaunchArgs),
     /// Show the processes of a run (live or finished).
     Ps(ps::PsArgs),
@@ -43,7 +44,8 @@ pub enum Command {
     /// Make a live run's broadcaster boards send a command.
     Broadcast(cmd_broadcast::BroadcastArgs),
     /// Inject a fault into a live run: kill, pause, resume, drop, corrupt, lie, ir-break,
-    /// ir-noise, jam, heal (e.g. `ckbot chaos corrupt 0x15 0.2`).
+    /// ir-noise, jam, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
+    /// `ckbot chaos reconfigure Tee`).
     Chaos(cmd_chaos::ChaosArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),
@@ -68,6 +70,9 @@ pub enum Command {
     /// (internal) Run one module process.
     #[command(hide = true)]
     Module { spec: String },
+    /// (internal) Run the submodule controller of one cluster.
+    #[command(hide = true)]
+    Submodule { spec: String },
 }
 
 fn child<T: for<'de> serde::Deserialize<'de>>(
@@ -119,6 +124,12 @@ pub fn main_entry() -> ExitCode {
             "module",
             |s: &module_actor::process::ModuleSpec| &s.ctx,
             module_actor::process::run,
+        ),
+        Command::Submodule { spec } => child(
+            &spec,
+            "submodule",
+            |s: &submodule_actor::process::SubmoduleSpec| &s.ctx,
+            submodule_actor::process::run,
         ),
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),

@@ -75,7 +75,7 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
     }
     println!("run {}", dir.display());
     println!(
-        "{:<16} {:<7} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
+        "{:<16} {:<9} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
         "NAME", "ROLE", "PID", "NODE", "VID", "STATE", "RESTARTS", "TX", "RX"
     );
     for r in rows {
@@ -91,7 +91,7 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
             .map(|n| format!("{n:#04x}"))
             .unwrap_or("-".into());
         println!(
-            "{:<16} {:<7} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
+            "{:<16} {:<9} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
             r["name"].as_str().unwrap_or("?"),
             r["role"].as_str().unwrap_or("?"),
             opt(&r["pid"]),

@@ -1,7 +1,8 @@
 //! `ckbot launch`: start a scenario as real processes, drive its timeline, stop it cleanly.
 //!
-//! Order of life: wires (one per CAN segment), then the world, then the modules; stop in
-//! reverse order with SIGTERM and, after a grace period, SIGKILL. Every child gets
+//! Order of life: wires (one per CAN segment), then the world, then the modules, then (for a
+//! robot placed by a `.ckbot` file) the submodule controller; stop in reverse order with
+//! SIGTERM and, after a grace period, SIGKILL. Every child gets
 //! `PR_SET_PDEATHSIG = SIGKILL`, so a SIGKILLed launcher takes its children with it. At the end
 //! the run's `/dev/shm` files are removed and `summary.json` is written.
 
@@ -56,6 +57,26 @@ pub struct LaunchArgs {
     /// default: RUST_LOG, else info. `debug` records a span per state machine step.
     #[arg(long)]
     pub log_level: Option<String>,
+    /// With the scenario name `recognize`: the .ckbot file whose shape the modules are
+    /// placed in (node ids at random from --seed).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Robot scenarios: the folder of .ckbot files to recognise against (default: the
+    /// scenario's, else the recognition crate's library).
+    #[arg(long)]
+    pub library: Option<PathBuf>,
+    /// Robot scenarios: recognition method, exact or spectral.
+    #[arg(long)]
+    pub method: Option<String>,
+    /// Robot scenarios: library gait number started after a match.
+    #[arg(long)]
+    pub gait: Option<u32>,
+    /// Robot scenarios: discovery order, sequential (Algorithm 1) or parallel.
+    #[arg(long)]
+    pub discovery: Option<String>,
+    /// Robot scenarios: module processes in the pool (at least the largest shape).
+    #[arg(long)]
+    pub modules: Option<usize>,
 }
 
 static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
@@ -105,6 +126,7 @@ enum Role {
     Wire,
     World,
     Module,
+    Submodule,
 }
 
 impl Role {
@@ -113,6 +135,7 @@ impl Role {
             Role::Wire => "wire",
             Role::World => "world",
             Role::Module => "module",
+            Role::Submodule => "submodule",
         }
     }
 }
@@ -179,7 +202,31 @@ fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<i32> {
 
 /// Runs `ckbot launch`; returns the exit code.
 pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
-    let mut scenario = match Scenario::resolve(&args.scenario) {
+    // `recognize --config F.ckbot`: a robot straight from any .ckbot file.
+    let resolved = match (args.scenario.as_str(), &args.config) {
+        ("recognize", Some(f)) => match f.canonicalize() {
+            Ok(abs) if abs.extension().is_some_and(|x| x == "ckbot") => {
+                Scenario::resolve(&abs.display().to_string())
+            }
+            Ok(_) => {
+                return bad_input(format!("--config {}: not a .ckbot file", f.display()));
+            }
+            Err(e) => return bad_input(format!("--config {}: {e}", f.display())),
+        },
+        ("recognize", None) => {
+            return bad_input(
+                "recognize needs --config <file.ckbot> (e.g. ckbot launch recognize --config ../shared/ckbot-configs/Tee.ckbot)",
+            );
+        }
+        (_, Some(_)) => {
+            return bad_input(format!(
+                "--config goes with the scenario name recognize, not '{}'",
+                args.scenario
+            ));
+        }
+        (arg, None) => Scenario::resolve(arg),
+    };
+    let mut scenario = match resolved {
         Ok(s) => s,
         Err(e) => return bad_input(e),
     };
@@ -190,6 +237,24 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         }
     }
     scenario.timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let library = match &args.library {
+        Some(l) => match l.canonicalize() {
+            Ok(p) => Some(p),
+            Err(e) => return bad_input(format!("--library {}: {e}", l.display())),
+        },
+        None => None,
+    };
+    let opts = scenarios::RobotOptions {
+        library,
+        modules: args.modules,
+        method: args.method.clone(),
+        gait: args.gait,
+        discovery: args.discovery.clone(),
+    };
+    // Place the robot for this run's seed (and check reconfigurations of --at too).
+    if let Err(e) = scenario.configure_robot(&opts, args.seed) {
+        return bad_input(e);
+    }
     let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
     let segments = scenario.segments();
     for a in &scenario.timeline {
@@ -207,6 +272,8 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             Target::Node(n) => ids.contains(n),
             Target::Virtual(v) => (*v as usize) <= ids.len(),
             Target::Wire(s) => segments.contains(s),
+            // One controller per robot scenario, cluster 0.
+            Target::Submodule(c) => scenario.robot.is_some() && *c == 0,
             _ => true,
         };
         if !ok {
@@ -217,8 +284,15 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         }
         if matches!(
             (&a.action, target),
-            (Action::Servo { .. }, Target::Wire(_) | Target::World)
-        ) || (a.action.module_only() && matches!(target, Target::Wire(_) | Target::World))
+            (
+                Action::Servo { .. },
+                Target::Wire(_) | Target::World | Target::Submodule(_)
+            )
+        ) || (a.action.module_only()
+            && matches!(
+                target,
+                Target::Wire(_) | Target::World | Target::Submodule(_)
+            ))
         {
             return bad_input(format!(
                 "timeline '{}': {} goes to modules",
@@ -329,6 +403,22 @@ fn print_report(s: &Summary) {
             m.cpu_seconds
         );
     }
+    if let Some(shape) = s.shape.as_ref().filter(|_| !s.recognition.is_empty()) {
+        println!("shape     {} (epoch {})", shape["name"], shape["epoch"]);
+    }
+    for r in &s.recognition {
+        println!(
+            "recognition at {:.2} s sim: matched {} ({} modules, {} CAN frames, missing sightings {})",
+            r["discovery_sim_s"].as_f64().unwrap_or(f64::NAN),
+            r["matched"],
+            r["node_ids"].as_array().map(|a| a.len()).unwrap_or(0),
+            r["can_frames"],
+            r["missing_sightings"]
+                .as_array()
+                .map(|a| a.len())
+                .unwrap_or(0)
+        );
+    }
     println!(
         "total cpu {:.3} s; leftover processes {}, leftover shm files {}",
         s.total_cpu_seconds,
@@ -363,6 +453,11 @@ struct Supervisor {
     /// Set when a process exceeded its restart intensity: the run fails (exit 1).
     failed: Option<String>,
     stopping: bool,
+    /// Modules plugged into the robot now (a robot's spares are running but silent and take no
+    /// part in membership), from the world's truth once it reports it.
+    plugged: BTreeSet<u8>,
+    /// Reconfigurations the timeline asked for.
+    reconfigurations: Vec<crate::summary::Reconfiguration>,
 }
 
 impl Supervisor {
@@ -402,6 +497,16 @@ impl Supervisor {
             ctx: ctx("world"),
             scenario: scenario.source.clone(),
             seed,
+            // The pool and library as settled here (with --at and command-line options), so the
+            // world places the robot exactly as the module specs below do.
+            robot: match &scenario.robot {
+                Some(r) => scenarios::RobotOptions {
+                    library: Some(r.library.clone()),
+                    modules: Some(r.pool),
+                    ..Default::default()
+                },
+                None => scenarios::RobotOptions::default(),
+            },
         };
         children.push(Child::new(
             "world".into(),
@@ -409,6 +514,7 @@ impl Supervisor {
             None,
             serde_json::to_string(&world)?,
         ));
+        let plugged: BTreeSet<u8> = scenario.plugged().into_iter().collect();
         for m in &scenario.modules {
             let name = format!("module-{:#04x}", m.id);
             let spec = module_actor::process::ModuleSpec {
@@ -422,7 +528,8 @@ impl Supervisor {
                 gaits: scenario.gaits.clone(),
                 modules: scenario.modules.len(),
                 seed,
-                powered: true,
+                // A robot's spares wait unplugged until the world plugs them in.
+                powered: plugged.contains(&m.id),
             };
             children.push(Child::new(
                 name,
@@ -431,11 +538,33 @@ impl Supervisor {
                 serde_json::to_string(&spec)?,
             ));
         }
+        // The robot's controller comes last: it listens for the modules' heartbeats.
+        if let Some(r) = &scenario.robot {
+            let cluster = 0u8;
+            let name = format!("submodule-{cluster}");
+            let spec = submodule_actor::process::SubmoduleSpec {
+                ctx: ctx(&name),
+                cluster,
+                segment: 0,
+                library: r.library.clone(),
+                method: r.method.clone(),
+                gait: r.gait,
+                discovery: r.discovery.clone(),
+                seed,
+            };
+            children.push(Child::new(
+                name,
+                Role::Submodule,
+                None,
+                serde_json::to_string(&spec)?,
+            ));
+        }
         for c in &mut children {
             c.policy = match c.role {
                 Role::Wire => scenario.supervisor.wire,
                 Role::World => scenario.supervisor.world,
                 Role::Module => scenario.supervisor.modules,
+                Role::Submodule => scenario.supervisor.submodule,
             };
         }
         Ok(Supervisor {
@@ -466,6 +595,8 @@ impl Supervisor {
             supervision: scenario.supervisor.clone(),
             failed: None,
             stopping: false,
+            plugged,
+            reconfigurations: Vec::new(),
         })
     }
 
@@ -585,6 +716,16 @@ impl Supervisor {
 
     fn spawn(&mut self, i: usize) -> anyhow::Result<()> {
         let exe = std::env::current_exe().context("locating the ckbot binary")?;
+        // A module started again boots plugged in or not as the robot is now, which a
+        // reconfiguration may have changed since its spec was written.
+        if self.children[i].role == Role::Module
+            && let Some(node) = self.children[i].node_id
+            && let Ok(mut v) =
+                serde_json::from_str::<serde_json::Value>(&self.children[i].spec_json)
+        {
+            v["powered"] = serde_json::Value::Bool(self.plugged.contains(&node));
+            self.children[i].spec_json = v.to_string();
+        }
         let c = &mut self.children[i];
         let stderr_path = self.run_dir.join("logs").join(format!("{}.stderr", c.name));
         let stderr = std::fs::OpenOptions::new()
@@ -748,22 +889,42 @@ impl Supervisor {
         ProcessStats::read_from(&self.run_dir.join("stats").join(format!("{name}.json"))).ok()
     }
 
+    /// Modules whose process runs and that are plugged into the robot (spares are silent).
     fn alive_modules(&self) -> Vec<u8> {
         self.children
             .iter()
             .filter(|c| c.role == Role::Module && c.pid.is_some())
             .filter_map(|c| c.node_id)
+            .filter(|n| self.plugged.contains(n))
             .collect()
+    }
+
+    /// Follows the world's truth: which modules a reconfiguration plugged in.
+    fn poll_plugged(&mut self) {
+        if let Some(s) = self.read_stats("world")
+            && let Some(p) = s.extra["shape"]["plugged"].as_array()
+        {
+            let now: BTreeSet<u8> = p
+                .iter()
+                .filter_map(|v| v.as_u64())
+                .map(|v| v as u8)
+                .collect();
+            if !now.is_empty() {
+                self.plugged = now;
+            }
+        }
     }
 
     /// Reads the modules' stats; records the first moment all live modules agree on the full
     /// list and any later change of the agreed coordinator. Returns (agreeing, alive).
     fn poll_membership(&mut self) -> (usize, usize) {
+        self.poll_plugged();
         let alive = self.alive_modules();
         let stats: Vec<ProcessStats> = self
             .children
             .iter()
             .filter(|c| c.role == Role::Module && c.pid.is_some())
+            .filter(|c| c.node_id.is_some_and(|n| self.plugged.contains(&n)))
             .filter_map(|c| self.read_stats(&c.name))
             .collect();
         let agreeing: Vec<&ProcessStats> = stats.iter().filter(|s| s.live_nodes == alive).collect();
@@ -815,6 +976,15 @@ impl Supervisor {
                     .into_iter()
                     .collect();
             }
+            Target::Submodule(cluster) => {
+                let name = format!("submodule-{cluster}");
+                return self
+                    .children
+                    .iter()
+                    .position(|c| c.name == name)
+                    .into_iter()
+                    .collect();
+            }
         };
         ids.into_iter()
             .filter_map(|id| index_of(&self.children, id))
@@ -841,6 +1011,19 @@ impl Supervisor {
             Action::Jam(byte) => {
                 self.send_world(Body::Jammer { byte: *byte })?;
                 ("jam", &Target::World)
+            }
+            Action::Reconfigure(name) => {
+                // The parser bounds the length, so the name fits.
+                let short = bus::ShortName::new(name)
+                    .ok_or_else(|| anyhow::anyhow!("configuration name '{name}' too long"))?;
+                tracing::info!(sim_s = now, action = %a.text, config = %name, "reconfigure");
+                self.send_world(Body::Reconfigure { name: short })?;
+                self.reconfigurations.push(crate::summary::Reconfiguration {
+                    sim_s: now,
+                    config: name.clone(),
+                    source: "timeline".into(),
+                });
+                ("reconfigure", &Target::World)
             }
             Action::Pause(t) => ("pause", t),
             Action::Resume(t) => ("resume", t),
@@ -900,7 +1083,7 @@ impl Supervisor {
                     }
                 }
             }
-            Action::Broadcast(_) | Action::Jam(_) => {}
+            Action::Broadcast(_) | Action::Jam(_) | Action::Reconfigure(_) => {}
             Action::Kill(_) | Action::Restart(_) => {
                 for i in &idx {
                     if let Some(pid) = self.children[*i].pid {
@@ -1043,7 +1226,7 @@ impl Supervisor {
         self.bus_tx.clear();
         self.world_ctl = None;
         self.bus_node = None;
-        for role in [Role::Module, Role::World, Role::Wire] {
+        for role in [Role::Submodule, Role::Module, Role::World, Role::Wire] {
             for c in self.children.iter().rev().filter(|c| c.role == role) {
                 if let Some(pid) = c.pid {
                     // SAFETY: signalling our own child.
@@ -1247,7 +1430,31 @@ impl Supervisor {
             });
         }
         modules.sort_by_key(|m| m.node_id);
+        let recognition = self
+            .read_stats("submodule-0")
+            .and_then(|s| s.extra["recognition"].as_array().cloned())
+            .unwrap_or_default();
+        let shape = self
+            .read_stats("world")
+            .map(|s| s.extra["shape"].clone())
+            .filter(|v| !v.is_null());
+        // Timeline reconfigurations plus those `ckbot chaos reconfigure` made live.
+        let mut reconfigurations = self.reconfigurations.clone();
+        reconfigurations.extend(
+            crate::views::faults::read(&self.run_dir)
+                .into_iter()
+                .filter(|l| l.source == "chaos" && l.kind == "reconfigure")
+                .map(|l| crate::summary::Reconfiguration {
+                    sim_s: l.sim_s,
+                    config: l.action.rsplit(':').next().unwrap_or("").to_string(),
+                    source: "chaos".into(),
+                }),
+        );
+        reconfigurations.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
         Summary {
+            recognition,
+            shape,
+            reconfigurations,
             scenario: scenario.name.clone(),
             source: scenario.source.clone(),
             seed: self.seed,

@@ -91,4 +91,24 @@ pub struct Summary {
     pub leftover_processes: Vec<u32>,
     pub leftover_shm_files: Vec<String>,
     pub stopped_by: String,
+    /// One entry per (re)discovery of the robot's shape by its submodule controller (empty
+    /// without a robot): the discovered matrix, the match and its mapping, the cost.
+    #[serde(default)]
+    pub recognition: Vec<serde_json::Value>,
+    /// The world's truth at the end: configuration name, epoch, node ids per row, and the
+    /// matrix in ascending node-id order of the plugged modules.
+    #[serde(default)]
+    pub shape: Option<serde_json::Value>,
+    /// Reconfigurations asked for (timeline and `ckbot chaos reconfigure`).
+    #[serde(default)]
+    pub reconfigurations: Vec<Reconfiguration>,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Reconfiguration {
+    pub sim_s: f64,
+    /// The ConfigName the modules were re-plugged into.
+    pub config: String,
+    /// `timeline` or `chaos`.
+    pub source: String,
 }
