@@ -108,6 +108,61 @@ pub fn discover(
     }
 }
 
+/// One row of the discovery scaling experiment.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScalingRow {
+    /// A library configuration name, or `chain` / `tree`.
+    pub robot: String,
+    pub modules: usize,
+    pub plan: Plan,
+    pub discovery_sim_s: f64,
+    pub can_frames: u64,
+    pub talk_rounds: u32,
+    /// The discovered matrix equals the truth in node-id order.
+    pub exact: bool,
+    pub matched: Option<String>,
+}
+
+fn row(
+    robot: &str,
+    m: &PortAdjacencyMatrix,
+    lib: &Arc<Library>,
+    plan: Plan,
+    seed: u64,
+) -> ScalingRow {
+    let limit = 10.0 + 2.0 * m.len() as f64 * 1.6;
+    let o = discover(m, lib.clone(), plan, seed, &[], limit);
+    let r = o.report.as_ref();
+    ScalingRow {
+        robot: robot.to_string(),
+        modules: m.len(),
+        plan,
+        discovery_sim_s: r.map_or(f64::NAN, |r| r.discovery_sim_s),
+        can_frames: r.map_or(0, |r| r.can_frames),
+        talk_rounds: r.map_or(0, |r| r.talk_rounds),
+        exact: r.is_some_and(|r| r.node_ids == o.truth_ids && r.matrix == o.truth_rows),
+        matched: r.and_then(|r| r.matched.clone()),
+    }
+}
+
+/// Discovery time and CAN frames against module count, both plans: every configuration of
+/// `library`, then chains and random trees of `sizes` modules.
+pub fn scaling(library: Arc<Library>, sizes: &[usize], seed: u64) -> Vec<ScalingRow> {
+    let mut rows = Vec::new();
+    for plan in [Plan::Sequential, Plan::Parallel] {
+        for e in library.entries() {
+            rows.push(row(&e.config.name, &e.config.matrix, &library, plan, seed));
+        }
+        for &n in sizes {
+            let chain = recognition::families::Family::Snake.build(n, seed);
+            rows.push(row("chain", &chain, &library, plan, seed));
+            let tree = recognition::families::Family::RandomTree.build(n, seed);
+            rows.push(row("tree", &tree, &library, plan, seed));
+        }
+    }
+    rows
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,6 +194,28 @@ mod tests {
             // n talk rounds of 7 dwells: Algorithm 1's cost in time.
             assert_eq!(r.talk_rounds as usize, m.len());
         }
+    }
+
+    #[test]
+    fn scaling_is_linear_in_time_and_quadratic_in_frames_for_algorithm_1() {
+        let (lib, _) = Library::load_dir(&Library::default_dir()).unwrap();
+        let lib = Arc::new(Library::from_configs(
+            lib.entries()[..1]
+                .iter()
+                .map(|e| (e.config.clone(), None))
+                .collect(),
+        ));
+        let rows = scaling(lib, &[8, 16], 1);
+        assert!(rows.iter().all(|r| r.exact), "{rows:?}");
+        let seq: Vec<&ScalingRow> = rows
+            .iter()
+            .filter(|r| r.plan == Plan::Sequential && r.robot == "chain")
+            .collect();
+        // Twice the modules: about twice the time (n rounds of 1.5 s), four times the
+        // listen frames (n (n - 1)).
+        let t = seq[1].discovery_sim_s / seq[0].discovery_sim_s;
+        assert!((1.8..2.2).contains(&t), "time ratio {t}");
+        assert!(seq[1].can_frames > 3 * seq[0].can_frames);
     }
 
     #[test]

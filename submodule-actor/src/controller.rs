@@ -135,8 +135,11 @@ pub struct DiscoveryReport {
     pub gait: Option<u32>,
     pub talk_rounds: u32,
     pub retries: u32,
-    /// CAN frames of this discovery: commands sent, reports received, gait download.
+    /// CAN frames of the discovery itself: talk, listen and report commands sent, reports
+    /// received (Algorithm 1's cost on the bus).
     pub can_frames: u64,
+    /// CAN frames of the gait download and its start (or the stop that keeps still).
+    pub gait_frames: u64,
 }
 
 #[derive(Clone, Debug)]
@@ -417,7 +420,7 @@ impl Controller {
                     out,
                 );
                 if let Some(r) = self.reports.last_mut() {
-                    r.can_frames += 1;
+                    r.gait_frames += 1;
                 }
                 self.playing = true;
             }
@@ -532,8 +535,11 @@ impl Controller {
             gait: None,
             talk_rounds: run.rounds,
             retries: run.retries,
-            can_frames: 0,
+            can_frames: run.frames,
+            gait_frames: 0,
         };
+        // From here on the frames are the gait's.
+        run.frames = 0;
         let matrix = a
             .is_complete()
             .then(|| {
@@ -576,7 +582,7 @@ impl Controller {
                 out,
             );
         }
-        report.can_frames = run.frames;
+        report.gait_frames = run.frames;
         out.push(Output::Event(Event::Finished {
             matched: report.matched.clone(),
             complete: report.missing_sightings.is_empty(),
@@ -584,7 +590,7 @@ impl Controller {
         self.phase = match report.gait {
             // Each download frame takes about half a millisecond at 250 kbit/s.
             Some(g) => Phase::Starting {
-                at: now.plus_us(discovery::START_DELAY_US + 1_000 * run.frames),
+                at: now.plus_us(discovery::START_DELAY_US + 1_000 * report.gait_frames),
                 gait: g as u8,
             },
             None => Phase::Idle,
