@@ -25,6 +25,12 @@ pub struct Discovery {
     talk_until: Option<SimTime>,
     next_blink: SimTime,
     listen: Option<Listening>,
+    /// From the first talk or listen of an epoch until its report: the IR bytes about are
+    /// ids (a talker's blinks outlast the listeners' dwells), never board commands to vote on.
+    active: bool,
+    /// The last talk or listen command (a controller that died mid-discovery must not mute
+    /// the board commands for good: discovery lapses two rounds after it).
+    last_command: SimTime,
     pub counters: DiscoveryCounters,
 }
 
@@ -63,6 +69,7 @@ impl Discovery {
 
     /// A new epoch forgets the old sightings: the robot may have been re-plugged.
     fn enter(&mut self, epoch: u8) {
+        self.active = true;
         if self.epoch != Some(epoch) {
             self.epoch = Some(epoch);
             self.sighted = [0; 7];
@@ -72,6 +79,7 @@ impl Discovery {
     /// "Talk on all ports" for `dwells` dwells, from `now`.
     pub fn talk(&mut self, now: SimTime, epoch: u8, dwells: u8) {
         self.enter(epoch);
+        self.last_command = now;
         self.counters.talks += 1;
         // Half a round margin past the last listener dwell, so it is lit from start to end.
         let span = dwells as u64 * timing::IR_PORT_DWELL_US + discovery::ROUND_MARGIN_US / 2;
@@ -82,6 +90,7 @@ impl Discovery {
     /// "Listen on all ports" for `talker`: the unsighted ports, one dwell each.
     pub fn listen(&mut self, now: SimTime, epoch: u8, talker: NodeId, dwells: u8) {
         self.enter(epoch);
+        self.last_command = now;
         self.counters.listens += 1;
         // A port touches one port of one module: a port sighted already cannot see anyone
         // else, so listening there again would only waste a dwell.
@@ -105,7 +114,10 @@ impl Discovery {
 
     /// Whether IR bytes at `now` are discovery's (ids), not the boards' commands.
     pub fn is_listening(&self, now: SimTime) -> bool {
-        self.listening_port(now).is_some()
+        let lapse = 2
+            * (discovery::DWELLS_PER_ROUND as u64 * timing::IR_PORT_DWELL_US
+                + discovery::ROUND_MARGIN_US);
+        (self.active && now.since(self.last_command) < lapse) || self.listening_port(now).is_some()
     }
 
     /// An IR byte while listening; `me` is this module's own id.
@@ -183,6 +195,7 @@ impl Discovery {
     /// The report for "give me all of your neighbor data".
     pub fn report(&mut self) -> (u8, [NodeId; 7]) {
         self.counters.reports += 1;
+        self.active = false;
         (self.epoch.unwrap_or(0), self.sighted)
     }
 }
