@@ -205,8 +205,9 @@ impl World {
     /// Re-plugs the modules into the configuration `name` with matrix `rows`: a fresh seeded
     /// choice of pool modules per row (the same [`scenarios::robot::assign`] the launcher
     /// uses), new links, the next epoch. Returns the power changes to send: `(node, false)` for
-    /// modules unplugged, `(node, true)` for modules plugged in (they boot afresh); modules in
-    /// both shapes stay powered and only their links change.
+    /// modules unplugged, `(node, true)` for modules plugged in and for modules of both shapes
+    /// that were re-plugged elsewhere (their connections changed): a person moving a module
+    /// unplugs it, so it boots afresh. A module whose connections are the same stays as it is.
     pub fn reconfigure(
         &mut self,
         name: &str,
@@ -222,9 +223,25 @@ impl World {
         let epoch = self.shape.epoch + 1;
         let placement = scenarios::robot::assign(rows, &self.pool, self.seed, epoch);
         let now: BTreeSet<NodeId> = placement.ids.iter().copied().collect();
+        let connections = |links: &[Link], n: NodeId| {
+            let mut c: Vec<((NodeId, u8), (NodeId, u8))> = links
+                .iter()
+                .flat_map(|l| [(l.a, l.b), (l.b, l.a)])
+                .filter(|(me, _)| me.0 == n)
+                .collect();
+            c.sort_unstable();
+            c
+        };
         let mut power: Vec<(NodeId, bool)> =
             self.plugged.difference(&now).map(|n| (*n, false)).collect();
-        power.extend(now.difference(&self.plugged).map(|n| (*n, true)));
+        power.extend(
+            now.iter()
+                .filter(|n| {
+                    !self.plugged.contains(n)
+                        || connections(&self.shape.links, **n) != connections(&placement.links, **n)
+                })
+                .map(|n| (*n, true)),
+        );
         self.plugged = now;
         self.shape.name = name.to_string();
         self.shape.epoch = epoch;
@@ -423,7 +440,10 @@ mod tests {
         assert_eq!(w.shape().epoch, 1);
         assert_eq!(w.shape().links.len(), 5);
         let on: Vec<NodeId> = power.iter().filter(|p| p.1).map(|p| p.0).collect();
-        assert_eq!(on, spares, "the two spares are plugged in");
+        assert!(
+            spares.iter().all(|s| on.contains(s)),
+            "the two spares are plugged in, and whoever was moved is re-plugged"
+        );
         assert!(
             power.iter().all(|p| p.1),
             "nothing is unplugged going 4 -> 6"
