@@ -889,14 +889,19 @@ impl Supervisor {
         ProcessStats::read_from(&self.run_dir.join("stats").join(format!("{name}.json"))).ok()
     }
 
-    /// Modules whose process runs and that are plugged into the robot (spares are silent).
+    /// Modules whose process runs and that are plugged into the robot (spares are silent), in
+    /// ascending id order (a robot's pool is in random order; virtual ids and the coordinator
+    /// follow the ids).
     fn alive_modules(&self) -> Vec<u8> {
-        self.children
+        let mut ids: Vec<u8> = self
+            .children
             .iter()
             .filter(|c| c.role == Role::Module && c.pid.is_some())
             .filter_map(|c| c.node_id)
             .filter(|n| self.plugged.contains(n))
-            .collect()
+            .collect();
+        ids.sort_unstable();
+        ids
     }
 
     /// Follows the world's truth: which modules a reconfiguration plugged in.
