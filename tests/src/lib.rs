@@ -1,5 +1,7 @@
 //! Helpers for end-to-end tests that start real swarms: run folders, waiting for conditions
 //! with a deadline (never fixed sleeps), reading a run's files, and cleaning `/dev/shm`.
+//! Robot runs (issue 7): the shared `.ckbot` files, the controller's recognition entries, the
+//! modules' downloaded gait columns and the world's truth, read from the stats files.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -151,4 +153,47 @@ pub fn run_prefix(dir: &Path) -> String {
         .as_str()
         .expect("prefix")
         .to_string()
+}
+
+/// The shared `.ckbot` configurations (`../shared/ckbot-configs` from the repo root).
+pub fn shared_configs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/ckbot-configs")
+}
+
+/// The recognition entries (one per discovery) the submodule controller of a run reports.
+pub fn recognition_entries(dir: &Path) -> Vec<serde_json::Value> {
+    stats(dir, "submodule-0")
+        .and_then(|s| s["extra"]["recognition"].as_array().cloned())
+        .unwrap_or_default()
+}
+
+/// The world's truth (`extra.shape`: name, epoch, node_ids, plugged, matrix_by_node_id, links).
+pub fn world_shape(dir: &Path) -> Option<serde_json::Value> {
+    stats(dir, "world").map(|s| s["extra"]["shape"].clone())
+}
+
+/// Each module's downloaded gait (`extra.gait` of its stats; null before a download).
+pub fn module_gait(dir: &Path, node: u8) -> serde_json::Value {
+    stats(dir, &format!("module-{node:#04x}"))
+        .map(|s| s["extra"]["gait"].clone())
+        .unwrap_or(serde_json::Value::Null)
+}
+
+/// A JSON array of small numbers as bytes (node ids, matrix rows).
+pub fn bytes_of(v: &serde_json::Value) -> Vec<u8> {
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x.as_u64())
+                .map(|x| x as u8)
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A JSON matrix as rows of bytes.
+pub fn rows_of(v: &serde_json::Value) -> Vec<Vec<u8>> {
+    v.as_array()
+        .map(|a| a.iter().map(bytes_of).collect())
+        .unwrap_or_default()
 }
