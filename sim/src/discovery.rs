@@ -8,45 +8,12 @@
 use std::sync::Arc;
 
 use bus::{NodeId, SimTime};
+
 use recognition::{Library, Method, PortAdjacencyMatrix};
-use scenarios::{Link, Scenario};
+use scenarios::Scenario;
 use submodule_actor::{Controller, ControllerConfig, DiscoveryReport, Plan};
 
 use crate::{Sim, SimConfig};
-
-/// `n` distinct node ids in 1..=0xFE drawn from `seed` (0 is the controller's), so the
-/// robot's labels have nothing to do with the library's order.
-pub fn random_ids(n: usize, seed: u64) -> Vec<NodeId> {
-    assert!(n <= 0xFE, "a CAN segment has at most 254 module ids");
-    let mut pool: Vec<NodeId> = (1..=0xFE).collect();
-    let mut rng = recognition::families::SeedRng::new(seed ^ 0x1D5);
-    rng.shuffle(&mut pool);
-    pool.truncate(n);
-    pool
-}
-
-/// The links of `matrix` with row i played by `ids[i]`.
-pub fn links_of(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Vec<Link> {
-    matrix
-        .links()
-        .into_iter()
-        .map(|(i, j, pi, pj)| Link {
-            a: (ids[i], pi),
-            b: (ids[j], pj),
-        })
-        .collect()
-}
-
-/// `matrix` rewritten in ascending node-id order: what a correct discovery must report.
-pub fn truth_by_node(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> (Vec<NodeId>, Vec<Vec<u8>>) {
-    let mut order: Vec<usize> = (0..ids.len()).collect();
-    order.sort_by_key(|i| ids[*i]);
-    let rows = order
-        .iter()
-        .map(|i| order.iter().map(|j| matrix.get(*i, *j)).collect())
-        .collect();
-    (order.iter().map(|i| ids[*i]).collect(), rows)
-}
 
 /// A scenario with one module per row of `matrix` and its links as the world's truth.
 pub fn robot_scenario(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Scenario {
@@ -55,7 +22,7 @@ pub fn robot_scenario(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Scenario 
         m.id = *id;
         m.label = None;
     }
-    s.links = links_of(matrix, ids);
+    s.links = scenarios::robot::links_of(&matrix.to_rows(), ids);
     s.name = "discovery".into();
     s
 }
@@ -78,8 +45,9 @@ pub fn discover(
     broken: &[(usize, u8)],
     limit_s: f64,
 ) -> Outcome {
-    let ids = random_ids(matrix.len(), seed);
+    let ids = scenarios::robot::pool_ids(matrix.len(), seed);
     let scenario = robot_scenario(matrix, &ids);
+    let scenario_links = scenario.links.clone();
     let mut sim = Sim::new(&SimConfig::new(scenario, seed));
     if let Some(floor) = sim.world.floor.as_mut() {
         for (row, port) in broken {
@@ -99,7 +67,7 @@ pub fn discover(
         .controller
         .as_ref()
         .and_then(|c| c.reports.first().cloned());
-    let (truth_ids, truth_rows) = truth_by_node(matrix, &ids);
+    let (truth_ids, truth_rows) = scenarios::robot::matrix_by_node_id(&scenario_links, &ids);
     Outcome {
         report,
         truth_ids,
@@ -242,7 +210,7 @@ mod tests {
         let r = o.report.expect("a report");
         assert_eq!(r.matched, None, "no shape is claimed from a partial matrix");
         assert_eq!(r.retries, 2);
-        let ids = random_ids(tee.len(), 7);
+        let ids = scenarios::robot::pool_ids(tee.len(), 7);
         let expected = format!("{:#04x} never saw {:#04x}", ids[1], ids[0]);
         assert!(
             r.missing_sightings.iter().any(|m| m.contains(&expected)),
