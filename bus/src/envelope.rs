@@ -57,6 +57,55 @@ pub enum Body {
     /// User -> world: re-plug the modules into the shape of the `.ckbot` configuration named
     /// `name` (looked up in the scenario's library folder).
     Reconfigure { name: ShortName },
+    /// A frame the wire delivers while its segment is cut: only the nodes of window `window`
+    /// (ids `64 * window ..`) whose bit is set in `mask` hear it (see [`Body::delivered_to`]).
+    /// The wire publishes one such sample per window that has a listener.
+    CanDeliveredTo {
+        from: Origin,
+        frame: CanFrame,
+        window: u8,
+        mask: u64,
+    },
+    /// Launcher or `ckbot chaos` -> a wire's control channel: window `window` (0..=3) of a
+    /// cut's groups A and B as node masks (`b` all zero: every other node). The wire applies
+    /// the cut when window 3 arrives, so a cut is four samples and sending them again is
+    /// harmless. `Fault(FaultCmd::Heal)` on the same channel joins the segment again.
+    CutWindow { window: u8, a: u64, b: u64 },
+}
+
+impl Body {
+    /// The frame this sample delivers to node `me`, if it is a delivery `me` hears (the
+    /// wire's fan-out while cut is addressed; otherwise every node hears every delivery).
+    pub fn delivered_to(&self, me: NodeId) -> Option<(Origin, CanFrame)> {
+        match *self {
+            Body::CanDelivered { from, frame } => Some((from, frame)),
+            Body::CanDeliveredTo {
+                from,
+                frame,
+                window,
+                mask,
+            } if crate::wire::NodeMask::window_contains(window, mask, me) => Some((from, frame)),
+            _ => None,
+        }
+    }
+
+    /// The frame of a delivery, once per frame, for tools that watch the whole bus (dump):
+    /// of the copies a cut wire publishes, the one addressed to the sender's own window.
+    pub fn delivered_once(&self) -> Option<(Origin, CanFrame)> {
+        match *self {
+            Body::CanDelivered { from, frame } => Some((from, frame)),
+            Body::CanDeliveredTo {
+                from,
+                frame,
+                window,
+                ..
+            } => match from {
+                Origin::Node(n) if crate::wire::NodeMask::window_of(n) != window => None,
+                _ => Some((from, frame)),
+            },
+            _ => None,
+        }
+    }
 }
 
 /// A short name (a `.ckbot` configuration name) that travels inside a fixed-size envelope.
@@ -228,6 +277,27 @@ mod tests {
                 sim_us: 4,
                 body: Body::Power { on: false },
             },
+            Envelope {
+                origin: Origin::Wire(u8::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::CanDeliveredTo {
+                    from: Origin::Tool(u32::MAX),
+                    frame: f,
+                    window: 3,
+                    mask: u64::MAX,
+                },
+            },
+            Envelope {
+                origin: Origin::Tool(u32::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::CutWindow {
+                    window: 3,
+                    a: u64::MAX,
+                    b: u64::MAX,
+                },
+            },
         ]
     }
 
@@ -252,6 +322,22 @@ mod tests {
         // origin Node(1), seq 0, sim 0, Can{id 0x800}
         let bad_id = [0u8, 1, 0, 0, 0, 0x80, 0x10, 0, 0, 0, 0, 0, 0, 0, 0, 0];
         assert!(Envelope::decode(&bad_id).is_err());
+    }
+
+    #[test]
+    fn an_addressed_delivery_reaches_its_window_only_and_tools_see_it_once() {
+        let f = CanFrame::new(0x712, &[5]).unwrap();
+        let to = |window, mask| Body::CanDeliveredTo {
+            from: Origin::Node(0x12),
+            frame: f,
+            window,
+            mask,
+        };
+        assert!(to(0, 1 << 0x15).delivered_to(0x15).is_some());
+        assert!(to(0, 1 << 0x15).delivered_to(0x16).is_none());
+        assert!(to(1, 1 << (0x55 - 64)).delivered_to(0x15).is_none());
+        assert!(to(0, 0).delivered_once().is_some(), "the sender's window");
+        assert!(to(1, 1).delivered_once().is_none(), "another copy");
     }
 
     proptest::proptest! {

@@ -14,10 +14,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::candump;
 use crate::clock::SimClock;
-use crate::envelope::{Body, Origin};
+use crate::envelope::{Body, FaultCmd, Origin};
 use crate::stats::ProcessStats;
 use crate::transport::{self, Receiver, Sender, Shape};
-use crate::wire::{Delivery, Timing, Wire};
+use crate::wire::{Cut, Delivery, NodeMask, Timing, Wire};
 
 /// What the launcher tells every child process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -155,6 +155,7 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inbox = Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?;
+    let ctl_in = Receiver::open(&node, &transport::wire_ctl(spec.segment), Shape::ManyToOne)?;
     let mut fanout = Sender::open(
         &node,
         &transport::can_rx(spec.segment),
@@ -179,6 +180,9 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     let _inbox_guard = waitset
         .attach_notification(inbox.listener())
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let _ctl_guard = waitset
+        .attach_notification(ctl_in.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let stats_tick = waitset
         .attach_interval(Duration::from_secs(1))
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
@@ -190,6 +194,9 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     };
     let mut deliveries: Vec<Delivery> = Vec::new();
     let mut unexpected = 0u64;
+    // A cut arrives as four windows of its two groups; window 3 applies it.
+    let mut staged = (NodeMask::default(), NodeMask::default());
+    let (mut control_received, mut control_acked) = (0u64, 0u64);
     // Frames nobody has to act on at once (heartbeats, position reports) do not wake the
     // segment by themselves: they ride along with the next wake-up, at most LAZY_WAKE later.
     // Every wake-up costs every node a context switch; in a big swarm those frames are most
@@ -224,6 +231,26 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         }
         let now = ctx.clock.now();
         let _step = tracing::debug_span!("step").entered();
+        ctl_in.drain(|env| match env.body {
+            Body::CutWindow { window, a, b } if (window as usize) < NodeMask::WINDOWS => {
+                control_received += 1;
+                staged.0.0[window as usize] = a;
+                staged.1.0[window as usize] = b;
+                if window as usize == NodeMask::WINDOWS - 1 {
+                    let cut = Cut::from_masks(&staged.0, &staged.1);
+                    tracing::warn!(sim_s = now.as_secs_f64(), a = ?cut.a, b = ?cut.b, from = ?env.origin, "fault injected: cut");
+                    wire.set_cut(Some(cut));
+                }
+            }
+            Body::Fault(FaultCmd::Heal) => {
+                control_received += 1;
+                if wire.cut().is_some() {
+                    tracing::warn!(sim_s = now.as_secs_f64(), from = ?env.origin, "heal: cut undone");
+                }
+                wire.set_cut(None);
+            }
+            _ => unexpected += 1,
+        });
         inbox.drain(|env| match env.body {
             Body::Can(frame) => wire.submit(now, env.origin, frame),
             _ => unexpected += 1,
@@ -234,13 +261,30 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
             let class = crate::catalog::class_of(d.frame.id());
             urgent |=
                 class != crate::catalog::class::HEARTBEAT && class != crate::catalog::class::SENSOR;
-            fanout.publish(
-                d.at.micros(),
-                Body::CanDelivered {
-                    from: d.from,
-                    frame: d.frame,
-                },
-            )?;
+            match wire.audience(d.from) {
+                None => fanout.publish(
+                    d.at.micros(),
+                    Body::CanDelivered {
+                        from: d.from,
+                        frame: d.frame,
+                    },
+                )?,
+                // Cut: the one fan-out carries it addressed to the sender's side only, one
+                // sample per window of node ids that has a listener there.
+                Some(to) => {
+                    for (window, mask) in to.0.iter().enumerate().filter(|(_, m)| **m != 0) {
+                        fanout.publish(
+                            d.at.micros(),
+                            Body::CanDeliveredTo {
+                                from: d.from,
+                                frame: d.frame,
+                                window: window as u8,
+                                mask: *mask,
+                            },
+                        )?;
+                    }
+                }
+            }
         }
         let delivered_now = fanout.sent - stats.frames_tx;
         stats.frames_tx = fanout.sent;
@@ -264,14 +308,16 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
             // Flushed every batch: a SIGKILLed wire loses no recorded frame.
             record.flush()?;
         }
-        if flush_stats {
+        // A control command is acknowledged at once through the stats file: the tool that
+        // sent it waits for that before it lets its publisher (and the sample) go.
+        if flush_stats || control_received != control_acked {
+            control_acked = control_received;
             let rx = inbox.counters();
             stats.frames_rx = rx.received;
             stats.decode_errors = rx.decode_errors;
             stats.rx_dropped = rx.dropped;
             stats.sim_s = now.as_secs_f64();
-            stats.extra =
-                serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
+            stats.extra = wire_extra(&wire, unexpected, control_received);
             let _ = stats.write_to(&ctx.stats_path());
         }
     }
@@ -280,9 +326,20 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     stats.decode_errors = rx.decode_errors;
     stats.rx_dropped = rx.dropped;
     stats.sim_s = ctx.clock.now().as_secs_f64();
-    stats.extra = serde_json::json!({ "wire": wire.counters, "unexpected_bodies": unexpected });
+    stats.extra = wire_extra(&wire, unexpected, control_received);
     let _ = stats.write_to(&ctx.stats_path());
     record.flush()?;
     tracing::info!(frames = wire.counters.frames, "wire down");
     Ok(())
+}
+
+/// The wire's own part of its stats: counters, control commands taken (the tools' ack) and
+/// the cut in force (`null` when whole).
+fn wire_extra(wire: &Wire, unexpected: u64, control_received: u64) -> serde_json::Value {
+    serde_json::json!({
+        "wire": wire.counters,
+        "unexpected_bodies": unexpected,
+        "control_received": control_received,
+        "cut": wire.cut().map(|c| serde_json::json!({ "a": c.a, "b": c.b })),
+    })
 }

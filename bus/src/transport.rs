@@ -10,7 +10,9 @@
 //! * `ckbot/can<N>/rx`   wire -> every node of segment N (fan-out);
 //! * `ckbot/ir/tx`       modules -> world (IR blinks);
 //! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
-//! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send).
+//! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
+//! * `ckbot/ctl/<id>`    launcher or `ckbot chaos` -> module `<id>` (its faults);
+//! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal).
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -94,6 +96,11 @@ pub fn module_ctl(node: u8) -> String {
 /// Control of the world by the user: board commands, the jammer.
 pub fn world_ctl() -> String {
     "ckbot/world/ctl".to_string()
+}
+
+/// Control of segment `segment`'s wire (launcher or `ckbot chaos` -> wire): cut and heal.
+pub fn wire_ctl(segment: u8) -> String {
+    format!("ckbot/can{segment}/ctl")
 }
 
 /// The iceoryx2 config of a run: everything lives under `prefix`.

@@ -67,9 +67,59 @@ pub struct WireCounters {
     pub cut_deliveries: u64,
 }
 
+/// A set of node ids (0..=255) as four 64-bit windows: window `w` holds ids `64w..64w+63`.
+/// This is how a cut and its audiences travel in fixed-size envelopes (one window a sample).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct NodeMask(pub [u64; 4]);
+
+impl NodeMask {
+    pub const WINDOWS: usize = 4;
+
+    pub fn insert(&mut self, n: crate::NodeId) {
+        self.0[n as usize / 64] |= 1 << (n % 64);
+    }
+
+    pub fn contains(&self, n: crate::NodeId) -> bool {
+        self.0[n as usize / 64] & (1 << (n % 64)) != 0
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.iter().all(|w| *w == 0)
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.iter().map(|w| w.count_ones() as usize).sum()
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = crate::NodeId> + '_ {
+        (0..=255u8).filter(|n| self.contains(*n))
+    }
+
+    /// The window (0..=3) a node id falls in.
+    pub fn window_of(n: crate::NodeId) -> u8 {
+        n / 64
+    }
+
+    /// Whether `n` is in `mask`, read as window `window` of a mask.
+    pub fn window_contains(window: u8, mask: u64, n: crate::NodeId) -> bool {
+        Self::window_of(n) == window && mask & (1 << (n % 64)) != 0
+    }
+}
+
+impl FromIterator<crate::NodeId> for NodeMask {
+    fn from_iter<I: IntoIterator<Item = crate::NodeId>>(iter: I) -> Self {
+        let mut m = NodeMask::default();
+        for n in iter {
+            m.insert(n);
+        }
+        m
+    }
+}
+
 /// A cut of the segment's fan-out: nodes in `a` and nodes on the other side no longer hear
 /// each other (`b` empty: every node not in `a`). Nodes in neither group of an explicit cut,
-/// and non-module origins (launcher, tools), hear and are heard by both.
+/// and non-module origins (launcher, tools, a submodule controller), hear and are heard by
+/// both: they stand at the cut, like a probe on the cable.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Cut {
     pub a: std::collections::BTreeSet<crate::NodeId>,
@@ -77,6 +127,22 @@ pub struct Cut {
 }
 
 impl Cut {
+    /// A cut from two masks, as it arrives over the wire's control channel.
+    pub fn from_masks(a: &NodeMask, b: &NodeMask) -> Cut {
+        Cut {
+            a: a.iter().collect(),
+            b: b.iter().collect(),
+        }
+    }
+
+    /// The two groups as masks, for the control channel.
+    pub fn masks(&self) -> (NodeMask, NodeMask) {
+        (
+            self.a.iter().copied().collect(),
+            self.b.iter().copied().collect(),
+        )
+    }
+
     fn side(&self, n: crate::NodeId) -> Option<bool> {
         if self.a.contains(&n) {
             Some(true)
@@ -95,6 +161,13 @@ impl Cut {
             _ => true,
         }
     }
+
+    /// Which of `nodes` a frame from `from` reaches; `None` when the cut keeps it from no one
+    /// (the wire then delivers to everyone as usual).
+    pub fn audience(&self, from: Origin, nodes: &NodeMask) -> Option<NodeMask> {
+        let reached: NodeMask = nodes.iter().filter(|n| self.passes(from, *n)).collect();
+        (reached != *nodes).then_some(reached)
+    }
 }
 
 /// A frame waiting for the bus. Ordered by (id, arrival sequence): the lowest id wins
@@ -109,6 +182,8 @@ pub struct Wire {
     busy_until: SimTime,
     in_flight: Option<Delivery>,
     cut: Option<Cut>,
+    /// Every node that has sent on this segment: the audience a cut divides.
+    seen: NodeMask,
     pub counters: WireCounters,
 }
 
@@ -121,6 +196,7 @@ impl Wire {
             busy_until: SimTime::ZERO,
             in_flight: None,
             cut: None,
+            seen: NodeMask::default(),
             counters: WireCounters::default(),
         }
     }
@@ -129,6 +205,9 @@ impl Wire {
     pub fn submit(&mut self, now: SimTime, from: Origin, frame: CanFrame) {
         if !frame.crc_ok() {
             self.counters.crc_errors += 1;
+        }
+        if let Origin::Node(n) = from {
+            self.seen.insert(n);
         }
         self.arrivals += 1;
         self.pending
@@ -229,6 +308,22 @@ impl Wire {
         ok
     }
 
+    /// Which nodes a delivery from `from` reaches while the segment is cut (`None`: every
+    /// node, no cut in the way). The nodes are those the wire has heard plus the cut's groups;
+    /// the ones kept from it are counted in `cut_deliveries`. The process shell publishes such
+    /// a delivery with its audience, the simulation asks [`Wire::reaches`] per receiver: both
+    /// apply the same [`Cut::passes`].
+    pub fn audience(&mut self, from: Origin) -> Option<NodeMask> {
+        let cut = self.cut.as_ref()?;
+        let mut nodes = self.seen;
+        for n in cut.a.iter().chain(&cut.b) {
+            nodes.insert(*n);
+        }
+        let reached = cut.audience(from, &nodes)?;
+        self.counters.cut_deliveries += (nodes.len() - reached.len()) as u64;
+        Some(reached)
+    }
+
     pub fn pending(&self) -> usize {
         self.pending.len() + self.in_flight.is_some() as usize
     }
@@ -298,5 +393,35 @@ mod tests {
         w.submit(SimTime(0), Origin::Node(1), f(0x301).with_bit_flipped(3));
         w.submit(SimTime(0), Origin::Node(1), f(0x301));
         assert_eq!(w.counters.crc_errors, 1);
+    }
+
+    #[test]
+    fn audience_of_a_cut_is_the_senders_side() {
+        let mut w = Wire::new(Timing::Ideal);
+        for n in [1, 2, 3, 4, 200] {
+            w.submit(SimTime(0), Origin::Node(n), f(0x700 | n as u16));
+        }
+        assert_eq!(w.audience(Origin::Node(1)), None, "no cut: everyone");
+        w.set_cut(Some(Cut {
+            a: [1, 2].into(),
+            b: Default::default(),
+        }));
+        let side_a = w.audience(Origin::Node(1)).unwrap();
+        assert_eq!(side_a.iter().collect::<Vec<_>>(), vec![1, 2]);
+        let rest = w.audience(Origin::Node(200)).unwrap();
+        assert_eq!(rest.iter().collect::<Vec<_>>(), vec![3, 4, 200]);
+        assert_eq!(w.audience(Origin::Launcher), None, "tools reach both sides");
+        assert_eq!(w.counters.cut_deliveries, 3 + 2);
+        // Explicit groups: a node in neither hears both.
+        w.set_cut(Some(Cut {
+            a: [1].into(),
+            b: [2].into(),
+        }));
+        let from_b = w.audience(Origin::Node(2)).unwrap();
+        assert_eq!(from_b.iter().collect::<Vec<_>>(), vec![2, 3, 4, 200]);
+        let (a, b) = w.cut().unwrap().masks();
+        assert_eq!(Cut::from_masks(&a, &b), *w.cut().unwrap());
+        assert!(NodeMask::window_contains(3, 1 << (200 - 192), 200));
+        assert!(!NodeMask::window_contains(2, 1 << (200 - 192), 200));
     }
 }

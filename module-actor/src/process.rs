@@ -134,7 +134,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         .entered();
         let inputs_before = frames_rx + module.counters.ir_rx;
         can_in.drain(|env| {
-            if let Body::CanDelivered { from, frame } = env.body
+            // A cut wire addresses its deliveries: `delivered_to` keeps those for our side.
+            if let Some((from, frame)) = env.body.delivered_to(spec.node)
                 && from != me
             {
                 frames_rx += 1;

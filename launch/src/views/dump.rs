@@ -184,7 +184,7 @@ fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
         }
         for (name, _, r) in &rx {
             r.drain(|env| {
-                if let Body::CanDelivered { frame, .. } = env.body {
+                if let Some((_, frame)) = env.body.delivered_once() {
                     let ts = clock
                         .map(|c| c.unix_us_at(SimTime(env.sim_us)))
                         .unwrap_or(env.sim_us);
