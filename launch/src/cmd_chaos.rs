@@ -5,10 +5,14 @@
 //! against the run's `processes.json` and stats (the coordinator is the lowest live id, `v3`
 //! the third live id). `kill`, `pause`, `resume` are signals to the process; `drop`, `corrupt`,
 //! `lie` go to the module's control channel `ckbot/ctl/<id>`, `ir-break` and `ir-noise` to the
-//! world's; `heal` resumes paused processes and clears every send and receiver fault. Every
-//! fault is appended to `<run>/faults.jsonl` (source `chaos`), so it shows in `ckbot logs`, the
-//! views and `summary.json` `faults`. `restart` and `cut` are timeline-only for now (the
-//! launcher owns the children; the wire has no control channel yet): exit 2 says so.
+//! world's, `cut` to the wire's `ckbot/can<N>/ctl`; `heal` resumes paused processes, clears
+//! every send and receiver fault and joins every cut segment again. `restart` is asked of the
+//! launcher, which owns the children (a request file it takes on its supervision loop, see
+//! [`crate::requests`]): the target comes back with its node id, whatever its restart policy.
+//! Every fault is appended to `<run>/faults.jsonl` (source `chaos`; a restart is recorded by
+//! the launcher as it carries it out), so it shows in `ckbot logs`, the views and
+//! `summary.json` `faults`. Each control sample is published until its receiver acknowledges
+//! it in its stats: a sample whose publisher exits first is lost with it.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -23,10 +27,11 @@ use crate::views::faults::{self, FaultLine};
 
 #[derive(Args, Debug)]
 pub struct ChaosArgs {
-    /// kill, pause, resume, drop, corrupt, lie, ir-break, ir-noise, jam, heal.
+    /// kill, pause, resume, restart, drop, corrupt, lie, ir-break, ir-noise, jam, cut, heal.
     pub fault: String,
-    /// Node id (0x15 or 21), v3, coordinator, random, minority, majority, all; then the
-    /// fault's arguments (a rate, a command, ports like 1,2).
+    /// Node id (0x15 or 21), v3, coordinator, random, minority, majority, all, wire:<seg>,
+    /// world; then the fault's arguments (a rate, a command, ports like 1,2). For cut:
+    /// <segment> <ids> <ids|rest>.
     pub rest: Vec<String>,
     /// Run folder (default: the newest under runs/).
     #[arg(long)]
@@ -77,12 +82,9 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
         Ok(a) => a,
         Err(e) => return bad(format!("<fault> '{}': {e}", args.fault)),
     };
-    if matches!(
-        action,
-        Action::Restart(_) | Action::Cut { .. } | Action::Servo { .. } | Action::Broadcast(_)
-    ) {
+    if matches!(action, Action::Servo { .. } | Action::Broadcast(_)) {
         return bad(format!(
-            "<fault> '{}' is not injected live by ckbot chaos (restart and cut: use --at on ckbot launch; broadcast: ckbot broadcast)",
+            "<fault> '{}' is not a fault (servo: use --at on ckbot launch; broadcast: ckbot broadcast)",
             action.name()
         ));
     }
@@ -119,6 +121,10 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
         Some(t) => {
             let n = modules.len();
             let chosen = match t {
+                // A restart also brings back a module that is down.
+                Target::Node(id) if matches!(action, Action::Restart(_)) => (0..procs.len())
+                    .filter(|i| procs[*i].node == Some(*id))
+                    .collect(),
                 Target::Node(id) => modules
                     .iter()
                     .copied()
@@ -157,6 +163,39 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             unsafe { libc::kill(pid as i32, sig) };
         }
     };
+    if let Action::Restart(_) = &action {
+        return restart(&dir, &text, targets.iter().map(|i| procs[*i].name.clone()));
+    }
+    if let Action::Cut { segment, a, b } = &action {
+        let wire = format!("wire-{}", bus::process::iface(*segment));
+        if !procs.iter().any(|p| p.name == wire && p.pid.is_some()) {
+            return bad(format!(
+                "cut segment {segment}: {} has no live {wire}",
+                dir.display()
+            ));
+        }
+        if let Some(n) = a
+            .iter()
+            .chain(b)
+            .find(|n| !procs.iter().any(|p| p.node == Some(**n)))
+        {
+            return bad(format!(
+                "cut: node {n:#04x} is not a module of {}",
+                dir.display()
+            ));
+        }
+        let cut = bus::wire::Cut {
+            a: a.iter().copied().collect(),
+            b: b.iter().copied().collect(),
+        };
+        let mut tx = Sender::open(&node, &transport::wire_ctl(*segment), Shape::ManyToOne, me)?;
+        let bodies = crate::run::cut_bodies(&cut);
+        if !publish_all_until_acked(&dir, &wire, &mut tx, &bodies, &clock)? {
+            eprintln!("ckbot chaos: {wire} did not acknowledge the cut within 5 s");
+            return Ok(crate::EXIT_RUN_FAILED as i32);
+        }
+        return record(&dir, now, &text, &action, vec![wire]);
+    }
     let mut pending: Vec<(usize, u64)> = Vec::new();
     match &action {
         Action::Kill(_) => targets.iter().for_each(|i| signal(*i, libc::SIGKILL)),
@@ -174,6 +213,24 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             }
             let mut tx = Sender::open(&node, &transport::world_ctl(), Shape::ManyToOne, me)?;
             publish_until_acked(&dir, "world", &mut tx, Body::Fault(FaultCmd::Heal), &clock)?;
+            // Cuts live in the wires.
+            for p in procs.iter().filter(|p| p.pid.is_some()) {
+                if let Some(seg) = p
+                    .name
+                    .strip_prefix("wire-can")
+                    .and_then(|s| s.parse::<u8>().ok())
+                {
+                    let mut tx =
+                        Sender::open(&node, &transport::wire_ctl(seg), Shape::ManyToOne, me)?;
+                    publish_until_acked(
+                        &dir,
+                        &p.name,
+                        &mut tx,
+                        Body::Fault(FaultCmd::Heal),
+                        &clock,
+                    )?;
+                }
+            }
             for i in &modules {
                 pending.push((*i, 0));
             }
@@ -210,9 +267,20 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
     } else {
         targets.iter().map(|i| procs[*i].name.clone()).collect()
     };
+    record(&dir, now, &text, &action, names)
+}
+
+/// Appends the fault to `faults.jsonl` (source `chaos`) and prints what was done.
+fn record(
+    dir: &Path,
+    now: bus::SimTime,
+    text: &str,
+    action: &Action,
+    names: Vec<String>,
+) -> anyhow::Result<i32> {
     let at = format!("{:.3}:{text}", now.as_secs_f64());
     faults::append_line(
-        &dir,
+        dir,
         &FaultLine {
             wall_us: bus::logfmt::wall_us(),
             sim_s: now.as_secs_f64(),
@@ -224,6 +292,60 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
     );
     println!("{at} -> {}", names.join(", "));
     Ok(0)
+}
+
+/// Asks the launcher to restart `names` and waits until it took the request.
+fn restart(dir: &Path, text: &str, names: impl Iterator<Item = String>) -> anyhow::Result<i32> {
+    let names: Vec<String> = names.collect();
+    let req = crate::requests::Request {
+        action: "restart".into(),
+        targets: names.clone(),
+        text: text.to_string(),
+        source: "chaos".into(),
+    };
+    let path = crate::requests::submit(dir, &req)?;
+    if !crate::requests::wait_taken(&path, Duration::from_secs(5)) {
+        eprintln!(
+            "ckbot chaos: the launcher of {} did not take the restart within 5 s (is the run alive?)",
+            dir.display()
+        );
+        return Ok(crate::EXIT_RUN_FAILED as i32);
+    }
+    println!("{text} -> {} (restarted by the launcher)", names.join(", "));
+    Ok(0)
+}
+
+/// Publishes a batch of samples until the process's stats count all of them (a cut is four
+/// samples); false after 5 s.
+fn publish_all_until_acked(
+    dir: &Path,
+    name: &str,
+    tx: &mut Sender,
+    bodies: &[Body],
+    clock: &SimClock,
+) -> anyhow::Result<bool> {
+    let stats = dir.join("stats").join(format!("{name}.json"));
+    let count = || {
+        bus::stats::ProcessStats::read_from(&stats)
+            .ok()
+            .and_then(|s| s.extra["control_received"].as_u64())
+            .unwrap_or(0)
+    };
+    let before = count();
+    for _ in 0..20 {
+        for body in bodies {
+            tx.publish(clock.now().micros(), *body)?;
+        }
+        tx.notify()?;
+        let deadline = Instant::now() + Duration::from_millis(250);
+        while Instant::now() < deadline {
+            if count() >= before + bodies.len() as u64 {
+                return Ok(true);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    Ok(false)
 }
 
 /// Publishes until the process's stats count one more control input (a sample whose

@@ -7,6 +7,7 @@ pub mod cmd_chaos;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
+pub mod requests;
 pub mod run;
 pub mod shm;
 pub mod summary;

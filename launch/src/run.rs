@@ -193,12 +193,30 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
     let segments = scenario.segments();
     for a in &scenario.timeline {
-        if matches!(a.action, Action::Cut { .. }) {
-            return bad_input(format!(
-                "--at/timeline '{}': '{}' runs in the simulation (sim crate) but not yet on live processes",
-                a.text,
-                a.action.name()
-            ));
+        if let Action::Cut {
+            segment,
+            a: ga,
+            b: gb,
+        } = &a.action
+        {
+            if !segments.contains(segment) {
+                return bad_input(format!(
+                    "timeline '{}': segment {segment} is not in scenario {} (segments {segments:?})",
+                    a.text, scenario.name
+                ));
+            }
+            let on_segment = |n: &u8| {
+                scenario
+                    .modules
+                    .iter()
+                    .any(|m| m.id == *n && m.segment == *segment)
+            };
+            if let Some(n) = ga.iter().chain(gb).find(|n| !on_segment(n)) {
+                return bad_input(format!(
+                    "timeline '{}': node {n:#04x} is not a module of segment {segment} in scenario {}",
+                    a.text, scenario.name
+                ));
+            }
         }
         let Some(target) = a.action.target() else {
             continue;
@@ -354,6 +372,9 @@ struct Supervisor {
     world_ctl: Option<Sender>,
     /// Per-module fault channels (`ckbot/ctl/<id>`), opened on first use.
     module_ctl: BTreeMap<u8, Sender>,
+    /// Per-segment wire control channels (`ckbot/can<N>/ctl`: cut, heal), opened on first use.
+    wire_ctl: BTreeMap<u8, Sender>,
+    segments: Vec<u8>,
     broadcasts: Vec<(f64, u8)>,
     membership_agreed: Option<f64>,
     agreed_coordinator: Option<u8>,
@@ -457,6 +478,8 @@ impl Supervisor {
             bus_tx: BTreeMap::new(),
             world_ctl: None,
             module_ctl: BTreeMap::new(),
+            wire_ctl: BTreeMap::new(),
+            segments: scenario.segments().into_iter().collect(),
             broadcasts: Vec::new(),
             membership_agreed: None,
             agreed_coordinator: None,
@@ -493,6 +516,7 @@ impl Supervisor {
                 anyhow::bail!("{why}");
             }
             self.restart_due(now)?;
+            self.take_requests(now)?;
             if now >= duration {
                 self.poll_membership();
                 if !quiet {
@@ -849,7 +873,28 @@ impl Supervisor {
             | Action::Lie { target, .. }
             | Action::IrBreak { target, .. }
             | Action::IrNoise { target, .. } => (a.action.name(), target),
-            Action::Cut { .. } => anyhow::bail!("'cut' is not carried out on live processes yet"),
+            Action::Cut {
+                segment,
+                a: ga,
+                b: gb,
+            } => {
+                let cut = bus::wire::Cut {
+                    a: ga.iter().copied().collect(),
+                    b: gb.iter().copied().collect(),
+                };
+                tracing::warn!(sim_s = now, action = %a.text, "timeline: cut");
+                for body in cut_bodies(&cut) {
+                    self.send_wire_ctl(*segment, body)?;
+                }
+                let record = FaultRecord {
+                    sim_s: now,
+                    action: a.text.clone(),
+                    targets: vec![format!("wire-{}", bus::process::iface(*segment))],
+                };
+                crate::views::faults::append(&self.run_dir, &record);
+                self.faults.push(record);
+                return Ok(());
+            }
         };
         let idx = self.resolve(target);
         let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
@@ -897,6 +942,10 @@ impl Supervisor {
                     for node in self.alive_modules() {
                         self.send_module_ctl(node, FaultCmd::Heal)?;
                     }
+                    // A cut lives in its wire.
+                    for seg in self.segments.clone() {
+                        self.send_wire_ctl(seg, Body::Fault(FaultCmd::Heal))?;
+                    }
                 }
             }
             Action::Broadcast(_) | Action::Jam(_) => {}
@@ -907,17 +956,10 @@ impl Supervisor {
                         unsafe { libc::kill(pid as i32, libc::SIGKILL) };
                     }
                 }
-                self.reap_these(&idx);
                 if kind == "restart" {
-                    for i in &idx {
-                        let c = &mut self.children[*i];
-                        c.restarts += 1;
-                        c.held = false;
-                        c.paused = false;
-                        c.restart_at = None;
-                        self.spawn(*i)?;
-                    }
+                    self.restart_now(&idx)?;
                 } else {
+                    self.reap_these(&idx);
                     // A deliberate kill: `on-failure` leaves it dead, `always` restarts it.
                     for i in &idx {
                         let backoff = self.supervision.backoff_s;
@@ -962,6 +1004,67 @@ impl Supervisor {
         Ok(())
     }
 
+    /// An explicit restart (timeline, `ckbot chaos restart`, `ckbot top`'s `r`): SIGKILL if it
+    /// runs, then start it again at once with the same identity, whatever its policy (even
+    /// `never`: the operator asked). Counted in `restarts`, not in the restart intensity.
+    fn restart_now(&mut self, idx: &[usize]) -> anyhow::Result<()> {
+        for i in idx {
+            if let Some(pid) = self.children[*i].pid {
+                // SAFETY: signalling our own child.
+                unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            }
+        }
+        self.reap_these(idx);
+        for i in idx {
+            let c = &mut self.children[*i];
+            c.restarts += 1;
+            c.held = false;
+            c.paused = false;
+            c.restart_at = None;
+            self.spawn(*i)?;
+        }
+        self.write_processes();
+        Ok(())
+    }
+
+    /// Carries out what tools asked through `<run>/requests/` (see [`crate::requests`]).
+    fn take_requests(&mut self, now: f64) -> anyhow::Result<()> {
+        for (path, req) in crate::requests::pending(&self.run_dir) {
+            let req = match req {
+                Ok(r) => r,
+                Err(e) => {
+                    tracing::warn!(error = %e, "unreadable request ignored");
+                    crate::requests::done(&path);
+                    continue;
+                }
+            };
+            let idx: Vec<usize> = req
+                .targets
+                .iter()
+                .filter_map(|name| self.children.iter().position(|c| &c.name == name))
+                .collect();
+            match req.action.as_str() {
+                "restart" if !idx.is_empty() => {
+                    tracing::warn!(sim_s = now, request = %req.text, source = %req.source, targets = ?req.targets, "restart requested");
+                    self.restart_now(&idx)?;
+                    let record = FaultRecord {
+                        sim_s: now,
+                        action: format!("{now:.3}:{} ({})", req.text, req.source),
+                        targets: idx.iter().map(|i| self.children[*i].name.clone()).collect(),
+                    };
+                    crate::views::faults::append(&self.run_dir, &record);
+                    self.faults.push(record);
+                }
+                other => {
+                    tracing::warn!(action = other, targets = ?req.targets, "request names nothing to do");
+                }
+            }
+            // Only now: the tool that waits for this sees the restart done and recorded.
+            crate::requests::done(&path);
+        }
+        Ok(())
+    }
+
     fn reap_these(&mut self, idx: &[usize]) {
         for i in idx {
             // A child we just SIGKILLed: wait for it.
@@ -989,6 +1092,28 @@ impl Supervisor {
         let now = self.clock.now().micros();
         let tx = self.module_ctl.get_mut(&node).expect("opened above");
         tx.publish(now, Body::Fault(cmd))?;
+        tx.notify()?;
+        Ok(())
+    }
+
+    /// A command for a segment's wire over `ckbot/can<N>/ctl` (cut, heal).
+    fn send_wire_ctl(&mut self, segment: u8, body: Body) -> anyhow::Result<()> {
+        if self.bus_node.is_none() {
+            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
+        }
+        if !self.wire_ctl.contains_key(&segment) {
+            let n = self.bus_node.as_ref().expect("created above");
+            let tx = Sender::open(
+                n,
+                &transport::wire_ctl(segment),
+                Shape::ManyToOne,
+                Origin::Launcher,
+            )?;
+            self.wire_ctl.insert(segment, tx);
+        }
+        let now = self.clock.now().micros();
+        let tx = self.wire_ctl.get_mut(&segment).expect("opened above");
+        tx.publish(now, body)?;
         tx.notify()?;
         Ok(())
     }
@@ -1041,6 +1166,8 @@ impl Supervisor {
         self.stopping = true;
         self.bus_tx.clear();
         self.world_ctl = None;
+        self.module_ctl.clear();
+        self.wire_ctl.clear();
         self.bus_node = None;
         for role in [Role::Module, Role::World, Role::Wire] {
             for c in self.children.iter().rev().filter(|c| c.role == role) {
@@ -1360,4 +1487,17 @@ pub fn fault_cmd(action: &Action, node: u8, seed: u64) -> Option<FaultCmd> {
         Action::Heal => FaultCmd::Heal,
         _ => return None,
     })
+}
+
+/// A cut as the four samples of the wire's control channel (one window of node ids each; the
+/// wire applies the cut on the last).
+pub fn cut_bodies(cut: &bus::wire::Cut) -> Vec<Body> {
+    let (a, b) = cut.masks();
+    (0..bus::wire::NodeMask::WINDOWS)
+        .map(|w| Body::CutWindow {
+            window: w as u8,
+            a: a.0[w],
+            b: b.0[w],
+        })
+        .collect()
 }

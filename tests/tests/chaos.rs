@@ -160,8 +160,12 @@ fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
     let (code, _, err) = chaos(&dir, &["lie", "0x99", "walk"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("<target>"), "{err}");
-    let (code, _, err) = chaos(&dir, &["cut", "0", "0x12"]);
-    assert_eq!(code, Some(2), "{err}");
+    let (code, _, err) = chaos(&dir, &["cut", "9", "0x12"]);
+    assert_eq!(code, Some(2), "no segment 9: {err}");
+    let (code, _, err) = chaos(&dir, &["cut", "0", "0x12", "0x99"]);
+    assert_eq!(code, Some(2), "no module 0x99: {err}");
+    let (code, _, err) = chaos(&dir, &["restart", "0x99"]);
+    assert_eq!(code, Some(2), "no module 0x99: {err}");
     // A lying minority of two: the honest majority still decides walk.
     for id in ["0x21", "0x3e"] {
         let (code, out, err) = chaos(&dir, &["lie", id, "turn-right"]);
@@ -517,4 +521,224 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
         shm_files(s["prefix"].as_str().unwrap()).is_empty(),
         "no leftover /dev/shm file of the run"
     );
+}
+
+/// Sim seconds of a live run now (its clock file).
+fn sim_now(dir: &Path) -> f64 {
+    let text = std::fs::read_to_string(dir.join("clock.json")).expect("clock.json");
+    let clock: bus::SimClock = serde_json::from_str(&text).expect("clock");
+    clock.now().as_secs_f64()
+}
+
+fn gait_steps(dir: &Path, ids: &[u8]) -> Vec<Option<u64>> {
+    ids.iter()
+        .map(|id| module_stats(dir, *id)["gait_step"].as_u64())
+        .collect()
+}
+
+#[test]
+fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_rejoins_all_16() {
+    let dir = run_dir("chaos-cut");
+    let (major, minor) = QUADRUPED_IDS.split_at(10);
+    let group: Vec<String> = major.iter().map(|n| format!("{n:#04x}")).collect();
+    let cut = format!("8:cut:0:{}:rest", group.join(","));
+    let child = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dir,
+        &[
+            "--speed",
+            "6",
+            "--duration",
+            "32",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            &cut,
+            "--at",
+            "22:heal",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
+        "quadruped formed"
+    );
+    // The cut at 8 s; 2.5 heartbeat periods later each side has lost the other.
+    assert!(wait_for(Duration::from_secs(60), || sim_now(&dir) >= 12.0));
+    assert!(
+        wait_membership(&dir, major, Duration::from_secs(20)),
+        "the majority side sees its 10"
+    );
+    let minority_sees_itself = minor.iter().all(|id| {
+        module_stats(&dir, *id)["live_nodes"]
+            .as_array()
+            .is_some_and(|l| l.len() == minor.len())
+    });
+    assert!(minority_sees_itself, "the minority side sees its 6");
+    let (major_before, minor_before) = (gait_steps(&dir, major), gait_steps(&dir, minor));
+    // Stats are rewritten every wall second (6 s sim at this speed): wait a little more.
+    let t = sim_now(&dir);
+    assert!(wait_for(Duration::from_secs(30), || sim_now(&dir) >= t + 7.0));
+    assert!(sim_now(&dir) < 22.0, "still cut when sampled");
+    let (major_after, minor_after) = (gait_steps(&dir, major), gait_steps(&dir, minor));
+    assert_eq!(
+        minor_before, minor_after,
+        "the minority side (no quorum) holds still"
+    );
+    for (i, (b, a)) in major_before.iter().zip(&major_after).enumerate() {
+        assert!(
+            a.unwrap_or(0) > b.unwrap_or(0),
+            "{:#04x} of the majority walks on: {b:?} -> {a:?}",
+            major[i]
+        );
+    }
+    // Healed at 22 s: one swarm of 16 again, one decision, stepping together.
+    assert!(
+        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
+        "all 16 back in every membership"
+    );
+    let before = gait_steps(&dir, minor);
+    assert!(wait_for(Duration::from_secs(30), || {
+        QUADRUPED_IDS
+            .iter()
+            .all(|id| module_stats(&dir, *id)["decision"] == "walk")
+            && gait_steps(&dir, minor)
+                .iter()
+                .zip(&before)
+                .all(|(a, b)| a.unwrap_or(0) > b.unwrap_or(0))
+    }));
+    let wire = stats(&dir, "wire-can0").expect("wire stats");
+    let s = summary_of(child);
+    assert!(
+        wire["extra"]["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
+        "the wire kept frames from the other side: {wire}"
+    );
+    assert!(wire["extra"]["cut"].is_null(), "healed: {wire}");
+    let actions: Vec<&str> = s["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|f| f["action"].as_str())
+        .collect();
+    assert!(actions.contains(&cut.as_str()), "{actions:?}");
+    assert!(actions.contains(&"22:heal"), "{actions:?}");
+    let logs = std::fs::read_to_string(dir.join("logs").join("wire-can0.jsonl")).unwrap();
+    assert!(logs.contains("fault injected: cut") && logs.contains("heal: cut undone"));
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
+
+#[test]
+fn ckbot_chaos_cut_and_heal_on_a_live_run() {
+    let dir = run_dir("chaos-cut-live");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &["--speed", "4", "--duration", "600"],
+    );
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
+        "swarm formed"
+    );
+    let (code, out, err) = chaos(&dir, &["cut", "0", "0x12,0x17,0x1c,0x21", "rest"]);
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS[..4], Duration::from_secs(30)),
+        "side A hears only itself"
+    );
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS[4..], Duration::from_secs(30)),
+        "side B hears only itself"
+    );
+    let (code, out, err) = chaos(&dir, &["heal"]);
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(
+        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30)),
+        "one bus again"
+    );
+    let s = stop_launcher(child);
+    let faults = s["faults"].as_array().unwrap();
+    assert!(
+        faults.iter().any(|f| f["action"]
+            .as_str()
+            .unwrap()
+            .contains(":cut:0:0x12,0x17,0x1c,0x21:rest")),
+        "{faults:?}"
+    );
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
+
+#[test]
+fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_the_decision() {
+    let dir = run_dir("chaos-restart");
+    let scenario = caterpillar_with(&dir, "modules = \"never\"");
+    let child = spawn_launch(
+        EXE,
+        &scenario,
+        &dir,
+        &[
+            "--speed",
+            "4",
+            "--duration",
+            "600",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(60)
+    ));
+    assert!(wait_for(Duration::from_secs(60), || {
+        module_stats(&dir, 0x1c)["decision"] == "walk"
+    }));
+    let old_pid = ps_row(&dir, "module-0x1c")["pid"].as_u64().unwrap();
+    assert_eq!(module_stats(&dir, 0x1c)["virtual_id"], 3);
+    let (code, out, err) = chaos(&dir, &["restart", "0x1c"]);
+    assert_eq!(code, Some(0), "{out} {err}");
+    let row = ps_row(&dir, "module-0x1c");
+    assert_eq!(row["restarts"], 1, "{row}");
+    assert_eq!(row["state"], "running", "{row}");
+    assert_ne!(
+        row["pid"].as_u64().unwrap(),
+        old_pid,
+        "a new process: {row}"
+    );
+    // The new process rejoins: same node id, virtual id 3, the swarm's decision, stepping.
+    assert!(
+        wait_for(Duration::from_secs(30), || {
+            let st = module_stats(&dir, 0x1c);
+            st["pid"].as_u64() == row["pid"].as_u64()
+                && st["virtual_id"] == 3
+                && st["decision"] == "walk"
+                && st["gait_step"].as_u64().is_some()
+                && st["live_nodes"].as_array().is_some_and(|l| l.len() == 7)
+        }),
+        "{}",
+        module_stats(&dir, 0x1c)
+    );
+    assert!(wait_membership(
+        &dir,
+        &CATERPILLAR_IDS,
+        Duration::from_secs(30)
+    ));
+    let s = stop_launcher(child);
+    let m = s["modules"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["node_id"] == 0x1c)
+        .unwrap()
+        .clone();
+    assert_eq!(m["restarts"], 1, "{m}");
+    assert!(
+        s["faults"].as_array().unwrap().iter().any(|f| f["action"]
+            .as_str()
+            .unwrap()
+            .contains("restart:0x1c (chaos)")),
+        "{}",
+        s["faults"]
+    );
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
 }
