@@ -574,7 +574,7 @@ fn proc_state(pid: u32) -> Option<char> {
 }
 
 #[test]
-fn top_in_a_real_terminal_pauses_resumes_and_kills_the_selected_process() {
+fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process() {
     assert!(
         Command::new("tmux").arg("-V").output().is_ok(),
         "tmux is missing: apt-get install -y tmux (CI does this in .ci/run)"
@@ -649,6 +649,23 @@ fn top_in_a_real_terminal_pauses_resumes_and_kills_the_selected_process() {
             .lines()
             .any(|l| l.contains("module-0x17") && l.contains("exited"))
     });
+    // `r` on the killed row: the launcher starts it again with the same identity.
+    tmux(&socket, &["send-keys", "-t", "top", "r"]);
+    let restarted = wait_for(Duration::from_secs(15), || {
+        processes(&dir)
+            .and_then(|v| v["processes"].as_array().cloned())
+            .unwrap_or_default()
+            .iter()
+            .find(|p| p["name"] == "module-0x17")
+            .is_some_and(|p| {
+                p["restarts"] == 1
+                    && p["state"] == "running"
+                    && p["pid"]
+                        .as_u64()
+                        .is_some_and(|n| n as u32 != pid && alive(n as u32))
+            })
+    });
+    let rejoined = wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
     let faults = std::fs::read_to_string(dir.join("faults.jsonl")).unwrap_or_default();
     tmux(&socket, &["send-keys", "-t", "top", "q"]);
     let quit = wait_for(Duration::from_secs(10), || {
@@ -663,6 +680,15 @@ fn top_in_a_real_terminal_pauses_resumes_and_kills_the_selected_process() {
     assert!(resumed, "c sent SIGCONT");
     assert!(killed, "k sent SIGKILL");
     assert!(killed_shown, "the row says exited");
+    assert!(restarted, "r restarted module-0x17 through the launcher");
+    assert!(
+        rejoined,
+        "the restarted 0x17 is back in every module's membership"
+    );
+    assert!(
+        faults.contains("restart:module-0x17 (top)"),
+        "the launcher recorded the restart: {faults}"
+    );
     for kind in ["pause", "resume", "kill"] {
         assert!(
             faults.contains(&format!("\"kind\":\"{kind}\"")),

@@ -11,9 +11,10 @@
 //! traffic), `faults.jsonl` (the launcher's timeline and this view's own actions).
 //!
 //! Keys: Up/Down (or j) select, `k` kill (SIGKILL), `p` pause (SIGSTOP), `c` resume (SIGCONT),
-//! `r` restart, `q` quit. The launcher does not respawn processes it did not restart itself
-//! yet, so `r` sends SIGKILL and says so. Without a terminal (or with `--json`) it prints one
-//! snapshot and exits.
+//! `r` restart, `q` quit. `r` asks the launcher (a request in `<run>/requests/`, as
+//! `ckbot chaos restart` does): it kills the process if it runs and starts it again with the
+//! same identity, whatever its restart policy, and records it in `faults`. Without a terminal
+//! (or with `--json`) it prints one snapshot and exits.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::io::IsTerminal;
@@ -398,6 +399,9 @@ fn print_plain(s: &Snapshot) {
 
 /// Sends a signal to a process of the run and records it in `faults.jsonl`.
 fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
+    if key == 'r' {
+        return restart(dir, row);
+    }
     let Some(pid) = row.pid.filter(|p| super::pid_alive(*p)) else {
         return format!("{} is not running", row.name);
     };
@@ -405,7 +409,6 @@ fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
         'k' => (libc::SIGKILL, "kill"),
         'p' => (libc::SIGSTOP, "pause"),
         'c' => (libc::SIGCONT, "resume"),
-        'r' => (libc::SIGKILL, "restart"),
         _ => return String::new(),
     };
     // SAFETY: sending a signal to a pid of this run, chosen by the user.
@@ -414,8 +417,7 @@ fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
         return format!("{kind} {}: {}", row.name, std::io::Error::last_os_error());
     }
     let sim = sim_s.unwrap_or(0.0);
-    // A restart that the launcher will not carry out is, for the record, a kill.
-    let recorded = if kind == "restart" { "kill" } else { kind };
+    let recorded = kind;
     super::faults::append_line(
         dir,
         &super::faults::FaultLine {
@@ -427,12 +429,33 @@ fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
             source: "top".into(),
         },
     );
-    match kind {
-        "restart" => format!(
-            "restart {} (pid {pid}): SIGKILL sent; the launcher does not respawn on request yet",
+    format!("{kind} {} (pid {pid})", row.name)
+}
+
+/// `r`: asks the run's launcher to restart the process (it records the restart itself).
+fn restart(dir: &Path, row: &Row) -> String {
+    let launcher = std::fs::read_to_string(dir.join("processes.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        .and_then(|v| v["launcher_pid"].as_u64());
+    if !launcher.is_some_and(|p| super::pid_alive(p as u32)) {
+        return format!("restart {}: the run's launcher is not running", row.name);
+    }
+    let req = crate::requests::Request {
+        action: "restart".into(),
+        targets: vec![row.name.clone()],
+        text: format!("restart:{}", row.name),
+        source: "top".into(),
+    };
+    match crate::requests::submit(dir, &req) {
+        Ok(path) if crate::requests::wait_taken(&path, Duration::from_secs(2)) => {
+            format!("restart {}: the launcher restarted it", row.name)
+        }
+        Ok(_) => format!(
+            "restart {}: the launcher did not take the request within 2 s",
             row.name
         ),
-        _ => format!("{kind} {} (pid {pid})", row.name),
+        Err(e) => format!("restart {}: {e}", row.name),
     }
 }
 
