@@ -49,6 +49,13 @@ pub mod sensor_op {
 pub mod relay_op {
     /// "I saw this byte on my IR receivers": `[op, byte]` (seed 4.4, the shared observation).
     pub const OBSERVATION: u8 = 0x01;
+    /// Two-thirds mode, second round: "these modules vote `command` as I hold the votes":
+    /// `[op, command, chunk, 5 bytes bitmap]`, bit `i` of chunk `k` = virtual id
+    /// `40 k + i + 1` (in the sender's live view). A module sends one when its count first
+    /// shows more than two thirds for a command (or stops showing it), ceil(n / 40) frames.
+    pub const VOTE_VECTOR: u8 = 0x02;
+    /// Virtual ids one VOTE_VECTOR frame carries (8 bytes - op, command, chunk).
+    pub const VECTOR_IDS_PER_FRAME: usize = 40;
 }
 
 /// First data byte of an NMT-class frame.
@@ -166,6 +173,14 @@ pub enum Message {
     PositionReport { node: NodeId, centideg: i16 },
     /// `node` saw `byte` on its IR receivers (a new observation, its vote).
     Observation { node: NodeId, byte: u8 },
+    /// `node`'s second-round vote vector (two-thirds mode): chunk `chunk` of the bitmap of
+    /// the modules it holds as voting `command` (40 virtual ids a chunk, low bits first).
+    VoteVector {
+        node: NodeId,
+        command: u8,
+        chunk: u8,
+        bits: u64,
+    },
     /// The coordinator `coordinator` says: play step `step` of the gait for `command`.
     Go {
         coordinator: NodeId,
@@ -175,7 +190,7 @@ pub enum Message {
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
-    // Ids built here are class | u8, always <= 0x7FF, and payloads are <= 3 bytes.
+    // Ids built here are class | u8, always <= 0x7FF, and payloads are <= 8 bytes.
     CanFrame::new(id, data).expect("catalog frames are valid by construction")
 }
 
@@ -211,6 +226,27 @@ impl Message {
                 class::IR_RELAY | node as u16,
                 &[relay_op::OBSERVATION, byte],
             ),
+            Message::VoteVector {
+                node,
+                command,
+                chunk,
+                bits,
+            } => {
+                let b = bits.to_le_bytes();
+                frame(
+                    class::IR_RELAY | node as u16,
+                    &[
+                        relay_op::VOTE_VECTOR,
+                        command,
+                        chunk,
+                        b[0],
+                        b[1],
+                        b[2],
+                        b[3],
+                        b[4],
+                    ],
+                )
+            }
             Message::Go {
                 coordinator,
                 command,
@@ -259,6 +295,18 @@ impl Message {
                 _ => Err(CatalogError::BadPayload {
                     id,
                     why: "observation is [op, byte]",
+                }),
+            },
+            (class::IR_RELAY, Some(&relay_op::VOTE_VECTOR)) => match data {
+                [_, command, chunk, b0, b1, b2, b3, b4] => Ok(Message::VoteVector {
+                    node,
+                    command: *command,
+                    chunk: *chunk,
+                    bits: u64::from_le_bytes([*b0, *b1, *b2, *b3, *b4, 0, 0, 0]),
+                }),
+                _ => Err(CatalogError::BadPayload {
+                    id,
+                    why: "vote vector is [op, command, chunk, 5 bitmap bytes]",
                 }),
             },
             (class::NMT, Some(&nmt_op::GO)) => match data {
@@ -339,6 +387,12 @@ mod tests {
                 coordinator: 0x12,
                 command: ir_command::WALK,
                 step: 513,
+            },
+            Message::VoteVector {
+                node: 0x12,
+                command: ir_command::WALK,
+                chunk: 6,
+                bits: (1 << 40) - 1,
             },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));

@@ -23,6 +23,8 @@ pub enum Kind {
     Jammer,
     /// Broadcast-to-action latency, step skew, CAN frames per decision.
     Latency,
+    /// CAN frames per decision in majority vs two-thirds mode (the second round's cost).
+    Frames,
 }
 
 #[derive(Args, Debug)]
@@ -228,6 +230,36 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                 );
             }
             serde_json::json!({ "experiment": "latency", "result": r })
+        }
+        Kind::Frames => {
+            if scenarios::Scenario::resolve(&args.scenario).is_err() {
+                eprintln!("ckbot experiment: unknown scenario '{}'", args.scenario);
+                return Ok(crate::EXIT_BAD_INPUT as i32);
+            }
+            let trials = args.trials.unwrap_or(100);
+            let rows: Vec<experiments::FramesResult> = [VoteMode::Majority, VoteMode::TwoThirds]
+                .into_iter()
+                .map(|m| experiments::decision_frames(&args.scenario, m, trials, args.seed))
+                .collect();
+            if !args.json {
+                for r in &rows {
+                    println!(
+                        "{} {} (n = {}, {} trials): {:.1} frames per decision = {:.1} observations + {:.1} vote vectors + {:.1} Go (max {}); {} of {} trials decided",
+                        r.scenario,
+                        r.mode,
+                        r.modules,
+                        r.trials,
+                        r.total,
+                        r.observations,
+                        r.vectors,
+                        r.go,
+                        r.max_total,
+                        r.decided,
+                        r.trials
+                    );
+                }
+            }
+            serde_json::json!({ "experiment": "frames", "result": rows })
         }
     };
     if args.json {

@@ -158,6 +158,11 @@ pub struct ModuleCounters {
     pub fault_corrupted: u64,
     /// Go steps withheld because this module hears too few of the swarm it knew.
     pub go_withheld: u64,
+    /// Second-round vote-vector frames sent (two-thirds mode).
+    pub vectors_sent: u64,
+    /// Decisions taken from the second round (more than 2n/3 vectors each showing more than
+    /// 2n/3 support), as opposed to following the coordinator's Go.
+    pub second_round_decisions: u64,
 }
 
 /// One decision as this module lived it.
@@ -238,6 +243,14 @@ pub struct Module {
     go_heard: Option<(SimTime, NodeId)>,
     /// Sending the Go sync in place of a silent coordinator (until a lower id is heard).
     standing_in: bool,
+    /// Two-thirds mode, second round: the latest vote vector of every module (own included).
+    vectors: BTreeMap<NodeId, vote::Vector>,
+    /// The command this module's own count last showed with more than two thirds (what its
+    /// last vector said).
+    vector_ready: Option<u8>,
+    /// When this module last repeated its vector because a peer asked (at most once a
+    /// heartbeat period, so a liar cannot flood the bus with requests).
+    vector_answered: Option<SimTime>,
 }
 
 impl Module {
@@ -276,6 +289,9 @@ impl Module {
             peak_live: 1,
             go_heard: None,
             standing_in: false,
+            vectors: BTreeMap::new(),
+            vector_ready: None,
+            vector_answered: None,
         }
     }
 
@@ -511,6 +527,31 @@ impl Module {
                 self.votes.insert(node, byte);
                 self.recompute(now, out);
             }
+            Ok(Message::VoteVector {
+                node,
+                command,
+                chunk,
+                bits,
+            }) if node != self.config.node => {
+                let v = self.vectors.entry(node).or_default();
+                let repeat = v.command == command && v.chunk(chunk) == Some(bits);
+                v.set_chunk(command, chunk, bits);
+                // A peer repeating an unchanged vector is still short of the count (it repeats
+                // while ready but undecided): answer with ours, at most once a period.
+                if repeat
+                    && self.config.vote_mode == VoteMode::TwoThirds
+                    && self.vectors.contains_key(&self.config.node)
+                    && self
+                        .vector_answered
+                        .is_none_or(|t| now.since(t) >= timing::HEARTBEAT_PERIOD_US)
+                {
+                    self.vector_answered = Some(now);
+                    let command = self.vectors[&self.config.node].command;
+                    let live = self.membership.live();
+                    self.send_vector(command, &live, out);
+                }
+                self.recompute(now, out);
+            }
             Ok(Message::Go {
                 coordinator,
                 command,
@@ -566,6 +607,10 @@ impl Module {
         if !self.has_quorum() {
             return; // cut off from most of the swarm: hold the decision until it returns
         }
+        if self.config.vote_mode == VoteMode::TwoThirds {
+            self.second_round(now, out);
+            return;
+        }
         let live = self.membership.live();
         let designated = self.config.designated.unwrap_or(self.coordinator);
         let Some(tally) = vote::decide_of(
@@ -585,6 +630,74 @@ impl Module {
             return;
         }
         self.take_decision(now, tally, out);
+    }
+
+    /// Two-thirds mode: round one is the votes (observations), round two the vote vectors.
+    /// When this module's own count starts (or stops) showing more than two thirds for a
+    /// command, it shares the supporters it holds as a vector; it decides a command once more
+    /// than two thirds of the known swarm have sent vectors that each show more than two
+    /// thirds for it. Two correct modules can then never decide differently, even when frames
+    /// are lost at some receivers only: each decision rests on more than 2n/3 vectors, any two
+    /// such sets share more than n/3 senders, so at least one correct module (there are at most
+    /// f <= (n-1)/3 liars) vouched for both commands; two sets of more than 2n/3 supporters
+    /// share more than n/3 modules, so a correct module would have voted both. While the
+    /// correct modules hold one vote (one broadcast) that cannot happen; when the boards change
+    /// their command the decision changes in turn, a new decision rather than a split.
+    /// (Lamport's n >= 3f + 1; seed table 4.2.)
+    fn second_round(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        let live = self.membership.live();
+        let total = live.len().max(self.peak_live);
+        // A liar vouches for its lie, whatever it holds (Byzantine in the second round too).
+        let ready = self.lie.or_else(|| {
+            self.tally()
+                .map(|t| t.winner)
+                .filter(|c| ir_command::name(*c).is_some())
+        });
+        if ready != self.vector_ready {
+            // A change of what this module can vouch for: tell the others (a retraction too,
+            // so a vector that no longer holds stops counting).
+            let command = ready.or(self.vector_ready).expect("one of them is set");
+            self.vector_ready = ready;
+            self.send_vector(command, &live, out);
+        }
+        let Some((command, agreeing)) = vote::second_round(&self.vectors, &live, total) else {
+            return;
+        };
+        if self.decision == Some(command) {
+            return;
+        }
+        self.counters.second_round_decisions += 1;
+        self.take_decision(
+            now,
+            Tally {
+                winner: command,
+                agreeing,
+                total,
+            },
+            out,
+        );
+    }
+
+    /// Shares the supporters of `command` as this module holds them (by virtual id).
+    fn send_vector(&mut self, command: u8, live: &[NodeId], out: &mut Vec<Output>) {
+        let supporters: Vec<bool> = live
+            .iter()
+            .map(|n| self.lie == Some(command) || self.votes.get(n) == Some(&command))
+            .collect();
+        let own = vote::Vector::of(command, &supporters);
+        for (chunk, bits) in own.chunks() {
+            self.counters.vectors_sent += 1;
+            out.push(Output::Can(
+                Message::VoteVector {
+                    node: self.config.node,
+                    command,
+                    chunk,
+                    bits,
+                }
+                .to_frame(),
+            ));
+        }
+        self.vectors.insert(self.config.node, own);
     }
 
     /// The winner of the votes as they stand, if any (quorum and boot window apart).
@@ -690,6 +803,7 @@ impl Module {
             if let Change::Left(n) = change {
                 self.membership_changed_at = now;
                 self.votes.remove(&n);
+                self.vectors.remove(&n);
                 out.push(Output::Event(Event::PeerLeft(n)));
             }
         }
@@ -708,6 +822,15 @@ impl Module {
                 .to_frame(),
             ));
             self.counters.heartbeats_sent += 1;
+            // Vectors lost at some receivers only: a module that can vouch for a command but
+            // has not reached the second-round count repeats its vector with every heartbeat,
+            // and the peers answer with theirs (see the VoteVector input), so the count
+            // completes without a steady refresh from everyone.
+            let stuck = self.vector_ready.is_some() && self.decision != self.vector_ready;
+            if stuck && let Some(command) = self.vectors.get(&self.config.node).map(|v| v.command) {
+                let live = self.membership.live();
+                self.send_vector(command, &live, out);
+            }
             // After a pause (SIGSTOP) do not burst the missed beats: resume the 1 Hz rhythm.
             let periods = now.since(self.next_heartbeat) / timing::HEARTBEAT_PERIOD_US + 1;
             self.next_heartbeat = self

@@ -2,6 +2,8 @@
 //!
 //! Every module holds the latest observation of every module, its own included. A decision
 //! counts only the votes of live modules and compares them with the number of live modules.
+//! Two-thirds mode adds a second round ([`Vector`], [`second_round`]): modules share which
+//! supporters they hold, and decide on more than 2n/3 vectors each showing more than 2n/3.
 
 use std::collections::BTreeMap;
 
@@ -123,6 +125,81 @@ pub fn decide_of(
     holds.then_some(tally)
 }
 
+/// One module's second-round vote vector: the command and the bitmap of the modules it holds
+/// as voting it, by virtual id in its own view, in chunks of
+/// [`bus::catalog::relay_op::VECTOR_IDS_PER_FRAME`] ids (one CAN frame each).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Vector {
+    pub command: u8,
+    chunks: BTreeMap<u8, u64>,
+}
+
+impl Vector {
+    const PER: usize = bus::catalog::relay_op::VECTOR_IDS_PER_FRAME;
+
+    /// The vector of `command` with `supporters[i]` for virtual id `i + 1`.
+    pub fn of(command: u8, supporters: &[bool]) -> Vector {
+        let mut chunks = BTreeMap::new();
+        for (k, part) in supporters.chunks(Self::PER).enumerate() {
+            let bits = part
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| **s)
+                .fold(0u64, |b, (i, _)| b | 1 << i);
+            chunks.insert(k as u8, bits);
+        }
+        if chunks.is_empty() {
+            chunks.insert(0, 0);
+        }
+        Vector { command, chunks }
+    }
+
+    /// Takes one received chunk; a chunk of another command starts a new vector.
+    pub fn set_chunk(&mut self, command: u8, chunk: u8, bits: u64) {
+        if command != self.command {
+            self.command = command;
+            self.chunks.clear();
+        }
+        self.chunks.insert(chunk, bits & ((1 << Self::PER) - 1));
+    }
+
+    /// The bits of one chunk, if it arrived.
+    pub fn chunk(&self, chunk: u8) -> Option<u64> {
+        self.chunks.get(&chunk).copied()
+    }
+
+    /// (chunk, bits) of every frame this vector takes.
+    pub fn chunks(&self) -> impl Iterator<Item = (u8, u64)> + '_ {
+        self.chunks.iter().map(|(k, b)| (*k, *b))
+    }
+
+    /// How many supporters it shows. (Only the count decides: virtual ids are each sender's
+    /// own view, and a liar can set any bits it likes, so the bitmap proves nothing more; it
+    /// is there for the trace and the views.)
+    pub fn support(&self) -> usize {
+        self.chunks.values().map(|b| b.count_ones() as usize).sum()
+    }
+}
+
+/// The second-round decision: the command for which more than two thirds of `total` live
+/// modules have vectors each showing more than two thirds of `total` support, and how many
+/// such vectors there are. At most one command can qualify (two such sets of senders overlap).
+pub fn second_round(
+    vectors: &BTreeMap<NodeId, Vector>,
+    live: &[NodeId],
+    total: usize,
+) -> Option<(u8, usize)> {
+    let mut counts: BTreeMap<u8, usize> = BTreeMap::new();
+    for n in live {
+        if let Some(v) = vectors.get(n)
+            && v.support() * 3 > total * 2
+        {
+            *counts.entry(v.command).or_default() += 1;
+        }
+    }
+    counts.into_iter().find(|(_, k)| k * 3 > total * 2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,5 +273,46 @@ mod tests {
             decide_of(VoteMode::Majority, &all, &[0, 1, 2, 3, 4], 0, 5).map(|t| t.winner),
             Some(0xA5)
         );
+    }
+
+    #[test]
+    fn second_round_needs_two_thirds_of_vectors_each_showing_two_thirds() {
+        let yes = |n: usize| Vector::of(0xA5, &(0..7).map(|i| i < n).collect::<Vec<_>>());
+        let live = [1, 2, 3, 4, 5, 6, 7];
+        // 5 of 7 vectors show 5 of 7: decided.
+        let mut v: BTreeMap<NodeId, Vector> = (1..=5).map(|n| (n, yes(5))).collect();
+        assert_eq!(second_round(&v, &live, 7), Some((0xA5, 5)));
+        // Only 4 vectors: 4 of 7 is not more than two thirds.
+        v.remove(&5);
+        assert_eq!(second_round(&v, &live, 7), None);
+        // 5 vectors but one shows only 4 supporters: not enough.
+        v.insert(5, yes(4));
+        assert_eq!(second_round(&v, &live, 7), None);
+        // Against the known swarm of 9, 5 vectors are not enough either.
+        v.insert(5, yes(7));
+        assert_eq!(second_round(&v, &live, 7), Some((0xA5, 5)));
+        assert_eq!(second_round(&v, &live, 9), None);
+        // Vectors of departed modules do not count.
+        assert_eq!(second_round(&v, &live[..4], 7), None);
+    }
+
+    #[test]
+    fn vectors_split_into_40_id_frames_and_a_new_command_starts_afresh() {
+        let all: Vec<bool> = vec![true; 100];
+        let v = Vector::of(0xA5, &all);
+        assert_eq!(v.chunks().count(), 3, "ceil(100 / 40)");
+        assert_eq!(v.support(), 100);
+        let mut r = Vector::default();
+        for (k, b) in v.chunks() {
+            r.set_chunk(0xA5, k, b);
+        }
+        assert_eq!(r.support(), 100);
+        r.set_chunk(0x3C, 0, u64::MAX);
+        assert_eq!(
+            (r.command, r.support()),
+            (0x3C, 40),
+            "bits above 40 are ignored"
+        );
+        assert_eq!(Vector::of(0xA5, &[]).chunks().count(), 1);
     }
 }

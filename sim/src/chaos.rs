@@ -314,8 +314,12 @@ pub struct Agreement {
     pub distinct: usize,
     /// Correct modules that decided the broadcast command by the end.
     pub decided_right: usize,
-    /// CAN frames of votes and Go per decision (observations, heartbeats apart).
+    /// CAN frames of votes, vectors and Go per decision (heartbeats apart).
     pub frames_per_decision: f64,
+    /// Second-round vote-vector frames of the trial.
+    pub vectors: u64,
+    /// Decisions correct modules took from the second round (the others followed the Go).
+    pub second_round_decisions: u64,
 }
 
 /// Seed 4.5's Byzantine case on the simulation: `liars` modules report a wrong command and
@@ -382,7 +386,12 @@ pub fn byzantine(seed: u64, mode: module_actor::VoteMode, liars: Option<usize>) 
         .iter()
         .filter(|c| sim.module(**c).decision() == Some(WALK))
         .count();
-    let per = (sim.traffic.observations + sim.traffic.go) as f64;
+    out.vectors = sim.traffic.vectors;
+    out.second_round_decisions = correct
+        .iter()
+        .map(|c| sim.module(*c).counters.second_round_decisions)
+        .sum();
+    let per = (sim.traffic.observations + sim.traffic.go + sim.traffic.vectors) as f64;
     out.frames_per_decision = per / (out.decisions.max(1) as f64 / correct.len() as f64).max(1.0);
     out
 }

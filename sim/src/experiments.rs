@@ -366,6 +366,67 @@ pub fn latency(scenario: &str, trials: usize, seed: u64) -> LatencyResult {
     }
 }
 
+/// CAN frames one decision costs in a vote mode (broadcast to every module's first step).
+#[derive(Clone, Debug, Serialize)]
+pub struct FramesResult {
+    pub scenario: String,
+    pub mode: String,
+    pub modules: usize,
+    pub trials: usize,
+    /// Per decision, mean over the trials: shared observations (round one) ...
+    pub observations: f64,
+    /// ... second-round vote vectors (two-thirds mode; repeats and answers included) ...
+    pub vectors: f64,
+    /// ... and the coordinator's first Go.
+    pub go: f64,
+    pub total: f64,
+    pub max_total: u64,
+    /// Trials in which every module acted within 6 s.
+    pub decided: usize,
+}
+
+/// Broadcasts `walk` at a random moment after boot in `mode` and counts the frames of the
+/// decision until every module plays its first step (observations, vote vectors, first Go).
+pub fn decision_frames(scenario: &str, mode: VoteMode, trials: usize, seed: u64) -> FramesResult {
+    let base = Scenario::resolve(scenario).expect("scenario");
+    let mut rng = Rng::new(seed);
+    let (mut obs, mut vec, mut go, mut max, mut decided) = (0u64, 0u64, 0u64, 0u64, 0usize);
+    for _ in 0..trials {
+        let mut config = SimConfig::new(base.clone(), rng.next_u64());
+        config.vote_mode = mode;
+        let mut sim = Sim::new(&config);
+        let t0 = 2.5 + rng.unit() * 1.4;
+        sim.run_until(secs(t0));
+        let before = sim.traffic.clone();
+        sim.broadcast_at(secs(t0), WALK);
+        sim.run_while(secs(t0 + 6.0), |s| !s.all_acting(WALK));
+        decided += sim.all_acting(WALK) as usize;
+        let t = &sim.traffic;
+        let (o, v, g) = (
+            t.observations - before.observations,
+            t.vectors - before.vectors,
+            (t.go - before.go).min(1),
+        );
+        obs += o;
+        vec += v;
+        go += g;
+        max = max.max(o + v + g);
+    }
+    let per = |x: u64| x as f64 / trials.max(1) as f64;
+    FramesResult {
+        scenario: scenario.into(),
+        mode: format!("{mode:?}"),
+        modules: base.modules.len(),
+        trials,
+        observations: per(obs),
+        vectors: per(vec),
+        go: per(go),
+        total: per(obs + vec + go),
+        max_total: max,
+        decided,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -455,6 +516,35 @@ mod tests {
             r.mean_jammed_modules >= 1.0,
             "the jammer does reach some modules: {r:?}"
         );
+    }
+
+    #[test]
+    fn two_thirds_costs_one_vote_vector_per_module_more_than_majority() {
+        for scenario in ["caterpillar7", "quadruped16"] {
+            let maj = decision_frames(scenario, VoteMode::Majority, 40, 7);
+            let two = decision_frames(scenario, VoteMode::TwoThirds, 40, 7);
+            println!(
+                "frames per decision {scenario} (n = {}): majority {:.1} ({:.1} observations + {:.1} Go), two-thirds {:.1} ({:.1} observations + {:.1} vectors + {:.1} Go), max {} / {}",
+                maj.modules,
+                maj.total,
+                maj.observations,
+                maj.go,
+                two.total,
+                two.observations,
+                two.vectors,
+                two.go,
+                maj.max_total,
+                two.max_total
+            );
+            assert_eq!(maj.vectors, 0.0, "no second round in majority mode");
+            assert!(two.decided == two.trials && maj.decided == maj.trials);
+            // The second round: a vector from every module as it crosses the threshold, a
+            // frame each (n <= 40); repeats only where one was lost.
+            assert!(
+                two.vectors >= two.modules as f64 - 1.0 && two.vectors <= 3.0 * two.modules as f64,
+                "{two:?}"
+            );
+        }
     }
 
     #[test]

@@ -67,6 +67,8 @@ pub struct Traffic {
     pub observations: u64,
     pub go: u64,
     pub heartbeats: u64,
+    /// Second-round vote vectors (two-thirds mode).
+    pub vectors: u64,
 }
 
 pub struct Slot {
@@ -469,6 +471,7 @@ impl Sim {
                     match Message::from_frame(&frame) {
                         Ok(Message::Observation { .. }) => self.traffic.observations += 1,
                         Ok(Message::Go { .. }) => self.traffic.go += 1,
+                        Ok(Message::VoteVector { .. }) => self.traffic.vectors += 1,
                         _ if class_of(frame.id()) == bus::catalog::class::HEARTBEAT => {
                             self.traffic.heartbeats += 1
                         }

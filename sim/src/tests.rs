@@ -201,9 +201,10 @@ fn two_thirds_mode_agrees_with_a_lying_third_and_receiver_side_losses() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(BYZANTINE_RUNS);
-    let (mut decisions, mut right, mut correct_total) = (0, 0, 0);
+    let (mut decisions, mut right, mut correct_total, mut second) = (0, 0, 0, 0);
     for seed in 0..runs {
         let a = chaos::byzantine(seed, VoteMode::TwoThirds, None);
+        second += a.second_round_decisions;
         assert!(
             a.distinct <= 1 && a.wrong == 0,
             "seed {seed}: correct modules disagreed: {a:?} (replay: chaos::byzantine({seed}, TwoThirds, None))"
@@ -220,7 +221,7 @@ fn two_thirds_mode_agrees_with_a_lying_third_and_receiver_side_losses() {
         maj_split += (a.distinct > 1) as u32;
     }
     println!(
-        "byzantine: two-thirds {runs} trials, {decisions} decisions of correct modules, 0 wrong, 0 splits, {right}/{correct_total} correct modules on the broadcast command at 12 s; majority with floor((n-1)/2) liars: {maj_wrong} trials with a wrong decision, {maj_split} with a split"
+        "byzantine: two-thirds {runs} trials, {decisions} decisions of correct modules ({second} from the second round, the rest following the Go), 0 wrong, 0 splits, {right}/{correct_total} correct modules on the broadcast command at 12 s; majority with floor((n-1)/2) liars: {maj_wrong} trials with a wrong decision, {maj_split} with a split"
     );
 }
 
