@@ -248,9 +248,12 @@ pub struct Module {
     /// The command this module's own count last showed with more than two thirds (what its
     /// last vector said).
     vector_ready: Option<u8>,
-    /// When this module last repeated its vector because a peer asked (at most once a
-    /// heartbeat period, so a liar cannot flood the bus with requests).
+    /// When this module last repeated its vector because a peer asked, and how many such
+    /// answers its current vector has left: at most one a heartbeat period and
+    /// [`vote::ANSWERS_PER_VECTOR`] in all, so a liar that keeps asking costs a bounded
+    /// number of frames per decision, not a steady load.
     vector_answered: Option<SimTime>,
+    vector_answers_left: u8,
 }
 
 impl Module {
@@ -292,6 +295,7 @@ impl Module {
             vectors: BTreeMap::new(),
             vector_ready: None,
             vector_answered: None,
+            vector_answers_left: 0,
         }
     }
 
@@ -541,11 +545,13 @@ impl Module {
                 if repeat
                     && self.config.vote_mode == VoteMode::TwoThirds
                     && self.vectors.contains_key(&self.config.node)
+                    && self.vector_answers_left > 0
                     && self
                         .vector_answered
                         .is_none_or(|t| now.since(t) >= timing::HEARTBEAT_PERIOD_US)
                 {
                     self.vector_answered = Some(now);
+                    self.vector_answers_left -= 1;
                     let command = self.vectors[&self.config.node].command;
                     let live = self.membership.live();
                     self.send_vector(command, &live, out);
@@ -658,6 +664,7 @@ impl Module {
             // so a vector that no longer holds stops counting).
             let command = ready.or(self.vector_ready).expect("one of them is set");
             self.vector_ready = ready;
+            self.vector_answers_left = vote::ANSWERS_PER_VECTOR;
             self.send_vector(command, &live, out);
         }
         let Some((command, agreeing)) = vote::second_round(&self.vectors, &live, total) else {

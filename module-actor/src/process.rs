@@ -317,6 +317,8 @@ fn fill_stats(
         "fault_dropped": module.counters.fault_dropped,
         "fault_corrupted": module.counters.fault_corrupted,
         "go_withheld": module.counters.go_withheld,
+        "vectors_sent": module.counters.vectors_sent,
+        "second_round_decisions": module.counters.second_round_decisions,
         "fault_drop_ppm": module.faults().0,
         "fault_corrupt_ppm": module.faults().1,
         "lie": module.faults().2.and_then(ir_command::name),

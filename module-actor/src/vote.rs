@@ -125,6 +125,11 @@ pub fn decide_of(
     holds.then_some(tally)
 }
 
+/// How many times a module repeats its vote vector for peers that ask (a peer asks by
+/// repeating its own unchanged vector while it is short of the second-round count), per
+/// change of its vector.
+pub const ANSWERS_PER_VECTOR: u8 = 3;
+
 /// One module's second-round vote vector: the command and the bitmap of the modules it holds
 /// as voting it, by virtual id in its own view, in chunks of
 /// [`bus::catalog::relay_op::VECTOR_IDS_PER_FRAME`] ids (one CAN frame each).

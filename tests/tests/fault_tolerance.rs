@@ -161,3 +161,72 @@ fn ckbot_broadcast_commands_a_live_run() {
     assert_eq!(d["command"], "turn-left");
     assert_eq!(d["agreeing_modules"], 7);
 }
+
+#[test]
+fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
+    let dir = run_dir("ft-two-thirds-liars");
+    let base = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/caterpillar7.toml"),
+    )
+    .unwrap();
+    assert!(base.contains("mode = \"majority\""));
+    let scenario = dir.join("caterpillar7-two-thirds.toml");
+    std::fs::write(
+        &scenario,
+        base.replace("mode = \"majority\"", "mode = \"two-thirds\""),
+    )
+    .unwrap();
+    // floor((7 - 1) / 3) = 2 liars, lying before the broadcast and changing their story.
+    let liars = [0x21u8, 0x3E];
+    let s = summary(
+        &dir,
+        scenario.to_str().unwrap(),
+        &[
+            "--speed",
+            "8",
+            "--duration",
+            "16",
+            "--at",
+            "2.2:lie:0x21:turn-right",
+            "--at",
+            "2.2:lie:0x3e:turn-right",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            "9:lie:0x21:turn-left",
+            "--at",
+            "9:lie:0x3e:stop",
+        ],
+    );
+    let mut vectors = 0;
+    for id in CATERPILLAR_IDS {
+        let st = stats(&dir, &format!("module-{id:#04x}")).expect("stats");
+        vectors += st["extra"]["vectors_sent"].as_u64().unwrap();
+        if liars.contains(&id) {
+            continue;
+        }
+        let decided: Vec<&str> = st["decisions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|d| d["command"].as_str())
+            .collect();
+        assert_eq!(
+            decided,
+            vec!["walk"],
+            "{id:#04x} only ever decided walk: {st}"
+        );
+        assert_eq!(st["decision"], "walk", "{id:#04x}");
+        assert!(
+            st["gait_step"].as_u64().is_some_and(|s| s > 3),
+            "{id:#04x} walks: {st}"
+        );
+    }
+    assert!(vectors >= 7, "the second round ran: {vectors} vote vectors");
+    let d = &s["decisions"].as_array().unwrap()[0];
+    assert_eq!(d["command"], "walk");
+    assert!(
+        d["vote_frames"].as_u64().unwrap() >= 7,
+        "observations and vectors: {d}"
+    );
+}
