@@ -150,7 +150,9 @@ pub fn bus_log_path(run_dir: &Path, segment: u8) -> PathBuf {
     run_dir.join("bus").join(format!("{}.log", iface(segment)))
 }
 
-/// Runs a wire until SIGTERM/SIGINT.
+/// Runs a wire until SIGTERM/SIGINT: frames in from `can_tx`, out in bus order on `can_rx`
+/// (addressed to the sender's side while cut), cut and heal from `wire_ctl`, each control
+/// command acknowledged at once in the stats file.
 pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;

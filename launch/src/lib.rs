@@ -43,8 +43,9 @@ pub enum Command {
     Recognize(cmd_recognize::RecognizeArgs),
     /// Make a live run's broadcaster boards send a command.
     Broadcast(cmd_broadcast::BroadcastArgs),
-    /// Inject a fault into a live run: kill, pause, resume, drop, corrupt, lie, ir-break,
-    /// ir-noise, jam, heal (e.g. `ckbot chaos corrupt 0x15 0.2`).
+    /// Inject a fault into a live run: kill, pause, resume, restart, drop, corrupt, lie,
+    /// ir-break, ir-noise, jam, cut, heal (e.g. `ckbot chaos corrupt 0x15 0.2`,
+    /// `ckbot chaos cut 0 0x12,0x15 rest`).
     Chaos(cmd_chaos::ChaosArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),
