@@ -7,6 +7,7 @@ pub mod cmd_chaos;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
+pub mod requests;
 pub mod run;
 pub mod shm;
 pub mod summary;
@@ -43,9 +44,9 @@ pub enum Command {
     Recognize(cmd_recognize::RecognizeArgs),
     /// Make a live run's broadcaster boards send a command.
     Broadcast(cmd_broadcast::BroadcastArgs),
-    /// Inject a fault into a live run: kill, pause, resume, drop, corrupt, lie, ir-break,
-    /// ir-noise, jam, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
-    /// `ckbot chaos reconfigure Tee`).
+    /// Inject a fault into a live run: kill, pause, resume, restart, drop, corrupt, lie,
+    /// ir-break, ir-noise, jam, cut, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
+    /// `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos reconfigure Tee`).
     Chaos(cmd_chaos::ChaosArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),

@@ -172,7 +172,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             _ => {}
         }
         can_in.drain(|env| {
-            if let Body::CanDelivered { from, frame } = env.body
+            // A cut wire addresses its deliveries: `delivered_to` keeps those for our side.
+            if let Some((from, frame)) = env.body.delivered_to(spec.node)
                 && from != me
                 && powered
             {
@@ -355,6 +356,8 @@ fn fill_stats(
         "fault_dropped": module.counters.fault_dropped,
         "fault_corrupted": module.counters.fault_corrupted,
         "go_withheld": module.counters.go_withheld,
+        "vectors_sent": module.counters.vectors_sent,
+        "second_round_decisions": module.counters.second_round_decisions,
         "fault_drop_ppm": module.faults().0,
         "fault_corrupt_ppm": module.faults().1,
         "lie": module.faults().2.and_then(ir_command::name),

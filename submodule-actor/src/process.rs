@@ -144,7 +144,9 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
         timer.clear();
         let now = ctx.clock.now();
         can_in.drain(|env| {
-            if let Body::CanDelivered { from, frame } = env.body
+            // A cut wire addresses its deliveries to each side; the controller, like a probe
+            // on the cable, takes each frame once.
+            if let Some((from, frame)) = env.body.delivered_once()
                 && from != me
             {
                 frames_rx += 1;
