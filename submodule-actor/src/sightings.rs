@@ -276,9 +276,9 @@ mod tests {
         let a = assemble(&[1, 2], &r);
         assert!(matches!(a.problems[..], [Problem::Unmatable { .. }]));
         let r = reports(&[(1, [2, 0, 2, 0, 0, 0, 0]), (2, [1, 0, 0, 0, 0, 0, 0])]);
-        assert!(matches!(
-            assemble(&[1, 2], &r).problems[..],
-            [Problem::ManyPorts { .. }]
-        ));
+        let a = assemble(&[1, 2], &r);
+        assert!(matches!(a.problems[0], Problem::ManyPorts { .. }), "{a:?}");
+        // ... and with that entry left empty, 2's sighting of 1 is one-sided too.
+        assert!(matches!(a.problems[1], Problem::OneSided { seer: 2, .. }));
     }
 }
