@@ -25,12 +25,15 @@ pub enum Kind {
     Latency,
     /// CAN frames per decision in majority vs two-thirds mode (the second round's cost).
     Frames,
+    /// Configuration discovery (Algorithm 1): time and CAN frames against module count, for
+    /// every library configuration and generated chains and trees, sequential and parallel.
+    Discovery,
 }
 
 #[derive(Args, Debug)]
 pub struct ExperimentArgs {
     pub kind: Kind,
-    /// Modules (binomial, faulty).
+    /// Modules (binomial, faulty; discovery: the largest generated robot, default 64).
     #[arg(long)]
     pub n: Option<usize>,
     /// Chance a receiver reads the command right (binomial).
@@ -261,6 +264,53 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
             }
             serde_json::json!({ "experiment": "frames", "result": rows })
         }
+        Kind::Discovery => {
+            let max = args.n.unwrap_or(64);
+            if !(2..=126).contains(&max) {
+                eprintln!("ckbot experiment: --n {max} must be in 2..=126 (the id pool)");
+                return Ok(crate::EXIT_BAD_INPUT as i32);
+            }
+            let (library, _) =
+                recognition::Library::load_dir(&recognition::Library::default_dir())?;
+            let sizes: Vec<usize> = [4, 8, 16, 32, 64, 126]
+                .into_iter()
+                .filter(|n| *n < max)
+                .chain([max])
+                .collect();
+            if !quiet {
+                eprintln!(
+                    "discovery of {} library configurations and chains/trees of {sizes:?} modules",
+                    library.len()
+                );
+            }
+            let rows = sim::discovery::scaling(std::sync::Arc::new(library), &sizes, args.seed);
+            if !args.json {
+                println!(
+                    "robot          n  plan        time (sim s)  CAN frames  rounds  exact  matched"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<13} {:>3}  {:<10} {:>12.2}  {:>10}  {:>6}  {:>5}  {}",
+                        r.robot,
+                        r.modules,
+                        format!("{:?}", r.plan).to_lowercase(),
+                        r.discovery_sim_s,
+                        r.can_frames,
+                        r.talk_rounds,
+                        r.exact,
+                        r.matched.as_deref().unwrap_or("-")
+                    );
+                }
+            }
+            if let Some(path) = &args.plot {
+                plot_discovery(path, &rows)?;
+            }
+            let inexact = rows.iter().filter(|r| !r.exact).count();
+            if inexact > 0 {
+                eprintln!("ckbot experiment: {inexact} discoveries differ from the truth");
+            }
+            serde_json::json!({ "experiment": "discovery", "result": rows })
+        }
     };
     if args.json {
         println!("{}", serde_json::to_string(&value)?);
@@ -371,6 +421,68 @@ fn plot_angle(path: &Path, series: &[(u8, Vec<experiments::AngleRow>)]) -> anyho
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE)
+            .border_style(BLACK)
+            .draw()
+            .map_err(svg_err)?;
+    }
+    root.present().map_err(svg_err)?;
+    Ok(())
+}
+
+/// Discovery time and CAN frames against module count, one line per plan (chains; library
+/// configurations as dots).
+fn plot_discovery(path: &Path, rows: &[sim::discovery::ScalingRow]) -> anyhow::Result<()> {
+    use submodule_actor::Plan;
+    let root = SVGBackend::new(path, (760, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(svg_err)?;
+    let max_n = rows.iter().map(|r| r.modules).max().unwrap_or(64) as f64 + 2.0;
+    type Pick = fn(&sim::discovery::ScalingRow) -> f64;
+    let panels: [(&str, &str, Pick); 2] = [
+        ("Discovery time (Algorithm 1)", "sim seconds", |r| {
+            r.discovery_sim_s
+        }),
+        ("CAN frames per discovery", "frames", |r| {
+            r.can_frames as f64
+        }),
+    ];
+    for ((title, unit, pick), area) in panels.into_iter().zip(root.split_evenly((2, 1))) {
+        let top = rows.iter().map(pick).fold(1.0, f64::max) * 1.1;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, ("sans-serif", 16))
+            .margin(12)
+            .x_label_area_size(35)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..max_n, 0.0..top)
+            .map_err(svg_err)?;
+        chart
+            .configure_mesh()
+            .x_desc("modules n")
+            .y_desc(unit)
+            .draw()
+            .map_err(svg_err)?;
+        for (plan, colour) in [(Plan::Sequential, RED), (Plan::Parallel, BLUE)] {
+            let chain: Vec<(f64, f64)> = rows
+                .iter()
+                .filter(|r| r.plan == plan && r.robot == "chain")
+                .map(|r| (r.modules as f64, pick(r)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(chain, colour.stroke_width(2)))
+                .map_err(svg_err)?
+                .label(format!("{plan:?} (chains)"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
+            chart
+                .draw_series(
+                    rows.iter()
+                        .filter(|r| r.plan == plan && r.robot != "chain")
+                        .map(|r| Circle::new((r.modules as f64, pick(r)), 3, colour.filled())),
+                )
+                .map_err(svg_err)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE)
             .border_style(BLACK)
             .draw()
