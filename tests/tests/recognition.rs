@@ -293,12 +293,18 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
     // While the Tee stands: its entry matches the world's truth of that epoch, and every
     // module plays its Tee column.
     let mut tee_gaits: Vec<(u8, Value)> = Vec::new();
+    let mut missed = false;
     let tee = wait_for(Duration::from_secs(90), || {
-        let entries = recognition_entries(&dir);
-        let Some(e) = entries.get(1) else {
+        let Some(shape) = world_shape(&dir) else {
             return false;
         };
-        let Some(shape) = world_shape(&dir) else {
+        // Back to the Snake before the Tee was seen playing: stop waiting, fail below.
+        missed = shape["epoch"].as_u64() > Some(1);
+        if missed {
+            return true;
+        }
+        let entries = recognition_entries(&dir);
+        let Some(e) = entries.get(1) else {
             return false;
         };
         if shape["epoch"] != 1 || columns_ok(&dir, &lib, e).is_err() {
@@ -313,8 +319,8 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
     });
     let summary = summary_when_done(child, Duration::from_secs(120));
     assert!(
-        tee,
-        "the Tee was rediscovered and plays; entries {:?}",
+        tee && !missed,
+        "the Tee was rediscovered and played before the next reconfiguration; entries {:?}",
         recognition_entries(&dir)
     );
     let entries = summary["recognition"].as_array().unwrap();
@@ -333,7 +339,7 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
         .iter()
         .map(|e| e["started_sim_s"].as_f64().unwrap())
         .collect();
-    assert!(starts[1] > 25.0 && starts[2] > 55.0, "{starts:?}");
+    assert!(starts[1] > 25.0 && starts[2] > 65.0, "{starts:?}");
     let shape = &summary["shape"];
     assert_eq!(
         (shape["name"].as_str(), shape["epoch"].as_u64()),
