@@ -198,7 +198,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         if powered {
             module.handle(now, Input::Timer, &mut out);
         }
-        step.record("inputs", frames_rx + module.counters.ir_rx - inputs_before);
+        // A re-plug rebuilds the module (its counters start again at zero) mid-step.
+        step.record(
+            "inputs",
+            (frames_rx + module.counters.ir_rx).saturating_sub(inputs_before),
+        );
         step.record("outputs", out.len());
 
         let mut sent_can = false;
