@@ -187,6 +187,40 @@ mod tests {
     }
 
     #[test]
+    fn the_reconfigure_scenario_rediscovers_snake_tee_snake_on_virtual_time() {
+        let scenario = Scenario::resolve("reconfigure").expect("the built-in scenario");
+        let timeline = scenario.timeline.clone();
+        let mut sim = Sim::new(&SimConfig::new(scenario, 5));
+        sim.schedule_timeline(&timeline);
+        let mut truths = Vec::new();
+        let mut seen = 0;
+        while sim.now < SimTime::from_secs_f64(90.0) {
+            let until = sim.now.plus_us(100_000);
+            sim.run_until(until);
+            let reports = &sim.controller.as_ref().unwrap().reports;
+            if reports.len() > seen {
+                seen = reports.len();
+                truths.push(sim.world.shape().matrix_by_node_id());
+            }
+        }
+        let reports = &sim.controller.as_ref().unwrap().reports;
+        let names: Vec<Option<&str>> = reports.iter().map(|r| r.matched.as_deref()).collect();
+        assert_eq!(names, [Some("Snake"), Some("Tee"), Some("Snake")]);
+        for (r, (ids, rows)) in reports.iter().zip(&truths) {
+            assert_eq!(&r.node_ids, ids);
+            assert_eq!(&r.matrix, rows);
+        }
+        // The modules the last Snake left out are silent; the others play its columns.
+        let snake: Vec<NodeId> = reports[2].node_ids.clone();
+        for (id, slot) in &sim.modules {
+            assert_eq!(slot.alive, snake.contains(id), "{id:#04x}");
+            if slot.alive {
+                assert!(slot.module.gait_player.is_playing(), "{id:#04x}");
+            }
+        }
+    }
+
+    #[test]
     fn parallel_rounds_find_the_same_matrix_in_one_round() {
         let lib = shared_library();
         let m = Family::RandomTree.build(24, 5);

@@ -130,12 +130,16 @@ pub struct Sim {
     /// The cluster's submodule controller, when the run recognises its shape.
     pub controller: Option<submodule_actor::Controller>,
     controller_out: Vec<submodule_actor::Output>,
+    /// Where `reconfigure:<ConfigName>` finds its shapes (robot scenarios).
+    robot_library: Option<std::sync::Arc<recognition::Library>>,
 }
 
 impl Sim {
     pub fn new(config: &SimConfig) -> Self {
         let s = &config.scenario;
         let gaits = GaitLibrary::named(&s.gaits, s.modules.len());
+        // A robot's spares start unplugged: silent until a reconfiguration plugs them in.
+        let plugged = s.plugged();
         let modules = s
             .modules
             .iter()
@@ -152,7 +156,7 @@ impl Sim {
                     m.id,
                     Slot {
                         module: Module::new(cfg.clone()),
-                        alive: true,
+                        alive: plugged.contains(&m.id),
                         paused: false,
                         config: cfg,
                     },
@@ -183,11 +187,33 @@ impl Sim {
             rx_rng: Rng::new(config.seed ^ 0x5EC0_4D10),
             controller: None,
             controller_out: Vec::new(),
+            robot_library: None,
         };
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
         for id in ids {
-            sim.step_module(id, Input::Timer);
+            if sim.modules[&id].alive {
+                sim.step_module(id, Input::Timer);
+            }
+        }
+        // A robot placed by a `.ckbot` file gets its submodule controller, as the launcher
+        // starts one (a library that cannot be read leaves the robot without one).
+        if let Some(robot) = &s.robot
+            && let Ok((library, _)) = recognition::Library::load_dir(&robot.library)
+        {
+            let library = std::sync::Arc::new(library);
+            sim.robot_library = Some(library.clone());
+            let config = submodule_actor::ControllerConfig {
+                method: match robot.method.as_str() {
+                    "spectral" => recognition::Method::Spectral,
+                    _ => recognition::Method::Exact,
+                },
+                gait: robot.gait,
+                plan: robot.discovery.parse().unwrap_or_default(),
+                dead_after_periods: s.dead_after_periods,
+                ..submodule_actor::ControllerConfig::new(0)
+            };
+            sim.attach_controller(submodule_actor::Controller::new(config, library));
         }
         sim.flush_wire();
         sim
@@ -331,10 +357,32 @@ impl Sim {
             }
             Action::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
             Action::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
-            // Servo commands and reconfigurations (robot scenarios) are not simulated yet.
-            Action::Servo { .. } | Action::Reconfigure(_) => {}
+            Action::Reconfigure(name) => self.reconfigure(name),
+            // Servo commands (the user's PC on the bus) are not simulated.
+            Action::Servo { .. } => {}
         }
         self.applied.push((now, action.clone(), targets));
+    }
+
+    /// Re-plugs the robot into library shape `name`, as the world process does: unplugged
+    /// modules fall silent, plugged and moved ones boot afresh. An unknown name changes
+    /// nothing (the world logs and counts it).
+    fn reconfigure(&mut self, name: &str) {
+        let Some(lib) = self.robot_library.clone() else {
+            return;
+        };
+        let Some(i) = lib.find(name) else { return };
+        let rows = lib.entries()[i].config.matrix.to_rows();
+        let Ok(power) = self.world.reconfigure(name, &rows) else {
+            return;
+        };
+        for (node, on) in power {
+            if on {
+                self.restart(node);
+            } else {
+                self.kill(node);
+            }
+        }
     }
 
     /// A fresh process with the same identity boots now (a supervisor's restart).
