@@ -84,6 +84,10 @@ pub mod nmt_op {
     pub const GAIT_START: u8 = 0x02;
     /// The submodule controller: stop any downloaded gait and hold still: `[op]`.
     pub const GAIT_STOP: u8 = 0x03;
+    /// The submodule controller: a discovery begins, forget every sighting and the gait
+    /// column: `[op, epoch]`. (A restarted controller may reuse an epoch number, so the epoch
+    /// alone cannot say a discovery is new.)
+    pub const DISCOVERY_BEGIN: u8 = 0x04;
 }
 
 /// The submodule controller's node id on its cluster's segment. 0 is no module's id (the
@@ -285,6 +289,8 @@ pub enum Message {
     GaitStart { controller: NodeId, gait: u8 },
     /// Every module stops its downloaded gait and holds still.
     GaitStop { controller: NodeId },
+    /// A discovery begins: every module forgets its sightings and gait column.
+    DiscoveryBegin { controller: NodeId, epoch: u8 },
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -422,6 +428,10 @@ impl Message {
             Message::GaitStop { controller } => {
                 frame(class::NMT | controller as u16, &[nmt_op::GAIT_STOP])
             }
+            Message::DiscoveryBegin { controller, epoch } => frame(
+                class::NMT | controller as u16,
+                &[nmt_op::DISCOVERY_BEGIN, epoch],
+            ),
         }
     }
 
@@ -490,6 +500,13 @@ impl Message {
                     gait: *gait,
                 }),
                 _ => Err(bad(id, "gait start is [op, gait]")),
+            },
+            (class::NMT, Some(&nmt_op::DISCOVERY_BEGIN)) => match data {
+                [_, epoch] => Ok(Message::DiscoveryBegin {
+                    controller: node,
+                    epoch: *epoch,
+                }),
+                _ => Err(bad(id, "discovery begin is [op, epoch]")),
             },
             (class::NMT, Some(&nmt_op::GAIT_STOP)) => match data {
                 [_] => Ok(Message::GaitStop { controller: node }),
@@ -671,6 +688,10 @@ mod tests {
             },
             Message::GaitStop {
                 controller: CONTROLLER_NODE,
+            },
+            Message::DiscoveryBegin {
+                controller: CONTROLLER_NODE,
+                epoch: 200,
             },
             Message::VoteVector {
                 node: 0x12,

@@ -67,6 +67,16 @@ impl Discovery {
         self.sighted
     }
 
+    /// The controller's "discovery begins": forget every sighting, whatever the epoch.
+    pub fn begin(&mut self, now: SimTime, epoch: u8) {
+        self.epoch = Some(epoch);
+        self.sighted = [0; 7];
+        self.talk_until = None;
+        self.listen = None;
+        self.active = true;
+        self.last_command = now;
+    }
+
     /// A new epoch forgets the old sightings: the robot may have been re-plugged.
     fn enter(&mut self, epoch: u8) {
         self.active = true;

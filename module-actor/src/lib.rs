@@ -672,6 +672,11 @@ impl Module {
                 }
             }
             Ok(Message::GaitStop { .. }) => self.hold_still(now, out),
+            Ok(Message::DiscoveryBegin { epoch, .. }) => {
+                self.gait_player.clear();
+                self.hold_still(now, out);
+                self.discovery.begin(now, epoch);
+            }
             Ok(_) => {}
             Err(_) => {
                 self.counters.unknown_frames += 1;

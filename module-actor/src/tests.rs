@@ -586,3 +586,48 @@ fn send_faults_drop_corrupt_and_lie_then_heal() {
     }
     assert_eq!(m.vote(), Some(TURN_RIGHT));
 }
+
+fn from_controller(m: Message) -> Input {
+    Input::Can {
+        from: Origin::Submodule(0),
+        frame: m.to_frame(),
+    }
+}
+
+#[test]
+fn discovery_listens_reports_and_forgets_on_a_new_begin_even_with_the_same_epoch() {
+    let mut m = Module::new(ModuleConfig::new(0x30));
+    let mut out = vec![];
+    let t = SimTime::from_millis;
+    m.handle(t(0), Input::Timer, &mut out);
+    let listen = Message::Listen {
+        target: 0x30,
+        epoch: 7,
+        talker: 0x21,
+        dwells: 7,
+    };
+    m.handle(t(3000), from_controller(listen), &mut out);
+    // Port 1 is selected for the first dwell: the talker's id through it is a sighting.
+    m.handle(t(3010), Input::Ir(IrFrame::new(1, 0x21).unwrap()), &mut out);
+    out.clear();
+    let ask = Message::ReportRequest {
+        target: 0x30,
+        epoch: 7,
+    };
+    m.handle(t(5000), from_controller(ask), &mut out);
+    let expected = Message::NeighbourReport {
+        node: 0x30,
+        epoch: 7,
+        sighted: [0x21, 0, 0, 0, 0, 0, 0],
+    }
+    .to_frame();
+    assert!(frames(&out).contains(&expected), "{out:?}");
+    assert_eq!(m.counters.observations_shared, 0, "ids are never votes");
+    // A restarted controller begins again under the same epoch number: nothing is kept.
+    let begin = Message::DiscoveryBegin {
+        controller: 0,
+        epoch: 7,
+    };
+    m.handle(t(6000), from_controller(begin), &mut out);
+    assert_eq!(m.discovery.sighted(), [0; 7]);
+}

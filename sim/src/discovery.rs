@@ -221,6 +221,37 @@ mod tests {
     }
 
     #[test]
+    fn a_restarted_controller_starts_from_no_sightings() {
+        let lib = shared_library();
+        let tee = lib.entries()[lib.find("Tee").unwrap()]
+            .config
+            .matrix
+            .clone();
+        let mut o = discover(&tee, lib.clone(), Plan::Sequential, 9, &[], 120.0);
+        assert_eq!(o.report.unwrap().matched.as_deref(), Some("Tee"));
+        // The modules are moved into a Twist without anyone rebooting (a controller that was
+        // down while it happened), then a fresh controller comes up: it must not inherit the
+        // modules' Tee sightings, even under an epoch number they still hold.
+        let twist = lib.entries()[lib.find("Twist").unwrap()]
+            .config
+            .matrix
+            .clone();
+        let ids: Vec<NodeId> = scenarios::robot::pool_ids(twist.len(), 9);
+        let links = scenarios::robot::links_of(&twist.to_rows(), &ids);
+        o.sim.world.set_links(&links);
+        let config = ControllerConfig::new(0);
+        o.sim.attach_controller(Controller::new(config, lib));
+        let limit = o.sim.now.plus_us(60_000_000);
+        o.sim.run_while(limit, |s| {
+            s.controller.as_ref().is_some_and(|c| c.reports.is_empty())
+        });
+        let r = o.sim.controller.as_ref().unwrap().reports[0].clone();
+        let (truth_ids, truth_rows) = scenarios::robot::matrix_by_node_id(&links, &ids);
+        assert_eq!((r.node_ids, r.matrix), (truth_ids, truth_rows));
+        assert_eq!(r.matched.as_deref(), Some("Twist"));
+    }
+
+    #[test]
     fn parallel_rounds_find_the_same_matrix_in_one_round() {
         let lib = shared_library();
         let m = Family::RandomTree.build(24, 5);

@@ -250,6 +250,9 @@ impl Controller {
     pub fn handle(&mut self, now: SimTime, input: Input, out: &mut Vec<Output>) {
         if !self.booted {
             self.booted = true;
+            // Epochs count on from a number drawn from the boot instant, so the reports of a
+            // controller restarted mid-discovery are not mistaken for its predecessor's.
+            self.epoch = (now.micros() >> 10) as u8;
             // The module list comes from heartbeats in the boot window (seed 4.4).
             self.phase = Phase::Settling {
                 until: now.plus_us(discovery::BOOT_WAIT_US),
@@ -361,7 +364,7 @@ impl Controller {
                     epoch: self.epoch,
                     modules: modules.clone(),
                 }));
-                let run = Run {
+                let mut run = Run {
                     epoch: self.epoch,
                     modules: modules.clone(),
                     started: now,
@@ -370,6 +373,16 @@ impl Controller {
                     retries: 0,
                     reports: BTreeMap::new(),
                 };
+                // Everyone forgets old sightings first: a restarted controller may reuse an
+                // epoch number the modules still hold.
+                self.send(
+                    Some(&mut run),
+                    Message::DiscoveryBegin {
+                        controller: CONTROLLER_NODE,
+                        epoch: self.epoch,
+                    },
+                    out,
+                );
                 let queue = self.rounds_for(&modules);
                 self.next_round(now, run, queue, out);
             }

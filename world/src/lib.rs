@@ -159,7 +159,9 @@ impl World {
         w
     }
 
-    fn set_links(&mut self, links: &[Link]) {
+    /// Replaces which port touches which, and nothing else (no power change: a test's way to
+    /// move modules behind everyone's back).
+    pub fn set_links(&mut self, links: &[Link]) {
         self.touching.clear();
         for l in links {
             self.touching.insert(l.a, l.b);
