@@ -114,6 +114,13 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let mut decisions_before = 0usize;
     let mut stepped_before = false;
     tracing::info!(node = spec.node, segment = spec.segment, "module up");
+    if !powered {
+        tracing::info!(
+            node = spec.node,
+            decision = "unplugged",
+            "a spare: silent until plugged in"
+        );
+    }
     loop {
         let deadline = if powered {
             module.next_deadline()
@@ -160,12 +167,16 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             // Plugged in, or re-plugged into another place of the robot: a fresh boot either
             // way (its boot-up heartbeat tells the controller the shape may have changed).
             Some(true) => {
-                tracing::info!(node = spec.node, "plugged in: booting");
+                tracing::info!(node = spec.node, decision = "still", "plugged in: booting");
                 module = Module::new(spec.config());
                 powered = true;
             }
             Some(false) if powered => {
-                tracing::info!(node = spec.node, "unplugged: silent");
+                tracing::info!(
+                    node = spec.node,
+                    decision = "unplugged",
+                    "unplugged: silent"
+                );
                 powered = false;
                 out.clear();
             }
@@ -304,6 +315,11 @@ fn log_event(e: &crate::Event) {
             step,
             "gait step"
         ),
+        // A `decision` field puts these on the module's row of `ckbot plot`'s timeline.
+        Event::GaitStarted(gait) => {
+            tracing::info!(decision = %format!("gait {gait}"), "downloaded gait started")
+        }
+        Event::GaitStopped => tracing::info!(decision = "still", "downloaded gait stopped"),
         other => tracing::debug!(event = ?other, "event"),
     }
 }

@@ -206,7 +206,14 @@ fn log_event(e: &Event, controller: &Controller) {
         }
         Event::Finished { matched, complete } => {
             let r = controller.reports.last();
+            // `decision` puts the outcome on the controller's row of `ckbot plot`'s timeline.
+            let decision = match (matched, complete) {
+                (Some(name), _) => name.clone(),
+                (None, true) => "unknown shape".to_string(),
+                (None, false) => "sightings missing".to_string(),
+            };
             tracing::info!(
+                decision = %decision,
                 matched = matched.as_deref().unwrap_or("unknown"),
                 complete,
                 discovery_sim_s = r.map(|r| r.discovery_sim_s),
