@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context as _;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
 use crate::candump;
@@ -215,22 +214,10 @@ pub fn run_wire(mut spec: WireSpec) -> anyhow::Result<()> {
         if lazy_pending {
             timeout = timeout.min(LAZY_WAKE.saturating_sub(last_notify.elapsed()));
         }
-        let mut flush_stats = false;
-        let result = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    flush_stats |= id.has_event_from(&stats_tick);
-                    iceoryx2::prelude::CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
-        ) {
-            break;
-        }
+        let flush_stats = match transport::wait_once(&waitset, &stats_tick, timeout)? {
+            transport::Woken::Stop => break,
+            transport::Woken::Run { stats_due } => stats_due,
+        };
         let now = ctx.clock.now();
         let _step = tracing::debug_span!("step").entered();
         ctl_in.drain(|env| match env.body {

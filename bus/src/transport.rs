@@ -133,6 +133,39 @@ pub fn create_waitset() -> Result<IpcWaitSet, TransportError> {
         .map_err(|e| ipc_err("waitset create", "waitset", e))
 }
 
+/// What one wait of a process shell ended with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Woken {
+    /// SIGTERM/SIGINT: the process should stop.
+    Stop,
+    /// Something arrived or the timeout passed; `stats_due` when the stats interval fired.
+    Run { stats_due: bool },
+}
+
+/// Blocks in `waitset` until a notification, the `stats_tick` interval or `timeout`: the one
+/// wait every process shell (module, wire, world, controller) does per step.
+pub fn wait_once(
+    waitset: &IpcWaitSet,
+    stats_tick: &iceoryx2::waitset::WaitSetGuard<ipc::Service>,
+    timeout: Duration,
+) -> Result<Woken, TransportError> {
+    let mut stats_due = false;
+    let result = waitset
+        .wait_and_process_once_with_timeout(
+            |id| {
+                stats_due |= id.has_event_from(stats_tick);
+                CallbackProgression::Continue
+            },
+            timeout,
+        )
+        .map_err(|e| ipc_err("waitset wait", "waitset", e))?;
+    Ok(match result {
+        iceoryx2::waitset::WaitSetRunResult::TerminationRequest
+        | iceoryx2::waitset::WaitSetRunResult::StopRequest => Woken::Stop,
+        _ => Woken::Run { stats_due },
+    })
+}
+
 /// Retries an operation for a while: opening a service can fail transiently while another
 /// process is creating it or cleaning up after a dead node.
 fn retry<T>(

@@ -6,8 +6,6 @@
 
 use std::time::Duration;
 
-use iceoryx2::prelude::CallbackProgression;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
 use bus::process::Context;
@@ -129,22 +127,10 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         };
         timer.arm_at(ctx.clock.mono_ns_at(deadline));
         let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
-        let mut flush_stats = false;
-        let result = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    flush_stats |= id.has_event_from(&stats_tick);
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(ws)?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
-        ) {
-            break;
-        }
+        let flush_stats = match transport::wait_once(&waitset, &stats_tick, timeout)? {
+            transport::Woken::Stop => break,
+            transport::Woken::Run { stats_due } => stats_due,
+        };
         timer.clear();
         let now = ctx.clock.now();
         // One state machine step; a debug span, so it costs nothing at the default level.

@@ -9,8 +9,6 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use iceoryx2::prelude::CallbackProgression;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
 use bus::process::Context;
@@ -112,27 +110,15 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         "world up"
     );
     loop {
-        let mut flush_stats = false;
         // Board bursts are timed: sleep until the next one, or until something arrives.
         let timeout = world
             .next_deadline()
             .map(|t| ctx.clock.wall_until(t))
             .unwrap_or(Duration::MAX);
-        let result = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    flush_stats |= id.has_event_from(&stats_tick);
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(ws)?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::StopRequest
-        ) {
-            break;
-        }
+        let flush_stats = match transport::wait_once(&waitset, &stats_tick, timeout)? {
+            transport::Woken::Stop => break,
+            transport::Woken::Run { stats_due } => stats_due,
+        };
         let now = ctx.clock.now();
         let _step = tracing::debug_span!("step").entered();
         let mut reshape: Vec<Option<String>> = Vec::new();
