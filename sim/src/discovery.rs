@@ -134,6 +134,7 @@ pub fn scaling(library: Arc<Library>, sizes: &[usize], seed: u64) -> Vec<Scaling
 #[cfg(test)]
 mod tests {
     use super::*;
+    use bus::catalog::discovery;
     use recognition::families::Family;
 
     fn shared_library() -> Arc<Library> {
@@ -218,6 +219,42 @@ mod tests {
                 assert!(slot.module.gait_player.is_playing(), "{id:#04x}");
             }
         }
+    }
+
+    #[test]
+    fn lost_frames_are_retried_or_reported_never_guessed() {
+        let lib = shared_library();
+        let mut exact = 0;
+        for (k, name) in ["Tee", "Plus2", "Loop"].iter().enumerate() {
+            let m = lib.entries()[lib.find(name).unwrap()].config.matrix.clone();
+            for seed in 0..10u64 {
+                let ids = scenarios::robot::pool_ids(m.len(), seed);
+                let scenario = robot_scenario(&m, &ids);
+                let (truth_ids, truth_rows) =
+                    scenarios::robot::matrix_by_node_id(&scenario.links, &ids);
+                let mut sim = Sim::new(&SimConfig::new(scenario, seed));
+                // Two modules lose a quarter of what the wire delivers to them: listen and
+                // report commands among it.
+                sim.rx_loss.insert(ids[0], 250_000);
+                sim.rx_loss.insert(ids[1 + k], 250_000);
+                sim.attach_controller(Controller::new(ControllerConfig::new(0), lib.clone()));
+                sim.run_while(SimTime::from_secs_f64(200.0), |s| {
+                    s.controller.as_ref().is_some_and(|c| c.reports.is_empty())
+                });
+                let r = sim.controller.as_ref().unwrap().reports[0].clone();
+                if r.missing_sightings.is_empty() {
+                    assert_eq!((&r.node_ids, &r.matrix), (&truth_ids, &truth_rows));
+                    assert_eq!(r.matched.as_deref(), Some(*name));
+                    exact += 1;
+                } else {
+                    assert_eq!(r.matched, None, "{name} seed {seed}: a shape from gaps");
+                    assert_eq!(r.retries, discovery::RETRIES as u32);
+                }
+            }
+        }
+        // The retries recover most discoveries.
+        eprintln!("{exact} of 30 discoveries complete despite 25% loss at two modules");
+        assert!(exact >= 20, "only {exact} of 30 complete");
     }
 
     #[test]
