@@ -109,6 +109,38 @@ fn stat_value(stats: &Value, key: &str) -> Option<String> {
     })
 }
 
+/// What a robot process is doing when it has no IR decision: the controller's phase and
+/// last recognised shape, a module's downloaded gait or that it is unplugged.
+fn robot_state(stats: &Value) -> Option<String> {
+    let extra = &stats["extra"];
+    if let Some(phase) = extra["phase"].as_str() {
+        let shape = extra["recognition"]
+            .as_array()
+            .and_then(|r| r.last())
+            .map(|r| match r["matched"].as_str() {
+                Some(name) => name.to_string(),
+                None if r["missing_sightings"]
+                    .as_array()
+                    .is_some_and(|m| !m.is_empty()) =>
+                {
+                    "sightings missing".to_string()
+                }
+                None => "unknown shape".to_string(),
+            });
+        return Some(match shape {
+            Some(s) => format!("{s} ({phase})"),
+            None => phase.to_string(),
+        });
+    }
+    if extra["powered"] == Value::Bool(false) {
+        return Some("unplugged".into());
+    }
+    extra["gait"]["playing"]
+        .as_bool()
+        .filter(|p| *p)
+        .map(|_| format!("gait {}", extra["gait"]["number"]))
+}
+
 fn cpu_ticks(pid: u32) -> Option<(char, u64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let state = super::proc_state(&stat)?;
@@ -210,7 +242,7 @@ impl Model {
                 cpu_percent: cpu,
                 restarts: p["restarts"].as_u64().unwrap_or(0),
                 vote: stat_value(&stats, "vote"),
-                decision: stat_value(&stats, "decision"),
+                decision: stat_value(&stats, "decision").or_else(|| robot_state(&stats)),
                 gait_step: stat_value(&stats, "gait_step"),
                 frames_tx: stats["frames_tx"].as_u64().unwrap_or(0),
                 frames_rx: stats["frames_rx"].as_u64().unwrap_or(0),
