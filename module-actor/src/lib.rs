@@ -78,8 +78,13 @@ pub fn scan_phase(node: NodeId, seed: u64) -> u64 {
 pub enum Input {
     /// A frame the wire delivered (never our own: the shell filters the echo).
     Can { from: Origin, frame: CanFrame },
-    /// An IR byte arrived on one of our ports.
+    /// An IR byte arrived on one of our ports (now).
     Ir(IrFrame),
+    /// An IR byte that arrived at `at` (no later than now) and is handled late: the receiver
+    /// multiplexer's selection at `at`, not at handling time, decides whether it was heard.
+    /// (A process starved of CPU for a dwell would otherwise judge a byte against the port
+    /// it switched to since.)
+    IrAt { frame: IrFrame, at: SimTime },
     /// Nothing arrived; a deadline may have passed.
     Timer,
     /// A fault injected from outside (chaos): it changes what the module sends or says.
@@ -382,7 +387,8 @@ impl Module {
         let first_new = out.len();
         match input {
             Input::Can { frame, .. } => self.on_frame(now, frame, out),
-            Input::Ir(ir) => self.on_ir(now, ir, out),
+            Input::Ir(ir) => self.on_ir(now, now, ir, out),
+            Input::IrAt { frame, at } => self.on_ir(now, at.min(now), frame, out),
             Input::Timer => {}
             Input::Fault(f) => self.on_fault(now, f, out),
         }
@@ -490,15 +496,16 @@ impl Module {
         now.since(self.boot_at) < timing::BOOT_WINDOW_US
     }
 
-    fn on_ir(&mut self, now: SimTime, ir: IrFrame, out: &mut Vec<Output>) {
+    /// An IR byte that arrived at `at` (<= `now`).
+    fn on_ir(&mut self, now: SimTime, at: SimTime, ir: IrFrame, out: &mut Vec<Output>) {
         self.counters.ir_rx += 1;
-        if self.discovery.is_listening(now) {
+        if self.discovery.is_listening(at) {
             // The receiver is switched to discovery: these bytes are ids, not commands.
-            self.discovery.on_ir(now, self.config.node, ir);
+            self.discovery.on_ir(at, self.config.node, ir);
             out.push(Output::Event(Event::IrReceived(ir)));
             return;
         }
-        let listening = self.listening_port(now);
+        let listening = self.listening_port(at);
         let port = ir.port();
         let two_face_covers = matches!((port, listening), (8, 1 | 2) | (9, 3 | 4) | (10, 5 | 6));
         if port != listening && !two_face_covers {

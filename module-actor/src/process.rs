@@ -144,8 +144,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         let mut power: Option<bool> = None;
         ir_in.drain(|env| match env.body {
             Body::Power { on } if env.origin == Origin::World => power = Some(on),
-            Body::IrRx(ir) if powered && power != Some(false) => {
-                module.handle(now, Input::Ir(ir), &mut out)
+            // Judged at its arrival (the world's send time), not when this process got the CPU
+            // to handle it.
+            Body::IrRx(frame) if powered && power != Some(false) => {
+                let at = bus::SimTime(env.sim_us);
+                module.handle(now, Input::IrAt { frame, at }, &mut out)
             }
             _ => {}
         });

@@ -631,3 +631,28 @@ fn discovery_listens_reports_and_forgets_on_a_new_begin_even_with_the_same_epoch
     m.handle(t(6000), from_controller(begin), &mut out);
     assert_eq!(m.discovery.sighted(), [0; 7]);
 }
+
+#[test]
+fn a_byte_handled_late_is_judged_by_the_port_selected_when_it_arrived() {
+    let mut m = Module::new(ModuleConfig::new(0x30));
+    let mut out = vec![];
+    let t = SimTime::from_millis;
+    m.handle(t(0), Input::Timer, &mut out);
+    let listen = Message::Listen {
+        target: 0x30,
+        epoch: 1,
+        talker: 0x21,
+        dwells: 7,
+    };
+    m.handle(t(3000), from_controller(listen), &mut out);
+    // Arrived during port 1's dwell, handled in port 2's (the process was starved).
+    let frame = IrFrame::new(1, 0x21).unwrap();
+    m.handle(t(3250), Input::IrAt { frame, at: t(3150) }, &mut out);
+    assert_eq!(m.discovery.sighted()[0], 0x21);
+    // The same byte judged at handling time would have been lost.
+    let mut late = Module::new(ModuleConfig::new(0x30));
+    late.handle(t(0), Input::Timer, &mut out);
+    late.handle(t(3000), from_controller(listen), &mut out);
+    late.handle(t(3250), Input::Ir(frame), &mut out);
+    assert_eq!(late.discovery.sighted()[0], 0);
+}

@@ -105,6 +105,18 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
     spec.ctx.ready_and_await_clock()?;
     let ctx = &spec.ctx;
     let mut controller = Controller::new(config, Arc::new(library));
+    // A restarted controller keeps its predecessor's discoveries in the stats (and from there
+    // the summary): what was recognised before the crash is not lost with the process.
+    let earlier: Vec<serde_json::Value> = bus::stats::ProcessStats::read_from(&ctx.stats_path())
+        .ok()
+        .and_then(|s| s.extra["recognition"].as_array().cloned())
+        .unwrap_or_default();
+    if !earlier.is_empty() {
+        tracing::info!(
+            discoveries = earlier.len(),
+            "restarted: earlier discoveries kept"
+        );
+    }
     let mut stats = ProcessStats {
         role: "submodule".into(),
         name: ctx.name.clone(),
@@ -158,6 +170,7 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
             fill(
                 &mut stats,
                 &controller,
+                &earlier,
                 &can_in,
                 frames_rx,
                 can_out.sent,
@@ -169,6 +182,7 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
     fill(
         &mut stats,
         &controller,
+        &earlier,
         &can_in,
         frames_rx,
         can_out.sent,
@@ -214,6 +228,7 @@ fn log_event(e: &Event, controller: &Controller) {
 fn fill(
     stats: &mut ProcessStats,
     controller: &Controller,
+    earlier: &[serde_json::Value],
     can_in: &Receiver,
     frames_rx: u64,
     frames_tx: u64,
@@ -228,6 +243,10 @@ fn fill(
     stats.live_nodes = controller.modules();
     stats.extra = serde_json::json!({
         "phase": controller.phase_name(),
-        "recognition": controller.reports,
+        "recognition": earlier
+            .iter()
+            .cloned()
+            .chain(controller.reports.iter().map(|r| serde_json::json!(r)))
+            .collect::<Vec<_>>(),
     });
 }

@@ -565,3 +565,74 @@ fn chaos_reconfigure_reshapes_a_live_robot_and_ps_shows_the_controller() {
     assert!(recs.iter().all(|r| r["source"] == "chaos"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_controller_restarted_twice_and_a_rebooted_module_end_in_a_fresh_correct_recognition() {
+    let _one = one_swarm();
+    let lib = library();
+    let dir = run_dir("recognize-chaos");
+    let child = spawn_launch(
+        EXE,
+        "recognize-tee",
+        &dir,
+        &["--speed", SPEED, "--duration", "600"],
+    );
+    let chaos = |args: &[&str]| {
+        let out = Command::new(EXE)
+            .arg("chaos")
+            .args(args)
+            .arg("--run-dir")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "chaos {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let phase = || stats(&dir, "submodule-0").map(|s| s["extra"]["phase"].clone());
+    let count = || recognition_entries(&dir).len();
+    // 1. The first discovery finishes; the controller is restarted after it ...
+    let first = wait_for(Duration::from_secs(60), || count() == 1);
+    chaos(&["restart", "submodule:0"]);
+    // 2. ... and again in the middle of the discovery its successor starts.
+    let midway = wait_for(Duration::from_secs(60), || {
+        phase().is_some_and(|p| p == "talk rounds")
+    });
+    chaos(&["restart", "submodule:0"]);
+    let second = wait_for(Duration::from_secs(60), || count() == 2);
+    // 3. A module reboots: its boot-up heartbeat starts a rediscovery.
+    chaos(&["restart", "v3"]);
+    let third = wait_for(Duration::from_secs(60), || {
+        let e = recognition_entries(&dir);
+        e.len() >= 3 && columns_ok(&dir, &lib, e.last().unwrap()).is_ok()
+    });
+    let entries = recognition_entries(&dir);
+    let summary = stop_launcher(child);
+    assert!(
+        first && midway && second && third,
+        "{first} {midway} {second} {third}: {entries:?}"
+    );
+    let shape = &summary["shape"];
+    for e in &entries {
+        check_entry(&lib, e, shape, "Tee");
+    }
+    // The first discovery survived both controller restarts in the record, and the summary
+    // keeps every one.
+    assert!(entries[0]["started_sim_s"].as_f64().unwrap() < 4.0);
+    assert_eq!(
+        summary["recognition"].as_array().map(Vec::len),
+        Some(entries.len())
+    );
+    let restarts: u64 = summary["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"] == "submodule-0")
+        .map(|p| p["restarts"].as_u64().unwrap())
+        .sum();
+    assert_eq!(restarts, 2);
+    assert!(summary["leftover_processes"].as_array().unwrap().is_empty());
+    assert!(summary["leftover_shm_files"].as_array().unwrap().is_empty());
+}
