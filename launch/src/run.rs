@@ -457,13 +457,9 @@ struct Supervisor {
     faults: Vec<FaultRecord>,
     rng: Rng,
     seed: u64,
-    bus_node: Option<transport::IpcNode>,
-    bus_tx: BTreeMap<u8, Sender>,
-    world_ctl: Option<Sender>,
-    /// Per-module fault channels (`ckbot/ctl/<id>`), opened on first use.
-    module_ctl: BTreeMap<u8, Sender>,
-    /// Per-segment wire control channels (`ckbot/can<N>/ctl`: cut, heal), opened on first use.
-    wire_ctl: BTreeMap<u8, Sender>,
+    /// The launcher's own ports on the bus (CAN segments, the world's, modules' and wires'
+    /// control channels), opened on first use.
+    bus: LauncherBus,
     segments: Vec<u8>,
     broadcasts: Vec<(f64, u8)>,
     membership_agreed: Option<f64>,
@@ -479,6 +475,53 @@ struct Supervisor {
     plugged: BTreeSet<u8>,
     /// Reconfigurations the timeline asked for.
     reconfigurations: Vec<crate::summary::Reconfiguration>,
+}
+
+/// The launcher's publishers, one per service it has spoken on, and the iceoryx2 node they
+/// live on; all opened on first use.
+#[derive(Default)]
+struct LauncherBus {
+    node: Option<transport::IpcNode>,
+    senders: BTreeMap<String, Sender>,
+    /// The CAN segments' services among them (woken per batch, not per frame).
+    can: BTreeSet<String>,
+}
+
+impl LauncherBus {
+    fn sender(&mut self, prefix: &str, service: &str) -> anyhow::Result<&mut Sender> {
+        if self.node.is_none() {
+            self.node = Some(transport::create_node(prefix, "launcher")?);
+        }
+        if !self.senders.contains_key(service) {
+            let node = self.node.as_ref().expect("created above");
+            let tx = Sender::open(node, service, Shape::ManyToOne, Origin::Launcher)?;
+            self.senders.insert(service.to_string(), tx);
+        }
+        Ok(self.senders.get_mut(service).expect("opened above"))
+    }
+
+    /// Publishes `body` on `service` and wakes its receiver.
+    fn send(&mut self, prefix: &str, service: &str, now: u64, body: Body) -> anyhow::Result<()> {
+        let tx = self.sender(prefix, service)?;
+        tx.publish(now, body)?;
+        tx.notify()?;
+        Ok(())
+    }
+
+    /// The publisher on a CAN segment (frames are published without a wake-up).
+    fn can_sender(&mut self, prefix: &str, segment: u8) -> anyhow::Result<&mut Sender> {
+        let service = transport::can_tx(segment);
+        self.can.insert(service.clone());
+        self.sender(prefix, &service)
+    }
+
+    /// Wakes the wires of every segment the launcher has published CAN frames on.
+    fn notify_can(&self) -> anyhow::Result<()> {
+        for tx in self.can.iter().filter_map(|s| self.senders.get(s)) {
+            tx.notify()?;
+        }
+        Ok(())
+    }
 }
 
 impl Supervisor {
@@ -604,11 +647,7 @@ impl Supervisor {
             faults: Vec::new(),
             rng: Rng(seed),
             seed,
-            bus_node: None,
-            bus_tx: BTreeMap::new(),
-            world_ctl: None,
-            module_ctl: BTreeMap::new(),
-            wire_ctl: BTreeMap::new(),
+            bus: LauncherBus::default(),
             segments: scenario.segments().into_iter().collect(),
             broadcasts: Vec::new(),
             membership_agreed: None,
@@ -1101,9 +1140,7 @@ impl Supervisor {
                         )?;
                     }
                 }
-                for tx in self.bus_tx.values() {
-                    tx.notify()?;
-                }
+                self.bus.notify_can()?;
             }
             Action::Pause(_) | Action::Resume(_) | Action::Heal => {
                 // Heal resumes every process (SIGCONT to a running one is harmless).
@@ -1265,87 +1302,35 @@ impl Supervisor {
 
     /// A fault for one module over its control channel `ckbot/ctl/<id>`.
     fn send_module_ctl(&mut self, node: u8, cmd: FaultCmd) -> anyhow::Result<()> {
-        if self.bus_node.is_none() {
-            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
-        }
-        if !self.module_ctl.contains_key(&node) {
-            let n = self.bus_node.as_ref().expect("created above");
-            let tx = Sender::open(
-                n,
-                &transport::module_ctl(node),
-                Shape::ManyToOne,
-                Origin::Launcher,
-            )?;
-            self.module_ctl.insert(node, tx);
-        }
         let now = self.clock.now().micros();
-        let tx = self.module_ctl.get_mut(&node).expect("opened above");
-        tx.publish(now, Body::Fault(cmd))?;
-        tx.notify()?;
-        Ok(())
+        self.bus.send(
+            &self.prefix,
+            &transport::module_ctl(node),
+            now,
+            Body::Fault(cmd),
+        )
     }
 
     /// A command for a segment's wire over `ckbot/can<N>/ctl` (cut, heal).
     fn send_wire_ctl(&mut self, segment: u8, body: Body) -> anyhow::Result<()> {
-        if self.bus_node.is_none() {
-            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
-        }
-        if !self.wire_ctl.contains_key(&segment) {
-            let n = self.bus_node.as_ref().expect("created above");
-            let tx = Sender::open(
-                n,
-                &transport::wire_ctl(segment),
-                Shape::ManyToOne,
-                Origin::Launcher,
-            )?;
-            self.wire_ctl.insert(segment, tx);
-        }
         let now = self.clock.now().micros();
-        let tx = self.wire_ctl.get_mut(&segment).expect("opened above");
-        tx.publish(now, body)?;
-        tx.notify()?;
-        Ok(())
+        self.bus
+            .send(&self.prefix, &transport::wire_ctl(segment), now, body)
     }
 
     /// The user's hand on the world: board commands and the jammer.
     fn send_world(&mut self, body: Body) -> anyhow::Result<()> {
-        if self.bus_node.is_none() {
-            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
-        }
-        if self.world_ctl.is_none() {
-            let node = self.bus_node.as_ref().expect("created above");
-            self.world_ctl = Some(Sender::open(
-                node,
-                &transport::world_ctl(),
-                Shape::ManyToOne,
-                Origin::Launcher,
-            )?);
-        }
         let now = self.clock.now().micros();
-        let tx = self.world_ctl.as_mut().expect("opened above");
-        tx.publish(now, body)?;
-        tx.notify()?;
-        Ok(())
+        self.bus
+            .send(&self.prefix, &transport::world_ctl(), now, body)
     }
 
-    /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge).
+    /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge). The wire is
+    /// woken once per batch ([`LauncherBus::notify_can`]).
     fn send_can(&mut self, node: u8, msg: Message) -> anyhow::Result<()> {
-        if self.bus_node.is_none() {
-            self.bus_node = Some(transport::create_node(&self.prefix, "launcher")?);
-        }
         let seg = self.segment_of.get(&node).copied().unwrap_or(0);
-        if !self.bus_tx.contains_key(&seg) {
-            let node_ref = self.bus_node.as_ref().expect("created above");
-            let tx = Sender::open(
-                node_ref,
-                &transport::can_tx(seg),
-                Shape::ManyToOne,
-                Origin::Launcher,
-            )?;
-            self.bus_tx.insert(seg, tx);
-        }
         let now = self.clock.now().micros();
-        let tx = self.bus_tx.get_mut(&seg).expect("inserted above");
+        let tx = self.bus.can_sender(&self.prefix, seg)?;
         tx.publish(now, Body::Can(msg.to_frame()))?;
         Ok(())
     }
@@ -1353,11 +1338,7 @@ impl Supervisor {
     /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
     fn stop_all(&mut self) {
         self.stopping = true;
-        self.bus_tx.clear();
-        self.world_ctl = None;
-        self.module_ctl.clear();
-        self.wire_ctl.clear();
-        self.bus_node = None;
+        self.bus = LauncherBus::default();
         for role in [Role::Submodule, Role::Module, Role::World, Role::Wire] {
             for c in self.children.iter().rev().filter(|c| c.role == role) {
                 if let Some(pid) = c.pid {
