@@ -97,6 +97,12 @@ pub enum Event {
         epoch: u8,
         modules: Vec<NodeId>,
     },
+    /// A talk round begins (progress on a long discovery: `round` of `rounds` planned).
+    Round {
+        round: u32,
+        rounds: u32,
+        talkers: Vec<NodeId>,
+    },
     /// Missing or contradictory sightings: these talkers' rounds run again.
     Retrying {
         talkers: Vec<NodeId>,
@@ -468,6 +474,11 @@ impl Controller {
             return;
         };
         run.rounds += 1;
+        out.push(Output::Event(Event::Round {
+            round: run.rounds,
+            rounds: run.rounds + queue.len() as u32,
+            talkers: talkers.clone(),
+        }));
         let dwells = discovery::DWELLS_PER_ROUND;
         let epoch = run.epoch;
         let parallel = talkers.len() > 1;

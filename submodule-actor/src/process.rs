@@ -201,6 +201,14 @@ fn log_event(e: &Event, controller: &Controller) {
         Event::DiscoveryStarted { epoch, modules } => {
             tracing::info!(epoch, modules = ?modules, "discovery started")
         }
+        Event::Round {
+            round,
+            rounds,
+            talkers,
+        } => {
+            let talkers: Vec<String> = talkers.iter().map(|t| format!("{t:#04x}")).collect();
+            tracing::info!(round, rounds, talkers = %talkers.join(","), "talk round")
+        }
         Event::Retrying { talkers, problems } => {
             tracing::warn!(talkers = ?talkers, problems = ?problems, "sightings missing: retrying")
         }
