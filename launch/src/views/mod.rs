@@ -9,6 +9,7 @@ pub mod dump;
 pub mod faults;
 pub mod logs;
 pub mod plot;
+pub mod shape;
 pub mod top;
 pub mod trace;
 

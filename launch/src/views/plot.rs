@@ -5,7 +5,9 @@
 //! 2. a timeline row per process: decisions (log events carrying a `decision` field, coloured
 //!    bars labelled with the value), servo goals (ticks), and fault windows shaded (kill until
 //!    restart, pause until resume; a restart is a vertical bar);
-//! 3. bus traffic, frames per second by message class, per bus.
+//! 3. bus traffic, frames per second by message class, per bus;
+//! 4. for a robot with a submodule controller, the last discovered shape as a graph
+//!    ([`super::shape`]).
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -43,6 +45,8 @@ pub struct PlotData {
     /// (bus, class) -> frames/s, a step line (two points per bin)
     pub traffic: BTreeMap<(String, &'static str), Vec<(f64, f64)>>,
     pub bin_s: f64,
+    /// The last discovery of the robot's controller, if the run has one.
+    pub shape: Option<super::shape::ShapeData>,
 }
 
 const FINE_S: f64 = 0.1;
@@ -155,6 +159,20 @@ pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
         end = end.max(f.sim_s);
     }
     d.windows = super::faults::windows(&faults);
+    // The controller's discoveries: from the summary of a finished run, else its stats.
+    let entries = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["recognition"].as_array().cloned())
+        .filter(|e| !e.is_empty())
+        .or_else(|| {
+            std::fs::read_to_string(dir.join("stats").join("submodule-0.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                .and_then(|v| v["extra"]["recognition"].as_array().cloned())
+        })
+        .unwrap_or_default();
+    d.shape = super::shape::ShapeData::from_entries(&entries);
     d.rows = rows;
     d.end_s = end.max(1.0);
     Ok(d)
@@ -214,8 +232,9 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
     let angles_h = 420u32;
     let timeline_h = 90 + row_h * d.rows.len().max(1) as u32;
     let traffic_h = 320u32;
-    let root =
-        SVGBackend::new(out, (W, angles_h + timeline_h + traffic_h + 40)).into_drawing_area();
+    let shape_h = if d.shape.is_some() { 380u32 } else { 0 };
+    let root = SVGBackend::new(out, (W, angles_h + timeline_h + traffic_h + shape_h + 40))
+        .into_drawing_area();
     root.fill(&WHITE)?;
     let (title, rest) = root.split_vertically(40);
     title.draw(&Text::new(
@@ -224,7 +243,11 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
         ("sans-serif", 22).into_font().style(FontStyle::Bold),
     ))?;
     let (top, rest) = rest.split_vertically(angles_h);
-    let (mid, bottom) = rest.split_vertically(timeline_h);
+    let (mid, rest) = rest.split_vertically(timeline_h);
+    let (bottom, shape_area) = rest.split_vertically(traffic_h);
+    if let Some(s) = &d.shape {
+        super::shape::draw(&shape_area, s)?;
+    }
     let legend_w = 200;
     let label_font = ("sans-serif", 14).into_font();
 
