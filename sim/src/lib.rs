@@ -203,15 +203,17 @@ impl Sim {
         {
             let library = std::sync::Arc::new(library);
             sim.robot_library = Some(library.clone());
+            // The scenario loader has validated the names already.
+            let named = submodule_actor::ControllerConfig::named(
+                0,
+                &robot.method,
+                robot.gait,
+                &robot.discovery,
+            )
+            .unwrap_or_else(|_| submodule_actor::ControllerConfig::new(0));
             let config = submodule_actor::ControllerConfig {
-                method: match robot.method.as_str() {
-                    "spectral" => recognition::Method::Spectral,
-                    _ => recognition::Method::Exact,
-                },
-                gait: robot.gait,
-                plan: robot.discovery.parse().unwrap_or_default(),
                 dead_after_periods: s.dead_after_periods,
-                ..submodule_actor::ControllerConfig::new(0)
+                ..named
             };
             sim.attach_controller(submodule_actor::Controller::new(config, library));
         }

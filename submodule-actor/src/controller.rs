@@ -58,6 +58,27 @@ pub struct ControllerConfig {
 }
 
 impl ControllerConfig {
+    /// A configuration from the names a scenario or spec uses (`exact | spectral | both`,
+    /// `sequential | parallel`); an unknown name is an error naming it.
+    pub fn named(cluster: u8, method: &str, gait: u32, plan: &str) -> Result<Self, String> {
+        let method = match method {
+            "exact" => Method::Exact,
+            "spectral" => Method::Spectral,
+            "both" => Method::Both,
+            other => {
+                return Err(format!(
+                    "unknown recognition method {other:?} (exact | spectral | both)"
+                ));
+            }
+        };
+        Ok(ControllerConfig {
+            method,
+            gait,
+            plan: plan.parse()?,
+            ..ControllerConfig::new(cluster)
+        })
+    }
+
     pub fn new(cluster: u8) -> Self {
         ControllerConfig {
             cluster,
@@ -329,15 +350,10 @@ impl Controller {
                 out,
             );
         }
-        let first = matches!(self.phase, Phase::Settling { .. }) && self.reports.is_empty();
-        let until = if first {
+        let until = match self.phase {
             // Still in the boot window: keep its end, do not push it back per heartbeat.
-            match self.phase {
-                Phase::Settling { until } => until,
-                _ => unreachable!(),
-            }
-        } else {
-            now.plus_us(discovery::SETTLE_US)
+            Phase::Settling { until } if self.reports.is_empty() => until,
+            _ => now.plus_us(discovery::SETTLE_US),
         };
         self.phase = Phase::Settling { until };
         out.push(Output::Event(Event::Settling {
@@ -675,7 +691,7 @@ impl Controller {
                 }
             }
         }
-        Some(number as u32)
+        Some(gait.number)
     }
 }
 

@@ -12,9 +12,9 @@ use bus::process::Context;
 use bus::stats::ProcessStats;
 use bus::transport::{self, Receiver, Sender, Shape};
 use bus::{Body, Origin};
-use recognition::{Library, Method};
+use recognition::Library;
 
-use crate::{Controller, ControllerConfig, Event, Input, Output, Plan};
+use crate::{Controller, ControllerConfig, Event, Input, Output};
 
 /// What the launcher tells a submodule controller process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -52,19 +52,8 @@ fn default_discovery() -> String {
 impl SubmoduleSpec {
     /// The state machine's configuration; a bad method or plan name is an error naming it.
     pub fn config(&self) -> anyhow::Result<ControllerConfig> {
-        let method = match self.method.as_str() {
-            "exact" => Method::Exact,
-            "spectral" => Method::Spectral,
-            "both" => Method::Both,
-            other => anyhow::bail!("unknown recognition method {other:?} (exact | spectral)"),
-        };
-        let plan: Plan = self.discovery.parse().map_err(anyhow::Error::msg)?;
-        Ok(ControllerConfig {
-            method,
-            gait: self.gait,
-            plan,
-            ..ControllerConfig::new(self.cluster)
-        })
+        ControllerConfig::named(self.cluster, &self.method, self.gait, &self.discovery)
+            .map_err(anyhow::Error::msg)
     }
 }
 
