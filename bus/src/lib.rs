@@ -7,6 +7,7 @@
 //!   messages into frames and back.
 //! * [`clock`]: the shared simulated clock every process reads.
 //! * [`membership`]: heartbeat-driven list of live nodes, virtual ids and the coordinator.
+//! * [`names`]: the typed name of each process of a run (`module-0x12`, `wire-can0` ...).
 //! * [`wire`]: the sans-IO model of one CAN segment (arbitration, bit timing, counters).
 //! * [`candump`]: the `candump -l` line format the wire records.
 //! * [`logfmt`]: the JSON-lines log format of every process (`<run>/logs/<name>.jsonl`).
@@ -20,6 +21,7 @@ pub mod envelope;
 pub mod frame;
 pub mod logfmt;
 pub mod membership;
+pub mod names;
 pub mod process;
 pub mod rng;
 pub mod stats;
@@ -29,3 +31,4 @@ pub mod wire;
 pub use clock::{SimClock, SimTime};
 pub use envelope::{Body, DecodeError, Envelope, FaultCmd, Origin, ShortName};
 pub use frame::{CanFrame, FrameError, IrFrame, NodeId, PortSet};
+pub use names::ProcessName;
