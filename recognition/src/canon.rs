@@ -34,6 +34,8 @@
 //!   set for the top-down base of class representatives, so a star of k identical arms has k!
 //!   automorphisms counted in O(n) generators.
 
+// One splitmix64 step (the project's one generator): a strong, fast 64-bit mixer.
+use bus::rng::mix64 as mix;
 use std::cmp::Ordering;
 
 use crate::group::{AutomorphismGroup, Perm};
@@ -121,15 +123,6 @@ impl Graph {
             self.lab[r].windows(2).all(|w| w[0] != w[1])
         })
     }
-}
-
-#[inline]
-fn mix(mut x: u64) -> u64 {
-    // splitmix64 finaliser: a strong, fast 64-bit mixer.
-    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    x ^ (x >> 31)
 }
 
 /// Hash of a code, for indexing only (equality is always decided on the code itself).

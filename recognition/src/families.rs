@@ -2,33 +2,30 @@
 //!
 //! Every generated robot is connected, uses only single ports 1-7, never uses one port twice on a
 //! module, and only mates faces that can mate ([`crate::matrix::ports_can_mate`]), so it loads
-//! without warnings. Randomness comes from a small splitmix64 generator so results are the same
-//! on every machine for a given seed.
+//! without warnings. Randomness comes from the project's one seeded generator ([`bus::rng::Rng`],
+//! splitmix64) so results are the same on every machine for a given seed.
 
 use crate::matrix::{PortAdjacencyMatrix, ports_can_mate};
 
-/// A small deterministic PRNG (splitmix64).
+/// The shape generators' stream: [`bus::rng::Rng`] on a seed salted for shapes (so a shape seed
+/// and a run seed of the same number do not draw the same numbers).
 #[derive(Debug, Clone)]
-pub struct SeedRng(u64);
+pub struct SeedRng(bus::rng::Rng);
 
 impl SeedRng {
     /// A generator for `seed`.
     pub fn new(seed: u64) -> Self {
-        SeedRng(seed ^ 0x5DEE_CE66_D1CE_4E5B)
+        SeedRng(bus::rng::Rng::new(seed ^ 0x5DEE_CE66_D1CE_4E5B))
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in `0..n` (n > 0).
     pub fn below(&mut self, n: usize) -> usize {
-        ((u128::from(self.next_u64()) * n as u128) >> 64) as usize
+        self.0.below_wide(n)
     }
 
     /// Fisher-Yates shuffle.

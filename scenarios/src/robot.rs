@@ -57,20 +57,13 @@ pub struct Placement {
     pub links: Vec<Link>,
 }
 
-/// A splitmix64 step: a small, well-mixed, stable generator (the placement must never change
-/// between versions for a given seed, or recorded runs stop replaying).
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Fisher-Yates with a splitmix64 stream.
+/// Fisher-Yates with a stream of chained splitmix64 steps ([`bus::rng::mix64`]). The placement
+/// must never change between versions for a given seed, or recorded runs stop replaying, so
+/// this keeps its own chaining (each step mixes the previous output) instead of `Rng`'s counter.
 fn shuffle<T>(v: &mut [T], seed: u64) {
     let mut s = seed;
     for i in (1..v.len()).rev() {
-        s = mix(s);
+        s = bus::rng::mix64(s);
         let j = (s % (i as u64 + 1)) as usize;
         v.swap(i, j);
     }
@@ -93,7 +86,10 @@ pub fn pool_ids(n: usize, seed: u64) -> Vec<u8> {
 pub fn assign(rows: &[Vec<u8>], pool: &[u8], seed: u64, epoch: u32) -> Placement {
     let mut order = pool.to_vec();
     if epoch > 0 {
-        shuffle(&mut order, mix(seed ^ mix(epoch as u64)));
+        shuffle(
+            &mut order,
+            bus::rng::mix64(seed ^ bus::rng::mix64(epoch as u64)),
+        );
     }
     let n = rows.len().min(order.len());
     order.truncate(n);
