@@ -8,6 +8,7 @@ pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
 pub mod requests;
+pub mod restart;
 pub mod run;
 pub mod shm;
 pub mod summary;
