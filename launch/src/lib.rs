@@ -11,6 +11,7 @@ pub mod requests;
 pub mod restart;
 pub mod run;
 pub mod shm;
+pub mod signal;
 pub mod summary;
 pub mod views;
 
