@@ -27,6 +27,16 @@ pub enum Timing {
     Real,
 }
 
+impl Timing {
+    /// The word scenario files, flags and summaries use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Timing::Ideal => "ideal",
+            Timing::Real => "real",
+        }
+    }
+}
+
 impl std::str::FromStr for Timing {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

@@ -23,16 +23,7 @@ use std::time::Instant;
 use recognition::{Library, Method, ckbot};
 use serde_json::{Value, json};
 
-/// Which method `--method` selects.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum MethodArg {
-    /// Canonical form with automorphism group (correct for every input).
-    Exact,
-    /// The dissertation's spectral method (Algorithm 2).
-    Spectral,
-    /// Both; the exact result is reported, with the spectral method's view beside it.
-    Both,
-}
+pub use crate::args::MethodArg;
 
 /// Arguments of `ckbot recognize`.
 #[derive(Debug, clap::Args)]
@@ -95,11 +86,7 @@ pub fn evaluate(args: &RecognizeArgs) -> Outcome {
         .iter()
         .map(|s| format!("warning: library file skipped: {s}"))
         .collect();
-    let method = match args.method {
-        MethodArg::Exact => Method::Exact,
-        MethodArg::Spectral => Method::Spectral,
-        MethodArg::Both => Method::Both,
-    };
+    let method = Method::from(args.method);
     if method != Method::Exact {
         // Library-side spectra are preparation, like loading; `micros` times recognition only.
         library.prepare_spectral();

@@ -2,6 +2,7 @@
 //! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`) run one child process each;
 //! the launcher starts its children by re-executing its own binary, so one build has everything.
 
+pub mod args;
 pub mod cmd_broadcast;
 pub mod cmd_chaos;
 pub mod cmd_recognize;

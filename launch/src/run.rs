@@ -48,8 +48,8 @@ pub struct LaunchArgs {
     #[arg(long = "at", value_name = "T:ACTION[:ARG...]")]
     pub at: Vec<String>,
     /// CAN bit timing of the wires: ideal (instant) or real (250 kbit/s).
-    #[arg(long)]
-    pub can_timing: Option<String>,
+    #[arg(long, value_enum)]
+    pub can_timing: Option<crate::args::TimingArg>,
     /// Print the summary as one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,
@@ -65,15 +65,15 @@ pub struct LaunchArgs {
     /// scenario's, else the recognition crate's library).
     #[arg(long)]
     pub library: Option<PathBuf>,
-    /// Robot scenarios: recognition method, exact or spectral.
-    #[arg(long)]
-    pub method: Option<String>,
+    /// Robot scenarios: recognition method.
+    #[arg(long, value_enum)]
+    pub method: Option<crate::args::MethodArg>,
     /// Robot scenarios: library gait number started after a match.
     #[arg(long)]
     pub gait: Option<u32>,
-    /// Robot scenarios: discovery order, sequential (Algorithm 1) or parallel.
-    #[arg(long)]
-    pub discovery: Option<String>,
+    /// Robot scenarios: discovery order.
+    #[arg(long, value_enum)]
+    pub discovery: Option<crate::args::PlanArg>,
     /// Robot scenarios: module processes in the pool (at least the largest shape).
     #[arg(long)]
     pub modules: Option<usize>,
@@ -247,9 +247,9 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let opts = scenarios::RobotOptions {
         library,
         modules: args.modules,
-        method: args.method.clone(),
+        method: args.method.map(Into::into),
         gait: args.gait,
-        discovery: args.discovery.clone(),
+        discovery: args.discovery.map(Into::into),
     };
     // Place the robot for this run's seed (and check reconfigurations of --at too).
     if let Err(e) = scenario.configure_robot(&opts, args.seed) {
@@ -329,14 +329,10 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             "--duration {duration}: must be a positive number of sim seconds"
         ));
     }
-    let timing_text = args
+    let timing: Timing = args
         .can_timing
-        .clone()
-        .unwrap_or(scenario.can_timing.clone());
-    let timing: Timing = match timing_text.parse() {
-        Ok(t) => t,
-        Err(e) => return bad_input(format!("--can-timing: {e}")),
-    };
+        .map(Into::into)
+        .unwrap_or(scenario.can_timing);
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(format!("{}-{}", utc_stamp(), scenario.name))
     });
@@ -365,7 +361,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     };
     let sim_at_stop = sup.clock.now().as_secs_f64();
     sup.stop_all();
-    let summary = sup.summarise(&scenario, sim_at_stop, &timing_text, stopped_by.clone());
+    let summary = sup.summarise(&scenario, sim_at_stop, timing.name(), stopped_by.clone());
     std::fs::write(
         run_dir.join("summary.json"),
         serde_json::to_vec_pretty(&summary)?,
@@ -586,10 +582,9 @@ impl Supervisor {
                 node: m.id,
                 segment: m.segment,
                 dead_after_periods: scenario.dead_after_periods,
-                // The scenario loader has validated the name already.
-                vote_mode: scenario.vote_mode.parse().unwrap_or_default(),
+                vote_mode: scenario.vote_mode,
                 designated: scenario.designated,
-                gaits: scenario.gaits.clone(),
+                gaits: scenario.gaits.name().to_string(),
                 modules: scenario.modules.len(),
                 seed,
                 // A robot's spares wait unplugged until the world plugs them in.
@@ -611,9 +606,9 @@ impl Supervisor {
                 cluster,
                 segment: 0,
                 library: r.library.clone(),
-                method: r.method.clone(),
+                method: r.method.name().to_string(),
                 gait: r.gait,
-                discovery: r.discovery.clone(),
+                discovery: r.discovery.name().to_string(),
                 seed,
             };
             children.push(Child::new(

@@ -26,9 +26,11 @@ use crate::spectral::{SpectralOptions, SpectralOutcome, Spectrum, spectral_match
 pub const SPECTRAL_MAX_MODULES: usize = 400;
 
 /// Which recognition method to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Method {
     /// Canonical form (the default).
+    #[default]
     Exact,
     /// The seed's Algorithm 2.
     Spectral,
@@ -43,6 +45,20 @@ impl Method {
             Method::Exact => "exact",
             Method::Spectral => "spectral",
             Method::Both => "both",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(Method::Exact),
+            "spectral" => Ok(Method::Spectral),
+            "both" => Ok(Method::Both),
+            other => Err(format!(
+                "unknown recognition method '{other}' (exact, spectral or both)"
+            )),
         }
     }
 }

@@ -14,7 +14,11 @@ pub mod robot;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use bus::wire::Timing;
+use module_actor::{GaitLibrary, VoteMode};
+use recognition::Method;
 use serde::{Deserialize, Serialize};
+use submodule_actor::Plan;
 use toml::Spanned;
 
 pub use robot::{Placement, Robot};
@@ -329,8 +333,8 @@ pub struct Scenario {
     pub source: String,
     pub duration_s: f64,
     pub speed: f64,
-    /// `ideal` or `real` CAN bit timing.
-    pub can_timing: String,
+    /// CAN bit timing of every segment.
+    pub can_timing: Timing,
     pub dead_after_periods: f64,
     pub modules: Vec<ModuleSpec>,
     pub links: Vec<Link>,
@@ -339,12 +343,12 @@ pub struct Scenario {
     pub jammer: Option<JammerSpec>,
     pub ir: IrParams,
     pub pose: Pose,
-    /// `centralized`, `majority`, `two-thirds`, `unanimous`, `enthusiasm`.
-    pub vote_mode: String,
+    /// How many agreeing votes a decision needs.
+    pub vote_mode: VoteMode,
     /// The centralized mode's voter (default: the coordinator).
     pub designated: Option<u8>,
-    /// Gait library: `quadruped16`, or a chain of travelling waves.
-    pub gaits: String,
+    /// Where the modules' gaits come from.
+    pub gaits: Gaits,
     /// Restart policies and intensity of the launcher's supervisor.
     pub supervisor: Supervision,
     /// Set when the modules are placed by a `.ckbot` file: the robot's shape, library and
@@ -401,14 +405,51 @@ impl Default for Supervision {
     }
 }
 
-/// Vote modes a scenario may name.
-pub const VOTE_MODES: [&str; 5] = [
-    "centralized",
-    "majority",
-    "two-thirds",
-    "unanimous",
-    "enthusiasm",
-];
+/// Where a run's modules get their gait tables.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Gaits {
+    /// The dissertation's quadruped gaits (16 columns: walk, turns, limp, stop).
+    Quadruped16,
+    /// Travelling waves along a chain, one column per module.
+    Chain,
+    /// Downloaded by the submodule controller from the recognised `.ckbot` configuration.
+    Ckbot,
+}
+
+impl Gaits {
+    /// The name a scenario file uses (`gaits = "..."`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Gaits::Quadruped16 => "quadruped16",
+            Gaits::Chain => "chain",
+            Gaits::Ckbot => "ckbot",
+        }
+    }
+
+    /// The module-side gait library for `modules` modules. A robot whose gaits are
+    /// downloaded starts with the chain waves, which a download replaces column by column.
+    pub fn library(self, modules: usize) -> GaitLibrary {
+        match self {
+            Gaits::Quadruped16 => GaitLibrary::quadruped16(),
+            Gaits::Chain | Gaits::Ckbot => GaitLibrary::chain(modules),
+        }
+    }
+}
+
+impl std::str::FromStr for Gaits {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "quadruped16" => Ok(Gaits::Quadruped16),
+            "chain" => Ok(Gaits::Chain),
+            "ckbot" => Ok(Gaits::Ckbot),
+            other => Err(format!(
+                "unknown gaits '{other}' (quadruped16, chain or ckbot)"
+            )),
+        }
+    }
+}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -440,7 +481,7 @@ struct RawScenario {
     #[serde(default)]
     pose: Pose,
     vote: Option<RawVote>,
-    gaits: Option<String>,
+    gaits: Option<Spanned<String>>,
     supervisor: Option<Spanned<Supervision>>,
 }
 
@@ -685,19 +726,16 @@ impl Scenario {
         let duration_s = positive(&raw.duration, 30.0, "duration")?;
         let speed = positive(&raw.speed, 1.0, "speed")?;
         let (can_timing, dead_after_periods) = match &raw.bus {
-            None => ("ideal".to_string(), 2.5),
+            None => (Timing::Ideal, 2.5),
             Some(b) => {
                 let timing = match &b.timing {
-                    None => "ideal".to_string(),
-                    Some(t) if t.get_ref() == "ideal" || t.get_ref() == "real" => {
-                        t.get_ref().clone()
-                    }
-                    Some(t) => {
-                        return Err(err(
+                    None => Timing::Ideal,
+                    Some(t) => t.get_ref().parse::<Timing>().map_err(|_| {
+                        err(
                             t.span().start,
                             format!("bus timing '{}' is not ideal or real", t.get_ref()),
-                        ));
-                    }
+                        )
+                    })?,
                 };
                 (
                     timing,
@@ -778,22 +816,26 @@ impl Scenario {
                 return Err(err(j.span().start, "jammer range must be positive".into()));
             }
         }
+        // Without a `gaits` key: a robot downloads its gaits; a scenario named after the
+        // quadruped plays the quadruped's; anything else is a chain of travelling waves.
+        let gaits = match &raw.gaits {
+            Some(g) => g
+                .get_ref()
+                .parse::<Gaits>()
+                .map_err(|e| err(g.span().start, e))?,
+            None if raw.robot.is_some() => Gaits::Ckbot,
+            None if raw.name == "quadruped16" => Gaits::Quadruped16,
+            None => Gaits::Chain,
+        };
         let (vote_mode, designated) = match &raw.vote {
-            None => ("majority".to_string(), None),
+            None => (VoteMode::Majority, None),
             Some(v) => {
                 let mode = match &v.mode {
-                    None => "majority".to_string(),
-                    Some(m) if VOTE_MODES.contains(&m.get_ref().as_str()) => m.get_ref().clone(),
-                    Some(m) => {
-                        return Err(err(
-                            m.span().start,
-                            format!(
-                                "unknown vote mode '{}' ({})",
-                                m.get_ref(),
-                                VOTE_MODES.join(", ")
-                            ),
-                        ));
-                    }
+                    None => VoteMode::Majority,
+                    Some(m) => m
+                        .get_ref()
+                        .parse::<VoteMode>()
+                        .map_err(|e| err(m.span().start, e))?,
                 };
                 let designated = match &v.designated {
                     None => None,
@@ -834,13 +876,7 @@ impl Scenario {
             vote_mode,
             designated,
             // A robot's gaits come from its .ckbot library, downloaded by the controller.
-            gaits: raw.gaits.clone().unwrap_or_else(|| {
-                if raw.robot.is_some() {
-                    "ckbot".into()
-                } else {
-                    raw.name.clone()
-                }
-            }),
+            gaits,
             supervisor: match &raw.supervisor {
                 None => Supervision::default(),
                 Some(s) => {
@@ -897,7 +933,7 @@ impl Scenario {
             source: format!("chain:{n}"),
             duration_s: 30.0,
             speed: 1.0,
-            can_timing: "ideal".into(),
+            can_timing: Timing::Ideal,
             dead_after_periods: 2.5,
             modules,
             links,
@@ -910,9 +946,9 @@ impl Scenario {
             jammer: None,
             ir: IrParams::default(),
             pose: Pose::default(),
-            vote_mode: "majority".into(),
+            vote_mode: VoteMode::Majority,
             designated: None,
-            gaits: format!("chain{n}"),
+            gaits: Gaits::Chain,
             supervisor: Supervision::default(),
             robot: None,
             placement: None,
@@ -947,7 +983,7 @@ impl Scenario {
         // for the gait to run.
         s.duration_s = (20.0 + 2.0 * n as f64).max(30.0);
         s.boards.clear();
-        s.gaits = "ckbot".into();
+        s.gaits = Gaits::Ckbot;
         s.robot = Some(robot);
         Ok(s.placed(DEFAULT_SEED))
     }
@@ -1021,13 +1057,11 @@ impl Scenario {
                 if let Some(l) = &opts.library {
                     r.library = l.clone();
                 }
-                if let Some(m) = &opts.method {
-                    check_method(m)?;
-                    r.method = m.clone();
+                if let Some(m) = opts.method {
+                    r.method = m;
                 }
-                if let Some(d) = &opts.discovery {
-                    check_discovery(d)?;
-                    r.discovery = d.clone();
+                if let Some(d) = opts.discovery {
+                    r.discovery = d;
                 }
                 if let Some(g) = opts.gait {
                     r.gait = g;
@@ -1105,11 +1139,11 @@ pub struct RobotOptions {
     #[serde(default)]
     pub modules: Option<usize>,
     #[serde(default)]
-    pub method: Option<String>,
+    pub method: Option<Method>,
     #[serde(default)]
     pub gait: Option<u32>,
     #[serde(default)]
-    pub discovery: Option<String>,
+    pub discovery: Option<Plan>,
 }
 
 impl RobotOptions {
@@ -1125,20 +1159,6 @@ impl RobotOptions {
         .into_iter()
         .find(|(set, _)| *set)
         .map(|(_, f)| f)
-    }
-}
-
-fn check_method(m: &str) -> Result<(), String> {
-    match m {
-        "exact" | "spectral" => Ok(()),
-        _ => Err(format!("recognition method '{m}' is not exact or spectral")),
-    }
-}
-
-fn check_discovery(d: &str) -> Result<(), String> {
-    match d {
-        "sequential" | "parallel" => Ok(()),
-        _ => Err(format!("discovery '{d}' is not sequential or parallel")),
     }
 }
 
@@ -1258,10 +1278,14 @@ fn build_robot(
             robot::MAX_POOL
         )));
     }
-    let method = raw.method.clone().unwrap_or_else(|| "exact".into());
-    check_method(&method).map_err(here)?;
-    let discovery = raw.discovery.clone().unwrap_or_else(|| "sequential".into());
-    check_discovery(&discovery).map_err(here)?;
+    let method = match &raw.method {
+        None => Method::Exact,
+        Some(m) => m.parse::<Method>().map_err(here)?,
+    };
+    let discovery = match &raw.discovery {
+        None => Plan::Sequential,
+        Some(d) => d.parse::<Plan>().map_err(here)?,
+    };
     let gait = match raw.gait {
         None => 1,
         Some(g) if (1..=u32::MAX as i64).contains(&g) => g as u32,
@@ -1497,6 +1521,46 @@ mod tests {
     use super::*;
 
     #[test]
+    fn settings_are_typed_once_and_a_bad_word_names_its_line() {
+        let q = Scenario::resolve("quadruped16").unwrap();
+        assert_eq!(
+            (q.vote_mode, q.can_timing, q.gaits),
+            (VoteMode::Majority, Timing::Ideal, Gaits::Quadruped16)
+        );
+        assert_eq!(
+            Scenario::resolve("caterpillar7").unwrap().gaits,
+            Gaits::Chain
+        );
+        let text = "name = \"x\"\nmodules = [{ id = 1 }]\n[vote]\nmode = \"two-thirds\"\n[bus]\ntiming = \"real\"\n";
+        let s = Scenario::parse(text, "t.toml").unwrap();
+        assert_eq!(
+            (s.vote_mode, s.can_timing),
+            (VoteMode::TwoThirds, Timing::Real)
+        );
+        for (bad, line, word) in [
+            (
+                "gaits = \"hexapod\"\nname = \"x\"\nmodules = [{ id = 1 }]\n",
+                1,
+                "hexapod",
+            ),
+            (
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[vote]\nmode = \"loud\"\n",
+                4,
+                "loud",
+            ),
+            (
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[bus]\ntiming = \"fast\"\n",
+                4,
+                "fast",
+            ),
+        ] {
+            let e = Scenario::parse(bad, "b.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("b.toml:{line}:")), "{e}");
+            assert!(e.contains(word), "{e}");
+        }
+    }
+
+    #[test]
     fn builtins_load() {
         let q = Scenario::resolve("quadruped16").unwrap();
         assert_eq!(q.modules.len(), 16);
@@ -1718,7 +1782,7 @@ mod tests {
         let s = Scenario::resolve("recognize-tee").unwrap();
         let r = s.robot.as_ref().unwrap();
         assert_eq!(r.name, "Tee");
-        assert_eq!((r.pool, r.method.as_str(), r.gait), (6, "exact", 1));
+        assert_eq!((r.pool, r.method, r.gait), (6, Method::Exact, 1));
         assert_eq!(s.modules.len(), 6);
         assert_eq!(s.links.len(), 5, "a tree of 6 modules");
         assert!(s.module_ids().iter().all(|id| (0x01..=0x7E).contains(id)));
@@ -1788,7 +1852,7 @@ mod tests {
         let e = q
             .configure_robot(
                 &RobotOptions {
-                    method: Some("exact".into()),
+                    method: Some(Method::Exact),
                     ..Default::default()
                 },
                 1,

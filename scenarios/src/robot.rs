@@ -40,12 +40,12 @@ pub struct Robot {
     pub pool: usize,
     /// The pool as the scenario or command line gave it (`None`: sized to the largest shape).
     pub modules: Option<usize>,
-    /// `exact` or `spectral`.
-    pub method: String,
+    /// How the controller recognises the shape it discovers.
+    pub method: recognition::Method,
     /// The library gait number started after a match.
     pub gait: u32,
-    /// `sequential` or `parallel` discovery.
-    pub discovery: String,
+    /// How the controller schedules Algorithm 1's talk rounds.
+    pub discovery: submodule_actor::Plan,
 }
 
 /// Which module plays which row of a shape, and the links that makes.

@@ -20,7 +20,7 @@ use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
 use bus::wire::{Cut, Delivery, Timing, Wire};
 use bus::{CanFrame, IrFrame, NodeId, Origin, SimTime};
-use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+use module_actor::{Fault, Input, Module, ModuleConfig, Output, VoteMode};
 use scenarios::{Action, Scenario, Target, TimedAction};
 use world::{IrDelivery, World, WorldInput};
 
@@ -41,7 +41,7 @@ pub struct SimConfig {
 
 impl SimConfig {
     pub fn new(scenario: Scenario, seed: u64) -> Self {
-        let vote_mode = scenario.vote_mode.parse().unwrap_or_default();
+        let vote_mode = scenario.vote_mode;
         SimConfig {
             scenario,
             seed,
@@ -137,7 +137,7 @@ pub struct Sim {
 impl Sim {
     pub fn new(config: &SimConfig) -> Self {
         let s = &config.scenario;
-        let gaits = GaitLibrary::named(&s.gaits, s.modules.len());
+        let gaits = s.gaits.library(s.modules.len());
         // A robot's spares start unplugged: silent until a reconfiguration plugs them in.
         let plugged = s.plugged();
         let modules = s
@@ -203,14 +203,12 @@ impl Sim {
         {
             let library = std::sync::Arc::new(library);
             sim.robot_library = Some(library.clone());
-            // The scenario loader has validated the names already.
-            let named = submodule_actor::ControllerConfig::named(
+            let named = submodule_actor::ControllerConfig::with(
                 0,
-                &robot.method,
+                robot.method,
                 robot.gait,
-                &robot.discovery,
-            )
-            .unwrap_or_else(|_| submodule_actor::ControllerConfig::new(0));
+                robot.discovery,
+            );
             let config = submodule_actor::ControllerConfig {
                 dead_after_periods: s.dead_after_periods,
                 ..named

@@ -2,6 +2,7 @@
 
 use super::*;
 use bus::catalog::ir_command::{STOP, WALK};
+use module_actor::GaitLibrary;
 
 fn secs(s: f64) -> SimTime {
     SimTime::from_secs_f64(s)

@@ -13,7 +13,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use bus::catalog::{CONTROLLER_NODE, Message, discovery, node_state, timing};
 use bus::{CanFrame, NodeId, SimTime};
@@ -22,7 +22,7 @@ use recognition::{GaitMotion, Library, Method, PortAdjacencyMatrix};
 use crate::sightings::{self, Assembled};
 
 /// How the talk rounds are scheduled.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Plan {
     /// The seed's Algorithm 1: one talker at a time, everyone else listening (n rounds).
@@ -33,6 +33,16 @@ pub enum Plan {
     Parallel,
 }
 
+impl Plan {
+    /// The word scenario files, flags and logs use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Plan::Sequential => "sequential",
+            Plan::Parallel => "parallel",
+        }
+    }
+}
+
 impl std::str::FromStr for Plan {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -40,7 +50,7 @@ impl std::str::FromStr for Plan {
             "sequential" => Ok(Plan::Sequential),
             "parallel" => Ok(Plan::Parallel),
             other => Err(format!(
-                "unknown discovery plan {other:?} (sequential | parallel)"
+                "unknown discovery plan '{other}' (sequential or parallel)"
             )),
         }
     }
@@ -61,22 +71,17 @@ impl ControllerConfig {
     /// A configuration from the names a scenario or spec uses (`exact | spectral | both`,
     /// `sequential | parallel`); an unknown name is an error naming it.
     pub fn named(cluster: u8, method: &str, gait: u32, plan: &str) -> Result<Self, String> {
-        let method = match method {
-            "exact" => Method::Exact,
-            "spectral" => Method::Spectral,
-            "both" => Method::Both,
-            other => {
-                return Err(format!(
-                    "unknown recognition method {other:?} (exact | spectral | both)"
-                ));
-            }
-        };
-        Ok(ControllerConfig {
+        Ok(Self::with(cluster, method.parse()?, gait, plan.parse()?))
+    }
+
+    /// A configuration from a scenario's typed values.
+    pub fn with(cluster: u8, method: Method, gait: u32, plan: Plan) -> Self {
+        ControllerConfig {
             method,
             gait,
-            plan: plan.parse()?,
+            plan,
             ..ControllerConfig::new(cluster)
-        })
+        }
     }
 
     pub fn new(cluster: u8) -> Self {
