@@ -3,12 +3,15 @@
 //! A scenario is a TOML file (`scenarios/<name>.toml` for the built-in ones) or a generated
 //! shape (`chain:N`). Loading validates everything a run depends on and rejects a bad file with
 //! an error naming the file and the line. The timeline (`[[at]]` tables, `--at T:ACTION[:ARG...]`
-//! on the command line) is parsed here too, so the launcher and the simulation share one parser.
+//! on the command line) is parsed here too, so the launcher and the simulation share one parser;
+//! [`action`] resolves a parsed action against a view of the swarm into effects, once for the
+//! simulation, the timeline and `ckbot chaos`.
 //!
 //! A scenario may also place its modules by a `.ckbot` file (a `[robot]` table, or a `.ckbot`
 //! path given as the scenario itself): the file's ConnMatrix is the physical truth and the
 //! node ids are drawn from the run's seed ([`robot`]).
 
+pub mod action;
 pub mod robot;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -188,6 +191,39 @@ pub enum Target {
     World,
     /// The submodule controller of a cluster.
     Submodule(u8),
+}
+
+/// The target as the timeline and `ckbot chaos` write it (`0x15`, `v3`, `coordinator`,
+/// `wire:0`), so that it parses back to itself.
+impl std::fmt::Display for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Target::Node(n) => write!(f, "{n:#04x}"),
+            Target::Virtual(v) => write!(f, "v{v}"),
+            Target::Coordinator => f.write_str("coordinator"),
+            Target::Random => f.write_str("random"),
+            Target::Minority => f.write_str("minority"),
+            Target::Majority => f.write_str("majority"),
+            Target::All => f.write_str("all"),
+            Target::Wire(s) => write!(f, "wire:{s}"),
+            Target::World => f.write_str("world"),
+            Target::Submodule(c) => write!(f, "submodule:{c}"),
+        }
+    }
+}
+
+impl Target {
+    /// The target that names one process of a run (`module-0x15` is `0x15`); `None` for a
+    /// process no target names yet (cameras).
+    pub fn of_process(name: bus::ProcessName) -> Option<Target> {
+        Some(match name {
+            bus::ProcessName::Module(n) => Target::Node(n),
+            bus::ProcessName::Wire(s) => Target::Wire(s),
+            bus::ProcessName::World => Target::World,
+            bus::ProcessName::Submodule(c) => Target::Submodule(c),
+            bus::ProcessName::Camera(_) => return None,
+        })
+    }
 }
 
 /// Something the timeline makes happen.
@@ -1570,6 +1606,36 @@ mod tests {
         assert!(parse_at("3:servo:all:9001").is_err());
         assert!(parse_at("x:kill:all").is_err());
         assert!(parse_at("3:kill:nobody").is_err());
+    }
+
+    #[test]
+    fn every_target_prints_as_it_parses() {
+        for t in [
+            Target::Node(0x15),
+            Target::Node(0),
+            Target::Virtual(3),
+            Target::Coordinator,
+            Target::Random,
+            Target::Minority,
+            Target::Majority,
+            Target::All,
+            Target::Wire(2),
+            Target::World,
+            Target::Submodule(0),
+        ] {
+            assert_eq!(
+                parse_target(&t.to_string().split(':').collect::<Vec<_>>())
+                    .unwrap()
+                    .0,
+                t,
+                "{t}"
+            );
+        }
+        assert_eq!(
+            Target::of_process("module-0x15".parse().unwrap()),
+            Some(Target::Node(0x15))
+        );
+        assert_eq!(Target::of_process(bus::ProcessName::Camera(0)), None);
     }
 
     #[test]

@@ -1,0 +1,809 @@
+//! The one action pipeline: an [`Action`] and its [`Target`], resolved against one view of the
+//! swarm ([`SwarmView`]) into [`Effect`]s, plain values that a carrier carries out.
+//!
+//! Three carriers exist and none of them decides anything: the deterministic simulation
+//! (`sim::Sim::apply`), the launcher's timeline and its request folder (`ckbot chaos`, `ckbot
+//! top`'s restart). Each builds a [`SwarmView`] from what it knows, calls [`resolve`] with the
+//! run's one random stream ([`rng_for`]), and does what the effects say: signal a process,
+//! restart it, send a fault to a module, a control to a wire, a command to the world, a servo
+//! command on CAN. So a timeline replayed on virtual time picks the same modules and the same
+//! fault coins as it did live (a property test in `launch/tests/one_pipeline.rs` holds the two
+//! view builders to that).
+//!
+//! Pure: no IPC, no clock, no randomness of its own.
+//!
+//! # What the targets mean
+//!
+//! - `coordinator` is the module the live swarm treats as coordinator: the lowest id still
+//!   heart-beating (alive, not paused, plugged in; dissertation 4.4). `vN` is the N-th of the
+//!   ordered heart-beating ids.
+//! - `all`, `minority` (floor((n-1)/2)), `majority` (floor(n/2)+1) and `random` (one) choose
+//!   among the plugged-in modules the action can reach (a robot's spares in their box are never
+//!   chosen): a signal (`kill`, `pause`, `resume`) reaches every live process, paused ones
+//!   included; `restart` reaches dead ones too; a module fault (`drop`, `corrupt`, `lie`,
+//!   `servo`) only running ones (a frozen process reads no control channel); a receiver fault
+//!   (`ir-break`, `ir-noise`) every module, because the world carries it out on hardware.
+//! - A node id names that module whatever its plugging, if the action can reach it.
+//! - `wire:N`, `world`, `submodule:N` name those processes; module faults refuse them.
+
+use std::fmt;
+
+use bus::rng::Rng;
+use bus::wire::Cut;
+use bus::{FaultCmd, NodeId, PortSet, ProcessName};
+
+use crate::{Action, Target};
+
+/// One module as a carrier sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ModuleView {
+    pub node: NodeId,
+    /// Its CAN segment.
+    pub segment: u8,
+    /// Its process exists (not killed, or restarted since).
+    pub alive: bool,
+    /// SIGSTOPped: it neither runs nor hears.
+    pub paused: bool,
+    /// Plugged into the robot's power and bus chain (a spare in its box is not).
+    pub plugged: bool,
+}
+
+impl ModuleView {
+    /// Heard on the bus: the swarm's membership counts it (alive, running, plugged in).
+    pub fn heartbeating(&self) -> bool {
+        self.alive && !self.paused && self.plugged
+    }
+
+    /// Alive and not paused: it reads its control channel.
+    pub fn running(&self) -> bool {
+        self.alive && !self.paused
+    }
+}
+
+/// A process that is not a module (a wire, the world, a submodule controller, a camera).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ProcessView {
+    pub name: ProcessName,
+    pub alive: bool,
+    pub paused: bool,
+}
+
+/// One view of the swarm: every module and every other process of the run.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct SwarmView {
+    /// In ascending node id order (virtual ids and the coordinator follow it).
+    pub modules: Vec<ModuleView>,
+    /// Wires, the world, controllers, cameras, in ascending name order.
+    pub others: Vec<ProcessView>,
+}
+
+impl SwarmView {
+    /// A view from modules and other processes in any order (sorted here, so that two
+    /// carriers listing the same swarm differently build the same view).
+    pub fn new(mut modules: Vec<ModuleView>, mut others: Vec<ProcessView>) -> Self {
+        modules.sort_by_key(|m| m.node);
+        others.sort_by_key(|p| p.name);
+        SwarmView { modules, others }
+    }
+
+    pub fn module(&self, node: NodeId) -> Option<&ModuleView> {
+        self.modules.iter().find(|m| m.node == node)
+    }
+
+    pub fn process(&self, name: ProcessName) -> Option<&ProcessView> {
+        self.others.iter().find(|p| p.name == name)
+    }
+
+    /// The heart-beating modules' ids, ascending (the live ids of dissertation 4.4).
+    pub fn live_ids(&self) -> Vec<NodeId> {
+        self.modules
+            .iter()
+            .filter(|m| m.heartbeating())
+            .map(|m| m.node)
+            .collect()
+    }
+
+    /// The module the live swarm treats as coordinator: the lowest heart-beating id.
+    pub fn coordinator(&self) -> Option<NodeId> {
+        self.live_ids().first().copied()
+    }
+
+    /// The CAN segments that have a wire process.
+    pub fn segments(&self) -> Vec<u8> {
+        self.others
+            .iter()
+            .filter_map(|p| p.name.segment())
+            .collect()
+    }
+}
+
+/// A signal to a process.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Signal {
+    /// SIGKILL.
+    Kill,
+    /// SIGSTOP.
+    Stop,
+    /// SIGCONT.
+    Cont,
+}
+
+/// A command for the world process (the user's hand on the floor, the light and the IR).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WorldCommand {
+    /// The broadcaster boards send this IR command byte.
+    Broadcast(u8),
+    /// The hand-held jammer sends this byte (`None`: off).
+    Jam(Option<u8>),
+    /// Re-plug the robot into this library shape.
+    Reconfigure(String),
+    /// A receiver fault (`IrBreak`, `IrNoise`) or `Heal`.
+    Fault(FaultCmd),
+}
+
+/// A control for a segment's wire.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WireControl {
+    Cut(Cut),
+    /// Join the segment again.
+    Heal,
+}
+
+/// What a carrier does.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Effect {
+    Signal {
+        process: ProcessName,
+        signal: Signal,
+    },
+    /// Kill if it runs, then start again with the same identity.
+    Restart(ProcessName),
+    /// A send fault (`Drop`, `Corrupt`, `Lie`) or `Heal` on the module's control channel.
+    Module {
+        node: NodeId,
+        fault: FaultCmd,
+    },
+    Wire {
+        segment: u8,
+        control: WireControl,
+    },
+    World(WorldCommand),
+    /// A servo command on the module's CAN segment (the user's PC on the bus).
+    Servo {
+        node: NodeId,
+        segment: u8,
+        centideg: i16,
+    },
+}
+
+impl Effect {
+    /// The process this effect is about, for the record (a receiver fault travels to the
+    /// world but is about the module whose receivers it breaks).
+    pub fn subject(&self) -> ProcessName {
+        match self {
+            Effect::Signal { process, .. } | Effect::Restart(process) => *process,
+            Effect::Module { node, .. } | Effect::Servo { node, .. } => ProcessName::Module(*node),
+            Effect::World(WorldCommand::Fault(
+                FaultCmd::IrBreak { node, .. } | FaultCmd::IrNoise { node, .. },
+            )) => ProcessName::Module(*node),
+            Effect::World(_) => ProcessName::World,
+            Effect::Wire { segment, .. } => ProcessName::Wire(*segment),
+        }
+    }
+}
+
+fn ppm(rate_ppm: u32) -> String {
+    format!("{}%", rate_ppm as f64 / 1e4)
+}
+
+fn ids(set: &std::collections::BTreeSet<NodeId>) -> String {
+    set.iter()
+        .map(|n| format!("{n:#04x}"))
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// In words, with hex node ids (`ckbot chaos` prints these).
+impl fmt::Display for Effect {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let command = bus::catalog::ir_command::describe;
+        match self {
+            Effect::Signal { process, signal } => {
+                let (word, sig) = match signal {
+                    Signal::Kill => ("kill", "SIGKILL"),
+                    Signal::Stop => ("pause", "SIGSTOP"),
+                    Signal::Cont => ("resume", "SIGCONT"),
+                };
+                write!(f, "{word} {process} ({sig})")
+            }
+            Effect::Restart(p) => write!(f, "restart {p}"),
+            Effect::Module { node, fault } => {
+                let m = ProcessName::Module(*node);
+                match fault {
+                    FaultCmd::Drop { rate_ppm, seed } => {
+                        write!(
+                            f,
+                            "{m} drops {} of its frames (coin {seed:#x})",
+                            ppm(*rate_ppm)
+                        )
+                    }
+                    FaultCmd::Corrupt { rate_ppm, seed } => write!(
+                        f,
+                        "{m} corrupts {} of its frames (coin {seed:#x})",
+                        ppm(*rate_ppm)
+                    ),
+                    FaultCmd::Lie { byte } => write!(f, "{m} lies {}", command(*byte)),
+                    FaultCmd::Heal => write!(f, "{m} heals its send faults"),
+                    other => write!(f, "{m} gets {other:?}"),
+                }
+            }
+            Effect::Wire { segment, control } => {
+                let w = ProcessName::Wire(*segment);
+                match control {
+                    WireControl::Cut(c) if c.b.is_empty() => {
+                        write!(f, "{w} cuts {} from the rest", ids(&c.a))
+                    }
+                    WireControl::Cut(c) => write!(f, "{w} cuts {} from {}", ids(&c.a), ids(&c.b)),
+                    WireControl::Heal => write!(f, "{w} joins its segment again"),
+                }
+            }
+            Effect::World(cmd) => match cmd {
+                WorldCommand::Broadcast(b) => write!(f, "world: the boards send {}", command(*b)),
+                WorldCommand::Jam(Some(b)) => write!(f, "world: the jammer sends {}", command(*b)),
+                WorldCommand::Jam(None) => write!(f, "world: the jammer is off"),
+                WorldCommand::Reconfigure(name) => write!(f, "world: re-plug into {name}"),
+                WorldCommand::Fault(FaultCmd::IrBreak { node, ports }) => {
+                    let ports: Vec<String> = ports.iter().map(|p| p.to_string()).collect();
+                    if ports.is_empty() {
+                        write!(f, "world: every IR receiver of {node:#04x} breaks")
+                    } else {
+                        write!(
+                            f,
+                            "world: IR receivers {} of {node:#04x} break",
+                            ports.join(",")
+                        )
+                    }
+                }
+                WorldCommand::Fault(FaultCmd::IrNoise { node, rate_ppm }) => write!(
+                    f,
+                    "world: the IR receivers of {node:#04x} misread {} more",
+                    ppm(*rate_ppm)
+                ),
+                WorldCommand::Fault(FaultCmd::Heal) => write!(f, "world: every receiver heals"),
+                WorldCommand::Fault(other) => write!(f, "world gets {other:?}"),
+            },
+            Effect::Servo {
+                node,
+                segment,
+                centideg,
+            } => write!(
+                f,
+                "servo {node:#04x} to {centideg} centidegrees (on can{segment})"
+            ),
+        }
+    }
+}
+
+/// Why an action resolved to nothing a carrier could do (`ckbot chaos` exits 2 on it).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    #[error("{action} goes to modules, not to {target}")]
+    NotAModule {
+        action: &'static str,
+        target: Target,
+    },
+    #[error("{action}: no process of the run that {action} can reach matches {target}")]
+    NoMatch {
+        action: &'static str,
+        target: Target,
+    },
+    #[error("cut: segment {0} has no live wire")]
+    NoWire(u8),
+    #[error("cut: node {node:#04x} is not a module of segment {segment}")]
+    NotOnSegment { node: NodeId, segment: u8 },
+}
+
+/// The run's one random stream for target choices and fault coins: the simulation and the
+/// launcher both start it from the run's seed, so one seed picks alike in both.
+pub fn rng_for(seed: u64) -> Rng {
+    Rng::new(seed ^ 0xC4A0_5EED)
+}
+
+/// The coin one module's send fault flips, from the action's coin: distinct per module, the
+/// same for the same seed live and on virtual time.
+pub fn fault_seed(coin: u64, node: NodeId) -> u64 {
+    coin ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// Which processes an action can reach.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Reach {
+    /// A live process (kill, pause, resume).
+    Live,
+    /// Any process, dead ones too (restart).
+    Any,
+    /// A running module (send faults and servo commands).
+    Running,
+    /// Any module (receiver faults live in the world).
+    Hardware,
+}
+
+impl Reach {
+    fn of(action: &Action) -> Reach {
+        match action {
+            Action::Kill(_) | Action::Pause(_) | Action::Resume(_) => Reach::Live,
+            Action::Restart(_) => Reach::Any,
+            Action::IrBreak { .. } | Action::IrNoise { .. } => Reach::Hardware,
+            _ => Reach::Running,
+        }
+    }
+
+    fn module(self, m: &ModuleView) -> bool {
+        match self {
+            Reach::Live => m.alive,
+            Reach::Any | Reach::Hardware => true,
+            Reach::Running => m.running(),
+        }
+    }
+
+    fn process(self, p: &ProcessView) -> bool {
+        match self {
+            Reach::Live => p.alive,
+            Reach::Any => true,
+            Reach::Running | Reach::Hardware => p.alive && !p.paused,
+        }
+    }
+}
+
+/// The modules (or the one other process) `target` names for `action`.
+fn choose(
+    action: &Action,
+    target: &Target,
+    view: &SwarmView,
+    rng: &mut Rng,
+) -> Result<Vec<ProcessName>, Refusal> {
+    let reach = Reach::of(action);
+    let other = |name: ProcessName| -> Result<Vec<ProcessName>, Refusal> {
+        if action.module_only() {
+            return Err(Refusal::NotAModule {
+                action: action.name(),
+                target: target.clone(),
+            });
+        }
+        Ok(view
+            .process(name)
+            .filter(|p| reach.process(p))
+            .map(|p| p.name)
+            .into_iter()
+            .collect())
+    };
+    let pool: Vec<NodeId> = view
+        .modules
+        .iter()
+        .filter(|m| m.plugged && reach.module(m))
+        .map(|m| m.node)
+        .collect();
+    let reachable = |n: NodeId| view.module(n).is_some_and(|m| reach.module(m));
+    let nodes: Vec<NodeId> = match target {
+        Target::Node(n) => vec![*n].into_iter().filter(|n| reachable(*n)).collect(),
+        Target::Virtual(v) => view
+            .live_ids()
+            .get((*v as usize).wrapping_sub(1))
+            .copied()
+            .filter(|n| reachable(*n))
+            .into_iter()
+            .collect(),
+        Target::Coordinator => view
+            .coordinator()
+            .filter(|n| reachable(*n))
+            .into_iter()
+            .collect(),
+        Target::Random => rng.pick(&pool, 1),
+        Target::Minority => rng.pick(&pool, pool.len().saturating_sub(1) / 2),
+        Target::Majority => rng.pick(&pool, pool.len() / 2 + 1),
+        Target::All => pool,
+        Target::Wire(s) => return other(ProcessName::Wire(*s)),
+        Target::World => return other(ProcessName::World),
+        Target::Submodule(c) => return other(ProcessName::Submodule(*c)),
+    };
+    Ok(nodes.into_iter().map(ProcessName::Module).collect())
+}
+
+/// A module's send fault or a receiver fault for the world, per target module.
+fn fault_for(action: &Action, node: NodeId, coin: u64) -> Option<Effect> {
+    let module = |fault| Some(Effect::Module { node, fault });
+    let seed = fault_seed(coin, node);
+    match action {
+        Action::Drop { rate, .. } => module(FaultCmd::Drop {
+            rate_ppm: rate.0,
+            seed,
+        }),
+        Action::Corrupt { rate, .. } => module(FaultCmd::Corrupt {
+            rate_ppm: rate.0,
+            seed,
+        }),
+        Action::Lie { byte, .. } => module(FaultCmd::Lie { byte: *byte }),
+        Action::IrBreak { ports, .. } => {
+            let mut set = PortSet::empty();
+            for p in ports {
+                // The parser holds ports to 1..=10, which a PortSet takes.
+                set.insert(*p).ok()?;
+            }
+            Some(Effect::World(WorldCommand::Fault(FaultCmd::IrBreak {
+                node,
+                ports: set,
+            })))
+        }
+        Action::IrNoise { rate, .. } => {
+            Some(Effect::World(WorldCommand::Fault(FaultCmd::IrNoise {
+                node,
+                rate_ppm: rate.0,
+            })))
+        }
+        _ => None,
+    }
+}
+
+/// Turns an action into what must happen, against `view`; random choices (and the coin of a
+/// send fault) come from `rng`. An action that reaches nothing is a [`Refusal`]; `heal`,
+/// `broadcast`, `jam` and `reconfigure` always resolve.
+pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<Effect>, Refusal> {
+    let mut out = Vec::new();
+    match action {
+        Action::Broadcast(b) => out.push(Effect::World(WorldCommand::Broadcast(*b))),
+        Action::Jam(b) => out.push(Effect::World(WorldCommand::Jam(*b))),
+        Action::Reconfigure(name) => {
+            out.push(Effect::World(WorldCommand::Reconfigure(name.clone())))
+        }
+        Action::Cut { segment, a, b } => {
+            if !view
+                .process(ProcessName::Wire(*segment))
+                .is_some_and(|w| w.alive)
+            {
+                return Err(Refusal::NoWire(*segment));
+            }
+            if let Some(n) = a
+                .iter()
+                .chain(b)
+                .find(|n| view.module(**n).is_none_or(|m| m.segment != *segment))
+            {
+                return Err(Refusal::NotOnSegment {
+                    node: *n,
+                    segment: *segment,
+                });
+            }
+            out.push(Effect::Wire {
+                segment: *segment,
+                control: WireControl::Cut(Cut {
+                    a: a.iter().copied().collect(),
+                    b: b.iter().copied().collect(),
+                }),
+            });
+        }
+        Action::Heal => {
+            // Paused processes run on first, so each hears the heal that follows.
+            let paused = view
+                .modules
+                .iter()
+                .filter(|m| m.alive && m.paused)
+                .map(|m| ProcessName::Module(m.node))
+                .chain(
+                    view.others
+                        .iter()
+                        .filter(|p| p.alive && p.paused)
+                        .map(|p| p.name),
+                );
+            out.extend(paused.map(|process| Effect::Signal {
+                process,
+                signal: Signal::Cont,
+            }));
+            out.push(Effect::World(WorldCommand::Fault(FaultCmd::Heal)));
+            out.extend(
+                view.modules
+                    .iter()
+                    .filter(|m| m.alive)
+                    .map(|m| Effect::Module {
+                        node: m.node,
+                        fault: FaultCmd::Heal,
+                    }),
+            );
+            out.extend(
+                view.others
+                    .iter()
+                    .filter(|p| p.alive)
+                    .filter_map(|p| p.name.segment())
+                    .map(|segment| Effect::Wire {
+                        segment,
+                        control: WireControl::Heal,
+                    }),
+            );
+        }
+        _ => {
+            let target = action.target().expect("every other action has a target");
+            let chosen = choose(action, target, view, rng)?;
+            if chosen.is_empty() {
+                return Err(Refusal::NoMatch {
+                    action: action.name(),
+                    target: target.clone(),
+                });
+            }
+            let coin = match action {
+                Action::Drop { .. } | Action::Corrupt { .. } => rng.next_u64(),
+                _ => 0,
+            };
+            for process in chosen {
+                let signal = |signal| Effect::Signal { process, signal };
+                match action {
+                    Action::Kill(_) => out.push(signal(Signal::Kill)),
+                    Action::Pause(_) => out.push(signal(Signal::Stop)),
+                    Action::Resume(_) => out.push(signal(Signal::Cont)),
+                    Action::Restart(_) => out.push(Effect::Restart(process)),
+                    Action::Servo { centideg, .. } => {
+                        if let Some(m) = process.node().and_then(|n| view.module(n)) {
+                            out.push(Effect::Servo {
+                                node: m.node,
+                                segment: m.segment,
+                                centideg: *centideg,
+                            });
+                        }
+                    }
+                    _ => out.extend(process.node().and_then(|n| fault_for(action, n, coin))),
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Rate, parse_action};
+
+    fn module(node: NodeId, alive: bool, paused: bool, plugged: bool) -> ModuleView {
+        ModuleView {
+            node,
+            segment: 0,
+            alive,
+            paused,
+            plugged,
+        }
+    }
+
+    fn process(name: ProcessName) -> ProcessView {
+        ProcessView {
+            name,
+            alive: true,
+            paused: false,
+        }
+    }
+
+    /// 0x10 paused, 0x11 an unplugged spare, 0x12 dead, 0x13..=0x16 running.
+    fn swarm() -> SwarmView {
+        SwarmView::new(
+            vec![
+                module(0x16, true, false, true),
+                module(0x10, true, true, true),
+                module(0x11, true, false, false),
+                module(0x12, false, false, true),
+                module(0x13, true, false, true),
+                module(0x14, true, false, true),
+                module(0x15, true, false, true),
+            ],
+            vec![
+                process(ProcessName::World),
+                process(ProcessName::Wire(0)),
+                process(ProcessName::Submodule(0)),
+            ],
+        )
+    }
+
+    fn run(text: &str) -> Result<Vec<Effect>, Refusal> {
+        resolve(&parse_action(text).unwrap(), &swarm(), &mut rng_for(7))
+    }
+
+    fn subjects(text: &str) -> Vec<String> {
+        run(text)
+            .unwrap()
+            .iter()
+            .map(|e| e.subject().to_string())
+            .collect()
+    }
+
+    #[test]
+    fn the_coordinator_is_the_lowest_heart_beating_id_never_a_paused_spare_or_dead_module() {
+        assert_eq!(swarm().coordinator(), Some(0x13));
+        assert_eq!(subjects("kill:coordinator"), ["module-0x13"]);
+        assert_eq!(
+            run("kill:coordinator").unwrap(),
+            [Effect::Signal {
+                process: ProcessName::Module(0x13),
+                signal: Signal::Kill
+            }]
+        );
+        // v3 is the third heart-beating id.
+        assert_eq!(swarm().live_ids(), [0x13, 0x14, 0x15, 0x16]);
+        assert_eq!(subjects("pause:v3"), ["module-0x15"]);
+        assert!(matches!(
+            run("kill:v5"),
+            Err(Refusal::NoMatch { action: "kill", .. })
+        ));
+    }
+
+    #[test]
+    fn all_chooses_among_plugged_modules_and_paused_ones_count_for_signals_not_for_faults() {
+        assert_eq!(
+            subjects("kill:all"),
+            [
+                "module-0x10",
+                "module-0x13",
+                "module-0x14",
+                "module-0x15",
+                "module-0x16"
+            ]
+        );
+        assert_eq!(
+            subjects("restart:all"),
+            [
+                "module-0x10",
+                "module-0x12",
+                "module-0x13",
+                "module-0x14",
+                "module-0x15",
+                "module-0x16"
+            ],
+            "a restart brings the dead back"
+        );
+        assert_eq!(
+            subjects("lie:all:walk"),
+            ["module-0x13", "module-0x14", "module-0x15", "module-0x16"],
+            "a frozen process reads no control channel"
+        );
+        assert_eq!(
+            subjects("ir-break:all").len(),
+            6,
+            "receivers are hardware: the dead and the paused keep theirs broken"
+        );
+        // Minority and majority are sized on the same pool.
+        assert_eq!(subjects("pause:minority").len(), 2);
+        assert_eq!(subjects("pause:majority").len(), 3);
+        assert_eq!(subjects("drop:random:0.5").len(), 1);
+        // A node id reaches a spare, not a dead process for a signal.
+        assert_eq!(subjects("lie:0x11:walk"), ["module-0x11"]);
+        assert!(run("pause:0x12").is_err());
+        assert_eq!(subjects("restart:0x12"), ["module-0x12"]);
+        assert!(run("drop:0x10:0.5").is_err(), "paused");
+        assert!(run("kill:0x99").is_err());
+    }
+
+    #[test]
+    fn one_seed_gives_the_same_choices_and_coins_and_the_coin_differs_per_module() {
+        let a = run("corrupt:majority:0.2").unwrap();
+        assert_eq!(a, run("corrupt:majority:0.2").unwrap());
+        let seeds: Vec<u64> = a
+            .iter()
+            .map(|e| match e {
+                Effect::Module {
+                    fault: FaultCmd::Corrupt { seed, rate_ppm },
+                    ..
+                } => {
+                    assert_eq!(*rate_ppm, 200_000);
+                    *seed
+                }
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert!(seeds.windows(2).all(|w| w[0] != w[1]), "{seeds:x?}");
+        let other = resolve(
+            &parse_action("corrupt:majority:0.2").unwrap(),
+            &swarm(),
+            &mut rng_for(8),
+        )
+        .unwrap();
+        assert_ne!(a, other, "another seed flips other coins");
+    }
+
+    #[test]
+    fn processes_that_are_not_modules_take_signals_and_refuse_module_faults() {
+        assert_eq!(
+            run("kill:wire:0").unwrap(),
+            [Effect::Signal {
+                process: ProcessName::Wire(0),
+                signal: Signal::Kill
+            }]
+        );
+        assert_eq!(
+            run("restart:submodule:0").unwrap(),
+            [Effect::Restart(ProcessName::Submodule(0))]
+        );
+        assert!(matches!(
+            run("drop:world:0.1"),
+            Err(Refusal::NotAModule { .. })
+        ));
+        assert!(matches!(run("kill:wire:3"), Err(Refusal::NoMatch { .. })));
+    }
+
+    #[test]
+    fn heal_resumes_the_paused_then_clears_every_module_the_world_and_each_wire() {
+        let e = run("heal").unwrap();
+        assert_eq!(
+            e[0],
+            Effect::Signal {
+                process: ProcessName::Module(0x10),
+                signal: Signal::Cont
+            }
+        );
+        assert_eq!(e[1], Effect::World(WorldCommand::Fault(FaultCmd::Heal)));
+        let healed: Vec<NodeId> = e
+            .iter()
+            .filter_map(|e| match e {
+                Effect::Module {
+                    node,
+                    fault: FaultCmd::Heal,
+                } => Some(*node),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(healed, [0x10, 0x11, 0x13, 0x14, 0x15, 0x16]);
+        assert_eq!(
+            e.last(),
+            Some(&Effect::Wire {
+                segment: 0,
+                control: WireControl::Heal
+            })
+        );
+    }
+
+    #[test]
+    fn a_cut_names_modules_of_its_segment_on_a_live_wire() {
+        assert_eq!(
+            run("cut:0:0x13,0x14:rest").unwrap(),
+            [Effect::Wire {
+                segment: 0,
+                control: WireControl::Cut(Cut {
+                    a: [0x13, 0x14].into(),
+                    b: Default::default()
+                })
+            }]
+        );
+        assert_eq!(run("cut:1:0x13"), Err(Refusal::NoWire(1)));
+        assert_eq!(
+            run("cut:0:0x13:0x99"),
+            Err(Refusal::NotOnSegment {
+                node: 0x99,
+                segment: 0
+            })
+        );
+    }
+
+    #[test]
+    fn servo_receiver_faults_and_world_commands_carry_their_values() {
+        assert_eq!(
+            run("servo:0x14:4500").unwrap(),
+            [Effect::Servo {
+                node: 0x14,
+                segment: 0,
+                centideg: 4500
+            }]
+        );
+        let e = run("ir-noise:0x12:0.05").unwrap();
+        assert_eq!(
+            e,
+            [Effect::World(WorldCommand::Fault(FaultCmd::IrNoise {
+                node: 0x12,
+                rate_ppm: 50_000
+            }))]
+        );
+        assert_eq!(e[0].subject(), ProcessName::Module(0x12));
+        assert_eq!(
+            resolve(&Action::Jam(None), &SwarmView::default(), &mut rng_for(1)).unwrap(),
+            [Effect::World(WorldCommand::Jam(None))]
+        );
+        let d = Action::Drop {
+            target: Target::Node(0x13),
+            rate: Rate(1),
+        };
+        let e = resolve(&d, &swarm(), &mut rng_for(1)).unwrap();
+        assert!(e[0].to_string().contains("module-0x13 drops"), "{}", e[0]);
+    }
+}
