@@ -18,10 +18,13 @@ use std::collections::{BTreeMap, BinaryHeap};
 
 use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
-use bus::wire::{Cut, Delivery, Timing, Wire};
-use bus::{CanFrame, IrFrame, NodeId, Origin, SimTime};
+use bus::wire::{Delivery, Timing, Wire};
+use bus::{CanFrame, FaultCmd, IrFrame, NodeId, Origin, ProcessName, SimTime};
 use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
-use scenarios::{Action, Scenario, Target, TimedAction};
+use scenarios::action::{
+    self, Effect, ModuleView, ProcessView, Signal, SwarmView, WireControl, WorldCommand,
+};
+use scenarios::{Action, Scenario, TimedAction};
 use world::{IrDelivery, World, WorldInput};
 
 /// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
@@ -80,6 +83,8 @@ pub struct Slot {
     pub alive: bool,
     /// SIGSTOP: the module neither runs nor hears anything until resumed.
     pub paused: bool,
+    /// Its CAN segment (the simulation has one wire; targets and cuts still name segments).
+    pub segment: u8,
     config: ModuleConfig,
 }
 
@@ -114,15 +119,18 @@ pub struct Sim {
     outputs: Vec<Output>,
     deliveries: Vec<Delivery>,
     ir: Vec<IrDelivery>,
+    /// The run's one stream for target choices and fault coins ([`action::rng_for`]), as
+    /// the launcher's.
     rng: Rng,
-    seed: u64,
+    /// The scenario's CAN segments (one wire each, live).
+    segments: Vec<u8>,
     /// Every gait step played, when `record_steps` is on.
     pub steps: Vec<StepRecord>,
     pub record_steps: bool,
     /// Every decision taken: (when, node, command).
     pub decided: Vec<(SimTime, NodeId, u8)>,
-    /// Every action applied: (when, action, the modules it resolved to).
-    pub applied: Vec<(SimTime, Action, Vec<NodeId>)>,
+    /// Every action applied: (when, action, the effects it resolved to and were carried out).
+    pub applied: Vec<(SimTime, Action, Vec<Effect>)>,
     /// Receiver-side loss (parts per million) per module: frames lost at some receivers but
     /// not at others, the case that splits views (two-thirds agreement experiments).
     pub rx_loss: BTreeMap<NodeId, u32>,
@@ -158,6 +166,7 @@ impl Sim {
                         module: Module::new(cfg.clone()),
                         alive: plugged.contains(&m.id),
                         paused: false,
+                        segment: m.segment,
                         config: cfg,
                     },
                 )
@@ -177,8 +186,8 @@ impl Sim {
             outputs: Vec::new(),
             deliveries: Vec::new(),
             ir: Vec::new(),
-            rng: Rng::new(config.seed ^ 0xC4A0_5EED),
-            seed: config.seed,
+            rng: action::rng_for(config.seed),
+            segments: s.segments(),
             steps: Vec::new(),
             record_steps: false,
             decided: Vec::new(),
@@ -261,109 +270,103 @@ impl Sim {
         }
     }
 
-    /// The modules a target names, as the launcher resolves it on live processes (random
-    /// choices from the run's seed).
-    pub fn resolve(&mut self, target: &Target) -> Vec<NodeId> {
-        let running: Vec<NodeId> = self
+    /// The simulation's view of the swarm, as the launcher builds its own from its children
+    /// ([`scenarios::action`] resolves both alike). A spare the world has unplugged is a live
+    /// process there; here its slot is not alive until a reconfiguration plugs it in, so it
+    /// counts as alive and unplugged. The wires, the world and the controller never die here.
+    pub fn view(&self) -> SwarmView {
+        let modules = self
             .modules
             .iter()
-            .filter(|(_, s)| s.running())
-            .map(|(n, _)| *n)
+            .map(|(n, s)| {
+                let plugged = self.world.is_plugged(*n);
+                ModuleView {
+                    node: *n,
+                    segment: s.segment,
+                    alive: s.alive || !plugged,
+                    paused: s.paused,
+                    plugged,
+                }
+            })
             .collect();
-        let n = running.len();
-        match target {
-            Target::Node(id) => vec![*id]
-                .into_iter()
-                .filter(|i| self.modules.contains_key(i))
-                .collect(),
-            Target::Virtual(v) => running.get(*v as usize - 1).copied().into_iter().collect(),
-            Target::Coordinator => running.first().copied().into_iter().collect(),
-            Target::Random => self.rng.pick(&running, 1),
-            Target::Minority => self.rng.pick(&running, n.saturating_sub(1) / 2),
-            Target::Majority => self.rng.pick(&running, n / 2 + 1),
-            Target::All => running,
-            Target::Wire(_) | Target::World | Target::Submodule(_) => Vec::new(),
+        let running = |name| ProcessView {
+            name,
+            alive: true,
+            paused: false,
+        };
+        let mut others: Vec<ProcessView> = self
+            .segments
+            .iter()
+            .map(|s| running(ProcessName::Wire(*s)))
+            .collect();
+        others.push(running(ProcessName::World));
+        if self.controller.is_some() {
+            others.push(running(ProcessName::Submodule(0)));
         }
+        SwarmView::new(modules, others)
     }
 
-    /// Carries out one timeline action now: the same fault values the launcher executes on
-    /// live processes (kill, pause, restart, drop, corrupt, lie, ir-break, ir-noise, jam, cut,
-    /// heal, broadcast; servo commands are not simulated).
+    /// Carries out one timeline action now: resolved against [`Sim::view`] by the resolver the
+    /// launcher uses, then its effects carried out (an action that reaches nothing does
+    /// nothing; servo commands and signals to the wire, the world or the controller are not
+    /// simulated).
     pub fn apply(&mut self, action: &Action) {
         let now = self.now;
-        let targets = action.target().map(|t| self.resolve(t)).unwrap_or_default();
-        let fault_seed = self.seed ^ self.rng.next_u64();
-        match action {
-            Action::Kill(_) => targets.iter().for_each(|n| self.kill(*n)),
-            Action::Restart(_) => {
-                for n in &targets {
-                    self.restart(*n);
-                }
-            }
-            Action::Pause(_) => targets.iter().for_each(|n| {
-                if let Some(s) = self.modules.get_mut(n) {
-                    s.paused = true;
-                }
-            }),
-            Action::Resume(_) => {
-                for n in &targets {
-                    self.resume(*n);
-                }
-            }
-            Action::Drop { rate, .. } | Action::Corrupt { rate, .. } => {
-                for n in &targets {
-                    let f = match action {
-                        Action::Drop { .. } => Fault::Drop {
-                            rate_ppm: rate.0,
-                            seed: fault_seed ^ *n as u64,
-                        },
-                        _ => Fault::Corrupt {
-                            rate_ppm: rate.0,
-                            seed: fault_seed ^ *n as u64,
-                        },
-                    };
-                    self.fault_to(*n, f);
-                }
-            }
-            Action::Lie { byte, .. } => {
-                for n in &targets {
-                    self.fault_to(*n, Fault::Lie(*byte));
-                }
-            }
-            Action::IrBreak { ports, .. } => {
-                if let Some(f) = &mut self.world.floor {
-                    targets.iter().for_each(|n| f.break_ports(*n, ports));
-                }
-            }
-            Action::IrNoise { rate, .. } => {
-                if let Some(f) = &mut self.world.floor {
-                    targets.iter().for_each(|n| f.set_noise(*n, rate.as_f64()));
-                }
-            }
-            Action::Cut { a, b, .. } => self.wire.set_cut(Some(Cut {
-                a: a.iter().copied().collect(),
-                b: b.iter().copied().collect(),
-            })),
-            Action::Heal => {
-                self.wire.set_cut(None);
-                if let Some(f) = &mut self.world.floor {
-                    f.heal();
-                }
-                let ids: Vec<NodeId> = self.modules.keys().copied().collect();
-                for n in ids {
-                    self.resume(n);
-                    if self.modules[&n].alive {
-                        self.step_module(n, Input::Fault(Fault::Heal));
+        let view = self.view();
+        let effects = action::resolve(action, &view, &mut self.rng).unwrap_or_default();
+        for e in &effects {
+            self.carry_out(e);
+        }
+        self.applied.push((now, action.clone(), effects));
+    }
+
+    fn carry_out(&mut self, effect: &Effect) {
+        match effect {
+            Effect::Signal {
+                process: ProcessName::Module(n),
+                signal,
+            } => match signal {
+                Signal::Kill => self.kill(*n),
+                Signal::Stop => {
+                    if let Some(s) = self.modules.get_mut(n) {
+                        s.paused = true;
                     }
                 }
+                Signal::Cont => self.resume(*n),
+            },
+            // A restarted spare boots unplugged: silent, as its process is live.
+            Effect::Restart(ProcessName::Module(n)) if self.world.is_plugged(*n) => {
+                self.restart(*n)
             }
-            Action::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
-            Action::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
-            Action::Reconfigure(name) => self.reconfigure(name),
-            // Servo commands (the user's PC on the bus) are not simulated.
-            Action::Servo { .. } => {}
+            Effect::Restart(ProcessName::Module(n)) => {
+                if let Some(s) = self.modules.get_mut(n) {
+                    s.module = Module::new(s.config.clone());
+                    s.paused = false;
+                }
+            }
+            Effect::Signal { .. } | Effect::Restart(_) | Effect::Servo { .. } => {}
+            Effect::Module { node, fault } => {
+                let f = match *fault {
+                    FaultCmd::Drop { rate_ppm, seed } => Fault::Drop { rate_ppm, seed },
+                    FaultCmd::Corrupt { rate_ppm, seed } => Fault::Corrupt { rate_ppm, seed },
+                    FaultCmd::Lie { byte } => Fault::Lie(byte),
+                    FaultCmd::Heal => Fault::Heal,
+                    // Receiver faults are the world's; the resolver never sends them here.
+                    FaultCmd::IrBreak { .. } | FaultCmd::IrNoise { .. } => return,
+                };
+                self.fault_to(*node, f);
+            }
+            Effect::Wire { control, .. } => self.wire.set_cut(match control {
+                WireControl::Cut(c) => Some(c.clone()),
+                WireControl::Heal => None,
+            }),
+            Effect::World(cmd) => match cmd {
+                WorldCommand::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
+                WorldCommand::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
+                WorldCommand::Reconfigure(name) => self.reconfigure(name),
+                WorldCommand::Fault(f) => self.step_world(WorldInput::Fault(*f)),
+            },
         }
-        self.applied.push((now, action.clone(), targets));
     }
 
     /// Re-plugs the robot into library shape `name`, as the world process does: unplugged
