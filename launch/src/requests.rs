@@ -1,30 +1,78 @@
-//! Requests to a live launcher: `<run>/requests/<id>.json`, one file per request.
+//! Requests to a live launcher: `<run>/requests/<id>.json`, one file per request, and its
+//! answer `<id>.answer`.
 //!
 //! Only the launcher owns its children (it spawned them, it reaps them, it counts their
-//! restarts), so a tool that wants a process restarted (`ckbot chaos restart`, the `r` key of
-//! `ckbot top`) asks it rather than doing it. The supervisor already wakes every 20 ms to reap
-//! and run the timeline; it reads this folder on the same loop, carries out each request,
-//! records it in `faults` and removes the file: the removal is the acknowledgement the tool
-//! waits for. A file (not an iceoryx2 service) because the launcher has no WaitSet loop, the
-//! request must survive the tool exiting at once, and a leftover file says plainly what was
-//! asked of a launcher that is gone.
+//! restarts) and only it holds the view of the swarm that actions resolve against, so a tool
+//! that wants an action done (every `ckbot chaos` action, the `r` key of `ckbot top`) asks it
+//! rather than doing it. The supervisor already wakes every 20 ms to reap and run the
+//! timeline; it reads this folder on the same loop, resolves each request as it resolves a
+//! timeline entry, carries it out, records it in `faults`, writes the answer (the effects in
+//! words, or why there were none) if one is wanted, and removes the request: the removal is
+//! the acknowledgement the tool waits for. A file (not an iceoryx2 service) because the
+//! launcher has no WaitSet loop, the request must survive the tool exiting at once, and a
+//! leftover file says plainly what was asked of a launcher that is gone.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use bus::ProcessName;
+use scenarios::{Action, Target};
+
 /// One request.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Request {
-    /// What to do: `restart` (the only verb so far).
+    /// `ACTION[:ARG...]` as a timeline writes it after `T:` (`kill:coordinator`); with
+    /// `targets`, the verb alone (`restart`), done to each process named there.
     pub action: String,
-    /// Process names of the run (`module-0x15`, `wire-can0`, `world`).
+    /// Process names of the run (`module-0x15`, `wire-can0`, `world`) the verb is done to;
+    /// empty when `action` names its own target.
+    #[serde(default)]
     pub targets: Vec<String>,
     /// The fault as the user wrote it (`restart:0x15`), for the record.
     pub text: String,
     /// Who asked: `chaos` or `top`.
     pub source: String,
+    /// The tool waits for an [`Answer`] (`ckbot chaos`); without, only for the request to be
+    /// taken (`ckbot top`).
+    #[serde(default)]
+    pub answer: bool,
+}
+
+impl Request {
+    /// The actions asked for, parsed by the timeline's parser.
+    pub fn actions(&self) -> Result<Vec<Action>, String> {
+        if self.targets.is_empty() {
+            return scenarios::parse_action(&self.action).map(|a| vec![a]);
+        }
+        self.targets
+            .iter()
+            .map(|t| {
+                let name: ProcessName = t.parse().map_err(|e| format!("{e}"))?;
+                let target = Target::of_process(name)
+                    .ok_or(format!("{name}: no action target names this process yet"))?;
+                scenarios::parse_action(&format!("{}:{target}", self.action))
+            })
+            .collect()
+    }
+}
+
+/// What the launcher did with a request.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Answer {
+    /// Sim seconds when it was carried out.
+    pub sim_s: f64,
+    /// The effects carried out, in words with hex ids.
+    pub effects: Vec<String>,
+    /// Why nothing was done: a bad action or a target that matches no process it can reach.
+    pub refused: Option<String>,
+    /// Carrying it out failed (the bus could not be reached).
+    pub failed: Option<String>,
+}
+
+fn answer_path(request: &Path) -> PathBuf {
+    request.with_extension("answer")
 }
 
 pub fn dir(run_dir: &Path) -> PathBuf {
@@ -89,6 +137,31 @@ pub fn pending(run_dir: &Path) -> Vec<(PathBuf, Result<Request, String>)> {
         .collect()
 }
 
+/// The launcher's side: writes the answer to a request (atomically, before [`done`]).
+pub fn answer(request: &Path, a: &Answer) {
+    let path = answer_path(request);
+    let tmp = path.with_extension("answer.tmp");
+    if let Ok(bytes) = serde_json::to_vec(a)
+        && std::fs::write(&tmp, bytes).is_ok()
+    {
+        let _ = std::fs::rename(&tmp, &path);
+    }
+}
+
+/// Waits until the launcher took the request, then reads and removes its answer; `None` if
+/// it was not taken within `timeout` (withdrawn, see [`wait_taken`]) or left no answer.
+pub fn wait_answer(request: &Path, timeout: Duration) -> Option<Answer> {
+    if !wait_taken(request, timeout) {
+        return None;
+    }
+    let path = answer_path(request);
+    let a = std::fs::read(&path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let _ = std::fs::remove_file(&path);
+    a
+}
+
 /// Acknowledges a request (carried out, or unreadable and dropped): removes its file.
 pub fn done(path: &Path) {
     let _ = std::fs::remove_file(path);
@@ -107,6 +180,7 @@ mod tests {
             targets: vec!["module-0x15".into()],
             text: "restart:0x15".into(),
             source: "chaos".into(),
+            answer: false,
         };
         let path = submit(&d, &req).unwrap();
         std::fs::write(dir(&d).join("zz-bad.json"), b"{").unwrap();
@@ -125,6 +199,62 @@ mod tests {
         let path = submit(&d, &req).unwrap();
         assert!(!wait_taken(&path, Duration::from_millis(30)));
         assert!(!path.exists());
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_request_names_its_actions_and_its_answer_comes_back_once() {
+        let d = std::env::temp_dir().join(format!("ckbot-answers-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let top = Request {
+            action: "restart".into(),
+            targets: vec!["wire-can0".into(), "module-0x15".into()],
+            text: "restart:wire-can0".into(),
+            source: "top".into(),
+            answer: false,
+        };
+        assert_eq!(
+            top.actions().unwrap(),
+            [
+                Action::Restart(Target::Wire(0)),
+                Action::Restart(Target::Node(0x15))
+            ]
+        );
+        let chaos = Request {
+            action: "kill:coordinator".into(),
+            targets: vec![],
+            text: "kill:coordinator".into(),
+            source: "chaos".into(),
+            answer: true,
+        };
+        assert_eq!(
+            chaos.actions().unwrap(),
+            [Action::Kill(Target::Coordinator)]
+        );
+        let bad = Request {
+            action: "explode:all".into(),
+            ..chaos.clone()
+        };
+        assert!(bad.actions().unwrap_err().contains("unknown action"));
+        // An old request without `answer` still reads.
+        let old: Request = serde_json::from_str(
+            r#"{"action":"restart","targets":["world"],"text":"restart:world","source":"top"}"#,
+        )
+        .unwrap();
+        assert!(!old.answer);
+        // The launcher answers, then takes the request; the tool reads the answer once.
+        let path = submit(&d, &chaos).unwrap();
+        let (taken, _) = pending(&d).pop().unwrap();
+        let a = Answer {
+            sim_s: 1.5,
+            effects: vec!["kill module-0x12 (SIGKILL)".into()],
+            ..Default::default()
+        };
+        answer(&taken, &a);
+        assert_eq!(pending(&d).len(), 1, "an answer is not a request");
+        done(&taken);
+        assert_eq!(wait_answer(&path, Duration::from_millis(50)), Some(a));
+        assert!(!answer_path(&path).exists(), "read once, then removed");
         let _ = std::fs::remove_dir_all(&d);
     }
 }

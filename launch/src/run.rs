@@ -22,7 +22,8 @@ use bus::process::{Context, WireSpec};
 use bus::stats::ProcessStats;
 use bus::transport::{self, Sender, Shape};
 use bus::wire::Timing;
-use bus::{Body, FaultCmd, Origin, SimClock};
+use bus::{Body, FaultCmd, Origin, ProcessName, SimClock};
+use scenarios::action::{self, Effect, Signal, SwarmView, WireControl, WorldCommand};
 use scenarios::{Action, RestartPolicy, Scenario, Supervision, Target, TimedAction};
 
 use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
@@ -96,28 +97,6 @@ fn install_stop_handlers() {
             libc::SIGTERM,
             on_stop_signal as *const () as libc::sighandler_t,
         );
-    }
-}
-
-/// A tiny deterministic generator (splitmix64) for seeded target choices.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn pick(&mut self, from: &[u8], k: usize) -> Vec<u8> {
-        let mut pool = from.to_vec();
-        let mut out = Vec::new();
-        while out.len() < k && !pool.is_empty() {
-            let i = (self.next() % pool.len() as u64) as usize;
-            out.push(pool.swap_remove(i));
-        }
-        out.sort_unstable();
-        out
     }
 }
 
@@ -455,12 +434,12 @@ struct Supervisor {
     timeline: Vec<TimedAction>,
     next_action: usize,
     faults: Vec<FaultRecord>,
-    rng: Rng,
+    /// The run's one stream for target choices and fault coins, as the simulation's.
+    rng: bus::rng::Rng,
     seed: u64,
     /// The launcher's own ports on the bus (CAN segments, the world's, modules' and wires'
     /// control channels), opened on first use.
     bus: LauncherBus,
-    segments: Vec<u8>,
     broadcasts: Vec<(f64, u8)>,
     membership_agreed: Option<f64>,
     agreed_coordinator: Option<u8>,
@@ -645,10 +624,9 @@ impl Supervisor {
             timeline: scenario.timeline.clone(),
             next_action: 0,
             faults: Vec::new(),
-            rng: Rng(seed),
+            rng: action::rng_for(seed),
             seed,
             bus: LauncherBus::default(),
-            segments: scenario.segments().into_iter().collect(),
             broadcasts: Vec::new(),
             membership_agreed: None,
             agreed_coordinator: None,
@@ -814,6 +792,8 @@ impl Supervisor {
             .spawn()
             .with_context(|| format!("starting {}", c.name))?;
         c.pid = Some(child.id());
+        // A new process runs, whatever signal its predecessor last had.
+        c.paused = false;
         // The std handle is dropped without waiting; we reap with wait4 to get rusage.
         std::mem::forget(child);
         Ok(())
@@ -1015,218 +995,146 @@ impl Supervisor {
         (agreeing.len(), alive.len())
     }
 
-    fn resolve(&mut self, target: &Target) -> Vec<usize> {
-        let alive = self.alive_modules();
-        let index_of =
-            |children: &[Child], id: u8| children.iter().position(|c| c.node_id == Some(id));
-        let ids: Vec<u8> = match target {
-            Target::Node(n) => vec![*n],
-            Target::Virtual(v) => alive.get(*v as usize - 1).copied().into_iter().collect(),
-            Target::Coordinator => alive.first().copied().into_iter().collect(),
-            Target::Random => self.rng.pick(&alive, 1),
-            Target::Minority => self.rng.pick(&alive, (alive.len().saturating_sub(1)) / 2),
-            Target::Majority => self.rng.pick(&alive, alive.len() / 2 + 1),
-            Target::All => alive.clone(),
-            Target::Wire(seg) => {
-                let name = format!("wire-{}", bus::process::iface(*seg));
-                return self
-                    .children
-                    .iter()
-                    .position(|c| c.name == name)
-                    .into_iter()
-                    .collect();
-            }
-            Target::World => {
-                return self
-                    .children
-                    .iter()
-                    .position(|c| c.role == Role::World)
-                    .into_iter()
-                    .collect();
-            }
-            Target::Submodule(cluster) => {
-                let name = format!("submodule-{cluster}");
-                return self
-                    .children
-                    .iter()
-                    .position(|c| c.name == name)
-                    .into_iter()
-                    .collect();
-            }
-        };
-        ids.into_iter()
-            .filter_map(|id| index_of(&self.children, id))
-            .collect()
+    /// The supervisor's view of the swarm now: its children, whether each is stopped, and the
+    /// world's truth of which modules are plugged in (see [`swarm_view`]).
+    fn view(&mut self) -> SwarmView {
+        self.poll_plugged();
+        let states: Vec<ChildState> = self
+            .children
+            .iter()
+            .filter_map(|c| {
+                Some(ChildState {
+                    name: c.name.parse().ok()?,
+                    segment: c
+                        .node_id
+                        .and_then(|n| self.segment_of.get(&n).copied())
+                        .unwrap_or(0),
+                    running: c.pid.is_some(),
+                    // `ckbot top` signals processes itself: ask the kernel too.
+                    stopped: c.paused || c.pid.is_some_and(stopped),
+                })
+            })
+            .collect();
+        swarm_view(&states, &self.plugged)
     }
 
+    fn index_of(&self, name: ProcessName) -> Option<usize> {
+        let text = name.to_string();
+        self.children.iter().position(|c| c.name == text)
+    }
+
+    /// Runs one timeline entry: resolved against the supervisor's view, carried out, recorded.
     fn execute(&mut self, a: &TimedAction, now: f64) -> anyhow::Result<()> {
-        let (kind, target) = match &a.action {
-            Action::Servo { target, .. } => ("servo", target),
-            Action::Kill(t) => ("kill", t),
-            Action::Restart(t) => ("restart", t),
-            Action::Broadcast(byte) => {
-                tracing::info!(sim_s = now, action = %a.text, "broadcast");
-                self.send_world(Body::BoardCommand { byte: *byte })?;
-                self.broadcasts.push((now, *byte));
-                let record = FaultRecord {
-                    sim_s: now,
-                    action: a.text.clone(),
-                    targets: vec!["world".into()],
-                };
-                crate::views::faults::append(&self.run_dir, &record);
-                return Ok(());
-            }
-            Action::Jam(byte) => {
-                self.send_world(Body::Jammer { byte: *byte })?;
-                ("jam", &Target::World)
-            }
-            Action::Reconfigure(name) => {
-                // The parser bounds the length, so the name fits.
-                let short = bus::ShortName::new(name)
-                    .ok_or_else(|| anyhow::anyhow!("configuration name '{name}' too long"))?;
-                tracing::info!(sim_s = now, action = %a.text, config = %name, "reconfigure");
-                self.send_world(Body::Reconfigure { name: short })?;
-                self.reconfigurations.push(crate::summary::Reconfiguration {
-                    sim_s: now,
-                    config: name.clone(),
-                    source: "timeline".into(),
-                });
-                ("reconfigure", &Target::World)
-            }
-            Action::Pause(t) => ("pause", t),
-            Action::Resume(t) => ("resume", t),
-            Action::Heal => ("heal", &Target::All),
-            Action::Drop { target, .. }
-            | Action::Corrupt { target, .. }
-            | Action::Lie { target, .. }
-            | Action::IrBreak { target, .. }
-            | Action::IrNoise { target, .. } => (a.action.name(), target),
-            Action::Cut {
-                segment,
-                a: ga,
-                b: gb,
-            } => {
-                let cut = bus::wire::Cut {
-                    a: ga.iter().copied().collect(),
-                    b: gb.iter().copied().collect(),
-                };
-                tracing::warn!(sim_s = now, action = %a.text, "timeline: cut");
-                for body in cut_bodies(&cut) {
-                    self.send_wire_ctl(*segment, body)?;
-                }
-                let record = FaultRecord {
-                    sim_s: now,
-                    action: a.text.clone(),
-                    targets: vec![format!("wire-{}", bus::process::iface(*segment))],
-                };
-                crate::views::faults::append(&self.run_dir, &record);
-                self.faults.push(record);
-                return Ok(());
+        let view = self.view();
+        let effects = match action::resolve(&a.action, &view, &mut self.rng) {
+            Ok(e) => e,
+            Err(why) => {
+                tracing::warn!(sim_s = now, action = %a.text, "timeline: {why}");
+                Vec::new()
             }
         };
-        let idx = self.resolve(target);
-        let names: Vec<String> = idx.iter().map(|i| self.children[*i].name.clone()).collect();
-        tracing::info!(sim_s = now, action = %a.text, targets = ?names, "timeline");
-        match &a.action {
-            Action::Servo { centideg, .. } => {
-                for i in &idx {
-                    if let Some(node) = self.children[*i].node_id {
-                        self.send_can(
-                            node,
-                            Message::ServoCommand {
-                                target: node,
-                                centideg: *centideg,
-                            },
-                        )?;
-                    }
-                }
-                self.bus.notify_can()?;
-            }
-            Action::Pause(_) | Action::Resume(_) | Action::Heal => {
-                // Heal resumes every process (SIGCONT to a running one is harmless).
-                let sig = if kind == "pause" {
-                    libc::SIGSTOP
-                } else {
-                    libc::SIGCONT
-                };
-                let idx = if kind == "heal" {
-                    (0..self.children.len()).collect()
-                } else {
-                    idx.clone()
-                };
-                for i in &idx {
-                    if let Some(pid) = self.children[*i].pid {
+        tracing::info!(sim_s = now, action = %a.text, effects = ?effects, "timeline");
+        self.carry_out(&effects, Source::Timeline, now)?;
+        let record = FaultRecord {
+            sim_s: now,
+            action: a.text.clone(),
+            targets: subjects(&effects),
+        };
+        crate::views::faults::append(&self.run_dir, &record);
+        // Board commands are the user's commands, not faults: the summary lists them apart.
+        if !matches!(a.action, Action::Broadcast(_)) {
+            self.faults.push(record);
+        }
+        self.write_processes();
+        Ok(())
+    }
+
+    /// Does what the effects say, and nothing else. A timeline `kill` is deliberate (the
+    /// process stays dead under `on-failure`); a tool's (`ckbot chaos kill`) is a failure the
+    /// restart policy answers, as a crash would be.
+    fn carry_out(&mut self, effects: &[Effect], source: Source, now: f64) -> anyhow::Result<()> {
+        let mut can = false;
+        for e in effects {
+            match e {
+                Effect::Signal { process, signal } => {
+                    let Some(i) = self.index_of(*process) else {
+                        continue;
+                    };
+                    let sig = match signal {
+                        Signal::Kill => libc::SIGKILL,
+                        Signal::Stop => libc::SIGSTOP,
+                        Signal::Cont => libc::SIGCONT,
+                    };
+                    if let Some(pid) = self.children[i].pid {
                         // SAFETY: signalling our own child.
                         unsafe { libc::kill(pid as i32, sig) };
                     }
-                    self.children[*i].paused = kind == "pause";
-                }
-                self.write_processes();
-                if kind == "heal" {
-                    // Receiver faults live in the world, send faults in each module.
-                    self.send_world(Body::Fault(FaultCmd::Heal))?;
-                    for node in self.alive_modules() {
-                        self.send_module_ctl(node, FaultCmd::Heal)?;
-                    }
-                    // A cut lives in its wire.
-                    for seg in self.segments.clone() {
-                        self.send_wire_ctl(seg, Body::Fault(FaultCmd::Heal))?;
-                    }
-                }
-            }
-            Action::Broadcast(_) | Action::Jam(_) | Action::Reconfigure(_) => {}
-            Action::Kill(_) | Action::Restart(_) => {
-                for i in &idx {
-                    if let Some(pid) = self.children[*i].pid {
-                        // SAFETY: signalling our own child.
-                        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
-                    }
-                }
-                if kind == "restart" {
-                    self.restart_now(&idx)?;
-                } else {
-                    self.reap_these(&idx);
-                    // A deliberate kill: `on-failure` leaves it dead, `always` restarts it.
-                    for i in &idx {
+                    self.children[i].paused = *signal == Signal::Stop;
+                    if *signal == Signal::Kill && source == Source::Timeline {
+                        self.reap_these(&[i]);
                         let backoff = self.supervision.backoff_s;
-                        let c = &mut self.children[*i];
+                        let c = &mut self.children[i];
                         c.held = true;
-                        c.paused = false;
                         if c.policy == RestartPolicy::Always {
                             c.restart_at = Some(now + backoff);
                         }
                     }
                 }
-                self.write_processes();
-            }
-            Action::Drop { .. }
-            | Action::Corrupt { .. }
-            | Action::Lie { .. }
-            | Action::IrBreak { .. }
-            | Action::IrNoise { .. } => {
-                let nodes: Vec<u8> = idx
-                    .iter()
-                    .filter_map(|i| self.children[*i].node_id)
-                    .collect();
-                for node in nodes {
-                    match fault_cmd(&a.action, node, self.seed ^ (now * 1e6) as u64) {
-                        Some(cmd @ (FaultCmd::IrBreak { .. } | FaultCmd::IrNoise { .. })) => {
-                            self.send_world(Body::Fault(cmd))?
-                        }
-                        Some(cmd) => self.send_module_ctl(node, cmd)?,
-                        None => {}
+                Effect::Restart(process) => {
+                    if let Some(i) = self.index_of(*process) {
+                        self.restart_now(&[i])?;
                     }
                 }
+                Effect::Module { node, fault } => self.send_module_ctl(*node, *fault)?,
+                Effect::Wire { segment, control } => match control {
+                    WireControl::Cut(cut) => {
+                        for body in cut_bodies(cut) {
+                            self.send_wire_ctl(*segment, body)?;
+                        }
+                    }
+                    WireControl::Heal => {
+                        self.send_wire_ctl(*segment, Body::Fault(FaultCmd::Heal))?
+                    }
+                },
+                Effect::World(cmd) => match cmd {
+                    WorldCommand::Broadcast(byte) => {
+                        self.send_world(Body::BoardCommand { byte: *byte })?;
+                        self.broadcasts.push((now, *byte));
+                    }
+                    WorldCommand::Jam(byte) => self.send_world(Body::Jammer { byte: *byte })?,
+                    WorldCommand::Reconfigure(name) => {
+                        // The parser bounds the length, so the name fits.
+                        let short = bus::ShortName::new(name).ok_or_else(|| {
+                            anyhow::anyhow!("configuration name '{name}' too long")
+                        })?;
+                        self.send_world(Body::Reconfigure { name: short })?;
+                        self.reconfigurations.push(crate::summary::Reconfiguration {
+                            sim_s: now,
+                            config: name.clone(),
+                            source: source.word().into(),
+                        });
+                    }
+                    WorldCommand::Fault(f) => self.send_world(Body::Fault(*f))?,
+                },
+                Effect::Servo {
+                    node,
+                    segment,
+                    centideg,
+                } => {
+                    self.send_can(
+                        *segment,
+                        Message::ServoCommand {
+                            target: *node,
+                            centideg: *centideg,
+                        },
+                    )?;
+                    can = true;
+                }
             }
-            Action::Cut { .. } => {}
         }
-        let record = FaultRecord {
-            sim_s: now,
-            action: a.text.clone(),
-            targets: names,
-        };
-        crate::views::faults::append(&self.run_dir, &record);
-        self.faults.push(record);
+        if can {
+            self.bus.notify_can()?;
+        }
         Ok(())
     }
 
@@ -1249,11 +1157,12 @@ impl Supervisor {
             c.restart_at = None;
             self.spawn(*i)?;
         }
-        self.write_processes();
         Ok(())
     }
 
-    /// Carries out what tools asked through `<run>/requests/` (see [`crate::requests`]).
+    /// Carries out what tools asked through `<run>/requests/` (see [`crate::requests`]): the
+    /// same resolver as the timeline, against the view of this moment; the effects (or why
+    /// there were none) go back to the tool in the request's answer.
     fn take_requests(&mut self, now: f64) -> anyhow::Result<()> {
         for (path, req) in crate::requests::pending(&self.run_dir) {
             let req = match req {
@@ -1264,28 +1173,58 @@ impl Supervisor {
                     continue;
                 }
             };
-            let idx: Vec<usize> = req
-                .targets
-                .iter()
-                .filter_map(|name| self.children.iter().position(|c| &c.name == name))
-                .collect();
-            match req.action.as_str() {
-                "restart" if !idx.is_empty() => {
-                    tracing::warn!(sim_s = now, request = %req.text, source = %req.source, targets = ?req.targets, "restart requested");
-                    self.restart_now(&idx)?;
-                    let record = FaultRecord {
-                        sim_s: now,
-                        action: format!("{now:.3}:{} ({})", req.text, req.source),
-                        targets: idx.iter().map(|i| self.children[*i].name.clone()).collect(),
-                    };
-                    crate::views::faults::append(&self.run_dir, &record);
-                    self.faults.push(record);
-                }
-                other => {
-                    tracing::warn!(action = other, targets = ?req.targets, "request names nothing to do");
+            let mut answer = crate::requests::Answer {
+                sim_s: now,
+                ..Default::default()
+            };
+            match req.actions() {
+                Err(e) => answer.refused = Some(e),
+                Ok(actions) => {
+                    let mut effects = Vec::new();
+                    for a in &actions {
+                        let view = self.view();
+                        match action::resolve(a, &view, &mut self.rng) {
+                            Ok(e) => effects.extend(e),
+                            Err(why) => answer.refused = Some(why.to_string()),
+                        }
+                    }
+                    tracing::warn!(sim_s = now, request = %req.text, source = %req.source, effects = ?effects, refused = ?answer.refused, "request");
+                    // A request either happens whole or not at all.
+                    if answer.refused.is_some() {
+                        effects.clear();
+                    }
+                    if let Err(e) = self.carry_out(&effects, Source::Tool, now) {
+                        answer.failed = Some(format!("{e:#}"));
+                    }
+                    if !effects.is_empty() {
+                        let record = FaultRecord {
+                            sim_s: now,
+                            action: format!("{now:.3}:{} ({})", req.text, req.source),
+                            targets: subjects(&effects),
+                        };
+                        crate::views::faults::append_line(
+                            &self.run_dir,
+                            &crate::views::faults::FaultLine {
+                                wall_us: bus::logfmt::wall_us(),
+                                sim_s: now,
+                                action: record.action.clone(),
+                                kind: actions.first().map(|a| a.name()).unwrap_or("").into(),
+                                targets: record.targets.clone(),
+                                source: req.source.clone(),
+                            },
+                        );
+                        self.faults.push(record);
+                    }
+                    answer.effects = effects.iter().map(|e| e.to_string()).collect();
                 }
             }
-            // Only now: the tool that waits for this sees the restart done and recorded.
+            // Recorded before processes.json shows the change, so a view that sees the new
+            // state finds the fault line too.
+            self.write_processes();
+            if req.answer {
+                crate::requests::answer(&path, &answer);
+            }
+            // Only now: the tool that waits for this sees the request done and recorded.
             crate::requests::done(&path);
         }
         Ok(())
@@ -1327,8 +1266,7 @@ impl Supervisor {
 
     /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge). The wire is
     /// woken once per batch ([`LauncherBus::notify_can`]).
-    fn send_can(&mut self, node: u8, msg: Message) -> anyhow::Result<()> {
-        let seg = self.segment_of.get(&node).copied().unwrap_or(0);
+    fn send_can(&mut self, seg: u8, msg: Message) -> anyhow::Result<()> {
         let now = self.clock.now().micros();
         let tx = self.bus.can_sender(&self.prefix, seg)?;
         tx.publish(now, Body::Can(msg.to_frame()))?;
@@ -1551,18 +1489,8 @@ impl Supervisor {
             .read_stats("world")
             .map(|s| s.extra["shape"].clone())
             .filter(|v| !v.is_null());
-        // Timeline reconfigurations plus those `ckbot chaos reconfigure` made live.
+        // The timeline's and those `ckbot chaos reconfigure` asked for (both carried out here).
         let mut reconfigurations = self.reconfigurations.clone();
-        reconfigurations.extend(
-            crate::views::faults::read(&self.run_dir)
-                .into_iter()
-                .filter(|l| l.source == "chaos" && l.kind == "reconfigure")
-                .map(|l| crate::summary::Reconfiguration {
-                    sim_s: l.sim_s,
-                    config: l.action.rsplit(':').next().unwrap_or("").to_string(),
-                    source: "chaos".into(),
-                }),
-        );
         reconfigurations.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
         Summary {
             recognition,
@@ -1584,18 +1512,9 @@ impl Supervisor {
             coordinator_changes: self.coordinator_changes,
             decisions: self.decisions(),
             faults: {
-                // The launcher's own timeline plus what `ckbot chaos` injected live.
+                // The timeline's and what tools asked for live (`ckbot chaos`, `ckbot top`'s
+                // restart): every one was carried out here.
                 let mut f = self.faults.clone();
-                f.extend(
-                    crate::views::faults::read(&self.run_dir)
-                        .into_iter()
-                        .filter(|l| l.source == "chaos")
-                        .map(|l| FaultRecord {
-                            sim_s: l.sim_s,
-                            action: l.action,
-                            targets: l.targets,
-                        }),
-                );
                 f.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
                 f
             },
@@ -1653,34 +1572,78 @@ impl Child {
     }
 }
 
-/// The control-channel form of a module or receiver fault aimed at `node` (`None` for the
-/// actions that are not carried by a control channel).
-pub fn fault_cmd(action: &Action, node: u8, seed: u64) -> Option<FaultCmd> {
-    let seed = seed ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    Some(match action {
-        Action::Drop { rate, .. } => FaultCmd::Drop {
-            rate_ppm: rate.0,
-            seed,
-        },
-        Action::Corrupt { rate, .. } => FaultCmd::Corrupt {
-            rate_ppm: rate.0,
-            seed,
-        },
-        Action::Lie { byte, .. } => FaultCmd::Lie { byte: *byte },
-        Action::IrBreak { ports, .. } => {
-            let mut set = bus::PortSet::empty();
-            for p in ports {
-                set.insert(*p).ok()?;
-            }
-            FaultCmd::IrBreak { node, ports: set }
+/// Who asked for an action, which decides what a kill means (see [`Supervisor::carry_out`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Source {
+    Timeline,
+    /// A tool through the request folder (`ckbot chaos`, `ckbot top`).
+    Tool,
+}
+
+impl Source {
+    fn word(self) -> &'static str {
+        match self {
+            Source::Timeline => "timeline",
+            Source::Tool => "chaos",
         }
-        Action::IrNoise { rate, .. } => FaultCmd::IrNoise {
-            node,
-            rate_ppm: rate.0,
-        },
-        Action::Heal => FaultCmd::Heal,
-        _ => return None,
-    })
+    }
+}
+
+/// The processes effects are about, once each in order, for the record.
+fn subjects(effects: &[Effect]) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for e in effects {
+        let name = e.subject().to_string();
+        if !out.contains(&name) {
+            out.push(name);
+        }
+    }
+    out
+}
+
+/// Whether the kernel has process `pid` stopped (SIGSTOP): state `T` in `/proc/<pid>/stat`.
+fn stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| crate::views::proc_state(&s))
+        == Some('T')
+}
+
+/// What the supervisor knows of one child when it builds its view of the swarm.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChildState {
+    pub name: ProcessName,
+    /// A module's CAN segment (0 for the other processes).
+    pub segment: u8,
+    /// It has a pid (spawned and not reaped).
+    pub running: bool,
+    /// SIGSTOPped (by the supervisor, or seen stopped by the kernel).
+    pub stopped: bool,
+}
+
+/// The supervisor's view of the swarm from its children and the world's truth of which modules
+/// are plugged in: pure, so a test can hold it against the simulation's `Sim::view`.
+pub fn swarm_view(children: &[ChildState], plugged: &BTreeSet<u8>) -> SwarmView {
+    let mut modules = Vec::new();
+    let mut others = Vec::new();
+    for c in children {
+        match c.name {
+            ProcessName::Module(node) => modules.push(action::ModuleView {
+                node,
+                segment: c.segment,
+                alive: c.running,
+                // A reaped process is no longer stopped, whatever the last signal was.
+                paused: c.running && c.stopped,
+                plugged: plugged.contains(&node),
+            }),
+            name => others.push(action::ProcessView {
+                name,
+                alive: c.running,
+                paused: c.running && c.stopped,
+            }),
+        }
+    }
+    SwarmView::new(modules, others)
 }
 
 /// A cut as the four samples of the wire's control channel (one window of node ids each; the

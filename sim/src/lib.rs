@@ -280,11 +280,13 @@ impl Sim {
             .iter()
             .map(|(n, s)| {
                 let plugged = self.world.is_plugged(*n);
+                let alive = s.alive || !plugged;
                 ModuleView {
                     node: *n,
                     segment: s.segment,
-                    alive: s.alive || !plugged,
-                    paused: s.paused,
+                    alive,
+                    // A dead process is not stopped, whatever its last signal was.
+                    paused: alive && s.paused,
                     plugged,
                 }
             })

@@ -478,6 +478,7 @@ fn restart(dir: &Path, row: &Row) -> String {
         targets: vec![row.name.clone()],
         text: format!("restart:{}", row.name),
         source: "top".into(),
+        answer: false,
     };
     match crate::requests::submit(dir, &req) {
         Ok(path) if crate::requests::wait_taken(&path, Duration::from_secs(2)) => {
