@@ -1,6 +1,6 @@
 //! `.ckbot` robot files: import and export.
 //!
-//! The format comes from the CKBot simulator community (see `../shared/ckbot-configs/README.md`).
+//! The format comes from the CKBot simulator community (see `recognition/library/README.md`).
 //! Sections start with a header line (`ConfigName:`, `ConnMatrix:`, `RelativeOffset:`,
 //! `RelativeRotation:`, `ForwardVector:`, `Gaits:`). Inside `Gaits:` come `Gain G`, optionally one
 //! `Type` line that holds for every gait (the older layout), then `Gait N` blocks, each optionally

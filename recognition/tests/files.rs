@@ -1,5 +1,6 @@
-//! The shared `.ckbot` files: all load (Loop6 rejected naming file and line), round-trip through
-//! export, and recognise themselves under 100 random relabellings.
+//! The vendored `.ckbot` files (`library/`, and `tests/data/` for the malformed one): they are
+//! the upstream bytes, all load (Loop6 rejected naming file and line), round-trip through export,
+//! and recognise themselves under 100 random relabellings.
 
 use std::path::{Path, PathBuf};
 
@@ -9,6 +10,24 @@ use recognition::{Library, Method};
 
 fn library_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("library")
+}
+
+/// A folder in the temp dir that is removed when the test ends, also when it panics.
+struct TempFolder(PathBuf);
+
+impl TempFolder {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempFolder(dir)
+    }
+}
+
+impl Drop for TempFolder {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 fn files() -> Vec<PathBuf> {
@@ -22,7 +41,7 @@ fn files() -> Vec<PathBuf> {
 }
 
 #[test]
-fn every_shared_file_loads_and_round_trips() {
+fn every_vendored_file_loads_and_round_trips() {
     let names: Vec<String> = files()
         .iter()
         .map(|p| p.file_stem().unwrap().to_string_lossy().into_owned())
@@ -109,12 +128,10 @@ fn loop6_is_rejected_naming_file_and_line() {
     assert!(msg.contains("Loop6.ckbot:8:"), "{msg}");
     assert!(msg.contains("not square"), "{msg}");
     // A library folder holding it skips it and says why; the other files still load.
-    let dir = std::env::temp_dir().join(format!("ckbot-rec-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::copy(&p, dir.join("Loop6.ckbot")).unwrap();
-    std::fs::copy(library_dir().join("Snake.ckbot"), dir.join("Snake.ckbot")).unwrap();
-    let (lib, skipped) = Library::load_dir(&dir).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
+    let dir = TempFolder::new("ckbot-rec-test");
+    std::fs::copy(&p, dir.0.join("Loop6.ckbot")).unwrap();
+    std::fs::copy(library_dir().join("Snake.ckbot"), dir.0.join("Snake.ckbot")).unwrap();
+    let (lib, skipped) = Library::load_dir(&dir.0).unwrap();
     assert_eq!(lib.len(), 1);
     assert_eq!(skipped.len(), 1);
     assert_eq!(skipped[0].line, 8);
@@ -167,29 +184,47 @@ fn tee_and_teestationary_are_twins() {
     assert_eq!(rs.same_shape, r.same_shape);
 }
 
+/// FNV-1a, 64 bits: enough to notice an edited copy, and no dependency for one test.
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
 #[test]
-fn library_copies_match_the_shared_folder_when_present() {
-    // The shared folder sits beside the repository on the development machine; elsewhere this
-    // test has nothing to compare and passes trivially.
-    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/ckbot-configs");
-    let Ok(rd) = std::fs::read_dir(&shared) else {
-        return;
-    };
-    let mut seen = 0;
-    for e in rd {
-        let p = e.unwrap().path();
-        if p.extension().is_none_or(|x| x != "ckbot") {
-            continue;
-        }
-        seen += 1;
-        let name = p.file_name().unwrap();
-        if name == "Loop6.ckbot" {
-            assert_eq!(ckbot::load(&p).unwrap_err().line, 8);
-            continue;
-        }
-        ckbot::load(&p).unwrap_or_else(|e| panic!("{e}"));
-        let copy = library_dir().join(name);
-        assert_eq!(std::fs::read(&p).unwrap(), std::fs::read(copy).unwrap());
+fn the_copies_are_the_upstream_files_byte_for_byte() {
+    // `tests/data/vendored.txt` lists each upstream file as copied; a copy that an editor or a
+    // line-ending conversion touched no longer has its real quirks and fails here.
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let manifest = std::fs::read_to_string(data.join("vendored.txt")).unwrap();
+    let mut listed = Vec::new();
+    for line in manifest.lines().filter(|l| !l.starts_with('#')) {
+        let [name, len, hash] = line.split(' ').collect::<Vec<_>>()[..] else {
+            panic!("vendored.txt: bad line {line:?}");
+        };
+        let path = if name == "Loop6.ckbot" {
+            data.join(name)
+        } else {
+            library_dir().join(name)
+        };
+        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert_eq!(bytes.len().to_string(), len, "{name}: length");
+        assert_eq!(format!("{:016x}", fnv1a64(&bytes)), hash, "{name}: content");
+        listed.push(name.to_string());
     }
-    assert_eq!(seen, 14);
+    // Every library file is listed, and the known quirks are really in the copies.
+    let mut in_library: Vec<String> = files()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    in_library.push("Loop6.ckbot".into());
+    in_library.sort();
+    assert_eq!(listed, in_library);
+    let tap = std::fs::read(library_dir().join("Tap.ckbot")).unwrap();
+    assert_ne!(tap.last(), Some(&b'\n'), "Tap.ckbot has no final newline");
+    let snake = std::fs::read_to_string(library_dir().join("Snake.ckbot")).unwrap();
+    assert!(
+        snake.lines().any(|l| l.ends_with(' ')),
+        "Snake.ckbot has trailing spaces"
+    );
 }

@@ -1709,8 +1709,13 @@ mod tests {
         );
     }
 
-    fn shared_configs() -> PathBuf {
-        builtin_dir().join("../../shared/ckbot-configs")
+    /// The vendored `.ckbot` library and the malformed test file, inside the repository.
+    fn ckbot_library() -> PathBuf {
+        builtin_dir().join("../recognition/library")
+    }
+
+    fn ckbot_testdata() -> PathBuf {
+        builtin_dir().join("../recognition/tests/data")
     }
 
     #[test]
@@ -1799,11 +1804,11 @@ mod tests {
 
     #[test]
     fn a_ckbot_file_is_a_scenario_and_a_bad_one_names_its_file_and_line() {
-        let s = Scenario::resolve(shared_configs().join("Plus2.ckbot").to_str().unwrap()).unwrap();
+        let s = Scenario::resolve(ckbot_library().join("Plus2.ckbot").to_str().unwrap()).unwrap();
         assert_eq!(s.name, "recognize");
         assert_eq!(s.modules.len(), 8);
         assert_eq!(s.links.len(), 7);
-        let loop6 = shared_configs().join("Loop6.ckbot");
+        let loop6 = ckbot_testdata().join("Loop6.ckbot");
         let e = Scenario::resolve(loop6.to_str().unwrap()).unwrap_err();
         let msg = e.to_string();
         assert!(msg.contains("Loop6.ckbot:8:"), "{msg}");
