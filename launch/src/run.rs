@@ -215,7 +215,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         },
         ("recognize", None) => {
             return bad_input(
-                "recognize needs --config <file.ckbot> (e.g. ckbot launch recognize --config ../shared/ckbot-configs/Tee.ckbot)",
+                "recognize needs --config <file.ckbot> (e.g. ckbot launch recognize --config recognition/library/Tee.ckbot)",
             );
         }
         (_, Some(_)) => {
@@ -1272,7 +1272,8 @@ impl Supervisor {
             match req.action.as_str() {
                 "restart" if !idx.is_empty() => {
                     tracing::warn!(sim_s = now, request = %req.text, source = %req.source, targets = ?req.targets, "restart requested");
-                    self.restart_now(&idx)?;
+                    // The line first: whoever sees the new count in processes.json (which
+                    // restart_now rewrites) must also find the restart in faults.jsonl.
                     let record = FaultRecord {
                         sim_s: now,
                         action: format!("{now:.3}:{} ({})", req.text, req.source),
@@ -1280,6 +1281,7 @@ impl Supervisor {
                     };
                     crate::views::faults::append(&self.run_dir, &record);
                     self.faults.push(record);
+                    self.restart_now(&idx)?;
                 }
                 other => {
                     tracing::warn!(action = other, targets = ?req.targets, "request names nothing to do");
