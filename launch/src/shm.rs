@@ -33,10 +33,25 @@ fn walk(dir: &Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
 
 /// Removes the run's files; returns how many could not be removed.
 pub fn remove(prefix: &str) -> usize {
-    files_of(prefix)
-        .into_iter()
+    let files = files_of(prefix);
+    let failed = files
+        .iter()
         .filter(|p| std::fs::remove_file(p).is_err())
-        .count()
+        .count();
+    // A node that died without cleaning up leaves its folder `/tmp/iceoryx2/nodes/<id>/`
+    // holding only files of the prefix: once they are gone the folder is ours and empty.
+    // `remove_dir` fails on a folder that still holds anything, so no other run loses a file.
+    let root = Path::new("/tmp/iceoryx2");
+    for p in &files {
+        if let Some(parent) = p.parent()
+            && parent.starts_with(root)
+            && parent.parent() != Some(root)
+            && parent != root
+        {
+            let _ = std::fs::remove_dir(parent);
+        }
+    }
+    failed
 }
 
 /// Processes that carry `CKBOT_PREFIX=<prefix>` in their environment (children of the run).
