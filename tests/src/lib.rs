@@ -1,18 +1,161 @@
 //! Helpers for end-to-end tests that start real swarms: run folders, waiting for conditions
 //! with a deadline (never fixed sleeps), reading a run's files, and cleaning `/dev/shm`.
-//! Robot runs (issue 7): the shared `.ckbot` files, the controller's recognition entries, the
+//! Robot runs (issue 7): the vendored `.ckbot` files, the controller's recognition entries, the
 //! modules' downloaded gait columns and the world's truth, read from the stats files.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// A fresh run folder for one test.
-pub fn run_dir(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ckbot-e2e-{test}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp run dir");
-    dir
+/// A fresh run folder for one test (`ckbot-e2e-<test>-<random>` in the temp dir).
+///
+/// Dropping it, which happens on success and while a failing test unwinds, leaves nothing
+/// behind: a launcher still running with this folder is killed (its children follow by
+/// `PR_SET_PDEATHSIG`; stragglers are killed by their `CKBOT_PREFIX`), the run's iceoryx2 files
+/// in `/dev/shm` and `/tmp/iceoryx2` go, and so does the folder.
+pub struct RunDir {
+    dir: tempfile::TempDir,
+}
+
+pub fn run_dir(test: &str) -> RunDir {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("ckbot-e2e-{test}-"))
+        .tempdir()
+        .expect("temp run dir");
+    RunDir { dir }
+}
+
+impl RunDir {
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl std::ops::Deref for RunDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl AsRef<Path> for RunDir {
+    fn as_ref(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for RunDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.dir.path().as_os_str()
+    }
+}
+
+impl Drop for RunDir {
+    fn drop(&mut self) {
+        let mut prefixes: Vec<String> = processes(self.path())
+            .and_then(|v| v["prefix"].as_str().map(str::to_string))
+            .into_iter()
+            .collect();
+        for pid in processes_with_arg(self.path()) {
+            // A launcher that had not written processes.json yet may have children already:
+            // they name its pid and carry the prefix in their environment.
+            prefixes.extend(children_prefixes(pid));
+            // SAFETY: a process this test started (its command line names this run folder).
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        }
+        prefixes.sort();
+        prefixes.dedup();
+        for prefix in &prefixes {
+            let gone = wait_for(Duration::from_secs(5), || {
+                launch::shm::processes_of(prefix).is_empty()
+            });
+            if !gone {
+                for pid in launch::shm::processes_of(prefix) {
+                    // SAFETY: a child of this test's launcher (it carries the run's prefix).
+                    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+                }
+                wait_for(Duration::from_secs(5), || {
+                    launch::shm::processes_of(prefix).is_empty()
+                });
+            }
+            launch::shm::remove(prefix);
+        }
+        // The TempDir field removes the folder after this.
+    }
+}
+
+/// Run folders kept in statics (shared by several tests of one binary): statics are never
+/// dropped, so these are cleaned when the test binary exits.
+static AT_EXIT: std::sync::Mutex<Vec<RunDir>> = std::sync::Mutex::new(Vec::new());
+
+extern "C" fn clean_at_exit() {
+    if let Ok(mut dirs) = AT_EXIT.lock() {
+        dirs.clear();
+    }
+}
+
+/// A run folder that lives until the test binary exits (passed or failed), then is cleaned as
+/// a dropped [`RunDir`] is. For a finished run shared by the tests of one file.
+pub fn run_dir_until_exit(test: &str) -> PathBuf {
+    static REGISTERED: std::sync::Once = std::sync::Once::new();
+    // SAFETY: registers a plain function; libtest's exit (on success and on failure) runs it.
+    REGISTERED.call_once(|| unsafe {
+        libc::atexit(clean_at_exit);
+    });
+    let dir = run_dir(test);
+    let path = dir.path().to_path_buf();
+    AT_EXIT.lock().unwrap_or_else(|e| e.into_inner()).push(dir);
+    path
+}
+
+/// Live processes one of whose arguments is `dir` (the launchers and views of a run).
+fn processes_with_arg(dir: &Path) -> Vec<u32> {
+    let want = [
+        dir.as_os_str().as_encoded_bytes().to_vec(),
+        dir.canonicalize()
+            .map(|d| d.as_os_str().as_encoded_bytes().to_vec())
+            .unwrap_or_default(),
+    ];
+    let me = std::process::id();
+    let Ok(proc_dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    proc_dir
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|&pid| pid != me && alive(pid))
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|cmd| {
+                cmd.split(|b| *b == 0)
+                    .any(|arg| !arg.is_empty() && want.iter().any(|w| w == arg))
+            })
+        })
+        .collect()
+}
+
+/// The `CKBOT_PREFIX` of the processes whose `CKBOT_PARENT_PID` is `parent`.
+fn children_prefixes(parent: u32) -> Vec<String> {
+    let parent_kv = format!("CKBOT_PARENT_PID={parent}");
+    let Ok(proc_dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    for e in proc_dir.flatten() {
+        let Ok(env) = std::fs::read(e.path().join("environ")) else {
+            continue;
+        };
+        let vars: Vec<&[u8]> = env.split(|b| *b == 0).collect();
+        if !vars.contains(&parent_kv.as_bytes()) {
+            continue;
+        }
+        if let Some(p) = vars.iter().find_map(|kv| {
+            kv.strip_prefix(b"CKBOT_PREFIX".as_slice())?
+                .strip_prefix(b"=")
+        }) {
+            found.push(String::from_utf8_lossy(p).into_owned());
+        }
+    }
+    found
 }
 
 /// Waits until `cond` holds or `timeout` passes; returns whether it held.
@@ -155,9 +298,14 @@ pub fn run_prefix(dir: &Path) -> String {
         .to_string()
 }
 
-/// The shared `.ckbot` configurations (`../shared/ckbot-configs` from the repo root).
-pub fn shared_configs() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/ckbot-configs")
+/// The vendored `.ckbot` configurations (the recognition library, inside the repository).
+pub fn ckbot_library() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../recognition/library")
+}
+
+/// `.ckbot` files that are test data, not library entries (the malformed `Loop6.ckbot`).
+pub fn ckbot_testdata() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../recognition/tests/data")
 }
 
 /// The recognition entries (one per discovery) the submodule controller of a run reports.

@@ -189,11 +189,11 @@ fn run_until(
 }
 
 #[test]
-fn every_shared_configuration_is_discovered_recognised_and_plays_its_mapped_columns() {
+fn every_library_configuration_is_discovered_recognised_and_plays_its_mapped_columns() {
     let _one = one_swarm();
     let lib = library();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(shared_configs())
-        .expect("../shared/ckbot-configs")
+    let mut files: Vec<PathBuf> = std::fs::read_dir(ckbot_library())
+        .expect("recognition/library")
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "ckbot"))
         .filter(|p| recognition::ckbot::load(p).is_ok())
@@ -246,13 +246,12 @@ fn every_shared_configuration_is_discovered_recognised_and_plays_its_mapped_colu
             entry["can_frames"],
             entry["matched"]
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
 
 #[test]
 fn a_malformed_ckbot_file_is_rejected_with_its_file_and_line() {
-    let loop6 = shared_configs().join("Loop6.ckbot");
+    let loop6 = ckbot_testdata().join("Loop6.ckbot");
     let out = Command::new(EXE)
         .args(["launch", "recognize", "--config"])
         .arg(&loop6)
@@ -368,7 +367,6 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
     );
     // Spares were unplugged and are not counted in membership at the end.
     assert!(summary["membership_agreed_sim_s"].as_f64().is_some());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -431,7 +429,6 @@ fn a_broken_ir_port_is_reported_as_a_missing_sighting_not_a_wrong_shape() {
             .iter()
             .any(|f| f["action"] == at.as_str())
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -484,7 +481,6 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
     for id in &ids {
         assert!(module_gait(&dir, *id).is_null(), "{id:#04x} got a gait");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -563,7 +559,6 @@ fn chaos_reconfigure_reshapes_a_live_robot_and_ps_shows_the_controller() {
     let recs = summary["reconfigurations"].as_array().unwrap();
     assert_eq!(recs.len(), 2, "{recs:?}");
     assert!(recs.iter().all(|r| r["source"] == "chaos"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -40,7 +40,7 @@ fn json_lines(text: &str) -> Vec<serde_json::Value> {
 fn finished_run() -> &'static Path {
     static RUN: OnceLock<PathBuf> = OnceLock::new();
     RUN.get_or_init(|| {
-        let dir = run_dir("views-finished");
+        let dir = run_dir_until_exit("views-finished");
         let child = spawn_launch(
             EXE,
             "caterpillar7",
@@ -550,16 +550,40 @@ fn live_run_logs_follow_dump_follow_and_replay() {
     );
 }
 
-fn tmux(socket: &str, args: &[&str]) -> std::process::Output {
+/// A tmux server of this test's own, on a socket inside the run folder; dropping it (also
+/// while a failing test unwinds) kills the server, so no server or socket outlives the test.
+struct Tmux(PathBuf);
+
+impl Tmux {
+    fn new(dir: &Path) -> Self {
+        Tmux(dir.join("tmux.sock"))
+    }
+}
+
+impl std::ops::Deref for Tmux {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = tmux(&self.0, &["kill-server"]);
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+fn tmux(socket: &Path, args: &[&str]) -> std::process::Output {
     Command::new("tmux")
-        .arg("-L")
+        .arg("-S")
         .arg(socket)
         .args(args)
         .output()
         .expect("tmux")
 }
 
-fn pane(socket: &str) -> String {
+fn pane(socket: &Path) -> String {
     String::from_utf8_lossy(&tmux(socket, &["capture-pane", "-p", "-t", "top"]).stdout).into_owned()
 }
 
@@ -585,7 +609,7 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
         wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
         "caterpillar formed"
     );
-    let socket = format!("ckbot-views-{}", std::process::id());
+    let socket = Tmux::new(&dir);
     let cmd = format!("{EXE} top --run-dir {} --refresh-ms 200", dir.display());
     let started = tmux(
         &socket,
@@ -666,7 +690,19 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
             })
     });
     let rejoined = wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
-    let faults = std::fs::read_to_string(dir.join("faults.jsonl")).unwrap_or_default();
+    // top appends its own lines and the launcher its restart line, each in its own process:
+    // wait (deadline) until all four are there rather than reading the file once.
+    let expected = [
+        "restart:module-0x17 (top)".to_string(),
+        "\"kind\":\"pause\"".to_string(),
+        "\"kind\":\"resume\"".to_string(),
+        "\"kind\":\"kill\"".to_string(),
+    ];
+    let mut faults = String::new();
+    wait_for(Duration::from_secs(10), || {
+        faults = std::fs::read_to_string(dir.join("faults.jsonl")).unwrap_or_default();
+        expected.iter().all(|e| faults.contains(e.as_str()))
+    });
     tmux(&socket, &["send-keys", "-t", "top", "q"]);
     let quit = wait_for(Duration::from_secs(10), || {
         !tmux(&socket, &["has-session", "-t", "top"])
