@@ -1,6 +1,7 @@
 //! End-to-end tests of the substrate with real processes: launch, membership, summary,
 //! signals to the launcher, isolation of runs, malformed input on the bus and in files.
 
+use std::path::Path;
 use std::time::Duration;
 
 use tests::*;
@@ -155,12 +156,23 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = finish(child, Duration::from_secs(5));
     let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
+    // Killed nodes cannot clean up: their iceoryx2 node folders hold the run's files until
+    // the cleanup removes the files and then the folders they leave empty.
+    let node_dirs: std::collections::BTreeSet<_> = shm_files(&prefix)
+        .iter()
+        .filter_map(|p| p.parent().map(Path::to_path_buf))
+        .filter(|d| d.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
+        .collect();
     clean_shm(&prefix);
     assert!(
         gone,
         "children still alive 2 s after the launcher died: {:?}",
         pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
     );
+    assert!(!node_dirs.is_empty(), "killed nodes left their folders");
+    let left: Vec<_> = node_dirs.iter().filter(|d| d.exists()).collect();
+    assert!(left.is_empty(), "node folders left behind: {left:?}");
+    assert!(shm_files(&prefix).is_empty());
 }
 
 #[test]
