@@ -194,7 +194,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         },
         ("recognize", None) => {
             return bad_input(
-                "recognize needs --config <file.ckbot> (e.g. ckbot launch recognize --config ../shared/ckbot-configs/Tee.ckbot)",
+                "recognize needs --config <file.ckbot> (e.g. ckbot launch recognize --config recognition/library/Tee.ckbot)",
             );
         }
         (_, Some(_)) => {
