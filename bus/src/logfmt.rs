@@ -55,9 +55,9 @@ fn sim_s() -> Value {
 
 /// Node id from a process name `module-0x12` (other roles have none).
 pub fn node_of_name(name: &str) -> Option<u8> {
-    let hex = name.strip_prefix("module-")?;
-    let hex = hex.strip_prefix("0x").unwrap_or(hex);
-    u8::from_str_radix(hex, 16).ok()
+    name.parse::<crate::names::ProcessName>()
+        .ok()
+        .and_then(|p| p.node())
 }
 
 struct Fields<'a>(&'a mut Map<String, Value>, Option<&'a mut String>);

@@ -1,14 +1,38 @@
 //! `ckbot broadcast <command>`: make a live run's broadcaster boards send a command, as the
-//! seed's user did with the joystick. Recorded in `<run>/broadcasts.jsonl` for the summary.
+//! dissertation's user did with the joystick. Recorded in `<run>/broadcasts.jsonl` (one
+//! [`BroadcastLine`] each) for the summary and the views.
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use clap::Args;
+use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
 use bus::transport::{self, Sender, Shape};
-use bus::{Body, Origin, SimClock};
+use bus::{Body, Origin, ProcessName};
+
+use crate::rundir::RunDir;
+
+/// One line of `broadcasts.jsonl`: the boards sent `command` from `sim_s` on.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BroadcastLine {
+    pub sim_s: f64,
+    /// The command's name (`walk`).
+    pub command: String,
+    /// Its IR byte.
+    pub byte: u8,
+}
+
+/// Every broadcast given to a run, in the order given (a line that does not parse, such as
+/// one being written, is skipped).
+pub fn read(run: &RunDir) -> Vec<BroadcastLine> {
+    std::fs::read_to_string(run.broadcasts_path())
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
 
 #[derive(Args, Debug)]
 pub struct BroadcastArgs {
@@ -29,31 +53,21 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
         );
         return Ok(crate::EXIT_BAD_INPUT as i32);
     };
-    let Some(dir) = args.run_dir.clone().or_else(crate::ps::newest_run) else {
-        eprintln!("ckbot broadcast: no run folder given and none under runs/");
-        return Ok(crate::EXIT_BAD_INPUT as i32);
-    };
-    let procs: serde_json::Value = match std::fs::read_to_string(dir.join("processes.json"))
-        .map(|t| serde_json::from_str(&t))
-    {
-        Ok(Ok(v)) => v,
-        _ => {
-            eprintln!(
-                "ckbot broadcast: {} has no readable processes.json",
-                dir.display()
-            );
+    let dir = match RunDir::given_or_newest(args.run_dir.as_deref()) {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("ckbot broadcast: {e}");
             return Ok(crate::EXIT_BAD_INPUT as i32);
         }
     };
-    let Some(prefix) = procs["prefix"].as_str() else {
-        eprintln!(
-            "ckbot broadcast: {}/processes.json names no prefix",
-            dir.display()
-        );
-        return Ok(crate::EXIT_BAD_INPUT as i32);
+    let (procs, clock) = match (dir.processes(), dir.clock()) {
+        (Ok(p), Ok(c)) => (p, c),
+        (Err(e), _) | (_, Err(e)) => {
+            eprintln!("ckbot broadcast: {e}");
+            return Ok(crate::EXIT_BAD_INPUT as i32);
+        }
     };
-    let clock: SimClock =
-        serde_json::from_str(&std::fs::read_to_string(bus::process::clock_path(&dir))?)?;
+    let prefix = procs.prefix.as_str();
     let node = transport::create_node(prefix, &format!("broadcast-{}", std::process::id()))?;
     let mut tx = Sender::open(
         &node,
@@ -63,11 +77,10 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
     )?;
     // A sample whose publisher goes away before the subscriber read it is lost with it, so
     // keep publishing (boards repeat anyway) until the world acknowledges it in its stats.
-    let world_stats = dir.join("stats").join("world.json");
     let acked = || {
-        bus::stats::ProcessStats::read_from(&world_stats)
+        dir.stats(ProcessName::World)
             .ok()
-            .and_then(|s| s.extra["control_received"].as_u64())
+            .and_then(|s| s.extra.get("control_received").and_then(|v| v.as_u64()))
             .unwrap_or(0)
     };
     let before = acked();
@@ -91,22 +104,23 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
     if !delivered {
         eprintln!(
             "ckbot broadcast: the world of {} did not acknowledge the command within 5 s (is the run alive?)",
-            dir.display()
+            dir.path().display()
         );
         return Ok(crate::EXIT_RUN_FAILED as i32);
     }
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(dir.join("broadcasts.jsonl"))?;
-    writeln!(
-        log,
-        "{}",
-        serde_json::json!({ "sim_s": now.as_secs_f64(), "command": args.command, "byte": byte })
-    )?;
+        .open(dir.broadcasts_path())?;
+    let line = BroadcastLine {
+        sim_s: now.as_secs_f64(),
+        command: args.command.clone(),
+        byte,
+    };
+    writeln!(log, "{}", serde_json::to_string(&line)?)?;
     println!(
         "boards of {} send {} ({byte:#04x}) from {:.2} s sim",
-        dir.display(),
+        dir.path().display(),
         args.command,
         now.as_secs_f64()
     );

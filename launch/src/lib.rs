@@ -9,6 +9,7 @@ pub mod experiment;
 pub mod ps;
 pub mod requests;
 pub mod run;
+pub mod rundir;
 pub mod shm;
 pub mod summary;
 pub mod views;

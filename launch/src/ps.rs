@@ -1,8 +1,17 @@
 //! `ckbot ps`: the processes of a run, live or finished.
+//!
+//! A row per child of the launcher from `processes.json`, its state checked against the
+//! process table now (a paused process shows `paused` whoever paused it: `/proc` says `T`),
+//! and its counters from its stats file.
 
 use std::path::PathBuf;
 
 use clap::Args;
+use serde::Serialize;
+
+use bus::ProcessName;
+
+use crate::rundir::{ExitStatus, ProcessState, Role, RunDir};
 
 #[derive(Args, Debug)]
 pub struct PsArgs {
@@ -14,93 +23,88 @@ pub struct PsArgs {
     pub json: bool,
 }
 
+/// One row of `ckbot ps` (the `--json` output is a list of these).
+#[derive(Clone, Debug, Serialize)]
+pub struct PsRow {
+    pub name: ProcessName,
+    pub role: Role,
+    pub pid: Option<u32>,
+    pub node_id: Option<u8>,
+    pub virtual_id: Option<u8>,
+    /// running / paused (SIGSTOP) / backoff (the supervisor restarts it soon) / exited.
+    pub state: ProcessState,
+    pub restarts: u32,
+    pub last_exit: ExitStatus,
+    pub sim_s: Option<f64>,
+    pub frames_tx: Option<u64>,
+    pub frames_rx: Option<u64>,
+}
+
 /// The newest run folder under `runs/` (names start with a UTC timestamp, so they sort by time).
 pub fn newest_run() -> Option<PathBuf> {
-    let mut runs: Vec<PathBuf> = std::fs::read_dir("runs")
-        .ok()?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.join("processes.json").exists())
-        .collect();
-    runs.sort();
-    runs.pop()
+    RunDir::newest_under(std::path::Path::new(crate::rundir::RUNS))
+        .ok()
+        .map(|r| r.path().to_path_buf())
+}
+
+/// The rows of a run now.
+pub fn rows(dir: &RunDir) -> Result<Vec<PsRow>, crate::rundir::RunDirError> {
+    Ok(dir
+        .processes()?
+        .processes
+        .into_iter()
+        .map(|p| {
+            let stats = dir.stats(p.name).ok();
+            PsRow {
+                name: p.name,
+                role: p.role,
+                pid: p.pid,
+                node_id: p.node_id,
+                virtual_id: stats.as_ref().and_then(|s| s.virtual_id),
+                state: p.observed_state(),
+                restarts: p.restarts,
+                last_exit: p.last_exit,
+                sim_s: stats.as_ref().map(|s| s.sim_s),
+                frames_tx: stats.as_ref().map(|s| s.frames_tx),
+                frames_rx: stats.as_ref().map(|s| s.frames_rx),
+            }
+        })
+        .collect())
 }
 
 pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
-    let Some(dir) = args.run_dir.clone().or_else(newest_run) else {
-        eprintln!("ckbot ps: no run folder given and none under runs/");
-        return Ok(crate::EXIT_BAD_INPUT as i32);
-    };
-    let path = dir.join("processes.json");
-    let text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
+    let rows = match RunDir::given_or_newest(args.run_dir.as_deref())
+        .and_then(|dir| rows(&dir).map(|r| (dir, r)))
+    {
+        Ok(r) => r,
         Err(e) => {
-            eprintln!("ckbot ps: {}: {e}", path.display());
+            eprintln!("ckbot ps: {e}");
             return Ok(crate::EXIT_BAD_INPUT as i32);
         }
     };
-    let v: serde_json::Value = serde_json::from_str(&text)?;
-    let mut rows = Vec::new();
-    for p in v["processes"].as_array().cloned().unwrap_or_default() {
-        let name = p["name"].as_str().unwrap_or("?").to_string();
-        let pid = p["pid"].as_u64();
-        // The file says what the launcher last saw; check the process table now.
-        let running = pid.is_some_and(|pid| std::path::Path::new(&format!("/proc/{pid}")).exists());
-        let stats =
-            bus::stats::ProcessStats::read_from(&dir.join("stats").join(format!("{name}.json")))
-                .ok();
-        rows.push(serde_json::json!({
-            "name": name,
-            "role": p["role"],
-            "pid": pid,
-            "node_id": p["node_id"],
-            "virtual_id": stats.as_ref().and_then(|s| s.virtual_id),
-            // running / paused (SIGSTOP) / backoff (the supervisor restarts it soon) / exited.
-            "state": match (running, p["state"].as_str()) {
-                (true, Some("paused")) => "paused",
-                (true, _) => "running",
-                (false, Some("backoff")) => "backoff",
-                (false, _) => "exited",
-            },
-            "restarts": p["restarts"],
-            "last_exit": p["last_exit"],
-            "sim_s": stats.as_ref().map(|s| s.sim_s),
-            "frames_tx": stats.as_ref().map(|s| s.frames_tx),
-            "frames_rx": stats.as_ref().map(|s| s.frames_rx),
-        }));
-    }
+    let (dir, rows) = rows;
     if args.json {
         println!("{}", serde_json::to_string(&rows)?);
         return Ok(0);
     }
-    println!("run {}", dir.display());
+    let opt = |v: Option<String>| v.unwrap_or_else(|| "-".into());
+    println!("run {}", dir.path().display());
     println!(
         "{:<16} {:<9} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
         "NAME", "ROLE", "PID", "NODE", "VID", "STATE", "RESTARTS", "TX", "RX"
     );
     for r in rows {
-        let opt = |v: &serde_json::Value| {
-            if v.is_null() {
-                "-".to_string()
-            } else {
-                v.to_string()
-            }
-        };
-        let node = r["node_id"]
-            .as_u64()
-            .map(|n| format!("{n:#04x}"))
-            .unwrap_or("-".into());
         println!(
             "{:<16} {:<9} {:>8} {:>6} {:>4} {:<8} {:>8} {:>9} {:>9}",
-            r["name"].as_str().unwrap_or("?"),
-            r["role"].as_str().unwrap_or("?"),
-            opt(&r["pid"]),
-            node,
-            opt(&r["virtual_id"]),
-            r["state"].as_str().unwrap_or("?"),
-            opt(&r["restarts"]),
-            opt(&r["frames_tx"]),
-            opt(&r["frames_rx"]),
+            r.name.to_string(),
+            r.role.to_string(),
+            opt(r.pid.map(|p| p.to_string())),
+            opt(r.node_id.map(|n| format!("{n:#04x}"))),
+            opt(r.virtual_id.map(|v| v.to_string())),
+            r.state.to_string(),
+            r.restarts,
+            opt(r.frames_tx.map(|v| v.to_string())),
+            opt(r.frames_rx.map(|v| v.to_string())),
         );
     }
     Ok(0)

@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 /// One request.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Request {
-    /// What to do: `restart` (the only verb so far).
+    /// What to do: `restart`, or `kill` (an operator's kill: the supervisor holds the process
+    /// dead under `on-failure`, as after a timeline kill).
     pub action: String,
     /// Process names of the run (`module-0x15`, `wire-can0`, `world`).
     pub targets: Vec<String>,

@@ -25,6 +25,7 @@ use bus::wire::Timing;
 use bus::{Body, FaultCmd, Origin, SimClock};
 use scenarios::{Action, RestartPolicy, Scenario, Supervision, Target, TimedAction};
 
+use crate::rundir::{ExitStatus, ProcessRow, ProcessState, ProcessesFile};
 use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
 use crate::{EXIT_BAD_INPUT, EXIT_RUN_FAILED};
 
@@ -150,9 +151,10 @@ struct Child {
     restarts: u32,
     cpu_seconds: f64,
     max_rss_kb: u64,
-    last_exit: String,
+    last_exit: ExitStatus,
     policy: RestartPolicy,
-    /// Killed on purpose by the timeline (not a failure; `on-failure` leaves it dead).
+    /// Killed on purpose by the timeline or an operator's `kill` request (`ckbot top`'s `k`):
+    /// not a failure, `on-failure` leaves it dead.
     held: bool,
     /// SIGSTOPped by the timeline.
     paused: bool,
@@ -160,19 +162,6 @@ struct Child {
     restart_at: Option<f64>,
     /// Sim times of the supervisor's restarts of it (restart intensity).
     restart_log: Vec<f64>,
-    /// Wall clock (µs) of its last death, to match an operator's kill in `faults.jsonl`.
-    died_wall_us: u64,
-}
-
-#[derive(serde::Serialize)]
-struct ProcessRow<'a> {
-    name: &'a str,
-    role: &'a str,
-    pid: Option<u32>,
-    node_id: Option<u8>,
-    restarts: u32,
-    state: &'a str,
-    last_exit: &'a str,
 }
 
 fn utc_stamp() -> String {
@@ -830,8 +819,7 @@ impl Supervisor {
                         c.name, pid, c.last_exit
                     );
                 }
-                c.died_wall_us = bus::logfmt::wall_us();
-                let failure = !c.last_exit.starts_with("exit 0");
+                let failure = !c.last_exit.is_clean();
                 let restart = !block
                     && !self.stopping
                     && match c.policy {
@@ -881,28 +869,10 @@ impl Supervisor {
         let due: Vec<usize> = (0..self.children.len())
             .filter(|i| self.children[*i].restart_at.is_some_and(|t| t <= now))
             .collect();
-        // A kill the operator gave with `ckbot top` is deliberate, like a timeline kill.
-        let operator_kills: Vec<(u64, Vec<String>)> = if due.is_empty() {
-            Vec::new()
-        } else {
-            crate::views::faults::read(&self.run_dir)
-                .into_iter()
-                .filter(|l| l.source == "top" && l.kind == "kill")
-                .map(|l| (l.wall_us, l.targets))
-                .collect()
-        };
         for i in due {
             let c = &mut self.children[i];
             c.restart_at = None;
             if c.pid.is_some() {
-                continue;
-            }
-            if c.policy == RestartPolicy::OnFailure
-                && operator_kills
-                    .iter()
-                    .any(|(w, t)| t.contains(&c.name) && *w + 5_000_000 >= c.died_wall_us)
-            {
-                c.held = true;
                 continue;
             }
             c.restarts += 1;
@@ -923,29 +893,41 @@ impl Supervisor {
         Ok(())
     }
 
+    /// Rewrites `processes.json` (the type every reader parses, [`crate::rundir`]).
     fn write_processes(&self) {
-        let rows: Vec<ProcessRow> = self
+        let processes = self
             .children
             .iter()
-            .map(|c| ProcessRow {
-                name: &c.name,
-                role: c.role.as_str(),
-                pid: c.pid,
-                node_id: c.node_id,
-                restarts: c.restarts,
-                state: match (c.pid.is_some(), c.paused, c.restart_at.is_some()) {
-                    (true, true, _) => "paused",
-                    (true, false, _) => "running",
-                    (false, _, true) => "backoff",
-                    (false, _, false) => "exited",
-                },
-                last_exit: &c.last_exit,
+            .filter_map(|c| {
+                // Names are built by this launcher; one that does not parse is a bug here,
+                // said in the log rather than a run folder no tool can read.
+                let Ok(name) = c.name.parse::<bus::ProcessName>() else {
+                    tracing::error!(name = %c.name, "child with a malformed process name left out of processes.json");
+                    return None;
+                };
+                Some(ProcessRow {
+                    name,
+                    role: crate::rundir::Role::of(name),
+                    pid: c.pid,
+                    node_id: c.node_id,
+                    restarts: c.restarts,
+                    state: match (c.pid.is_some(), c.paused, c.restart_at.is_some()) {
+                        (true, true, _) => ProcessState::Paused,
+                        (true, false, _) => ProcessState::Running,
+                        (false, _, true) => ProcessState::Backoff,
+                        (false, _, false) => ProcessState::Exited,
+                    },
+                    last_exit: c.last_exit,
+                })
             })
             .collect();
-        let tmp = self.run_dir.join("processes.json.tmp");
-        if std::fs::write(&tmp, serde_json::to_vec_pretty(&serde_json::json!({ "launcher_pid": std::process::id(), "prefix": self.prefix, "processes": rows })).unwrap_or_default()).is_ok() {
-            let _ = std::fs::rename(tmp, self.run_dir.join("processes.json"));
-        }
+        let file = ProcessesFile {
+            launcher_pid: std::process::id(),
+            prefix: self.prefix.clone(),
+            processes,
+        };
+        // Best effort: a view's file must never fail a run.
+        let _ = file.write_to(&self.run_dir);
     }
 
     fn read_stats(&self, name: &str) -> Option<ProcessStats> {
@@ -1281,6 +1263,24 @@ impl Supervisor {
                     crate::views::faults::append(&self.run_dir, &record);
                     self.faults.push(record);
                 }
+                // An operator's kill (`ckbot top`'s `k`): the same path as a timeline kill, so
+                // the child is held (`on-failure` leaves it dead) because the request said so.
+                "kill" if !idx.is_empty() => {
+                    for name in &req.targets {
+                        let Some(target) = name.parse().ok().and_then(target_of_process) else {
+                            continue;
+                        };
+                        let text = format!("{now:.3}:{} ({})", req.text, req.source);
+                        self.execute(
+                            &TimedAction {
+                                t: now,
+                                action: Action::Kill(target),
+                                text,
+                            },
+                            now,
+                        )?;
+                    }
+                }
                 other => {
                     tracing::warn!(action = other, targets = ?req.targets, "request names nothing to do");
                 }
@@ -1510,7 +1510,7 @@ impl Supervisor {
                     node_id: node,
                     label: self.labels.get(&node).cloned().flatten(),
                     virtual_id: s.virtual_id,
-                    alive_at_end: c.last_exit.starts_with("exit 0"),
+                    alive_at_end: c.last_exit.is_clean(),
                     restarts: c.restarts,
                     frames_tx: s.frames_tx,
                     frames_rx: s.frames_rx,
@@ -1534,7 +1534,7 @@ impl Supervisor {
                 restarts: c.restarts,
                 cpu_seconds: c.cpu_seconds,
                 max_rss_kb: c.max_rss_kb,
-                exit: c.last_exit.clone(),
+                exit: c.last_exit.to_string(),
                 frames_tx: s.frames_tx,
                 frames_rx: s.frames_rx,
                 decode_errors: s.decode_errors,
@@ -1623,11 +1623,7 @@ impl Child {
         let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
         self.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
         self.max_rss_kb = self.max_rss_kb.max(usage.ru_maxrss as u64);
-        self.last_exit = if libc::WIFSIGNALED(status) {
-            format!("signal {}", libc::WTERMSIG(status))
-        } else {
-            format!("exit {}", libc::WEXITSTATUS(status))
-        };
+        self.last_exit = ExitStatus::from_wait(status);
         self.pid = None;
         true
     }
@@ -1642,15 +1638,25 @@ impl Child {
             restarts: 0,
             cpu_seconds: 0.0,
             max_rss_kb: 0,
-            last_exit: String::new(),
+            last_exit: ExitStatus::Running,
             policy: RestartPolicy::OnFailure,
             held: false,
             paused: false,
             restart_at: None,
             restart_log: Vec::new(),
-            died_wall_us: 0,
         }
     }
+}
+
+/// The timeline target that names exactly this process (a camera has none yet).
+fn target_of_process(name: bus::ProcessName) -> Option<Target> {
+    Some(match name {
+        bus::ProcessName::Module(id) => Target::Node(id),
+        bus::ProcessName::Wire(seg) => Target::Wire(seg),
+        bus::ProcessName::World => Target::World,
+        bus::ProcessName::Submodule(c) => Target::Submodule(c),
+        bus::ProcessName::Camera(_) => return None,
+    })
 }
 
 /// The control-channel form of a module or receiver fault aimed at `node` (`None` for the

@@ -67,7 +67,9 @@ pub struct Decision {
     pub go_frames: u64,
 }
 
+/// A field a summary of an older run lacks reads as its default, so the views still open it.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Summary {
     pub scenario: String,
     pub source: String,

@@ -10,7 +10,7 @@
 //! and the recording of the same run agree line for line.
 
 use std::io::{IsTerminal, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
@@ -18,7 +18,9 @@ use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::waitset::WaitSetRunResult;
 
 use bus::transport::{self, Receiver, Sender, Shape};
-use bus::{Body, Origin, SimTime};
+use bus::{Body, Origin, ProcessName, SimTime};
+
+use crate::rundir::RunDir;
 
 #[derive(Args, Debug, Clone)]
 pub struct DumpArgs {
@@ -48,8 +50,9 @@ pub struct ReplayArgs {
     pub bus: Option<String>,
 }
 
-fn buses(dir: &Path, only: &Option<String>) -> Result<Vec<(String, u8)>, String> {
-    let mut all: Vec<(String, u8)> = super::bus_logs(dir)
+fn buses(dir: &RunDir, only: &Option<String>) -> Result<Vec<(String, u8)>, String> {
+    let mut all: Vec<(String, u8)> = dir
+        .bus_logs()
         .into_iter()
         .filter_map(|(name, _)| super::segment_of_bus(&name).map(|s| (name, s)))
         .collect();
@@ -71,7 +74,7 @@ fn buses(dir: &Path, only: &Option<String>) -> Result<Vec<(String, u8)>, String>
     if all.is_empty() {
         return Err(format!(
             "ckbot dump: {} has no recorded bus (bus/*.log)",
-            dir.display()
+            dir.path().display()
         ));
     }
     Ok(all)
@@ -92,7 +95,7 @@ pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
     // The recordings, merged by timestamp (a stable sort keeps each bus's own order).
     let mut lines: Vec<(u64, String)> = Vec::new();
     for (name, _) in &chosen {
-        let path = dir.join("bus").join(format!("{name}.log"));
+        let path = dir.bus_log_path(name);
         let text = std::fs::read_to_string(&path).unwrap_or_default();
         for l in text.lines() {
             if let Ok((ts, _, _)) = bus::candump::parse_line(l) {
@@ -115,33 +118,22 @@ pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
 }
 
 /// The pid of the wire of a segment, from `processes.json`.
-fn wire_pid(dir: &Path, seg: u8) -> Option<u32> {
-    let name = format!("wire-{}", bus::process::iface(seg));
-    super::processes(dir)?["processes"]
-        .as_array()?
-        .iter()
-        .find(|p| p["name"] == name.as_str())?["pid"]
-        .as_u64()
-        .map(|p| p as u32)
+fn wire_pid(dir: &RunDir, seg: u8) -> Option<u32> {
+    dir.processes().ok()?.row(ProcessName::Wire(seg))?.pid
 }
 
-fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
-    let Some(procs) = super::processes(dir) else {
-        return super::bad_input(format!(
-            "ckbot dump -f: {} has no processes.json: not a run folder",
-            dir.display()
-        ));
+fn follow(dir: &RunDir, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
+    let prefix = match dir.processes() {
+        Ok(p) => p.prefix,
+        Err(e) => return super::bad_input(format!("ckbot dump -f: {e}")),
     };
-    let Some(prefix) = procs["prefix"].as_str().map(str::to_string) else {
-        return super::bad_input("ckbot dump -f: processes.json has no prefix");
-    };
-    if !super::launcher_alive(dir) {
+    if !dir.is_live() {
         return super::bad_input(format!(
             "ckbot dump -f: the run in {} is not live (use `ckbot dump` for its recording)",
-            dir.display()
+            dir.path().display()
         ));
     }
-    let clock = super::clock(dir);
+    let clock = dir.clock().ok();
     let node = transport::create_node(&prefix, &format!("dump-{}", std::process::id()))?;
     let mut rx = Vec::new();
     for (name, seg) in chosen {
@@ -180,7 +172,7 @@ fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
             break;
         }
         if clock.is_none() {
-            clock = super::clock(dir);
+            clock = dir.clock().ok();
         }
         for (name, _, r) in &rx {
             r.drain(|env| {
@@ -201,7 +193,7 @@ fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
             break;
         }
         if do_check
-            && (!super::launcher_alive(dir)
+            && (!dir.is_live()
                 || rx
                     .iter()
                     .all(|(_, seg, _)| !wire_pid(dir, *seg).is_some_and(super::pid_alive)))
@@ -272,14 +264,17 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         Ok(d) => d,
         Err(e) => return super::bad_input(e),
     };
-    let (Some(procs), true) = (super::processes(&dir), super::launcher_alive(&dir)) else {
-        return super::bad_input(format!(
-            "ckbot replay: the run in {} is not live",
-            dir.display()
-        ));
+    let prefix = match dir.processes() {
+        Ok(p) if dir.is_live() => p.prefix,
+        Ok(_) => {
+            return super::bad_input(format!(
+                "ckbot replay: the run in {} is not live",
+                dir.path().display()
+            ));
+        }
+        Err(e) => return super::bad_input(format!("ckbot replay: {e}")),
     };
-    let prefix = procs["prefix"].as_str().unwrap_or_default().to_string();
-    let clock = super::clock(&dir);
+    let clock = dir.clock().ok();
     let pid = std::process::id();
     let node = transport::create_node(&prefix, &format!("replay-{pid}"))?;
     let mut senders: std::collections::BTreeMap<u8, Sender> = Default::default();
@@ -376,11 +371,11 @@ struct Delivered {
 }
 
 impl Delivered {
-    fn new(dir: &Path, frames: &[(u64, u8, bus::CanFrame)]) -> Self {
+    fn new(dir: &RunDir, frames: &[(u64, u8, bus::CanFrame)]) -> Self {
         let mut paths: Vec<(PathBuf, u64)> = Vec::new();
         let mut missing = std::collections::HashMap::new();
         for (_, seg, frame) in frames {
-            let path = bus::process::bus_log_path(dir, *seg);
+            let path = dir.bus_log_path(&bus::process::iface(*seg));
             if !paths.iter().any(|(p, _)| *p == path) {
                 // Where the recording ends now: our frames show up after this.
                 let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);

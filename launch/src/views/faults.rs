@@ -9,8 +9,10 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use bus::ProcessName;
 use serde::{Deserialize, Serialize};
 
+use crate::rundir::RunDir;
 use crate::summary::FaultRecord;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,44 +76,36 @@ pub fn read(run_dir: &Path) -> Vec<FaultLine> {
             .collect(),
         Err(_) => Vec::new(),
     };
+    let Ok(run) = RunDir::open(run_dir) else {
+        return out;
+    };
     if out.is_empty()
-        && let Ok(text) = std::fs::read_to_string(run_dir.join("summary.json"))
-        && let Ok(v) = serde_json::from_str::<serde_json::Value>(&text)
+        && let Ok(summary) = run.summary()
     {
-        for f in v["faults"].as_array().into_iter().flatten() {
-            if let Ok(r) = serde_json::from_value::<FaultRecord>(f.clone()) {
-                out.push(FaultLine {
-                    wall_us: 0,
-                    sim_s: r.sim_s,
-                    kind: kind_of(&r.action),
-                    action: r.action,
-                    targets: r.targets,
-                    source: "summary".into(),
-                });
-            }
+        for r in summary.faults {
+            out.push(FaultLine {
+                wall_us: 0,
+                sim_s: r.sim_s,
+                kind: kind_of(&r.action),
+                action: r.action,
+                targets: r.targets,
+                source: "summary".into(),
+            });
         }
     }
     // Live board commands given with `ckbot broadcast` (it keeps its own file).
-    if let Ok(text) = std::fs::read_to_string(run_dir.join("broadcasts.jsonl")) {
-        let clock = super::clock(run_dir);
-        for v in text
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        {
-            let (Some(sim_s), Some(command)) = (v["sim_s"].as_f64(), v["command"].as_str()) else {
-                continue;
-            };
-            out.push(FaultLine {
-                wall_us: clock
-                    .map(|c| super::wall_of_sim(&c, sim_s) as u64)
-                    .unwrap_or(0),
-                sim_s,
-                action: format!("{sim_s:.3}:broadcast:{command}"),
-                kind: "broadcast".into(),
-                targets: vec!["world".into()],
-                source: "ckbot broadcast".into(),
-            });
-        }
+    let clock = run.clock().ok();
+    for b in crate::cmd_broadcast::read(&run) {
+        out.push(FaultLine {
+            wall_us: clock
+                .map(|c| super::wall_of_sim(&c, b.sim_s) as u64)
+                .unwrap_or(0),
+            sim_s: b.sim_s,
+            action: format!("{:.3}:broadcast:{}", b.sim_s, b.command),
+            kind: "broadcast".into(),
+            targets: vec![ProcessName::World.to_string()],
+            source: "ckbot broadcast".into(),
+        });
     }
     out.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
     out

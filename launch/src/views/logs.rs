@@ -20,6 +20,7 @@ use clap::Args;
 use regex::Regex;
 
 use super::LogLine;
+use crate::rundir::RunDir;
 
 #[derive(Args, Debug, Clone)]
 pub struct LogsArgs {
@@ -117,18 +118,12 @@ pub fn format_plain(l: &LogLine) -> (String, String, String) {
         .unwrap_or_else(|| format!("{:>10}", "-"));
     let mut rest = String::new();
     if l.kind() == "span" {
-        rest.push_str(&format!(
-            "span {} {}us",
-            l.message(),
-            l.value["dur_us"].as_u64().unwrap_or(0)
-        ));
+        rest.push_str(&format!("span {} {}us", l.message(), l.dur_us));
     } else {
         rest.push_str(l.message());
     }
-    if let Some(fields) = l.value["fields"].as_object() {
-        for (k, v) in fields {
-            rest.push_str(&format!(" {k}={}", field_text(k, v)));
-        }
+    for (k, v) in &l.fields {
+        rest.push_str(&format!(" {k}={}", field_text(k, v)));
     }
     (prefix, sim, rest)
 }
@@ -164,18 +159,16 @@ fn render(l: &LogLine, colour: bool) -> (String, String) {
 
 /// The launcher's timeline (and `ckbot top`'s actions) from `faults.jsonl`, as `[launcher]`
 /// lines: faults at WARN, commands at INFO, so a merged log says what was done to the swarm.
-fn fault_lines(dir: &std::path::Path, offset: &mut u64) -> Vec<LogLine> {
-    let path = super::faults::path(dir);
+fn fault_lines(dir: &RunDir, offset: &mut u64) -> Vec<LogLine> {
+    let path = super::faults::path(dir.path());
     super::read_new_lines(&path, offset)
         .iter()
         .filter_map(|t| serde_json::from_str::<super::faults::FaultLine>(t).ok())
         .filter(|f| f.wall_us > 0)
-        .map(|f| {
+        .filter_map(|f| {
             let command = super::faults::is_command(&f.kind);
-            LogLine {
-                wall_us: f.wall_us,
-                name: "launcher".into(),
-                value: serde_json::json!({
+            LogLine::from_value(
+                serde_json::json!({
                     "kind": "event",
                     "wall_us": f.wall_us,
                     "sim_s": f.sim_s,
@@ -187,7 +180,8 @@ fn fault_lines(dir: &std::path::Path, offset: &mut u64) -> Vec<LogLine> {
                     "message": format!("{} {}", if command { "command" } else { "fault" }, f.kind),
                     "fields": {"action": f.action, "targets": f.targets.join(","), "source": f.source},
                 }),
-            }
+                "launcher",
+            )
         })
         .collect()
 }
@@ -252,9 +246,9 @@ pub fn run(args: &LogsArgs) -> anyhow::Result<i32> {
     let mut pending: Vec<LogLine> = Vec::new();
     let mut faults_offset = 0;
     loop {
-        let live = super::launcher_alive(&dir);
+        let live = dir.is_live();
         pending.extend(fault_lines(&dir, &mut faults_offset));
-        for (name, path) in super::log_files(&dir) {
+        for (name, path) in dir.log_files() {
             let off = offsets.entry(path.clone()).or_insert(0);
             for text in super::read_new_lines(&path, off) {
                 if let Some(l) = LogLine::parse(&text, &name) {

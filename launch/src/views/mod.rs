@@ -1,9 +1,10 @@
 //! Views of a run, live or finished: `ckbot logs`, `dump`, `replay`, `trace`, `top`, `plot`.
 //!
-//! Every view reads the run folder (`--run-dir DIR`, default the newest under `runs/`):
-//! `logs/*.jsonl` (the [`bus::logfmt`] lines of every process), `bus/<bus>.log` (candump `-l`
-//! recordings of the wires), `stats/<name>.json`, `processes.json`, `clock.json`,
-//! `faults.jsonl` / `summary.json`. Only `dump -f` and `replay` attach to the live bus.
+//! Every view reads the run folder through [`crate::rundir::RunDir`] (`--run-dir DIR`, default
+//! the newest under `runs/`): `logs/*.jsonl` (the [`bus::logfmt`] lines of every process),
+//! `bus/<bus>.log` (candump `-l` recordings of the wires), `stats/<name>.json`,
+//! `processes.json`, `clock.json`, `faults.jsonl` / `summary.json`. Only `dump -f` and
+//! `replay` attach to the live bus.
 
 pub mod dump;
 pub mod faults;
@@ -15,32 +16,23 @@ pub mod trace;
 
 use std::path::{Path, PathBuf};
 
-use bus::SimClock;
+use bus::{ProcessName, SimClock};
+use serde::Deserialize;
+use serde_json::{Map, Value};
+
+use crate::rundir::RunDir;
+
+pub use crate::rundir::pid_alive;
 
 /// The run folder a view works on: the one given, else the newest under `runs/`.
-pub fn run_dir(arg: &Option<PathBuf>, verb: &str) -> Result<PathBuf, String> {
-    match arg.clone().or_else(crate::ps::newest_run) {
-        Some(d) if d.is_dir() => Ok(d),
-        Some(d) => Err(format!(
-            "ckbot {verb}: run folder {} does not exist",
-            d.display()
-        )),
-        None => Err(format!(
-            "ckbot {verb}: no --run-dir given and no run under runs/"
-        )),
-    }
+pub fn run_dir(arg: &Option<PathBuf>, verb: &str) -> Result<RunDir, String> {
+    RunDir::given_or_newest(arg.as_deref()).map_err(|e| format!("ckbot {verb}: {e}"))
 }
 
 /// Prints a bad-input message and returns the contract's exit code 2.
 pub fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<i32> {
     eprintln!("{msg}");
     Ok(crate::EXIT_BAD_INPUT as i32)
-}
-
-/// The run's clock (`clock.json`), once the launcher has powered the swarm on.
-pub fn clock(dir: &Path) -> Option<SimClock> {
-    let text = std::fs::read_to_string(bus::process::clock_path(dir)).ok()?;
-    serde_json::from_str(&text).ok()
 }
 
 /// Sim seconds of an absolute candump timestamp (candump stamps are `epoch_unix_us + sim_us`).
@@ -53,47 +45,14 @@ pub fn wall_of_sim(clock: &SimClock, sim_s: f64) -> f64 {
     clock.epoch_unix_us as f64 + sim_s * 1e6 / clock.speed
 }
 
-/// `processes.json` of a run.
-pub fn processes(dir: &Path) -> Option<serde_json::Value> {
-    let text = std::fs::read_to_string(dir.join("processes.json")).ok()?;
-    serde_json::from_str(&text).ok()
-}
-
-/// Whether the run's launcher is still alive.
-pub fn launcher_alive(dir: &Path) -> bool {
-    processes(dir)
-        .and_then(|p| p["launcher_pid"].as_u64())
-        .is_some_and(|pid| pid_alive(pid as u32))
-}
-
-/// Whether a pid is a live (non-zombie) process.
-pub fn pid_alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => !matches!(proc_state(&stat), Some('Z') | Some('X')),
-        Err(_) => false,
-    }
-}
-
-/// The state letter of a `/proc/<pid>/stat` line (R, S, T, Z ...).
-pub fn proc_state(stat: &str) -> Option<char> {
-    stat.rsplit(')')
-        .next()?
-        .split_whitespace()
-        .next()?
-        .chars()
-        .next()
-}
-
 /// The short prefix of a process in merged views: `m12` (module 0x12), `w0` (wire can0),
 /// `world`, or the name itself.
 pub fn short_name(name: &str) -> String {
-    if let Some(n) = bus::logfmt::node_of_name(name) {
-        return format!("m{n:02x}");
+    match name.parse::<ProcessName>() {
+        Ok(ProcessName::Module(n)) => format!("m{n:02x}"),
+        Ok(ProcessName::Wire(seg)) => format!("w{seg}"),
+        _ => name.to_string(),
     }
-    if let Some(seg) = name.strip_prefix("wire-can") {
-        return format!("w{seg}");
-    }
-    name.to_string()
 }
 
 /// Whether process `name` matches a `-n` selector: a node id (`0x12`, `18`, `m12`), a
@@ -103,7 +62,7 @@ pub fn matches_node(selector: &str, name: &str) -> bool {
     if sel.eq_ignore_ascii_case(name) || sel.eq_ignore_ascii_case(&short_name(name)) {
         return true;
     }
-    let Some(node) = bus::logfmt::node_of_name(name) else {
+    let Some(node) = name.parse::<ProcessName>().ok().and_then(|p| p.node()) else {
         return false;
     };
     parse_node(sel) == Some(node)
@@ -120,76 +79,94 @@ pub fn parse_node(s: &str) -> Option<u8> {
     s.parse().ok()
 }
 
-/// The recorded buses of a run (`bus/<name>.log`), sorted.
-pub fn bus_logs(dir: &Path) -> Vec<(String, PathBuf)> {
-    let mut out: Vec<(String, PathBuf)> = std::fs::read_dir(dir.join("bus"))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "log"))
-        .filter_map(|p| Some((p.file_stem()?.to_string_lossy().into_owned(), p)))
-        .collect();
-    out.sort();
-    out
-}
-
 /// Segment number of a bus name `can<N>`.
 pub fn segment_of_bus(bus: &str) -> Option<u8> {
     bus.strip_prefix("can")?.parse().ok()
+}
+
+/// The fields of a [`bus::logfmt`] line a view reads; the rest stays in [`LogLine::value`]
+/// for `--json` output.
+#[derive(Deserialize)]
+struct LogFields {
+    wall_us: u64,
+    #[serde(default)]
+    name: Option<String>,
+    #[serde(default)]
+    kind: Option<String>,
+    #[serde(default)]
+    level: Option<String>,
+    #[serde(default)]
+    target: Option<String>,
+    #[serde(default)]
+    message: Option<String>,
+    #[serde(default)]
+    sim_s: Option<f64>,
+    #[serde(default)]
+    dur_us: Option<u64>,
+    #[serde(default)]
+    fields: Map<String, Value>,
 }
 
 /// One parsed line of a process log.
 #[derive(Clone, Debug)]
 pub struct LogLine {
     pub wall_us: u64,
+    /// The process that wrote it (`module-0x12`, `launcher`).
     pub name: String,
-    pub value: serde_json::Value,
+    /// `event` or `span`.
+    pub kind: String,
+    pub level: String,
+    /// The tracing target (the module that logged).
+    pub target: String,
+    pub message: String,
+    /// Sim time (none before the launcher's power-on clock reached the process).
+    pub sim_s: Option<f64>,
+    /// A span's length.
+    pub dur_us: u64,
+    /// The event's own fields: free-form, as each call site logs them.
+    pub fields: Map<String, Value>,
+    /// The whole line, printed as is by `ckbot logs --json`.
+    pub value: Value,
 }
 
 impl LogLine {
     pub fn parse(text: &str, file_name: &str) -> Option<LogLine> {
-        let value: serde_json::Value = serde_json::from_str(text).ok()?;
-        let wall_us = value["wall_us"].as_u64()?;
-        let name = value["name"].as_str().unwrap_or(file_name).to_string();
+        LogLine::from_value(serde_json::from_str(text).ok()?, file_name)
+    }
+    /// A line already parsed as JSON; `None` if it is not a log line (no `wall_us`).
+    pub fn from_value(value: Value, file_name: &str) -> Option<LogLine> {
+        let f = LogFields::deserialize(&value).ok()?;
         Some(LogLine {
-            wall_us,
-            name,
+            wall_us: f.wall_us,
+            name: f.name.unwrap_or_else(|| file_name.to_string()),
+            kind: f.kind.unwrap_or_else(|| "event".into()),
+            level: f.level.unwrap_or_else(|| "INFO".into()),
+            target: f.target.unwrap_or_default(),
+            message: f.message.unwrap_or_default(),
+            sim_s: f.sim_s,
+            dur_us: f.dur_us.unwrap_or(0),
+            fields: f.fields,
             value,
         })
     }
     pub fn level(&self) -> &str {
-        self.value["level"].as_str().unwrap_or("INFO")
+        &self.level
     }
     pub fn kind(&self) -> &str {
-        self.value["kind"].as_str().unwrap_or("event")
+        &self.kind
     }
     pub fn message(&self) -> &str {
-        self.value["message"].as_str().unwrap_or("")
+        &self.message
     }
     pub fn sim_s(&self) -> Option<f64> {
-        self.value["sim_s"].as_f64()
+        self.sim_s
     }
-}
-
-/// Every `logs/*.jsonl` of a run with its process name (the file stem).
-pub fn log_files(dir: &Path) -> Vec<(String, PathBuf)> {
-    let mut out: Vec<(String, PathBuf)> = std::fs::read_dir(dir.join("logs"))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "jsonl"))
-        .filter_map(|p| Some((p.file_stem()?.to_string_lossy().into_owned(), p)))
-        .collect();
-    out.sort();
-    out
 }
 
 /// Reads every log line of a run (complete lines only), sorted by wall time.
-pub fn read_all_logs(dir: &Path) -> Vec<LogLine> {
+pub fn read_all_logs(dir: &RunDir) -> Vec<LogLine> {
     let mut all = Vec::new();
-    for (name, path) in log_files(dir) {
+    for (name, path) in dir.log_files() {
         let Ok(text) = std::fs::read_to_string(&path) else {
             continue;
         };

@@ -13,8 +13,12 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
+use bus::ProcessName;
 use clap::Args;
 use plotters::prelude::*;
+
+use super::shape::Recognition;
+use crate::rundir::RunDir;
 
 #[derive(Args, Debug, Clone)]
 pub struct PlotArgs {
@@ -62,21 +66,14 @@ fn class_label(id: u16) -> &'static str {
     }
 }
 
-pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
-    let clock = super::clock(dir).ok_or_else(|| {
-        format!(
-            "ckbot plot: {} has no clock.json: the run never powered on",
-            dir.display()
-        )
-    })?;
+pub fn gather(dir: &RunDir) -> Result<PlotData, String> {
+    let clock = dir.clock().map_err(|e| format!("ckbot plot: {e}"))?;
     let mut d = PlotData::default();
-    let summary_end = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["sim_seconds"].as_f64());
+    let summary = dir.summary().ok();
+    let summary_end = summary.as_ref().map(|s| s.sim_seconds);
     let mut end: f64 = summary_end.unwrap_or(0.0);
     let mut counts: BTreeMap<(String, &'static str), BTreeMap<u64, u64>> = BTreeMap::new();
-    for (bus_name, path) in super::bus_logs(dir) {
+    for (bus_name, path) in dir.bus_logs() {
         let text = std::fs::read_to_string(&path).unwrap_or_default();
         for line in text.lines() {
             let Ok((ts, _, frame)) = bus::candump::parse_line(line) else {
@@ -120,23 +117,19 @@ pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
         }
         d.traffic.insert(key, pts);
     }
-    let mut rows: Vec<String> = super::processes(dir)
-        .and_then(|p| p["processes"].as_array().cloned())
-        .unwrap_or_default()
-        .iter()
-        .filter_map(|p| p["name"].as_str().map(str::to_string))
-        .collect();
+    let mut names: Vec<ProcessName> = dir.processes().map(|p| p.names()).unwrap_or_default();
     for node in d.angles.keys() {
-        let name = format!("module-{node:#04x}");
-        if !rows.contains(&name) {
-            rows.push(name);
+        let name = ProcessName::Module(*node);
+        if !names.contains(&name) {
+            names.push(name);
         }
     }
-    // Modules first (in id order), then wires and the world.
-    rows.sort_by_key(|n| (bus::logfmt::node_of_name(n).is_none(), n.clone()));
+    // Modules first (in id order), then the others by name (controller, wires, world).
+    names.sort_by_key(|n| (n.node().is_none(), n.to_string()));
+    let rows: Vec<String> = names.iter().map(ToString::to_string).collect();
     for l in super::read_all_logs(dir) {
         let Some(t) = l.sim_s() else { continue };
-        if let Some(dec) = l.value["fields"].get("decision").filter(|v| !v.is_null()) {
+        if let Some(dec) = l.fields.get("decision").filter(|v| !v.is_null()) {
             let text = dec
                 .as_str()
                 .map(str::to_string)
@@ -154,25 +147,22 @@ pub fn gather(dir: &std::path::Path) -> Result<PlotData, String> {
             end = end.max(t);
         }
     }
-    let faults = super::faults::read(dir);
+    let faults = dir.faults();
     for f in &faults {
         end = end.max(f.sim_s);
     }
     d.windows = super::faults::windows(&faults);
     // The controller's discoveries: from the summary of a finished run, else its stats.
-    let entries = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["recognition"].as_array().cloned())
+    let entries = summary
+        .map(|s| s.recognition)
         .filter(|e| !e.is_empty())
+        .map(serde_json::Value::from)
         .or_else(|| {
-            std::fs::read_to_string(dir.join("stats").join("submodule-0.json"))
+            dir.stats(ProcessName::Submodule(0))
                 .ok()
-                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                .and_then(|v| v["extra"]["recognition"].as_array().cloned())
-        })
-        .unwrap_or_default();
-    d.shape = super::shape::ShapeData::from_entries(&entries);
+                .and_then(|s| s.extra.get("recognition").cloned())
+        });
+    d.shape = super::shape::ShapeData::from_entries(&Recognition::list(entries.as_ref()));
     d.rows = rows;
     d.end_s = end.max(1.0);
     Ok(d)
@@ -495,7 +485,10 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<i32> {
         Ok(d) => d,
         Err(e) => return super::bad_input(e),
     };
-    let out = args.out.clone().unwrap_or_else(|| dir.join("plot.svg"));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| dir.path().join("plot.svg"));
     if let Some(parent) = out.parent()
         && !parent.as_os_str().is_empty()
     {

@@ -9,7 +9,49 @@
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use serde::Deserialize;
 use serde_json::Value;
+
+/// One (re)discovery as the controller reports it (`summary.json`'s `recognition`, or the
+/// controller's stats while the run is live): the part the views read. The writer's type
+/// (`submodule_actor::controller::DiscoveryReport`) only serialises, so this is its reading
+/// side; a field the report lacks reads as its default.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(default)]
+pub struct Recognition {
+    pub epoch: Option<u8>,
+    pub discovery_sim_s: f64,
+    /// The modules, ascending: row i of `matrix` is `node_ids[i]`.
+    pub node_ids: Vec<u8>,
+    /// Entry (i, j): the port through which node_ids[i] sees node_ids[j] (0: none).
+    pub matrix: Vec<Vec<u8>>,
+    pub missing_sightings: Vec<String>,
+    pub matched: Option<String>,
+    /// `mapping[i]`: the library module that node_ids[i] plays.
+    pub mapping: Option<Vec<usize>>,
+    pub can_frames: Option<u64>,
+}
+
+impl Recognition {
+    /// The entries of a `recognition` list; an entry that is not a report is left out.
+    pub fn list(entries: Option<&Value>) -> Vec<Recognition> {
+        entries
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .filter_map(|e| Recognition::deserialize(e).ok())
+            .collect()
+    }
+
+    /// What came of it, in a few words: the shape's name, or why there is none.
+    pub fn outcome(&self) -> String {
+        match &self.matched {
+            Some(name) => name.clone(),
+            None if !self.missing_sightings.is_empty() => "sightings missing".into(),
+            None => "unknown shape".into(),
+        }
+    }
+}
 
 /// One discovery, as much of it as the picture needs.
 #[derive(Clone, Debug, PartialEq)]
@@ -24,50 +66,31 @@ pub struct ShapeData {
 
 impl ShapeData {
     /// The last entry of a `recognition` list (from `summary.json` or the controller's stats).
-    pub fn from_entries(entries: &[Value]) -> Option<ShapeData> {
+    pub fn from_entries(entries: &[Recognition]) -> Option<ShapeData> {
         let e = entries.last()?;
-        let node_ids: Vec<u8> = e["node_ids"]
-            .as_array()?
-            .iter()
-            .filter_map(|v| v.as_u64().map(|n| n as u8))
-            .collect();
-        let rows: Vec<Vec<u8>> = e["matrix"]
-            .as_array()?
-            .iter()
-            .map(|r| {
-                r.as_array()
-                    .map(|r| r.iter().map(|p| p.as_u64().unwrap_or(0) as u8).collect())
-                    .unwrap_or_default()
-            })
-            .collect();
-        if rows.len() != node_ids.len() || rows.iter().any(|r| r.len() != node_ids.len()) {
+        let n = e.node_ids.len();
+        if n == 0 || e.matrix.len() != n || e.matrix.iter().any(|r| r.len() != n) {
             return None;
         }
-        let mapping = e["mapping"]
-            .as_array()
-            .map(|m| m.iter().map(|v| v.as_u64().unwrap_or(0) as usize).collect());
-        let what = match e["matched"].as_str() {
+        let what = match &e.matched {
             Some(name) => format!("recognised {name}"),
-            None if e["missing_sightings"]
-                .as_array()
-                .is_some_and(|m| !m.is_empty()) =>
-            {
+            None if !e.missing_sightings.is_empty() => {
                 "sightings missing: not recognised".to_string()
             }
             None => "unknown shape".to_string(),
         };
+        let opt = |v: Option<u64>| v.map_or("-".to_string(), |v| v.to_string());
         let title = format!(
-            "Discovered shape, epoch {}: {what} ({} modules, {:.1} s sim, {} CAN frames)",
-            e["epoch"],
-            node_ids.len(),
-            e["discovery_sim_s"].as_f64().unwrap_or(0.0),
-            e["can_frames"]
+            "Discovered shape, epoch {}: {what} ({n} modules, {:.1} s sim, {} CAN frames)",
+            opt(e.epoch.map(u64::from)),
+            e.discovery_sim_s,
+            opt(e.can_frames)
         );
         Some(ShapeData {
             title,
-            node_ids,
-            rows,
-            mapping,
+            node_ids: e.node_ids.clone(),
+            rows: e.matrix.clone(),
+            mapping: e.mapping.clone(),
         })
     }
 
@@ -183,16 +206,17 @@ pub fn draw(area: &DrawingArea<SVGBackend, Shift>, s: &ShapeData) -> Result<(), 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
     #[test]
     fn a_tee_is_laid_out_in_layers_from_its_hub_without_overlaps() {
         // Tee.ckbot: module 0 touches 1, 4 and 5; 1-2-3 a chain.
-        let entry = serde_json::json!({
+        let entry = json!({
             "epoch": 1, "node_ids": [10, 11, 12, 13, 14, 15], "matched": "Tee",
             "mapping": [0, 1, 2, 3, 4, 5], "discovery_sim_s": 9.0, "can_frames": 49,
             "matrix": [[0,7,0,0,3,5],[1,0,7,0,0,0],[0,1,0,7,0,0],[0,0,4,0,0,0],[7,0,0,0,0,0],[7,0,0,0,0,0]],
         });
-        let s = ShapeData::from_entries(&[entry]).unwrap();
+        let s = ShapeData::from_entries(&Recognition::list(Some(&json!([entry])))).unwrap();
         assert!(s.title.contains("recognised Tee"));
         let pos = s.layout();
         assert_eq!(pos[0].0, 0, "the hub is the root");
@@ -216,8 +240,13 @@ mod tests {
 
     #[test]
     fn a_malformed_entry_draws_nothing() {
-        let bad = serde_json::json!({"node_ids": [1, 2], "matrix": [[0, 1]]});
-        assert_eq!(ShapeData::from_entries(&[bad]), None);
+        let bad = json!({"node_ids": [1, 2], "matrix": [[0, 1]]});
+        assert_eq!(
+            ShapeData::from_entries(&Recognition::list(Some(&json!([bad])))),
+            None
+        );
+        // Not a report at all: left out of the list.
+        assert!(Recognition::list(Some(&json!([{"node_ids": "x"}]))).is_empty());
         assert_eq!(ShapeData::from_entries(&[]), None);
     }
 }

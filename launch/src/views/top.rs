@@ -6,23 +6,29 @@
 //! frames, losses and decode errors, and the faults active on it. Below: per bus frames/s,
 //! frames, drops, decode and CRC errors; then the active faults of the run.
 //!
-//! Sources: `processes.json` (pids, restarts), `stats/<name>.json` (rewritten every second by
-//! each process), `/proc/<pid>/stat` (state, CPU), the tail of `bus/<bus>.log` (heartbeats,
-//! traffic), `faults.jsonl` (the launcher's timeline and this view's own actions).
+//! Sources, all through [`crate::rundir::RunDir`]: `processes.json` (pids, restarts),
+//! `stats/<name>.json` (rewritten every second by each process), `/proc/<pid>/stat` (state,
+//! CPU), the tail of `bus/<bus>.log` (heartbeats, traffic), `faults.jsonl` (the launcher's
+//! timeline and this view's own actions).
 //!
-//! Keys: Up/Down (or j) select, `k` kill (SIGKILL), `p` pause (SIGSTOP), `c` resume (SIGCONT),
-//! `r` restart, `q` quit. `r` asks the launcher (a request in `<run>/requests/`, as
-//! `ckbot chaos restart` does): it kills the process if it runs and starts it again with the
-//! same identity, whatever its restart policy, and records it in `faults`. Without a terminal
-//! (or with `--json`) it prints one snapshot and exits.
+//! Keys: Up/Down (or j) select, `k` kill, `p` pause (SIGSTOP), `c` resume (SIGCONT),
+//! `r` restart, `q` quit. `k` and `r` ask the launcher (a request in `<run>/requests/`, as
+//! `ckbot chaos restart` does), since only it owns its children: `k` kills the process and the
+//! supervisor holds it dead (an operator's kill is deliberate, not a failure to restart from);
+//! `r` kills it if it runs and starts it again with the same identity, whatever its restart
+//! policy. The launcher records both in `faults`. Without a terminal (or with `--json`) it
+//! prints one snapshot and exits.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use bus::ProcessName;
+use bus::stats::ProcessStats;
 use clap::Args;
-use serde_json::Value;
+
+use crate::rundir::{ProcessState, RunDir};
 
 #[derive(Args, Debug, Clone)]
 pub struct TopArgs {
@@ -91,59 +97,45 @@ struct BusTail {
 
 /// What the view keeps between refreshes.
 pub struct Model {
-    dir: PathBuf,
+    dir: RunDir,
     tails: BTreeMap<String, BusTail>,
     last_heartbeat: HashMap<u8, u64>,
     cpu_prev: HashMap<u32, (u64, Instant)>,
     clk_tck: f64,
 }
 
-fn stat_value(stats: &Value, key: &str) -> Option<String> {
-    let v = stats
-        .get(key)
-        .filter(|v| !v.is_null())
-        .or_else(|| stats["extra"].get(key).filter(|v| !v.is_null()))?;
-    Some(match v {
-        Value::String(s) => s.clone(),
-        other => other.to_string(),
-    })
-}
-
 /// What a robot process is doing when it has no IR decision: the controller's phase and
-/// last recognised shape, a module's downloaded gait or that it is unplugged.
-fn robot_state(stats: &Value) -> Option<String> {
-    let extra = &stats["extra"];
-    if let Some(phase) = extra["phase"].as_str() {
-        let shape = extra["recognition"]
-            .as_array()
-            .and_then(|r| r.last())
-            .map(|r| match r["matched"].as_str() {
-                Some(name) => name.to_string(),
-                None if r["missing_sightings"]
-                    .as_array()
-                    .is_some_and(|m| !m.is_empty()) =>
-                {
-                    "sightings missing".to_string()
-                }
-                None => "unknown shape".to_string(),
-            });
+/// last recognised shape, a module's downloaded gait or that it is unplugged. These live in
+/// the free-form `extra` of the stats (the per-role part not typed yet).
+fn robot_state(stats: &ProcessStats) -> Option<String> {
+    let extra = &stats.extra;
+    if let Some(phase) = extra.get("phase").and_then(|p| p.as_str()) {
+        let shape = super::shape::Recognition::list(extra.get("recognition"))
+            .last()
+            .map(|r| r.outcome());
         return Some(match shape {
             Some(s) => format!("{s} ({phase})"),
             None => phase.to_string(),
         });
     }
-    if extra["powered"] == Value::Bool(false) {
+    if extra.get("powered") == Some(&serde_json::Value::Bool(false)) {
         return Some("unplugged".into());
     }
-    extra["gait"]["playing"]
-        .as_bool()
+    let gait = extra.get("gait")?;
+    gait.get("playing")
+        .and_then(|p| p.as_bool())
         .filter(|p| *p)
-        .map(|_| format!("gait {}", extra["gait"]["number"]))
+        .map(|_| {
+            format!(
+                "gait {}",
+                gait.get("number").unwrap_or(&serde_json::Value::Null)
+            )
+        })
 }
 
 fn cpu_ticks(pid: u32) -> Option<(char, u64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let state = super::proc_state(&stat)?;
+    let state = crate::rundir::state_of_stat(&stat)?;
     let rest: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
     let utime: u64 = rest.get(11)?.parse().ok()?;
     let stime: u64 = rest.get(12)?.parse().ok()?;
@@ -151,11 +143,11 @@ fn cpu_ticks(pid: u32) -> Option<(char, u64)> {
 }
 
 impl Model {
-    pub fn new(dir: &Path) -> Self {
+    pub fn new(dir: &RunDir) -> Self {
         // SAFETY: sysconf only reads a constant of the system.
         let tck = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
         Model {
-            dir: dir.to_path_buf(),
+            dir: dir.clone(),
             tails: BTreeMap::new(),
             last_heartbeat: HashMap::new(),
             cpu_prev: HashMap::new(),
@@ -164,7 +156,7 @@ impl Model {
     }
 
     fn read_buses(&mut self) {
-        for (name, path) in super::bus_logs(&self.dir) {
+        for (name, path) in self.dir.bus_logs() {
             let tail = self.tails.entry(name).or_default();
             for line in super::read_new_lines(&path, &mut tail.offset) {
                 if let Ok((ts, _, frame)) = bus::candump::parse_line(&line) {
@@ -182,8 +174,8 @@ impl Model {
     /// Reads every source once and builds the view.
     pub fn snapshot(&mut self) -> Snapshot {
         self.read_buses();
-        let clock = super::clock(&self.dir);
-        let live = super::launcher_alive(&self.dir);
+        let clock = self.dir.clock().ok();
+        let live = self.dir.is_live();
         let bus_now = self.tails.values().map(|t| t.last_ts).max().unwrap_or(0);
         // "Now" on the candump clock: the sim clock while live, the last frame afterwards.
         let now_us = match (clock, live) {
@@ -191,63 +183,63 @@ impl Model {
             _ => bus_now,
         };
         let sim_s = clock.map(|c| super::sim_of_candump(&c, now_us));
-        let faults = super::faults::read(&self.dir);
+        let faults = self.dir.faults();
         let active: Vec<super::faults::Window> = super::faults::windows(&faults)
             .into_iter()
             .filter(|w| w.to_s.is_none())
             .collect();
-        let procs = super::processes(&self.dir).unwrap_or(Value::Null);
+        // A table being rewritten or not there yet shows no rows for one refresh.
+        let procs = self
+            .dir
+            .processes()
+            .map(|p| p.processes)
+            .unwrap_or_default();
         let mut rows = Vec::new();
         let mut module_drops = 0;
-        for p in procs["processes"].as_array().into_iter().flatten() {
-            let name = p["name"].as_str().unwrap_or("?").to_string();
-            let pid = p["pid"].as_u64().map(|p| p as u32);
-            let stats: Value =
-                std::fs::read_to_string(self.dir.join("stats").join(format!("{name}.json")))
-                    .ok()
-                    .and_then(|t| serde_json::from_str(&t).ok())
-                    .unwrap_or(Value::Null);
-            let node_id = p["node_id"].as_u64().map(|n| n as u8);
-            let (state, cpu) = match pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
-                Some((_, ('Z', _))) | None => ("exited".to_string(), None),
-                Some((pid, (st, ticks))) => {
+        for p in procs {
+            let name = p.name.to_string();
+            let stats = self.dir.stats(p.name).unwrap_or_default();
+            let state = p.observed_state();
+            let cpu = match p.pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
+                Some((pid, (st, ticks))) if st != 'Z' => {
                     let now = Instant::now();
                     let cpu = self.cpu_prev.get(&pid).map(|(t0, i0)| {
                         let dt = now.duration_since(*i0).as_secs_f64().max(1e-3);
                         (ticks.saturating_sub(*t0) as f64 / self.clk_tck) / dt * 100.0
                     });
                     self.cpu_prev.insert(pid, (ticks, now));
-                    let state = if st == 'T' || st == 't' {
-                        "paused"
-                    } else {
-                        "running"
-                    };
-                    (state.to_string(), cpu)
+                    cpu
                 }
+                _ => None,
             };
-            let heartbeat_age_s = node_id
+            let heartbeat_age_s = p
+                .node_id
                 .and_then(|n| self.last_heartbeat.get(&n))
                 .map(|ts| now_us.saturating_sub(*ts) as f64 / 1e6);
-            let rx_dropped = stats["rx_dropped"].as_u64().unwrap_or(0);
-            if node_id.is_some() {
-                module_drops += rx_dropped;
+            if p.node_id.is_some() {
+                module_drops += stats.rx_dropped;
             }
             rows.push(Row {
-                role: p["role"].as_str().unwrap_or("?").to_string(),
-                pid,
-                node_id,
-                virtual_id: stats["virtual_id"].as_u64().map(|v| v as u8),
-                state,
+                role: p.role.to_string(),
+                pid: p.pid,
+                node_id: p.node_id,
+                virtual_id: stats.virtual_id,
+                // Paused by a signal is "paused" here whoever sent it (`/proc` state T).
+                state: match state {
+                    ProcessState::Backoff => ProcessState::Exited,
+                    s => s,
+                }
+                .to_string(),
                 heartbeat_age_s,
                 cpu_percent: cpu,
-                restarts: p["restarts"].as_u64().unwrap_or(0),
-                vote: stat_value(&stats, "vote"),
-                decision: stat_value(&stats, "decision").or_else(|| robot_state(&stats)),
-                gait_step: stat_value(&stats, "gait_step"),
-                frames_tx: stats["frames_tx"].as_u64().unwrap_or(0),
-                frames_rx: stats["frames_rx"].as_u64().unwrap_or(0),
-                rx_dropped,
-                decode_errors: stats["decode_errors"].as_u64().unwrap_or(0),
+                restarts: p.restarts.into(),
+                vote: stats.vote.clone(),
+                decision: stats.decision.clone().or_else(|| robot_state(&stats)),
+                gait_step: stats.gait_step.map(|g| g.to_string()),
+                frames_tx: stats.frames_tx,
+                frames_rx: stats.frames_rx,
+                rx_dropped: stats.rx_dropped,
+                decode_errors: stats.decode_errors,
                 faults: active
                     .iter()
                     .filter(|w| w.target == name)
@@ -265,29 +257,28 @@ impl Model {
             {
                 tail.recent.pop_front();
             }
-            let wire: Value =
-                std::fs::read_to_string(self.dir.join("stats").join(format!("wire-{name}.json")))
-                    .ok()
-                    .and_then(|t| serde_json::from_str(&t).ok())
-                    .unwrap_or(Value::Null);
-            let w = &wire["extra"]["wire"];
+            let wire = super::segment_of_bus(name)
+                .and_then(|seg| self.dir.stats(ProcessName::Wire(seg)).ok())
+                .unwrap_or_default();
+            // The wire's own counters are in the free-form part of its stats.
+            let w = wire.extra.get("wire");
+            let counter = |k: &str| w.and_then(|w| w.get(k)).and_then(|v| v.as_u64());
             let crc = ["crc_errors", "error_frames", "corrupted"]
                 .iter()
-                .find_map(|k| w[*k].as_u64());
+                .find_map(|k| counter(k));
             // Frames per sim second, over the last sim second.
             let rate = if live { tail.recent.len() as f64 } else { 0.0 };
             buses.push(BusRow {
                 bus: name.clone(),
                 frames_per_s: rate,
                 frames: tail.frames,
-                drops: wire["rx_dropped"].as_u64().unwrap_or(0) + module_drops,
-                decode_errors: wire["decode_errors"].as_u64().unwrap_or(0)
-                    + w["decode_errors"].as_u64().unwrap_or(0),
+                drops: wire.rx_dropped + module_drops,
+                decode_errors: wire.decode_errors + counter("decode_errors").unwrap_or(0),
                 crc_errors: crc,
             });
         }
         Snapshot {
-            run_dir: self.dir.display().to_string(),
+            run_dir: self.dir.path().display().to_string(),
             live,
             sim_s,
             speed: clock.map(|c| c.speed),
@@ -306,11 +297,8 @@ pub fn run(args: &TopArgs) -> anyhow::Result<i32> {
         Ok(d) => d,
         Err(e) => return super::bad_input(e),
     };
-    if !dir.join("processes.json").exists() {
-        return super::bad_input(format!(
-            "ckbot top: {} has no processes.json: not a run folder",
-            dir.display()
-        ));
+    if let Err(e) = dir.processes() {
+        return super::bad_input(format!("ckbot top: {e}"));
     }
     let mut model = Model::new(&dir);
     if args.json || !std::io::stdout().is_terminal() {
@@ -429,16 +417,18 @@ fn print_plain(s: &Snapshot) {
     );
 }
 
-/// Sends a signal to a process of the run and records it in `faults.jsonl`.
-fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
-    if key == 'r' {
-        return restart(dir, row);
+/// Pauses or resumes a process of the run and records it in `faults.jsonl`; kills and
+/// restarts go through the launcher.
+fn act(dir: &RunDir, row: &Row, key: char, sim_s: Option<f64>) -> String {
+    match key {
+        'r' => return ask_launcher(dir, row, "restart"),
+        'k' => return ask_launcher(dir, row, "kill"),
+        _ => {}
     }
     let Some(pid) = row.pid.filter(|p| super::pid_alive(*p)) else {
         return format!("{} is not running", row.name);
     };
     let (sig, kind) = match key {
-        'k' => (libc::SIGKILL, "kill"),
         'p' => (libc::SIGSTOP, "pause"),
         'c' => (libc::SIGCONT, "resume"),
         _ => return String::new(),
@@ -451,7 +441,7 @@ fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
     let sim = sim_s.unwrap_or(0.0);
     let recorded = kind;
     super::faults::append_line(
-        dir,
+        dir.path(),
         &super::faults::FaultLine {
             wall_us: bus::logfmt::wall_us(),
             sim_s: sim,
@@ -464,30 +454,31 @@ fn act(dir: &Path, row: &Row, key: char, sim_s: Option<f64>) -> String {
     format!("{kind} {} (pid {pid})", row.name)
 }
 
-/// `r`: asks the run's launcher to restart the process (it records the restart itself).
-fn restart(dir: &Path, row: &Row) -> String {
-    let launcher = std::fs::read_to_string(dir.join("processes.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-        .and_then(|v| v["launcher_pid"].as_u64());
-    if !launcher.is_some_and(|p| super::pid_alive(p as u32)) {
-        return format!("restart {}: the run's launcher is not running", row.name);
+/// `r` and `k`: asks the run's launcher to restart or kill the process (it records it).
+fn ask_launcher(dir: &RunDir, row: &Row, action: &str) -> String {
+    if !dir.is_live() {
+        return format!("{action} {}: the run's launcher is not running", row.name);
     }
     let req = crate::requests::Request {
-        action: "restart".into(),
+        action: action.into(),
         targets: vec![row.name.clone()],
-        text: format!("restart:{}", row.name),
+        text: format!("{action}:{}", row.name),
         source: "top".into(),
     };
-    match crate::requests::submit(dir, &req) {
+    let done = if action == "kill" {
+        "killed"
+    } else {
+        "restarted"
+    };
+    match crate::requests::submit(dir.path(), &req) {
         Ok(path) if crate::requests::wait_taken(&path, Duration::from_secs(2)) => {
-            format!("restart {}: the launcher restarted it", row.name)
+            format!("{action} {}: the launcher {done} it", row.name)
         }
         Ok(_) => format!(
-            "restart {}: the launcher did not take the request within 2 s",
+            "{action} {}: the launcher did not take the request within 2 s",
             row.name
         ),
-        Err(e) => format!("restart {}: {e}", row.name),
+        Err(e) => format!("{action} {}: {e}", row.name),
     }
 }
 

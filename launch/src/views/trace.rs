@@ -20,6 +20,7 @@ use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 
+use bus::ProcessName;
 use clap::Args;
 use serde_json::{Value, json};
 
@@ -59,21 +60,17 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
         Ok(d) => d,
         Err(e) => return super::bad_input(e),
     };
-    let Some(clock) = super::clock(&dir) else {
-        return super::bad_input(format!(
-            "ckbot trace: {} has no clock.json: the run never powered on",
-            dir.display()
-        ));
+    let clock = match dir.clock() {
+        Ok(c) => c,
+        Err(e) => return super::bad_input(format!("ckbot trace: {e}")),
     };
     let progress = !args.json && std::io::stdout().is_terminal() && std::io::stderr().is_terminal();
     // Tracks: wires, world, modules (processes.json order), then anything else that logged.
-    let mut names: Vec<String> = super::processes(&dir)
-        .and_then(|p| p["processes"].as_array().cloned())
-        .unwrap_or_default()
-        .iter()
-        .filter_map(|p| p["name"].as_str().map(str::to_string))
-        .collect();
-    for (name, _) in super::log_files(&dir) {
+    let mut names: Vec<String> = dir
+        .processes()
+        .map(|p| p.names().iter().map(ToString::to_string).collect())
+        .unwrap_or_default();
+    for (name, _) in dir.log_files() {
         if !names.contains(&name) {
             names.push(name);
         }
@@ -106,18 +103,16 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
             continue;
         };
         let mut a = serde_json::Map::new();
-        a.insert("sim_s".into(), l.value["sim_s"].clone());
-        a.insert("level".into(), l.value["level"].clone());
-        a.insert("target".into(), l.value["target"].clone());
-        if let Some(fields) = l.value["fields"].as_object() {
-            for (k, v) in fields {
-                a.insert(k.clone(), v.clone());
-            }
+        a.insert("sim_s".into(), json!(l.sim_s));
+        a.insert("level".into(), json!(l.level));
+        a.insert("target".into(), json!(l.target));
+        for (k, v) in &l.fields {
+            a.insert(k.clone(), v.clone());
         }
         if l.kind() == "span" {
             events.push(
                 json!({"name":l.message(),"cat":"step","ph":"X","ts":l.wall_us,
-                "dur":l.value["dur_us"].as_u64().unwrap_or(0),"pid":pid,"tid":STEP_TID,"args":a}),
+                "dur":l.dur_us,"pid":pid,"tid":STEP_TID,"args":a}),
             );
         } else {
             events.push(
@@ -128,7 +123,7 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
     }
 
     // Faults.
-    let faults = super::faults::read(&dir);
+    let faults = dir.faults();
     let wall = |sim_s: f64| super::wall_of_sim(&clock, sim_s);
     for f in &faults {
         let ts = if f.wall_us > 0 {
@@ -155,11 +150,10 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
             }
         }
     }
-    let end_sim = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-        .and_then(|v| v["sim_seconds"].as_f64())
-        .unwrap_or_else(|| clock.now().as_secs_f64());
+    let end_sim = dir
+        .summary()
+        .map(|s| s.sim_seconds)
+        .unwrap_or_else(|_| clock.now().as_secs_f64());
     for w in super::faults::windows(&faults) {
         if let Some(pid) = pid_of.get(&w.target) {
             let to = w.to_s.unwrap_or(end_sim).max(w.from_s);
@@ -175,9 +169,11 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
     if progress {
         eprint!("\rtrace: reading bus recordings...");
     }
-    for (bus_name, path) in super::bus_logs(&dir) {
-        let wire_name = format!("wire-{bus_name}");
-        let Some(pid) = pid_of.get(&wire_name).copied() else {
+    for (bus_name, path) in dir.bus_logs() {
+        let Some(wire_name) = super::segment_of_bus(&bus_name).map(ProcessName::Wire) else {
+            continue;
+        };
+        let Some(pid) = pid_of.get(&wire_name.to_string()).copied() else {
             continue;
         };
         meta.push(json!({"name":"thread_name","ph":"M","pid":pid,"tid":COUNTER_TID,"args":{"name":"bus"}}));
@@ -228,7 +224,7 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
     let out_path = args
         .out
         .clone()
-        .unwrap_or_else(|| dir.join("trace").join("trace.json"));
+        .unwrap_or_else(|| dir.path().join("trace").join("trace.json"));
     if let Some(parent) = out_path.parent()
         && !parent.as_os_str().is_empty()
     {
@@ -240,7 +236,7 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
     w.write_all(b"{\"displayTimeUnit\":\"ms\",\"otherData\":")?;
     serde_json::to_writer(
         &mut w,
-        &json!({"run_dir": dir.display().to_string(), "clock": "wall-clock unix microseconds",
+        &json!({"run_dir": dir.path().display().to_string(), "clock": "wall-clock unix microseconds",
                 "epoch_unix_us": clock.epoch_unix_us, "speed": clock.speed}),
     )?;
     w.write_all(b",\"traceEvents\":[\n")?;
