@@ -66,16 +66,15 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             action.name()
         ));
     }
-    let Some(dir) = args.run_dir.clone().or_else(crate::ps::newest_run) else {
-        return bad("--run-dir: none given and no run under runs/");
+    let run = match crate::rundir::RunDir::given_or_newest(args.run_dir.as_deref()) {
+        Ok(r) => r,
+        Err(e) => return bad(format!("--run-dir: {e}")),
     };
-    if crate::views::processes(&dir).is_none() {
-        return bad(format!(
-            "--run-dir {}: no readable processes.json",
-            dir.display()
-        ));
+    if let Err(e) = run.processes() {
+        return bad(format!("--run-dir: {e}"));
     }
-    if !crate::views::launcher_alive(&dir) {
+    let dir = run.path().to_path_buf();
+    if !run.is_live() {
         return not_live(format!(
             "the run of {} is not live (its launcher has ended)",
             dir.display()
@@ -88,6 +87,7 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
         text: text.clone(),
         source: "chaos".into(),
         answer: true,
+        hold: false,
     };
     let path = crate::requests::submit(&dir, &req)?;
     let Some(answer) = crate::requests::wait_answer(&path, ANSWER_WITHIN) else {

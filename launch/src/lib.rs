@@ -11,6 +11,7 @@ pub mod ps;
 pub mod requests;
 pub mod restart;
 pub mod run;
+pub mod rundir;
 pub mod shm;
 pub mod signal;
 pub mod summary;

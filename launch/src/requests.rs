@@ -38,6 +38,11 @@ pub struct Request {
     /// taken (`ckbot top`).
     #[serde(default)]
     pub answer: bool,
+    /// The operator means a `kill` (`ckbot top`'s `k`): the supervisor holds the process down
+    /// under `on-failure`, as after a timeline kill. Without it a kill stands for a crash
+    /// (`ckbot chaos kill`) and the restart policy answers it.
+    #[serde(default)]
+    pub hold: bool,
 }
 
 impl Request {
@@ -181,6 +186,7 @@ mod tests {
             text: "restart:0x15".into(),
             source: "chaos".into(),
             answer: false,
+            hold: false,
         };
         let path = submit(&d, &req).unwrap();
         std::fs::write(dir(&d).join("zz-bad.json"), b"{").unwrap();
@@ -212,6 +218,7 @@ mod tests {
             text: "restart:wire-can0".into(),
             source: "top".into(),
             answer: false,
+            hold: false,
         };
         assert_eq!(
             top.actions().unwrap(),
@@ -226,6 +233,7 @@ mod tests {
             text: "kill:coordinator".into(),
             source: "chaos".into(),
             answer: true,
+            hold: false,
         };
         assert_eq!(
             chaos.actions().unwrap(),
