@@ -26,13 +26,16 @@ use tracing::{Event, Subscriber};
 use tracing_subscriber::layer::Context as LayerContext;
 use tracing_subscriber::registry::LookupSpan;
 
-use crate::clock::SimClock;
+/// Reads the run's sim time now, in seconds (0 before sim zero).
+pub type SimSeconds = Box<dyn Fn() -> f64 + Send + Sync>;
 
-static CLOCK: OnceLock<SimClock> = OnceLock::new();
+static CLOCK: OnceLock<SimSeconds> = OnceLock::new();
 
-/// Gives the log layer the run's clock, so lines carry sim time from now on.
-pub fn set_clock(clock: SimClock) {
-    let _ = CLOCK.set(clock);
+/// Gives the log layer the run's clock, so lines carry sim time from now on. The clock is a
+/// function because reading it needs the machine's monotonic clock, which is the process
+/// shell's (this format stays free of any I/O but the log file it writes).
+pub fn set_clock(sim_seconds: SimSeconds) {
+    let _ = CLOCK.set(sim_seconds);
 }
 
 /// Unix microseconds now.
@@ -45,10 +48,7 @@ pub fn wall_us() -> u64 {
 
 fn sim_s() -> Value {
     match CLOCK.get() {
-        Some(c) if crate::clock::monotonic_ns() >= c.epoch_mono_ns => {
-            Value::from(c.now().micros() as f64 / 1e6)
-        }
-        Some(_) => Value::from(0.0),
+        Some(sim_seconds) => Value::from(sim_seconds()),
         None => Value::Null,
     }
 }
@@ -99,7 +99,7 @@ impl Visit for Fields<'_> {
 /// What a span keeps until it closes.
 struct SpanData {
     wall_us: u64,
-    mono_ns: u64,
+    opened: std::time::Instant,
     sim_s: Value,
     fields: Map<String, Value>,
 }
@@ -148,7 +148,7 @@ where
         if let Some(span) = ctx.span(id) {
             span.extensions_mut().insert(SpanData {
                 wall_us: wall_us(),
-                mono_ns: crate::clock::monotonic_ns(),
+                opened: std::time::Instant::now(),
                 sim_s: sim_s(),
                 fields,
             });
@@ -194,7 +194,7 @@ where
         obj.insert("wall_us".into(), Value::from(data.wall_us));
         obj.insert(
             "dur_us".into(),
-            Value::from(crate::clock::monotonic_ns().saturating_sub(data.mono_ns) / 1000),
+            Value::from(data.opened.elapsed().as_micros() as u64),
         );
         obj.insert("sim_s".into(), data.sim_s);
         obj.insert("level".into(), Value::from(meta.level().as_str()));

@@ -8,8 +8,8 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use crate::catalog::timing;
-use crate::clock::SimTime;
 use crate::frame::NodeId;
+use crate::time::SimTime;
 
 /// What changed in the membership after an update.
 #[derive(Debug, Clone, PartialEq, Eq)]

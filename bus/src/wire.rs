@@ -5,6 +5,10 @@
 //! arbitration, ties by arrival). With [`Timing::Real`] a frame occupies the bus for its bit
 //! count at 250 kbit/s, so a busy bus delays and reorders traffic as real CAN does; with
 //! [`Timing::Ideal`] (the default) delivery is immediate and only the ordering applies.
+//!
+//! A cut and its heal arrive as [`Control`] commands: a cut travels in four fixed-size windows of
+//! its two groups, which the wire stages and applies when the last one arrives ([`Wire::control`]).
+//! The process shell and the simulation hand the same commands in, so both run one cut path.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -12,9 +16,9 @@ use std::collections::BinaryHeap;
 use serde::{Deserialize, Serialize};
 
 use crate::catalog::timing::CAN_BITRATE;
-use crate::clock::SimTime;
-use crate::envelope::Origin;
+use crate::envelope::{Body, FaultCmd, Origin};
 use crate::frame::CanFrame;
+use crate::time::SimTime;
 
 /// How the wire models time on the bus.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -170,6 +174,60 @@ impl Cut {
     }
 }
 
+/// A command on the wire's control channel (launcher, `ckbot chaos`, the simulation's timeline).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Control {
+    /// Window `window` (0..=3) of a cut's groups A and B as node masks; the last window
+    /// applies the cut, so sending the four again is harmless.
+    CutWindow { window: u8, a: u64, b: u64 },
+    /// Join the segment again.
+    Heal,
+}
+
+impl Control {
+    /// The command a control-channel body carries (`None`: not a wire command).
+    pub fn from_body(body: &Body) -> Option<Control> {
+        match *body {
+            Body::CutWindow { window, a, b } => Some(Control::CutWindow { window, a, b }),
+            Body::Fault(FaultCmd::Heal) => Some(Control::Heal),
+            _ => None,
+        }
+    }
+
+    /// The body that carries this command on the control channel.
+    pub fn body(self) -> Body {
+        match self {
+            Control::CutWindow { window, a, b } => Body::CutWindow { window, a, b },
+            Control::Heal => Body::Fault(FaultCmd::Heal),
+        }
+    }
+}
+
+/// What one control command did to the wire.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ControlOutcome {
+    /// A window of a cut was kept; the cut is not applied yet.
+    Staged,
+    /// The last window arrived: this cut is in force now.
+    Cut(Cut),
+    /// Heal: `was_cut` says whether a cut was undone.
+    Healed { was_cut: bool },
+    /// A window number outside 0..=3: ignored.
+    Rejected,
+}
+
+impl Cut {
+    /// The four commands that carry this cut over the control channel, in order.
+    pub fn controls(&self) -> [Control; NodeMask::WINDOWS] {
+        let (a, b) = self.masks();
+        std::array::from_fn(|w| Control::CutWindow {
+            window: w as u8,
+            a: a.0[w],
+            b: b.0[w],
+        })
+    }
+}
+
 /// A frame waiting for the bus. Ordered by (id, arrival sequence): the lowest id wins
 /// arbitration and equal ids go in arrival order; the sequence is unique, so the remaining
 /// fields never decide the order.
@@ -182,6 +240,8 @@ pub struct Wire {
     busy_until: SimTime,
     in_flight: Option<Delivery>,
     cut: Option<Cut>,
+    /// The windows of a cut received so far (groups A and B).
+    staged: (NodeMask, NodeMask),
     /// Every node that has sent on this segment: the audience a cut divides.
     seen: NodeMask,
     pub counters: WireCounters,
@@ -196,6 +256,7 @@ impl Wire {
             busy_until: SimTime::ZERO,
             in_flight: None,
             cut: None,
+            staged: (NodeMask::default(), NodeMask::default()),
             seen: NodeMask::default(),
             counters: WireCounters::default(),
         }
@@ -287,6 +348,30 @@ impl Wire {
     /// When `poll` must run next if nothing new is submitted.
     pub fn next_deadline(&self) -> Option<SimTime> {
         self.in_flight.map(|d| d.at)
+    }
+
+    /// Takes one command of the control channel: a window of a cut (the last one applies the
+    /// cut) or heal.
+    pub fn control(&mut self, control: Control) -> ControlOutcome {
+        match control {
+            Control::CutWindow { window, a, b } => {
+                let w = window as usize;
+                if w >= NodeMask::WINDOWS {
+                    return ControlOutcome::Rejected;
+                }
+                self.staged.0.0[w] = a;
+                self.staged.1.0[w] = b;
+                if w < NodeMask::WINDOWS - 1 {
+                    return ControlOutcome::Staged;
+                }
+                let cut = Cut::from_masks(&self.staged.0, &self.staged.1);
+                self.cut = Some(cut.clone());
+                ControlOutcome::Cut(cut)
+            }
+            Control::Heal => ControlOutcome::Healed {
+                was_cut: self.cut.take().is_some(),
+            },
+        }
     }
 
     /// Splits the fan-out (a `cut` fault); `None` heals it.
@@ -393,6 +478,44 @@ mod tests {
         w.submit(SimTime(0), Origin::Node(1), f(0x301).with_bit_flipped(3));
         w.submit(SimTime(0), Origin::Node(1), f(0x301));
         assert_eq!(w.counters.crc_errors, 1);
+    }
+
+    #[test]
+    fn a_cut_sent_as_four_windows_applies_on_the_last_and_heal_undoes_it() {
+        let mut w = Wire::new(Timing::Ideal);
+        let cut = Cut {
+            a: [1, 70, 200].into(),
+            b: [2].into(),
+        };
+        let controls = cut.controls();
+        for c in &controls[..3] {
+            assert_eq!(w.control(*c), ControlOutcome::Staged);
+            assert_eq!(w.cut(), None, "not before the last window");
+        }
+        assert_eq!(w.control(controls[3]), ControlOutcome::Cut(cut.clone()));
+        assert_eq!(w.cut(), Some(&cut));
+        // Through the control channel's bodies and back: the same commands.
+        for c in controls {
+            assert_eq!(Control::from_body(&c.body()), Some(c));
+        }
+        assert_eq!(Control::from_body(&Body::Jammer { byte: None }), None);
+        assert_eq!(
+            w.control(Control::CutWindow {
+                window: 4,
+                a: 1,
+                b: 0
+            }),
+            ControlOutcome::Rejected
+        );
+        assert_eq!(
+            w.control(Control::Heal),
+            ControlOutcome::Healed { was_cut: true }
+        );
+        assert_eq!(w.cut(), None);
+        assert_eq!(
+            w.control(Control::Heal),
+            ControlOutcome::Healed { was_cut: false }
+        );
     }
 
     #[test]

@@ -1164,7 +1164,7 @@ fn markdown(r: &Results) -> String {
 
 fn main() {
     if std::env::var_os(SLEEPER_ENV).is_some() {
-        bus::process::die_with_parent();
+        shell::die_with_parent();
         sleeper();
     }
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -7,8 +7,9 @@ use std::path::PathBuf;
 use clap::Args;
 
 use bus::catalog::ir_command;
-use bus::transport::{self, Sender, Shape};
-use bus::{Body, Origin, SimClock};
+use bus::{Body, Origin};
+use shell::SimClock;
+use shell::transport::{self, Sender, Shape};
 
 #[derive(Args, Debug)]
 pub struct BroadcastArgs {
@@ -52,8 +53,7 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
         );
         return Ok(crate::EXIT_BAD_INPUT as i32);
     };
-    let clock: SimClock =
-        serde_json::from_str(&std::fs::read_to_string(bus::process::clock_path(&dir))?)?;
+    let clock: SimClock = serde_json::from_str(&std::fs::read_to_string(shell::clock_path(&dir))?)?;
     let node = transport::create_node(prefix, &format!("broadcast-{}", std::process::id()))?;
     let mut tx = Sender::open(
         &node,

@@ -21,9 +21,10 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 
-use bus::transport::{self, Sender, Shape};
-use bus::{Body, FaultCmd, Origin, SimClock};
+use bus::{Body, FaultCmd, Origin};
 use scenarios::{Action, Target};
+use shell::SimClock;
+use shell::transport::{self, Sender, Shape};
 
 use crate::views::faults::{self, FaultLine};
 
@@ -100,7 +101,7 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             dir.display()
         ));
     };
-    let clock: SimClock = match std::fs::read_to_string(bus::process::clock_path(&dir))
+    let clock: SimClock = match std::fs::read_to_string(shell::clock_path(&dir))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
     {
@@ -173,7 +174,7 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
         return restart(&dir, &text, targets.iter().map(|i| procs[*i].name.clone()));
     }
     if let Action::Cut { segment, a, b } = &action {
-        let wire = format!("wire-{}", bus::process::iface(*segment));
+        let wire = format!("wire-{}", shell::iface(*segment));
         if !procs.iter().any(|p| p.name == wire && p.pid.is_some()) {
             return bad(format!(
                 "cut segment {segment}: {} has no live {wire}",

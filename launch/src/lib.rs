@@ -1,6 +1,7 @@
 //! The `ckbot` command line: launch scenarios as swarms of processes, inspect runs, recognise
-//! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`) run one child process each;
-//! the launcher starts its children by re-executing its own binary, so one build has everything.
+//! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`) run one child process each
+//! (its shell from the `shell` crate); the launcher starts its children by re-executing its own
+//! binary, so one build has everything.
 
 pub mod cmd_broadcast;
 pub mod cmd_chaos;
@@ -76,15 +77,16 @@ pub enum Command {
     Submodule { spec: String },
 }
 
+/// Runs one child process: its shell from the `shell` crate, with the spec the launcher wrote.
 fn child<T: for<'de> serde::Deserialize<'de>>(
     spec: &str,
     role: &str,
-    ctx: impl Fn(&T) -> &bus::process::Context,
+    ctx: impl Fn(&T) -> &shell::Context,
     run: impl FnOnce(T) -> anyhow::Result<()>,
 ) -> ExitCode {
-    bus::process::die_with_parent();
-    let result = bus::process::read_spec::<T>(spec).and_then(|s| {
-        bus::process::init_logging(ctx(&s), role)?;
+    shell::die_with_parent();
+    let result = shell::read_spec::<T>(spec).and_then(|s| {
+        shell::init_logging(ctx(&s), role)?;
         run(s)
     });
     match result {
@@ -111,26 +113,26 @@ pub fn main_entry() -> ExitCode {
         Command::Wire { spec } => child(
             &spec,
             "wire",
-            |s: &bus::process::WireSpec| &s.ctx,
-            bus::process::run_wire,
+            |s: &shell::wire::WireSpec| &s.ctx,
+            shell::wire::run,
         ),
         Command::World { spec } => child(
             &spec,
             "world",
-            |s: &world::process::WorldSpec| &s.ctx,
-            world::process::run,
+            |s: &shell::world::WorldSpec| &s.ctx,
+            shell::world::run,
         ),
         Command::Module { spec } => child(
             &spec,
             "module",
-            |s: &module_actor::process::ModuleSpec| &s.ctx,
-            module_actor::process::run,
+            |s: &shell::module::ModuleSpec| &s.ctx,
+            shell::module::run,
         ),
         Command::Submodule { spec } => child(
             &spec,
             "submodule",
-            |s: &submodule_actor::process::SubmoduleSpec| &s.ctx,
-            submodule_actor::process::run,
+            |s: &shell::submodule::SubmoduleSpec| &s.ctx,
+            shell::submodule::run,
         ),
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),

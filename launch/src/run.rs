@@ -18,12 +18,13 @@ use anyhow::Context as _;
 use clap::Args;
 
 use bus::catalog::Message;
-use bus::process::{Context, WireSpec};
 use bus::stats::ProcessStats;
-use bus::transport::{self, Sender, Shape};
 use bus::wire::Timing;
-use bus::{Body, FaultCmd, Origin, SimClock};
+use bus::{Body, FaultCmd, Origin};
 use scenarios::{Action, RestartPolicy, Scenario, Supervision, Target, TimedAction};
+use shell::transport::{self, Sender, Shape};
+use shell::wire::WireSpec;
+use shell::{Context, SimClock};
 
 use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
 use crate::{EXIT_BAD_INPUT, EXIT_RUN_FAILED};
@@ -348,7 +349,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let prefix = format!(
         "ckb{:x}{:04x}_",
         std::process::id(),
-        bus::clock::monotonic_ns() & 0xffff
+        shell::monotonic_ns() & 0xffff
     );
     let quiet = args.json || !std::io::stderr().is_terminal();
     if let Some(level) = &args.log_level {
@@ -544,7 +545,7 @@ impl Supervisor {
         };
         let mut children: Vec<Child> = Vec::new();
         for seg in scenario.segments() {
-            let name = format!("wire-{}", bus::process::iface(seg));
+            let name = format!("wire-{}", shell::iface(seg));
             let spec = WireSpec {
                 ctx: ctx(&name),
                 segment: seg,
@@ -557,20 +558,12 @@ impl Supervisor {
                 serde_json::to_string(&spec)?,
             ));
         }
-        let world = world::process::WorldSpec {
+        // The ground truth as placed here (with --at and command-line options): the world
+        // starts from exactly the links and placement the module specs below are made from.
+        let world = shell::world::WorldSpec {
             ctx: ctx("world"),
-            scenario: scenario.source.clone(),
-            seed,
-            // The pool and library as settled here (with --at and command-line options), so the
-            // world places the robot exactly as the module specs below do.
-            robot: match &scenario.robot {
-                Some(r) => scenarios::RobotOptions {
-                    library: Some(r.library.clone()),
-                    modules: Some(r.pool),
-                    ..Default::default()
-                },
-                None => scenarios::RobotOptions::default(),
-            },
+            setup: scenario.world_setup(seed),
+            library: scenario.robot.as_ref().map(|r| r.library.clone()),
         };
         children.push(Child::new(
             "world".into(),
@@ -581,7 +574,7 @@ impl Supervisor {
         let plugged: BTreeSet<u8> = scenario.plugged().into_iter().collect();
         for m in &scenario.modules {
             let name = format!("module-{:#04x}", m.id);
-            let spec = module_actor::process::ModuleSpec {
+            let spec = shell::module::ModuleSpec {
                 ctx: ctx(&name),
                 node: m.id,
                 segment: m.segment,
@@ -606,7 +599,7 @@ impl Supervisor {
         if let Some(r) = &scenario.robot {
             let cluster = 0u8;
             let name = format!("submodule-{cluster}");
-            let spec = submodule_actor::process::SubmoduleSpec {
+            let spec = shell::submodule::SubmoduleSpec {
                 ctx: ctx(&name),
                 cluster,
                 segment: 0,
@@ -737,7 +730,7 @@ impl Supervisor {
             let ready = self
                 .children
                 .iter()
-                .filter(|c| bus::process::ready_path(&self.run_dir, &c.name).exists())
+                .filter(|c| shell::ready_path(&self.run_dir, &c.name).exists())
                 .count();
             if ready == self.children.len() {
                 break;
@@ -772,7 +765,7 @@ impl Supervisor {
         self.clock = SimClock::starting_in(Duration::from_millis(20), self.clock.speed);
         let tmp = self.run_dir.join("clock.json.tmp");
         std::fs::write(&tmp, serde_json::to_vec(&self.clock)?)?;
-        std::fs::rename(&tmp, bus::process::clock_path(&self.run_dir))?;
+        std::fs::rename(&tmp, shell::clock_path(&self.run_dir))?;
         self.started = Instant::now();
         Ok(())
     }
@@ -1028,7 +1021,7 @@ impl Supervisor {
             Target::Majority => self.rng.pick(&alive, alive.len() / 2 + 1),
             Target::All => alive.clone(),
             Target::Wire(seg) => {
-                let name = format!("wire-{}", bus::process::iface(*seg));
+                let name = format!("wire-{}", shell::iface(*seg));
                 return self
                     .children
                     .iter()
@@ -1117,7 +1110,7 @@ impl Supervisor {
                 let record = FaultRecord {
                     sim_s: now,
                     action: a.text.clone(),
-                    targets: vec![format!("wire-{}", bus::process::iface(*segment))],
+                    targets: vec![format!("wire-{}", shell::iface(*segment))],
                 };
                 crate::views::faults::append(&self.run_dir, &record);
                 self.faults.push(record);

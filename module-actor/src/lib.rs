@@ -3,8 +3,12 @@
 //!
 //! [`Module`] takes inputs (a CAN frame from the wire, an IR byte from the world, or a timer
 //! wake-up) at a sim time and pushes what must happen into an output list. It owns no sockets,
-//! clocks or threads: [`process`] is the thin iceoryx2 shell that runs it as an OS process, and
-//! the simulation drives the very same code on virtual time.
+//! clocks or threads: the `shell` crate runs it as an OS process, and the simulation drives the
+//! very same code on virtual time.
+//!
+//! Being plugged into the robot is an input too ([`Input::Power`]): an unplugged module (a spare
+//! in its box, or one a reconfiguration took off) is silent and hears nothing; plugged in, it
+//! boots afresh, as a person moving a module unplugs it.
 //!
 //! The fault-tolerance loop (seed 4.4): the module list comes from heartbeats (2 s boot
 //! window, kept up to date afterwards); the IR receiver listens to one of the 7 ports for
@@ -22,7 +26,6 @@
 
 pub mod discovery;
 pub mod gaits;
-pub mod process;
 pub mod servo;
 pub mod vote;
 
@@ -50,6 +53,9 @@ pub struct ModuleConfig {
     pub gaits: GaitLibrary,
     /// Offset of this module's RX port scan (real modules do not scan in lockstep).
     pub scan_phase_us: u64,
+    /// Plugged into the robot at power-on. A spare starts unplugged: silent until
+    /// [`Input::Power`] plugs it in.
+    pub plugged: bool,
 }
 
 impl ModuleConfig {
@@ -61,6 +67,7 @@ impl ModuleConfig {
             designated: None,
             gaits: GaitLibrary::default(),
             scan_phase_us: scan_phase(node, 0),
+            plugged: true,
         }
     }
 }
@@ -89,6 +96,9 @@ pub enum Input {
     Timer,
     /// A fault injected from outside (chaos): it changes what the module sends or says.
     Fault(Fault),
+    /// Plugged into the robot (`true`: also when re-plugged elsewhere; the module boots afresh)
+    /// or unplugged (`false`: silent, deaf, no deadlines until plugged in again).
+    Power(bool),
 }
 
 /// Faults a module carries out on itself (the control channel or the simulation hands them
@@ -135,6 +145,10 @@ pub enum Event {
     GaitStarted(u8),
     /// The downloaded gait stopped; the joint holds still.
     GaitStopped,
+    /// Plugged in: booting afresh.
+    PluggedIn,
+    /// Unplugged: silent from now on.
+    Unplugged,
 }
 
 /// Outputs the shell must carry out.
@@ -215,6 +229,8 @@ fn is_gait(command: u8) -> bool {
 
 pub struct Module {
     config: ModuleConfig,
+    /// Plugged into the robot: an unplugged module takes no input but [`Input::Power`].
+    plugged: bool,
     membership: Membership,
     servo: Servo,
     booted: bool,
@@ -282,6 +298,7 @@ impl Module {
     pub fn new(config: ModuleConfig) -> Self {
         let membership = Membership::new(config.node, config.dead_after_periods);
         Module {
+            plugged: config.plugged,
             coordinator: config.node,
             membership,
             servo: Servo::default(),
@@ -367,6 +384,11 @@ impl Module {
     pub fn is_limp(&self) -> bool {
         self.limp
     }
+    /// Whether the module is plugged into the robot (spares and modules a reconfiguration took
+    /// off are not).
+    pub fn is_plugged(&self) -> bool {
+        self.plugged
+    }
 
     /// The IR port the receiver multiplexer listens to at `now` (1..=7, 200 ms each).
     pub fn listening_port(&self, now: SimTime) -> u8 {
@@ -376,6 +398,27 @@ impl Module {
 
     /// Advances to `now`, takes one input, pushes what must happen to `out`.
     pub fn handle(&mut self, now: SimTime, input: Input, out: &mut Vec<Output>) {
+        match input {
+            Input::Power(true) => {
+                // Plugged in, or re-plugged into another place of the robot: a fresh boot
+                // either way (its boot-up heartbeat tells the controller the shape may have
+                // changed). Counters, faults and votes start again from nothing.
+                *self = Module::new(ModuleConfig {
+                    plugged: true,
+                    ..self.config.clone()
+                });
+                out.push(Output::Event(Event::PluggedIn));
+            }
+            Input::Power(false) => {
+                if self.plugged {
+                    self.plugged = false;
+                    out.push(Output::Event(Event::Unplugged));
+                }
+                return;
+            }
+            _ if !self.plugged => return,
+            _ => {}
+        }
         if !self.booted {
             // First call: heartbeat at once so peers learn of us, servo ticks from now on.
             self.booted = true;
@@ -389,7 +432,7 @@ impl Module {
             Input::Can { frame, .. } => self.on_frame(now, frame, out),
             Input::Ir(ir) => self.on_ir(now, now, ir, out),
             Input::IrAt { frame, at } => self.on_ir(now, at.min(now), frame, out),
-            Input::Timer => {}
+            Input::Timer | Input::Power(_) => {}
             Input::Fault(f) => self.on_fault(now, f, out),
         }
         self.run_timers(now, out);
@@ -469,6 +512,9 @@ impl Module {
 
     /// When the shell must call [`Module::handle`] next if nothing arrives.
     pub fn next_deadline(&self) -> SimTime {
+        if !self.plugged {
+            return SimTime::MAX;
+        }
         let mut t = self.next_heartbeat;
         if !self.servo_resting {
             t = t.min(self.next_servo);

@@ -656,3 +656,53 @@ fn a_byte_handled_late_is_judged_by_the_port_selected_when_it_arrived() {
     late.handle(t(3250), Input::Ir(frame), &mut out);
     assert_eq!(late.discovery.sighted()[0], 0);
 }
+
+#[test]
+fn an_unplugged_module_is_silent_and_deaf_until_plugged_in_and_then_boots_afresh() {
+    let mut cfg = ModuleConfig::new(0x23);
+    cfg.plugged = false;
+    let mut m = Module::new(cfg);
+    let mut out = vec![];
+    m.handle(secs(0.0), Input::Timer, &mut out);
+    m.handle(secs(0.5), hb(0x24), &mut out);
+    assert!(out.is_empty(), "a spare says nothing: {out:?}");
+    assert!(!m.is_plugged());
+    assert_eq!(m.next_deadline(), SimTime::MAX, "and needs no wake-up");
+    assert_eq!(m.live(), vec![0x23], "it heard nobody");
+
+    m.handle(secs(3.0), Input::Power(true), &mut out);
+    assert!(m.is_plugged());
+    assert_eq!(out[0], Output::Event(Event::PluggedIn));
+    let boot = messages(&out);
+    assert!(
+        boot.iter().any(|msg| matches!(
+            msg,
+            Message::Heartbeat { node: 0x23, state, .. } if *state == node_state::BOOTING
+        )),
+        "plugged in, it heart-beats at once as a booting node: {boot:?}"
+    );
+
+    // Once plugged, it hears and is heard; a fault sticks.
+    m.handle(secs(3.1), hb(0x24), &mut out);
+    m.handle(secs(3.2), Input::Fault(Fault::Lie(WALK)), &mut out);
+    assert_eq!(m.live(), vec![0x23, 0x24]);
+    assert_eq!(m.faults().2, Some(WALK));
+
+    // Re-plugged elsewhere: a fresh boot, nothing of the old life kept.
+    out.clear();
+    m.handle(secs(4.0), Input::Power(true), &mut out);
+    assert_eq!(m.live(), vec![0x23]);
+    assert_eq!(m.faults(), (0, 0, None));
+    assert_eq!(m.counters.heartbeats_sent, 1);
+
+    // Unplugged: one event, then silence, whatever arrives.
+    out.clear();
+    m.handle(secs(5.0), Input::Power(false), &mut out);
+    assert_eq!(out, vec![Output::Event(Event::Unplugged)]);
+    out.clear();
+    m.handle(secs(5.5), Input::Power(false), &mut out);
+    m.handle(secs(6.0), Input::Timer, &mut out);
+    m.handle(secs(6.0), hb(0x24), &mut out);
+    assert!(out.is_empty(), "{out:?}");
+    assert_eq!(m.live(), vec![0x23]);
+}

@@ -18,6 +18,8 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 pub use robot::{Placement, Robot};
+// The world's plain types: a scenario is parsed into them, the world runs on them.
+pub use world::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose};
 
 /// Folder of the built-in scenario files.
 pub fn builtin_dir() -> PathBuf {
@@ -53,124 +55,6 @@ pub struct ModuleSpec {
     pub segment: u8,
     /// Where it sits in the body and how its receivers face (only the world reads this).
     pub body: ModuleBody,
-}
-
-/// A module's place in the body frame (x forward along the torso, y to the left, units of one
-/// module length) and the state of its IR receivers.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ModuleBody {
-    pub pos: [f64; 2],
-    /// Body-frame azimuth (degrees) that port 3 faces; port 5 faces the opposite way, port 7
-    /// faces `facing - 90` and port 1 `facing + 90`. Ports 2, 4, 6 face up or down.
-    pub facing_deg: f64,
-    /// The chain axis is vertical (a standing leg): ports 1 and 7 face up and down.
-    pub hanging: bool,
-    /// Body-frame bearings (degrees, `[from, to]`) from which this module cannot be reached:
-    /// occlusion by the 3D body that the planar layout does not capture.
-    pub occluded: Vec<[f64; 2]>,
-    /// The IR receiver is broken (flaked off, seed fig 4.5): it hears nothing.
-    pub broken: bool,
-    /// Extra probability of misreading any received byte (a noisy receiver).
-    pub noise: f64,
-}
-
-impl Default for ModuleBody {
-    fn default() -> Self {
-        ModuleBody {
-            pos: [0.0, 0.0],
-            facing_deg: 90.0,
-            hanging: false,
-            occluded: Vec::new(),
-            broken: false,
-            noise: 0.0,
-        }
-    }
-}
-
-/// An IR broadcaster board: an LED array on the floor that blinks the user's command.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Board {
-    pub name: String,
-    pub x: f64,
-    pub y: f64,
-}
-
-/// The hand-held jammer: sends a different command, reaches only modules within `range`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JammerSpec {
-    pub x: f64,
-    pub y: f64,
-    pub range: f64,
-    pub command: String,
-    #[serde(default)]
-    pub on: bool,
-}
-
-/// The IR reception and bit-error model (seed figs 4.8-4.10).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct IrParams {
-    /// A receiver sees a board within this angle of its port's normal.
-    pub half_angle_deg: f64,
-    /// Chance of missing a burst even when facing the board.
-    pub base_miss: f64,
-    /// Extra miss chance at the edge of the field of view (grows over its outer quarter).
-    pub edge_miss: f64,
-    /// Peak misread chance at glancing incidence (about 45 degrees) for a byte with zero bits.
-    pub misread_glancing: f64,
-    /// Peak misread chance dead-on (saturation) for a byte with zero bits.
-    pub misread_dead_on: f64,
-    pub glancing_width_deg: f64,
-    pub dead_on_width_deg: f64,
-}
-
-impl Default for IrParams {
-    fn default() -> Self {
-        IrParams {
-            half_angle_deg: 60.0,
-            base_miss: 0.02,
-            edge_miss: 0.6,
-            misread_glancing: 0.35,
-            misread_dead_on: 0.25,
-            glancing_width_deg: 8.0,
-            dead_on_width_deg: 6.0,
-        }
-    }
-}
-
-/// The body's pose on the floor (world frame), and how far gait steps move it.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Pose {
-    pub x: f64,
-    pub y: f64,
-    pub heading_deg: f64,
-    /// Distance one step of walk/backward moves the body when every module plays it.
-    pub step_length: f64,
-    /// Rotation one step of a turn gait gives when every module plays it.
-    pub turn_step_deg: f64,
-}
-
-impl Default for Pose {
-    fn default() -> Self {
-        Pose {
-            x: 0.0,
-            y: 0.0,
-            heading_deg: 0.0,
-            step_length: 0.05,
-            turn_step_deg: 5.0,
-        }
-    }
-}
-
-/// Port `a.1` of module `a.0` touches port `b.1` of module `b.0`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Link {
-    pub a: (u8, u8),
-    pub b: (u8, u8),
 }
 
 /// Who a timeline action is aimed at.
@@ -1076,6 +960,35 @@ impl Scenario {
                 ids
             }
             None => self.module_ids(),
+        }
+    }
+
+    /// The ground truth this scenario starts the world from, for `seed` (the floor's coin and
+    /// the placements of later reconfigurations). The launcher hands it to the world process
+    /// in its spec and the simulation builds its world from it, so the two start alike.
+    pub fn world_setup(&self, seed: u64) -> world::WorldSetup {
+        world::WorldSetup {
+            name: self
+                .robot
+                .as_ref()
+                .map(|r| r.name.clone())
+                .unwrap_or_else(|| self.name.clone()),
+            seed,
+            modules: self
+                .modules
+                .iter()
+                .map(|m| (m.id, m.body.clone()))
+                .collect(),
+            links: self.links.clone(),
+            node_ids: match &self.placement {
+                Some(p) => p.ids.clone(),
+                None => self.module_ids(),
+            },
+            plugged: self.plugged(),
+            boards: self.boards.clone(),
+            jammer: self.jammer.clone(),
+            ir: self.ir.clone(),
+            pose: self.pose.clone(),
         }
     }
 

@@ -49,7 +49,7 @@ pub fn discover(
     let scenario = robot_scenario(matrix, &ids);
     let scenario_links = scenario.links.clone();
     let mut sim = Sim::new(&SimConfig::new(scenario, seed));
-    if let Some(floor) = sim.world.floor.as_mut() {
+    if let Some(floor) = sim.world.floor_setup() {
         for (row, port) in broken {
             floor.break_ports(ids[*row], &[*port]);
         }
@@ -211,11 +211,14 @@ mod tests {
             assert_eq!(&r.node_ids, ids);
             assert_eq!(&r.matrix, rows);
         }
-        // The modules the last Snake left out are silent; the others play its columns.
+        // The modules the last Snake left out are unplugged and silent (their processes run on);
+        // the others play its columns.
         let snake: Vec<NodeId> = reports[2].node_ids.clone();
         for (id, slot) in &sim.modules {
-            assert_eq!(slot.alive, snake.contains(id), "{id:#04x}");
-            if slot.alive {
+            assert!(slot.alive, "{id:#04x}: nothing was killed");
+            assert_eq!(slot.module.is_plugged(), snake.contains(id), "{id:#04x}");
+            assert_eq!(slot.running(), snake.contains(id), "{id:#04x}");
+            if slot.running() {
                 assert!(slot.module.gait_player.is_playing(), "{id:#04x}");
             }
         }

@@ -98,8 +98,7 @@ pub fn binomial(
             fates.insert(m.id, fate);
         }
         sim.world
-            .floor
-            .as_mut()
+            .floor_setup()
             .expect("scenario world")
             .set_fates(fates);
         sim.broadcast_at(secs(BROADCAST_AT_S), WALK);
@@ -143,15 +142,14 @@ pub fn angle(byte: u8, step_deg: f64, seed: u64) -> Vec<AngleRow> {
     while heading < 360.0 - 1e-9 {
         let mut sim = Sim::new(&SimConfig::new(base.clone(), rng.next_u64()));
         sim.world
-            .floor
-            .as_mut()
+            .floor_setup()
             .expect("scenario world")
             .set_heading(heading);
         sim.broadcast_at(secs(2.2), byte);
         sim.run_until(secs(2.2 + 1.6));
         // Receptions as the world delivered them to each module's ports (figs 4.8-4.10
         // count messages on the receivers, before any vote).
-        let floor = sim.world.floor.as_ref().expect("scenario world");
+        let floor = sim.world.floor().expect("scenario world");
         let bursts = floor.bursts.max(1) as f64 * 2.0; // two boards per burst
         let (mut correct, mut misread) = (0.0, 0.0);
         for id in sim.modules.keys() {
@@ -211,8 +209,7 @@ pub fn faulty(
                 let broken = rng.pick(&ids, k);
                 for b in broken.iter().copied() {
                     sim.world
-                        .floor
-                        .as_mut()
+                        .floor_setup()
                         .expect("scenario world")
                         .set_broken(b, true);
                 }

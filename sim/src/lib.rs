@@ -18,11 +18,11 @@ use std::collections::{BTreeMap, BinaryHeap};
 
 use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
-use bus::wire::{Cut, Delivery, Timing, Wire};
-use bus::{CanFrame, IrFrame, NodeId, Origin, SimTime};
+use bus::wire::{Control, Cut, Delivery, Timing, Wire};
+use bus::{CanFrame, FaultCmd, IrFrame, NodeId, Origin, PortSet, SimTime};
 use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
 use scenarios::{Action, Scenario, Target, TimedAction};
-use world::{IrDelivery, World, WorldInput};
+use world::{World, WorldInput, WorldOutput};
 
 /// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
 pub const CAN_LATENCY_US: u64 = 100;
@@ -76,7 +76,8 @@ pub struct Traffic {
 
 pub struct Slot {
     pub module: Module,
-    /// False once killed (until restarted).
+    /// The module's process runs: false once killed (until restarted). A spare's process runs
+    /// too, its module unplugged and silent.
     pub alive: bool,
     /// SIGSTOP: the module neither runs nor hears anything until resumed.
     pub paused: bool,
@@ -84,9 +85,9 @@ pub struct Slot {
 }
 
 impl Slot {
-    /// Alive and not paused: the module runs and hears the bus.
+    /// Alive, not paused and plugged into the robot: the module runs and hears the bus.
     pub fn running(&self) -> bool {
-        self.alive && !self.paused
+        self.alive && !self.paused && self.module.is_plugged()
     }
 }
 
@@ -113,7 +114,7 @@ pub struct Sim {
     pub observed: BTreeMap<NodeId, Vec<u8>>,
     outputs: Vec<Output>,
     deliveries: Vec<Delivery>,
-    ir: Vec<IrDelivery>,
+    world_out: Vec<WorldOutput>,
     rng: Rng,
     seed: u64,
     /// Every gait step played, when `record_steps` is on.
@@ -130,8 +131,6 @@ pub struct Sim {
     /// The cluster's submodule controller, when the run recognises its shape.
     pub controller: Option<submodule_actor::Controller>,
     controller_out: Vec<submodule_actor::Output>,
-    /// Where `reconfigure:<ConfigName>` finds its shapes (robot scenarios).
-    robot_library: Option<std::sync::Arc<recognition::Library>>,
 }
 
 impl Sim {
@@ -151,12 +150,13 @@ impl Sim {
                     designated: s.designated,
                     gaits: gaits.clone(),
                     scan_phase_us: module_actor::scan_phase(m.id, config.seed),
+                    plugged: plugged.contains(&m.id),
                 };
                 (
                     m.id,
                     Slot {
                         module: Module::new(cfg.clone()),
-                        alive: plugged.contains(&m.id),
+                        alive: true,
                         paused: false,
                         config: cfg,
                     },
@@ -166,7 +166,7 @@ impl Sim {
         let mut sim = Sim {
             now: SimTime::ZERO,
             modules,
-            world: World::from_scenario(s, config.seed),
+            world: World::from_setup(&s.world_setup(config.seed)),
             wire: Wire::new(config.timing),
             queue: BinaryHeap::new(),
             items: BTreeMap::new(),
@@ -176,7 +176,7 @@ impl Sim {
             observed: BTreeMap::new(),
             outputs: Vec::new(),
             deliveries: Vec::new(),
-            ir: Vec::new(),
+            world_out: Vec::new(),
             rng: Rng::new(config.seed ^ 0xC4A0_5EED),
             seed: config.seed,
             steps: Vec::new(),
@@ -187,7 +187,6 @@ impl Sim {
             rx_rng: Rng::new(config.seed ^ 0x5EC0_4D10),
             controller: None,
             controller_out: Vec::new(),
-            robot_library: None,
         };
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
@@ -202,7 +201,8 @@ impl Sim {
             && let Ok((library, _)) = recognition::Library::load_dir(&robot.library)
         {
             let library = std::sync::Arc::new(library);
-            sim.robot_library = Some(library.clone());
+            // Where `reconfigure:<ConfigName>` finds its shapes, as the world process loads it.
+            sim.world.set_library(library.clone());
             // The scenario loader has validated the names already.
             let named = submodule_actor::ControllerConfig::named(
                 0,
@@ -331,24 +331,38 @@ impl Sim {
                 }
             }
             Action::IrBreak { ports, .. } => {
-                if let Some(f) = &mut self.world.floor {
-                    targets.iter().for_each(|n| f.break_ports(*n, ports));
+                let mut set = PortSet::empty();
+                for p in ports {
+                    let _ = set.insert(*p);
+                }
+                for n in &targets {
+                    let ports = set;
+                    let cmd = FaultCmd::IrBreak { node: *n, ports };
+                    self.step_world(WorldInput::Fault(cmd));
                 }
             }
             Action::IrNoise { rate, .. } => {
-                if let Some(f) = &mut self.world.floor {
-                    targets.iter().for_each(|n| f.set_noise(*n, rate.as_f64()));
+                for n in &targets {
+                    let cmd = FaultCmd::IrNoise {
+                        node: *n,
+                        rate_ppm: rate.0,
+                    };
+                    self.step_world(WorldInput::Fault(cmd));
                 }
             }
-            Action::Cut { a, b, .. } => self.wire.set_cut(Some(Cut {
-                a: a.iter().copied().collect(),
-                b: b.iter().copied().collect(),
-            })),
-            Action::Heal => {
-                self.wire.set_cut(None);
-                if let Some(f) = &mut self.world.floor {
-                    f.heal();
+            // The wire's own control path: four windows, the last applies the cut.
+            Action::Cut { a, b, .. } => {
+                let cut = Cut {
+                    a: a.iter().copied().collect(),
+                    b: b.iter().copied().collect(),
+                };
+                for c in cut.controls() {
+                    self.wire.control(c);
                 }
+            }
+            Action::Heal => {
+                self.wire.control(Control::Heal);
+                self.step_world(WorldInput::Fault(FaultCmd::Heal));
                 let ids: Vec<NodeId> = self.modules.keys().copied().collect();
                 for n in ids {
                     self.resume(n);
@@ -359,40 +373,24 @@ impl Sim {
             }
             Action::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
             Action::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
-            Action::Reconfigure(name) => self.reconfigure(name),
+            Action::Reconfigure(name) => self.step_world(WorldInput::Reconfigure(name.clone())),
             // Servo commands (the user's PC on the bus) are not simulated.
             Action::Servo { .. } => {}
         }
         self.applied.push((now, action.clone(), targets));
     }
 
-    /// Re-plugs the robot into library shape `name`, as the world process does: unplugged
-    /// modules fall silent, plugged and moved ones boot afresh. An unknown name changes
-    /// nothing (the world logs and counts it).
-    fn reconfigure(&mut self, name: &str) {
-        let Some(lib) = self.robot_library.clone() else {
-            return;
-        };
-        let Some(i) = lib.find(name) else { return };
-        let rows = lib.entries()[i].config.matrix.to_rows();
-        let Ok(power) = self.world.reconfigure(name, &rows) else {
-            return;
-        };
-        for (node, on) in power {
-            if on {
-                self.restart(node);
-            } else {
-                self.kill(node);
-            }
-        }
-    }
-
-    /// A fresh process with the same identity boots now (a supervisor's restart).
+    /// A fresh process with the same identity boots now (a supervisor's restart), plugged in
+    /// or not as the robot is now: the world's truth, which the launcher follows too.
     pub fn restart(&mut self, node: NodeId) {
+        let plugged = self.world.is_plugged(node);
         let Some(s) = self.modules.get_mut(&node) else {
             return;
         };
-        s.module = Module::new(s.config.clone());
+        s.module = Module::new(ModuleConfig {
+            plugged,
+            ..s.config.clone()
+        });
         s.alive = true;
         s.paused = false;
         self.step_module(node, Input::Timer);
@@ -536,18 +534,28 @@ impl Sim {
     }
 
     fn step_world(&mut self, input: WorldInput) {
-        let mut ir = std::mem::take(&mut self.ir);
-        self.world.handle(self.now, input, &mut ir);
-        for d in ir.drain(..) {
-            self.push(
-                self.now.plus_us(IR_LATENCY_US),
-                Pending::Ir {
-                    to: d.to,
-                    frame: d.frame,
-                },
-            );
+        let mut out = std::mem::take(&mut self.world_out);
+        self.world.handle(self.now, input, &mut out);
+        for o in out.drain(..) {
+            match o {
+                WorldOutput::Ir(d) => self.push(
+                    self.now.plus_us(IR_LATENCY_US),
+                    Pending::Ir {
+                        to: d.to,
+                        frame: d.frame,
+                    },
+                ),
+                // A re-plug reaches a module whose process runs (a dead one boots as the
+                // robot is when it is restarted, see [`Sim::restart`]).
+                WorldOutput::Power { to, on } => {
+                    if self.modules.get(&to).is_some_and(|s| s.alive) {
+                        self.step_module(to, Input::Power(on));
+                    }
+                }
+                WorldOutput::Reconfigured(_) => {}
+            }
         }
-        self.ir = ir;
+        self.world_out = out;
     }
 
     fn step_module(&mut self, node: NodeId, input: Input) {

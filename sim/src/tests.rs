@@ -31,7 +31,7 @@ fn the_caterpillar_decides_walk_and_every_module_plays_its_own_column() {
         );
     }
     assert!(
-        sim.world.floor.as_ref().unwrap().pose.x > 0.0,
+        sim.world.floor().unwrap().pose.x > 0.0,
         "walking moved the body"
     );
 }
@@ -57,7 +57,7 @@ fn three_broken_receivers_of_seven_are_outvoted() {
     let s = Scenario::resolve("caterpillar7").unwrap();
     let mut sim = Sim::new(&SimConfig::new(s, 9));
     for n in [0x12, 0x1C, 0x30] {
-        sim.world.floor.as_mut().unwrap().set_broken(n, true);
+        sim.world.floor_setup().unwrap().set_broken(n, true);
     }
     sim.broadcast_at(secs(2.5), WALK);
     sim.run_until(secs(6.0));

@@ -5,10 +5,10 @@
 //! IR ports, while the others listen; then every module reports its 1 x 7 sighting array),
 //! builds the port adjacency matrix ([`sightings`]), recognises it against the configuration
 //! library and sends every module its column of the matched gait through the mapping
-//! ([`controller`]). [`process`] is the thin iceoryx2 shell that runs it as an OS process.
+//! ([`controller`]). The `shell` crate runs it as an OS process; the simulation drives the same
+//! state machine on virtual time.
 
 pub mod controller;
-pub mod process;
 pub mod sightings;
 
 pub use controller::{Controller, ControllerConfig, DiscoveryReport, Event, Input, Output, Plan};

@@ -3,8 +3,8 @@
 
 use std::time::Duration;
 
-use bus::transport::{self, Sender, Shape};
 use bus::{Body, Envelope, Origin, PortSet};
+use shell::transport::{self, Sender, Shape};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");

@@ -526,7 +526,7 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
 /// Sim seconds of a live run now (its clock file).
 fn sim_now(dir: &Path) -> f64 {
     let text = std::fs::read_to_string(dir.join("clock.json")).expect("clock.json");
-    let clock: bus::SimClock = serde_json::from_str(&text).expect("clock");
+    let clock: shell::SimClock = serde_json::from_str(&text).expect("clock");
     clock.now().as_secs_f64()
 }
 

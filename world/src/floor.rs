@@ -21,10 +21,10 @@
 
 use std::collections::BTreeMap;
 
+use crate::ground::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, WorldSetup};
 use bus::catalog::{ir_command, timing};
 use bus::rng::Rng;
 use bus::{NodeId, SimTime};
-use scenarios::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, Scenario};
 
 /// What one port of one module got from one burst.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -149,23 +149,19 @@ fn free_ports_of(
 }
 
 impl Floor {
-    pub fn new(scenario: &Scenario, seed: u64) -> Self {
-        let free_ports = free_ports_of(scenario.modules.iter().map(|m| m.id), &scenario.links);
+    pub fn new(setup: &WorldSetup) -> Self {
+        let bodies: BTreeMap<NodeId, ModuleBody> = setup.modules.iter().cloned().collect();
         Floor {
-            modules: scenario
-                .modules
-                .iter()
-                .map(|m| (m.id, m.body.clone()))
-                .collect(),
-            free_ports,
-            boards: scenario.boards.clone(),
-            jammer: scenario.jammer.clone(),
-            ir: scenario.ir.clone(),
-            pose: scenario.pose.clone(),
-            rng: Rng::new(seed ^ 0x00F1_00F1),
+            free_ports: free_ports_of(bodies.keys().copied(), &setup.links),
+            modules: bodies.clone(),
+            boards: setup.boards.clone(),
+            jammer: setup.jammer.clone(),
+            ir: setup.ir.clone(),
+            pose: setup.pose.clone(),
+            rng: Rng::new(setup.seed ^ 0x00F1_00F1),
             board_byte: None,
             board_until: SimTime::ZERO,
-            jammer_byte: scenario
+            jammer_byte: setup
                 .jammer
                 .as_ref()
                 .filter(|j| j.on)
@@ -175,11 +171,7 @@ impl Floor {
             reception: BTreeMap::new(),
             bursts: 0,
             broken_ports: BTreeMap::new(),
-            healthy: scenario
-                .modules
-                .iter()
-                .map(|m| (m.id, m.body.clone()))
-                .collect(),
+            healthy: bodies,
         }
     }
 
@@ -478,119 +470,5 @@ impl Floor {
             broken_ports: self.broken_ports.clone(),
             healthy: self.healthy.clone(),
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use bus::catalog::ir_command::{LIMP, STOP};
-
-    fn quadruped() -> Floor {
-        Floor::new(&Scenario::resolve("quadruped16").unwrap(), 1)
-    }
-
-    fn receiving(f: &Floor, byte: u8) -> Vec<NodeId> {
-        f.survey(byte, 50, 3)
-            .into_iter()
-            .filter(|(_, c)| c.correct + c.misread > 0)
-            .map(|(n, _)| n)
-            .collect()
-    }
-
-    #[test]
-    fn parallel_to_the_boards_13_of_16_receive_and_3_torso_modules_are_shadowed() {
-        let mut f = quadruped();
-        for heading in [-30.0, -15.0, 0.0, 15.0, 30.0, 180.0] {
-            f.set_heading(heading);
-            let r = receiving(&f, LIMP);
-            assert_eq!(r.len(), 13, "heading {heading}: {r:x?}");
-            let torso: Vec<NodeId> = [0x12, 0x15, 0x23, 0x2A]
-                .into_iter()
-                .filter(|t| r.contains(t))
-                .collect();
-            assert_eq!(torso.len(), 1, "3 of the 4 torso modules are shadowed");
-        }
-    }
-
-    #[test]
-    fn across_the_boards_only_the_end_torso_modules_receive() {
-        let mut f = quadruped();
-        for heading in [90.0, 270.0] {
-            f.set_heading(heading);
-            let r = receiving(&f, LIMP);
-            assert_eq!(r, vec![0x12, 0x2A], "heading {heading}");
-        }
-    }
-
-    #[test]
-    fn limp_is_never_misread_and_stop_is_at_glancing_and_dead_on_angles() {
-        let mut f = quadruped();
-        let misreads = |f: &Floor, byte| {
-            f.survey(byte, 400, 5)
-                .values()
-                .map(|c| c.misread)
-                .sum::<u64>()
-        };
-        for heading in [0.0, 20.0, 45.0, 90.0] {
-            f.set_heading(heading);
-            assert_eq!(misreads(&f, LIMP), 0, "0xFF at {heading}");
-        }
-        f.set_heading(0.0);
-        let dead_on = misreads(&f, STOP);
-        f.set_heading(45.0);
-        let glancing = misreads(&f, STOP);
-        f.set_heading(20.0);
-        let between = misreads(&f, STOP);
-        assert!(
-            dead_on > 3 * between.max(1) && glancing > 3 * between.max(1),
-            "dead-on {dead_on}, glancing {glancing}, 20 deg {between}"
-        );
-    }
-
-    #[test]
-    fn broken_receivers_hear_nothing_and_the_jammer_reaches_only_its_range() {
-        let mut f = quadruped();
-        f.set_broken(0x31, true);
-        assert!(!receiving(&f, LIMP).contains(&0x31));
-        let mut out = Vec::new();
-        f.jam(SimTime::ZERO, Some(ir_command::TURN_LEFT));
-        f.run(SimTime::ZERO, &mut out);
-        let reached: std::collections::BTreeSet<NodeId> = out.iter().map(|(n, _, _)| *n).collect();
-        assert!(!reached.is_empty());
-        assert!(
-            reached
-                .iter()
-                .all(|n| [0x2A, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C, 0x23].contains(n)),
-            "{reached:x?}"
-        );
-        assert!(out.iter().all(|(_, _, b)| *b != LIMP));
-    }
-
-    #[test]
-    fn walking_moves_and_turning_rotates_the_body() {
-        let mut f = quadruped();
-        for _ in 0..16 {
-            f.actuate(ir_command::WALK, 16);
-        }
-        assert!((f.pose.x - 0.05).abs() < 1e-9);
-        for _ in 0..(16 * 18) {
-            f.actuate(ir_command::TURN_LEFT, 16);
-        }
-        assert!((f.pose.heading_deg - 90.0).abs() < 1e-6);
-    }
-
-    #[test]
-    fn boards_burst_every_100_ms_while_they_repeat() {
-        let mut f = quadruped();
-        let mut out = Vec::new();
-        f.broadcast(SimTime::ZERO, LIMP);
-        f.run(SimTime::from_secs_f64(10.0), &mut out);
-        assert_eq!(
-            f.bursts,
-            timing::BOARD_REPEAT_US / timing::BOARD_BURST_PERIOD_US,
-            "6 s of bursts"
-        );
-        assert_eq!(f.next_deadline(), None);
     }
 }

@@ -8,17 +8,25 @@
 //! blink, as it hears no board burst.
 //!
 //! A robot placed by a `.ckbot` file can be re-plugged into another shape at runtime
-//! ([`World::reconfigure`]): the links (the truth) are replaced, spare modules are unplugged
-//! and others plugged in, and [`World::shape`] says what the truth now is, so a test can
-//! compare what the modules discovered with it. [`process`] is the iceoryx2 shell.
+//! ([`WorldInput::Reconfigure`]): the links (the truth) are replaced, spare modules are
+//! unplugged and others plugged in ([`WorldOutput::Power`]), and [`World::shape`] says what the
+//! truth now is, so a test can compare what the modules discovered with it.
+//!
+//! The world starts from a resolved [`WorldSetup`] ([`ground`]): the launcher hands it to the
+//! world process, the simulation builds the same one, so neither reads a scenario here. The
+//! `shell` crate runs the world as an OS process.
 
 pub mod floor;
-pub mod process;
+pub mod ground;
+pub mod placement;
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
 
 use bus::{IrFrame, NodeId, PortSet, SimTime};
-use scenarios::Link;
+
+pub use ground::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, WorldSetup};
+pub use placement::Placement;
 
 /// The physical shape right now: the ground truth recognition is checked against.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -36,7 +44,7 @@ impl Shape {
     /// The plugged modules in ascending node-id order and the port adjacency matrix among them
     /// in that order (`rows[i][j]`: the port of the i-th lowest id that touches the j-th).
     pub fn matrix_by_node_id(&self) -> (Vec<NodeId>, Vec<Vec<u8>>) {
-        scenarios::robot::matrix_by_node_id(&self.links, &self.node_ids)
+        placement::matrix_by_node_id(&self.links, &self.node_ids)
     }
 
     /// The shape as JSON for the world's stats (and from there `summary.json`).
@@ -60,6 +68,8 @@ impl Shape {
 pub enum ReconfigureError {
     #[error("no configuration named '{0}' in the library")]
     Unknown(String),
+    #[error("no configuration library to find '{0}' in (this world has no robot)")]
+    NoLibrary(String),
     #[error("configuration '{name}' has {needs} modules but the robot has only {pool}")]
     TooLarge {
         name: String,
@@ -73,6 +83,30 @@ pub enum ReconfigureError {
 pub struct IrDelivery {
     pub to: NodeId,
     pub frame: IrFrame,
+}
+
+/// What the world asks its shell to carry out.
+#[derive(Clone, Debug, PartialEq)]
+pub enum WorldOutput {
+    /// An IR byte arrives on one module's port.
+    Ir(IrDelivery),
+    /// Plug a module into the robot (`on`: it boots afresh) or unplug it (it falls silent).
+    Power { to: NodeId, on: bool },
+    /// A reconfiguration was carried out or refused (kept in [`World::reconfigurations`]).
+    Reconfigured(ReconfigureRecord),
+}
+
+/// One reconfiguration the world was asked for, for logs and stats.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ReconfigureRecord {
+    pub sim_s: f64,
+    pub name: String,
+    /// The epoch reached, or None if refused.
+    pub epoch: Option<u32>,
+    pub node_ids: Vec<NodeId>,
+    pub powered_on: Vec<NodeId>,
+    pub powered_off: Vec<NodeId>,
+    pub error: Option<String>,
 }
 
 /// Counters of the world's IR routing.
@@ -90,7 +124,7 @@ pub struct World {
     touching: BTreeMap<(NodeId, u8), (NodeId, u8)>,
     pub counters: WorldCounters,
     /// Boards, reception and kinematics (absent for a topology-only world).
-    pub floor: Option<floor::Floor>,
+    floor: Option<floor::Floor>,
     modules: usize,
     /// Every module process, in pool order (a robot's pool order decides its placements).
     pool: Vec<NodeId>,
@@ -98,10 +132,13 @@ pub struct World {
     plugged: BTreeSet<NodeId>,
     shape: Shape,
     seed: u64,
+    /// Where a reconfiguration finds its shapes by name (robots only).
+    library: Option<Arc<recognition::Library>>,
+    reconfigurations: Vec<ReconfigureRecord>,
 }
 
 /// Inputs of the world state machine.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub enum WorldInput {
     /// A module blinks `byte` on `ports` (module-to-module IR).
     IrTx {
@@ -123,6 +160,8 @@ pub enum WorldInput {
     Timer,
     /// A receiver fault (`ir-break`, `ir-noise`) or `heal`, from the control channel.
     Fault(bus::FaultCmd),
+    /// Re-plug the robot into the library configuration of this ConfigName.
+    Reconfigure(String),
 }
 
 /// The face ports a two-face link port spans.
@@ -154,6 +193,8 @@ impl World {
             },
             pool: nodes,
             seed: 0,
+            library: None,
+            reconfigurations: Vec::new(),
         };
         w.set_links(links);
         w
@@ -173,25 +214,41 @@ impl World {
         }
     }
 
-    /// The whole ground truth of a scenario: topology, boards, receivers, pose; for a robot
-    /// scenario (placed for `seed`), its shape and which modules are plugged in.
-    pub fn from_scenario(scenario: &scenarios::Scenario, seed: u64) -> Self {
-        let mut w = World::new(&scenario.links);
-        w.floor = Some(floor::Floor::new(scenario, seed));
-        w.modules = scenario.modules.len();
-        w.pool = scenario.modules.iter().map(|m| m.id).collect();
-        w.plugged = scenario.plugged().into_iter().collect();
-        w.seed = seed;
-        w.shape.name = scenario
-            .robot
-            .as_ref()
-            .map(|r| r.name.clone())
-            .unwrap_or_else(|| scenario.name.clone());
-        w.shape.node_ids = match &scenario.placement {
-            Some(p) => p.ids.clone(),
-            None => scenario.module_ids(),
-        };
+    /// The whole ground truth of a run: topology, boards, receivers, pose; for a robot, its
+    /// shape and which modules are plugged in.
+    pub fn from_setup(setup: &WorldSetup) -> Self {
+        let mut w = World::new(&setup.links);
+        w.floor = Some(floor::Floor::new(setup));
+        w.modules = setup.modules.len();
+        w.pool = setup.modules.iter().map(|(id, _)| *id).collect();
+        w.plugged = setup.plugged.iter().copied().collect();
+        w.seed = setup.seed;
+        w.shape.name = setup.name.clone();
+        w.shape.node_ids = setup.node_ids.clone();
         w
+    }
+
+    /// Gives the world the configuration library a reconfiguration takes its shapes from
+    /// (reading the folder is the shell's I/O, not the state machine's).
+    pub fn set_library(&mut self, library: Arc<recognition::Library>) {
+        self.library = Some(library);
+    }
+
+    /// The floor, read-only (views, stats, experiments' measurements).
+    pub fn floor(&self) -> Option<&floor::Floor> {
+        self.floor.as_ref()
+    }
+
+    /// The floor's own knobs that no fault reaches (receiver fates, heading, receivers broken
+    /// from the start), for an experiment to set before it runs. A running world changes
+    /// only through [`World::handle`].
+    pub fn floor_setup(&mut self) -> Option<&mut floor::Floor> {
+        self.floor.as_mut()
+    }
+
+    /// Every reconfiguration asked for so far, carried out or refused.
+    pub fn reconfigurations(&self) -> &[ReconfigureRecord] {
+        &self.reconfigurations
     }
 
     /// The shape the modules are in now.
@@ -204,13 +261,51 @@ impl World {
         self.plugged.contains(&node)
     }
 
+    /// Carries out `reconfigure:<name>`: looks the shape up in the library, re-plugs, records
+    /// the outcome and pushes the power changes. A refused one changes nothing.
+    fn reconfigure(&mut self, now: SimTime, name: &str, out: &mut Vec<WorldOutput>) {
+        let rows = match &self.library {
+            None => Err(ReconfigureError::NoLibrary(name.to_string())),
+            Some(lib) => lib
+                .find(name)
+                .map(|i| lib.entries()[i].config.matrix.to_rows())
+                .ok_or_else(|| ReconfigureError::Unknown(name.to_string())),
+        };
+        let mut rec = ReconfigureRecord {
+            sim_s: now.as_secs_f64(),
+            name: name.to_string(),
+            epoch: None,
+            node_ids: Vec::new(),
+            powered_on: Vec::new(),
+            powered_off: Vec::new(),
+            error: None,
+        };
+        match rows.and_then(|rows| self.reshape(name, &rows)) {
+            Ok(power) => {
+                for (to, on) in power {
+                    out.push(WorldOutput::Power { to, on });
+                    if on {
+                        rec.powered_on.push(to);
+                    } else {
+                        rec.powered_off.push(to);
+                    }
+                }
+                rec.epoch = Some(self.shape.epoch);
+                rec.node_ids = self.shape.node_ids.clone();
+            }
+            Err(e) => rec.error = Some(e.to_string()),
+        }
+        self.reconfigurations.push(rec.clone());
+        out.push(WorldOutput::Reconfigured(rec));
+    }
+
     /// Re-plugs the modules into the configuration `name` with matrix `rows`: a fresh seeded
-    /// choice of pool modules per row (the same [`scenarios::robot::assign`] the launcher
-    /// uses), new links, the next epoch. Returns the power changes to send: `(node, false)` for
+    /// choice of pool modules per row (the same [`placement::assign`] the launcher uses), new
+    /// links, the next epoch. Returns the power changes to send: `(node, false)` for
     /// modules unplugged, `(node, true)` for modules plugged in and for modules of both shapes
     /// that were re-plugged elsewhere (their connections changed): a person moving a module
     /// unplugs it, so it boots afresh. A module whose connections are the same stays as it is.
-    pub fn reconfigure(
+    fn reshape(
         &mut self,
         name: &str,
         rows: &[Vec<u8>],
@@ -223,7 +318,7 @@ impl World {
             });
         }
         let epoch = self.shape.epoch + 1;
-        let placement = scenarios::robot::assign(rows, &self.pool, self.seed, epoch);
+        let placement = placement::assign(rows, &self.pool, self.seed, epoch);
         let now: BTreeSet<NodeId> = placement.ids.iter().copied().collect();
         let connections = |links: &[Link], n: NodeId| {
             let mut c: Vec<((NodeId, u8), (NodeId, u8))> = links
@@ -252,9 +347,11 @@ impl World {
         Ok(power)
     }
 
-    /// Advances to `now`, takes one input, pushes IR deliveries to `out`.
-    pub fn handle(&mut self, now: SimTime, input: WorldInput, out: &mut Vec<IrDelivery>) {
+    /// Advances to `now`, takes one input, pushes what must happen (IR deliveries, power
+    /// changes) to `out`.
+    pub fn handle(&mut self, now: SimTime, input: WorldInput, out: &mut Vec<WorldOutput>) {
         match input {
+            WorldInput::Reconfigure(name) => self.reconfigure(now, &name, out),
             WorldInput::IrTx { from, ports, byte } => self.transmit(from, ports, byte, out),
             WorldInput::Actuation { command, .. } => {
                 if let Some(f) = &mut self.floor {
@@ -301,7 +398,7 @@ impl World {
                 }
                 if let Ok(frame) = IrFrame::new(port, byte) {
                     self.counters.ir_delivered += 1;
-                    out.push(IrDelivery { to, frame });
+                    out.push(WorldOutput::Ir(IrDelivery { to, frame }));
                 }
             }
         }
@@ -318,7 +415,7 @@ impl World {
     }
 
     /// Module `from` blinks `byte` on `ports`: deliver it to every touching port, once each.
-    pub fn transmit(&mut self, from: NodeId, ports: PortSet, byte: u8, out: &mut Vec<IrDelivery>) {
+    pub fn transmit(&mut self, from: NodeId, ports: PortSet, byte: u8, out: &mut Vec<WorldOutput>) {
         self.counters.ir_tx += 1;
         let mut reached: Vec<(NodeId, u8)> = Vec::new();
         for p in ports.iter() {
@@ -351,7 +448,7 @@ impl World {
             }
             if let Ok(frame) = IrFrame::new(port, byte) {
                 self.counters.ir_delivered += 1;
-                out.push(IrDelivery { to, frame });
+                out.push(WorldOutput::Ir(IrDelivery { to, frame }));
             }
         }
     }
@@ -359,123 +456,9 @@ impl World {
 
 #[cfg(test)]
 mod tests {
+    //! The world's own logic on hand-made setups; the scenario-built ground truth is tested in
+    //! `tests/ground_truth.rs`.
     use super::*;
-
-    #[test]
-    fn a_blink_reaches_only_the_touching_port() {
-        let q = scenarios::Scenario::resolve("quadruped16").unwrap();
-        let mut w = World::new(&q.links);
-        let mut out = vec![];
-        // front shoulder's port 3 touches leg-fl-1's port 1
-        w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
-        assert_eq!(
-            out,
-            vec![IrDelivery {
-                to: 0x31,
-                frame: IrFrame::new(1, 0xAB).unwrap()
-            }]
-        );
-        out.clear();
-        // all faces of the front shoulder: torso-2 (port 1), two legs (port 1 each)
-        w.transmit(0x12, PortSet::ALL_FACES, 0x01, &mut out);
-        let mut to: Vec<NodeId> = out.iter().map(|d| d.to).collect();
-        to.sort();
-        assert_eq!(to, vec![0x15, 0x31, 0x41]);
-        out.clear();
-        w.transmit(0x15, PortSet::single(2).unwrap(), 1, &mut out);
-        assert!(out.is_empty(), "port 2 of torso-2 touches nothing");
-        assert_eq!(w.counters.ir_into_air, 5);
-    }
-
-    #[test]
-    fn a_broken_receiver_hears_no_blink_on_that_port_only() {
-        let q = scenarios::Scenario::resolve("quadruped16").unwrap();
-        let mut w = World::from_scenario(&q, 1);
-        let mut out = vec![];
-        // 0x12's port 3 lights leg-fl-1's port 1; break that receiver.
-        w.handle(
-            SimTime::ZERO,
-            WorldInput::Fault(bus::FaultCmd::IrBreak {
-                node: 0x31,
-                ports: PortSet::single(1).unwrap(),
-            }),
-            &mut out,
-        );
-        w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
-        assert!(out.is_empty(), "{out:?}");
-        assert_eq!(w.counters.ir_lost_broken, 1);
-        // The other direction still works: 0x31 blinking reaches 0x12.
-        w.transmit(0x31, PortSet::single(1).unwrap(), 0xCD, &mut out);
-        assert_eq!(out.len(), 1);
-        w.handle(
-            SimTime::ZERO,
-            WorldInput::Fault(bus::FaultCmd::Heal),
-            &mut out,
-        );
-        out.clear();
-        w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
-        assert_eq!(out.len(), 1, "healed");
-    }
-
-    #[test]
-    fn reconfiguration_replaces_the_truth_and_plugs_spares() {
-        let s = scenarios::Scenario::resolve("reconfigure").unwrap();
-        let mut w = World::from_scenario(&s, 1);
-        let snake = s.robot.as_ref().unwrap().rows.clone();
-        assert_eq!(w.shape().name, "Snake");
-        assert_eq!(w.shape().node_ids, s.placement.as_ref().unwrap().ids);
-        let spares: Vec<NodeId> = s
-            .module_ids()
-            .into_iter()
-            .filter(|id| !w.is_plugged(*id))
-            .collect();
-        assert_eq!(spares.len(), 2);
-        let (ids, rows) = w.shape().matrix_by_node_id();
-        assert_eq!(ids.len(), 4);
-        assert_eq!(rows.iter().flatten().filter(|p| **p != 0).count(), 6);
-        let tee = recognition::ckbot::load(&s.robot.as_ref().unwrap().library.join("Tee.ckbot"))
-            .unwrap()
-            .config
-            .matrix
-            .to_rows();
-        let power = w.reconfigure("Tee", &tee).unwrap();
-        assert_eq!(w.shape().epoch, 1);
-        assert_eq!(w.shape().links.len(), 5);
-        let on: Vec<NodeId> = power.iter().filter(|p| p.1).map(|p| p.0).collect();
-        assert!(
-            spares.iter().all(|s| on.contains(s)),
-            "the two spares are plugged in, and whoever was moved is re-plugged"
-        );
-        assert!(
-            power.iter().all(|p| p.1),
-            "nothing is unplugged going 4 -> 6"
-        );
-        // Every link of the new truth routes.
-        for l in w.shape().links.clone() {
-            let mut out = vec![];
-            w.transmit(l.a.0, PortSet::ALL_FACES, 1, &mut out);
-            assert!(out.iter().any(|d| d.to == l.b.0 && d.frame.port() == l.b.1));
-        }
-        let power = w.reconfigure("Snake", &snake).unwrap();
-        assert_eq!(power.iter().filter(|p| !p.1).count(), 2, "two unplugged");
-        assert_eq!(w.shape().epoch, 2);
-        assert!(matches!(
-            w.reconfigure("Big", &vec![vec![0u8; 7]; 7]),
-            Err(ReconfigureError::TooLarge {
-                needs: 7,
-                pool: 6,
-                ..
-            })
-        ));
-        assert_eq!(
-            w.shape().epoch,
-            2,
-            "a refused reconfiguration changes nothing"
-        );
-        let j = w.shape().to_json();
-        assert_eq!(j["plugged"].as_array().unwrap().len(), 4);
-        assert_eq!(j["matrix_by_node_id"].as_array().unwrap().len(), 4);
-    }
 
     #[test]
     fn two_face_links_are_lit_by_either_face() {
@@ -488,10 +471,69 @@ mod tests {
         w.transmit(1, PortSet::single(2).unwrap(), 9, &mut out);
         assert_eq!(
             out,
-            vec![IrDelivery {
+            vec![WorldOutput::Ir(IrDelivery {
                 to: 2,
                 frame: IrFrame::new(8, 9).unwrap()
-            }]
+            })]
         );
+    }
+
+    /// A chain of `n` modules, port 3 of each touching port 1 of the next.
+    fn chain_setup(n: u8) -> WorldSetup {
+        let links: Vec<Link> = (1..n)
+            .map(|i| Link {
+                a: (i, 3),
+                b: (i + 1, 1),
+            })
+            .collect();
+        WorldSetup::of_links("chain", &links)
+    }
+
+    #[test]
+    fn a_world_without_a_library_refuses_a_reconfiguration_and_keeps_its_shape() {
+        let mut w = World::from_setup(&chain_setup(3));
+        let mut out = vec![];
+        w.handle(
+            SimTime::from_secs_f64(2.0),
+            WorldInput::Reconfigure("Tee".into()),
+            &mut out,
+        );
+        let [WorldOutput::Reconfigured(rec)] = out.as_slice() else {
+            panic!("only the refusal's record: {out:?}")
+        };
+        assert_eq!(rec.epoch, None);
+        assert_eq!(rec.sim_s, 2.0);
+        assert_eq!(
+            rec.error.as_deref(),
+            Some(
+                ReconfigureError::NoLibrary("Tee".into())
+                    .to_string()
+                    .as_str()
+            )
+        );
+        assert_eq!(w.shape().epoch, 0);
+        assert_eq!(w.shape().links.len(), 2);
+        assert_eq!(w.reconfigurations(), std::slice::from_ref(rec));
+    }
+
+    #[test]
+    fn a_shape_larger_than_the_pool_is_refused_and_a_fitting_one_replugs() {
+        let mut w = World::from_setup(&chain_setup(3));
+        assert!(matches!(
+            w.reshape("Big", &vec![vec![0u8; 4]; 4]),
+            Err(ReconfigureError::TooLarge {
+                needs: 4,
+                pool: 3,
+                ..
+            })
+        ));
+        assert_eq!(w.shape().epoch, 0);
+        // Two of the three in a line: one module is unplugged.
+        let power = w.reshape("Pair", &[vec![0, 3], vec![1, 0]]).unwrap();
+        assert_eq!(w.shape().epoch, 1);
+        assert_eq!(w.shape().node_ids.len(), 2);
+        let off: Vec<NodeId> = power.iter().filter(|p| !p.1).map(|p| p.0).collect();
+        assert_eq!(off.len(), 1);
+        assert!(!w.is_plugged(off[0]));
     }
 }

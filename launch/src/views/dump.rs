@@ -17,8 +17,8 @@ use clap::Args;
 use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::waitset::WaitSetRunResult;
 
-use bus::transport::{self, Receiver, Sender, Shape};
 use bus::{Body, Origin, SimTime};
+use shell::transport::{self, Receiver, Sender, Shape};
 
 #[derive(Args, Debug, Clone)]
 pub struct DumpArgs {
@@ -116,7 +116,7 @@ pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
 
 /// The pid of the wire of a segment, from `processes.json`.
 fn wire_pid(dir: &Path, seg: u8) -> Option<u32> {
-    let name = format!("wire-{}", bus::process::iface(seg));
+    let name = format!("wire-{}", shell::iface(seg));
     super::processes(dir)?["processes"]
         .as_array()?
         .iter()
@@ -380,14 +380,14 @@ impl Delivered {
         let mut paths: Vec<(PathBuf, u64)> = Vec::new();
         let mut missing = std::collections::HashMap::new();
         for (_, seg, frame) in frames {
-            let path = bus::process::bus_log_path(dir, *seg);
+            let path = shell::bus_log_path(dir, *seg);
             if !paths.iter().any(|(p, _)| *p == path) {
                 // Where the recording ends now: our frames show up after this.
                 let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
                 paths.push((path, len));
             }
             *missing
-                .entry((bus::process::iface(*seg), frame_text(frame)))
+                .entry((shell::iface(*seg), frame_text(frame)))
                 .or_insert(0) += 1;
         }
         Delivered {

@@ -15,7 +15,7 @@ pub mod trace;
 
 use std::path::{Path, PathBuf};
 
-use bus::SimClock;
+use shell::SimClock;
 
 /// The run folder a view works on: the one given, else the newest under `runs/`.
 pub fn run_dir(arg: &Option<PathBuf>, verb: &str) -> Result<PathBuf, String> {
@@ -39,7 +39,7 @@ pub fn bad_input(msg: impl std::fmt::Display) -> anyhow::Result<i32> {
 
 /// The run's clock (`clock.json`), once the launcher has powered the swarm on.
 pub fn clock(dir: &Path) -> Option<SimClock> {
-    let text = std::fs::read_to_string(bus::process::clock_path(dir)).ok()?;
+    let text = std::fs::read_to_string(shell::clock_path(dir)).ok()?;
     serde_json::from_str(&text).ok()
 }
 

@@ -1,21 +1,23 @@
 //! The module's process shell: iceoryx2 in, [`Module`] state machine, iceoryx2 out.
 //!
-//! It blocks in a WaitSet on two notifications (the wire's fan-out of its CAN segment and the
-//! world's IR deliveries to this module) and a 1 s interval for its stats file, with a timeout
-//! set to the state machine's next deadline. It never spins.
+//! It sleeps on three channels (the wire's fan-out of its CAN segment, the world's IR
+//! deliveries and power to this module, its faults) and the state machine's next deadline. Being
+//! plugged in or unplugged arrives from the world as `Body::Power` and goes into the state
+//! machine as [`Input::Power`], like any other input.
 
-use std::time::Duration;
-
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
-use bus::process::Context;
-use bus::stats::ProcessStats;
-use bus::transport::{self, Receiver, Sender, Shape};
-use bus::{Body, FaultCmd, NodeId, Origin};
-
-use crate::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
 use bus::catalog::ir_command;
-use bus::stats::DecisionStat;
+use bus::stats::{DecisionStat, ProcessStats};
+use bus::{Body, FaultCmd, NodeId, Origin, SimTime};
+use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
+
+use crate::clock::SimClock;
+use crate::context::Context;
+use crate::event_loop::{self, Shell};
+use crate::transport::{self, Receiver, Sender, Shape};
 
 /// What the launcher tells a module process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -53,86 +55,52 @@ impl ModuleSpec {
             vote_mode: self.vote_mode,
             designated: self.designated,
             gaits: GaitLibrary::named(&self.gaits, self.modules),
-            scan_phase_us: crate::scan_phase(self.node, self.seed),
+            scan_phase_us: module_actor::scan_phase(self.node, self.seed),
+            plugged: self.powered,
         }
     }
 }
 
-fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("waitset: {e:?}")
+/// What a module sleeps on: its segment's fan-out, the world's IR and power, its faults.
+pub struct ModuleInputs {
+    can: Receiver,
+    ir: Receiver,
+    ctl: Receiver,
 }
 
-/// Runs one module until SIGTERM/SIGINT.
-pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
-    let ctx = spec.ctx.clone();
-    let me = Origin::Node(spec.node);
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
-    let mut can_out = Sender::open(
-        &node,
-        &transport::can_tx(spec.segment),
-        Shape::ManyToOne,
-        me,
-    )?;
-    let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
-    let mut ir_out = Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?;
-    let ir_in = Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?;
-    // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
-    let ctl_in = Receiver::open(&node, &transport::module_ctl(spec.node), Shape::ManyToOne)?;
+struct ModuleShell {
+    me: Origin,
+    node: NodeId,
+    module: Module,
+    can_out: Sender,
+    ir_out: Sender,
+    out: Vec<Output>,
+    frames_rx: u64,
+    faults_applied: u64,
+    /// Change detection for the stats file: what the views show is written when it changes.
+    membership_before: u64,
+    decisions_before: usize,
+    stepped_before: bool,
+}
 
-    let waitset = transport::create_waitset()?;
-    let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
-    let _ir_guard = waitset.attach_notification(ir_in.listener()).map_err(ws)?;
-    let _ctl_guard = waitset.attach_notification(ctl_in.listener()).map_err(ws)?;
-    // The state machine's deadlines (60 Hz servo ticks, heartbeats) wake us through a timerfd
-    // at their exact monotonic time; the WaitSet timeout is only a backstop.
-    let timer = transport::DeadlineTimer::new()?;
-    let _timer_guard = waitset.attach_notification(&timer).map_err(ws)?;
-    let stats_tick = waitset
-        .attach_interval(Duration::from_secs(1))
-        .map_err(ws)?;
-    spec.ctx.ready_and_await_clock()?;
-    let ctx = &spec.ctx;
+impl Shell for ModuleShell {
+    type Inputs = ModuleInputs;
+    const ROLE: &'static str = "module";
 
-    let mut module = Module::new(spec.config());
-    // An unplugged module (a spare, or one a reconfiguration took off the robot) is silent:
-    // no heartbeat, no servo, nothing heard. Plugged in, it boots afresh.
-    let mut powered = spec.powered;
-    let mut stats = ProcessStats {
-        role: "module".into(),
-        name: ctx.name.clone(),
-        pid: std::process::id(),
-        node_id: Some(spec.node),
-        ..Default::default()
-    };
-    let mut out: Vec<Output> = Vec::new();
-    let mut frames_rx = 0u64;
-    let mut faults_applied = 0u64;
-    let mut faults_before = 0u64;
-    let mut membership_before = u64::MAX;
-    let mut decisions_before = 0usize;
-    let mut stepped_before = false;
-    tracing::info!(node = spec.node, segment = spec.segment, "module up");
-    if !powered {
-        tracing::info!(
-            node = spec.node,
-            decision = "unplugged",
-            "a spare: silent until plugged in"
-        );
+    fn listeners(inputs: &ModuleInputs) -> Vec<&Listener<ipc::Service>> {
+        vec![
+            inputs.can.listener(),
+            inputs.ir.listener(),
+            inputs.ctl.listener(),
+        ]
     }
-    loop {
-        let deadline = if powered {
-            module.next_deadline()
-        } else {
-            bus::SimTime::MAX
-        };
-        timer.arm_at(ctx.clock.mono_ns_at(deadline));
-        let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
-        let flush_stats = match transport::wait_once(&waitset, &stats_tick, timeout)? {
-            transport::Woken::Stop => break,
-            transport::Woken::Run { stats_due } => stats_due,
-        };
-        timer.clear();
-        let now = ctx.clock.now();
+
+    fn next_deadline(&self) -> Option<SimTime> {
+        // An unplugged module has nothing due.
+        Some(self.module.next_deadline()).filter(|t| *t != SimTime::MAX)
+    }
+
+    fn step(&mut self, now: SimTime, _: &SimClock, inputs: &ModuleInputs) -> anyhow::Result<bool> {
         // One state machine step; a debug span, so it costs nothing at the default level.
         let step = tracing::debug_span!(
             "step",
@@ -140,48 +108,39 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             outputs = tracing::field::Empty
         )
         .entered();
-        let inputs_before = frames_rx + module.counters.ir_rx;
-        let mut power: Option<bool> = None;
-        ir_in.drain(|env| match env.body {
-            Body::Power { on } if env.origin == Origin::World => power = Some(on),
+        let (me, node) = (self.me, self.node);
+        let module = &mut self.module;
+        let out = &mut self.out;
+        let mut taken = 0u64;
+        let mut changed = false;
+        inputs.ir.drain(|env| match env.body {
+            Body::Power { on } if env.origin == Origin::World => {
+                changed = true;
+                module.handle(now, Input::Power(on), out)
+            }
             // Judged at its arrival (the world's send time), not when this process got the CPU
             // to handle it.
-            Body::IrRx(frame) if powered && power != Some(false) => {
-                let at = bus::SimTime(env.sim_us);
-                module.handle(now, Input::IrAt { frame, at }, &mut out)
+            Body::IrRx(frame) => {
+                taken += 1;
+                let at = SimTime(env.sim_us);
+                module.handle(now, Input::IrAt { frame, at }, out)
             }
             _ => {}
         });
-        match power {
-            // Plugged in, or re-plugged into another place of the robot: a fresh boot either
-            // way (its boot-up heartbeat tells the controller the shape may have changed).
-            Some(true) => {
-                tracing::info!(node = spec.node, decision = "still", "plugged in: booting");
-                module = Module::new(spec.config());
-                powered = true;
-            }
-            Some(false) if powered => {
-                tracing::info!(
-                    node = spec.node,
-                    decision = "unplugged",
-                    "unplugged: silent"
-                );
-                powered = false;
-                out.clear();
-            }
-            _ => {}
-        }
-        can_in.drain(|env| {
+        let frames_rx = &mut self.frames_rx;
+        inputs.can.drain(|env| {
             // A cut wire addresses its deliveries: `delivered_to` keeps those for our side.
-            if let Some((from, frame)) = env.body.delivered_to(spec.node)
+            if let Some((from, frame)) = env.body.delivered_to(node)
                 && from != me
-                && powered
+                && module.is_plugged()
             {
-                frames_rx += 1;
-                module.handle(now, Input::Can { from, frame }, &mut out);
+                *frames_rx += 1;
+                taken += 1;
+                module.handle(now, Input::Can { from, frame }, out);
             }
         });
-        ctl_in.drain(|env| {
+        let faults_applied = &mut self.faults_applied;
+        inputs.ctl.drain(|env| {
             let fault = match env.body {
                 Body::Fault(FaultCmd::Drop { rate_ppm, seed }) => Fault::Drop { rate_ppm, seed },
                 Body::Fault(FaultCmd::Corrupt { rate_ppm, seed }) => {
@@ -192,17 +151,12 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
                 _ => return,
             };
             tracing::warn!(fault = ?fault, from = ?env.origin, "fault injected");
-            faults_applied += 1;
-            module.handle(now, Input::Fault(fault), &mut out);
+            *faults_applied += 1;
+            changed = true;
+            module.handle(now, Input::Fault(fault), out);
         });
-        if powered {
-            module.handle(now, Input::Timer, &mut out);
-        }
-        // A re-plug rebuilds the module (its counters start again at zero) mid-step.
-        step.record(
-            "inputs",
-            (frames_rx + module.counters.ir_rx).saturating_sub(inputs_before),
-        );
+        module.handle(now, Input::Timer, out);
+        step.record("inputs", taken);
         step.record("outputs", out.len());
 
         let mut sent_can = false;
@@ -210,71 +164,104 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         for o in out.drain(..) {
             match o {
                 Output::Can(frame) => {
-                    can_out.publish(now.micros(), Body::Can(frame))?;
+                    self.can_out.publish(now.micros(), Body::Can(frame))?;
                     sent_can = true;
                 }
                 Output::Ir { ports, byte } => {
-                    ir_out.publish(now.micros(), Body::IrTx { ports, byte })?;
+                    self.ir_out
+                        .publish(now.micros(), Body::IrTx { ports, byte })?;
                     sent_ir = true;
                 }
                 Output::Actuate { command, step } => {
-                    ir_out.publish(now.micros(), Body::Actuation { command, step })?;
+                    self.ir_out
+                        .publish(now.micros(), Body::Actuation { command, step })?;
                     sent_ir = true;
                 }
                 Output::Servo(_) => {}
-                Output::Event(e) => log_event(&e),
+                Output::Event(e) => log_event(node, &e),
             }
         }
         if sent_can {
-            can_out.notify()?;
+            self.can_out.notify()?;
         }
         if sent_ir {
-            ir_out.notify()?;
+            self.ir_out.notify()?;
         }
-        let membership_changed = module.membership_version() != membership_before;
-        let decision_changed = module.history.len() != decisions_before
-            || module.history.last().and_then(|d| d.first_step).is_some() != stepped_before;
-        let fault_applied = faults_applied != faults_before || power.is_some();
-        faults_before = faults_applied;
-        if flush_stats || membership_changed || decision_changed || fault_applied {
-            decisions_before = module.history.len();
-            stepped_before = module.history.last().and_then(|d| d.first_step).is_some();
-            membership_before = module.membership_version();
-            fill_stats(
-                &mut stats,
-                &module,
-                &can_in,
-                &ir_in,
-                frames_rx,
-                can_out.sent + ir_out.sent,
-                now.as_secs_f64(),
-            );
-            // `ckbot chaos` reads this to know its fault arrived.
-            stats.extra["faults_applied"] = serde_json::json!(faults_applied);
-            stats.extra["powered"] = serde_json::json!(powered);
-            let _ = stats.write_to(&ctx.stats_path());
-        }
+        let module = &self.module;
+        let stepped = module.history.last().and_then(|d| d.first_step).is_some();
+        changed |= module.membership_version() != self.membership_before
+            || module.history.len() != self.decisions_before
+            || stepped != self.stepped_before;
+        self.membership_before = module.membership_version();
+        self.decisions_before = module.history.len();
+        self.stepped_before = stepped;
+        Ok(changed)
     }
-    fill_stats(
-        &mut stats,
-        &module,
-        &can_in,
-        &ir_in,
-        frames_rx,
-        can_out.sent + ir_out.sent,
-        ctx.clock.now().as_secs_f64(),
-    );
-    let _ = stats.write_to(&ctx.stats_path());
-    stats.extra["powered"] = serde_json::json!(powered);
-    let _ = stats.write_to(&ctx.stats_path());
-    tracing::info!(node = spec.node, "module down");
-    Ok(())
+
+    fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &ModuleInputs) {
+        fill_module_stats(
+            stats,
+            &self.module,
+            inputs,
+            self.frames_rx,
+            self.can_out.sent + self.ir_out.sent,
+            now.as_secs_f64(),
+        );
+        // `ckbot chaos` reads this to know its fault arrived.
+        stats.extra["faults_applied"] = serde_json::json!(self.faults_applied);
+        stats.extra["powered"] = serde_json::json!(self.module.is_plugged());
+    }
+
+    fn finish(&mut self) -> anyhow::Result<()> {
+        tracing::info!(node = self.node, "module down");
+        Ok(())
+    }
+}
+
+/// Runs one module until SIGTERM/SIGINT.
+pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
+    let ctx = spec.ctx.clone();
+    let me = Origin::Node(spec.node);
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let inputs = ModuleInputs {
+        can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
+        ir: Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?,
+        // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
+        ctl: Receiver::open(&node, &transport::module_ctl(spec.node), Shape::ManyToOne)?,
+    };
+    let shell = ModuleShell {
+        me,
+        node: spec.node,
+        module: Module::new(spec.config()),
+        can_out: Sender::open(
+            &node,
+            &transport::can_tx(spec.segment),
+            Shape::ManyToOne,
+            me,
+        )?,
+        ir_out: Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?,
+        out: Vec::new(),
+        frames_rx: 0,
+        faults_applied: 0,
+        membership_before: u64::MAX,
+        decisions_before: 0,
+        stepped_before: false,
+    };
+    tracing::info!(node = spec.node, segment = spec.segment, "module up");
+    if !spec.powered {
+        tracing::info!(
+            node = spec.node,
+            decision = "unplugged",
+            "a spare: silent until plugged in"
+        );
+    }
+    event_loop::run(&mut spec.ctx, inputs, shell)
 }
 
 /// Membership changes, votes, decisions, servo goals and IR bytes at info (rare); gait steps
 /// and unknown frames at debug.
-fn log_event(e: &crate::Event) {
-    use crate::Event;
+fn log_event(node: NodeId, e: &module_actor::Event) {
+    use module_actor::Event;
     match e {
         Event::PeerJoined(n) => tracing::info!(peer = n, "peer joined"),
         Event::PeerLeft(n) => tracing::info!(peer = n, "peer left"),
@@ -309,21 +296,24 @@ fn log_event(e: &crate::Event) {
             tracing::info!(decision = %format!("gait {gait}"), "downloaded gait started")
         }
         Event::GaitStopped => tracing::info!(decision = "still", "downloaded gait stopped"),
+        // A re-plug is a fresh boot; the `decision` field puts both on `ckbot plot`'s timeline.
+        Event::PluggedIn => tracing::info!(node, decision = "still", "plugged in: booting"),
+        Event::Unplugged => tracing::info!(node, decision = "unplugged", "unplugged: silent"),
         other => tracing::debug!(event = ?other, "event"),
     }
 }
 
-fn fill_stats(
+fn fill_module_stats(
     stats: &mut ProcessStats,
     module: &Module,
-    can_in: &Receiver,
-    ir_in: &Receiver,
+    inputs: &ModuleInputs,
     frames_rx: u64,
     frames_tx: u64,
     sim_s: f64,
 ) {
-    let can = can_in.counters();
-    let ir = ir_in.counters();
+    let can = inputs.can.counters();
+    let ir = inputs.ir.counters();
+    stats.node_id = Some(module.node());
     stats.sim_s = sim_s;
     stats.frames_tx = frames_tx;
     stats.frames_rx = frames_rx;
@@ -385,7 +375,7 @@ fn gait_json(module: &Module) -> serde_json::Value {
         return serde_json::Value::Null;
     };
     let column = match column {
-        crate::Column::Periodic {
+        module_actor::Column::Periodic {
             amplitude,
             frequency_centirad,
             phase,
@@ -395,7 +385,7 @@ fn gait_json(module: &Module) -> serde_json::Value {
             "frequency_centirad": frequency_centirad,
             "phase": phase,
         }),
-        crate::Column::Fixed { rows, period_cs } => serde_json::json!({
+        module_actor::Column::Fixed { rows, period_cs } => serde_json::json!({
             "type": "fixed",
             "rows": rows,
             "period_cs": period_cs,

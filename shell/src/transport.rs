@@ -24,7 +24,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::envelope::{DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
+use bus::envelope::{DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
 
 pub type IpcNode = Node<ipc::Service>;
 pub type IpcWaitSet = WaitSet<ipc::Service>;
@@ -272,7 +272,7 @@ impl Sender {
     pub fn publish(
         &mut self,
         sim_us: u64,
-        body: crate::envelope::Body,
+        body: bus::envelope::Body,
     ) -> Result<(), TransportError> {
         self.seq = self.seq.wrapping_add(1);
         let env = Envelope {
@@ -467,6 +467,22 @@ impl DeadlineTimer {
                 &spec,
                 std::ptr::null_mut(),
             );
+        }
+    }
+
+    /// Disarms the timer: nothing is due (an unplugged module, a wire with nothing in flight).
+    pub fn disarm(&self) {
+        let zero = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        let spec = libc::itimerspec {
+            it_interval: zero,
+            it_value: zero,
+        };
+        // SAFETY: a valid timerfd and a fully initialised itimerspec (all zero disarms it).
+        unsafe {
+            libc::timerfd_settime(self.raw(), 0, &spec, std::ptr::null_mut());
         }
     }
 

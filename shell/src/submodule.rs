@@ -1,20 +1,23 @@
 //! The controller's process shell: the cluster's CAN segment in and out, [`Controller`] in
-//! between. It blocks in a WaitSet on the wire's fan-out and a timerfd armed at the state
-//! machine's next deadline (the end of a talk round, a report timeout), and never spins.
+//! between. It sleeps on the wire's fan-out and the state machine's next deadline (the end of a
+//! talk round, a report timeout).
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
-use bus::process::Context;
 use bus::stats::ProcessStats;
-use bus::transport::{self, Receiver, Sender, Shape};
-use bus::{Body, Origin};
+use bus::{Body, Origin, SimTime};
 use recognition::Library;
+use submodule_actor::{Controller, ControllerConfig, Event, Input, Output};
 
-use crate::{Controller, ControllerConfig, Event, Input, Output};
+use crate::clock::SimClock;
+use crate::context::Context;
+use crate::event_loop::{self, Shell};
+use crate::transport::{self, Receiver, Sender, Shape};
 
 /// What the launcher tells a submodule controller process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -57,8 +60,91 @@ impl SubmoduleSpec {
     }
 }
 
-fn ws<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("waitset: {e:?}")
+/// What the controller sleeps on: its cluster's segment.
+pub struct SubmoduleInputs {
+    can: Receiver,
+}
+
+struct SubmoduleShell {
+    me: Origin,
+    cluster: u8,
+    controller: Controller,
+    /// What a predecessor recognised before it died (kept in the stats, and from there the
+    /// summary): a crash loses no discovery.
+    earlier: Vec<serde_json::Value>,
+    can_out: Sender,
+    out: Vec<Output>,
+    frames_rx: u64,
+    reports_written: usize,
+}
+
+impl Shell for SubmoduleShell {
+    type Inputs = SubmoduleInputs;
+    const ROLE: &'static str = "submodule";
+
+    fn listeners(inputs: &SubmoduleInputs) -> Vec<&Listener<ipc::Service>> {
+        vec![inputs.can.listener()]
+    }
+
+    fn next_deadline(&self) -> Option<SimTime> {
+        Some(self.controller.next_deadline()).filter(|t| *t != SimTime::MAX)
+    }
+
+    fn step(
+        &mut self,
+        now: SimTime,
+        _: &SimClock,
+        inputs: &SubmoduleInputs,
+    ) -> anyhow::Result<bool> {
+        let (me, controller, out) = (self.me, &mut self.controller, &mut self.out);
+        let frames_rx = &mut self.frames_rx;
+        inputs.can.drain(|env| {
+            // A cut wire addresses its deliveries to each side; the controller, like a probe
+            // on the cable, takes each frame once.
+            if let Some((from, frame)) = env.body.delivered_once()
+                && from != me
+            {
+                *frames_rx += 1;
+                controller.handle(now, Input::Can(frame), out);
+            }
+        });
+        controller.handle(now, Input::Timer, out);
+        let mut sent = false;
+        for o in self.out.drain(..) {
+            match o {
+                Output::Can(frame) => {
+                    self.can_out.publish(now.micros(), Body::Can(frame))?;
+                    sent = true;
+                }
+                Output::Event(e) => log_event(&e, &self.controller),
+            }
+        }
+        if sent {
+            self.can_out.notify()?;
+        }
+        // A finished discovery is in the stats at once (the tests and `ckbot ps` wait for it).
+        let reports = self.controller.reports.len();
+        let changed = reports != self.reports_written;
+        self.reports_written = reports;
+        Ok(changed)
+    }
+
+    fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &SubmoduleInputs) {
+        fill(
+            stats,
+            &self.controller,
+            &self.earlier,
+            &inputs.can,
+            self.frames_rx,
+            self.can_out.sent,
+            now.as_secs_f64(),
+        );
+    }
+
+    fn finish(&mut self) -> anyhow::Result<()> {
+        tracing::info!(cluster = self.cluster, "submodule down");
+        Ok(())
+    }
 }
 
 /// Runs the controller until SIGTERM/SIGINT.
@@ -77,26 +163,16 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
     let ctx = spec.ctx.clone();
     let me = Origin::Submodule(spec.cluster);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
-    let mut can_out = Sender::open(
+    let inputs = SubmoduleInputs {
+        can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
+    };
+    let can_out = Sender::open(
         &node,
         &transport::can_tx(spec.segment),
         Shape::ManyToOne,
         me,
     )?;
-    let can_in = Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?;
-    let waitset = transport::create_waitset()?;
-    let _can_guard = waitset.attach_notification(can_in.listener()).map_err(ws)?;
-    let timer = transport::DeadlineTimer::new()?;
-    let _timer_guard = waitset.attach_notification(&timer).map_err(ws)?;
-    let stats_tick = waitset
-        .attach_interval(Duration::from_secs(1))
-        .map_err(ws)?;
-    spec.ctx.ready_and_await_clock()?;
-    let ctx = &spec.ctx;
-    let mut controller = Controller::new(config, Arc::new(library));
-    // A restarted controller keeps its predecessor's discoveries in the stats (and from there
-    // the summary): what was recognised before the crash is not lost with the process.
-    let earlier: Vec<serde_json::Value> = bus::stats::ProcessStats::read_from(&ctx.stats_path())
+    let earlier: Vec<serde_json::Value> = ProcessStats::read_from(&ctx.stats_path())
         .ok()
         .and_then(|s| s.extra["recognition"].as_array().cloned())
         .unwrap_or_default();
@@ -106,80 +182,23 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
             "restarted: earlier discoveries kept"
         );
     }
-    let mut stats = ProcessStats {
-        role: "submodule".into(),
-        name: ctx.name.clone(),
-        pid: std::process::id(),
-        ..Default::default()
-    };
-    let mut out: Vec<Output> = Vec::new();
-    let mut frames_rx = 0u64;
-    let mut reports_written = usize::MAX;
     tracing::info!(
         cluster = spec.cluster,
         segment = spec.segment,
         "submodule up"
     );
-    loop {
-        let deadline = controller.next_deadline();
-        timer.arm_at(ctx.clock.mono_ns_at(deadline));
-        let timeout = ctx.clock.wall_until(deadline) + Duration::from_millis(2);
-        let flush_stats = match transport::wait_once(&waitset, &stats_tick, timeout)? {
-            transport::Woken::Stop => break,
-            transport::Woken::Run { stats_due } => stats_due,
-        };
-        timer.clear();
-        let now = ctx.clock.now();
-        can_in.drain(|env| {
-            // A cut wire addresses its deliveries to each side; the controller, like a probe
-            // on the cable, takes each frame once.
-            if let Some((from, frame)) = env.body.delivered_once()
-                && from != me
-            {
-                frames_rx += 1;
-                controller.handle(now, Input::Can(frame), &mut out);
-            }
-        });
-        controller.handle(now, Input::Timer, &mut out);
-        let mut sent = false;
-        for o in out.drain(..) {
-            match o {
-                Output::Can(frame) => {
-                    can_out.publish(now.micros(), Body::Can(frame))?;
-                    sent = true;
-                }
-                Output::Event(e) => log_event(&e, &controller),
-            }
-        }
-        if sent {
-            can_out.notify()?;
-        }
-        if flush_stats || controller.reports.len() != reports_written {
-            reports_written = controller.reports.len();
-            fill(
-                &mut stats,
-                &controller,
-                &earlier,
-                &can_in,
-                frames_rx,
-                can_out.sent,
-                now.as_secs_f64(),
-            );
-            let _ = stats.write_to(&ctx.stats_path());
-        }
-    }
-    fill(
-        &mut stats,
-        &controller,
-        &earlier,
-        &can_in,
-        frames_rx,
-        can_out.sent,
-        ctx.clock.now().as_secs_f64(),
-    );
-    let _ = stats.write_to(&ctx.stats_path());
-    tracing::info!(cluster = spec.cluster, "submodule down");
-    Ok(())
+    let shell = SubmoduleShell {
+        me,
+        cluster: spec.cluster,
+        controller: Controller::new(config, Arc::new(library)),
+        earlier,
+        can_out,
+        out: Vec::new(),
+        frames_rx: 0,
+        // Written at the first wake-up, so the stats file is there from the start.
+        reports_written: usize::MAX,
+    };
+    event_loop::run(&mut spec.ctx, inputs, shell)
 }
 
 fn log_event(e: &Event, controller: &Controller) {

@@ -1,17 +1,17 @@
 //! Benchmarks 1 and 2 of issue 2: frame latency through the wire process, with real OS processes
 //! and real iceoryx2, each set against an anchor measured in the same run.
 //!
-//! `cargo bench -p bus --bench latency` (a `harness = false` bench). Without `--bench` on the
+//! `cargo bench -p shell --bench latency` (a `harness = false` bench). Without `--bench` on the
 //! command line (e.g. `cargo test --benches`) it runs a short smoke version and writes nothing.
 //!
 //! # Processes
 //! The harness re-executes itself (`std::env::current_exe()`); the environment variable
 //! `CKBENCH_SPEC` (a JSON [`ChildSpec`]) chooses the role of a child. Every child calls
-//! [`bus::process::die_with_parent`] first, so nothing outlives the harness; at the end the
+//! [`shell::die_with_parent`] first, so nothing outlives the harness; at the end the
 //! harness sends SIGTERM, then SIGKILL, to every child it started and removes the run's
 //! `/dev/shm/<prefix>*` and `/tmp/iceoryx2/**/*<prefix>*` files (prefix `ckbench<pid>_`).
 //!
-//! * `wire`: [`bus::process::run_wire`] for one segment, ideal timing, exactly as the launcher
+//! * `wire`: [`shell::wire::run`] for one segment, ideal timing, exactly as the launcher
 //!   runs it (it records candump and stats into a temporary run folder).
 //! * `driver`: the sending module. It publishes to `can_tx` and is subscribed to `can_rx` like
 //!   any module (so the wire also notifies it with its own frame, which it drains and ignores);
@@ -24,7 +24,7 @@
 //! # Method
 //! Each sample is one frame sent after a pause of 1 ms plus up to 0.25 ms of pseudo-random jitter,
 //! so every receiver is asleep when it arrives: a cold blocking wake-up, never a busy pipeline.
-//! The driver stamps `CLOCK_MONOTONIC` ([`bus::clock::monotonic_ns`], shared by all processes)
+//! The driver stamps `CLOCK_MONOTONIC` ([`shell::monotonic_ns`], shared by all processes)
 //! just before it publishes and writes the stamp into the frame's data; the receiver stamps the
 //! same clock as it takes the decoded envelope and reports the difference. The first rounds are a
 //! warm-up and are discarded. Percentiles are nearest-rank over the sorted samples.
@@ -82,11 +82,12 @@ use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::waitset::WaitSetRunResult;
 use serde::{Deserialize, Serialize};
 
-use bus::clock::{SimClock, monotonic_ns};
-use bus::process::{Context, WireSpec};
-use bus::transport::{self, Receiver, Sender, Shape};
 use bus::wire::{Delivery, Timing, Wire};
 use bus::{Body, CanFrame, Envelope, Origin};
+use shell::Context;
+use shell::clock::{SimClock, monotonic_ns};
+use shell::transport::{self, Receiver, Sender, Shape};
+use shell::wire::WireSpec;
 
 /// Environment variable carrying a child's [`ChildSpec`] as JSON.
 const SPEC_ENV: &str = "CKBENCH_SPEC";
@@ -174,7 +175,7 @@ fn say(line: &str) {
 
 fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
     match spec.role.clone() {
-        Role::Wire { segment } => bus::process::run_wire(WireSpec {
+        Role::Wire { segment } => shell::wire::run(WireSpec {
             ctx: Context {
                 prefix: spec.prefix.clone(),
                 run_dir: spec.run_dir.clone(),
@@ -519,7 +520,7 @@ fn driver(spec: &ChildSpec, d: &DriverSpec) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Diagnostic only (path `lean-wire`): the loop of [`bus::process::run_wire`] with its file
+/// Diagnostic only (path `lean-wire`): the loop of [`shell::wire::run`] with its file
 /// work taken off the path of a frame. The candump line is buffered after the wake-ups and
 /// flushed on the 1 s tick, and no stats JSON is built per frame. Same [`Wire`] model, same
 /// transport; the difference to the `wire` path is what that per-frame work costs.
@@ -537,7 +538,7 @@ fn lean_wire(spec: &ChildSpec, segment: u8) -> anyhow::Result<()> {
     let mut record = std::io::BufWriter::new(std::fs::File::create(
         dir.join(format!("lean-can{segment}.log")),
     )?);
-    let iface = bus::process::iface(segment);
+    let iface = shell::iface(segment);
     let mut wire = Wire::new(Timing::Ideal);
     let waitset = transport::create_waitset()?;
     let _inbox_guard = waitset
@@ -625,10 +626,7 @@ impl Harness {
         let (lines_tx, lines_rx) = mpsc::channel();
         // The wire's power-on barrier waits for the launcher's clock file: write it up front.
         let clock = SimClock::starting_in(Duration::ZERO, 1.0);
-        std::fs::write(
-            bus::process::clock_path(&run_dir),
-            serde_json::to_vec(&clock)?,
-        )?;
+        std::fs::write(shell::clock_path(&run_dir), serde_json::to_vec(&clock)?)?;
         Ok(Harness {
             prefix,
             run_dir,
@@ -1479,7 +1477,7 @@ fn run_parent() -> anyhow::Result<()> {
         yes(fan_met),
     ));
     md.push_str(&format!(
-        "\n`cargo bench -p bus --bench latency`, {} samples per path (fan-out {}), spaced {} us + jitter, \
+        "\n`cargo bench -p shell --bench latency`, {} samples per path (fan-out {}), spaced {} us + jitter, \
          paths interleaved; {} CPUs, kernel {}, load at start {}; all CPUs busy {:.0}% (benchmark 1) and \
          {:.0}% (benchmark 2) while sending, counting every process on the machine.\n",
         s.rounds1 - s.warmup,
@@ -1533,7 +1531,7 @@ fn run_parent() -> anyhow::Result<()> {
             .map(|d| d.as_secs())
             .unwrap_or(0);
         let json = serde_json::json!({
-            "command": "cargo bench -p bus --bench latency",
+            "command": "cargo bench -p shell --bench latency",
             "date_utc": iso_utc(unix),
             "host": host,
             "method": {
@@ -1617,7 +1615,7 @@ fn run_parent() -> anyhow::Result<()> {
 
 fn main() {
     if let Ok(spec) = std::env::var(SPEC_ENV) {
-        bus::process::die_with_parent();
+        shell::die_with_parent();
         let code = match serde_json::from_str::<ChildSpec>(&spec)
             .map_err(anyhow::Error::from)
             .and_then(|spec| {

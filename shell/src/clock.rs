@@ -1,43 +1,15 @@
-//! The shared simulated clock.
+//! The shared simulated clock: how a process reads sim time off the machine's monotonic clock.
 //!
 //! The launcher picks one instant (CLOCK_MONOTONIC, which every process on the machine shares)
 //! as sim time zero and one speed factor, and hands both to every process. Sim time is then
 //! `(monotonic_now - epoch) * speed`, identical in every process without any messages. The
-//! seed's constants (1 Hz heartbeat, 60 Hz servo, ...) are all in sim time. The Unix wall time
+//! dissertation's constants (1 Hz heartbeat, 60 Hz servo, ...) are all in sim time. The Unix wall time
 //! of sim zero is carried too, so recordings can be stamped with absolute times.
 
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
-/// A point in sim time, microseconds since sim zero.
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
-)]
-pub struct SimTime(pub u64);
-
-impl SimTime {
-    pub const ZERO: SimTime = SimTime(0);
-    pub const MAX: SimTime = SimTime(u64::MAX);
-
-    pub fn from_secs_f64(s: f64) -> Self {
-        SimTime((s.max(0.0) * 1e6).round() as u64)
-    }
-    pub fn from_millis(ms: u64) -> Self {
-        SimTime(ms * 1000)
-    }
-    pub fn as_secs_f64(self) -> f64 {
-        self.0 as f64 / 1e6
-    }
-    pub fn micros(self) -> u64 {
-        self.0
-    }
-    pub fn plus_us(self, us: u64) -> Self {
-        SimTime(self.0.saturating_add(us))
-    }
-    pub fn since(self, earlier: SimTime) -> u64 {
-        self.0.saturating_sub(earlier.0)
-    }
-}
+use bus::SimTime;
 
 /// The parameters every process needs to agree on sim time.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

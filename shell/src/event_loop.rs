@@ -1,0 +1,131 @@
+//! The one event loop every process shell runs.
+//!
+//! A shell is the thin I/O layer around a sans-IO state machine. What differs between the wire,
+//! the world, a module and a submodule controller is only which channels it drains into its
+//! state machine and how it carries out the outputs ([`Shell::step`]); everything else is here,
+//! once: the WaitSet with one notification per input channel, a `timerfd` armed at the state
+//! machine's next deadline, the 1 s stats interval, the power-on barrier, the stats file, and a
+//! clean stop on SIGTERM/SIGINT.
+//!
+//! Blocking, never spinning: the loop sleeps until a notification, the deadline or the stats
+//! interval, then runs one step at the sim time it woke at.
+
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ipc;
+
+use bus::SimTime;
+use bus::stats::ProcessStats;
+
+use crate::clock::SimClock;
+use crate::context::Context;
+use crate::transport::{self, DeadlineTimer, Woken};
+
+/// How often the stats file is rewritten when nothing else asks for it.
+const STATS_INTERVAL: Duration = Duration::from_secs(1);
+/// The WaitSet timeout is only a backstop behind the `timerfd`: a little past the deadline,
+/// and at most a second when nothing is due (the stats interval wakes the loop anyway).
+const BACKSTOP_SLACK: Duration = Duration::from_millis(2);
+const IDLE_BACKSTOP: Duration = Duration::from_secs(1);
+
+/// One actor's shell: its channels in, its state machine, its channels out.
+pub trait Shell {
+    /// The receiving ends the loop sleeps on. They live outside the shell because the WaitSet
+    /// borrows their listeners for the whole loop while a step needs the shell mutably.
+    type Inputs;
+
+    /// The role this process has in the run (`wire`, `world`, `module`, `submodule`).
+    const ROLE: &'static str;
+
+    /// The listeners of `inputs` whose notifications wake the loop.
+    fn listeners(inputs: &Self::Inputs) -> Vec<&Listener<ipc::Service>>;
+
+    /// When the state machine must run next if nothing arrives (`None`: only an input wakes it).
+    fn next_deadline(&self) -> Option<SimTime>;
+
+    /// A wall-time bound on the sleep besides the deadline (the wire's deferred wake-up of its
+    /// nodes). Most shells have none.
+    fn wall_wake(&self) -> Option<Duration> {
+        None
+    }
+
+    /// One step at `now`: decode what `inputs` hold into the state machine's inputs, `handle`
+    /// them, encode and send the outputs. Returns true when the stats file must be written at
+    /// once (a control command to acknowledge, a change the views show).
+    fn step(
+        &mut self,
+        now: SimTime,
+        clock: &SimClock,
+        inputs: &Self::Inputs,
+    ) -> anyhow::Result<bool>;
+
+    /// Fills the role's part of the stats file (the loop sets role, name and pid).
+    fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &Self::Inputs);
+
+    /// Called once after the loop, after the last stats write (flush a recording, log "down").
+    fn finish(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+}
+
+/// Runs `shell` until SIGTERM/SIGINT: attaches the listeners of `inputs`, passes the power-on
+/// barrier (the launcher's clock arrives in `ctx`), then wakes, steps and writes stats until
+/// told to stop.
+pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyhow::Result<()> {
+    let ws = |e: &dyn std::fmt::Debug| anyhow::anyhow!("waitset: {e:?}");
+    let waitset = transport::create_waitset()?;
+    // The state machine's deadlines (60 Hz servo ticks, heartbeats, the end of a frame on the
+    // bus) wake the loop through a timerfd at their exact monotonic time: the WaitSet's own
+    // timeout counts whole milliseconds.
+    let timer = DeadlineTimer::new()?;
+    let mut guards = Vec::new();
+    for listener in S::listeners(&inputs) {
+        guards.push(waitset.attach_notification(listener).map_err(|e| ws(&e))?);
+    }
+    guards.push(waitset.attach_notification(&timer).map_err(|e| ws(&e))?);
+    let stats_tick = waitset
+        .attach_interval(STATS_INTERVAL)
+        .map_err(|e| ws(&e))?;
+    ctx.ready_and_await_clock()?;
+    let clock = ctx.clock;
+    let stats_path = ctx.stats_path();
+    let mut stats = ProcessStats {
+        role: S::ROLE.into(),
+        name: ctx.name.clone(),
+        pid: std::process::id(),
+        ..Default::default()
+    };
+    loop {
+        let deadline = shell.next_deadline();
+        let mut timeout = match deadline {
+            Some(t) => {
+                timer.arm_at(clock.mono_ns_at(t));
+                clock.wall_until(t) + BACKSTOP_SLACK
+            }
+            None => {
+                timer.disarm();
+                IDLE_BACKSTOP
+            }
+        };
+        if let Some(wake) = shell.wall_wake() {
+            timeout = timeout.min(wake);
+        }
+        let stats_due = match transport::wait_once(&waitset, &stats_tick, timeout)? {
+            Woken::Stop => break,
+            Woken::Run { stats_due } => stats_due,
+        };
+        timer.clear();
+        let now = clock.now();
+        let changed = shell.step(now, &clock, &inputs)?;
+        if stats_due || changed {
+            shell.fill_stats(&mut stats, now, &inputs);
+            // A lost write is retried at the next interval; the run goes on.
+            let _ = stats.write_to(&stats_path);
+        }
+    }
+    shell.fill_stats(&mut stats, clock.now(), &inputs);
+    let _ = stats.write_to(&stats_path);
+    drop(guards);
+    shell.finish()
+}

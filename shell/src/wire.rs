@@ -1,0 +1,233 @@
+//! The wire's process shell: one CAN segment as its own OS process around [`Wire`].
+//!
+//! Frames come in from `can_tx`, go out in bus order on `can_rx` (addressed to the sender's side
+//! while the segment is cut), cut and heal come from `wire_ctl` as [`Control`] commands the state
+//! machine reassembles. Every delivery is recorded in candump format; each control command is
+//! acknowledged at once in the stats file.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::ipc;
+use serde::{Deserialize, Serialize};
+
+use bus::catalog::{self, class};
+use bus::stats::ProcessStats;
+use bus::wire::{Control, ControlOutcome, Delivery, Timing, Wire};
+use bus::{Body, Origin, SimTime, candump};
+
+use crate::clock::SimClock;
+use crate::context::Context;
+use crate::event_loop::{self, Shell};
+use crate::transport::{self, Receiver, Sender, Shape};
+
+/// Spec of a wire process: one CAN segment.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WireSpec {
+    pub ctx: Context,
+    pub segment: u8,
+    pub timing: Timing,
+}
+
+/// Interface name of a segment in recordings (`can0`, `can1`, ...).
+pub fn iface(segment: u8) -> String {
+    format!("can{segment}")
+}
+
+/// Path of the candump recording of a segment.
+pub fn bus_log_path(run_dir: &Path, segment: u8) -> PathBuf {
+    run_dir.join("bus").join(format!("{}.log", iface(segment)))
+}
+
+/// Frames nobody has to act on at once (heartbeats, position reports) do not wake the segment
+/// by themselves: they ride along with the next wake-up, at most this much later. Every wake-up
+/// costs every node a context switch; in a big swarm those frames are most of the traffic.
+const LAZY_WAKE: Duration = Duration::from_millis(20);
+
+/// What the wire sleeps on: frames from the nodes, commands from the launcher and tools.
+pub struct WireInputs {
+    inbox: Receiver,
+    ctl: Receiver,
+}
+
+struct WireShell {
+    wire: Wire,
+    fanout: Sender,
+    record: std::io::BufWriter<std::fs::File>,
+    iface: String,
+    deliveries: Vec<Delivery>,
+    unexpected: u64,
+    control_received: u64,
+    last_notify: Instant,
+    lazy_pending: bool,
+}
+
+impl Shell for WireShell {
+    type Inputs = WireInputs;
+    const ROLE: &'static str = "wire";
+
+    fn listeners(inputs: &WireInputs) -> Vec<&Listener<ipc::Service>> {
+        vec![inputs.inbox.listener(), inputs.ctl.listener()]
+    }
+
+    fn next_deadline(&self) -> Option<SimTime> {
+        self.wire.next_deadline()
+    }
+
+    fn wall_wake(&self) -> Option<Duration> {
+        self.lazy_pending
+            .then(|| LAZY_WAKE.saturating_sub(self.last_notify.elapsed()))
+    }
+
+    fn step(
+        &mut self,
+        now: SimTime,
+        clock: &SimClock,
+        inputs: &WireInputs,
+    ) -> anyhow::Result<bool> {
+        let _step = tracing::debug_span!("step").entered();
+        let controls_before = self.control_received;
+        inputs.ctl.drain(|env| {
+            let Some(control) = Control::from_body(&env.body) else {
+                self.unexpected += 1;
+                return;
+            };
+            match self.wire.control(control) {
+                ControlOutcome::Rejected => {
+                    self.unexpected += 1;
+                    return;
+                }
+                ControlOutcome::Cut(cut) => {
+                    tracing::warn!(sim_s = now.as_secs_f64(), a = ?cut.a, b = ?cut.b, from = ?env.origin, "fault injected: cut")
+                }
+                ControlOutcome::Healed { was_cut: true } => {
+                    tracing::warn!(sim_s = now.as_secs_f64(), from = ?env.origin, "heal: cut undone")
+                }
+                ControlOutcome::Staged | ControlOutcome::Healed { was_cut: false } => {}
+            }
+            self.control_received += 1;
+        });
+        inputs.inbox.drain(|env| match env.body {
+            Body::Can(frame) => self.wire.submit(now, env.origin, frame),
+            _ => self.unexpected += 1,
+        });
+        self.wire.poll(clock.now(), &mut self.deliveries);
+        let mut urgent = false;
+        let sent_before = self.fanout.sent;
+        for d in &self.deliveries {
+            let class = catalog::class_of(d.frame.id());
+            urgent |= class != class::HEARTBEAT && class != class::SENSOR;
+            match self.wire.audience(d.from) {
+                None => self.fanout.publish(
+                    d.at.micros(),
+                    Body::CanDelivered {
+                        from: d.from,
+                        frame: d.frame,
+                    },
+                )?,
+                // Cut: the one fan-out carries it addressed to the sender's side only, one
+                // sample per window of node ids that has a listener there.
+                Some(to) => {
+                    for (window, mask) in to.0.iter().enumerate().filter(|(_, m)| **m != 0) {
+                        self.fanout.publish(
+                            d.at.micros(),
+                            Body::CanDeliveredTo {
+                                from: d.from,
+                                frame: d.frame,
+                                window: window as u8,
+                                mask: *mask,
+                            },
+                        )?;
+                    }
+                }
+            }
+        }
+        if self.fanout.sent > sent_before {
+            self.lazy_pending = true;
+        }
+        // Wake the nodes first; the recording is written after, off the latency path.
+        if self.lazy_pending && (urgent || self.last_notify.elapsed() >= LAZY_WAKE) {
+            self.fanout.notify().ok();
+            self.last_notify = Instant::now();
+            self.lazy_pending = false;
+        }
+        if !self.deliveries.is_empty() {
+            for d in self.deliveries.drain(..) {
+                writeln!(
+                    self.record,
+                    "{}",
+                    candump::format_line(clock.unix_us_at(d.at), &self.iface, &d.frame)
+                )?;
+            }
+            // Flushed every batch: a SIGKILLed wire loses no recorded frame.
+            self.record.flush()?;
+        }
+        // A control command is acknowledged at once through the stats file: the tool that sent
+        // it waits for that before it lets its publisher (and the sample) go.
+        Ok(self.control_received != controls_before)
+    }
+
+    fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &WireInputs) {
+        let rx = inputs.inbox.counters();
+        stats.frames_tx = self.fanout.sent;
+        stats.frames_rx = rx.received;
+        stats.decode_errors = rx.decode_errors;
+        stats.rx_dropped = rx.dropped;
+        stats.sim_s = now.as_secs_f64();
+        // The wire's own part: counters, control commands taken (the tools' ack) and the cut in
+        // force (`null` when whole).
+        stats.extra = serde_json::json!({
+            "wire": self.wire.counters,
+            "unexpected_bodies": self.unexpected,
+            "control_received": self.control_received,
+            "cut": self.wire.cut().map(|c| serde_json::json!({ "a": c.a, "b": c.b })),
+        });
+    }
+
+    fn finish(&mut self) -> anyhow::Result<()> {
+        self.record.flush()?;
+        tracing::info!(frames = self.wire.counters.frames, "wire down");
+        Ok(())
+    }
+}
+
+/// Runs a wire until SIGTERM/SIGINT.
+pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
+    let ctx = &spec.ctx;
+    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let inputs = WireInputs {
+        inbox: Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?,
+        ctl: Receiver::open(&node, &transport::wire_ctl(spec.segment), Shape::ManyToOne)?,
+    };
+    let fanout = Sender::open(
+        &node,
+        &transport::can_rx(spec.segment),
+        Shape::OneToMany,
+        Origin::Wire(spec.segment),
+    )?;
+    std::fs::create_dir_all(ctx.run_dir.join("bus"))?;
+    let log_path = bus_log_path(&ctx.run_dir, spec.segment);
+    let record = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?,
+    );
+    tracing::info!(segment = spec.segment, timing = ?spec.timing, "wire up");
+    let shell = WireShell {
+        wire: Wire::new(spec.timing),
+        fanout,
+        record,
+        iface: iface(spec.segment),
+        deliveries: Vec::new(),
+        unexpected: 0,
+        control_received: 0,
+        last_notify: Instant::now(),
+        lazy_pending: false,
+    };
+    event_loop::run(&mut spec.ctx, inputs, shell)
+}
