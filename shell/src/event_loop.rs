@@ -63,6 +63,10 @@ pub trait Shell {
     /// Fills the role's part of the stats file (the loop sets role, name and pid).
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &Self::Inputs);
 
+    /// Called once when the run's clock has arrived, before the first step (the "up" log line,
+    /// stamped with the sim time the process starts at).
+    fn started(&self) {}
+
     /// Called once after the loop, after the last stats write (flush a recording, log "down").
     fn finish(&mut self) -> anyhow::Result<()> {
         Ok(())
@@ -88,6 +92,7 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         .attach_interval(STATS_INTERVAL)
         .map_err(|e| ws(&e))?;
     ctx.ready_and_await_clock()?;
+    shell.started();
     let clock = ctx.clock;
     let stats_path = ctx.stats_path();
     let mut stats = ProcessStats {

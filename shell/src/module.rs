@@ -71,6 +71,7 @@ pub struct ModuleInputs {
 struct ModuleShell {
     me: Origin,
     node: NodeId,
+    segment: u8,
     module: Module,
     can_out: Sender,
     ir_out: Sender,
@@ -212,6 +213,17 @@ impl Shell for ModuleShell {
         stats.extra["powered"] = serde_json::json!(self.module.is_plugged());
     }
 
+    fn started(&self) {
+        tracing::info!(node = self.node, segment = self.segment, "module up");
+        if !self.module.is_plugged() {
+            tracing::info!(
+                node = self.node,
+                decision = "unplugged",
+                "a spare: silent until plugged in"
+            );
+        }
+    }
+
     fn finish(&mut self) -> anyhow::Result<()> {
         tracing::info!(node = self.node, "module down");
         Ok(())
@@ -232,6 +244,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let shell = ModuleShell {
         me,
         node: spec.node,
+        segment: spec.segment,
         module: Module::new(spec.config()),
         can_out: Sender::open(
             &node,
@@ -247,14 +260,6 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         decisions_before: 0,
         stepped_before: false,
     };
-    tracing::info!(node = spec.node, segment = spec.segment, "module up");
-    if !spec.powered {
-        tracing::info!(
-            node = spec.node,
-            decision = "unplugged",
-            "a spare: silent until plugged in"
-        );
-    }
     event_loop::run(&mut spec.ctx, inputs, shell)
 }
 

@@ -68,6 +68,7 @@ pub struct SubmoduleInputs {
 struct SubmoduleShell {
     me: Origin,
     cluster: u8,
+    segment: u8,
     controller: Controller,
     /// What a predecessor recognised before it died (kept in the stats, and from there the
     /// summary): a crash loses no discovery.
@@ -141,6 +142,14 @@ impl Shell for SubmoduleShell {
         );
     }
 
+    fn started(&self) {
+        tracing::info!(
+            cluster = self.cluster,
+            segment = self.segment,
+            "submodule up"
+        );
+    }
+
     fn finish(&mut self) -> anyhow::Result<()> {
         tracing::info!(cluster = self.cluster, "submodule down");
         Ok(())
@@ -182,14 +191,10 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
             "restarted: earlier discoveries kept"
         );
     }
-    tracing::info!(
-        cluster = spec.cluster,
-        segment = spec.segment,
-        "submodule up"
-    );
     let shell = SubmoduleShell {
         me,
         cluster: spec.cluster,
+        segment: spec.segment,
         controller: Controller::new(config, Arc::new(library)),
         earlier,
         can_out,

@@ -54,6 +54,8 @@ pub struct WireInputs {
 }
 
 struct WireShell {
+    segment: u8,
+    timing: Timing,
     wire: Wire,
     fanout: Sender,
     record: std::io::BufWriter<std::fs::File>,
@@ -187,6 +189,10 @@ impl Shell for WireShell {
         });
     }
 
+    fn started(&self) {
+        tracing::info!(segment = self.segment, timing = ?self.timing, "wire up");
+    }
+
     fn finish(&mut self) -> anyhow::Result<()> {
         self.record.flush()?;
         tracing::info!(frames = self.wire.counters.frames, "wire down");
@@ -217,8 +223,9 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
             .open(&log_path)
             .with_context(|| format!("opening {}", log_path.display()))?,
     );
-    tracing::info!(segment = spec.segment, timing = ?spec.timing, "wire up");
     let shell = WireShell {
+        segment: spec.segment,
+        timing: spec.timing,
         wire: Wire::new(spec.timing),
         fanout,
         record,

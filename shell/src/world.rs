@@ -149,6 +149,15 @@ impl Shell for WorldShell {
         Ok(self.control_received != controls_before)
     }
 
+    fn started(&self) {
+        let shape = self.world.shape();
+        tracing::info!(
+            modules = self.ir_out.len(),
+            links = shape.links.len(),
+            "world up"
+        );
+    }
+
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &WorldInputs) {
         let rx = inputs.ir.counters();
         let world = &self.world;
@@ -208,11 +217,6 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
             )?,
         );
     }
-    tracing::info!(
-        modules = spec.setup.modules.len(),
-        links = spec.setup.links.len(),
-        "world up"
-    );
     let shell = WorldShell {
         world,
         ir_out,
