@@ -9,8 +9,8 @@ use clap::Args;
 use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
-use bus::transport::{self, Sender, Shape};
 use bus::{Body, Origin, ProcessName};
+use shell::transport::{self, Sender, Shape};
 
 use crate::rundir::RunDir;
 

@@ -12,7 +12,7 @@
 //! | path | type | written by |
 //! |---|---|---|
 //! | `processes.json` | [`ProcessesFile`] | the launcher, on every change of a child |
-//! | `clock.json` | [`bus::SimClock`] | the launcher, at power-on |
+//! | `clock.json` | [`shell::SimClock`] | the launcher, at power-on |
 //! | `stats/<name>.json` | [`bus::stats::ProcessStats`] | each process, every sim second |
 //! | `logs/<name>.jsonl`, `logs/<name>.stderr` | [`bus::logfmt`] lines | each process |
 //! | `bus/<canN>.log` | candump `-l` | each wire |
@@ -27,10 +27,10 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use bus::SimClock;
 use bus::frame::NodeId;
 use bus::names::ProcessName;
 use bus::stats::ProcessStats;
+use shell::SimClock;
 
 use crate::summary::Summary;
 use crate::views::faults::FaultLine;
@@ -367,7 +367,7 @@ impl RunDir {
     /// The run's shared clock, written when the launcher powered the swarm on.
     pub fn clock(&self) -> Result<SimClock, RunDirError> {
         read_json(
-            &bus::process::clock_path(&self.path),
+            &shell::clock_path(&self.path),
             "the run's clock",
             ": the run never powered on",
         )
@@ -563,7 +563,7 @@ mod tests {
         );
         let clock = SimClock::starting_in(std::time::Duration::ZERO, 2.0);
         std::fs::write(
-            bus::process::clock_path(run.path()),
+            shell::clock_path(run.path()),
             serde_json::to_vec(&clock).unwrap(),
         )
         .unwrap();

@@ -17,8 +17,8 @@ use clap::Args;
 use iceoryx2::prelude::CallbackProgression;
 use iceoryx2::waitset::WaitSetRunResult;
 
-use bus::transport::{self, Receiver, Sender, Shape};
 use bus::{Body, Origin, ProcessName, SimTime};
+use shell::transport::{self, Receiver, Sender, Shape};
 
 use crate::rundir::RunDir;
 
@@ -375,14 +375,14 @@ impl Delivered {
         let mut paths: Vec<(PathBuf, u64)> = Vec::new();
         let mut missing = std::collections::HashMap::new();
         for (_, seg, frame) in frames {
-            let path = dir.bus_log_path(&bus::process::iface(*seg));
+            let path = dir.bus_log_path(&shell::iface(*seg));
             if !paths.iter().any(|(p, _)| *p == path) {
                 // Where the recording ends now: our frames show up after this.
                 let len = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
                 paths.push((path, len));
             }
             *missing
-                .entry((bus::process::iface(*seg), frame_text(frame)))
+                .entry((shell::iface(*seg), frame_text(frame)))
                 .or_insert(0) += 1;
         }
         Delivered {

@@ -16,9 +16,10 @@ pub mod trace;
 
 use std::path::{Path, PathBuf};
 
-use bus::{ProcessName, SimClock};
+use bus::ProcessName;
 use serde::Deserialize;
 use serde_json::{Map, Value};
+use shell::SimClock;
 
 use crate::rundir::RunDir;
 
