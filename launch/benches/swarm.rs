@@ -345,8 +345,8 @@ impl Run {
                     "{}: launcher overran {limit:?}; SIGTERM",
                     self.label
                 ));
-                // SAFETY: signalling our own child.
-                unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+                // Our own child: a gone pid has nothing left to stop.
+                let _ = launch::signal::send(self.child.id(), launch::signal::Signal::Term);
                 std::thread::sleep(Duration::from_secs(8));
                 let _ = self.child.kill();
                 break self.child.wait().expect("waiting for the launcher");

@@ -724,15 +724,13 @@ mod tests {
             state: ProcessState::Running,
             last_exit: ExitStatus::Running,
         };
-        // SAFETY: signalling the child this test started.
-        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        crate::signal::send(pid, crate::signal::Signal::Stop).unwrap();
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
         while proc_state(pid) != Some('T') && std::time::Instant::now() < deadline {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         assert_eq!(row.observed_state(), ProcessState::Paused);
-        // SAFETY: as above.
-        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+        crate::signal::send(pid, crate::signal::Signal::Continue).unwrap();
         while proc_state(pid) == Some('T') && std::time::Instant::now() < deadline {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }

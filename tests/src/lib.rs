@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use launch::signal::{self, Signal};
+
 /// A fresh run folder for one test (`ckbot-e2e-<test>-<random>` in the temp dir).
 ///
 /// Dropping it, which happens on success and while a failing test unwinds, leaves nothing
@@ -60,8 +62,9 @@ impl Drop for RunDir {
             // A launcher that had not written processes.json yet may have children already:
             // they name its pid and carry the prefix in their environment.
             prefixes.extend(children_prefixes(pid));
-            // SAFETY: a process this test started (its command line names this run folder).
-            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            // A process this test started (its command line names this run folder); one that
+            // ended meanwhile needs nothing.
+            let _ = signal::send(pid, Signal::Kill);
         }
         prefixes.sort();
         prefixes.dedup();
@@ -71,8 +74,8 @@ impl Drop for RunDir {
             });
             if !gone {
                 for pid in launch::shm::processes_of(prefix) {
-                    // SAFETY: a child of this test's launcher (it carries the run's prefix).
-                    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+                    // A child of this test's launcher (it carries the run's prefix).
+                    let _ = signal::send(pid, Signal::Kill);
                 }
                 wait_for(Duration::from_secs(5), || {
                     launch::shm::processes_of(prefix).is_empty()
@@ -257,8 +260,8 @@ pub fn finish(child: Child, timeout: Duration) -> (Option<i32>, String, String) 
     let waiter = std::thread::spawn(move || child.wait_with_output());
     let done = wait_for(timeout, || waiter.is_finished());
     if !done {
-        // SAFETY: killing the launcher we started.
-        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        // The launcher we started overran: it ends now.
+        let _ = signal::send(pid, Signal::Kill);
     }
     let out = waiter.join().expect("join").expect("wait");
     (
@@ -285,8 +288,8 @@ pub fn summary_when_done(child: Child, timeout: Duration) -> serde_json::Value {
 
 /// Stops a running launcher with SIGINT (as Ctrl-C would) and returns its summary.
 pub fn stop_launcher(child: Child) -> serde_json::Value {
-    // SAFETY: signalling the launcher this test started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    // The launcher this test started, stopped as Ctrl-C would.
+    signal::send(child.id(), Signal::Interrupt).expect("SIGINT to the launcher");
     summary_when_done(child, Duration::from_secs(30))
 }
 

@@ -4,6 +4,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
+use launch::signal::{self, Signal};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -246,7 +247,7 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
         .as_str()
         .unwrap()
         .to_string();
-    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    signal::send(child.id(), Signal::Kill).expect("SIGKILL to the launcher we started");
     let _ = finish(child, Duration::from_secs(5));
     assert!(
         wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p))),

@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+use launch::signal::{self, Signal};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -115,8 +116,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
         !shm_files(&prefix).is_empty(),
         "a live run has shared memory"
     );
-    // SAFETY: signalling the launcher we started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    signal::send(child.id(), Signal::Interrupt).expect("SIGINT to the launcher we started");
     let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
     assert_eq!(code, Some(0), "stderr: {stderr}");
     let s = summary_of(&stdout);
@@ -152,8 +152,7 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
         .as_str()
         .unwrap()
         .to_string();
-    // SAFETY: killing the launcher we started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    signal::send(child.id(), Signal::Kill).expect("SIGKILL to the launcher we started");
     let _ = finish(child, Duration::from_secs(5));
     let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
     // Killed nodes cannot clean up: their iceoryx2 node folders hold the run's files until

@@ -12,6 +12,7 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
+use launch::signal::{self, Signal};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -632,8 +633,8 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     );
     let cleanup = |launcher: std::process::Child| {
         let _ = tmux(&socket, &["kill-server"]);
-        // SAFETY: signalling the launcher this test started.
-        unsafe { libc::kill(launcher.id() as i32, libc::SIGINT) };
+        // The launcher this test started (it may have ended already after a failure).
+        let _ = signal::send(launcher.id(), Signal::Interrupt);
         finish(launcher, Duration::from_secs(30))
     };
     let shown = wait_for(Duration::from_secs(30), || {

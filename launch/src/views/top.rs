@@ -29,6 +29,7 @@ use bus::stats::ProcessStats;
 use clap::Args;
 
 use crate::rundir::{ProcessState, RunDir};
+use crate::signal::Signal;
 
 #[derive(Args, Debug, Clone)]
 pub struct TopArgs {
@@ -429,14 +430,12 @@ fn act(dir: &RunDir, row: &Row, key: char, sim_s: Option<f64>) -> String {
         return format!("{} is not running", row.name);
     };
     let (sig, kind) = match key {
-        'p' => (libc::SIGSTOP, "pause"),
-        'c' => (libc::SIGCONT, "resume"),
+        'p' => (Signal::Stop, "pause"),
+        'c' => (Signal::Continue, "resume"),
         _ => return String::new(),
     };
-    // SAFETY: sending a signal to a pid of this run, chosen by the user.
-    let r = unsafe { libc::kill(pid as i32, sig) };
-    if r != 0 {
-        return format!("{kind} {}: {}", row.name, std::io::Error::last_os_error());
+    if let Err(e) = crate::signal::send(pid, sig) {
+        return format!("{kind} {}: {e}", row.name);
     }
     let sim = sim_s.unwrap_or(0.0);
     let recorded = kind;
