@@ -10,12 +10,12 @@ pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
 pub mod requests;
-pub mod restart;
 pub mod run;
 pub mod rundir;
 pub mod shm;
 pub mod signal;
 pub mod summary;
+pub mod supervisor;
 pub mod views;
 
 use std::process::ExitCode;

@@ -36,6 +36,17 @@ impl Signal {
     }
 }
 
+/// The signals an action's effect asks for ([`scenarios::action::Signal`]).
+impl From<scenarios::action::Signal> for Signal {
+    fn from(s: scenarios::action::Signal) -> Self {
+        match s {
+            scenarios::action::Signal::Kill => Signal::Kill,
+            scenarios::action::Signal::Stop => Signal::Stop,
+            scenarios::action::Signal::Cont => Signal::Continue,
+        }
+    }
+}
+
 impl fmt::Display for Signal {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {

@@ -12,7 +12,7 @@ use std::collections::BTreeSet;
 use proptest::prelude::*;
 
 use bus::ProcessName;
-use launch::run::{ChildState, swarm_view};
+use launch::supervisor::{ChildState, swarm_view};
 use scenarios::action::{self, Effect};
 use scenarios::{Action, Rate, RobotOptions, Scenario, Target};
 use sim::{Sim, SimConfig};

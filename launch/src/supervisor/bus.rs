@@ -1,0 +1,103 @@
+//! The launcher's own ports on the run's iceoryx2 services: the control channels of the
+//! modules (`ckbot/ctl/<id>`), the wires (`ckbot/can<N>/ctl`) and the world, and the CAN
+//! segments, where the launcher speaks as the user's PC (the dissertation's ZigBee bridge).
+//! One publisher per service it has spoken on, on one node, all opened on first use.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use bus::catalog::Message;
+use bus::{Body, Origin};
+use shell::transport::{self, Sender, Shape};
+
+pub(super) struct LauncherBus {
+    prefix: String,
+    node: Option<transport::IpcNode>,
+    senders: BTreeMap<String, Sender>,
+    /// The CAN segments' services among them (woken per batch, not per frame).
+    can: BTreeSet<String>,
+}
+
+impl LauncherBus {
+    /// Ports of the run whose services start with `prefix`; nothing is opened yet.
+    pub(super) fn new(prefix: &str) -> Self {
+        LauncherBus {
+            prefix: prefix.to_string(),
+            node: None,
+            senders: BTreeMap::new(),
+            can: BTreeSet::new(),
+        }
+    }
+
+    fn sender(&mut self, service: &str) -> anyhow::Result<&mut Sender> {
+        if self.node.is_none() {
+            self.node = Some(transport::create_node(&self.prefix, "launcher")?);
+        }
+        if !self.senders.contains_key(service) {
+            let node = self.node.as_ref().expect("created above");
+            let tx = Sender::open(node, service, Shape::ManyToOne, Origin::Launcher)?;
+            self.senders.insert(service.to_string(), tx);
+        }
+        Ok(self.senders.get_mut(service).expect("opened above"))
+    }
+
+    /// Publishes `body` on `service` and wakes its receiver.
+    fn send(&mut self, service: &str, now_us: u64, body: Body) -> anyhow::Result<()> {
+        let tx = self.sender(service)?;
+        tx.publish(now_us, body)?;
+        tx.notify()?;
+        Ok(())
+    }
+
+    /// A fault for one module over its control channel `ckbot/ctl/<id>`.
+    pub(super) fn module_ctl(&mut self, node: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
+        self.send(&transport::module_ctl(node), now_us, body)
+    }
+
+    /// A command for a segment's wire over `ckbot/can<N>/ctl` (cut, heal).
+    pub(super) fn wire_ctl(&mut self, segment: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
+        self.send(&transport::wire_ctl(segment), now_us, body)
+    }
+
+    /// The user's hand on the world: board commands, the jammer, reconfigurations, faults.
+    pub(super) fn world_ctl(&mut self, now_us: u64, body: Body) -> anyhow::Result<()> {
+        self.send(&transport::world_ctl(), now_us, body)
+    }
+
+    /// A frame on CAN segment `segment`, published without a wake-up: the wire is woken once
+    /// per batch ([`LauncherBus::notify_can`]).
+    pub(super) fn can(&mut self, segment: u8, now_us: u64, msg: Message) -> anyhow::Result<()> {
+        let service = transport::can_tx(segment);
+        self.can.insert(service.clone());
+        self.sender(&service)?
+            .publish(now_us, Body::Can(msg.to_frame()))?;
+        Ok(())
+    }
+
+    /// Wakes the wires of every segment the launcher has published CAN frames on.
+    pub(super) fn notify_can(&self) -> anyhow::Result<()> {
+        for tx in self.can.iter().filter_map(|s| self.senders.get(s)) {
+            tx.notify()?;
+        }
+        Ok(())
+    }
+
+    /// Closes every port and the node (the run is stopping); a later send opens them again.
+    pub(super) fn close(&mut self) {
+        self.senders.clear();
+        self.can.clear();
+        self.node = None;
+    }
+}
+
+/// A cut as the four samples of the wire's control channel (one window of node ids each; the
+/// wire applies the cut on the last).
+pub fn cut_bodies(cut: &bus::wire::Cut) -> Vec<Body> {
+    let (a, b) = cut.masks();
+    (0..bus::wire::NodeMask::WINDOWS)
+        .map(|w| Body::CutWindow {
+            window: w as u8,
+            a: a.0[w],
+            b: b.0[w],
+        })
+        .collect()
+}

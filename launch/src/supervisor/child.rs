@@ -1,0 +1,251 @@
+//! One supervised child process: how it is started (the launcher re-executes its own binary
+//! with the child's spec), reaped (with its CPU time and peak memory), signalled and started
+//! again. Whether and when it restarts is its [`RestartState`]'s answer; this file only carries
+//! the answer out.
+
+use std::collections::BTreeSet;
+use std::os::unix::process::CommandExt;
+use std::process::{Command, Stdio};
+
+use anyhow::Context as _;
+
+use bus::ProcessName;
+use scenarios::RestartPolicy;
+
+use super::Supervisor;
+use super::restart::{Ending, RestartState, Verdict};
+use crate::rundir::{ExitStatus, Role, RunDir};
+use crate::signal::Signal;
+use crate::summary::FaultRecord;
+
+/// One supervised child.
+pub(super) struct Child {
+    pub(super) name: ProcessName,
+    /// The spec it is started with (JSON, the child's command-line argument).
+    spec_json: String,
+    /// Its pid while it runs (spawned and not reaped).
+    pub(super) pid: Option<u32>,
+    /// Over all its lives, from wait4's rusage.
+    pub(super) cpu_seconds: f64,
+    pub(super) max_rss_kb: u64,
+    pub(super) last_exit: ExitStatus,
+    /// SIGSTOPped by the supervisor.
+    pub(super) paused: bool,
+    /// Its restart policy, the restarts so far and any pending one.
+    pub(super) restart: RestartState,
+}
+
+impl Child {
+    pub(super) fn new(name: ProcessName, spec_json: String, policy: RestartPolicy) -> Self {
+        Child {
+            name,
+            spec_json,
+            pid: None,
+            cpu_seconds: 0.0,
+            max_rss_kb: 0,
+            last_exit: ExitStatus::Running,
+            paused: false,
+            restart: RestartState::new(policy),
+        }
+    }
+
+    pub(super) fn role(&self) -> Role {
+        Role::of(self.name)
+    }
+
+    pub(super) fn running(&self) -> bool {
+        self.pid.is_some()
+    }
+
+    /// Signals it if it runs. Our own unreaped child always takes a signal (a zombie too), so
+    /// a failure is only logged.
+    pub(super) fn signal(&self, signal: Signal) {
+        if let Some(pid) = self.pid
+            && let Err(e) = crate::signal::send(pid, signal)
+        {
+            tracing::warn!(process = %self.name, pid, %signal, error = %e, "signal not delivered");
+        }
+    }
+
+    /// Starts it (again: same name, node id and services). `plugged`: the modules plugged into
+    /// the robot now.
+    fn spawn(&mut self, dir: &RunDir, prefix: &str, plugged: &BTreeSet<u8>) -> anyhow::Result<()> {
+        let exe = std::env::current_exe().context("locating the ckbot binary")?;
+        // A module started again boots plugged in or not as the robot is now, which a
+        // reconfiguration may have changed since its spec was written.
+        if let Some(node) = self.name.node()
+            && let Ok(mut v) = serde_json::from_str::<serde_json::Value>(&self.spec_json)
+        {
+            v["powered"] = serde_json::Value::Bool(plugged.contains(&node));
+            self.spec_json = v.to_string();
+        }
+        let stderr = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.stderr_path(self.name))?;
+        let mut cmd = Command::new(exe);
+        cmd.arg(self.role().to_string())
+            .arg(&self.spec_json)
+            .env("CKBOT_PREFIX", prefix)
+            .env("CKBOT_PARENT_PID", std::process::id().to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr);
+        // SAFETY: prctl is async-signal-safe; it makes the child die when the launcher dies.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {}", self.name))?;
+        self.pid = Some(child.id());
+        // A new process runs, whatever signal its predecessor last had.
+        self.paused = false;
+        // The std handle is dropped without waiting; we reap with wait4 to get rusage.
+        std::mem::forget(child);
+        Ok(())
+    }
+
+    /// Reaps it if it has ended (waits for it with `block`): adds its CPU time and peak memory
+    /// from wait4's rusage, records how it ended, clears the pid. True if reaped.
+    fn wait(&mut self, block: bool) -> bool {
+        let Some(pid) = self.pid else { return false };
+        let mut status = 0;
+        // SAFETY: rusage is plain old data; zero is a valid value.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        let flags = if block { 0 } else { libc::WNOHANG };
+        // SAFETY: wait4 on our own child writes into status and usage.
+        if unsafe { libc::wait4(pid as i32, &mut status, flags, &mut usage) } != pid as i32 {
+            return false;
+        }
+        let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+        self.cpu_seconds += tv(usage.ru_utime) + tv(usage.ru_stime);
+        self.max_rss_kb = self.max_rss_kb.max(usage.ru_maxrss as u64);
+        self.last_exit = ExitStatus::from_wait(status);
+        self.pid = None;
+        true
+    }
+}
+
+impl Supervisor {
+    pub(super) fn spawn(&mut self, i: usize) -> anyhow::Result<()> {
+        let Supervisor {
+            setup,
+            children,
+            watch,
+            ..
+        } = self;
+        children[i].spawn(&setup.dir, &setup.prefix, &watch.plugged)
+    }
+
+    /// Reaps exited children; with `block`, waits for each one that has a pid. Without it (the
+    /// run goes on) each end is answered by the child's restart state: stay down, restart after
+    /// a backoff, or fail the run when the restart intensity is exceeded.
+    pub(super) fn reap(&mut self, block: bool) {
+        let now = self.clock.now().as_secs_f64();
+        let sv = &self.setup.supervision;
+        for c in &mut self.children {
+            let Some(pid) = c.pid else { continue };
+            if !c.wait(block) {
+                continue;
+            }
+            if !block {
+                eprintln!(
+                    "\nckbot launch: {} ({}) ended: {}",
+                    c.name, pid, c.last_exit
+                );
+            }
+            let how = if c.last_exit.is_clean() {
+                Ending::Clean
+            } else {
+                Ending::Failure
+            };
+            // A blocking reap is the run's end: nothing restarts then either.
+            match c.restart.ended(now, how, block || self.stopping, sv) {
+                Verdict::StayDown => {}
+                Verdict::RestartAt { backoff_s, .. } => tracing::warn!(
+                    sim_s = now,
+                    process = %c.name,
+                    exit = %c.last_exit,
+                    backoff_s,
+                    "supervisor restarts it after backoff"
+                ),
+                Verdict::GiveUp {
+                    ends_in_window,
+                    window_s,
+                    max_restarts,
+                } => {
+                    let why = format!(
+                        "{} ended {ends_in_window} times in {window_s} s sim (last: {}): restart intensity {max_restarts} in {window_s} s exceeded, the run fails",
+                        c.name, c.last_exit,
+                    );
+                    tracing::error!(sim_s = now, process = %c.name, "{why}");
+                    self.failed = Some(why);
+                }
+            }
+        }
+        if !block {
+            self.write_processes();
+        }
+    }
+
+    /// Reaps whatever ended, without restart decisions (the run is stopping).
+    pub(super) fn reap_quiet(&mut self) {
+        for c in &mut self.children {
+            c.wait(false);
+        }
+    }
+
+    /// Waits for children just SIGKILLed.
+    pub(super) fn reap_these(&mut self, idx: &[usize]) {
+        for i in idx {
+            let c = &mut self.children[*i];
+            c.wait(true);
+            c.pid = None;
+        }
+    }
+
+    /// Starts again the children whose backoff has passed (same name, node id and services).
+    /// A pending restart implies the child is down: both ways to one (an end the reaper saw, a
+    /// deliberate kill under `always`) reap it first.
+    pub(super) fn restart_due(&mut self, now: f64) -> anyhow::Result<()> {
+        for i in 0..self.children.len() {
+            let c = &mut self.children[i];
+            if !c.restart.due(now) {
+                continue;
+            }
+            c.restart.restarted_by_supervisor(now);
+            let record = FaultRecord {
+                sim_s: now,
+                action: format!(
+                    "{now:.3}:restart:{} (supervisor, after {})",
+                    c.name, c.last_exit
+                ),
+                targets: vec![c.name.to_string()],
+            };
+            self.spawn(i)?;
+            crate::views::faults::append(self.run_dir(), &record);
+            self.record.faults.push(record);
+        }
+        self.write_processes();
+        Ok(())
+    }
+
+    /// An explicit restart (timeline, `ckbot chaos restart`, `ckbot top`'s `r`): SIGKILL if it
+    /// runs, then start it again at once with the same identity, whatever its policy (even
+    /// `never`: the operator asked). Counted in `restarts`, not in the restart intensity.
+    pub(super) fn restart_now(&mut self, idx: &[usize]) -> anyhow::Result<()> {
+        for i in idx {
+            self.children[*i].signal(Signal::Kill);
+        }
+        self.reap_these(idx);
+        for i in idx {
+            self.children[*i].restart.restarted_on_request();
+            self.spawn(*i)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,394 @@
+//! The launcher's supervisor: it starts a run's children, powers the swarm on, drives the
+//! timeline and the tools' requests, restarts what ends as each child's policy says, and stops
+//! everything in reverse start order at the end.
+//!
+//! Order of life: wires (one per CAN segment), then the world, then the modules, then (for a
+//! robot placed by a `.ckbot` file) the submodule controller; stop in reverse order with
+//! SIGTERM and, after a grace period, SIGKILL. Every child gets `PR_SET_PDEATHSIG = SIGKILL`,
+//! so a SIGKILLed launcher takes its children with it. At the end the run's `/dev/shm` files
+//! are removed.
+//!
+//! The parts, one file each: [`child`] (one child process: spawn, reap, explicit restart),
+//! [`restart`] (the pure restart policy and intensity every child keeps), [`timeline`]
+//! (actions resolved against the view of the swarm and carried out as effects, for the
+//! timeline and for tools' requests), [`watch`] (the stats the supervisor polls: membership,
+//! plugged modules, the view of the swarm), [`report`] (the run's summary) and [`bus`] (the
+//! launcher's own publishers on the run's iceoryx2 services). This file holds the state and
+//! the run loop.
+
+mod bus;
+mod child;
+mod report;
+pub mod restart;
+mod timeline;
+mod watch;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::Path;
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::time::{Duration, Instant};
+
+use ::bus::ProcessName;
+use ::bus::wire::Timing;
+use scenarios::{Scenario, Supervision};
+use shell::wire::WireSpec;
+use shell::{Context, SimClock};
+
+use crate::rundir::{ProcessRow, ProcessState, ProcessesFile, Role, RunDir};
+
+use self::bus::LauncherBus;
+pub use self::bus::cut_bodies;
+use self::child::Child;
+use self::report::Record;
+pub(crate) use self::report::print_report;
+use self::timeline::Timeline;
+use self::watch::Watch;
+pub use self::watch::{ChildState, swarm_view};
+
+/// The signal (SIGINT or SIGTERM) that asked the launcher to stop, 0 while none did.
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_stop_signal(sig: libc::c_int) {
+    STOP_SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+/// Ctrl-C and SIGTERM end the run loop (the run is then stopped and summarised as usual)
+/// instead of killing the launcher before it has stopped its children.
+pub(crate) fn install_stop_handlers() {
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+    }
+}
+
+/// What the run was started with; fixed for its whole life.
+struct Setup {
+    dir: RunDir,
+    /// The iceoryx2 prefix of the run's services.
+    prefix: String,
+    seed: u64,
+    supervision: Supervision,
+    labels: BTreeMap<u8, Option<String>>,
+    segment_of: BTreeMap<u8, u8>,
+}
+
+pub(crate) struct Supervisor {
+    setup: Setup,
+    /// A placeholder with the run's speed until [`Supervisor::power_on`] sets sim zero.
+    pub(crate) clock: SimClock,
+    children: Vec<Child>,
+    /// The launcher's own ports on the bus (CAN segments, the world's, modules' and wires'
+    /// control channels), opened on first use.
+    bus: LauncherBus,
+    timeline: Timeline,
+    watch: Watch,
+    /// What happened, for the summary.
+    record: Record,
+    /// Wall time of power-on.
+    started: Instant,
+    /// Set when a process exceeded its restart intensity: the run fails (exit 1).
+    failed: Option<String>,
+    /// The run is ending: nothing restarts.
+    stopping: bool,
+}
+
+impl Supervisor {
+    pub(crate) fn new(
+        scenario: &Scenario,
+        run_dir: &Path,
+        prefix: &str,
+        speed: f64,
+        timing: Timing,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        // A placeholder with the right speed: sim zero is set by `power_on` once every child is
+        // ready, and children read it from the run's clock file.
+        let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
+        let ctx = |name: ProcessName| Context {
+            prefix: prefix.to_string(),
+            run_dir: run_dir.to_path_buf(),
+            clock,
+            name: name.to_string(),
+        };
+        let sv = &scenario.supervisor;
+        let mut children: Vec<Child> = Vec::new();
+        for seg in scenario.segments() {
+            let name = ProcessName::Wire(seg);
+            let spec = WireSpec {
+                ctx: ctx(name),
+                segment: seg,
+                timing,
+            };
+            children.push(Child::new(name, serde_json::to_string(&spec)?, sv.wire));
+        }
+        // The ground truth as placed here (with --at and command-line options): the world
+        // starts from exactly the links and placement the module specs below are made from.
+        let world = shell::world::WorldSpec {
+            ctx: ctx(ProcessName::World),
+            setup: scenario.world_setup(seed),
+            library: scenario.robot.as_ref().map(|r| r.library.clone()),
+        };
+        children.push(Child::new(
+            ProcessName::World,
+            serde_json::to_string(&world)?,
+            sv.world,
+        ));
+        let plugged: BTreeSet<u8> = scenario.plugged().into_iter().collect();
+        for m in &scenario.modules {
+            let name = ProcessName::Module(m.id);
+            let spec = shell::module::ModuleSpec {
+                ctx: ctx(name),
+                node: m.id,
+                segment: m.segment,
+                dead_after_periods: scenario.dead_after_periods,
+                vote_mode: scenario.vote_mode,
+                designated: scenario.designated,
+                gaits: scenario.gaits.name().to_string(),
+                modules: scenario.modules.len(),
+                seed,
+                // A robot's spares wait unplugged until the world plugs them in.
+                powered: plugged.contains(&m.id),
+            };
+            children.push(Child::new(name, serde_json::to_string(&spec)?, sv.modules));
+        }
+        // The robot's controller comes last: it listens for the modules' heartbeats.
+        if let Some(r) = &scenario.robot {
+            let cluster = 0u8;
+            let name = ProcessName::Submodule(cluster);
+            let spec = shell::submodule::SubmoduleSpec {
+                ctx: ctx(name),
+                cluster,
+                segment: 0,
+                library: r.library.clone(),
+                method: r.method.name().to_string(),
+                gait: r.gait,
+                discovery: r.discovery.name().to_string(),
+                seed,
+            };
+            children.push(Child::new(
+                name,
+                serde_json::to_string(&spec)?,
+                sv.submodule,
+            ));
+        }
+        Ok(Supervisor {
+            setup: Setup {
+                dir: RunDir::open(run_dir)?,
+                prefix: prefix.to_string(),
+                seed,
+                supervision: scenario.supervisor.clone(),
+                labels: scenario
+                    .modules
+                    .iter()
+                    .map(|m| (m.id, m.label.clone()))
+                    .collect(),
+                segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
+            },
+            clock,
+            children,
+            bus: LauncherBus::new(prefix),
+            timeline: Timeline::new(scenario.timeline.clone(), seed),
+            watch: Watch::new(plugged),
+            record: Record::default(),
+            started: Instant::now(),
+            failed: None,
+            stopping: false,
+        })
+    }
+
+    fn run_dir(&self) -> &Path {
+        self.setup.dir.path()
+    }
+
+    /// Sim time now in microseconds: the header time of what the launcher publishes.
+    fn now_us(&self) -> u64 {
+        self.clock.now().micros()
+    }
+
+    /// Starts every child, powers the swarm on and runs until `duration` sim seconds, a stop
+    /// signal or a failure; returns what stopped it.
+    pub(crate) fn run(&mut self, duration: f64, quiet: bool) -> anyhow::Result<String> {
+        for i in 0..self.children.len() {
+            self.spawn(i)?;
+        }
+        self.write_processes();
+        self.power_on(quiet)?;
+        let mut last_progress = String::new();
+        let mut last_poll = Instant::now() - Duration::from_secs(1);
+        loop {
+            let sig = STOP_SIGNAL.load(Ordering::SeqCst);
+            if sig != 0 {
+                self.poll_membership();
+                return Ok(if sig == libc::SIGINT {
+                    "SIGINT".into()
+                } else {
+                    "SIGTERM".into()
+                });
+            }
+            self.reap(false);
+            let now = self.clock.now().as_secs_f64();
+            if let Some(why) = self.failed.take() {
+                self.poll_membership();
+                anyhow::bail!("{why}");
+            }
+            self.restart_due(now)?;
+            self.take_requests(now)?;
+            if now >= duration {
+                self.poll_membership();
+                if !quiet {
+                    eprintln!();
+                }
+                return Ok("duration".into());
+            }
+            while let Some(a) = self.timeline.next_due(now) {
+                self.execute(&a, now)?;
+            }
+            // Poll the stats files often until the swarm has formed, then once a second (a big
+            // swarm's files are many; the launcher must stay cheap).
+            let poll_every = if self.watch.membership_agreed.is_some() {
+                1000
+            } else {
+                100
+            };
+            if last_poll.elapsed() >= Duration::from_millis(poll_every) {
+                last_poll = Instant::now();
+                let (agreeing, alive) = self.poll_membership();
+                if !quiet {
+                    let state = match self.watch.membership_agreed {
+                        Some(t) => format!("membership agreed at {t:.2} s sim"),
+                        None => format!("membership {agreeing}/{alive} modules agree"),
+                    };
+                    let line = format!("\r[{now:7.1}/{duration:.0} s sim] {state}   ");
+                    if line != last_progress {
+                        eprint!("{line}");
+                        let _ = std::io::stderr().flush();
+                        last_progress = line;
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits until every child has its ports open, then starts sim time for all of them at
+    /// once by writing the clock file (the robot is switched on).
+    fn power_on(&mut self, quiet: bool) -> anyhow::Result<()> {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let ready = self
+                .children
+                .iter()
+                .filter(|c| shell::ready_path(self.run_dir(), &c.name.to_string()).exists())
+                .count();
+            if ready == self.children.len() {
+                break;
+            }
+            if STOP_SIGNAL.load(Ordering::SeqCst) != 0 {
+                break;
+            }
+            self.reap(false);
+            if let Some(dead) = self.children.iter().find(|c| !c.running()) {
+                anyhow::bail!(
+                    "{} died while starting ({}); see {}",
+                    dead.name,
+                    dead.last_exit,
+                    self.setup.dir.stderr_path(dead.name).display()
+                );
+            }
+            if Instant::now() > deadline {
+                anyhow::bail!(
+                    "only {ready} of {} processes were ready after 60 s",
+                    self.children.len()
+                );
+            }
+            if !quiet {
+                eprint!(
+                    "\rstarting: {ready}/{} processes ready   ",
+                    self.children.len()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.clock = SimClock::starting_in(Duration::from_millis(20), self.clock.speed);
+        let tmp = self.run_dir().join("clock.json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec(&self.clock)?)?;
+        std::fs::rename(&tmp, shell::clock_path(self.run_dir()))?;
+        self.started = Instant::now();
+        Ok(())
+    }
+
+    /// Rewrites `processes.json` (the type every reader parses, [`crate::rundir`]).
+    fn write_processes(&self) {
+        let processes = self
+            .children
+            .iter()
+            .map(|c| ProcessRow {
+                name: c.name,
+                role: c.role(),
+                pid: c.pid,
+                node_id: c.name.node(),
+                restarts: c.restart.restarts(),
+                state: match (c.running(), c.paused, c.restart.restart_pending()) {
+                    (true, true, _) => ProcessState::Paused,
+                    (true, false, _) => ProcessState::Running,
+                    (false, _, true) => ProcessState::Backoff,
+                    (false, _, false) => ProcessState::Exited,
+                },
+                last_exit: c.last_exit,
+            })
+            .collect();
+        let file = ProcessesFile {
+            launcher_pid: std::process::id(),
+            prefix: self.setup.prefix.clone(),
+            processes,
+        };
+        // Best effort: a view's file must never fail a run.
+        let _ = file.write_to(self.run_dir());
+    }
+
+    fn index_of(&self, name: ProcessName) -> Option<usize> {
+        self.children.iter().position(|c| c.name == name)
+    }
+
+    /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
+    pub(crate) fn stop_all(&mut self) {
+        self.stopping = true;
+        self.bus.close();
+        // A camera (a sensor of the robot) would stop with the controller, before the modules.
+        for role in [
+            Role::Camera,
+            Role::Submodule,
+            Role::Module,
+            Role::World,
+            Role::Wire,
+        ] {
+            for c in self.children.iter().rev().filter(|c| c.role() == role) {
+                c.signal(crate::signal::Signal::Term);
+            }
+            let deadline = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < deadline
+                && self
+                    .children
+                    .iter()
+                    .any(|c| c.role() == role && c.running())
+            {
+                self.reap_quiet();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        for c in &self.children {
+            // Whatever ignored SIGTERM.
+            c.signal(crate::signal::Signal::Kill);
+        }
+        self.reap(true);
+        self.write_processes();
+    }
+}
