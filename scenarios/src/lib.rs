@@ -512,10 +512,8 @@ struct RawScenario {
     #[serde(default)]
     board: Vec<Spanned<Board>>,
     jammer: Option<Spanned<JammerSpec>>,
-    #[serde(default)]
-    ir: IrParams,
-    #[serde(default)]
-    pose: Pose,
+    ir: Option<Spanned<IrParams>>,
+    pose: Option<Spanned<Pose>>,
     vote: Option<RawVote>,
     gaits: Option<Spanned<String>>,
     supervisor: Option<Spanned<Supervision>>,
@@ -562,6 +560,28 @@ struct RawRobot {
 struct RawAt {
     t: f64,
     action: String,
+}
+
+/// The fastest sim clock a run may ask for (sim seconds per wall second). At 20x
+/// quadruped16 still keeps its 60 Hz servo ticks on 2 cores (README, benchmark 4); beyond
+/// 100x every module would have to tick at 6 kHz wall and the heartbeats (1 Hz sim) come
+/// faster than the launcher polls them, so such a run cannot mean what it says.
+pub const MAX_SPEED: f64 = 100.0;
+
+/// Why a speed above [`MAX_SPEED`] is refused, for the scenario file and `--speed` alike.
+pub fn speed_limit_message(speed: f64) -> String {
+    format!(
+        "speed {speed} is above the limit of {MAX_SPEED}x (sim seconds per wall second): the modules' 60 Hz servo ticks and 1 Hz heartbeats cannot be kept that fast (20x is the measured limit of quadruped16 on 2 cores)"
+    )
+}
+
+/// Checks that every number is finite (TOML accepts `nan` and `inf`, which no position, angle
+/// or time of a scenario can be); the error names `what` and the key.
+fn finite(what: &str, values: &[(&str, f64)]) -> Result<(), String> {
+    match values.iter().find(|(_, v)| !v.is_finite()) {
+        None => Ok(()),
+        Some((key, v)) => Err(format!("{what}: {key} = {v} must be a finite number")),
+    }
 }
 
 fn line_of(text: &str, offset: usize) -> usize {
@@ -689,6 +709,23 @@ impl Scenario {
                     format!("receiver noise {} must be in 0..=1", m.body.noise),
                 ));
             }
+            let b = &m.body;
+            finite(
+                &format!("module {id:#04x}"),
+                &[
+                    ("pos", b.pos[0]),
+                    ("pos", b.pos[1]),
+                    ("facing_deg", b.facing_deg),
+                ],
+            )
+            .map_err(|m| err(at, m))?;
+            for o in &b.occluded {
+                finite(
+                    &format!("module {id:#04x}"),
+                    &[("occluded", o[0]), ("occluded", o[1])],
+                )
+                .map_err(|m| err(at, m))?;
+            }
             modules.push(ModuleSpec {
                 id,
                 label: m.label.clone(),
@@ -761,6 +798,10 @@ impl Scenario {
             };
         let duration_s = positive(&raw.duration, 30.0, "duration")?;
         let speed = positive(&raw.speed, 1.0, "speed")?;
+        if speed > MAX_SPEED {
+            let at = raw.speed.as_ref().map(|s| s.span().start).unwrap_or(0);
+            return Err(err(at, speed_limit_message(speed)));
+        }
         let (can_timing, dead_after_periods) = match &raw.bus {
             None => (Timing::Ideal, 2.5),
             Some(b) => {
@@ -851,6 +892,31 @@ impl Scenario {
             if !(j.get_ref().range.is_finite() && j.get_ref().range > 0.0) {
                 return Err(err(j.span().start, "jammer range must be positive".into()));
             }
+            let v = j.get_ref();
+            finite("[jammer]", &[("x", v.x), ("y", v.y)]).map_err(|m| err(j.span().start, m))?;
+        }
+        for b in &raw.board {
+            let v = b.get_ref();
+            finite(&format!("[[board]] {}", v.name), &[("x", v.x), ("y", v.y)])
+                .map_err(|m| err(b.span().start, m))?;
+        }
+        let pose = raw
+            .pose
+            .as_ref()
+            .map(|p| p.get_ref().clone())
+            .unwrap_or_default();
+        if let Some(p) = &raw.pose {
+            finite(
+                "[pose]",
+                &[
+                    ("x", pose.x),
+                    ("y", pose.y),
+                    ("heading_deg", pose.heading_deg),
+                    ("step_length", pose.step_length),
+                    ("turn_step_deg", pose.turn_step_deg),
+                ],
+            )
+            .map_err(|m| err(p.span().start, m))?;
         }
         // Without a `gaits` key: a robot downloads its gaits; a scenario named after the
         // quadruped plays the quadruped's; anything else is a chain of travelling waves.
@@ -893,22 +959,41 @@ impl Scenario {
                 (mode, designated)
             }
         };
-        let p = &raw.ir;
+        let ir = raw
+            .ir
+            .as_ref()
+            .map(|p| p.get_ref().clone())
+            .unwrap_or_default();
+        let ir_at = raw.ir.as_ref().map(|p| p.span().start).unwrap_or(0);
         for (what, v) in [
-            ("base_miss", p.base_miss),
-            ("edge_miss", p.edge_miss),
-            ("misread_glancing", p.misread_glancing),
-            ("misread_dead_on", p.misread_dead_on),
+            ("base_miss", ir.base_miss),
+            ("edge_miss", ir.edge_miss),
+            ("misread_glancing", ir.misread_glancing),
+            ("misread_dead_on", ir.misread_dead_on),
         ] {
             if !(0.0..=1.0).contains(&v) {
-                return Err(err(0, format!("[ir] {what} = {v} must be in 0..=1")));
+                return Err(err(ir_at, format!("[ir] {what} = {v} must be in 0..=1")));
+            }
+        }
+        // Angles in degrees: a receiver's field of view is a half angle in (0, 180]; the
+        // misread peaks need a width the reception model can divide by.
+        for (what, v, max) in [
+            ("half_angle_deg", ir.half_angle_deg, 180.0),
+            ("glancing_width_deg", ir.glancing_width_deg, 360.0),
+            ("dead_on_width_deg", ir.dead_on_width_deg, 360.0),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(err(
+                    ir_at,
+                    format!("[ir] {what} = {v} must be a number of degrees in (0, {max}]"),
+                ));
             }
         }
         Ok(Scenario {
             boards: raw.board.iter().map(|b| b.get_ref().clone()).collect(),
             jammer: raw.jammer.as_ref().map(|j| j.get_ref().clone()),
-            ir: raw.ir.clone(),
-            pose: raw.pose.clone(),
+            ir,
+            pose,
             vote_mode,
             designated,
             // A robot's gaits come from its .ckbot library, downloaded by the controller.
@@ -917,6 +1002,15 @@ impl Scenario {
                 None => Supervision::default(),
                 Some(s) => {
                     let v = s.get_ref();
+                    finite(
+                        "[supervisor]",
+                        &[
+                            ("window_s", v.window_s),
+                            ("backoff_s", v.backoff_s),
+                            ("backoff_max_s", v.backoff_max_s),
+                        ],
+                    )
+                    .map_err(|m| err(s.span().start, m))?;
                     if !(v.window_s > 0.0 && v.backoff_s >= 0.0 && v.backoff_max_s >= v.backoff_s) {
                         return Err(err(
                             s.span().start,
@@ -1608,6 +1702,89 @@ mod tests {
             ids.windows(2).any(|w| w[1] - w[0] > 1),
             "ids are not contiguous"
         );
+    }
+
+    #[test]
+    fn non_finite_numbers_and_impossible_angles_are_refused_with_their_line() {
+        // (text after the one-module header, the line the error must name, words it must say)
+        let base = "name = \"x\"\nmodules = [\n  { id = 1 },\n]\n";
+        let cases: &[(&str, &str, usize, &str)] = &[
+            (
+                "pos",
+                "name = \"x\"\nmodules = [\n  { id = 1, pos = [nan, 0.0] },\n]\n",
+                3,
+                "module 0x01: pos = NaN",
+            ),
+            (
+                "facing",
+                "name = \"x\"\nmodules = [\n  { id = 1, facing_deg = inf },\n]\n",
+                3,
+                "facing_deg = inf",
+            ),
+            (
+                "occluded",
+                "name = \"x\"\nmodules = [\n  { id = 1, occluded = [[0.0, -inf]] },\n]\n",
+                3,
+                "occluded = -inf",
+            ),
+            (
+                "board",
+                "[[board]]\nname = \"n\"\nx = nan\ny = 1.0\n",
+                5,
+                "[[board]] n: x = NaN",
+            ),
+            (
+                "jammer",
+                "[jammer]\nx = 1.0\ny = inf\nrange = 1.0\ncommand = \"walk\"\n",
+                5,
+                "[jammer]: y = inf",
+            ),
+            (
+                "pose",
+                "[pose]\nheading_deg = nan\n",
+                5,
+                "[pose]: heading_deg = NaN",
+            ),
+            (
+                "ir half angle",
+                "[ir]\nhalf_angle_deg = -30.0\n",
+                5,
+                "half_angle_deg = -30",
+            ),
+            (
+                "ir nan",
+                "[ir]\nglancing_width_deg = nan\n",
+                5,
+                "glancing_width_deg = NaN",
+            ),
+            ("ir rate", "[ir]\nbase_miss = nan\n", 5, "base_miss = NaN"),
+            (
+                "backoff",
+                "[supervisor]\nbackoff_s = inf\nbackoff_max_s = inf\n",
+                5,
+                "backoff_s = inf",
+            ),
+            ("speed", "speed = 1e9\n", 5, "limit of 100x"),
+        ];
+        for (what, extra, line, words) in cases {
+            let text = if extra.starts_with("name") {
+                extra.to_string()
+            } else {
+                format!("{base}{extra}")
+            };
+            let e = Scenario::parse(&text, "n.toml")
+                .expect_err(what)
+                .to_string();
+            assert!(e.starts_with(&format!("n.toml:{line}:")), "{what}: {e}");
+            assert!(e.contains(words), "{what}: {e}");
+        }
+        // The same tables with ordinary numbers load.
+        let ok = format!(
+            "{base}[pose]\nheading_deg = 10.0\n[ir]\nhalf_angle_deg = 45.0\n[supervisor]\nbackoff_s = 0.5\n"
+        );
+        let s = Scenario::parse(&ok, "ok.toml").expect("finite numbers load");
+        assert_eq!(s.pose.heading_deg, 10.0);
+        assert_eq!(s.ir.half_angle_deg, 45.0);
     }
 
     #[test]
