@@ -101,7 +101,37 @@ fn child<T: for<'de> serde::Deserialize<'de>>(
 }
 
 /// Entry point of the `ckbot` binary (also used by test harness binaries).
+///
+/// A closed stdout or stderr (`ckbot ps | head`, `ckbot launch --json | true`) ends any verb
+/// quietly with exit 0, here and only here: `println!` panics on EPIPE (Rust ignores SIGPIPE),
+/// so the panic hook keeps that panic silent and the unwind stops below; a verb that writes
+/// with `?` returns the `BrokenPipe` error, which [`exit`] treats the same way.
 pub fn main_entry() -> ExitCode {
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !is_broken_pipe_panic(info.payload()) {
+            default_hook(info);
+        }
+    }));
+    match std::panic::catch_unwind(dispatch) {
+        Ok(code) => code,
+        Err(payload) if is_broken_pipe_panic(payload.as_ref()) => ExitCode::SUCCESS,
+        Err(payload) => std::panic::resume_unwind(payload),
+    }
+}
+
+/// Whether a panic is the standard library's "failed printing to stdout: Broken pipe".
+fn is_broken_pipe_panic(payload: &(dyn std::any::Any + Send)) -> bool {
+    let msg = payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied())
+        .unwrap_or("");
+    let epipe = std::io::Error::from_raw_os_error(libc::EPIPE).to_string();
+    msg.starts_with("failed printing to std") && msg.ends_with(&epipe)
+}
+
+fn dispatch() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -153,6 +183,15 @@ pub fn main_entry() -> ExitCode {
 fn exit(result: anyhow::Result<i32>) -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code as u8),
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            // Whoever read our output has gone (`| head`): nothing left to say to anyone.
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("ckbot: {e:#}");
             ExitCode::from(EXIT_RUN_FAILED)
