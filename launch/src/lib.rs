@@ -5,6 +5,7 @@
 pub mod args;
 pub mod cmd_broadcast;
 pub mod cmd_chaos;
+pub mod cmd_clean;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
@@ -51,6 +52,9 @@ pub enum Command {
     /// ir-break, ir-noise, jam, cut, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
     /// `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos reconfigure Tee`).
     Chaos(cmd_chaos::ChaosArgs),
+    /// Remove the shared memory (/dev/shm, /tmp/iceoryx2) of runs whose launcher is gone; says
+    /// what it removed and which live runs it left.
+    Clean(cmd_clean::CleanArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),
     /// Merged JSON logs of every process in time order ([m12] prefixes); -f follows.
@@ -170,6 +174,7 @@ fn dispatch() -> ExitCode {
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),
         Command::Broadcast(args) => exit(cmd_broadcast::run(&args)),
         Command::Chaos(args) => exit(cmd_chaos::run(&args)),
+        Command::Clean(args) => exit(cmd_clean::run(&args)),
         Command::Experiment(args) => exit(experiment::run(&args)),
         Command::Logs(args) => exit(views::logs::run(&args)),
         Command::Dump(args) => exit(views::dump::dump(&args)),
