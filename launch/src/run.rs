@@ -42,9 +42,14 @@ pub struct LaunchArgs {
     /// Seed for every random choice of the run (targets like `random`).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Run folder (default runs/<utc-timestamp>-<scenario>/).
+    /// Run folder (default runs/<utc-timestamp>-<scenario>/). It must be new or empty, unless
+    /// --replace; a folder another launch is running in is always refused (it is locked).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
+    /// Empty the --run-dir folder first if it holds a finished run (its logs, bus recordings,
+    /// stats and summary are deleted). Without it a launch refuses a non-empty folder.
+    #[arg(long)]
+    pub replace: bool,
     /// Timeline entry T:ACTION[:ARG...] (T in sim seconds), repeatable.
     #[arg(long = "at", value_name = "T:ACTION[:ARG...]")]
     pub at: Vec<String>,
@@ -97,6 +102,175 @@ fn install_stop_handlers() {
             libc::SIGTERM,
             on_stop_signal as *const () as libc::sighandler_t,
         );
+        // The terminal went away (ssh dropped, tmux killed): stop as for SIGTERM, so the
+        // children are stopped, the shared memory removed and the summary written.
+        libc::signal(
+            libc::SIGHUP,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+    }
+}
+
+/// The name of a stop signal, as `stopped_by` says it.
+fn stop_signal_name(sig: libc::c_int) -> &'static str {
+    match sig {
+        libc::SIGINT => "SIGINT",
+        libc::SIGHUP => "SIGHUP",
+        _ => "SIGTERM",
+    }
+}
+
+/// Points stdout and stderr at `/dev/null` where they are a terminal (files and pipes still
+/// get the report).
+fn silence_stdio() {
+    if let Ok(null) = std::fs::OpenOptions::new().write(true).open("/dev/null") {
+        use std::os::fd::AsRawFd;
+        for (fd, tty) in [
+            (libc::STDOUT_FILENO, std::io::stdout().is_terminal()),
+            (libc::STDERR_FILENO, std::io::stderr().is_terminal()),
+        ] {
+            if tty {
+                // SAFETY: dup2 onto a standard descriptor; `null` stays valid during the call.
+                unsafe { libc::dup2(null.as_raw_fd(), fd) };
+            }
+        }
+    }
+}
+
+/// The lock file in a run folder: a launch holds an exclusive `flock` on it for its whole life
+/// (the kernel drops it when the launcher dies, however it dies), and writes its pid in it.
+pub const LOCK_FILE: &str = "launch.lock";
+
+/// Entries that show a folder holds a run (what `--replace` may delete).
+const RUN_MARKERS: [&str; 3] = ["processes.json", "summary.json", "clock.json"];
+
+/// Makes the run folder ready for a new run and locks it, or says why not (a message naming
+/// the flag and the folder, for exit 2). The default folder is `runs/<stamp>-<scenario>`, with
+/// `-2`, `-3` ... when two launches start in one second.
+fn claim_run_dir(
+    explicit: Option<&Path>,
+    scenario: &str,
+    replace: bool,
+) -> Result<(PathBuf, std::fs::File), String> {
+    let dir = match explicit {
+        Some(d) => d.to_path_buf(),
+        None => {
+            let base = PathBuf::from("runs").join(format!("{}-{scenario}", utc_stamp()));
+            (1..1000)
+                .map(|i| match i {
+                    1 => base.clone(),
+                    i => PathBuf::from(format!("{}-{i}", base.display())),
+                })
+                .find(|d| !d.exists())
+                .unwrap_or(base)
+        }
+    };
+    let flag = match explicit {
+        Some(_) => format!("--run-dir {}", dir.display()),
+        None => format!("run folder {}", dir.display()),
+    };
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{flag}: cannot create it: {e}"))?;
+    let lock_path = dir.join(LOCK_FILE);
+    let mut lock = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&lock_path)
+        .map_err(|e| format!("{flag}: cannot open {}: {e}", lock_path.display()))?;
+    use std::os::fd::AsRawFd;
+    // SAFETY: flock on a descriptor we own; the lock lives as long as the returned File.
+    if unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let holder = std::fs::read_to_string(&lock_path).unwrap_or_default();
+        let holder = holder.trim();
+        return Err(format!(
+            "{flag}: another launch is running in this folder{}; give another --run-dir",
+            if holder.is_empty() {
+                String::new()
+            } else {
+                format!(" (launcher pid {holder})")
+            }
+        ));
+    }
+    let mut entries: Vec<String> = std::fs::read_dir(&dir)
+        .map_err(|e| format!("{flag}: cannot read it: {e}"))?
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n != LOCK_FILE)
+        .collect();
+    entries.sort();
+    if !entries.is_empty() {
+        if !replace {
+            return Err(format!(
+                "{flag}: the folder is not empty (it holds {}); a run folder must be new or empty, so the runs' clocks, logs and recordings never mix: give a new --run-dir, or --replace to delete what it holds",
+                shorten(&entries)
+            ));
+        }
+        if !RUN_MARKERS.iter().any(|m| dir.join(m).exists()) {
+            return Err(format!(
+                "{flag}: --replace empties only a folder that holds a run ({}); this one holds {}",
+                RUN_MARKERS.join(", "),
+                shorten(&entries)
+            ));
+        }
+        for name in &entries {
+            let p = dir.join(name);
+            let removed = if p.is_dir() && !p.is_symlink() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            removed.map_err(|e| format!("{flag}: --replace cannot delete {}: {e}", p.display()))?;
+        }
+    }
+    use std::io::Seek;
+    let _ = lock.set_len(0);
+    let _ = lock.seek(std::io::SeekFrom::Start(0));
+    let _ = write!(lock, "{}", std::process::id());
+    Ok((dir, lock))
+}
+
+/// Up to four names of a folder's entries, for an error message.
+fn shorten(entries: &[String]) -> String {
+    let mut s = entries
+        .iter()
+        .take(4)
+        .cloned()
+        .collect::<Vec<_>>()
+        .join(", ");
+    if entries.len() > 4 {
+        s.push_str(&format!(" and {} more", entries.len() - 4));
+    }
+    s
+}
+
+/// Checks a `--log-level`: a level word, or a filter of `target=level` directives. (A filter
+/// the logging crate cannot read would silently turn every process's logging off.)
+fn check_log_level(spec: &str) -> Result<(), String> {
+    const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+    let level = |w: &str| LEVELS.contains(&w.to_ascii_lowercase().as_str());
+    let target = |t: &str| {
+        !t.is_empty()
+            && t.split("::").all(|part| {
+                !part.is_empty()
+                    && part
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            })
+    };
+    let bad = spec
+        .split(',')
+        .map(str::trim)
+        .find(|d| match d.split_once('=') {
+            None => !level(d),
+            Some((t, l)) => !(target(t) && level(l)),
+        });
+    match bad {
+        Some(d) => Err(format!(
+            "--log-level '{spec}': '{d}' is neither a level ({}) nor target=level (e.g. module_actor=debug,info)",
+            LEVELS.join(", ")
+        )),
+        None => Ok(()),
     }
 }
 
@@ -275,7 +449,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         };
         if !ok {
             return bad_input(format!(
-                "timeline '{}': target {target:?} is not in scenario {}",
+                "timeline '{}': target {target} is not in scenario {}",
                 a.text, scenario.name
             ));
         }
@@ -302,6 +476,17 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     if !(speed.is_finite() && speed > 0.0) {
         return bad_input(format!("--speed {speed}: must be a positive number"));
     }
+    if speed > scenarios::MAX_SPEED {
+        return bad_input(format!(
+            "--speed {speed}: {}",
+            scenarios::speed_limit_message()
+        ));
+    }
+    if let Some(level) = &args.log_level
+        && let Err(e) = check_log_level(level)
+    {
+        return bad_input(e);
+    }
     let duration = args.duration.unwrap_or(scenario.duration_s);
     if !(duration.is_finite() && duration > 0.0) {
         return bad_input(format!(
@@ -312,18 +497,30 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         .can_timing
         .map(Into::into)
         .unwrap_or(scenario.can_timing);
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("{}-{}", utc_stamp(), scenario.name))
-    });
+    // Held until the launcher exits: a second launch into this folder is refused meanwhile.
+    let (run_dir, _lock) =
+        match claim_run_dir(args.run_dir.as_deref(), &scenario.name, args.replace) {
+            Ok(claimed) => claimed,
+            Err(e) => return bad_input(e),
+        };
     for sub in ["logs", "bus", "stats", "trace"] {
         std::fs::create_dir_all(run_dir.join(sub))
             .with_context(|| format!("creating {}", run_dir.join(sub).display()))?;
     }
     let run_dir = run_dir.canonicalize()?;
-    let prefix = format!(
-        "ckb{:x}{:04x}_",
+    // What SIGKILLed launchers left in shared memory goes before this run adds its own.
+    let sweep = crate::shm::sweep_dead_runs();
+    if !sweep.removed.is_empty() && !args.json {
+        for line in crate::cmd_clean::report(&sweep)
+            .iter()
+            .filter(|l| l.starts_with("removed"))
+        {
+            eprintln!("ckbot launch: {line}");
+        }
+    }
+    let prefix = crate::shm::run_prefix(
         std::process::id(),
-        bus::clock::monotonic_ns() & 0xffff
+        (bus::clock::monotonic_ns() & 0xffff) as u16,
     );
     let quiet = args.json || !std::io::stderr().is_terminal();
     if let Some(level) = &args.log_level {
@@ -345,6 +542,11 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         run_dir.join("summary.json"),
         serde_json::to_vec_pretty(&summary)?,
     )?;
+    if STOP_SIGNAL.load(Ordering::SeqCst) == libc::SIGHUP {
+        // The terminal is gone (writing to it fails with EIO): what would go to it goes to
+        // /dev/null instead of panicking; summary.json holds the report.
+        silence_stdio();
+    }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -647,11 +849,7 @@ impl Supervisor {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
                 self.poll_membership();
-                return Ok(if sig == libc::SIGINT {
-                    "SIGINT".into()
-                } else {
-                    "SIGTERM".into()
-                });
+                return Ok(stop_signal_name(sig).into());
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();

@@ -569,9 +569,9 @@ struct RawAt {
 pub const MAX_SPEED: f64 = 100.0;
 
 /// Why a speed above [`MAX_SPEED`] is refused, for the scenario file and `--speed` alike.
-pub fn speed_limit_message(speed: f64) -> String {
+pub fn speed_limit_message() -> String {
     format!(
-        "speed {speed} is above the limit of {MAX_SPEED}x (sim seconds per wall second): the modules' 60 Hz servo ticks and 1 Hz heartbeats cannot be kept that fast (20x is the measured limit of quadruped16 on 2 cores)"
+        "above the limit of {MAX_SPEED}x (sim seconds per wall second): the modules' 60 Hz servo ticks and 1 Hz heartbeats cannot be kept that fast (20x is the measured limit of quadruped16 on 2 cores)"
     )
 }
 
@@ -800,7 +800,10 @@ impl Scenario {
         let speed = positive(&raw.speed, 1.0, "speed")?;
         if speed > MAX_SPEED {
             let at = raw.speed.as_ref().map(|s| s.span().start).unwrap_or(0);
-            return Err(err(at, speed_limit_message(speed)));
+            return Err(err(
+                at,
+                format!("speed = {speed}: {}", speed_limit_message()),
+            ));
         }
         let (can_timing, dead_after_periods) = match &raw.bus {
             None => (Timing::Ideal, 2.5),
