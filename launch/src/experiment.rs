@@ -87,6 +87,23 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
         eprintln!("ckbot experiment: --p {} must be in 0..=1", args.p);
         return Ok(crate::EXIT_BAD_INPUT as i32);
     }
+    // No trial measures nothing (and a rate over zero trials is NaN).
+    if args.trials == Some(0) {
+        eprintln!("ckbot experiment: --trials 0: needs at least one trial");
+        return Ok(crate::EXIT_BAD_INPUT as i32);
+    }
+    // Checked before the trials run, not after minutes of them.
+    if let Some(parent) = args.plot.as_deref().and_then(|p| p.parent())
+        && !parent.as_os_str().is_empty()
+        && !parent.is_dir()
+    {
+        eprintln!(
+            "ckbot experiment: --plot {}: folder {} does not exist",
+            args.plot.as_deref().unwrap_or(parent).display(),
+            parent.display()
+        );
+        return Ok(crate::EXIT_BAD_INPUT as i32);
+    }
     let value = match args.kind {
         Kind::Binomial => {
             let ns: Vec<usize> = args.n.map(|n| vec![n]).unwrap_or_else(|| vec![3, 7, 16]);

@@ -219,9 +219,11 @@ fn follow(dir: &Path, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
 }
 
 pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
-    if !(args.speed.is_finite() && args.speed >= 0.0) {
+    // A tiny speed stretches a recorded gap past what a Duration holds (and past any wait
+    // that could mean something): 0 plays as fast as the wire takes, else at least 0.001.
+    if !(args.speed.is_finite() && (args.speed == 0.0 || args.speed >= 0.001)) {
         return super::bad_input(format!(
-            "ckbot replay: --speed {}: must be >= 0",
+            "ckbot replay: --speed {:?}: must be 0 (as fast as possible) or a number >= 0.001",
             args.speed
         ));
     }
@@ -241,6 +243,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         None => None,
     };
     let mut frames = Vec::new();
+    let mut line_of_frame = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -258,6 +261,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
                     }
                 };
                 frames.push((ts, seg, frame));
+                line_of_frame.push(i + 1);
             }
             Err(e) => {
                 return super::bad_input(format!(
@@ -278,6 +282,37 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
             dir.display()
         ));
     };
+    // Only a bus the run has a wire for can carry the frames (else nothing ever records them).
+    let wires: std::collections::BTreeSet<u8> = procs["processes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|p| super::segment_of_bus(p["name"].as_str()?.strip_prefix("wire-")?))
+        .collect();
+    let has = || {
+        wires
+            .iter()
+            .map(|s| format!("can{s}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some(i) = frames.iter().position(|f| !wires.contains(&f.1)) {
+        return super::bad_input(match &args.bus {
+            Some(b) => format!(
+                "ckbot replay: --bus {b}: the run in {} has no such bus (it has {})",
+                dir.display(),
+                has()
+            ),
+            None => format!(
+                "ckbot replay: {}:{}: bus can{} is not in the run in {} (it has {}; use --bus)",
+                args.file.display(),
+                line_of_frame[i],
+                frames[i].1,
+                dir.display(),
+                has()
+            ),
+        });
+    }
     let prefix = procs["prefix"].as_str().unwrap_or_default().to_string();
     let clock = super::clock(&dir);
     let pid = std::process::id();
@@ -292,7 +327,8 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     while i < frames.len() {
         let due_us = frames[i].0.saturating_sub(t0);
         if args.speed > 0.0 {
-            let due = Duration::from_secs_f64(due_us as f64 / 1e6 / args.speed);
+            let due = Duration::try_from_secs_f64(due_us as f64 / 1e6 / args.speed)
+                .unwrap_or(Duration::MAX);
             let elapsed = start.elapsed();
             if due > elapsed {
                 std::thread::sleep(due - elapsed);
@@ -312,7 +348,8 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         while i < frames.len() && n < room {
             let (ts, seg, frame) = frames[i];
             if args.speed > 0.0
-                && Duration::from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
+                && Duration::try_from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
+                    .unwrap_or(Duration::MAX)
                     > start.elapsed()
             {
                 break;

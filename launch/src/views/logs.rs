@@ -211,6 +211,25 @@ pub fn run(args: &LogsArgs) -> anyhow::Result<i32> {
             "ckbot logs: --level {l}: use error, warn, info, debug or trace"
         ));
     }
+    // A selector that names no process of the run would silently show nothing.
+    let mut names: Vec<String> = super::processes(&dir)
+        .and_then(|p| p["processes"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|p| p["name"].as_str().map(str::to_string))
+        .collect();
+    names.push("launcher".into());
+    if let Some(sel) = args
+        .nodes
+        .iter()
+        .find(|sel| !names.iter().any(|n| super::matches_node(sel, n)))
+    {
+        return super::bad_input(format!(
+            "ckbot logs: -n {sel}: no process of the run in {} is {sel} (a node id like 0x12, 18 or m12, or a name: {})",
+            dir.display(),
+            names.join(", ")
+        ));
+    }
     let filter = Filter {
         nodes: args.nodes.clone(),
         min_level: args.level.as_deref().map(severity).unwrap_or(0),

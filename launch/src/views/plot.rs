@@ -496,9 +496,18 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<i32> {
         Err(e) => return super::bad_input(e),
     };
     let out = args.out.clone().unwrap_or_else(|| dir.join("plot.svg"));
+    // The default folder is the run's own; a folder given with --out must exist (a typo
+    // would otherwise grow a tree of folders).
     if let Some(parent) = out.parent()
         && !parent.as_os_str().is_empty()
     {
+        if args.out.is_some() && !parent.is_dir() {
+            return super::bad_input(format!(
+                "ckbot plot: --out {}: folder {} does not exist",
+                out.display(),
+                parent.display()
+            ));
+        }
         std::fs::create_dir_all(parent)?;
     }
     if progress {

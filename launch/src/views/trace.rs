@@ -229,9 +229,18 @@ pub fn run(args: &TraceArgs) -> anyhow::Result<i32> {
         .out
         .clone()
         .unwrap_or_else(|| dir.join("trace").join("trace.json"));
+    // The default folder is the run's own; a folder given with --out must exist (a typo
+    // would otherwise grow a tree of folders).
     if let Some(parent) = out_path.parent()
         && !parent.as_os_str().is_empty()
     {
+        if args.out.is_some() && !parent.is_dir() {
+            return super::bad_input(format!(
+                "ckbot trace: --out {}: folder {} does not exist",
+                out_path.display(),
+                parent.display()
+            ));
+        }
         std::fs::create_dir_all(parent)?;
     }
     let file = std::fs::File::create(&out_path)
