@@ -335,8 +335,8 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
     Ok(0)
 }
 
-fn svg_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("plot: {e:?}")
+fn svg_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("plot: {e}")
 }
 
 fn plot_binomial(path: &Path, results: &[experiments::BinomialResult]) -> anyhow::Result<()> {

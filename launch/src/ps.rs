@@ -39,7 +39,13 @@ pub fn ps(args: &PsArgs) -> anyhow::Result<i32> {
             return Ok(crate::EXIT_BAD_INPUT as i32);
         }
     };
-    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let v: serde_json::Value = match serde_json::from_str(&text) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("ckbot ps: {}: not a processes file: {e}", path.display());
+            return Ok(crate::EXIT_BAD_INPUT as i32);
+        }
+    };
     let mut rows = Vec::new();
     for p in v["processes"].as_array().cloned().unwrap_or_default() {
         let name = p["name"].as_str().unwrap_or("?").to_string();

@@ -578,8 +578,10 @@ fn print_report(s: &Summary) {
         s.wall_seconds
     );
     println!(
-        "membership agreed at {agreed}; coordinator {:?}",
-        s.coordinator.map(|c| format!("{c:#04x}"))
+        "membership agreed at {agreed}; coordinator {}",
+        s.coordinator
+            .map(|c| format!("{c:#04x}"))
+            .unwrap_or("none".into())
     );
     println!(
         "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}",
