@@ -510,7 +510,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let run_dir = run_dir.canonicalize()?;
     // What SIGKILLed launchers left in shared memory goes before this run adds its own.
     let sweep = crate::shm::sweep_dead_runs();
-    if !sweep.removed.is_empty() && !args.json {
+    if !sweep.removed.is_empty() {
         for line in crate::cmd_clean::report(&sweep)
             .iter()
             .filter(|l| l.starts_with("removed"))
