@@ -152,24 +152,25 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
         .as_str()
         .unwrap()
         .to_string();
-    // SAFETY: killing the launcher we started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
-    let _ = finish(child, Duration::from_secs(5));
-    let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
     // Killed nodes cannot clean up: their iceoryx2 node folders hold the run's files until
-    // the cleanup removes the files and then the folders they leave empty.
+    // the cleanup removes the files and then the folders they leave empty. (Taken while the
+    // run lives: a launch of a test running alongside sweeps a dead run's files at its start.)
     let node_dirs: std::collections::BTreeSet<_> = shm_files(&prefix)
         .iter()
         .filter_map(|p| p.parent().map(Path::to_path_buf))
         .filter(|d| d.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
         .collect();
+    // SAFETY: killing the launcher we started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    let _ = finish(child, Duration::from_secs(5));
+    let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
     clean_shm(&prefix);
     assert!(
         gone,
         "children still alive 2 s after the launcher died: {:?}",
         pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
     );
-    assert!(!node_dirs.is_empty(), "killed nodes left their folders");
+    assert!(!node_dirs.is_empty(), "the live run's nodes had folders");
     let left: Vec<_> = node_dirs.iter().filter(|d| d.exists()).collect();
     assert!(left.is_empty(), "node folders left behind: {left:?}");
     assert!(shm_files(&prefix).is_empty());
