@@ -6,6 +6,7 @@
 pub mod args;
 pub mod cmd_broadcast;
 pub mod cmd_chaos;
+pub mod cmd_clean;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod ps;
@@ -53,6 +54,9 @@ pub enum Command {
     /// ir-break, ir-noise, jam, cut, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
     /// `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos reconfigure Tee`).
     Chaos(cmd_chaos::ChaosArgs),
+    /// Remove the shared memory (/dev/shm, /tmp/iceoryx2) of runs whose launcher is gone; says
+    /// what it removed and which live runs it left.
+    Clean(cmd_clean::CleanArgs),
     /// Run an IR fault-tolerance experiment on the deterministic simulation.
     Experiment(experiment::ExperimentArgs),
     /// Merged JSON logs of every process in time order ([m12] prefixes); -f follows.
@@ -104,7 +108,37 @@ fn child<T: for<'de> serde::Deserialize<'de>>(
 }
 
 /// Entry point of the `ckbot` binary (also used by test harness binaries).
+///
+/// A closed stdout or stderr (`ckbot ps | head`, `ckbot launch --json | true`) ends any verb
+/// quietly with exit 0, here and only here: `println!` panics on EPIPE (Rust ignores SIGPIPE),
+/// so the panic hook keeps that panic silent and the unwind stops below; a verb that writes
+/// with `?` returns the `BrokenPipe` error, which [`exit`] treats the same way.
 pub fn main_entry() -> ExitCode {
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !is_broken_pipe_panic(info.payload()) {
+            default_hook(info);
+        }
+    }));
+    match std::panic::catch_unwind(dispatch) {
+        Ok(code) => code,
+        Err(payload) if is_broken_pipe_panic(payload.as_ref()) => ExitCode::SUCCESS,
+        Err(payload) => std::panic::resume_unwind(payload),
+    }
+}
+
+/// Whether a panic is the standard library's "failed printing to stdout: Broken pipe".
+fn is_broken_pipe_panic(payload: &(dyn std::any::Any + Send)) -> bool {
+    let msg = payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied())
+        .unwrap_or("");
+    let epipe = std::io::Error::from_raw_os_error(libc::EPIPE).to_string();
+    msg.starts_with("failed printing to std") && msg.ends_with(&epipe)
+}
+
+fn dispatch() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -143,6 +177,7 @@ pub fn main_entry() -> ExitCode {
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),
         Command::Broadcast(args) => exit(cmd_broadcast::run(&args)),
         Command::Chaos(args) => exit(cmd_chaos::run(&args)),
+        Command::Clean(args) => exit(cmd_clean::run(&args)),
         Command::Experiment(args) => exit(experiment::run(&args)),
         Command::Logs(args) => exit(views::logs::run(&args)),
         Command::Dump(args) => exit(views::dump::dump(&args)),
@@ -156,6 +191,15 @@ pub fn main_entry() -> ExitCode {
 fn exit(result: anyhow::Result<i32>) -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code as u8),
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            // Whoever read our output has gone (`| head`): nothing left to say to anyone.
+            ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("ckbot: {e:#}");
             ExitCode::from(EXIT_RUN_FAILED)

@@ -53,8 +53,8 @@ extern "C" fn on_stop_signal(sig: libc::c_int) {
     STOP_SIGNAL.store(sig, Ordering::SeqCst);
 }
 
-/// Ctrl-C and SIGTERM end the run loop (the run is then stopped and summarised as usual)
-/// instead of killing the launcher before it has stopped its children.
+/// Ctrl-C, SIGTERM and SIGHUP end the run loop (the run is then stopped and summarised as
+/// usual) instead of killing the launcher before it has stopped its children.
 pub(crate) fn install_stop_handlers() {
     // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
     unsafe {
@@ -66,6 +66,26 @@ pub(crate) fn install_stop_handlers() {
             libc::SIGTERM,
             on_stop_signal as *const () as libc::sighandler_t,
         );
+        // The terminal went away (ssh dropped, tmux killed): stop as for SIGTERM, so the
+        // children are stopped, the shared memory removed and the summary written.
+        libc::signal(
+            libc::SIGHUP,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+    }
+}
+
+/// The stop signal the launcher received, if any (0: none).
+pub(crate) fn stop_signal() -> libc::c_int {
+    STOP_SIGNAL.load(Ordering::SeqCst)
+}
+
+/// The name of a stop signal, as `stopped_by` says it.
+fn stop_signal_name(sig: libc::c_int) -> &'static str {
+    match sig {
+        libc::SIGINT => "SIGINT",
+        libc::SIGHUP => "SIGHUP",
+        _ => "SIGTERM",
     }
 }
 
@@ -227,11 +247,7 @@ impl Supervisor {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
                 self.poll_membership();
-                return Ok(if sig == libc::SIGINT {
-                    "SIGINT".into()
-                } else {
-                    "SIGTERM".into()
-                });
+                return Ok(stop_signal_name(sig).into());
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();

@@ -211,9 +211,11 @@ fn follow(dir: &RunDir, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
 }
 
 pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
-    if !(args.speed.is_finite() && args.speed >= 0.0) {
+    // A tiny speed stretches a recorded gap past what a Duration holds (and past any wait
+    // that could mean something): 0 plays as fast as the wire takes, else at least 0.001.
+    if !(args.speed.is_finite() && (args.speed == 0.0 || args.speed >= 0.001)) {
         return super::bad_input(format!(
-            "ckbot replay: --speed {}: must be >= 0",
+            "ckbot replay: --speed {:?}: must be 0 (as fast as possible) or a number >= 0.001",
             args.speed
         ));
     }
@@ -233,6 +235,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         None => None,
     };
     let mut frames = Vec::new();
+    let mut line_of_frame = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -250,6 +253,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
                     }
                 };
                 frames.push((ts, seg, frame));
+                line_of_frame.push(i + 1);
             }
             Err(e) => {
                 return super::bad_input(format!(
@@ -275,6 +279,35 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         Err(e) => return super::bad_input(format!("ckbot replay: {e}")),
     };
     let clock = dir.clock().ok();
+    // Only a bus the run has a wire for can carry the frames (else nothing ever records them).
+    let wires: std::collections::BTreeSet<u8> = dir
+        .processes()
+        .map(|p| p.names().into_iter().filter_map(|n| n.segment()).collect())
+        .unwrap_or_default();
+    let has = || {
+        wires
+            .iter()
+            .map(|s| format!("can{s}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if let Some(i) = frames.iter().position(|f| !wires.contains(&f.1)) {
+        return super::bad_input(match &args.bus {
+            Some(b) => format!(
+                "ckbot replay: --bus {b}: the run in {} has no such bus (it has {})",
+                dir.path().display(),
+                has()
+            ),
+            None => format!(
+                "ckbot replay: {}:{}: bus can{} is not in the run in {} (it has {}; use --bus)",
+                args.file.display(),
+                line_of_frame[i],
+                frames[i].1,
+                dir.path().display(),
+                has()
+            ),
+        });
+    }
     let pid = std::process::id();
     let node = transport::create_node(&prefix, &format!("replay-{pid}"))?;
     let mut senders: std::collections::BTreeMap<u8, Sender> = Default::default();
@@ -287,7 +320,8 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
     while i < frames.len() {
         let due_us = frames[i].0.saturating_sub(t0);
         if args.speed > 0.0 {
-            let due = Duration::from_secs_f64(due_us as f64 / 1e6 / args.speed);
+            let due = Duration::try_from_secs_f64(due_us as f64 / 1e6 / args.speed)
+                .unwrap_or(Duration::MAX);
             let elapsed = start.elapsed();
             if due > elapsed {
                 std::thread::sleep(due - elapsed);
@@ -307,7 +341,8 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<i32> {
         while i < frames.len() && n < room {
             let (ts, seg, frame) = frames[i];
             if args.speed > 0.0
-                && Duration::from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
+                && Duration::try_from_secs_f64(ts.saturating_sub(t0) as f64 / 1e6 / args.speed)
+                    .unwrap_or(Duration::MAX)
                     > start.elapsed()
             {
                 break;
