@@ -1,5 +1,5 @@
 //! `ckbot experiment`: the experiments of seed section 4.4.2 on the deterministic simulation,
-//! with JSON results and SVG plots like the seed's figures.
+//! with JSON results and SVG plots like the dissertation's figures.
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};

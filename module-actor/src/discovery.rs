@@ -1,4 +1,4 @@
-//! A module's part in configuration discovery (seed 3.4, Algorithm 1) and in playing the gait
+//! A module's part in configuration discovery (dissertation 3.4, Algorithm 1) and in playing the gait
 //! the submodule controller downloads after recognising the shape.
 //!
 //! * **Talk**: blink the module's own id on all 7 IR ports, every
@@ -6,7 +6,7 @@
 //! * **Listen**: select each port not sighted yet for one 200 ms dwell, in turn, and record
 //!   the id that arrives there (the talker's, or anyone's in a parallel round). A byte on a
 //!   two-face link (port 8 = faces 1+2, ...) is seen through whichever face is selected, so
-//!   such a neighbour ends up sighted on both faces, which is how the seed defines ports 8-10.
+//!   such a neighbour ends up sighted on both faces, which is how the dissertation defines ports 8-10.
 //! * **Report**: answer "give me all of your neighbor data" with the 1 x 7 sighting array.
 //! * **Gait**: store this module's column of a periodic (A sin(w t + phi)) or fixed (keyframes
 //!   over a loop period) gait, start it on the controller's broadcast, stop on its stop.

@@ -1,11 +1,11 @@
-//! Gait tables: rows are steps, columns are modules by virtual id (seed 4.4.1), angles in
+//! Gait tables: rows are steps, columns are modules by virtual id (dissertation 4.4.1), angles in
 //! centidegrees. Every module carries the whole library and plays its own column.
 //!
 //! The quadruped walk is fig 4.7 of the dissertation. Its first row reads 17 values in the
 //! text; the table has 16 columns, and row 5 mirrors row 1 (-28 <-> 28 at columns 1, 5, 10, 15
 //! and 7/5 at columns 12, 14) once one of the zeros between columns 5 and 11 is dropped, so
 //! that is the row used here. Backward plays the walk rows in reverse order. Turning is not
-//! given in the seed: turn-left plays the walk forward on columns 9-16 and backward on
+//! given in the dissertation: turn-left plays the walk forward on columns 9-16 and backward on
 //! columns 1-8, turn-right the other way round. The caterpillar walk is a travelling wave
 //! of +-30 degrees over 8 steps, one seventh of a period apart from module to module.
 
@@ -95,7 +95,7 @@ pub fn travelling_wave(columns: usize, steps: usize, amplitude_deg: f64) -> Gait
 }
 
 impl GaitLibrary {
-    /// The seed's 16-module quadruped: walk (fig 4.7), backward, turn left and right.
+    /// The dissertation's 16-module quadruped: walk (fig 4.7), backward, turn left and right.
     pub fn quadruped16() -> Self {
         let walk = to_centideg(&QUADRUPED_WALK_DEG);
         let mut gaits = BTreeMap::new();

@@ -271,7 +271,7 @@ impl Builder {
 }
 
 /// A random robot of any family-like kind with `n` modules (trees and sparse graphs mixed),
-/// as used for the seed's "library of random configurations" (fig. 3.8).
+/// as used for the dissertation's "library of random configurations" (fig. 3.8).
 pub fn random_robot(n: usize, rng: &mut SeedRng) -> PortAdjacencyMatrix {
     let mut b = Builder::random_tree(n, 4, rng);
     let extra = rng.below(n / 3 + 1);

@@ -7,7 +7,7 @@
 //! * [`matrix`]: the port adjacency matrix, its validation errors and physical warnings;
 //! * [`ckbot`]: `.ckbot` file import and export;
 //! * [`canon`]: the exact method, a canonical form with automorphism group ([`group`]);
-//! * [`spectral`]: the seed's spectral method (Algorithm 2), kept for comparison;
+//! * [`spectral`]: the dissertation's spectral method (Algorithm 2), kept for comparison;
 //! * [`library`]: a folder of configurations indexed for lookup, and recognition;
 //! * [`gait`]: remapping a library gait onto the detected modules;
 //! * [`families`]: seeded generators of robot shapes for tests and benchmarks.

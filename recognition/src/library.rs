@@ -32,7 +32,7 @@ pub enum Method {
     /// Canonical form (the default).
     #[default]
     Exact,
-    /// The seed's Algorithm 2.
+    /// The dissertation's Algorithm 2.
     Spectral,
     /// Both, reporting the exact result and whether the spectral method agreed.
     Both,

@@ -1,4 +1,4 @@
-//! The seed's spectral method (dissertation sec. 3.6-3.9, Algorithm 2), kept faithful so it
+//! The dissertation's spectral method (sec. 3.6-3.9, Algorithm 2), kept faithful so it
 //! can be compared with the exact method, including where it fails.
 //!
 //! Steps, for a library matrix `A_lib` and a detected matrix `A`:
@@ -15,7 +15,7 @@
 //!    Parlett-Reinsch sweeps), because port matrices are extremely non-normal: a head-to-tail
 //!    snake is similar to a symmetric matrix only through `D_i = 7^(i/2)`, and without balancing
 //!    a relabelled 50-module snake comes back with order-one imaginary parts on real simple
-//!    eigenvalues (the seed's "numerical stability" limit, sec. 3.11, whose remedy it names).
+//!    eigenvalues (the dissertation's "numerical stability" limit, sec. 3.11, whose remedy it names).
 //!    Eigenvalues then come from nalgebra's real Schur decomposition (the QR algorithm, as the
 //!    seed's Matlab `eig`), with an iteration cap and shifted retries because nalgebra's Francis
 //!    iteration can cycle on circulant-like matrices (rings). Which eigenvalues are simple is
@@ -44,9 +44,9 @@
 //!    `m = n` in sec. 3.10) it is the naive n! search and gives up rather than run for ever.
 //!
 //! Mappings follow the crate convention: `mapping[i]` is the library module that detected
-//! module `i` plays, `A[i][k] == A_lib[mapping[i]][mapping[k]]`. In the seed's notation
+//! module `i` plays, `A[i][k] == A_lib[mapping[i]][mapping[k]]`. In the dissertation's notation
 //! (`A_2 = P A_1 P^T`, eq. 3.1, with `A_1 = A_lib` and `A_2 = A`) that is the permutation
-//! matrix with `P[i][mapping[i]] = 1`, and the seed's `pi_{1->2}` is the inverse of `mapping`.
+//! matrix with `P[i][mapping[i]] = 1`, and the dissertation's `pi_{1->2}` is the inverse of `mapping`.
 
 use nalgebra::DMatrix;
 
@@ -485,7 +485,7 @@ fn root(g: &mut [usize], mut x: usize) -> usize {
 /// equalised. Port matrices are very non-normal (a head-to-tail snake is similar to a
 /// symmetric matrix only through `D_i = 7^(i/2)`), which makes their eigenvalues so
 /// ill-conditioned that an unbalanced Schur iteration on a relabelled copy returns complex
-/// values of order one for real simple eigenvalues. Balancing is the remedy the seed names.
+/// values of order one for real simple eigenvalues. Balancing is the remedy the dissertation names.
 ///
 /// Plain Parlett-Reinsch needs very many sweeps to spread a 7^(n/2) range along a chain, so a
 /// first pass sets `D` along a breadth-first spanning tree so that every tree link becomes
@@ -789,7 +789,7 @@ struct PermSearch<'a> {
 impl PermSearch<'_> {
     fn go(&mut self, order: &[usize], depth: usize) -> bool {
         if depth == order.len() {
-            // Every link was checked on assignment; the final full check is the seed's
+            // Every link was checked on assignment; the final full check is the dissertation's
             // A_lib = P A P^T, done once more on the complete permutation.
             if self.det.maps_onto(self.lib, &self.mapping) {
                 self.found.push(self.mapping.clone());

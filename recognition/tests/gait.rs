@@ -70,7 +70,7 @@ fn short_rows_pad_with_zero_and_fixed_period_is_kept() {
 
 #[test]
 fn symmetric_robot_exposes_every_mapping() {
-    // The seed's head-to-head snake (sec. 3.9) stored as a library entry.
+    // The dissertation's head-to-head snake (sec. 3.9) stored as a library entry.
     let text = "ConfigName:\nHeadToHead\nConnMatrix:\n0 7 0 0\n7 0 1 0\n0 1 0 7\n0 0 7 0\nGaits:\nGain 1\nGait 1\nType Periodic\n1 2 3 4\n5 5 5 5\n0 0 0 0\n";
     let c = ckbot::parse_str(text, Path::new("h")).unwrap().config;
     let lib = Library::from_configs(vec![(c, None)]);

@@ -25,7 +25,7 @@ use crate::sightings::{self, Assembled};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Plan {
-    /// The seed's Algorithm 1: one talker at a time, everyone else listening (n rounds).
+    /// The dissertation's Algorithm 1: one talker at a time, everyone else listening (n rounds).
     #[default]
     Sequential,
     /// Everyone talks and listens in one round: a port touches exactly one port, so no
@@ -285,7 +285,7 @@ impl Controller {
             // Epochs count on from a number drawn from the boot instant, so the reports of a
             // controller restarted mid-discovery are not mistaken for its predecessor's.
             self.epoch = (now.micros() >> 10) as u8;
-            // The module list comes from heartbeats in the boot window (seed 4.4).
+            // The module list comes from heartbeats in the boot window (dissertation 4.4).
             self.phase = Phase::Settling {
                 until: now.plus_us(discovery::BOOT_WAIT_US),
             };

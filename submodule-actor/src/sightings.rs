@@ -1,4 +1,4 @@
-//! From the modules' 1 x 7 sighting arrays to the port adjacency matrix (seed 3.4-3.5), with
+//! From the modules' 1 x 7 sighting arrays to the port adjacency matrix (dissertation 3.4-3.5), with
 //! every missing or contradictory sighting named instead of guessed.
 //!
 //! Row i of the matrix is the receiving module: entry (i, j) is the port through which module

@@ -1,4 +1,4 @@
-//! The seed's worked examples (dissertation sec. 3.8 and 3.9), reproduced exactly.
+//! The dissertation's worked examples (sec. 3.8 and 3.9), reproduced exactly.
 
 use recognition::PortAdjacencyMatrix;
 use recognition::canon::canonical_form;
@@ -34,7 +34,7 @@ fn a2() -> PortAdjacencyMatrix {
     ])
 }
 
-/// Converts a mapping (detected -> library) to the seed's permutation matrix P, with
+/// Converts a mapping (detected -> library) to the dissertation's permutation matrix P, with
 /// A_detected = P A_lib P^T and P[i][mapping[i]] = 1.
 fn perm_matrix(mapping: &[usize]) -> Vec<Vec<u8>> {
     let n = mapping.len();
@@ -180,7 +180,7 @@ fn ring_spectrum_terminates_and_matches() {
 fn non_normal_robots_stay_recognisable_by_the_spectral_method() {
     // A relabelled head-to-tail snake is similar to a symmetric matrix only through
     // diag(7^(i/2)); without balancing its real eigenvalues come back complex and the spectral
-    // method wrongly finds no permutation (the seed's numerical-stability limit).
+    // method wrongly finds no permutation (the dissertation's numerical-stability limit).
     use recognition::families::{Family, SeedRng, relabel};
     for (fam, n) in [
         (Family::Snake, 40),
