@@ -72,6 +72,11 @@ pub mod relay_op {
     pub const VOTE_VECTOR: u8 = 0x02;
     /// Virtual ids one VOTE_VECTOR frame carries (8 bytes - op, command, chunk).
     pub const VECTOR_IDS_PER_FRAME: usize = 40;
+    /// State transfer on rejoin: "my decision is `command`, the last Go step I know is
+    /// `step`": `[op, command]` or `[op, command, step lo, step hi]`. A decided module sends
+    /// one in answer to a peer's boot-up heartbeat, so a restarted or re-plugged module
+    /// learns what the swarm does even when the boards went quiet long ago.
+    pub const STATE: u8 = 0x03;
 }
 
 /// First data byte of an NMT-class frame.
@@ -201,6 +206,13 @@ pub mod timing {
     /// One gait step (one row of a gait table) lasts this long. The seed gives no step time;
     /// 300 ms makes the 6-row walk a 1.8 s cycle, within what the servo rate allows.
     pub const GAIT_STEP_US: u64 = 300_000;
+    /// A module that boots collects the decided peers' [`super::relay_op::STATE`] answers to
+    /// its boot-up heartbeat for this long, then adopts the state they agree on (if its own
+    /// count names no winner by then). One heartbeat period and a margin: by then it has
+    /// heard every live peer's heartbeat, so it knows the coordinator and the swarm's size
+    /// before it acts (the answers themselves arrive within milliseconds). Shorter than the
+    /// boot window, so a restarted coordinator sends Go again well within 2 s.
+    pub const REJOIN_WINDOW_US: u64 = HEARTBEAT_PERIOD_US + 200_000;
 }
 
 /// A frame that is not a catalog message.
@@ -237,6 +249,13 @@ pub enum Message {
         command: u8,
         chunk: u8,
         bits: u64,
+    },
+    /// State transfer on rejoin: `node` acts on decision `command` and the last Go step it
+    /// knows is `step` (the answer of a decided module to a peer's boot-up heartbeat).
+    State {
+        node: NodeId,
+        command: u8,
+        step: Option<u16>,
     },
     /// The coordinator `coordinator` says: play step `step` of the gait for `command`.
     Go {
@@ -351,6 +370,20 @@ impl Message {
                     ],
                 )
             }
+            Message::State {
+                node,
+                command,
+                step,
+            } => match step {
+                None => frame(class::IR_RELAY | node as u16, &[relay_op::STATE, command]),
+                Some(step) => {
+                    let [lo, hi] = step.to_le_bytes();
+                    frame(
+                        class::IR_RELAY | node as u16,
+                        &[relay_op::STATE, command, lo, hi],
+                    )
+                }
+            },
             Message::Go {
                 coordinator,
                 command,
@@ -482,6 +515,22 @@ impl Message {
                     id,
                     why: "vote vector is [op, command, chunk, 5 bitmap bytes]",
                 }),
+            },
+            (class::IR_RELAY, Some(&relay_op::STATE)) => match data {
+                [_, command] => Ok(Message::State {
+                    node,
+                    command: *command,
+                    step: None,
+                }),
+                [_, command, lo, hi] => Ok(Message::State {
+                    node,
+                    command: *command,
+                    step: Some(u16::from_le_bytes([*lo, *hi])),
+                }),
+                _ => Err(bad(
+                    id,
+                    "state is [op, command] or [op, command, step lo, step hi]",
+                )),
             },
             (class::NMT, Some(&nmt_op::GO)) => match data {
                 [_, command, lo, hi] => Ok(Message::Go {
@@ -698,6 +747,16 @@ mod tests {
                 command: ir_command::WALK,
                 chunk: 6,
                 bits: (1 << 40) - 1,
+            },
+            Message::State {
+                node: 0x47,
+                command: ir_command::WALK,
+                step: Some(43),
+            },
+            Message::State {
+                node: 0x47,
+                command: ir_command::STOP,
+                step: None,
             },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));

@@ -19,10 +19,15 @@
 //! and reports its sightings; it then plays the gait column the controller downloads for it
 //! ([`discovery`]). Its first heartbeat after a boot says `BOOTING` (CANopen's boot-up
 //! message), so the controller notices a module that was re-plugged.
+//!
+//! State transfer on rejoin ([`rejoin`]): the boot-up heartbeat is also a question the decided
+//! peers answer with their decision and Go step, so a module that restarted after the boards
+//! went quiet (the coordinator and a majority with it, even) resumes the swarm's walk.
 
 pub mod discovery;
 pub mod gaits;
 pub mod process;
+pub mod rejoin;
 pub mod servo;
 pub mod vote;
 
@@ -36,7 +41,7 @@ pub use discovery::{Column, Discovery, GaitPlayer};
 
 pub use gaits::{GaitLibrary, GaitTable};
 pub use servo::Servo;
-pub use vote::{Tally, VoteMode};
+pub use vote::{PeerState, Tally, VoteMode};
 
 /// What a module is told at boot.
 #[derive(Clone, Debug)]
@@ -181,6 +186,14 @@ pub struct ModuleCounters {
     /// Decisions taken from the second round (more than 2n/3 vectors each showing more than
     /// 2n/3 support), as opposed to following the coordinator's Go.
     pub second_round_decisions: u64,
+    /// State answers sent to peers' boot-up heartbeats.
+    pub states_sent: u64,
+    /// Decisions adopted from the peers' state answers after a (re)boot.
+    pub states_adopted: u64,
+    /// Gait steps (Go steps, stop and limp included) this life has played, and when the last
+    /// one was: a walk that resumed after a restart shows as a count that grows again.
+    pub steps_played: u64,
+    pub last_step_at: Option<SimTime>,
 }
 
 /// One decision as this module lived it.
@@ -276,6 +289,8 @@ pub struct Module {
     /// number of frames per decision, not a steady load.
     vector_answered: Option<SimTime>,
     vector_answers_left: u8,
+    /// State transfer on rejoin: the answers to this life's boot-up heartbeat.
+    rejoin: rejoin::Rejoin,
 }
 
 impl Module {
@@ -320,6 +335,7 @@ impl Module {
             vector_ready: None,
             vector_answered: None,
             vector_answers_left: 0,
+            rejoin: rejoin::Rejoin::default(),
         }
     }
 
@@ -383,6 +399,7 @@ impl Module {
             self.next_heartbeat = now;
             self.next_servo = now;
             self.membership_changed_at = now;
+            self.rejoin.boot(now);
         }
         let first_new = out.len();
         match input {
@@ -485,6 +502,9 @@ impl Module {
         if let Some(d) = self.discovery.next_deadline() {
             t = t.min(d);
         }
+        if let Some(r) = self.rejoin.next_deadline() {
+            t = t.min(r);
+        }
         if self.booted && !self.boot_closed {
             // Votes that arrived during the boot window are counted when it closes.
             t = t.min(self.boot_at.plus_us(timing::BOOT_WINDOW_US));
@@ -540,7 +560,10 @@ impl Module {
             return;
         }
         match Message::from_frame(&frame) {
-            Ok(Message::Heartbeat { node, vote, .. }) if node != self.config.node => {
+            Ok(Message::Heartbeat { node, vote, state }) if node != self.config.node => {
+                if state == node_state::BOOTING {
+                    self.answer_boot(now, node, out);
+                }
                 let joined = matches!(self.membership.observe(node, now), Some(Change::Joined(_)));
                 if joined {
                     self.membership_changed_at = now;
@@ -561,6 +584,13 @@ impl Module {
             Ok(Message::ServoCommand { target, centideg }) if target == self.config.node => {
                 let goal = self.set_goal(now, centideg);
                 out.push(Output::Event(Event::ServoGoal(goal)));
+            }
+            Ok(Message::State {
+                node,
+                command,
+                step,
+            }) if node != self.config.node => {
+                self.rejoin.on_state(now, node, PeerState { command, step });
             }
             Ok(Message::Observation { node, byte }) if node != self.config.node => {
                 self.votes.insert(node, byte);
@@ -885,9 +915,65 @@ impl Module {
             && self.tally().is_none_or(|t| t.winner == command)
     }
 
+    /// Answers a peer's boot-up heartbeat with this module's state (a liar with its lie).
+    fn answer_boot(&mut self, now: SimTime, peer: NodeId, out: &mut Vec<Output>) {
+        let Some(command) = self.lie.or(self.decision) else {
+            return; // nothing to transfer (a cold start: nobody has decided yet)
+        };
+        if !self.rejoin.should_answer(now, peer) {
+            return;
+        }
+        self.counters.states_sent += 1;
+        out.push(Output::Can(
+            Message::State {
+                node: self.config.node,
+                command,
+                step: self.last_go_step,
+            }
+            .to_frame(),
+        ));
+    }
+
+    /// The rejoin window closed: with no decision of its own and no count naming another
+    /// winner, the module adopts what its decided peers answered. A gait resumes at the next
+    /// Go (at once if this module is the coordinator); stop and limp are played here, as their
+    /// single Go went by long ago.
+    fn close_rejoin(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        let Some(states) = self.rejoin.close(now) else {
+            return;
+        };
+        if self.decision.is_some() || !self.has_quorum() {
+            return;
+        }
+        let live = self.membership.live();
+        let Some((tally, step)) =
+            vote::rejoin_of(self.config.vote_mode, &states, &live, self.peak_live)
+        else {
+            return;
+        };
+        let command = tally.winner;
+        if ir_command::name(command).is_none() || self.tally().is_some_and(|t| t.winner != command)
+        {
+            return;
+        }
+        // A Go heard in the window is newer than any answer.
+        if self.last_go_step.is_none() {
+            self.last_go_step = step;
+        }
+        self.counters.states_adopted += 1;
+        self.take_decision(now, tally, out);
+        if !is_gait(command) {
+            self.next_go = None;
+            let step = self.last_go_step.unwrap_or(0);
+            self.play(now, command, step, out);
+        }
+    }
+
     /// Plays `step` of `command`: this module's column of the gait, or stop / limp.
     fn play(&mut self, now: SimTime, command: u8, step: u16, out: &mut Vec<Output>) {
         self.gait_step = Some(step);
+        self.counters.steps_played += 1;
+        self.counters.last_step_at = Some(now);
         if let Some(rec) = self.history.last_mut()
             && rec.command == command
             && rec.first_step.is_none()
@@ -932,6 +1018,7 @@ impl Module {
             }
         }
         self.check_coordinator(now, out);
+        self.close_rejoin(now, out);
         if !self.boot_closed && !self.in_boot_window(now) {
             self.boot_closed = true;
             self.recompute(now, out);

@@ -656,3 +656,187 @@ fn a_byte_handled_late_is_judged_by_the_port_selected_when_it_arrived() {
     late.handle(t(3250), Input::Ir(frame), &mut out);
     assert_eq!(late.discovery.sighted()[0], 0);
 }
+
+fn boot_hb(node: NodeId) -> Input {
+    Input::Can {
+        from: Origin::Node(node),
+        frame: Message::Heartbeat {
+            node,
+            state: node_state::BOOTING,
+            vote: None,
+        }
+        .to_frame(),
+    }
+}
+
+fn state(node: NodeId, command: u8, step: u16) -> Input {
+    Input::Can {
+        from: Origin::Node(node),
+        frame: Message::State {
+            node,
+            command,
+            step: Some(step),
+        }
+        .to_frame(),
+    }
+}
+
+fn states_sent(out: &[Output]) -> Vec<(NodeId, u8, Option<u16>)> {
+    messages(out)
+        .into_iter()
+        .filter_map(|m| match m {
+            Message::State {
+                node,
+                command,
+                step,
+            } => Some((node, command, step)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A fresh module that boots at `t0` into a 7-module caterpillar whose peers are up.
+fn rejoiner(node: NodeId, t0: f64) -> (Module, Vec<Output>) {
+    let mut cfg = ModuleConfig::new(node);
+    cfg.gaits = GaitLibrary::chain(7);
+    let mut m = Module::new(cfg);
+    let mut out = vec![];
+    m.handle(secs(t0), Input::Timer, &mut out);
+    assert!(
+        messages(&out).contains(&Message::Heartbeat {
+            node,
+            state: node_state::BOOTING,
+            vote: None
+        }),
+        "its first heartbeat is the boot-up message, which asks the peers"
+    );
+    (m, out)
+}
+
+#[test]
+fn a_decided_module_answers_a_boot_up_heartbeat_once_a_period_and_an_undecided_one_never() {
+    let mut m = caterpillar_member(4, VoteMode::Majority);
+    let mut out = vec![];
+    m.handle(secs(3.0), boot_hb(2), &mut out);
+    assert!(
+        states_sent(&out).is_empty(),
+        "nothing decided, nothing to say"
+    );
+    for n in [2, 3, 5, 6] {
+        m.handle(secs(3.0), obs(n, WALK), &mut out);
+    }
+    m.handle(secs(3.1), go(1, WALK, 43), &mut out);
+    out.clear();
+    m.handle(secs(4.0), boot_hb(2), &mut out);
+    m.handle(secs(4.5), boot_hb(2), &mut out);
+    assert_eq!(
+        states_sent(&out),
+        vec![(4, WALK, Some(43))],
+        "one answer a period"
+    );
+    m.handle(secs(5.0), boot_hb(2), &mut out);
+    m.handle(secs(5.0), hb(3), &mut out);
+    assert_eq!(
+        states_sent(&out).len(),
+        2,
+        "a new period; a plain heartbeat asks nothing"
+    );
+    // A liar answers with its lie.
+    m.handle(secs(5.1), Input::Fault(Fault::Lie(TURN_RIGHT)), &mut out);
+    out.clear();
+    m.handle(secs(5.2), boot_hb(7), &mut out);
+    assert_eq!(states_sent(&out), vec![(4, TURN_RIGHT, Some(43))]);
+    assert_eq!(m.counters.states_sent, 3);
+}
+
+#[test]
+fn a_restarted_coordinator_adopts_the_survivors_walk_and_sends_the_next_go_at_once() {
+    // Node 1 (the lowest id) restarts at 20 s; 2..=4 restarted with it and know nothing,
+    // 5..=7 survived walking at step 43. The boards went quiet long ago.
+    let (mut m, mut out) = rejoiner(1, 20.0);
+    for n in [5, 6, 7] {
+        m.handle(secs(20.01), state(n, WALK, 43), &mut out);
+    }
+    for n in 2..=7 {
+        m.handle(secs(20.3), hb(n), &mut out);
+    }
+    let before_window = secs(20.0).plus_us(timing::REJOIN_WINDOW_US - 1);
+    m.handle(before_window, Input::Timer, &mut out);
+    assert_eq!(m.decision(), None, "it waits until it has heard every peer");
+    out.clear();
+    let closes = secs(20.0).plus_us(timing::REJOIN_WINDOW_US);
+    assert!(m.next_deadline() <= closes, "the window's end wakes it");
+    m.handle(closes, Input::Timer, &mut out);
+    assert_eq!(m.decision(), Some(WALK));
+    assert_eq!(m.counters.states_adopted, 1);
+    assert!(
+        messages(&out).contains(&Message::Go {
+            coordinator: 1,
+            command: WALK,
+            step: 44
+        }),
+        "the Go count continues where the survivors left it: {:?}",
+        messages(&out)
+    );
+    assert_eq!(m.gait_step(), Some(44));
+    assert_eq!(m.counters.steps_played, 1);
+    assert_eq!(m.counters.last_step_at, Some(closes));
+    // Answers after the window change nothing.
+    m.handle(closes.plus_us(1), state(5, STOP, 50), &mut out);
+    assert_eq!(m.decision(), Some(WALK));
+}
+
+#[test]
+fn a_module_restarted_during_stop_holds_still_without_a_new_go() {
+    let (mut m, mut out) = rejoiner(4, 30.0);
+    for n in [1, 2, 3, 5, 6, 7] {
+        m.handle(secs(30.01), state(n, STOP, 12), &mut out);
+        m.handle(secs(30.5), hb(n), &mut out);
+    }
+    out.clear();
+    run_until(&mut m, secs(30.5), secs(31.5), &mut out);
+    assert_eq!(m.decision(), Some(STOP));
+    assert_eq!(m.gait_step(), Some(12), "played stop itself");
+    assert!(
+        !messages(&out)
+            .iter()
+            .any(|m| matches!(m, Message::Go { .. })),
+        "not the coordinator: it sends no Go"
+    );
+    // Limp the same way.
+    let (mut l, mut lout) = rejoiner(4, 30.0);
+    for n in [1, 2, 3, 5, 6, 7] {
+        l.handle(secs(30.01), state(n, LIMP, 13), &mut lout);
+        l.handle(secs(30.5), hb(n), &mut lout);
+    }
+    run_until(&mut l, secs(30.5), secs(31.5), &mut lout);
+    assert_eq!(l.decision(), Some(LIMP));
+    assert!(l.is_limp());
+}
+
+#[test]
+fn one_lying_answer_cannot_override_what_the_other_answers_agree_on() {
+    let (mut m, mut out) = rejoiner(1, 20.0);
+    m.handle(secs(20.01), state(5, WALK, 43), &mut out);
+    m.handle(secs(20.01), state(6, WALK, 43), &mut out);
+    m.handle(secs(20.01), state(7, TURN_RIGHT, 9000), &mut out);
+    for n in 2..=7 {
+        m.handle(secs(20.3), hb(n), &mut out);
+    }
+    run_until(&mut m, secs(20.3), secs(21.5), &mut out);
+    assert_eq!(m.decision(), Some(WALK));
+    assert!(
+        m.gait_step().is_some_and(|s| (44..50).contains(&s)),
+        "the liar's step is not taken"
+    );
+    // One honest answer against one lie: nothing is adopted.
+    let (mut t, mut tout) = rejoiner(1, 20.0);
+    t.handle(secs(20.01), state(6, WALK, 43), &mut tout);
+    t.handle(secs(20.01), state(7, TURN_RIGHT, 43), &mut tout);
+    for n in 2..=7 {
+        t.handle(secs(20.3), hb(n), &mut tout);
+    }
+    run_until(&mut t, secs(20.3), secs(21.5), &mut tout);
+    assert_eq!(t.decision(), None);
+    assert_eq!(t.counters.go_sent, 0);
+}

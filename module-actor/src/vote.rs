@@ -4,6 +4,8 @@
 //! counts only the votes of live modules and compares them with the number of live modules.
 //! Two-thirds mode adds a second round ([`Vector`], [`second_round`]): modules share which
 //! supporters they hold, and decide on more than 2n/3 vectors each showing more than 2n/3.
+//! A module that rejoins with an empty state counts its decided peers' answers instead
+//! ([`rejoin_of`]).
 
 use std::collections::BTreeMap;
 
@@ -123,6 +125,84 @@ pub fn decide_of(
         VoteMode::Enthusiasm => agreeing >= 1,
     };
     holds.then_some(tally)
+}
+
+/// Agreeing answers a rejoining module needs before it adopts a decision: more than one, so
+/// no single module (a liar) can hand its decision to a module that knows nothing.
+pub const REJOIN_MIN_AGREEING: usize = 2;
+
+/// A decided peer's answer to this module's boot-up heartbeat (state transfer on rejoin).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PeerState {
+    pub command: u8,
+    /// The last Go step the peer knows (None: it never heard one).
+    pub step: Option<u16>,
+}
+
+/// The decision a module that (re)booted adopts from the answers of its decided `live` peers,
+/// and the Go step to continue from; `known` is the largest swarm it has seen.
+///
+/// Only decided peers answer, so the rejoiners' empty state never counts against the
+/// survivors: seven survivors that walk win over nine restarted modules that know nothing.
+/// Against lying peers (a liar answers with its lie):
+/// - the winner needs at least [`REJOIN_MIN_AGREEING`] answers, so one module alone never
+///   gives a decision to a module that knows nothing (a rejoiner cut off with a liar, say);
+/// - and more than half of the answers, so liars can never override what more honest
+///   answering modules agree on, and a tie adopts nothing;
+/// - in two-thirds mode also more than a third of the known swarm, so with at most (n-1)/3
+///   liars at least one correct module vouches for it (that mode's promise);
+/// - unanimous mode needs every answer to agree.
+///
+/// What it cannot do: when the liars outnumber the decided honest modules a rejoiner hears
+/// (all honest ones restarted, say), it adopts the lie; counting cannot tell seven honest
+/// survivors from seven liars. The next broadcast replaces such a decision, as it does any.
+pub fn rejoin_of(
+    mode: VoteMode,
+    states: &BTreeMap<NodeId, PeerState>,
+    live: &[NodeId],
+    known: usize,
+) -> Option<(Tally, Option<u16>)> {
+    let answers: Vec<PeerState> = live.iter().filter_map(|n| states.get(n)).copied().collect();
+    let mut counts: BTreeMap<u8, usize> = BTreeMap::new();
+    for a in &answers {
+        *counts.entry(a.command).or_default() += 1;
+    }
+    let best = counts.values().copied().max()?;
+    let mut leaders = counts.iter().filter(|(_, c)| **c == best);
+    let (&winner, &agreeing) = leaders.next()?;
+    if leaders.next().is_some() {
+        return None; // a split the rejoiner cannot settle: the count or the Go will
+    }
+    let total = live.len().max(known);
+    let holds = agreeing >= REJOIN_MIN_AGREEING
+        && agreeing * 2 > answers.len()
+        && match mode {
+            VoteMode::TwoThirds => agreeing * 3 > total,
+            VoteMode::Unanimous => agreeing == answers.len(),
+            _ => true,
+        };
+    if !holds {
+        return None;
+    }
+    // The step most of the agreeing answers name (ties to the later step).
+    let mut steps: BTreeMap<u16, usize> = BTreeMap::new();
+    for a in answers.iter().filter(|a| a.command == winner) {
+        if let Some(s) = a.step {
+            *steps.entry(s).or_default() += 1;
+        }
+    }
+    let step = steps
+        .iter()
+        .max_by(|a, b| a.1.cmp(b.1).then(a.0.cmp(b.0)))
+        .map(|(s, _)| *s);
+    Some((
+        Tally {
+            winner,
+            agreeing,
+            total,
+        },
+        step,
+    ))
 }
 
 /// How many times a module repeats its vote vector for peers that ask (a peer asks by
@@ -299,6 +379,65 @@ mod tests {
         assert_eq!(second_round(&v, &live, 9), None);
         // Vectors of departed modules do not count.
         assert_eq!(second_round(&v, &live[..4], 7), None);
+    }
+
+    fn states(v: &[(NodeId, u8, u16)]) -> BTreeMap<NodeId, PeerState> {
+        v.iter()
+            .map(|(n, c, s)| {
+                (
+                    *n,
+                    PeerState {
+                        command: *c,
+                        step: Some(*s),
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_survivors_decision_wins_over_the_rejoiners_empty_state() {
+        // 16 known, 9 restarted with nothing, 7 survivors walking at step 43.
+        let live: Vec<NodeId> = (1..=16).collect();
+        let s = states(&(10..=16).map(|n| (n, 0xA5, 43)).collect::<Vec<_>>());
+        let (t, step) = rejoin_of(VoteMode::Majority, &s, &live, 16).unwrap();
+        assert_eq!(
+            (t.winner, t.agreeing, t.total, step),
+            (0xA5, 7, 16, Some(43))
+        );
+        // Answers of modules that are not live (yet) do not count.
+        assert_eq!(rejoin_of(VoteMode::Majority, &s, &live[..9], 16), None);
+    }
+
+    #[test]
+    fn a_lying_answer_never_overrides_what_the_other_answers_agree_on() {
+        let live: Vec<NodeId> = (1..=7).collect();
+        let mut s = states(&[(5, 0xA5, 43), (6, 0xA5, 43), (7, 0xC3, 900)]);
+        let (t, step) = rejoin_of(VoteMode::Majority, &s, &live, 7).unwrap();
+        assert_eq!(
+            (t.winner, step),
+            (0xA5, Some(43)),
+            "the liar's step is not taken"
+        );
+        // One honest answer against one lie: a tie adopts nothing.
+        s.remove(&6);
+        assert_eq!(rejoin_of(VoteMode::Majority, &s, &live, 7), None);
+        // One answer alone (a lone liar cut off with the rejoiner) is not enough either.
+        s.remove(&5);
+        assert_eq!(rejoin_of(VoteMode::Majority, &s, &live, 7), None);
+        // Two-thirds mode needs more than a third of the known swarm behind the winner.
+        let two = states(&[(5, 0xA5, 43), (6, 0xA5, 43)]);
+        assert_eq!(rejoin_of(VoteMode::TwoThirds, &two, &live, 7), None);
+        let three = states(&[(4, 0xA5, 43), (5, 0xA5, 43), (6, 0xA5, 43)]);
+        assert!(rejoin_of(VoteMode::TwoThirds, &three, &live, 7).is_some());
+        // Unanimous mode: one dissenting answer blocks it.
+        let mixed = states(&[(4, 0xA5, 43), (5, 0xA5, 43), (6, 0xEE, 2)]);
+        assert_eq!(rejoin_of(VoteMode::Unanimous, &mixed, &live, 7), None);
+        assert!(rejoin_of(VoteMode::Unanimous, &three, &live, 7).is_some());
+        assert_eq!(
+            rejoin_of(VoteMode::Majority, &BTreeMap::new(), &live, 7),
+            None
+        );
     }
 
     #[test]
