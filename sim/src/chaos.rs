@@ -12,12 +12,19 @@
 //! - **liveness**: within [`LIVENESS_US`] after `heal`, every running module (restarted ones
 //!   included) holds the same decision and, for a gait, plays a step of it after the heal. (Which
 //!   command depends on what the IR let through; that chapter-4 question has its own tests.)
+//! - **rejoin**: then, sometimes after a final `stop` or `limp` broadcast, once the boards
+//!   have gone quiet, a set of modules is killed and restarted one by one: the coordinator with
+//!   a majority (from five modules on: a lone survivor's word is not enough, see
+//!   [`module_actor::vote::REJOIN_MIN_AGREEING`]) or a minority. With no new broadcast, within
+//!   [`RESUME_US`] of the last restart every running module must hold the decision the swarm
+//!   held before and, for a gait, play a step of it after that restart (state transfer on
+//!   rejoin; the schedules never checked this before).
 //!
 //! A failure names its seed; `cargo test -p sim chaos_replay -- --nocapture` with
 //! `CKBOT_CHAOS_SEED=<seed>` replays it and prints its timeline.
 
 use bus::SimTime;
-use bus::catalog::ir_command::{TURN_LEFT, TURN_RIGHT, WALK};
+use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, TURN_RIGHT, WALK};
 use bus::catalog::timing;
 use bus::rng::Rng;
 use scenarios::{Action, Rate, Scenario, Target, TimedAction};
@@ -29,8 +36,14 @@ pub const LIVENESS_US: u64 = 3_000_000;
 /// Two plays of one step number this close are the same step (one Go frame, or two Go frames
 /// sent at once by two coordinators); a coordinator handing over a step later is a new step.
 pub const SAME_STEP_US: u64 = 20_000;
+/// After the last restart of the rejoin phase, the walk must resume within this.
+pub const RESUME_US: u64 = 2_000_000;
 /// Sim time of the final heal.
 const HEAL_S: f64 = 11.0;
+/// Sim time of the optional final `stop` or `limp` broadcast (after the liveness check).
+const FINALE_S: f64 = 14.5;
+/// Sim time of the rejoin phase's kills: every board has been quiet for half a second.
+const REJOIN_S: f64 = FINALE_S + timing::BOARD_REPEAT_US as f64 / 1e6 + 0.5;
 /// The liars' command: never broadcast, so deciding it is always wrong.
 const LIE: u8 = TURN_RIGHT;
 
@@ -45,6 +58,10 @@ pub struct Schedule {
     pub liars: Vec<u8>,
     /// Commands broadcast, in order; the last one follows the heal.
     pub broadcasts: Vec<u8>,
+    /// The rejoin phase: the modules killed at [`REJOIN_S`] and restarted later, and whether
+    /// they are the coordinator with a majority.
+    pub rejoiners: Vec<u8>,
+    pub rejoin_majority: bool,
 }
 
 /// What one run found.
@@ -59,6 +76,9 @@ pub struct Outcome {
     pub heal_to_decided_s: Option<f64>,
     /// Sim seconds from each kill until a module of the swarm steps again.
     pub kill_to_step_s: Vec<f64>,
+    /// Sim seconds from the rejoin phase's last restart until every module holds the
+    /// swarm's decision again (and steps, for a gait).
+    pub rejoin_to_resumed_s: Option<f64>,
     /// CAN frames per decision (observations + Go + heartbeats are counted apart).
     pub frames: u64,
     pub crc_errors: u64,
@@ -159,6 +179,32 @@ pub fn schedule(seed: u64) -> Schedule {
         ));
     }
     timeline.push(at(HEAL_S, Action::Heal));
+    let mut broadcasts = vec![WALK, TURN_LEFT];
+    // The rejoin phase, drawn last so the schedules above stay what they were per seed.
+    match rng.below(3) {
+        0 => broadcasts.push(STOP),
+        1 => broadcasts.push(LIMP),
+        _ => {}
+    }
+    if let Some(&c) = broadcasts.get(2) {
+        timeline.push(at(FINALE_S, Action::Broadcast(c)));
+    }
+    let rejoin_majority = n >= 5 && rng.chance(0.5);
+    let rejoiners = if rejoin_majority {
+        // The lowest id is the coordinator once everything healed.
+        let mut set = vec![ids[0]];
+        set.extend(rng.pick(&ids[1..], n / 2));
+        set
+    } else {
+        let k = 1 + rng.below(((n - 1) / 2) as u64) as usize;
+        rng.pick(&ids, k)
+    };
+    for &m in &rejoiners {
+        let node = Target::Node(m);
+        timeline.push(at(REJOIN_S, Action::Kill(node.clone())));
+        let d = round_ms(0.1 + rng.unit() * 2.9);
+        timeline.push(at(REJOIN_S + d, Action::Restart(node)));
+    }
     timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
     liars.sort_unstable();
     liars.dedup();
@@ -168,7 +214,9 @@ pub fn schedule(seed: u64) -> Schedule {
         timeline,
         faulty,
         liars,
-        broadcasts: vec![WALK, TURN_LEFT],
+        broadcasts,
+        rejoiners,
+        rejoin_majority,
     }
 }
 
@@ -199,6 +247,7 @@ pub fn run(seed: u64) -> Outcome {
             sim.decisions()
         ));
     }
+    rejoin_phase(&mut sim, &sched, &mut out);
     // Let the swarm step on a little so the last Go steps are checked too.
     let end = sim.now.plus_us(4 * timing::GAIT_STEP_US);
     sim.run_until(end);
@@ -261,6 +310,48 @@ pub fn run(seed: u64) -> Outcome {
     out
 }
 
+/// Plays the rejoin phase: the swarm's decision before the kills must be every module's again,
+/// and a gait must be stepping, within [`RESUME_US`] of the last restart.
+fn rejoin_phase(sim: &mut Sim, sched: &Schedule, out: &mut Outcome) {
+    let kills = SimTime::from_secs_f64(REJOIN_S);
+    sim.run_until(SimTime(kills.0 - 1));
+    let before = sim.decisions();
+    let expected = before.values().next().copied().flatten();
+    if expected.is_none() || before.values().any(|d| *d != expected) {
+        out.violations.push(format!(
+            "rejoin: the swarm did not agree before the restarts (final {:?}): {before:?}",
+            sched.broadcasts.last()
+        ));
+        return;
+    }
+    let last = sched
+        .timeline
+        .iter()
+        .filter(|a| matches!(a.action, Action::Restart(_)) && a.t >= REJOIN_S)
+        .map(|a| SimTime::from_secs_f64(a.t))
+        .max()
+        .unwrap_or(kills);
+    sim.run_until(last);
+    let resumed = |s: &Sim| s.all_decided(expected.unwrap_or(0)) && converged(s, last);
+    sim.run_while(last.plus_us(RESUME_US), |s| !resumed(s));
+    if resumed(sim) {
+        out.rejoin_to_resumed_s = Some(sim.now.since(last) as f64 / 1e6);
+    } else {
+        out.violations.push(format!(
+            "rejoin: {:.1} s after the last restart of {:02x?} ({}) the swarm is not back on {:02x?}: {:?}",
+            RESUME_US as f64 / 1e6,
+            sched.rejoiners,
+            if sched.rejoin_majority {
+                "the coordinator and a majority"
+            } else {
+                "a minority"
+            },
+            expected,
+            sim.decisions()
+        ));
+    }
+}
+
 /// Every running module holds the same decision, and for a gait has stepped since `since`.
 fn converged(sim: &Sim, since: SimTime) -> bool {
     let d = sim.decisions();
@@ -288,12 +379,18 @@ fn converged(sim: &Sim, since: SimTime) -> bool {
 /// A schedule as text, for a failure message.
 pub fn describe(s: &Schedule) -> String {
     let mut t = format!(
-        "seed {} : {} modules {:?}, faulty {:?}, liars {:?}\n",
+        "seed {} : {} modules {:?}, faulty {:?}, liars {:?}, rejoiners {:?}{}\n",
         s.seed,
         s.scenario.modules.len(),
         s.scenario.module_ids(),
         s.faulty,
-        s.liars
+        s.liars,
+        s.rejoiners,
+        if s.rejoin_majority {
+            " (coordinator + majority)"
+        } else {
+            ""
+        }
     );
     for a in &s.timeline {
         t.push_str(&format!("  {:>7.3} s  {:?}\n", a.t, a.action));

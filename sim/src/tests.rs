@@ -152,6 +152,8 @@ fn chaos_schedules_keep_safety_and_liveness() {
     let (mut faults, mut decisions, mut steps) = (0, 0, 0);
     let mut recover = Vec::new();
     let mut kill_recover = Vec::new();
+    let mut rejoin = Vec::new();
+    let mut rejoin_majority = 0;
     let mut crc = 0;
     for seed in 0..runs {
         let o = chaos::run(seed);
@@ -162,6 +164,8 @@ fn chaos_schedules_keep_safety_and_liveness() {
         crc += o.crc_errors;
         recover.extend(o.heal_to_decided_s);
         kill_recover.extend(o.kill_to_step_s);
+        rejoin.extend(o.rejoin_to_resumed_s);
+        rejoin_majority += chaos::schedule(seed).rejoin_majority as u32;
     }
     let pct = |v: &mut Vec<f64>, p: f64| {
         v.sort_by(f64::total_cmp);
@@ -170,12 +174,14 @@ fn chaos_schedules_keep_safety_and_liveness() {
             .unwrap_or(f64::NAN)
     };
     println!(
-        "chaos: {runs} schedules, {faults} faults injected, {decisions} decisions and {steps} steps checked, 0 violations, {crc} CRC errors caught; heal->decided p50 {:.2} s p95 {:.2} s; kill->stepping p50 {:.2} s p95 {:.2} s ({} kills)",
+        "chaos: {runs} schedules, {faults} faults injected, {decisions} decisions and {steps} steps checked, 0 violations, {crc} CRC errors caught; heal->decided p50 {:.2} s p95 {:.2} s; kill->stepping p50 {:.2} s p95 {:.2} s ({} kills); last rejoin restart->resumed p50 {:.2} s p95 {:.2} s ({rejoin_majority} of them the coordinator with a majority)",
         pct(&mut recover, 0.5),
         pct(&mut recover, 0.95),
         pct(&mut kill_recover, 0.5),
         pct(&mut kill_recover, 0.95),
-        kill_recover.len()
+        kill_recover.len(),
+        pct(&mut rejoin, 0.5),
+        pct(&mut rejoin, 0.95),
     );
 }
 
@@ -249,4 +255,96 @@ fn the_coordinator_killed_mid_walk_the_next_lowest_sends_go_within_2_s() {
     );
     assert!(sim.module(0x17).counters.go_sent > 0, "0x17 sends the Go");
     assert!(sim.all_acting(WALK));
+}
+
+/// Kills `nodes` at `at`, restarts them one by one 50 ms apart (as a supervisor does), and
+/// returns the sim time of the last restart.
+fn kill_and_restart(sim: &mut Sim, nodes: &[NodeId], at: SimTime) -> SimTime {
+    sim.run_until(at);
+    for n in nodes {
+        sim.kill(*n);
+    }
+    let mut t = at;
+    for n in nodes {
+        t = t.plus_us(50_000);
+        sim.run_until(t);
+        sim.restart(*n);
+    }
+    t
+}
+
+/// Every module steps `command` after `since`.
+fn all_step_after(sim: &Sim, command: u8, since: SimTime) -> bool {
+    sim.modules.keys().all(|n| {
+        sim.steps
+            .iter()
+            .any(|s| s.node == *n && s.at > since && s.command == command)
+    })
+}
+
+#[test]
+fn the_coordinator_restarted_with_a_majority_after_the_boards_went_quiet_walks_on_within_2_s() {
+    let s = Scenario::resolve("quadruped16").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 7));
+    sim.record_steps = true;
+    sim.broadcast_at(secs(3.0), WALK);
+    // The nine: the coordinator 0x12 and eight more; the boards stopped at 9 s.
+    let nine = [0x12, 0x15, 0x23, 0x2a, 0x31, 0x34, 0x38, 0x41, 0x45];
+    let last = kill_and_restart(&mut sim, &nine, secs(14.0));
+    let step_before = sim.module(0x47).gait_step().unwrap();
+    sim.run_while(last.plus_us(2_000_000), |s| {
+        !(s.all_decided(WALK) && all_step_after(s, WALK, last))
+    });
+    assert!(
+        sim.all_decided(WALK) && all_step_after(&sim, WALK, last),
+        "{:.2} s after the last restart: {:?}",
+        sim.now.since(last) as f64 / 1e6,
+        sim.decisions()
+    );
+    // The Go count continued where the survivors left it.
+    let first_after = sim.steps.iter().find(|r| r.at > last).unwrap().step;
+    assert!(
+        first_after > step_before && first_after <= step_before + 3,
+        "step {first_after} after {step_before}"
+    );
+    assert!(sim.module(0x12).counters.states_adopted == 1);
+    assert!(
+        sim.module(0x12).counters.go_sent > 0,
+        "the restarted coordinator sends Go"
+    );
+}
+
+#[test]
+fn a_minority_restarted_during_stop_or_limp_takes_the_decision_from_its_peers() {
+    for command in [STOP, bus::catalog::ir_command::LIMP] {
+        let s = Scenario::resolve("quadruped16").unwrap();
+        let mut sim = Sim::new(&SimConfig::new(s, 8));
+        sim.record_steps = true;
+        sim.broadcast_at(secs(3.0), WALK);
+        sim.broadcast_at(secs(6.0), command);
+        sim.run_until(secs(13.0));
+        assert!(sim.all_decided(command));
+        // Six modules that saw the command: the survivors' votes alone no longer make a
+        // majority of the 16 (three modules never see the boards), only their decisions do.
+        let seen: Vec<NodeId> = sim
+            .modules
+            .iter()
+            .filter(|(_, s)| s.module.vote() == Some(command))
+            .map(|(n, _)| *n)
+            .take(6)
+            .collect();
+        assert_eq!(seen.len(), 6);
+        let last = kill_and_restart(&mut sim, &seen, secs(13.0));
+        sim.run_while(last.plus_us(2_000_000), |s| !s.all_decided(command));
+        assert!(
+            sim.all_decided(command),
+            "{command:#04x}: {:?}",
+            sim.decisions()
+        );
+        if command == STOP {
+            assert!(seen.iter().all(|n| sim.module(*n).gait_step().is_some()));
+        } else {
+            assert!(seen.iter().all(|n| sim.module(*n).is_limp()));
+        }
+    }
 }
