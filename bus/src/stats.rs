@@ -38,6 +38,12 @@ pub struct ProcessStats {
     /// The last gait step it played.
     #[serde(default)]
     pub gait_step: Option<u16>,
+    /// Gait steps (Go steps, stop and limp too) this life played, and the sim time of the last:
+    /// a walk that resumed after a restart shows as a count that grows again.
+    #[serde(default)]
+    pub steps: u64,
+    #[serde(default)]
+    pub last_step_sim_s: Option<f64>,
     /// Enthusiasm scale of the decision (1 outside that mode).
     #[serde(default)]
     pub scale: Option<f64>,

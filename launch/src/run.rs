@@ -1458,6 +1458,8 @@ impl Supervisor {
                     live_nodes: s.live_nodes.clone(),
                     coordinator: s.coordinator,
                     ir_rx: s.ir_rx,
+                    steps: s.steps,
+                    last_step_sim_s: s.last_step_sim_s,
                 });
             }
             processes.push(ProcessSummary {

@@ -22,6 +22,12 @@ pub struct ModuleSummary {
     pub live_nodes: Vec<u8>,
     pub coordinator: Option<u8>,
     pub ir_rx: u64,
+    /// Gait steps the module played (its last life), and when the last one was: a walk that
+    /// resumed after a restart shows here.
+    #[serde(default)]
+    pub steps: u64,
+    #[serde(default)]
+    pub last_step_sim_s: Option<f64>,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]

@@ -341,6 +341,8 @@ fn fill_stats(
     stats.vote = module.vote().map(ir_command::describe);
     stats.decision = module.decision().map(ir_command::describe);
     stats.gait_step = module.gait_step();
+    stats.steps = module.counters.steps_played;
+    stats.last_step_sim_s = module.counters.last_step_at.map(|t| t.as_secs_f64());
     stats.scale = module.decision().map(|_| module.scale());
     stats.decisions = module
         .history
