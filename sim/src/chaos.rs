@@ -295,7 +295,9 @@ pub fn run(seed: u64) -> Outcome {
         }
     }
     for (t, a, _) in &sim.applied {
+        // The fault phase's kills (the rejoin phase's are timed by `rejoin_to_resumed_s`).
         if matches!(a, Action::Kill(_))
+            && *t < heal
             && let Some(s) = sim.steps.iter().find(|s| s.at > *t)
         {
             out.kill_to_step_s.push(s.at.since(*t) as f64 / 1e6);
