@@ -742,3 +742,193 @@ fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_t
     );
     assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
 }
+
+/// One child's row of processes.json (name, pid, restarts, state).
+fn process_row(dir: &Path, name: &str) -> serde_json::Value {
+    processes(dir)
+        .and_then(|p| p["processes"].as_array().cloned())
+        .unwrap_or_default()
+        .into_iter()
+        .find(|r| r["name"] == name)
+        .unwrap_or(serde_json::Value::Null)
+}
+
+/// SIGKILLs the modules `ids` from outside the launcher (a crash to the supervisor, which
+/// restarts them), waits until every one runs again with the stats of its new life, and
+/// returns the sim time by which the last of them was back.
+fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
+    let names: Vec<String> = ids.iter().map(|id| format!("module-{id:#04x}")).collect();
+    let pids: Vec<u64> = names
+        .iter()
+        .map(|n| {
+            process_row(dir, n)["pid"]
+                .as_u64()
+                .expect("a running module")
+        })
+        .collect();
+    for pid in &pids {
+        // SAFETY: signalling a child of the launcher this test started.
+        unsafe { libc::kill(*pid as i32, libc::SIGKILL) };
+    }
+    let back = wait_for(Duration::from_secs(60), || {
+        names.iter().zip(&pids).all(|(n, old)| {
+            let row = process_row(dir, n);
+            let pid = row["pid"].as_u64();
+            row["state"] == "running"
+                && pid.is_some_and(|p| p != *old)
+                && stats(dir, n).is_some_and(|s| s["pid"].as_u64() == pid)
+        })
+    });
+    assert!(
+        back,
+        "all restarted: {:?}",
+        names
+            .iter()
+            .map(|n| process_row(dir, n))
+            .collect::<Vec<_>>()
+    );
+    sim_now(dir)
+}
+
+fn steps_of(dir: &Path, ids: &[u8]) -> Vec<u64> {
+    ids.iter()
+        .map(|id| module_stats(dir, *id)["steps"].as_u64().unwrap_or(0))
+        .collect()
+}
+
+#[test]
+fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_after_restart() {
+    let dir = run_dir("chaos-rejoin-majority");
+    let child = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dir,
+        &[
+            "--speed",
+            "2",
+            // Long enough for a slow machine, short enough that a failed test's launcher
+            // ends by itself.
+            "--duration",
+            "90",
+            "--at",
+            "3:broadcast:walk",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
+        "quadruped formed"
+    );
+    // The boards repeat the command for 6 s: from 9 s on they are quiet.
+    assert!(wait_for(Duration::from_secs(60), || {
+        sim_now(&dir) >= 10.0
+            && QUADRUPED_IDS
+                .iter()
+                .all(|id| module_stats(&dir, *id)["decision"] == "walk")
+    }));
+    // The nine: the coordinator 0x12 and eight more (a majority of 16).
+    let nine = [0x12, 0x15, 0x23, 0x2A, 0x31, 0x34, 0x38, 0x41, 0x45];
+    let restarted_by = sigkill_and_wait_for_restarts(&dir, &nine);
+    let resumed = wait_for(Duration::from_secs(60), || {
+        QUADRUPED_IDS.iter().all(|id| {
+            let s = module_stats(&dir, *id);
+            s["decision"] == "walk" && s["last_step_sim_s"].as_f64() > Some(restarted_by)
+        })
+    });
+    assert!(
+        resumed,
+        "every module walks and steps after the last restart (by {restarted_by:.1} s): {:?}",
+        QUADRUPED_IDS
+            .iter()
+            .map(|id| {
+                let s = module_stats(&dir, *id);
+                (
+                    *id,
+                    s["decision"].clone(),
+                    s["steps"].clone(),
+                    s["last_step_sim_s"].clone(),
+                )
+            })
+            .collect::<Vec<_>>()
+    );
+    let before = steps_of(&dir, &QUADRUPED_IDS);
+    assert!(
+        wait_for(Duration::from_secs(60), || {
+            steps_of(&dir, &QUADRUPED_IDS)
+                .iter()
+                .zip(&before)
+                .all(|(a, b)| a > b)
+        }),
+        "every module's steps keep increasing: {before:?} -> {:?}",
+        steps_of(&dir, &QUADRUPED_IDS)
+    );
+    let s = stop_launcher(child);
+    for m in s["modules"].as_array().unwrap() {
+        assert!(m["steps"].as_u64() > Some(0), "{m}");
+        assert!(m["last_step_sim_s"].as_f64() > Some(restarted_by), "{m}");
+    }
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
+
+#[test]
+fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopped() {
+    let dir = run_dir("chaos-rejoin-stop");
+    let child = spawn_launch(
+        EXE,
+        "quadruped16",
+        &dir,
+        &[
+            "--speed",
+            "2",
+            // Long enough for a slow machine, short enough that a failed test's launcher
+            // ends by itself.
+            "--duration",
+            "90",
+            "--at",
+            "3:broadcast:walk",
+            "--at",
+            "6:broadcast:stop",
+        ],
+    );
+    assert!(
+        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
+        "quadruped formed"
+    );
+    assert!(wait_for(Duration::from_secs(60), || {
+        sim_now(&dir) >= 13.0
+            && QUADRUPED_IDS
+                .iter()
+                .all(|id| module_stats(&dir, *id)["decision"] == "stop")
+    }));
+    // Six modules that saw the stop (a minority): the survivors' votes alone are then short of
+    // a majority of the 16 (some modules never see the boards); only their decisions tell.
+    let seen: Vec<u8> = QUADRUPED_IDS
+        .iter()
+        .copied()
+        .filter(|id| module_stats(&dir, *id)["vote"] == "stop")
+        .take(6)
+        .collect();
+    assert_eq!(seen.len(), 6, "six modules saw the stop");
+    let restarted_by = sigkill_and_wait_for_restarts(&dir, &seen);
+    let stopped = wait_for(Duration::from_secs(60), || {
+        QUADRUPED_IDS
+            .iter()
+            .all(|id| module_stats(&dir, *id)["decision"] == "stop")
+    });
+    assert!(
+        stopped,
+        "all 16 stop again after the restarts (by {restarted_by:.1} s): {:?}",
+        QUADRUPED_IDS
+            .iter()
+            .map(|id| (*id, module_stats(&dir, *id)["decision"].clone()))
+            .collect::<Vec<_>>()
+    );
+    for id in &seen {
+        let st = module_stats(&dir, *id);
+        assert!(
+            st["steps"].as_u64() >= Some(1),
+            "it played the stop itself: {st}"
+        );
+    }
+    let s = stop_launcher(child);
+    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+}
