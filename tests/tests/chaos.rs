@@ -31,6 +31,13 @@ fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
     stats(dir, &format!("module-{id:#04x}")).expect("module stats")
 }
 
+/// Quadruped runs whose timing matters take turns: on a 2-core machine the cut test (speed 6)
+/// misses its windows with two more 16-module swarms beside it.
+fn one_quadruped_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static QUADRUPED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    QUADRUPED.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn prefix_of(s: &serde_json::Value) -> String {
     s["prefix"].as_str().unwrap().to_string()
 }
@@ -538,6 +545,7 @@ fn gait_steps(dir: &Path, ids: &[u8]) -> Vec<Option<u64>> {
 
 #[test]
 fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_rejoins_all_16() {
+    let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-cut");
     let (major, minor) = QUADRUPED_IDS.split_at(10);
     let group: Vec<String> = major.iter().map(|n| format!("{n:#04x}")).collect();
@@ -798,6 +806,7 @@ fn steps_of(dir: &Path, ids: &[u8]) -> Vec<u64> {
 
 #[test]
 fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_after_restart() {
+    let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-rejoin-majority");
     let child = spawn_launch(
         EXE,
@@ -871,6 +880,7 @@ fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_
 
 #[test]
 fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopped() {
+    let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-rejoin-stop");
     let child = spawn_launch(
         EXE,
