@@ -4,6 +4,11 @@
 //! receiver can count what it missed) and the sim time it was sent at. Anything that arrives from
 //! another process is untrusted: [`Envelope::decode`] never panics, rejects trailing bytes, and
 //! re-validates frames (an 11-bit id, at most 8 data bytes, IR ports 1..=10).
+//!
+//! A control sample (a fault, a board command, a cut window, a reconfiguration) is answered by
+//! the process that took it with a [`Body::Ack`] on the run's acknowledgement channel: the
+//! sample's own origin and sequence number say which one, an [`AckOutcome`] says what came of
+//! it. So a sender learns over the bus, not from a file, that its command arrived.
 
 use serde::{Deserialize, Serialize};
 
@@ -71,6 +76,86 @@ pub enum Body {
     /// the cut when window 3 arrives, so a cut is four samples and sending them again is
     /// harmless. `Fault(FaultCmd::Heal)` on the same channel joins the segment again.
     CutWindow { window: u8, a: u64, b: u64 },
+    /// A process that took a control sample (a module, a wire, the world) -> whoever sent it,
+    /// on the acknowledgement channel: the sample `to` sent with sequence number `seq` was
+    /// taken, with `outcome`. One ack per control sample, also for one it refused.
+    Ack {
+        to: Origin,
+        seq: u32,
+        outcome: AckOutcome,
+    },
+}
+
+/// What came of one control sample, as its receiver acknowledges it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AckOutcome {
+    /// Carried out.
+    Done,
+    /// Kept for later: a window of a cut before the last (the cut applies with the last).
+    Staged,
+    /// Not carried out, and why.
+    Refused(Refusal),
+}
+
+/// Why a process refused a control sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Refusal {
+    /// The body is not a command this process takes (it was sent on the wrong channel).
+    NotForMe,
+    /// A command this process takes, with a value out of range (a cut window above 3).
+    OutOfRange,
+    /// World: no configuration of that name in the library.
+    UnknownConfiguration,
+    /// World: there is no configuration library (this world has no robot).
+    NoLibrary,
+    /// World: the configuration needs more modules than the robot has.
+    TooLarge { needs: u16, pool: u16 },
+}
+
+impl std::fmt::Display for AckOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AckOutcome::Done => f.write_str("done"),
+            AckOutcome::Staged => f.write_str("staged"),
+            AckOutcome::Refused(r) => write!(f, "refused: {r}"),
+        }
+    }
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refusal::NotForMe => f.write_str("not a command this process takes"),
+            Refusal::OutOfRange => f.write_str("a value out of range"),
+            Refusal::UnknownConfiguration => {
+                f.write_str("no configuration of that name in the library")
+            }
+            Refusal::NoLibrary => {
+                f.write_str("no configuration library to look it up in (this world has no robot)")
+            }
+            Refusal::TooLarge { needs, pool } => {
+                write!(
+                    f,
+                    "the configuration has {needs} modules but the robot has only {pool}"
+                )
+            }
+        }
+    }
+}
+
+impl Origin {
+    /// The origin the process `name` stamps on what it sends (`None`: a role with no origin of
+    /// its own on the bus yet, the camera).
+    pub fn of_process(name: crate::ProcessName) -> Option<Origin> {
+        use crate::ProcessName as P;
+        match name {
+            P::Module(id) => Some(Origin::Node(id)),
+            P::Wire(seg) => Some(Origin::Wire(seg)),
+            P::World => Some(Origin::World),
+            P::Submodule(c) => Some(Origin::Submodule(c)),
+            P::Camera(_) => None,
+        }
+    }
 }
 
 impl Body {
@@ -298,6 +383,29 @@ mod tests {
                     b: u64::MAX,
                 },
             },
+            Envelope {
+                origin: Origin::Node(u8::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::Ack {
+                    to: Origin::Tool(u32::MAX),
+                    seq: u32::MAX,
+                    outcome: AckOutcome::Refused(Refusal::TooLarge {
+                        needs: u16::MAX,
+                        pool: u16::MAX,
+                    }),
+                },
+            },
+            Envelope {
+                origin: Origin::World,
+                seq: 1,
+                sim_us: 2,
+                body: Body::Ack {
+                    to: Origin::Launcher,
+                    seq: 0,
+                    outcome: AckOutcome::Done,
+                },
+            },
         ]
     }
 
@@ -340,10 +448,69 @@ mod tests {
         assert!(to(1, 1).delivered_once().is_none(), "another copy");
     }
 
+    #[test]
+    fn an_ack_with_an_unknown_outcome_or_refusal_is_rejected() {
+        let ack = Envelope {
+            origin: Origin::World,
+            seq: 1,
+            sim_us: 2,
+            body: Body::Ack {
+                to: Origin::Launcher,
+                seq: 3,
+                outcome: AckOutcome::Refused(Refusal::NoLibrary),
+            },
+        };
+        let bytes = ack.to_vec();
+        // The last two bytes are the outcome's and the refusal's variant indices.
+        let n = bytes.len();
+        let mut bad_outcome = bytes.clone();
+        bad_outcome[n - 2] = 3;
+        assert!(Envelope::decode(&bad_outcome).is_err());
+        let mut bad_refusal = bytes.clone();
+        bad_refusal[n - 1] = 9;
+        assert!(Envelope::decode(&bad_refusal).is_err());
+    }
+
+    #[test]
+    fn every_process_with_a_control_channel_has_an_origin_to_acknowledge_from() {
+        use crate::ProcessName as P;
+        assert_eq!(
+            Origin::of_process(P::Module(0x12)),
+            Some(Origin::Node(0x12))
+        );
+        assert_eq!(Origin::of_process(P::Wire(2)), Some(Origin::Wire(2)));
+        assert_eq!(Origin::of_process(P::World), Some(Origin::World));
+    }
+
     proptest::proptest! {
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..80)) {
             let _ = Envelope::decode(&bytes);
+        }
+
+        #[test]
+        fn any_ack_round_trips(
+            origin in 0u8..=255, seq in proptest::num::u32::ANY, to in proptest::num::u32::ANY,
+            needs in proptest::num::u16::ANY, pool in proptest::num::u16::ANY, which in 0u8..7,
+        ) {
+            let outcome = match which {
+                0 => AckOutcome::Done,
+                1 => AckOutcome::Staged,
+                2 => AckOutcome::Refused(Refusal::NotForMe),
+                3 => AckOutcome::Refused(Refusal::OutOfRange),
+                4 => AckOutcome::Refused(Refusal::UnknownConfiguration),
+                5 => AckOutcome::Refused(Refusal::NoLibrary),
+                _ => AckOutcome::Refused(Refusal::TooLarge { needs, pool }),
+            };
+            let env = Envelope {
+                origin: Origin::Node(origin),
+                seq,
+                sim_us: u64::from(seq),
+                body: Body::Ack { to: Origin::Tool(to), seq: seq ^ to, outcome },
+            };
+            let bytes = env.to_vec();
+            proptest::prop_assert!(bytes.len() <= MAX_ENVELOPE_LEN);
+            proptest::prop_assert_eq!(Envelope::decode(&bytes), Ok(env));
         }
     }
 }

@@ -30,7 +30,7 @@ pub mod stats;
 pub mod time;
 pub mod wire;
 
-pub use envelope::{Body, DecodeError, Envelope, FaultCmd, Origin, ShortName};
+pub use envelope::{AckOutcome, Body, DecodeError, Envelope, FaultCmd, Origin, Refusal, ShortName};
 pub use frame::{CanFrame, FrameError, IrFrame, NodeId, PortSet};
 pub use names::ProcessName;
 pub use time::SimTime;

@@ -1,12 +1,29 @@
 //! Per-process counters, written to `<run>/stats/<name>.json` so the launcher can summarise a
 //! run even for processes that were killed (the file is rewritten every sim second, atomically).
+//!
+//! The file is one [`ProcessStats`]: the counters every process has, then the part only its
+//! role has ([`RoleStats`]: a wire's cut, the world's truth, a module's faults and gait, a
+//! controller's discoveries), flattened into the same JSON object and tagged by `role`:
+//!
+//! ```json
+//! { "name": "world", "pid": 4242, "frames_rx": 310, ..., "role": "world",
+//!   "ir": { "ir_tx": 300, ... }, "shape": { "name": "Tee", "plugged": [18, 21], ... }, ... }
+//! ```
+//!
+//! An enum rather than one `Option` per role: a process has exactly one role, and the type says
+//! so (no stats file can claim to be a wire and a module). The types here are the file's schema,
+//! written by the process shells from their state machines' state and read by the launcher,
+//! the views and the tests; they name no actor crate's types, so a reader needs only `bus`.
 
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+
+use crate::NodeId;
+use crate::wire::WireCounters;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ProcessStats {
-    pub role: String,
     pub name: String,
     pub pid: u32,
     pub node_id: Option<u8>,
@@ -44,9 +61,280 @@ pub struct ProcessStats {
     /// Every decision it took, in order.
     #[serde(default)]
     pub decisions: Vec<DecisionStat>,
-    /// Free-form extra counters of a role (wire counters, IR routing counts...).
-    #[serde(default)]
-    pub extra: serde_json::Value,
+    /// The role's own part (and the `role` tag); `None` only before a process first wrote
+    /// its stats (a reader's default for a missing file).
+    #[serde(flatten)]
+    pub role: Option<RoleStats>,
+}
+
+/// The part of the stats only one role has, tagged `"role": "wire" | "world" | "module" |
+/// "submodule"` in the file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "role", rename_all = "lowercase")]
+pub enum RoleStats {
+    Wire(WireStats),
+    World(WorldStats),
+    Module(ModuleStats),
+    Submodule(SubmoduleStats),
+}
+
+impl RoleStats {
+    /// The role word (`wire`, `world`, `module`, `submodule`), as the file's `role` tag.
+    pub fn word(&self) -> &'static str {
+        match self {
+            RoleStats::Wire(_) => "wire",
+            RoleStats::World(_) => "world",
+            RoleStats::Module(_) => "module",
+            RoleStats::Submodule(_) => "submodule",
+        }
+    }
+}
+
+/// A CAN segment's wire.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WireStats {
+    /// What the segment carried (frames, arbitration, CRC errors, cut deliveries...).
+    pub wire: WireCounters,
+    /// Samples on its channels that were not what the channel carries.
+    pub unexpected_bodies: u64,
+    /// Control samples (cut windows, heal) it took.
+    pub control_received: u64,
+    /// The cut in force (`null` while the segment is whole).
+    pub cut: Option<CutStats>,
+}
+
+/// The two sides of a cut, by node id (`b` empty: every node not in `a`).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CutStats {
+    pub a: BTreeSet<NodeId>,
+    pub b: BTreeSet<NodeId>,
+}
+
+/// The world: IR routing, the floor, the physical shape and its reconfigurations.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct WorldStats {
+    pub ir: IrRouting,
+    /// Boards, reception and the robot's pose (`null` for a topology-only world).
+    pub floor: Option<FloorStats>,
+    /// Control samples (board commands, jammer, faults, reconfigurations) it took.
+    pub control_received: u64,
+    /// The truth a discovered matrix is compared with.
+    pub shape: ShapeStats,
+    /// Every reconfiguration asked of it, carried out or refused, oldest first.
+    pub reconfigurations: Vec<Reconfiguration>,
+    /// How many of those it refused.
+    pub reconfigure_errors: usize,
+}
+
+/// Counters of the world's IR routing.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct IrRouting {
+    pub ir_tx: u64,
+    pub ir_delivered: u64,
+    /// Blinks on ports that touch nothing.
+    pub ir_into_air: u64,
+    /// Blinks that reached a neighbour's broken receiver.
+    pub ir_lost_broken: u64,
+}
+
+/// The floor: where the robot is, what the boards and the jammer send, how IR arrives.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FloorStats {
+    pub pose: PoseStats,
+    /// The command the boards send now, by name.
+    pub board_command: Option<String>,
+    pub jammer: Option<String>,
+    pub bursts: u64,
+    /// Per module, how the boards' bursts arrived.
+    pub reception: BTreeMap<NodeId, ReceptionStats>,
+}
+
+/// The robot's pose on the floor.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PoseStats {
+    pub x: f64,
+    pub y: f64,
+    pub heading_deg: f64,
+}
+
+/// Reception of the boards' bursts at one module.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReceptionStats {
+    /// Bursts in which at least one port got the byte right.
+    pub correct: u64,
+    /// Bursts in which a port got a wrong byte (and none the right one).
+    pub misread: u64,
+    /// Bursts that faced a port but were lost.
+    pub missed: u64,
+}
+
+/// The physical shape right now.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShapeStats {
+    /// The `.ckbot` ConfigName (or the scenario's name for hand-written topologies).
+    pub name: String,
+    /// 0 as the scenario starts; +1 per reconfiguration.
+    pub epoch: u32,
+    /// Node id playing each row of the configuration's matrix.
+    pub node_ids: Vec<NodeId>,
+    /// The plugged modules, ascending.
+    pub plugged: Vec<NodeId>,
+    /// `matrix_by_node_id[i][j]`: the port of the i-th plugged module touching the j-th.
+    pub matrix_by_node_id: Vec<Vec<u8>>,
+    /// Touching ports, `(node, port)` pairs.
+    pub links: Vec<LinkStats>,
+}
+
+/// Two touching ports, each `[node, port]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkStats {
+    pub a: (NodeId, u8),
+    pub b: (NodeId, u8),
+}
+
+/// One reconfiguration the world was asked for.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Reconfiguration {
+    pub sim_s: f64,
+    pub name: String,
+    /// The epoch reached (`null`: refused).
+    pub epoch: Option<u32>,
+    pub node_ids: Vec<NodeId>,
+    pub powered_on: Vec<NodeId>,
+    pub powered_off: Vec<NodeId>,
+    /// Why it was refused.
+    pub error: Option<String>,
+}
+
+/// One CKBot module: what the common counters do not say.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ModuleStats {
+    pub coordinator_changes: u64,
+    pub observations_shared: u64,
+    pub go_sent: u64,
+    /// IR bytes on a port the multiplexer was not listening to.
+    pub ir_ignored: u64,
+    pub limp: bool,
+    pub servo_goal: i16,
+    /// Received frames whose CRC-15 did not match (rejected).
+    pub crc_errors: u64,
+    /// Own frames lost to a `drop` fault.
+    pub fault_dropped: u64,
+    /// Own frames sent with a flipped bit by a `corrupt` fault.
+    pub fault_corrupted: u64,
+    /// Go steps withheld because this module hears too few of the swarm it knew.
+    pub go_withheld: u64,
+    /// Second-round vote-vector frames sent (two-thirds mode).
+    pub vectors_sent: u64,
+    pub second_round_decisions: u64,
+    /// The faults it carries now.
+    pub fault_drop_ppm: u32,
+    pub fault_corrupt_ppm: u32,
+    /// The command it reports instead of what it sees (`null`: honest).
+    pub lie: Option<String>,
+    /// Fault samples it took from its control channel.
+    pub faults_applied: u64,
+    /// Plugged into the robot's power and bus (a spare or a module a reconfiguration took out
+    /// is not).
+    pub powered: bool,
+    pub discovery: DiscoveryStats,
+    /// The downloaded gait column (`null` before a download).
+    pub gait: Option<GaitStats>,
+}
+
+/// A module's part in discovery.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DiscoveryStats {
+    /// The epoch of its sightings (`null` before any discovery).
+    pub epoch: Option<u8>,
+    /// Who it saw through each port (0: nobody).
+    pub sighted: Vec<NodeId>,
+    pub counters: DiscoveryCounts,
+}
+
+/// What a module did for discovery.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DiscoveryCounts {
+    pub talks: u64,
+    pub blinks: u64,
+    pub listens: u64,
+    pub sightings: u64,
+    /// A second, different id through a port already sighted (kept: the first one).
+    pub conflicts: u64,
+    /// Bytes heard while listening that were not the expected talker's id.
+    pub foreign: u64,
+    pub reports: u64,
+}
+
+/// A downloaded gait, as the end-to-end tests compare it with the library's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GaitStats {
+    /// The library's gait number.
+    pub number: u8,
+    pub column: ColumnStats,
+    pub playing: bool,
+    pub started_sim_s: Option<f64>,
+    /// Starts asked for before any column arrived.
+    pub starts_without_column: u64,
+}
+
+/// One module's column of a gait table.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "lowercase")]
+pub enum ColumnStats {
+    /// `A sin(w t + phi)`: centidegrees, centiradians per second, centidegrees.
+    Periodic {
+        amplitude: i16,
+        frequency_centirad: i16,
+        phase: i16,
+    },
+    /// Keyframes spread evenly over the loop period (`null`: hold the last one).
+    Fixed {
+        rows: Vec<Option<i16>>,
+        period_cs: u16,
+    },
+}
+
+/// A cluster's submodule controller.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SubmoduleStats {
+    /// What it is doing (`settling`, `rounds`, `reporting`, `idle`...).
+    pub phase: String,
+    /// Every (re)discovery, oldest first, also those of a predecessor that died.
+    pub recognition: Vec<RecognitionEntry>,
+}
+
+/// One (re)discovery, as `summary.json` lists it under `recognition`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecognitionEntry {
+    pub epoch: u8,
+    /// `sequential` (Algorithm 1 as the dissertation ran it) or `parallel`.
+    pub plan: String,
+    pub method: String,
+    /// When the talk rounds started (after the module list settled).
+    pub started_sim_s: f64,
+    /// From the first talk round to the finished matrix.
+    pub discovery_sim_s: f64,
+    /// The modules, ascending: row i of `matrix` is `node_ids[i]`.
+    pub node_ids: Vec<NodeId>,
+    /// Entry (i, j): the port through which node_ids[i] sees node_ids[j].
+    pub matrix: Vec<Vec<u8>>,
+    /// Every sighting still missing or contradictory after the retries (empty = complete).
+    pub missing_sightings: Vec<String>,
+    pub matched: Option<String>,
+    pub same_shape: Vec<String>,
+    /// `mapping[i]`: the library module that node_ids[i] plays.
+    pub mapping: Option<Vec<usize>>,
+    /// Order of the robot's automorphism group (a decimal string: it can be huge).
+    pub automorphisms: Option<String>,
+    /// The gait number started (`null`: no match, or the entry has no gaits).
+    pub gait: Option<u32>,
+    pub talk_rounds: u32,
+    pub retries: u32,
+    /// CAN frames of the discovery itself.
+    pub can_frames: u64,
+    /// CAN frames of the gait download and its start.
+    pub gait_frames: u64,
 }
 
 /// One decision of one module.
@@ -72,8 +360,150 @@ impl ProcessStats {
         std::fs::rename(tmp, path)
     }
 
+    /// Reads a stats file. A file whose role part does not parse is an error naming the
+    /// field (serde would otherwise read a flattened `Option` that fails as `None`).
     pub fn read_from(path: &Path) -> std::io::Result<Self> {
         let bytes = std::fs::read(path)?;
-        serde_json::from_slice(&bytes).map_err(std::io::Error::other)
+        let value: serde_json::Value =
+            serde_json::from_slice(&bytes).map_err(std::io::Error::other)?;
+        let stats = ProcessStats::deserialize(&value).map_err(std::io::Error::other)?;
+        if stats.role.is_none()
+            && value.get("role").is_some()
+            && let Err(e) = RoleStats::deserialize(&value)
+        {
+            return Err(std::io::Error::other(format!(
+                "{}: role part: {e}",
+                path.display()
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// The wire's part, if this is a wire's stats.
+    pub fn wire(&self) -> Option<&WireStats> {
+        match &self.role {
+            Some(RoleStats::Wire(w)) => Some(w),
+            _ => None,
+        }
+    }
+
+    /// The world's part, if this is the world's stats.
+    pub fn world(&self) -> Option<&WorldStats> {
+        match &self.role {
+            Some(RoleStats::World(w)) => Some(w),
+            _ => None,
+        }
+    }
+
+    /// The module's part, if this is a module's stats.
+    pub fn module(&self) -> Option<&ModuleStats> {
+        match &self.role {
+            Some(RoleStats::Module(m)) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// The controller's part, if this is a submodule controller's stats.
+    pub fn submodule(&self) -> Option<&SubmoduleStats> {
+        match &self.role {
+            Some(RoleStats::Submodule(s)) => Some(s),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world_stats() -> ProcessStats {
+        ProcessStats {
+            name: "world".into(),
+            pid: 7,
+            frames_rx: 3,
+            role: Some(RoleStats::World(WorldStats {
+                shape: ShapeStats {
+                    name: "Tee".into(),
+                    plugged: vec![0x12, 0x15],
+                    links: vec![LinkStats {
+                        a: (0x12, 1),
+                        b: (0x15, 3),
+                    }],
+                    ..Default::default()
+                },
+                reconfigurations: vec![Reconfiguration {
+                    name: "Nope".into(),
+                    error: Some("no configuration named 'Nope'".into()),
+                    ..Default::default()
+                }],
+                reconfigure_errors: 1,
+                ..Default::default()
+            })),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_role_part_sits_beside_the_common_counters_under_readable_names() {
+        let v = serde_json::to_value(world_stats()).unwrap();
+        assert_eq!(v["role"], "world");
+        assert_eq!(v["frames_rx"], 3);
+        assert_eq!(v["shape"]["plugged"], serde_json::json!([0x12, 0x15]));
+        assert_eq!(v["shape"]["links"][0]["a"], serde_json::json!([0x12, 1]));
+        assert_eq!(v["reconfigure_errors"], 1);
+        assert!(v.get("extra").is_none());
+    }
+
+    #[test]
+    fn a_stats_file_round_trips_through_its_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("world.json");
+        let s = world_stats();
+        s.write_to(&path).unwrap();
+        let back = ProcessStats::read_from(&path).unwrap();
+        assert_eq!(back, s);
+        assert_eq!(back.world().unwrap().shape.name, "Tee");
+        assert!(back.module().is_none());
+        let module = ProcessStats {
+            role: Some(RoleStats::Module(ModuleStats {
+                lie: Some("turn-right".into()),
+                gait: Some(GaitStats {
+                    number: 1,
+                    column: ColumnStats::Fixed {
+                        rows: vec![Some(5), None],
+                        period_cs: 100,
+                    },
+                    playing: true,
+                    started_sim_s: Some(2.5),
+                    starts_without_column: 0,
+                }),
+                ..Default::default()
+            })),
+            ..Default::default()
+        };
+        module.write_to(&path).unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(v["gait"]["column"]["type"], "fixed");
+        assert_eq!(ProcessStats::read_from(&path).unwrap(), module);
+    }
+
+    #[test]
+    fn a_role_part_that_does_not_parse_is_an_error_not_a_missing_part() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("wire-can0.json");
+        let mut v = serde_json::to_value(ProcessStats {
+            role: Some(RoleStats::Wire(WireStats::default())),
+            ..Default::default()
+        })
+        .unwrap();
+        v["control_received"] = serde_json::json!("many");
+        std::fs::write(&path, v.to_string()).unwrap();
+        let e = ProcessStats::read_from(&path).unwrap_err().to_string();
+        assert!(e.contains("role part"), "{e}");
+        // A file of a process that wrote no role part yet reads with none.
+        let bare = serde_json::to_value(ProcessStats::default()).unwrap();
+        assert!(bare.get("role").is_none());
+        std::fs::write(&path, bare.to_string()).unwrap();
+        assert_eq!(ProcessStats::read_from(&path).unwrap().role, None);
     }
 }

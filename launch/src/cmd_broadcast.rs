@@ -1,6 +1,7 @@
 //! `ckbot broadcast <command>`: make a live run's broadcaster boards send a command, as the
 //! dissertation's user did with the joystick. Recorded in `<run>/broadcasts.jsonl` (one
-//! [`BroadcastLine`] each) for the summary and the views.
+//! [`BroadcastLine`] each) for the summary and the views, once the world has acknowledged the
+//! command on the bus (`ckbot/ack`).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -9,8 +10,8 @@ use clap::Args;
 use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
-use bus::{Body, Origin, ProcessName};
-use shell::transport::{self, Sender, Shape};
+use bus::{AckOutcome, Body, Origin};
+use shell::transport::{self, AckReceiver, Sender, Shape};
 
 use crate::rundir::RunDir;
 
@@ -33,6 +34,11 @@ pub fn read(run: &RunDir) -> Vec<BroadcastLine> {
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect()
 }
+
+/// How long the world has to acknowledge the command.
+const ACK_WITHIN: std::time::Duration = std::time::Duration::from_secs(5);
+/// An unanswered command is sent again after this long.
+const RESEND_AFTER: std::time::Duration = std::time::Duration::from_secs(1);
 
 #[derive(Args, Debug)]
 pub struct BroadcastArgs {
@@ -69,44 +75,44 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
     };
     let prefix = procs.prefix.as_str();
     let node = transport::create_node(prefix, &format!("broadcast-{}", std::process::id()))?;
-    let mut tx = Sender::open(
-        &node,
-        &transport::world_ctl(),
-        Shape::ManyToOne,
-        Origin::Tool(std::process::id()),
-    )?;
-    // A sample whose publisher goes away before the subscriber read it is lost with it, so
-    // keep publishing (boards repeat anyway) until the world acknowledges it in its stats.
-    let acked = || {
-        dir.stats(ProcessName::World)
-            .ok()
-            .and_then(|s| s.extra.get("control_received").and_then(|v| v.as_u64()))
-            .unwrap_or(0)
-    };
-    let before = acked();
+    let me = Origin::Tool(std::process::id());
+    // Subscribed before sending: the world acknowledges within a step of taking the command.
+    let mut acks = AckReceiver::open(&node)?;
+    let mut tx = Sender::open(&node, &transport::world_ctl(), Shape::ManyToOne, me)?;
     let now = clock.now();
-    let mut delivered = false;
-    for _ in 0..20 {
-        tx.publish(clock.now().micros(), Body::BoardCommand { byte })?;
+    // The publisher (and with it the sample) lives until the ack. A world restarted in between
+    // loses what its dead subscriber held, so an unanswered command is sent again each second;
+    // boards repeat their command anyway, so a second copy changes nothing.
+    let deadline = std::time::Instant::now() + ACK_WITHIN;
+    let mut seqs = Vec::new();
+    let outcome = loop {
+        seqs.push(tx.publish(clock.now().micros(), Body::BoardCommand { byte })?);
         tx.notify()?;
-        let deadline = std::time::Instant::now() + std::time::Duration::from_millis(250);
-        while std::time::Instant::now() < deadline {
-            if acked() > before {
-                delivered = true;
-                break;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(10));
+        let again = (std::time::Instant::now() + RESEND_AFTER).min(deadline);
+        if let Some(o) = seqs
+            .iter()
+            .find_map(|seq| acks.wait_for(Origin::World, me, *seq, again))
+        {
+            break Some(o);
         }
-        if delivered {
-            break;
+        if std::time::Instant::now() >= deadline {
+            break None;
         }
-    }
-    if !delivered {
-        eprintln!(
-            "ckbot broadcast: the world of {} did not acknowledge the command within 5 s (is the run alive?)",
-            dir.path().display()
-        );
-        return Ok(crate::EXIT_RUN_FAILED as i32);
+    };
+    match outcome {
+        Some(AckOutcome::Done | AckOutcome::Staged) => {}
+        Some(AckOutcome::Refused(why)) => {
+            eprintln!("ckbot broadcast: the world refused the command: {why}");
+            return Ok(crate::EXIT_RUN_FAILED as i32);
+        }
+        None => {
+            eprintln!(
+                "ckbot broadcast: the world of {} did not acknowledge the command within {} s (is the run alive?)",
+                dir.path().display(),
+                ACK_WITHIN.as_secs()
+            );
+            return Ok(crate::EXIT_RUN_FAILED as i32);
+        }
     }
     let mut log = std::fs::OpenOptions::new()
         .create(true)

@@ -11,19 +11,32 @@
 //! answers with what it did, which is printed here one effect a line.
 //!
 //! A kill asked this way is a failure to the supervisor (its restart policy answers it, as it
-//! would a crash); a timeline kill is deliberate. `reconfigure <ConfigName>` also waits for the
-//! world to report the re-plugging in its stats and says if it refused an unknown name.
+//! would a crash); a timeline kill is deliberate.
 //!
-//! Exit codes: 0 done; 2 bad input (an unknown fault, a target that matches no process the
-//! fault can reach, a cut naming a module not on its segment, no run folder); 1 the run is not
-//! live (its launcher has ended or does not take the request within 5 s).
+//! A fault the launcher sends over a control channel (drop, corrupt, lie, heal, ir-*, jam, cut,
+//! reconfigure) is acknowledged on the bus by the process that takes it (`ckbot/ack`): this
+//! command subscribes before it asks, the launcher's answer names the samples it sent, and the
+//! command waits for each one's ack (with a deadline), printing what came of it. So a
+//! `reconfigure` of a name the library does not have is refused by the world (which alone reads
+//! the run's library) and said here; a paused process takes its fault when it is resumed.
+//!
+//! Exit codes: 0 done (a refusal by the process is printed, not an error of this command); 2 bad
+//! input (an unknown fault, a target that matches no process the fault can reach, a cut naming
+//! a module not on its segment, no run folder); 1 the run is not live (its launcher has ended
+//! or does not take the request within 5 s, or a running target does not acknowledge within
+//! 5 s).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
 
+use bus::{AckOutcome, Origin};
 use scenarios::Action;
+use shell::transport::{self, AckReceiver};
+
+use crate::requests::SentControl;
+use crate::rundir::{ProcessState, RunDir};
 
 #[derive(Args, Debug)]
 pub struct ChaosArgs {
@@ -49,7 +62,7 @@ fn not_live(msg: impl std::fmt::Display) -> anyhow::Result<i32> {
     Ok(crate::EXIT_RUN_FAILED as i32)
 }
 
-/// How long the launcher (and the world, for a reconfiguration) has to answer.
+/// How long the launcher has to answer, and then the targets to acknowledge.
 const ANSWER_WITHIN: Duration = Duration::from_secs(5);
 
 pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
@@ -66,13 +79,14 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             action.name()
         ));
     }
-    let run = match crate::rundir::RunDir::given_or_newest(args.run_dir.as_deref()) {
+    let run = match RunDir::given_or_newest(args.run_dir.as_deref()) {
         Ok(r) => r,
         Err(e) => return bad(format!("--run-dir: {e}")),
     };
-    if let Err(e) = run.processes() {
-        return bad(format!("--run-dir: {e}"));
-    }
+    let procs = match run.processes() {
+        Ok(p) => p,
+        Err(e) => return bad(format!("--run-dir: {e}")),
+    };
     let dir = run.path().to_path_buf();
     if !run.is_live() {
         return not_live(format!(
@@ -80,7 +94,9 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
             dir.display()
         ));
     }
-    let reconfigured_before = reconfigurations(&dir).len();
+    // Subscribed before asking: the acks come as soon as the launcher has sent the faults.
+    let node = transport::create_node(&procs.prefix, &format!("chaos-{}", std::process::id()))?;
+    let mut acks = AckReceiver::open(&node)?;
     let req = crate::requests::Request {
         action: text.clone(),
         targets: Vec::new(),
@@ -107,38 +123,53 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
     if let Some(why) = &answer.failed {
         return not_live(format!("the launcher could not carry it out: {why}"));
     }
-    if let Action::Reconfigure(name) = &action {
-        return world_took(&dir, name, reconfigured_before);
+    let silent = await_acks(&run, &mut acks, &answer.sent, &text);
+    if !silent.is_empty() {
+        return not_live(format!(
+            "{} did not acknowledge '{text}' within {} s",
+            silent.join(", "),
+            ANSWER_WITHIN.as_secs()
+        ));
     }
     Ok(0)
 }
 
-/// The world's record of reconfigurations (its stats), oldest first.
-fn reconfigurations(dir: &Path) -> Vec<serde_json::Value> {
-    bus::stats::ProcessStats::read_from(&dir.join("stats").join("world.json"))
-        .ok()
-        .and_then(|w| w.extra["reconfigurations"].as_array().cloned())
-        .unwrap_or_default()
-}
-
-/// Waits for the world to report one more reconfiguration and says whether it refused it: an
-/// unknown name is refused there, not here (the library is the run's, which only the world
-/// reads).
-fn world_took(dir: &Path, name: &str, before: usize) -> anyhow::Result<i32> {
+/// Waits for the ack of every control sample the launcher sent, and says what came of each that
+/// was not simply done. Returns the running processes that did not acknowledge in time (a
+/// paused one is not among them: its sample waits for it in its channel).
+fn await_acks(
+    run: &RunDir,
+    acks: &mut AckReceiver,
+    sent: &[SentControl],
+    text: &str,
+) -> Vec<String> {
     let deadline = Instant::now() + ANSWER_WITHIN;
-    while Instant::now() < deadline {
-        let all = reconfigurations(dir);
-        if all.len() > before {
-            if let Some(err) = all.last().and_then(|l| l["error"].as_str()) {
-                eprintln!("ckbot chaos: the world refused reconfigure {name}: {err}");
+    let mut silent = Vec::new();
+    for s in sent {
+        let Some(from) = Origin::of_process(s.to) else {
+            continue;
+        };
+        match acks.wait_for(from, Origin::Launcher, s.seq, deadline) {
+            Some(AckOutcome::Done | AckOutcome::Staged) => {}
+            Some(AckOutcome::Refused(why)) => {
+                eprintln!("ckbot chaos: {} refused '{text}': {why}", s.to)
             }
-            return Ok(0);
+            None => {
+                let paused = run
+                    .processes()
+                    .ok()
+                    .and_then(|p| p.row(s.to).map(|r| r.observed_state()))
+                    == Some(ProcessState::Paused);
+                if paused {
+                    eprintln!(
+                        "ckbot chaos: {} is paused: it takes '{text}' when resumed",
+                        s.to
+                    );
+                } else if !silent.contains(&s.to.to_string()) {
+                    silent.push(s.to.to_string());
+                }
+            }
         }
-        std::thread::sleep(Duration::from_millis(20));
     }
-    not_live(format!(
-        "the world of {} did not report the reconfiguration within {} s",
-        dir.display(),
-        ANSWER_WITHIN.as_secs()
-    ))
+    silent
 }

@@ -74,6 +74,18 @@ pub struct Answer {
     pub refused: Option<String>,
     /// Carrying it out failed (the bus could not be reached).
     pub failed: Option<String>,
+    /// The control samples sent to carry it out, in order: the tool waits for each one's
+    /// acknowledgement on the bus (`ckbot/ack`).
+    #[serde(default)]
+    pub sent: Vec<SentControl>,
+}
+
+/// One control sample the launcher sent: to which process, with which sequence number (its
+/// ack names it by `Origin::Launcher` and that number).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SentControl {
+    pub to: ProcessName,
+    pub seq: u32,
 }
 
 fn answer_path(request: &Path) -> PathBuf {

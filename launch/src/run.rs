@@ -450,6 +450,8 @@ struct LauncherBus {
     senders: BTreeMap<String, Sender>,
     /// The CAN segments' services among them (woken per batch, not per frame).
     can: BTreeSet<String>,
+    /// Control samples sent since a request began, for its answer (the tool waits for acks).
+    sent: Vec<crate::requests::SentControl>,
 }
 
 impl LauncherBus {
@@ -465,11 +467,19 @@ impl LauncherBus {
         Ok(self.senders.get_mut(service).expect("opened above"))
     }
 
-    /// Publishes `body` on `service` and wakes its receiver.
-    fn send(&mut self, prefix: &str, service: &str, now: u64, body: Body) -> anyhow::Result<()> {
+    /// Publishes control `body` for process `to` on `service` and wakes its receiver.
+    fn send(
+        &mut self,
+        prefix: &str,
+        to: ProcessName,
+        service: &str,
+        now: u64,
+        body: Body,
+    ) -> anyhow::Result<()> {
         let tx = self.sender(prefix, service)?;
-        tx.publish(now, body)?;
+        let seq = tx.publish(now, body)?;
         tx.notify()?;
+        self.sent.push(crate::requests::SentControl { to, seq });
         Ok(())
     }
 
@@ -920,13 +930,9 @@ impl Supervisor {
     /// Follows the world's truth: which modules a reconfiguration plugged in.
     fn poll_plugged(&mut self) {
         if let Some(s) = self.read_stats("world")
-            && let Some(p) = s.extra["shape"]["plugged"].as_array()
+            && let Some(w) = s.world()
         {
-            let now: BTreeSet<u8> = p
-                .iter()
-                .filter_map(|v| v.as_u64())
-                .map(|v| v as u8)
-                .collect();
+            let now: BTreeSet<u8> = w.shape.plugged.iter().copied().collect();
             if !now.is_empty() {
                 self.plugged = now;
             }
@@ -1023,6 +1029,8 @@ impl Supervisor {
     /// process stays dead under `on-failure`); a tool's (`ckbot chaos kill`) is a failure the
     /// restart policy answers, as a crash would be.
     fn carry_out(&mut self, effects: &[Effect], source: Source, now: f64) -> anyhow::Result<()> {
+        // What this call sends is all a request's answer lists.
+        self.bus.sent.clear();
         let mut can = false;
         for e in effects {
             match e {
@@ -1171,6 +1179,7 @@ impl Supervisor {
                     if let Err(e) = self.carry_out(&effects, source, now) {
                         answer.failed = Some(format!("{e:#}"));
                     }
+                    answer.sent = std::mem::take(&mut self.bus.sent);
                     if !effects.is_empty() {
                         let record = FaultRecord {
                             sim_s: now,
@@ -1219,6 +1228,7 @@ impl Supervisor {
         let now = self.clock.now().micros();
         self.bus.send(
             &self.prefix,
+            ProcessName::Module(node),
             &transport::module_ctl(node),
             now,
             Body::Fault(cmd),
@@ -1228,15 +1238,25 @@ impl Supervisor {
     /// A command for a segment's wire over `ckbot/can<N>/ctl` (cut, heal).
     fn send_wire_ctl(&mut self, segment: u8, body: Body) -> anyhow::Result<()> {
         let now = self.clock.now().micros();
-        self.bus
-            .send(&self.prefix, &transport::wire_ctl(segment), now, body)
+        self.bus.send(
+            &self.prefix,
+            ProcessName::Wire(segment),
+            &transport::wire_ctl(segment),
+            now,
+            body,
+        )
     }
 
     /// The user's hand on the world: board commands and the jammer.
     fn send_world(&mut self, body: Body) -> anyhow::Result<()> {
         let now = self.clock.now().micros();
-        self.bus
-            .send(&self.prefix, &transport::world_ctl(), now, body)
+        self.bus.send(
+            &self.prefix,
+            ProcessName::World,
+            &transport::world_ctl(),
+            now,
+            body,
+        )
     }
 
     /// The launcher speaks on the bus as the user's PC (the seed's ZigBee bridge). The wire is
@@ -1452,18 +1472,21 @@ impl Supervisor {
                 frames_rx: s.frames_rx,
                 decode_errors: s.decode_errors,
                 rx_dropped: s.rx_dropped,
-                extra: s.extra.clone(),
+                // The role's part of the stats, as the summary's `extra` has always held it.
+                extra: serde_json::to_value(&s.role).unwrap_or_default(),
             });
         }
         modules.sort_by_key(|m| m.node_id);
         let recognition = self
             .read_stats("submodule-0")
-            .and_then(|s| s.extra["recognition"].as_array().cloned())
-            .unwrap_or_default();
+            .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|r| serde_json::to_value(r).ok())
+            .collect();
         let shape = self
             .read_stats("world")
-            .map(|s| s.extra["shape"].clone())
-            .filter(|v| !v.is_null());
+            .and_then(|s| s.world().and_then(|w| serde_json::to_value(&w.shape).ok()));
         // The timeline's and those `ckbot chaos reconfigure` asked for (both carried out here).
         let mut reconfigurations = self.reconfigurations.clone();
         reconfigurations.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));

@@ -543,7 +543,7 @@ mod tests {
 
         std::fs::create_dir_all(run.path().join("stats")).unwrap();
         let stats = ProcessStats {
-            role: "module".into(),
+            role: Some(bus::stats::RoleStats::Module(Default::default())),
             name: "module-0x12".into(),
             node_id: Some(0x12),
             frames_tx: 7,

@@ -35,9 +35,6 @@ pub trait Shell {
     /// borrows their listeners for the whole loop while a step needs the shell mutably.
     type Inputs;
 
-    /// The role this process has in the run (`wire`, `world`, `module`, `submodule`).
-    const ROLE: &'static str;
-
     /// The listeners of `inputs` whose notifications wake the loop.
     fn listeners(inputs: &Self::Inputs) -> Vec<&Listener<ipc::Service>>;
 
@@ -51,8 +48,8 @@ pub trait Shell {
     }
 
     /// One step at `now`: decode what `inputs` hold into the state machine's inputs, `handle`
-    /// them, encode and send the outputs. Returns true when the stats file must be written at
-    /// once (a control command to acknowledge, a change the views show).
+    /// them, encode and send the outputs (acknowledgements of control samples among them).
+    /// Returns true when the stats file must be written at once (a change the views show).
     fn step(
         &mut self,
         now: SimTime,
@@ -60,7 +57,8 @@ pub trait Shell {
         inputs: &Self::Inputs,
     ) -> anyhow::Result<bool>;
 
-    /// Fills the role's part of the stats file (the loop sets role, name and pid).
+    /// Fills the stats file: the common counters and the role's own part (the loop sets name
+    /// and pid).
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &Self::Inputs);
 
     /// Called once when the run's clock has arrived, before the first step (the "up" log line,
@@ -96,7 +94,6 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     let clock = ctx.clock;
     let stats_path = ctx.stats_path();
     let mut stats = ProcessStats {
-        role: S::ROLE.into(),
         name: ctx.name.clone(),
         pid: std::process::id(),
         ..Default::default()

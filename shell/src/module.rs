@@ -3,21 +3,25 @@
 //! It sleeps on three channels (the wire's fan-out of its CAN segment, the world's IR
 //! deliveries and power to this module, its faults) and the state machine's next deadline. Being
 //! plugged in or unplugged arrives from the world as `Body::Power` and goes into the state
-//! machine as [`Input::Power`], like any other input.
+//! machine as [`Input::Power`], like any other input. Each sample of its control channel is
+//! acknowledged to its sender on the ack channel (a fault is done; anything else refused).
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
-use bus::stats::{DecisionStat, ProcessStats};
-use bus::{Body, FaultCmd, NodeId, Origin, SimTime};
+use bus::stats::{
+    ColumnStats, DecisionStat, DiscoveryCounts, DiscoveryStats, GaitStats, ModuleStats,
+    ProcessStats, RoleStats,
+};
+use bus::{AckOutcome, Body, FaultCmd, NodeId, Origin, Refusal, SimTime};
 use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
 
 use crate::clock::SimClock;
 use crate::context::Context;
 use crate::event_loop::{self, Shell};
-use crate::transport::{self, Receiver, Sender, Shape};
+use crate::transport::{self, Acker, Receiver, Sender, Shape};
 
 /// What the launcher tells a module process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -75,6 +79,7 @@ struct ModuleShell {
     module: Module,
     can_out: Sender,
     ir_out: Sender,
+    acker: Acker,
     out: Vec<Output>,
     frames_rx: u64,
     faults_applied: u64,
@@ -86,7 +91,6 @@ struct ModuleShell {
 
 impl Shell for ModuleShell {
     type Inputs = ModuleInputs;
-    const ROLE: &'static str = "module";
 
     fn listeners(inputs: &ModuleInputs) -> Vec<&Listener<ipc::Service>> {
         vec![
@@ -141,6 +145,7 @@ impl Shell for ModuleShell {
             }
         });
         let faults_applied = &mut self.faults_applied;
+        let acker = &mut self.acker;
         inputs.ctl.drain(|env| {
             let fault = match env.body {
                 Body::Fault(FaultCmd::Drop { rate_ppm, seed }) => Fault::Drop { rate_ppm, seed },
@@ -149,13 +154,19 @@ impl Shell for ModuleShell {
                 }
                 Body::Fault(FaultCmd::Lie { byte }) => Fault::Lie(byte),
                 Body::Fault(FaultCmd::Heal) => Fault::Heal,
-                _ => return,
+                // The world's faults (IR) are no module's to carry out.
+                _ => {
+                    acker.ack(&env, AckOutcome::Refused(Refusal::NotForMe));
+                    return;
+                }
             };
             tracing::warn!(fault = ?fault, from = ?env.origin, "fault injected");
             *faults_applied += 1;
             changed = true;
             module.handle(now, Input::Fault(fault), out);
+            acker.ack(&env, AckOutcome::Done);
         });
+        self.acker.flush(now.micros());
         module.handle(now, Input::Timer, out);
         step.record("inputs", taken);
         step.record("outputs", out.len());
@@ -206,11 +217,9 @@ impl Shell for ModuleShell {
             inputs,
             self.frames_rx,
             self.can_out.sent + self.ir_out.sent,
+            self.faults_applied,
             now.as_secs_f64(),
         );
-        // `ckbot chaos` reads this to know its fault arrived.
-        stats.extra["faults_applied"] = serde_json::json!(self.faults_applied);
-        stats.extra["powered"] = serde_json::json!(self.module.is_plugged());
     }
 
     fn started(&self) {
@@ -253,6 +262,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             me,
         )?,
         ir_out: Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?,
+        acker: Acker::new(node, me),
         out: Vec::new(),
         frames_rx: 0,
         faults_applied: 0,
@@ -314,6 +324,7 @@ fn fill_module_stats(
     inputs: &ModuleInputs,
     frames_rx: u64,
     frames_tx: u64,
+    faults_applied: u64,
     sim_s: f64,
 ) {
     let can = inputs.can.counters();
@@ -349,58 +360,67 @@ fn fill_module_stats(
             first_step_sim_s: d.first_step.map(|(_, t)| t.as_secs_f64()),
         })
         .collect();
-    stats.extra = serde_json::json!({
-        "coordinator_changes": module.counters.coordinator_changes,
-        "observations_shared": module.counters.observations_shared,
-        "go_sent": module.counters.go_sent,
-        "ir_ignored": module.counters.ir_ignored,
-        "limp": module.is_limp(),
-        "servo_goal": module.servo_goal(),
-        "crc_errors": module.counters.crc_errors,
-        "fault_dropped": module.counters.fault_dropped,
-        "fault_corrupted": module.counters.fault_corrupted,
-        "go_withheld": module.counters.go_withheld,
-        "vectors_sent": module.counters.vectors_sent,
-        "second_round_decisions": module.counters.second_round_decisions,
-        "fault_drop_ppm": module.faults().0,
-        "fault_corrupt_ppm": module.faults().1,
-        "lie": module.faults().2.and_then(ir_command::name),
-        "discovery": {
-            "epoch": module.discovery.epoch(),
-            "sighted": module.discovery.sighted(),
-            "counters": module.discovery.counters,
+    let c = &module.counters;
+    let (drop_ppm, corrupt_ppm, lie) = module.faults();
+    let d = &module.discovery.counters;
+    stats.role = Some(RoleStats::Module(ModuleStats {
+        coordinator_changes: c.coordinator_changes,
+        observations_shared: c.observations_shared,
+        go_sent: c.go_sent,
+        ir_ignored: c.ir_ignored,
+        limp: module.is_limp(),
+        servo_goal: module.servo_goal(),
+        crc_errors: c.crc_errors,
+        fault_dropped: c.fault_dropped,
+        fault_corrupted: c.fault_corrupted,
+        go_withheld: c.go_withheld,
+        vectors_sent: c.vectors_sent,
+        second_round_decisions: c.second_round_decisions,
+        fault_drop_ppm: drop_ppm,
+        fault_corrupt_ppm: corrupt_ppm,
+        lie: lie.and_then(ir_command::name).map(str::to_string),
+        faults_applied,
+        powered: module.is_plugged(),
+        discovery: DiscoveryStats {
+            epoch: module.discovery.epoch(),
+            sighted: module.discovery.sighted().to_vec(),
+            counters: DiscoveryCounts {
+                talks: d.talks,
+                blinks: d.blinks,
+                listens: d.listens,
+                sightings: d.sightings,
+                conflicts: d.conflicts,
+                foreign: d.foreign,
+                reports: d.reports,
+            },
         },
-        "gait": gait_json(module),
-    });
+        gait: gait_stats(module),
+    }));
 }
 
 /// The downloaded gait column, as the end-to-end tests compare it with the library's.
-fn gait_json(module: &Module) -> serde_json::Value {
-    let Some((number, column)) = module.gait_player.column() else {
-        return serde_json::Value::Null;
-    };
+fn gait_stats(module: &Module) -> Option<GaitStats> {
+    let (number, column) = module.gait_player.column()?;
     let column = match column {
         module_actor::Column::Periodic {
             amplitude,
             frequency_centirad,
             phase,
-        } => serde_json::json!({
-            "type": "periodic",
-            "amplitude": amplitude,
-            "frequency_centirad": frequency_centirad,
-            "phase": phase,
-        }),
-        module_actor::Column::Fixed { rows, period_cs } => serde_json::json!({
-            "type": "fixed",
-            "rows": rows,
-            "period_cs": period_cs,
-        }),
+        } => ColumnStats::Periodic {
+            amplitude: *amplitude,
+            frequency_centirad: *frequency_centirad,
+            phase: *phase,
+        },
+        module_actor::Column::Fixed { rows, period_cs } => ColumnStats::Fixed {
+            rows: rows.clone(),
+            period_cs: *period_cs,
+        },
     };
-    serde_json::json!({
-        "number": number,
-        "column": column,
-        "playing": module.gait_player.is_playing(),
-        "started_sim_s": module.gait_player.started().map(|t| t.as_secs_f64()),
-        "starts_without_column": module.gait_player.starts_without_column,
+    Some(GaitStats {
+        number: *number,
+        column,
+        playing: module.gait_player.is_playing(),
+        started_sim_s: module.gait_player.started().map(|t| t.as_secs_f64()),
+        starts_without_column: module.gait_player.starts_without_column,
     })
 }

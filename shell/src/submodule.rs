@@ -9,10 +9,10 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
-use bus::stats::ProcessStats;
+use bus::stats::{ProcessStats, RecognitionEntry, RoleStats, SubmoduleStats};
 use bus::{Body, Origin, SimTime};
 use recognition::Library;
-use submodule_actor::{Controller, ControllerConfig, Event, Input, Output};
+use submodule_actor::{Controller, ControllerConfig, DiscoveryReport, Event, Input, Output};
 
 use crate::clock::SimClock;
 use crate::context::Context;
@@ -72,7 +72,7 @@ struct SubmoduleShell {
     controller: Controller,
     /// What a predecessor recognised before it died (kept in the stats, and from there the
     /// summary): a crash loses no discovery.
-    earlier: Vec<serde_json::Value>,
+    earlier: Vec<RecognitionEntry>,
     can_out: Sender,
     out: Vec<Output>,
     frames_rx: u64,
@@ -81,7 +81,6 @@ struct SubmoduleShell {
 
 impl Shell for SubmoduleShell {
     type Inputs = SubmoduleInputs;
-    const ROLE: &'static str = "submodule";
 
     fn listeners(inputs: &SubmoduleInputs) -> Vec<&Listener<ipc::Service>> {
         vec![inputs.can.listener()]
@@ -181,9 +180,9 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
         Shape::ManyToOne,
         me,
     )?;
-    let earlier: Vec<serde_json::Value> = ProcessStats::read_from(&ctx.stats_path())
+    let earlier: Vec<RecognitionEntry> = ProcessStats::read_from(&ctx.stats_path())
         .ok()
-        .and_then(|s| s.extra["recognition"].as_array().cloned())
+        .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
         .unwrap_or_default();
     if !earlier.is_empty() {
         tracing::info!(
@@ -249,7 +248,7 @@ fn log_event(e: &Event, controller: &Controller) {
 fn fill(
     stats: &mut ProcessStats,
     controller: &Controller,
-    earlier: &[serde_json::Value],
+    earlier: &[RecognitionEntry],
     can_in: &Receiver,
     frames_rx: u64,
     frames_tx: u64,
@@ -262,12 +261,35 @@ fn fill(
     stats.rx_dropped = can.dropped;
     stats.decode_errors = can.decode_errors;
     stats.live_nodes = controller.modules();
-    stats.extra = serde_json::json!({
-        "phase": controller.phase_name(),
-        "recognition": earlier
+    stats.role = Some(RoleStats::Submodule(SubmoduleStats {
+        phase: controller.phase_name().to_string(),
+        recognition: earlier
             .iter()
             .cloned()
-            .chain(controller.reports.iter().map(|r| serde_json::json!(r)))
-            .collect::<Vec<_>>(),
-    });
+            .chain(controller.reports.iter().map(entry))
+            .collect(),
+    }));
+}
+
+/// One discovery as the stats file (and from there `summary.json`) lists it.
+fn entry(r: &DiscoveryReport) -> RecognitionEntry {
+    RecognitionEntry {
+        epoch: r.epoch,
+        plan: r.plan.name().to_string(),
+        method: r.method.to_string(),
+        started_sim_s: r.started_sim_s,
+        discovery_sim_s: r.discovery_sim_s,
+        node_ids: r.node_ids.clone(),
+        matrix: r.matrix.clone(),
+        missing_sightings: r.missing_sightings.clone(),
+        matched: r.matched.clone(),
+        same_shape: r.same_shape.clone(),
+        mapping: r.mapping.clone(),
+        automorphisms: r.automorphisms.clone(),
+        gait: r.gait,
+        talk_rounds: r.talk_rounds,
+        retries: r.retries,
+        can_frames: r.can_frames,
+        gait_frames: r.gait_frames,
+    }
 }

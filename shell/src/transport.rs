@@ -12,7 +12,19 @@
 //! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
 //! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
 //! * `ckbot/ctl/<id>`    launcher or `ckbot chaos` -> module `<id>` (its faults);
-//! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal).
+//! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal);
+//! * `ckbot/ack`         every process with a control channel -> the launcher and the tools:
+//!   one [`Body::Ack`] per control sample taken, naming the sample by its sender's origin and
+//!   sequence number, with what came of it ([`Acker`] sends, [`AckReceiver`] waits).
+//!
+//! Why an acknowledgement channel and not iceoryx2's request-response: the control channels
+//! stay the many-to-one publish-subscribe services every sender (launcher, tools, tests)
+//! already uses; iceoryx2 0.10's clients and servers cannot be attached to a WaitSet (only
+//! listeners can), so they would need an event service beside them anyway; and a response goes
+//! only to the client that sent the request, while here the launcher sends on a tool's behalf
+//! (`ckbot chaos`) and the tool, not the supervisor's loop, is the one that waits. One channel
+//! per run, few subscribers, and acks are rare (one per control sample), so every waiter
+//! seeing every ack costs nothing.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -24,7 +36,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use bus::envelope::{DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
+use bus::envelope::{AckOutcome, Body, DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
 
 pub type IpcNode = Node<ipc::Service>;
 pub type IpcWaitSet = WaitSet<ipc::Service>;
@@ -101,6 +113,12 @@ pub fn world_ctl() -> String {
 /// Control of segment `segment`'s wire (launcher or `ckbot chaos` -> wire): cut and heal.
 pub fn wire_ctl(segment: u8) -> String {
     format!("ckbot/can{segment}/ctl")
+}
+
+/// Acknowledgements of control samples (every process with a control channel -> the launcher
+/// and the tools).
+pub fn acks() -> String {
+    "ckbot/ack".to_string()
 }
 
 /// The iceoryx2 config of a run: everything lives under `prefix`.
@@ -269,11 +287,8 @@ impl Sender {
     }
 
     /// Stamps origin and the next sequence number, then publishes (without waking anyone).
-    pub fn publish(
-        &mut self,
-        sim_us: u64,
-        body: bus::envelope::Body,
-    ) -> Result<(), TransportError> {
+    /// Returns the sequence number: the receiver's [`Body::Ack`] names the sample by it.
+    pub fn publish(&mut self, sim_us: u64, body: Body) -> Result<u32, TransportError> {
         self.seq = self.seq.wrapping_add(1);
         let env = Envelope {
             origin: self.origin,
@@ -283,7 +298,13 @@ impl Sender {
         };
         let mut buf = [0u8; MAX_ENVELOPE_LEN];
         let bytes = env.encode(&mut buf);
-        self.publish_raw(bytes)
+        self.publish_raw(bytes)?;
+        Ok(self.seq)
+    }
+
+    /// The origin this sender stamps.
+    pub fn origin(&self) -> Origin {
+        self.origin
     }
 
     /// Publishes raw bytes as they are (tests and fuzzing use this to inject garbage).
@@ -399,6 +420,135 @@ impl Receiver {
             // A restarted sender starts again at 1: that is a new life, not a loss.
             if env.seq > prev && gap < u32::MAX / 2 {
                 self.counters.borrow_mut().dropped += gap as u64;
+            }
+        }
+    }
+}
+
+/// The acknowledging end of a process with a control channel (a module, a wire, the world).
+///
+/// The shell queues one ack per control sample it took ([`Acker::ack`], from inside a drain)
+/// and sends them after the step ([`Acker::flush`]). The publisher is opened on the first ack,
+/// so a module that is never sent a control costs the swarm no extra port. An ack that cannot
+/// be sent is logged and dropped: the sender's wait times out, the process goes on.
+pub struct Acker {
+    node: IpcNode,
+    origin: Origin,
+    sender: Option<Sender>,
+    pending: Vec<(Origin, u32, AckOutcome)>,
+}
+
+impl Acker {
+    /// Takes the process's node, which the lazily opened publisher needs.
+    pub fn new(node: IpcNode, origin: Origin) -> Self {
+        Acker {
+            node,
+            origin,
+            sender: None,
+            pending: Vec::new(),
+        }
+    }
+
+    /// Queues the acknowledgement of control sample `env`.
+    pub fn ack(&mut self, env: &Envelope, outcome: AckOutcome) {
+        self.pending.push((env.origin, env.seq, outcome));
+    }
+
+    /// Acks sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sender.as_ref().map_or(0, |s| s.sent)
+    }
+
+    /// Sends the queued acks and wakes their receivers (once).
+    pub fn flush(&mut self, sim_us: u64) {
+        if self.pending.is_empty() {
+            return;
+        }
+        if self.sender.is_none() {
+            match Sender::open(&self.node, &acks(), Shape::ManyToOne, self.origin) {
+                Ok(s) => self.sender = Some(s),
+                Err(e) => {
+                    tracing::warn!(error = %e, dropped = self.pending.len(), "acks not sent");
+                    self.pending.clear();
+                    return;
+                }
+            }
+        }
+        let tx = self.sender.as_mut().expect("opened above");
+        for (to, seq, outcome) in self.pending.drain(..) {
+            if let Err(e) = tx.publish(sim_us, Body::Ack { to, seq, outcome }) {
+                tracing::warn!(error = %e, ?to, seq, "ack not sent");
+            }
+        }
+        if let Err(e) = tx.notify() {
+            tracing::warn!(error = %e, "ack wake-up not sent");
+        }
+    }
+}
+
+/// One acknowledgement as a waiter saw it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Ack {
+    /// The process that took the sample.
+    pub from: Origin,
+    /// The sample's sender and sequence number.
+    pub to: Origin,
+    pub seq: u32,
+    pub outcome: AckOutcome,
+}
+
+/// The waiting end of the acknowledgement channel (the launcher's, a tool's). Open it *before*
+/// sending the samples to wait for: an ack published while nobody subscribes is not kept.
+pub struct AckReceiver {
+    rx: Receiver,
+    seen: Vec<Ack>,
+}
+
+impl AckReceiver {
+    pub fn open(node: &IpcNode) -> Result<Self, TransportError> {
+        Ok(AckReceiver {
+            rx: Receiver::open(node, &acks(), Shape::ManyToOne)?,
+            seen: Vec::new(),
+        })
+    }
+
+    /// Waits until `from` acknowledges the sample `to` sent as `seq`, or until `deadline`
+    /// (`None`). Blocks on the channel's event between arrivals; acks for other samples that
+    /// arrive meanwhile are kept for later calls.
+    pub fn wait_for(
+        &mut self,
+        from: Origin,
+        to: Origin,
+        seq: u32,
+        deadline: Instant,
+    ) -> Option<AckOutcome> {
+        loop {
+            self.rx.drain(|env| {
+                if let Body::Ack { to, seq, outcome } = env.body {
+                    self.seen.push(Ack {
+                        from: env.origin,
+                        to,
+                        seq,
+                        outcome,
+                    });
+                }
+            });
+            if let Some(a) = self
+                .seen
+                .iter()
+                .find(|a| a.from == from && a.to == to && a.seq == seq)
+            {
+                return Some(a.outcome);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return None;
+            }
+            // Woken by the acker's notification; the drain above resets the event first, so an
+            // ack that lands between the drain and this wait still wakes it.
+            if let Err(e) = self.rx.listener().timed_wait(|_| {}, left) {
+                tracing::warn!(error = ?e, "waiting for acks failed");
+                std::thread::sleep(left.min(Duration::from_millis(20)));
             }
         }
     }

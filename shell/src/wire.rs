@@ -2,8 +2,8 @@
 //!
 //! Frames come in from `can_tx`, go out in bus order on `can_rx` (addressed to the sender's side
 //! while the segment is cut), cut and heal come from `wire_ctl` as [`Control`] commands the state
-//! machine reassembles. Every delivery is recorded in candump format; each control command is
-//! acknowledged at once in the stats file.
+//! machine reassembles. Every delivery is recorded in candump format; each control sample is
+//! acknowledged to its sender on the ack channel (staged, done, or refused).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -15,14 +15,14 @@ use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::catalog::{self, class};
-use bus::stats::ProcessStats;
+use bus::stats::{CutStats, ProcessStats, RoleStats, WireStats};
 use bus::wire::{Control, ControlOutcome, Delivery, Timing, Wire};
-use bus::{Body, Origin, SimTime, candump};
+use bus::{AckOutcome, Body, Origin, Refusal, SimTime, candump};
 
 use crate::clock::SimClock;
 use crate::context::Context;
 use crate::event_loop::{self, Shell};
-use crate::transport::{self, Receiver, Sender, Shape};
+use crate::transport::{self, Acker, Receiver, Sender, Shape};
 
 /// Spec of a wire process: one CAN segment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -58,6 +58,7 @@ struct WireShell {
     timing: Timing,
     wire: Wire,
     fanout: Sender,
+    acker: Acker,
     record: std::io::BufWriter<std::fs::File>,
     iface: String,
     deliveries: Vec<Delivery>,
@@ -69,7 +70,6 @@ struct WireShell {
 
 impl Shell for WireShell {
     type Inputs = WireInputs;
-    const ROLE: &'static str = "wire";
 
     fn listeners(inputs: &WireInputs) -> Vec<&Listener<ipc::Service>> {
         vec![inputs.inbox.listener(), inputs.ctl.listener()]
@@ -95,23 +95,33 @@ impl Shell for WireShell {
         inputs.ctl.drain(|env| {
             let Some(control) = Control::from_body(&env.body) else {
                 self.unexpected += 1;
+                self.acker
+                    .ack(&env, AckOutcome::Refused(Refusal::NotForMe));
                 return;
             };
-            match self.wire.control(control) {
+            let outcome = match self.wire.control(control) {
                 ControlOutcome::Rejected => {
                     self.unexpected += 1;
+                    self.acker
+                        .ack(&env, AckOutcome::Refused(Refusal::OutOfRange));
                     return;
                 }
                 ControlOutcome::Cut(cut) => {
-                    tracing::warn!(sim_s = now.as_secs_f64(), a = ?cut.a, b = ?cut.b, from = ?env.origin, "fault injected: cut")
+                    tracing::warn!(sim_s = now.as_secs_f64(), a = ?cut.a, b = ?cut.b, from = ?env.origin, "fault injected: cut");
+                    AckOutcome::Done
                 }
-                ControlOutcome::Healed { was_cut: true } => {
-                    tracing::warn!(sim_s = now.as_secs_f64(), from = ?env.origin, "heal: cut undone")
+                ControlOutcome::Healed { was_cut } => {
+                    if was_cut {
+                        tracing::warn!(sim_s = now.as_secs_f64(), from = ?env.origin, "heal: cut undone");
+                    }
+                    AckOutcome::Done
                 }
-                ControlOutcome::Staged | ControlOutcome::Healed { was_cut: false } => {}
-            }
+                ControlOutcome::Staged => AckOutcome::Staged,
+            };
+            self.acker.ack(&env, outcome);
             self.control_received += 1;
         });
+        self.acker.flush(now.micros());
         inputs.inbox.drain(|env| match env.body {
             Body::Can(frame) => self.wire.submit(now, env.origin, frame),
             _ => self.unexpected += 1,
@@ -123,13 +133,15 @@ impl Shell for WireShell {
             let class = catalog::class_of(d.frame.id());
             urgent |= class != class::HEARTBEAT && class != class::SENSOR;
             match self.wire.audience(d.from) {
-                None => self.fanout.publish(
-                    d.at.micros(),
-                    Body::CanDelivered {
-                        from: d.from,
-                        frame: d.frame,
-                    },
-                )?,
+                None => {
+                    self.fanout.publish(
+                        d.at.micros(),
+                        Body::CanDelivered {
+                            from: d.from,
+                            frame: d.frame,
+                        },
+                    )?;
+                }
                 // Cut: the one fan-out carries it addressed to the sender's side only, one
                 // sample per window of node ids that has a listener there.
                 Some(to) => {
@@ -167,8 +179,7 @@ impl Shell for WireShell {
             // Flushed every batch: a SIGKILLed wire loses no recorded frame.
             self.record.flush()?;
         }
-        // A control command is acknowledged at once through the stats file: the tool that sent
-        // it waits for that before it lets its publisher (and the sample) go.
+        // A cut in force (or undone) is in the stats at once for the views.
         Ok(self.control_received != controls_before)
     }
 
@@ -179,14 +190,15 @@ impl Shell for WireShell {
         stats.decode_errors = rx.decode_errors;
         stats.rx_dropped = rx.dropped;
         stats.sim_s = now.as_secs_f64();
-        // The wire's own part: counters, control commands taken (the tools' ack) and the cut in
-        // force (`null` when whole).
-        stats.extra = serde_json::json!({
-            "wire": self.wire.counters,
-            "unexpected_bodies": self.unexpected,
-            "control_received": self.control_received,
-            "cut": self.wire.cut().map(|c| serde_json::json!({ "a": c.a, "b": c.b })),
-        });
+        stats.role = Some(RoleStats::Wire(WireStats {
+            wire: self.wire.counters.clone(),
+            unexpected_bodies: self.unexpected,
+            control_received: self.control_received,
+            cut: self.wire.cut().map(|c| CutStats {
+                a: c.a.clone(),
+                b: c.b.clone(),
+            }),
+        }));
     }
 
     fn started(&self) {
@@ -228,6 +240,7 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         timing: spec.timing,
         wire: Wire::new(spec.timing),
         fanout,
+        acker: Acker::new(node, Origin::Wire(spec.segment)),
         record,
         iface: iface(spec.segment),
         deliveries: Vec::new(),

@@ -6,6 +6,9 @@
 //! machine looks the shape up in the library this shell loaded at start, re-plugs the robot and
 //! says which modules to power on or off ([`WorldOutput::Power`]), which this shell sends as
 //! `Body::Power`. An unknown name is logged and counted; the world goes on.
+//!
+//! Every control sample is acknowledged on the ack channel to its sender: done, or refused
+//! with the reason (a body that is no world command; a reconfiguration the world refused).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -15,14 +18,17 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
-use bus::stats::ProcessStats;
-use bus::{Body, NodeId, Origin, SimTime};
-use world::{World, WorldInput, WorldOutput, WorldSetup};
+use bus::stats::{
+    FloorStats, IrRouting, LinkStats, PoseStats, ProcessStats, ReceptionStats, Reconfiguration,
+    RoleStats, ShapeStats, WorldStats,
+};
+use bus::{AckOutcome, Body, NodeId, Origin, Refusal, SimTime};
+use world::{ReconfigureError, World, WorldInput, WorldOutput, WorldSetup};
 
 use crate::clock::SimClock;
 use crate::context::Context;
 use crate::event_loop::{self, Shell};
-use crate::transport::{self, Receiver, Sender, Shape};
+use crate::transport::{self, Acker, Receiver, Sender, Shape};
 
 /// What the launcher tells the world process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -46,12 +52,12 @@ struct WorldShell {
     /// Each module's own IR channel (deliveries and power).
     ir_out: BTreeMap<NodeId, Sender>,
     out: Vec<WorldOutput>,
+    acker: Acker,
     control_received: u64,
 }
 
 impl Shell for WorldShell {
     type Inputs = WorldInputs;
-    const ROLE: &'static str = "world";
 
     fn listeners(inputs: &WorldInputs) -> Vec<&Listener<ipc::Service>> {
         vec![inputs.ir.listener(), inputs.ctl.listener()]
@@ -64,7 +70,7 @@ impl Shell for WorldShell {
 
     fn step(&mut self, now: SimTime, _: &SimClock, inputs: &WorldInputs) -> anyhow::Result<bool> {
         let _step = tracing::debug_span!("step").entered();
-        let (world, out) = (&mut self.world, &mut self.out);
+        let (world, out, acker) = (&mut self.world, &mut self.out, &mut self.acker);
         let controls_before = self.control_received;
         let control_received = &mut self.control_received;
         inputs.ctl.drain(|env| {
@@ -72,15 +78,30 @@ impl Shell for WorldShell {
                 Body::BoardCommand { byte } => WorldInput::BoardCommand(byte),
                 Body::Jammer { byte } => WorldInput::Jammer(byte),
                 Body::Fault(f) => WorldInput::Fault(f),
+                // Decoding checked the name is UTF-8.
                 Body::Reconfigure { name } => {
-                    WorldInput::Reconfigure(name.as_str().unwrap_or("<not UTF-8>").to_string())
+                    WorldInput::Reconfigure(name.as_str().unwrap_or_default().to_string())
                 }
-                _ => return,
+                _ => {
+                    acker.ack(&env, AckOutcome::Refused(Refusal::NotForMe));
+                    return;
+                }
             };
             tracing::info!(sim_s = now.as_secs_f64(), input = ?input, "control");
+            let first_new = out.len();
             world.handle(now, input, out);
+            // A reconfiguration says what came of it in its record; everything else is done.
+            let outcome = out[first_new..]
+                .iter()
+                .find_map(|o| match o {
+                    WorldOutput::Reconfigured(rec) => rec.error.as_ref().map(refusal),
+                    _ => None,
+                })
+                .map_or(AckOutcome::Done, AckOutcome::Refused);
+            acker.ack(&env, outcome);
             *control_received += 1;
         });
+        self.acker.flush(now.micros());
         inputs.ir.drain(|env| {
             let input = match (env.origin, env.body) {
                 (Origin::Node(from), Body::IrTx { ports, byte }) => {
@@ -144,8 +165,7 @@ impl Shell for WorldShell {
                 tx.notify()?;
             }
         }
-        // A control command is acknowledged at once through the stats file: the tool that sent
-        // it waits for that before it lets its publisher (and the sample) go.
+        // What a control changed (boards, a new shape) is in the stats at once for the views.
         Ok(self.control_received != controls_before)
     }
 
@@ -166,25 +186,87 @@ impl Shell for WorldShell {
         stats.decode_errors = rx.decode_errors;
         stats.rx_dropped = rx.dropped;
         stats.ir_tx = world.counters.ir_delivered;
-        let floor = world.floor().map(|f| {
-            serde_json::json!({
-                "pose": { "x": f.pose.x, "y": f.pose.y, "heading_deg": f.pose.heading_deg },
-                "board_command": f.board_byte().map(bus::catalog::ir_command::describe),
-                "jammer": f.jammer_byte().map(bus::catalog::ir_command::describe),
-                "bursts": f.bursts,
-                "reception": f.reception,
+        let c = &world.counters;
+        let reconfigurations: Vec<Reconfiguration> = world
+            .reconfigurations()
+            .iter()
+            .map(|r| Reconfiguration {
+                sim_s: r.sim_s,
+                name: r.name.clone(),
+                epoch: r.epoch,
+                node_ids: r.node_ids.clone(),
+                powered_on: r.powered_on.clone(),
+                powered_off: r.powered_off.clone(),
+                error: r.error.as_ref().map(|e| e.to_string()),
             })
-        });
-        let reconfigurations = world.reconfigurations();
-        stats.extra = serde_json::json!({
-            "ir": world.counters,
-            "floor": floor,
-            "control_received": self.control_received,
-            // The truth a discovered matrix is compared with.
-            "shape": world.shape().to_json(),
-            "reconfigurations": reconfigurations,
-            "reconfigure_errors": reconfigurations.iter().filter(|r| r.error.is_some()).count(),
-        });
+            .collect();
+        stats.role = Some(RoleStats::World(WorldStats {
+            ir: IrRouting {
+                ir_tx: c.ir_tx,
+                ir_delivered: c.ir_delivered,
+                ir_into_air: c.ir_into_air,
+                ir_lost_broken: c.ir_lost_broken,
+            },
+            floor: world.floor().map(|f| FloorStats {
+                pose: PoseStats {
+                    x: f.pose.x,
+                    y: f.pose.y,
+                    heading_deg: f.pose.heading_deg,
+                },
+                board_command: f.board_byte().map(bus::catalog::ir_command::describe),
+                jammer: f.jammer_byte().map(bus::catalog::ir_command::describe),
+                bursts: f.bursts,
+                reception: f
+                    .reception
+                    .iter()
+                    .map(|(n, r)| {
+                        let r = ReceptionStats {
+                            correct: r.correct,
+                            misread: r.misread,
+                            missed: r.missed,
+                        };
+                        (*n, r)
+                    })
+                    .collect(),
+            }),
+            control_received: self.control_received,
+            shape: shape_stats(world.shape()),
+            reconfigure_errors: reconfigurations
+                .iter()
+                .filter(|r| r.error.is_some())
+                .count(),
+            reconfigurations,
+        }));
+    }
+}
+
+/// Why the world refused a reconfiguration, as its ack says it.
+fn refusal(e: &ReconfigureError) -> Refusal {
+    let small = |n: usize| u16::try_from(n).unwrap_or(u16::MAX);
+    match e {
+        ReconfigureError::Unknown(_) => Refusal::UnknownConfiguration,
+        ReconfigureError::NoLibrary(_) => Refusal::NoLibrary,
+        ReconfigureError::TooLarge { needs, pool, .. } => Refusal::TooLarge {
+            needs: small(*needs),
+            pool: small(*pool),
+        },
+    }
+}
+
+/// The physical shape as the stats file gives it.
+fn shape_stats(shape: &world::Shape) -> ShapeStats {
+    let (plugged, rows) = shape.matrix_by_node_id();
+    ShapeStats {
+        name: shape.name.clone(),
+        epoch: shape.epoch,
+        node_ids: shape.node_ids.clone(),
+        plugged,
+        matrix_by_node_id: rows,
+        links: shape
+            .links
+            .iter()
+            .map(|l| LinkStats { a: l.a, b: l.b })
+            .collect(),
     }
 }
 
@@ -221,6 +303,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         world,
         ir_out,
         out: Vec::new(),
+        acker: Acker::new(node, Origin::World),
         control_received: 0,
     };
     event_loop::run(&mut spec.ctx, inputs, shell)

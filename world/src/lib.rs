@@ -97,7 +97,7 @@ pub enum WorldOutput {
 }
 
 /// One reconfiguration the world was asked for, for logs and stats.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ReconfigureRecord {
     pub sim_s: f64,
     pub name: String,
@@ -106,7 +106,8 @@ pub struct ReconfigureRecord {
     pub node_ids: Vec<NodeId>,
     pub powered_on: Vec<NodeId>,
     pub powered_off: Vec<NodeId>,
-    pub error: Option<String>,
+    /// Why it was refused (typed: the world's shell acknowledges the request with it).
+    pub error: Option<ReconfigureError>,
 }
 
 /// Counters of the world's IR routing.
@@ -293,7 +294,7 @@ impl World {
                 rec.epoch = Some(self.shape.epoch);
                 rec.node_ids = self.shape.node_ids.clone();
             }
-            Err(e) => rec.error = Some(e.to_string()),
+            Err(e) => rec.error = Some(e),
         }
         self.reconfigurations.push(rec.clone());
         out.push(WorldOutput::Reconfigured(rec));
@@ -503,14 +504,7 @@ mod tests {
         };
         assert_eq!(rec.epoch, None);
         assert_eq!(rec.sim_s, 2.0);
-        assert_eq!(
-            rec.error.as_deref(),
-            Some(
-                ReconfigureError::NoLibrary("Tee".into())
-                    .to_string()
-                    .as_str()
-            )
-        );
+        assert_eq!(rec.error, Some(ReconfigureError::NoLibrary("Tee".into())));
         assert_eq!(w.shape().epoch, 0);
         assert_eq!(w.shape().links.len(), 2);
         assert_eq!(w.reconfigurations(), std::slice::from_ref(rec));

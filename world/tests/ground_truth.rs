@@ -259,7 +259,7 @@ fn reconfiguration_replaces_the_truth_and_plugs_spares() {
     let (power, rec) = reconfigure(&mut w, "NoSuchShape");
     assert!(power.is_empty());
     assert_eq!(rec.epoch, None);
-    assert!(rec.error.unwrap().contains("NoSuchShape"));
+    assert!(rec.error.unwrap().to_string().contains("NoSuchShape"));
     assert_eq!(
         w.shape().epoch,
         2,

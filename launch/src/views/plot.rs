@@ -160,7 +160,7 @@ pub fn gather(dir: &RunDir) -> Result<PlotData, String> {
         .or_else(|| {
             dir.stats(ProcessName::Submodule(0))
                 .ok()
-                .and_then(|s| s.extra.get("recognition").cloned())
+                .and_then(|s| serde_json::to_value(&s.submodule()?.recognition).ok())
         });
     d.shape = super::shape::ShapeData::from_entries(&Recognition::list(entries.as_ref()));
     d.rows = rows;

@@ -105,32 +105,25 @@ pub struct Model {
 }
 
 /// What a robot process is doing when it has no IR decision: the controller's phase and
-/// last recognised shape, a module's downloaded gait or that it is unplugged. These live in
-/// the free-form `extra` of the stats (the per-role part not typed yet).
+/// last recognised shape, a module's downloaded gait or that it is unplugged (the role parts
+/// of the stats).
 fn robot_state(stats: &ProcessStats) -> Option<String> {
-    let extra = &stats.extra;
-    if let Some(phase) = extra.get("phase").and_then(|p| p.as_str()) {
-        let shape = super::shape::Recognition::list(extra.get("recognition"))
+    if let Some(sub) = stats.submodule() {
+        let entries = serde_json::to_value(&sub.recognition).ok();
+        let shape = super::shape::Recognition::list(entries.as_ref())
             .last()
             .map(|r| r.outcome());
         return Some(match shape {
-            Some(s) => format!("{s} ({phase})"),
-            None => phase.to_string(),
+            Some(s) => format!("{s} ({})", sub.phase),
+            None => sub.phase.clone(),
         });
     }
-    if extra.get("powered") == Some(&serde_json::Value::Bool(false)) {
+    let module = stats.module()?;
+    if !module.powered {
         return Some("unplugged".into());
     }
-    let gait = extra.get("gait")?;
-    gait.get("playing")
-        .and_then(|p| p.as_bool())
-        .filter(|p| *p)
-        .map(|_| {
-            format!(
-                "gait {}",
-                gait.get("number").unwrap_or(&serde_json::Value::Null)
-            )
-        })
+    let gait = module.gait.as_ref()?;
+    gait.playing.then(|| format!("gait {}", gait.number))
 }
 
 fn cpu_ticks(pid: u32) -> Option<(char, u64)> {
@@ -260,12 +253,8 @@ impl Model {
             let wire = super::segment_of_bus(name)
                 .and_then(|seg| self.dir.stats(ProcessName::Wire(seg)).ok())
                 .unwrap_or_default();
-            // The wire's own counters are in the free-form part of its stats.
-            let w = wire.extra.get("wire");
-            let counter = |k: &str| w.and_then(|w| w.get(k)).and_then(|v| v.as_u64());
-            let crc = ["crc_errors", "error_frames", "corrupted"]
-                .iter()
-                .find_map(|k| counter(k));
+            // The wire's own counters are in the wire's part of its stats.
+            let w = wire.wire().map(|w| &w.wire);
             // Frames per sim second, over the last sim second.
             let rate = if live { tail.recent.len() as f64 } else { 0.0 };
             buses.push(BusRow {
@@ -273,8 +262,8 @@ impl Model {
                 frames_per_s: rate,
                 frames: tail.frames,
                 drops: wire.rx_dropped + module_drops,
-                decode_errors: wire.decode_errors + counter("decode_errors").unwrap_or(0),
-                crc_errors: crc,
+                decode_errors: wire.decode_errors + w.map_or(0, |w| w.decode_errors),
+                crc_errors: w.map(|w| w.crc_errors),
             });
         }
         Snapshot {
