@@ -650,3 +650,121 @@ impl DeadlineTimer {
         unsafe { self.fd.native_handle() }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::{AckOutcome, Refusal};
+
+    /// A prefix of this test's own (nothing of another run or test is visible), whose files
+    /// in `/dev/shm` are removed when the guard drops, also when the test fails. Declared
+    /// first in a test, so it drops after the nodes.
+    struct Prefix(String);
+
+    impl Drop for Prefix {
+        fn drop(&mut self) {
+            for e in std::fs::read_dir("/dev/shm")
+                .into_iter()
+                .flatten()
+                .flatten()
+            {
+                if e.file_name().to_string_lossy().starts_with(&self.0) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    fn prefix(test: &str) -> Prefix {
+        Prefix(format!("ckbot_t_{test}_{}_", std::process::id()))
+    }
+
+    #[test]
+    fn a_control_sample_is_acknowledged_to_its_sender_by_origin_and_sequence() {
+        let guard = prefix("ack");
+        let prefix = guard.0.as_str();
+        let tool = Origin::Tool(7);
+        let tool_node = create_node(prefix, "tool").unwrap();
+        // Subscribed before anything is sent, as the tools do.
+        let mut acks = AckReceiver::open(&tool_node).unwrap();
+        let mut ctl = Sender::open(&tool_node, &world_ctl(), Shape::ManyToOne, tool).unwrap();
+
+        let world_node = create_node(prefix, "world").unwrap();
+        let inbox = Receiver::open(&world_node, &world_ctl(), Shape::ManyToOne).unwrap();
+        let mut acker = Acker::new(world_node, Origin::World);
+
+        let first = ctl.publish(1, Body::BoardCommand { byte: 0x11 }).unwrap();
+        let second = ctl.publish(2, Body::Jammer { byte: None }).unwrap();
+        ctl.notify().unwrap();
+        assert_eq!(second, first + 1);
+        let mut taken = Vec::new();
+        inbox.drain(|env| taken.push(env));
+        assert_eq!(taken.len(), 2);
+        assert_eq!(acker.sent(), 0, "no ack port before the first ack");
+        acker.ack(&taken[1], AckOutcome::Refused(Refusal::NotForMe));
+        acker.ack(&taken[0], AckOutcome::Done);
+        acker.flush(3);
+        assert_eq!(acker.sent(), 2);
+
+        let soon = Instant::now() + Duration::from_secs(5);
+        assert_eq!(
+            acks.wait_for(Origin::World, tool, first, soon),
+            Some(AckOutcome::Done)
+        );
+        // The other ack arrived in the same batch and was kept for this call.
+        assert_eq!(
+            acks.wait_for(Origin::World, tool, second, soon),
+            Some(AckOutcome::Refused(Refusal::NotForMe))
+        );
+        // Another process's ack of the same number, or an ack to another sender, is not it.
+        let started = Instant::now();
+        let brief = started + Duration::from_millis(100);
+        assert_eq!(acks.wait_for(Origin::Node(1), tool, first, brief), None);
+        assert_eq!(
+            acks.wait_for(Origin::World, Origin::Launcher, first, brief),
+            None
+        );
+        assert!(
+            started.elapsed() >= Duration::from_millis(100),
+            "waited to the deadline"
+        );
+    }
+
+    #[test]
+    fn a_waiter_blocks_until_an_ack_sent_later_arrives() {
+        let guard = prefix("late");
+        let node = create_node(&guard.0, "tool").unwrap();
+        let mut acks = AckReceiver::open(&node).unwrap();
+        let sender = std::thread::spawn({
+            let prefix = guard.0.clone();
+            move || {
+                let node = create_node(&prefix, "module").unwrap();
+                let mut acker = Acker::new(node, Origin::Node(0x12));
+                std::thread::sleep(Duration::from_millis(150));
+                let env = Envelope {
+                    origin: Origin::Launcher,
+                    seq: 9,
+                    sim_us: 0,
+                    body: Body::Fault(bus::FaultCmd::Heal),
+                };
+                acker.ack(&env, AckOutcome::Done);
+                acker.flush(0);
+                // Kept alive until the waiter has read it.
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        });
+        let started = Instant::now();
+        let got = acks.wait_for(
+            Origin::Node(0x12),
+            Origin::Launcher,
+            9,
+            started + Duration::from_secs(5),
+        );
+        assert_eq!(got, Some(AckOutcome::Done));
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "woken, not timed out"
+        );
+        sender.join().unwrap();
+    }
+}

@@ -2,10 +2,18 @@
 //! with a deadline (never fixed sleeps), reading a run's files, and cleaning `/dev/shm`.
 //! Robot runs (issue 7): the vendored `.ckbot` files, the controller's recognition entries, the
 //! modules' downloaded gait columns and the world's truth, read from the stats files.
+//!
+//! A run's files are read through the launcher's typed API ([`launch::rundir::RunDir`]) and
+//! processes are named by [`ProcessName`]: a test never spells `module-0x12` or parses
+//! `processes.json` itself. Stats come back as JSON (`s["decision"]`, `s["shape"]["plugged"]`)
+//! because that file is what users and scripts read; the names are [`bus::stats`]'s.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
+
+pub use bus::ProcessName;
+pub use launch::rundir::{ProcessRow, ProcessState, ProcessesFile};
 
 /// A fresh run folder for one test (`ckbot-e2e-<test>-<random>` in the temp dir).
 ///
@@ -53,7 +61,7 @@ impl AsRef<std::ffi::OsStr> for RunDir {
 impl Drop for RunDir {
     fn drop(&mut self) {
         let mut prefixes: Vec<String> = processes(self.path())
-            .and_then(|v| v["prefix"].as_str().map(str::to_string))
+            .map(|p| p.prefix)
             .into_iter()
             .collect();
         for pid in processes_with_arg(self.path()) {
@@ -187,20 +195,26 @@ pub fn spawn_launch(exe: &str, scenario: &str, dir: &Path, extra: &[&str]) -> Ch
         .expect("start ckbot launch")
 }
 
-/// `processes.json` of a run, once it exists.
-pub fn processes(dir: &Path) -> Option<serde_json::Value> {
-    let text = std::fs::read_to_string(dir.join("processes.json")).ok()?;
-    serde_json::from_str(&text).ok()
+/// A run folder through the launcher's typed API.
+fn typed(dir: &Path) -> Option<launch::rundir::RunDir> {
+    launch::rundir::RunDir::open(dir).ok()
+}
+
+/// `processes.json` of a run, once it exists (and parses).
+pub fn processes(dir: &Path) -> Option<ProcessesFile> {
+    typed(dir)?.processes().ok()
+}
+
+/// The launcher's row of one process, once `processes.json` exists.
+pub fn process_row(dir: &Path, name: ProcessName) -> Option<ProcessRow> {
+    processes(dir)?.row(name).cloned()
 }
 
 /// Pids of the run's children as the launcher last wrote them.
 pub fn child_pids(dir: &Path) -> Vec<u32> {
     processes(dir)
-        .and_then(|v| v["processes"].as_array().cloned())
+        .map(|p| p.processes.iter().filter_map(|r| r.pid).collect())
         .unwrap_or_default()
-        .iter()
-        .filter_map(|p| p["pid"].as_u64().map(|p| p as u32))
-        .collect()
 }
 
 /// Whether a pid is a live (non-zombie) process.
@@ -217,26 +231,20 @@ pub fn alive(pid: u32) -> bool {
     }
 }
 
-/// Stats file of one process of a run.
-pub fn stats(dir: &Path, name: &str) -> Option<serde_json::Value> {
-    let text = std::fs::read_to_string(dir.join("stats").join(format!("{name}.json"))).ok()?;
+/// Stats file of one process of a run, as the JSON users read (the common counters and the
+/// role's own part side by side: `s["live_nodes"]`, `s["lie"]`, `s["shape"]`).
+pub fn stats(dir: &Path, name: ProcessName) -> Option<serde_json::Value> {
+    let text = std::fs::read_to_string(typed(dir)?.stats_path(name)).ok()?;
     serde_json::from_str(&text).ok()
 }
 
-/// Waits until every module named in processes.json reports `expected` as its live list.
+/// Waits until every module of `expected` reports `expected` as its live list.
 pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
     wait_for(timeout, || {
         expected.iter().all(|id| {
-            stats(dir, &format!("module-{id:#04x}"))
-                .and_then(|s| s["live_nodes"].as_array().cloned())
-                .map(|l| {
-                    l.iter()
-                        .filter_map(|v| v.as_u64())
-                        .map(|v| v as u8)
-                        .collect::<Vec<_>>()
-                        == expected
-                })
-                .unwrap_or(false)
+            typed(dir)
+                .and_then(|r| r.stats(ProcessName::Module(*id)).ok())
+                .is_some_and(|s| s.live_nodes == expected)
         })
     })
 }
@@ -292,10 +300,7 @@ pub fn stop_launcher(child: Child) -> serde_json::Value {
 
 /// The iceoryx2 prefix of a run, from its processes.json.
 pub fn run_prefix(dir: &Path) -> String {
-    processes(dir).expect("processes.json")["prefix"]
-        .as_str()
-        .expect("prefix")
-        .to_string()
+    processes(dir).expect("processes.json").prefix
 }
 
 /// The vendored `.ckbot` configurations (the recognition library, inside the repository).
@@ -310,20 +315,20 @@ pub fn ckbot_testdata() -> PathBuf {
 
 /// The recognition entries (one per discovery) the submodule controller of a run reports.
 pub fn recognition_entries(dir: &Path) -> Vec<serde_json::Value> {
-    stats(dir, "submodule-0")
-        .and_then(|s| s["extra"]["recognition"].as_array().cloned())
+    stats(dir, ProcessName::Submodule(0))
+        .and_then(|s| s["recognition"].as_array().cloned())
         .unwrap_or_default()
 }
 
-/// The world's truth (`extra.shape`: name, epoch, node_ids, plugged, matrix_by_node_id, links).
+/// The world's truth (`shape`: name, epoch, node_ids, plugged, matrix_by_node_id, links).
 pub fn world_shape(dir: &Path) -> Option<serde_json::Value> {
-    stats(dir, "world").map(|s| s["extra"]["shape"].clone())
+    stats(dir, ProcessName::World).map(|s| s["shape"].clone())
 }
 
-/// Each module's downloaded gait (`extra.gait` of its stats; null before a download).
+/// Each module's downloaded gait (`gait` of its stats; null before a download).
 pub fn module_gait(dir: &Path, node: u8) -> serde_json::Value {
-    stats(dir, &format!("module-{node:#04x}"))
-        .map(|s| s["extra"]["gait"].clone())
+    stats(dir, ProcessName::Module(node))
+        .map(|s| s["gait"].clone())
         .unwrap_or(serde_json::Value::Null)
 }
 

@@ -72,7 +72,7 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     // samples go with it (as frames on a CAN bus whose sender lost power mid-frame would).
     let counted = wait_for(Duration::from_secs(20), || {
         CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, &format!("module-{id:#04x}"))
+            stats(&dir, ProcessName::Module(*id))
                 .is_some_and(|s| s["decode_errors"].as_u64() == Some(invalid))
         })
     });
@@ -140,7 +140,7 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     .unwrap();
     ir.notify().unwrap();
     let arrived = wait_for(Duration::from_secs(20), || {
-        stats(&dir, "module-0x31").is_some_and(|s| s["ir_rx"] == 1)
+        stats(&dir, ProcessName::Module(0x31)).is_some_and(|s| s["ir_rx"] == 1)
     });
     assert!(arrived, "leg-fl-1 received the byte");
     // The world delivered it to port 1 of 0x31 (its debug log names every delivery); the
@@ -160,8 +160,11 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
         "{f}"
     );
     // Give any stray delivery a chance to show, then check nobody else heard it.
-    assert!(wait_for(Duration::from_secs(3), || stats(&dir, "world")
-        .is_some_and(|s| s["extra"]["ir"]["ir_tx"] == 1)));
+    assert!(wait_for(Duration::from_secs(3), || stats(
+        &dir,
+        ProcessName::World
+    )
+    .is_some_and(|s| s["ir"]["ir_tx"] == 1)));
     let s = stop_launcher(child);
     for m in s["modules"].as_array().unwrap() {
         let want = if m["node_id"] == 0x31 { 1 } else { 0 };
@@ -206,7 +209,7 @@ fn a_wire_killed_and_restarted_resumes_the_segment() {
     // During the silence every module marks its peers dead...
     let alone = wait_for(Duration::from_secs(30), || {
         CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, &format!("module-{id:#04x}"))
+            stats(&dir, ProcessName::Module(*id))
                 .is_some_and(|s| s["live_nodes"].as_array().map(|l| l.len()) == Some(1))
         })
     });

@@ -28,7 +28,7 @@ fn chaos(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
 }
 
 fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
-    stats(dir, &format!("module-{id:#04x}")).expect("module stats")
+    stats(dir, ProcessName::Module(id)).expect("module stats")
 }
 
 fn prefix_of(s: &serde_json::Value) -> String {
@@ -56,13 +56,9 @@ fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_de
     let crc: u64 = CATERPILLAR_IDS
         .iter()
         .filter(|id| **id != 0x12)
-        .map(|id| {
-            module_stats(&dir, *id)["extra"]["crc_errors"]
-                .as_u64()
-                .unwrap()
-        })
+        .map(|id| module_stats(&dir, *id)["crc_errors"].as_u64().unwrap())
         .sum();
-    let corrupted = module_stats(&dir, 0x12)["extra"]["fault_corrupted"]
+    let corrupted = module_stats(&dir, 0x12)["fault_corrupted"]
         .as_u64()
         .unwrap();
     assert!(corrupted > 0, "0x12 corrupted frames");
@@ -105,11 +101,8 @@ fn the_coordinator_killed_mid_walk_hands_over_and_rejoins_on_restart_with_the_de
     ));
     // 0x17 (next-lowest) took over the Go sync, then handed it back to the restarted 0x12.
     let m17 = module_stats(&dir, 0x17);
-    assert!(
-        m17["extra"]["coordinator_changes"].as_u64().unwrap() >= 2,
-        "{m17}"
-    );
-    assert!(m17["extra"]["go_sent"].as_u64().unwrap() > 0, "{m17}");
+    assert!(m17["coordinator_changes"].as_u64().unwrap() >= 2, "{m17}");
+    assert!(m17["go_sent"].as_u64().unwrap() > 0, "{m17}");
     for id in CATERPILLAR_IDS {
         let st = module_stats(&dir, id);
         assert_eq!(st["decision"], "walk", "{id:#04x} walks: {st}");
@@ -172,7 +165,7 @@ fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
         assert_eq!(code, Some(0), "{out} {err}");
     }
     assert!(wait_for(Duration::from_secs(30), || {
-        module_stats(&dir, 0x21)["extra"]["lie"] == "turn-right"
+        module_stats(&dir, 0x21)["lie"] == "turn-right"
     }));
     let (code, _, err) = chaos(&dir, &["pause", "0x17"]);
     assert_eq!(code, Some(0), "{err}");
@@ -186,7 +179,7 @@ fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
     let (code, _, err) = chaos(&dir, &["heal"]);
     assert_eq!(code, Some(0), "{err}");
     assert!(wait_for(Duration::from_secs(30), || {
-        module_stats(&dir, 0x21)["extra"]["lie"].is_null()
+        module_stats(&dir, 0x21)["lie"].is_null()
     }));
     let s = summary_of(child);
     let faults = s["faults"].as_array().unwrap();
@@ -242,10 +235,7 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     }));
     let pids = child_pids(&dir);
     assert!(pids.len() >= 9, "{pids:?}");
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = finish(child, Duration::from_secs(5));
     assert!(
@@ -374,7 +364,7 @@ fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_
     // Alone, the coordinator withholds Go: nobody walks on a stale decision.
     assert!(
         wait_for(Duration::from_secs(30), || {
-            module_stats(&dir, 0x12)["extra"]["go_withheld"]
+            module_stats(&dir, 0x12)["go_withheld"]
                 .as_u64()
                 .unwrap_or(0)
                 > 0
@@ -501,8 +491,8 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     assert!(restarted > 0, "kills were restarted");
     // Every module, restarted or not, is back in everyone's membership at the end.
     for m in modules {
-        let name = format!("module-{:#04x}", m["node_id"].as_u64().unwrap());
-        let st = stats(&dir, &name).unwrap();
+        let name = ProcessName::Module(m["node_id"].as_u64().unwrap() as u8);
+        let st = stats(&dir, name).unwrap();
         assert_eq!(
             st["live_nodes"].as_array().unwrap().len(),
             16,
@@ -607,13 +597,13 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
                 .zip(&before)
                 .all(|(a, b)| a.unwrap_or(0) > b.unwrap_or(0))
     }));
-    let wire = stats(&dir, "wire-can0").expect("wire stats");
+    let wire = stats(&dir, ProcessName::Wire(0)).expect("wire stats");
     let s = summary_of(child);
     assert!(
-        wire["extra"]["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
+        wire["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
         "the wire kept frames from the other side: {wire}"
     );
-    assert!(wire["extra"]["cut"].is_null(), "healed: {wire}");
+    assert!(wire["cut"].is_null(), "healed: {wire}");
     let actions: Vec<&str> = s["faults"]
         .as_array()
         .unwrap()

@@ -41,11 +41,11 @@ fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_column
     let walk = GaitLibrary::chain(7).gaits[&bus::catalog::ir_command::WALK].clone();
     let mut goals = Vec::new();
     for (i, id) in CATERPILLAR_IDS.iter().enumerate() {
-        let st = stats(&dir, &format!("module-{id:#04x}")).unwrap();
+        let st = stats(&dir, ProcessName::Module(*id)).unwrap();
         assert_eq!(st["decision"], "walk");
         assert_eq!(st["virtual_id"], i as u64 + 1);
         let step = st["gait_step"].as_u64().expect("a gait step") as u16;
-        let goal = st["extra"]["servo_goal"].as_i64().unwrap() as i16;
+        let goal = st["servo_goal"].as_i64().unwrap() as i16;
         assert_eq!(
             Some(goal),
             walk.angle(step, i as u8 + 1),
@@ -109,7 +109,7 @@ fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
         assert_eq!(m["alive_at_end"], true);
     }
     for id in QUADRUPED_IDS {
-        let st = stats(&dir, &format!("module-{id:#04x}")).unwrap();
+        let st = stats(&dir, ProcessName::Module(id)).unwrap();
         let cmds: Vec<&str> = st["decisions"]
             .as_array()
             .unwrap()
@@ -146,7 +146,7 @@ fn ckbot_broadcast_commands_a_live_run() {
     );
     let decided = wait_for(Duration::from_secs(60), || {
         CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, &format!("module-{id:#04x}")).is_some_and(|s| s["decision"] == "turn-left")
+            stats(&dir, ProcessName::Module(*id)).is_some_and(|s| s["decision"] == "turn-left")
         })
     });
     assert!(decided, "every module decided turn-left");
@@ -200,8 +200,8 @@ fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
     );
     let mut vectors = 0;
     for id in CATERPILLAR_IDS {
-        let st = stats(&dir, &format!("module-{id:#04x}")).expect("stats");
-        vectors += st["extra"]["vectors_sent"].as_u64().unwrap();
+        let st = stats(&dir, ProcessName::Module(id)).expect("stats");
+        vectors += st["vectors_sent"].as_u64().unwrap();
         if liars.contains(&id) {
             continue;
         }

@@ -3,8 +3,8 @@
 //! IR talk/listen (Algorithm 1), recognises it and downloads each module its gait column.
 //!
 //! What is checked against what: the controller's entries (`submodule-0` stats, then
-//! `summary.json` `recognition`) against the world's truth (`world` stats `extra.shape`, then
-//! `summary.json` `shape`), and every module's downloaded column (`extra.gait`) against the
+//! `summary.json` `recognition`) against the world's truth (`world` stats `shape`, then
+//! `summary.json` `shape`), and every module's downloaded column (`gait`) against the
 //! column the library gait gives it through the reported mapping, computed here independently
 //! with `recognition::Library::remapped_gait`.
 //!
@@ -444,10 +444,10 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
     // Watch the joints for 5 s sim after the verdict: no module moves.
     let ids = bytes_of(&world_shape(&dir).unwrap_or_default()["plugged"]);
     let position =
-        |id: u8| stats(&dir, &format!("module-{id:#04x}")).map(|s| s["position_centideg"].clone());
+        |id: u8| stats(&dir, ProcessName::Module(id)).map(|s| s["position_centideg"].clone());
     let before: Vec<_> = ids.iter().map(|id| position(*id)).collect();
     let sim_now = || {
-        stats(&dir, "world")
+        stats(&dir, ProcessName::World)
             .and_then(|s| s["sim_s"].as_f64())
             .unwrap_or(0.0)
     };
@@ -586,7 +586,7 @@ fn a_controller_restarted_twice_and_a_rebooted_module_end_in_a_fresh_correct_rec
             String::from_utf8_lossy(&out.stderr)
         );
     };
-    let phase = || stats(&dir, "submodule-0").map(|s| s["extra"]["phase"].clone());
+    let phase = || stats(&dir, ProcessName::Submodule(0)).map(|s| s["phase"].clone());
     let count = || recognition_entries(&dir).len();
     // 1. The first discovery finishes; the controller is restarted after it ...
     let first = wait_for(Duration::from_secs(60), || count() == 1);

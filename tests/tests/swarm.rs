@@ -107,10 +107,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     );
     let pids = child_pids(&dir);
     assert_eq!(pids.len(), 9, "wire + world + 7 modules");
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     assert!(
         !shm_files(&prefix).is_empty(),
         "a live run has shared memory"
@@ -148,10 +145,7 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
         "caterpillar formed"
     );
     let pids = child_pids(&dir);
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     // SAFETY: killing the launcher we started.
     unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
     let _ = finish(child, Duration::from_secs(5));

@@ -70,13 +70,8 @@ fn finished_run() -> &'static Path {
     })
 }
 
-fn process_names(dir: &Path) -> Vec<String> {
-    processes(dir).unwrap()["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["name"].as_str().unwrap().to_string())
-        .collect()
+fn process_names(dir: &Path) -> Vec<ProcessName> {
+    processes(dir).unwrap().names()
 }
 
 #[test]
@@ -85,7 +80,7 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
     let names = process_names(dir);
     assert_eq!(names.len(), 9);
     let mut events = 0;
-    for name in &names {
+    for &name in &names {
         let path = dir.join("logs").join(format!("{name}.jsonl"));
         let text = std::fs::read_to_string(&path).unwrap();
         let lines = json_lines(&text);
@@ -97,11 +92,10 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
             ] {
                 assert!(l.get(key).is_some(), "{name}: line lacks {key}: {l}");
             }
-            assert_eq!(l["name"], name.as_str());
+            assert_eq!(l["name"], name.to_string());
             assert!(l["wall_us"].as_u64().unwrap() > 1_600_000_000_000_000);
-            if name.starts_with("module-") {
+            if let ProcessName::Module(id) = name {
                 assert_eq!(l["role"], "module");
-                let id = u8::from_str_radix(name.trim_start_matches("module-0x"), 16).unwrap();
                 assert_eq!(l["node"], id);
             } else {
                 assert!(l["node"].is_null());
@@ -110,7 +104,7 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
                 events += 1;
             }
         }
-        if name.starts_with("module-") || name.starts_with("wire-") {
+        if matches!(name, ProcessName::Module(_) | ProcessName::Wire(_)) {
             assert!(
                 lines
                     .iter()
@@ -249,7 +243,7 @@ fn python_can_reads_the_recorded_bus_frame_for_frame() {
         );
     }
     // And what the swarm sent: the wire delivered exactly these frames...
-    let wire = stats(dir, "wire-can0").unwrap();
+    let wire = stats(dir, ProcessName::Wire(0)).unwrap();
     assert_eq!(wire["frames_tx"].as_u64().unwrap() as usize, py.len());
     let seen = |id: u16, data: &str| py.iter().any(|p| p["id"] == id && p["data"] == data);
     for id in CATERPILLAR_IDS {
@@ -301,9 +295,9 @@ fn trace_has_a_track_per_process_monotonic_timestamps_and_the_faults() {
     }
     for name in process_names(dir) {
         let pid = *pid_of
-            .get(&name)
+            .get(&name.to_string())
             .unwrap_or_else(|| panic!("no track for {name}"));
-        if name.starts_with("module-") {
+        if matches!(name, ProcessName::Module(_)) {
             assert!(
                 events
                     .iter()
@@ -492,7 +486,7 @@ fn live_run_logs_follow_dump_follow_and_replay() {
     );
     // The modules received them too (unknown to the catalog, counted).
     assert!(wait_for(Duration::from_secs(10), || {
-        stats(&dir, "module-0x12")
+        stats(&dir, ProcessName::Module(0x12))
             .and_then(|s| s["unknown_messages"].as_u64())
             .is_some_and(|n| n >= 5)
     }));
@@ -650,7 +644,10 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     }
     // Rows follow processes.json: wire-can0, world, module-0x12, module-0x17 ...
     let names = process_names(&dir);
-    let idx = names.iter().position(|n| n == "module-0x17").unwrap();
+    let idx = names
+        .iter()
+        .position(|n| *n == ProcessName::Module(0x17))
+        .unwrap();
     let pid = child_pids(&dir)[idx];
     for _ in 0..idx {
         tmux(&socket, &["send-keys", "-t", "top", "Down"]);
@@ -676,18 +673,11 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     // `r` on the killed row: the launcher starts it again with the same identity.
     tmux(&socket, &["send-keys", "-t", "top", "r"]);
     let restarted = wait_for(Duration::from_secs(15), || {
-        processes(&dir)
-            .and_then(|v| v["processes"].as_array().cloned())
-            .unwrap_or_default()
-            .iter()
-            .find(|p| p["name"] == "module-0x17")
-            .is_some_and(|p| {
-                p["restarts"] == 1
-                    && p["state"] == "running"
-                    && p["pid"]
-                        .as_u64()
-                        .is_some_and(|n| n as u32 != pid && alive(n as u32))
-            })
+        process_row(&dir, ProcessName::Module(0x17)).is_some_and(|p| {
+            p.restarts == 1
+                && p.state == ProcessState::Running
+                && p.pid.is_some_and(|n| n != pid && alive(n))
+        })
     });
     let rejoined = wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
     // top appends its own lines and the launcher its restart line, each in its own process:
