@@ -16,7 +16,7 @@
 //! the views and the tests; they name no actor crate's types, so a reader needs only `bus`.
 
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use crate::NodeId;
@@ -63,8 +63,20 @@ pub struct ProcessStats {
     pub decisions: Vec<DecisionStat>,
     /// The role's own part (and the `role` tag); `None` only before a process first wrote
     /// its stats (a reader's default for a missing file).
-    #[serde(flatten)]
+    #[serde(flatten, deserialize_with = "role_part")]
     pub role: Option<RoleStats>,
+}
+
+/// Reads the flattened role part strictly: serde reads a flattened `Option` that fails to
+/// parse as `None`, which would make a malformed part look like a missing one.
+fn role_part<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<RoleStats>, D::Error> {
+    let rest = serde_json::Value::deserialize(d)?;
+    if rest.get("role").is_none() {
+        return Ok(None);
+    }
+    RoleStats::deserialize(&rest)
+        .map(Some)
+        .map_err(|e| serde::de::Error::custom(format!("role part: {e}")))
 }
 
 /// The part of the stats only one role has, tagged `"role": "wire" | "world" | "module" |
@@ -145,8 +157,9 @@ pub struct FloorStats {
     pub board_command: Option<String>,
     pub jammer: Option<String>,
     pub bursts: u64,
-    /// Per module, how the boards' bursts arrived.
-    pub reception: BTreeMap<NodeId, ReceptionStats>,
+    /// Per module (ascending id), how the boards' bursts arrived. A list, not a map keyed by
+    /// id: serde cannot read integer map keys back from a flattened part.
+    pub reception: Vec<ReceptionStats>,
 }
 
 /// The robot's pose on the floor.
@@ -160,6 +173,7 @@ pub struct PoseStats {
 /// Reception of the boards' bursts at one module.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ReceptionStats {
+    pub node: NodeId,
     /// Bursts in which at least one port got the byte right.
     pub correct: u64,
     /// Bursts in which a port got a wrong byte (and none the right one).
@@ -360,23 +374,9 @@ impl ProcessStats {
         std::fs::rename(tmp, path)
     }
 
-    /// Reads a stats file. A file whose role part does not parse is an error naming the
-    /// field (serde would otherwise read a flattened `Option` that fails as `None`).
     pub fn read_from(path: &Path) -> std::io::Result<Self> {
         let bytes = std::fs::read(path)?;
-        let value: serde_json::Value =
-            serde_json::from_slice(&bytes).map_err(std::io::Error::other)?;
-        let stats = ProcessStats::deserialize(&value).map_err(std::io::Error::other)?;
-        if stats.role.is_none()
-            && value.get("role").is_some()
-            && let Err(e) = RoleStats::deserialize(&value)
-        {
-            return Err(std::io::Error::other(format!(
-                "{}: role part: {e}",
-                path.display()
-            )));
-        }
-        Ok(stats)
+        serde_json::from_slice(&bytes).map_err(std::io::Error::other)
     }
 
     /// The wire's part, if this is a wire's stats.
@@ -437,6 +437,18 @@ mod tests {
                     ..Default::default()
                 }],
                 reconfigure_errors: 1,
+                floor: Some(FloorStats {
+                    pose: PoseStats {
+                        x: 0.25,
+                        ..Default::default()
+                    },
+                    reception: vec![ReceptionStats {
+                        node: 0x12,
+                        correct: 4,
+                        ..Default::default()
+                    }],
+                    ..Default::default()
+                }),
                 ..Default::default()
             })),
             ..Default::default()

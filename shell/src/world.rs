@@ -219,13 +219,11 @@ impl Shell for WorldShell {
                 reception: f
                     .reception
                     .iter()
-                    .map(|(n, r)| {
-                        let r = ReceptionStats {
-                            correct: r.correct,
-                            misread: r.misread,
-                            missed: r.missed,
-                        };
-                        (*n, r)
+                    .map(|(n, r)| ReceptionStats {
+                        node: *n,
+                        correct: r.correct,
+                        misread: r.misread,
+                        missed: r.missed,
                     })
                     .collect(),
             }),
