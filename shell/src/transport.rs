@@ -12,7 +12,19 @@
 //! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
 //! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
 //! * `ckbot/ctl/<id>`    launcher or `ckbot chaos` -> module `<id>` (its faults);
-//! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal).
+//! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal);
+//! * `ckbot/ack`         every process with a control channel -> the launcher and the tools:
+//!   one [`Body::Ack`] per control sample taken, naming the sample by its sender's origin and
+//!   sequence number, with what came of it ([`Acker`] sends, [`AckReceiver`] waits).
+//!
+//! Why an acknowledgement channel and not iceoryx2's request-response: the control channels
+//! stay the many-to-one publish-subscribe services every sender (launcher, tools, tests)
+//! already uses; iceoryx2 0.10's clients and servers cannot be attached to a WaitSet (only
+//! listeners can), so they would need an event service beside them anyway; and a response goes
+//! only to the client that sent the request, while here the launcher sends on a tool's behalf
+//! (`ckbot chaos`) and the tool, not the supervisor's loop, is the one that waits. One channel
+//! per run, few subscribers, and acks are rare (one per control sample), so every waiter
+//! seeing every ack costs nothing.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -24,7 +36,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use bus::envelope::{DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
+use bus::envelope::{AckOutcome, Body, DecodeError, Envelope, MAX_ENVELOPE_LEN, Origin};
 
 pub type IpcNode = Node<ipc::Service>;
 pub type IpcWaitSet = WaitSet<ipc::Service>;
@@ -101,6 +113,12 @@ pub fn world_ctl() -> String {
 /// Control of segment `segment`'s wire (launcher or `ckbot chaos` -> wire): cut and heal.
 pub fn wire_ctl(segment: u8) -> String {
     format!("ckbot/can{segment}/ctl")
+}
+
+/// Acknowledgements of control samples (every process with a control channel -> the launcher
+/// and the tools).
+pub fn acks() -> String {
+    "ckbot/ack".to_string()
 }
 
 /// The iceoryx2 config of a run: everything lives under `prefix`.
@@ -269,11 +287,8 @@ impl Sender {
     }
 
     /// Stamps origin and the next sequence number, then publishes (without waking anyone).
-    pub fn publish(
-        &mut self,
-        sim_us: u64,
-        body: bus::envelope::Body,
-    ) -> Result<(), TransportError> {
+    /// Returns the sequence number: the receiver's [`Body::Ack`] names the sample by it.
+    pub fn publish(&mut self, sim_us: u64, body: Body) -> Result<u32, TransportError> {
         self.seq = self.seq.wrapping_add(1);
         let env = Envelope {
             origin: self.origin,
@@ -283,7 +298,13 @@ impl Sender {
         };
         let mut buf = [0u8; MAX_ENVELOPE_LEN];
         let bytes = env.encode(&mut buf);
-        self.publish_raw(bytes)
+        self.publish_raw(bytes)?;
+        Ok(self.seq)
+    }
+
+    /// The origin this sender stamps.
+    pub fn origin(&self) -> Origin {
+        self.origin
     }
 
     /// Publishes raw bytes as they are (tests and fuzzing use this to inject garbage).
@@ -404,6 +425,135 @@ impl Receiver {
     }
 }
 
+/// The acknowledging end of a process with a control channel (a module, a wire, the world).
+///
+/// The shell queues one ack per control sample it took ([`Acker::ack`], from inside a drain)
+/// and sends them after the step ([`Acker::flush`]). The publisher is opened on the first ack,
+/// so a module that is never sent a control costs the swarm no extra port. An ack that cannot
+/// be sent is logged and dropped: the sender's wait times out, the process goes on.
+pub struct Acker {
+    node: IpcNode,
+    origin: Origin,
+    sender: Option<Sender>,
+    pending: Vec<(Origin, u32, AckOutcome)>,
+}
+
+impl Acker {
+    /// Takes the process's node, which the lazily opened publisher needs.
+    pub fn new(node: IpcNode, origin: Origin) -> Self {
+        Acker {
+            node,
+            origin,
+            sender: None,
+            pending: Vec::new(),
+        }
+    }
+
+    /// Queues the acknowledgement of control sample `env`.
+    pub fn ack(&mut self, env: &Envelope, outcome: AckOutcome) {
+        self.pending.push((env.origin, env.seq, outcome));
+    }
+
+    /// Acks sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sender.as_ref().map_or(0, |s| s.sent)
+    }
+
+    /// Sends the queued acks and wakes their receivers (once).
+    pub fn flush(&mut self, sim_us: u64) {
+        if self.pending.is_empty() {
+            return;
+        }
+        if self.sender.is_none() {
+            match Sender::open(&self.node, &acks(), Shape::ManyToOne, self.origin) {
+                Ok(s) => self.sender = Some(s),
+                Err(e) => {
+                    tracing::warn!(error = %e, dropped = self.pending.len(), "acks not sent");
+                    self.pending.clear();
+                    return;
+                }
+            }
+        }
+        let tx = self.sender.as_mut().expect("opened above");
+        for (to, seq, outcome) in self.pending.drain(..) {
+            if let Err(e) = tx.publish(sim_us, Body::Ack { to, seq, outcome }) {
+                tracing::warn!(error = %e, ?to, seq, "ack not sent");
+            }
+        }
+        if let Err(e) = tx.notify() {
+            tracing::warn!(error = %e, "ack wake-up not sent");
+        }
+    }
+}
+
+/// One acknowledgement as a waiter saw it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Ack {
+    /// The process that took the sample.
+    pub from: Origin,
+    /// The sample's sender and sequence number.
+    pub to: Origin,
+    pub seq: u32,
+    pub outcome: AckOutcome,
+}
+
+/// The waiting end of the acknowledgement channel (the launcher's, a tool's). Open it *before*
+/// sending the samples to wait for: an ack published while nobody subscribes is not kept.
+pub struct AckReceiver {
+    rx: Receiver,
+    seen: Vec<Ack>,
+}
+
+impl AckReceiver {
+    pub fn open(node: &IpcNode) -> Result<Self, TransportError> {
+        Ok(AckReceiver {
+            rx: Receiver::open(node, &acks(), Shape::ManyToOne)?,
+            seen: Vec::new(),
+        })
+    }
+
+    /// Waits until `from` acknowledges the sample `to` sent as `seq`, or until `deadline`
+    /// (`None`). Blocks on the channel's event between arrivals; acks for other samples that
+    /// arrive meanwhile are kept for later calls.
+    pub fn wait_for(
+        &mut self,
+        from: Origin,
+        to: Origin,
+        seq: u32,
+        deadline: Instant,
+    ) -> Option<AckOutcome> {
+        loop {
+            self.rx.drain(|env| {
+                if let Body::Ack { to, seq, outcome } = env.body {
+                    self.seen.push(Ack {
+                        from: env.origin,
+                        to,
+                        seq,
+                        outcome,
+                    });
+                }
+            });
+            if let Some(a) = self
+                .seen
+                .iter()
+                .find(|a| a.from == from && a.to == to && a.seq == seq)
+            {
+                return Some(a.outcome);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return None;
+            }
+            // Woken by the acker's notification; the drain above resets the event first, so an
+            // ack that lands between the drain and this wait still wakes it.
+            if let Err(e) = self.rx.listener().timed_wait(|_| {}, left) {
+                tracing::warn!(error = ?e, "waiting for acks failed");
+                std::thread::sleep(left.min(Duration::from_millis(20)));
+            }
+        }
+    }
+}
+
 /// Decodes outside the transport (for tools reading raw samples).
 pub fn decode(bytes: &[u8]) -> Result<Envelope, DecodeError> {
     Envelope::decode(bytes)
@@ -498,5 +648,123 @@ impl DeadlineTimer {
     fn raw(&self) -> i32 {
         // SAFETY: the descriptor stays owned by self.fd; we only borrow its number.
         unsafe { self.fd.native_handle() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::{AckOutcome, Refusal};
+
+    /// A prefix of this test's own (nothing of another run or test is visible), whose files
+    /// in `/dev/shm` are removed when the guard drops, also when the test fails. Declared
+    /// first in a test, so it drops after the nodes.
+    struct Prefix(String);
+
+    impl Drop for Prefix {
+        fn drop(&mut self) {
+            for e in std::fs::read_dir("/dev/shm")
+                .into_iter()
+                .flatten()
+                .flatten()
+            {
+                if e.file_name().to_string_lossy().starts_with(&self.0) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    fn prefix(test: &str) -> Prefix {
+        Prefix(format!("ckbot_t_{test}_{}_", std::process::id()))
+    }
+
+    #[test]
+    fn a_control_sample_is_acknowledged_to_its_sender_by_origin_and_sequence() {
+        let guard = prefix("ack");
+        let prefix = guard.0.as_str();
+        let tool = Origin::Tool(7);
+        let tool_node = create_node(prefix, "tool").unwrap();
+        // Subscribed before anything is sent, as the tools do.
+        let mut acks = AckReceiver::open(&tool_node).unwrap();
+        let mut ctl = Sender::open(&tool_node, &world_ctl(), Shape::ManyToOne, tool).unwrap();
+
+        let world_node = create_node(prefix, "world").unwrap();
+        let inbox = Receiver::open(&world_node, &world_ctl(), Shape::ManyToOne).unwrap();
+        let mut acker = Acker::new(world_node, Origin::World);
+
+        let first = ctl.publish(1, Body::BoardCommand { byte: 0x11 }).unwrap();
+        let second = ctl.publish(2, Body::Jammer { byte: None }).unwrap();
+        ctl.notify().unwrap();
+        assert_eq!(second, first + 1);
+        let mut taken = Vec::new();
+        inbox.drain(|env| taken.push(env));
+        assert_eq!(taken.len(), 2);
+        assert_eq!(acker.sent(), 0, "no ack port before the first ack");
+        acker.ack(&taken[1], AckOutcome::Refused(Refusal::NotForMe));
+        acker.ack(&taken[0], AckOutcome::Done);
+        acker.flush(3);
+        assert_eq!(acker.sent(), 2);
+
+        let soon = Instant::now() + Duration::from_secs(5);
+        assert_eq!(
+            acks.wait_for(Origin::World, tool, first, soon),
+            Some(AckOutcome::Done)
+        );
+        // The other ack arrived in the same batch and was kept for this call.
+        assert_eq!(
+            acks.wait_for(Origin::World, tool, second, soon),
+            Some(AckOutcome::Refused(Refusal::NotForMe))
+        );
+        // Another process's ack of the same number, or an ack to another sender, is not it.
+        let started = Instant::now();
+        let brief = started + Duration::from_millis(100);
+        assert_eq!(acks.wait_for(Origin::Node(1), tool, first, brief), None);
+        assert_eq!(
+            acks.wait_for(Origin::World, Origin::Launcher, first, brief),
+            None
+        );
+        assert!(
+            started.elapsed() >= Duration::from_millis(100),
+            "waited to the deadline"
+        );
+    }
+
+    #[test]
+    fn a_waiter_blocks_until_an_ack_sent_later_arrives() {
+        let guard = prefix("late");
+        let node = create_node(&guard.0, "tool").unwrap();
+        let mut acks = AckReceiver::open(&node).unwrap();
+        let sender = std::thread::spawn({
+            let prefix = guard.0.clone();
+            move || {
+                let node = create_node(&prefix, "module").unwrap();
+                let mut acker = Acker::new(node, Origin::Node(0x12));
+                std::thread::sleep(Duration::from_millis(150));
+                let env = Envelope {
+                    origin: Origin::Launcher,
+                    seq: 9,
+                    sim_us: 0,
+                    body: Body::Fault(bus::FaultCmd::Heal),
+                };
+                acker.ack(&env, AckOutcome::Done);
+                acker.flush(0);
+                // Kept alive until the waiter has read it.
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        });
+        let started = Instant::now();
+        let got = acks.wait_for(
+            Origin::Node(0x12),
+            Origin::Launcher,
+            9,
+            started + Duration::from_secs(5),
+        );
+        assert_eq!(got, Some(AckOutcome::Done));
+        assert!(
+            started.elapsed() < Duration::from_secs(2),
+            "woken, not timed out"
+        );
+        sender.join().unwrap();
     }
 }

@@ -13,6 +13,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use launch::signal::{self, Signal};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -694,8 +695,7 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
     );
     assert!(took < Duration::from_secs(8), "the refusals took {took:?}");
     // SIGHUP (the terminal went away) stops the run as SIGTERM does.
-    // SAFETY: signalling the launcher this test started.
-    unsafe { libc::kill(child.id() as i32, libc::SIGHUP) };
+    signal::send(child.id(), Signal::Hangup).expect("SIGHUP to the launcher we started");
     let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
     assert_eq!(code, Some(0), "stderr: {stderr}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary on stdout");
@@ -791,8 +791,7 @@ fn sigkilled_run(dir: &Path) -> (String, u32) {
     let prefix = run_prefix(dir);
     let pids = child_pids(dir);
     let launcher = child.id();
-    // SAFETY: killing the launcher we started.
-    unsafe { libc::kill(launcher as i32, libc::SIGKILL) };
+    signal::send(launcher, Signal::Kill).expect("SIGKILL to the launcher we started");
     let _ = finish(child, Duration::from_secs(5));
     assert!(
         wait_for(Duration::from_secs(5), || pids.iter().all(|p| !alive(*p))),

@@ -29,7 +29,7 @@ fn chaos(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
 }
 
 fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
-    stats(dir, &format!("module-{id:#04x}")).expect("module stats")
+    stats(dir, ProcessName::Module(id)).expect("module stats")
 }
 
 /// Quadruped runs whose timing matters take turns: on a 2-core machine the cut test (speed 6)
@@ -64,13 +64,9 @@ fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_de
     let crc: u64 = CATERPILLAR_IDS
         .iter()
         .filter(|id| **id != 0x12)
-        .map(|id| {
-            module_stats(&dir, *id)["extra"]["crc_errors"]
-                .as_u64()
-                .unwrap()
-        })
+        .map(|id| module_stats(&dir, *id)["crc_errors"].as_u64().unwrap())
         .sum();
-    let corrupted = module_stats(&dir, 0x12)["extra"]["fault_corrupted"]
+    let corrupted = module_stats(&dir, 0x12)["fault_corrupted"]
         .as_u64()
         .unwrap();
     assert!(corrupted > 0, "0x12 corrupted frames");
@@ -113,11 +109,8 @@ fn the_coordinator_killed_mid_walk_hands_over_and_rejoins_on_restart_with_the_de
     ));
     // 0x17 (next-lowest) took over the Go sync, then handed it back to the restarted 0x12.
     let m17 = module_stats(&dir, 0x17);
-    assert!(
-        m17["extra"]["coordinator_changes"].as_u64().unwrap() >= 2,
-        "{m17}"
-    );
-    assert!(m17["extra"]["go_sent"].as_u64().unwrap() > 0, "{m17}");
+    assert!(m17["coordinator_changes"].as_u64().unwrap() >= 2, "{m17}");
+    assert!(m17["go_sent"].as_u64().unwrap() > 0, "{m17}");
     for id in CATERPILLAR_IDS {
         let st = module_stats(&dir, id);
         assert_eq!(st["decision"], "walk", "{id:#04x} walks: {st}");
@@ -180,7 +173,7 @@ fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
         assert_eq!(code, Some(0), "{out} {err}");
     }
     assert!(wait_for(Duration::from_secs(30), || {
-        module_stats(&dir, 0x21)["extra"]["lie"] == "turn-right"
+        module_stats(&dir, 0x21)["lie"] == "turn-right"
     }));
     let (code, _, err) = chaos(&dir, &["pause", "0x17"]);
     assert_eq!(code, Some(0), "{err}");
@@ -194,7 +187,7 @@ fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
     let (code, _, err) = chaos(&dir, &["heal"]);
     assert_eq!(code, Some(0), "{err}");
     assert!(wait_for(Duration::from_secs(30), || {
-        module_stats(&dir, 0x21)["extra"]["lie"].is_null()
+        module_stats(&dir, 0x21)["lie"].is_null()
     }));
     let s = summary_of(child);
     let faults = s["faults"].as_array().unwrap();
@@ -250,10 +243,7 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     }));
     let pids = child_pids(&dir);
     assert!(pids.len() >= 9, "{pids:?}");
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     signal::send(child.id(), Signal::Kill).expect("SIGKILL to the launcher we started");
     let _ = finish(child, Duration::from_secs(5));
     assert!(
@@ -382,7 +372,7 @@ fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_
     // Alone, the coordinator withholds Go: nobody walks on a stale decision.
     assert!(
         wait_for(Duration::from_secs(30), || {
-            module_stats(&dir, 0x12)["extra"]["go_withheld"]
+            module_stats(&dir, 0x12)["go_withheld"]
                 .as_u64()
                 .unwrap_or(0)
                 > 0
@@ -509,8 +499,8 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     assert!(restarted > 0, "kills were restarted");
     // Every module, restarted or not, is back in everyone's membership at the end.
     for m in modules {
-        let name = format!("module-{:#04x}", m["node_id"].as_u64().unwrap());
-        let st = stats(&dir, &name).unwrap();
+        let name = ProcessName::Module(m["node_id"].as_u64().unwrap() as u8);
+        let st = stats(&dir, name).unwrap();
         assert_eq!(
             st["live_nodes"].as_array().unwrap().len(),
             16,
@@ -616,13 +606,13 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
                 .zip(&before)
                 .all(|(a, b)| a.unwrap_or(0) > b.unwrap_or(0))
     }));
-    let wire = stats(&dir, "wire-can0").expect("wire stats");
+    let wire = stats(&dir, ProcessName::Wire(0)).expect("wire stats");
     let s = summary_of(child);
     assert!(
-        wire["extra"]["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
+        wire["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
         "the wire kept frames from the other side: {wire}"
     );
-    assert!(wire["extra"]["cut"].is_null(), "healed: {wire}");
+    assert!(wire["cut"].is_null(), "healed: {wire}");
     let actions: Vec<&str> = s["faults"]
         .as_array()
         .unwrap()
@@ -752,40 +742,30 @@ fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_t
     assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
 }
 
-/// One child's row of processes.json (name, pid, restarts, state).
-fn process_row(dir: &Path, name: &str) -> serde_json::Value {
-    processes(dir)
-        .and_then(|p| p["processes"].as_array().cloned())
-        .unwrap_or_default()
-        .into_iter()
-        .find(|r| r["name"] == name)
-        .unwrap_or(serde_json::Value::Null)
-}
-
 /// SIGKILLs the modules `ids` from outside the launcher (a crash to the supervisor, which
 /// restarts them), waits until every one runs again with the stats of its new life, and
 /// returns the sim time by which the last of them was back.
 fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
-    let names: Vec<String> = ids.iter().map(|id| format!("module-{id:#04x}")).collect();
-    let pids: Vec<u64> = names
+    let names: Vec<ProcessName> = ids.iter().map(|id| ProcessName::Module(*id)).collect();
+    let pids: Vec<u32> = names
         .iter()
         .map(|n| {
-            process_row(dir, n)["pid"]
-                .as_u64()
+            process_row(dir, *n)
+                .and_then(|r| r.pid)
                 .expect("a running module")
         })
         .collect();
     for pid in &pids {
-        // SAFETY: signalling a child of the launcher this test started.
-        unsafe { libc::kill(*pid as i32, libc::SIGKILL) };
+        signal::send(*pid, Signal::Kill).expect("SIGKILL to a child of our launcher");
     }
     let back = wait_for(Duration::from_secs(60), || {
         names.iter().zip(&pids).all(|(n, old)| {
-            let row = process_row(dir, n);
-            let pid = row["pid"].as_u64();
-            row["state"] == "running"
-                && pid.is_some_and(|p| p != *old)
-                && stats(dir, n).is_some_and(|s| s["pid"].as_u64() == pid)
+            let Some(row) = process_row(dir, *n) else {
+                return false;
+            };
+            row.state == ProcessState::Running
+                && row.pid.is_some_and(|p| p != *old)
+                && stats(dir, *n).is_some_and(|s| s["pid"].as_u64() == row.pid.map(u64::from))
         })
     });
     assert!(
@@ -793,7 +773,7 @@ fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
         "all restarted: {:?}",
         names
             .iter()
-            .map(|n| process_row(dir, n))
+            .map(|n| process_row(dir, *n))
             .collect::<Vec<_>>()
     );
     sim_now(dir)

@@ -108,10 +108,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     );
     let pids = child_pids(&dir);
     assert_eq!(pids.len(), 9, "wire + world + 7 modules");
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     assert!(
         !shm_files(&prefix).is_empty(),
         "a live run has shared memory"
@@ -148,10 +145,7 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
         "caterpillar formed"
     );
     let pids = child_pids(&dir);
-    let prefix = processes(&dir).unwrap()["prefix"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let prefix = run_prefix(&dir);
     // Killed nodes cannot clean up: their iceoryx2 node folders hold the run's files until
     // the cleanup removes the files and then the folders they leave empty. (Taken while the
     // run lives: a launch of a test running alongside sweeps a dead run's files at its start.)

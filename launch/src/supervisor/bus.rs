@@ -6,7 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use bus::catalog::Message;
-use bus::{Body, Origin};
+use bus::{Body, Origin, ProcessName};
 use shell::transport::{self, Sender, Shape};
 
 pub(super) struct LauncherBus {
@@ -15,6 +15,9 @@ pub(super) struct LauncherBus {
     senders: BTreeMap<String, Sender>,
     /// The CAN segments' services among them (woken per batch, not per frame).
     can: BTreeSet<String>,
+    /// Control samples sent since a request began, for its answer (the tool waits for their
+    /// acknowledgements on the run's ack channel).
+    pub(super) sent: Vec<crate::requests::SentControl>,
 }
 
 impl LauncherBus {
@@ -25,6 +28,7 @@ impl LauncherBus {
             node: None,
             senders: BTreeMap::new(),
             can: BTreeSet::new(),
+            sent: Vec::new(),
         }
     }
 
@@ -40,27 +44,45 @@ impl LauncherBus {
         Ok(self.senders.get_mut(service).expect("opened above"))
     }
 
-    /// Publishes `body` on `service` and wakes its receiver.
-    fn send(&mut self, service: &str, now_us: u64, body: Body) -> anyhow::Result<()> {
+    /// Publishes control `body` for process `to` on `service`, wakes its receiver and notes
+    /// the sample's sequence number (what `to` acknowledges).
+    fn send(
+        &mut self,
+        to: ProcessName,
+        service: &str,
+        now_us: u64,
+        body: Body,
+    ) -> anyhow::Result<()> {
         let tx = self.sender(service)?;
-        tx.publish(now_us, body)?;
+        let seq = tx.publish(now_us, body)?;
         tx.notify()?;
+        self.sent.push(crate::requests::SentControl { to, seq });
         Ok(())
     }
 
     /// A fault for one module over its control channel `ckbot/ctl/<id>`.
     pub(super) fn module_ctl(&mut self, node: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
-        self.send(&transport::module_ctl(node), now_us, body)
+        self.send(
+            ProcessName::Module(node),
+            &transport::module_ctl(node),
+            now_us,
+            body,
+        )
     }
 
     /// A command for a segment's wire over `ckbot/can<N>/ctl` (cut, heal).
     pub(super) fn wire_ctl(&mut self, segment: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
-        self.send(&transport::wire_ctl(segment), now_us, body)
+        self.send(
+            ProcessName::Wire(segment),
+            &transport::wire_ctl(segment),
+            now_us,
+            body,
+        )
     }
 
     /// The user's hand on the world: board commands, the jammer, reconfigurations, faults.
     pub(super) fn world_ctl(&mut self, now_us: u64, body: Body) -> anyhow::Result<()> {
-        self.send(&transport::world_ctl(), now_us, body)
+        self.send(ProcessName::World, &transport::world_ctl(), now_us, body)
     }
 
     /// A frame on CAN segment `segment`, published without a wake-up: the wire is woken once

@@ -255,18 +255,21 @@ impl Supervisor {
                 frames_rx: s.frames_rx,
                 decode_errors: s.decode_errors,
                 rx_dropped: s.rx_dropped,
-                extra: s.extra.clone(),
+                // The role's part of the stats, as the summary's `extra` has always held it.
+                extra: serde_json::to_value(&s.role).unwrap_or_default(),
             });
         }
         modules.sort_by_key(|m| m.node_id);
         let recognition = self
             .read_stats(ProcessName::Submodule(0))
-            .and_then(|s| s.extra["recognition"].as_array().cloned())
-            .unwrap_or_default();
+            .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|r| serde_json::to_value(r).ok())
+            .collect();
         let shape = self
             .read_stats(ProcessName::World)
-            .map(|s| s.extra["shape"].clone())
-            .filter(|v| !v.is_null());
+            .and_then(|s| s.world().and_then(|w| serde_json::to_value(&w.shape).ok()));
         // The timeline's and those `ckbot chaos reconfigure` asked for (both carried out here).
         let mut reconfigurations = self.record.reconfigurations.clone();
         reconfigurations.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));

@@ -108,6 +108,8 @@ impl Supervisor {
     /// process stays dead under `on-failure`); a tool's (`ckbot chaos kill`) is a failure the
     /// restart policy answers, as a crash would be.
     fn carry_out(&mut self, effects: &[Effect], source: Source, now: f64) -> anyhow::Result<()> {
+        // What this call sends is all a request's answer lists.
+        self.bus.sent.clear();
         let mut can = false;
         for e in effects {
             match e {
@@ -236,6 +238,7 @@ impl Supervisor {
                     if let Err(e) = self.carry_out(&effects, source, now) {
                         answer.failed = Some(format!("{e:#}"));
                     }
+                    answer.sent = std::mem::take(&mut self.bus.sent);
                     if !effects.is_empty() {
                         let record = FaultRecord {
                             sim_s: now,

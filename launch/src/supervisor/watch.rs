@@ -59,13 +59,9 @@ impl Supervisor {
     /// Follows the world's truth: which modules a reconfiguration plugged in.
     fn poll_plugged(&mut self) {
         if let Some(s) = self.read_stats(ProcessName::World)
-            && let Some(p) = s.extra["shape"]["plugged"].as_array()
+            && let Some(w) = s.world()
         {
-            let now: BTreeSet<u8> = p
-                .iter()
-                .filter_map(|v| v.as_u64())
-                .map(|v| v as u8)
-                .collect();
+            let now: BTreeSet<u8> = w.shape.plugged.iter().copied().collect();
             if !now.is_empty() {
                 self.watch.plugged = now;
             }
