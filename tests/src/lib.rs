@@ -16,7 +16,9 @@ pub use bus::ProcessName;
 pub use launch::rundir::{ProcessRow, ProcessState, ProcessesFile};
 use launch::signal::{self, Signal};
 
-/// A fresh run folder for one test (`ckbot-e2e-<test>-<random>` in the temp dir).
+/// A fresh run folder for one test (`ckbot-e2e-<test>-<random>/run` in the temp dir), with room
+/// beside it ([`RunDir::scratch`]) for the scenario files a test writes: a launch refuses a run
+/// folder that is not empty.
 ///
 /// Dropping it, which happens on success and while a failing test unwinds, leaves nothing
 /// behind: a launcher still running with this folder is killed (its children follow by
@@ -24,6 +26,7 @@ use launch::signal::{self, Signal};
 /// in `/dev/shm` and `/tmp/iceoryx2` go, and so does the folder.
 pub struct RunDir {
     dir: tempfile::TempDir,
+    run: PathBuf,
 }
 
 pub fn run_dir(test: &str) -> RunDir {
@@ -31,31 +34,38 @@ pub fn run_dir(test: &str) -> RunDir {
         .prefix(&format!("ckbot-e2e-{test}-"))
         .tempdir()
         .expect("temp run dir");
-    RunDir { dir }
+    let run = dir.path().join("run");
+    RunDir { dir, run }
 }
 
 impl RunDir {
+    /// The run folder (the launcher creates it).
     pub fn path(&self) -> &Path {
-        self.dir.path()
+        &self.run
+    }
+
+    /// A file beside the run folder, removed with it (scenario files a test writes).
+    pub fn scratch(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
     }
 }
 
 impl std::ops::Deref for RunDir {
     type Target = Path;
     fn deref(&self) -> &Path {
-        self.dir.path()
+        &self.run
     }
 }
 
 impl AsRef<Path> for RunDir {
     fn as_ref(&self) -> &Path {
-        self.dir.path()
+        &self.run
     }
 }
 
 impl AsRef<std::ffi::OsStr> for RunDir {
     fn as_ref(&self) -> &std::ffi::OsStr {
-        self.dir.path().as_os_str()
+        self.run.as_os_str()
     }
 }
 

@@ -255,12 +255,12 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
 }
 
 /// caterpillar7 with a `[supervisor]` table appended (a scenario file of the test's own).
-fn caterpillar_with(dir: &Path, supervisor: &str) -> String {
+fn caterpillar_with(dir: &RunDir, supervisor: &str) -> String {
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/caterpillar7.toml"),
     )
     .unwrap();
-    let path = dir.join("caterpillar7-supervised.toml");
+    let path = dir.scratch("caterpillar7-supervised.toml");
     std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
     path.to_str().unwrap().to_string()
 }
@@ -439,12 +439,12 @@ fn restart_intensity_exceeded_fails_the_run_with_exit_1() {
     assert!(procs.iter().all(|p| !alive(*p)), "no orphans");
 }
 
-fn quadruped_with(dir: &Path, supervisor: &str) -> String {
+fn quadruped_with(dir: &RunDir, supervisor: &str) -> String {
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/quadruped16.toml"),
     )
     .unwrap();
-    let path = dir.join("quadruped16-supervised.toml");
+    let path = dir.scratch("quadruped16-supervised.toml");
     std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
     path.to_str().unwrap().to_string()
 }

@@ -170,7 +170,7 @@ fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
     )
     .unwrap();
     assert!(base.contains("mode = \"majority\""));
-    let scenario = dir.join("caterpillar7-two-thirds.toml");
+    let scenario = dir.scratch("caterpillar7-two-thirds.toml");
     std::fs::write(
         &scenario,
         base.replace("mode = \"majority\"", "mode = \"two-thirds\""),

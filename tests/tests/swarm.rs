@@ -237,7 +237,7 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
 #[test]
 fn a_malformed_scenario_is_rejected_with_exit_2_naming_the_line() {
     let dir = run_dir("badfile");
-    let path = dir.join("broken.toml");
+    let path = dir.scratch("broken.toml");
     std::fs::write(
         &path,
         "name = \"broken\"\nmodules = [\n  { id = 0x12 },\n  { id = 0x12 },\n]\n",
