@@ -264,11 +264,8 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         print_report(&summary);
     }
     result?;
-    if summary.membership_agreed_sim_s.is_none() {
-        eprintln!(
-            "ckbot launch: the modules never agreed on membership (see {}/logs)",
-            run_dir.display()
-        );
+    if let Some(why) = summary.membership_failure() {
+        eprintln!("ckbot launch: {why} (see {}/logs)", run_dir.display());
         return Ok(EXIT_RUN_FAILED as i32);
     }
     Ok(0)

@@ -1,4 +1,12 @@
-//! `summary.json`: what a run did, in the shape the command-line contract fixes.
+//! `summary.json`: what a run did, in the shape the command-line contract fixes, and the one
+//! judgement of a segment's membership ([`judge`]) that the supervisor, the summary's verdict
+//! and `ckbot top` share.
+//!
+//! Membership is per CAN segment: each cluster has its own bus, so its modules only ever hear
+//! (and agree on) the modules of that segment. A run passes when every segment agreed and
+//! none is split at the end ([`Summary::membership_failure`]).
+
+use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
@@ -104,6 +112,335 @@ pub struct Summary {
     /// Reconfigurations asked for (timeline and `ckbot chaos reconfigure`).
     #[serde(default)]
     pub reconfigurations: Vec<Reconfiguration>,
+    /// Membership per CAN segment (one bus per cluster), in segment order. The run-wide
+    /// `membership_agreed_sim_s` is the moment the last of them first agreed.
+    #[serde(default)]
+    pub segments: Vec<SegmentSummary>,
+}
+
+impl Summary {
+    /// Why the run failed on membership, in words and hex ids, or `None` if every segment
+    /// agreed and none is split at the end.
+    pub fn membership_failure(&self) -> Option<String> {
+        let mut why = Vec::new();
+        if self.segments.is_empty() && self.membership_agreed_sim_s.is_none() {
+            // A summary without segments (a run before they were counted) has only the
+            // run-wide figure.
+            why.push("the modules never agreed on membership".to_string());
+        }
+        for s in &self.segments {
+            if s.membership_agreed_sim_s.is_none() {
+                why.push(format!(
+                    "the modules of segment {} ({}) never agreed on membership: {}",
+                    s.segment,
+                    s.bus,
+                    describe_views(&s.views_at_end)
+                ));
+            } else if s.split_at_end {
+                why.push(format!(
+                    "segment {} ({}) is split at the end{}: {}",
+                    s.segment,
+                    s.bus,
+                    s.disagreeing_since_sim_s
+                        .map(|t| format!(" (the modules disagree since {t:.2} s sim)"))
+                        .unwrap_or_default(),
+                    describe_views(&s.views_at_end)
+                ));
+            }
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+}
+
+/// One CAN segment's membership over the run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SegmentSummary {
+    pub segment: u8,
+    /// Its interface name in recordings (`can0`).
+    pub bus: String,
+    /// The scenario's modules on this segment.
+    pub modules: Vec<u8>,
+    /// Sim time at which its live modules first had the same, complete list of them.
+    pub membership_agreed_sim_s: Option<f64>,
+    /// The coordinator (lowest live id) they agreed on last.
+    pub coordinator: Option<u8>,
+    /// Changes of the agreed coordinator after membership was first agreed.
+    pub coordinator_changes: u32,
+    /// Whether its live modules agreed at the supervisor's last look, at the end.
+    pub agreed_at_end: bool,
+    /// What they held then: one entry per distinct list (one entry when agreed).
+    pub views_at_end: Vec<MembershipView>,
+    /// Since when (sim) they have disagreed without interruption, if they disagree at the end.
+    pub disagreeing_since_sim_s: Option<f64>,
+    /// They disagreed at the end for longer than failure detection and a rejoin take (a
+    /// split, not a membership still settling after a late fault): the run fails.
+    pub split_at_end: bool,
+    /// Frames its wire delivered, over every life of the wire.
+    pub frames: u64,
+}
+
+/// Which modules hold which membership list.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MembershipView {
+    /// The live modules holding this list.
+    pub modules: Vec<u8>,
+    /// The list they hold (empty: no list yet).
+    pub live_nodes: Vec<u8>,
+}
+
+/// A segment's membership at one look.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Membership {
+    /// No live module on the segment: nothing to agree on.
+    Empty,
+    /// Every live module holds exactly the list of live modules.
+    Agreed(Vec<u8>),
+    /// Not so: the distinct lists and who holds each, and the live modules.
+    Disagree {
+        views: Vec<MembershipView>,
+        alive: Vec<u8>,
+    },
+}
+
+impl Membership {
+    pub fn is_agreed(&self) -> bool {
+        matches!(self, Membership::Agreed(_))
+    }
+
+    /// The distinct lists and who holds each.
+    pub fn views(&self) -> Vec<MembershipView> {
+        match self {
+            Membership::Empty => Vec::new(),
+            Membership::Agreed(ids) => vec![MembershipView {
+                modules: ids.clone(),
+                live_nodes: ids.clone(),
+            }],
+            Membership::Disagree { views, .. } => views.clone(),
+        }
+    }
+
+    /// How many live modules hold the full list of live modules, of how many live ones.
+    pub fn agreeing(&self) -> (usize, usize) {
+        match self {
+            Membership::Empty => (0, 0),
+            Membership::Agreed(ids) => (ids.len(), ids.len()),
+            Membership::Disagree { views, alive } => (
+                views
+                    .iter()
+                    .filter(|v| v.live_nodes == *alive)
+                    .map(|v| v.modules.len())
+                    .sum(),
+                alive.len(),
+            ),
+        }
+    }
+}
+
+/// Judges one segment: `alive` are its live modules (running, plugged in, not paused), `lists`
+/// what each of them holds as its membership list (`None`: it has written none yet). Pure, so
+/// the supervisor, the summary and `ckbot top` judge alike.
+pub fn judge(alive: &[u8], lists: &[(u8, Option<Vec<u8>>)]) -> Membership {
+    let mut alive = alive.to_vec();
+    alive.sort_unstable();
+    alive.dedup();
+    if alive.is_empty() {
+        return Membership::Empty;
+    }
+    let mut by_list: BTreeMap<Vec<u8>, Vec<u8>> = BTreeMap::new();
+    for node in &alive {
+        let list = lists
+            .iter()
+            .find(|(n, _)| n == node)
+            .and_then(|(_, l)| l.clone())
+            .map(|mut l| {
+                l.sort_unstable();
+                l
+            })
+            .unwrap_or_default();
+        by_list.entry(list).or_default().push(*node);
+    }
+    if by_list.len() == 1 && by_list.contains_key(&alive) {
+        return Membership::Agreed(alive);
+    }
+    let mut views: Vec<MembershipView> = by_list
+        .into_iter()
+        .map(|(live_nodes, modules)| MembershipView {
+            modules,
+            live_nodes,
+        })
+        .collect();
+    // The biggest group first: the side a reader looks for.
+    views.sort_by(|a, b| {
+        b.modules
+            .len()
+            .cmp(&a.modules.len())
+            .then(a.modules.cmp(&b.modules))
+    });
+    Membership::Disagree { views, alive }
+}
+
+/// Node ids in hex, runs of three or more consecutive ids as `0x10..0x13` (inclusive): a
+/// 256-module chain's lists stay readable.
+pub fn fmt_ids(ids: &[u8]) -> String {
+    let mut ids = ids.to_vec();
+    ids.sort_unstable();
+    ids.dedup();
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < ids.len() {
+        let mut j = i;
+        while j + 1 < ids.len() && ids[j + 1] == ids[j] + 1 {
+            j += 1;
+        }
+        if j - i >= 2 {
+            parts.push(format!("{:#04x}..{:#04x}", ids[i], ids[j]));
+        } else {
+            parts.extend(ids[i..=j].iter().map(|n| format!("{n:#04x}")));
+        }
+        i = j + 1;
+    }
+    parts.join(" ")
+}
+
+/// The lists in words: "0x10 0x11 see {0x10 0x11}; 0x12 0x13 see {0x12 0x13}".
+pub fn describe_views(views: &[MembershipView]) -> String {
+    if views.is_empty() {
+        return "no live module".into();
+    }
+    views
+        .iter()
+        .map(|v| {
+            let verb = if v.modules.len() == 1 { "sees" } else { "see" };
+            let list = if v.live_nodes.is_empty() {
+                "no list yet".to_string()
+            } else {
+                format!("{{{}}}", fmt_ids(&v.live_nodes))
+            };
+            format!("{} {verb} {list}", fmt_ids(&v.modules))
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn some(ids: &[u8]) -> Option<Vec<u8>> {
+        Some(ids.to_vec())
+    }
+
+    #[test]
+    fn every_live_module_holding_the_live_list_is_agreed() {
+        let m = judge(
+            &[0x11, 0x10],
+            &[(0x10, some(&[0x10, 0x11])), (0x11, some(&[0x11, 0x10]))],
+        );
+        assert_eq!(m, Membership::Agreed(vec![0x10, 0x11]));
+        assert_eq!(m.agreeing(), (2, 2));
+        assert_eq!(judge(&[], &[]), Membership::Empty);
+    }
+
+    #[test]
+    fn a_cut_segment_disagrees_and_names_both_sides_in_hex() {
+        let m = judge(
+            &[0x10, 0x11, 0x12, 0x13],
+            &[
+                (0x10, some(&[0x10, 0x11])),
+                (0x11, some(&[0x10, 0x11])),
+                (0x12, some(&[0x12, 0x13])),
+                (0x13, some(&[0x12, 0x13])),
+            ],
+        );
+        assert!(!m.is_agreed());
+        assert_eq!(m.agreeing(), (0, 4));
+        assert_eq!(
+            describe_views(&m.views()),
+            "0x10 0x11 see {0x10 0x11}; 0x12 0x13 see {0x12 0x13}"
+        );
+    }
+
+    #[test]
+    fn one_common_list_that_still_names_a_dead_module_is_not_agreed() {
+        // 0x13 is gone; the others have not noticed yet.
+        let m = judge(
+            &[0x10, 0x11, 0x12],
+            &[
+                (0x10, some(&[0x10, 0x11, 0x12, 0x13])),
+                (0x11, some(&[0x10, 0x11, 0x12, 0x13])),
+                (0x12, some(&[0x10, 0x11, 0x12, 0x13])),
+            ],
+        );
+        assert_eq!(m.agreeing(), (0, 3));
+        assert_eq!(describe_views(&m.views()), "0x10..0x12 see {0x10..0x13}");
+    }
+
+    #[test]
+    fn a_module_without_a_list_is_named_as_such_and_partial_agreement_is_counted() {
+        let m = judge(&[0x10, 0x11], &[(0x10, some(&[0x10, 0x11])), (0x11, None)]);
+        assert_eq!(m.agreeing(), (1, 2));
+        assert_eq!(
+            describe_views(&m.views()),
+            "0x10 sees {0x10 0x11}; 0x11 sees no list yet"
+        );
+    }
+
+    #[test]
+    fn the_verdict_names_a_split_segment_and_a_segment_that_never_agreed() {
+        let split = SegmentSummary {
+            segment: 0,
+            bus: "can0".into(),
+            membership_agreed_sim_s: Some(1.0),
+            split_at_end: true,
+            disagreeing_since_sim_s: Some(4.0),
+            views_at_end: vec![
+                MembershipView {
+                    modules: vec![0x10, 0x11],
+                    live_nodes: vec![0x10, 0x11],
+                },
+                MembershipView {
+                    modules: vec![0x12, 0x13],
+                    live_nodes: vec![0x12, 0x13],
+                },
+            ],
+            ..SegmentSummary::default()
+        };
+        let agreed = SegmentSummary {
+            segment: 1,
+            bus: "can1".into(),
+            membership_agreed_sim_s: Some(1.0),
+            agreed_at_end: true,
+            ..SegmentSummary::default()
+        };
+        let mut s = Summary {
+            membership_agreed_sim_s: Some(1.0),
+            segments: vec![agreed.clone(), split],
+            ..Summary::default()
+        };
+        let why = s.membership_failure().expect("split");
+        assert!(
+            why.contains("segment 0 (can0) is split at the end")
+                && why.contains("since 4.00 s sim")
+                && why.contains("0x10 0x11 see {0x10 0x11}; 0x12 0x13 see {0x12 0x13}"),
+            "{why}"
+        );
+        s.segments = vec![
+            agreed.clone(),
+            SegmentSummary {
+                segment: 2,
+                bus: "can2".into(),
+                ..SegmentSummary::default()
+            },
+        ];
+        assert!(
+            s.membership_failure()
+                .unwrap()
+                .contains("segment 2 (can2) never agreed")
+        );
+        s.segments = vec![agreed];
+        assert_eq!(s.membership_failure(), None);
+    }
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]

@@ -132,13 +132,18 @@ impl Child {
 
 impl Supervisor {
     pub(super) fn spawn(&mut self, i: usize) -> anyhow::Result<()> {
+        // The summary counts every life: the one that ended is kept before this one starts
+        // and overwrites its stats file.
+        self.life_starting(i);
         let Supervisor {
             setup,
             children,
             watch,
             ..
         } = self;
-        children[i].spawn(&setup.dir, &setup.prefix, &watch.plugged)
+        children[i].spawn(&setup.dir, &setup.prefix, &watch.plugged)?;
+        self.life_started(i);
+        Ok(())
     }
 
     /// Reaps exited children; with `block`, waits for each one that has a pid. Without it (the

@@ -1,7 +1,9 @@
 //! The run's summary (`summary.json`, and the report printed at the end): per module and per
-//! process counters from their last stats and the supervisor's rusage, the membership the
-//! watchers saw, the faults and commands carried out, and per broadcast when each module
-//! decided on it and what the decision cost on the bus.
+//! process counters over every life of each process (the stats file of a life is overwritten by
+//! the next, so the supervisor keeps each ended life's totals when it restarts a child) and the
+//! supervisor's rusage, each segment's membership the watchers saw, the faults and commands
+//! carried out, and per broadcast when each module decided on it and what the decision cost on
+//! the bus.
 
 use std::collections::BTreeMap;
 
@@ -10,7 +12,53 @@ use bus::stats::ProcessStats;
 use scenarios::Scenario;
 
 use super::Supervisor;
-use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
+use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, SegmentSummary, Summary};
+
+/// Sim seconds a membership disagreement may last at the end before the run counts the segment
+/// as split: a module that died must first be noticed (`dead_after_periods` heartbeat periods
+/// of 1 s), a restarted one booted (the 2 s boot window) and heard every peer (one more
+/// period), and the lists written to the stats files and polled, once a wall second each (so
+/// `speed` sim seconds each). Shorter, and a fault late in a run is a membership still
+/// settling, not a split.
+fn settle_s(dead_after_periods: f64, speed: f64) -> f64 {
+    dead_after_periods + 3.0 + 2.0 * speed
+}
+
+/// The lives of one child: the totals of those that ended and what identifies the one now.
+#[derive(Clone, Debug, Default)]
+pub(super) struct Lives {
+    /// The pid of the current (or last) life: its stats file is the one with this pid.
+    pid: Option<u32>,
+    /// Lines of the wire's recording when the current life started (wires only).
+    recorded_at_start: u64,
+    /// Counters of the ended lives, summed, and their decisions in order.
+    ended: ProcessStats,
+}
+
+/// A life's stats with the counters of the lives before it added (and their decisions put
+/// first); every other field is the later life's.
+fn after(earlier: &ProcessStats, mut later: ProcessStats) -> ProcessStats {
+    later.frames_tx += earlier.frames_tx;
+    later.frames_rx += earlier.frames_rx;
+    later.rx_dropped += earlier.rx_dropped;
+    later.decode_errors += earlier.decode_errors;
+    later.unknown_messages += earlier.unknown_messages;
+    later.ir_tx += earlier.ir_tx;
+    later.ir_rx += earlier.ir_rx;
+    later.servo_ticks += earlier.servo_ticks;
+    later.servo_ticks_missed += earlier.servo_ticks_missed;
+    let mut decisions = earlier.decisions.clone();
+    decisions.append(&mut later.decisions);
+    later.decisions = decisions;
+    later
+}
+
+/// Lines in a file (0 if it is not there).
+fn lines_of(path: &std::path::Path) -> u64 {
+    std::fs::read(path)
+        .map(|b| b.iter().filter(|c| **c == b'\n').count() as u64)
+        .unwrap_or(0)
+}
 
 /// What the run did, as the summary reports it.
 #[derive(Default)]
@@ -22,6 +70,8 @@ pub(super) struct Record {
     pub(super) broadcasts: Vec<(f64, u8)>,
     /// Reconfigurations the timeline and tools asked for.
     pub(super) reconfigurations: Vec<crate::summary::Reconfiguration>,
+    /// Per child: its lives.
+    pub(super) lives: BTreeMap<ProcessName, Lives>,
 }
 
 /// The human report of a run, on stdout.
@@ -40,9 +90,42 @@ pub(crate) fn print_report(s: &Summary) {
         s.wall_seconds
     );
     println!(
-        "membership agreed at {agreed}; coordinator {:?}",
-        s.coordinator.map(|c| format!("{c:#04x}"))
+        "membership agreed at {agreed}; coordinator {}",
+        s.coordinator
+            .map(|c| format!("{c:#04x}"))
+            .unwrap_or("none".into())
     );
+    // Per segment when there are several, or when one does not agree at the end.
+    if s.segments.len() > 1 || s.segments.iter().any(|g| !g.agreed_at_end) {
+        for g in &s.segments {
+            let agreed = g
+                .membership_agreed_sim_s
+                .map(|t| format!("agreed at {t:.2} s sim"))
+                .unwrap_or("never agreed".into());
+            let end = if g.agreed_at_end {
+                "agreed".to_string()
+            } else {
+                format!(
+                    "{}{}: {}",
+                    if g.split_at_end { "SPLIT" } else { "settling" },
+                    g.disagreeing_since_sim_s
+                        .map(|t| format!(" since {t:.2} s sim"))
+                        .unwrap_or_default(),
+                    crate::summary::describe_views(&g.views_at_end)
+                )
+            };
+            println!(
+                "segment {} ({}, {} modules, {} frames): {agreed}, coordinator {}; at the end {end}",
+                g.segment,
+                g.bus,
+                g.modules.len(),
+                g.frames,
+                g.coordinator
+                    .map(|c| format!("{c:#04x}"))
+                    .unwrap_or("none".into())
+            );
+        }
+    }
     println!(
         "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}",
         "node", "vid", "alive", "tx", "rx", "dropped", "decerr", "cpu s"
@@ -85,13 +168,92 @@ pub(crate) fn print_report(s: &Summary) {
 }
 
 impl Supervisor {
+    /// Child `i` is about to start (again): the life that ended is folded into its totals
+    /// before the new one overwrites its stats file. A wire's recording is flushed every batch
+    /// while its stats are written every wall second, so a SIGKILLed wire's last stats miss up
+    /// to a second of frames its recording has: its life delivered at least what it recorded.
+    pub(super) fn life_starting(&mut self, i: usize) {
+        let name = self.children[i].name;
+        let recorded = match name {
+            ProcessName::Wire(seg) => lines_of(&self.setup.dir.bus_log_path(&format!("can{seg}"))),
+            _ => 0,
+        };
+        let last = self.read_stats(name);
+        let lives = self.record.lives.entry(name).or_default();
+        if let Some(pid) = lives.pid.take() {
+            let mut life = last.filter(|s| s.pid == pid).unwrap_or_default();
+            if matches!(name, ProcessName::Wire(_)) {
+                life.frames_tx = life
+                    .frames_tx
+                    .max(recorded.saturating_sub(lives.recorded_at_start));
+            }
+            lives.ended = after(&lives.ended, life);
+        }
+        lives.recorded_at_start = recorded;
+    }
+
+    /// Child `i` has started: its stats file is now the one its new pid writes.
+    pub(super) fn life_started(&mut self, i: usize) {
+        let c = &self.children[i];
+        self.record.lives.entry(c.name).or_default().pid = c.pid;
+    }
+
+    /// The counters of `name` over all its lives (other fields: its last life's). A stats file
+    /// an earlier life left (the last life wrote none) counts once, in the ended lives.
+    fn lifetime_stats(&self, name: ProcessName) -> ProcessStats {
+        let lives = self.record.lives.get(&name).cloned().unwrap_or_default();
+        let mut last = self
+            .read_stats(name)
+            .filter(|s| lives.pid.is_none_or(|pid| s.pid == pid))
+            .unwrap_or_default();
+        if let ProcessName::Wire(seg) = name {
+            let recorded = lines_of(&self.setup.dir.bus_log_path(&format!("can{seg}")));
+            last.frames_tx = last
+                .frames_tx
+                .max(recorded.saturating_sub(lives.recorded_at_start));
+        }
+        after(&lives.ended, last)
+    }
+
+    /// Per segment: its membership over the run and at the end, and its wire's frames.
+    fn segments(&self, scenario: &Scenario, sim_at_stop: f64) -> Vec<SegmentSummary> {
+        let settle = settle_s(scenario.dead_after_periods, self.clock.speed);
+        scenario
+            .segments()
+            .into_iter()
+            .map(|seg| {
+                let w = self.watch.segments.get(&seg).cloned().unwrap_or_default();
+                let since = w.disagreeing_since;
+                SegmentSummary {
+                    segment: seg,
+                    bus: shell::wire::iface(seg),
+                    modules: scenario
+                        .modules
+                        .iter()
+                        .filter(|m| m.segment == seg)
+                        .map(|m| m.id)
+                        .collect(),
+                    membership_agreed_sim_s: w.agreed,
+                    coordinator: w.coordinator,
+                    coordinator_changes: w.coordinator_changes,
+                    agreed_at_end: w.now.is_agreed(),
+                    views_at_end: w.now.views(),
+                    disagreeing_since_sim_s: since,
+                    split_at_end: since.is_some_and(|t| sim_at_stop - t >= settle),
+                    frames: self.lifetime_stats(ProcessName::Wire(seg)).frames_tx,
+                }
+            })
+            .collect()
+    }
+
     /// Per broadcast: when each module decided on it and when it first stepped on it.
     fn decisions(&self) -> Vec<crate::summary::Decision> {
+        // Every life's decisions: a module restarted after it walked has still walked.
         let stats: Vec<(String, ProcessStats)> = self
             .children
             .iter()
             .filter(|c| c.name.node().is_some())
-            .filter_map(|c| self.read_stats(c.name).map(|s| (c.name.to_string(), s)))
+            .map(|c| (c.name.to_string(), self.lifetime_stats(c.name)))
             .collect();
         let bus_log =
             if self.record.broadcasts.is_empty() && !self.setup.dir.broadcasts_path().exists() {
@@ -216,7 +378,7 @@ impl Supervisor {
         let mut modules = Vec::new();
         let mut processes = Vec::new();
         for c in &self.children {
-            let s = self.read_stats(c.name).unwrap_or_default();
+            let s = self.lifetime_stats(c.name);
             if let Some(node) = c.name.node() {
                 modules.push(ModuleSummary {
                     node_id: node,
@@ -285,6 +447,7 @@ impl Supervisor {
             coordinator: self.watch.agreed_coordinator,
             coordinator_changes: self.watch.coordinator_changes,
             decisions: self.decisions(),
+            segments: self.segments(scenario, sim_at_stop),
             faults: {
                 // The timeline's and what tools asked for live (`ckbot chaos`, `ckbot top`'s
                 // restart): every one was carried out here.

@@ -1,27 +1,92 @@
 //! What the supervisor learns from the stats files its children write: which modules the
-//! world has plugged into the robot, when the live modules first agreed on membership and who
-//! they took as coordinator, and from that and its own children the view of the swarm the
-//! resolver chooses targets in ([`swarm_view`], pure, so a test holds it against the
-//! simulation's).
+//! world has plugged into the robot, each CAN segment's membership (when its live modules first
+//! agreed, who they took as coordinator, whether they disagree now and since when), and from
+//! that and its own children the view of the swarm the resolver chooses targets in
+//! ([`swarm_view`], pure, so a test holds it against the simulation's).
+//!
+//! Membership is per segment: one bus per cluster, so the modules of a segment only hear each
+//! other. It is judged by [`crate::summary::judge`] at every poll, so a swarm that agreed once
+//! and split later (a cut, a false "peer left" storm) is seen at the end too.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 
 use bus::ProcessName;
 use bus::stats::ProcessStats;
 use scenarios::action::{self, SwarmView};
 
 use super::Supervisor;
+use crate::summary::{Membership, judge};
 
 /// The swarm as last polled.
 pub(super) struct Watch {
     /// Modules plugged into the robot now (a robot's spares are running but silent and take no
     /// part in membership), from the world's truth once it reports it.
     pub(super) plugged: BTreeSet<u8>,
-    /// Sim time at which every live module first agreed on the full membership.
+    /// Sim time at which every segment's live modules had first agreed (the last segment's
+    /// first agreement).
     pub(super) membership_agreed: Option<f64>,
+    /// The agreed coordinator of the lowest segment that agreed (the only one of a robot).
     pub(super) agreed_coordinator: Option<u8>,
-    /// Later changes of the agreed coordinator.
+    /// Later changes of agreed coordinators, over all segments.
     pub(super) coordinator_changes: u32,
+    /// Per CAN segment.
+    pub(super) segments: BTreeMap<u8, SegmentWatch>,
+}
+
+/// One segment's membership as polled.
+#[derive(Clone, Debug)]
+pub(super) struct SegmentWatch {
+    /// Sim time at which its live modules first agreed on the full list.
+    pub(super) agreed: Option<f64>,
+    pub(super) coordinator: Option<u8>,
+    pub(super) coordinator_changes: u32,
+    /// The judgement at the last poll.
+    pub(super) now: Membership,
+    /// Sim time of the first poll of the disagreement going on now.
+    pub(super) disagreeing_since: Option<f64>,
+}
+
+impl Default for SegmentWatch {
+    fn default() -> Self {
+        SegmentWatch {
+            agreed: None,
+            coordinator: None,
+            coordinator_changes: 0,
+            now: Membership::Empty,
+            disagreeing_since: None,
+        }
+    }
+}
+
+impl SegmentWatch {
+    /// Takes the judgement of a poll at sim time `now_s`.
+    fn update(&mut self, judged: Membership, now_s: f64, stats: &[&ProcessStats]) {
+        match &judged {
+            Membership::Agreed(alive) => {
+                self.disagreeing_since = None;
+                if self.agreed.is_none() {
+                    // When the last of them completed its list (its stats say when).
+                    self.agreed = Some(
+                        stats
+                            .iter()
+                            .filter_map(|s| s.membership_complete_sim_s)
+                            .fold(0.0, f64::max),
+                    );
+                }
+                let coord = alive[0];
+                if self.coordinator.is_some_and(|prev| prev != coord) {
+                    self.coordinator_changes += 1;
+                }
+                self.coordinator = Some(coord);
+            }
+            Membership::Disagree { .. } => {
+                self.disagreeing_since.get_or_insert(now_s);
+            }
+            // Nobody left to disagree (every module of the segment is down or paused).
+            Membership::Empty => self.disagreeing_since = None,
+        }
+        self.now = judged;
+    }
 }
 
 impl Watch {
@@ -32,7 +97,20 @@ impl Watch {
             membership_agreed: None,
             agreed_coordinator: None,
             coordinator_changes: 0,
+            segments: BTreeMap::new(),
         }
+    }
+
+    /// The run-wide figures from the segments': agreed once every segment has agreed.
+    fn roll_up(&mut self) {
+        let segs = || self.segments.values();
+        self.membership_agreed = if segs().all(|s| s.agreed.is_some()) {
+            segs().filter_map(|s| s.agreed).reduce(f64::max)
+        } else {
+            None
+        };
+        self.agreed_coordinator = segs().find_map(|s| s.coordinator);
+        self.coordinator_changes = segs().map(|s| s.coordinator_changes).sum();
     }
 }
 
@@ -41,19 +119,31 @@ impl Supervisor {
         self.setup.dir.stats(name).ok()
     }
 
-    /// Modules whose process runs and that are plugged into the robot (spares are silent), in
-    /// ascending id order (a robot's pool is in random order; virtual ids and the coordinator
-    /// follow the ids).
-    fn alive_modules(&self) -> Vec<u8> {
-        let mut ids: Vec<u8> = self
-            .children
-            .iter()
-            .filter(|c| c.running())
-            .filter_map(|c| c.name.node())
-            .filter(|n| self.watch.plugged.contains(n))
+    /// Per segment, the modules whose process runs, is not paused and that are plugged into
+    /// the robot (spares are silent; a paused module cannot heart-beat), in ascending id order
+    /// (virtual ids and the coordinator follow the ids). Every segment of the scenario has an
+    /// entry, empty when none of its modules is live.
+    fn alive_by_segment(&self) -> BTreeMap<u8, Vec<u8>> {
+        let mut by: BTreeMap<u8, Vec<u8>> = self
+            .setup
+            .segment_of
+            .values()
+            .map(|seg| (*seg, Vec::new()))
             .collect();
-        ids.sort_unstable();
-        ids
+        for c in &self.children {
+            let Some(n) = c.name.node() else { continue };
+            if c.running()
+                && !(c.paused || c.pid.is_some_and(stopped))
+                && self.watch.plugged.contains(&n)
+            {
+                let seg = self.setup.segment_of.get(&n).copied().unwrap_or(0);
+                by.entry(seg).or_default().push(n);
+            }
+        }
+        for ids in by.values_mut() {
+            ids.sort_unstable();
+        }
+        by
     }
 
     /// Follows the world's truth: which modules a reconfiguration plugged in.
@@ -72,41 +162,43 @@ impl Supervisor {
         }
     }
 
-    /// Reads the modules' stats; records the first moment all live modules agree on the full
-    /// list and any later change of the agreed coordinator. Returns (agreeing, alive).
+    /// Reads the live modules' stats and judges each segment's membership: records the first
+    /// moment a segment's live modules agree on its full list, later changes of its agreed
+    /// coordinator, and since when it disagrees. Returns (agreeing, alive) over all segments.
     pub(super) fn poll_membership(&mut self) -> (usize, usize) {
         self.poll_plugged();
-        let alive = self.alive_modules();
-        let stats: Vec<ProcessStats> = self
-            .children
-            .iter()
-            .filter(|c| c.running())
-            .filter(|c| {
-                c.name
-                    .node()
-                    .is_some_and(|n| self.watch.plugged.contains(&n))
-            })
-            .filter_map(|c| self.read_stats(c.name))
-            .collect();
-        let agreeing: Vec<&ProcessStats> = stats.iter().filter(|s| s.live_nodes == alive).collect();
-        let w = &mut self.watch;
-        if agreeing.len() == alive.len() && !alive.is_empty() {
-            let t = agreeing
+        let now_s = self.clock.now().as_secs_f64();
+        let (mut agreeing, mut alive_total) = (0, 0);
+        for (seg, alive) in self.alive_by_segment() {
+            let stats: Vec<ProcessStats> = alive
                 .iter()
-                .filter_map(|s| s.membership_complete_sim_s)
-                .fold(0.0, f64::max);
-            if w.membership_agreed.is_none() {
-                w.membership_agreed = Some(t);
-            }
-            let coord = alive[0];
-            if let Some(prev) = w.agreed_coordinator
-                && prev != coord
-            {
-                w.coordinator_changes += 1;
-            }
-            w.agreed_coordinator = Some(coord);
+                .filter_map(|n| self.read_stats(ProcessName::Module(*n)))
+                .collect();
+            // A stats file of an earlier life (the new one has not written yet) is no list.
+            let pid_of = |n: u8| {
+                self.index_of(ProcessName::Module(n))
+                    .and_then(|i| self.children[i].pid)
+            };
+            let lists: Vec<(u8, Option<Vec<u8>>)> = stats
+                .iter()
+                .filter_map(|s| {
+                    let n = s.node_id?;
+                    Some((n, (pid_of(n) == Some(s.pid)).then(|| s.live_nodes.clone())))
+                })
+                .collect();
+            let judged = judge(&alive, &lists);
+            let (a, t) = judged.agreeing();
+            agreeing += a;
+            alive_total += t;
+            let holding: Vec<&ProcessStats> = stats.iter().collect();
+            self.watch
+                .segments
+                .entry(seg)
+                .or_default()
+                .update(judged, now_s, &holding);
         }
-        (agreeing.len(), alive.len())
+        self.watch.roll_up();
+        (agreeing, alive_total)
     }
 
     /// The supervisor's view of the swarm now: its children, whether each is stopped, and the
