@@ -67,6 +67,16 @@ pub fn run(args: &BroadcastArgs) -> anyhow::Result<i32> {
             return Ok(crate::EXIT_BAD_INPUT as i32);
         }
     };
+    // A finished run is said at once: no 5 s wait for an acknowledgement that cannot come,
+    // and no iceoryx2 node opened on a prefix whose launcher is gone (nobody would remove
+    // the files the node leaves).
+    if !dir.is_live() {
+        eprintln!(
+            "ckbot broadcast: --run-dir: run {} is not live (its launcher has ended); commands go to a live run",
+            dir.path().display()
+        );
+        return Ok(crate::EXIT_BAD_INPUT as i32);
+    }
     let prefix = procs.prefix.as_str();
     let node = transport::create_node(prefix, &format!("broadcast-{}", std::process::id()))?;
     let mut tx = Sender::open(

@@ -15,8 +15,9 @@
 //! world to report the re-plugging in its stats and says if it refused an unknown name.
 //!
 //! Exit codes: 0 done; 2 bad input (an unknown fault, a target that matches no process the
-//! fault can reach, a cut naming a module not on its segment, no run folder); 1 the run is not
-//! live (its launcher has ended or does not take the request within 5 s).
+//! fault can reach, a cut naming a module not on its segment, no run folder, a finished run:
+//! said at once, nothing waits and nothing opens the run's shared memory); 1 the live run's
+//! launcher does not take the request within 5 s.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -75,8 +76,8 @@ pub fn run(args: &ChaosArgs) -> anyhow::Result<i32> {
     }
     let dir = run.path().to_path_buf();
     if !run.is_live() {
-        return not_live(format!(
-            "the run of {} is not live (its launcher has ended)",
+        return bad(format!(
+            "--run-dir: run {} is not live (its launcher has ended); faults go to a live run",
             dir.display()
         ));
     }
