@@ -11,6 +11,11 @@
 //! CPU), the tail of `bus/<bus>.log` (heartbeats, traffic), `faults.jsonl` (the launcher's
 //! timeline and this view's own actions).
 //!
+//! The status line at the top says, per CAN segment, whether its live modules agree on
+//! membership, or which modules hold which list (a split swarm shows here, not only at the
+//! end); a finished run shows the summary's verdict at the end. A module's segment is the bus
+//! its heartbeats are recorded on.
+//!
 //! Keys: Up/Down (or j) select, `k` kill, `p` pause (SIGSTOP), `c` resume (SIGCONT),
 //! `r` restart, `q` quit. `k` and `r` ask the launcher (a request in `<run>/requests/`, as
 //! `ckbot chaos restart` does), since only it owns its children: `k` kills the process and the
@@ -85,6 +90,20 @@ pub struct Snapshot {
     pub processes: Vec<Row>,
     pub buses: Vec<BusRow>,
     pub active_faults: Vec<String>,
+    /// Per bus: its modules' membership now (a finished run: at its end).
+    pub membership: Vec<BusMembership>,
+}
+
+/// A bus's live modules and the membership list each holds (`None`: none written yet).
+type BusLists = (Vec<u8>, Vec<(u8, Option<Vec<u8>>)>);
+
+/// One bus's membership as the status line shows it.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct BusMembership {
+    pub bus: String,
+    pub agreed: bool,
+    /// In words and hex ids: `agreed (4)`, or who holds which list.
+    pub text: String,
 }
 
 #[derive(Default)]
@@ -101,6 +120,8 @@ pub struct Model {
     dir: RunDir,
     tails: BTreeMap<String, BusTail>,
     last_heartbeat: HashMap<u8, u64>,
+    /// The bus each module's heartbeats are recorded on: its segment.
+    bus_of_node: BTreeMap<u8, String>,
     cpu_prev: HashMap<u32, (u64, Instant)>,
     clk_tck: f64,
 }
@@ -151,6 +172,7 @@ impl Model {
             dir: dir.clone(),
             tails: BTreeMap::new(),
             last_heartbeat: HashMap::new(),
+            bus_of_node: BTreeMap::new(),
             cpu_prev: HashMap::new(),
             clk_tck: if tck > 0 { tck as f64 } else { 100.0 },
         }
@@ -158,14 +180,16 @@ impl Model {
 
     fn read_buses(&mut self) {
         for (name, path) in self.dir.bus_logs() {
-            let tail = self.tails.entry(name).or_default();
+            let tail = self.tails.entry(name.clone()).or_default();
             for line in super::read_new_lines(&path, &mut tail.offset) {
                 if let Ok((ts, _, frame)) = bus::candump::parse_line(&line) {
                     tail.frames += 1;
                     tail.recent.push_back(ts);
                     tail.last_ts = tail.last_ts.max(ts);
                     if bus::catalog::class_of(frame.id()) == bus::catalog::class::HEARTBEAT {
-                        self.last_heartbeat.insert((frame.id() & 0xFF) as u8, ts);
+                        let node = (frame.id() & 0xFF) as u8;
+                        self.last_heartbeat.insert(node, ts);
+                        self.bus_of_node.insert(node, name.clone());
                     }
                 }
             }
@@ -197,10 +221,27 @@ impl Model {
             .unwrap_or_default();
         let mut rows = Vec::new();
         let mut module_drops = 0;
+        // Per bus: its live modules and the list each holds.
+        let mut lists: BTreeMap<String, BusLists> = self
+            .tails
+            .keys()
+            .map(|b| (b.clone(), Default::default()))
+            .collect();
         for p in procs {
             let name = p.name.to_string();
             let stats = self.dir.stats(p.name).unwrap_or_default();
             let state = p.observed_state();
+            if let Some(node) = p.node_id
+                && state == ProcessState::Running
+                && robot_state(&stats).as_deref() != Some("unplugged")
+                && let Some(bus) = self.bus_of_node.get(&node)
+            {
+                let (alive, held) = lists.entry(bus.clone()).or_default();
+                alive.push(node);
+                // A stats file of an earlier life is no list of this one.
+                let list = (Some(stats.pid) == p.pid).then(|| stats.live_nodes.clone());
+                held.push((node, list));
+            }
             let cpu = match p.pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
                 Some((pid, (st, ticks))) if st != 'Z' => {
                     let now = Instant::now();
@@ -278,7 +319,50 @@ impl Model {
                 crc_errors: crc,
             });
         }
+        let membership = if live {
+            lists
+                .into_iter()
+                .map(|(bus, (alive, held))| {
+                    let judged = crate::summary::judge(&alive, &held);
+                    let text = match &judged {
+                        crate::summary::Membership::Agreed(ids) => {
+                            format!("agreed ({})", ids.len())
+                        }
+                        m => crate::summary::describe_views(&m.views()),
+                    };
+                    BusMembership {
+                        bus,
+                        agreed: judged.is_agreed(),
+                        text,
+                    }
+                })
+                .collect()
+        } else {
+            // Finished: the supervisor's verdict at the end.
+            self.dir
+                .summary()
+                .map(|s| {
+                    s.segments
+                        .iter()
+                        .map(|g| BusMembership {
+                            bus: g.bus.clone(),
+                            agreed: g.agreed_at_end,
+                            text: if g.agreed_at_end {
+                                format!("agreed at the end ({})", g.modules.len())
+                            } else {
+                                format!(
+                                    "{} at the end: {}",
+                                    if g.split_at_end { "split" } else { "settling" },
+                                    crate::summary::describe_views(&g.views_at_end)
+                                )
+                            },
+                        })
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
         Snapshot {
+            membership,
             run_dir: self.dir.path().display().to_string(),
             live,
             sim_s,
@@ -373,8 +457,17 @@ fn bus_cells(b: &BusRow) -> String {
 }
 
 fn header_line(s: &Snapshot) -> String {
+    let membership = if s.membership.is_empty() {
+        "-".to_string()
+    } else {
+        s.membership
+            .iter()
+            .map(|m| format!("{} {}", m.bus, m.text))
+            .collect::<Vec<_>>()
+            .join(" | ")
+    };
     format!(
-        "run {}  {}  sim {}  speed {}",
+        "run {}  {}  sim {}  speed {}  membership {membership}",
         s.run_dir,
         if s.live { "LIVE" } else { "finished" },
         s.sim_s
