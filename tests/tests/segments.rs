@@ -1,0 +1,249 @@
+//! Membership per CAN segment, a split noticed at the end, every life of a process counted, and
+//! the tools on a finished run (issue 12 items 2, 3, 4 and 8), on real processes.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use tests::*;
+
+const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
+
+/// Two 4-module chains, 0x10..0x13 on segment 0 and 0x20..0x23 on segment 1.
+fn two_chains() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios/two-chains.toml")
+        .display()
+        .to_string()
+}
+
+fn ids(v: &serde_json::Value) -> Vec<u8> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not a list of ids: {v}"))
+        .iter()
+        .map(|n| n.as_u64().unwrap() as u8)
+        .collect()
+}
+
+fn segment(s: &serde_json::Value, seg: u64) -> serde_json::Value {
+    s["segments"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no segments in the summary: {s}"))
+        .iter()
+        .find(|g| g["segment"] == seg)
+        .unwrap_or_else(|| panic!("no segment {seg}: {}", s["segments"]))
+        .clone()
+}
+
+fn ckbot(args: &[&str], dir: &Path) -> (Option<i32>, String, String, Duration) {
+    let t0 = Instant::now();
+    let out = Command::new(EXE)
+        .args(args)
+        .arg("--run-dir")
+        .arg(dir)
+        .output()
+        .expect("run ckbot");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+        t0.elapsed(),
+    )
+}
+
+/// A finished two-segment run, launched once for the tests that only read it.
+fn finished_two_chains() -> &'static (PathBuf, serde_json::Value) {
+    static RUN: std::sync::OnceLock<(PathBuf, serde_json::Value)> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = run_dir_until_exit("segments-two");
+        let child = spawn_launch(
+            EXE,
+            &two_chains(),
+            &dir,
+            &["--speed", "4", "--duration", "10"],
+        );
+        (dir, summary_when_done(child, Duration::from_secs(120)))
+    })
+}
+
+#[test]
+fn a_two_segment_run_exits_0_with_each_segment_agreed_on_its_own_modules() {
+    let (_, s) = finished_two_chains();
+    assert!(s["membership_agreed_sim_s"].is_number(), "{s}");
+    for (seg, members, coordinator) in [
+        (0, vec![0x10u8, 0x11, 0x12, 0x13], 0x10),
+        (1, vec![0x20, 0x21, 0x22, 0x23], 0x20),
+    ] {
+        let g = segment(s, seg);
+        assert_eq!(g["bus"], format!("can{seg}"), "{g}");
+        assert_eq!(ids(&g["modules"]), members, "{g}");
+        assert!(g["membership_agreed_sim_s"].is_number(), "{g}");
+        assert_eq!(g["coordinator"], coordinator, "{g}");
+        assert_eq!(g["agreed_at_end"], true, "{g}");
+        assert_eq!(g["split_at_end"], false, "{g}");
+        let views = g["views_at_end"].as_array().unwrap();
+        assert_eq!(views.len(), 1, "{g}");
+        assert_eq!(ids(&views[0]["live_nodes"]), members, "{g}");
+        assert!(g["frames"].as_u64().unwrap() > 0, "{g}");
+    }
+    // Each module heard only its own segment.
+    for m in s["modules"].as_array().unwrap() {
+        let node = m["node_id"].as_u64().unwrap() as u8;
+        let want: Vec<u8> = (0..4).map(|i| (node & 0xF0) + i).collect();
+        assert_eq!(ids(&m["live_nodes"]), want, "{m}");
+    }
+}
+
+#[test]
+fn a_segment_cut_until_the_end_fails_the_run_naming_both_sides_in_hex() {
+    let dir = run_dir("segments-cut");
+    let child = spawn_launch(
+        EXE,
+        &two_chains(),
+        &dir,
+        &[
+            "--speed",
+            "2",
+            "--duration",
+            "22",
+            "--at",
+            "3:cut:0:0x10,0x11:0x12,0x13",
+        ],
+    );
+    // While it lasts, `ckbot top` says so in its status line.
+    let mut top_saw = String::new();
+    let split_seen = wait_for(Duration::from_secs(60), || {
+        let (_, out, _, _) = ckbot(&["top", "--json"], &dir);
+        let Ok(snap) = serde_json::from_str::<serde_json::Value>(&out) else {
+            return false;
+        };
+        top_saw = snap["membership"].to_string();
+        snap["membership"].as_array().is_some_and(|m| {
+            m.iter().any(|b| {
+                b["bus"] == "can0"
+                    && b["agreed"] == false
+                    && b["text"] == "0x10 0x11 see {0x10 0x11}; 0x12 0x13 see {0x12 0x13}"
+            }) && m.iter().any(|b| b["bus"] == "can1" && b["agreed"] == true)
+        })
+    });
+    assert!(split_seen, "top's status line: {top_saw}");
+    let (code, stdout, stderr) = finish(child, Duration::from_secs(120));
+    assert_eq!(code, Some(1), "a split swarm is a failed run: {stderr}");
+    assert!(
+        stderr.contains("segment 0 (can0) is split at the end")
+            && stderr.contains("0x10 0x11 see {0x10 0x11}; 0x12 0x13 see {0x12 0x13}"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("segment 1"), "segment 1 agreed: {stderr}");
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary on stdout");
+    let cut = segment(&s, 0);
+    assert!(
+        cut["membership_agreed_sim_s"].is_number(),
+        "agreed before the cut: {cut}"
+    );
+    assert_eq!(cut["split_at_end"], true, "{cut}");
+    assert!(
+        cut["disagreeing_since_sim_s"].as_f64().unwrap() >= 3.0,
+        "{cut}"
+    );
+    assert_eq!(segment(&s, 1)["agreed_at_end"], true);
+}
+
+/// Lines of a run's candump recording of one bus.
+fn recorded_lines(dir: &Path, bus: &str) -> u64 {
+    std::fs::read_to_string(dir.join("bus").join(format!("{bus}.log")))
+        .expect("bus recording")
+        .lines()
+        .count() as u64
+}
+
+#[test]
+fn the_summary_counts_every_life_of_a_restarted_wire_and_module() {
+    let dir = run_dir("segments-lives");
+    let child = spawn_launch(
+        EXE,
+        "caterpillar7",
+        &dir,
+        &[
+            "--speed",
+            "2",
+            "--duration",
+            "14",
+            "--at",
+            "2:broadcast:walk",
+            "--at",
+            "4:restart:wire:0",
+            "--at",
+            "6.3:restart:wire:0",
+            "--at",
+            "8.1:restart:wire:0",
+            "--at",
+            "9:broadcast:stop",
+            // After the stop: its new life has not walked, its first one has.
+            "--at",
+            "11.5:restart:0x1c",
+        ],
+    );
+    let s = summary_when_done(child, Duration::from_secs(120));
+    let wire = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["role"] == "wire")
+        .unwrap()
+        .clone();
+    assert_eq!(wire["restarts"], 3, "{wire}");
+    let lines = recorded_lines(&dir, "can0");
+    let last_life = stats(&dir, "wire-can0").expect("wire stats")["frames_tx"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        last_life < lines,
+        "the last life alone did not record it all"
+    );
+    assert_eq!(wire["frames_tx"].as_u64().unwrap(), lines, "{wire}");
+    assert_eq!(segment(&s, 0)["frames"].as_u64().unwrap(), lines);
+    let walk = s["decisions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["command"] == "walk")
+        .expect("walk decided")
+        .clone();
+    assert_eq!(walk["agreeing_modules"], 7, "all seven walked: {walk}");
+    assert!(walk["decided_sim_s"].get("module-0x1c").is_some(), "{walk}");
+    let m = s["modules"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["node_id"] == 0x1c)
+        .unwrap()
+        .clone();
+    assert_eq!(m["restarts"], 1);
+    let own = stats(&dir, "module-0x1c").unwrap();
+    assert!(
+        m["servo_ticks"].as_u64().unwrap() > own["servo_ticks"].as_u64().unwrap(),
+        "both lives' servo ticks: {m} vs {own}"
+    );
+}
+
+#[test]
+fn chaos_and_broadcast_on_a_finished_run_exit_2_at_once_and_leave_no_shared_memory() {
+    let (dir, s) = finished_two_chains();
+    let prefix = s["prefix"].as_str().unwrap();
+    assert!(shm_files(prefix).is_empty(), "clean after the run");
+    for args in [&["chaos", "kill", "0x10"][..], &["broadcast", "walk"][..]] {
+        let (code, _, err, took) = ckbot(args, dir);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(&format!("run {} is not live", dir.display())),
+            "{args:?}: {err}"
+        );
+        assert!(took < Duration::from_secs(2), "{args:?} took {took:?}");
+        assert!(
+            shm_files(prefix).is_empty(),
+            "{args:?} left {:?}",
+            shm_files(prefix)
+        );
+    }
+}
