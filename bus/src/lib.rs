@@ -11,13 +11,17 @@
 //! * [`wire`]: the sans-IO model of one CAN segment (arbitration, bit timing, counters).
 //! * [`candump`]: the `candump -l` line format the wire records.
 //! * [`logfmt`]: the JSON-lines log format of every process (`<run>/logs/<name>.jsonl`).
+//! * [`appender`]: whole-line appends that a full disk cannot tear, counting what they lose
+//!   (the bus recordings and the logs write through it).
 //! * [`stats`]: the per-process counters file of the run folder.
 //! * [`rng`]: the seeded generator of every random choice.
 //!
-//! Everything here is plain data and sans-IO state machines: no IPC, no clock. The iceoryx2
+//! Everything here is plain data and sans-IO state machines: no IPC, no clock (but for the file
+//! writes of [`logfmt`] and [`appender`] and the stats file). The iceoryx2
 //! transport, the shared clock and the process shells (the wire's among them) are the `shell`
 //! crate's.
 
+pub mod appender;
 pub mod candump;
 pub mod catalog;
 pub mod envelope;

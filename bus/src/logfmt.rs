@@ -15,9 +15,14 @@
 //! before the launcher's power-on clock arrives). A span line is written when the span closes
 //! and carries its start in `wall_us`/`sim_s` and its length in `dur_us`. `ckbot logs` merges
 //! these files and `ckbot trace` turns them into a Chrome trace.
+//!
+//! The file is written through a [`LineAppender`]: a full disk costs log lines (counted, see
+//! [`LogFile::unwritten`]), never the process and never half a line. When writing works again
+//! the first line after the gap is followed by a `WARN` line saying how many were lost and why.
 
-use std::io::Write;
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use crate::appender::{LineAppender, Outcome, Unwritten};
 
 use serde_json::{Map, Value};
 use tracing::field::{Field, Visit};
@@ -104,25 +109,42 @@ struct SpanData {
     fields: Map<String, Value>,
 }
 
+/// The log file a [`JsonLines`] layer writes, shared so the process shell can report what it
+/// lost after the layer went into the subscriber.
+#[derive(Clone, Debug)]
+pub struct LogFile(Arc<Mutex<LineAppender>>);
+
+impl LogFile {
+    /// What the log is missing (a full disk), if anything.
+    pub fn unwritten(&self) -> Option<Unwritten> {
+        self.0.lock().ok().and_then(|a| a.unwritten())
+    }
+}
+
 /// The layer: writes each event and each closed span as one JSON line.
 pub struct JsonLines {
-    out: Mutex<std::fs::File>,
+    out: LogFile,
     role: String,
     name: String,
     node: Option<u8>,
 }
 
 impl JsonLines {
-    pub fn new(out: std::fs::File, role: &str, name: &str) -> Self {
+    pub fn new(out: LineAppender, role: &str, name: &str) -> Self {
         JsonLines {
-            out: Mutex::new(out),
+            out: LogFile(Arc::new(Mutex::new(out))),
             role: role.to_string(),
             name: name.to_string(),
             node: node_of_name(name),
         }
     }
 
-    fn line(&self, mut obj: Map<String, Value>) {
+    /// The file this layer writes.
+    pub fn file(&self) -> LogFile {
+        self.out.clone()
+    }
+
+    fn text(&self, mut obj: Map<String, Value>) -> String {
         obj.insert(
             "node".into(),
             self.node.map(Value::from).unwrap_or(Value::Null),
@@ -131,9 +153,30 @@ impl JsonLines {
         obj.insert("name".into(), Value::from(self.name.as_str()));
         let mut text = Value::Object(obj).to_string();
         text.push('\n');
-        if let Ok(mut f) = self.out.lock() {
-            // One write per line: lines of a live run are complete when `logs -f` reads them.
-            let _ = f.write_all(text.as_bytes());
+        text
+    }
+
+    fn line(&self, obj: Map<String, Value>) {
+        let text = self.text(obj);
+        let Ok(mut out) = self.out.0.lock() else {
+            return;
+        };
+        // One write per line: lines of a live run are complete when `logs -f` reads them.
+        if let Outcome::Resumed { lost, error } = out.append(text.as_bytes(), 1) {
+            // The gap, said in the log itself, where a reader of the log looks.
+            let mut obj = Map::new();
+            obj.insert("kind".into(), Value::from("event"));
+            obj.insert("wall_us".into(), Value::from(wall_us()));
+            obj.insert("sim_s".into(), sim_s());
+            obj.insert("level".into(), Value::from("WARN"));
+            obj.insert("target".into(), Value::from(module_path!()));
+            obj.insert("message".into(), Value::from("log lines lost"));
+            let mut fields = Map::new();
+            fields.insert("lost".into(), Value::from(lost));
+            fields.insert("error".into(), Value::from(error));
+            obj.insert("fields".into(), Value::Object(fields));
+            let notice = self.text(obj);
+            out.append(notice.as_bytes(), 1);
         }
     }
 }
@@ -242,7 +285,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("ckbot-logfmt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("module-0x15.jsonl");
-        let file = std::fs::File::create(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let file = LineAppender::open(&path, crate::appender::Unit::LogLines);
         let sub =
             tracing_subscriber::registry().with(JsonLines::new(file, "module", "module-0x15"));
         tracing::subscriber::with_default(sub, || {
@@ -273,6 +317,64 @@ mod tests {
         assert_eq!(sp["message"], "step");
         assert_eq!(sp["fields"]["outputs"], 3);
         assert!(sp["dur_us"].is_u64());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_log_on_a_full_disk_counts_its_lines_and_the_process_carries_on() {
+        use tracing_subscriber::layer::SubscriberExt;
+        let layer = JsonLines::new(
+            LineAppender::open("/dev/full", crate::appender::Unit::LogLines),
+            "wire",
+            "wire-can0",
+        );
+        let file = layer.file();
+        let sub = tracing_subscriber::registry().with(layer);
+        tracing::subscriber::with_default(sub, || {
+            for i in 0..5 {
+                tracing::warn!(i, "a line the disk has no room for");
+            }
+        });
+        let u = file.unwritten().expect("the loss is reported");
+        assert_eq!(u.lost, 5);
+        assert_eq!(u.path, "/dev/full");
+        assert!(!u.writing);
+    }
+
+    #[test]
+    fn when_writing_works_again_the_log_says_how_many_lines_it_lost() {
+        use tracing_subscriber::layer::SubscriberExt;
+        let dir = std::env::temp_dir().join(format!("ckbot-logfmt-gap-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // A plain file where the logs folder should be: no log file can be created yet.
+        let blocker = dir.join("logs");
+        std::fs::write(&blocker, b"").unwrap();
+        let path = blocker.join("world.jsonl");
+        let appender = LineAppender::open(&path, crate::appender::Unit::LogLines)
+            .with_retry(std::time::Duration::ZERO);
+        let layer = JsonLines::new(appender, "world", "world");
+        let file = layer.file();
+        let sub = tracing_subscriber::registry().with(layer);
+        tracing::subscriber::with_default(sub, || {
+            for i in 0..3 {
+                tracing::info!(i, "lost");
+            }
+            std::fs::remove_file(&blocker).unwrap();
+            tracing::info!("kept");
+        });
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2, "{text}");
+        assert_eq!(lines[0]["message"], "kept");
+        assert_eq!(lines[1]["message"], "log lines lost");
+        assert_eq!(lines[1]["level"], "WARN");
+        assert_eq!(lines[1]["fields"]["lost"], 3);
+        let u = file.unwritten().unwrap();
+        assert_eq!((u.lost, u.writing), (3, true));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

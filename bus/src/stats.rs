@@ -47,6 +47,10 @@ pub struct ProcessStats {
     /// Free-form extra counters of a role (wire counters, IR routing counts...).
     #[serde(default)]
     pub extra: serde_json::Value,
+    /// Files this process could not write all of (a full disk): its bus recording, its log,
+    /// this stats file. Empty while everything was written.
+    #[serde(default)]
+    pub unwritten: Vec<crate::appender::Unwritten>,
 }
 
 /// One decision of one module.
@@ -62,18 +66,56 @@ pub struct DecisionStat {
 }
 
 impl ProcessStats {
-    /// Writes atomically (temp file + rename), so a reader never sees half a file.
+    /// Writes atomically (temp file + rename), so a reader never sees half a file. A failed
+    /// write (a full disk) leaves the previous file as it was and no temp file behind.
     pub fn write_to(&self, path: &Path) -> std::io::Result<()> {
         let tmp = path.with_extension("json.tmp");
-        std::fs::write(
-            &tmp,
-            serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?,
-        )?;
-        std::fs::rename(tmp, path)
+        let bytes = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
+        let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+        if written.is_err() {
+            // Half a temp file would hold space on the full disk and lie around afterwards.
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written
     }
 
     pub fn read_from(path: &Path) -> std::io::Result<Self> {
         let bytes = std::fs::read(path)?;
         serde_json::from_slice(&bytes).map_err(std::io::Error::other)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_keeps_the_previous_file_and_leaves_no_temp_file() {
+        let dir = std::env::temp_dir().join(format!("ckbot-stats-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("wire-can0.json");
+        let first = ProcessStats {
+            name: "wire-can0".into(),
+            frames_tx: 7,
+            ..Default::default()
+        };
+        first.write_to(&path).unwrap();
+        // A folder where the file should go: the rename fails after the temp file was written.
+        let blocked = dir.join("blocked.json");
+        std::fs::create_dir_all(blocked.join("inside")).unwrap();
+        assert!(first.write_to(&blocked).is_err());
+        assert!(!dir.join("blocked.json.tmp").exists(), "temp file removed");
+        // A disk that is full: the temp file cannot be written.
+        let full = Path::new("/dev/full");
+        if full.exists() {
+            let tmp_is_full = dir.join("full.json.tmp");
+            std::os::unix::fs::symlink(full, &tmp_is_full).unwrap();
+            assert!(first.write_to(&dir.join("full.json")).is_err());
+            assert!(!dir.join("full.json").exists());
+            assert!(!tmp_is_full.exists(), "temp file removed");
+        }
+        assert_eq!(ProcessStats::read_from(&path).unwrap(), first);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
