@@ -44,7 +44,15 @@ impl Context {
         if let Some(dir) = ready.parent() {
             std::fs::create_dir_all(dir)?;
         }
-        std::fs::write(&ready, std::process::id().to_string())?;
+        // The marker's existence is the signal; the pid in it is for people. On a full disk a
+        // new file still gets its name (an inode) but maybe not a byte of content: that must
+        // not keep a restarted process from starting.
+        let marker = std::fs::File::create(&ready)
+            .with_context(|| format!("creating {}", ready.display()))?;
+        {
+            use std::io::Write;
+            let _ = (&marker).write_all(std::process::id().to_string().as_bytes());
+        }
         let path = clock_path(&self.run_dir);
         let deadline = std::time::Instant::now() + Duration::from_secs(120);
         loop {
@@ -73,22 +81,33 @@ impl Context {
     }
 }
 
+/// The log file of this process, once [`init_logging`] has run.
+static LOG_FILE: std::sync::OnceLock<bus::logfmt::LogFile> = std::sync::OnceLock::new();
+
+/// What this process's log is missing (a full disk), for its stats file.
+pub fn log_unwritten() -> Option<bus::appender::Unwritten> {
+    LOG_FILE.get().and_then(|f| f.unwritten())
+}
+
 /// JSON-lines logging into `<run>/logs/<name>.jsonl` in the [`bus::logfmt`] format (sim
 /// time, wall time, node id, role, level, target, message, fields; closed spans too). Level
 /// from `RUST_LOG` (the launcher's `--log-level` arrives that way), default info.
+///
+/// A log that cannot be written (a full disk, even at start) costs log lines, counted in the
+/// stats file, never the process: a process that died for want of a log line would die again
+/// at every restart.
 pub fn init_logging(ctx: &Context, role: &str) -> anyhow::Result<()> {
     use tracing_subscriber::layer::SubscriberExt;
-    let dir = ctx.run_dir.join("logs");
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let path = dir.join(format!("{}.jsonl", ctx.name));
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
+    let path = ctx.run_dir.join("logs").join(format!("{}.jsonl", ctx.name));
+    let layer = bus::logfmt::JsonLines::new(
+        bus::appender::LineAppender::open(path, bus::appender::Unit::LogLines),
+        role,
+        &ctx.name,
+    );
+    let _ = LOG_FILE.set(layer.file());
     let subscriber = tracing_subscriber::registry()
         .with(bus::logfmt::filter_from_env())
-        .with(bus::logfmt::JsonLines::new(file, role, &ctx.name));
+        .with(layer);
     tracing::subscriber::set_global_default(subscriber)
         .map_err(|e| anyhow::anyhow!("logging init: {e}"))?;
     tracing::info!(role, name = %ctx.name, pid = std::process::id(), prefix = %ctx.prefix, "process start");

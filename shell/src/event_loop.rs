@@ -7,6 +7,11 @@
 //! machine's next deadline, the 1 s stats interval, the power-on barrier, the stats file, and a
 //! clean stop on SIGTERM/SIGINT.
 //!
+//! A stats file that cannot be written (a full disk) costs that rewrite, never the process:
+//! the previous file stays whole, the next interval tries again, and the first file that gets
+//! written says how many rewrites were lost, next to what the log and the shell's own recording
+//! lost ([`ProcessStats::unwritten`]).
+//!
 //! Blocking, never spinning: the loop sleeps until a notification, the deadline or the stats
 //! interval, then runs one step at the sim time it woke at.
 
@@ -16,6 +21,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 
 use bus::SimTime;
+use bus::appender::{Unit, Unwritten};
 use bus::stats::ProcessStats;
 
 use crate::clock::SimClock;
@@ -71,6 +77,59 @@ pub trait Shell {
     fn finish(&mut self) -> anyhow::Result<()> {
         Ok(())
     }
+
+    /// Files of the shell's own this process could not write all of (the wire's recording).
+    fn unwritten(&self) -> Vec<Unwritten> {
+        Vec::new()
+    }
+}
+
+/// The stats file's own failed rewrites.
+struct StatsWrites {
+    path: String,
+    failed: u64,
+    error: String,
+    failing: bool,
+}
+
+impl StatsWrites {
+    fn record(&mut self, written: std::io::Result<()>) {
+        match written {
+            Ok(()) => self.failing = false,
+            Err(e) => {
+                if !self.failing {
+                    tracing::warn!(path = %self.path, error = %e, "stats file not written; the previous one stays, retried every second");
+                }
+                self.failing = true;
+                self.failed += 1;
+                self.error = e.to_string();
+            }
+        }
+    }
+
+    fn unwritten(&self) -> Option<Unwritten> {
+        (self.failed > 0).then(|| Unwritten {
+            path: self.path.clone(),
+            unit: Unit::StatsWrites,
+            lost: self.failed,
+            error: self.error.clone(),
+            writing: !self.failing,
+        })
+    }
+}
+
+/// Fills the whole stats file: the role's part, then what could not be written.
+fn fill<S: Shell>(
+    shell: &S,
+    stats: &mut ProcessStats,
+    now: SimTime,
+    inputs: &S::Inputs,
+    writes: &StatsWrites,
+) {
+    shell.fill_stats(stats, now, inputs);
+    stats.unwritten = shell.unwritten();
+    stats.unwritten.extend(crate::context::log_unwritten());
+    stats.unwritten.extend(writes.unwritten());
 }
 
 /// Runs `shell` until SIGTERM/SIGINT: attaches the listeners of `inputs`, passes the power-on
@@ -101,6 +160,12 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         pid: std::process::id(),
         ..Default::default()
     };
+    let mut writes = StatsWrites {
+        path: stats_path.display().to_string(),
+        failed: 0,
+        error: String::new(),
+        failing: false,
+    };
     loop {
         let deadline = shell.next_deadline();
         let mut timeout = match deadline {
@@ -124,13 +189,13 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         let now = clock.now();
         let changed = shell.step(now, &clock, &inputs)?;
         if stats_due || changed {
-            shell.fill_stats(&mut stats, now, &inputs);
+            fill(&shell, &mut stats, now, &inputs, &writes);
             // A lost write is retried at the next interval; the run goes on.
-            let _ = stats.write_to(&stats_path);
+            writes.record(stats.write_to(&stats_path));
         }
     }
-    shell.fill_stats(&mut stats, clock.now(), &inputs);
-    let _ = stats.write_to(&stats_path);
+    fill(&shell, &mut stats, clock.now(), &inputs, &writes);
+    writes.record(stats.write_to(&stats_path));
     drop(guards);
     shell.finish()
 }

@@ -4,12 +4,17 @@
 //! while the segment is cut), cut and heal come from `wire_ctl` as [`Control`] commands the state
 //! machine reassembles. Every delivery is recorded in candump format; each control command is
 //! acknowledged at once in the stats file.
+//!
+//! The recording never stops the segment: each batch of deliveries is written as whole lines
+//! in one write through a [`LineAppender`], and what a full disk (or any write error) keeps out
+//! of the file is counted as unrecorded frames in the stats file, while the frames go on being
+//! delivered. The recording starts again by itself when there is room.
 
-use std::io::Write;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::Context as _;
+use bus::appender::{LineAppender, Outcome, Unit, Unwritten};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
@@ -58,7 +63,9 @@ struct WireShell {
     timing: Timing,
     wire: Wire,
     fanout: Sender,
-    record: std::io::BufWriter<std::fs::File>,
+    record: LineAppender,
+    /// The batch's candump lines, built whole before the one write (kept for its capacity).
+    lines: String,
     iface: String,
     deliveries: Vec<Delivery>,
     unexpected: u64,
@@ -157,15 +164,25 @@ impl Shell for WireShell {
             self.lazy_pending = false;
         }
         if !self.deliveries.is_empty() {
+            self.lines.clear();
+            let count = self.deliveries.len() as u64;
             for d in self.deliveries.drain(..) {
-                writeln!(
-                    self.record,
-                    "{}",
-                    candump::format_line(clock.unix_us_at(d.at), &self.iface, &d.frame)
-                )?;
+                let line = candump::format_line(clock.unix_us_at(d.at), &self.iface, &d.frame);
+                let _ = writeln!(self.lines, "{line}");
             }
-            // Flushed every batch: a SIGKILLed wire loses no recorded frame.
-            self.record.flush()?;
+            // Written every batch: a SIGKILLed wire loses no recorded frame.
+            match self.record.append(self.lines.as_bytes(), count) {
+                Outcome::Written | Outcome::Lost { started: false } => {}
+                Outcome::Lost { started: true } => {
+                    tracing::warn!(sim_s = now.as_secs_f64(), path = %self.record.path().display(),
+                        error = self.record.failing().unwrap_or_default(),
+                        "bus recording stopped: frames are delivered and counted, not recorded, until there is room again");
+                }
+                Outcome::Resumed { lost, error } => {
+                    tracing::warn!(sim_s = now.as_secs_f64(), path = %self.record.path().display(), lost, error = %error,
+                        "bus recording resumed; frames in between were not recorded");
+                }
+            }
         }
         // A control command is acknowledged at once through the stats file: the tool that sent
         // it waits for that before it lets its publisher (and the sample) go.
@@ -194,9 +211,16 @@ impl Shell for WireShell {
     }
 
     fn finish(&mut self) -> anyhow::Result<()> {
-        self.record.flush()?;
-        tracing::info!(frames = self.wire.counters.frames, "wire down");
+        tracing::info!(
+            frames = self.wire.counters.frames,
+            unrecorded = self.record.lost(),
+            "wire down"
+        );
         Ok(())
+    }
+
+    fn unwritten(&self) -> Vec<Unwritten> {
+        self.record.unwritten().into_iter().collect()
     }
 }
 
@@ -214,21 +238,19 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         Shape::OneToMany,
         Origin::Wire(spec.segment),
     )?;
-    std::fs::create_dir_all(ctx.run_dir.join("bus"))?;
-    let log_path = bus_log_path(&ctx.run_dir, spec.segment);
-    let record = std::io::BufWriter::new(
-        std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&log_path)
-            .with_context(|| format!("opening {}", log_path.display()))?,
-    );
+    // Never fails: a recording that cannot be opened (a full disk) is counted, not fatal, or
+    // the wire would die again at every restart and take the segment with it.
+    let record = LineAppender::open(bus_log_path(&ctx.run_dir, spec.segment), Unit::Frames);
+    if let Some(e) = record.failing() {
+        tracing::warn!(path = %record.path().display(), error = %e, "bus recording cannot be opened yet; retried every second");
+    }
     let shell = WireShell {
         segment: spec.segment,
         timing: spec.timing,
         wire: Wire::new(spec.timing),
         fanout,
         record,
+        lines: String::new(),
         iface: iface(spec.segment),
         deliveries: Vec::new(),
         unexpected: 0,
