@@ -13,7 +13,7 @@ use clap::Args;
 use bus::wire::Timing;
 use scenarios::{Action, Scenario, Target};
 
-use crate::supervisor::{Supervisor, install_stop_handlers, print_report};
+use crate::supervisor::{Supervisor, install_stop_handlers, print_report, unwritten_lines};
 use crate::{EXIT_BAD_INPUT, EXIT_RUN_FAILED};
 
 #[derive(Args, Debug, Clone)]
@@ -434,10 +434,15 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     let sim_at_stop = sup.clock.now().as_secs_f64();
     sup.stop_all();
     let summary = sup.summarise(&scenario, sim_at_stop, timing.name(), stopped_by.clone());
-    std::fs::write(
-        run_dir.join("summary.json"),
-        serde_json::to_vec_pretty(&summary)?,
-    )?;
+    // A full disk costs the file, not the report: the summary still goes to stdout below.
+    let summary_path = run_dir.join("summary.json");
+    if let Err(e) = std::fs::write(&summary_path, serde_json::to_vec_pretty(&summary)?) {
+        let _ = std::fs::remove_file(&summary_path);
+        eprintln!(
+            "ckbot launch: not written: {}: {e}; the summary is on stdout only",
+            summary_path.display()
+        );
+    }
     if crate::supervisor::stop_signal() == libc::SIGHUP {
         // The terminal is gone (writing to it fails with EIO): what would go to it goes to
         // /dev/null instead of panicking; summary.json holds the report.
@@ -445,6 +450,10 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
+        // stdout holds the JSON alone; what the run could not record is said on stderr.
+        for line in unwritten_lines(&summary) {
+            eprintln!("ckbot launch: {line}");
+        }
     } else {
         print_report(&summary);
     }

@@ -38,6 +38,20 @@ pub struct ProcessSummary {
     pub decode_errors: u64,
     pub rx_dropped: u64,
     pub extra: serde_json::Value,
+    /// Frames its bus recording is missing (a full disk; the wire delivered them all the same).
+    #[serde(default)]
+    pub unrecorded_frames: u64,
+    /// Lines its log is missing.
+    #[serde(default)]
+    pub log_lines_lost: u64,
+}
+
+/// A file of the run that is missing something: which process wrote it, what it lacks, why.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct UnwrittenFile {
+    pub process: String,
+    #[serde(flatten)]
+    pub file: bus::appender::Unwritten,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -92,6 +106,9 @@ pub struct Summary {
     pub total_cpu_seconds: f64,
     pub leftover_processes: Vec<u32>,
     pub leftover_shm_files: Vec<String>,
+    /// Files the run could not write all of (a full disk costs recording, not the run): the
+    /// bus recordings, logs and stats files, with what each lost and the last error.
+    pub unwritten: Vec<UnwrittenFile>,
     pub stopped_by: String,
     /// One entry per (re)discovery of the robot's shape by its submodule controller (empty
     /// without a robot): the discovered matrix, the match and its mapping, the cost.

@@ -41,7 +41,7 @@ use self::bus::LauncherBus;
 pub use self::bus::cut_bodies;
 use self::child::Child;
 use self::report::Record;
-pub(crate) use self::report::print_report;
+pub(crate) use self::report::{print_report, unwritten_lines};
 use self::timeline::Timeline;
 use self::watch::Watch;
 pub use self::watch::{ChildState, swarm_view};

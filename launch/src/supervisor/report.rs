@@ -10,7 +10,7 @@ use bus::stats::ProcessStats;
 use scenarios::Scenario;
 
 use super::Supervisor;
-use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary};
+use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, Summary, UnwrittenFile};
 
 /// What the run did, as the summary reports it.
 #[derive(Default)]
@@ -84,6 +84,66 @@ pub(crate) fn print_report(s: &Summary) {
         s.leftover_processes.len(),
         s.leftover_shm_files.len()
     );
+    for line in unwritten_lines(s) {
+        println!("{line}");
+    }
+}
+
+/// What the run could not write, one line per file and kind of loss, in words: which path,
+/// how much of what, why, and whether it writes again. Empty when nothing was lost. The logs
+/// of many processes failing together (one full disk) make one line for their folder.
+pub(crate) fn unwritten_lines(s: &Summary) -> Vec<String> {
+    use bus::appender::Unit;
+    let state = |all_writing: bool| {
+        if all_writing {
+            "writing again by the end"
+        } else {
+            "still failing at the end"
+        }
+    };
+    let mut out = Vec::new();
+    let mut logs: BTreeMap<String, Vec<&UnwrittenFile>> = BTreeMap::new();
+    for u in &s.unwritten {
+        if u.file.unit == Unit::LogLines {
+            let dir = std::path::Path::new(&u.file.path)
+                .parent()
+                .map(|d| d.display().to_string())
+                .unwrap_or_default();
+            logs.entry(dir).or_default().push(u);
+            continue;
+        }
+        let what = match u.file.unit {
+            Unit::Frames => format!(
+                "{} frames not recorded in {} (the wire delivered them)",
+                u.file.lost, u.file.path
+            ),
+            _ => format!(
+                "{} {} of {} failed (the previous file stayed)",
+                u.file.lost,
+                u.file.unit.words(),
+                u.file.path
+            ),
+        };
+        out.push(format!(
+            "not written: {what}: {}; {}",
+            u.file.error,
+            state(u.file.writing)
+        ));
+    }
+    for (dir, files) in logs {
+        let lost: u64 = files.iter().map(|u| u.file.lost).sum();
+        let names: Vec<&str> = files.iter().map(|u| u.process.as_str()).collect();
+        let error = files.last().map(|u| u.file.error.as_str()).unwrap_or("");
+        let where_ = match files.as_slice() {
+            [one] => one.file.path.clone(),
+            _ => format!("{} logs in {dir} ({})", files.len(), names.join(", ")),
+        };
+        out.push(format!(
+            "not written: {lost} log lines of {where_}: {error}; {}",
+            state(files.iter().all(|u| u.file.writing))
+        ));
+    }
+    out
 }
 
 impl Supervisor {
@@ -217,8 +277,24 @@ impl Supervisor {
         let leftover_processes = crate::shm::processes_of(&self.setup.prefix);
         let mut modules = Vec::new();
         let mut processes = Vec::new();
+        let mut unwritten = Vec::new();
         for c in &self.children {
             let s = self.read_stats(c.name).unwrap_or_default();
+            let lost = |unit| {
+                s.unwritten
+                    .iter()
+                    .filter(|u| u.unit == unit)
+                    .map(|u| u.lost)
+                    .sum()
+            };
+            let (unrecorded_frames, log_lines_lost) = (
+                lost(bus::appender::Unit::Frames),
+                lost(bus::appender::Unit::LogLines),
+            );
+            unwritten.extend(s.unwritten.iter().map(|u| UnwrittenFile {
+                process: c.name.to_string(),
+                file: u.clone(),
+            }));
             if let Some(node) = c.name.node() {
                 modules.push(ModuleSummary {
                     node_id: node,
@@ -254,6 +330,8 @@ impl Supervisor {
                 decode_errors: s.decode_errors,
                 rx_dropped: s.rx_dropped,
                 extra: s.extra.clone(),
+                unrecorded_frames,
+                log_lines_lost,
             });
         }
         modules.sort_by_key(|m| m.node_id);
@@ -297,6 +375,7 @@ impl Supervisor {
             processes,
             leftover_processes,
             leftover_shm_files,
+            unwritten,
             stopped_by,
         }
     }

@@ -6,7 +6,6 @@
 //! A line: `{"wall_us":..,"sim_s":8.0,"action":"8:kill:0x12","kind":"kill",
 //! "targets":["module-0x12"],"source":"launcher"}`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use bus::ProcessName;
@@ -58,13 +57,10 @@ pub fn append_line(run_dir: &Path, line: &FaultLine) {
         return;
     };
     text.push('\n');
-    if let Ok(mut f) = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path(run_dir))
-    {
-        let _ = f.write_all(text.as_bytes());
-    }
+    // Whole lines only: on a full disk the line is lost (the summary still has the fault),
+    // never torn.
+    bus::appender::LineAppender::open(path(run_dir), bus::appender::Unit::LogLines)
+        .append(text.as_bytes(), 1);
 }
 
 /// Every fault of a run, in time order.
