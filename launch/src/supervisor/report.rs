@@ -89,9 +89,9 @@ pub(crate) fn print_report(s: &Summary) {
     }
 }
 
-/// What the run could not write, one line per file and kind of loss, in words: which path,
-/// how much of what, why, and whether it writes again. Empty when nothing was lost. The logs
-/// of many processes failing together (one full disk) make one line for their folder.
+/// What the run could not write, in words: which path, how much of what, why, and whether it
+/// writes again. One line per bus recording; the logs and the stats files of many processes
+/// failing together (one full disk) make one line per folder. Empty when nothing was lost.
 pub(crate) fn unwritten_lines(s: &Summary) -> Vec<String> {
     use bus::appender::Unit;
     let state = |all_writing: bool| {
@@ -102,44 +102,48 @@ pub(crate) fn unwritten_lines(s: &Summary) -> Vec<String> {
         }
     };
     let mut out = Vec::new();
-    let mut logs: BTreeMap<String, Vec<&UnwrittenFile>> = BTreeMap::new();
+    let mut grouped: BTreeMap<(u8, String), Vec<&UnwrittenFile>> = BTreeMap::new();
     for u in &s.unwritten {
-        if u.file.unit == Unit::LogLines {
-            let dir = std::path::Path::new(&u.file.path)
-                .parent()
-                .map(|d| d.display().to_string())
-                .unwrap_or_default();
-            logs.entry(dir).or_default().push(u);
+        let f = &u.file;
+        if f.unit == Unit::Frames {
+            out.push(format!(
+                "not written: {} frames not recorded in {} (the wire delivered them): {}; {}",
+                f.lost,
+                f.path,
+                f.error,
+                state(f.writing)
+            ));
             continue;
         }
-        let what = match u.file.unit {
-            Unit::Frames => format!(
-                "{} frames not recorded in {} (the wire delivered them)",
-                u.file.lost, u.file.path
-            ),
-            _ => format!(
-                "{} {} of {} failed (the previous file stayed)",
-                u.file.lost,
-                u.file.unit.words(),
-                u.file.path
-            ),
-        };
-        out.push(format!(
-            "not written: {what}: {}; {}",
-            u.file.error,
-            state(u.file.writing)
-        ));
+        let dir = std::path::Path::new(&f.path)
+            .parent()
+            .map(|d| d.display().to_string())
+            .unwrap_or_default();
+        grouped.entry((f.unit as u8, dir)).or_default().push(u);
     }
-    for (dir, files) in logs {
+    for ((_, dir), files) in grouped {
+        let unit = files[0].file.unit;
         let lost: u64 = files.iter().map(|u| u.file.lost).sum();
-        let names: Vec<&str> = files.iter().map(|u| u.process.as_str()).collect();
         let error = files.last().map(|u| u.file.error.as_str()).unwrap_or("");
         let where_ = match files.as_slice() {
             [one] => one.file.path.clone(),
-            _ => format!("{} logs in {dir} ({})", files.len(), names.join(", ")),
+            _ => {
+                let names: Vec<&str> = files.iter().take(4).map(|u| u.process.as_str()).collect();
+                let mut list = names.join(", ");
+                if files.len() > names.len() {
+                    list.push_str(&format!(" and {} more", files.len() - names.len()));
+                }
+                format!("{} files in {dir} ({list})", files.len())
+            }
+        };
+        let what = match unit {
+            Unit::StatsWrites => {
+                format!("{lost} stats writes of {where_} failed (the previous file stayed)")
+            }
+            _ => format!("{lost} {} of {where_}", unit.words()),
         };
         out.push(format!(
-            "not written: {lost} log lines of {where_}: {error}; {}",
+            "not written: {what}: {error}; {}",
             state(files.iter().all(|u| u.file.writing))
         ));
     }
@@ -378,5 +382,60 @@ impl Supervisor {
             unwritten,
             stopped_by,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::appender::{Unit, Unwritten};
+
+    fn lost(process: &str, path: &str, unit: Unit, lost: u64, writing: bool) -> UnwrittenFile {
+        UnwrittenFile {
+            process: process.into(),
+            file: Unwritten {
+                path: path.into(),
+                unit,
+                lost,
+                error: "No space left on device (os error 28)".into(),
+                writing,
+            },
+        }
+    }
+
+    #[test]
+    fn the_report_names_each_recording_and_one_line_per_folder_of_logs_and_stats() {
+        let mut s = Summary::default();
+        assert!(unwritten_lines(&s).is_empty(), "nothing lost, nothing said");
+        s.unwritten = vec![
+            lost("wire-can0", "/r/bus/can0.log", Unit::Frames, 331, true),
+            lost(
+                "wire-can0",
+                "/r/logs/wire-can0.jsonl",
+                Unit::LogLines,
+                2,
+                true,
+            ),
+            lost("world", "/r/stats/world.json", Unit::StatsWrites, 9, true),
+        ];
+        for i in 0..6 {
+            let name = format!("module-0x1{i}");
+            s.unwritten.push(lost(
+                &name,
+                &format!("/r/logs/{name}.jsonl"),
+                Unit::LogLines,
+                10,
+                i != 3,
+            ));
+        }
+        let lines = unwritten_lines(&s);
+        assert_eq!(
+            lines,
+            vec![
+                "not written: 331 frames not recorded in /r/bus/can0.log (the wire delivered them): No space left on device (os error 28); writing again by the end",
+                "not written: 62 log lines of 7 files in /r/logs (wire-can0, module-0x10, module-0x11, module-0x12 and 3 more): No space left on device (os error 28); still failing at the end",
+                "not written: 9 stats writes of /r/stats/world.json failed (the previous file stayed): No space left on device (os error 28); writing again by the end",
+            ]
+        );
     }
 }
