@@ -12,7 +12,9 @@ use bus::stats::ProcessStats;
 use scenarios::Scenario;
 
 use super::Supervisor;
-use crate::summary::{FaultRecord, ModuleSummary, ProcessSummary, SegmentSummary, Summary};
+use crate::summary::{
+    FaultRecord, ModuleSummary, ProcessSummary, SegmentSummary, Summary, UnwrittenFile,
+};
 
 /// Sim seconds a membership disagreement may last at the end before the run counts the segment
 /// as split: a module that died must first be noticed (`dead_after_periods` heartbeat periods
@@ -47,6 +49,17 @@ fn after(earlier: &ProcessStats, mut later: ProcessStats) -> ProcessStats {
     later.ir_rx += earlier.ir_rx;
     later.servo_ticks += earlier.servo_ticks;
     later.servo_ticks_missed += earlier.servo_ticks_missed;
+    // What a full disk kept out of a file, over every life that wrote it.
+    for u in &earlier.unwritten {
+        match later
+            .unwritten
+            .iter_mut()
+            .find(|l| l.path == u.path && l.unit == u.unit)
+        {
+            Some(l) => l.lost += u.lost,
+            None => later.unwritten.push(u.clone()),
+        }
+    }
     let mut decisions = earlier.decisions.clone();
     decisions.append(&mut later.decisions);
     later.decisions = decisions;
@@ -165,6 +178,70 @@ pub(crate) fn print_report(s: &Summary) {
         s.leftover_processes.len(),
         s.leftover_shm_files.len()
     );
+    for line in unwritten_lines(s) {
+        println!("{line}");
+    }
+}
+
+/// What the run could not write, in words: which path, how much of what, why, and whether it
+/// writes again. One line per bus recording; the logs and the stats files of many processes
+/// failing together (one full disk) make one line per folder. Empty when nothing was lost.
+pub(crate) fn unwritten_lines(s: &Summary) -> Vec<String> {
+    use bus::appender::Unit;
+    let state = |all_writing: bool| {
+        if all_writing {
+            "writing again by the end"
+        } else {
+            "still failing at the end"
+        }
+    };
+    let mut out = Vec::new();
+    let mut grouped: BTreeMap<(u8, String), Vec<&UnwrittenFile>> = BTreeMap::new();
+    for u in &s.unwritten {
+        let f = &u.file;
+        if f.unit == Unit::Frames {
+            out.push(format!(
+                "not written: {} frames not recorded in {} (the wire delivered them): {}; {}",
+                f.lost,
+                f.path,
+                f.error,
+                state(f.writing)
+            ));
+            continue;
+        }
+        let dir = std::path::Path::new(&f.path)
+            .parent()
+            .map(|d| d.display().to_string())
+            .unwrap_or_default();
+        grouped.entry((f.unit as u8, dir)).or_default().push(u);
+    }
+    for ((_, dir), files) in grouped {
+        let unit = files[0].file.unit;
+        let lost: u64 = files.iter().map(|u| u.file.lost).sum();
+        let error = files.last().map(|u| u.file.error.as_str()).unwrap_or("");
+        let where_ = match files.as_slice() {
+            [one] => one.file.path.clone(),
+            _ => {
+                let names: Vec<&str> = files.iter().take(4).map(|u| u.process.as_str()).collect();
+                let mut list = names.join(", ");
+                if files.len() > names.len() {
+                    list.push_str(&format!(" and {} more", files.len() - names.len()));
+                }
+                format!("{} files in {dir} ({list})", files.len())
+            }
+        };
+        let what = match unit {
+            Unit::StatsWrites => {
+                format!("{lost} stats writes of {where_} failed (the previous file stayed)")
+            }
+            _ => format!("{lost} {} of {where_}", unit.words()),
+        };
+        out.push(format!(
+            "not written: {what}: {error}; {}",
+            state(files.iter().all(|u| u.file.writing))
+        ));
+    }
+    out
 }
 
 impl Supervisor {
@@ -377,8 +454,24 @@ impl Supervisor {
         let leftover_processes = crate::shm::processes_of(&self.setup.prefix);
         let mut modules = Vec::new();
         let mut processes = Vec::new();
+        let mut unwritten = Vec::new();
         for c in &self.children {
             let s = self.lifetime_stats(c.name);
+            let lost = |unit| {
+                s.unwritten
+                    .iter()
+                    .filter(|u| u.unit == unit)
+                    .map(|u| u.lost)
+                    .sum()
+            };
+            let (unrecorded_frames, log_lines_lost) = (
+                lost(bus::appender::Unit::Frames),
+                lost(bus::appender::Unit::LogLines),
+            );
+            unwritten.extend(s.unwritten.iter().map(|u| UnwrittenFile {
+                process: c.name.to_string(),
+                file: u.clone(),
+            }));
             if let Some(node) = c.name.node() {
                 modules.push(ModuleSummary {
                     node_id: node,
@@ -417,6 +510,8 @@ impl Supervisor {
                 rx_dropped: s.rx_dropped,
                 // The role's part of the stats, as the summary's `extra` has always held it.
                 extra: serde_json::to_value(&s.role).unwrap_or_default(),
+                unrecorded_frames,
+                log_lines_lost,
             });
         }
         modules.sort_by_key(|m| m.node_id);
@@ -463,7 +558,63 @@ impl Supervisor {
             processes,
             leftover_processes,
             leftover_shm_files,
+            unwritten,
             stopped_by,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::appender::{Unit, Unwritten};
+
+    fn lost(process: &str, path: &str, unit: Unit, lost: u64, writing: bool) -> UnwrittenFile {
+        UnwrittenFile {
+            process: process.into(),
+            file: Unwritten {
+                path: path.into(),
+                unit,
+                lost,
+                error: "No space left on device (os error 28)".into(),
+                writing,
+            },
+        }
+    }
+
+    #[test]
+    fn the_report_names_each_recording_and_one_line_per_folder_of_logs_and_stats() {
+        let mut s = Summary::default();
+        assert!(unwritten_lines(&s).is_empty(), "nothing lost, nothing said");
+        s.unwritten = vec![
+            lost("wire-can0", "/r/bus/can0.log", Unit::Frames, 331, true),
+            lost(
+                "wire-can0",
+                "/r/logs/wire-can0.jsonl",
+                Unit::LogLines,
+                2,
+                true,
+            ),
+            lost("world", "/r/stats/world.json", Unit::StatsWrites, 9, true),
+        ];
+        for i in 0..6 {
+            let name = format!("module-0x1{i}");
+            s.unwritten.push(lost(
+                &name,
+                &format!("/r/logs/{name}.jsonl"),
+                Unit::LogLines,
+                10,
+                i != 3,
+            ));
+        }
+        let lines = unwritten_lines(&s);
+        assert_eq!(
+            lines,
+            vec![
+                "not written: 331 frames not recorded in /r/bus/can0.log (the wire delivered them): No space left on device (os error 28); writing again by the end",
+                "not written: 62 log lines of 7 files in /r/logs (wire-can0, module-0x10, module-0x11, module-0x12 and 3 more): No space left on device (os error 28); still failing at the end",
+                "not written: 9 stats writes of /r/stats/world.json failed (the previous file stayed): No space left on device (os error 28); writing again by the end",
+            ]
+        );
     }
 }
