@@ -79,10 +79,9 @@ impl ModuleConfig {
 
 /// A deterministic per-module scan phase in 0..1.4 s from the node id and the run's seed.
 pub fn scan_phase(node: NodeId, seed: u64) -> u64 {
-    let mut z = seed ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    (z ^ (z >> 31)) % (7 * timing::IR_PORT_DWELL_US)
+    // splitmix64's output function of (seed, node): the project's one generator, bus::rng.
+    bus::rng::finalise(seed ^ (node as u64).wrapping_mul(bus::rng::GOLDEN))
+        % (7 * timing::IR_PORT_DWELL_US)
 }
 
 /// Inputs of the state machine.

@@ -312,7 +312,7 @@ pub fn rng_for(seed: u64) -> Rng {
 /// The coin one module's send fault flips, from the action's coin: distinct per module, the
 /// same for the same seed live and on virtual time.
 pub fn fault_seed(coin: u64, node: NodeId) -> u64 {
-    coin ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+    coin ^ (node as u64).wrapping_mul(bus::rng::GOLDEN)
 }
 
 /// Which processes an action can reach.

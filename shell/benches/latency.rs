@@ -397,14 +397,12 @@ fn uds_relay(from: &Path, to: &Path) -> anyhow::Result<()> {
 }
 
 /// A tiny xorshift for the spacing jitter (deterministic, no dependency).
-struct Jitter(u64);
+/// Seeded send-time jitter, from the project's one generator.
+struct Jitter(bus::rng::Rng);
 
 impl Jitter {
     fn next_us(&mut self, max: u64) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0 % max.max(1)
+        self.0.below(max)
     }
 }
 
@@ -491,7 +489,7 @@ fn driver(spec: &ChildSpec, d: &DriverSpec) -> anyhow::Result<()> {
         }
     }
 
-    let mut jitter = Jitter(0x9E37_79B9_7F4A_7C15);
+    let mut jitter = Jitter(bus::rng::Rng::new(0x5EED));
     let total = d.rounds as usize * d.paths.len();
     // Per path: how long the send itself took (stamp to return of the last send/notify), ns.
     let mut send_cost: Vec<Vec<u64>> = vec![Vec::with_capacity(d.rounds as usize); d.paths.len()];

@@ -455,14 +455,8 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     // `always`: the supervisor restarts even the timeline's deliberate kills.
     let scenario = quadruped_with(&dir, "modules = \"always\"");
     // A seeded schedule: 20 events in 5..55 s sim on virtual ids v1..v16.
-    let mut state = 0x5EED_u64;
-    let mut next = || {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    };
+    let mut rng = bus::rng::Rng::new(0x5EED);
+    let mut next = || rng.next_u64();
     let mut at: Vec<String> = vec!["--at".into(), "3:broadcast:walk".into()];
     let mut events = 0;
     while events < 20 {

@@ -267,13 +267,14 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
     let after = recorded.iter().filter(|t| **t >= freed).count() as u64;
     assert!(after > 0, "recording resumed");
 
-    // Every frame the restarted wire delivered is either in the file or counted as lost.
+    // Every frame the wire delivered, in both of its lives (the summary counts every life), is
+    // either in the file or counted as lost.
     let unrecorded = wire["unrecorded_frames"].as_u64().unwrap();
     assert!(unrecorded > 50, "{wire}");
     assert_eq!(
         wire["frames_tx"].as_u64().unwrap(),
-        after + unrecorded,
-        "delivered = recorded since the restart + unrecorded (no cut: one sample per frame)"
+        recorded.len() as u64 + unrecorded,
+        "delivered = recorded + unrecorded over both lives (no cut: one sample per frame)"
     );
 
     // The summary names the path and says what was lost, and so does the launcher at the end.
