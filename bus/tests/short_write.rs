@@ -10,10 +10,12 @@ use bus::appender::{LineAppender, Outcome, Unit};
 
 #[test]
 fn a_write_cut_short_by_the_kernel_leaves_only_whole_lines_and_counts_the_rest() {
-    let dir = std::env::temp_dir().join(format!("ckbot-short-write-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("can0.log");
+    // Removed when dropped, also while a failing assertion unwinds.
+    let dir = tempfile::Builder::new()
+        .prefix("ckbot-short-write-")
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("can0.log");
     let line = "(1700000000.000000) can0 712#05\n";
     let mut a = LineAppender::open(&path, Unit::Frames).with_retry(std::time::Duration::ZERO);
     assert_eq!(a.append(line.as_bytes(), 1), Outcome::Written);
@@ -40,5 +42,12 @@ fn a_write_cut_short_by_the_kernel_leaves_only_whole_lines_and_counts_the_rest()
     assert_eq!(std::fs::read_to_string(&path).unwrap(), line.repeat(2));
     let u = a.unwritten().unwrap();
     assert_eq!((u.lost, u.writing), (2, true));
-    let _ = std::fs::remove_dir_all(&dir);
+    // The limit would stop the temp folder's removal from writing nothing it needs; lift it.
+    // SAFETY: raising this process's own soft limit back to its hard limit.
+    unsafe {
+        let mut rl: libc::rlimit = std::mem::zeroed();
+        libc::getrlimit(libc::RLIMIT_FSIZE, &mut rl);
+        rl.rlim_cur = rl.rlim_max;
+        libc::setrlimit(libc::RLIMIT_FSIZE, &rl);
+    }
 }

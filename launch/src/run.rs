@@ -121,6 +121,38 @@ fn claim_run_dir(
         Some(_) => format!("--run-dir {}", dir.display()),
         None => format!("run folder {}", dir.display()),
     };
+    // A folder that is neither new, empty nor a run's is refused before anything is written
+    // into it (not even the lock file): it is somebody's own folder.
+    let foreign = |entries: &[String]| {
+        !entries.is_empty() && !RUN_MARKERS.iter().any(|m| dir.join(m).exists())
+    };
+    let listed = |dir: &Path| -> Result<Vec<String>, String> {
+        let mut entries: Vec<String> = std::fs::read_dir(dir)
+            .map_err(|e| format!("{flag}: cannot read it: {e}"))?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n != LOCK_FILE)
+            .collect();
+        entries.sort();
+        Ok(entries)
+    };
+    if dir.is_dir() {
+        let entries = listed(&dir)?;
+        if foreign(&entries) && !dir.join(LOCK_FILE).exists() {
+            return Err(if replace {
+                format!(
+                    "{flag}: --replace empties only a folder that holds a run ({}); this one holds {}",
+                    RUN_MARKERS.join(", "),
+                    shorten(&entries)
+                )
+            } else {
+                format!(
+                    "{flag}: the folder is not empty (it holds {}); a run folder must be new or empty, so the runs' clocks, logs and recordings never mix: give a new --run-dir",
+                    shorten(&entries)
+                )
+            });
+        }
+    }
     std::fs::create_dir_all(&dir).map_err(|e| format!("{flag}: cannot create it: {e}"))?;
     let lock_path = dir.join(LOCK_FILE);
     let mut lock = std::fs::OpenOptions::new()
@@ -144,13 +176,7 @@ fn claim_run_dir(
             }
         ));
     }
-    let mut entries: Vec<String> = std::fs::read_dir(&dir)
-        .map_err(|e| format!("{flag}: cannot read it: {e}"))?
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n != LOCK_FILE)
-        .collect();
-    entries.sort();
+    let entries = listed(&dir)?;
     if !entries.is_empty() {
         if !replace {
             return Err(format!(

@@ -469,7 +469,7 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
             &format!("--run-dir {full_s}"),
             "not empty",
             "notes.txt",
-            "--replace",
+            "give a new --run-dir",
         ],
     ));
     cases.push(case(
@@ -607,6 +607,15 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         &["/nonexistent/can0.log"],
     ));
     assert_all_handled(&cases);
+    // Somebody's own folder is refused before anything is written into it.
+    assert_eq!(
+        std::fs::read_dir(&full)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect::<Vec<_>>(),
+        vec![std::ffi::OsString::from("notes.txt")],
+        "a refused launch left its lock file in the user's folder"
+    );
 }
 
 /// Holds an exclusive flock on `dir/launch.lock`, as a live launcher does.
