@@ -192,6 +192,27 @@ pub fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
     }
 }
 
+/// `ckbot <args>` run to its end with stdin closed: (exit code, stdout, stderr).
+pub fn ckbot<S: AsRef<std::ffi::OsStr>>(exe: &str, args: &[S]) -> (Option<i32>, String, String) {
+    let out = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run ckbot");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `ckbot <args> --run-dir <dir>`: a verb on one run (`chaos`, `ps`, `broadcast`, `top`).
+pub fn ckbot_on(exe: &str, dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
+    let mut all: Vec<&std::ffi::OsStr> = args.iter().map(std::ffi::OsStr::new).collect();
+    all.extend([std::ffi::OsStr::new("--run-dir"), dir.as_os_str()]);
+    ckbot(exe, &all)
+}
+
 /// Starts `ckbot launch` in the background with the given extra arguments.
 pub fn spawn_launch(exe: &str, scenario: &str, dir: &Path, extra: &[&str]) -> Child {
     Command::new(exe)
@@ -261,6 +282,195 @@ pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
     })
 }
 
+/// Asserts that every module of `expected` reports `expected` as its live list within
+/// `timeout`; `what` says what that membership means to the test.
+pub fn expect_membership(dir: &Path, expected: &[u8], timeout: Duration, what: &str) {
+    assert!(
+        wait_membership(dir, expected, timeout),
+        "{what}: not every one of {expected:02x?} saw exactly those within {timeout:?}"
+    );
+}
+
+/// The stats of module `id`, which must exist by now.
+pub fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
+    stats(dir, ProcessName::Module(id)).unwrap_or_else(|| panic!("no stats of module {id:#04x}"))
+}
+
+/// Whether the stats of every module of `ids` exist now and satisfy `cond`.
+pub fn all_modules(dir: &Path, ids: &[u8], cond: impl Fn(&serde_json::Value) -> bool) -> bool {
+    ids.iter()
+        .all(|id| stats(dir, ProcessName::Module(*id)).is_some_and(|s| cond(&s)))
+}
+
+/// Waits until the stats of every module of `ids` satisfy `cond`; returns whether they did.
+pub fn wait_modules(
+    dir: &Path,
+    ids: &[u8],
+    timeout: Duration,
+    cond: impl Fn(&serde_json::Value) -> bool,
+) -> bool {
+    wait_for(timeout, || all_modules(dir, ids, &cond))
+}
+
+/// Waits until every module of `ids` has `command` as its decision.
+pub fn wait_decided(dir: &Path, ids: &[u8], command: &str, timeout: Duration) -> bool {
+    wait_modules(dir, ids, timeout, |s| s["decision"] == command)
+}
+
+/// The path of a built-in scenario file (`scenarios/<name>.toml`).
+pub fn builtin_scenario(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../scenarios/{name}.toml"))
+}
+
+/// A built-in scenario with a `[supervisor]` table appended, written beside the run folder;
+/// returns its path for `ckbot launch`.
+pub fn with_supervisor(dir: &RunDir, scenario: &str, table: &str) -> String {
+    let base = std::fs::read_to_string(builtin_scenario(scenario)).expect("built-in scenario");
+    let path = dir.scratch(&format!("{scenario}-supervised.toml"));
+    std::fs::write(&path, format!("{base}\n[supervisor]\n{table}\n")).expect("write scenario");
+    path.to_str().expect("a UTF-8 temp path").to_string()
+}
+
+/// A `ckbot launch --json` this test started on its own run folder, and the verbs a test asks
+/// of the live run. It borrows the [`RunDir`], whose drop kills whatever it leaves running.
+pub struct Swarm<'a> {
+    exe: &'a str,
+    dir: &'a Path,
+    child: Child,
+}
+
+impl<'a> Swarm<'a> {
+    /// Starts `ckbot launch <scenario>` with `flags` written as on a command line
+    /// (`"--speed 4 --duration 14 --at 3:broadcast:walk"`; no flag holds a space).
+    pub fn launch(exe: &'a str, dir: &'a Path, scenario: &str, flags: &str) -> Self {
+        let flags: Vec<&str> = flags.split_whitespace().collect();
+        let child = spawn_launch(exe, scenario, dir, &flags);
+        Swarm { exe, dir, child }
+    }
+
+    /// [`Swarm::launch`], then waits until every module of `ids` sees exactly `ids` (a minute
+    /// at the most: a swarm that does not form fails the test).
+    pub fn formed(exe: &'a str, dir: &'a Path, scenario: &str, flags: &str, ids: &[u8]) -> Self {
+        let swarm = Self::launch(exe, dir, scenario, flags);
+        swarm.expect_membership(ids, Duration::from_secs(60), "the swarm formed");
+        swarm
+    }
+
+    /// The launcher's pid.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Sends `signal` to the launcher this test started.
+    pub fn signal(&self, signal: Signal) {
+        signal::send(self.pid(), signal).expect("a signal to the launcher we started");
+    }
+
+    /// Asserts the membership of `ids` as [`expect_membership`] does.
+    pub fn expect_membership(&self, ids: &[u8], timeout: Duration, what: &str) {
+        expect_membership(self.dir, ids, timeout, what);
+    }
+
+    /// Waits until every module of `ids` decided `command`.
+    pub fn wait_decided(&self, ids: &[u8], command: &str, timeout: Duration) -> bool {
+        wait_decided(self.dir, ids, command, timeout)
+    }
+
+    /// The stats of module `id`, which must exist by now.
+    pub fn module(&self, id: u8) -> serde_json::Value {
+        module_stats(self.dir, id)
+    }
+
+    /// `ckbot <args> --run-dir <this run>`.
+    pub fn ckbot(&self, args: &[&str]) -> (Option<i32>, String, String) {
+        ckbot_on(self.exe, self.dir, args)
+    }
+
+    /// `ckbot chaos <args>` on this run, which must accept it (exit 0).
+    pub fn chaos_ok(&self, args: &[&str]) {
+        let mut all = vec!["chaos"];
+        all.extend_from_slice(args);
+        let (code, out, err) = self.ckbot(&all);
+        assert_eq!(code, Some(0), "chaos {args:?}: {out} {err}");
+    }
+
+    /// The row of process `name` in `ckbot ps --json`.
+    pub fn ps_row(&self, name: &str) -> serde_json::Value {
+        let (code, out, err) = self.ckbot(&["ps", "--json"]);
+        assert_eq!(code, Some(0), "ps: {err}");
+        let rows: serde_json::Value = serde_json::from_str(&out).expect("ps --json is JSON");
+        rows.as_array()
+            .and_then(|r| r.iter().find(|r| r["name"] == name).cloned())
+            .unwrap_or_else(|| panic!("ps has no {name}: {rows}"))
+    }
+
+    /// Waits for the launcher to end by itself: (exit code, stdout, stderr).
+    pub fn finish(self, timeout: Duration) -> (Option<i32>, String, String) {
+        finish(self.child, timeout)
+    }
+
+    /// Waits for the run to end by itself, checks it exited 0, returns its summary.
+    pub fn summary(self, timeout: Duration) -> serde_json::Value {
+        summary_when_done(self.child, timeout)
+    }
+
+    /// Stops the run with SIGINT (as Ctrl-C would) and returns its summary.
+    pub fn stop_and_summary(self) -> serde_json::Value {
+        stop_launcher(self.child)
+    }
+
+    /// SIGKILLs the launcher and reaps it (its children follow by `PR_SET_PDEATHSIG`).
+    pub fn sigkill(self) {
+        self.signal(Signal::Kill);
+        let _ = finish(self.child, Duration::from_secs(5));
+    }
+}
+
+/// A summary's row of the first process of `role` (`wire`, `world`, `submodule`).
+pub fn summary_process(s: &serde_json::Value, role: &str) -> serde_json::Value {
+    s["processes"]
+        .as_array()
+        .and_then(|p| p.iter().find(|p| p["role"] == role).cloned())
+        .unwrap_or_else(|| panic!("no {role} in the summary: {}", s["processes"]))
+}
+
+/// A summary's row of module `node`.
+pub fn summary_module(s: &serde_json::Value, node: u8) -> serde_json::Value {
+    s["modules"]
+        .as_array()
+        .and_then(|m| m.iter().find(|m| m["node_id"] == node).cloned())
+        .unwrap_or_else(|| panic!("no module {node:#04x} in the summary: {}", s["modules"]))
+}
+
+/// A summary's first decision of `command`.
+pub fn summary_decision(s: &serde_json::Value, command: &str) -> serde_json::Value {
+    s["decisions"]
+        .as_array()
+        .and_then(|d| d.iter().find(|d| d["command"] == command).cloned())
+        .unwrap_or_else(|| panic!("{command} not decided: {}", s["decisions"]))
+}
+
+/// A run's shared clock (its clock file).
+pub fn sim_clock(dir: &Path) -> shell::SimClock {
+    let text = std::fs::read_to_string(shell::clock_path(dir)).expect("clock.json");
+    serde_json::from_str(&text).expect("clock")
+}
+
+/// Sim seconds of a live run now.
+pub fn sim_now(dir: &Path) -> f64 {
+    sim_clock(dir).now().as_secs_f64()
+}
+
+/// The actions of a summary's faults, in order (`3:kill:wire:0`, `restart:0x1c (chaos)`).
+pub fn fault_actions(s: &serde_json::Value) -> Vec<String> {
+    s["faults"]
+        .as_array()
+        .expect("faults in the summary")
+        .iter()
+        .map(|f| f["action"].as_str().expect("an action").to_string())
+        .collect()
+}
+
 /// Files of an iceoryx2 prefix in `/dev/shm` and under `/tmp/iceoryx2`.
 pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
     launch::shm::files_of(prefix)
@@ -308,6 +518,12 @@ pub fn stop_launcher(child: Child) -> serde_json::Value {
     // The launcher this test started, stopped as Ctrl-C would.
     signal::send(child.id(), Signal::Interrupt).expect("SIGINT to the launcher");
     summary_when_done(child, Duration::from_secs(30))
+}
+
+/// A run's `summary.json`, as written.
+pub fn summary_file(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
 }
 
 /// The iceoryx2 prefix of a run, from its processes.json.

@@ -13,7 +13,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use launch::signal::{self, Signal};
+use launch::signal::Signal;
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -43,19 +43,6 @@ fn case(what: &str, args: &[&str], code: i32, says: &[&str]) -> Case {
     }
 }
 
-fn ckbot(args: &[String]) -> (i32, String, String) {
-    let out = Command::new(EXE)
-        .args(args)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run ckbot");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
 /// Words that only Rust's debug formatting or a panic would print.
 const NOT_WORDS: [&str; 9] = [
     "panicked",
@@ -75,7 +62,9 @@ fn run_cases(cases: &[Case]) -> (usize, usize, usize, Vec<String>) {
     let mut handled = 0;
     let mut panics = 0;
     for c in cases {
-        let (code, _out, err) = ckbot(&c.args);
+        let (code, _out, err) = ckbot(EXE, &c.args);
+        // Killed by a signal: no code, and never the one a case wants.
+        let code = code.unwrap_or(-1);
         let mut wrong = Vec::new();
         if code == 101 || err.contains("panicked") {
             panics += 1;
@@ -634,10 +623,12 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
     let _one = one_sweeper();
     let dir = run_dir("bad-input-live");
     let d = dir.display().to_string();
-    let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "caterpillar7",
+        "--duration 600",
+        &CATERPILLAR_IDS,
     );
     let prefix = run_prefix(&dir);
     let can5 = dir.join("..").join(format!(
@@ -704,16 +695,12 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
     );
     assert!(took < Duration::from_secs(8), "the refusals took {took:?}");
     // SIGHUP (the terminal went away) stops the run as SIGTERM does.
-    signal::send(child.id(), Signal::Hangup).expect("SIGHUP to the launcher we started");
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
-    assert_eq!(code, Some(0), "stderr: {stderr}");
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("summary on stdout");
+    swarm.signal(Signal::Hangup);
+    let s = swarm.summary(Duration::from_secs(30));
     assert_eq!(s["stopped_by"], "SIGHUP");
     assert_eq!(s["leftover_processes"].as_array().unwrap().len(), 0);
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
-    let file: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(file["stopped_by"], "SIGHUP");
+    assert_eq!(summary_file(&dir)["stopped_by"], "SIGHUP");
     // The finished run's folder.
     let missing = dir.join("no-such-folder").join("x");
     let missing_s = missing.display().to_string();
@@ -768,23 +755,17 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
     );
     // --replace empties a finished run and runs anew: the old clock and logs are gone.
     let old_clock = std::fs::read_to_string(dir.join("clock.json")).unwrap();
-    let again = spawn_launch(
-        EXE,
-        "caterpillar7",
-        &dir,
-        &["--replace", "--duration", "3", "--speed", "4"],
-    );
-    let s = summary_when_done(again, Duration::from_secs(60));
+    let flags = "--replace --duration 3 --speed 4";
+    let s = Swarm::launch(EXE, &dir, "caterpillar7", flags).summary(Duration::from_secs(60));
     assert_eq!(s["stopped_by"], "duration");
     assert_ne!(
         std::fs::read_to_string(dir.join("clock.json")).unwrap(),
         old_clock,
         "the new run has its own clock"
     );
-    let file: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(
-        file["stopped_by"], "duration",
+        summary_file(&dir)["stopped_by"],
+        "duration",
         "the old run's summary is gone"
     );
 }
@@ -792,16 +773,11 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
 /// Starts caterpillar7 in `dir`, waits until it has shared memory, SIGKILLs the launcher and
 /// waits for its children to follow; returns the run's prefix and the launcher's pid.
 fn sigkilled_run(dir: &Path) -> (String, u32) {
-    let child = spawn_launch(EXE, "caterpillar7", dir, &["--duration", "600"]);
-    assert!(
-        wait_membership(dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
-    );
+    let swarm = Swarm::formed(EXE, dir, "caterpillar7", "--duration 600", &CATERPILLAR_IDS);
     let prefix = run_prefix(dir);
     let pids = child_pids(dir);
-    let launcher = child.id();
-    signal::send(launcher, Signal::Kill).expect("SIGKILL to the launcher we started");
-    let _ = finish(child, Duration::from_secs(5));
+    let launcher = swarm.pid();
+    swarm.sigkill();
     assert!(
         wait_for(Duration::from_secs(5), || pids.iter().all(|p| !alive(*p))),
         "the children follow their launcher"
@@ -819,8 +795,8 @@ fn a_sigkilled_launchers_shared_memory_is_removed_by_ckbot_clean_and_a_live_run_
     let dead = run_dir("bad-input-sigkill");
     let (prefix, launcher) = sigkilled_run(&dead);
     let files = shm_files(&prefix).len();
-    let (code, out, err) = ckbot(&["clean".to_string()]);
-    assert_eq!(code, 0, "clean: {err}");
+    let (code, out, err) = ckbot(EXE, &["clean"]);
+    assert_eq!(code, Some(0), "clean: {err}");
     assert!(
         out.contains(&format!(
             "removed {files} files of run {prefix} (its launcher, pid {launcher}, is gone)"
@@ -830,18 +806,20 @@ fn a_sigkilled_launchers_shared_memory_is_removed_by_ckbot_clean_and_a_live_run_
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     // A live run in another folder: its launcher lives, so clean leaves its files.
     let live = run_dir("bad-input-live-neighbour");
-    let neighbour = spawn_launch(EXE, "caterpillar7", &live, &["--duration", "600"]);
-    assert!(
-        wait_membership(&live, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "neighbour formed"
+    let neighbour = Swarm::formed(
+        EXE,
+        &live,
+        "caterpillar7",
+        "--duration 600",
+        &CATERPILLAR_IDS,
     );
     let live_prefix = run_prefix(&live);
-    let (code, out, err) = ckbot(&["clean".to_string()]);
-    assert_eq!(code, 0, "clean: {err}");
+    let (code, out, err) = ckbot(EXE, &["clean"]);
+    assert_eq!(code, Some(0), "clean: {err}");
     assert!(
         out.contains(&format!(
             "of run {live_prefix}: its launcher, pid {}, is alive",
-            neighbour.id()
+            neighbour.pid()
         )),
         "clean names the live run it left: {out}"
     );
@@ -853,7 +831,7 @@ fn a_sigkilled_launchers_shared_memory_is_removed_by_ckbot_clean_and_a_live_run_
         !shm_files(&live_prefix).is_empty(),
         "the live run kept its files"
     );
-    let s = stop_launcher(neighbour);
+    let s = neighbour.stop_and_summary();
     assert_eq!(s["leftover_shm_files"].as_array().unwrap().len(), 0);
 }
 
@@ -863,13 +841,8 @@ fn a_sigkilled_run_is_swept_by_the_next_launch_which_says_so() {
     let dead = run_dir("bad-input-sweep");
     let (prefix, launcher) = sigkilled_run(&dead);
     let next = run_dir("bad-input-next");
-    let n = spawn_launch(
-        EXE,
-        "caterpillar7",
-        &next,
-        &["--duration", "2", "--speed", "4"],
-    );
-    let (code, _out, err) = finish(n, Duration::from_secs(60));
+    let n = Swarm::launch(EXE, &next, "caterpillar7", "--duration 2 --speed 4");
+    let (code, _out, err) = n.finish(Duration::from_secs(60));
     assert_eq!(code, Some(0), "{err}");
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     assert!(

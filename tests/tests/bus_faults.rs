@@ -30,12 +30,13 @@ fn garbage(seed: u64, n: usize) -> Vec<Vec<u8>> {
 #[test]
 fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     let dir = run_dir("garbage");
-    let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(wait_membership(
+    let swarm = Swarm::formed(
+        EXE,
         &dir,
+        "caterpillar7",
+        "--duration 600",
         &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
+    );
     let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-garbage").unwrap();
     let samples = garbage(0xC0FFEE, 200);
@@ -70,32 +71,23 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     to_wire.notify().unwrap();
     // Keep the publishers alive until the samples are read: a vanished publisher's unread
     // samples go with it (as frames on a CAN bus whose sender lost power mid-frame would).
-    let counted = wait_for(Duration::from_secs(20), || {
-        CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, ProcessName::Module(*id))
-                .is_some_and(|s| s["decode_errors"].as_u64() == Some(invalid))
-        })
+    let counted = wait_modules(&dir, &CATERPILLAR_IDS, Duration::from_secs(20), |s| {
+        s["decode_errors"].as_u64() == Some(invalid)
     });
     assert!(counted, "every module counts exactly the malformed samples");
     drop((fanout, to_wire, node));
     // The swarm still works: membership holds and heartbeats flow.
-    assert!(wait_membership(
-        &dir,
+    swarm.expect_membership(
         &CATERPILLAR_IDS,
-        Duration::from_secs(10)
-    ));
-    let s = stop_launcher(child);
+        Duration::from_secs(10),
+        "membership holds",
+    );
+    let s = swarm.stop_and_summary();
     for m in s["modules"].as_array().unwrap() {
         assert_eq!(m["decode_errors"].as_u64(), Some(invalid));
         assert_eq!(m["alive_at_end"], true, "no module crashed");
     }
-    let wire = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "wire")
-        .unwrap()
-        .clone();
+    let wire = summary_process(&s, "wire");
     assert_eq!(
         wire["decode_errors"].as_u64(),
         Some(invalid),
@@ -107,17 +99,8 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
 #[test]
 fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     let dir = run_dir("ir");
-    let child = spawn_launch(
-        EXE,
-        "quadruped16",
-        &dir,
-        &["--duration", "600", "--log-level", "debug"],
-    );
-    assert!(wait_membership(
-        &dir,
-        &QUADRUPED_IDS,
-        Duration::from_secs(60)
-    ));
+    let flags = "--duration 600 --log-level debug";
+    let swarm = Swarm::formed(EXE, &dir, "quadruped16", flags, &QUADRUPED_IDS);
     let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-ir").unwrap();
     // This test stands in for the front shoulder's (0x12) IR transmitter: the bytes go
@@ -165,7 +148,7 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
         ProcessName::World
     )
     .is_some_and(|s| s["ir"]["ir_tx"] == 1)));
-    let s = stop_launcher(child);
+    let s = swarm.stop_and_summary();
     for m in s["modules"].as_array().unwrap() {
         let want = if m["node_id"] == 0x31 { 1 } else { 0 };
         assert_eq!(
@@ -174,52 +157,32 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
             m["node_id"], m["ir_rx"]
         );
     }
-    let world = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "world")
-        .unwrap()
-        .clone();
-    assert_eq!(world["extra"]["ir"]["ir_delivered"], 1);
+    assert_eq!(
+        summary_process(&s, "world")["extra"]["ir"]["ir_delivered"],
+        1
+    );
 }
 
 #[test]
 fn a_wire_killed_and_restarted_resumes_the_segment() {
     let dir = run_dir("wire-restart");
-    let child = spawn_launch(
+    // Formed before the cut.
+    let swarm = Swarm::formed(
         EXE,
-        "caterpillar7",
         &dir,
-        &[
-            "--speed",
-            "2",
-            "--duration",
-            "600",
-            "--at",
-            "3:kill:wire:0",
-            "--at",
-            "8:restart:wire:0",
-        ],
-    );
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "formed before the cut"
+        "caterpillar7",
+        "--speed 2 --duration 600 --at 3:kill:wire:0 --at 8:restart:wire:0",
+        &CATERPILLAR_IDS,
     );
     // During the silence every module marks its peers dead...
-    let alone = wait_for(Duration::from_secs(30), || {
-        CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, ProcessName::Module(*id))
-                .is_some_and(|s| s["live_nodes"].as_array().map(|l| l.len()) == Some(1))
-        })
+    let alone = wait_modules(&dir, &CATERPILLAR_IDS, Duration::from_secs(30), |s| {
+        s["live_nodes"].as_array().map(|l| l.len()) == Some(1)
     });
     assert!(alone, "modules noticed the silent bus");
     // ...and rebuilds the membership once the restarted wire carries heartbeats again.
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "membership rebuilt"
-    );
-    let s = stop_launcher(child);
+    let minute = Duration::from_secs(60);
+    swarm.expect_membership(&CATERPILLAR_IDS, minute, "membership rebuilt");
+    let s = swarm.stop_and_summary();
     assert!(
         s["modules"]
             .as_array()
@@ -228,19 +191,6 @@ fn a_wire_killed_and_restarted_resumes_the_segment() {
             .all(|m| m["alive_at_end"] == true),
         "modules survived the silence"
     );
-    let wire = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "wire")
-        .unwrap()
-        .clone();
-    assert_eq!(wire["restarts"], 1);
-    let faults: Vec<&str> = s["faults"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|f| f["action"].as_str().unwrap())
-        .collect();
-    assert_eq!(faults, vec!["3:kill:wire:0", "8:restart:wire:0"]);
+    assert_eq!(summary_process(&s, "wire")["restarts"], 1);
+    assert_eq!(fault_actions(&s), ["3:kill:wire:0", "8:restart:wire:0"]);
 }

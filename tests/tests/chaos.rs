@@ -1,7 +1,6 @@
 //! Chaos on real processes: faults from the timeline and from `ckbot chaos` on a live run.
 
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
 use launch::signal::{self, Signal};
@@ -9,28 +8,10 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-fn summary_of(child: std::process::Child) -> serde_json::Value {
-    summary_when_done(child, Duration::from_secs(180))
-}
-
-fn chaos(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
-    let out = Command::new(EXE)
-        .arg("chaos")
-        .args(args)
-        .arg("--run-dir")
-        .arg(dir)
-        .output()
-        .expect("run ckbot chaos");
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
-}
-
-fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
-    stats(dir, ProcessName::Module(id)).expect("module stats")
-}
+/// How long a timeline-only run may take to end by itself.
+const RUN_END: Duration = Duration::from_secs(180);
+/// The deadline of most waits on a live run.
+const MINUTE: Duration = Duration::from_secs(60);
 
 /// Quadruped runs whose timing matters take turns: on a 2-core machine the cut test (speed 6)
 /// misses its windows with two more 16-module swarms beside it.
@@ -39,28 +20,21 @@ fn one_quadruped_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     QUADRUPED.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn prefix_of(s: &serde_json::Value) -> String {
-    s["prefix"].as_str().unwrap().to_string()
+/// Whether the run of summary `s` left no shared memory behind.
+fn no_leftover_shm(s: &serde_json::Value) -> bool {
+    shm_files(s["prefix"].as_str().unwrap()).is_empty()
 }
 
 #[test]
 fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_decides_walk() {
     let dir = run_dir("chaos-corrupt");
-    let s = summary_of(spawn_launch(
+    let s = Swarm::launch(
         EXE,
-        "caterpillar7",
         &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "10",
-            "--at",
-            "2.2:corrupt:0x12:0.2",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    ));
+        "caterpillar7",
+        "--speed 4 --duration 10 --at 2.2:corrupt:0x12:0.2 --at 3:broadcast:walk",
+    )
+    .summary(RUN_END);
     let crc: u64 = CATERPILLAR_IDS
         .iter()
         .filter(|id| **id != 0x12)
@@ -75,38 +49,24 @@ fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_de
     for id in CATERPILLAR_IDS {
         assert_eq!(module_stats(&dir, id)["decision"], "walk", "{id:#04x}");
     }
+    let actions = fault_actions(&s);
     assert!(
-        s["faults"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|f| f["action"] == "2.2:corrupt:0x12:0.2"),
-        "{}",
-        s["faults"]
+        actions.iter().any(|a| a == "2.2:corrupt:0x12:0.2"),
+        "{actions:?}"
     );
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 #[test]
 fn the_coordinator_killed_mid_walk_hands_over_and_rejoins_on_restart_with_the_decision() {
     let dir = run_dir("chaos-coordinator");
-    let s = summary_of(spawn_launch(
+    let s = Swarm::launch(
         EXE,
-        "caterpillar7",
         &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "14",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            "6:kill:coordinator",
-            "--at",
-            "9:restart:0x12",
-        ],
-    ));
+        "caterpillar7",
+        "--speed 4 --duration 14 --at 3:broadcast:walk --at 6:kill:coordinator --at 9:restart:0x12",
+    )
+    .summary(RUN_END);
     // 0x17 (next-lowest) took over the Go sync, then handed it back to the restarted 0x12.
     let m17 = module_stats(&dir, 0x17);
     assert!(m17["coordinator_changes"].as_u64().unwrap() >= 2, "{m17}");
@@ -126,117 +86,77 @@ fn the_coordinator_killed_mid_walk_hands_over_and_rejoins_on_restart_with_the_de
     // The restarted 0x12 took the decision from the bus (heartbeat votes / Go), then led again.
     let m12 = module_stats(&dir, 0x12);
     assert_eq!(m12["coordinator"], 0x12);
-    let procs = s["modules"].as_array().unwrap();
-    let r = procs.iter().find(|m| m["node_id"] == 0x12).unwrap();
+    let r = summary_module(&s, 0x12);
     assert_eq!(r["restarts"], 1, "{r}");
 }
 
 #[test]
 fn ckbot_chaos_injects_lie_pause_resume_heal_on_a_live_run_and_records_them() {
     let dir = run_dir("chaos-live");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "caterpillar7",
         &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "16",
-            "--at",
-            "3:broadcast:walk",
-        ],
+        "caterpillar7",
+        "--speed 4 --duration 16 --at 3:broadcast:walk",
+        &CATERPILLAR_IDS,
     );
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "swarm formed"
-    );
+    let chaos = |args: &[&str]| swarm.ckbot(&[&["chaos"][..], args].concat());
     // Bad input names what is wrong and exits 2.
-    let (code, _, err) = chaos(&dir, &["explode", "all"]);
+    let (code, _, err) = chaos(&["explode", "all"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(
         err.contains("<fault>") && err.contains("unknown action"),
         "{err}"
     );
-    let (code, _, err) = chaos(&dir, &["lie", "0x99", "walk"]);
+    let (code, _, err) = chaos(&["lie", "0x99", "walk"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("<target>"), "{err}");
-    let (code, _, err) = chaos(&dir, &["cut", "9", "0x12"]);
+    let (code, _, err) = chaos(&["cut", "9", "0x12"]);
     assert_eq!(code, Some(2), "no segment 9: {err}");
-    let (code, _, err) = chaos(&dir, &["cut", "0", "0x12", "0x99"]);
+    let (code, _, err) = chaos(&["cut", "0", "0x12", "0x99"]);
     assert_eq!(code, Some(2), "no module 0x99: {err}");
-    let (code, _, err) = chaos(&dir, &["restart", "0x99"]);
+    let (code, _, err) = chaos(&["restart", "0x99"]);
     assert_eq!(code, Some(2), "no module 0x99: {err}");
     // A lying minority of two: the honest majority still decides walk.
     for id in ["0x21", "0x3e"] {
-        let (code, out, err) = chaos(&dir, &["lie", id, "turn-right"]);
-        assert_eq!(code, Some(0), "{out} {err}");
+        swarm.chaos_ok(&["lie", id, "turn-right"]);
     }
     assert!(wait_for(Duration::from_secs(30), || {
         module_stats(&dir, 0x21)["lie"] == "turn-right"
     }));
-    let (code, _, err) = chaos(&dir, &["pause", "0x17"]);
-    assert_eq!(code, Some(0), "{err}");
-    let (code, _, err) = chaos(&dir, &["resume", "0x17"]);
-    assert_eq!(code, Some(0), "{err}");
+    swarm.chaos_ok(&["pause", "0x17"]);
+    swarm.chaos_ok(&["resume", "0x17"]);
     assert!(wait_for(Duration::from_secs(60), || {
         [0x12u8, 0x17, 0x1C, 0x2B, 0x30]
             .iter()
             .all(|id| module_stats(&dir, *id)["decision"] == "walk")
     }));
-    let (code, _, err) = chaos(&dir, &["heal"]);
-    assert_eq!(code, Some(0), "{err}");
+    swarm.chaos_ok(&["heal"]);
     assert!(wait_for(Duration::from_secs(30), || {
         module_stats(&dir, 0x21)["lie"].is_null()
     }));
-    let s = summary_of(child);
-    let faults = s["faults"].as_array().unwrap();
+    let s = swarm.summary(RUN_END);
+    let actions = fault_actions(&s);
     for kind in ["lie", "pause", "resume", "heal"] {
         assert!(
-            faults
-                .iter()
-                .any(|f| f["action"].as_str().unwrap().contains(&format!(":{kind}"))),
-            "{kind} recorded: {faults:?}"
+            actions.iter().any(|a| a.contains(&format!(":{kind}"))),
+            "{kind} recorded: {actions:?}"
         );
     }
-    let merged = faults::read_lines(&dir);
-    assert!(merged.iter().any(|l| l.contains("\"source\":\"chaos\"")));
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
-}
-
-mod faults {
-    pub fn read_lines(dir: &std::path::Path) -> Vec<String> {
-        std::fs::read_to_string(dir.join("faults.jsonl"))
-            .unwrap_or_default()
-            .lines()
-            .map(String::from)
-            .collect()
-    }
+    let merged = std::fs::read_to_string(dir.join("faults.jsonl")).unwrap_or_default();
+    assert!(merged.lines().any(|l| l.contains("\"source\":\"chaos\"")));
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 #[test]
 fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     let dir = run_dir("chaos-sigkill");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "caterpillar7",
         &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "60",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            "3.5:pause:0x1c",
-            "--at",
-            "4:corrupt:0x21:0.3",
-        ],
-    );
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "swarm formed"
+        "caterpillar7",
+        "--speed 4 --duration 60 --at 3:broadcast:walk --at 3.5:pause:0x1c --at 4:corrupt:0x21:0.3",
+        &CATERPILLAR_IDS,
     );
     assert!(wait_for(Duration::from_secs(30), || {
         std::fs::read_to_string(dir.join("faults.jsonl")).is_ok_and(|t| t.contains("corrupt"))
@@ -244,8 +164,7 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     let pids = child_pids(&dir);
     assert!(pids.len() >= 9, "{pids:?}");
     let prefix = run_prefix(&dir);
-    signal::send(child.id(), Signal::Kill).expect("SIGKILL to the launcher we started");
-    let _ = finish(child, Duration::from_secs(5));
+    swarm.sigkill();
     assert!(
         wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p))),
         "children left: {:?}",
@@ -254,80 +173,36 @@ fn sigkill_to_the_launcher_during_chaos_takes_every_child_within_2_s() {
     clean_shm(&prefix);
 }
 
-/// caterpillar7 with a `[supervisor]` table appended (a scenario file of the test's own).
-fn caterpillar_with(dir: &RunDir, supervisor: &str) -> String {
-    let base = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/caterpillar7.toml"),
-    )
-    .unwrap();
-    let path = dir.scratch("caterpillar7-supervised.toml");
-    std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
-    path.to_str().unwrap().to_string()
-}
-
-fn ps_row(dir: &Path, name: &str) -> serde_json::Value {
-    let out = Command::new(EXE)
-        .args(["ps", "--json", "--run-dir"])
-        .arg(dir)
-        .output()
-        .unwrap();
-    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    rows.as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["name"] == name)
-        .cloned()
-        .unwrap()
-}
-
 #[test]
 fn a_crashed_module_is_restarted_by_the_supervisor_and_rejoins_with_the_decision() {
     let dir = run_dir("chaos-crash");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
+        &dir,
         "caterpillar7",
-        &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "14",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    );
-    assert!(wait_membership(
-        &dir,
+        "--speed 4 --duration 14 --at 3:broadcast:walk",
         &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
-    assert!(wait_for(Duration::from_secs(60), || {
-        module_stats(&dir, 0x21)["decision"] == "walk"
-    }));
+    );
+    assert!(swarm.wait_decided(&[0x21], "walk", Duration::from_secs(60)));
     // SIGKILL from outside the launcher: a failure, so `on-failure` restarts it.
-    let (code, _, err) = chaos(&dir, &["kill", "0x21"]);
-    assert_eq!(code, Some(0), "{err}");
+    swarm.chaos_ok(&["kill", "0x21"]);
     assert!(
         wait_for(
             Duration::from_secs(30),
-            || ps_row(&dir, "module-0x21")["restarts"] == 1
+            || swarm.ps_row("module-0x21")["restarts"] == 1
         ),
         "restarted: {}",
-        ps_row(&dir, "module-0x21")
+        swarm.ps_row("module-0x21")
     );
-    assert_eq!(ps_row(&dir, "module-0x21")["state"], "running");
-    let s = summary_of(child);
+    assert_eq!(swarm.ps_row("module-0x21")["state"], "running");
+    let s = swarm.summary(RUN_END);
     let st = module_stats(&dir, 0x21);
     assert_eq!(st["decision"], "walk", "it resumed the decision: {st}");
     assert_eq!(st["live_nodes"].as_array().unwrap().len(), 7);
+    let actions = fault_actions(&s);
     assert!(
-        s["faults"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|f| f["action"].as_str().unwrap().contains("supervisor")),
-        "the supervisor's restart is recorded: {}",
-        s["faults"]
+        actions.iter().any(|a| a.contains("supervisor")),
+        "the supervisor's restart is recorded: {actions:?}"
     );
 }
 
@@ -335,39 +210,25 @@ fn a_crashed_module_is_restarted_by_the_supervisor_and_rejoins_with_the_decision
 fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_and_walk_back() {
     let dir = run_dir("chaos-wire");
     // Back off 4 s sim so the modules notice the silent bus (2.5 heartbeat periods).
-    let scenario = caterpillar_with(&dir, "backoff_s = 4.0\nbackoff_max_s = 4.0");
-    let child = spawn_launch(
+    let scenario = with_supervisor(&dir, "caterpillar7", "backoff_s = 4.0\nbackoff_max_s = 4.0");
+    let swarm = Swarm::formed(
         EXE,
+        &dir,
         &scenario,
-        &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "20",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    );
-    assert!(wait_membership(
-        &dir,
+        "--speed 4 --duration 20 --at 3:broadcast:walk",
         &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
-    assert!(wait_for(Duration::from_secs(60), || {
-        CATERPILLAR_IDS
-            .iter()
-            .all(|id| module_stats(&dir, *id)["gait_step"].as_u64().is_some())
+    );
+    assert!(wait_modules(&dir, &CATERPILLAR_IDS, MINUTE, |s| {
+        s["gait_step"].as_u64().is_some()
     }));
-    let (code, _, err) = chaos(&dir, &["kill", "wire:0"]);
-    assert_eq!(code, Some(0), "{err}");
+    swarm.chaos_ok(&["kill", "wire:0"]);
     assert!(
         wait_for(
             Duration::from_secs(30),
-            || ps_row(&dir, "wire-can0")["state"] == "backoff"
+            || swarm.ps_row("wire-can0")["state"] == "backoff"
         ),
         "{}",
-        ps_row(&dir, "wire-can0")
+        swarm.ps_row("wire-can0")
     );
     // Alone, the coordinator withholds Go: nobody walks on a stale decision.
     assert!(
@@ -385,11 +246,7 @@ fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_
         .map(|id| module_stats(&dir, *id)["gait_step"].as_u64().unwrap())
         .collect();
     // The supervisor restarts the wire; membership and the walk come back.
-    assert!(wait_membership(
-        &dir,
-        &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
+    swarm.expect_membership(&CATERPILLAR_IDS, MINUTE, "membership back");
     assert!(
         wait_for(Duration::from_secs(30), || {
             CATERPILLAR_IDS.iter().zip(&held).all(|(id, h)| {
@@ -400,14 +257,8 @@ fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_
         }),
         "walking resumed"
     );
-    let s = summary_of(child);
-    let wire = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "wire")
-        .unwrap()
-        .clone();
+    let s = swarm.summary(RUN_END);
+    let wire = summary_process(&s, "wire");
     assert_eq!(wire["restarts"], 1, "{wire}");
     for id in CATERPILLAR_IDS {
         assert_eq!(module_stats(&dir, id)["decision"], "walk");
@@ -417,43 +268,32 @@ fn the_wire_killed_holds_the_modules_still_and_the_supervisor_brings_membership_
 #[test]
 fn restart_intensity_exceeded_fails_the_run_with_exit_1() {
     let dir = run_dir("chaos-intensity");
-    let scenario = caterpillar_with(&dir, "max_restarts = 1\nwindow_s = 60.0");
-    let child = spawn_launch(EXE, &scenario, &dir, &["--speed", "4", "--duration", "30"]);
-    assert!(wait_membership(
+    let scenario = with_supervisor(&dir, "caterpillar7", "max_restarts = 1\nwindow_s = 60.0");
+    let swarm = Swarm::formed(
+        EXE,
         &dir,
+        &scenario,
+        "--speed 4 --duration 30",
         &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
-    let (code, _, err) = chaos(&dir, &["kill", "0x2b"]);
-    assert_eq!(code, Some(0), "{err}");
+    );
+    swarm.chaos_ok(&["kill", "0x2b"]);
     assert!(wait_for(Duration::from_secs(30), || {
-        ps_row(&dir, "module-0x2b")["restarts"] == 1
-            && ps_row(&dir, "module-0x2b")["state"] == "running"
+        swarm.ps_row("module-0x2b")["restarts"] == 1
+            && swarm.ps_row("module-0x2b")["state"] == "running"
     }));
-    let (code, _, err) = chaos(&dir, &["kill", "0x2b"]);
-    assert_eq!(code, Some(0), "{err}");
-    let (code, _, stderr) = finish(child, Duration::from_secs(60));
+    swarm.chaos_ok(&["kill", "0x2b"]);
+    let (code, _, stderr) = swarm.finish(Duration::from_secs(60));
     assert_eq!(code, Some(1), "{stderr}");
     assert!(stderr.contains("restart intensity"), "{stderr}");
     let procs = child_pids(&dir);
     assert!(procs.iter().all(|p| !alive(*p)), "no orphans");
 }
 
-fn quadruped_with(dir: &RunDir, supervisor: &str) -> String {
-    let base = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/quadruped16.toml"),
-    )
-    .unwrap();
-    let path = dir.scratch("quadruped16-supervised.toml");
-    std::fs::write(&path, format!("{base}\n[supervisor]\n{supervisor}\n")).unwrap();
-    path.to_str().unwrap().to_string()
-}
-
 #[test]
 fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orphan_no_shm() {
     let dir = run_dir("chaos-twenty");
     // `always`: the supervisor restarts even the timeline's deliberate kills.
-    let scenario = quadruped_with(&dir, "modules = \"always\"");
+    let scenario = with_supervisor(&dir, "quadruped16", "modules = \"always\"");
     // A seeded schedule: 20 events in 5..55 s sim on virtual ids v1..v16.
     let mut rng = bus::rng::Rng::new(0x5EED);
     let mut next = || rng.next_u64();
@@ -475,10 +315,11 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     }
     let mut args: Vec<&str> = vec!["--speed", "6", "--duration", "60"];
     args.extend(at.iter().map(String::as_str));
-    let child = spawn_launch(EXE, &scenario, &dir, &args);
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(240));
-    assert_eq!(code, Some(0), "no hang, exit 0: {stderr}");
-    let s: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    // No hang: it ends by itself, exit 0.
+    let s = summary_when_done(
+        spawn_launch(EXE, &scenario, &dir, &args),
+        Duration::from_secs(240),
+    );
     assert!(
         s["faults"].as_array().unwrap().len() >= 20,
         "{}",
@@ -509,17 +350,7 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
         "{}",
         s["leftover_processes"]
     );
-    assert!(
-        shm_files(s["prefix"].as_str().unwrap()).is_empty(),
-        "no leftover /dev/shm file of the run"
-    );
-}
-
-/// Sim seconds of a live run now (its clock file).
-fn sim_now(dir: &Path) -> f64 {
-    let text = std::fs::read_to_string(dir.join("clock.json")).expect("clock.json");
-    let clock: shell::SimClock = serde_json::from_str(&text).expect("clock");
-    clock.now().as_secs_f64()
+    assert!(no_leftover_shm(&s), "no leftover /dev/shm file of the run");
 }
 
 fn gait_steps(dir: &Path, ids: &[u8]) -> Vec<Option<u64>> {
@@ -535,32 +366,20 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
     let (major, minor) = QUADRUPED_IDS.split_at(10);
     let group: Vec<String> = major.iter().map(|n| format!("{n:#04x}")).collect();
     let cut = format!("8:cut:0:{}:rest", group.join(","));
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "quadruped16",
         &dir,
-        &[
-            "--speed",
-            "6",
-            "--duration",
-            "32",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            &cut,
-            "--at",
-            "22:heal",
-        ],
-    );
-    assert!(
-        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
-        "quadruped formed"
+        "quadruped16",
+        &format!("--speed 6 --duration 32 --at 3:broadcast:walk --at {cut} --at 22:heal"),
+        &QUADRUPED_IDS,
     );
     // The cut at 8 s; 2.5 heartbeat periods later each side has lost the other.
     assert!(wait_for(Duration::from_secs(60), || sim_now(&dir) >= 12.0));
-    assert!(
-        wait_membership(&dir, major, Duration::from_secs(20)),
-        "the majority side sees its 10"
+    expect_membership(
+        &dir,
+        major,
+        Duration::from_secs(20),
+        "the majority side sees its 10",
     );
     let minority_sees_itself = minor.iter().all(|id| {
         module_stats(&dir, *id)["live_nodes"]
@@ -586,10 +405,7 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
         );
     }
     // Healed at 22 s: one swarm of 16 again, one decision, stepping together.
-    assert!(
-        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
-        "all 16 back in every membership"
-    );
+    swarm.expect_membership(&QUADRUPED_IDS, MINUTE, "all 16 back in every membership");
     let before = gait_steps(&dir, minor);
     assert!(wait_for(Duration::from_secs(30), || {
         QUADRUPED_IDS
@@ -601,96 +417,63 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
                 .all(|(a, b)| a.unwrap_or(0) > b.unwrap_or(0))
     }));
     let wire = stats(&dir, ProcessName::Wire(0)).expect("wire stats");
-    let s = summary_of(child);
+    let s = swarm.summary(RUN_END);
     assert!(
         wire["wire"]["cut_deliveries"].as_u64().unwrap() > 0,
         "the wire kept frames from the other side: {wire}"
     );
     assert!(wire["cut"].is_null(), "healed: {wire}");
-    let actions: Vec<&str> = s["faults"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter_map(|f| f["action"].as_str())
-        .collect();
-    assert!(actions.contains(&cut.as_str()), "{actions:?}");
-    assert!(actions.contains(&"22:heal"), "{actions:?}");
+    let actions = fault_actions(&s);
+    assert!(actions.contains(&cut), "{actions:?}");
+    assert!(actions.iter().any(|a| a == "22:heal"), "{actions:?}");
     let logs = std::fs::read_to_string(dir.join("logs").join("wire-can0.jsonl")).unwrap();
     assert!(logs.contains("fault injected: cut") && logs.contains("heal: cut undone"));
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 #[test]
 fn ckbot_chaos_cut_and_heal_on_a_live_run() {
     let dir = run_dir("chaos-cut-live");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "caterpillar7",
         &dir,
-        &["--speed", "4", "--duration", "600"],
+        "caterpillar7",
+        "--speed 4 --duration 600",
+        &CATERPILLAR_IDS,
     );
+    swarm.chaos_ok(&["cut", "0", "0x12,0x17,0x1c,0x21", "rest"]);
+    let half = Duration::from_secs(30);
+    swarm.expect_membership(&CATERPILLAR_IDS[..4], half, "side A hears only itself");
+    swarm.expect_membership(&CATERPILLAR_IDS[4..], half, "side B hears only itself");
+    swarm.chaos_ok(&["heal"]);
+    swarm.expect_membership(&CATERPILLAR_IDS, half, "one bus again");
+    let s = swarm.stop_and_summary();
+    let actions = fault_actions(&s);
     assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "swarm formed"
+        actions
+            .iter()
+            .any(|a| a.contains(":cut:0:0x12,0x17,0x1c,0x21:rest")),
+        "{actions:?}"
     );
-    let (code, out, err) = chaos(&dir, &["cut", "0", "0x12,0x17,0x1c,0x21", "rest"]);
-    assert_eq!(code, Some(0), "{out} {err}");
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS[..4], Duration::from_secs(30)),
-        "side A hears only itself"
-    );
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS[4..], Duration::from_secs(30)),
-        "side B hears only itself"
-    );
-    let (code, out, err) = chaos(&dir, &["heal"]);
-    assert_eq!(code, Some(0), "{out} {err}");
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30)),
-        "one bus again"
-    );
-    let s = stop_launcher(child);
-    let faults = s["faults"].as_array().unwrap();
-    assert!(
-        faults.iter().any(|f| f["action"]
-            .as_str()
-            .unwrap()
-            .contains(":cut:0:0x12,0x17,0x1c,0x21:rest")),
-        "{faults:?}"
-    );
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 #[test]
 fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_the_decision() {
     let dir = run_dir("chaos-restart");
-    let scenario = caterpillar_with(&dir, "modules = \"never\"");
-    let child = spawn_launch(
+    let scenario = with_supervisor(&dir, "caterpillar7", "modules = \"never\"");
+    let swarm = Swarm::formed(
         EXE,
+        &dir,
         &scenario,
-        &dir,
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "600",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    );
-    assert!(wait_membership(
-        &dir,
+        "--speed 4 --duration 600 --at 3:broadcast:walk",
         &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
-    assert!(wait_for(Duration::from_secs(60), || {
-        module_stats(&dir, 0x1c)["decision"] == "walk"
-    }));
-    let old_pid = ps_row(&dir, "module-0x1c")["pid"].as_u64().unwrap();
+    );
+    assert!(swarm.wait_decided(&[0x1c], "walk", MINUTE));
+    let old_pid = swarm.ps_row("module-0x1c")["pid"].as_u64().unwrap();
     assert_eq!(module_stats(&dir, 0x1c)["virtual_id"], 3);
-    let (code, out, err) = chaos(&dir, &["restart", "0x1c"]);
-    assert_eq!(code, Some(0), "{out} {err}");
-    let row = ps_row(&dir, "module-0x1c");
+    swarm.chaos_ok(&["restart", "0x1c"]);
+    let row = swarm.ps_row("module-0x1c");
     assert_eq!(row["restarts"], 1, "{row}");
     assert_eq!(row["state"], "running", "{row}");
     assert_ne!(
@@ -711,29 +494,16 @@ fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_t
         "{}",
         module_stats(&dir, 0x1c)
     );
-    assert!(wait_membership(
-        &dir,
-        &CATERPILLAR_IDS,
-        Duration::from_secs(30)
-    ));
-    let s = stop_launcher(child);
-    let m = s["modules"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["node_id"] == 0x1c)
-        .unwrap()
-        .clone();
+    swarm.expect_membership(&CATERPILLAR_IDS, Duration::from_secs(30), "rejoined");
+    let s = swarm.stop_and_summary();
+    let m = summary_module(&s, 0x1c);
     assert_eq!(m["restarts"], 1, "{m}");
+    let actions = fault_actions(&s);
     assert!(
-        s["faults"].as_array().unwrap().iter().any(|f| f["action"]
-            .as_str()
-            .unwrap()
-            .contains("restart:0x1c (chaos)")),
-        "{}",
-        s["faults"]
+        actions.iter().any(|a| a.contains("restart:0x1c (chaos)")),
+        "{actions:?}"
     );
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 /// SIGKILLs the modules `ids` from outside the launcher (a crash to the supervisor, which
@@ -773,6 +543,10 @@ fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
     sim_now(dir)
 }
 
+/// The rejoin tests' runs: long enough for a slow machine, short enough that a failed test's
+/// launcher ends by itself.
+const REJOIN_RUN: &str = "--speed 2 --duration 90 --at 3:broadcast:walk";
+
 fn steps_of(dir: &Path, ids: &[u8]) -> Vec<u64> {
     ids.iter()
         .map(|id| module_stats(dir, *id)["steps"].as_u64().unwrap_or(0))
@@ -783,31 +557,10 @@ fn steps_of(dir: &Path, ids: &[u8]) -> Vec<u64> {
 fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_after_restart() {
     let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-rejoin-majority");
-    let child = spawn_launch(
-        EXE,
-        "quadruped16",
-        &dir,
-        &[
-            "--speed",
-            "2",
-            // Long enough for a slow machine, short enough that a failed test's launcher
-            // ends by itself.
-            "--duration",
-            "90",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    );
-    assert!(
-        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
-        "quadruped formed"
-    );
+    let swarm = Swarm::formed(EXE, &dir, "quadruped16", REJOIN_RUN, &QUADRUPED_IDS);
     // The boards repeat the command for 6 s: from 9 s on they are quiet.
-    assert!(wait_for(Duration::from_secs(60), || {
-        sim_now(&dir) >= 10.0
-            && QUADRUPED_IDS
-                .iter()
-                .all(|id| module_stats(&dir, *id)["decision"] == "walk")
+    assert!(wait_for(MINUTE, || {
+        sim_now(&dir) >= 10.0 && all_modules(&dir, &QUADRUPED_IDS, |s| s["decision"] == "walk")
     }));
     // The nine: the coordinator 0x12 and eight more (a majority of 16).
     let nine = [0x12, 0x15, 0x23, 0x2A, 0x31, 0x34, 0x38, 0x41, 0x45];
@@ -845,44 +598,27 @@ fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_
         "every module's steps keep increasing: {before:?} -> {:?}",
         steps_of(&dir, &QUADRUPED_IDS)
     );
-    let s = stop_launcher(child);
+    let s = swarm.stop_and_summary();
     for m in s["modules"].as_array().unwrap() {
         assert!(m["steps"].as_u64() > Some(0), "{m}");
         assert!(m["last_step_sim_s"].as_f64() > Some(restarted_by), "{m}");
     }
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }
 
 #[test]
 fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopped() {
     let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-rejoin-stop");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "quadruped16",
         &dir,
-        &[
-            "--speed",
-            "2",
-            // Long enough for a slow machine, short enough that a failed test's launcher
-            // ends by itself.
-            "--duration",
-            "90",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            "6:broadcast:stop",
-        ],
+        "quadruped16",
+        &format!("{REJOIN_RUN} --at 6:broadcast:stop"),
+        &QUADRUPED_IDS,
     );
-    assert!(
-        wait_membership(&dir, &QUADRUPED_IDS, Duration::from_secs(60)),
-        "quadruped formed"
-    );
-    assert!(wait_for(Duration::from_secs(60), || {
-        sim_now(&dir) >= 13.0
-            && QUADRUPED_IDS
-                .iter()
-                .all(|id| module_stats(&dir, *id)["decision"] == "stop")
+    assert!(wait_for(MINUTE, || {
+        sim_now(&dir) >= 13.0 && all_modules(&dir, &QUADRUPED_IDS, |s| s["decision"] == "stop")
     }));
     // Six modules that saw the stop (a minority): the survivors' votes alone are then short of
     // a majority of the 16 (some modules never see the boards); only their decisions tell.
@@ -894,11 +630,7 @@ fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopp
         .collect();
     assert_eq!(seen.len(), 6, "six modules saw the stop");
     let restarted_by = sigkill_and_wait_for_restarts(&dir, &seen);
-    let stopped = wait_for(Duration::from_secs(60), || {
-        QUADRUPED_IDS
-            .iter()
-            .all(|id| module_stats(&dir, *id)["decision"] == "stop")
-    });
+    let stopped = wait_decided(&dir, &QUADRUPED_IDS, "stop", Duration::from_secs(60));
     assert!(
         stopped,
         "all 16 stop again after the restarts (by {restarted_by:.1} s): {:?}",
@@ -914,6 +646,6 @@ fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopp
             "it played the stop itself: {st}"
         );
     }
-    let s = stop_launcher(child);
-    assert!(shm_files(&prefix_of(&s)).is_empty(), "no leftover shm");
+    let s = swarm.stop_and_summary();
+    assert!(no_leftover_shm(&s), "no leftover shm");
 }

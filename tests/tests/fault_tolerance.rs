@@ -8,28 +8,16 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-fn summary(dir: &std::path::Path, scenario: &str, extra: &[&str]) -> serde_json::Value {
-    summary_when_done(
-        spawn_launch(EXE, scenario, dir, extra),
-        Duration::from_secs(120),
-    )
+/// Runs `scenario` with `flags` to its end and returns its summary.
+fn summary(dir: &std::path::Path, scenario: &str, flags: &str) -> serde_json::Value {
+    Swarm::launch(EXE, dir, scenario, flags).summary(Duration::from_secs(120))
 }
 
 #[test]
 fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_columns() {
     let dir = run_dir("ft-caterpillar");
-    let s = summary(
-        &dir,
-        "caterpillar7-faulty",
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "9",
-            "--at",
-            "3:broadcast:walk",
-        ],
-    );
+    let flags = "--speed 4 --duration 9 --at 3:broadcast:walk";
+    let s = summary(&dir, "caterpillar7-faulty", flags);
     let d = &s["decisions"].as_array().unwrap()[0];
     assert_eq!(d["command"], "walk");
     assert_eq!(d["agreeing_modules"], 7, "{d}");
@@ -64,13 +52,7 @@ fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_column
         goals.windows(2).any(|w| w[0] != w[1]),
         "a travelling wave, not one column for all"
     );
-    let world = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "world")
-        .unwrap()
-        .clone();
+    let world = summary_process(&s, "world");
     assert!(
         world["extra"]["floor"]["pose"]["x"].as_f64().unwrap() > 0.0,
         "the caterpillar moved forward"
@@ -80,20 +62,8 @@ fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_column
 #[test]
 fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
     let dir = run_dir("ft-quadruped");
-    let s = summary(
-        &dir,
-        "quadruped16",
-        &[
-            "--speed",
-            "4",
-            "--duration",
-            "14",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            "8:broadcast:stop",
-        ],
-    );
+    let flags = "--speed 4 --duration 14 --at 3:broadcast:walk --at 8:broadcast:stop";
+    let s = summary(&dir, "quadruped16", flags);
     let decisions = s["decisions"].as_array().unwrap();
     let commands: Vec<&str> = decisions
         .iter()
@@ -123,40 +93,15 @@ fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
 #[test]
 fn ckbot_broadcast_commands_a_live_run() {
     let dir = run_dir("ft-broadcast");
-    let child = spawn_launch(
-        EXE,
-        "caterpillar7",
-        &dir,
-        &["--speed", "2", "--duration", "600"],
-    );
-    assert!(wait_membership(
-        &dir,
-        &CATERPILLAR_IDS,
-        Duration::from_secs(60)
-    ));
-    let out = std::process::Command::new(EXE)
-        .args(["broadcast", "turn-left", "--run-dir"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let decided = wait_for(Duration::from_secs(60), || {
-        CATERPILLAR_IDS.iter().all(|id| {
-            stats(&dir, ProcessName::Module(*id)).is_some_and(|s| s["decision"] == "turn-left")
-        })
-    });
+    let flags = "--speed 2 --duration 600";
+    let swarm = Swarm::formed(EXE, &dir, "caterpillar7", flags, &CATERPILLAR_IDS);
+    let (code, _, err) = swarm.ckbot(&["broadcast", "turn-left"]);
+    assert_eq!(code, Some(0), "{err}");
+    let decided = swarm.wait_decided(&CATERPILLAR_IDS, "turn-left", Duration::from_secs(60));
     assert!(decided, "every module decided turn-left");
-    let bad = std::process::Command::new(EXE)
-        .args(["broadcast", "dance", "--run-dir"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    assert_eq!(bad.status.code(), Some(2));
-    let s = stop_launcher(child);
+    let (code, _, _) = swarm.ckbot(&["broadcast", "dance"]);
+    assert_eq!(code, Some(2));
+    let s = swarm.stop_and_summary();
     let d = &s["decisions"].as_array().unwrap()[0];
     assert_eq!(d["command"], "turn-left");
     assert_eq!(d["agreeing_modules"], 7);
@@ -165,10 +110,7 @@ fn ckbot_broadcast_commands_a_live_run() {
 #[test]
 fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
     let dir = run_dir("ft-two-thirds-liars");
-    let base = std::fs::read_to_string(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/caterpillar7.toml"),
-    )
-    .unwrap();
+    let base = std::fs::read_to_string(builtin_scenario("caterpillar7")).unwrap();
     assert!(base.contains("mode = \"majority\""));
     let scenario = dir.scratch("caterpillar7-two-thirds.toml");
     std::fs::write(
@@ -178,26 +120,15 @@ fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
     .unwrap();
     // floor((7 - 1) / 3) = 2 liars, lying before the broadcast and changing their story.
     let liars = [0x21u8, 0x3E];
-    let s = summary(
-        &dir,
-        scenario.to_str().unwrap(),
-        &[
-            "--speed",
-            "8",
-            "--duration",
-            "16",
-            "--at",
-            "2.2:lie:0x21:turn-right",
-            "--at",
-            "2.2:lie:0x3e:turn-right",
-            "--at",
-            "3:broadcast:walk",
-            "--at",
-            "9:lie:0x21:turn-left",
-            "--at",
-            "9:lie:0x3e:stop",
-        ],
-    );
+    let timeline = [
+        "2.2:lie:0x21:turn-right",
+        "2.2:lie:0x3e:turn-right",
+        "3:broadcast:walk",
+        "9:lie:0x21:turn-left",
+        "9:lie:0x3e:stop",
+    ];
+    let flags = format!("--speed 8 --duration 16 --at {}", timeline.join(" --at "));
+    let s = summary(&dir, scenario.to_str().unwrap(), &flags);
     let mut vectors = 0;
     for id in CATERPILLAR_IDS {
         let st = stats(&dir, ProcessName::Module(id)).expect("stats");

@@ -15,8 +15,7 @@ use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use launch::signal::{self, Signal};
-use shell::SimClock;
+use launch::signal::Signal;
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -104,12 +103,6 @@ impl Drop for SmallDisk {
     }
 }
 
-fn sim_now(run: &Path) -> f64 {
-    let text = std::fs::read_to_string(shell::clock_path(run)).expect("clock.json");
-    let clock: SimClock = serde_json::from_str(&text).expect("clock");
-    clock.now().as_secs_f64()
-}
-
 fn wait_sim(run: &Path, t: f64) {
     assert!(
         wait_for(Duration::from_secs(60), || sim_now(run) >= t),
@@ -130,24 +123,12 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
         }
     };
     let run = disk.path().join("run");
-    let child = spawn_launch(
+    let swarm = Swarm::formed(
         EXE,
-        "quadruped16",
         &run,
-        &[
-            "--speed",
-            "2",
-            "--duration",
-            "600",
-            "--at",
-            "9:restart:wire:0",
-            "--at",
-            "11:broadcast:walk",
-        ],
-    );
-    assert!(
-        wait_membership(&run, &QUADRUPED_IDS, Duration::from_secs(60)),
-        "the swarm formed"
+        "quadruped16",
+        "--speed 2 --duration 600 --at 9:restart:wire:0 --at 11:broadcast:walk",
+        &QUADRUPED_IDS,
     );
     let filler = disk.fill();
     let full_at = sim_now(&run);
@@ -171,8 +152,8 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
     });
     assert!(resumed, "the bus recording resumed once there was room");
     wait_sim(&run, free_at + 4.0);
-    signal::send(child.id(), Signal::Interrupt).expect("SIGINT to the launcher");
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(60));
+    swarm.signal(Signal::Interrupt);
+    let (code, stdout, stderr) = swarm.finish(Duration::from_secs(60));
     assert_eq!(
         code,
         Some(0),
@@ -186,13 +167,7 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
     for m in s["modules"].as_array().unwrap() {
         assert_eq!(m["alive_at_end"], true, "{m}");
     }
-    let walk = s["decisions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|d| d["command"] == "walk")
-        .expect("the walk decision")
-        .clone();
+    let walk = summary_decision(&s, "walk");
     assert_eq!(walk["agreeing_modules"], 16, "{walk}");
     for (module, t) in walk["decided_sim_s"].as_object().unwrap() {
         let t = t.as_f64().unwrap();
@@ -221,8 +196,7 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
 
     // No torn line anywhere: every line of every recording and log parses, every file ends on
     // a whole line.
-    let clock: SimClock =
-        serde_json::from_str(&std::fs::read_to_string(shell::clock_path(&run)).unwrap()).unwrap();
+    let clock = sim_clock(&run);
     let text = std::fs::read_to_string(&bus_log).unwrap();
     assert!(text.ends_with('\n'));
     let recorded: Vec<f64> = text

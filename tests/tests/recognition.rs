@@ -12,7 +12,6 @@
 //! 10x speed, and CI has two cores.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -173,12 +172,11 @@ fn run_until(
     timeout: Duration,
     mut done: impl FnMut(&[Value]) -> bool,
 ) -> (Value, Vec<Value>) {
-    let mut args = vec!["--speed", SPEED, "--duration", "600"];
-    args.extend_from_slice(extra);
-    let child = spawn_launch(EXE, scenario, dir, &args);
+    let flags = format!("--speed {SPEED} --duration 600 {}", extra.join(" "));
+    let swarm = Swarm::launch(EXE, dir, scenario, &flags);
     let reached = wait_for(timeout, || done(&recognition_entries(dir)));
     let entries = recognition_entries(dir);
-    let summary = stop_launcher(child);
+    let summary = swarm.stop_and_summary();
     assert!(
         reached,
         "{scenario} {extra:?}: condition not reached in {timeout:?}; entries {entries:?}"
@@ -252,34 +250,22 @@ fn every_library_configuration_is_discovered_recognised_and_plays_its_mapped_col
 #[test]
 fn a_malformed_ckbot_file_is_rejected_with_its_file_and_line() {
     let loop6 = ckbot_testdata().join("Loop6.ckbot");
-    let out = Command::new(EXE)
-        .args(["launch", "recognize", "--config"])
-        .arg(&loop6)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    let loop6 = loop6.to_str().unwrap();
+    let (code, _, stderr) = ckbot(EXE, &["launch", "recognize", "--config", loop6]);
+    assert_eq!(code, Some(2), "{stderr}");
     assert!(stderr.contains("Loop6.ckbot:8:"), "{stderr}");
     // Without --config, or --config with another scenario: exit 2 naming the flag.
-    let out = Command::new(EXE)
-        .args(["launch", "recognize"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--config"));
-    let out = Command::new(EXE)
-        .args(["launch", "caterpillar7", "--config"])
-        .arg(&loop6)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
+    let (code, _, stderr) = ckbot(EXE, &["launch", "recognize"]);
+    assert_eq!(code, Some(2));
+    assert!(stderr.contains("--config"));
+    let (code, _, _) = ckbot(EXE, &["launch", "caterpillar7", "--config", loop6]);
+    assert_eq!(code, Some(2));
     // A timeline reconfiguration to a shape the library does not hold.
-    let out = Command::new(EXE)
-        .args(["launch", "recognize-snake", "--at", "5:reconfigure:Hexapod"])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    let (code, _, stderr) = ckbot(
+        EXE,
+        &["launch", "recognize-snake", "--at", "5:reconfigure:Hexapod"],
+    );
+    assert_eq!(code, Some(2), "{stderr}");
     assert!(stderr.contains("Hexapod"), "{stderr}");
 }
 
@@ -288,7 +274,12 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
     let _one = one_swarm();
     let lib = library();
     let dir = run_dir("reconfigure");
-    let child = spawn_launch(EXE, "reconfigure", &dir, &["--speed", SPEED, "--seed", "5"]);
+    let swarm = Swarm::launch(
+        EXE,
+        &dir,
+        "reconfigure",
+        &format!("--speed {SPEED} --seed 5"),
+    );
     // While the Tee stands: its entry matches the world's truth of that epoch, and every
     // module plays its Tee column.
     let mut tee_gaits: Vec<(u8, Value)> = Vec::new();
@@ -316,7 +307,7 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
             .collect();
         true
     });
-    let summary = summary_when_done(child, Duration::from_secs(120));
+    let summary = swarm.summary(Duration::from_secs(120));
     assert!(
         tee && !missed,
         "the Tee was rediscovered and played before the next reconfiguration; entries {:?}",
@@ -358,13 +349,7 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
         .map(|r| r["config"].as_str().unwrap())
         .collect();
     assert_eq!(recs, ["Tee", "Snake"]);
-    assert!(
-        summary["faults"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|f| f["action"] == "25:reconfigure:Tee")
-    );
+    assert!(fault_actions(&summary).contains(&"25:reconfigure:Tee".to_string()));
     // Spares were unplugged and are not counted in membership at the end.
     assert!(summary["membership_agreed_sim_s"].as_f64().is_some());
 }
@@ -422,21 +407,15 @@ fn a_broken_ir_port_is_reported_as_a_missing_sighting_not_a_wrong_shape() {
             "{id:#04x} plays a gait: {g}"
         );
     }
-    assert!(
-        summary["faults"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|f| f["action"] == at.as_str())
-    );
+    assert!(fault_actions(&summary).contains(&at));
 }
 
 #[test]
 fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
     let _one = one_swarm();
     let dir = run_dir("unknown-shape");
-    let args = ["--speed", SPEED, "--duration", "600", "--seed", "9"];
-    let child = spawn_launch(EXE, "recognize-unknown", &dir, &args);
+    let flags = format!("--speed {SPEED} --duration 600 --seed 9");
+    let swarm = Swarm::launch(EXE, &dir, "recognize-unknown", &flags);
     let found = wait_for(Duration::from_secs(90), || {
         !recognition_entries(&dir).is_empty()
     });
@@ -462,7 +441,7 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
         }
         sim_now() >= until
     });
-    let summary = stop_launcher(child);
+    let summary = swarm.stop_and_summary();
     assert!(found, "the controller reported the shape");
     let entry = entry.unwrap();
     assert!(watched);
@@ -487,45 +466,23 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
 fn chaos_reconfigure_reshapes_a_live_robot_and_ps_shows_the_controller() {
     let _one = one_swarm();
     let dir = run_dir("chaos-reconfigure");
-    let args = [
-        "--speed",
-        SPEED,
-        "--duration",
-        "600",
-        "--seed",
-        "3",
-        "--modules",
-        "6",
-    ];
-    let child = spawn_launch(EXE, "recognize-snake", &dir, &args);
+    let flags = format!("--speed {SPEED} --duration 600 --seed 3 --modules 6");
+    let swarm = Swarm::launch(EXE, &dir, "recognize-snake", &flags);
     let snake = wait_for(Duration::from_secs(60), || {
         recognition_entries(&dir)
             .first()
             .is_some_and(|e| e["matched"] == "Snake")
     });
-    let ps = Command::new(EXE)
-        .args(["ps", "--json", "--run-dir"])
-        .arg(&dir)
-        .output()
-        .unwrap();
-    let rows: Value = serde_json::from_slice(&ps.stdout).unwrap_or_default();
-    let chaos = |args: &[&str]| {
-        Command::new(EXE)
-            .arg("chaos")
-            .args(args)
-            .arg("--run-dir")
-            .arg(&dir)
-            .output()
-            .unwrap()
-    };
-    let tee = chaos(&["reconfigure", "Tee"]);
-    let unknown = chaos(&["reconfigure", "Hexapod"]);
+    let (_, ps, _) = swarm.ckbot(&["ps", "--json"]);
+    let rows: Value = serde_json::from_str(&ps).unwrap_or_default();
+    let tee = swarm.ckbot(&["chaos", "reconfigure", "Tee"]);
+    let unknown = swarm.ckbot(&["chaos", "reconfigure", "Hexapod"]);
     let rediscovered = wait_for(Duration::from_secs(60), || {
         recognition_entries(&dir)
             .last()
             .is_some_and(|e| e["matched"] == "Tee")
     });
-    let summary = stop_launcher(child);
+    let summary = swarm.stop_and_summary();
     assert!(snake, "the snake was recognised first");
     let controller = rows
         .as_array()
@@ -533,15 +490,10 @@ fn chaos_reconfigure_reshapes_a_live_robot_and_ps_shows_the_controller() {
         .unwrap_or_default();
     assert_eq!(controller["role"], "submodule", "ps: {rows}");
     assert_eq!(controller["state"], "running");
-    assert_eq!(
-        tee.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&tee.stderr)
-    );
+    assert_eq!(tee.0, Some(0), "{}", tee.2);
     // An unknown name is the world's to refuse: acknowledged, counted, no crash.
-    assert_eq!(unknown.status.code(), Some(0));
-    assert!(String::from_utf8_lossy(&unknown.stderr).contains("refused"));
+    assert_eq!(unknown.0, Some(0));
+    assert!(unknown.2.contains("refused"));
     assert!(
         rediscovered,
         "the Tee was rediscovered: {:?}",
@@ -566,26 +518,9 @@ fn a_controller_restarted_twice_and_a_rebooted_module_end_in_a_fresh_correct_rec
     let _one = one_swarm();
     let lib = library();
     let dir = run_dir("recognize-chaos");
-    let child = spawn_launch(
-        EXE,
-        "recognize-tee",
-        &dir,
-        &["--speed", SPEED, "--duration", "600"],
-    );
-    let chaos = |args: &[&str]| {
-        let out = Command::new(EXE)
-            .arg("chaos")
-            .args(args)
-            .arg("--run-dir")
-            .arg(&dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "chaos {args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    };
+    let flags = format!("--speed {SPEED} --duration 600");
+    let swarm = Swarm::launch(EXE, &dir, "recognize-tee", &flags);
+    let chaos = |args: &[&str]| swarm.chaos_ok(args);
     let phase = || stats(&dir, ProcessName::Submodule(0)).map(|s| s["phase"].clone());
     let count = || recognition_entries(&dir).len();
     // 1. The first discovery finishes; the controller is restarted after it ...
@@ -604,7 +539,7 @@ fn a_controller_restarted_twice_and_a_rebooted_module_end_in_a_fresh_correct_rec
         e.len() >= 3 && columns_ok(&dir, &lib, e.last().unwrap()).is_ok()
     });
     let entries = recognition_entries(&dir);
-    let summary = stop_launcher(child);
+    let summary = swarm.stop_and_summary();
     assert!(
         first && midway && second && third,
         "{first} {midway} {second} {third}: {entries:?}"

@@ -2,7 +2,6 @@
 //! the tools on a finished run (issue 12 items 2, 3, 4 and 8), on real processes.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use tests::*;
@@ -11,10 +10,7 @@ const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
 /// Two 4-module chains, 0x10..0x13 on segment 0 and 0x20..0x23 on segment 1.
 fn two_chains() -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../scenarios/two-chains.toml")
-        .display()
-        .to_string()
+    builtin_scenario("two-chains").display().to_string()
 }
 
 fn ids(v: &serde_json::Value) -> Vec<u8> {
@@ -35,20 +31,11 @@ fn segment(s: &serde_json::Value, seg: u64) -> serde_json::Value {
         .clone()
 }
 
-fn ckbot(args: &[&str], dir: &Path) -> (Option<i32>, String, String, Duration) {
+/// `ckbot <args> --run-dir <dir>` and how long it took.
+fn timed_ckbot(args: &[&str], dir: &Path) -> (Option<i32>, String, String, Duration) {
     let t0 = Instant::now();
-    let out = Command::new(EXE)
-        .args(args)
-        .arg("--run-dir")
-        .arg(dir)
-        .output()
-        .expect("run ckbot");
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-        t0.elapsed(),
-    )
+    let (code, out, err) = ckbot_on(EXE, dir, args);
+    (code, out, err, t0.elapsed())
 }
 
 /// A finished two-segment run, launched once for the tests that only read it.
@@ -56,13 +43,9 @@ fn finished_two_chains() -> &'static (PathBuf, serde_json::Value) {
     static RUN: std::sync::OnceLock<(PathBuf, serde_json::Value)> = std::sync::OnceLock::new();
     RUN.get_or_init(|| {
         let dir = run_dir_until_exit("segments-two");
-        let child = spawn_launch(
-            EXE,
-            &two_chains(),
-            &dir,
-            &["--speed", "4", "--duration", "10"],
-        );
-        (dir, summary_when_done(child, Duration::from_secs(120)))
+        let s = Swarm::launch(EXE, &dir, &two_chains(), "--speed 4 --duration 10")
+            .summary(Duration::from_secs(120));
+        (dir, s)
     })
 }
 
@@ -97,23 +80,12 @@ fn a_two_segment_run_exits_0_with_each_segment_agreed_on_its_own_modules() {
 #[test]
 fn a_segment_cut_until_the_end_fails_the_run_naming_both_sides_in_hex() {
     let dir = run_dir("segments-cut");
-    let child = spawn_launch(
-        EXE,
-        &two_chains(),
-        &dir,
-        &[
-            "--speed",
-            "2",
-            "--duration",
-            "22",
-            "--at",
-            "3:cut:0:0x10,0x11:0x12,0x13",
-        ],
-    );
+    let flags = "--speed 2 --duration 22 --at 3:cut:0:0x10,0x11:0x12,0x13";
+    let swarm = Swarm::launch(EXE, &dir, &two_chains(), flags);
     // While it lasts, `ckbot top` says so in its status line.
     let mut top_saw = String::new();
     let split_seen = wait_for(Duration::from_secs(60), || {
-        let (_, out, _, _) = ckbot(&["top", "--json"], &dir);
+        let (_, out, _) = swarm.ckbot(&["top", "--json"]);
         let Ok(snap) = serde_json::from_str::<serde_json::Value>(&out) else {
             return false;
         };
@@ -127,7 +99,7 @@ fn a_segment_cut_until_the_end_fails_the_run_naming_both_sides_in_hex() {
         })
     });
     assert!(split_seen, "top's status line: {top_saw}");
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(120));
+    let (code, stdout, stderr) = swarm.finish(Duration::from_secs(120));
     assert_eq!(code, Some(1), "a split swarm is a failed run: {stderr}");
     assert!(
         stderr.contains("segment 0 (can0) is split at the end")
@@ -160,38 +132,18 @@ fn recorded_lines(dir: &Path, bus: &str) -> u64 {
 #[test]
 fn the_summary_counts_every_life_of_a_restarted_wire_and_module() {
     let dir = run_dir("segments-lives");
-    let child = spawn_launch(
-        EXE,
-        "caterpillar7",
-        &dir,
-        &[
-            "--speed",
-            "2",
-            "--duration",
-            "14",
-            "--at",
-            "2:broadcast:walk",
-            "--at",
-            "4:restart:wire:0",
-            "--at",
-            "6.3:restart:wire:0",
-            "--at",
-            "8.1:restart:wire:0",
-            "--at",
-            "9:broadcast:stop",
-            // After the stop: its new life has not walked, its first one has.
-            "--at",
-            "11.5:restart:0x1c",
-        ],
-    );
-    let s = summary_when_done(child, Duration::from_secs(120));
-    let wire = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["role"] == "wire")
-        .unwrap()
-        .clone();
+    let timeline = [
+        "2:broadcast:walk",
+        "4:restart:wire:0",
+        "6.3:restart:wire:0",
+        "8.1:restart:wire:0",
+        "9:broadcast:stop",
+        // After the stop: its new life has not walked, its first one has.
+        "11.5:restart:0x1c",
+    ];
+    let flags = format!("--speed 2 --duration 14 --at {}", timeline.join(" --at "));
+    let s = Swarm::launch(EXE, &dir, "caterpillar7", &flags).summary(Duration::from_secs(120));
+    let wire = summary_process(&s, "wire");
     assert_eq!(wire["restarts"], 3, "{wire}");
     let lines = recorded_lines(&dir, "can0");
     let last_life = stats(&dir, ProcessName::Wire(0)).expect("wire stats")["frames_tx"]
@@ -203,22 +155,10 @@ fn the_summary_counts_every_life_of_a_restarted_wire_and_module() {
     );
     assert_eq!(wire["frames_tx"].as_u64().unwrap(), lines, "{wire}");
     assert_eq!(segment(&s, 0)["frames"].as_u64().unwrap(), lines);
-    let walk = s["decisions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|d| d["command"] == "walk")
-        .expect("walk decided")
-        .clone();
+    let walk = summary_decision(&s, "walk");
     assert_eq!(walk["agreeing_modules"], 7, "all seven walked: {walk}");
     assert!(walk["decided_sim_s"].get("module-0x1c").is_some(), "{walk}");
-    let m = s["modules"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|m| m["node_id"] == 0x1c)
-        .unwrap()
-        .clone();
+    let m = summary_module(&s, 0x1c);
     assert_eq!(m["restarts"], 1);
     let own = stats(&dir, ProcessName::Module(0x1c)).unwrap();
     assert!(
@@ -233,7 +173,7 @@ fn chaos_and_broadcast_on_a_finished_run_exit_2_at_once_and_leave_no_shared_memo
     let prefix = s["prefix"].as_str().unwrap();
     assert!(shm_files(prefix).is_empty(), "clean after the run");
     for args in [&["chaos", "kill", "0x10"][..], &["broadcast", "walk"][..]] {
-        let (code, _, err, took) = ckbot(args, dir);
+        let (code, _, err, took) = timed_ckbot(args, dir);
         assert_eq!(code, Some(2), "{args:?}: {err}");
         assert!(
             err.contains(&format!("run {} is not live", dir.display())),

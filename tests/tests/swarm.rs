@@ -4,31 +4,16 @@
 use std::path::Path;
 use std::time::Duration;
 
-use launch::signal::{self, Signal};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-fn summary_of(stdout: &str) -> serde_json::Value {
-    serde_json::from_str(stdout.trim())
-        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {stdout}"))
-}
-
 #[test]
 fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
     let dir = run_dir("quadruped");
-    let child = spawn_launch(
-        EXE,
-        "quadruped16",
-        &dir,
-        &["--speed", "4", "--duration", "8", "--seed", "7"],
-    );
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(90));
-    assert_eq!(code, Some(0), "stderr: {stderr}");
-    let s = summary_of(&stdout);
-    let on_disk: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(s, on_disk, "stdout and summary.json agree");
+    let flags = "--speed 4 --duration 8 --seed 7";
+    let s = Swarm::launch(EXE, &dir, "quadruped16", flags).summary(Duration::from_secs(90));
+    assert_eq!(s, summary_file(&dir), "stdout and summary.json agree");
     for key in [
         "scenario",
         "seed",
@@ -101,10 +86,12 @@ fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
 #[test]
 fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     let dir = run_dir("sigint");
-    let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "caterpillar7",
+        "--duration 600",
+        &CATERPILLAR_IDS,
     );
     let pids = child_pids(&dir);
     assert_eq!(pids.len(), 9, "wire + world + 7 modules");
@@ -113,10 +100,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
         !shm_files(&prefix).is_empty(),
         "a live run has shared memory"
     );
-    signal::send(child.id(), Signal::Interrupt).expect("SIGINT to the launcher we started");
-    let (code, stdout, stderr) = finish(child, Duration::from_secs(30));
-    assert_eq!(code, Some(0), "stderr: {stderr}");
-    let s = summary_of(&stdout);
+    let s = swarm.stop_and_summary();
     assert_eq!(s["stopped_by"], "SIGINT");
     for pid in pids {
         assert!(!alive(pid), "child {pid} outlived the launcher");
@@ -139,10 +123,12 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
 #[test]
 fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
     let dir = run_dir("sigkill");
-    let child = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "caterpillar7",
+        "--duration 600",
+        &CATERPILLAR_IDS,
     );
     let pids = child_pids(&dir);
     let prefix = run_prefix(&dir);
@@ -154,8 +140,7 @@ fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
         .filter_map(|p| p.parent().map(Path::to_path_buf))
         .filter(|d| d.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
         .collect();
-    signal::send(child.id(), Signal::Kill).expect("SIGKILL to the launcher we started");
-    let _ = finish(child, Duration::from_secs(5));
+    swarm.sigkill();
     let gone = wait_for(Duration::from_secs(2), || pids.iter().all(|p| !alive(*p)));
     clean_shm(&prefix);
     assert!(
@@ -174,23 +159,11 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
     // Both robots use node id 0x12: any leak would show up in the other's membership.
     let dq = run_dir("iso-q");
     let dc = run_dir("iso-c");
-    let q = spawn_launch(
-        EXE,
-        "quadruped16",
-        &dq,
-        &["--speed", "4", "--duration", "8"],
-    );
-    let c = spawn_launch(
-        EXE,
-        "caterpillar7",
-        &dc,
-        &["--speed", "4", "--duration", "8"],
-    );
-    let (qc, qout, qerr) = finish(q, Duration::from_secs(90));
-    let (cc, cout, cerr) = finish(c, Duration::from_secs(90));
-    assert_eq!(qc, Some(0), "{qerr}");
-    assert_eq!(cc, Some(0), "{cerr}");
-    let (qs, cs) = (summary_of(&qout), summary_of(&cout));
+    let flags = "--speed 4 --duration 8";
+    let q = Swarm::launch(EXE, &dq, "quadruped16", flags);
+    let c = Swarm::launch(EXE, &dc, "caterpillar7", flags);
+    let qs = q.summary(Duration::from_secs(90));
+    let cs = c.summary(Duration::from_secs(90));
     assert_ne!(qs["prefix"], cs["prefix"]);
     let ids = |s: &serde_json::Value| -> Vec<Vec<u64>> {
         s["modules"]
@@ -221,16 +194,8 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
     );
     // Heartbeats only from its own 7 modules: frames_rx of a caterpillar module stays far below
     // what 16 more heart-beating modules would add.
-    let wire_frames = |s: &serde_json::Value| {
-        s["processes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|p| p["role"] == "wire")
-            .unwrap()["frames_tx"]
-            .as_u64()
-            .unwrap()
-    };
+    let wire_frames =
+        |s: &serde_json::Value| summary_process(s, "wire")["frames_tx"].as_u64().unwrap();
     assert!(wire_frames(&cs) < wire_frames(&qs));
 }
 
@@ -243,29 +208,15 @@ fn a_malformed_scenario_is_rejected_with_exit_2_naming_the_line() {
         "name = \"broken\"\nmodules = [\n  { id = 0x12 },\n  { id = 0x12 },\n]\n",
     )
     .unwrap();
-    let out = std::process::Command::new(EXE)
-        .arg("launch")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let (code, _, err) = ckbot(EXE, &[std::ffi::OsStr::new("launch"), path.as_os_str()]);
+    assert_eq!(code, Some(2));
     assert!(
         err.contains(&format!("{}:4:", path.display())) && err.contains("appears twice"),
         "{err}"
     );
-    let out = std::process::Command::new(EXE)
-        .args(["launch", "quadruped16", "--at", "2:kill:0x99"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2), "unknown target is bad input");
-    let out = std::process::Command::new(EXE)
-        .args(["launch", "no-such-scenario"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    assert!(
-        String::from_utf8_lossy(&out.stderr).contains("quadruped16"),
-        "lists the built-in scenarios"
-    );
+    let (code, _, _) = ckbot(EXE, &["launch", "quadruped16", "--at", "2:kill:0x99"]);
+    assert_eq!(code, Some(2), "unknown target is bad input");
+    let (code, _, err) = ckbot(EXE, &["launch", "no-such-scenario"]);
+    assert_eq!(code, Some(2));
+    assert!(err.contains("quadruped16"), "lists the built-in scenarios");
 }

@@ -17,17 +17,9 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-fn ckbot(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(EXE)
-        .args(args)
-        .stdin(Stdio::null())
-        .output()
-        .expect("run ckbot");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+/// `ckbot <args> --run-dir <dir>` (the folder of the shared finished run, or another).
+fn view(dir: &Path, args: &[&str]) -> (Option<i32>, String, String) {
+    ckbot_on(EXE, dir, args)
 }
 
 fn json_lines(text: &str) -> Vec<serde_json::Value> {
@@ -42,31 +34,19 @@ fn finished_run() -> &'static Path {
     static RUN: OnceLock<PathBuf> = OnceLock::new();
     RUN.get_or_init(|| {
         let dir = run_dir_until_exit("views-finished");
-        let child = spawn_launch(
-            EXE,
-            "caterpillar7",
-            &dir,
-            &[
-                "--speed",
-                "4",
-                "--duration",
-                "8",
-                "--log-level",
-                "debug",
-                "--at",
-                "1:servo:all:4500",
-                // Dead after 2.5 heartbeat periods: the last beat before the kill is at 2 s,
-                // so the others see 0x17 leave at 4.5 s, well before it restarts at 6 s.
-                "--at",
-                "2.5:kill:0x17",
-                "--at",
-                "6:restart:0x17",
-                "--at",
-                "5:servo:0x12:-3000",
-            ],
+        let timeline = [
+            "1:servo:all:4500",
+            // Dead after 2.5 heartbeat periods: the last beat before the kill is at 2 s,
+            // so the others see 0x17 leave at 4.5 s, well before it restarts at 6 s.
+            "2.5:kill:0x17",
+            "6:restart:0x17",
+            "5:servo:0x12:-3000",
+        ];
+        let flags = format!(
+            "--speed 4 --duration 8 --log-level debug --at {}",
+            timeline.join(" --at ")
         );
-        let (code, _stdout, stderr) = finish(child, Duration::from_secs(120));
-        assert_eq!(code, Some(0), "launch failed: {stderr}");
+        Swarm::launch(EXE, &dir, "caterpillar7", &flags).summary(Duration::from_secs(120));
         dir
     })
 }
@@ -115,8 +95,8 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
         }
     }
     // Merged: every event once, in wall-clock order.
-    let (code, out, err) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap(), "--json"]);
-    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = view(dir, &["logs", "--json"]);
+    assert_eq!(code, Some(0), "{err}");
     let merged = json_lines(&out);
     let timeline = std::fs::read_to_string(dir.join("faults.jsonl"))
         .unwrap()
@@ -140,7 +120,7 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
         .collect();
     assert!(ts.windows(2).all(|w| w[0] <= w[1]), "merged in time order");
     // Text form: a [prefix] per process.
-    let (_, text, _) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap()]);
+    let (_, text, _) = view(dir, &["logs"]);
     for prefix in ["[m12]", "[m17]", "[m3e]", "[w0]", "[world]", "[launcher]"] {
         assert!(
             text.lines().any(|l| l.starts_with(prefix)),
@@ -148,50 +128,30 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
         );
     }
     // -n picks one process, --since cuts by sim time, --grep and --level filter.
-    let (_, one, _) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap(), "-n", "0x17"]);
+    let (_, one, _) = view(dir, &["logs", "-n", "0x17"]);
     assert!(!one.is_empty());
     assert!(one.lines().all(|l| l.starts_with("[m17]")), "{one}");
-    let (_, left, _) = ckbot(&[
-        "logs",
-        "--run-dir",
-        dir.to_str().unwrap(),
-        "--grep",
-        "peer left peer=0x17",
-    ]);
+    let (_, left, _) = view(dir, &["logs", "--grep", "peer left peer=0x17"]);
     let leavers: Vec<&str> = left.lines().collect();
     assert_eq!(
         leavers.len(),
         6,
         "the six others saw 0x17 leave after the kill: {left}"
     );
-    let (_, since, _) = ckbot(&[
-        "logs",
-        "--run-dir",
-        dir.to_str().unwrap(),
-        "--since",
-        "3",
-        "--json",
-    ]);
+    let (_, since, _) = view(dir, &["logs", "--since", "3", "--json"]);
     assert!(
         json_lines(&since)
             .iter()
             .all(|l| l["sim_s"].as_f64().unwrap() >= 3.0)
     );
-    let (_, warn, _) = ckbot(&[
-        "logs",
-        "--run-dir",
-        dir.to_str().unwrap(),
-        "--level",
-        "warn",
-        "--json",
-    ]);
+    let (_, warn, _) = view(dir, &["logs", "--level", "warn", "--json"]);
     assert!(
         json_lines(&warn)
             .iter()
             .all(|l| matches!(l["level"].as_str(), Some("WARN") | Some("ERROR")))
     );
-    let (code, _, err) = ckbot(&["logs", "--run-dir", dir.to_str().unwrap(), "--grep", "("]);
-    assert_eq!(code, 2, "a bad regex is bad input: {err}");
+    let (code, _, err) = view(dir, &["logs", "--grep", "("]);
+    assert_eq!(code, Some(2), "a bad regex is bad input: {err}");
 }
 
 fn python_can_available() -> bool {
@@ -269,15 +229,8 @@ fn python_can_reads_the_recorded_bus_frame_for_frame() {
 fn trace_has_a_track_per_process_monotonic_timestamps_and_the_faults() {
     let dir = finished_run();
     let out = dir.join("test-trace.json");
-    let (code, stdout, err) = ckbot(&[
-        "trace",
-        "--run-dir",
-        dir.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (code, stdout, err) = view(dir, &["trace", "--out", out.to_str().unwrap(), "--json"]);
+    assert_eq!(code, Some(0), "{err}");
     let summary: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(summary["out"], out.to_str().unwrap());
     let trace: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
@@ -360,15 +313,8 @@ fn trace_has_a_track_per_process_monotonic_timestamps_and_the_faults() {
 fn plot_writes_an_svg_with_angles_decisions_faults_and_traffic() {
     let dir = finished_run();
     let out = dir.join("test-plot.svg");
-    let (code, stdout, err) = ckbot(&[
-        "plot",
-        "--run-dir",
-        dir.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (code, stdout, err) = view(dir, &["plot", "--out", out.to_str().unwrap(), "--json"]);
+    assert_eq!(code, Some(0), "{err}");
     let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(v["modules"], 7, "every module reported a position");
     assert!(v["position_reports"].as_u64().unwrap() >= 7);
@@ -386,15 +332,15 @@ fn plot_writes_an_svg_with_angles_decisions_faults_and_traffic() {
     }
     // Bad input: a folder that is not a run.
     let empty = run_dir("views-plot-empty");
-    let (code, _, err) = ckbot(&["plot", "--run-dir", empty.to_str().unwrap()]);
-    assert_eq!(code, 2, "{err}");
+    let (code, _, err) = view(&empty, &["plot"]);
+    assert_eq!(code, Some(2), "{err}");
 }
 
 #[test]
 fn top_snapshot_without_a_terminal_lists_every_process() {
     let dir = finished_run();
-    let (code, out, err) = ckbot(&["top", "--run-dir", dir.to_str().unwrap(), "--json"]);
-    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = view(dir, &["top", "--json"]);
+    assert_eq!(code, Some(0), "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["live"], false);
     let rows = v["processes"].as_array().unwrap();
@@ -422,11 +368,7 @@ fn collect_lines(child: &mut std::process::Child) -> Arc<Mutex<Vec<String>>> {
 #[test]
 fn live_run_logs_follow_dump_follow_and_replay() {
     let dir = run_dir("views-live");
-    let launcher = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "14"]);
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
-    );
+    let launcher = Swarm::formed(EXE, &dir, "caterpillar7", "--duration 14", &CATERPILLAR_IDS);
     let d = dir.to_str().unwrap();
     let mut follow = Command::new(EXE)
         .args(["logs", "-f", "--run-dir", d])
@@ -464,15 +406,8 @@ fn live_run_logs_follow_dump_follow_and_replay() {
         .map(|i| format!("(1000.{:06}) can0 555#DEADBE{i:02X}", i * 10_000))
         .collect();
     std::fs::write(&file, lines.join("\n") + "\n").unwrap();
-    let (code, _, err) = ckbot(&[
-        "replay",
-        file.to_str().unwrap(),
-        "--run-dir",
-        d,
-        "--speed",
-        "4",
-    ]);
-    assert_eq!(code, 0, "replay: {err}");
+    let (code, _, err) = view(&dir, &["replay", file.to_str().unwrap(), "--speed", "4"]);
+    assert_eq!(code, Some(0), "replay: {err}");
     assert!(
         wait_for(Duration::from_secs(30), || {
             dumped
@@ -494,12 +429,11 @@ fn live_run_logs_follow_dump_follow_and_replay() {
     // Bad replay input names the file and line.
     let bad = dir.join("bad.log");
     std::fs::write(&bad, "(1.000000) can0 123#00\nnot a line\n").unwrap();
-    let (code, _, err) = ckbot(&["replay", bad.to_str().unwrap(), "--run-dir", d]);
-    assert_eq!(code, 2);
+    let (code, _, err) = view(&dir, &["replay", bad.to_str().unwrap()]);
+    assert_eq!(code, Some(2));
     assert!(err.contains("bad.log:2"), "{err}");
 
-    let (code, _, stderr) = finish(launcher, Duration::from_secs(60));
-    assert_eq!(code, Some(0), "{stderr}");
+    launcher.summary(Duration::from_secs(60));
     // Both followers end on their own when the run ends.
     assert!(
         wait_for(Duration::from_secs(20), || follow
@@ -599,10 +533,12 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
         "tmux is missing: apt-get install -y tmux (CI does this in .ci/run)"
     );
     let dir = run_dir("views-top");
-    let launcher = spawn_launch(EXE, "caterpillar7", &dir, &["--duration", "600"]);
-    assert!(
-        wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(60)),
-        "caterpillar formed"
+    let launcher = Swarm::formed(
+        EXE,
+        &dir,
+        "caterpillar7",
+        "--duration 600",
+        &CATERPILLAR_IDS,
     );
     let socket = Tmux::new(&dir);
     let cmd = format!("{EXE} top --run-dir {} --refresh-ms 200", dir.display());
@@ -625,11 +561,11 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
         "{}",
         String::from_utf8_lossy(&started.stderr)
     );
-    let cleanup = |launcher: std::process::Child| {
+    let cleanup = |launcher: Swarm| {
         let _ = tmux(&socket, &["kill-server"]);
         // The launcher this test started (it may have ended already after a failure).
-        let _ = signal::send(launcher.id(), Signal::Interrupt);
-        finish(launcher, Duration::from_secs(30))
+        let _ = signal::send(launcher.pid(), Signal::Interrupt);
+        launcher.finish(Duration::from_secs(30))
     };
     let shown = wait_for(Duration::from_secs(30), || {
         let p = pane(&socket);
