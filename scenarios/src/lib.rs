@@ -1566,6 +1566,18 @@ pub fn parse_at(text: &str) -> Result<TimedAction, String> {
 mod tests {
     use super::*;
 
+    /// Each `(file, text, at, words)`: `text` read as `file` is refused with an error that
+    /// starts with `at` (the file and line) and holds every one of `words`.
+    fn assert_refused(cases: &[(&str, &str, &str, &[&str])]) {
+        for (file, text, at, words) in cases {
+            let e = Scenario::parse(text, file).unwrap_err().to_string();
+            assert!(e.starts_with(at), "{file}: want {at}: {e}");
+            for w in *words {
+                assert!(e.contains(w), "{file}: want {w:?}: {e}");
+            }
+        }
+    }
+
     #[test]
     fn settings_are_typed_once_and_a_bad_word_names_its_line() {
         let q = Scenario::resolve("quadruped16").unwrap();
@@ -1583,27 +1595,26 @@ mod tests {
             (s.vote_mode, s.can_timing),
             (VoteMode::TwoThirds, Timing::Real)
         );
-        for (bad, line, word) in [
+        assert_refused(&[
             (
+                "g.toml",
                 "gaits = \"hexapod\"\nname = \"x\"\nmodules = [{ id = 1 }]\n",
-                1,
-                "hexapod",
+                "g.toml:1:",
+                &["hexapod"],
             ),
             (
+                "v.toml",
                 "name = \"x\"\nmodules = [{ id = 1 }]\n[vote]\nmode = \"loud\"\n",
-                4,
-                "loud",
+                "v.toml:4:",
+                &["loud"],
             ),
             (
+                "t.toml",
                 "name = \"x\"\nmodules = [{ id = 1 }]\n[bus]\ntiming = \"fast\"\n",
-                4,
-                "fast",
+                "t.toml:4:",
+                &["fast"],
             ),
-        ] {
-            let e = Scenario::parse(bad, "b.toml").unwrap_err().to_string();
-            assert!(e.starts_with(&format!("b.toml:{line}:")), "{e}");
-            assert!(e.contains(word), "{e}");
-        }
+        ]);
     }
 
     #[test]
@@ -1705,40 +1716,38 @@ mod tests {
 
     #[test]
     fn errors_name_file_and_line() {
-        let text = "name = \"x\"\nmodules = [\n  { id = 1 },\n  { id = 1 },\n]\n";
-        let e = Scenario::parse(text, "bad.toml").unwrap_err().to_string();
-        assert!(e.starts_with("bad.toml:4:"), "{e}");
-        let e = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\nlinks = [\n{ a = [1, 7], b = [9, 1] }]\n",
-            "l.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.starts_with("l.toml:4:") && e.contains("not in modules"),
-            "{e}"
-        );
-        let e = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\nbogus = 3\n",
-            "u.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.starts_with("u.toml:3:"), "{e}");
-        let e = Scenario::parse("name = \"x\"\nmodules = [{ id = 300 }]\n", "i.toml")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("i.toml:2:") && e.contains("one-byte"), "{e}");
-        let e = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"explode:all\"\n",
-            "a.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            e.starts_with("a.toml:") && e.contains("unknown action"),
-            "{e}"
-        );
+        assert_refused(&[
+            (
+                "bad.toml",
+                "name = \"x\"\nmodules = [\n  { id = 1 },\n  { id = 1 },\n]\n",
+                "bad.toml:4:",
+                &[],
+            ),
+            (
+                "l.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\nlinks = [\n{ a = [1, 7], b = [9, 1] }]\n",
+                "l.toml:4:",
+                &["not in modules"],
+            ),
+            (
+                "u.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\nbogus = 3\n",
+                "u.toml:3:",
+                &[],
+            ),
+            (
+                "i.toml",
+                "name = \"x\"\nmodules = [{ id = 300 }]\n",
+                "i.toml:2:",
+                &["one-byte"],
+            ),
+            (
+                "a.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[[at]]\nt = 1\naction = \"explode:all\"\n",
+                "a.toml:",
+                &["unknown action"],
+            ),
+        ]);
     }
 
     #[test]
@@ -1988,15 +1997,20 @@ mod tests {
         let s = Scenario::parse(text, "r.toml").unwrap();
         assert_eq!(s.modules.len(), 8);
         // An explicit pool too small for a shape of the timeline, an unknown name: file and line.
-        let text = "name = \"r\"\n[robot]\nconfig = \"Snake\"\nmodules = 4\n[[at]]\nt = 5\naction = \"reconfigure:Tee\"\n";
-        let e = Scenario::parse(text, "p.toml").unwrap_err().to_string();
-        assert!(e.starts_with("p.toml:5:") && e.contains("needs 6"), "{e}");
-        let text = "name = \"r\"\n[robot]\nconfig = \"Snake\"\n[[at]]\nt = 5\naction = \"reconfigure:Hexapod\"\n";
-        let e = Scenario::parse(text, "u.toml").unwrap_err().to_string();
-        assert!(
-            e.starts_with("u.toml:4:") && e.contains("Hexapod") && e.contains("Tee"),
-            "{e}"
-        );
+        assert_refused(&[
+            (
+                "p.toml",
+                "name = \"r\"\n[robot]\nconfig = \"Snake\"\nmodules = 4\n[[at]]\nt = 5\naction = \"reconfigure:Tee\"\n",
+                "p.toml:5:",
+                &["needs 6"],
+            ),
+            (
+                "u.toml",
+                "name = \"r\"\n[robot]\nconfig = \"Snake\"\n[[at]]\nt = 5\naction = \"reconfigure:Hexapod\"\n",
+                "u.toml:4:",
+                &["Hexapod", "Tee"],
+            ),
+        ]);
         // Command-line options: --at entries are checked and grow the default pool.
         let mut s = Scenario::resolve("recognize-snake").unwrap();
         s.timeline.push(parse_at("9:reconfigure:Tee").unwrap());
@@ -2038,41 +2052,27 @@ mod tests {
         // The same file named by a scenario: the error is the .ckbot file's, with its line,
         // and says which scenario line pointed at it.
         let text = format!("name = \"x\"\n[robot]\nconfig = \"{}\"\n", loop6.display());
-        let msg = Scenario::parse(&text, "l.toml").unwrap_err().to_string();
-        assert!(
-            msg.contains("Loop6.ckbot:8:") && msg.contains("l.toml:2"),
-            "{msg}"
-        );
-        let msg = Scenario::parse(
-            "name = \"x\"\n[robot]\nconfig = \"nowhere/none.ckbot\"\n",
-            "n.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            msg.starts_with("n.toml:2:") && msg.contains("no such file"),
-            "{msg}"
-        );
-        let msg = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\n[robot]\nconfig = \"Snake\"\n",
-            "b.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            msg.starts_with("b.toml:3:") && msg.contains("not both"),
-            "{msg}"
-        );
-        let msg = Scenario::parse(
-            "name = \"x\"\n[robot]\nconfig = \"Snake\"\nmethod = \"guess\"\n",
-            "m.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            msg.starts_with("m.toml:2:") && msg.contains("guess"),
-            "{msg}"
-        );
+        assert_refused(&[
+            ("l.toml", &text, "", &["Loop6.ckbot:8:", "l.toml:2"]),
+            (
+                "n.toml",
+                "name = \"x\"\n[robot]\nconfig = \"nowhere/none.ckbot\"\n",
+                "n.toml:2:",
+                &["no such file"],
+            ),
+            (
+                "b.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[robot]\nconfig = \"Snake\"\n",
+                "b.toml:3:",
+                &["not both"],
+            ),
+            (
+                "m.toml",
+                "name = \"x\"\n[robot]\nconfig = \"Snake\"\nmethod = \"guess\"\n",
+                "m.toml:2:",
+                &["guess"],
+            ),
+        ]);
     }
 
     #[test]
@@ -2109,19 +2109,19 @@ mod tests {
         assert_eq!(s.supervisor.wire, RestartPolicy::Always);
         assert_eq!(s.supervisor.modules, RestartPolicy::Never);
         assert_eq!(s.supervisor.max_restarts, 2);
-        let e = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwire = \"sometimes\"\n",
-            "b.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.starts_with("b.toml:"), "{e}");
-        let e = Scenario::parse(
-            "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwindow_s = 0\n",
-            "w.toml",
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.starts_with("w.toml:") && e.contains("window_s"), "{e}");
+        assert_refused(&[
+            (
+                "b.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwire = \"sometimes\"\n",
+                "b.toml:",
+                &[],
+            ),
+            (
+                "w.toml",
+                "name = \"x\"\nmodules = [{ id = 1 }]\n[supervisor]\nwindow_s = 0\n",
+                "w.toml:",
+                &["window_s"],
+            ),
+        ]);
     }
 }

@@ -356,6 +356,11 @@ impl<'a> Swarm<'a> {
         swarm
     }
 
+    /// A caterpillar7 that runs until it is stopped (600 s sim), formed.
+    pub fn live_caterpillar(exe: &'a str, dir: &'a Path) -> Self {
+        Self::formed(exe, dir, "caterpillar7", "--duration 600", &CATERPILLAR_IDS)
+    }
+
     /// The launcher's pid.
     pub fn pid(&self) -> u32 {
         self.child.id()

@@ -623,13 +623,7 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
     let _one = one_sweeper();
     let dir = run_dir("bad-input-live");
     let d = dir.display().to_string();
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let swarm = Swarm::live_caterpillar(EXE, &dir);
     let prefix = run_prefix(&dir);
     let can5 = dir.join("..").join(format!(
         "{}-can5.log",
@@ -773,7 +767,7 @@ fn a_live_run_refuses_a_second_launch_and_a_bus_it_lacks_and_a_sighup_stops_it_c
 /// Starts caterpillar7 in `dir`, waits until it has shared memory, SIGKILLs the launcher and
 /// waits for its children to follow; returns the run's prefix and the launcher's pid.
 fn sigkilled_run(dir: &Path) -> (String, u32) {
-    let swarm = Swarm::formed(EXE, dir, "caterpillar7", "--duration 600", &CATERPILLAR_IDS);
+    let swarm = Swarm::live_caterpillar(EXE, dir);
     let prefix = run_prefix(dir);
     let pids = child_pids(dir);
     let launcher = swarm.pid();
@@ -806,13 +800,7 @@ fn a_sigkilled_launchers_shared_memory_is_removed_by_ckbot_clean_and_a_live_run_
     assert!(shm_files(&prefix).is_empty(), "{:?}", shm_files(&prefix));
     // A live run in another folder: its launcher lives, so clean leaves its files.
     let live = run_dir("bad-input-live-neighbour");
-    let neighbour = Swarm::formed(
-        EXE,
-        &live,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let neighbour = Swarm::live_caterpillar(EXE, &live);
     let live_prefix = run_prefix(&live);
     let (code, out, err) = ckbot(EXE, &["clean"]);
     assert_eq!(code, Some(0), "clean: {err}");

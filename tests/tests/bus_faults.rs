@@ -30,13 +30,7 @@ fn garbage(seed: u64, n: usize) -> Vec<Vec<u8>> {
 #[test]
 fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
     let dir = run_dir("garbage");
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let swarm = Swarm::live_caterpillar(EXE, &dir);
     let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-garbage").unwrap();
     let samples = garbage(0xC0FFEE, 200);

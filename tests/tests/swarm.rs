@@ -86,13 +86,7 @@ fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
 #[test]
 fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
     let dir = run_dir("sigint");
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let swarm = Swarm::live_caterpillar(EXE, &dir);
     let pids = child_pids(&dir);
     assert_eq!(pids.len(), 9, "wire + world + 7 modules");
     let prefix = run_prefix(&dir);
@@ -123,13 +117,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
 #[test]
 fn sigkill_to_the_launcher_takes_every_child_within_two_seconds() {
     let dir = run_dir("sigkill");
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let swarm = Swarm::live_caterpillar(EXE, &dir);
     let pids = child_pids(&dir);
     let prefix = run_prefix(&dir);
     // Killed nodes cannot clean up: their iceoryx2 node folders hold the run's files until

@@ -533,13 +533,7 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
         "tmux is missing: apt-get install -y tmux (CI does this in .ci/run)"
     );
     let dir = run_dir("views-top");
-    let launcher = Swarm::formed(
-        EXE,
-        &dir,
-        "caterpillar7",
-        "--duration 600",
-        &CATERPILLAR_IDS,
-    );
+    let launcher = Swarm::live_caterpillar(EXE, &dir);
     let socket = Tmux::new(&dir);
     let cmd = format!("{EXE} top --run-dir {} --refresh-ms 200", dir.display());
     let started = tmux(
