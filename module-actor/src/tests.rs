@@ -34,6 +34,24 @@ fn go(coordinator: NodeId, command: u8, step: u16) -> Input {
     }
 }
 
+/// A servo command from the launcher (`ckbot` or the timeline).
+fn servo_command(target: NodeId, centideg: i16) -> Input {
+    Input::Can {
+        from: Origin::Launcher,
+        frame: Message::ServoCommand { target, centideg }.to_frame(),
+    }
+}
+
+/// Wakes `m` at each of its deadlines after `t` until one at or past `until` (handled too);
+/// returns that last wake-up.
+fn timers_until(m: &mut Module, mut t: SimTime, until: SimTime, out: &mut Vec<Output>) -> SimTime {
+    while t < until {
+        t = m.next_deadline();
+        m.handle(t, Input::Timer, out);
+    }
+    t
+}
+
 fn frames(out: &[Output]) -> Vec<CanFrame> {
     out.iter()
         .filter_map(|o| {
@@ -135,36 +153,17 @@ fn membership_virtual_ids_and_coordinator() {
 fn servo_moves_at_a_limited_rate_and_reports() {
     let mut m = Module::new(ModuleConfig::new(0x12));
     let mut out = vec![];
-    let cmd = Message::ServoCommand {
-        target: 0x12,
-        centideg: 12_000,
-    }
-    .to_frame();
-    m.handle(
-        SimTime(0),
-        Input::Can {
-            from: Origin::Launcher,
-            frame: cmd,
-        },
-        &mut out,
-    );
+    m.handle(SimTime(0), servo_command(0x12, 12_000), &mut out);
     assert!(
         out.contains(&Output::Event(Event::ServoGoal(9000))),
         "clamped to +-90 deg"
     );
-    let mut t = SimTime(0);
-    while t < secs(0.1) {
-        t = m.next_deadline();
-        m.handle(t, Input::Timer, &mut out);
-    }
+    let t = timers_until(&mut m, SimTime(0), secs(0.1), &mut out);
     assert!(
         m.position() > 0 && m.position() < 9000,
         "rate limited, not a jump"
     );
-    while t < secs(2.0) {
-        t = m.next_deadline();
-        m.handle(t, Input::Timer, &mut out);
-    }
+    timers_until(&mut m, t, secs(2.0), &mut out);
     assert_eq!(m.position(), 9000);
     let reports: Vec<i16> = messages(&out)
         .iter()
@@ -184,19 +183,7 @@ fn servo_moves_at_a_limited_rate_and_reports() {
 fn a_late_wakeup_counts_missed_ticks() {
     let mut m = Module::new(ModuleConfig::new(1));
     let mut out = vec![];
-    let cmd = Message::ServoCommand {
-        target: 1,
-        centideg: 9000,
-    }
-    .to_frame();
-    m.handle(
-        SimTime(0),
-        Input::Can {
-            from: Origin::Launcher,
-            frame: cmd,
-        },
-        &mut out,
-    );
+    m.handle(SimTime(0), servo_command(1, 9000), &mut out);
     m.handle(SimTime(SERVO_PERIOD_US * 5), Input::Timer, &mut out);
     assert_eq!(m.counters.servo_ticks_missed, 4);
 }
@@ -207,25 +194,9 @@ fn moving_servo_ticks_at_60_hz_and_rests_after() {
     let mut out = vec![];
     m.handle(SimTime(0), Input::Timer, &mut out);
     let t0 = secs(5.0);
-    let cmd = Message::ServoCommand {
-        target: 1,
-        centideg: -9000,
-    }
-    .to_frame();
-    m.handle(
-        t0,
-        Input::Can {
-            from: Origin::Launcher,
-            frame: cmd,
-        },
-        &mut out,
-    );
+    m.handle(t0, servo_command(1, -9000), &mut out);
     let before = m.counters.servo_ticks;
-    let mut t = t0;
-    while t < secs(6.0) {
-        t = m.next_deadline();
-        m.handle(t, Input::Timer, &mut out);
-    }
+    timers_until(&mut m, t0, secs(6.0), &mut out);
     // -90 deg at 300 deg/s is 0.3 s: about 18 ticks of motion, then rest.
     let moving = m.counters.servo_ticks - before;
     assert!((17..=21).contains(&moving), "{moving}");
@@ -549,13 +520,7 @@ fn send_faults_drop_corrupt_and_lie_then_heal() {
     );
     out.clear();
     run_until(&mut m, secs(3.0), secs(5.0), &mut out);
-    let sent: Vec<CanFrame> = out
-        .iter()
-        .filter_map(|o| match o {
-            Output::Can(f) => Some(*f),
-            _ => None,
-        })
-        .collect();
+    let sent = frames(&out);
     assert!(!sent.is_empty() && sent.iter().all(|f| !f.crc_ok()));
     m.handle(
         secs(5.0),
@@ -594,19 +559,26 @@ fn from_controller(m: Message) -> Input {
     }
 }
 
-#[test]
-fn discovery_listens_reports_and_forgets_on_a_new_begin_even_with_the_same_epoch() {
+/// Module 0x30, booted at 0, told at 3 s by the controller to listen for 0x21 for 7 dwells
+/// under `epoch` (its port 1 is selected first).
+fn listening_for_0x21(epoch: u8, out: &mut Vec<Output>) -> Module {
     let mut m = Module::new(ModuleConfig::new(0x30));
-    let mut out = vec![];
-    let t = SimTime::from_millis;
-    m.handle(t(0), Input::Timer, &mut out);
+    m.handle(SimTime(0), Input::Timer, out);
     let listen = Message::Listen {
         target: 0x30,
-        epoch: 7,
+        epoch,
         talker: 0x21,
         dwells: 7,
     };
-    m.handle(t(3000), from_controller(listen), &mut out);
+    m.handle(SimTime::from_millis(3000), from_controller(listen), out);
+    m
+}
+
+#[test]
+fn discovery_listens_reports_and_forgets_on_a_new_begin_even_with_the_same_epoch() {
+    let mut out = vec![];
+    let mut m = listening_for_0x21(7, &mut out);
+    let t = SimTime::from_millis;
     // Port 1 is selected for the first dwell: the talker's id through it is a sighting.
     m.handle(t(3010), Input::Ir(IrFrame::new(1, 0x21).unwrap()), &mut out);
     out.clear();
@@ -634,25 +606,15 @@ fn discovery_listens_reports_and_forgets_on_a_new_begin_even_with_the_same_epoch
 
 #[test]
 fn a_byte_handled_late_is_judged_by_the_port_selected_when_it_arrived() {
-    let mut m = Module::new(ModuleConfig::new(0x30));
     let mut out = vec![];
+    let mut m = listening_for_0x21(1, &mut out);
     let t = SimTime::from_millis;
-    m.handle(t(0), Input::Timer, &mut out);
-    let listen = Message::Listen {
-        target: 0x30,
-        epoch: 1,
-        talker: 0x21,
-        dwells: 7,
-    };
-    m.handle(t(3000), from_controller(listen), &mut out);
     // Arrived during port 1's dwell, handled in port 2's (the process was starved).
     let frame = IrFrame::new(1, 0x21).unwrap();
     m.handle(t(3250), Input::IrAt { frame, at: t(3150) }, &mut out);
     assert_eq!(m.discovery.sighted()[0], 0x21);
     // The same byte judged at handling time would have been lost.
-    let mut late = Module::new(ModuleConfig::new(0x30));
-    late.handle(t(0), Input::Timer, &mut out);
-    late.handle(t(3000), from_controller(listen), &mut out);
+    let mut late = listening_for_0x21(1, &mut out);
     late.handle(t(3250), Input::Ir(frame), &mut out);
     assert_eq!(late.discovery.sighted()[0], 0);
 }
