@@ -11,8 +11,7 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use recognition::canon::canonical_form;
-use recognition::ckbot::CkbotConfig;
-use recognition::families::{Family, SeedRng, random_robot, relabel};
+use recognition::families::{Family, SeedRng, random_library, relabel};
 use recognition::spectral::{SpectralOptions, Spectrum, spectral_match};
 use recognition::{Library, Method};
 
@@ -53,23 +52,6 @@ fn families(c: &mut Criterion) {
     }
 }
 
-fn config(
-    name: String,
-    matrix: recognition::PortAdjacencyMatrix,
-) -> (CkbotConfig, Option<std::path::PathBuf>) {
-    (
-        CkbotConfig {
-            name,
-            matrix,
-            relative_offset: None,
-            relative_rotation: Vec::new(),
-            forward_vector: None,
-            gaits: None,
-        },
-        None,
-    )
-}
-
 fn library(c: &mut Criterion) {
     let mut g = c.benchmark_group("library");
     g.sample_size(20)
@@ -77,9 +59,7 @@ fn library(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(1));
     for &n in &[10usize, 50] {
         let mut rng = SeedRng::new(n as u64);
-        let configs: Vec<_> = (0..200)
-            .map(|i| config(format!("R{i:03}"), random_robot(n, &mut rng)))
-            .collect();
+        let configs: Vec<_> = random_library(200, "R", 3, &mut rng, |_| n);
         let target = configs[123].0.matrix.clone();
         let lib = Library::from_configs(configs);
         let (m, _) = relabel(&target, &mut rng);
@@ -92,12 +72,7 @@ fn library(c: &mut Criterion) {
         });
     }
     let mut rng = SeedRng::new(99);
-    let configs: Vec<_> = (0..10_000)
-        .map(|i| {
-            let n = 8 + rng.below(33);
-            config(format!("S{i:05}"), random_robot(n, &mut rng))
-        })
-        .collect();
+    let configs: Vec<_> = random_library(10_000, "S", 5, &mut rng, |r| 8 + r.below(33));
     let probe = configs[4321].0.matrix.clone();
     let lib = Library::from_configs(configs);
     let (pm, _) = relabel(&probe, &mut rng);

@@ -20,10 +20,9 @@ use std::time::{Duration, Instant};
 
 use plotters::prelude::*;
 use recognition::canon::canonical_form;
-use recognition::ckbot::CkbotConfig;
-use recognition::families::{Family, SeedRng, random_robot, relabel};
+use recognition::families::{Family, SeedRng, random_library, relabel};
 use recognition::spectral::{SpectralOptions, SpectralOutcome, Spectrum, spectral_match};
-use recognition::{Library, Method, PortAdjacencyMatrix};
+use recognition::{Library, Method};
 
 const SIZES: [usize; 6] = [10, 50, 100, 200, 1000, 10_000];
 
@@ -60,20 +59,6 @@ struct Row {
     spectral_status: String,
     traces_us: Option<f64>,
     nauty_pet_us: Option<f64>,
-}
-
-fn config(name: String, matrix: PortAdjacencyMatrix) -> (CkbotConfig, Option<PathBuf>) {
-    (
-        CkbotConfig {
-            name,
-            matrix,
-            relative_offset: None,
-            relative_rotation: Vec::new(),
-            forward_vector: None,
-            gaits: None,
-        },
-        None,
-    )
 }
 
 fn main() {
@@ -161,9 +146,7 @@ fn main() {
     let mut lib_rows: Vec<(usize, f64, Option<f64>)> = Vec::new();
     for &n in &[10usize, 20, 50, 100, 200] {
         let mut rng = SeedRng::new(n as u64);
-        let configs: Vec<_> = (0..200)
-            .map(|i| config(format!("R{i:03}"), random_robot(n, &mut rng)))
-            .collect();
+        let configs: Vec<_> = random_library(200, "R", 3, &mut rng, |_| n);
         let target = configs[123].0.matrix.clone();
         let lib = Library::from_configs(configs);
         let (m, _) = relabel(&target, &mut rng);
@@ -192,38 +175,29 @@ fn main() {
 
     // Lookup after canonisation among 10^4 stored configurations.
     let mut rng = SeedRng::new(99);
-    let configs: Vec<_> = (0..10_000)
-        .map(|i| {
-            let n = 8 + rng.below(33);
-            config(format!("S{i:05}"), random_robot(n, &mut rng))
-        })
-        .collect();
+    let configs: Vec<_> = random_library(10_000, "S", 5, &mut rng, |r| 8 + r.below(33));
     let probe = configs[4321].0.matrix.clone();
     let (t_build, lib) = timed(|| Library::from_configs(configs));
     let (pm, _) = relabel(&probe, &mut rng);
     let pc = canonical_form(&pm);
     let miss = canonical_form(&Family::Ring.build(37, 0));
     let iters = 200_000u32;
-    let t0 = Instant::now();
-    let mut hits = 0;
-    for _ in 0..iters {
-        hits += usize::from(
-            std::hint::black_box(&lib)
-                .lookup_first(std::hint::black_box(&pc))
-                .is_some(),
-        );
-    }
-    let lookup_ns = t0.elapsed().as_secs_f64() * 1e9 / f64::from(iters);
-    let t0 = Instant::now();
-    for _ in 0..iters {
-        hits += usize::from(
-            std::hint::black_box(&lib)
-                .lookup_first(std::hint::black_box(&miss))
-                .is_some(),
-        );
-    }
-    let miss_ns = t0.elapsed().as_secs_f64() * 1e9 / f64::from(iters);
-    assert_eq!(hits, iters as usize);
+    // Nanoseconds per lookup of `key`, and how many of the lookups found it.
+    let lookups = |key| {
+        let t0 = Instant::now();
+        let mut hits = 0;
+        for _ in 0..iters {
+            hits += usize::from(
+                std::hint::black_box(&lib)
+                    .lookup_first(std::hint::black_box(key))
+                    .is_some(),
+            );
+        }
+        (t0.elapsed().as_secs_f64() * 1e9 / f64::from(iters), hits)
+    };
+    let (lookup_ns, hits) = lookups(&pc);
+    let (miss_ns, misses_found) = lookups(&miss);
+    assert_eq!(hits + misses_found, iters as usize);
     let full = best(|| timed(|| lib.recognize(&pm, Method::Exact)).0);
     eprintln!(
         "10^4 library: built in {:.2} s, lookup hit {lookup_ns:.0} ns, miss {miss_ns:.0} ns, canonise+lookup {:.1} us",
@@ -357,65 +331,18 @@ fn plot_family(
         r.spectral_us.filter(|_| r.spectral_status == "matched")
     });
     let traces = series(rs, |r| r.traces_us);
-    let all: Vec<f64> = exact
-        .iter()
-        .chain(&spectral)
-        .chain(&traces)
-        .map(|p| p.1)
-        .collect();
-    let ymax = all.iter().copied().fold(1.0, f64::max) * 2.0;
-    let ymin = all.iter().copied().fold(f64::INFINITY, f64::min).max(0.01) / 2.0;
-    let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("{fam}: recognition time vs modules"),
-            ("sans-serif", 20),
-        )
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(
-            (8f64..12_000f64)
-                .log_scale()
-                .with_key_points(vec![10.0, 100.0, 1000.0, 10_000.0]),
-            (ymin..ymax).log_scale(),
-        )?;
-    chart
-        .configure_mesh()
-        .x_desc("modules")
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| {
-            if *y >= 1.0 {
-                format!("{y:.0}")
-            } else {
-                format!("{y:.2}")
-            }
-        })
-        .y_desc("time (us)")
-        .draw()?;
-    for (name, pts, colour) in [
-        ("exact (this crate)", &exact, BLUE),
-        ("spectral (Algorithm 2)", &spectral, RED),
-        ("Traces (nauty 2.9.3)", &traces, BLACK),
-    ] {
-        if pts.is_empty() {
-            continue;
-        }
-        chart
-            .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
-            .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
-        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    // A method that ran on no size of this family has no line (and no legend entry).
+    let lines: Vec<Line> = [
+        ("exact (this crate)", exact, BLUE),
+        ("spectral (Algorithm 2)", spectral, RED),
+        ("Traces (nauty 2.9.3)", traces, BLACK),
+    ]
+    .into_iter()
+    .filter(|(_, pts, _)| !pts.is_empty())
+    .collect();
+    let x_keys = vec![10.0, 100.0, 1000.0, 10_000.0];
+    let caption = format!("{fam}: recognition time vs modules");
+    plot_times(path, &caption, 12_000.0, x_keys, &lines)
 }
 
 fn plot_library(
@@ -427,23 +354,36 @@ fn plot_library(
         .iter()
         .filter_map(|r| r.2.map(|s| (r.0 as f64, s)))
         .collect();
-    let all: Vec<f64> = exact.iter().chain(&spectral).map(|p| p.1).collect();
+    let lines = [("exact", exact, BLUE), ("spectral", spectral, RED)];
+    let caption = "matching in a library of 200 random configurations";
+    let x_keys = vec![10.0, 20.0, 50.0, 100.0, 200.0];
+    plot_times(path, caption, 250.0, x_keys, &lines)
+}
+
+/// One method's times: its legend, (modules, microseconds) points and colour.
+type Line = (&'static str, Vec<(f64, f64)>, RGBColor);
+
+/// A log-log plot of time (us) against modules (8 to `x_max`, labelled at `x_keys`), a line
+/// with dots per method, the y range fitted to the points.
+fn plot_times(
+    path: &std::path::Path,
+    caption: &str,
+    x_max: f64,
+    x_keys: Vec<f64>,
+    lines: &[Line],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let all: Vec<f64> = lines.iter().flat_map(|l| &l.1).map(|p| p.1).collect();
     let ymax = all.iter().copied().fold(1.0, f64::max) * 2.0;
     let ymin = all.iter().copied().fold(f64::INFINITY, f64::min).max(0.01) / 2.0;
     let root = SVGBackend::new(path, (720, 480)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "matching in a library of 200 random configurations",
-            ("sans-serif", 20),
-        )
+        .caption(caption, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
         .build_cartesian_2d(
-            (8f64..250f64)
-                .log_scale()
-                .with_key_points(vec![10.0, 20.0, 50.0, 100.0, 200.0]),
+            (8f64..x_max).log_scale().with_key_points(x_keys),
             (ymin..ymax).log_scale(),
         )?;
     chart
@@ -459,7 +399,7 @@ fn plot_library(
         })
         .y_desc("time (us)")
         .draw()?;
-    for (name, pts, colour) in [("exact", &exact, BLUE), ("spectral", &spectral, RED)] {
+    for &(name, ref pts, colour) in lines {
         chart
             .draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
             .label(name)

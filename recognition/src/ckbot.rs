@@ -662,6 +662,19 @@ fn push_row(out: &mut String, row: &[f64]) {
 }
 
 impl CkbotConfig {
+    /// A configuration that is only a name and a matrix: no pose, forward vector or gaits (a
+    /// generated robot, as the benchmarks and tests build them).
+    pub fn bare(name: String, matrix: PortAdjacencyMatrix) -> Self {
+        CkbotConfig {
+            name,
+            matrix,
+            relative_offset: None,
+            relative_rotation: Vec::new(),
+            forward_vector: None,
+            gaits: None,
+        }
+    }
+
     /// Writes the configuration in `.ckbot` layout. Reading the result back gives an equal
     /// configuration (the older shared-`Type` layout is kept if the file used it).
     pub fn to_ckbot_string(&self) -> String {

@@ -281,6 +281,27 @@ pub fn random_robot(n: usize, rng: &mut SeedRng) -> PortAdjacencyMatrix {
 
 /// `m` relabelled by a random permutation; returns the new matrix and the permutation `p`
 /// (module `i` of `m` is module `p[i]` of the result).
+/// A benchmark library: `count` random robots named `<prefix><index>` (the index padded to
+/// `width` digits), each of `sizes(rng)` modules, as [`crate::Library::from_configs`] takes them.
+pub fn random_library(
+    count: usize,
+    prefix: &str,
+    width: usize,
+    rng: &mut SeedRng,
+    mut sizes: impl FnMut(&mut SeedRng) -> usize,
+) -> Vec<(crate::ckbot::CkbotConfig, Option<std::path::PathBuf>)> {
+    (0..count)
+        .map(|i| {
+            let n = sizes(rng);
+            let name = format!("{prefix}{i:0width$}");
+            (
+                crate::ckbot::CkbotConfig::bare(name, random_robot(n, rng)),
+                None,
+            )
+        })
+        .collect()
+}
+
 pub fn relabel(m: &PortAdjacencyMatrix, rng: &mut SeedRng) -> (PortAdjacencyMatrix, Vec<usize>) {
     let p = rng.permutation(m.len());
     (m.permuted(&p), p)

@@ -97,17 +97,7 @@ fn symmetric_robot_exposes_every_mapping() {
 fn spectral_method_declines_huge_robots_instead_of_hanging() {
     use recognition::families::Family;
     let big = Family::RandomTree.build(recognition::library::SPECTRAL_MAX_MODULES + 1, 1);
-    let lib = Library::from_configs(vec![(
-        CkbotConfig {
-            name: "Big".into(),
-            matrix: big.clone(),
-            relative_offset: None,
-            relative_rotation: Vec::new(),
-            forward_vector: None,
-            gaits: None,
-        },
-        None,
-    )]);
+    let lib = Library::from_configs(vec![(CkbotConfig::bare("Big".into(), big.clone()), None)]);
     let r = lib.recognize(&big, Method::Spectral);
     assert_eq!(r.matched, None);
     assert!(r.spectral.unwrap().gave_up);
