@@ -14,6 +14,7 @@
 //! Plain values in, plain values out; [`crate::Module`] calls it from its own `handle`.
 
 use bus::catalog::{discovery, timing};
+use bus::stats::DiscoveryCounts;
 use bus::{IrFrame, NodeId, SimTime};
 
 /// Sightings and the talk/listen state of the current discovery epoch.
@@ -31,7 +32,9 @@ pub struct Discovery {
     /// The last talk or listen command (a controller that died mid-discovery must not mute
     /// the board commands for good: discovery lapses two rounds after it).
     last_command: SimTime,
-    pub counters: DiscoveryCounters,
+    /// What it did for discovery: the stats file's type itself (bus lies below this crate),
+    /// so the shell writes the counters out as they are counted.
+    pub counters: DiscoveryCounts,
 }
 
 #[derive(Clone, Debug)]
@@ -41,20 +44,6 @@ struct Listening {
     talker: NodeId,
     /// The ports to select, one dwell each, in order.
     ports: Vec<u8>,
-}
-
-/// What a module did for discovery.
-#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct DiscoveryCounters {
-    pub talks: u64,
-    pub blinks: u64,
-    pub listens: u64,
-    pub sightings: u64,
-    /// A second, different id through a port already sighted (kept: the first one).
-    pub conflicts: u64,
-    /// Bytes heard while listening that were not the expected talker's id.
-    pub foreign: u64,
-    pub reports: u64,
 }
 
 impl Discovery {

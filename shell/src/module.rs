@@ -12,8 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
 use bus::stats::{
-    ColumnStats, DecisionStat, DiscoveryCounts, DiscoveryStats, GaitStats, ModuleStats,
-    ProcessStats, RoleStats,
+    ColumnStats, DecisionStat, DiscoveryStats, GaitStats, ModuleStats, ProcessStats, RoleStats,
 };
 use bus::{AckOutcome, Body, FaultCmd, NodeId, Origin, Refusal, SimTime};
 use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
@@ -366,7 +365,6 @@ fn fill_module_stats(
         .collect();
     let c = &module.counters;
     let (drop_ppm, corrupt_ppm, lie) = module.faults();
-    let d = &module.discovery.counters;
     stats.role = Some(RoleStats::Module(ModuleStats {
         coordinator_changes: c.coordinator_changes,
         observations_shared: c.observations_shared,
@@ -388,15 +386,7 @@ fn fill_module_stats(
         discovery: DiscoveryStats {
             epoch: module.discovery.epoch(),
             sighted: module.discovery.sighted().to_vec(),
-            counters: DiscoveryCounts {
-                talks: d.talks,
-                blinks: d.blinks,
-                listens: d.listens,
-                sightings: d.sightings,
-                conflicts: d.conflicts,
-                foreign: d.foreign,
-                reports: d.reports,
-            },
+            counters: module.discovery.counters.clone(),
         },
         gait: gait_stats(module),
     }));
