@@ -252,16 +252,7 @@ pub fn child_pids(dir: &Path) -> Vec<u32> {
 
 /// Whether a pid is a live (non-zombie) process.
 pub fn alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(stat) => {
-            let state = stat
-                .rsplit(')')
-                .next()
-                .and_then(|s| s.split_whitespace().next());
-            !matches!(state, Some("Z") | Some("X"))
-        }
-        Err(_) => false,
-    }
+    launch::rundir::pid_alive(pid)
 }
 
 /// Stats file of one process of a run, as the JSON users read (the common counters and the
@@ -464,6 +455,25 @@ pub fn sim_clock(dir: &Path) -> shell::SimClock {
 /// Sim seconds of a live run now.
 pub fn sim_now(dir: &Path) -> f64 {
     sim_clock(dir).now().as_secs_f64()
+}
+
+/// The string `key` of every object of a JSON list (`strings(&s["decisions"], "command")`);
+/// every one must have it.
+pub fn strings<'a>(list: &'a serde_json::Value, key: &str) -> Vec<&'a str> {
+    list.as_array()
+        .unwrap_or_else(|| panic!("not a list: {list}"))
+        .iter()
+        .map(|o| o[key].as_str().unwrap_or_else(|| panic!("no {key} in {o}")))
+        .collect()
+}
+
+/// Whether every module of a summary was alive at the end.
+pub fn all_alive_at_end(s: &serde_json::Value) -> bool {
+    s["modules"]
+        .as_array()
+        .expect("modules in the summary")
+        .iter()
+        .all(|m| m["alive_at_end"] == true)
 }
 
 /// The actions of a summary's faults, in order (`3:kill:wire:0`, `restart:0x1c (chaos)`).

@@ -39,22 +39,13 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
         .filter(|s| Envelope::decode(s).is_err())
         .count() as u64;
     assert!(invalid > 150, "most random bytes are not envelopes");
+    let open = |service: String, shape, tool| {
+        Sender::open(&node, &service, shape, Origin::Tool(tool)).unwrap()
+    };
     // Straight onto the fan-out side, so every module receives them...
-    let mut fanout = Sender::open(
-        &node,
-        &transport::can_rx(0),
-        Shape::OneToMany,
-        Origin::Tool(1),
-    )
-    .unwrap();
+    let mut fanout = open(transport::can_rx(0), Shape::OneToMany, 1);
     // ...and onto the wire's input.
-    let mut to_wire = Sender::open(
-        &node,
-        &transport::can_tx(0),
-        Shape::ManyToOne,
-        Origin::Tool(2),
-    )
-    .unwrap();
+    let mut to_wire = open(transport::can_tx(0), Shape::ManyToOne, 2);
     for s in &samples {
         if Envelope::decode(s).is_err() {
             fanout.publish_raw(s).unwrap();
@@ -177,14 +168,7 @@ fn a_wire_killed_and_restarted_resumes_the_segment() {
     let minute = Duration::from_secs(60);
     swarm.expect_membership(&CATERPILLAR_IDS, minute, "membership rebuilt");
     let s = swarm.stop_and_summary();
-    assert!(
-        s["modules"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|m| m["alive_at_end"] == true),
-        "modules survived the silence"
-    );
+    assert!(all_alive_at_end(&s), "modules survived the silence");
     assert_eq!(summary_process(&s, "wire")["restarts"], 1);
     assert_eq!(fault_actions(&s), ["3:kill:wire:0", "8:restart:wire:0"]);
 }

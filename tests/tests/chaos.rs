@@ -610,13 +610,8 @@ fn the_coordinator_and_eight_more_sigkilled_after_the_boards_went_quiet_walk_on_
 fn a_minority_sigkilled_during_stop_after_the_boards_went_quiet_comes_back_stopped() {
     let _turn = one_quadruped_at_a_time();
     let dir = run_dir("chaos-rejoin-stop");
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "quadruped16",
-        &format!("{REJOIN_RUN} --at 6:broadcast:stop"),
-        &QUADRUPED_IDS,
-    );
+    let flags = format!("{REJOIN_RUN} --at 6:broadcast:stop");
+    let swarm = Swarm::formed(EXE, &dir, "quadruped16", &flags, &QUADRUPED_IDS);
     assert!(wait_for(MINUTE, || {
         sim_now(&dir) >= 13.0 && all_modules(&dir, &QUADRUPED_IDS, |s| s["decision"] == "stop")
     }));

@@ -65,11 +65,7 @@ fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
     let flags = "--speed 4 --duration 14 --at 3:broadcast:walk --at 8:broadcast:stop";
     let s = summary(&dir, "quadruped16", flags);
     let decisions = s["decisions"].as_array().unwrap();
-    let commands: Vec<&str> = decisions
-        .iter()
-        .map(|d| d["command"].as_str().unwrap())
-        .collect();
-    assert_eq!(commands, vec!["walk", "stop"]);
+    assert_eq!(strings(&s["decisions"], "command"), ["walk", "stop"]);
     for d in decisions {
         assert_eq!(d["agreeing_modules"], 16, "{d}");
         assert_eq!(d["acted_sim_s"].as_object().unwrap().len(), 16, "{d}");
@@ -80,13 +76,8 @@ fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
     }
     for id in QUADRUPED_IDS {
         let st = stats(&dir, ProcessName::Module(id)).unwrap();
-        let cmds: Vec<&str> = st["decisions"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| d["command"].as_str().unwrap())
-            .collect();
-        assert_eq!(cmds, vec!["walk", "stop"], "module {id:#04x}");
+        let cmds = strings(&st["decisions"], "command");
+        assert_eq!(cmds, ["walk", "stop"], "module {id:#04x}");
     }
 }
 

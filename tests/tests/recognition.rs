@@ -274,12 +274,8 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
     let _one = one_swarm();
     let lib = library();
     let dir = run_dir("reconfigure");
-    let swarm = Swarm::launch(
-        EXE,
-        &dir,
-        "reconfigure",
-        &format!("--speed {SPEED} --seed 5"),
-    );
+    let flags = format!("--speed {SPEED} --seed 5");
+    let swarm = Swarm::launch(EXE, &dir, "reconfigure", &flags);
     // While the Tee stands: its entry matches the world's truth of that epoch, and every
     // module plays its Tee column.
     let mut tee_gaits: Vec<(u8, Value)> = Vec::new();
@@ -342,12 +338,7 @@ fn reconfiguration_snake_tee_snake_rediscovers_each_shape_and_changes_the_gait()
         .iter()
         .any(|(n, g)| module_gait(&dir, *n)["column"] != g["column"]);
     assert!(changed, "the gait changed with the shape");
-    let recs: Vec<&str> = summary["reconfigurations"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["config"].as_str().unwrap())
-        .collect();
+    let recs = strings(&summary["reconfigurations"], "config");
     assert_eq!(recs, ["Tee", "Snake"]);
     assert!(fault_actions(&summary).contains(&"25:reconfigure:Tee".to_string()));
     // Spares were unplugged and are not counted in membership at the end.

@@ -104,14 +104,7 @@ fn sigint_to_the_launcher_stops_every_child_and_cleans_shm() {
         "shm left: {:?}",
         shm_files(&prefix)
     );
-    assert!(
-        s["modules"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|m| m["alive_at_end"] == true),
-        "all exited cleanly on SIGTERM"
-    );
+    assert!(all_alive_at_end(&s), "all exited cleanly on SIGTERM");
 }
 
 #[test]

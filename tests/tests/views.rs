@@ -12,6 +12,7 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
+use launch::rundir::proc_state;
 use launch::signal::{self, Signal};
 use tests::*;
 
@@ -514,16 +515,6 @@ fn tmux(socket: &Path, args: &[&str]) -> std::process::Output {
 
 fn pane(socket: &Path) -> String {
     String::from_utf8_lossy(&tmux(socket, &["capture-pane", "-p", "-t", "top"]).stdout).into_owned()
-}
-
-fn proc_state(pid: u32) -> Option<char> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    stat.rsplit(')')
-        .next()?
-        .split_whitespace()
-        .next()?
-        .chars()
-        .next()
 }
 
 #[test]
