@@ -446,10 +446,7 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         });
     }
     // Run folders.
-    let full = tmp.join("full");
-    std::fs::create_dir_all(&full).unwrap();
-    std::fs::write(full.join("notes.txt"), "mine").unwrap();
-    let full_s = full.display().to_string();
+    let (full, full_s) = folder(&tmp, "full", &[("notes.txt", "mine")]);
     cases.push(case(
         "a non-empty run folder",
         &["launch", &good, "--run-dir", &full_s],
@@ -472,10 +469,8 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         ],
     ));
     // A folder whose lock another launch holds (this test holds it, as a launcher would).
-    let locked = tmp.join("locked");
-    std::fs::create_dir_all(&locked).unwrap();
+    let (locked, locked_s) = folder(&tmp, "locked", &[]);
     let _held = hold_lock(&locked);
-    let locked_s = locked.display().to_string();
     for extra in [&[][..], &["--replace"]] {
         let mut args = vec!["launch", good.as_str(), "--run-dir", &locked_s];
         args.extend(extra);
@@ -501,10 +496,7 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         2,
         &["cannot create it"],
     ));
-    let corrupt = tmp.join("corrupt");
-    std::fs::create_dir_all(&corrupt).unwrap();
-    std::fs::write(corrupt.join("processes.json"), "{ not json").unwrap();
-    let corrupt_s = corrupt.display().to_string();
+    let (_, corrupt_s) = folder(&tmp, "corrupt", &[("processes.json", "{ not json")]);
     cases.push(case(
         "a corrupt processes.json",
         &["ps", "--run-dir", &corrupt_s],
@@ -545,32 +537,26 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         2,
         &[&format!("{frames_s}:2:")],
     ));
-    let nine = tmp.join("nine.log");
-    std::fs::write(&nine, "(1.000000) can0 123#001122334455667788\n").unwrap();
-    cases.push(case(
-        "replay: nine data bytes",
-        &[
-            "replay",
-            &nine.display().to_string(),
-            "--run-dir",
-            &corrupt_s,
-        ],
-        2,
-        &["nine.log:1:"],
-    ));
-    let iface = tmp.join("iface.log");
-    std::fs::write(&iface, "(1.000000) eth0 123#00\n").unwrap();
-    cases.push(case(
-        "replay: an interface that is no CAN bus",
-        &[
-            "replay",
-            &iface.display().to_string(),
-            "--run-dir",
-            &corrupt_s,
-        ],
-        2,
-        &["iface.log:1:", "'eth0' is not canN"],
-    ));
+    for (what, file, line, says) in [
+        (
+            "nine data bytes",
+            "nine.log",
+            "(1.000000) can0 123#001122334455667788",
+            &["nine.log:1:"][..],
+        ),
+        (
+            "an interface that is no CAN bus",
+            "iface.log",
+            "(1.000000) eth0 123#00",
+            &["iface.log:1:", "'eth0' is not canN"],
+        ),
+    ] {
+        let path = tmp.join(file);
+        std::fs::write(&path, format!("{line}\n")).unwrap();
+        let path = path.display().to_string();
+        let args = ["replay", &path, "--run-dir", &corrupt_s];
+        cases.push(case(&format!("replay: {what}"), &args, 2, says));
+    }
     for (what, extra, says) in [
         (
             "--speed 1e-300",
@@ -605,6 +591,17 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         vec![std::ffi::OsString::from("notes.txt")],
         "a refused launch left its lock file in the user's folder"
     );
+}
+
+/// A folder `name` in `tmp` holding `files` (name, text); returns it and its path as text.
+fn folder(tmp: &Path, name: &str, files: &[(&str, &str)]) -> (std::path::PathBuf, String) {
+    let dir = tmp.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    for (file, text) in files {
+        std::fs::write(dir.join(file), text).unwrap();
+    }
+    let text = dir.display().to_string();
+    (dir, text)
 }
 
 /// Holds an exclusive flock on `dir/launch.lock`, as a live launcher does.
