@@ -590,30 +590,30 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let run = RunDir::open(tmp.path()).unwrap();
         let path = run.processes_path();
+        // A processes.json of one exited process.
+        let one = |name: &str, role: &str, node_id: u8, last_exit: &str| {
+            format!(
+                r#"{{"launcher_pid":1,"prefix":"p","processes":[{{"name":"{name}","role":"{role}",
+                "pid":null,"node_id":{node_id},"restarts":0,"state":"exited","last_exit":"{last_exit}"}}]}}"#
+            )
+        };
         let cases = [
-            ("{\"launcher_pid\": 1, \"processes\": [", "EOF"),
+            ("{\"launcher_pid\": 1, \"processes\": [".to_string(), "EOF"),
             (
-                "{\"launcher_pid\": 1, \"processes\": []}",
+                "{\"launcher_pid\": 1, \"processes\": []}".to_string(),
                 "missing field `prefix`",
             ),
+            (one("modul-0x12", "module", 18, "exit 0"), "modul-0x12"),
             (
-                r#"{"launcher_pid":1,"prefix":"p","processes":[{"name":"modul-0x12","role":"module",
-                "pid":null,"node_id":18,"restarts":0,"state":"exited","last_exit":"exit 0"}]}"#,
-                "modul-0x12",
-            ),
-            (
-                r#"{"launcher_pid":1,"prefix":"p","processes":[{"name":"module-0x12","role":"module",
-                "pid":null,"node_id":18,"restarts":0,"state":"exited","last_exit":"died"}]}"#,
+                one("module-0x12", "module", 18, "died"),
                 "'died' is not an exit status",
             ),
             (
-                r#"{"launcher_pid":1,"prefix":"p","processes":[{"name":"module-0x12","role":"wire",
-                "pid":null,"node_id":18,"restarts":0,"state":"exited","last_exit":"exit 0"}]}"#,
+                one("module-0x12", "wire", 18, "exit 0"),
                 "module-0x12 has role wire",
             ),
             (
-                r#"{"launcher_pid":1,"prefix":"p","processes":[{"name":"module-0x12","role":"module",
-                "pid":null,"node_id":19,"restarts":0,"state":"exited","last_exit":"exit 0"}]}"#,
+                one("module-0x12", "module", 19, "exit 0"),
                 "module-0x12 has node_id 0x13",
             ),
         ];
