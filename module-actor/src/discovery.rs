@@ -199,21 +199,9 @@ impl Discovery {
     }
 }
 
-/// One module's column of a downloaded gait.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Column {
-    /// `A sin(w t + phi)`: centidegrees, centiradians per second, centidegrees.
-    Periodic {
-        amplitude: i16,
-        frequency_centirad: i16,
-        phase: i16,
-    },
-    /// Keyframes spread evenly over the loop period (a missing keyframe holds the last one).
-    Fixed {
-        rows: Vec<Option<i16>>,
-        period_cs: u16,
-    },
-}
+/// One module's column of a downloaded gait: the stats file's type itself (bus lies below
+/// this crate), so the shell writes the column out as the module plays it.
+pub use bus::stats::ColumnStats as Column;
 
 /// The downloaded gait and whether it plays.
 #[derive(Clone, Debug, Default)]

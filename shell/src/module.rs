@@ -11,9 +11,7 @@ use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::catalog::ir_command;
-use bus::stats::{
-    ColumnStats, DecisionStat, DiscoveryStats, GaitStats, ModuleStats, ProcessStats, RoleStats,
-};
+use bus::stats::{DecisionStat, DiscoveryStats, GaitStats, ModuleStats, ProcessStats, RoleStats};
 use bus::{AckOutcome, Body, FaultCmd, NodeId, Origin, Refusal, SimTime};
 use module_actor::{Fault, GaitLibrary, Input, Module, ModuleConfig, Output, VoteMode};
 
@@ -395,24 +393,9 @@ fn fill_module_stats(
 /// The downloaded gait column, as the end-to-end tests compare it with the library's.
 fn gait_stats(module: &Module) -> Option<GaitStats> {
     let (number, column) = module.gait_player.column()?;
-    let column = match column {
-        module_actor::Column::Periodic {
-            amplitude,
-            frequency_centirad,
-            phase,
-        } => ColumnStats::Periodic {
-            amplitude: *amplitude,
-            frequency_centirad: *frequency_centirad,
-            phase: *phase,
-        },
-        module_actor::Column::Fixed { rows, period_cs } => ColumnStats::Fixed {
-            rows: rows.clone(),
-            period_cs: *period_cs,
-        },
-    };
     Some(GaitStats {
         number: *number,
-        column,
+        column: column.clone(),
         playing: module.gait_player.is_playing(),
         started_sim_s: module.gait_player.started().map(|t| t.as_secs_f64()),
         starts_without_column: module.gait_player.starts_without_column,
