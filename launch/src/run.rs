@@ -93,8 +93,21 @@ fn silence_stdio() {
 /// (the kernel drops it when the launcher dies, however it dies), and writes its pid in it.
 pub const LOCK_FILE: &str = "launch.lock";
 
-/// Entries that show a folder holds a run (what `--replace` may delete).
+/// Entries that show a folder holds a run, beside the launcher's own lock file (what `--replace`
+/// may delete).
 const RUN_MARKERS: [&str; 3] = ["processes.json", "summary.json", "clock.json"];
+
+/// Whether `dir` holds a run a launcher made: its lock file and one of the run's files. A file
+/// named `summary.json` alone (a project folder of the user's) is not enough for `--replace` to
+/// delete the folder's contents.
+fn holds_run(dir: &Path) -> bool {
+    dir.join(LOCK_FILE).is_file() && RUN_MARKERS.iter().any(|m| dir.join(m).exists())
+}
+
+/// What a run folder holds, as the `--replace` refusal says it.
+fn run_markers() -> String {
+    format!("{LOCK_FILE} and one of {}", RUN_MARKERS.join(", "))
+}
 
 /// Makes the run folder ready for a new run and locks it, or says why not (a message naming
 /// the flag and the folder, for exit 2). The default folder is `runs/<stamp>-<scenario>`, with
@@ -123,9 +136,7 @@ fn claim_run_dir(
     };
     // A folder that is neither new, empty nor a run's is refused before anything is written
     // into it (not even the lock file): it is somebody's own folder.
-    let foreign = |entries: &[String]| {
-        !entries.is_empty() && !RUN_MARKERS.iter().any(|m| dir.join(m).exists())
-    };
+    let foreign = |entries: &[String]| !entries.is_empty() && !holds_run(&dir);
     let listed = |dir: &Path| -> Result<Vec<String>, String> {
         let mut entries: Vec<String> = std::fs::read_dir(dir)
             .map_err(|e| format!("{flag}: cannot read it: {e}"))?
@@ -138,11 +149,11 @@ fn claim_run_dir(
     };
     if dir.is_dir() {
         let entries = listed(&dir)?;
-        if foreign(&entries) && !dir.join(LOCK_FILE).exists() {
+        if foreign(&entries) {
             return Err(if replace {
                 format!(
                     "{flag}: --replace empties only a folder that holds a run ({}); this one holds {}",
-                    RUN_MARKERS.join(", "),
+                    run_markers(),
                     shorten(&entries)
                 )
             } else {
@@ -184,10 +195,10 @@ fn claim_run_dir(
                 shorten(&entries)
             ));
         }
-        if !RUN_MARKERS.iter().any(|m| dir.join(m).exists()) {
+        if !holds_run(&dir) {
             return Err(format!(
                 "{flag}: --replace empties only a folder that holds a run ({}); this one holds {}",
-                RUN_MARKERS.join(", "),
+                run_markers(),
                 shorten(&entries)
             ));
         }

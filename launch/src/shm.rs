@@ -77,10 +77,21 @@ fn walk(dir: &Path, visit: &mut dyn FnMut(&str, &Path)) {
 /// Every run prefix that has files in `/dev/shm` or under iceoryx2's folder, with the file
 /// count and the oldest modification time among them.
 fn prefixes_on_disk() -> BTreeMap<String, (usize, Option<SystemTime>)> {
+    use std::os::unix::fs::MetadataExt;
     let mut found: BTreeMap<String, (usize, Option<SystemTime>)> = BTreeMap::new();
+    // SAFETY: geteuid only reads this process's effective user id.
+    let me = unsafe { libc::geteuid() };
     let mut note = |name: &str, path: &Path| {
         if let Some(prefix) = prefix_of_file(name) {
-            let mtime = std::fs::metadata(path).and_then(|m| m.modified()).ok();
+            let Ok(meta) = std::fs::metadata(path) else {
+                return;
+            };
+            // Another user's run (or another container's, sharing the folder) is never ours to
+            // judge: its launcher pid means nothing here.
+            if meta.uid() != me {
+                return;
+            }
+            let mtime = meta.modified().ok();
             let entry = found.entry(prefix.to_string()).or_default();
             entry.0 += 1;
             entry.1 = match (entry.1, mtime) {

@@ -69,6 +69,9 @@ struct WireShell {
     lines: String,
     iface: String,
     deliveries: Vec<Delivery>,
+    /// Frames the segment carried. Not the fan-out's sample count: during a cut one frame goes
+    /// out as one sample per window of node ids on the sender's side.
+    frames_delivered: u64,
     unexpected: u64,
     control_received: u64,
     last_notify: Instant,
@@ -178,6 +181,7 @@ impl Shell for WireShell {
         if !self.deliveries.is_empty() {
             self.lines.clear();
             let count = self.deliveries.len() as u64;
+            self.frames_delivered += count;
             for d in self.deliveries.drain(..) {
                 let line = candump::format_line(clock.unix_us_at(d.at), &self.iface, &d.frame);
                 let _ = writeln!(self.lines, "{line}");
@@ -202,7 +206,7 @@ impl Shell for WireShell {
 
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &WireInputs) {
         let rx = inputs.inbox.counters();
-        stats.frames_tx = self.fanout.sent;
+        stats.frames_tx = self.frames_delivered;
         stats.frames_rx = rx.received;
         stats.decode_errors = rx.decode_errors;
         stats.rx_dropped = rx.dropped;
@@ -266,6 +270,7 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         lines: String::new(),
         iface: iface(spec.segment),
         deliveries: Vec::new(),
+        frames_delivered: 0,
         unexpected: 0,
         control_received: 0,
         last_notify: Instant::now(),

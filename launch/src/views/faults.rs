@@ -57,10 +57,24 @@ pub fn append_line(run_dir: &Path, line: &FaultLine) {
         return;
     };
     text.push('\n');
+    // Several processes append here (the launcher, every `ckbot top`): an exclusive flock on
+    // the file around the append, so one writer's cut-back after a short write (or its trim of
+    // a torn tail) never touches another writer's line.
+    let held = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path(run_dir))
+        .ok()
+        .filter(|f| {
+            use std::os::fd::AsRawFd;
+            // SAFETY: flock on a descriptor we own; released when `held` is dropped.
+            unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX) == 0 }
+        });
     // Whole lines only: on a full disk the line is lost (the summary still has the fault),
     // never torn.
     bus::appender::LineAppender::open(path(run_dir), bus::appender::Unit::LogLines)
         .append(text.as_bytes(), 1);
+    drop(held);
 }
 
 /// Every fault of a run, in time order.
