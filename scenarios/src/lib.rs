@@ -235,6 +235,47 @@ impl Action {
     }
 }
 
+/// The action as a timeline, a scenario's `[[at]]` table and `ckbot chaos` write it, so that
+/// [`parse_action`] reads it back to the same value (a generated timeline, such as
+/// `ckbot chaos-plan`'s, is handed to the launcher as text).
+impl std::fmt::Display for Action {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let command = bus::catalog::ir_command::describe;
+        let ids = |list: &[u8]| {
+            list.iter()
+                .map(|n| format!("{n:#04x}"))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let name = self.name();
+        match self {
+            Action::Servo { target, centideg } => write!(f, "{name}:{target}:{centideg}"),
+            Action::Kill(t) | Action::Restart(t) | Action::Pause(t) | Action::Resume(t) => {
+                write!(f, "{name}:{t}")
+            }
+            Action::Broadcast(b) => write!(f, "{name}:{}", command(*b)),
+            Action::Jam(None) => write!(f, "{name}:off"),
+            Action::Jam(Some(b)) => write!(f, "{name}:{}", command(*b)),
+            // The shortest decimal that reads back to the same parts per million.
+            Action::Drop { target, rate }
+            | Action::Corrupt { target, rate }
+            | Action::IrNoise { target, rate } => write!(f, "{name}:{target}:{}", rate.as_f64()),
+            Action::Lie { target, byte } => write!(f, "{name}:{target}:{}", command(*byte)),
+            Action::IrBreak { target, ports } if ports.is_empty() => write!(f, "{name}:{target}"),
+            Action::IrBreak { target, ports } => {
+                let ports: Vec<String> = ports.iter().map(u8::to_string).collect();
+                write!(f, "{name}:{target}:{}", ports.join(","))
+            }
+            Action::Cut { segment, a, b } if b.is_empty() => {
+                write!(f, "{name}:{segment}:{}:rest", ids(a))
+            }
+            Action::Cut { segment, a, b } => write!(f, "{name}:{segment}:{}:{}", ids(a), ids(b)),
+            Action::Heal => f.write_str(name),
+            Action::Reconfigure(config) => write!(f, "{name}:{config}"),
+        }
+    }
+}
+
 /// Names of every action, for error messages.
 pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal, reconfigure";
 
@@ -1739,6 +1780,46 @@ mod tests {
             e.starts_with("a.toml:") && e.contains("unknown action"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn an_action_written_out_reads_back_to_itself() {
+        for text in [
+            "servo:0x15:-4500",
+            "kill:coordinator",
+            "restart:wire:0",
+            "pause:v3",
+            "resume:all",
+            "kill:world",
+            "restart:submodule:1",
+            "broadcast:walk",
+            "jam:off",
+            "jam:turn-left",
+            "drop:minority:0.25",
+            "corrupt:0x12:0.123457",
+            "ir-noise:random:0.05",
+            "lie:majority:turn-right",
+            "ir-break:0x23",
+            "ir-break:0x23:1,3,10",
+            "cut:0:0x12,0x15:rest",
+            "cut:0:0x12:0x23,0x2a",
+            "heal",
+            "reconfigure:Tee",
+        ] {
+            let a = parse_action(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+            assert_eq!(a.to_string(), text);
+            assert_eq!(parse_action(&a.to_string()), Ok(a), "{text}");
+        }
+        // Other spellings read to the same value and are written one way.
+        let a = parse_action("drop:21:20%").unwrap();
+        assert_eq!(a.to_string(), "drop:0x15:0.2");
+        for ppm in [0, 1, 7, 123_456, 999_999, 1_000_000] {
+            let a = Action::Corrupt {
+                target: Target::Node(1),
+                rate: Rate(ppm),
+            };
+            assert_eq!(parse_action(&a.to_string()), Ok(a));
+        }
     }
 
     #[test]
