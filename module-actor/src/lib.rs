@@ -281,6 +281,8 @@ pub struct Module {
     drop_ppm: u32,
     corrupt_ppm: u32,
     lie: Option<u8>,
+    /// While lying: what this module truly saw last, its vote again once healed.
+    honest: Option<u8>,
     fault_rng: bus::rng::Rng,
     /// The largest live set this module has seen: the coordinator only sends Go while it
     /// hears more than half of it, so a module cut off (a dead wire, the minority side of a
@@ -342,6 +344,7 @@ impl Module {
             drop_ppm: 0,
             corrupt_ppm: 0,
             lie: None,
+            honest: None,
             fault_rng: bus::rng::Rng::new(0),
             peak_live: 1,
             go_heard: None,
@@ -479,6 +482,9 @@ impl Module {
                 self.fault_rng = bus::rng::Rng::new(seed ^ 0xC0);
             }
             Fault::Lie(byte) => {
+                if self.lie.is_none() {
+                    self.honest = self.last_shared;
+                }
                 self.lie = Some(byte);
                 self.confirming = None;
                 self.share(now, byte, out);
@@ -486,7 +492,21 @@ impl Module {
             Fault::Heal => {
                 self.drop_ppm = 0;
                 self.corrupt_ppm = 0;
-                self.lie = None;
+                // A healed liar takes its lie back: its vote is what it truly saw, or none
+                // (its heartbeats then carry no vote, which withdraws the lie at every peer).
+                // Otherwise the lie would be counted for good, and lies healed one after the
+                // other would add up to a majority the liars never were at any one time.
+                if self.lie.take().is_some() {
+                    match self.honest.take() {
+                        Some(b) if Some(b) != self.last_shared => self.share(now, b, out),
+                        Some(_) => {}
+                        None => {
+                            self.last_shared = None;
+                            self.votes.remove(&self.config.node);
+                            self.recompute(now, out);
+                        }
+                    }
+                }
             }
         }
     }
@@ -580,10 +600,13 @@ impl Module {
             return;
         }
         out.push(Output::Event(Event::IrReceived(ir)));
-        if self.lie.is_some() {
-            return; // a liar keeps reporting its lie whatever it hears
-        }
-        if self.last_shared == Some(ir.byte()) {
+        // A liar keeps reporting its lie whatever it hears, but remembers what it heard.
+        let believed = if self.lie.is_some() {
+            self.honest
+        } else {
+            self.last_shared
+        };
+        if believed == Some(ir.byte()) {
             self.confirming = None;
             return; // the boards repeat; only a *new* observation is shared
         }
@@ -596,6 +619,10 @@ impl Module {
             return;
         }
         self.confirming = None;
+        if self.lie.is_some() {
+            self.honest = Some(ir.byte());
+            return;
+        }
         self.share(now, ir.byte(), out);
     }
 
@@ -623,7 +650,11 @@ impl Module {
                 if let Some(v) = vote.filter(|_| learnt) {
                     self.votes.insert(node, v);
                 }
-                if joined || learnt {
+                // No vote: the sender holds none (a new life after a restart, a healed liar
+                // that never saw the boards), so the vote its last life or its lie left here
+                // no longer counts.
+                let withdrawn = vote.is_none() && self.votes.remove(&node).is_some();
+                if joined || learnt || withdrawn {
                     self.recompute(now, out);
                 }
             }

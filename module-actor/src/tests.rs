@@ -15,6 +15,18 @@ fn hb(node: NodeId) -> Input {
     }
 }
 
+fn hb_voting(node: NodeId, vote: Option<u8>) -> Input {
+    Input::Can {
+        from: Origin::Node(node),
+        frame: Message::Heartbeat {
+            node,
+            state: 5,
+            vote,
+        }
+        .to_frame(),
+    }
+}
+
 fn obs(node: NodeId, byte: u8) -> Input {
     Input::Can {
         from: Origin::Node(node),
@@ -83,8 +95,11 @@ fn run_until(m: &mut Module, from: SimTime, until: SimTime, out: &mut Vec<Output
             break;
         }
         if t == next_hb {
+            // As real peers do, each heartbeat repeats its sender's vote (a heartbeat with
+            // none withdraws it).
             for peer in m.live() {
-                m.handle(t, hb(peer), out);
+                let vote = m.votes().get(&peer).copied();
+                m.handle(t, hb_voting(peer, vote), out);
             }
             next_hb = next_hb.plus_us(1_000_000);
         } else {
@@ -585,6 +600,51 @@ fn send_faults_drop_corrupt_and_lie_then_heal() {
         );
     }
     assert_eq!(m.vote(), Some(TURN_RIGHT));
+    // Healed, it tells what it truly heard meanwhile.
+    out.clear();
+    m.handle(secs(7.2), Input::Fault(Fault::Heal), &mut out);
+    assert_eq!(m.vote(), Some(WALK));
+    assert!(messages(&out).contains(&Message::Observation {
+        node: 4,
+        byte: WALK
+    }));
+}
+
+#[test]
+fn a_healed_liar_takes_its_lie_back_and_a_heartbeat_without_a_vote_withdraws_one() {
+    // A liar that never saw the boards has no vote once healed: its heartbeats carry none.
+    let mut liar = caterpillar_member(3, VoteMode::Majority);
+    let mut out = vec![];
+    liar.handle(secs(3.0), Input::Fault(Fault::Lie(TURN_RIGHT)), &mut out);
+    assert_eq!(liar.vote(), Some(TURN_RIGHT));
+    liar.handle(secs(3.5), Input::Fault(Fault::Heal), &mut out);
+    assert_eq!(liar.vote(), None);
+    assert!(!liar.votes().contains_key(&3));
+    out.clear();
+    run_until(&mut liar, secs(3.5), secs(5.0), &mut out);
+    let beats: Vec<Option<u8>> = messages(&out)
+        .iter()
+        .filter_map(|m| match m {
+            Message::Heartbeat { node: 3, vote, .. } => Some(*vote),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        !beats.is_empty() && beats.iter().all(Option::is_none),
+        "{beats:?}"
+    );
+    // Its peers forget the lie on that heartbeat (so do they a restarted module's old vote):
+    // four lies healed one after the other never add up to a majority of seven.
+    let mut m = caterpillar_member(1, VoteMode::Majority);
+    for n in [2, 3, 4, 5] {
+        m.handle(secs(3.0), obs(n, TURN_RIGHT), &mut out);
+        m.handle(secs(3.1), hb(n), &mut out);
+    }
+    assert!(m.votes().is_empty(), "{:?}", m.votes());
+    assert_eq!(m.decision(), None);
+    // A heartbeat with a vote still teaches it.
+    m.handle(secs(3.2), hb_voting(2, Some(WALK)), &mut out);
+    assert_eq!(m.votes().get(&2), Some(&WALK));
 }
 
 fn from_controller(m: Message) -> Input {
