@@ -14,7 +14,7 @@ pub mod discovery;
 pub mod experiments;
 
 use std::cmp::Reverse;
-use std::collections::{BTreeMap, BinaryHeap};
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
 
 use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
@@ -139,6 +139,13 @@ pub struct Sim {
     /// The cluster's submodule controller, when the run recognises its shape.
     pub controller: Option<submodule_actor::Controller>,
     controller_out: Vec<submodule_actor::Output>,
+    /// Processes other than modules that a `kill` took down (a wire, the world) until their
+    /// `restart`: a dead wire carries nothing, a dead world routes no IR and sends no board.
+    pub down: BTreeSet<ProcessName>,
+    /// What a restarted world process starts from (the launcher's spec for it).
+    world_setup: world::WorldSetup,
+    world_library: Option<std::sync::Arc<recognition::Library>>,
+    timing: Timing,
 }
 
 impl Sim {
@@ -176,6 +183,10 @@ impl Sim {
             now: SimTime::ZERO,
             modules,
             world: World::from_setup(&s.world_setup(config.seed)),
+            world_setup: s.world_setup(config.seed),
+            world_library: None,
+            down: BTreeSet::new(),
+            timing: config.timing,
             wire: Wire::new(config.timing),
             queue: BinaryHeap::new(),
             items: BTreeMap::new(),
@@ -212,6 +223,7 @@ impl Sim {
             let library = std::sync::Arc::new(library);
             // Where `reconfigure:<ConfigName>` finds its shapes, as the world process loads it.
             sim.world.set_library(library.clone());
+            sim.world_library = Some(library.clone());
             let named = submodule_actor::ControllerConfig::with(
                 0,
                 robot.method,
@@ -291,7 +303,7 @@ impl Sim {
             .collect();
         let running = |name| ProcessView {
             name,
-            alive: true,
+            alive: !self.down.contains(&name),
             paused: false,
         };
         let mut others: Vec<ProcessView> = self
@@ -308,8 +320,8 @@ impl Sim {
 
     /// Carries out one timeline action now: resolved against [`Sim::view`] by the resolver the
     /// launcher uses, then its effects carried out (an action that reaches nothing does
-    /// nothing; servo commands and signals to the wire, the world or the controller are not
-    /// simulated).
+    /// nothing; servo commands, pauses of the wire, the world or the controller and kills of
+    /// the controller are not simulated).
     pub fn apply(&mut self, action: &Action) {
         let now = self.now;
         let view = self.view();
@@ -342,6 +354,30 @@ impl Sim {
                 if let Some(s) = self.modules.get_mut(n) {
                     s.module = Module::new(s.config.clone());
                     s.paused = false;
+                }
+            }
+            // A dead wire is a silent bus; a dead world routes no IR and sends no board.
+            Effect::Signal {
+                process: p @ (ProcessName::Wire(_) | ProcessName::World),
+                signal: Signal::Kill,
+            } => {
+                self.down.insert(*p);
+                if matches!(p, ProcessName::Wire(_)) {
+                    // What it held in its queue dies with it.
+                    self.wire = Wire::new(self.timing);
+                }
+            }
+            // A restarted wire is a new cable (uncut, nothing in flight); a restarted world
+            // starts from its spec, as the process does.
+            Effect::Restart(p @ ProcessName::Wire(_)) => {
+                self.down.remove(p);
+                self.wire = Wire::new(self.timing);
+            }
+            Effect::Restart(ProcessName::World) => {
+                self.down.remove(&ProcessName::World);
+                self.world = World::from_setup(&self.world_setup);
+                if let Some(l) = &self.world_library {
+                    self.world.set_library(l.clone());
                 }
             }
             Effect::Signal { .. } | Effect::Restart(_) | Effect::Servo { .. } => {}
@@ -426,7 +462,9 @@ impl Sim {
         for s in self.modules.values().filter(|s| s.running()) {
             take(Some(s.module.next_deadline()));
         }
-        take(self.world.next_deadline());
+        if !self.down.contains(&ProcessName::World) {
+            take(self.world.next_deadline());
+        }
         take(self.wire.next_deadline());
         take(self.controller.as_ref().map(|c| c.next_deadline()));
         t
@@ -448,7 +486,9 @@ impl Sim {
         for o in out.drain(..) {
             if let submodule_actor::Output::Can(frame) = o {
                 self.traffic.frames += 1;
-                self.wire.submit(self.now, CONTROLLER_ORIGIN, frame);
+                if !self.down.contains(&ProcessName::Wire(0)) {
+                    self.wire.submit(self.now, CONTROLLER_ORIGIN, frame);
+                }
             }
         }
         self.controller_out = out;
@@ -533,6 +573,9 @@ impl Sim {
     }
 
     fn step_world(&mut self, input: WorldInput) {
+        if self.down.contains(&ProcessName::World) {
+            return;
+        }
         let mut out = std::mem::take(&mut self.world_out);
         self.world.handle(self.now, input, &mut out);
         for o in out.drain(..) {
@@ -576,7 +619,11 @@ impl Sim {
                         }
                         _ => {}
                     }
-                    self.wire.submit(now, Origin::Node(node), frame);
+                    // Sent into a dead wire: lost, as on a bus with no cable.
+                    let segment = self.modules.get(&node).map_or(0, |s| s.segment);
+                    if !self.down.contains(&ProcessName::Wire(segment)) {
+                        self.wire.submit(now, Origin::Node(node), frame);
+                    }
                 }
                 Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx {
                     from: node,
