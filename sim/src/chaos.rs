@@ -23,13 +23,16 @@
 //! A failure names its seed; `cargo test -p sim chaos_replay -- --nocapture` with
 //! `CKBOT_CHAOS_SEED=<seed>` replays it and prints its timeline.
 
-use bus::SimTime;
-use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, TURN_RIGHT, WALK};
+use std::collections::BTreeMap;
+
+use bus::catalog::ir_command::{self, LIMP, STOP, TURN_LEFT, TURN_RIGHT, WALK};
 use bus::catalog::timing;
 use bus::rng::Rng;
+use bus::{NodeId, ProcessName, SimTime};
+use scenarios::action::{Effect, Signal};
 use scenarios::{Action, Rate, Scenario, Target, TimedAction};
 
-use crate::{Sim, SimConfig};
+use crate::{Sim, SimConfig, StepRecord};
 
 /// After `heal`, every running module must have decided within this (sim microseconds).
 pub const LIVENESS_US: u64 = 3_000_000;
@@ -84,11 +87,82 @@ pub struct Outcome {
     pub crc_errors: u64,
 }
 
+/// A timeline entry, with the text `--at` takes (it reads back to the same entry).
 fn at(t: f64, action: Action) -> TimedAction {
     TimedAction {
         t,
-        text: format!("{t:.3}:{}", action.name()),
+        text: format!("{t}:{action}"),
         action,
+    }
+}
+
+/// One kind of fault on one module, and the timeline entries that make it (and undo it, for
+/// those that end by themselves). Both generators draw from these.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// SIGKILL, then the supervisor's restart `d` later.
+    KillRestart,
+    /// SIGSTOP, then SIGCONT `d` later.
+    PauseResume,
+    Drop,
+    Corrupt,
+    /// Report the liars' command ([`LIE`]), never broadcast.
+    Lie,
+    IrBreak,
+    IrNoise,
+    /// Kill and start again at once (`restart:`).
+    Restart,
+}
+
+impl Kind {
+    /// The first seven, in the order [`schedule`] draws them (its schedules stay what they
+    /// were per seed).
+    pub const ALL: [Kind; 8] = [
+        Kind::KillRestart,
+        Kind::PauseResume,
+        Kind::Drop,
+        Kind::Corrupt,
+        Kind::Lie,
+        Kind::IrBreak,
+        Kind::IrNoise,
+        Kind::Restart,
+    ];
+
+    /// The timeline entries of this fault on `m` from `t`; `d` is how long a kill or a
+    /// pause lasts, `rate` the share of frames a drop or corruption takes.
+    pub fn episode(self, m: u8, t: f64, d: f64, rate: Rate) -> Vec<TimedAction> {
+        let node = Target::Node(m);
+        let target = node.clone();
+        match self {
+            Kind::KillRestart => vec![
+                at(t, Action::Kill(target)),
+                at(round_ms(t + d), Action::Restart(node)),
+            ],
+            Kind::PauseResume => vec![
+                at(t, Action::Pause(target)),
+                at(round_ms(t + d), Action::Resume(node)),
+            ],
+            Kind::Drop => vec![at(t, Action::Drop { target, rate })],
+            Kind::Corrupt => vec![at(t, Action::Corrupt { target, rate })],
+            Kind::Lie => vec![at(t, Action::Lie { target, byte: LIE })],
+            Kind::IrBreak => vec![at(
+                t,
+                Action::IrBreak {
+                    target,
+                    ports: Vec::new(),
+                },
+            )],
+            Kind::IrNoise => vec![at(t, Action::IrNoise { target, rate })],
+            Kind::Restart => vec![at(t, Action::Restart(target))],
+        }
+    }
+
+    /// How many timeline entries it makes.
+    fn entries(self) -> usize {
+        match self {
+            Kind::KillRestart | Kind::PauseResume => 2,
+            _ => 1,
+        }
     }
 }
 
@@ -111,59 +185,15 @@ pub fn schedule(seed: u64) -> Schedule {
     let mut liars = Vec::new();
     let window = |rng: &mut Rng| round_ms(3.5 + rng.unit() * 5.0);
     for &m in &faulty {
-        let node = Target::Node(m);
         for _ in 0..1 + rng.below(2) {
             let t = window(&mut rng);
             let d = round_ms(0.3 + rng.unit() * 2.5);
             let rate = Rate((100_000 + rng.below(500_000)) as u32);
-            match rng.below(7) {
-                0 => {
-                    timeline.push(at(t, Action::Kill(node.clone())));
-                    timeline.push(at(t + d, Action::Restart(node.clone())));
-                }
-                1 => {
-                    timeline.push(at(t, Action::Pause(node.clone())));
-                    timeline.push(at(t + d, Action::Resume(node.clone())));
-                }
-                2 => timeline.push(at(
-                    t,
-                    Action::Drop {
-                        target: node.clone(),
-                        rate,
-                    },
-                )),
-                3 => timeline.push(at(
-                    t,
-                    Action::Corrupt {
-                        target: node.clone(),
-                        rate,
-                    },
-                )),
-                4 => {
-                    liars.push(m);
-                    timeline.push(at(
-                        t,
-                        Action::Lie {
-                            target: node.clone(),
-                            byte: LIE,
-                        },
-                    ));
-                }
-                5 => timeline.push(at(
-                    t,
-                    Action::IrBreak {
-                        target: node.clone(),
-                        ports: Vec::new(),
-                    },
-                )),
-                _ => timeline.push(at(
-                    t,
-                    Action::IrNoise {
-                        target: node.clone(),
-                        rate,
-                    },
-                )),
+            let kind = Kind::ALL[rng.below(7) as usize];
+            if kind == Kind::Lie {
+                liars.push(m);
             }
+            timeline.extend(kind.episode(m, t, d, rate));
         }
     }
     if rng.chance(0.5) {
@@ -493,4 +523,632 @@ pub fn byzantine(seed: u64, mode: module_actor::VoteMode, liars: Option<usize>) 
     let per = (sim.traffic.observations + sim.traffic.go + sim.traffic.vectors) as f64;
     out.frames_per_decision = per / (out.decisions.max(1) as f64 / correct.len() as f64).max(1.0);
     out
+}
+
+/// How long one nemesis round lasts (sim seconds): module faults, then maybe the wire, then a
+/// heal.
+pub const NEMESIS_ROUND_S: f64 = 12.0;
+/// When the nemesis starts: the walk was broadcast at 3 s and the boards went quiet at 9 s.
+pub const NEMESIS_START_S: f64 = 10.0;
+/// Two plays of one step number within one step period are plays of one step.
+pub const NEMESIS_SAME_STEP_US: u64 = timing::GAIT_STEP_US;
+/// A restarted module must have decided again within this of its restart (a boot window,
+/// the rejoin window, and a margin), if it lives that long and is not cut off.
+pub const REJOIN_US: u64 = 4_000_000;
+
+/// How big a nemesis is: `faults` timeline entries (every one but the broadcasts and the
+/// final heal) within `span_s` sim seconds from [`NEMESIS_START_S`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NemesisSize {
+    pub faults: usize,
+    pub span_s: f64,
+}
+
+impl Default for NemesisSize {
+    /// The issue's size: 100 faults over 120 s.
+    fn default() -> Self {
+        NemesisSize {
+            faults: 100,
+            span_s: 120.0,
+        }
+    }
+}
+
+/// A seed's nemesis against a swarm: the walk broadcast, the faults in rounds, the final heal
+/// and a `stop` broadcast.
+#[derive(Clone, Debug)]
+pub struct Nemesis {
+    pub seed: u64,
+    pub ids: Vec<u8>,
+    /// In time order, broadcasts included; every entry's `text` is what `--at` takes.
+    pub timeline: Vec<TimedAction>,
+    /// Timeline entries that are faults (every one but the broadcasts and the final heal).
+    pub faults: usize,
+    pub liars: Vec<u8>,
+    /// The final heal, the `stop` broadcast, and the end of the run: by then every module
+    /// runs and has decided `stop`.
+    pub heal_s: f64,
+    pub stop_s: f64,
+    pub end_s: f64,
+}
+
+impl Nemesis {
+    /// `--at` arguments that replay the timeline (`--at T:ACTION`, two words each).
+    pub fn at_args(&self) -> Vec<String> {
+        self.timeline
+            .iter()
+            .flat_map(|a| ["--at".to_string(), a.text.clone()])
+            .collect()
+    }
+
+    /// The timeline as a scenario's `[[at]]` tables.
+    pub fn toml(&self) -> String {
+        self.timeline
+            .iter()
+            .map(|a| format!("[[at]]\nt = {}\naction = \"{}\"\n", a.t, a.action))
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+}
+
+/// Which of `rounds` rounds get a fault, `k` of them (at least one).
+fn rounds_with(rng: &mut Rng, rounds: usize, k: usize) -> Vec<usize> {
+    let all: Vec<usize> = (0..rounds).collect();
+    rng.pick(&all, k.clamp(1, rounds))
+}
+
+/// The seed's nemesis (Jepsen's: named faults on a minority, then a final heal) against the
+/// modules `ids` of one CAN segment. Rounds of [`NEMESIS_ROUND_S`]: each picks a minority and
+/// throws kills with restarts, pauses with resumes, restarts, drops, corruptions and lies at
+/// it (one fault at a time per module, a restarted module left alone while it rejoins);
+/// some rounds also cut part of the minority off the bus, kill the world for a while, or kill
+/// the wire once the modules are whole again; every round ends with a `heal`. So at any time
+/// at most a minority is faulty and a majority walks on, except while the wire is down, when
+/// the whole swarm must hold still. Every module fault names its node, so the simulation and
+/// a live run touch the same modules.
+pub fn nemesis(seed: u64, ids: &[u8], size: NemesisSize) -> Nemesis {
+    let mut rng = Rng::new(seed ^ 0x4E3E_5155);
+    let mut ids = ids.to_vec();
+    ids.sort_unstable();
+    let n = ids.len();
+    let minority = n.saturating_sub(1) / 2;
+    let rounds = ((size.span_s / NEMESIS_ROUND_S).floor() as usize).max(1);
+    let len = (size.span_s / rounds as f64).max(NEMESIS_ROUND_S);
+    let mut timeline = vec![at(3.0, Action::Broadcast(WALK))];
+    let mut liars = Vec::new();
+    let wire_rounds = rounds_with(&mut rng, rounds, rounds / 4);
+    let world_rounds = rounds_with(&mut rng, rounds, rounds / 4);
+    let cut_rounds = rounds_with(&mut rng, rounds, rounds * 2 / 5);
+    let mut faults = 0;
+    for r in 0..rounds {
+        let r0 = NEMESIS_START_S + r as f64 * len;
+        // Spread the faults evenly over the rounds.
+        let quota = size.faults * (r + 1) / rounds - size.faults * r / rounds;
+        let mut left = quota;
+        let heal_at = round_ms(r0 + len - 0.5);
+        let mut round = Vec::new();
+        // The heal that ends the round, then the optional parts, while the quota lasts.
+        if left > 0 {
+            round.push(at(heal_at, Action::Heal));
+            left -= 1;
+        }
+        let members = if minority == 0 {
+            Vec::new()
+        } else {
+            let k = minority.min(3) + rng.below((minority.saturating_sub(3) + 1) as u64) as usize;
+            rng.pick(&ids, k.min(minority))
+        };
+        if wire_rounds.contains(&r) && left >= 2 {
+            // Once the round's restarted modules have rejoined, and back before the heal.
+            let t = round_ms(r0 + len - 4.0);
+            let d = round_ms(0.3 + rng.unit() * 2.2);
+            round.push(at(t, Action::Kill(Target::Wire(0))));
+            round.push(at(round_ms(t + d), Action::Restart(Target::Wire(0))));
+            left -= 2;
+        }
+        if world_rounds.contains(&r) && left >= 2 {
+            let t = round_ms(r0 + 0.3 + rng.unit() * (len - 4.0));
+            let d = round_ms(0.3 + rng.unit() * 2.2);
+            round.push(at(t, Action::Kill(Target::World)));
+            round.push(at(round_ms(t + d), Action::Restart(Target::World)));
+            left -= 2;
+        }
+        // The side of the round's cut: its modules are faulty already, so they only get
+        // send faults and pauses on top (a module restarted while cut off could not rejoin
+        // until the heal).
+        let mut side = Vec::new();
+        if cut_rounds.contains(&r) && left >= 1 && !members.is_empty() {
+            let k = 1 + rng.below(members.len() as u64) as usize;
+            side = rng.pick(&members, k);
+            let t = round_ms(r0 + 0.3 + rng.unit() * 3.0);
+            round.push(at(
+                t,
+                Action::Cut {
+                    segment: 0,
+                    a: side.clone(),
+                    b: Vec::new(),
+                },
+            ));
+            left -= 1;
+        }
+        // Module faults: each member is free again at `free[i]`; a fault that ends by itself
+        // ends by `window_end`, so the restarted have rejoined before the wire may die.
+        let window_end = r0 + len - 7.5;
+        let mut free: Vec<f64> = members
+            .iter()
+            .map(|_| r0 + 0.3 + rng.unit() * 0.5)
+            .collect();
+        const KINDS: [Kind; 6] = [
+            Kind::KillRestart,
+            Kind::PauseResume,
+            Kind::Restart,
+            Kind::Drop,
+            Kind::Corrupt,
+            Kind::Lie,
+        ];
+        while left > 0 && !members.is_empty() {
+            let mut kind = KINDS[rng.below(KINDS.len() as u64) as usize];
+            if kind.entries() > left {
+                kind = KINDS[3 + rng.below(3) as usize];
+            }
+            // The member free soonest (ties: the lowest id, for a stable draw).
+            let i = (0..members.len())
+                .min_by(|a, b| free[*a].total_cmp(&free[*b]))
+                .unwrap_or(0);
+            let t = round_ms(free[i] + rng.unit() * 0.8);
+            let d = round_ms(0.3 + rng.unit() * 2.2);
+            let ends = match kind {
+                Kind::KillRestart | Kind::PauseResume => t + d,
+                _ => t,
+            };
+            let takes_time = matches!(kind, Kind::KillRestart | Kind::PauseResume | Kind::Restart);
+            let m = members[i];
+            let restarts = matches!(kind, Kind::KillRestart | Kind::Restart);
+            if takes_time && ends > window_end || restarts && side.contains(&m) {
+                // No room left for a process fault, or a module cut off: a send fault.
+                kind = KINDS[3 + rng.below(3) as usize];
+            }
+            if kind == Kind::Lie {
+                liars.push(m);
+            }
+            let rate = Rate((100_000 + rng.below(500_000)) as u32);
+            round.extend(kind.episode(m, t, d, rate));
+            left -= kind.entries();
+            // A restarted module gets its boot window and the rejoin window in peace; a
+            // resumed one a heartbeat period to be heard again; a send fault takes no time.
+            free[i] = match kind {
+                Kind::KillRestart => t + d + 3.5,
+                Kind::Restart => t + 3.5,
+                Kind::PauseResume => t + d + 1.0,
+                _ => t + 0.2,
+            };
+        }
+        faults += quota - left;
+        timeline.extend(round);
+    }
+    let heal_s = round_ms(NEMESIS_START_S + rounds as f64 * len);
+    let stop_s = heal_s + 1.0;
+    timeline.push(at(heal_s, Action::Heal));
+    timeline.push(at(stop_s, Action::Broadcast(STOP)));
+    // A stable sort: entries of one instant keep the order they were drawn in.
+    timeline.sort_by(|a, b| a.t.total_cmp(&b.t));
+    liars.sort_unstable();
+    liars.dedup();
+    Nemesis {
+        seed,
+        ids,
+        timeline,
+        faults,
+        liars,
+        heal_s,
+        stop_s,
+        // The boards repeat the stop for 6 s; a margin after.
+        end_s: stop_s + timing::BOARD_REPEAT_US as f64 / 1e6 + 3.0,
+    }
+}
+
+/// What a nemesis run left to judge, from the simulation or from a live run's logs.
+#[derive(Clone, Debug, Default)]
+pub struct Record {
+    /// Every gait step every module played (stop and limp are steps too).
+    pub steps: Vec<StepRecord>,
+    /// Every decision taken: (when, node, command).
+    pub decided: Vec<(SimTime, NodeId, u8)>,
+    /// Restarts and kills of modules: (when, node).
+    pub restarts: Vec<(SimTime, NodeId)>,
+    pub kills: Vec<(SimTime, NodeId)>,
+    /// At the end, each running module's decision (a module missing here was not running).
+    pub at_end: BTreeMap<NodeId, Option<u8>>,
+    pub end: SimTime,
+}
+
+/// One restart of a module, and when its new process decided and stepped again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rejoin {
+    pub node: NodeId,
+    pub restarted: SimTime,
+    pub decided: Option<SimTime>,
+    pub stepped: Option<SimTime>,
+    /// When this life ended: the module's next kill or restart, or the end of the run.
+    pub until: SimTime,
+}
+
+impl Rejoin {
+    /// Sim seconds from the restart to the new process's first step (the walk resumed).
+    pub fn to_step_s(&self) -> Option<f64> {
+        self.stepped.map(|s| s.since(self.restarted) as f64 / 1e6)
+    }
+}
+
+/// What one nemesis found.
+#[derive(Clone, Debug, Default)]
+pub struct NemesisOutcome {
+    pub seed: u64,
+    pub faults: usize,
+    pub steps_checked: usize,
+    pub rejoins: Vec<Rejoin>,
+    pub violations: Vec<String>,
+    /// Sim seconds from the `stop` broadcast until the last module decided it.
+    pub stop_decided_s: Option<f64>,
+}
+
+/// Two modules stepping different gaits at one step: plays of one step number with different
+/// commands within `window_us` of each other (a step number used again later, by a
+/// coordinator that counted on alone, is another step).
+pub fn gait_conflicts(steps: &[StepRecord], window_us: u64) -> Vec<String> {
+    let mut s = steps.to_vec();
+    s.sort_by_key(|r| (r.step, r.at));
+    let mut out = Vec::new();
+    for (i, a) in s.iter().enumerate() {
+        let same = s[i + 1..]
+            .iter()
+            .take_while(|b| b.step == a.step && b.at.since(a.at) <= window_us);
+        if let Some(b) = same.into_iter().find(|b| b.command != a.command) {
+            out.push(format!(
+                "safety: step {} played as {} by {:#04x} at {:.3} s and as {} by {:#04x} at {:.3} s",
+                a.step,
+                ir_command::describe(a.command),
+                a.node,
+                a.at.as_secs_f64(),
+                ir_command::describe(b.command),
+                b.node,
+                b.at.as_secs_f64()
+            ));
+        }
+    }
+    out
+}
+
+/// Pairs every restart with its new life: when that life ended (the module's next kill or
+/// restart) and its first decision and step.
+pub fn rejoins(record: &Record) -> Vec<Rejoin> {
+    let mut out = Vec::new();
+    for &(t, n) in &record.restarts {
+        let until = record
+            .restarts
+            .iter()
+            .chain(&record.kills)
+            .filter(|(u, m)| *m == n && *u > t)
+            .map(|(u, _)| *u)
+            .min()
+            .unwrap_or(record.end);
+        let within = |at: SimTime| at >= t && at < until;
+        out.push(Rejoin {
+            node: n,
+            restarted: t,
+            decided: record
+                .decided
+                .iter()
+                .filter(|(at, m, _)| *m == n && within(*at))
+                .map(|(at, _, _)| *at)
+                .min(),
+            stepped: record
+                .steps
+                .iter()
+                .filter(|r| r.node == n && within(r.at))
+                .map(|r| r.at)
+                .min(),
+            until,
+        });
+    }
+    out.sort_by_key(|r| (r.restarted, r.node));
+    out
+}
+
+/// Judges a nemesis run: one gait per step, only commands that were broadcast decided, every
+/// restart rejoined (decided again within [`REJOIN_US`], when its new life lasted that long),
+/// and at the end every module running and decided `stop`.
+pub fn judge(nemesis: &Nemesis, record: &Record) -> NemesisOutcome {
+    let mut out = NemesisOutcome {
+        seed: nemesis.seed,
+        faults: nemesis.faults,
+        steps_checked: record.steps.len(),
+        ..NemesisOutcome::default()
+    };
+    out.violations
+        .extend(gait_conflicts(&record.steps, NEMESIS_SAME_STEP_US));
+    // The liars' command never wins: nobody decides anything but the walk and the stop.
+    for (t, node, command) in &record.decided {
+        if *command != WALK && *command != STOP {
+            out.violations.push(format!(
+                "safety: {node:#04x} decided {} at {:.3} s (never broadcast)",
+                ir_command::describe(*command),
+                t.as_secs_f64()
+            ));
+        }
+    }
+    out.rejoins = rejoins(record);
+    for r in &out.rejoins {
+        let lived = r.until.since(r.restarted);
+        let late = r.decided.is_none_or(|d| d.since(r.restarted) > REJOIN_US);
+        if lived >= REJOIN_US && late {
+            out.violations.push(format!(
+                "rejoin: {:#04x} restarted at {:.3} s lived {:.1} s and {}",
+                r.node,
+                r.restarted.as_secs_f64(),
+                lived as f64 / 1e6,
+                match r.decided {
+                    Some(d) => format!(
+                        "decided only {:.1} s later",
+                        d.since(r.restarted) as f64 / 1e6
+                    ),
+                    None => "never decided".into(),
+                }
+            ));
+        }
+    }
+    for &id in &nemesis.ids {
+        match record.at_end.get(&id) {
+            None => out
+                .violations
+                .push(format!("end: {id:#04x} is not running")),
+            Some(d) if *d != Some(STOP) => out.violations.push(format!(
+                "end: {id:#04x} holds {} instead of stop",
+                d.map_or("no decision".into(), ir_command::describe)
+            )),
+            Some(_) => {}
+        }
+    }
+    let stop = SimTime::from_secs_f64(nemesis.stop_s);
+    let last_stop = nemesis
+        .ids
+        .iter()
+        .map(|id| {
+            record
+                .decided
+                .iter()
+                .filter(|(t, n, c)| n == id && *c == STOP && *t >= stop)
+                .map(|(t, _, _)| *t)
+                .min()
+        })
+        .collect::<Option<Vec<_>>>()
+        .and_then(|v| v.into_iter().max());
+    out.stop_decided_s = last_stop.map(|t| t.since(stop) as f64 / 1e6);
+    out
+}
+
+/// The quadruped the nemesis runs on (the issue's: 16 modules walking).
+pub fn nemesis_scenario() -> Scenario {
+    Scenario::resolve("quadruped16").expect("the built-in quadruped16 scenario")
+}
+
+/// Plays the seed's nemesis on the quadruped on virtual time and judges it.
+pub fn run_nemesis(seed: u64, size: NemesisSize) -> (Nemesis, NemesisOutcome) {
+    let scenario = nemesis_scenario();
+    let plan = nemesis(seed, &scenario.module_ids(), size);
+    let mut sim = Sim::new(&SimConfig::new(scenario, seed));
+    sim.record_steps = true;
+    sim.schedule_timeline(&plan.timeline);
+    let end = SimTime::from_secs_f64(plan.end_s);
+    sim.run_until(end);
+    let mut record = Record {
+        steps: sim.steps.clone(),
+        decided: sim.decided.clone(),
+        at_end: sim.decisions(),
+        end,
+        ..Record::default()
+    };
+    for (t, _, effects) in &sim.applied {
+        for e in effects {
+            match e {
+                Effect::Restart(ProcessName::Module(n)) => record.restarts.push((*t, *n)),
+                Effect::Signal {
+                    process: ProcessName::Module(n),
+                    signal: Signal::Kill,
+                } => record.kills.push((*t, *n)),
+                _ => {}
+            }
+        }
+    }
+    let outcome = judge(&plan, &record);
+    (plan, outcome)
+}
+
+/// A nemesis as text, for a failure message.
+pub fn describe_nemesis(n: &Nemesis) -> String {
+    let mut t = format!(
+        "nemesis seed {}: {} faults on {:02x?}, liars {:02x?}; heal {:.1} s, stop {:.1} s, end {:.1} s\n",
+        n.seed, n.faults, n.ids, n.liars, n.heal_s, n.stop_s, n.end_s
+    );
+    for a in &n.timeline {
+        t.push_str(&format!("  --at {}\n", a.text));
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The seed the end-to-end nemesis (`tests/tests/nemesis.rs`) plays by default.
+    const LIVE_SEED: u64 = 1;
+
+    fn replay_hint(seed: u64) -> String {
+        format!("replay: CKBOT_NEMESIS_SEED={seed} cargo test -p sim nemesis_replay -- --nocapture")
+    }
+
+    #[test]
+    fn a_nemesis_has_the_issue_s_size_on_a_minority_and_its_text_reads_back() {
+        for seed in 0..50 {
+            let ids: Vec<u8> = nemesis_scenario().module_ids();
+            let n = nemesis(seed, &ids, NemesisSize::default());
+            assert_eq!(n.faults, 100, "seed {seed}");
+            let in_window: Vec<&TimedAction> = n
+                .timeline
+                .iter()
+                .filter(|a| a.t >= NEMESIS_START_S && a.t < n.heal_s)
+                .collect();
+            assert_eq!(
+                in_window.len(),
+                100,
+                "seed {seed}: {}",
+                describe_nemesis(&n)
+            );
+            assert!(
+                n.timeline.windows(2).all(|w| w[0].t <= w[1].t),
+                "in time order"
+            );
+            for a in &n.timeline {
+                let back =
+                    scenarios::parse_at(&a.text).unwrap_or_else(|e| panic!("{}: {e}", a.text));
+                assert_eq!(back.action, a.action, "{}", a.text);
+                assert!((back.t - a.t).abs() < 1e-9, "{}", a.text);
+            }
+            // Every kind of fault the issue names, in every seed.
+            for kind in [
+                "kill", "restart", "pause", "resume", "drop", "corrupt", "lie", "cut", "heal",
+            ] {
+                assert!(
+                    in_window.iter().any(|a| a.action.name() == kind),
+                    "seed {seed} has no {kind}"
+                );
+            }
+            for t in [Target::Wire(0), Target::World] {
+                assert!(
+                    in_window
+                        .iter()
+                        .any(|a| a.action == Action::Kill(t.clone()))
+                );
+                assert!(
+                    in_window
+                        .iter()
+                        .any(|a| a.action == Action::Restart(t.clone()))
+                );
+            }
+            // Between two heals, the modules touched are a minority (7 of 16).
+            let mut touched = std::collections::BTreeSet::new();
+            for a in &in_window {
+                match &a.action {
+                    Action::Heal => touched.clear(),
+                    Action::Cut { a, .. } => touched.extend(a.iter().copied()),
+                    other => {
+                        if let Some(Target::Node(m)) = other.target() {
+                            touched.insert(*m);
+                        }
+                    }
+                }
+                assert!(touched.len() <= 7, "seed {seed} at {}: {touched:02x?}", a.t);
+            }
+            // Every kill of a module or a process has its restart before the final heal.
+            let kills = in_window
+                .iter()
+                .filter(|a| matches!(a.action, Action::Kill(_)))
+                .count();
+            let paired = in_window
+                .iter()
+                .filter(|a| matches!(a.action, Action::Kill(_)))
+                .filter(|k| {
+                    in_window.iter().any(|r| {
+                        r.t > k.t
+                            && Some(r.action.target()) == Some(k.action.target())
+                            && matches!(r.action, Action::Restart(_))
+                    })
+                })
+                .count();
+            assert_eq!(kills, paired, "seed {seed}");
+        }
+        // Another seed, another nemesis; the same seed, the same one.
+        let ids = nemesis_scenario().module_ids();
+        let a = nemesis(1, &ids, NemesisSize::default()).timeline;
+        assert_eq!(a, nemesis(1, &ids, NemesisSize::default()).timeline);
+        assert_ne!(a, nemesis(2, &ids, NemesisSize::default()).timeline);
+    }
+
+    #[test]
+    fn the_live_nemesis_passes_on_the_simulation() {
+        let (plan, o) = run_nemesis(LIVE_SEED, NemesisSize::default());
+        assert!(
+            o.violations.is_empty(),
+            "{:#?}\n{}\n{}",
+            o.violations,
+            describe_nemesis(&plan),
+            replay_hint(LIVE_SEED)
+        );
+        assert!(o.rejoins.len() >= 5, "{:?}", o.rejoins);
+        assert!(o.steps_checked > 1000, "{}", o.steps_checked);
+    }
+
+    /// How many seeded nemeses the normal suite plays (`CKBOT_NEMESIS_RUNS` overrides).
+    const NEMESIS_RUNS: u64 = 40;
+
+    #[test]
+    fn seeded_nemeses_keep_one_gait_per_step_rejoin_every_restart_and_all_stop() {
+        let runs = std::env::var("CKBOT_NEMESIS_RUNS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(NEMESIS_RUNS);
+        let mut failed = Vec::new();
+        let (mut faults, mut steps, mut resumed, mut stop) = (0, 0, Vec::new(), Vec::new());
+        for seed in 0..runs {
+            let (plan, o) = run_nemesis(seed, NemesisSize::default());
+            if !o.violations.is_empty() {
+                failed.push(format!(
+                    "seed {seed}: {:#?}\n{}",
+                    o.violations,
+                    replay_hint(seed)
+                ));
+                if failed.len() == 1 {
+                    failed.push(describe_nemesis(&plan));
+                }
+            }
+            faults += o.faults;
+            steps += o.steps_checked;
+            resumed.extend(o.rejoins.iter().filter_map(Rejoin::to_step_s));
+            stop.extend(o.stop_decided_s);
+        }
+        assert!(failed.is_empty(), "{}", failed.join("\n"));
+        let pct = |v: &mut Vec<f64>, p: f64| {
+            v.sort_by(f64::total_cmp);
+            v.get(((v.len() as f64 - 1.0) * p).round() as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        println!(
+            "nemesis: {runs} seeds, {faults} faults, {steps} steps checked, 0 violations; restart -> stepping p50 {:.2} s p95 {:.2} s ({} restarts); stop broadcast -> all stopped p50 {:.2} s p95 {:.2} s",
+            pct(&mut resumed, 0.5),
+            pct(&mut resumed, 0.95),
+            resumed.len(),
+            pct(&mut stop, 0.5),
+            pct(&mut stop, 0.95),
+        );
+    }
+
+    #[test]
+    fn nemesis_replay() {
+        let Some(seed) = std::env::var("CKBOT_NEMESIS_SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+        else {
+            return;
+        };
+        let (plan, o) = run_nemesis(seed, NemesisSize::default());
+        println!("{}", describe_nemesis(&plan));
+        println!("{o:#?}");
+        assert!(
+            o.violations.is_empty(),
+            "{:#?}\n{}",
+            o.violations,
+            replay_hint(seed)
+        );
+    }
 }
