@@ -263,8 +263,8 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     event_loop::run(&mut spec.ctx, inputs, shell)
 }
 
-/// Membership changes, votes, decisions, servo goals and IR bytes at info (rare); gait steps
-/// and unknown frames at debug.
+/// Membership changes, votes, decisions, servo goals, IR bytes and gait steps at info (a few
+/// a second); unknown frames at debug.
 fn log_event(node: NodeId, e: &module_actor::Event) {
     use module_actor::Event;
     match e {
@@ -291,8 +291,11 @@ fn log_event(node: NodeId, e: &module_actor::Event) {
             total,
             "decided"
         ),
-        Event::Stepped { command, step } => tracing::debug!(
-            command = %bus::catalog::ir_command::describe(*command),
+        // Every step with its gait and number, so a run's logs show whether two modules ever
+        // played different gaits at one step (the nemesis test reads these). `gait`, not
+        // `decision`: `ckbot plot` draws a `decision` as a new bar on the module's row.
+        Event::Stepped { command, step } => tracing::info!(
+            gait = %bus::catalog::ir_command::describe(*command),
             step,
             "gait step"
         ),
