@@ -6,6 +6,7 @@
 pub mod args;
 pub mod cmd_broadcast;
 pub mod cmd_chaos;
+pub mod cmd_chaos_plan;
 pub mod cmd_clean;
 pub mod cmd_recognize;
 pub mod experiment;
@@ -54,6 +55,9 @@ pub enum Command {
     /// ir-break, ir-noise, jam, cut, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
     /// `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos reconfigure Tee`).
     Chaos(cmd_chaos::ChaosArgs),
+    /// Print a seed's nemesis (100 faults on a minority over 120 s, then heal and stop) as
+    /// `--at` arguments for `ckbot launch`, or `[[at]]` tables with --toml.
+    ChaosPlan(cmd_chaos_plan::ChaosPlanArgs),
     /// Remove the shared memory (/dev/shm, /tmp/iceoryx2) of runs whose launcher is gone; says
     /// what it removed and which live runs it left.
     Clean(cmd_clean::CleanArgs),
@@ -177,6 +181,7 @@ fn dispatch() -> ExitCode {
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),
         Command::Broadcast(args) => exit(cmd_broadcast::run(&args)),
         Command::Chaos(args) => exit(cmd_chaos::run(&args)),
+        Command::ChaosPlan(args) => exit(cmd_chaos_plan::run(&args)),
         Command::Clean(args) => exit(cmd_clean::run(&args)),
         Command::Experiment(args) => exit(experiment::run(&args)),
         Command::Logs(args) => exit(views::logs::run(&args)),
