@@ -780,16 +780,113 @@ impl Rejoin {
     }
 }
 
+/// One round of a nemesis (its faults up to and including the heal that ends it) and how the
+/// swarm came out of it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Round {
+    pub heal: SimTime,
+    /// Timeline entries of the round, its heal included.
+    pub faults: usize,
+    /// Sim seconds from the heal until every module had played a walk step again.
+    pub walking_again_s: Option<f64>,
+    /// Sim seconds from the round's last module restart until every module the round did not
+    /// pause or cut off had played a walk step after it (`None`: no restart in the round, or
+    /// the walk did not resume by the heal's check).
+    pub last_restart_to_walking_s: Option<f64>,
+    /// The swarm walked again within [`LIVENESS_US`] of the heal (the last round: it stopped
+    /// at the end, see [`judge`]).
+    pub recovered: bool,
+}
+
 /// What one nemesis found.
 #[derive(Clone, Debug, Default)]
 pub struct NemesisOutcome {
     pub seed: u64,
     pub faults: usize,
+    /// Faults of the rounds the swarm recovered from.
+    pub faults_recovered: usize,
     pub steps_checked: usize,
     pub rejoins: Vec<Rejoin>,
+    pub rounds: Vec<Round>,
     pub violations: Vec<String>,
     /// Sim seconds from the `stop` broadcast until the last module decided it.
     pub stop_decided_s: Option<f64>,
+}
+
+/// When every module of `nodes` has played a walk step after `since` (by `until`).
+fn all_walking(
+    record: &Record,
+    nodes: &[NodeId],
+    since: SimTime,
+    until: SimTime,
+) -> Option<SimTime> {
+    nodes
+        .iter()
+        .map(|n| {
+            record
+                .steps
+                .iter()
+                .filter(|r| r.node == *n && r.command == WALK && r.at > since && r.at <= until)
+                .map(|r| r.at)
+                .min()
+        })
+        .collect::<Option<Vec<_>>>()
+        .map(|v| v.into_iter().max().unwrap_or(since))
+}
+
+/// The plan's rounds, judged on the record: after each heal the swarm walks again within
+/// [`LIVENESS_US`] (the last round's heal is followed by the stop within that: the end check
+/// rules on it).
+fn rounds(nemesis: &Nemesis, record: &Record) -> Vec<Round> {
+    let mut out = Vec::new();
+    let mut from = SimTime::ZERO;
+    let mut entries: Vec<&TimedAction> = Vec::new();
+    let stop = SimTime::from_secs_f64(nemesis.stop_s);
+    for a in nemesis
+        .timeline
+        .iter()
+        .filter(|a| a.t >= NEMESIS_START_S && a.t < nemesis.heal_s)
+    {
+        entries.push(a);
+        if a.action != Action::Heal {
+            continue;
+        }
+        let heal = SimTime::from_secs_f64(a.t);
+        let window = heal.plus_us(LIVENESS_US).min(stop);
+        let again = all_walking(record, &nemesis.ids, heal, window);
+        let last_restart = record
+            .restarts
+            .iter()
+            .filter(|(t, _)| *t > from && *t <= heal)
+            .map(|(t, _)| *t)
+            .max();
+        let mut held: Vec<NodeId> = Vec::new();
+        for e in &entries {
+            match &e.action {
+                Action::Pause(Target::Node(n)) => held.push(*n),
+                Action::Cut { a, .. } => held.extend(a),
+                _ => {}
+            }
+        }
+        let walking: Vec<NodeId> = nemesis
+            .ids
+            .iter()
+            .copied()
+            .filter(|n| !held.contains(n))
+            .collect();
+        out.push(Round {
+            heal,
+            faults: entries.len(),
+            walking_again_s: again.map(|t| t.since(heal) as f64 / 1e6),
+            last_restart_to_walking_s: last_restart.and_then(|r| {
+                all_walking(record, &walking, r, window).map(|t| t.since(r) as f64 / 1e6)
+            }),
+            recovered: again.is_some(),
+        });
+        from = heal;
+        entries.clear();
+    }
+    out
 }
 
 /// Two modules stepping different gaits at one step: plays of one step number with different
@@ -877,6 +974,17 @@ pub fn judge(nemesis: &Nemesis, record: &Record) -> NemesisOutcome {
             ));
         }
     }
+    out.rounds = rounds(nemesis, record);
+    let last = out.rounds.len().saturating_sub(1);
+    for (i, r) in out.rounds.iter().enumerate() {
+        if !r.recovered && i != last {
+            out.violations.push(format!(
+                "liveness: {:.1} s after the heal at {:.3} s not every module walks again",
+                LIVENESS_US as f64 / 1e6,
+                r.heal.as_secs_f64()
+            ));
+        }
+    }
     out.rejoins = rejoins(record);
     for r in &out.rejoins {
         let lived = r.until.since(r.restarted);
@@ -924,6 +1032,17 @@ pub fn judge(nemesis: &Nemesis, record: &Record) -> NemesisOutcome {
         .collect::<Option<Vec<_>>>()
         .and_then(|v| v.into_iter().max());
     out.stop_decided_s = last_stop.map(|t| t.since(stop) as f64 / 1e6);
+    // The last round is recovered when the run ends whole: every module stopped.
+    let ended_whole = !out.violations.iter().any(|v| v.starts_with("end:"));
+    if let Some(r) = out.rounds.last_mut() {
+        r.recovered |= ended_whole;
+    }
+    out.faults_recovered = out
+        .rounds
+        .iter()
+        .filter(|r| r.recovered)
+        .map(|r| r.faults)
+        .sum();
     out
 }
 
@@ -1098,7 +1217,8 @@ mod tests {
             .and_then(|s| s.parse().ok())
             .unwrap_or(NEMESIS_RUNS);
         let mut failed = Vec::new();
-        let (mut faults, mut steps, mut resumed, mut stop) = (0, 0, Vec::new(), Vec::new());
+        let (mut faults, mut recovered, mut steps) = (0, 0, 0);
+        let (mut resumed, mut swarm, mut stop) = (Vec::new(), Vec::new(), Vec::new());
         for seed in 0..runs {
             let (plan, o) = run_nemesis(seed, NemesisSize::default());
             if !o.violations.is_empty() {
@@ -1112,8 +1232,10 @@ mod tests {
                 }
             }
             faults += o.faults;
+            recovered += o.faults_recovered;
             steps += o.steps_checked;
             resumed.extend(o.rejoins.iter().filter_map(Rejoin::to_step_s));
+            swarm.extend(o.rounds.iter().filter_map(|r| r.last_restart_to_walking_s));
             stop.extend(o.stop_decided_s);
         }
         assert!(failed.is_empty(), "{}", failed.join("\n"));
@@ -1124,10 +1246,13 @@ mod tests {
                 .unwrap_or(f64::NAN)
         };
         println!(
-            "nemesis: {runs} seeds, {faults} faults, {steps} steps checked, 0 violations; restart -> stepping p50 {:.2} s p95 {:.2} s ({} restarts); stop broadcast -> all stopped p50 {:.2} s p95 {:.2} s",
+            "nemesis: {runs} seeds, {faults} faults ({recovered} recovered), {steps} steps checked, 0 violations; restart -> that module stepping p50 {:.2} s p95 {:.2} s ({} restarts); a round's last restart -> every module walking p50 {:.2} s p95 {:.2} s ({} rounds); stop broadcast -> all stopped p50 {:.2} s p95 {:.2} s",
             pct(&mut resumed, 0.5),
             pct(&mut resumed, 0.95),
             resumed.len(),
+            pct(&mut swarm, 0.5),
+            pct(&mut swarm, 0.95),
+            swarm.len(),
             pct(&mut stop, 0.5),
             pct(&mut stop, 0.95),
         );

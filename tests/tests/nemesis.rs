@@ -15,14 +15,10 @@
 //! (default 2); a failure prints the seed and how to replay it.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 use std::time::{Duration, Instant};
 
-use bus::catalog::ir_command;
-use bus::{ProcessName, SimTime};
-use launch::views::LogLine;
-use sim::StepRecord;
-use sim::chaos::{self, Nemesis, NemesisSize, Record};
+use launch::rundir::RunDir;
+use sim::chaos::{self, NemesisSize};
 use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
@@ -51,86 +47,6 @@ impl Drop for ReplayHint {
     }
 }
 
-fn command_byte(v: &serde_json::Value) -> Option<u8> {
-    v.as_str().and_then(ir_command::from_name)
-}
-
-/// What the modules' logs, the stats and the summary say happened, in the judge's terms.
-fn record_of(dir: &Path, summary: &serde_json::Value) -> Record {
-    let mut record = Record {
-        end: SimTime::from_secs_f64(summary["sim_seconds"].as_f64().expect("sim_seconds")),
-        ..Record::default()
-    };
-    for id in QUADRUPED_IDS {
-        let name = format!("module-{id:#04x}");
-        let text = std::fs::read_to_string(dir.join("logs").join(format!("{name}.jsonl")))
-            .unwrap_or_else(|e| panic!("{name}'s log: {e}"));
-        for line in text.lines().filter_map(|l| LogLine::parse(l, &name)) {
-            let Some(t) = line.sim_s().map(SimTime::from_secs_f64) else {
-                continue;
-            };
-            match line.message() {
-                "gait step" => record.steps.push(StepRecord {
-                    at: t,
-                    node: id,
-                    command: command_byte(&line.fields["gait"])
-                        .unwrap_or_else(|| panic!("{name}: a step of no known gait: {text}")),
-                    step: line.fields["step"].as_u64().expect("a step number") as u16,
-                }),
-                "decided" => record.decided.push((
-                    t,
-                    id,
-                    command_byte(&line.fields["decision"]).unwrap_or(0),
-                )),
-                _ => {}
-            }
-        }
-    }
-    // Restarts (the timeline's and the supervisor's) and kills, as the launcher carried them out.
-    for f in summary["faults"].as_array().expect("faults") {
-        let action = f["action"].as_str().unwrap_or("");
-        let t = SimTime::from_secs_f64(f["sim_s"].as_f64().unwrap_or(0.0));
-        let list = if action.contains(":restart:") {
-            &mut record.restarts
-        } else if action.contains(":kill:") {
-            &mut record.kills
-        } else {
-            continue;
-        };
-        for target in f["targets"].as_array().into_iter().flatten() {
-            if let Some(ProcessName::Module(n)) = target.as_str().and_then(|s| s.parse().ok()) {
-                list.push((t, n));
-            }
-        }
-    }
-    for m in summary["modules"].as_array().expect("modules") {
-        let id = m["node_id"].as_u64().expect("node_id") as u8;
-        if m["alive_at_end"] == true {
-            let st = stats(dir, &format!("module-{id:#04x}")).expect("module stats");
-            record.at_end.insert(id, command_byte(&st["decision"]));
-        }
-    }
-    record
-}
-
-/// Every fault of the plan is in the summary, with what it reached.
-fn missing_faults(plan: &Nemesis, summary: &serde_json::Value) -> Vec<String> {
-    let faults = summary["faults"].as_array().expect("faults");
-    plan.timeline
-        .iter()
-        .filter(|a| !matches!(a.action, scenarios::Action::Broadcast(_)))
-        .filter_map(
-            |a| match faults.iter().find(|f| f["action"] == a.text.as_str()) {
-                None => Some(format!("{} is not in the summary", a.text)),
-                Some(f) if f["targets"].as_array().is_none_or(|t| t.is_empty()) => {
-                    Some(format!("{} reached nothing: {f}", a.text))
-                }
-                Some(_) => None,
-            },
-        )
-        .collect()
-}
-
 #[test]
 fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all_16_stopped_and_nothing_behind()
  {
@@ -157,11 +73,13 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
     let (code, stdout, stderr) = finish(child, budget);
     let wall = started.elapsed();
     assert_eq!(code, Some(0), "the run failed: {stderr}");
-    let summary: serde_json::Value = serde_json::from_str(stdout.trim())
+    serde_json::from_str::<serde_json::Value>(stdout.trim())
         .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {stdout}"));
+    let run = RunDir::open(dir.path()).expect("the run folder");
+    let summary = run.summary().expect("summary.json");
 
     // Nothing left behind.
-    let prefix = summary["prefix"].as_str().expect("prefix").to_string();
+    let prefix = summary.prefix.clone();
     assert!(
         child_pids(&dir).iter().all(|p| !alive(*p)),
         "orphans: {:?}",
@@ -173,11 +91,10 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
         launch::shm::processes_of(&prefix)
     );
     assert!(
-        summary["leftover_processes"]
-            .as_array()
-            .is_none_or(|v| v.is_empty()),
-        "{}",
-        summary["leftover_processes"]
+        summary.leftover_processes.is_empty() && summary.leftover_shm_files.is_empty(),
+        "{:?} {:?}",
+        summary.leftover_processes,
+        summary.leftover_shm_files
     );
     assert_eq!(
         shm_files(&prefix),
@@ -185,25 +102,24 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
         "files of the run left in /dev/shm or iceoryx2's folder"
     );
 
-    // Every fault of the plan is in the summary.
-    let missing = missing_faults(&plan, &summary);
+    // Every fault of the plan is in the summary, with the processes it reached.
+    let missing = launch::nemesis::unrecorded(&plan, &summary);
     assert!(missing.is_empty(), "{missing:#?}");
 
     // All 16 alive, each restart counted.
-    let record = record_of(&dir, &summary);
-    let mut restarts: BTreeMap<u8, u64> = BTreeMap::new();
+    let record = launch::nemesis::record(&run, &summary).expect("the run's logs");
+    let mut restarts: BTreeMap<u8, u32> = BTreeMap::new();
     for (_, n) in &record.restarts {
         *restarts.entry(*n).or_default() += 1;
     }
-    let modules = summary["modules"].as_array().expect("modules");
-    assert_eq!(modules.len(), 16);
-    for m in modules {
-        let id = m["node_id"].as_u64().unwrap() as u8;
-        assert_eq!(m["alive_at_end"], true, "{m}");
+    assert_eq!(summary.modules.len(), 16);
+    for m in &summary.modules {
+        assert!(m.alive_at_end, "{:#04x} is not alive at the end", m.node_id);
         assert_eq!(
-            m["restarts"].as_u64(),
-            Some(restarts.get(&id).copied().unwrap_or(0)),
-            "{id:#04x}'s restarts in the summary: {m}"
+            m.restarts,
+            restarts.get(&m.node_id).copied().unwrap_or(0),
+            "{:#04x}'s restarts in the summary",
+            m.node_id
         );
     }
     assert!(!record.restarts.is_empty(), "the plan restarts modules");
@@ -221,18 +137,35 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
         "the swarm walked: {} steps",
         outcome.steps_checked
     );
-    let mut resumed: Vec<f64> = outcome
-        .rejoins
-        .iter()
-        .filter_map(|r| r.to_step_s())
-        .collect();
-    resumed.sort_by(f64::total_cmp);
+    assert_eq!(
+        outcome.faults_recovered, outcome.faults,
+        "{:#?}",
+        outcome.rounds
+    );
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
     println!(
-        "nemesis seed {seed} at speed {speed}: {} faults, {} steps checked, {} module restarts (restart -> stepping median {:.2} s sim), all 16 stopped {:.2} s after the stop broadcast; {:.0} s wall",
+        "nemesis seed {seed} at speed {speed}: {} faults, {} recovered, {} steps checked, {} module restarts (restart -> that module stepping median {:.2} s sim; a round's last restart -> every module walking median {:.2} s), all 16 stopped {:.2} s after the stop broadcast; {:.0} s wall",
         outcome.faults,
+        outcome.faults_recovered,
         outcome.steps_checked,
         outcome.rejoins.len(),
-        resumed.get(resumed.len() / 2).copied().unwrap_or(f64::NAN),
+        median(
+            outcome
+                .rejoins
+                .iter()
+                .filter_map(|r| r.to_step_s())
+                .collect()
+        ),
+        median(
+            outcome
+                .rounds
+                .iter()
+                .filter_map(|r| r.last_restart_to_walking_s)
+                .collect()
+        ),
         outcome.stop_decided_s.unwrap_or(f64::NAN),
         wall.as_secs_f64()
     );
