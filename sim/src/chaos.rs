@@ -22,6 +22,15 @@
 //!
 //! A failure names its seed; `cargo test -p sim chaos_replay -- --nocapture` with
 //! `CKBOT_CHAOS_SEED=<seed>` replays it and prints its timeline.
+//!
+//! [`nemesis`] is the long form on the quadruped (issue 12): 100 faults over 120 s in rounds
+//! on a minority, drawn from the same fault kinds ([`Kind`]), plus cuts and world and wire
+//! kills, a heal per round, then a final heal and `stop`. Every entry names its node and
+//! carries the text `--at` takes, so the same plan runs here ([`run_nemesis`]) and live
+//! (`ckbot chaos-plan --seed N`, `tests/tests/nemesis.rs`), and one [`judge`] rules on both
+//! from a [`Record`]: one gait per step, only broadcast commands decided, every restart
+//! rejoined, every round recovered, all stopped at the end.
+//! `CKBOT_NEMESIS_SEED=<seed> cargo test -p sim nemesis_replay -- --nocapture` replays one.
 
 use std::collections::BTreeMap;
 
