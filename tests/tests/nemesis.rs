@@ -114,7 +114,24 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
     }
     assert_eq!(summary.modules.len(), 16);
     for m in &summary.modules {
-        assert!(m.alive_at_end, "{:#04x} is not alive at the end", m.node_id);
+        if !m.alive_at_end {
+            let name = bus::ProcessName::Module(m.node_id);
+            let exit = summary
+                .processes
+                .iter()
+                .find(|p| p.name == name.to_string())
+                .map(|p| p.exit.clone());
+            let tail = |path: std::path::PathBuf| {
+                let text = std::fs::read_to_string(path).unwrap_or_default();
+                let lines: Vec<&str> = text.lines().collect();
+                lines[lines.len().saturating_sub(8)..].join("\n")
+            };
+            panic!(
+                "{name} is not alive at the end (its last exit: {exit:?})\nstderr:\n{}\nlog:\n{}",
+                tail(run.stderr_path(name)),
+                tail(run.log_path(name))
+            );
+        }
         assert_eq!(
             m.restarts,
             restarts.get(&m.node_id).copied().unwrap_or(0),
