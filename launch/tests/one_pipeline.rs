@@ -102,6 +102,9 @@ proptest! {
         // The launcher's stream, started from the run's seed as `Supervisor::new` does.
         let mut live_rng = action::rng_for(seed);
         let robot = s.robot.is_some();
+        // The wires and the world the timeline killed: the supervisor holds a deliberately
+        // killed process down until a restart, as the simulation does.
+        let mut down: BTreeSet<ProcessName> = BTreeSet::new();
         for (truth, a) in steps {
             // The world's truth of which modules are plugged in, polled by both sides.
             let plugged: BTreeSet<u8> = s
@@ -115,14 +118,14 @@ proptest! {
                 .map(|seg| ChildState {
                     name: ProcessName::Wire(seg),
                     segment: 0,
-                    running: true,
+                    running: !down.contains(&ProcessName::Wire(seg)),
                     stopped: false,
                 })
                 .collect();
             children.push(ChildState {
                 name: ProcessName::World,
                 segment: 0,
-                running: true,
+                running: !down.contains(&ProcessName::World),
                 stopped: false,
             });
             if robot {
@@ -150,6 +153,17 @@ proptest! {
             prop_assert_eq!(&sim.view(), &live_view, "one swarm, one view");
             let live: Vec<Effect> =
                 action::resolve(&a, &live_view, &mut live_rng).unwrap_or_default();
+            for e in &live {
+                match e {
+                    Effect::Signal { process: p @ (ProcessName::Wire(_) | ProcessName::World), signal: action::Signal::Kill } => {
+                        down.insert(*p);
+                    }
+                    Effect::Restart(p) => {
+                        down.remove(p);
+                    }
+                    _ => {}
+                }
+            }
             sim.apply(&a);
             let simulated = &sim.applied.last().expect("applied").2;
             prop_assert_eq!(simulated, &live, "{:?}", a);
