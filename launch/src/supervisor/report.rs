@@ -35,6 +35,9 @@ pub(super) struct Lives {
     recorded_at_start: u64,
     /// Counters of the ended lives, summed, and their decisions in order.
     ended: ProcessStats,
+    /// The pid of the last life folded into `ended`: its stats file must not count again when
+    /// the next life failed to start (and so wrote none).
+    folded_pid: Option<u32>,
 }
 
 /// A life's stats with the counters of the lives before it added (and their decisions put
@@ -265,6 +268,7 @@ impl Supervisor {
                     .max(recorded.saturating_sub(lives.recorded_at_start));
             }
             lives.ended = after(&lives.ended, life);
+            lives.folded_pid = Some(pid);
         }
         lives.recorded_at_start = recorded;
     }
@@ -281,7 +285,10 @@ impl Supervisor {
         let lives = self.record.lives.get(&name).cloned().unwrap_or_default();
         let mut last = self
             .read_stats(name)
-            .filter(|s| lives.pid.is_none_or(|pid| s.pid == pid))
+            .filter(|s| match lives.pid {
+                Some(pid) => s.pid == pid,
+                None => lives.folded_pid != Some(s.pid),
+            })
             .unwrap_or_default();
         if let ProcessName::Wire(seg) = name {
             let recorded = lines_of(&self.setup.dir.bus_log_path(&format!("can{seg}")));
