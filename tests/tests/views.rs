@@ -601,7 +601,13 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
                 && p.pid.is_some_and(|n| n != pid && alive(n))
         })
     });
-    let rejoined = wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
+    // Back means the new life says so: until it writes its first stats, the file is the
+    // killed life's (with the old full list), which the launcher rightly ignores.
+    let new_pid = process_row(&dir, ProcessName::Module(0x17)).and_then(|p| p.pid);
+    let rejoined = wait_for(Duration::from_secs(30), || {
+        stats(&dir, ProcessName::Module(0x17))
+            .is_some_and(|s| s["pid"].as_u64() == new_pid.map(u64::from))
+    }) && wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
     // top appends its own lines and the launcher its restart line, each in its own process:
     // wait (deadline) until all four are there rather than reading the file once.
     let expected = [
