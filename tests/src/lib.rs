@@ -262,13 +262,23 @@ pub fn stats(dir: &Path, name: ProcessName) -> Option<serde_json::Value> {
     serde_json::from_str(&text).ok()
 }
 
-/// Waits until every module of `expected` reports `expected` as its live list.
+/// Waits until every module of `expected` reports `expected` as its live list, each from its
+/// current life: a restarted module's stats file is its killed life's until the new process
+/// writes its own, and that old list proves nothing.
 pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
     wait_for(timeout, || {
+        let Some(run) = typed(dir) else {
+            return false;
+        };
+        let Ok(rows) = run.processes() else {
+            return false;
+        };
         expected.iter().all(|id| {
-            typed(dir)
-                .and_then(|r| r.stats(ProcessName::Module(*id)).ok())
-                .is_some_and(|s| s.live_nodes == expected)
+            let name = ProcessName::Module(*id);
+            let pid = rows.row(name).and_then(|r| r.pid);
+            run.stats(name)
+                .ok()
+                .is_some_and(|s| Some(s.pid) == pid && s.live_nodes == expected)
         })
     })
 }
