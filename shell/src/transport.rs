@@ -735,11 +735,14 @@ mod tests {
         let guard = prefix("late");
         let node = create_node(&guard.0, "tool").unwrap();
         let mut acks = AckReceiver::open(&node).unwrap();
+        // The waiter says when it has read the ack, so the acker's node lives exactly that long.
+        let (read_tx, read_rx) = std::sync::mpsc::channel::<()>();
         let sender = std::thread::spawn({
             let prefix = guard.0.clone();
             move || {
                 let node = create_node(&prefix, "module").unwrap();
                 let mut acker = Acker::new(node, Origin::Node(0x12));
+                // "Later": the waiter is blocked by then (it is the point of the test).
                 std::thread::sleep(Duration::from_millis(150));
                 let env = Envelope {
                     origin: Origin::Launcher,
@@ -749,8 +752,8 @@ mod tests {
                 };
                 acker.ack(&env, AckOutcome::Done);
                 acker.flush(0);
-                // Kept alive until the waiter has read it.
-                std::thread::sleep(Duration::from_millis(500));
+                // Kept alive until the waiter has read it (or gave up: the sender is gone).
+                let _ = read_rx.recv_timeout(Duration::from_secs(10));
             }
         });
         let started = Instant::now();
@@ -760,6 +763,7 @@ mod tests {
             9,
             started + Duration::from_secs(5),
         );
+        let _ = read_tx.send(());
         assert_eq!(got, Some(AckOutcome::Done));
         assert!(
             started.elapsed() < Duration::from_secs(2),
