@@ -37,6 +37,7 @@ use std::time::{Duration, Instant};
 use launch::rundir::RunDir;
 use serde::Serialize;
 use sim::chaos::{NemesisSize, Rejoin};
+use sim::percentile;
 
 const CKBOT: &str = env!("CARGO_BIN_EXE_ckbot");
 
@@ -53,13 +54,6 @@ fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
         std::thread::sleep(Duration::from_millis(50));
     }
     cond()
-}
-
-fn percentile(v: &[f64], p: f64) -> Option<f64> {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v.get(((v.len() as f64 - 1.0) * p).round() as usize)
-        .copied()
 }
 
 #[derive(Serialize, Default)]

@@ -1248,12 +1248,7 @@ mod tests {
             stop.extend(o.stop_decided_s);
         }
         assert!(failed.is_empty(), "{}", failed.join("\n"));
-        let pct = |v: &mut Vec<f64>, p: f64| {
-            v.sort_by(f64::total_cmp);
-            v.get(((v.len() as f64 - 1.0) * p).round() as usize)
-                .copied()
-                .unwrap_or(f64::NAN)
-        };
+        let pct = |v: &mut Vec<f64>, p: f64| crate::percentile(v, p).unwrap_or(f64::NAN);
         println!(
             "nemesis: {runs} seeds, {faults} faults ({recovered} recovered), {steps} steps checked, 0 violations; restart -> that module stepping p50 {:.2} s p95 {:.2} s ({} restarts); a round's last restart -> every module walking p50 {:.2} s p95 {:.2} s ({} rounds); stop broadcast -> all stopped p50 {:.2} s p95 {:.2} s",
             pct(&mut resumed, 0.5),

@@ -346,11 +346,7 @@ pub fn latency(scenario: &str, trials: usize, seed: u64) -> LatencyResult {
         frames_max = frames_max.max(frames);
     }
     lat.sort_by(f64::total_cmp);
-    let q = |p: f64| {
-        lat.get(((lat.len() as f64 - 1.0) * p).round() as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let q = |p: f64| crate::percentile(&lat, p).unwrap_or(f64::NAN);
     LatencyResult {
         scenario: scenario.into(),
         trials,

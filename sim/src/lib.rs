@@ -705,3 +705,12 @@ impl Sim {
 
 #[cfg(test)]
 mod tests;
+
+/// The nearest-rank `p` quantile of `v` (p50 = 0.5), `None` when `v` is empty: the one way the
+/// experiments, the chaos and nemesis figures and the benches report p50 / p95.
+pub fn percentile(v: &[f64], p: f64) -> Option<f64> {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v.get(((v.len() as f64 - 1.0) * p).round() as usize)
+        .copied()
+}

@@ -167,12 +167,7 @@ fn chaos_schedules_keep_safety_and_liveness() {
         rejoin.extend(o.rejoin_to_resumed_s);
         rejoin_majority += chaos::schedule(seed).rejoin_majority as u32;
     }
-    let pct = |v: &mut Vec<f64>, p: f64| {
-        v.sort_by(f64::total_cmp);
-        v.get(((v.len() as f64 - 1.0) * p).round() as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
+    let pct = |v: &mut Vec<f64>, p: f64| crate::percentile(v, p).unwrap_or(f64::NAN);
     println!(
         "chaos: {runs} schedules, {faults} faults injected, {decisions} decisions and {steps} steps checked, 0 violations, {crc} CRC errors caught; heal->decided p50 {:.2} s p95 {:.2} s; kill->stepping p50 {:.2} s p95 {:.2} s ({} kills); last rejoin restart->resumed p50 {:.2} s p95 {:.2} s ({rejoin_majority} of them the coordinator with a majority)",
         pct(&mut recover, 0.5),
