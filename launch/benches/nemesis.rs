@@ -97,6 +97,12 @@ struct Results {
     round_last_restart_to_walking_p95_s: Option<f64>,
     restarts: usize,
     rounds_with_restarts: usize,
+    /// The anchor: the same seeds' plans on the deterministic simulation, in the same run (the
+    /// same state machines with no process start, no scheduler and no shared memory).
+    sim_restart_to_step_p50_s: Option<f64>,
+    sim_restart_to_step_p95_s: Option<f64>,
+    sim_round_last_restart_to_walking_p50_s: Option<f64>,
+    sim_round_last_restart_to_walking_p95_s: Option<f64>,
     leftovers: Leftovers,
 }
 
@@ -234,6 +240,14 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or("-".into(), |v| format!("{v:.2}"))
 }
 
+/// Live over the simulation's anchor, as `1.14x`.
+fn ratio(live: Option<f64>, anchor: Option<f64>) -> String {
+    match (live, anchor) {
+        (Some(l), Some(a)) if a > 0.0 => format!("{:.2}x", l / a),
+        _ => "-".into(),
+    }
+}
+
 fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         eprintln!(
@@ -295,6 +309,17 @@ fn main() {
     results.restart_to_step_p95_s = percentile(&steps, 0.95);
     results.round_last_restart_to_walking_p50_s = percentile(&rounds, 0.5);
     results.round_last_restart_to_walking_p95_s = percentile(&rounds, 0.95);
+    // The anchor, measured now: the same plans on virtual time.
+    let (mut sim_steps, mut sim_rounds) = (Vec::new(), Vec::new());
+    for s in &results.seeds {
+        let (_, o) = sim::chaos::run_nemesis(s.seed, NemesisSize::default());
+        sim_steps.extend(o.rejoins.iter().filter_map(Rejoin::to_step_s));
+        sim_rounds.extend(o.rounds.iter().filter_map(|r| r.last_restart_to_walking_s));
+    }
+    results.sim_restart_to_step_p50_s = percentile(&sim_steps, 0.5);
+    results.sim_restart_to_step_p95_s = percentile(&sim_steps, 0.95);
+    results.sim_round_last_restart_to_walking_p50_s = percentile(&sim_rounds, 0.5);
+    results.sim_round_last_restart_to_walking_p95_s = percentile(&sim_rounds, 0.95);
     results.faults_injected = results.seeds.iter().map(|s| s.faults_injected).sum();
     results.faults_recovered = results.seeds.iter().map(|s| s.faults_recovered).sum();
     results.violations = results.seeds.iter().map(|s| s.violations.len()).sum();
@@ -307,8 +332,8 @@ fn main() {
          | figure | measured |\n|---|---|\n\
          | faults injected / recovered | {} / {} |\n\
          | violations of the judge (one gait per step, every restart rejoined, all stopped) | {} |\n\
-         | module restart -> that module stepping, p50 / p95 ({} restarts) | {} / {} s sim |\n\
-         | a round's last restart -> every module walking, p50 / p95 ({} rounds) | {} / {} s sim |\n\
+         | module restart -> that module stepping, p50 / p95 ({} restarts) | {} / {} s sim; the same plans on the simulation {} / {} s: {} / {} |\n\
+         | a round's last restart -> every module walking, p50 / p95 ({} rounds) | {} / {} s sim; simulation {} / {} s: {} / {} |\n\
          | files left after a launcher SIGKILL / after the next launch / the next run's own | {} / {} / {} |\n",
         results.seeds.iter().map(|s| s.seed).collect::<Vec<_>>(),
         results.faults_injected,
@@ -317,9 +342,29 @@ fn main() {
         results.restarts,
         fmt(results.restart_to_step_p50_s),
         fmt(results.restart_to_step_p95_s),
+        fmt(results.sim_restart_to_step_p50_s),
+        fmt(results.sim_restart_to_step_p95_s),
+        ratio(
+            results.restart_to_step_p50_s,
+            results.sim_restart_to_step_p50_s
+        ),
+        ratio(
+            results.restart_to_step_p95_s,
+            results.sim_restart_to_step_p95_s
+        ),
         results.rounds_with_restarts,
         fmt(results.round_last_restart_to_walking_p50_s),
         fmt(results.round_last_restart_to_walking_p95_s),
+        fmt(results.sim_round_last_restart_to_walking_p50_s),
+        fmt(results.sim_round_last_restart_to_walking_p95_s),
+        ratio(
+            results.round_last_restart_to_walking_p50_s,
+            results.sim_round_last_restart_to_walking_p50_s,
+        ),
+        ratio(
+            results.round_last_restart_to_walking_p95_s,
+            results.sim_round_last_restart_to_walking_p95_s,
+        ),
         l.after_sigkill,
         l.after_next_launch,
         l.next_run_own,
