@@ -7,13 +7,18 @@ use crate::frame::CanFrame;
 
 /// Formats one log line (without the newline).
 pub fn format_line(unix_us: u64, iface: &str, frame: &CanFrame) -> String {
-    let mut s = format!(
-        "({}.{:06}) {} {:03X}#",
+    format!(
+        "({}.{:06}) {} {}",
         unix_us / 1_000_000,
         unix_us % 1_000_000,
         iface,
-        frame.id()
-    );
+        format_frame(frame)
+    )
+}
+
+/// The frame part of a line, `3A1#08`, as candump and the seed's tables write it.
+pub fn format_frame(frame: &CanFrame) -> String {
+    let mut s = format!("{:03X}#", frame.id());
     for b in frame.data() {
         s.push_str(&format!("{b:02X}"));
     }

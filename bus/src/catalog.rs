@@ -53,31 +53,72 @@ pub mod command_op {
     /// `[op, gait, row, rows, angle lo, angle hi, period lo, period hi]`, the angle in
     /// centidegrees, the loop period in centiseconds (rows spread evenly over it).
     pub const GAIT_KEYFRAME: u8 = 0x14;
+    /// Controller -> its camera: show this LED blink pattern (`0` = dark): `[op, pattern]`.
+    pub const SET_LED: u8 = 0x20;
 }
 
 /// First data byte of a SENSOR frame.
+///
+/// The chapter-4 vote frames (observation, vote vector, state) were IR_RELAY frames until the
+/// self-reassembly relay of seed 5.3 took that class: its report `0x3yy : <byte> <port>` would
+/// have read as an observation whenever the relayed byte was 0x01 (virtual id 1). They are
+/// sensor data (what a module's IR receivers read), so they moved here, ops after POSITION.
 pub mod sensor_op {
     /// Servo position report: `[op, angle lo, angle hi]`, centidegrees, little endian.
     pub const POSITION: u8 = 0x01;
-}
-
-/// First data byte of an IR_RELAY frame.
-pub mod relay_op {
     /// "I saw this byte on my IR receivers": `[op, byte]` (seed 4.4, the shared observation).
-    pub const OBSERVATION: u8 = 0x01;
+    pub const OBSERVATION: u8 = 0x02;
     /// Two-thirds mode, second round: "these modules vote `command` as I hold the votes":
     /// `[op, command, chunk, 5 bytes bitmap]`, bit `i` of chunk `k` = virtual id
     /// `40 k + i + 1` (in the sender's live view). A module sends one when its count first
     /// shows more than two thirds for a command (or stops showing it), ceil(n / 40) frames.
-    pub const VOTE_VECTOR: u8 = 0x02;
+    pub const VOTE_VECTOR: u8 = 0x03;
     /// Virtual ids one VOTE_VECTOR frame carries (8 bytes - op, command, chunk).
     pub const VECTOR_IDS_PER_FRAME: usize = 40;
     /// State transfer on rejoin: "my decision is `command`, the last Go step I know is
     /// `step`": `[op, command]` or `[op, command, step lo, step hi]`. A decided module sends
     /// one in answer to a peer's boot-up heartbeat, so a restarted or re-plugged module
     /// learns what the swarm does even when the boards went quiet long ago.
-    pub const STATE: u8 = 0x03;
+    pub const STATE: u8 = 0x04;
+    /// Smart camera (seed 5.3, "from camera: distances and angles to other clusters"): a
+    /// decoded LED pattern seen: `[op, pattern, dist lo, dist hi, bearing lo, bearing hi,
+    /// pixels lo, pixels hi]`: distance in millimetres from the calibration curve
+    /// ([`DISTANCE_FAR`] when the blob is smaller than the curve's branch reaches), bearing in
+    /// centidegrees (left positive), the blob's mean pixel count.
+    pub const SIGHTING: u8 = 0x10;
+    /// Accelerometer (in the camera box): `[op, pitch lo, pitch hi, roll lo, roll hi]`,
+    /// centidegrees.
+    pub const ATTITUDE: u8 = 0x11;
+    /// The camera's "Leg is close enough for docking" (table 5.1): `[op, pattern]`.
+    pub const CLOSE_ENOUGH: u8 = 0x12;
+    /// A tracked pattern was not seen for `lost_after_frames` frames: `[op, pattern]`.
+    pub const LOST: u8 = 0x13;
+    /// A sighting's distance when the blob is too small for the calibration branch.
+    pub const DISTANCE_FAR: u16 = 0xFFFF;
 }
+
+/// The self-reassembly IR <-> CAN relay of seed 5.3 (tables 5.1-5.3), class IR_RELAY
+/// (`0x3yy`, yy = the end module's node id). A one-byte frame is the controller's command to
+/// end module yy: [`relay_code::BLINK_VIRTUAL_ID`], a set-virtual-id code, or a gait code
+/// (0x0B..=0xFF) that the end module blinks on all seven ports. A two-byte frame
+/// `[byte, port]` is end module yy's report "I received `byte` through my port `port`"
+/// (`3B2#0403`: 0x04, an end module, through port 3). Length alone tells them apart.
+pub mod relay_code {
+    /// "Blink your virtual id on all ports" (`0x3yy : 0x08`).
+    pub const BLINK_VIRTUAL_ID: u8 = 0x08;
+    /// "Set your virtual id to 1" (`0x09`).
+    pub const SET_VIRTUAL_ID_1: u8 = 0x09;
+    /// "Set your virtual id to 4" (`0x0A`).
+    pub const SET_VIRTUAL_ID_4: u8 = 0x0A;
+    /// The first gait code (seed: `0x0B` to `0xFF`).
+    pub const FIRST_GAIT: u8 = 0x0B;
+    /// The virtual id every end module blinks: "I'm an End Module" (table 5.1).
+    pub const END_MODULE_VID: u8 = 0x04;
+}
+
+/// The smart camera's node id on its cluster's segment (the seed names cameras TC, LC, RC;
+/// 0x0C is no module's id in any scenario).
+pub const CAMERA_NODE: NodeId = 0x0C;
 
 /// First data byte of an NMT-class frame.
 pub mod nmt_op {
@@ -93,6 +134,10 @@ pub mod nmt_op {
     /// column: `[op, epoch]`. (A restarted controller may reuse an epoch number, so the epoch
     /// alone cannot say a discovery is new.)
     pub const DISCOVERY_BEGIN: u8 = 0x04;
+    /// The SAE controller's gait clock: every module of the cluster plays row `step` of its
+    /// column of SAE gait `code` now: `[op, code, step lo, step hi]` (seed 5.3: "to all
+    /// modules: position commands for local cluster gait control").
+    pub const SAE_STEP: u8 = 0x05;
 }
 
 /// The submodule controller's node id on its cluster's segment. 0 is no module's id (the
@@ -206,7 +251,7 @@ pub mod timing {
     /// One gait step (one row of a gait table) lasts this long. The seed gives no step time;
     /// 300 ms makes the 6-row walk a 1.8 s cycle, within what the servo rate allows.
     pub const GAIT_STEP_US: u64 = 300_000;
-    /// A module that boots collects the decided peers' [`super::relay_op::STATE`] answers to
+    /// A module that boots collects the decided peers' [`super::sensor_op::STATE`] answers to
     /// its boot-up heartbeat for this long, then adopts the state they agree on (if its own
     /// count names no winner by then). One heartbeat period and a margin: by then it has
     /// heard every live peer's heartbeat, so it knows the coordinator and the swarm's size
@@ -310,6 +355,43 @@ pub enum Message {
     GaitStop { controller: NodeId },
     /// A discovery begins: every module forgets its sightings and gait column.
     DiscoveryBegin { controller: NodeId, epoch: u8 },
+    /// SAE gait clock: every module of the cluster plays row `step` of SAE gait `code`.
+    SaeStep {
+        controller: NodeId,
+        code: u8,
+        step: u16,
+    },
+    /// Controller -> end module `end_module`: blink the virtual id, set it, or relay the gait
+    /// `code` on all IR ports (`0x3yy : code`, code >= 0x08).
+    RelayCommand { end_module: NodeId, code: u8 },
+    /// End module `end_module` -> its controller: "I received `byte` through my port `port`"
+    /// (`0x3yy : byte port`, port 1..=7).
+    RelayReport {
+        end_module: NodeId,
+        byte: u8,
+        port: u8,
+    },
+    /// Controller -> camera `camera`: show LED pattern `pattern` (0 = dark).
+    SetLed { camera: NodeId, pattern: u8 },
+    /// Camera `camera` sees LED pattern `pattern` at `distance_mm` (or
+    /// [`sensor_op::DISTANCE_FAR`]), bearing `bearing_cdeg` (left positive), `pixels` large.
+    Sighting {
+        camera: NodeId,
+        pattern: u8,
+        distance_mm: u16,
+        bearing_cdeg: i16,
+        pixels: u16,
+    },
+    /// The accelerometer in camera box `camera` reads this pitch and roll.
+    Attitude {
+        camera: NodeId,
+        pitch_cdeg: i16,
+        roll_cdeg: i16,
+    },
+    /// Camera `camera`: the cluster showing `pattern` is close enough for docking.
+    CloseEnough { camera: NodeId, pattern: u8 },
+    /// Camera `camera` lost the cluster showing `pattern`.
+    Lost { camera: NodeId, pattern: u8 },
 }
 
 fn frame(id: u16, data: &[u8]) -> CanFrame {
@@ -345,10 +427,9 @@ impl Message {
                 let [lo, hi] = centideg.to_le_bytes();
                 frame(class::SENSOR | node as u16, &[sensor_op::POSITION, lo, hi])
             }
-            Message::Observation { node, byte } => frame(
-                class::IR_RELAY | node as u16,
-                &[relay_op::OBSERVATION, byte],
-            ),
+            Message::Observation { node, byte } => {
+                frame(class::SENSOR | node as u16, &[sensor_op::OBSERVATION, byte])
+            }
             Message::VoteVector {
                 node,
                 command,
@@ -357,9 +438,9 @@ impl Message {
             } => {
                 let b = bits.to_le_bytes();
                 frame(
-                    class::IR_RELAY | node as u16,
+                    class::SENSOR | node as u16,
                     &[
-                        relay_op::VOTE_VECTOR,
+                        sensor_op::VOTE_VECTOR,
                         command,
                         chunk,
                         b[0],
@@ -375,12 +456,12 @@ impl Message {
                 command,
                 step,
             } => match step {
-                None => frame(class::IR_RELAY | node as u16, &[relay_op::STATE, command]),
+                None => frame(class::SENSOR | node as u16, &[sensor_op::STATE, command]),
                 Some(step) => {
                     let [lo, hi] = step.to_le_bytes();
                     frame(
-                        class::IR_RELAY | node as u16,
-                        &[relay_op::STATE, command, lo, hi],
+                        class::SENSOR | node as u16,
+                        &[sensor_op::STATE, command, lo, hi],
                     )
                 }
             },
@@ -465,6 +546,63 @@ impl Message {
                 class::NMT | controller as u16,
                 &[nmt_op::DISCOVERY_BEGIN, epoch],
             ),
+            Message::SaeStep {
+                controller,
+                code,
+                step,
+            } => {
+                let [lo, hi] = step.to_le_bytes();
+                frame(
+                    class::NMT | controller as u16,
+                    &[nmt_op::SAE_STEP, code, lo, hi],
+                )
+            }
+            Message::RelayCommand { end_module, code } => {
+                frame(class::IR_RELAY | end_module as u16, &[code])
+            }
+            Message::RelayReport {
+                end_module,
+                byte,
+                port,
+            } => frame(class::IR_RELAY | end_module as u16, &[byte, port]),
+            Message::SetLed { camera, pattern } => frame(
+                class::COMMAND | camera as u16,
+                &[command_op::SET_LED, pattern],
+            ),
+            Message::Sighting {
+                camera,
+                pattern,
+                distance_mm,
+                bearing_cdeg,
+                pixels,
+            } => {
+                let [d0, d1] = distance_mm.to_le_bytes();
+                let [b0, b1] = bearing_cdeg.to_le_bytes();
+                let [p0, p1] = pixels.to_le_bytes();
+                frame(
+                    class::SENSOR | camera as u16,
+                    &[sensor_op::SIGHTING, pattern, d0, d1, b0, b1, p0, p1],
+                )
+            }
+            Message::Attitude {
+                camera,
+                pitch_cdeg,
+                roll_cdeg,
+            } => {
+                let [p0, p1] = pitch_cdeg.to_le_bytes();
+                let [r0, r1] = roll_cdeg.to_le_bytes();
+                frame(
+                    class::SENSOR | camera as u16,
+                    &[sensor_op::ATTITUDE, p0, p1, r0, r1],
+                )
+            }
+            Message::CloseEnough { camera, pattern } => frame(
+                class::SENSOR | camera as u16,
+                &[sensor_op::CLOSE_ENOUGH, pattern],
+            ),
+            Message::Lost { camera, pattern } => {
+                frame(class::SENSOR | camera as u16, &[sensor_op::LOST, pattern])
+            }
         }
     }
 
@@ -497,14 +635,14 @@ impl Message {
                 node,
                 centideg: angle(id, data)?,
             }),
-            (class::IR_RELAY, Some(&relay_op::OBSERVATION)) => match data {
+            (class::SENSOR, Some(&sensor_op::OBSERVATION)) => match data {
                 [_, byte] => Ok(Message::Observation { node, byte: *byte }),
                 _ => Err(CatalogError::BadPayload {
                     id,
                     why: "observation is [op, byte]",
                 }),
             },
-            (class::IR_RELAY, Some(&relay_op::VOTE_VECTOR)) => match data {
+            (class::SENSOR, Some(&sensor_op::VOTE_VECTOR)) => match data {
                 [_, command, chunk, b0, b1, b2, b3, b4] => Ok(Message::VoteVector {
                     node,
                     command: *command,
@@ -516,7 +654,7 @@ impl Message {
                     why: "vote vector is [op, command, chunk, 5 bitmap bytes]",
                 }),
             },
-            (class::IR_RELAY, Some(&relay_op::STATE)) => match data {
+            (class::SENSOR, Some(&sensor_op::STATE)) => match data {
                 [_, command] => Ok(Message::State {
                     node,
                     command: *command,
@@ -611,6 +749,71 @@ impl Message {
                     id,
                     "keyframe is [op, gait, row < rows, rows, angle, period] (i16/u16 LE)",
                 )),
+            },
+            (class::NMT, Some(&nmt_op::SAE_STEP)) => match data {
+                [_, code, lo, hi] => Ok(Message::SaeStep {
+                    controller: node,
+                    code: *code,
+                    step: u16::from_le_bytes([*lo, *hi]),
+                }),
+                _ => Err(bad(id, "sae step is [op, code, step lo, step hi]")),
+            },
+            (class::IR_RELAY, _) => match data {
+                [code] if *code >= relay_code::BLINK_VIRTUAL_ID => Ok(Message::RelayCommand {
+                    end_module: node,
+                    code: *code,
+                }),
+                [byte, port] if (1..=7).contains(port) => Ok(Message::RelayReport {
+                    end_module: node,
+                    byte: *byte,
+                    port: *port,
+                }),
+                _ => Err(bad(
+                    id,
+                    "relay is [code >= 0x08] (a command) or [byte, port 1..=7] (a report)",
+                )),
+            },
+            (class::COMMAND, Some(&command_op::SET_LED)) => match data {
+                [_, pattern] => Ok(Message::SetLed {
+                    camera: node,
+                    pattern: *pattern,
+                }),
+                _ => Err(bad(id, "set led is [op, pattern]")),
+            },
+            (class::SENSOR, Some(&sensor_op::SIGHTING)) => match data {
+                [_, pattern, d0, d1, b0, b1, p0, p1] => Ok(Message::Sighting {
+                    camera: node,
+                    pattern: *pattern,
+                    distance_mm: u16::from_le_bytes([*d0, *d1]),
+                    bearing_cdeg: i16::from_le_bytes([*b0, *b1]),
+                    pixels: u16::from_le_bytes([*p0, *p1]),
+                }),
+                _ => Err(bad(
+                    id,
+                    "sighting is [op, pattern, distance mm, bearing cdeg, pixels] (LE)",
+                )),
+            },
+            (class::SENSOR, Some(&sensor_op::ATTITUDE)) => match data {
+                [_, p0, p1, r0, r1] => Ok(Message::Attitude {
+                    camera: node,
+                    pitch_cdeg: i16::from_le_bytes([*p0, *p1]),
+                    roll_cdeg: i16::from_le_bytes([*r0, *r1]),
+                }),
+                _ => Err(bad(id, "attitude is [op, pitch cdeg, roll cdeg] (i16 LE)")),
+            },
+            (class::SENSOR, Some(&sensor_op::CLOSE_ENOUGH)) => match data {
+                [_, pattern] => Ok(Message::CloseEnough {
+                    camera: node,
+                    pattern: *pattern,
+                }),
+                _ => Err(bad(id, "close enough is [op, pattern]")),
+            },
+            (class::SENSOR, Some(&sensor_op::LOST)) => match data {
+                [_, pattern] => Ok(Message::Lost {
+                    camera: node,
+                    pattern: *pattern,
+                }),
+                _ => Err(bad(id, "lost is [op, pattern]")),
             },
             (class::NEIGHBOUR, _) => match data {
                 [epoch, s @ ..] if s.len() == 7 => {
@@ -758,6 +961,44 @@ mod tests {
                 command: ir_command::STOP,
                 step: None,
             },
+            Message::SaeStep {
+                controller: CONTROLLER_NODE,
+                code: crate::sae::gait::STAND_UP,
+                step: 7,
+            },
+            Message::RelayCommand {
+                end_module: 0xA1,
+                code: relay_code::BLINK_VIRTUAL_ID,
+            },
+            Message::RelayReport {
+                end_module: 0xB2,
+                byte: relay_code::END_MODULE_VID,
+                port: 3,
+            },
+            Message::SetLed {
+                camera: CAMERA_NODE,
+                pattern: crate::sae::led::TORSO,
+            },
+            Message::Sighting {
+                camera: CAMERA_NODE,
+                pattern: crate::sae::led::LEFT,
+                distance_mm: 612,
+                bearing_cdeg: -2150,
+                pixels: 480,
+            },
+            Message::Attitude {
+                camera: CAMERA_NODE,
+                pitch_cdeg: 9000,
+                roll_cdeg: -4510,
+            },
+            Message::CloseEnough {
+                camera: CAMERA_NODE,
+                pattern: crate::sae::led::RIGHT,
+            },
+            Message::Lost {
+                camera: CAMERA_NODE,
+                pattern: crate::sae::led::TORSO_HALF,
+            },
         ] {
             assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
         }
@@ -797,6 +1038,42 @@ mod tests {
             if let Ok(m) = Message::from_frame(&f) {
                 proptest::prop_assert_eq!(Message::from_frame(&m.to_frame()), Ok(m));
             }
+        }
+    }
+
+    #[test]
+    fn relay_frames_read_like_the_seeds_tables() {
+        // Table 5.1: "0x3A1 : 0x08", blink your virtual id on all ports.
+        let blink = Message::RelayCommand {
+            end_module: 0xA1,
+            code: relay_code::BLINK_VIRTUAL_ID,
+        }
+        .to_frame();
+        assert_eq!(crate::candump::format_frame(&blink), "3A1#08");
+        // "I received 0x04 through my port 3", the seed's two-byte report.
+        let report = Message::RelayReport {
+            end_module: 0xB2,
+            byte: relay_code::END_MODULE_VID,
+            port: 3,
+        }
+        .to_frame();
+        assert_eq!(crate::candump::format_frame(&report), "3B2#0403");
+        // A report of virtual id 1 no longer reads as a chapter-4 observation.
+        let vid1 = CanFrame::new(0x3B2, &[0x01, 0x03]).unwrap();
+        assert!(matches!(
+            Message::from_frame(&vid1),
+            Ok(Message::RelayReport { byte: 0x01, .. })
+        ));
+        let obs = Message::Observation {
+            node: 0xB2,
+            byte: 0x03,
+        }
+        .to_frame();
+        assert_eq!(class_of(obs.id()), class::SENSOR);
+        // Codes below 0x08 are no command; port 0 or 8 is no report.
+        for bad in [&[0x07u8][..], &[0x04, 0], &[0x04, 8], &[], &[1, 2, 3]] {
+            let f = CanFrame::new(0x3A1, bad).unwrap();
+            assert!(Message::from_frame(&f).is_err(), "{bad:?}");
         }
     }
 

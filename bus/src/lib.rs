@@ -15,6 +15,8 @@
 //!   (the bus recordings and the logs write through it).
 //! * [`stats`]: the per-process counters file of the run folder.
 //! * [`rng`]: the seeded generator of every random choice.
+//! * [`sae`]: self-reassembly's shared values: the one parameter set, the calibration curve,
+//!   camera frames, LED patterns and gait codes.
 //!
 //! Everything here is plain data and sans-IO state machines: no IPC, no clock (but for the file
 //! writes of [`logfmt`] and [`appender`] and the stats file). The iceoryx2
@@ -30,6 +32,7 @@ pub mod logfmt;
 pub mod membership;
 pub mod names;
 pub mod rng;
+pub mod sae;
 pub mod stats;
 pub mod time;
 pub mod wire;

@@ -212,7 +212,7 @@ pub const ANSWERS_PER_VECTOR: u8 = 3;
 
 /// One module's second-round vote vector: the command and the bitmap of the modules it holds
 /// as voting it, by virtual id in its own view, in chunks of
-/// [`bus::catalog::relay_op::VECTOR_IDS_PER_FRAME`] ids (one CAN frame each).
+/// [`bus::catalog::sensor_op::VECTOR_IDS_PER_FRAME`] ids (one CAN frame each).
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Vector {
     pub command: u8,
@@ -220,7 +220,7 @@ pub struct Vector {
 }
 
 impl Vector {
-    const PER: usize = bus::catalog::relay_op::VECTOR_IDS_PER_FRAME;
+    const PER: usize = bus::catalog::sensor_op::VECTOR_IDS_PER_FRAME;
 
     /// The vector of `command` with `supporters[i]` for virtual id `i + 1`.
     pub fn of(command: u8, supporters: &[bool]) -> Vector {

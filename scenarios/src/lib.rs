@@ -1197,6 +1197,7 @@ impl Scenario {
             jammer: self.jammer.clone(),
             ir: self.ir.clone(),
             pose: self.pose.clone(),
+            sae: None,
         }
     }
 

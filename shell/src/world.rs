@@ -140,6 +140,8 @@ impl Shell for WorldShell {
                         tx.notify()?;
                     }
                 }
+                // Camera frames reach the camera processes (the camera shell's channel).
+                WorldOutput::Frame { .. } => {}
                 WorldOutput::Reconfigured(rec) => match &rec.error {
                     None => tracing::info!(
                         sim_s = rec.sim_s,

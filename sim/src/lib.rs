@@ -594,7 +594,7 @@ impl Sim {
                         self.step_module(to, Input::Power(on));
                     }
                 }
-                WorldOutput::Reconfigured(_) => {}
+                WorldOutput::Reconfigured(_) | WorldOutput::Frame { .. } => {}
             }
         }
         self.world_out = out;

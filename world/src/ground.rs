@@ -149,6 +149,9 @@ pub struct WorldSetup {
     pub jammer: Option<JammerSpec>,
     pub ir: IrParams,
     pub pose: Pose,
+    /// The self-reassembly floor: clusters, cameras, faces (chapter 5 scenarios only).
+    #[serde(default)]
+    pub sae: Option<crate::sae::SaeSetup>,
 }
 
 impl WorldSetup {
@@ -168,6 +171,7 @@ impl WorldSetup {
             jammer: None,
             ir: IrParams::default(),
             pose: Pose::default(),
+            sae: None,
         }
     }
 }

@@ -19,6 +19,7 @@
 pub mod floor;
 pub mod ground;
 pub mod placement;
+pub mod sae;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -94,6 +95,11 @@ pub enum WorldOutput {
     Power { to: NodeId, on: bool },
     /// A reconfiguration was carried out or refused (kept in [`World::reconfigurations`]).
     Reconfigured(ReconfigureRecord),
+    /// A camera frame for the camera of cluster `cluster` (SAE worlds).
+    Frame {
+        cluster: u8,
+        frame: bus::sae::CameraFrame,
+    },
 }
 
 /// One reconfiguration the world was asked for, for logs and stats.
@@ -136,6 +142,8 @@ pub struct World {
     /// Where a reconfiguration finds its shapes by name (robots only).
     library: Option<Arc<recognition::Library>>,
     reconfigurations: Vec<ReconfigureRecord>,
+    /// The self-reassembly floor (SAE worlds only).
+    sae: Option<sae::Clusters>,
 }
 
 /// Inputs of the world state machine.
@@ -163,6 +171,12 @@ pub enum WorldInput {
     Fault(bus::FaultCmd),
     /// Re-plug the robot into the library configuration of this ConfigName.
     Reconfigure(String),
+    /// The camera of cluster `cluster` drives its LED with `pattern` (0 = dark).
+    Led { cluster: u8, pattern: u8 },
+    /// The kick of chapter 5, strength in percent (100 = the default throw).
+    Kick { strength_pct: u32 },
+    /// A fault of the SAE floor.
+    Sae(sae::SaeFault),
 }
 
 /// The face ports a two-face link port spans.
@@ -196,6 +210,7 @@ impl World {
             seed: 0,
             library: None,
             reconfigurations: Vec::new(),
+            sae: None,
         };
         w.set_links(links);
         w
@@ -226,7 +241,15 @@ impl World {
         w.seed = setup.seed;
         w.shape.name = setup.name.clone();
         w.shape.node_ids = setup.node_ids.clone();
+        if let Some(sae) = &setup.sae {
+            w.sae = Some(sae::Clusters::new(sae, setup.seed));
+        }
         w
+    }
+
+    /// The self-reassembly floor, read-only (SAE worlds).
+    pub fn sae(&self) -> Option<&sae::Clusters> {
+        self.sae.as_ref()
     }
 
     /// Gives the world the configuration library a reconfiguration takes its shapes from
@@ -370,6 +393,21 @@ impl World {
                 }
             }
             WorldInput::Timer => {}
+            WorldInput::Led { cluster, pattern } => {
+                if let Some(c) = &mut self.sae {
+                    c.set_led(now, cluster, pattern);
+                }
+            }
+            WorldInput::Kick { strength_pct } => {
+                if let Some(c) = &mut self.sae {
+                    c.kick(now, strength_pct as f64 / 100.0);
+                }
+            }
+            WorldInput::Sae(fault) => {
+                if let Some(c) = &mut self.sae {
+                    c.fault(now, fault);
+                }
+            }
             WorldInput::Fault(f) => {
                 if let Some(floor) = &mut self.floor {
                     match f {

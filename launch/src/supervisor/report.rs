@@ -393,20 +393,18 @@ impl Supervisor {
                 .chain(decided.values())
                 .cloned()
                 .fold(*t, f64::max);
-            let can_frames = bus_log.iter().filter(|(at, id)| {
-                *at >= *t - 1e-6
-                    && *at <= done + 1e-6
-                    && matches!(
-                        bus::catalog::class_of(*id),
-                        bus::catalog::class::IR_RELAY | bus::catalog::class::NMT
-                    )
-            });
             let (mut votes, mut gos) = (0u64, 0u64);
-            for (_, id) in can_frames {
-                if bus::catalog::class_of(*id) == bus::catalog::class::NMT {
-                    gos += 1;
-                } else {
-                    votes += 1;
+            for (at, frame) in &bus_log {
+                if *at < *t - 1e-6 || *at > done + 1e-6 {
+                    continue;
+                }
+                match bus::catalog::Message::from_frame(frame) {
+                    Ok(bus::catalog::Message::Go { .. }) => gos += 1,
+                    Ok(
+                        bus::catalog::Message::Observation { .. }
+                        | bus::catalog::Message::VoteVector { .. },
+                    ) => votes += 1,
+                    _ => {}
                 }
             }
             out.push(crate::summary::Decision {
@@ -424,8 +422,8 @@ impl Supervisor {
         out
     }
 
-    /// (sim seconds, CAN id) of every frame the wires recorded.
-    fn bus_frames(&self) -> Vec<(f64, u16)> {
+    /// (sim seconds, frame) of every frame the wires recorded.
+    fn bus_frames(&self) -> Vec<(f64, bus::CanFrame)> {
         let mut frames = Vec::new();
         let Ok(dir) = std::fs::read_dir(self.run_dir().join("bus")) else {
             return frames;
@@ -437,7 +435,7 @@ impl Supervisor {
             for line in text.lines() {
                 if let Ok((unix_us, _, frame)) = bus::candump::parse_line(line) {
                     let sim_s = unix_us.saturating_sub(self.clock.epoch_unix_us) as f64 / 1e6;
-                    frames.push((sim_s, frame.id()));
+                    frames.push((sim_s, frame));
                 }
             }
         }
