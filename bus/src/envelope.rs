@@ -84,6 +84,10 @@ pub enum Body {
         seq: u32,
         outcome: AckOutcome,
     },
+    /// Launcher or `ckbot chaos` -> world: the kick of chapter 5, strength in percent.
+    Kick { strength_pct: u32 },
+    /// Launcher or `ckbot chaos` -> world: a fault of the self-reassembly floor.
+    SaeFault(crate::sae::SaeFault),
 }
 
 /// What came of one control sample, as its receiver acknowledges it.

@@ -218,6 +218,17 @@ pub mod gait {
     }
 }
 
+/// A fault of the SAE floor, carried out by the world (healed by `heal`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SaeFault {
+    /// Camera `c`'s lens is covered: its frames show no blob.
+    CameraBlind(u8),
+    /// Cluster `c`'s LED is dead: it never lights.
+    LedDead(u8),
+    /// Every dock of cluster `c` comes apart (a person pulls it off).
+    Undock(u8),
+}
+
 /// One lit blob a camera frame shows.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Blob {

@@ -317,6 +317,9 @@ pub struct Scenario {
     pub robot: Option<Robot>,
     /// Where the robot's modules sit (node ids per row, links) for the seed it was placed with.
     pub placement: Option<Placement>,
+    /// Self-reassembly (chapter 5): the clusters, each on its own CAN segment with a
+    /// controller and a camera, and the SAE parameter set.
+    pub sae: Option<world::sae::SaeSetup>,
 }
 
 /// When the launcher restarts a process that ended (Erlang/OTP's restart types).
@@ -442,6 +445,28 @@ struct RawScenario {
     vote: Option<RawVote>,
     gaits: Option<Spanned<String>>,
     supervisor: Option<Spanned<Supervision>>,
+    /// Self-reassembly clusters (chapter 5), instead of `modules` and `links`.
+    #[serde(default)]
+    cluster: Vec<Spanned<RawCluster>>,
+    /// Overrides of the SAE parameter set ([`bus::sae::SaeParams`], by field name).
+    sae: Option<Spanned<bus::sae::SaeParams>>,
+    /// The clusters start docked together and standing (else apart, as placed).
+    assembled: Option<bool>,
+}
+
+/// One SAE cluster: `role`, its four modules (module 1 at the back .. module 4, the end module,
+/// at the front), where it lies.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCluster {
+    role: String,
+    modules: Vec<i64>,
+    /// `[x, y, heading_deg]` on the floor, metres and degrees.
+    #[serde(default)]
+    pose: [f64; 3],
+    /// Resting roll: 0 camera up, +-90 on a side, 180 on its back.
+    #[serde(default)]
+    roll: f64,
 }
 
 #[derive(Deserialize)]
@@ -584,7 +609,10 @@ impl Scenario {
         })?;
         let mut modules = Vec::new();
         let mut ids = BTreeSet::new();
+        let mut links = Vec::new();
+        let sae = sae_clusters(&raw, &err, &mut modules, &mut ids, &mut links)?;
         match (&raw.modules, &raw.robot) {
+            _ if sae.is_some() => {}
             (Some(_), Some(r)) => {
                 return Err(err(
                     r.span().start,
@@ -659,7 +687,6 @@ impl Scenario {
             });
         }
         let mut used_ports: BTreeMap<(u8, u8), usize> = BTreeMap::new();
-        let mut links = Vec::new();
         for l in &raw.links {
             let at = l.span().start;
             let end = |(node, port): (i64, i64)| -> Result<(u8, u8), ScenarioError> {
@@ -961,6 +988,7 @@ impl Scenario {
             timeline,
             robot,
             placement: None,
+            sae,
         }
         .placed(DEFAULT_SEED))
     }
@@ -1010,6 +1038,7 @@ impl Scenario {
             supervisor: Supervision::default(),
             robot: None,
             placement: None,
+            sae: None,
         }
     }
 
@@ -1197,7 +1226,7 @@ impl Scenario {
             jammer: self.jammer.clone(),
             ir: self.ir.clone(),
             pose: self.pose.clone(),
-            sae: None,
+            sae: self.sae.clone(),
         }
     }
 
@@ -1442,6 +1471,143 @@ fn parse_command(name: Option<&&str>) -> Result<u8, String> {
 }
 
 /// Parses `ACTION[:ARG...]` (the part after `T:`).
+/// The modules, chain links and SAE setup of a scenario's `[[cluster]]` tables (none: `None`).
+/// Each cluster is one CAN segment (its index), its modules labelled as the seed's fig 5.4
+/// (T1-T4, L1-L4, R1-R4), port 7 of module i touching port 1 of module i + 1.
+fn sae_clusters(
+    raw: &RawScenario,
+    err: &dyn Fn(usize, String) -> ScenarioError,
+    modules: &mut Vec<ModuleSpec>,
+    ids: &mut BTreeSet<u8>,
+    links: &mut Vec<Link>,
+) -> Result<Option<world::sae::SaeSetup>, ScenarioError> {
+    if raw.cluster.is_empty() {
+        if let Some(s) = &raw.sae {
+            return Err(err(
+                s.span().start,
+                "[sae] parameters need [[cluster]] tables".into(),
+            ));
+        }
+        return Ok(None);
+    }
+    let first = raw.cluster[0].span().start;
+    if let Some(m) = &raw.modules {
+        return Err(err(
+            m.span().start,
+            "a self-reassembly scenario places its modules by [[cluster]] tables, not `modules`"
+                .into(),
+        ));
+    }
+    if let Some(r) = &raw.robot {
+        return Err(err(
+            r.span().start,
+            "a scenario has either [[cluster]] tables or a [robot], not both".into(),
+        ));
+    }
+    if let Some(l) = raw.links.first() {
+        return Err(err(
+            l.span().start,
+            "links inside a cluster are its chain; remove `links`".into(),
+        ));
+    }
+    let params = raw
+        .sae
+        .as_ref()
+        .map(|s| s.get_ref().clone())
+        .unwrap_or_default();
+    if let Err(m) = params.validate() {
+        let at = raw.sae.as_ref().map(|s| s.span().start).unwrap_or(first);
+        return Err(err(at, m));
+    }
+    let mut clusters = Vec::new();
+    let mut roles = BTreeSet::new();
+    for (index, c) in raw.cluster.iter().enumerate() {
+        let at = c.span().start;
+        let c = c.get_ref();
+        let role: bus::sae::Role = c.role.parse().map_err(|m| err(at, m))?;
+        if !roles.insert(role) {
+            return Err(err(at, format!("role {} appears twice", role.name())));
+        }
+        // The cluster's index is its segment and picks its LED pattern: torso 0, left 1, right 2.
+        if bus::sae::Role::of_index(index as u8) != Some(role) {
+            return Err(err(
+                at,
+                format!(
+                    "[[cluster]] {} is cluster {index}: clusters are listed torso, left, right",
+                    role.name()
+                ),
+            ));
+        }
+        let [x, y, heading] = c.pose;
+        finite(
+            &format!("[[cluster]] {}", role.name()),
+            &[
+                ("pose", x),
+                ("pose", y),
+                ("pose", heading),
+                ("roll", c.roll),
+            ],
+        )
+        .map_err(|m| err(at, m))?;
+        let Ok(chain) = <[i64; 4]>::try_from(c.modules.as_slice()) else {
+            return Err(err(
+                at,
+                format!(
+                    "cluster {} needs exactly four modules (module 1 .. module 4, the end module), not {}",
+                    role.name(),
+                    c.modules.len()
+                ),
+            ));
+        };
+        let mut nodes = [0u8; 4];
+        for (i, id) in chain.iter().enumerate() {
+            let id = u8::try_from(*id)
+                .ok()
+                .filter(|n| {
+                    *n != bus::catalog::CONTROLLER_NODE && *n != bus::catalog::CAMERA_NODE
+                })
+                .ok_or_else(|| {
+                    err(
+                        at,
+                        format!(
+                            "module id {id:#x} is not a one-byte node id other than the controller's 0x00 and the camera's {:#04x}",
+                            bus::catalog::CAMERA_NODE
+                        ),
+                    )
+                })?;
+            if !ids.insert(id) {
+                return Err(err(at, format!("module id {id:#04x} appears twice")));
+            }
+            nodes[i] = id;
+            modules.push(ModuleSpec {
+                id,
+                label: Some(format!("{}{}", role.letter(), i + 1)),
+                segment: index as u8,
+                body: ModuleBody::default(),
+            });
+        }
+        links.extend(nodes.windows(2).map(|w| Link {
+            a: (w[0], 7),
+            b: (w[1], 1),
+        }));
+        clusters.push(world::sae::ClusterSetup {
+            index: index as u8,
+            role,
+            modules: nodes,
+            x,
+            y,
+            heading_deg: heading,
+            roll_deg: c.roll,
+            pitch_deg: 0.0,
+        });
+    }
+    Ok(Some(world::sae::SaeSetup {
+        params,
+        clusters,
+        assembled: raw.assembled.unwrap_or(false),
+    }))
+}
+
 pub fn parse_action(text: &str) -> Result<Action, String> {
     let tokens: Vec<&str> = text.split(':').collect();
     let (name, rest) = tokens.split_first().ok_or("empty action")?;

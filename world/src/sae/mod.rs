@@ -19,6 +19,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use bus::sae::SaeFault;
 use bus::sae::{CameraFrame, Role, SaeParams};
 use bus::{NodeId, SimTime};
 
@@ -49,17 +50,6 @@ pub struct SaeSetup {
     /// 3 of T4, right leg on port 5), the robot standing (the cluster poses of the legs are
     /// then derived from the torso's).
     pub assembled: bool,
-}
-
-/// A fault of the SAE floor (healed by `heal`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum SaeFault {
-    /// Camera `c`'s lens is covered: its frames show no blob.
-    CameraBlind(u8),
-    /// Cluster `c`'s LED is dead: it never lights.
-    LedDead(u8),
-    /// Every dock of cluster `c` comes apart (a person pulls it off).
-    Undock(u8),
 }
 
 /// One dock (two magnet faces together).
