@@ -56,8 +56,12 @@ impl SimConfig {
 
 #[derive(Clone, Debug)]
 enum Pending {
-    /// A frame the wire delivers to every live module but its sender.
-    Can { from: Origin, frame: CanFrame },
+    /// A frame segment `segment`'s wire delivers to every live node on it but its sender.
+    Can {
+        segment: u8,
+        from: Origin,
+        frame: CanFrame,
+    },
     /// An IR byte arriving on a module's port.
     Ir { to: NodeId, frame: IrFrame },
     /// Something for the world (user commands, scheduled by the timeline).
@@ -75,6 +79,15 @@ pub struct Traffic {
     pub heartbeats: u64,
     /// Second-round vote vectors (two-thirds mode).
     pub vectors: u64,
+}
+
+/// One self-reassembly cluster's processes other than its modules.
+pub struct Cluster {
+    pub controller: submodule_actor::SaeController,
+    /// What a restart boots it from.
+    pub config: submodule_actor::SaeConfig,
+    /// The controller's process runs.
+    pub alive: bool,
 }
 
 pub struct Slot {
@@ -109,7 +122,8 @@ pub struct Sim {
     pub now: SimTime,
     pub modules: BTreeMap<NodeId, Slot>,
     pub world: World,
-    wire: Wire,
+    /// One wire per CAN segment: CAN stays inside its segment (a cluster's bus).
+    wires: BTreeMap<u8, Wire>,
     queue: BinaryHeap<Reverse<(SimTime, u64, usize)>>,
     items: BTreeMap<usize, Pending>,
     next_id: usize,
@@ -138,6 +152,8 @@ pub struct Sim {
     rx_rng: Rng,
     /// The cluster's submodule controller, when the run recognises its shape.
     pub controller: Option<submodule_actor::Controller>,
+    /// Self-reassembly: each cluster's controller (and camera), by segment.
+    pub clusters: BTreeMap<u8, Cluster>,
     controller_out: Vec<submodule_actor::Output>,
     /// Processes other than modules that a `kill` took down (a wire, the world) until their
     /// `restart`: a dead wire carries nothing, a dead world routes no IR and sends no board.
@@ -187,7 +203,11 @@ impl Sim {
             world_library: None,
             down: BTreeSet::new(),
             timing: config.timing,
-            wire: Wire::new(config.timing),
+            wires: s
+                .segments()
+                .into_iter()
+                .map(|seg| (seg, Wire::new(config.timing)))
+                .collect(),
             queue: BinaryHeap::new(),
             items: BTreeMap::new(),
             next_id: 0,
@@ -207,7 +227,32 @@ impl Sim {
             rx_rng: Rng::new(config.seed ^ 0x5EC0_4D10),
             controller: None,
             controller_out: Vec::new(),
+            clusters: BTreeMap::new(),
         };
+        if let Some(sae) = &s.sae {
+            for c in &sae.clusters {
+                let config = submodule_actor::SaeConfig {
+                    cluster: c.index,
+                    role: c.role,
+                    params: sae.params.clone(),
+                    assembled: sae.assembled,
+                    seed: config.seed,
+                    dead_after_periods: s.dead_after_periods,
+                };
+                sim.clusters.insert(
+                    c.index,
+                    Cluster {
+                        controller: submodule_actor::SaeController::new(config.clone()),
+                        config,
+                        alive: true,
+                    },
+                );
+            }
+            let segs: Vec<u8> = sim.clusters.keys().copied().collect();
+            for seg in segs {
+                sim.step_cluster(seg, submodule_actor::Input::Timer);
+            }
+        }
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
         let ids: Vec<NodeId> = sim.modules.keys().copied().collect();
         for id in ids {
@@ -315,6 +360,13 @@ impl Sim {
         if self.controller.is_some() {
             others.push(running(ProcessName::Submodule(0)));
         }
+        for (c, cl) in &self.clusters {
+            others.push(ProcessView {
+                name: ProcessName::Submodule(*c),
+                alive: cl.alive,
+                paused: false,
+            });
+        }
         SwarmView::new(modules, others)
     }
 
@@ -362,16 +414,16 @@ impl Sim {
                 signal: Signal::Kill,
             } => {
                 self.down.insert(*p);
-                if matches!(p, ProcessName::Wire(_)) {
+                if let ProcessName::Wire(seg) = p {
                     // What it held in its queue dies with it.
-                    self.wire = Wire::new(self.timing);
+                    self.wires.insert(*seg, Wire::new(self.timing));
                 }
             }
             // A restarted wire is a new cable (uncut, nothing in flight); a restarted world
             // starts from its spec, as the process does.
-            Effect::Restart(p @ ProcessName::Wire(_)) => {
+            Effect::Restart(p @ ProcessName::Wire(seg)) => {
                 self.down.remove(p);
-                self.wire = Wire::new(self.timing);
+                self.wires.insert(*seg, Wire::new(self.timing));
             }
             Effect::Restart(ProcessName::World) => {
                 self.down.remove(&ProcessName::World);
@@ -379,6 +431,24 @@ impl Sim {
                 if let Some(l) = &self.world_library {
                     self.world.set_library(l.clone());
                 }
+            }
+            // An SAE cluster's controller: killed it is silent; restarted it boots afresh (its
+            // discovery runs again and it must find out where the reassembly stands).
+            Effect::Signal {
+                process: ProcessName::Submodule(c),
+                signal: Signal::Kill,
+            } if self.clusters.contains_key(c) => {
+                if let Some(cl) = self.clusters.get_mut(c) {
+                    cl.alive = false;
+                }
+            }
+            Effect::Restart(ProcessName::Submodule(c)) if self.clusters.contains_key(c) => {
+                let c = *c;
+                if let Some(cl) = self.clusters.get_mut(&c) {
+                    cl.controller = submodule_actor::SaeController::new(cl.config.clone());
+                    cl.alive = true;
+                }
+                self.step_cluster(c, submodule_actor::Input::Timer);
             }
             Effect::Signal { .. } | Effect::Restart(_) | Effect::Servo { .. } => {}
             Effect::Module { node, fault } => {
@@ -394,16 +464,21 @@ impl Sim {
             }
             // The wire's own control path, as the wire process takes it: four windows, the
             // last applies the cut.
-            Effect::Wire { control, .. } => match control {
-                WireControl::Cut(cut) => {
-                    for c in cut.controls() {
-                        self.wire.control(c);
+            Effect::Wire { segment, control } => {
+                let Some(wire) = self.wires.get_mut(segment) else {
+                    return;
+                };
+                match control {
+                    WireControl::Cut(cut) => {
+                        for c in cut.controls() {
+                            wire.control(c);
+                        }
+                    }
+                    WireControl::Heal => {
+                        wire.control(Control::Heal);
                     }
                 }
-                WireControl::Heal => {
-                    self.wire.control(Control::Heal);
-                }
-            },
+            }
             Effect::World(cmd) => match cmd {
                 WorldCommand::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
                 WorldCommand::Jam(b) => self.step_world(WorldInput::Jammer(*b)),
@@ -465,8 +540,15 @@ impl Sim {
         if !self.down.contains(&ProcessName::World) {
             take(self.world.next_deadline());
         }
-        take(self.wire.next_deadline());
+        for w in self.wires.values() {
+            take(w.next_deadline());
+        }
         take(self.controller.as_ref().map(|c| c.next_deadline()));
+        for c in self.clusters.values() {
+            if c.alive {
+                take(Some(c.controller.next_deadline()));
+            }
+        }
         t
     }
 
@@ -486,9 +568,7 @@ impl Sim {
         for o in out.drain(..) {
             if let submodule_actor::Output::Can(frame) = o {
                 self.traffic.frames += 1;
-                if !self.down.contains(&ProcessName::Wire(0)) {
-                    self.wire.submit(self.now, CONTROLLER_ORIGIN, frame);
-                }
+                self.submit(0, CONTROLLER_ORIGIN, frame);
             }
         }
         self.controller_out = out;
@@ -522,11 +602,25 @@ impl Sim {
             }
             self.queue.pop();
             match self.items.remove(&id).expect("queued item exists") {
-                Pending::Can { from, frame } => {
-                    if from != CONTROLLER_ORIGIN && self.controller.is_some() {
+                Pending::Can {
+                    segment,
+                    from,
+                    frame,
+                } => {
+                    if segment == 0 && from != CONTROLLER_ORIGIN && self.controller.is_some() {
                         self.step_controller(submodule_actor::Input::Can(frame));
                     }
-                    let ids: Vec<NodeId> = self.modules.keys().copied().collect();
+                    if from != Origin::Submodule(segment)
+                        && self.clusters.get(&segment).is_some_and(|c| c.alive)
+                    {
+                        self.step_cluster(segment, submodule_actor::Input::Can(frame));
+                    }
+                    let ids: Vec<NodeId> = self
+                        .modules
+                        .iter()
+                        .filter(|(_, s)| s.segment == segment)
+                        .map(|(n, _)| *n)
+                        .collect();
                     for n in ids {
                         let lost = self
                             .rx_loss
@@ -534,7 +628,10 @@ impl Sim {
                             .is_some_and(|ppm| self.rx_rng.below(1_000_000) < *ppm as u64);
                         if Origin::Node(n) != from
                             && self.modules[&n].running()
-                            && self.wire.reaches(from, n)
+                            && self
+                                .wires
+                                .get_mut(&segment)
+                                .is_some_and(|w| w.reaches(from, n))
                             && !lost
                         {
                             self.step_module(n, Input::Can { from, frame });
@@ -565,6 +662,15 @@ impl Sim {
             .is_some_and(|c| c.next_deadline() <= now)
         {
             self.step_controller(submodule_actor::Input::Timer);
+        }
+        let due: Vec<u8> = self
+            .clusters
+            .iter()
+            .filter(|(_, c)| c.alive && c.controller.next_deadline() <= now)
+            .map(|(s, _)| *s)
+            .collect();
+        for seg in due {
+            self.step_cluster(seg, submodule_actor::Input::Timer);
         }
         if self.world.next_deadline().is_some_and(|t| t <= now) {
             self.step_world(WorldInput::Timer);
@@ -619,11 +725,8 @@ impl Sim {
                         }
                         _ => {}
                     }
-                    // Sent into a dead wire: lost, as on a bus with no cable.
                     let segment = self.modules.get(&node).map_or(0, |s| s.segment);
-                    if !self.down.contains(&ProcessName::Wire(segment)) {
-                        self.wire.submit(now, Origin::Node(node), frame);
-                    }
+                    self.submit(segment, Origin::Node(node), frame);
                 }
                 Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx {
                     from: node,
@@ -659,19 +762,53 @@ impl Sim {
         self.outputs = out;
     }
 
+    /// A frame onto segment `segment`'s wire (sent into a dead wire: lost, as on a bus with no
+    /// cable).
+    fn submit(&mut self, segment: u8, from: Origin, frame: CanFrame) {
+        if self.down.contains(&ProcessName::Wire(segment)) {
+            return;
+        }
+        if let Some(w) = self.wires.get_mut(&segment) {
+            w.submit(self.now, from, frame);
+        }
+    }
+
     fn flush_wire(&mut self) {
         let mut d = std::mem::take(&mut self.deliveries);
-        self.wire.poll(self.now, &mut d);
-        for x in d.drain(..) {
-            self.push(
-                x.at.plus_us(CAN_LATENCY_US),
-                Pending::Can {
-                    from: x.from,
-                    frame: x.frame,
-                },
-            );
+        let segments: Vec<u8> = self.wires.keys().copied().collect();
+        for segment in segments {
+            self.wires
+                .get_mut(&segment)
+                .expect("listed segment")
+                .poll(self.now, &mut d);
+            for x in d.drain(..) {
+                self.push(
+                    x.at.plus_us(CAN_LATENCY_US),
+                    Pending::Can {
+                        segment,
+                        from: x.from,
+                        frame: x.frame,
+                    },
+                );
+            }
         }
         self.deliveries = d;
+    }
+
+    /// One step of cluster `segment`'s SAE controller; its frames go onto its segment.
+    fn step_cluster(&mut self, segment: u8, input: submodule_actor::Input) {
+        let Some(c) = self.clusters.get_mut(&segment) else {
+            return;
+        };
+        let mut out = std::mem::take(&mut self.controller_out);
+        c.controller.handle(self.now, input, &mut out);
+        for o in out.drain(..) {
+            if let submodule_actor::Output::Can(frame) = o {
+                self.traffic.frames += 1;
+                self.submit(segment, Origin::Submodule(segment), frame);
+            }
+        }
+        self.controller_out = out;
     }
 
     /// Live modules' current decisions.

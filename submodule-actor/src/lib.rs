@@ -5,11 +5,14 @@
 //! IR ports, while the others listen; then every module reports its 1 x 7 sighting array),
 //! builds the port adjacency matrix ([`sightings`]), recognises it against the configuration
 //! library and sends every module its column of the matched gait through the mapping
-//! ([`controller`]). The `shell` crate runs it as an OS process; the simulation drives the same
+//! ([`controller`]). [`sae`] is chapter 5's self-reassembly controller (fig 5.7) built on the
+//! same discovery. The `shell` crate runs it as an OS process; the simulation drives the same
 //! state machine on virtual time.
 
 pub mod controller;
+pub mod sae;
 pub mod sightings;
 
 pub use controller::{Controller, ControllerConfig, DiscoveryReport, Event, Input, Output, Plan};
+pub use sae::{SaeConfig, SaeController, SaeEvent};
 pub use sightings::{Assembled, Problem};

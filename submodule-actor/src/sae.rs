@@ -1,0 +1,872 @@
+//! The self-reassembly controller of one cluster (seed chapter 5, fig 5.7), sans-IO.
+//!
+//! It first finds its own four modules with Algorithm 1 (the discovery [`Controller`] it wraps,
+//! with no library to recognise against: a cluster is always a chain): the chain's ends are its
+//! end modules, the one that sees its neighbour through port 1 is module 4 at the front (the
+//! docking faces and the camera's side), and it gets virtual id 4 (`0x3yy : 0x0A`), the back
+//! one virtual id 1 (`0x09`).
+//!
+//! Then the cycle of fig 5.7. The controller is its cluster's gait clock: every
+//! [`timing::GAIT_STEP_US`] it sends one [`Message::SaeStep`] (one row of one SAE gait) and
+//! decides the next from what it knows, so it can stop a turn mid-cycle when the target is
+//! centred:
+//!
+//! * **self-right** while the accelerometer's roll says the camera is not up;
+//! * **search**: no fresh sighting of a target, rotate in place a random number of steps in a
+//!   random direction, then hold still a pattern period to look;
+//! * **approach**: turn until the target sits at the bearing of the docking face's normal
+//!   (the face then points at it), crawl while it is farther than the camera's "close enough";
+//! * **dock**: the delicate docking gait; the torso asks its end module to blink its virtual id
+//!   on all ports (`3A1#08`, table 5.1). A leg whose end module hears `0x04` (`3B2#0403`) knows
+//!   it is joined and blinks back (`3B2#08`, table 5.2); the torso's end module hears that
+//!   (`3A1#0403`) and the dock is confirmed. No confirmation within `dock_timeout_us`: back
+//!   off (reverse) and try again, counting the attempt;
+//! * the torso, after its first dock, shows its second LED pattern (seed 5.3) and looks for
+//!   the other leg with the leg in tow (relaying its turn and crawl codes through the end
+//!   module); with both legs confirmed it relays **stand up** (0x15, table 5.3) and plays it
+//!   until the accelerometer says upright, then **walk**;
+//! * a leg, once joined, plays whatever gait code its end module relays (table 5.3) until the
+//!   next one.
+//!
+//! A kick shows as the attitude leaving the upright band while assembled: every dock is
+//! forgotten and the cycle starts again. Every phase change is an [`SaeEvent::Phase`] with a
+//! `decision` saying why.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use bus::catalog::{CAMERA_NODE, CONTROLLER_NODE, Message, relay_code, sensor_op, timing};
+use bus::rng::Rng;
+use bus::sae::{Role, SaeParams, attitude, gait, led};
+use bus::{CanFrame, NodeId, SimTime};
+use recognition::Library;
+
+use crate::controller::{Controller, ControllerConfig, Event, Input, Output, Plan};
+
+/// What an SAE controller is told at start.
+#[derive(Clone, Debug)]
+pub struct SaeConfig {
+    pub cluster: u8,
+    pub role: Role,
+    pub params: SaeParams,
+    /// The robot starts assembled and standing (the legs docked to the torso).
+    pub assembled: bool,
+    pub seed: u64,
+    pub dead_after_periods: f64,
+}
+
+/// The phases of fig 5.7.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Phase {
+    /// Algorithm 1 on its own four modules.
+    Discovering,
+    SelfRighting,
+    Searching,
+    Approaching,
+    Docking,
+    /// Reversing after a failed attempt or a lost target.
+    BackingOff,
+    /// A leg joined to the torso: it plays what the torso relays.
+    Joined,
+    /// The torso with both legs: the stand-up gait until upright.
+    Standing,
+    Walking,
+}
+
+impl Phase {
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Discovering => "discovering",
+            Phase::SelfRighting => "self-righting",
+            Phase::Searching => "searching",
+            Phase::Approaching => "approaching",
+            Phase::Docking => "docking",
+            Phase::BackingOff => "backing-off",
+            Phase::Joined => "joined",
+            Phase::Standing => "standing",
+            Phase::Walking => "walking",
+        }
+    }
+}
+
+/// Things worth a log line (the shell logs them; the summary keeps the phase timeline).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "kebab-case")]
+pub enum SaeEvent {
+    Phase {
+        sim_s: f64,
+        from: Phase,
+        to: Phase,
+        decision: String,
+    },
+    /// A dock confirmed by IR: through `port` of end module `end_module`.
+    Docked {
+        sim_s: f64,
+        end_module: NodeId,
+        port: u8,
+        attempt: u32,
+    },
+    /// A docking attempt gave up (no confirmation in time).
+    AttemptFailed { sim_s: f64, attempt: u32 },
+}
+
+/// A sighting as the controller keeps it.
+#[derive(Clone, Copy, Debug)]
+struct Seen {
+    at: SimTime,
+    /// Metres (None: farther than the calibration reaches).
+    distance_m: Option<f64>,
+    /// Degrees, left positive, corrected for the turns played since.
+    bearing_deg: f64,
+    close_at: Option<SimTime>,
+}
+
+/// Counters for the stats file.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SaeCounters {
+    pub steps: u64,
+    pub relays_sent: u64,
+    pub reports_heard: u64,
+    pub sightings: u64,
+    pub attempts: u32,
+    pub failed_attempts: u32,
+    pub docks_confirmed: u32,
+}
+
+/// How long a sighting counts as fresh: two pattern periods.
+fn fresh_us(p: &SaeParams) -> u64 {
+    2 * led::BITS as u64 * p.frame_period_us + timing::GAIT_STEP_US
+}
+
+/// The end module re-blinks its virtual id this often while docking (its burst lasts about
+/// seven IR dwells, so a scanning receiver meets it on any port).
+const BLINK_EVERY_US: u64 = 1_600_000;
+/// A selected gait is relayed again this often (a relayed code can be lost to the IR).
+const RELAY_REFRESH_US: u64 = 3_000_000;
+
+pub struct SaeController {
+    config: SaeConfig,
+    discovery: Controller,
+    discovery_out: Vec<Output>,
+    rng: Rng,
+    phase: Phase,
+    phase_since: SimTime,
+    /// Front (virtual id 4) and back (virtual id 1) end modules, once discovered.
+    front: Option<NodeId>,
+    back: Option<NodeId>,
+    discovered_epoch: Option<usize>,
+    pitch_deg: f64,
+    roll_deg: f64,
+    attitude_known: bool,
+    seen: BTreeMap<u8, Seen>,
+    /// Torso: ports of its front end module with a confirmed leg. Leg: the port it joined by.
+    docked_ports: Vec<u8>,
+    /// The gait played now and its step counter; the next step is due at `next_step`.
+    code: u8,
+    step: u16,
+    next_step: SimTime,
+    /// Search: steps of rotation left and their direction; then steps of looking.
+    search_turns: u32,
+    search_left: bool,
+    search_look: u32,
+    /// Back-off steps left.
+    backoff: u32,
+    /// The current docking attempt began at.
+    attempt_started: Option<SimTime>,
+    last_blink: Option<SimTime>,
+    /// Torso: the code relayed to the legs and when. Leg: the code the torso selected.
+    relayed: Option<(u8, SimTime)>,
+    selected: Option<u8>,
+    /// Torso: stand-up cycles played since both legs were confirmed.
+    stand_steps: u32,
+    walk_steps: u32,
+    /// A joined leg has seen the robot upright (so leaving the band is a kick).
+    was_upright: bool,
+    led_shown: Option<u8>,
+    pub counters: SaeCounters,
+    /// Every event so far (the stats and the summary's phase timeline).
+    pub events: Vec<SaeEvent>,
+}
+
+impl SaeController {
+    pub fn new(config: SaeConfig) -> Self {
+        let discovery = Controller::new(
+            ControllerConfig {
+                dead_after_periods: config.dead_after_periods,
+                ..ControllerConfig::with(
+                    config.cluster,
+                    recognition::Method::Exact,
+                    1,
+                    Plan::Parallel,
+                )
+            },
+            Arc::new(Library::from_configs(Vec::new())),
+        );
+        let rng = Rng::new(bus::rng::mix64(
+            config.seed ^ (0x5AE0 + config.cluster as u64),
+        ));
+        SaeController {
+            discovery,
+            discovery_out: Vec::new(),
+            rng,
+            phase: Phase::Discovering,
+            phase_since: SimTime::ZERO,
+            front: None,
+            back: None,
+            discovered_epoch: None,
+            pitch_deg: if config.assembled { 90.0 } else { 0.0 },
+            roll_deg: 0.0,
+            attitude_known: false,
+            seen: BTreeMap::new(),
+            docked_ports: Vec::new(),
+            code: gait::HOLD,
+            step: 0,
+            next_step: SimTime::MAX,
+            search_turns: 0,
+            search_left: false,
+            search_look: 0,
+            backoff: 0,
+            attempt_started: None,
+            last_blink: None,
+            relayed: None,
+            selected: None,
+            stand_steps: 0,
+            walk_steps: 0,
+            was_upright: config.assembled,
+            led_shown: None,
+            counters: SaeCounters::default(),
+            events: Vec::new(),
+            config,
+        }
+    }
+
+    pub fn role(&self) -> Role {
+        self.config.role
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The discovery part (its reports go to the summary's `recognition` like any cluster's).
+    pub fn discovery(&self) -> &Controller {
+        &self.discovery
+    }
+
+    /// The torso's confirmed legs (by port) or the leg's joining port.
+    pub fn docked_ports(&self) -> &[u8] {
+        &self.docked_ports
+    }
+
+    pub fn next_deadline(&self) -> SimTime {
+        self.discovery.next_deadline().min(self.next_step)
+    }
+
+    /// Advances to `now`, takes one input, pushes what must happen to `out`.
+    pub fn handle(&mut self, now: SimTime, input: Input, out: &mut Vec<Output>) {
+        let mut d = std::mem::take(&mut self.discovery_out);
+        self.discovery.handle(now, input, &mut d);
+        for o in d.drain(..) {
+            if let Output::Event(Event::Finished { .. }) = &o {
+                self.on_discovered(now, out);
+            }
+            out.push(o);
+        }
+        self.discovery_out = d;
+        if let Input::Can(frame) = input {
+            self.on_frame(now, frame, out);
+        }
+        if now >= self.next_step {
+            self.play_step(now, out);
+        }
+    }
+
+    fn send(&self, m: Message, out: &mut Vec<Output>) {
+        out.push(Output::Can(m.to_frame()));
+    }
+
+    fn set_phase(&mut self, now: SimTime, to: Phase, decision: impl Into<String>) {
+        if to == self.phase {
+            return;
+        }
+        let e = SaeEvent::Phase {
+            sim_s: now.as_secs_f64(),
+            from: self.phase,
+            to,
+            decision: decision.into(),
+        };
+        self.events.push(e);
+        self.phase = to;
+        self.phase_since = now;
+    }
+
+    /// Algorithm 1 finished: name the end modules, take the first phase.
+    fn on_discovered(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        let Some(report) = self.discovery.reports.last().cloned() else {
+            return;
+        };
+        if self.discovered_epoch == Some(self.discovery.reports.len()) {
+            return;
+        }
+        self.discovered_epoch = Some(self.discovery.reports.len());
+        let (mut front, mut back) = (None, None);
+        for (i, row) in report.matrix.iter().enumerate() {
+            let links: Vec<u8> = row.iter().copied().filter(|p| *p != 0).collect();
+            if links.len() == 1 {
+                // Port 1 faces module i - 1: this end is module 4, at the front.
+                if links[0] == 1 {
+                    front = Some(report.node_ids[i]);
+                } else {
+                    back = Some(report.node_ids[i]);
+                }
+            }
+        }
+        self.front = front;
+        self.back = back;
+        let rediscovery = self.phase != Phase::Discovering;
+        if let Some(f) = front {
+            self.send(
+                Message::RelayCommand {
+                    end_module: f,
+                    code: relay_code::SET_VIRTUAL_ID_4,
+                },
+                out,
+            );
+        }
+        if let Some(b) = back {
+            self.send(
+                Message::RelayCommand {
+                    end_module: b,
+                    code: relay_code::SET_VIRTUAL_ID_1,
+                },
+                out,
+            );
+        }
+        let decision = format!(
+            "Algorithm 1 found {} modules; end modules {} (front, vid 4) and {} (back, vid 1)",
+            report.node_ids.len(),
+            front.map_or("none".into(), |n| format!("{n:#04x}")),
+            back.map_or("none".into(), |n| format!("{n:#04x}")),
+        );
+        if rediscovery {
+            // A module came back (a restart, a re-plug): it has its virtual id again; the
+            // reassembly goes on where it was.
+            return;
+        }
+        if self.config.assembled && self.events.is_empty() {
+            // The robot starts as the seed's experiment does: assembled, standing, walking.
+            self.docked_ports = match self.config.role {
+                Role::Torso => vec![3, 5],
+                Role::Left => vec![5],
+                Role::Right => vec![3],
+            };
+            let to = if self.config.role == Role::Torso {
+                Phase::Walking
+            } else {
+                Phase::Joined
+            };
+            self.set_phase(now, to, format!("{decision}; the robot starts assembled"));
+        } else {
+            self.set_phase(now, Phase::Searching, decision);
+        }
+        self.next_step = now;
+    }
+
+    fn on_frame(&mut self, now: SimTime, frame: CanFrame, out: &mut Vec<Output>) {
+        match Message::from_frame(&frame) {
+            Ok(Message::Attitude {
+                camera: CAMERA_NODE,
+                pitch_cdeg,
+                roll_cdeg,
+            }) => {
+                self.pitch_deg = pitch_cdeg as f64 / 100.0;
+                self.roll_deg = roll_cdeg as f64 / 100.0;
+                self.attitude_known = true;
+            }
+            Ok(Message::Sighting {
+                camera: CAMERA_NODE,
+                pattern,
+                distance_mm,
+                bearing_cdeg,
+                ..
+            }) => {
+                self.counters.sightings += 1;
+                let close_at = self.seen.get(&pattern).and_then(|s| s.close_at);
+                self.seen.insert(
+                    pattern,
+                    Seen {
+                        at: now,
+                        distance_m: (distance_mm != sensor_op::DISTANCE_FAR)
+                            .then(|| distance_mm as f64 / 1000.0),
+                        bearing_deg: bearing_cdeg as f64 / 100.0,
+                        close_at,
+                    },
+                );
+            }
+            Ok(Message::CloseEnough {
+                camera: CAMERA_NODE,
+                pattern,
+            }) => {
+                if let Some(s) = self.seen.get_mut(&pattern) {
+                    s.close_at = Some(now);
+                }
+            }
+            Ok(Message::Lost {
+                camera: CAMERA_NODE,
+                pattern,
+            }) => {
+                self.seen.remove(&pattern);
+            }
+            Ok(Message::RelayReport {
+                end_module,
+                byte,
+                port,
+            }) if Some(end_module) == self.front => {
+                self.counters.reports_heard += 1;
+                self.on_report(now, end_module, byte, port, out);
+            }
+            _ => {}
+        }
+    }
+
+    /// What the front end module heard through its IR ports (tables 5.1-5.3).
+    fn on_report(
+        &mut self,
+        now: SimTime,
+        end_module: NodeId,
+        byte: u8,
+        port: u8,
+        out: &mut Vec<Output>,
+    ) {
+        match (self.config.role, byte) {
+            (Role::Torso, relay_code::END_MODULE_VID) => {
+                // Table 5.2: "Confirmation Received" through `port`.
+                if self.docked_ports.contains(&port) {
+                    return;
+                }
+                self.docked_ports.push(port);
+                self.counters.docks_confirmed += 1;
+                self.events.push(SaeEvent::Docked {
+                    sim_s: now.as_secs_f64(),
+                    end_module,
+                    port,
+                    attempt: self.counters.attempts,
+                });
+                self.attempt_started = None;
+                if self.docked_ports.len() >= 2 {
+                    self.stand_steps = 0;
+                    self.set_phase(
+                        now,
+                        Phase::Standing,
+                        format!(
+                            "second leg confirmed through port {port}; pitch {:.0} deg: select the stand gait",
+                            self.pitch_deg
+                        ),
+                    );
+                } else {
+                    self.show_led(led::TORSO_HALF, out);
+                    self.set_phase(
+                        now,
+                        Phase::Searching,
+                        format!(
+                            "leg confirmed through port {port}; LED to the second pattern, look for the other leg"
+                        ),
+                    );
+                }
+            }
+            (Role::Torso, _) => {}
+            (_, relay_code::END_MODULE_VID) => {
+                // Table 5.1: "Connected to an End Module through Port p": confirm (table 5.2).
+                self.send(
+                    Message::RelayCommand {
+                        end_module,
+                        code: relay_code::BLINK_VIRTUAL_ID,
+                    },
+                    out,
+                );
+                self.counters.relays_sent += 1;
+                if self.phase != Phase::Joined {
+                    self.docked_ports = vec![port];
+                    self.counters.docks_confirmed += 1;
+                    self.events.push(SaeEvent::Docked {
+                        sim_s: now.as_secs_f64(),
+                        end_module,
+                        port,
+                        attempt: self.counters.attempts,
+                    });
+                    self.attempt_started = None;
+                    self.selected = Some(gait::HOLD);
+                    self.set_phase(
+                        now,
+                        Phase::Joined,
+                        format!("end module heard an end module through port {port}: joined, confirming by IR"),
+                    );
+                }
+            }
+            (_, code) if code >= relay_code::FIRST_GAIT && self.phase == Phase::Joined => {
+                // Table 5.3: the torso selected a gait; play it until the next.
+                self.selected = Some(code);
+            }
+            _ => {}
+        }
+    }
+
+    fn show_led(&mut self, pattern: u8, out: &mut Vec<Output>) {
+        if self.led_shown != Some(pattern) {
+            self.led_shown = Some(pattern);
+            self.send(
+                Message::SetLed {
+                    camera: CAMERA_NODE,
+                    pattern,
+                },
+                out,
+            );
+        }
+    }
+
+    /// The patterns this cluster looks for: a leg looks for the torso, the torso for legs.
+    fn targets(&self) -> &'static [u8] {
+        match self.config.role {
+            Role::Torso => &[led::LEFT, led::RIGHT],
+            _ => &[led::TORSO, led::TORSO_HALF],
+        }
+    }
+
+    /// The nearest fresh sighting of a target.
+    fn target(&self, now: SimTime) -> Option<(u8, Seen)> {
+        let fresh = fresh_us(&self.config.params);
+        self.targets()
+            .iter()
+            .filter_map(|p| self.seen.get(p).map(|s| (*p, *s)))
+            .filter(|(_, s)| now.since(s.at) <= fresh)
+            .min_by(|a, b| {
+                let d = |s: &Seen| s.distance_m.unwrap_or(f64::INFINITY);
+                d(&a.1).total_cmp(&d(&b.1))
+            })
+    }
+
+    /// The bearing the target must sit at so the docking face points at it: the face's
+    /// normal. The torso uses a free front face (port 3, left, first); the left leg its port 5
+    /// face, the right leg its port 3 face.
+    fn face_bearing(&self) -> f64 {
+        let n = self.config.params.face_normal_deg;
+        match self.config.role {
+            Role::Torso if !self.docked_ports.contains(&3) => n,
+            Role::Torso => -n,
+            Role::Left => -n,
+            Role::Right => n,
+        }
+    }
+
+    /// One step of the gait clock: decide, then send the row.
+    fn play_step(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        self.next_step = now.plus_us(timing::GAIT_STEP_US);
+        // No gait while Algorithm 1 runs (first or again): the modules' IR is busy with it.
+        if self.phase == Phase::Discovering
+            || matches!(
+                self.discovery.phase_name(),
+                "settling" | "talk rounds" | "reports"
+            )
+        {
+            return;
+        }
+        let code = self.decide(now, out);
+        if code != self.code {
+            self.code = code;
+            self.step = 0;
+        }
+        self.send(
+            Message::SaeStep {
+                controller: CONTROLLER_NODE,
+                code,
+                step: self.step,
+            },
+            out,
+        );
+        self.counters.steps += 1;
+        self.step = self.step.wrapping_add(1);
+        // Dead reckoning: the turn just played moves the target's bearing the other way.
+        let turn = self.config.params.turn_cycle_deg / gait::ROWS as f64;
+        let delta = match code {
+            gait::TURN_LEFT_10 => -turn,
+            gait::TURN_RIGHT_10 => turn,
+            _ => 0.0,
+        };
+        if delta != 0.0 {
+            for s in self.seen.values_mut() {
+                s.bearing_deg += delta;
+            }
+        }
+        if self.config.role == Role::Torso && !self.docked_ports.is_empty() {
+            self.relay(now, code, out);
+        }
+    }
+
+    /// The torso tows its joined legs: the gait it plays is relayed to them (table 5.3), on a
+    /// change and again every few seconds.
+    fn relay(&mut self, now: SimTime, code: u8, out: &mut Vec<Output>) {
+        let due = match self.relayed {
+            Some((c, at)) => c != code || now.since(at) >= RELAY_REFRESH_US,
+            None => true,
+        };
+        if due && let Some(front) = self.front {
+            self.relayed = Some((code, now));
+            self.counters.relays_sent += 1;
+            self.send(
+                Message::RelayCommand {
+                    end_module: front,
+                    code,
+                },
+                out,
+            );
+        }
+    }
+
+    /// The fig 5.7 decision for the next step; returns the gait code to play.
+    fn decide(&mut self, now: SimTime, out: &mut Vec<Output>) -> u8 {
+        let p = self.config.params.clone();
+        let assembled_phase = matches!(self.phase, Phase::Walking | Phase::Standing)
+            || (self.phase == Phase::Joined && self.config.role != Role::Torso);
+        // A kick: the assembled robot is no longer upright (or lies on a side).
+        let kicked = match self.phase {
+            Phase::Walking => !attitude::upright(self.pitch_deg),
+            // A joined leg lies flat until the robot stands; once it has stood, falling out of
+            // the upright band is the kick (it may land camera up, roll 0).
+            Phase::Joined => {
+                attitude::needs_self_right(self.roll_deg)
+                    || (self.was_upright && !attitude::upright(self.pitch_deg))
+            }
+            Phase::Standing => attitude::needs_self_right(self.roll_deg),
+            _ => false,
+        };
+        if self.phase == Phase::Joined && attitude::upright(self.pitch_deg) {
+            self.was_upright = true;
+        }
+        if assembled_phase && kicked && self.attitude_known {
+            self.was_upright = false;
+            self.docked_ports.clear();
+            self.relayed = None;
+            self.selected = None;
+            self.seen.clear();
+            self.set_phase(
+                now,
+                Phase::SelfRighting,
+                format!(
+                    "attitude pitch {:.0} roll {:.0} deg while assembled: exploded, every dock forgotten",
+                    self.pitch_deg, self.roll_deg
+                ),
+            );
+        }
+        if self.config.role == Role::Torso && self.docked_ports.is_empty() {
+            self.show_led(led::TORSO, out);
+        }
+        match self.phase {
+            Phase::Discovering => gait::HOLD,
+            Phase::Walking => {
+                self.walk_steps += 1;
+                gait::WALK
+            }
+            Phase::Standing => {
+                if attitude::upright(self.pitch_deg) {
+                    self.walk_steps = 0;
+                    self.set_phase(
+                        now,
+                        Phase::Walking,
+                        format!("pitch {:.0} deg: upright, walk", self.pitch_deg),
+                    );
+                    return gait::WALK;
+                }
+                self.stand_steps += 1;
+                gait::STAND_UP
+            }
+            Phase::Joined => self.selected.unwrap_or(gait::HOLD),
+            _ if attitude::needs_self_right(self.roll_deg) => {
+                self.set_phase(
+                    now,
+                    Phase::SelfRighting,
+                    format!("roll {:.0} deg: self-right to camera up", self.roll_deg),
+                );
+                gait::SELF_RIGHT
+            }
+            Phase::SelfRighting => {
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    format!("roll {:.0} deg: camera up, search", self.roll_deg),
+                );
+                self.search(now)
+            }
+            Phase::BackingOff if self.backoff > 0 => {
+                self.backoff -= 1;
+                gait::REVERSE
+            }
+            Phase::BackingOff => {
+                self.set_phase(now, Phase::Searching, "backed off: look again");
+                self.search(now)
+            }
+            Phase::Searching | Phase::Approaching | Phase::Docking => match self.target(now) {
+                None if self.phase == Phase::Searching => self.search(now),
+                None if self.phase == Phase::Docking => {
+                    // Too close to see, or passed each other: keep docking until the timeout.
+                    self.docking(now, &p, None, out)
+                }
+                None => {
+                    if p.reverse_when_lost {
+                        self.backoff = p.reverse_cycles * gait::ROWS as u32;
+                        self.set_phase(
+                            now,
+                            Phase::BackingOff,
+                            "target lost while approaching: reverse until seen again",
+                        );
+                        gait::REVERSE
+                    } else {
+                        self.set_phase(now, Phase::Searching, "target lost: search");
+                        self.search(now)
+                    }
+                }
+                Some((pattern, seen)) => {
+                    let close = seen.close_at.is_some_and(|t| now.since(t) <= fresh_us(&p));
+                    if close || self.phase == Phase::Docking {
+                        if self.phase != Phase::Docking {
+                            self.counters.attempts += 1;
+                            self.attempt_started = Some(now);
+                            self.last_blink = None;
+                            self.set_phase(
+                                now,
+                                Phase::Docking,
+                                format!(
+                                    "camera: {} close enough ({}); docking gait, attempt {}",
+                                    pattern_name(pattern),
+                                    distance_text(seen.distance_m),
+                                    self.counters.attempts
+                                ),
+                            );
+                        }
+                        self.docking(now, &p, Some(seen), out)
+                    } else {
+                        if self.phase != Phase::Approaching {
+                            self.set_phase(
+                                now,
+                                Phase::Approaching,
+                                format!(
+                                    "saw {} at {} bearing {:.0} deg: approach",
+                                    pattern_name(pattern),
+                                    distance_text(seen.distance_m),
+                                    seen.bearing_deg
+                                ),
+                            );
+                        }
+                        self.steer(&p, seen, gait::CRAWL)
+                    }
+                }
+            },
+        }
+    }
+
+    /// Turn toward the face bearing, else play `forward`.
+    fn steer(&self, p: &SaeParams, seen: Seen, forward: u8) -> u8 {
+        let error = seen.bearing_deg - self.face_bearing();
+        if error > p.align_tolerance_deg {
+            gait::TURN_LEFT_10
+        } else if error < -p.align_tolerance_deg {
+            gait::TURN_RIGHT_10
+        } else {
+            forward
+        }
+    }
+
+    fn docking(
+        &mut self,
+        now: SimTime,
+        p: &SaeParams,
+        seen: Option<Seen>,
+        out: &mut Vec<Output>,
+    ) -> u8 {
+        let started = self.attempt_started.unwrap_or(now);
+        if now.since(started) >= p.dock_timeout_us {
+            self.counters.failed_attempts += 1;
+            self.events.push(SaeEvent::AttemptFailed {
+                sim_s: now.as_secs_f64(),
+                attempt: self.counters.attempts,
+            });
+            self.attempt_started = None;
+            self.backoff = p.reverse_cycles * gait::ROWS as u32;
+            self.set_phase(
+                now,
+                Phase::BackingOff,
+                format!(
+                    "no IR confirmation in {:.0} s: back off and try again",
+                    p.dock_timeout_us as f64 / 1e6
+                ),
+            );
+            return gait::REVERSE;
+        }
+        // Table 5.1: the torso searches for the connection, its end module blinking 0x04.
+        if self.config.role == Role::Torso
+            && self
+                .last_blink
+                .is_none_or(|t| now.since(t) >= BLINK_EVERY_US)
+            && let Some(front) = self.front
+        {
+            self.last_blink = Some(now);
+            self.counters.relays_sent += 1;
+            self.send(
+                Message::RelayCommand {
+                    end_module: front,
+                    code: relay_code::BLINK_VIRTUAL_ID,
+                },
+                out,
+            );
+        }
+        match seen {
+            Some(s) => self.steer(p, s, gait::DOCK),
+            None => gait::DOCK,
+        }
+    }
+
+    /// Rotate in place a random number of steps, then hold still a pattern period to look.
+    fn search(&mut self, now: SimTime) -> u8 {
+        if self.phase != Phase::Searching {
+            self.set_phase(now, Phase::Searching, "no target in sight: search");
+        }
+        if self.search_turns > 0 {
+            self.search_turns -= 1;
+            return if self.search_left {
+                gait::TURN_LEFT_10
+            } else {
+                gait::TURN_RIGHT_10
+            };
+        }
+        if self.search_look > 0 {
+            self.search_look -= 1;
+            return gait::HOLD;
+        }
+        let max = self.config.params.search_turn_cycles.max(1) as u64 * gait::ROWS as u64;
+        self.search_turns = 1 + self.rng.below(max) as u32;
+        self.search_left = self.rng.chance(0.5);
+        // One pattern period still: the camera decodes 8 frames.
+        let period = led::BITS as u64 * self.config.params.frame_period_us;
+        self.search_look = period.div_ceil(timing::GAIT_STEP_US) as u32 + 1;
+        gait::HOLD
+    }
+}
+
+fn pattern_name(pattern: u8) -> &'static str {
+    match pattern {
+        led::TORSO => "the torso",
+        led::TORSO_HALF => "the half-assembled torso",
+        led::LEFT => "the left leg",
+        led::RIGHT => "the right leg",
+        _ => "a cluster",
+    }
+}
+
+fn distance_text(d: Option<f64>) -> String {
+    match d {
+        Some(m) => format!("{m:.2} m"),
+        None => "far".into(),
+    }
+}
