@@ -12,6 +12,7 @@
 pub mod chaos;
 pub mod discovery;
 pub mod experiments;
+pub mod sae;
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, BinaryHeap};

@@ -1,0 +1,503 @@
+//! The self-reassembly judge: what `summary.json`'s `sae` section says of a run, from the
+//! world's truth (never from what the controllers believe) and the controllers' phase
+//! timelines. The launcher and the simulation call the same [`judge`].
+//!
+//! A three-cluster run has **reassembled** when, after the last kick, both legs are docked, the
+//! torso is upright and it has walked at least [`WALKED_M`] since it stood up; a two-cluster run
+//! (`sae-dock`) when its one dock holds and both controllers confirmed it by IR. Anything else is
+//! **failed** (a cause that makes success impossible: a dead cluster, a blind camera, a dead LED,
+//! a pulled dock) or **timeout** (the run ended on the way), with the cause from a fixed list.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use bus::NodeId;
+use bus::sae::Role;
+use submodule_actor::SaeEvent;
+use submodule_actor::sae::Phase;
+use world::Link;
+use world::sae::{SaeSetup, SaeTruth};
+
+/// How far the reassembled robot must walk (issue: "walked at least 10 cm").
+pub const WALKED_M: f64 = 0.10;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Outcome {
+    Reassembled,
+    Timeout,
+    Failed,
+}
+
+/// Why a run did not reassemble (a fixed list, first match wins in this order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Cause {
+    /// Every process of a cluster, or its controller, was dead at the end.
+    ClusterDead,
+    /// A camera was blind at the end.
+    CameraBlind,
+    /// An LED was dead at the end.
+    LedDead,
+    /// A dock was pulled apart (`undock`) and not made again.
+    Undocked,
+    /// A cluster never saw a target after the last kick.
+    NoSighting,
+    /// Docking attempts were made but the docks are not all there.
+    DockFailed,
+    /// A cluster is still searching or approaching (no docking attempt yet).
+    NotDocked,
+    /// Both legs docked, but the torso never stood up.
+    NotUpright,
+    /// Stood up but did not walk far enough.
+    NoWalk,
+    /// The docks the world holds are not the ones the controllers confirmed.
+    Unconfirmed,
+}
+
+/// One phase change of a controller.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PhaseChange {
+    pub sim_s: f64,
+    pub phase: Phase,
+    pub decision: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ClusterReport {
+    pub index: u8,
+    pub role: Role,
+    pub phases: Vec<PhaseChange>,
+    pub attempts: u32,
+    pub confirmed_ports: Vec<u8>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DockReport {
+    pub sim_s: f64,
+    /// `node:port` of both faces, hex ids (`0xa1:3`).
+    pub faces: [String; 2],
+    pub clusters: [u8; 2],
+    pub ended_s: Option<f64>,
+    /// Attempts the docking cluster (the one that is not the torso) needed for it.
+    pub attempts: Option<u32>,
+}
+
+/// The `sae` section of `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SaeReport {
+    pub clusters_n: usize,
+    pub kicks: Vec<f64>,
+    pub outcome: Outcome,
+    pub cause: Option<Cause>,
+    /// From the last kick (or the start) to the moment the judge's goal held.
+    pub kick_to_walking_s: Option<f64>,
+    pub reassembled_at_s: Option<f64>,
+    pub docks: Vec<DockReport>,
+    pub clusters: Vec<ClusterReport>,
+    /// The final shape (chains plus docks) is the SAE configuration, up to relabelling.
+    pub shape_recognised: bool,
+    pub walked_m: f64,
+}
+
+/// What the judge is shown.
+pub struct JudgeInputs<'a> {
+    pub setup: &'a SaeSetup,
+    pub truth: &'a SaeTruth,
+    /// Every port link of the world at the end (chains and docks).
+    pub links: &'a [Link],
+    pub end_s: f64,
+    /// Each cluster's controller events (of every life, in order).
+    pub events: BTreeMap<u8, Vec<SaeEvent>>,
+    /// Clusters with a process that was dead at the end (killed and not restarted).
+    pub dead: Vec<u8>,
+    /// Clusters whose camera is blind / LED dead at the end; clusters pulled apart by `undock`.
+    pub blind: Vec<u8>,
+    pub led_dead: Vec<u8>,
+    pub undocked: Vec<u8>,
+}
+
+/// The assembled robot of fig 5.4: three chains, the left leg's module-4 port 5 face on T4's
+/// port 3 face, the right leg's module-4 port 3 face on T4's port 5 face (what an assembled
+/// start and a clean reassembly make; another face pairing is another configuration).
+pub fn expected_links(setup: &SaeSetup) -> Vec<Link> {
+    let mut links: Vec<Link> = setup
+        .clusters
+        .iter()
+        .flat_map(|c| {
+            c.modules.windows(2).map(|w| Link {
+                a: (w[0], 7),
+                b: (w[1], 1),
+            })
+        })
+        .collect();
+    let end = |role: Role| {
+        setup
+            .clusters
+            .iter()
+            .find(|c| c.role == role)
+            .map(|c| c.modules[3])
+    };
+    if let Some(t) = end(Role::Torso) {
+        if let Some(l) = end(Role::Left) {
+            links.push(Link {
+                a: (t, 3),
+                b: (l, 5),
+            });
+        }
+        if let Some(r) = end(Role::Right) {
+            links.push(Link {
+                a: (t, 5),
+                b: (r, 3),
+            });
+        }
+    }
+    links
+}
+
+/// The shape of `links` over `nodes` as a port adjacency matrix (None: not one robot).
+fn matrix(nodes: &[NodeId], links: &[Link]) -> Option<recognition::PortAdjacencyMatrix> {
+    let index = |n: NodeId| nodes.iter().position(|m| *m == n);
+    let l: Option<Vec<(usize, usize, u8, u8)>> = links
+        .iter()
+        .map(|l| Some((index(l.a.0)?, index(l.b.0)?, l.a.1, l.b.1)))
+        .collect();
+    recognition::PortAdjacencyMatrix::from_links(nodes.len(), &l?).ok()
+}
+
+/// Whether `links` make the SAE configuration of `setup` (same canonical form).
+pub fn is_sae_shape(setup: &SaeSetup, links: &[Link]) -> bool {
+    let nodes: Vec<NodeId> = setup.clusters.iter().flat_map(|c| c.modules).collect();
+    match (
+        matrix(&nodes, links),
+        matrix(&nodes, &expected_links(setup)),
+    ) {
+        (Some(a), Some(b)) => {
+            recognition::canonical_form(&a).code == recognition::canonical_form(&b).code
+        }
+        _ => false,
+    }
+}
+
+fn hex_face((n, p): (NodeId, u8)) -> String {
+    format!("{n:#04x}:{p}")
+}
+
+pub fn judge(i: &JudgeInputs) -> SaeReport {
+    let n = i.setup.clusters.len();
+    let last_kick = i.truth.kicks.last().map(|k| k.0);
+    let since = last_kick.unwrap_or(0.0);
+    let current: Vec<_> = i.truth.current_docks().collect();
+    let torso = i.truth.clusters.iter().find(|c| c.role == Role::Torso);
+    // When the goal first held after the last kick.
+    let reassembled_at = if n >= 3 {
+        reassembled_at(i.truth, since)
+    } else {
+        // One dock made after the kick, confirmed by both controllers.
+        let confirmed = i.events.values().all(|ev| {
+            ev.iter()
+                .any(|e| matches!(e, SaeEvent::Docked { sim_s, .. } if *sim_s >= since))
+        });
+        current
+            .iter()
+            .filter(|d| d.sim_s >= since)
+            .map(|d| d.sim_s)
+            .next()
+            .filter(|_| confirmed && i.events.len() == n)
+            .map(|docked| {
+                i.events
+                    .values()
+                    .filter_map(|ev| {
+                        ev.iter().find_map(|e| match e {
+                            SaeEvent::Docked { sim_s, .. } if *sim_s >= since => Some(*sim_s),
+                            _ => None,
+                        })
+                    })
+                    .fold(docked, f64::max)
+            })
+    };
+    let attempts_of = |c: u8| -> u32 {
+        i.events
+            .get(&c)
+            .map(|ev| {
+                ev.iter()
+                    .filter(|e| matches!(e, SaeEvent::Phase { to: Phase::Docking, sim_s, .. } if *sim_s >= since))
+                    .count() as u32
+            })
+            .unwrap_or(0)
+    };
+    let clusters: Vec<ClusterReport> = i
+        .setup
+        .clusters
+        .iter()
+        .map(|c| {
+            let ev = i.events.get(&c.index).map(Vec::as_slice).unwrap_or(&[]);
+            ClusterReport {
+                index: c.index,
+                role: c.role,
+                phases: ev
+                    .iter()
+                    .filter_map(|e| match e {
+                        SaeEvent::Phase {
+                            sim_s,
+                            to,
+                            decision,
+                            ..
+                        } => Some(PhaseChange {
+                            sim_s: *sim_s,
+                            phase: *to,
+                            decision: decision.clone(),
+                        }),
+                        _ => None,
+                    })
+                    .collect(),
+                attempts: attempts_of(c.index),
+                confirmed_ports: ev
+                    .iter()
+                    .filter_map(|e| match e {
+                        SaeEvent::Docked { port, sim_s, .. } if *sim_s >= since => Some(*port),
+                        _ => None,
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    let docks = i
+        .truth
+        .docks
+        .iter()
+        .map(|d| {
+            let leg = if d.clusters.0 == 0 { d.clusters.1 } else { d.clusters.0 };
+            DockReport {
+                sim_s: d.sim_s,
+                faces: [hex_face(d.a), hex_face(d.b)],
+                clusters: [d.clusters.0, d.clusters.1],
+                ended_s: d.ended_s,
+                attempts: i.events.get(&leg).map(|ev| {
+                    ev.iter()
+                        .filter(|e| matches!(e, SaeEvent::Phase { to: Phase::Docking, sim_s, .. } if *sim_s <= d.sim_s + 1e-9))
+                        .count() as u32
+                }),
+            }
+        })
+        .collect();
+    let walked_m = i.truth.walked_m;
+    let (outcome, cause) = match reassembled_at {
+        Some(_) => (Outcome::Reassembled, None),
+        None => {
+            let had_docking = i.events.values().any(|ev| {
+                ev.iter().any(|e| matches!(e, SaeEvent::Phase { to: Phase::Docking, sim_s, .. } if *sim_s >= since))
+            });
+            let saw = !i.events.is_empty() && i.events.values().all(|ev| {
+                ev.iter().any(|e| matches!(e, SaeEvent::Phase { to: Phase::Approaching | Phase::Docking, sim_s, .. } if *sim_s >= since))
+            });
+            let want_docks = n.saturating_sub(1);
+            if !i.dead.is_empty() {
+                (Outcome::Failed, Some(Cause::ClusterDead))
+            } else if !i.blind.is_empty() {
+                (Outcome::Failed, Some(Cause::CameraBlind))
+            } else if !i.led_dead.is_empty() {
+                (Outcome::Failed, Some(Cause::LedDead))
+            } else if !i.undocked.is_empty() && current.len() < want_docks {
+                (Outcome::Failed, Some(Cause::Undocked))
+            } else if current.len() >= want_docks && n >= 3 {
+                let upright = torso.is_some_and(|t| bus::sae::attitude::upright(t.pitch_deg));
+                if upright {
+                    (Outcome::Timeout, Some(Cause::NoWalk))
+                } else {
+                    (Outcome::Timeout, Some(Cause::NotUpright))
+                }
+            } else if current.len() >= want_docks {
+                (Outcome::Timeout, Some(Cause::Unconfirmed))
+            } else if !saw {
+                (Outcome::Timeout, Some(Cause::NoSighting))
+            } else if had_docking {
+                (Outcome::Timeout, Some(Cause::DockFailed))
+            } else {
+                (Outcome::Timeout, Some(Cause::NotDocked))
+            }
+        }
+    };
+    SaeReport {
+        clusters_n: n,
+        kicks: i.truth.kicks.iter().map(|k| k.0).collect(),
+        outcome,
+        cause,
+        kick_to_walking_s: reassembled_at.map(|t| t - since),
+        reassembled_at_s: reassembled_at,
+        docks,
+        clusters,
+        shape_recognised: n >= 3 && is_sae_shape(i.setup, i.links),
+        walked_m,
+    }
+}
+
+/// When the torso, upright with both legs docked, first stood `WALKED_M` from where it stood up
+/// (after `since`), from the world's path samples.
+fn reassembled_at(truth: &SaeTruth, since: f64) -> Option<f64> {
+    let stood = truth.stood_s.filter(|s| *s >= since)?;
+    if truth.current_docks().count() < 2 {
+        return None;
+    }
+    let torso: Vec<_> = truth.path.iter().filter(|p| p.cluster == 0).collect();
+    let start = torso
+        .iter()
+        .rev()
+        .find(|p| p.sim_s <= stood + 1e-9)
+        .or(torso.first())?;
+    torso
+        .iter()
+        .filter(|p| p.sim_s >= stood)
+        .find(|p| ((p.x - start.x).powi(2) + (p.y - start.y).powi(2)).sqrt() >= WALKED_M)
+        .map(|p| p.sim_s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use world::sae::{ClusterSetup, ClusterTruth, DockRecord, PathSample};
+
+    fn setup() -> SaeSetup {
+        let cluster = |index: u8, role, base: u8| ClusterSetup {
+            index,
+            role,
+            modules: [base + 3, base + 2, base + 1, base],
+            x: 0.0,
+            y: 0.0,
+            heading_deg: 0.0,
+            roll_deg: 0.0,
+            pitch_deg: 0.0,
+        };
+        SaeSetup {
+            params: bus::sae::SaeParams::default(),
+            clusters: vec![
+                cluster(0, Role::Torso, 0xA1),
+                cluster(1, Role::Left, 0xB2),
+                cluster(2, Role::Right, 0xC2),
+            ],
+            assembled: false,
+        }
+    }
+
+    fn dock(at: f64, a: (u8, u8), b: (u8, u8), clusters: (u8, u8)) -> DockRecord {
+        DockRecord {
+            sim_s: at,
+            a,
+            b,
+            clusters,
+            ended_s: None,
+        }
+    }
+
+    fn truth_reassembled() -> SaeTruth {
+        let torso = |x: f64, pitch: f64| ClusterTruth {
+            index: 0,
+            role: Role::Torso,
+            x,
+            y: 0.0,
+            heading_deg: 0.0,
+            pitch_deg: pitch,
+            roll_deg: 0.0,
+        };
+        SaeTruth {
+            clusters: vec![torso(0.2, 90.0)],
+            docks: vec![
+                dock(40.0, (0xA1, 3), (0xB2, 5), (0, 1)),
+                dock(80.0, (0xA1, 5), (0xC2, 3), (0, 2)),
+            ],
+            kicks: vec![(10.0, 1.0)],
+            stood_s: Some(90.0),
+            walked_m: 0.2,
+            path: (0..40)
+                .map(|k| PathSample {
+                    sim_s: 80.0 + k as f64 * 0.5,
+                    cluster: 0,
+                    x: if 80.0 + k as f64 * 0.5 < 90.0 {
+                        0.0
+                    } else {
+                        (80.0 + k as f64 * 0.5 - 90.0) * 0.02
+                    },
+                    y: 0.0,
+                })
+                .collect(),
+        }
+    }
+
+    fn inputs<'a>(s: &'a SaeSetup, t: &'a SaeTruth, links: &'a [Link]) -> JudgeInputs<'a> {
+        JudgeInputs {
+            setup: s,
+            truth: t,
+            links,
+            end_s: 120.0,
+            events: BTreeMap::new(),
+            dead: vec![],
+            blind: vec![],
+            led_dead: vec![],
+            undocked: vec![],
+        }
+    }
+
+    #[test]
+    fn the_assembled_links_are_the_sae_shape_and_a_wrong_face_is_not() {
+        let s = setup();
+        assert!(is_sae_shape(&s, &expected_links(&s)));
+        let mut wrong = expected_links(&s);
+        // The left leg on its back end module instead of its front one.
+        let last = wrong.len() - 2;
+        wrong[last] = Link {
+            a: (0xA1, 3),
+            b: (0xB5, 5),
+        };
+        assert!(!is_sae_shape(&s, &wrong));
+        // Only two of three clusters joined: not the shape.
+        let two = &expected_links(&s)[..expected_links(&s).len() - 1];
+        assert!(!is_sae_shape(&s, two));
+    }
+
+    #[test]
+    fn a_standing_torso_that_walked_ten_centimetres_has_reassembled() {
+        let s = setup();
+        let t = truth_reassembled();
+        let links = expected_links(&s);
+        let r = judge(&inputs(&s, &t, &links));
+        assert_eq!(r.outcome, Outcome::Reassembled);
+        assert_eq!(r.cause, None);
+        // 10 cm at 2 cm/s after standing at 90 s: at 95 s, 85 s after the kick.
+        assert_eq!(r.reassembled_at_s, Some(95.0));
+        assert_eq!(r.kick_to_walking_s, Some(85.0));
+        assert!(r.shape_recognised);
+        assert_eq!(
+            r.docks[0].faces,
+            ["0xa1:3".to_string(), "0xb2:5".to_string()]
+        );
+    }
+
+    #[test]
+    fn a_dead_cluster_fails_and_a_missing_dock_is_never_a_success() {
+        let s = setup();
+        let mut t = truth_reassembled();
+        t.docks[1].ended_s = Some(100.0);
+        let links = expected_links(&s);
+        let mut i = inputs(&s, &t, &links);
+        i.dead = vec![2];
+        let r = judge(&i);
+        assert_eq!(r.outcome, Outcome::Failed);
+        assert_eq!(r.cause, Some(Cause::ClusterDead));
+        assert_eq!(r.kick_to_walking_s, None);
+        i.dead.clear();
+        let r = judge(&i);
+        assert_eq!(r.outcome, Outcome::Timeout);
+        assert_eq!(r.cause, Some(Cause::NoSighting));
+    }
+
+    #[test]
+    fn standing_before_the_last_kick_does_not_count() {
+        let s = setup();
+        let mut t = truth_reassembled();
+        t.kicks.push((100.0, 1.0));
+        let links = expected_links(&s);
+        let r = judge(&inputs(&s, &t, &links));
+        assert_ne!(r.outcome, Outcome::Reassembled);
+    }
+}
