@@ -326,6 +326,25 @@ pub struct SubmoduleStats {
     pub phase: String,
     /// Every (re)discovery, oldest first, also those of a predecessor that died.
     pub recognition: Vec<RecognitionEntry>,
+    /// A self-reassembly controller's state (chapter 5 runs only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sae: Option<SaeControllerStats>,
+}
+
+/// A self-reassembly controller in the stats file.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SaeControllerStats {
+    /// `torso`, `left` or `right`.
+    pub role: String,
+    /// The fig 5.7 phase now (`searching`, `docking`, `walking`...).
+    pub phase: String,
+    /// Torso: ports of its end module with a confirmed leg; leg: the port it joined by.
+    pub docked_ports: Vec<u8>,
+    /// Every phase change, dock and failed attempt, of every life, oldest first (the
+    /// controller's `SaeEvent` as JSON objects with an `event` tag).
+    pub events: Vec<serde_json::Value>,
+    /// Steps played, relays sent, reports heard, attempts, docks confirmed.
+    pub counters: serde_json::Value,
 }
 
 /// One (re)discovery, as `summary.json` lists it under `recognition`.

@@ -12,7 +12,10 @@ use serde::{Deserialize, Serialize};
 use bus::stats::{ProcessStats, RecognitionEntry, RoleStats, SubmoduleStats};
 use bus::{Body, Origin, SimTime};
 use recognition::Library;
-use submodule_actor::{Controller, ControllerConfig, DiscoveryReport, Event, Input, Output};
+use submodule_actor::{
+    Controller, ControllerConfig, DiscoveryReport, Event, Input, Output, SaeConfig, SaeController,
+    SaeEvent,
+};
 
 use crate::clock::SimClock;
 use crate::context::Context;
@@ -40,6 +43,19 @@ pub struct SubmoduleSpec {
     pub discovery: String,
     #[serde(default)]
     pub seed: u64,
+    /// A self-reassembly cluster's controller (chapter 5) instead of the recognition one.
+    #[serde(default)]
+    pub sae: Option<SaeSpec>,
+}
+
+/// The self-reassembly part of a controller's spec.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SaeSpec {
+    pub role: bus::sae::Role,
+    pub params: bus::sae::SaeParams,
+    /// The robot starts assembled (the legs docked, standing).
+    pub assembled: bool,
+    pub dead_after_periods: f64,
 }
 
 fn default_method() -> String {
@@ -65,11 +81,45 @@ pub struct SubmoduleInputs {
     can: Receiver,
 }
 
+/// What the process runs: the recognition controller (chapter 3) or a self-reassembly
+/// cluster's (chapter 5), which wraps the same discovery.
+enum Brain {
+    Recognition(Controller),
+    Sae(Box<SaeController>),
+}
+
+impl Brain {
+    fn discovery(&self) -> &Controller {
+        match self {
+            Brain::Recognition(c) => c,
+            Brain::Sae(c) => c.discovery(),
+        }
+    }
+
+    fn handle(&mut self, now: SimTime, input: Input, out: &mut Vec<Output>) {
+        match self {
+            Brain::Recognition(c) => c.handle(now, input, out),
+            Brain::Sae(c) => c.handle(now, input, out),
+        }
+    }
+
+    fn next_deadline(&self) -> SimTime {
+        match self {
+            Brain::Recognition(c) => c.next_deadline(),
+            Brain::Sae(c) => c.next_deadline(),
+        }
+    }
+}
+
 struct SubmoduleShell {
     me: Origin,
     cluster: u8,
     segment: u8,
-    controller: Controller,
+    brain: Brain,
+    /// SAE events of earlier lives (kept in the stats, so the summary's timeline is whole).
+    earlier_sae: Vec<serde_json::Value>,
+    /// SAE events logged so far.
+    sae_logged: usize,
     /// What a predecessor recognised before it died (kept in the stats, and from there the
     /// summary): a crash loses no discovery.
     earlier: Vec<RecognitionEntry>,
@@ -87,7 +137,7 @@ impl Shell for SubmoduleShell {
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
-        Some(self.controller.next_deadline()).filter(|t| *t != SimTime::MAX)
+        Some(self.brain.next_deadline()).filter(|t| *t != SimTime::MAX)
     }
 
     fn step(
@@ -96,7 +146,7 @@ impl Shell for SubmoduleShell {
         _: &SimClock,
         inputs: &SubmoduleInputs,
     ) -> anyhow::Result<bool> {
-        let (me, controller, out) = (self.me, &mut self.controller, &mut self.out);
+        let (me, controller, out) = (self.me, &mut self.brain, &mut self.out);
         let frames_rx = &mut self.frames_rx;
         inputs.can.drain(|env| {
             // A cut wire addresses its deliveries to each side; the controller, like a probe
@@ -116,29 +166,52 @@ impl Shell for SubmoduleShell {
                     self.can_out.publish(now.micros(), Body::Can(frame))?;
                     sent = true;
                 }
-                Output::Event(e) => log_event(&e, &self.controller),
+                Output::Event(e) => log_event(&e, self.brain.discovery()),
             }
+        }
+        let mut sae_changed = false;
+        if let Brain::Sae(c) = &self.brain {
+            for e in &c.events[self.sae_logged..] {
+                log_sae(e);
+                sae_changed = true;
+            }
+            self.sae_logged = c.events.len();
         }
         if sent {
             self.can_out.notify()?;
         }
         // A finished discovery is in the stats at once (the tests and `ckbot ps` wait for it).
-        let reports = self.controller.reports.len();
+        let reports = self.brain.discovery().reports.len();
         let changed = reports != self.reports_written;
         self.reports_written = reports;
-        Ok(changed)
+        Ok(changed || sae_changed)
     }
 
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &SubmoduleInputs) {
         fill(
             stats,
-            &self.controller,
+            self.brain.discovery(),
             &self.earlier,
             &inputs.can,
             self.frames_rx,
             self.can_out.sent,
             now.as_secs_f64(),
         );
+        if let (Brain::Sae(c), Some(RoleStats::Submodule(s))) = (&self.brain, &mut stats.role) {
+            s.phase = c.phase().name().to_string();
+            s.sae = Some(bus::stats::SaeControllerStats {
+                role: c.role().name().to_string(),
+                phase: c.phase().name().to_string(),
+                docked_ports: c.docked_ports().to_vec(),
+                events: self
+                    .earlier_sae
+                    .iter()
+                    .cloned()
+                    .chain(c.events.iter().filter_map(|e| serde_json::to_value(e).ok()))
+                    .collect(),
+                counters: serde_json::to_value(&c.counters).unwrap_or_default(),
+            });
+        }
     }
 
     fn started(&self) {
@@ -157,17 +230,30 @@ impl Shell for SubmoduleShell {
 
 /// Runs the controller until SIGTERM/SIGINT.
 pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
-    let config = spec.config()?;
-    let (library, bad_files) = Library::load_dir(&spec.library)
-        .map_err(|e| anyhow::anyhow!("library {}: {e}", spec.library.display()))?;
-    for e in &bad_files {
-        tracing::warn!(error = %e, "library file skipped");
-    }
-    tracing::info!(
-        library = %spec.library.display(),
-        configurations = library.len(),
-        "library loaded"
-    );
+    let brain = match &spec.sae {
+        Some(sae) => Brain::Sae(Box::new(SaeController::new(SaeConfig {
+            cluster: spec.cluster,
+            role: sae.role,
+            params: sae.params.clone(),
+            assembled: sae.assembled,
+            seed: spec.seed,
+            dead_after_periods: sae.dead_after_periods,
+        }))),
+        None => {
+            let config = spec.config()?;
+            let (library, bad_files) = Library::load_dir(&spec.library)
+                .map_err(|e| anyhow::anyhow!("library {}: {e}", spec.library.display()))?;
+            for e in &bad_files {
+                tracing::warn!(error = %e, "library file skipped");
+            }
+            tracing::info!(
+                library = %spec.library.display(),
+                configurations = library.len(),
+                "library loaded"
+            );
+            Brain::Recognition(Controller::new(config, Arc::new(library)))
+        }
+    };
     let ctx = spec.ctx.clone();
     let me = Origin::Submodule(spec.cluster);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
@@ -180,9 +266,15 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
         Shape::ManyToOne,
         me,
     )?;
-    let earlier: Vec<RecognitionEntry> = ProcessStats::read_from(&ctx.stats_path())
-        .ok()
+    let previous = ProcessStats::read_from(&ctx.stats_path()).ok();
+    let earlier: Vec<RecognitionEntry> = previous
+        .as_ref()
         .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
+        .unwrap_or_default();
+    let earlier_sae: Vec<serde_json::Value> = previous
+        .as_ref()
+        .and_then(|s| s.submodule().and_then(|s| s.sae.as_ref()))
+        .map(|s| s.events.clone())
         .unwrap_or_default();
     if !earlier.is_empty() {
         tracing::info!(
@@ -194,8 +286,10 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
         me,
         cluster: spec.cluster,
         segment: spec.segment,
-        controller: Controller::new(config, Arc::new(library)),
+        brain,
         earlier,
+        earlier_sae,
+        sae_logged: 0,
         can_out,
         out: Vec::new(),
         frames_rx: 0,
@@ -203,6 +297,41 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
         reports_written: usize::MAX,
     };
     event_loop::run(&mut spec.ctx, inputs, shell)
+}
+
+/// One SAE event as a log line; `decision` puts the phase change on the controller's row of
+/// `ckbot plot`'s timeline.
+fn log_sae(e: &SaeEvent) {
+    match e {
+        SaeEvent::Phase {
+            sim_s,
+            from,
+            to,
+            decision,
+        } => tracing::info!(
+            sim_s,
+            from = from.name(),
+            phase = to.name(),
+            decision = %decision,
+            "sae phase"
+        ),
+        SaeEvent::Docked {
+            sim_s,
+            end_module,
+            port,
+            attempt,
+        } => tracing::info!(
+            sim_s,
+            end_module = %format!("{end_module:#04x}"),
+            port,
+            attempt,
+            decision = %format!("dock confirmed through port {port}"),
+            "sae dock confirmed"
+        ),
+        SaeEvent::AttemptFailed { sim_s, attempt } => {
+            tracing::warn!(sim_s, attempt, "sae docking attempt failed")
+        }
+    }
 }
 
 fn log_event(e: &Event, controller: &Controller) {
@@ -262,6 +391,7 @@ fn fill(
     stats.decode_errors = can.decode_errors;
     stats.live_nodes = controller.modules();
     stats.role = Some(RoleStats::Submodule(SubmoduleStats {
+        sae: None,
         phase: controller.phase_name().to_string(),
         recognition: earlier
             .iter()

@@ -35,7 +35,7 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use bus::catalog::{CAMERA_NODE, CONTROLLER_NODE, Message, relay_code, sensor_op, timing};
 use bus::rng::Rng;
@@ -58,7 +58,7 @@ pub struct SaeConfig {
 }
 
 /// The phases of fig 5.7.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Phase {
     /// Algorithm 1 on its own four modules.
@@ -93,7 +93,7 @@ impl Phase {
 }
 
 /// Things worth a log line (the shell logs them; the summary keeps the phase timeline).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "event", rename_all = "kebab-case")]
 pub enum SaeEvent {
     Phase {
