@@ -17,12 +17,21 @@
 //!   clusters in its field of view (occlusion, per-camera gain and bias, noise, false blobs),
 //!   and the accelerometer's pitch and roll.
 
+pub mod body;
+pub mod dock;
+pub mod view;
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry2, Point2, Translation2, Vector2};
 use serde::{Deserialize, Serialize};
 
-use bus::sae::{CameraFrame, Role, SaeParams};
+use bus::rng::Rng;
+use bus::sae::{attitude, gait, led, CameraFrame, Role, SaeParams};
 use bus::{NodeId, SimTime};
 
 use crate::ground::Link;
+use body::{gauss, rot_deg, thrown_roll, Body, FaceSlot};
 
 /// One cluster as the run starts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -119,17 +128,157 @@ impl SaeTruth {
     }
 }
 
+/// Sim seconds between two periodic path samples (before any thinning).
+const PATH_INTERVAL_S: f64 = 0.5;
+/// At most this many path samples are kept: beyond it every other periodic row is dropped
+/// and the interval doubles, so a long run keeps its whole path at a coarser grain.
+const PATH_MAX_SAMPLES: usize = 20_000;
+/// A world that was not run for a long time renders at most this many overdue frames (the
+/// cameras would drop older ones anyway; a backlog must not stall the world).
+const MAX_FRAME_BACKLOG: u64 = 50;
+
+/// Salts of the floor's independent random streams: each concern draws from its own stream,
+/// so adding a camera frame does not change where a kick throws the clusters.
+const SALT_MOTION: u64 = 0x5AE0_0001;
+const SALT_VIEW: u64 = 0x5AE0_0002;
+const SALT_KICK: u64 = 0x5AE0_0003;
+const SALT_SCATTER: u64 = 0x5AE0_0004;
+const SALT_CAMERA: u64 = 0x5AE0_0005;
+
+/// A dock that holds now: which faces (body position in the cluster list, face) and its
+/// record in the history.
+#[derive(Clone, Copy, Debug)]
+struct Joint {
+    record: usize,
+    a: (usize, FaceSlot),
+    b: (usize, FaceSlot),
+}
+
+impl Joint {
+    fn involves(&self, c: usize) -> bool {
+        self.a.0 == c || self.b.0 == c
+    }
+}
+
+/// One row of the path: every cluster's position at one instant.
+#[derive(Clone, Debug)]
+struct PathRow {
+    sim_s: f64,
+    /// The periodic slot (multiples of [`PATH_INTERVAL_S`]); None for a sample taken at a dock.
+    slot: Option<u64>,
+    xy: Vec<(u8, f64, f64)>,
+}
+
 /// The SAE floor's state machine (see the module doc).
 pub struct Clusters {
     setup: SaeSetup,
     seed: u64,
+    bodies: Vec<Body>,
+    node_cluster: BTreeMap<NodeId, usize>,
+    docks: Vec<DockRecord>,
+    joints: Vec<Joint>,
+    kicks: Vec<(f64, f64)>,
+    stood_s: Option<f64>,
+    walked_m: f64,
+    /// The torso is upright with both legs docked (the state `stood_s` marks the start of).
+    standing: bool,
+    path: Vec<PathRow>,
+    /// Periodic path samples are taken at slots that are multiples of `2^path_thin`.
+    path_thin: u32,
+    next_path_slot: u64,
+    /// Index of the next camera frame (frame k is due at `k * frame_period_us`).
+    next_frame: u64,
+    motion_rng: Rng,
+    view_rng: Rng,
+    kick_rng: Rng,
+    scatter_rng: Rng,
 }
 
 impl Clusters {
     pub fn new(setup: &SaeSetup, seed: u64) -> Self {
-        Clusters {
+        let p = &setup.params;
+        let mut camera_rng = Rng::new(seed ^ SALT_CAMERA);
+        let bodies: Vec<Body> = setup
+            .clusters
+            .iter()
+            .map(|c| Body {
+                index: c.index,
+                role: c.role,
+                modules: c.modules,
+                pose: Isometry2::new(Vector2::new(c.x, c.y), c.heading_deg.to_radians()),
+                roll_deg: c.roll_deg,
+                pitch_deg: c.pitch_deg,
+                led: led::of_cluster(c.index),
+                led_dead: false,
+                blind: false,
+                // Drawn once per camera, in cluster order: the same seed, the same cameras.
+                gain: 1.0 + p.camera_gain_sd * gauss(&mut camera_rng),
+                bias_px: p.camera_bias_sd_px * gauss(&mut camera_rng),
+                self_right_shares: 0,
+            })
+            .collect();
+        let node_cluster = bodies
+            .iter()
+            .enumerate()
+            .flat_map(|(i, b)| b.modules.map(|m| (m, i)))
+            .collect();
+        let mut c = Clusters {
             setup: setup.clone(),
             seed,
+            bodies,
+            node_cluster,
+            docks: Vec::new(),
+            joints: Vec::new(),
+            kicks: Vec::new(),
+            stood_s: None,
+            walked_m: 0.0,
+            standing: false,
+            path: Vec::new(),
+            path_thin: 0,
+            next_path_slot: 0,
+            next_frame: 0,
+            motion_rng: Rng::new(seed ^ SALT_MOTION),
+            view_rng: Rng::new(seed ^ SALT_VIEW),
+            kick_rng: Rng::new(seed ^ SALT_KICK),
+            scatter_rng: Rng::new(seed ^ SALT_SCATTER),
+        };
+        if setup.assembled {
+            c.assemble();
+        }
+        // Faces placed within the snap window by the scenario are docked from the start (the
+        // magnets do not wait for a gait).
+        c.check_docks(SimTime::ZERO, &[]);
+        c.update_standing(SimTime::ZERO);
+        c
+    }
+
+    /// The assembled robot (fig 5.4): the left leg's module-4 port 5 face on T4 port 3, the
+    /// right leg's module-4 port 3 face on T4 port 5. With the faces' normals at
+    /// +-`face_normal_deg` this splays the legs symmetrically (a V behind the torso's front),
+    /// and it is the pairing the seed's table 5.1 shows (the leg hears T4 on its port 5).
+    fn assemble(&mut self) {
+        let p = self.setup.params.clone();
+        let Some(t) = self.torso() else { return };
+        let legs = [
+            (Role::Left, FaceSlot::ALL[0], FaceSlot::ALL[1]),
+            (Role::Right, FaceSlot::ALL[1], FaceSlot::ALL[0]),
+        ];
+        self.bodies[t].pitch_deg = 90.0;
+        self.bodies[t].roll_deg = 0.0;
+        for (role, torso_face, leg_face) in legs {
+            let Some(l) = self.bodies.iter().position(|b| b.role == role) else {
+                continue;
+            };
+            let pose = dock::docked_pose(&self.bodies[t].pose, torso_face, leg_face, &p);
+            let leg = &mut self.bodies[l];
+            leg.pose = pose;
+            leg.pitch_deg = 90.0;
+            leg.roll_deg = 0.0;
+            self.join(SimTime::ZERO, (t, torso_face), (l, leg_face));
+        }
+        self.standing = self.is_standing();
+        if self.standing {
+            self.stood_s = Some(0.0);
         }
     }
 
@@ -137,13 +286,14 @@ impl Clusters {
         &self.setup.params
     }
 
+    /// The seed the floor's randomness is drawn from.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
     /// Which cluster module `node` belongs to.
     pub fn cluster_of(&self, node: NodeId) -> Option<u8> {
-        self.setup
-            .clusters
-            .iter()
-            .find(|c| c.modules.contains(&node))
-            .map(|c| c.index)
+        self.node_cluster.get(&node).map(|i| self.bodies[*i].index)
     }
 
     /// The in-cluster chain links (port 7 of module i touches port 1 of module i + 1).
@@ -162,49 +312,558 @@ impl Clusters {
 
     /// The inter-cluster links that hold now (one per current dock).
     pub fn dock_links(&self) -> Vec<Link> {
-        Vec::new()
+        self.joints
+            .iter()
+            .map(|j| {
+                let r = &self.docks[j.record];
+                Link { a: r.a, b: r.b }
+            })
+            .collect()
+    }
+
+    /// The torso upright with both legs docked to it.
+    pub fn standing(&self) -> bool {
+        self.standing
     }
 
     /// Module `from` played `step` of SAE gait `code`. Returns true when the docks changed
     /// (the world then rebuilds which port touches which).
-    pub fn actuate(&mut self, _now: SimTime, _from: NodeId, _code: u8, _step: u16) -> bool {
-        false
+    pub fn actuate(&mut self, now: SimTime, from: NodeId, code: u8, step: u16) -> bool {
+        self.sample_path(now, false);
+        let Some(&c) = self.node_cluster.get(&from) else {
+            return false;
+        };
+        let group = self.group_of(c);
+        let p = &self.setup.params;
+        // One module's share of one step of the gait: a group of n clusters has 4n modules
+        // pushing, so a full cycle by all of them moves it by one cycle's distance.
+        let share = 1.0 / (4.0 * group.len() as f64) / gait::ROWS as f64;
+        let torso = self.torso();
+        let torso_in_group = torso.is_some_and(|t| group.contains(&t));
+        match code {
+            gait::CRAWL | gait::REVERSE | gait::DOCK if !self.bodies[c].on_side() => {
+                let cycle = match code {
+                    gait::CRAWL => p.crawl_cycle_m,
+                    gait::REVERSE => -p.crawl_cycle_m,
+                    _ => p.dock_cycle_m,
+                };
+                let dist = cycle * share * self.slip();
+                // The module pushes along its own cluster's axis; a docked group's members
+                // push along theirs, and the group moves by the sum.
+                let dir = self.bodies[c].pose.rotation * Vector2::x();
+                self.translate(&group, dir * dist);
+            }
+            gait::TURN_LEFT_10 | gait::TURN_RIGHT_10 if !self.bodies[c].on_side() => {
+                let sign = if code == gait::TURN_LEFT_10 { 1.0 } else { -1.0 };
+                let angle = sign * p.turn_cycle_deg * share * self.slip();
+                self.rotate(&group, angle);
+            }
+            gait::SELF_RIGHT if step % gait::ROWS == gait::ROWS - 1 => {
+                // The roll is one motion of the whole cluster: it happens (or not) once the
+                // last row of the cycle has been played by all four of its modules.
+                let success = p.self_right_success;
+                let b = &mut self.bodies[c];
+                b.self_right_shares += 1;
+                if b.self_right_shares >= 4 {
+                    b.self_right_shares = 0;
+                    if b.on_side() && self.motion_rng.chance(success) {
+                        self.bodies[c].roll_deg = 0.0;
+                    }
+                }
+            }
+            gait::STAND_UP if torso_in_group && self.legs_docked() => {
+                let rise = 90.0 / p.stand_cycles as f64 * share;
+                for &m in &group {
+                    let b = &mut self.bodies[m];
+                    b.pitch_deg = (b.pitch_deg + rise).min(90.0);
+                }
+            }
+            gait::WALK
+                if torso.is_some_and(|t| torso_in_group && attitude::upright(self.bodies[t].pitch_deg)) =>
+            {
+                let t = torso.unwrap_or(c);
+                let dist = p.walk_cycle_m * share * self.slip();
+                let dir = self.bodies[t].pose.rotation * Vector2::x();
+                self.translate(&group, dir * dist);
+            }
+            // HOLD, unknown codes (chapter 4's 0xA5..), a gait the attitude forbids: no motion.
+            _ => {}
+        }
+        let changed = self.check_docks(now, &group);
+        self.update_standing(now);
+        changed
     }
 
     /// Camera box `cluster` shows LED pattern `pattern` from now on (0 = dark).
-    pub fn set_led(&mut self, _now: SimTime, _cluster: u8, _pattern: u8) {}
+    pub fn set_led(&mut self, _now: SimTime, cluster: u8, pattern: u8) {
+        if let Some(b) = self.bodies.iter_mut().find(|b| b.index == cluster) {
+            b.led = pattern;
+        }
+    }
 
     /// The kick: every inter-cluster dock breaks and the clusters fly. Returns true when docks
     /// changed.
-    pub fn kick(&mut self, _now: SimTime, _strength: f64) -> bool {
-        false
+    pub fn kick(&mut self, now: SimTime, strength: f64) -> bool {
+        self.sample_path(now, false);
+        let strength = strength.max(0.0);
+        let labels = self.group_labels();
+        // Each group's centre before the blow: the clusters fly away from it.
+        let centres: Vec<Point2<f64>> = labels
+            .iter()
+            .map(|l| {
+                let members: Vec<usize> = (0..self.bodies.len()).filter(|i| labels[*i] == *l).collect();
+                self.centroid(&members)
+            })
+            .collect();
+        let changed = !self.joints.is_empty();
+        self.break_joints(now, |_| true);
+        let torso = self.torso();
+        let kick_m = self.setup.params.kick_distance_m;
+        for i in 0..self.bodies.len() {
+            let rng = &mut self.kick_rng;
+            let here = self.bodies[i].centre();
+            let away = here - centres[i];
+            let jitter = (rng.unit() - 0.5) * std::f64::consts::FRAC_PI_2;
+            let dir = if away.norm() > 1e-9 {
+                away.y.atan2(away.x) + jitter
+            } else {
+                rng.unit() * std::f64::consts::TAU
+            };
+            // The torso takes the blow in its middle and is heavier to throw: half as far.
+            let scale = if Some(i) == torso { 0.5 } else { 1.0 };
+            let dist = (0.5 + rng.unit()) * kick_m * strength * scale;
+            let heading = rng.unit() * std::f64::consts::TAU;
+            let roll = thrown_roll(rng);
+            let to = here + Vector2::new(dir.cos(), dir.sin()) * dist;
+            let b = &mut self.bodies[i];
+            b.pose = Isometry2::new(to.coords, heading);
+            b.pitch_deg = 0.0;
+            b.roll_deg = roll;
+            b.self_right_shares = 0;
+        }
+        self.kicks.push((now.as_secs_f64(), strength));
+        self.update_standing(now);
+        changed
     }
 
     /// A fault of the floor; returns true when docks changed.
-    pub fn fault(&mut self, _now: SimTime, _fault: SaeFault) -> bool {
-        false
+    pub fn fault(&mut self, now: SimTime, fault: SaeFault) -> bool {
+        let pos = |c: u8| self.bodies.iter().position(|b| b.index == c);
+        match fault {
+            SaeFault::CameraBlind(c) => {
+                if let Some(i) = pos(c) {
+                    self.bodies[i].blind = true;
+                }
+                false
+            }
+            SaeFault::LedDead(c) => {
+                if let Some(i) = pos(c) {
+                    self.bodies[i].led_dead = true;
+                }
+                false
+            }
+            SaeFault::Undock(c) => {
+                let Some(i) = pos(c) else { return false };
+                self.sample_path(now, false);
+                self.undock(now, i)
+            }
+        }
+    }
+
+    /// Pulls cluster `i` off everything it is docked to. The person sets it down clear of the
+    /// magnets (twice the snap distance away), or the next step would dock it right back;
+    /// a robot that was standing falls flat.
+    fn undock(&mut self, now: SimTime, i: usize) -> bool {
+        let partners: Vec<usize> = self
+            .joints
+            .iter()
+            .filter(|j| j.involves(i))
+            .map(|j| if j.a.0 == i { j.b.0 } else { j.a.0 })
+            .collect();
+        if partners.is_empty() {
+            return false;
+        }
+        let group = self.group_of(i);
+        let fell = self.standing;
+        let from = self.centroid(&partners);
+        self.break_joints(now, |j| j.involves(i));
+        let here = self.bodies[i].centre();
+        let away = here - from;
+        let dir = if away.norm() > 1e-9 {
+            away.normalize()
+        } else {
+            -(self.bodies[i].pose.rotation * Vector2::x())
+        };
+        let clear = 2.0 * self.setup.params.snap_window().0;
+        self.bodies[i].pose.translation.vector += dir * clear;
+        if fell {
+            for m in group {
+                self.bodies[m].pitch_deg = 0.0;
+            }
+        }
+        self.update_standing(now);
+        true
     }
 
     /// Undoes camera-blind and led-dead faults.
-    pub fn heal(&mut self) {}
+    pub fn heal(&mut self) {
+        for b in &mut self.bodies {
+            b.blind = false;
+            b.led_dead = false;
+        }
+    }
 
     /// The faces near (within `ir_scatter_range_m`) the undocked face `(node, port)` that an IR
     /// byte from it reaches by scatter this time (seeded coin per face).
-    pub fn scatter(&mut self, _node: NodeId, _port: u8) -> Vec<(NodeId, u8)> {
-        Vec::new()
+    pub fn scatter(&mut self, node: NodeId, port: u8) -> Vec<(NodeId, u8)> {
+        let Some(&c) = self.node_cluster.get(&node) else {
+            return Vec::new();
+        };
+        let Some(slot) = self.bodies[c].slot_of(node, port) else {
+            return Vec::new();
+        };
+        if self.docked(c, slot) {
+            return Vec::new();
+        }
+        let p = &self.setup.params;
+        let src = self.bodies[c].face_world(slot, p).translation.vector;
+        let mut out = Vec::new();
+        for (j, b) in self.bodies.iter().enumerate() {
+            if j == c {
+                continue;
+            }
+            for s in FaceSlot::ALL {
+                if self.docked(j, s) {
+                    continue;
+                }
+                let d = (b.face_world(s, p).translation.vector - src).norm();
+                if d < p.ir_scatter_range_m && self.scatter_rng.chance(p.ir_scatter) {
+                    out.push((b.face_node(s), s.port));
+                }
+            }
+        }
+        out
     }
 
     /// The next camera frame due.
     pub fn next_deadline(&self) -> Option<SimTime> {
-        None
+        if self.bodies.is_empty() {
+            return None;
+        }
+        Some(SimTime(
+            self.next_frame
+                .saturating_mul(self.setup.params.frame_period_us),
+        ))
     }
 
     /// Renders every camera frame due by `now`: (cluster index, frame).
-    pub fn run(&mut self, _now: SimTime, _out: &mut Vec<(u8, CameraFrame)>) {}
+    pub fn run(&mut self, now: SimTime, out: &mut Vec<(u8, CameraFrame)>) {
+        self.sample_path(now, false);
+        if self.bodies.is_empty() {
+            return;
+        }
+        let period = self.setup.params.frame_period_us.max(1);
+        let due = now.micros() / period;
+        if self.next_frame > due {
+            return;
+        }
+        self.next_frame = self.next_frame.max(due.saturating_sub(MAX_FRAME_BACKLOG));
+        let labels = self.group_labels();
+        while self.next_frame <= due {
+            let k = self.next_frame;
+            for cam in 0..self.bodies.len() {
+                let same: Vec<bool> = labels.iter().map(|l| *l == labels[cam]).collect();
+                let frame = view::render(
+                    &self.bodies,
+                    cam,
+                    &same,
+                    k,
+                    &self.setup.params,
+                    &mut self.view_rng,
+                );
+                out.push((self.bodies[cam].index, frame));
+            }
+            self.next_frame += 1;
+        }
+    }
 
     /// The truth for the judge and the views.
     pub fn truth(&self) -> SaeTruth {
-        let _ = self.seed;
-        SaeTruth::default()
+        SaeTruth {
+            clusters: self
+                .bodies
+                .iter()
+                .map(|b| ClusterTruth {
+                    index: b.index,
+                    role: b.role,
+                    x: b.pose.translation.x,
+                    y: b.pose.translation.y,
+                    heading_deg: b.heading_deg(),
+                    pitch_deg: b.pitch_deg,
+                    roll_deg: b.roll_deg,
+                })
+                .collect(),
+            docks: self.docks.clone(),
+            kicks: self.kicks.clone(),
+            stood_s: self.stood_s,
+            walked_m: self.walked_m,
+            path: self
+                .path
+                .iter()
+                .flat_map(|r| {
+                    r.xy.iter().map(|(cluster, x, y)| PathSample {
+                        sim_s: r.sim_s,
+                        cluster: *cluster,
+                        x: *x,
+                        y: *y,
+                    })
+                })
+                .collect(),
+        }
+    }
+
+    // ---- internals ----
+
+    fn torso(&self) -> Option<usize> {
+        self.bodies.iter().position(|b| b.role == Role::Torso)
+    }
+
+    /// Both legs (the Left and Right clusters) are docked directly to the torso.
+    fn legs_docked(&self) -> bool {
+        let Some(t) = self.torso() else { return false };
+        [Role::Left, Role::Right].into_iter().all(|role| {
+            self.joints.iter().any(|j| {
+                let other = if j.a.0 == t {
+                    j.b.0
+                } else if j.b.0 == t {
+                    j.a.0
+                } else {
+                    return false;
+                };
+                self.bodies[other].role == role
+            })
+        })
+    }
+
+    fn is_standing(&self) -> bool {
+        self.torso()
+            .is_some_and(|t| attitude::upright(self.bodies[t].pitch_deg))
+            && self.legs_docked()
+    }
+
+    /// Marks the moment the robot (re)stands: `stood_s` is then, `walked_m` counts from 0.
+    fn update_standing(&mut self, now: SimTime) {
+        let standing = self.is_standing();
+        if standing && !self.standing {
+            self.stood_s = Some(now.as_secs_f64());
+            self.walked_m = 0.0;
+        }
+        self.standing = standing;
+    }
+
+    /// The relative slip of one step: `1 + slip * N(0, 1)`, never negative (a slipping foot
+    /// does not push backwards).
+    fn slip(&mut self) -> f64 {
+        (1.0 + self.setup.params.slip * gauss(&mut self.motion_rng)).max(0.0)
+    }
+
+    fn docked(&self, c: usize, slot: FaceSlot) -> bool {
+        self.joints
+            .iter()
+            .any(|j| j.a == (c, slot) || j.b == (c, slot))
+    }
+
+    /// A group label per cluster (the smallest member's position): clusters joined by docks,
+    /// directly or through others, share one.
+    fn group_labels(&self) -> Vec<usize> {
+        let mut label: Vec<usize> = (0..self.bodies.len()).collect();
+        // A handful of clusters: relax until nothing changes.
+        loop {
+            let mut moved = false;
+            for j in &self.joints {
+                let l = label[j.a.0].min(label[j.b.0]);
+                for e in [j.a.0, j.b.0] {
+                    if label[e] != l {
+                        label[e] = l;
+                        moved = true;
+                    }
+                }
+            }
+            if !moved {
+                return label;
+            }
+        }
+    }
+
+    fn group_of(&self, c: usize) -> Vec<usize> {
+        let labels = self.group_labels();
+        (0..self.bodies.len())
+            .filter(|i| labels[*i] == labels[c])
+            .collect()
+    }
+
+    fn centroid(&self, members: &[usize]) -> Point2<f64> {
+        let sum: Vector2<f64> = members
+            .iter()
+            .map(|m| self.bodies[*m].pose.translation.vector)
+            .sum();
+        Point2::from(sum / members.len().max(1) as f64)
+    }
+
+    /// Applies one rigid motion to every member of a group (members keep their relative
+    /// poses) and counts the torso's travel while the robot stands.
+    fn move_group(&mut self, group: &[usize], t: Isometry2<f64>) {
+        let torso = self.torso();
+        let before = torso.map(|t| self.bodies[t].centre());
+        for &m in group {
+            let b = &mut self.bodies[m];
+            b.pose = t * b.pose;
+        }
+        if let (Some(ti), Some(before)) = (torso, before) {
+            if self.standing && group.contains(&ti) {
+                self.walked_m += (self.bodies[ti].centre() - before).norm();
+            }
+        }
+    }
+
+    fn translate(&mut self, group: &[usize], by: Vector2<f64>) {
+        self.move_group(group, Isometry2::from_parts(Translation2::from(by), Default::default()));
+    }
+
+    /// Rotates a group in place about its centre (the clusters' mean position).
+    fn rotate(&mut self, group: &[usize], deg: f64) {
+        let c = self.centroid(group).coords;
+        let t = Isometry2::from_parts(Translation2::from(c), rot_deg(deg))
+            * Isometry2::from_parts(Translation2::from(-c), Default::default());
+        self.move_group(group, t);
+    }
+
+    /// Records a new dock between two faces (already coincident).
+    fn join(&mut self, now: SimTime, x: (usize, FaceSlot), y: (usize, FaceSlot)) {
+        // The record names the lower cluster index first (the torso's face, when it is one).
+        let (a, b) = if self.bodies[x.0].index <= self.bodies[y.0].index {
+            (x, y)
+        } else {
+            (y, x)
+        };
+        let face = |f: (usize, FaceSlot)| (self.bodies[f.0].face_node(f.1), f.1.port);
+        self.docks.push(DockRecord {
+            sim_s: now.as_secs_f64(),
+            a: face(a),
+            b: face(b),
+            clusters: (self.bodies[a.0].index, self.bodies[b.0].index),
+            ended_s: None,
+        });
+        self.joints.push(Joint {
+            record: self.docks.len() - 1,
+            a,
+            b,
+        });
+    }
+
+    fn break_joints(&mut self, now: SimTime, which: impl Fn(&Joint) -> bool) {
+        let s = now.as_secs_f64();
+        let docks = &mut self.docks;
+        self.joints.retain(|j| {
+            if which(j) {
+                docks[j.record].ended_s = Some(s);
+                false
+            } else {
+                true
+            }
+        });
+    }
+
+    /// The magnets: while some pair of free faces of different groups is inside the snap
+    /// window, the nearest such pair docks. The group that just moved (`moving`) is the one
+    /// pulled home; for a pair it is not part of, the group of the pair's second face is.
+    /// Returns true when a dock formed.
+    fn check_docks(&mut self, now: SimTime, moving: &[usize]) -> bool {
+        let mut changed = false;
+        // Every iteration joins two groups, so this ends after fewer rounds than clusters.
+        loop {
+            let labels = self.group_labels();
+            let p = &self.setup.params;
+            let mut best: Option<(f64, (usize, FaceSlot), (usize, FaceSlot))> = None;
+            for i in 0..self.bodies.len() {
+                for j in i + 1..self.bodies.len() {
+                    if labels[i] == labels[j] {
+                        continue;
+                    }
+                    for sa in FaceSlot::ALL {
+                        if self.docked(i, sa) {
+                            continue;
+                        }
+                        let fa = self.bodies[i].face_world(sa, p);
+                        for sb in FaceSlot::ALL {
+                            if self.docked(j, sb) {
+                                continue;
+                            }
+                            let fb = self.bodies[j].face_world(sb, p);
+                            if dock::within(&fa, &fb, p) {
+                                let d = dock::gap(&fa, &fb).0;
+                                if best.is_none_or(|(bd, _, _)| d < bd) {
+                                    best = Some((d, (i, sa), (j, sb)));
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            let Some((_, x, y)) = best else { break };
+            let (mover, anchor) = if moving.contains(&x.0) { (x, y) } else { (y, x) };
+            let mf = self.bodies[mover.0].face_world(mover.1, p);
+            let af = self.bodies[anchor.0].face_world(anchor.1, p);
+            let t = dock::snap(&mf, &af);
+            let group = self.group_of(mover.0);
+            self.move_group(&group, t);
+            self.join(now, x, y);
+            self.sample_path(now, true);
+            changed = true;
+        }
+        changed
+    }
+
+    /// Samples every cluster's position: at each periodic slot (`dock` false) and at every
+    /// dock (`dock` true). Keeps the path under [`PATH_MAX_SAMPLES`] by thinning.
+    fn sample_path(&mut self, now: SimTime, dock: bool) {
+        let t = now.as_secs_f64();
+        let step = 1u64 << self.path_thin;
+        let slot = if dock {
+            None
+        } else {
+            if t + 1e-9 < self.next_path_slot as f64 * PATH_INTERVAL_S {
+                return;
+            }
+            let here = (t / PATH_INTERVAL_S + 1e-9).floor() as u64;
+            let slot = here - here % step;
+            self.next_path_slot = slot + step;
+            Some(slot)
+        };
+        self.path.push(PathRow {
+            sim_s: t,
+            slot,
+            xy: self
+                .bodies
+                .iter()
+                .map(|b| (b.index, b.pose.translation.x, b.pose.translation.y))
+                .collect(),
+        });
+        let n = self.bodies.len().max(1);
+        while self.path.len() * n > PATH_MAX_SAMPLES {
+            self.path_thin += 1;
+            let keep = 1u64 << self.path_thin;
+            let before = self.path.len();
+            self.path.retain(|r| r.slot.is_none_or(|s| s % keep == 0));
+            if self.path.len() == before {
+                // Only dock samples left to thin (a pathological run): drop every other one.
+                let mut odd = false;
+                self.path.retain(|_| {
+                    odd = !odd;
+                    odd
+                });
+            }
+            self.next_path_slot = self.next_path_slot.div_ceil(keep) * keep;
+        }
     }
 }
