@@ -125,6 +125,8 @@ pub struct WorldCounters {
     pub ir_into_air: u64,
     /// Blinks that reached a neighbour's broken receiver.
     pub ir_lost_broken: u64,
+    /// Bytes an undocked SAE magnet face scattered onto a near face of another cluster.
+    pub ir_scattered: u64,
 }
 
 pub struct World {
@@ -144,6 +146,9 @@ pub struct World {
     reconfigurations: Vec<ReconfigureRecord>,
     /// The self-reassembly floor (SAE worlds only).
     sae: Option<sae::Clusters>,
+    /// The links that do not come from SAE docks (in-cluster chains, a scenario's topology):
+    /// an SAE world's touching ports are these plus the current docks.
+    base_links: Vec<Link>,
 }
 
 /// Inputs of the world state machine.
@@ -211,6 +216,7 @@ impl World {
             library: None,
             reconfigurations: Vec::new(),
             sae: None,
+            base_links: Vec::new(),
         };
         w.set_links(links);
         w
@@ -218,16 +224,28 @@ impl World {
 
     /// Replaces which port touches which, and nothing else (no power change: a test's way to
     /// move modules behind everyone's back).
+    /// In an SAE world the current docks stay (the magnets hold whatever a test re-plugs).
     pub fn set_links(&mut self, links: &[Link]) {
+        self.base_links = links.to_vec();
+        self.apply_links();
+    }
+
+    /// Rebuilds which port touches which from the base links and, in an SAE world, the docks
+    /// that hold now.
+    fn apply_links(&mut self) {
+        let mut links = self.base_links.clone();
+        if let Some(c) = &self.sae {
+            links.extend(c.dock_links());
+        }
         self.touching.clear();
-        for l in links {
+        for l in &links {
             self.touching.insert(l.a, l.b);
             self.touching.insert(l.b, l.a);
         }
-        self.shape.links = links.to_vec();
         if let Some(f) = &mut self.floor {
-            f.set_links(links);
+            f.set_links(&links);
         }
+        self.shape.links = links;
     }
 
     /// The whole ground truth of a run: topology, boards, receivers, pose; for a robot, its
@@ -243,6 +261,8 @@ impl World {
         w.shape.node_ids = setup.node_ids.clone();
         if let Some(sae) = &setup.sae {
             w.sae = Some(sae::Clusters::new(sae, setup.seed));
+            // The scenario's links are the in-cluster chains; the docks come on top.
+            w.apply_links();
         }
         w
     }
@@ -377,8 +397,17 @@ impl World {
         match input {
             WorldInput::Reconfigure(name) => self.reconfigure(now, &name, out),
             WorldInput::IrTx { from, ports, byte } => self.transmit(from, ports, byte, out),
-            WorldInput::Actuation { command, .. } => {
-                if let Some(f) = &mut self.floor {
+            WorldInput::Actuation {
+                from,
+                command,
+                step,
+            } => {
+                if let Some(c) = &mut self.sae {
+                    // An SAE world's bodies are the clusters; the floor's planar body is not.
+                    if c.actuate(now, from, command, step) {
+                        self.apply_links();
+                    }
+                } else if let Some(f) = &mut self.floor {
                     f.actuate(command, self.modules);
                 }
             }
@@ -399,13 +428,17 @@ impl World {
                 }
             }
             WorldInput::Kick { strength_pct } => {
-                if let Some(c) = &mut self.sae {
-                    c.kick(now, strength_pct as f64 / 100.0);
+                if let Some(c) = &mut self.sae
+                    && c.kick(now, strength_pct as f64 / 100.0)
+                {
+                    self.apply_links();
                 }
             }
             WorldInput::Sae(fault) => {
-                if let Some(c) = &mut self.sae {
-                    c.fault(now, fault);
+                if let Some(c) = &mut self.sae
+                    && c.fault(now, fault)
+                {
+                    self.apply_links();
                 }
             }
             WorldInput::Fault(f) => {
@@ -418,7 +451,12 @@ impl World {
                         bus::FaultCmd::IrNoise { node, rate_ppm } => {
                             floor.set_noise(node, rate_ppm as f64 / 1e6)
                         }
-                        bus::FaultCmd::Heal => floor.heal(),
+                        bus::FaultCmd::Heal => {
+                            floor.heal();
+                            if let Some(c) = &mut self.sae {
+                                c.heal();
+                            }
+                        }
                         // Send faults are the modules' own.
                         bus::FaultCmd::Drop { .. }
                         | bus::FaultCmd::Corrupt { .. }
@@ -441,11 +479,26 @@ impl World {
                 }
             }
         }
+        if let Some(c) = &mut self.sae {
+            let mut frames = Vec::new();
+            c.run(now, &mut frames);
+            out.extend(
+                frames
+                    .into_iter()
+                    .map(|(cluster, frame)| WorldOutput::Frame { cluster, frame }),
+            );
+        }
     }
 
-    /// When the world must run next if nothing arrives (the next board burst).
+    /// When the world must run next if nothing arrives (the next board burst, the next
+    /// camera frame).
     pub fn next_deadline(&self) -> Option<SimTime> {
-        self.floor.as_ref().and_then(|f| f.next_deadline())
+        let floor = self.floor.as_ref().and_then(|f| f.next_deadline());
+        let frames = self.sae.as_ref().and_then(|c| c.next_deadline());
+        match (floor, frames) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Which (module, port) the port `port` of `node` touches, if any.
@@ -479,6 +532,32 @@ impl World {
                 self.counters.ir_into_air += 1;
             }
         }
+        // An undocked magnet face leaks light onto near faces of other clusters (seed 5.4:
+        // "inter-cluster IR message scattering during docking"). A docked face's light goes
+        // into its peer alone, which `touching` already delivers.
+        let mut scattered: Vec<(NodeId, u8)> = Vec::new();
+        if let Some(c) = &mut self.sae {
+            let mut faces: Vec<u8> = ports
+                .iter()
+                .filter_map(|p| match p {
+                    3 | 9 => Some(3),
+                    5 | 10 => Some(5),
+                    _ => None,
+                })
+                .filter(|f| !self.touching.contains_key(&(from, *f)))
+                .collect();
+            faces.sort_unstable();
+            faces.dedup();
+            for face in faces {
+                for dst in c.scatter(from, face) {
+                    if !reached.contains(&dst) && !scattered.contains(&dst) {
+                        scattered.push(dst);
+                    }
+                }
+            }
+        }
+        self.counters.ir_scattered += scattered.len() as u64;
+        reached.extend(scattered);
         for (to, port) in reached {
             // The light reaches the port, but a broken receiver does not read it.
             if self.floor.as_ref().is_some_and(|f| !f.hears(to, port)) {

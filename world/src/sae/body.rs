@@ -9,9 +9,9 @@
 
 use nalgebra::{Isometry2, Point2, UnitComplex, Vector2};
 
+use bus::NodeId;
 use bus::rng::Rng;
 use bus::sae::SaeParams;
-use bus::NodeId;
 
 /// Which of a cluster's four magnet faces: the end (front = module 4, back = module 1) and the
 /// port of that module (3 on the left, 5 on the right).
@@ -121,11 +121,7 @@ impl Body {
 /// An angle in degrees folded into (-180, 180].
 pub fn norm180(a: f64) -> f64 {
     let r = a.rem_euclid(360.0);
-    if r > 180.0 {
-        r - 360.0
-    } else {
-        r
-    }
+    if r > 180.0 { r - 360.0 } else { r }
 }
 
 /// The rotation by `deg` degrees.
@@ -170,7 +166,9 @@ mod tests {
         let b5 = FaceSlot::ALL[3].local(&p);
         assert!((b5.translation.x + p.cluster_length_m / 2.0).abs() < 1e-12);
         assert!((b5.translation.y + p.face_offset_m).abs() < 1e-12);
-        assert!((norm180(b5.rotation.angle().to_degrees()) - (p.face_normal_deg - 180.0)).abs() < 1e-9);
+        assert!(
+            (norm180(b5.rotation.angle().to_degrees()) - (p.face_normal_deg - 180.0)).abs() < 1e-9
+        );
     }
 
     #[test]
@@ -179,6 +177,9 @@ mod tests {
         let xs: Vec<f64> = (0..20_000).map(|_| gauss(&mut r)).collect();
         let mean = xs.iter().sum::<f64>() / xs.len() as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
     }
 }

@@ -10,7 +10,7 @@ use nalgebra::Isometry2;
 
 use bus::sae::SaeParams;
 
-use super::body::{norm180, FaceSlot};
+use super::body::{FaceSlot, norm180};
 
 /// Distance between two faces' centres and how far (degrees, 0..=180) their normals are from
 /// exactly opposite.

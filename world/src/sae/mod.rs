@@ -27,11 +27,11 @@ use nalgebra::{Isometry2, Point2, Translation2, Vector2};
 use serde::{Deserialize, Serialize};
 
 use bus::rng::Rng;
-use bus::sae::{attitude, gait, led, CameraFrame, Role, SaeParams};
+use bus::sae::{CameraFrame, Role, SaeParams, attitude, gait, led};
 use bus::{NodeId, SimTime};
 
 use crate::ground::Link;
-use body::{gauss, rot_deg, thrown_roll, Body, FaceSlot};
+use body::{Body, FaceSlot, gauss, rot_deg, thrown_roll};
 
 /// One cluster as the run starts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -145,13 +145,16 @@ const SALT_KICK: u64 = 0x5AE0_0003;
 const SALT_SCATTER: u64 = 0x5AE0_0004;
 const SALT_CAMERA: u64 = 0x5AE0_0005;
 
+/// One face of one cluster: (position in the cluster list, which face).
+type Face = (usize, FaceSlot);
+
 /// A dock that holds now: which faces (body position in the cluster list, face) and its
 /// record in the history.
 #[derive(Clone, Copy, Debug)]
 struct Joint {
     record: usize,
-    a: (usize, FaceSlot),
-    b: (usize, FaceSlot),
+    a: Face,
+    b: Face,
 }
 
 impl Joint {
@@ -354,7 +357,11 @@ impl Clusters {
                 self.translate(&group, dir * dist);
             }
             gait::TURN_LEFT_10 | gait::TURN_RIGHT_10 if !self.bodies[c].on_side() => {
-                let sign = if code == gait::TURN_LEFT_10 { 1.0 } else { -1.0 };
+                let sign = if code == gait::TURN_LEFT_10 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 let angle = sign * p.turn_cycle_deg * share * self.slip();
                 self.rotate(&group, angle);
             }
@@ -379,7 +386,9 @@ impl Clusters {
                 }
             }
             gait::WALK
-                if torso.is_some_and(|t| torso_in_group && attitude::upright(self.bodies[t].pitch_deg)) =>
+                if torso.is_some_and(|t| {
+                    torso_in_group && attitude::upright(self.bodies[t].pitch_deg)
+                }) =>
             {
                 let t = torso.unwrap_or(c);
                 let dist = p.walk_cycle_m * share * self.slip();
@@ -411,7 +420,9 @@ impl Clusters {
         let centres: Vec<Point2<f64>> = labels
             .iter()
             .map(|l| {
-                let members: Vec<usize> = (0..self.bodies.len()).filter(|i| labels[*i] == *l).collect();
+                let members: Vec<usize> = (0..self.bodies.len())
+                    .filter(|i| labels[*i] == *l)
+                    .collect();
                 self.centroid(&members)
             })
             .collect();
@@ -419,10 +430,10 @@ impl Clusters {
         self.break_joints(now, |_| true);
         let torso = self.torso();
         let kick_m = self.setup.params.kick_distance_m;
-        for i in 0..self.bodies.len() {
+        for (i, centre) in centres.into_iter().enumerate() {
             let rng = &mut self.kick_rng;
             let here = self.bodies[i].centre();
-            let away = here - centres[i];
+            let away = here - centre;
             let jitter = (rng.unit() - 0.5) * std::f64::consts::FRAC_PI_2;
             let dir = if away.norm() > 1e-9 {
                 away.y.atan2(away.x) + jitter
@@ -719,15 +730,19 @@ impl Clusters {
             let b = &mut self.bodies[m];
             b.pose = t * b.pose;
         }
-        if let (Some(ti), Some(before)) = (torso, before) {
-            if self.standing && group.contains(&ti) {
-                self.walked_m += (self.bodies[ti].centre() - before).norm();
-            }
+        if let (Some(ti), Some(before)) = (torso, before)
+            && self.standing
+            && group.contains(&ti)
+        {
+            self.walked_m += (self.bodies[ti].centre() - before).norm();
         }
     }
 
     fn translate(&mut self, group: &[usize], by: Vector2<f64>) {
-        self.move_group(group, Isometry2::from_parts(Translation2::from(by), Default::default()));
+        self.move_group(
+            group,
+            Isometry2::from_parts(Translation2::from(by), Default::default()),
+        );
     }
 
     /// Rotates a group in place about its centre (the clusters' mean position).
@@ -739,14 +754,14 @@ impl Clusters {
     }
 
     /// Records a new dock between two faces (already coincident).
-    fn join(&mut self, now: SimTime, x: (usize, FaceSlot), y: (usize, FaceSlot)) {
+    fn join(&mut self, now: SimTime, x: Face, y: Face) {
         // The record names the lower cluster index first (the torso's face, when it is one).
         let (a, b) = if self.bodies[x.0].index <= self.bodies[y.0].index {
             (x, y)
         } else {
             (y, x)
         };
-        let face = |f: (usize, FaceSlot)| (self.bodies[f.0].face_node(f.1), f.1.port);
+        let face = |f: Face| (self.bodies[f.0].face_node(f.1), f.1.port);
         self.docks.push(DockRecord {
             sim_s: now.as_secs_f64(),
             a: face(a),
@@ -784,7 +799,7 @@ impl Clusters {
         loop {
             let labels = self.group_labels();
             let p = &self.setup.params;
-            let mut best: Option<(f64, (usize, FaceSlot), (usize, FaceSlot))> = None;
+            let mut best: Option<(f64, Face, Face)> = None;
             for i in 0..self.bodies.len() {
                 for j in i + 1..self.bodies.len() {
                     if labels[i] == labels[j] {
@@ -811,7 +826,11 @@ impl Clusters {
                 }
             }
             let Some((_, x, y)) = best else { break };
-            let (mover, anchor) = if moving.contains(&x.0) { (x, y) } else { (y, x) };
+            let (mover, anchor) = if moving.contains(&x.0) {
+                (x, y)
+            } else {
+                (y, x)
+            };
             let mf = self.bodies[mover.0].face_world(mover.1, p);
             let af = self.bodies[anchor.0].face_world(anchor.1, p);
             let t = dock::snap(&mf, &af);
@@ -867,3 +886,6 @@ impl Clusters {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -11,9 +11,9 @@
 use nalgebra::{Point2, Vector2};
 
 use bus::rng::Rng;
-use bus::sae::{calibration, Blob, CameraFrame, SaeParams};
+use bus::sae::{Blob, CameraFrame, SaeParams, calibration};
 
-use super::body::{gauss, norm180, Body};
+use super::body::{Body, gauss, norm180};
 
 /// True pixels of a blob at `d_m` metres: the fitted curve on its falling branch; beyond the
 /// branch's end the curve rises again, which no camera does, so the blob keeps shrinking with
