@@ -16,6 +16,33 @@
 //! * each camera gets a [`CameraFrame`] every `frame_period_us`: LED blobs of the other
 //!   clusters in its field of view (occlusion, per-camera gain and bias, noise, false blobs),
 //!   and the accelerometer's pitch and roll.
+//!
+//! Choices the implementation makes (where the seed and the contract leave room):
+//!
+//! * geometry is nalgebra's: each cluster is one `Isometry2` ([`body`]), a face a local
+//!   isometry (centre + outward normal), a dock one rigid transform ([`dock`]);
+//! * the magnets act after every actuation (any code, HOLD included) and at setup: faces placed
+//!   inside the snap window start docked; the nearest pair docks first; the group that just
+//!   moved is the one pulled home. A dock record names the lower cluster index's face as `a`;
+//! * the assembled robot has the left leg's module-4 **port 5** on T4 port 3 and the right
+//!   leg's module-4 **port 3** on T4 port 5 (the legs splay symmetrically; table 5.1's leg hears
+//!   T4 on its port 5). A head-on approach with the centres on one line docks a same-numbered
+//!   pair instead (3 on 3 or 5 on 5): 3-on-5 normals are `2 * face_normal_deg` from opposite;
+//! * CRAWL / REVERSE / DOCK push along the acting module's own cluster axis, WALK along the
+//!   torso's, turns rotate the group about its clusters' mean position; a stand-up share is
+//!   `90 / stand_cycles` per cycle spread over every module of the group;
+//! * "standing" (what `stood_s` marks and `walked_m` counts in) is the torso's pitch in the
+//!   upright band (45, 135) with both legs docked directly to it;
+//! * a kick throws each cluster away from its group's centre (+-45 degrees of jitter; a free
+//!   cluster in a random direction), the torso half as far; it lands pitch 0 and camera-up
+//!   45%, on either side 25% each, on its back 5%;
+//! * `Undock(c)` sets `c` down twice the snap distance clear of its partners (else the next
+//!   step would re-dock it), and a robot that was standing falls flat (pitch 0);
+//! * a camera on its side (|roll| > 45) or covered sees no blob, false ones included; clusters
+//!   of one docked group do not see each other; frame `k` is due at `k * frame_period_us`,
+//!   carries `seq = k` and LED bit `k % 8`; an idle world renders at most 50 overdue frames;
+//! * each concern (motion, views, kicks, scatter, camera calibration) has its own seeded
+//!   stream, so rendering more frames does not change where a kick throws the clusters.
 
 pub mod body;
 pub mod dock;

@@ -710,3 +710,33 @@ fn the_path_stays_bounded_on_a_long_run() {
     let last = path.last().unwrap().sim_s;
     assert!(last > 9_000.0, "{last}");
 }
+
+#[test]
+fn a_head_on_approach_on_the_axis_docks_a_same_numbered_pair() {
+    // Centres on one line, facing each other: with normals at +-face_normal_deg the faces
+    // that meet are port 3 on port 3 (or 5 on 5), never 3 on 5 (those normals are
+    // 2 * face_normal_deg from opposite). The controllers' aim decides which.
+    let p = SaeParams::default();
+    let mut c = Clusters::new(
+        &sae(
+            p.clone(),
+            vec![
+                cluster(0, at(0.0, 0.0, 0.0)),
+                cluster(1, at(0.6, 0.0, 180.0)),
+                cluster(2, at(-2.0, -2.0, 0.0)),
+            ],
+            false,
+        ),
+        7,
+    );
+    let mut now = SimTime::ZERO;
+    let mut cycles = 0;
+    while c.dock_links().is_empty() {
+        play(&mut c, &mut now, &[0, 1], gait::DOCK, 1);
+        cycles += 1;
+        assert!(cycles < 60, "no dock");
+    }
+    let l = c.dock_links()[0];
+    assert_eq!((l.a.0, l.b.0), (4, 14));
+    assert_eq!(l.a.1, l.b.1, "{l:?}");
+}
