@@ -192,12 +192,40 @@ impl Supervisor {
                 gait: r.gait,
                 discovery: r.discovery.name().to_string(),
                 seed,
+                sae: None,
             };
             children.push(Child::new(
                 name,
                 serde_json::to_string(&spec)?,
                 sv.submodule,
             ));
+        }
+        // Self-reassembly: each cluster's controller on its own segment (chapter 5).
+        if let Some(sae) = &scenario.sae {
+            for c in &sae.clusters {
+                let name = ProcessName::Submodule(c.index);
+                let spec = shell::submodule::SubmoduleSpec {
+                    ctx: ctx(name),
+                    cluster: c.index,
+                    segment: c.index,
+                    library: std::path::PathBuf::new(),
+                    method: "exact".into(),
+                    gait: 1,
+                    discovery: "parallel".into(),
+                    seed,
+                    sae: Some(shell::submodule::SaeSpec {
+                        role: c.role,
+                        params: sae.params.clone(),
+                        assembled: sae.assembled,
+                        dead_after_periods: scenario.dead_after_periods,
+                    }),
+                };
+                children.push(Child::new(
+                    name,
+                    serde_json::to_string(&spec)?,
+                    sv.submodule,
+                ));
+            }
         }
         Ok(Supervisor {
             setup: Setup {
