@@ -24,11 +24,24 @@
 //!   `servo`) only running ones (a frozen process reads no control channel); a receiver fault
 //!   (`ir-break`, `ir-noise`) every module, because the world carries it out on hardware.
 //! - A node id names that module whatever its plugging, if the action can reach it.
-//! - `wire:N`, `world`, `submodule:N` name those processes; module faults refuse them.
+//! - `wire:N`, `world`, `submodule:C`, `camera:C` name those processes; module faults refuse
+//!   them.
+//! - `cluster:C` names every process of cluster C of the self-reassembly robot: the modules of
+//!   its CAN segment C (whatever their plugging, as a node id), then its controller
+//!   `submodule:C` and its camera `camera:C`, each if the action can reach it. A module fault
+//!   reaches its modules only. The segment's wire is the cable, not a part of the cluster.
+//!
+//! # The self-reassembly floor
+//!
+//! `kick[:strength]` and the cluster faults (`camera-blind:C`, `led-dead:C`, `undock:C`) are
+//! world commands. A run has the floor when it has camera processes (one per cluster, which
+//! only a scenario of `[[cluster]]` tables starts), so a kick on a run with none, or a fault
+//! on a cluster with no camera, is refused rather than ignored by a world without clusters.
 
 use std::fmt;
 
 use bus::rng::Rng;
+use bus::sae::SaeFault;
 use bus::wire::Cut;
 use bus::{FaultCmd, NodeId, PortSet, ProcessName};
 
@@ -137,8 +150,13 @@ pub enum WorldCommand {
     Jam(Option<u8>),
     /// Re-plug the robot into this library shape.
     Reconfigure(String),
-    /// A receiver fault (`IrBreak`, `IrNoise`) or `Heal`.
+    /// A receiver fault (`IrBreak`, `IrNoise`) or `Heal` (which also clears the floor's
+    /// blind cameras and dead LEDs).
     Fault(FaultCmd),
+    /// The kick of chapter 5, in percent of the default kick.
+    Kick { strength_pct: u32 },
+    /// A fault of the self-reassembly floor.
+    Sae(SaeFault),
 }
 
 /// A control for a segment's wire.
@@ -186,6 +204,8 @@ impl Effect {
             Effect::World(WorldCommand::Fault(
                 FaultCmd::IrBreak { node, .. } | FaultCmd::IrNoise { node, .. },
             )) => ProcessName::Module(*node),
+            // A blind camera is about that camera; a dead LED or an undock about the floor.
+            Effect::World(WorldCommand::Sae(SaeFault::CameraBlind(c))) => ProcessName::Camera(*c),
             Effect::World(_) => ProcessName::World,
             Effect::Wire { segment, .. } => ProcessName::Wire(*segment),
         }
@@ -194,6 +214,14 @@ impl Effect {
 
 fn ppm(rate_ppm: u32) -> String {
     format!("{}%", rate_ppm as f64 / 1e4)
+}
+
+/// A cluster by index and role (`1 (left)`).
+fn cluster(c: u8) -> String {
+    match bus::sae::Role::of_index(c) {
+        Some(r) => format!("{c} ({})", r.name()),
+        None => c.to_string(),
+    }
 }
 
 fn ids(set: &std::collections::BTreeSet<NodeId>) -> String {
@@ -271,6 +299,21 @@ impl fmt::Display for Effect {
                 ),
                 WorldCommand::Fault(FaultCmd::Heal) => write!(f, "world: every receiver heals"),
                 WorldCommand::Fault(other) => write!(f, "world gets {other:?}"),
+                WorldCommand::Kick { strength_pct } => {
+                    write!(
+                        f,
+                        "world: a kick of {strength_pct}% breaks the clusters apart"
+                    )
+                }
+                WorldCommand::Sae(SaeFault::CameraBlind(c)) => {
+                    write!(f, "world: camera {} sees nothing", cluster(*c))
+                }
+                WorldCommand::Sae(SaeFault::LedDead(c)) => {
+                    write!(f, "world: the LED of cluster {} is dead", cluster(*c))
+                }
+                WorldCommand::Sae(SaeFault::Undock(c)) => {
+                    write!(f, "world: cluster {} comes off every dock", cluster(*c))
+                }
             },
             Effect::Servo {
                 node,
@@ -301,6 +344,10 @@ pub enum Refusal {
     NoWire(u8),
     #[error("cut: node {node:#04x} is not a module of segment {segment}")]
     NotOnSegment { node: NodeId, segment: u8 },
+    #[error("{0}: the run has no self-reassembly floor (no camera process)")]
+    NoFloor(&'static str),
+    #[error("{action}: the run has no cluster {cluster} (no camera-{cluster})")]
+    NoCluster { action: &'static str, cluster: u8 },
 }
 
 /// The run's one random stream for target choices and fault coins: the simulation and the
@@ -405,6 +452,25 @@ fn choose(
         Target::Wire(s) => return other(ProcessName::Wire(*s)),
         Target::World => return other(ProcessName::World),
         Target::Submodule(c) => return other(ProcessName::Submodule(*c)),
+        Target::Camera(c) => return other(ProcessName::Camera(*c)),
+        Target::Cluster(c) => {
+            let modules = view
+                .modules
+                .iter()
+                .filter(|m| m.segment == *c && reach.module(m))
+                .map(|m| ProcessName::Module(m.node));
+            // Its controller and camera, unless the action only goes to modules.
+            let others = view
+                .others
+                .iter()
+                .filter(|_| !action.module_only())
+                .filter(|p| {
+                    p.name == ProcessName::Submodule(*c) || p.name == ProcessName::Camera(*c)
+                })
+                .filter(|p| reach.process(p))
+                .map(|p| p.name);
+            return Ok(modules.chain(others).collect());
+        }
     };
     Ok(nodes.into_iter().map(ProcessName::Module).collect())
 }
@@ -446,7 +512,8 @@ fn fault_for(action: &Action, node: NodeId, coin: u64) -> Option<Effect> {
 
 /// Turns an action into what must happen, against `view`; random choices (and the coin of a
 /// send fault) come from `rng`. An action that reaches nothing is a [`Refusal`]; `heal`,
-/// `broadcast`, `jam` and `reconfigure` always resolve.
+/// `broadcast`, `jam` and `reconfigure` always resolve, `kick` and the cluster faults on a run
+/// with the self-reassembly floor (see the module doc).
 pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<Effect>, Refusal> {
     let mut out = Vec::new();
     match action {
@@ -454,6 +521,30 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
         Action::Jam(b) => out.push(Effect::World(WorldCommand::Jam(*b))),
         Action::Reconfigure(name) => {
             out.push(Effect::World(WorldCommand::Reconfigure(name.clone())))
+        }
+        Action::Kick { strength_pct } => {
+            if !view
+                .others
+                .iter()
+                .any(|p| matches!(p.name, ProcessName::Camera(_)))
+            {
+                return Err(Refusal::NoFloor(action.name()));
+            }
+            out.push(Effect::World(WorldCommand::Kick {
+                strength_pct: *strength_pct,
+            }));
+        }
+        Action::Sae(fault) => {
+            let (SaeFault::CameraBlind(c) | SaeFault::LedDead(c) | SaeFault::Undock(c)) = *fault;
+            // A dead camera still has its lens and its cluster its LED and docks: any camera
+            // process of the run, dead or alive, says the cluster is there.
+            if view.process(ProcessName::Camera(c)).is_none() {
+                return Err(Refusal::NoCluster {
+                    action: action.name(),
+                    cluster: c,
+                });
+            }
+            out.push(Effect::World(WorldCommand::Sae(*fault)));
         }
         Action::Cut { segment, a, b } => {
             if !view
@@ -774,6 +865,201 @@ mod tests {
                 segment: 0
             })
         );
+    }
+
+    /// Three clusters of two modules (0x10.. on segment 0, 0x20.. on 1, 0x30.. on 2), each with
+    /// its wire, controller and camera; 0x21 is dead, 0x30 paused, camera 2 paused, camera 1
+    /// dead.
+    fn sae_swarm() -> SwarmView {
+        let mut modules = Vec::new();
+        let mut others = vec![process(ProcessName::World)];
+        for c in 0..3u8 {
+            for i in 0..2u8 {
+                let node = 0x10 * (c + 1) + i;
+                let mut m = module(node, node != 0x21, node == 0x30, true);
+                m.segment = c;
+                modules.push(m);
+            }
+            others.push(process(ProcessName::Wire(c)));
+            others.push(process(ProcessName::Submodule(c)));
+            others.push(ProcessView {
+                name: ProcessName::Camera(c),
+                alive: c != 1,
+                paused: c == 2,
+            });
+        }
+        SwarmView::new(modules, others)
+    }
+
+    fn sae_run(text: &str) -> Result<Vec<Effect>, Refusal> {
+        resolve(&parse_action(text).unwrap(), &sae_swarm(), &mut rng_for(7))
+    }
+
+    fn sae_subjects(text: &str) -> Vec<String> {
+        sae_run(text)
+            .unwrap()
+            .iter()
+            .map(|e| e.subject().to_string())
+            .collect()
+    }
+
+    #[test]
+    fn a_camera_is_a_process_target_and_refuses_module_faults() {
+        assert_eq!(
+            sae_run("kill:camera:0").unwrap(),
+            [Effect::Signal {
+                process: ProcessName::Camera(0),
+                signal: Signal::Kill
+            }]
+        );
+        assert_eq!(
+            sae_run("restart:camera:left").unwrap(),
+            [Effect::Restart(ProcessName::Camera(1))],
+            "a restart brings a dead camera back"
+        );
+        assert!(matches!(
+            sae_run("pause:camera:1"),
+            Err(Refusal::NoMatch {
+                action: "pause",
+                ..
+            })
+        ));
+        assert_eq!(
+            sae_run("resume:camera:2").unwrap(),
+            [Effect::Signal {
+                process: ProcessName::Camera(2),
+                signal: Signal::Cont
+            }]
+        );
+        assert!(matches!(
+            sae_run("drop:camera:0:0.5"),
+            Err(Refusal::NotAModule { action: "drop", .. })
+        ));
+        assert!(matches!(run("kill:camera:0"), Err(Refusal::NoMatch { .. })));
+    }
+
+    #[test]
+    fn a_cluster_is_its_modules_controller_and_camera_and_module_faults_reach_its_modules() {
+        assert_eq!(
+            sae_subjects("kill:cluster:0"),
+            ["module-0x10", "module-0x11", "submodule-0", "camera-0"]
+        );
+        assert_eq!(
+            sae_run("kill:cluster:0").unwrap()[2],
+            Effect::Signal {
+                process: ProcessName::Submodule(0),
+                signal: Signal::Kill
+            }
+        );
+        // The dead module and the dead camera of cluster 1 take no signal but a restart.
+        assert_eq!(
+            sae_subjects("pause:cluster:1"),
+            ["module-0x20", "submodule-1"]
+        );
+        assert_eq!(
+            sae_run("restart:cluster:left").unwrap(),
+            [
+                Effect::Restart(ProcessName::Module(0x20)),
+                Effect::Restart(ProcessName::Module(0x21)),
+                Effect::Restart(ProcessName::Submodule(1)),
+                Effect::Restart(ProcessName::Camera(1)),
+            ]
+        );
+        assert_eq!(
+            sae_subjects("resume:cluster:2"),
+            ["module-0x30", "module-0x31", "submodule-2", "camera-2"]
+        );
+        // A send fault reaches the running modules only, never the controller or the camera.
+        assert_eq!(sae_subjects("drop:cluster:2:0.5"), ["module-0x31"]);
+        assert_eq!(
+            sae_subjects("ir-break:cluster:1"),
+            ["module-0x20", "module-0x21"],
+            "receivers are hardware"
+        );
+        assert_eq!(
+            sae_run("servo:cluster:0:4500").unwrap(),
+            [
+                Effect::Servo {
+                    node: 0x10,
+                    segment: 0,
+                    centideg: 4500
+                },
+                Effect::Servo {
+                    node: 0x11,
+                    segment: 0,
+                    centideg: 4500
+                }
+            ]
+        );
+        // On a run of one segment, cluster 0 is that segment's modules (the spare in its box
+        // too, as a node id names it) and its controller.
+        assert_eq!(
+            subjects("lie:cluster:0:walk"),
+            [
+                "module-0x11",
+                "module-0x13",
+                "module-0x14",
+                "module-0x15",
+                "module-0x16"
+            ]
+        );
+        assert_eq!(subjects("kill:cluster:0").last().unwrap(), "submodule-0");
+        assert!(matches!(
+            run("kill:cluster:2"),
+            Err(Refusal::NoMatch { action: "kill", .. })
+        ));
+    }
+
+    #[test]
+    fn the_kick_and_the_cluster_faults_are_world_commands_on_a_run_with_cameras() {
+        assert_eq!(
+            sae_run("kick:0.5").unwrap(),
+            [Effect::World(WorldCommand::Kick { strength_pct: 50 })]
+        );
+        assert_eq!(
+            sae_run("kick").unwrap(),
+            [Effect::World(WorldCommand::Kick { strength_pct: 100 })]
+        );
+        let blind = sae_run("camera-blind:right").unwrap();
+        assert_eq!(
+            blind,
+            [Effect::World(WorldCommand::Sae(SaeFault::CameraBlind(2)))]
+        );
+        assert_eq!(blind[0].subject(), ProcessName::Camera(2));
+        assert_eq!(blind[0].to_string(), "world: camera 2 (right) sees nothing");
+        // The camera of cluster 1 is dead: its LED and its docks are still there.
+        let led = sae_run("led-dead:1").unwrap();
+        assert_eq!(
+            led,
+            [Effect::World(WorldCommand::Sae(SaeFault::LedDead(1)))]
+        );
+        assert_eq!(led[0].subject(), ProcessName::World);
+        assert_eq!(
+            sae_run("undock:0").unwrap(),
+            [Effect::World(WorldCommand::Sae(SaeFault::Undock(0)))]
+        );
+        // A run without cameras has no floor to kick.
+        assert_eq!(run("kick"), Err(Refusal::NoFloor("kick")));
+        assert_eq!(
+            run("undock:2"),
+            Err(Refusal::NoCluster {
+                action: "undock",
+                cluster: 2
+            })
+        );
+        assert!(
+            run("camera-blind:0")
+                .unwrap_err()
+                .to_string()
+                .contains("no cluster 0")
+        );
+        // Heal resumes the paused camera too, and the world's heal clears the floor's faults.
+        let e = sae_run("heal").unwrap();
+        assert!(e.contains(&Effect::Signal {
+            process: ProcessName::Camera(2),
+            signal: Signal::Cont
+        }));
+        assert!(e.contains(&Effect::World(WorldCommand::Fault(FaultCmd::Heal))));
     }
 
     #[test]

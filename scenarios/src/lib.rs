@@ -17,6 +17,7 @@ pub mod robot;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use bus::sae::SaeFault;
 use bus::wire::Timing;
 use module_actor::{GaitLibrary, VoteMode};
 use recognition::Method;
@@ -79,6 +80,11 @@ pub enum Target {
     World,
     /// The submodule controller of a cluster.
     Submodule(u8),
+    /// The smart camera of a cluster (its process `camera-<c>`).
+    Camera(u8),
+    /// Every process of a cluster: the modules of its CAN segment, its controller and its
+    /// camera (module faults reach its modules only).
+    Cluster(u8),
 }
 
 /// The target as the timeline and `ckbot chaos` write it (`0x15`, `v3`, `coordinator`,
@@ -96,20 +102,23 @@ impl std::fmt::Display for Target {
             Target::Wire(s) => write!(f, "wire:{s}"),
             Target::World => f.write_str("world"),
             Target::Submodule(c) => write!(f, "submodule:{c}"),
+            Target::Camera(c) => write!(f, "camera:{c}"),
+            Target::Cluster(c) => write!(f, "cluster:{c}"),
         }
     }
 }
 
 impl Target {
-    /// The target that names one process of a run (`module-0x15` is `0x15`); `None` for a
-    /// process no target names yet (cameras).
+    /// The target that names one process of a run (`module-0x15` is `0x15`, `camera-1` is
+    /// `camera:1`); `None` for a process no target names (none today; the `Option` lets a
+    /// new kind of process come before its target).
     pub fn of_process(name: bus::ProcessName) -> Option<Target> {
         Some(match name {
             bus::ProcessName::Module(n) => Target::Node(n),
             bus::ProcessName::Wire(s) => Target::Wire(s),
             bus::ProcessName::World => Target::World,
             bus::ProcessName::Submodule(c) => Target::Submodule(c),
-            bus::ProcessName::Camera(_) => return None,
+            bus::ProcessName::Camera(c) => Target::Camera(c),
         })
     }
 }
@@ -150,6 +159,13 @@ pub enum Action {
     /// A person re-plugs the robot's modules into the shape of this `.ckbot` ConfigName (looked
     /// up in the scenario's library folder); the world's truth changes, the modules do not know.
     Reconfigure(String),
+    /// The kick of chapter 5 that breaks the magnet bonds between the clusters, its strength
+    /// in percent of the default kick (`kick` is 100, `kick:0.5` is 50: whole percent, so a
+    /// kick compares and replays exactly).
+    Kick { strength_pct: u32 },
+    /// A fault of the self-reassembly floor on one cluster (`camera-blind:<c>`,
+    /// `led-dead:<c>`, `undock:<c>`); `heal` undoes the first two.
+    Sae(SaeFault),
 }
 
 /// A probability in parts per million (integer, so faults compare and replay exactly).
@@ -197,6 +213,10 @@ impl Action {
             Action::Cut { .. } => "cut",
             Action::Heal => "heal",
             Action::Reconfigure(_) => "reconfigure",
+            Action::Kick { .. } => "kick",
+            Action::Sae(SaeFault::CameraBlind(_)) => "camera-blind",
+            Action::Sae(SaeFault::LedDead(_)) => "led-dead",
+            Action::Sae(SaeFault::Undock(_)) => "undock",
         }
     }
 
@@ -217,7 +237,9 @@ impl Action {
             | Action::Jam(_)
             | Action::Cut { .. }
             | Action::Heal
-            | Action::Reconfigure(_) => None,
+            | Action::Reconfigure(_)
+            | Action::Kick { .. }
+            | Action::Sae(_) => None,
         }
     }
 
@@ -272,12 +294,17 @@ impl std::fmt::Display for Action {
             Action::Cut { segment, a, b } => write!(f, "{name}:{segment}:{}:{}", ids(a), ids(b)),
             Action::Heal => f.write_str(name),
             Action::Reconfigure(config) => write!(f, "{name}:{config}"),
+            // The shortest decimal factor that reads back to the same whole percent.
+            Action::Kick { strength_pct } => write!(f, "{name}:{}", *strength_pct as f64 / 100.0),
+            Action::Sae(SaeFault::CameraBlind(c) | SaeFault::LedDead(c) | SaeFault::Undock(c)) => {
+                write!(f, "{name}:{c}")
+            }
         }
     }
 }
 
 /// Names of every action, for error messages.
-pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal, reconfigure";
+pub const ACTIONS: &str = "broadcast, jam, servo, kill, restart, pause, resume, drop, corrupt, lie, ir-break, ir-noise, cut, heal, reconfigure, kick, camera-blind, led-dead, undock";
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct TimedAction {
@@ -1446,14 +1473,53 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
             let seg = tokens.get(1).and_then(|s| parse_u8(s)).ok_or("wire target needs a segment: wire:<N>")?;
             return Ok((Target::Wire(seg), 2));
         }
+        "camera" => return Ok((Target::Camera(parse_cluster("camera target", tokens.get(1))?), 2)),
+        "cluster" => return Ok((Target::Cluster(parse_cluster("cluster target", tokens.get(1))?), 2)),
         v if v.starts_with('v') && v.len() > 1 => {
             Target::Virtual(v[1..].parse().ok().filter(|n| *n >= 1).ok_or(format!("bad virtual id '{v}' (v1, v2, ...)"))?)
         }
         n => Target::Node(parse_u8(n).ok_or(format!(
-            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world, submodule:N)"
+            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world, submodule:N, camera:C, cluster:C)"
         ))?),
     };
     Ok((t, 1))
+}
+
+/// The clusters a target or an SAE fault names, by index or role.
+const CLUSTERS: &str = "0 or torso, 1 or left, 2 or right";
+
+/// Parses a cluster of the self-reassembly robot, by index (`1`) or role (`left`); `what` names
+/// whose cluster it is in the message.
+fn parse_cluster(what: &str, token: Option<&&str>) -> Result<u8, String> {
+    let token = token
+        .filter(|t| !t.is_empty())
+        .ok_or(format!("{what} needs a cluster ({CLUSTERS})"))?;
+    (0..=2u8)
+        .find(|c| bus::sae::Role::of_index(*c).map(|r| r.name()) == Some(*token))
+        .or_else(|| parse_u8(token).filter(|c| bus::sae::Role::of_index(*c).is_some()))
+        .ok_or(format!("{what}: '{token}' is not a cluster ({CLUSTERS})"))
+}
+
+/// The strongest kick, in percent of the default: a bound so that a typo (`kick:50` for
+/// `kick:0.5`) is refused rather than throwing the clusters off the floor.
+pub const MAX_KICK_PCT: u32 = 1000;
+
+/// Parses a kick's strength: a positive factor of the default kick (`0.5`, `2`) or a percent
+/// (`50%`), in whole percent up to [`MAX_KICK_PCT`].
+fn parse_kick(s: &str) -> Result<u32, String> {
+    let (num, scale) = match s.strip_suffix('%') {
+        Some(p) => (p, 1.0),
+        None => (s, 100.0),
+    };
+    num.parse::<f64>()
+        .ok()
+        .map(|k| (k * scale).round())
+        .filter(|pct| (1.0..=MAX_KICK_PCT as f64).contains(pct))
+        .map(|pct| pct as u32)
+        .ok_or(format!(
+            "kick strength '{s}' is not a positive factor of the default kick in 0.01..={} (or 1..={MAX_KICK_PCT}%)",
+            MAX_KICK_PCT / 100
+        ))
 }
 
 fn command_names() -> String {
@@ -1665,6 +1731,27 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
                 return Err(format!("too many arguments in '{text}'"));
             }
             return Ok(Action::Reconfigure(name.to_string()));
+        }
+        "kick" => {
+            let strength_pct = match rest.first() {
+                None => 100,
+                Some(s) => parse_kick(s)?,
+            };
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Kick { strength_pct });
+        }
+        "camera-blind" | "led-dead" | "undock" => {
+            let c = parse_cluster(name, rest.first())?;
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Sae(match *name {
+                "camera-blind" => SaeFault::CameraBlind(c),
+                "led-dead" => SaeFault::LedDead(c),
+                _ => SaeFault::Undock(c),
+            }));
         }
         "heal" => {
             if !rest.is_empty() {
@@ -1981,6 +2068,15 @@ mod tests {
             "cut:0:0x12:0x23,0x2a",
             "heal",
             "reconfigure:Tee",
+            "kill:camera:2",
+            "restart:cluster:1",
+            "drop:cluster:0:0.5",
+            "kick:1",
+            "kick:0.5",
+            "kick:2.35",
+            "camera-blind:0",
+            "led-dead:1",
+            "undock:2",
         ] {
             let a = parse_action(text).unwrap_or_else(|e| panic!("{text}: {e}"));
             assert_eq!(a.to_string(), text);
@@ -1996,6 +2092,82 @@ mod tests {
             };
             assert_eq!(parse_action(&a.to_string()), Ok(a));
         }
+        // A kick's default, percent and role names: one written form each.
+        for (text, written) in [
+            ("kick", "kick:1"),
+            ("kick:50%", "kick:0.5"),
+            ("kick:0.504", "kick:0.5"),
+            ("undock:right", "undock:2"),
+            ("led-dead:torso", "led-dead:0"),
+            ("pause:cluster:left", "pause:cluster:1"),
+            ("kill:camera:right", "kill:camera:2"),
+        ] {
+            let a = parse_action(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+            assert_eq!(a.to_string(), written, "{text}");
+        }
+        for pct in 1..=MAX_KICK_PCT {
+            let a = Action::Kick { strength_pct: pct };
+            assert_eq!(parse_action(&a.to_string()), Ok(a));
+        }
+    }
+
+    #[test]
+    fn sae_actions_parse_to_their_values_and_bad_ones_say_why() {
+        assert_eq!(parse_action("kick"), Ok(Action::Kick { strength_pct: 100 }));
+        assert_eq!(
+            parse_action("kick:0.5"),
+            Ok(Action::Kick { strength_pct: 50 })
+        );
+        assert_eq!(
+            parse_action("camera-blind:left"),
+            Ok(Action::Sae(SaeFault::CameraBlind(1)))
+        );
+        assert_eq!(
+            parse_action("led-dead:2"),
+            Ok(Action::Sae(SaeFault::LedDead(2)))
+        );
+        assert_eq!(
+            parse_action("undock:0"),
+            Ok(Action::Sae(SaeFault::Undock(0)))
+        );
+        assert_eq!(
+            parse_action("kill:cluster:1"),
+            Ok(Action::Kill(Target::Cluster(1)))
+        );
+        for (text, words) in [
+            ("kick:-1", &["kick strength '-1'", "positive factor"][..]),
+            ("kick:abc", &["kick strength 'abc'"]),
+            ("kick:0", &["positive factor"]),
+            ("kick:0.001", &["0.01..=10"]),
+            ("kick:11", &["0.01..=10"]),
+            ("kick:NaN", &["positive factor"]),
+            ("kick:1:2", &["too many arguments"]),
+            (
+                "camera-blind:7",
+                &["camera-blind: '7' is not a cluster", "torso"],
+            ),
+            ("led-dead:middle", &["'middle' is not a cluster"]),
+            ("undock:", &["undock needs a cluster", "0 or torso"]),
+            ("undock", &["undock needs a cluster"]),
+            ("undock:1:2", &["too many arguments"]),
+            ("kill:camera", &["camera target needs a cluster"]),
+            ("kill:camera:3", &["camera target: '3' is not a cluster"]),
+            ("kill:cluster:x", &["cluster target: 'x' is not a cluster"]),
+            ("explode", &["kick, camera-blind, led-dead, undock"]),
+        ] {
+            let e = parse_action(text).expect_err(text);
+            for w in words {
+                assert!(e.contains(w), "{text}: {e} lacks {w}");
+            }
+        }
+        let kick = Action::Kick { strength_pct: 100 };
+        assert_eq!(
+            (kick.name(), kick.target(), kick.module_only()),
+            ("kick", None, false)
+        );
+        let blind = Action::Sae(SaeFault::CameraBlind(0));
+        assert_eq!((blind.name(), blind.target()), ("camera-blind", None));
+        assert!(!blind.module_only());
     }
 
     #[test]
@@ -2036,6 +2208,8 @@ mod tests {
             Target::Wire(2),
             Target::World,
             Target::Submodule(0),
+            Target::Camera(1),
+            Target::Cluster(2),
         ] {
             assert_eq!(
                 parse_target(&t.to_string().split(':').collect::<Vec<_>>())
@@ -2049,7 +2223,10 @@ mod tests {
             Target::of_process("module-0x15".parse().unwrap()),
             Some(Target::Node(0x15))
         );
-        assert_eq!(Target::of_process(bus::ProcessName::Camera(0)), None);
+        assert_eq!(
+            Target::of_process(bus::ProcessName::Camera(2)),
+            Some(Target::Camera(2))
+        );
     }
 
     #[test]
