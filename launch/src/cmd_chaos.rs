@@ -14,7 +14,7 @@
 //! would a crash); a timeline kill is deliberate.
 //!
 //! A fault the launcher sends over a control channel (drop, corrupt, lie, heal, ir-*, jam, cut,
-//! reconfigure) is acknowledged on the bus by the process that takes it (`ckbot/ack`): this
+//! reconfigure, kick, camera-blind, led-dead, undock) is acknowledged on the bus by the process that takes it (`ckbot/ack`): this
 //! command subscribes before it asks, the launcher's answer names the samples it sent, and the
 //! command waits for each one's ack (with a deadline), printing what came of it. So a
 //! `reconfigure` of a name the library does not have is refused by the world (which alone reads
@@ -41,10 +41,12 @@ use crate::rundir::{ProcessState, RunDir};
 #[derive(Args, Debug)]
 pub struct ChaosArgs {
     /// kill, pause, resume, restart, drop, corrupt, lie, ir-break, ir-noise, jam, cut, heal,
-    /// reconfigure.
+    /// reconfigure; on a self-reassembly run also kick [strength, default 1], camera-blind,
+    /// led-dead, undock <cluster: 0|torso, 1|left, 2|right>.
     pub fault: String,
     /// Node id (0x15 or 21), v3, coordinator, random, minority, majority, all, wire:<seg>,
-    /// world, submodule:<cluster>; then the fault's arguments (a rate, a command, ports like
+    /// world, submodule:<cluster>, camera:<cluster>, cluster:<cluster> (its modules,
+    /// controller and camera); then the fault's arguments (a rate, a command, ports like
     /// 1,2). For cut: <segment> <ids> <ids|rest>.
     pub rest: Vec<String>,
     /// Run folder (default: the newest under runs/).

@@ -53,8 +53,9 @@ pub enum Command {
     /// Make a live run's broadcaster boards send a command.
     Broadcast(cmd_broadcast::BroadcastArgs),
     /// Inject a fault into a live run: kill, pause, resume, restart, drop, corrupt, lie,
-    /// ir-break, ir-noise, jam, cut, heal, reconfigure (e.g. `ckbot chaos corrupt 0x15 0.2`,
-    /// `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos reconfigure Tee`).
+    /// ir-break, ir-noise, jam, cut, heal, reconfigure, kick, camera-blind, led-dead, undock
+    /// (e.g. `ckbot chaos corrupt 0x15 0.2`, `ckbot chaos cut 0 0x12,0x15 rest`, `ckbot chaos
+    /// reconfigure Tee`, `ckbot chaos kill cluster:1`, `ckbot chaos kick 0.5`).
     Chaos(cmd_chaos::ChaosArgs),
     /// Print a seed's nemesis (100 faults on a minority over 120 s, then heal and stop) as
     /// `--at` arguments for `ckbot launch`, or `[[at]]` tables with --toml.

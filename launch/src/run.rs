@@ -37,7 +37,9 @@ pub struct LaunchArgs {
     /// stats and summary are deleted). Without it a launch refuses a non-empty folder.
     #[arg(long)]
     pub replace: bool,
-    /// Timeline entry T:ACTION[:ARG...] (T in sim seconds), repeatable.
+    /// Timeline entry T:ACTION[:ARG...] (T in sim seconds), repeatable; e.g. 8:kill:coordinator,
+    /// 9:ir-break:0x15, 20:heal, and on a self-reassembly run 5:kick:0.5, 6:undock:left,
+    /// 7:restart:cluster:1.
     #[arg(long = "at", value_name = "T:ACTION[:ARG...]")]
     pub at: Vec<String>,
     /// CAN bit timing of the wires: ideal (instant) or real (250 kbit/s).
@@ -371,6 +373,27 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
                 ));
             }
         }
+        // The self-reassembly clusters (each with its controller and camera), if any.
+        let clusters: Vec<u8> = scenario
+            .sae
+            .iter()
+            .flat_map(|s| s.clusters.iter().map(|c| c.index))
+            .collect();
+        let floor_fault = match &a.action {
+            Action::Kick { .. } if clusters.is_empty() => Some("has no [[cluster]] tables"),
+            Action::Sae(
+                bus::sae::SaeFault::CameraBlind(c)
+                | bus::sae::SaeFault::LedDead(c)
+                | bus::sae::SaeFault::Undock(c),
+            ) if !clusters.contains(c) => Some("has no such cluster"),
+            _ => None,
+        };
+        if let Some(why) = floor_fault {
+            return bad_input(format!(
+                "timeline '{}': scenario {} {why} (a self-reassembly action)",
+                a.text, scenario.name
+            ));
+        }
         let Some(target) = a.action.target() else {
             continue;
         };
@@ -378,8 +401,10 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             Target::Node(n) => ids.contains(n),
             Target::Virtual(v) => (*v as usize) <= ids.len(),
             Target::Wire(s) => segments.contains(s),
-            // One controller per robot scenario, cluster 0.
-            Target::Submodule(c) => scenario.robot.is_some() && *c == 0,
+            // One controller per robot scenario, cluster 0; one per self-reassembly cluster.
+            Target::Submodule(c) => (scenario.robot.is_some() && *c == 0) || clusters.contains(c),
+            Target::Camera(c) => clusters.contains(c),
+            Target::Cluster(c) => segments.contains(c),
             _ => true,
         };
         if !ok {
@@ -392,12 +417,12 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             (&a.action, target),
             (
                 Action::Servo { .. },
-                Target::Wire(_) | Target::World | Target::Submodule(_)
+                Target::Wire(_) | Target::World | Target::Submodule(_) | Target::Camera(_)
             )
         ) || (a.action.module_only()
             && matches!(
                 target,
-                Target::Wire(_) | Target::World | Target::Submodule(_)
+                Target::Wire(_) | Target::World | Target::Submodule(_) | Target::Camera(_)
             ))
         {
             return bad_input(format!(

@@ -5,13 +5,16 @@
 //!
 //! Each step sets one random truth on both sides (per module: process alive, stopped; the
 //! plugged set is the simulated world's, which a reconfiguration of the timeline changes),
-//! checks the two views are equal, then resolves one random action on each.
+//! checks the two views are equal, then resolves one random action on each. One of the
+//! scenarios is the self-reassembly robot, whose clusters' controllers and cameras the targets
+//! `submodule:C`, `camera:C`, `cluster:C` and the floor's actions name.
 
 use std::collections::BTreeSet;
 
 use proptest::prelude::*;
 
 use bus::ProcessName;
+use bus::sae::SaeFault;
 use launch::supervisor::{ChildState, swarm_view};
 use scenarios::action::{self, Effect};
 use scenarios::{Action, Rate, RobotOptions, Scenario, Target};
@@ -30,6 +33,8 @@ fn target(ids: Vec<u8>) -> impl Strategy<Value = Target> {
         (0u8..2).prop_map(Target::Wire),
         Just(Target::World),
         (0u8..2).prop_map(Target::Submodule),
+        (0u8..4).prop_map(Target::Camera),
+        (0u8..4).prop_map(Target::Cluster),
     ]
 }
 
@@ -55,12 +60,18 @@ fn action(ids: Vec<u8>) -> impl Strategy<Value = Action> {
         proptest::option::of(any::<u8>()).prop_map(Action::Jam),
         proptest::sample::select(vec!["Tee", "Snake", "Hexapod"])
             .prop_map(|n| Action::Reconfigure(n.into())),
+        (1u32..=1000).prop_map(|strength_pct| Action::Kick { strength_pct }),
+        (0u8..4).prop_map(|c| Action::Sae(SaeFault::CameraBlind(c))),
+        (0u8..4).prop_map(|c| Action::Sae(SaeFault::LedDead(c))),
+        (0u8..4).prop_map(|c| Action::Sae(SaeFault::Undock(c))),
     ]
 }
 
-/// A chain of 3..=8 modules, or the robot that reconfigures (6 modules, 2 of them spares).
+/// A chain of 3..=8 modules, the robot that reconfigures (6 modules, 2 of them spares), or
+/// the self-reassembly robot (three clusters of four, each with its controller and camera).
 fn scenario(kind: u8, seed: u64) -> Scenario {
     match kind {
+        7 => Scenario::resolve("sae3").expect("built-in scenario"),
         0 => {
             let mut s = Scenario::resolve("reconfigure").expect("built-in scenario");
             s.configure_robot(&RobotOptions::default(), seed)
@@ -75,7 +86,7 @@ fn scenario(kind: u8, seed: u64) -> Scenario {
 type Step = (Vec<(bool, bool)>, Action);
 
 fn steps() -> impl Strategy<Value = (u8, u64, Vec<Step>)> {
-    (0u8..=6, any::<u64>()).prop_flat_map(|(kind, seed)| {
+    (0u8..=7, any::<u64>()).prop_flat_map(|(kind, seed)| {
         let ids = scenario(kind, seed).module_ids();
         let n = ids.len();
         let step = (
@@ -102,6 +113,11 @@ proptest! {
         // The launcher's stream, started from the run's seed as `Supervisor::new` does.
         let mut live_rng = action::rng_for(seed);
         let robot = s.robot.is_some();
+        let clusters: Vec<u8> = s
+            .sae
+            .iter()
+            .flat_map(|sae| sae.clusters.iter().map(|c| c.index))
+            .collect();
         // The wires and the world the timeline killed: the supervisor holds a deliberately
         // killed process down until a restart, as the simulation does.
         let mut down: BTreeSet<ProcessName> = BTreeSet::new();
@@ -135,6 +151,18 @@ proptest! {
                     running: true,
                     stopped: false,
                 });
+            }
+            // A self-reassembly run's controller and camera per cluster, as the supervisor
+            // spawns them.
+            for c in &clusters {
+                for name in [ProcessName::Submodule(*c), ProcessName::Camera(*c)] {
+                    children.push(ChildState {
+                        name,
+                        segment: 0,
+                        running: true,
+                        stopped: false,
+                    });
+                }
             }
             for (m, (alive, stopped)) in s.modules.iter().zip(&truth) {
                 // A spare's process runs live, unplugged; the simulation keeps its slot down.

@@ -5,7 +5,9 @@
 //! never reads the scenario. `Body::Reconfigure` becomes [`WorldInput::Reconfigure`]; the state
 //! machine looks the shape up in the library this shell loaded at start, re-plugs the robot and
 //! says which modules to power on or off ([`WorldOutput::Power`]), which this shell sends as
-//! `Body::Power`. An unknown name is logged and counted; the world goes on.
+//! `Body::Power`. An unknown name is logged and counted; the world goes on. `Body::Kick` and
+//! `Body::SaeFault` become [`WorldInput::Kick`] and [`WorldInput::Sae`] (a world without
+//! clusters takes them and does nothing).
 //!
 //! Every control sample is acknowledged on the ack channel to its sender: done, or refused
 //! with the reason (a body that is no world command; a reconfiguration the world refused).
@@ -78,6 +80,8 @@ impl Shell for WorldShell {
                 Body::BoardCommand { byte } => WorldInput::BoardCommand(byte),
                 Body::Jammer { byte } => WorldInput::Jammer(byte),
                 Body::Fault(f) => WorldInput::Fault(f),
+                Body::Kick { strength_pct } => WorldInput::Kick { strength_pct },
+                Body::SaeFault(f) => WorldInput::Sae(f),
                 // Decoding checked the name is UTF-8.
                 Body::Reconfigure { name } => {
                     WorldInput::Reconfigure(name.as_str().unwrap_or_default().to_string())

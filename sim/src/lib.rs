@@ -125,6 +125,9 @@ pub struct Sim {
     rng: Rng,
     /// The scenario's CAN segments (one wire each, live).
     segments: Vec<u8>,
+    /// The self-reassembly clusters' indices (each has a controller and a camera process
+    /// live, so the view lists them and actions can name them).
+    clusters: Vec<u8>,
     /// Every gait step played, when `record_steps` is on.
     pub steps: Vec<StepRecord>,
     pub record_steps: bool,
@@ -199,6 +202,11 @@ impl Sim {
             world_out: Vec::new(),
             rng: action::rng_for(config.seed),
             segments: s.segments(),
+            clusters: s
+                .sae
+                .iter()
+                .flat_map(|sae| sae.clusters.iter().map(|c| c.index))
+                .collect(),
             steps: Vec::new(),
             record_steps: false,
             decided: Vec::new(),
@@ -283,7 +291,9 @@ impl Sim {
     /// The simulation's view of the swarm, as the launcher builds its own from its children
     /// ([`scenarios::action`] resolves both alike). A spare the world has unplugged is a live
     /// process there; here its slot is not alive until a reconfiguration plugs it in, so it
-    /// counts as alive and unplugged. The wires, the world and the controller never die here.
+    /// counts as alive and unplugged. The wires, the world and the controller never die here;
+    /// a self-reassembly run lists each cluster's controller and camera, as the launcher
+    /// spawns them (none of them dies here either).
     pub fn view(&self) -> SwarmView {
         let modules = self
             .modules
@@ -315,13 +325,17 @@ impl Sim {
         if self.controller.is_some() {
             others.push(running(ProcessName::Submodule(0)));
         }
+        for c in &self.clusters {
+            others.push(running(ProcessName::Submodule(*c)));
+            others.push(running(ProcessName::Camera(*c)));
+        }
         SwarmView::new(modules, others)
     }
 
     /// Carries out one timeline action now: resolved against [`Sim::view`] by the resolver the
     /// launcher uses, then its effects carried out (an action that reaches nothing does
     /// nothing; servo commands, pauses of the wire, the world or the controller and kills of
-    /// the controller are not simulated).
+    /// the controllers and the cameras are not simulated).
     pub fn apply(&mut self, action: &Action) {
         let now = self.now;
         let view = self.view();
@@ -411,6 +425,10 @@ impl Sim {
                     self.step_world(WorldInput::Reconfigure(name.clone()))
                 }
                 WorldCommand::Fault(f) => self.step_world(WorldInput::Fault(*f)),
+                WorldCommand::Kick { strength_pct } => self.step_world(WorldInput::Kick {
+                    strength_pct: *strength_pct,
+                }),
+                WorldCommand::Sae(f) => self.step_world(WorldInput::Sae(*f)),
             },
         }
     }

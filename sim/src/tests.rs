@@ -343,3 +343,39 @@ fn a_minority_restarted_during_stop_or_limp_takes_the_decision_from_its_peers() 
         }
     }
 }
+
+#[test]
+fn a_self_reassembly_run_lists_each_clusters_controller_and_camera_and_carries_the_kick_and_its_faults()
+ {
+    let s = Scenario::resolve("sae3").expect("built-in scenario");
+    let mut sim = Sim::new(&SimConfig::new(s, 3));
+    let view = sim.view();
+    for c in 0..3 {
+        for p in [ProcessName::Submodule(c), ProcessName::Camera(c)] {
+            assert!(view.process(p).is_some_and(|p| p.alive), "{p}");
+        }
+    }
+    for text in [
+        "kick:0.5",
+        "camera-blind:right",
+        "led-dead:0",
+        "undock:1",
+        "heal",
+    ] {
+        let a = scenarios::parse_action(text).unwrap();
+        sim.apply(&a);
+        let (_, _, effects) = sim.applied.last().unwrap();
+        assert!(
+            effects.iter().any(|e| matches!(e, Effect::World(_))),
+            "{text}: {effects:?}"
+        );
+    }
+    // `cluster:1` is its four modules, its controller and its camera.
+    sim.apply(&scenarios::parse_action("pause:cluster:left").unwrap());
+    let (_, _, effects) = sim.applied.last().unwrap();
+    assert_eq!(effects.len(), 6, "{effects:?}");
+    // A run without clusters has no floor: the kick reaches nothing.
+    let mut chain = Sim::new(&SimConfig::new(Scenario::chain(3), 3));
+    chain.apply(&Action::Kick { strength_pct: 100 });
+    assert!(chain.applied.last().unwrap().2.is_empty());
+}

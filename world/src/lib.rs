@@ -409,6 +409,12 @@ impl World {
                 }
             }
             WorldInput::Fault(f) => {
+                // `heal` also clears the SAE floor's blind cameras and dead LEDs.
+                if f == bus::FaultCmd::Heal
+                    && let Some(c) = &mut self.sae
+                {
+                    c.heal();
+                }
                 if let Some(floor) = &mut self.floor {
                     match f {
                         bus::FaultCmd::IrBreak { node, ports } => {

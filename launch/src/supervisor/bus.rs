@@ -80,7 +80,8 @@ impl LauncherBus {
         )
     }
 
-    /// The user's hand on the world: board commands, the jammer, reconfigurations, faults.
+    /// The user's hand on the world: board commands, the jammer, reconfigurations, faults,
+    /// the kick and the self-reassembly floor's faults.
     pub(super) fn world_ctl(&mut self, now_us: u64, body: Body) -> anyhow::Result<()> {
         self.send(ProcessName::World, &transport::world_ctl(), now_us, body)
     }

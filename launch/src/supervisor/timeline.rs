@@ -173,6 +173,15 @@ impl Supervisor {
                             });
                     }
                     WorldCommand::Fault(f) => self.bus.world_ctl(self.now_us(), Body::Fault(*f))?,
+                    WorldCommand::Kick { strength_pct } => self.bus.world_ctl(
+                        self.now_us(),
+                        Body::Kick {
+                            strength_pct: *strength_pct,
+                        },
+                    )?,
+                    WorldCommand::Sae(f) => {
+                        self.bus.world_ctl(self.now_us(), Body::SaeFault(*f))?
+                    }
                 },
                 Effect::Servo {
                     node,
