@@ -226,7 +226,7 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
         let top = Request {
             action: "restart".into(),
-            targets: vec!["wire-can0".into(), "module-0x15".into()],
+            targets: vec!["wire-can0".into(), "module-0x15".into(), "camera-2".into()],
             text: "restart:wire-can0".into(),
             source: "top".into(),
             answer: false,
@@ -236,7 +236,8 @@ mod tests {
             top.actions().unwrap(),
             [
                 Action::Restart(Target::Wire(0)),
-                Action::Restart(Target::Node(0x15))
+                Action::Restart(Target::Node(0x15)),
+                Action::Restart(Target::Camera(2))
             ]
         );
         let chaos = Request {
