@@ -329,7 +329,9 @@ impl Sim {
     /// The simulation's view of the swarm, as the launcher builds its own from its children
     /// ([`scenarios::action`] resolves both alike). A spare the world has unplugged is a live
     /// process there; here its slot is not alive until a reconfiguration plugs it in, so it
-    /// counts as alive and unplugged. The wires, the world and the controller never die here.
+    /// counts as alive and unplugged. The wires, the world and the controller never die here;
+    /// a self-reassembly run lists each cluster's controller and camera, as the launcher
+    /// spawns them (none of them dies here either).
     pub fn view(&self) -> SwarmView {
         let modules = self
             .modules
@@ -367,6 +369,7 @@ impl Sim {
                 alive: cl.alive,
                 paused: false,
             });
+            others.push(running(ProcessName::Camera(*c)));
         }
         SwarmView::new(modules, others)
     }
@@ -374,7 +377,7 @@ impl Sim {
     /// Carries out one timeline action now: resolved against [`Sim::view`] by the resolver the
     /// launcher uses, then its effects carried out (an action that reaches nothing does
     /// nothing; servo commands, pauses of the wire, the world or the controller and kills of
-    /// the controller are not simulated).
+    /// the controllers and the cameras are not simulated).
     pub fn apply(&mut self, action: &Action) {
         let now = self.now;
         let view = self.view();
@@ -487,6 +490,10 @@ impl Sim {
                     self.step_world(WorldInput::Reconfigure(name.clone()))
                 }
                 WorldCommand::Fault(f) => self.step_world(WorldInput::Fault(*f)),
+                WorldCommand::Kick { strength_pct } => self.step_world(WorldInput::Kick {
+                    strength_pct: *strength_pct,
+                }),
+                WorldCommand::Sae(f) => self.step_world(WorldInput::Sae(*f)),
             },
         }
     }
