@@ -8,10 +8,18 @@
 //! given in the dissertation: turn-left plays the walk forward on columns 9-16 and backward on
 //! columns 1-8, turn-right the other way round. The caterpillar walk is a travelling wave
 //! of +-30 degrees over 8 steps, one seventh of a period apart from module to module.
+//!
+//! The self-reassembly gaits ([`sae_gait`], seed 5.3's gait codes `0x0B..=0xFF`) are ours: the
+//! seed names "Stand Up" (0x15) and "Turn Right 10 degrees" (0x22) but gives no angles. Each
+//! is [`gait::ROWS`] rows by four columns (modules 1..=4 of a cluster's chain, by virtual id
+//! on its segment); the world moves the cluster by the actuation, not by these angles, so
+//! they only have to look like the motion: a travelling wave to crawl, the two halves of the
+//! chain pushing against each other to turn, a roll of all four to self-right.
 
 use std::collections::BTreeMap;
 
 use bus::catalog::ir_command;
+use bus::sae::gait;
 
 /// One gait: `rows[step][virtual_id - 1]` in centidegrees.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -166,9 +174,82 @@ impl GaitLibrary {
     }
 }
 
+/// One SAE gait, degrees: `[row][module - 1]`.
+type SaeRows = [[i16; 4]; gait::ROWS as usize];
+
+const SAE_HOLD: SaeRows = [[0; 4]; 4];
+/// Legs and torso bend their chains up in three steps and hold at the top.
+const SAE_STAND_UP: SaeRows = [
+    [-30, 30, 30, -30],
+    [-60, 60, 60, -60],
+    [-90, 80, 80, -90],
+    [-90, 80, 80, -90],
+];
+/// The back half sweeps one way while the front half sweeps the other, in four steps.
+const SAE_TURN_LEFT: SaeRows = [
+    [20, 0, 0, -20],
+    [20, 30, 30, -20],
+    [-20, 30, 30, 20],
+    [-20, 0, 0, 20],
+];
+/// Roll over onto the camera-up side: all four twist together and come back.
+const SAE_SELF_RIGHT: SaeRows = [[0; 4], [60; 4], [90; 4], [0; 4]];
+/// The standing robot's step: hip and knee of each leg swing in antiphase.
+const SAE_WALK: SaeRows = [
+    [30, -30, -30, 30],
+    [0, 0, 0, 0],
+    [-30, 30, 30, -30],
+    [0, 0, 0, 0],
+];
+
+fn sae_rows(rows: &SaeRows) -> Vec<Vec<i16>> {
+    rows.iter()
+        .map(|r| r.iter().map(|d| d * 100).collect())
+        .collect()
+}
+
+/// SAE gait `code` (seed 5.3) as a table of four columns (see the module doc), or `None` for
+/// a code no gait has.
+pub fn sae_gait(code: u8) -> Option<GaitTable> {
+    let columns = 4;
+    let steps = gait::ROWS as usize;
+    let rows = match code {
+        gait::HOLD => sae_rows(&SAE_HOLD),
+        gait::STAND_UP => sae_rows(&SAE_STAND_UP),
+        gait::TURN_LEFT_10 => sae_rows(&SAE_TURN_LEFT),
+        gait::TURN_RIGHT_10 => sae_rows(&SAE_TURN_LEFT)
+            .into_iter()
+            .map(|r| r.into_iter().map(|a| -a).collect())
+            .collect(),
+        gait::CRAWL => travelling_wave(columns, steps, 30.0).rows,
+        gait::REVERSE => reversed(&travelling_wave(columns, steps, 30.0).rows),
+        // Half the crawl's swing: a short, careful push toward the face.
+        gait::DOCK => travelling_wave(columns, steps, 15.0).rows,
+        gait::SELF_RIGHT => sae_rows(&SAE_SELF_RIGHT),
+        gait::WALK => sae_rows(&SAE_WALK),
+        _ => return None,
+    };
+    Some(GaitTable { rows })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_sae_gait_code_has_four_columns_of_the_rows_a_cycle_has() {
+        for (code, name) in gait::ALL {
+            let g = sae_gait(code).unwrap_or_else(|| panic!("{name}"));
+            assert_eq!(g.rows.len(), gait::ROWS as usize, "{name}");
+            assert_eq!(g.columns(), 4, "{name}");
+            assert!(g.rows.iter().flatten().all(|a| a.abs() <= 9000), "{name}");
+        }
+        assert_eq!(sae_gait(0x0A), None, "a relay command is no gait");
+        assert_eq!(
+            sae_gait(gait::TURN_RIGHT_10).unwrap().angle(0, 1),
+            Some(-2000)
+        );
+    }
 
     #[test]
     fn quadruped_walk_is_16_columns_by_6_steps() {

@@ -27,10 +27,17 @@
 //! State transfer on rejoin ([`rejoin`]): the boot-up heartbeat is also a question the decided
 //! peers answer with their decision and Go step, so a module that restarted after the boards
 //! went quiet (the coordinator and a majority with it, even) resumes the swarm's walk.
+//!
+//! Self-reassembly (seed 5.3): the cluster controller's gait clock ([`Message::SaeStep`]) makes
+//! every module play its column of an SAE gait ([`gaits::sae_gait`]) and push the world by it
+//! ([`Output::Actuate`], as a chapter-4 Go step does); an end module relays between its IR
+//! ports and the CAN bus ([`relay`]): it blinks what the controller says on all seven ports
+//! and reports every byte it hears, with the port, to the controller.
 
 pub mod discovery;
 pub mod gaits;
 pub mod rejoin;
+pub mod relay;
 pub mod servo;
 pub mod vote;
 
@@ -43,6 +50,7 @@ use bus::{CanFrame, IrFrame, NodeId, Origin, PortSet, SimTime};
 pub use discovery::{Column, Discovery, GaitPlayer};
 
 pub use gaits::{GaitLibrary, GaitTable};
+pub use relay::Relay;
 pub use servo::Servo;
 pub use vote::{PeerState, Tally, VoteMode};
 
@@ -153,6 +161,17 @@ pub enum Event {
     PluggedIn,
     /// Unplugged: silent from now on.
     Unplugged,
+    /// The controller's relay command addressed to this end module (seed 5.3).
+    RelayCommand {
+        code: u8,
+    },
+    /// A byte heard through `port` was reported to the controller (`0x3yy : byte port`).
+    Relayed {
+        byte: u8,
+        port: u8,
+    },
+    /// An SAE step of a gait code no SAE gait has (ignored, counted).
+    UnknownSaeGait(u8),
 }
 
 /// Outputs the shell must carry out.
@@ -207,6 +226,10 @@ pub struct ModuleCounters {
     /// one was: a walk that resumed after a restart shows as a count that grows again.
     pub steps_played: u64,
     pub last_step_at: Option<SimTime>,
+    /// SAE gait steps played (the controller's [`Message::SaeStep`]).
+    pub sae_steps: u64,
+    /// SAE steps of an unknown gait code, ignored.
+    pub sae_unknown: u64,
 }
 
 /// One decision as this module lived it.
@@ -308,6 +331,8 @@ pub struct Module {
     vector_answers_left: u8,
     /// State transfer on rejoin: the answers to this life's boot-up heartbeat.
     rejoin: rejoin::Rejoin,
+    /// The self-reassembly IR <-> CAN relay (an end module's).
+    pub relay: Relay,
 }
 
 impl Module {
@@ -355,6 +380,7 @@ impl Module {
             vector_answered: None,
             vector_answers_left: 0,
             rejoin: rejoin::Rejoin::default(),
+            relay: Relay::default(),
         }
     }
 
@@ -570,6 +596,9 @@ impl Module {
         if let Some(r) = self.rejoin.next_deadline() {
             t = t.min(r);
         }
+        if let Some(r) = self.relay.next_deadline() {
+            t = t.min(r);
+        }
         if self.booted && !self.boot_closed {
             // Votes that arrived during the boot window are counted when it closes.
             t = t.min(self.boot_at.plus_us(timing::BOOT_WINDOW_US));
@@ -599,6 +628,27 @@ impl Module {
             return;
         }
         out.push(Output::Event(Event::IrReceived(ir)));
+        if self.relay.is_end_module() {
+            // A two-face link's byte is reported on the face the receiver listened through:
+            // a report names one of the seven ports.
+            if let Some((byte, port)) = self.relay.heard(at, ir.byte(), listening) {
+                out.push(Output::Can(
+                    Message::RelayReport {
+                        end_module: self.config.node,
+                        byte,
+                        port,
+                    }
+                    .to_frame(),
+                ));
+                out.push(Output::Event(Event::Relayed { byte, port }));
+            }
+            // Relay bytes (virtual ids, gait codes) are messages between clusters, not board
+            // commands: they are never this module's vote. Board commands still are.
+            if ir_command::name(ir.byte()).is_none() {
+                self.confirming = None;
+                return;
+            }
+        }
         // A liar keeps reporting its lie whatever it hears, but remembers what it heard.
         let believed = if self.lie.is_some() {
             self.honest
@@ -785,6 +835,11 @@ impl Module {
                 }
             }
             Ok(Message::GaitStop { .. }) => self.hold_still(now, out),
+            Ok(Message::SaeStep { code, step, .. }) => self.play_sae(now, code, step, out),
+            Ok(Message::RelayCommand { end_module, code }) if end_module == self.config.node => {
+                out.push(Output::Event(Event::RelayCommand { code }));
+                self.relay.command(now, code);
+            }
             Ok(Message::DiscoveryBegin { epoch, .. }) => {
                 self.gait_player.clear();
                 self.hold_still(now, out);
@@ -1084,6 +1139,33 @@ impl Module {
         out.push(Output::Event(Event::Stepped { command, step }));
     }
 
+    /// Plays row `step` of this module's column of SAE gait `code` (by virtual id on the
+    /// cluster's segment) and pushes the world by it, as a chapter-4 Go step does. A module
+    /// with no column (a fifth module on the segment) still pushes: the world shares the
+    /// motion among the modules that play.
+    fn play_sae(&mut self, now: SimTime, code: u8, step: u16, out: &mut Vec<Output>) {
+        let Some(table) = gaits::sae_gait(code) else {
+            self.counters.sae_unknown += 1;
+            out.push(Output::Event(Event::UnknownSaeGait(code)));
+            return;
+        };
+        self.counters.sae_steps += 1;
+        self.counters.steps_played += 1;
+        self.counters.last_step_at = Some(now);
+        self.gait_step = Some(step);
+        if let Some(angle) = self.virtual_id().and_then(|vid| table.angle(step, vid)) {
+            self.set_goal(now, angle);
+        }
+        out.push(Output::Actuate {
+            command: code,
+            step,
+        });
+        out.push(Output::Event(Event::Stepped {
+            command: code,
+            step,
+        }));
+    }
+
     fn run_timers(&mut self, now: SimTime, out: &mut Vec<Output>) {
         for change in self.membership.expire(now) {
             if let Change::Left(n) = change {
@@ -1136,6 +1218,12 @@ impl Module {
             out.push(Output::Ir {
                 ports: PortSet::ALL_FACES,
                 byte: self.config.node,
+            });
+        }
+        if let Some(byte) = self.relay.due_blink(now) {
+            out.push(Output::Ir {
+                ports: PortSet::ALL_FACES,
+                byte,
             });
         }
         self.run_servo(now, out);

@@ -912,3 +912,168 @@ fn one_lying_answer_cannot_override_what_the_other_answers_agree_on() {
     assert_eq!(t.decision(), None);
     assert_eq!(t.counters.go_sent, 0);
 }
+
+// --- Self-reassembly: SAE gait steps and the end-module relay (seed 5.3, tables 5.1-5.3) ---
+
+/// A module of a four-module cluster (0x41..=0x44) whose receiver scans from port 1 at boot
+/// (no phase), booted at 0 with heartbeats of its three peers.
+fn cluster_member(node: NodeId, out: &mut Vec<Output>) -> Module {
+    let mut cfg = ModuleConfig::new(node);
+    cfg.scan_phase_us = 0;
+    let mut m = Module::new(cfg);
+    m.handle(SimTime(0), Input::Timer, out);
+    for peer in (0x41..=0x44).filter(|p| *p != node) {
+        m.handle(SimTime(1), hb(peer), out);
+    }
+    m
+}
+
+fn ir(port: u8, byte: u8) -> Input {
+    Input::Ir(IrFrame::new(port, byte).unwrap())
+}
+
+fn relay_reports(out: &[Output]) -> Vec<String> {
+    frames(out)
+        .iter()
+        .filter(|f| matches!(Message::from_frame(f), Ok(Message::RelayReport { .. })))
+        .map(bus::candump::format_frame)
+        .collect()
+}
+
+fn ir_blinks(out: &[Output]) -> Vec<(PortSet, u8)> {
+    out.iter()
+        .filter_map(|o| match o {
+            Output::Ir { ports, byte } => Some((*ports, *byte)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn table_5_1_blink_your_virtual_id_lights_every_port_for_a_whole_scan() {
+    let mut out = vec![];
+    let mut m = cluster_member(0x44, &mut out);
+    out.clear();
+    // 0x3A1 : 0x08 in the seed; here the end module is 0x44: 0x344 : 0x08.
+    let blink = Message::RelayCommand {
+        end_module: 0x44,
+        code: bus::catalog::relay_code::BLINK_VIRTUAL_ID,
+    };
+    assert_eq!(bus::candump::format_frame(&blink.to_frame()), "344#08");
+    m.handle(secs(3.0), from_controller(blink), &mut out);
+    timers_until(&mut m, secs(3.0), secs(6.0), &mut out);
+    let blinks = ir_blinks(&out);
+    assert!(
+        blinks.iter().all(|b| *b == (PortSet::ALL_FACES, 0x04)),
+        "{blinks:?}"
+    );
+    // Every 50 ms for seven 200 ms dwells and one period more.
+    assert_eq!(blinks.len(), 30);
+    assert_eq!(m.relay.virtual_id(), Some(4));
+    // A relay command for another module is not ours.
+    let mut other = cluster_member(0x43, &mut out);
+    out.clear();
+    other.handle(secs(3.0), from_controller(blink), &mut out);
+    timers_until(&mut other, secs(3.0), secs(4.0), &mut out);
+    assert!(ir_blinks(&out).is_empty());
+}
+
+#[test]
+fn tables_5_1_to_5_3_an_end_module_reports_what_it_hears_once_per_burst() {
+    let mut out = vec![];
+    let mut m = cluster_member(0x44, &mut out);
+    let set4 = Message::RelayCommand {
+        end_module: 0x44,
+        code: bus::catalog::relay_code::SET_VIRTUAL_ID_4,
+    };
+    m.handle(secs(2.5), from_controller(set4), &mut out);
+    out.clear();
+    // Port 3 is selected 400..600 ms into each 1.4 s scan: 2.8 s + 0.4 = 3.2 s. The other
+    // end module blinks four times a dwell.
+    for ms in [3210, 3260, 3310, 3360] {
+        m.handle(SimTime::from_millis(ms), ir(3, 0x04), &mut out);
+    }
+    assert_eq!(relay_reports(&out), vec!["344#0403"]);
+    // Table 5.3: the torso's end module relays "Select Stand Gait" 0x15.
+    out.clear();
+    for ms in [4610, 4660] {
+        m.handle(
+            SimTime::from_millis(ms),
+            ir(3, bus::sae::gait::STAND_UP),
+            &mut out,
+        );
+    }
+    assert_eq!(relay_reports(&out), vec!["344#1503"]);
+    // Relay bytes are never votes.
+    assert!(
+        !messages(&out)
+            .iter()
+            .any(|m| matches!(m, Message::Observation { .. }))
+    );
+    // The next burst of the same byte is reported again.
+    out.clear();
+    m.handle(SimTime::from_millis(3210 + 2800), ir(3, 0x04), &mut out);
+    assert_eq!(relay_reports(&out), vec!["344#0403"]);
+    assert_eq!(m.relay.counters.reports, 3);
+}
+
+#[test]
+fn a_module_that_is_no_end_module_reports_nothing() {
+    let mut out = vec![];
+    let mut m = cluster_member(0x42, &mut out);
+    out.clear();
+    for ms in [3210, 3260] {
+        m.handle(SimTime::from_millis(ms), ir(3, 0x04), &mut out);
+    }
+    assert!(relay_reports(&out).is_empty());
+}
+
+#[test]
+fn a_gait_code_relayed_is_blinked_on_all_ports() {
+    let mut out = vec![];
+    let mut m = cluster_member(0x44, &mut out);
+    out.clear();
+    let stand = Message::RelayCommand {
+        end_module: 0x44,
+        code: bus::sae::gait::STAND_UP,
+    };
+    m.handle(secs(3.0), from_controller(stand), &mut out);
+    let blinks = ir_blinks(&out);
+    assert_eq!(blinks, vec![(PortSet::ALL_FACES, 0x15)]);
+}
+
+#[test]
+fn an_sae_step_plays_the_modules_column_and_pushes_the_world() {
+    let mut out = vec![];
+    let mut m = cluster_member(0x42, &mut out);
+    assert_eq!(m.virtual_id(), Some(2));
+    out.clear();
+    let crawl = bus::sae::gait::CRAWL;
+    let step = Message::SaeStep {
+        controller: bus::catalog::CONTROLLER_NODE,
+        code: crawl,
+        step: 5,
+    };
+    m.handle(secs(3.0), from_controller(step), &mut out);
+    assert!(out.contains(&Output::Actuate {
+        command: crawl,
+        step: 5
+    }));
+    assert!(out.contains(&Output::Event(Event::Stepped {
+        command: crawl,
+        step: 5
+    })));
+    let want = gaits::sae_gait(crawl).unwrap().angle(5, 2).unwrap();
+    assert_eq!(m.servo_goal(), want);
+    assert_eq!(m.counters.sae_steps, 1);
+    // An unknown code is ignored and counted.
+    out.clear();
+    let bad = Message::SaeStep {
+        controller: bus::catalog::CONTROLLER_NODE,
+        code: 0x0C,
+        step: 0,
+    };
+    m.handle(secs(3.1), from_controller(bad), &mut out);
+    assert!(!out.iter().any(|o| matches!(o, Output::Actuate { .. })));
+    assert_eq!(m.counters.sae_unknown, 1);
+}
