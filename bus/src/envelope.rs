@@ -32,6 +32,9 @@ pub enum Origin {
     Tool(u32),
     /// The submodule controller of a cluster (by cluster number), seed section 3.4.
     Submodule(u8),
+    /// The smart camera box of a cluster (by cluster number), seed section 5.3. On its
+    /// cluster's segment its frames carry [`crate::catalog::CAMERA_NODE`].
+    Camera(u8),
 }
 
 /// What a sample carries.
@@ -84,6 +87,82 @@ pub enum Body {
         seq: u32,
         outcome: AckOutcome,
     },
+    /// World -> camera `c` (`ckbot/camera/<c>/frames`): one rendered camera frame, at most
+    /// [`MAX_FRAME_BLOBS`] blobs.
+    CameraFrame(FrameBody),
+    /// Camera -> world (`ckbot/camera/led`): the camera box's LED shows `pattern` from now on
+    /// (0 = dark); the sender's `Origin::Camera(c)` says whose.
+    Led { pattern: u8 },
+}
+
+/// Most blobs one camera-frame sample carries. Eight fixed-size blobs are what fits an
+/// envelope of [`MAX_ENVELOPE_LEN`] bytes with the largest header (a robot has at most four
+/// other clusters in view; the rest is ambient IR, and the world keeps the largest blobs).
+pub const MAX_FRAME_BLOBS: usize = 8;
+
+/// One blob in a camera-frame sample: little-endian bytes, fixed size (postcard's varints
+/// would make eight blobs overflow the envelope).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PackedBlob {
+    pixels: [u8; 2],
+    column: [u8; 2],
+}
+
+/// A [`crate::sae::CameraFrame`] as it travels in an envelope: a fixed array of blobs and the
+/// count in use (a count above [`MAX_FRAME_BLOBS`] is refused by [`Envelope::decode`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FrameBody {
+    pub seq: u32,
+    /// Pitch and roll, centidegrees, little endian.
+    attitude: [u8; 4],
+    count: u8,
+    blobs: [PackedBlob; MAX_FRAME_BLOBS],
+}
+
+impl FrameBody {
+    /// Packs `frame`, keeping its [`MAX_FRAME_BLOBS`] largest blobs (the nearest clusters);
+    /// also returns how many were left out.
+    pub fn pack(frame: &crate::sae::CameraFrame) -> (FrameBody, usize) {
+        let mut order: Vec<usize> = (0..frame.blobs.len()).collect();
+        // Largest first, ties by position: deterministic.
+        order.sort_by_key(|i| (std::cmp::Reverse(frame.blobs[*i].pixels), *i));
+        order.truncate(MAX_FRAME_BLOBS);
+        order.sort_unstable();
+        let mut blobs = [PackedBlob::default(); MAX_FRAME_BLOBS];
+        for (slot, i) in blobs.iter_mut().zip(&order) {
+            let b = frame.blobs[*i];
+            *slot = PackedBlob {
+                pixels: b.pixels.to_le_bytes(),
+                column: b.column.to_le_bytes(),
+            };
+        }
+        let [p0, p1] = frame.pitch_cdeg.to_le_bytes();
+        let [r0, r1] = frame.roll_cdeg.to_le_bytes();
+        let body = FrameBody {
+            seq: frame.seq,
+            attitude: [p0, p1, r0, r1],
+            count: order.len() as u8,
+            blobs,
+        };
+        (body, frame.blobs.len() - order.len())
+    }
+
+    /// The frame this sample carries.
+    pub fn unpack(&self) -> crate::sae::CameraFrame {
+        let n = (self.count as usize).min(MAX_FRAME_BLOBS);
+        crate::sae::CameraFrame {
+            seq: self.seq,
+            blobs: self.blobs[..n]
+                .iter()
+                .map(|b| crate::sae::Blob {
+                    pixels: u16::from_le_bytes(b.pixels),
+                    column: i16::from_le_bytes(b.column),
+                })
+                .collect(),
+            pitch_cdeg: i16::from_le_bytes([self.attitude[0], self.attitude[1]]),
+            roll_cdeg: i16::from_le_bytes([self.attitude[2], self.attitude[3]]),
+        }
+    }
 }
 
 /// What came of one control sample, as its receiver acknowledges it.
@@ -144,8 +223,8 @@ impl std::fmt::Display for Refusal {
 }
 
 impl Origin {
-    /// The origin the process `name` stamps on what it sends (`None`: a role with no origin of
-    /// its own on the bus yet, the camera).
+    /// The origin the process `name` stamps on what it sends (every role has one; `None` is
+    /// kept for roles to come).
     pub fn of_process(name: crate::ProcessName) -> Option<Origin> {
         use crate::ProcessName as P;
         match name {
@@ -153,7 +232,7 @@ impl Origin {
             P::Wire(seg) => Some(Origin::Wire(seg)),
             P::World => Some(Origin::World),
             P::Submodule(c) => Some(Origin::Submodule(c)),
-            P::Camera(_) => None,
+            P::Camera(c) => Some(Origin::Camera(c)),
         }
     }
 }
@@ -300,6 +379,14 @@ impl Envelope {
         {
             return Err(DecodeError::Malformed("IR port set outside 1..=10".into()));
         }
+        if let Body::CameraFrame(f) = env.body
+            && f.count as usize > MAX_FRAME_BLOBS
+        {
+            return Err(DecodeError::Malformed(format!(
+                "camera frame of {} blobs (at most {MAX_FRAME_BLOBS})",
+                f.count
+            )));
+        }
         if let Body::Reconfigure { name } = env.body
             && name.as_str().is_none()
         {
@@ -406,7 +493,69 @@ mod tests {
                     outcome: AckOutcome::Done,
                 },
             },
+            // The largest envelope of all: the longest origin, every field at its maximum.
+            Envelope {
+                origin: Origin::Tool(u32::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::CameraFrame(full_frame()),
+            },
+            Envelope {
+                origin: Origin::Camera(2),
+                seq: 5,
+                sim_us: 6,
+                body: Body::Led { pattern: 0xFF },
+            },
         ]
+    }
+
+    fn full_frame() -> FrameBody {
+        let frame = crate::sae::CameraFrame {
+            seq: u32::MAX,
+            blobs: (0..MAX_FRAME_BLOBS as i16)
+                .map(|i| crate::sae::Blob {
+                    pixels: u16::MAX - i as u16,
+                    column: i16::MIN + i,
+                })
+                .collect(),
+            pitch_cdeg: i16::MIN,
+            roll_cdeg: i16::MAX,
+        };
+        FrameBody::pack(&frame).0
+    }
+
+    #[test]
+    fn a_camera_frame_keeps_its_largest_blobs_and_refuses_a_count_past_the_array() {
+        let frame = crate::sae::CameraFrame {
+            seq: 9,
+            blobs: (0..11u16)
+                .map(|i| crate::sae::Blob {
+                    pixels: 100 + (i * 37) % 11,
+                    column: i as i16 - 5,
+                })
+                .collect(),
+            pitch_cdeg: -4500,
+            roll_cdeg: 12,
+        };
+        let (body, dropped) = FrameBody::pack(&frame);
+        assert_eq!(dropped, 3);
+        let back = body.unpack();
+        assert_eq!(back.blobs.len(), MAX_FRAME_BLOBS);
+        let smallest_kept = back.blobs.iter().map(|b| b.pixels).min().unwrap();
+        assert_eq!(smallest_kept, 103, "the three smallest (100..=102) went");
+        assert_eq!((back.seq, back.pitch_cdeg, back.roll_cdeg), (9, -4500, 12));
+        let env = Envelope {
+            origin: Origin::World,
+            seq: 1,
+            sim_us: 1,
+            body: Body::CameraFrame(body),
+        };
+        let mut bytes = env.to_vec();
+        // The count sits right before the 32 bytes of blobs.
+        let at = bytes.len() - 4 * MAX_FRAME_BLOBS - 1;
+        assert_eq!(bytes[at], MAX_FRAME_BLOBS as u8);
+        bytes[at] = MAX_FRAME_BLOBS as u8 + 1;
+        assert!(Envelope::decode(&bytes).is_err());
     }
 
     #[test]
@@ -480,11 +629,38 @@ mod tests {
         );
         assert_eq!(Origin::of_process(P::Wire(2)), Some(Origin::Wire(2)));
         assert_eq!(Origin::of_process(P::World), Some(Origin::World));
+        assert_eq!(Origin::of_process(P::Camera(1)), Some(Origin::Camera(1)));
     }
 
     proptest::proptest! {
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..80)) {
+            let _ = Envelope::decode(&bytes);
+        }
+
+        #[test]
+        fn any_camera_frame_round_trips_and_a_mangled_one_never_panics(
+            seq in proptest::num::u32::ANY, cam in proptest::num::u8::ANY,
+            blobs in proptest::collection::vec((proptest::num::u16::ANY, proptest::num::i16::ANY), 0..12),
+            pitch in proptest::num::i16::ANY, roll in proptest::num::i16::ANY,
+            at in 0usize..64, xor in 1u8..=255,
+        ) {
+            let frame = crate::sae::CameraFrame {
+                seq,
+                blobs: blobs.iter().map(|(p, c)| crate::sae::Blob { pixels: *p, column: *c }).collect(),
+                pitch_cdeg: pitch,
+                roll_cdeg: roll,
+            };
+            let (body, dropped) = FrameBody::pack(&frame);
+            proptest::prop_assert_eq!(dropped, blobs.len().saturating_sub(MAX_FRAME_BLOBS));
+            let env = Envelope { origin: Origin::Camera(cam), seq, sim_us: u64::from(seq), body: Body::CameraFrame(body) };
+            let mut bytes = env.to_vec();
+            proptest::prop_assert!(bytes.len() <= MAX_ENVELOPE_LEN);
+            proptest::prop_assert_eq!(Envelope::decode(&bytes), Ok(env));
+            let unpacked = body.unpack();
+            proptest::prop_assert_eq!(unpacked.blobs.len(), blobs.len().min(MAX_FRAME_BLOBS));
+            let n = bytes.len();
+            bytes[at % n] ^= xor;
             let _ = Envelope::decode(&bytes);
         }
 

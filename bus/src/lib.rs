@@ -37,7 +37,10 @@ pub mod stats;
 pub mod time;
 pub mod wire;
 
-pub use envelope::{AckOutcome, Body, DecodeError, Envelope, FaultCmd, Origin, Refusal, ShortName};
+pub use envelope::{
+    AckOutcome, Body, DecodeError, Envelope, FaultCmd, FrameBody, MAX_FRAME_BLOBS, Origin, Refusal,
+    ShortName,
+};
 pub use frame::{CanFrame, FrameError, IrFrame, NodeId, PortSet};
 pub use names::ProcessName;
 pub use time::SimTime;

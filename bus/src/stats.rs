@@ -90,7 +90,7 @@ fn role_part<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<RoleStats>
 }
 
 /// The part of the stats only one role has, tagged `"role": "wire" | "world" | "module" |
-/// "submodule"` in the file.
+/// "submodule" | "camera"` in the file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "role", rename_all = "lowercase")]
 pub enum RoleStats {
@@ -98,6 +98,7 @@ pub enum RoleStats {
     World(WorldStats),
     Module(ModuleStats),
     Submodule(SubmoduleStats),
+    Camera(CameraStats),
 }
 
 impl RoleStats {
@@ -108,6 +109,7 @@ impl RoleStats {
             RoleStats::World(_) => "world",
             RoleStats::Module(_) => "module",
             RoleStats::Submodule(_) => "submodule",
+            RoleStats::Camera(_) => "camera",
         }
     }
 }
@@ -328,6 +330,31 @@ pub struct SubmoduleStats {
     pub recognition: Vec<RecognitionEntry>,
 }
 
+/// A cluster's smart camera box (seed 5.3).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CameraStats {
+    pub cluster: u8,
+    /// The LED pattern it shows now.
+    pub led: u8,
+    /// Patterns a track decodes as now.
+    pub seen: Vec<u8>,
+    /// Tracks it follows now (decoded or not).
+    pub tracks: usize,
+    pub frames: u64,
+    /// Frames the world numbered past the one expected (lost on the way).
+    pub frames_skipped: u64,
+    pub blobs: u64,
+    pub sightings: u64,
+    pub close_enough: u64,
+    pub lost: u64,
+    pub attitudes: u64,
+    /// Tracks dropped without ever decoding (false blobs, ambient IR).
+    pub false_tracks_dropped: u64,
+    /// CAN frames that failed their CRC or are no catalog message.
+    pub can_decode_errors: u64,
+    pub led_changes: u64,
+}
+
 /// One (re)discovery, as `summary.json` lists it under `recognition`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct RecognitionEntry {
@@ -412,6 +439,14 @@ impl ProcessStats {
     pub fn module(&self) -> Option<&ModuleStats> {
         match &self.role {
             Some(RoleStats::Module(m)) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// The camera's part, if this is a camera's stats.
+    pub fn camera(&self) -> Option<&CameraStats> {
+        match &self.role {
+            Some(RoleStats::Camera(c)) => Some(c),
             _ => None,
         }
     }
