@@ -1,7 +1,7 @@
 //! The `ckbot` command line: launch scenarios as swarms of processes, inspect runs, recognise
-//! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`) run one child process each
-//! (its shell from the `shell` crate); the launcher starts its children by re-executing its own
-//! binary, so one build has everything.
+//! configurations. Internal subcommands (`wire`, `world`, `module`, `submodule`, `camera`) run
+//! one child process each (its shell from the `shell` crate); the launcher starts its children
+//! by re-executing its own binary, so one build has everything.
 
 pub mod args;
 pub mod cmd_broadcast;
@@ -88,6 +88,9 @@ pub enum Command {
     /// (internal) Run the submodule controller of one cluster.
     #[command(hide = true)]
     Submodule { spec: String },
+    /// (internal) Run the smart camera box of one cluster.
+    #[command(hide = true)]
+    Camera { spec: String },
 }
 
 /// Runs one child process: its shell from the `shell` crate, with the spec the launcher wrote.
@@ -176,6 +179,12 @@ fn dispatch() -> ExitCode {
             "submodule",
             |s: &shell::submodule::SubmoduleSpec| &s.ctx,
             shell::submodule::run,
+        ),
+        Command::Camera { spec } => child(
+            &spec,
+            "camera",
+            |s: &shell::camera::CameraSpec| &s.ctx,
+            shell::camera::run,
         ),
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),

@@ -11,6 +11,8 @@
 //! * `ckbot/ir/tx`       modules -> world (IR blinks);
 //! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
 //! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
+//! * `ckbot/camera/<c>/frames` world -> camera of cluster `<c>` (rendered frames);
+//! * `ckbot/camera/led`  every camera -> world (its LED pattern, `Body::Led`);
 //! * `ckbot/ctl/<id>`    launcher or `ckbot chaos` -> module `<id>` (its faults);
 //! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal);
 //! * `ckbot/ack`         every process with a control channel -> the launcher and the tools:
@@ -100,6 +102,14 @@ pub fn ir_tx() -> String {
 }
 pub fn ir_rx(node: u8) -> String {
     format!("ckbot/ir/rx/{node:02x}")
+}
+/// Rendered frames for the camera of cluster `cluster` (world -> camera).
+pub fn camera_frames(cluster: u8) -> String {
+    format!("ckbot/camera/{cluster}/frames")
+}
+/// LED patterns of every camera box (cameras -> world).
+pub fn camera_led() -> String {
+    "ckbot/camera/led".to_string()
 }
 /// Faults for one module (launcher or `ckbot chaos` -> module).
 pub fn module_ctl(node: u8) -> String {

@@ -7,6 +7,11 @@
 //! says which modules to power on or off ([`WorldOutput::Power`]), which this shell sends as
 //! `Body::Power`. An unknown name is logged and counted; the world goes on.
 //!
+//! Self-reassembly: each rendered camera frame ([`WorldOutput::Frame`]) goes to its camera's
+//! own channel (`ckbot/camera/<c>/frames`, one wake-up per frame), and every camera's LED
+//! pattern (`Body::Led` on `ckbot/camera/led`) becomes [`WorldInput::Led`]. A frame with more
+//! blobs than a sample carries keeps the largest (the total left out is logged at the end).
+//!
 //! Every control sample is acknowledged on the ack channel to its sender: done, or refused
 //! with the reason (a body that is no world command; a reconfiguration the world refused).
 
@@ -41,10 +46,12 @@ pub struct WorldSpec {
     pub library: Option<PathBuf>,
 }
 
-/// What the world sleeps on: every module's IR, the control channel.
+/// What the world sleeps on: every module's IR, the control channel, and (with an SAE floor)
+/// the cameras' LED patterns.
 pub struct WorldInputs {
     ir: Receiver,
     ctl: Receiver,
+    led: Option<Receiver>,
 }
 
 struct WorldShell {
@@ -54,13 +61,19 @@ struct WorldShell {
     out: Vec<WorldOutput>,
     acker: Acker,
     control_received: u64,
+    /// Each camera's frame channel, by cluster.
+    camera_out: BTreeMap<u8, Sender>,
+    /// Blobs left out of frame samples (more than [`bus::MAX_FRAME_BLOBS`] in one frame).
+    blobs_truncated: u64,
 }
 
 impl Shell for WorldShell {
     type Inputs = WorldInputs;
 
     fn listeners(inputs: &WorldInputs) -> Vec<&Listener<ipc::Service>> {
-        vec![inputs.ir.listener(), inputs.ctl.listener()]
+        let mut l = vec![inputs.ir.listener(), inputs.ctl.listener()];
+        l.extend(inputs.led.as_ref().map(Receiver::listener));
+        l
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
@@ -116,6 +129,14 @@ impl Shell for WorldShell {
             };
             world.handle(now, input, out);
         });
+        if let Some(led) = &inputs.led {
+            led.drain(|env| {
+                if let (Origin::Camera(cluster), Body::Led { pattern }) = (env.origin, env.body) {
+                    tracing::debug!(cluster, pattern, "led");
+                    world.handle(now, WorldInput::Led { cluster, pattern }, out);
+                }
+            });
+        }
         world.handle(now, WorldInput::Timer, out);
         let mut woken: Vec<NodeId> = Vec::new();
         for o in self.out.drain(..) {
@@ -140,8 +161,21 @@ impl Shell for WorldShell {
                         tx.notify()?;
                     }
                 }
-                // Camera frames reach the camera processes (the camera shell's channel).
-                WorldOutput::Frame { .. } => {}
+                WorldOutput::Frame { cluster, frame } => {
+                    if let Some(tx) = self.camera_out.get_mut(&cluster) {
+                        let (body, dropped) = bus::FrameBody::pack(&frame);
+                        if dropped > 0 {
+                            self.blobs_truncated += dropped as u64;
+                            tracing::debug!(
+                                cluster,
+                                dropped,
+                                "camera frame: smallest blobs left out"
+                            );
+                        }
+                        tx.publish(now.micros(), Body::CameraFrame(body))?;
+                        tx.notify()?;
+                    }
+                }
                 WorldOutput::Reconfigured(rec) => match &rec.error {
                     None => tracing::info!(
                         sim_s = rec.sim_s,
@@ -169,6 +203,16 @@ impl Shell for WorldShell {
         }
         // What a control changed (boards, a new shape) is in the stats at once for the views.
         Ok(self.control_received != controls_before)
+    }
+
+    fn finish(&mut self) -> anyhow::Result<()> {
+        if self.blobs_truncated > 0 {
+            tracing::info!(
+                blobs_truncated = self.blobs_truncated,
+                "camera frames had more blobs than a sample carries; the smallest were left out"
+            );
+        }
+        Ok(())
     }
 
     fn started(&self) {
@@ -283,10 +327,38 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         }
     }
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    // Cameras exist only on an SAE floor: no camera channels otherwise.
+    let clusters: Vec<u8> = spec
+        .setup
+        .sae
+        .as_ref()
+        .map(|s| s.clusters.iter().map(|c| c.index).collect())
+        .unwrap_or_default();
     let inputs = WorldInputs {
         ir: Receiver::open(&node, &transport::ir_tx(), Shape::ManyToOne)?,
         ctl: Receiver::open(&node, &transport::world_ctl(), Shape::ManyToOne)?,
+        led: if clusters.is_empty() {
+            None
+        } else {
+            Some(Receiver::open(
+                &node,
+                &transport::camera_led(),
+                Shape::ManyToOne,
+            )?)
+        },
     };
+    let mut camera_out = BTreeMap::new();
+    for c in clusters {
+        camera_out.insert(
+            c,
+            Sender::open(
+                &node,
+                &transport::camera_frames(c),
+                Shape::OneToOne,
+                Origin::World,
+            )?,
+        );
+    }
     let mut ir_out = BTreeMap::new();
     for (id, _) in &spec.setup.modules {
         ir_out.insert(
@@ -305,6 +377,8 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         out: Vec::new(),
         acker: Acker::new(node, Origin::World),
         control_received: 0,
+        camera_out,
+        blobs_truncated: 0,
     };
     event_loop::run(&mut spec.ctx, inputs, shell)
 }
