@@ -230,3 +230,158 @@ fn log_event(e: &Event) {
         Event::BadFrame(f) => tracing::debug!(frame = ?f, "bad frame"),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::catalog::{CAMERA_NODE, Message};
+    use bus::sae::{Blob, CameraFrame, SaeParams};
+    use bus::{CanFrame, FrameBody};
+    use std::time::{Duration, Instant};
+
+    /// Removes this test's `/dev/shm` files when it ends, also when it fails.
+    struct Prefix(String);
+
+    impl Drop for Prefix {
+        fn drop(&mut self) {
+            for e in std::fs::read_dir("/dev/shm")
+                .into_iter()
+                .flatten()
+                .flatten()
+            {
+                if e.file_name().to_string_lossy().starts_with(&self.0) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
+    /// Drains `rx` until `pick` finds something, or 10 s pass.
+    fn wait_for<T>(rx: &Receiver, mut pick: impl FnMut(&bus::Envelope) -> Option<T>) -> Option<T> {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            let mut found = None;
+            rx.drain(|env| {
+                if found.is_none() {
+                    found = pick(&env);
+                }
+            });
+            if found.is_some() {
+                return found;
+            }
+            let _ = rx.listener().timed_wait(|_| {}, Duration::from_millis(50));
+        }
+        None
+    }
+
+    #[test]
+    fn a_camera_process_shows_its_led_decodes_frames_onto_its_segment_and_obeys_set_led() {
+        let guard = Prefix(format!("ckbot_t_cam_{}_", std::process::id()));
+        let dir = tempfile::tempdir().unwrap();
+        let segment = 5;
+        let node = transport::create_node(&guard.0, "test").unwrap();
+        // Subscribed before the camera starts: a sample sent to nobody is not kept.
+        let led_rx = Receiver::open(&node, &transport::camera_led(), Shape::ManyToOne).unwrap();
+        let wire_rx = Receiver::open(&node, &transport::can_tx(segment), Shape::ManyToOne).unwrap();
+        let mut frames_tx = Sender::open(
+            &node,
+            &transport::camera_frames(1),
+            Shape::OneToOne,
+            Origin::World,
+        )
+        .unwrap();
+        let mut fanout = Sender::open(
+            &node,
+            &transport::can_rx(segment),
+            Shape::OneToMany,
+            Origin::Wire(segment),
+        )
+        .unwrap();
+        let clock = SimClock::starting_in(Duration::ZERO, 10.0);
+        std::fs::write(
+            crate::context::clock_path(dir.path()),
+            serde_json::to_string(&clock).unwrap(),
+        )
+        .unwrap();
+        let spec = CameraSpec {
+            ctx: Context {
+                prefix: guard.0.clone(),
+                run_dir: dir.path().to_path_buf(),
+                clock,
+                name: "camera-1".into(),
+            },
+            cluster: 1,
+            segment,
+            config: CameraConfig::new(1, SaeParams::default()),
+        };
+        // The process's loop runs until SIGTERM; here it ends with the test binary.
+        std::thread::spawn(move || run(spec));
+        let led_of = |env: &bus::Envelope| match (env.origin, env.body) {
+            (Origin::Camera(1), Body::Led { pattern }) => Some(pattern),
+            _ => None,
+        };
+        assert_eq!(wait_for(&led_rx, led_of), Some(led::LEFT));
+
+        // The torso's LED seen from phase 3 for three periods.
+        for k in 0..24u32 {
+            let lit = led::TORSO >> ((k + 3) % 8) & 1 == 1;
+            let frame = CameraFrame {
+                seq: k,
+                blobs: if lit {
+                    vec![Blob {
+                        pixels: 400,
+                        column: -64,
+                    }]
+                } else {
+                    vec![]
+                },
+                pitch_cdeg: 0,
+                roll_cdeg: 0,
+            };
+            let (body, _) = FrameBody::pack(&frame);
+            frames_tx.publish(0, Body::CameraFrame(body)).unwrap();
+            frames_tx.notify().unwrap();
+        }
+        let sighting = wait_for(&wire_rx, |env| match (env.origin, env.body) {
+            (Origin::Camera(1), Body::Can(f)) => match Message::from_frame(&f) {
+                Ok(m @ Message::Sighting { .. }) => Some(m),
+                _ => None,
+            },
+            _ => None,
+        });
+        let Some(Message::Sighting {
+            camera,
+            pattern,
+            bearing_cdeg,
+            ..
+        }) = sighting
+        else {
+            panic!("no sighting on the segment: {sighting:?}");
+        };
+        assert_eq!(
+            (camera, pattern, bearing_cdeg),
+            (CAMERA_NODE, led::TORSO, -1200)
+        );
+
+        // The controller (through the wire's fan-out) changes the LED.
+        let set = Message::SetLed {
+            camera: CAMERA_NODE,
+            pattern: led::EXTRA[1],
+        }
+        .to_frame();
+        let junk = CanFrame::new(0x512, &[1]).unwrap();
+        for frame in [junk, set] {
+            fanout
+                .publish(
+                    0,
+                    Body::CanDelivered {
+                        from: Origin::Submodule(1),
+                        frame,
+                    },
+                )
+                .unwrap();
+        }
+        fanout.notify().unwrap();
+        assert_eq!(wait_for(&led_rx, led_of), Some(led::EXTRA[1]));
+    }
+}
