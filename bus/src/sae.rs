@@ -312,6 +312,9 @@ pub struct SaeParams {
     pub snap_angle_deg: f64,
     /// Notch-and-groove faces (seed 5.4 fix): the snap window doubles.
     pub notch_and_groove: bool,
+    /// A cluster crawling backwards this many cycles while its docked partner does not pulls
+    /// the magnets apart (the bonds are "weak enough to disconnect upon impact", seed 5.2).
+    pub unsnap_reverse_cycles: f64,
     /// Chance per byte that IR from a face reaches a near, undocked face (scatter).
     pub ir_scatter: f64,
     /// How near "near" is for scatter.
@@ -372,10 +375,11 @@ impl Default for SaeParams {
             snap_distance_m: 0.05,
             snap_angle_deg: 20.0,
             notch_and_groove: true,
-            ir_scatter: 0.02,
+            unsnap_reverse_cycles: 1.0,
+            ir_scatter: 0.005,
             ir_scatter_range_m: 0.20,
             crawl_cycle_m: 0.04,
-            dock_cycle_m: 0.015,
+            dock_cycle_m: 0.03,
             turn_cycle_deg: 10.0,
             slip: 0.10,
             self_right_success: 0.7,
@@ -383,7 +387,7 @@ impl Default for SaeParams {
             walk_cycle_m: 0.04,
             kick_distance_m: 1.0,
             align_tolerance_deg: 6.0,
-            dock_timeout_us: 6_000_000,
+            dock_timeout_us: 10_000_000,
             reverse_cycles: 3,
             reverse_when_lost: true,
             search_turn_cycles: 6,
@@ -427,6 +431,7 @@ impl SaeParams {
             ("turn_cycle_deg", self.turn_cycle_deg),
             ("walk_cycle_m", self.walk_cycle_m),
             ("kick_distance_m", self.kick_distance_m),
+            ("unsnap_reverse_cycles", self.unsnap_reverse_cycles),
             ("align_tolerance_deg", self.align_tolerance_deg),
         ];
         for (name, v) in positive {

@@ -89,6 +89,11 @@ pub struct Cluster {
     pub config: submodule_actor::SaeConfig,
     /// The controller's process runs.
     pub alive: bool,
+    pub camera: camera_actor::Camera,
+    pub camera_config: camera_actor::CameraConfig,
+    pub camera_alive: bool,
+    /// SAE events of the controller's earlier lives (a restart keeps its stats file).
+    pub earlier_events: Vec<submodule_actor::SaeEvent>,
 }
 
 pub struct Slot {
@@ -155,6 +160,9 @@ pub struct Sim {
     pub controller: Option<submodule_actor::Controller>,
     /// Self-reassembly: each cluster's controller (and camera), by segment.
     pub clusters: BTreeMap<u8, Cluster>,
+    /// The scenario's SAE setup (the judge's reference).
+    pub scenario_sae: Option<world::sae::SaeSetup>,
+    pending_frames: Vec<(u8, bus::sae::CameraFrame)>,
     controller_out: Vec<submodule_actor::Output>,
     /// Processes other than modules that a `kill` took down (a wire, the world) until their
     /// `restart`: a dead wire carries nothing, a dead world routes no IR and sends no board.
@@ -229,9 +237,14 @@ impl Sim {
             controller: None,
             controller_out: Vec::new(),
             clusters: BTreeMap::new(),
+            scenario_sae: s.sae.clone(),
+            pending_frames: Vec::new(),
         };
         if let Some(sae) = &s.sae {
-            for c in &sae.clusters {
+            let calibrations = world::sae::camera_calibrations(sae, config.seed);
+            for (c, (gain, bias)) in sae.clusters.iter().zip(calibrations) {
+                let camera_config = camera_actor::CameraConfig::new(c.index, sae.params.clone())
+                    .with_calibration(gain, bias);
                 let config = submodule_actor::SaeConfig {
                     cluster: c.index,
                     role: c.role,
@@ -246,12 +259,18 @@ impl Sim {
                         controller: submodule_actor::SaeController::new(config.clone()),
                         config,
                         alive: true,
+                        camera: camera_actor::Camera::new(camera_config.clone())
+                            .expect("scenario parameters were validated"),
+                        camera_config,
+                        camera_alive: true,
+                        earlier_events: Vec::new(),
                     },
                 );
             }
             let segs: Vec<u8> = sim.clusters.keys().copied().collect();
             for seg in segs {
                 sim.step_cluster(seg, submodule_actor::Input::Timer);
+                sim.step_camera(seg, camera_actor::Input::Timer);
             }
         }
         // Power on: every module boots at sim zero, as the launcher's clock barrier does.
@@ -369,7 +388,11 @@ impl Sim {
                 alive: cl.alive,
                 paused: false,
             });
-            others.push(running(ProcessName::Camera(*c)));
+            others.push(ProcessView {
+                name: ProcessName::Camera(*c),
+                alive: cl.camera_alive,
+                paused: false,
+            });
         }
         SwarmView::new(modules, others)
     }
@@ -449,10 +472,32 @@ impl Sim {
             Effect::Restart(ProcessName::Submodule(c)) if self.clusters.contains_key(c) => {
                 let c = *c;
                 if let Some(cl) = self.clusters.get_mut(&c) {
-                    cl.controller = submodule_actor::SaeController::new(cl.config.clone());
+                    let old = std::mem::replace(
+                        &mut cl.controller,
+                        submodule_actor::SaeController::new(cl.config.clone()),
+                    );
+                    cl.earlier_events.extend(old.events);
                     cl.alive = true;
                 }
                 self.step_cluster(c, submodule_actor::Input::Timer);
+            }
+            Effect::Signal {
+                process: ProcessName::Camera(c),
+                signal: Signal::Kill,
+            } => {
+                if let Some(cl) = self.clusters.get_mut(c) {
+                    cl.camera_alive = false;
+                }
+            }
+            Effect::Restart(ProcessName::Camera(c)) if self.clusters.contains_key(c) => {
+                let c = *c;
+                if let Some(cl) = self.clusters.get_mut(&c)
+                    && let Ok(camera) = camera_actor::Camera::new(cl.camera_config.clone())
+                {
+                    cl.camera = camera;
+                    cl.camera_alive = true;
+                }
+                self.step_camera(c, camera_actor::Input::Timer);
             }
             Effect::Signal { .. } | Effect::Restart(_) | Effect::Servo { .. } => {}
             Effect::Module { node, fault } => {
@@ -556,6 +601,9 @@ impl Sim {
             if c.alive {
                 take(Some(c.controller.next_deadline()));
             }
+            if c.camera_alive {
+                take(Some(c.camera.next_deadline()));
+            }
         }
         t
     }
@@ -623,6 +671,11 @@ impl Sim {
                     {
                         self.step_cluster(segment, submodule_actor::Input::Can(frame));
                     }
+                    if from != Origin::Camera(segment)
+                        && self.clusters.get(&segment).is_some_and(|c| c.camera_alive)
+                    {
+                        self.step_camera(segment, camera_actor::Input::Can(frame));
+                    }
                     let ids: Vec<NodeId> = self
                         .modules
                         .iter()
@@ -680,6 +733,15 @@ impl Sim {
         for seg in due {
             self.step_cluster(seg, submodule_actor::Input::Timer);
         }
+        let due: Vec<u8> = self
+            .clusters
+            .iter()
+            .filter(|(_, c)| c.camera_alive && c.camera.next_deadline() <= now)
+            .map(|(s, _)| *s)
+            .collect();
+        for seg in due {
+            self.step_camera(seg, camera_actor::Input::Timer);
+        }
         if self.world.next_deadline().is_some_and(|t| t <= now) {
             self.step_world(WorldInput::Timer);
         }
@@ -708,10 +770,18 @@ impl Sim {
                         self.step_module(to, Input::Power(on));
                     }
                 }
-                WorldOutput::Reconfigured(_) | WorldOutput::Frame { .. } => {}
+                WorldOutput::Frame { cluster, frame } => {
+                    self.pending_frames.push((cluster, frame));
+                }
+                WorldOutput::Reconfigured(_) => {}
             }
         }
         self.world_out = out;
+        // Frames reach the cameras after the world's outputs are taken (a camera's LED change
+        // steps the world again).
+        for (cluster, frame) in std::mem::take(&mut self.pending_frames) {
+            self.step_camera(cluster, camera_actor::Input::Frame(frame));
+        }
     }
 
     fn step_module(&mut self, node: NodeId, input: Input) {
@@ -801,6 +871,32 @@ impl Sim {
             }
         }
         self.deliveries = d;
+    }
+
+    /// One step of cluster `segment`'s camera: its CAN frames go onto its segment, its LED to
+    /// the world.
+    fn step_camera(&mut self, segment: u8, input: camera_actor::Input) {
+        let Some(c) = self.clusters.get_mut(&segment) else {
+            return;
+        };
+        if !c.camera_alive {
+            return;
+        }
+        let mut out = Vec::new();
+        c.camera.handle(self.now, input, &mut out);
+        for o in out {
+            match o {
+                camera_actor::Output::Can(frame) => {
+                    self.traffic.frames += 1;
+                    self.submit(segment, Origin::Camera(segment), frame);
+                }
+                camera_actor::Output::Led(pattern) => self.step_world(WorldInput::Led {
+                    cluster: segment,
+                    pattern,
+                }),
+                camera_actor::Output::Event(_) => {}
+            }
+        }
     }
 
     /// One step of cluster `segment`'s SAE controller; its frames go onto its segment.

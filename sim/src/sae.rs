@@ -189,6 +189,11 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
     let last_kick = i.truth.kicks.last().map(|k| k.0);
     let since = last_kick.unwrap_or(0.0);
     let current: Vec<_> = i.truth.current_docks().collect();
+    // Docks of a leg on the torso (a leg on the other leg is no step toward the robot).
+    let on_torso = current
+        .iter()
+        .filter(|d| d.clusters.0 == 0 || d.clusters.1 == 0)
+        .count();
     let torso = i.truth.clusters.iter().find(|c| c.role == Role::Torso);
     // When the goal first held after the last kick.
     let reassembled_at = if n >= 3 {
@@ -299,16 +304,16 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
                 (Outcome::Failed, Some(Cause::CameraBlind))
             } else if !i.led_dead.is_empty() {
                 (Outcome::Failed, Some(Cause::LedDead))
-            } else if !i.undocked.is_empty() && current.len() < want_docks {
+            } else if !i.undocked.is_empty() && on_torso < want_docks {
                 (Outcome::Failed, Some(Cause::Undocked))
-            } else if current.len() >= want_docks && n >= 3 {
+            } else if on_torso >= want_docks && n >= 3 {
                 let upright = torso.is_some_and(|t| bus::sae::attitude::upright(t.pitch_deg));
                 if upright {
                     (Outcome::Timeout, Some(Cause::NoWalk))
                 } else {
                     (Outcome::Timeout, Some(Cause::NotUpright))
                 }
-            } else if current.len() >= want_docks {
+            } else if on_torso >= want_docks {
                 (Outcome::Timeout, Some(Cause::Unconfirmed))
             } else if !saw {
                 (Outcome::Timeout, Some(Cause::NoSighting))
@@ -500,4 +505,64 @@ mod tests {
         let r = judge(&inputs(&s, &t, &links));
         assert_ne!(r.outcome, Outcome::Reassembled);
     }
+}
+
+/// The judge's inputs from a simulation now (dead clusters: a controller or camera not
+/// running; the floor faults from the actions applied).
+pub fn judge_sim(sim: &crate::Sim) -> Option<SaeReport> {
+    let setup = sim.scenario_sae.as_ref()?;
+    let clusters = sim.world.sae()?;
+    let truth = clusters.truth();
+    let events = sim
+        .clusters
+        .iter()
+        .map(|(c, cl)| {
+            let mut ev = cl.earlier_events.clone();
+            ev.extend(cl.controller.events.iter().cloned());
+            (*c, ev)
+        })
+        .collect();
+    let dead = sim
+        .clusters
+        .iter()
+        .filter(|(c, cl)| {
+            !cl.alive
+                || !cl.camera_alive
+                || setup
+                    .clusters
+                    .iter()
+                    .find(|s| s.index == **c)
+                    .is_some_and(|s| s.modules.iter().all(|m| !sim.modules[m].alive))
+        })
+        .map(|(c, _)| *c)
+        .collect();
+    let faults = clusters.faults();
+    Some(judge(&JudgeInputs {
+        setup,
+        truth: &truth,
+        links: &sim.world.shape().links,
+        end_s: sim.now.as_secs_f64(),
+        events,
+        dead,
+        blind: faults.blind,
+        led_dead: faults.led_dead,
+        undocked: faults.undocked,
+    }))
+}
+
+/// Runs an SAE scenario's timeline on virtual time until `until` sim seconds or until the
+/// judge says reassembled (checked once a sim second), and judges it.
+pub fn run_trial(scenario: &scenarios::Scenario, seed: u64, until: f64) -> Option<SaeReport> {
+    let mut sim = crate::Sim::new(&crate::SimConfig::new(scenario.clone(), seed));
+    sim.schedule_timeline(&scenario.timeline);
+    let mut next_check = 1.0;
+    sim.run_while(bus::SimTime::from_secs_f64(until), |s| {
+        let t = s.now.as_secs_f64();
+        if t < next_check {
+            return true;
+        }
+        next_check = t + 1.0;
+        judge_sim(s).is_none_or(|r| r.outcome != Outcome::Reassembled)
+    });
+    judge_sim(&sim)
 }

@@ -73,6 +73,9 @@ pub enum Phase {
     Joined,
     /// The torso with both legs: the stand-up gait until upright.
     Standing,
+    /// The torso asks its joined legs to answer its blink (a stand-up that did not lift the
+    /// robot means a confirmed dock is not there).
+    Verifying,
     Walking,
 }
 
@@ -87,6 +90,7 @@ impl Phase {
             Phase::BackingOff => "backing-off",
             Phase::Joined => "joined",
             Phase::Standing => "standing",
+            Phase::Verifying => "verifying",
             Phase::Walking => "walking",
         }
     }
@@ -146,6 +150,11 @@ fn fresh_us(p: &SaeParams) -> u64 {
 const BLINK_EVERY_US: u64 = 1_600_000;
 /// A selected gait is relayed again this often (a relayed code can be lost to the IR).
 const RELAY_REFRESH_US: u64 = 3_000_000;
+/// A joined leg that hears no relay for this long pulls off (several refresh periods).
+const JOIN_SILENCE_US: u64 = 15_000_000;
+/// How long the torso collects its legs' answers to a verification blink (a burst and the
+/// answer's burst, with a margin).
+const VERIFY_US: u64 = 4_000_000;
 
 pub struct SaeController {
     config: SaeConfig,
@@ -182,6 +191,10 @@ pub struct SaeController {
     selected: Option<u8>,
     /// Torso: stand-up cycles played since both legs were confirmed.
     stand_steps: u32,
+    /// Torso: when the verification's answers are in.
+    verify_until: SimTime,
+    /// Leg: when the torso last relayed something through the joined faces.
+    relay_heard: Option<SimTime>,
     walk_steps: u32,
     /// A joined leg has seen the robot upright (so leaving the band is a kick).
     was_upright: bool,
@@ -234,6 +247,8 @@ impl SaeController {
             relayed: None,
             selected: None,
             stand_steps: 0,
+            verify_until: SimTime::ZERO,
+            relay_heard: None,
             walk_steps: 0,
             was_upright: config.assembled,
             led_shown: None,
@@ -442,6 +457,11 @@ impl SaeController {
         out: &mut Vec<Output>,
     ) {
         match (self.config.role, byte) {
+            (Role::Torso, relay_code::END_MODULE_VID) if self.phase == Phase::Verifying => {
+                if !self.docked_ports.contains(&port) {
+                    self.docked_ports.push(port);
+                }
+            }
             (Role::Torso, relay_code::END_MODULE_VID) => {
                 // Table 5.2: "Confirmation Received" through `port`.
                 if self.docked_ports.contains(&port) {
@@ -479,6 +499,7 @@ impl SaeController {
             }
             (Role::Torso, _) => {}
             (_, relay_code::END_MODULE_VID) => {
+                self.relay_heard = Some(now);
                 // Table 5.1: "Connected to an End Module through Port p": confirm (table 5.2).
                 self.send(
                     Message::RelayCommand {
@@ -509,6 +530,7 @@ impl SaeController {
             (_, code) if code >= relay_code::FIRST_GAIT && self.phase == Phase::Joined => {
                 // Table 5.3: the torso selected a gait; play it until the next.
                 self.selected = Some(code);
+                self.relay_heard = Some(now);
             }
             _ => {}
         }
@@ -680,9 +702,82 @@ impl SaeController {
                     return gait::WALK;
                 }
                 self.stand_steps += 1;
+                if self.stand_steps > (p.stand_cycles + 3) * gait::ROWS as u32 {
+                    // Stood up for longer than the gait takes and still flat: a confirmed dock
+                    // is missing. Ask the legs to answer.
+                    self.docked_ports.clear();
+                    self.relayed = None;
+                    self.verify_until = now.plus_us(VERIFY_US);
+                    if let Some(front) = self.front {
+                        self.send(
+                            Message::RelayCommand {
+                                end_module: front,
+                                code: relay_code::BLINK_VIRTUAL_ID,
+                            },
+                            out,
+                        );
+                    }
+                    self.set_phase(
+                        now,
+                        Phase::Verifying,
+                        format!(
+                            "pitch {:.0} deg after the stand-up gait: a dock is missing, verify by IR",
+                            self.pitch_deg
+                        ),
+                    );
+                    return gait::HOLD;
+                }
                 gait::STAND_UP
             }
-            Phase::Joined => self.selected.unwrap_or(gait::HOLD),
+            Phase::Joined => {
+                // The torso relays to its confirmed legs at least every few seconds; a leg
+                // that hears nothing joined a face that never confirmed it (IR scatter, a
+                // face of the other leg): pull off and look again.
+                let heard = self
+                    .relay_heard
+                    .unwrap_or(self.phase_since)
+                    .max(self.phase_since);
+                if now.since(heard) >= JOIN_SILENCE_US {
+                    self.docked_ports.clear();
+                    self.selected = None;
+                    self.backoff = p.reverse_cycles * gait::ROWS as u32;
+                    self.set_phase(
+                        now,
+                        Phase::BackingOff,
+                        format!(
+                            "no relay from the torso in {:.0} s: the dock was not confirmed, pull off",
+                            JOIN_SILENCE_US as f64 / 1e6
+                        ),
+                    );
+                    return gait::REVERSE;
+                }
+                self.selected.unwrap_or(gait::HOLD)
+            }
+            Phase::Verifying => {
+                if now >= self.verify_until {
+                    let ports = self.docked_ports.clone();
+                    let next = if ports.len() >= 2 {
+                        self.stand_steps = 0;
+                        Phase::Standing
+                    } else {
+                        Phase::Searching
+                    };
+                    self.show_led(
+                        if ports.is_empty() {
+                            led::TORSO
+                        } else {
+                            led::TORSO_HALF
+                        },
+                        out,
+                    );
+                    self.set_phase(
+                        now,
+                        next,
+                        format!("verified: legs answer through ports {ports:?}"),
+                    );
+                }
+                gait::HOLD
+            }
             _ if attitude::needs_self_right(self.roll_deg) => {
                 self.set_phase(
                     now,
@@ -714,7 +809,10 @@ impl SaeController {
                     self.docking(now, &p, None, out)
                 }
                 None => {
-                    if p.reverse_when_lost {
+                    // A torso with a leg in tow does not reverse: the leg follows the relayed
+                    // code late, and reversing against it would pull the dock apart.
+                    let towing = self.config.role == Role::Torso && !self.docked_ports.is_empty();
+                    if p.reverse_when_lost && !towing {
                         self.backoff = p.reverse_cycles * gait::ROWS as u32;
                         self.set_phase(
                             now,
@@ -793,7 +891,12 @@ impl SaeController {
                 attempt: self.counters.attempts,
             });
             self.attempt_started = None;
-            self.backoff = p.reverse_cycles * gait::ROWS as u32;
+            let towing = self.config.role == Role::Torso && !self.docked_ports.is_empty();
+            self.backoff = if towing {
+                0
+            } else {
+                p.reverse_cycles * gait::ROWS as u32
+            };
             self.set_phase(
                 now,
                 Phase::BackingOff,

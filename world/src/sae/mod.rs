@@ -172,6 +172,9 @@ struct Joint {
     record: usize,
     a: Face,
     b: Face,
+    /// Reverse module-steps of `a`'s cluster minus those of `b`'s since the dock formed: one
+    /// side crawling backwards while the other holds pulls the magnets apart.
+    strain: i32,
 }
 
 impl Joint {
@@ -189,8 +192,18 @@ struct PathRow {
     xy: Vec<(u8, f64, f64)>,
 }
 
+/// Faults of the floor as the judge reads them.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct FloorFaults {
+    pub blind: Vec<u8>,
+    pub led_dead: Vec<u8>,
+    pub undocked: Vec<u8>,
+}
+
 /// The SAE floor's state machine (see the module doc).
 pub struct Clusters {
+    /// Clusters pulled off by an `undock` fault, in order.
+    undocked: Vec<u8>,
     setup: SaeSetup,
     seed: u64,
     bodies: Vec<Body>,
@@ -214,14 +227,31 @@ pub struct Clusters {
     scatter_rng: Rng,
 }
 
+/// Each camera's own gain and bias as the lab's calibration measured them (seed 5.4: "each
+/// camera calibrated on its own"), in cluster order: the values the world draws for its
+/// cameras, so a camera built with them corrects exactly what the world renders.
+pub fn camera_calibrations(setup: &SaeSetup, seed: u64) -> Vec<(f64, f64)> {
+    let p = &setup.params;
+    let mut camera_rng = Rng::new(seed ^ SALT_CAMERA);
+    setup
+        .clusters
+        .iter()
+        .map(|_| {
+            let gain = 1.0 + p.camera_gain_sd * gauss(&mut camera_rng);
+            let bias = p.camera_bias_sd_px * gauss(&mut camera_rng);
+            (gain, bias)
+        })
+        .collect()
+}
+
 impl Clusters {
     pub fn new(setup: &SaeSetup, seed: u64) -> Self {
-        let p = &setup.params;
-        let mut camera_rng = Rng::new(seed ^ SALT_CAMERA);
+        let calibrations = camera_calibrations(setup, seed);
         let bodies: Vec<Body> = setup
             .clusters
             .iter()
-            .map(|c| Body {
+            .zip(&calibrations)
+            .map(|(c, (gain, bias_px))| Body {
                 index: c.index,
                 role: c.role,
                 modules: c.modules,
@@ -232,8 +262,8 @@ impl Clusters {
                 led_dead: false,
                 blind: false,
                 // Drawn once per camera, in cluster order: the same seed, the same cameras.
-                gain: 1.0 + p.camera_gain_sd * gauss(&mut camera_rng),
-                bias_px: p.camera_bias_sd_px * gauss(&mut camera_rng),
+                gain: *gain,
+                bias_px: *bias_px,
                 self_right_shares: 0,
             })
             .collect();
@@ -243,6 +273,7 @@ impl Clusters {
             .flat_map(|(i, b)| b.modules.map(|m| (m, i)))
             .collect();
         let mut c = Clusters {
+            undocked: Vec::new(),
             setup: setup.clone(),
             seed,
             bodies,
@@ -353,6 +384,25 @@ impl Clusters {
         let Some(&c) = self.node_cluster.get(&from) else {
             return false;
         };
+        let mut unsnapped = false;
+        if code == gait::REVERSE && !self.bodies[c].on_side() {
+            let limit =
+                (self.setup.params.unsnap_reverse_cycles * 4.0 * gait::ROWS as f64).ceil() as i32;
+            for j in self.joints.iter_mut().filter(|j| j.involves(c)) {
+                j.strain += if j.a.0 == c { 1 } else { -1 };
+            }
+            let before = self.joints.len();
+            self.break_joints(now, |j| j.strain.abs() >= limit.max(1));
+            unsnapped = self.joints.len() != before;
+            if unsnapped {
+                // Pulled off: the reversing cluster backs out of the magnets' reach, or the
+                // next step would snap it right back.
+                let (reach, _) = self.setup.params.snap_window();
+                let group = self.group_of(c);
+                let dir = self.bodies[c].pose.rotation * Vector2::x();
+                self.translate(&group, -dir * (2.0 * reach));
+            }
+        }
         let group = self.group_of(c);
         let p = &self.setup.params;
         // One module's share of one step of the gait: a group of n clusters has 4n modules
@@ -417,7 +467,7 @@ impl Clusters {
         }
         let changed = self.check_docks(now, &group);
         self.update_standing(now);
-        changed
+        changed || unsnapped
     }
 
     /// Camera box `cluster` shows LED pattern `pattern` from now on (0 = dark).
@@ -492,6 +542,9 @@ impl Clusters {
             }
             SaeFault::Undock(c) => {
                 let Some(i) = pos(c) else { return false };
+                if !self.undocked.contains(&c) {
+                    self.undocked.push(c);
+                }
                 self.sample_path(now, false);
                 self.undock(now, i)
             }
@@ -531,6 +584,26 @@ impl Clusters {
         }
         self.update_standing(now);
         true
+    }
+
+    /// The floor faults in force (blind cameras, dead LEDs) and the clusters ever pulled off
+    /// by `undock`, for the judge's causes.
+    pub fn faults(&self) -> FloorFaults {
+        FloorFaults {
+            blind: self
+                .bodies
+                .iter()
+                .filter(|b| b.blind)
+                .map(|b| b.index)
+                .collect(),
+            led_dead: self
+                .bodies
+                .iter()
+                .filter(|b| b.led_dead)
+                .map(|b| b.index)
+                .collect(),
+            undocked: self.undocked.clone(),
+        }
     }
 
     /// Undoes camera-blind and led-dead faults.
@@ -790,6 +863,7 @@ impl Clusters {
             record: self.docks.len() - 1,
             a,
             b,
+            strain: 0,
         });
     }
 

@@ -1,0 +1,47 @@
+//! Development probe: runs SAE trials on virtual time and prints the judge's verdicts (with
+//! `-v`, every controller event of the first trial). Not part of the tests.
+use scenarios::Scenario;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let name = args.get(1).cloned().unwrap_or("sae3".into());
+    let seeds: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
+    let until: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(900.0);
+    let verbose = args.iter().any(|a| a == "-v");
+    let s = Scenario::resolve(&name).unwrap();
+    let mut ok = 0;
+    let mut times = Vec::new();
+    for seed in 1..=seeds {
+        let r = sim::sae::run_trial(&s, seed, until).unwrap();
+        if r.outcome == sim::sae::Outcome::Reassembled {
+            ok += 1;
+            times.push(r.kick_to_walking_s.unwrap());
+        }
+        println!(
+            "seed {seed}: {:?} {:?} t={:?} docks={} attempts={:?} shape={}",
+            r.outcome,
+            r.cause,
+            r.kick_to_walking_s.map(|t| t.round()),
+            r.docks.len(),
+            r.clusters.iter().map(|c| c.attempts).collect::<Vec<_>>(),
+            r.shape_recognised
+        );
+        if verbose && seed == 1 {
+            for c in &r.clusters {
+                for p in &c.phases {
+                    println!(
+                        "   {} {:7.1} {:?} {}",
+                        c.index, p.sim_s, p.phase, p.decision
+                    );
+                }
+            }
+            for d in &r.docks {
+                println!("   dock {:?}", d);
+            }
+        }
+    }
+    println!(
+        "{ok}/{seeds} reassembled, median {:?}",
+        sim::percentile(&times, 0.5)
+    );
+}
