@@ -457,11 +457,12 @@ impl SaeController {
         out: &mut Vec<Output>,
     ) {
         match (self.config.role, byte) {
-            (Role::Torso, relay_code::END_MODULE_VID) if self.phase == Phase::Verifying => {
-                if !self.docked_ports.contains(&port) {
-                    self.docked_ports.push(port);
-                }
+            (Role::Torso, relay_code::END_MODULE_VID)
+                if self.phase == Phase::Verifying && !self.docked_ports.contains(&port) =>
+            {
+                self.docked_ports.push(port);
             }
+            (Role::Torso, relay_code::END_MODULE_VID) if self.phase == Phase::Verifying => {}
             (Role::Torso, relay_code::END_MODULE_VID) => {
                 // Table 5.2: "Confirmation Received" through `port`.
                 if self.docked_ports.contains(&port) {
