@@ -358,6 +358,66 @@ fn reassembled_at(truth: &SaeTruth, since: f64) -> Option<f64> {
         .map(|p| p.sim_s)
 }
 
+/// The judge's inputs from a simulation now (dead clusters: a controller or camera not
+/// running; the floor faults from the actions applied).
+pub fn judge_sim(sim: &crate::Sim) -> Option<SaeReport> {
+    let setup = sim.scenario_sae.as_ref()?;
+    let clusters = sim.world.sae()?;
+    let truth = clusters.truth();
+    let events = sim
+        .clusters
+        .iter()
+        .map(|(c, cl)| {
+            let mut ev = cl.earlier_events.clone();
+            ev.extend(cl.controller.events.iter().cloned());
+            (*c, ev)
+        })
+        .collect();
+    let dead = sim
+        .clusters
+        .iter()
+        .filter(|(c, cl)| {
+            !cl.alive
+                || !cl.camera_alive
+                || setup
+                    .clusters
+                    .iter()
+                    .find(|s| s.index == **c)
+                    .is_some_and(|s| s.modules.iter().all(|m| !sim.modules[m].alive))
+        })
+        .map(|(c, _)| *c)
+        .collect();
+    let faults = clusters.faults();
+    Some(judge(&JudgeInputs {
+        setup,
+        truth: &truth,
+        links: &sim.world.shape().links,
+        end_s: sim.now.as_secs_f64(),
+        events,
+        dead,
+        blind: faults.blind,
+        led_dead: faults.led_dead,
+        undocked: faults.undocked,
+    }))
+}
+
+/// Runs an SAE scenario's timeline on virtual time until `until` sim seconds or until the
+/// judge says reassembled (checked once a sim second), and judges it.
+pub fn run_trial(scenario: &scenarios::Scenario, seed: u64, until: f64) -> Option<SaeReport> {
+    let mut sim = crate::Sim::new(&crate::SimConfig::new(scenario.clone(), seed));
+    sim.schedule_timeline(&scenario.timeline);
+    let mut next_check = 1.0;
+    sim.run_while(bus::SimTime::from_secs_f64(until), |s| {
+        let t = s.now.as_secs_f64();
+        if t < next_check {
+            return true;
+        }
+        next_check = t + 1.0;
+        judge_sim(s).is_none_or(|r| r.outcome != Outcome::Reassembled)
+    });
+    judge_sim(&sim)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -505,64 +565,4 @@ mod tests {
         let r = judge(&inputs(&s, &t, &links));
         assert_ne!(r.outcome, Outcome::Reassembled);
     }
-}
-
-/// The judge's inputs from a simulation now (dead clusters: a controller or camera not
-/// running; the floor faults from the actions applied).
-pub fn judge_sim(sim: &crate::Sim) -> Option<SaeReport> {
-    let setup = sim.scenario_sae.as_ref()?;
-    let clusters = sim.world.sae()?;
-    let truth = clusters.truth();
-    let events = sim
-        .clusters
-        .iter()
-        .map(|(c, cl)| {
-            let mut ev = cl.earlier_events.clone();
-            ev.extend(cl.controller.events.iter().cloned());
-            (*c, ev)
-        })
-        .collect();
-    let dead = sim
-        .clusters
-        .iter()
-        .filter(|(c, cl)| {
-            !cl.alive
-                || !cl.camera_alive
-                || setup
-                    .clusters
-                    .iter()
-                    .find(|s| s.index == **c)
-                    .is_some_and(|s| s.modules.iter().all(|m| !sim.modules[m].alive))
-        })
-        .map(|(c, _)| *c)
-        .collect();
-    let faults = clusters.faults();
-    Some(judge(&JudgeInputs {
-        setup,
-        truth: &truth,
-        links: &sim.world.shape().links,
-        end_s: sim.now.as_secs_f64(),
-        events,
-        dead,
-        blind: faults.blind,
-        led_dead: faults.led_dead,
-        undocked: faults.undocked,
-    }))
-}
-
-/// Runs an SAE scenario's timeline on virtual time until `until` sim seconds or until the
-/// judge says reassembled (checked once a sim second), and judges it.
-pub fn run_trial(scenario: &scenarios::Scenario, seed: u64, until: f64) -> Option<SaeReport> {
-    let mut sim = crate::Sim::new(&crate::SimConfig::new(scenario.clone(), seed));
-    sim.schedule_timeline(&scenario.timeline);
-    let mut next_check = 1.0;
-    sim.run_while(bus::SimTime::from_secs_f64(until), |s| {
-        let t = s.now.as_secs_f64();
-        if t < next_check {
-            return true;
-        }
-        next_check = t + 1.0;
-        judge_sim(s).is_none_or(|r| r.outcome != Outcome::Reassembled)
-    });
-    judge_sim(&sim)
 }
