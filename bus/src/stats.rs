@@ -148,6 +148,19 @@ pub struct WorldStats {
     pub reconfigurations: Vec<Reconfiguration>,
     /// How many of those it refused.
     pub reconfigure_errors: usize,
+    /// The self-reassembly floor's truth and faults (chapter 5 runs only): what the
+    /// launcher's judge reads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sae: Option<SaeFloorStats>,
+}
+
+/// The SAE floor in the world's stats file.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SaeFloorStats {
+    pub truth: crate::sae::SaeTruth,
+    pub faults: crate::sae::FloorFaults,
+    /// IR bytes that reached a near, undocked face by scatter.
+    pub ir_scattered: u64,
 }
 
 /// Counters of the world's IR routing.

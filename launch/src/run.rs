@@ -524,5 +524,20 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         eprintln!("ckbot launch: {why} (see {}/logs)", run_dir.display());
         return Ok(EXIT_RUN_FAILED as i32);
     }
+    if let Some(r) = summary
+        .sae
+        .as_ref()
+        .filter(|r| r.outcome != sim::sae::Outcome::Reassembled)
+    {
+        eprintln!(
+            "ckbot launch: the robot did not reassemble: {} (see summary.json sae, {}/logs)",
+            serde_json::to_value(r.cause)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_else(|| "no cause".into()),
+            run_dir.display()
+        );
+        return Ok(EXIT_RUN_FAILED as i32);
+    }
     Ok(0)
 }

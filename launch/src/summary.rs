@@ -139,6 +139,11 @@ pub struct Summary {
     /// `membership_agreed_sim_s` is the moment the last of them first agreed.
     #[serde(default)]
     pub segments: Vec<SegmentSummary>,
+    /// Self-reassembly (chapter 5 runs): kicks, the outcome and its cause, the time from the
+    /// last kick to walking, docks with faces and attempts, each cluster's phase timeline,
+    /// whether the final shape is the SAE configuration (judged from the world's truth).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sae: Option<sim::sae::SaeReport>,
 }
 
 impl Summary {

@@ -10,7 +10,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use bus::NodeId;
 use bus::sae::Role;
@@ -22,7 +22,7 @@ use world::sae::{SaeSetup, SaeTruth};
 /// How far the reassembled robot must walk (issue: "walked at least 10 cm").
 pub const WALKED_M: f64 = 0.10;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Outcome {
     Reassembled,
@@ -31,7 +31,7 @@ pub enum Outcome {
 }
 
 /// Why a run did not reassemble (a fixed list, first match wins in this order).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Cause {
     /// Every process of a cluster, or its controller, was dead at the end.
@@ -57,14 +57,14 @@ pub enum Cause {
 }
 
 /// One phase change of a controller.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PhaseChange {
     pub sim_s: f64,
     pub phase: Phase,
     pub decision: String,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ClusterReport {
     pub index: u8,
     pub role: Role,
@@ -73,7 +73,7 @@ pub struct ClusterReport {
     pub confirmed_ports: Vec<u8>,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DockReport {
     pub sim_s: f64,
     /// `node:port` of both faces, hex ids (`0xa1:3`).
@@ -85,7 +85,7 @@ pub struct DockReport {
 }
 
 /// The `sae` section of `summary.json`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SaeReport {
     pub clusters_n: usize,
     pub kicks: Vec<f64>,

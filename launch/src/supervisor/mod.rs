@@ -20,6 +20,7 @@ mod bus;
 mod child;
 mod report;
 pub mod restart;
+mod sae;
 mod timeline;
 mod watch;
 
@@ -98,6 +99,8 @@ struct Setup {
     supervision: Supervision,
     labels: BTreeMap<u8, Option<String>>,
     segment_of: BTreeMap<u8, u8>,
+    /// Self-reassembly: the clusters the judge checks (the run ends once it has reassembled).
+    sae: Option<world::sae::SaeSetup>,
 }
 
 pub(crate) struct Supervisor {
@@ -226,6 +229,24 @@ impl Supervisor {
                     sv.submodule,
                 ));
             }
+            // Each cluster's smart camera, calibrated as the lab calibrated it (seed 5.4: each
+            // camera on its own): the gain and bias the world draws for it.
+            let calibrations = world::sae::camera_calibrations(sae, seed);
+            for (c, (gain, bias)) in sae.clusters.iter().zip(calibrations) {
+                let name = ProcessName::Camera(c.index);
+                let spec = shell::camera::CameraSpec {
+                    ctx: ctx(name),
+                    cluster: c.index,
+                    segment: c.index,
+                    config: shell::camera::CameraConfig::new(c.index, sae.params.clone())
+                        .with_calibration(gain, bias),
+                };
+                children.push(Child::new(
+                    name,
+                    serde_json::to_string(&spec)?,
+                    sv.submodule,
+                ));
+            }
         }
         Ok(Supervisor {
             setup: Setup {
@@ -239,6 +260,7 @@ impl Supervisor {
                     .map(|m| (m.id, m.label.clone()))
                     .collect(),
                 segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
+                sae: scenario.sae.clone(),
             },
             clock,
             children,
@@ -305,10 +327,28 @@ impl Supervisor {
             if last_poll.elapsed() >= Duration::from_millis(poll_every) {
                 last_poll = Instant::now();
                 let (agreeing, alive) = self.poll_membership();
+                // A self-reassembly run has done its job once the judge says reassembled
+                // (after its last timeline action: a later kick would find nothing to kick).
+                let sae = self
+                    .setup
+                    .sae
+                    .as_ref()
+                    .and_then(|s| self.sae_report(s, now, |c| c.pid.is_none()));
+                if let Some(r) = &sae
+                    && r.outcome == sim::sae::Outcome::Reassembled
+                    && self.timeline.is_done()
+                {
+                    self.poll_membership();
+                    if !quiet {
+                        eprintln!();
+                    }
+                    return Ok("reassembled".into());
+                }
                 if !quiet {
-                    let state = match self.watch.membership_agreed {
-                        Some(t) => format!("membership agreed at {t:.2} s sim"),
-                        None => format!("membership {agreeing}/{alive} modules agree"),
+                    let state = match (&sae, self.watch.membership_agreed) {
+                        (Some(r), _) => sae_progress(r),
+                        (None, Some(t)) => format!("membership agreed at {t:.2} s sim"),
+                        (None, None) => format!("membership {agreeing}/{alive} modules agree"),
                     };
                     let line = format!("\r[{now:7.1}/{duration:.0} s sim] {state}   ");
                     if line != last_progress {
@@ -435,4 +475,21 @@ impl Supervisor {
         self.reap(true);
         self.write_processes();
     }
+}
+
+/// The status line of a self-reassembly run: each cluster's phase and the docks that hold.
+fn sae_progress(r: &sim::sae::SaeReport) -> String {
+    let phases: Vec<String> = r
+        .clusters
+        .iter()
+        .map(|c| {
+            format!(
+                "{} {}",
+                c.role.name(),
+                c.phases.last().map_or("starting", |p| p.phase.name())
+            )
+        })
+        .collect();
+    let docks = r.docks.iter().filter(|d| d.ended_s.is_none()).count();
+    format!("{}; {docks} docks hold", phases.join(", "))
 }

@@ -91,6 +91,72 @@ pub(super) struct Record {
 }
 
 /// The human report of a run, on stdout.
+/// The self-reassembly part of the end report, in words: the outcome, the docks, each cluster's
+/// path through fig 5.7.
+fn print_sae(r: &sim::sae::SaeReport) {
+    let kicks: Vec<String> = r.kicks.iter().map(|k| format!("{k:.1} s")).collect();
+    let outcome = match (r.outcome, r.cause) {
+        (sim::sae::Outcome::Reassembled, _) => format!(
+            "reassembled {:.1} s sim after {}",
+            r.kick_to_walking_s.unwrap_or(f64::NAN),
+            if r.kicks.is_empty() {
+                "the start"
+            } else {
+                "the last kick"
+            }
+        ),
+        (o, Some(c)) => format!(
+            "{} ({})",
+            serde_json::to_value(o)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default(),
+            serde_json::to_value(c)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default()
+        ),
+        (o, None) => format!("{o:?}"),
+    };
+    println!(
+        "self-reassembly: {outcome}; kicks at {}; shape {}the SAE configuration; walked {:.2} m",
+        if kicks.is_empty() {
+            "none".to_string()
+        } else {
+            kicks.join(", ")
+        },
+        if r.shape_recognised { "is " } else { "is not " },
+        r.walked_m
+    );
+    for d in &r.docks {
+        println!(
+            "  dock at {:7.1} s: {} to {}{}{}",
+            d.sim_s,
+            d.faces[0],
+            d.faces[1],
+            d.attempts
+                .map(|a| format!(", attempt {a}"))
+                .unwrap_or_default(),
+            d.ended_s
+                .map(|e| format!(", came apart at {e:.1} s"))
+                .unwrap_or_default()
+        );
+    }
+    for c in &r.clusters {
+        let path: Vec<String> = c
+            .phases
+            .iter()
+            .map(|p| format!("{} {:.0}s", p.phase.name(), p.sim_s))
+            .collect();
+        println!(
+            "  {:<5} {} docking attempts; {}",
+            c.role.name(),
+            c.attempts,
+            path.join(" > ")
+        );
+    }
+}
+
 pub(crate) fn print_report(s: &Summary) {
     let agreed = s
         .membership_agreed_sim_s
@@ -174,6 +240,9 @@ pub(crate) fn print_report(s: &Summary) {
                 .map(|a| a.len())
                 .unwrap_or(0)
         );
+    }
+    if let Some(r) = &s.sae {
+        print_sae(r);
     }
     println!(
         "total cpu {:.3} s; leftover processes {}, leftover shm files {}",
@@ -533,7 +602,13 @@ impl Supervisor {
         // The timeline's and those `ckbot chaos reconfigure` asked for (both carried out here).
         let mut reconfigurations = self.record.reconfigurations.clone();
         reconfigurations.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
+        let sae = self
+            .setup
+            .sae
+            .as_ref()
+            .and_then(|s| self.sae_report(s, sim_at_stop, |c| !c.last_exit.is_clean()));
         Summary {
+            sae,
             recognition,
             shape,
             reconfigurations,

@@ -35,6 +35,11 @@ impl Timeline {
         self.next += 1;
         Some(a)
     }
+
+    /// Every entry has been carried out.
+    pub(super) fn is_done(&self) -> bool {
+        self.next >= self.entries.len()
+    }
 }
 
 /// Who asked for an action, which decides what a kill means (see [`Supervisor::carry_out`]).

@@ -54,8 +54,8 @@ use nalgebra::{Isometry2, Point2, Translation2, Vector2};
 use serde::{Deserialize, Serialize};
 
 use bus::rng::Rng;
-pub use bus::sae::SaeFault;
 use bus::sae::{CameraFrame, Role, SaeParams, attitude, gait, led};
+pub use bus::sae::{ClusterTruth, DockRecord, FloorFaults, PathSample, SaeFault, SaeTruth};
 use bus::{NodeId, SimTime};
 
 use crate::ground::Link;
@@ -86,63 +86,6 @@ pub struct SaeSetup {
     /// 3 of T4, right leg on port 5), the robot standing (the cluster poses of the legs are
     /// then derived from the torso's).
     pub assembled: bool,
-}
-
-/// One dock (two magnet faces together).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DockRecord {
-    pub sim_s: f64,
-    /// (node, port) of each face.
-    pub a: (NodeId, u8),
-    pub b: (NodeId, u8),
-    /// Cluster indices of `a` and `b`.
-    pub clusters: (u8, u8),
-    /// When it came apart (a kick, an undock), if it did.
-    pub ended_s: Option<f64>,
-}
-
-/// A cluster's truth now.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ClusterTruth {
-    pub index: u8,
-    pub role: Role,
-    pub x: f64,
-    pub y: f64,
-    pub heading_deg: f64,
-    pub pitch_deg: f64,
-    pub roll_deg: f64,
-}
-
-/// One sample of the floor paths (for `ckbot plot`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PathSample {
-    pub sim_s: f64,
-    pub cluster: u8,
-    pub x: f64,
-    pub y: f64,
-}
-
-/// Everything the judge and the views need from the SAE floor's truth.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct SaeTruth {
-    pub clusters: Vec<ClusterTruth>,
-    /// Every dock so far, in order.
-    pub docks: Vec<DockRecord>,
-    /// Sim seconds and strength of every kick.
-    pub kicks: Vec<(f64, f64)>,
-    /// When the torso last became upright with both legs docked (the stand-up done).
-    pub stood_s: Option<f64>,
-    /// How far the torso moved while upright with both legs docked since it last stood up.
-    pub walked_m: f64,
-    /// The floor paths, one sample per cluster every half sim second (and at every dock).
-    pub path: Vec<PathSample>,
-}
-
-impl SaeTruth {
-    /// Docks that hold now.
-    pub fn current_docks(&self) -> impl Iterator<Item = &DockRecord> {
-        self.docks.iter().filter(|d| d.ended_s.is_none())
-    }
 }
 
 /// Sim seconds between two periodic path samples (before any thinning).
@@ -190,14 +133,6 @@ struct PathRow {
     /// The periodic slot (multiples of [`PATH_INTERVAL_S`]); None for a sample taken at a dock.
     slot: Option<u64>,
     xy: Vec<(u8, f64, f64)>,
-}
-
-/// Faults of the floor as the judge reads them.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct FloorFaults {
-    pub blind: Vec<u8>,
-    pub led_dead: Vec<u8>,
-    pub undocked: Vec<u8>,
 }
 
 /// The SAE floor's state machine (see the module doc).
