@@ -151,7 +151,7 @@ pub struct WorldStats {
     /// The self-reassembly floor's truth and faults (chapter 5 runs only): what the
     /// launcher's judge reads.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sae: Option<SaeFloorStats>,
+    pub sae: Option<Box<SaeFloorStats>>,
 }
 
 /// The SAE floor in the world's stats file.

@@ -284,10 +284,12 @@ impl Shell for WorldShell {
                 .filter(|r| r.error.is_some())
                 .count(),
             reconfigurations,
-            sae: world.sae().map(|c| bus::stats::SaeFloorStats {
-                truth: c.truth(),
-                faults: c.faults(),
-                ir_scattered: world.counters.ir_scattered,
+            sae: world.sae().map(|c| {
+                Box::new(bus::stats::SaeFloorStats {
+                    truth: c.truth(),
+                    faults: c.faults(),
+                    ir_scattered: world.counters.ir_scattered,
+                })
             }),
         }));
     }

@@ -228,7 +228,9 @@ pub(crate) fn print_report(s: &Summary) {
     if let Some(shape) = s.shape.as_ref().filter(|_| !s.recognition.is_empty()) {
         println!("shape     {} (epoch {})", shape["name"], shape["epoch"]);
     }
-    for r in &s.recognition {
+    // A self-reassembly cluster's discovery is its controller's own business (its four
+    // modules); the reassembly below is what the run is about.
+    for r in s.recognition.iter().filter(|_| s.sae.is_none()) {
         println!(
             "recognition at {:.2} s sim: matched {} ({} modules, {} CAN frames, missing sightings {})",
             r["discovery_sim_s"].as_f64().unwrap_or(f64::NAN),

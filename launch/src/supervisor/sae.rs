@@ -24,7 +24,7 @@ impl Supervisor {
         dead: impl Fn(&Child) -> bool,
     ) -> Option<SaeReport> {
         let world = self.read_stats(ProcessName::World)?;
-        let floor = world.world()?.sae.clone()?;
+        let floor = *world.world()?.sae.clone()?;
         let links: Vec<Link> = world
             .world()
             .map(|w| {
