@@ -330,6 +330,18 @@ pub mod attitude {
     }
 }
 
+/// Which controller the clusters run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// The seed's fig 5.7: fixed roles (torso, left, right) per cluster, the torso leads.
+    #[default]
+    Seed,
+    /// Ours (the seed's "next step", 5.5): identical software on every cluster, roles chosen
+    /// at run time, shared sightings, backed-off retries, recovery from a restart.
+    Ours,
+}
+
 /// Every constant of the SAE system the seed leaves open, with the values chosen here. Lengths
 /// in metres, angles in degrees, times in sim microseconds, probabilities in 0..=1.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -415,6 +427,8 @@ pub struct SaeParams {
     pub search_turn_cycles: u32,
     /// Walk cycles the assembled robot plays before the cycle counts as complete.
     pub walk_cycles: u32,
+    /// The controller software on the clusters.
+    pub controller: ControllerKind,
 }
 
 impl Default for SaeParams {
@@ -457,6 +471,7 @@ impl Default for SaeParams {
             reverse_when_lost: true,
             search_turn_cycles: 6,
             walk_cycles: 4,
+            controller: ControllerKind::Seed,
         }
     }
 }
