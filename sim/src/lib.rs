@@ -162,6 +162,10 @@ pub struct Sim {
     pub clusters: BTreeMap<u8, Cluster>,
     /// The scenario's SAE setup (the judge's reference).
     pub scenario_sae: Option<world::sae::SaeSetup>,
+    /// Every frame each wire delivered, (when, segment, sender, frame), when `record_can` is
+    /// on: the simulation's candump.
+    pub can_log: Vec<(SimTime, u8, Origin, CanFrame)>,
+    pub record_can: bool,
     pending_frames: Vec<(u8, bus::sae::CameraFrame)>,
     controller_out: Vec<submodule_actor::Output>,
     /// Processes other than modules that a `kill` took down (a wire, the world) until their
@@ -238,6 +242,8 @@ impl Sim {
             controller_out: Vec::new(),
             clusters: BTreeMap::new(),
             scenario_sae: s.sae.clone(),
+            can_log: Vec::new(),
+            record_can: false,
             pending_frames: Vec::new(),
         };
         if let Some(sae) = &s.sae {
@@ -860,6 +866,9 @@ impl Sim {
                 .expect("listed segment")
                 .poll(self.now, &mut d);
             for x in d.drain(..) {
+                if self.record_can {
+                    self.can_log.push((x.at, segment, x.from, x.frame));
+                }
                 self.push(
                     x.at.plus_us(CAN_LATENCY_US),
                     Pending::Can {

@@ -379,3 +379,169 @@ fn a_self_reassembly_run_lists_each_clusters_controller_and_camera_and_carries_t
     chain.apply(&Action::Kick { strength_pct: 100 });
     assert!(chain.applied.last().unwrap().2.is_empty());
 }
+
+/// Frames of segment `seg` in the order the wire delivered them, decoded.
+fn messages_on(sim: &Sim, seg: u8) -> Vec<(SimTime, Message)> {
+    sim.can_log
+        .iter()
+        .filter(|(_, s, _, _)| *s == seg)
+        .filter_map(|(t, _, _, f)| Message::from_frame(f).ok().map(|m| (*t, m)))
+        .collect()
+}
+
+fn first(msgs: &[(SimTime, Message)], want: impl Fn(&Message) -> bool) -> Option<SimTime> {
+    msgs.iter().find(|(_, m)| want(m)).map(|(t, _)| *t)
+}
+
+#[test]
+fn sae_dock_docks_and_confirms_in_the_order_of_tables_5_1_and_5_2() {
+    let s = Scenario::resolve("sae-dock").expect("built-in scenario");
+    let mut sim = Sim::new(&SimConfig::new(s, 1));
+    sim.record_can = true;
+    sim.run_until(SimTime::from_secs_f64(60.0));
+    let torso = messages_on(&sim, 0);
+    let leg = messages_on(&sim, 1);
+    // Table 5.1: the torso's camera says close enough, the controller has its end module blink
+    // its virtual id (0x3A1 : 0x08); the leg's end module hears 0x04 and relays it with its port.
+    let close = first(&torso, |m| matches!(m, Message::CloseEnough { .. })).expect("close enough");
+    let blink = first(&torso, |m| {
+        matches!(
+            m,
+            Message::RelayCommand {
+                end_module: 0xA1,
+                code: 0x08
+            }
+        )
+    })
+    .expect("0x3A1 : 0x08");
+    let heard = first(&leg, |m| {
+        matches!(
+            m,
+            Message::RelayReport {
+                end_module: 0xB2,
+                byte: 0x04,
+                ..
+            }
+        )
+    })
+    .expect("0x3B2 : 0x04 <port>");
+    // Table 5.2: the leg confirms (0x3B2 : 0x08), the torso's end module hears it
+    // (0x3A1 : 0x04 <port>).
+    let confirm = first(&leg, |m| {
+        matches!(
+            m,
+            Message::RelayCommand {
+                end_module: 0xB2,
+                code: 0x08
+            }
+        )
+    })
+    .expect("0x3B2 : 0x08");
+    let confirmed = first(&torso, |m| {
+        matches!(
+            m,
+            Message::RelayReport {
+                end_module: 0xA1,
+                byte: 0x04,
+                ..
+            }
+        )
+    })
+    .expect("0x3A1 : 0x04 <port>");
+    assert!(close <= blink && blink < heard && heard < confirm && confirm < confirmed);
+    // The world holds exactly that dock, between the two end modules' faces.
+    let truth = sim.world.sae().unwrap().truth();
+    let docks: Vec<_> = truth.current_docks().collect();
+    assert_eq!(docks.len(), 1);
+    assert_eq!((docks[0].a.0, docks[0].b.0), (0xA1, 0xB2));
+    let report = sae::judge_sim(&sim).unwrap();
+    assert_eq!(report.outcome, sae::Outcome::Reassembled);
+}
+
+#[test]
+fn sae3_reassembles_stands_and_walks_on_seeds_and_relays_the_stand_gait_as_table_5_3() {
+    let s = Scenario::resolve("sae3").expect("built-in scenario");
+    for seed in [1u64, 5, 10] {
+        let r = sae::run_trial(&s, seed, 900.0).unwrap();
+        assert_eq!(r.outcome, sae::Outcome::Reassembled, "seed {seed}: {r:?}");
+        assert!(r.walked_m >= sae::WALKED_M, "seed {seed}");
+        assert_eq!(r.kicks, vec![10.0]);
+        assert!(r.kick_to_walking_s.is_some_and(|t| t > 0.0 && t < 890.0));
+    }
+    // Table 5.3: with both legs on, the torso's end module relays Stand Up (0x15); each leg's
+    // end module reports it with its port; each leg's controller starts the stand gait.
+    let mut sim = Sim::new(&SimConfig::new(s.clone(), 1));
+    sim.record_can = true;
+    sim.schedule_timeline(&s.timeline);
+    sim.run_until(SimTime::from_secs_f64(400.0));
+    let torso = messages_on(&sim, 0);
+    let select = first(&torso, |m| {
+        matches!(
+            m,
+            Message::RelayCommand {
+                end_module: 0xA1,
+                code: 0x15
+            }
+        )
+    });
+    let after_kick: Vec<_> = torso
+        .iter()
+        .filter(|(t, m)| {
+            t.as_secs_f64() > 10.0
+                && matches!(
+                    m,
+                    Message::RelayCommand {
+                        end_module: 0xA1,
+                        code: 0x15
+                    }
+                )
+        })
+        .collect();
+    assert!(
+        select.is_some() && !after_kick.is_empty(),
+        "stand gait relayed"
+    );
+    let relayed_at = after_kick[0].0;
+    for (seg, end) in [(1u8, 0xB2u8), (2, 0xC2)] {
+        let leg = messages_on(&sim, seg);
+        let heard = first(&leg, |m| {
+            matches!(m, Message::RelayReport { end_module, byte: 0x15, .. } if *end_module == end)
+        })
+        .filter(|t| *t > relayed_at)
+        .unwrap_or_else(|| panic!("leg {seg} heard the stand gait"));
+        let plays = leg
+            .iter()
+            .any(|(t, m)| *t >= heard && matches!(m, Message::SaeStep { code: 0x15, .. }));
+        assert!(plays, "leg {seg} plays the stand gait after hearing it");
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_self_reassembly() {
+    let s = Scenario::resolve("sae3").expect("built-in scenario");
+    let a = sae::run_trial(&s, 7, 600.0).unwrap();
+    let b = sae::run_trial(&s, 7, 600.0).unwrap();
+    assert_eq!(a, b);
+    let c = sae::run_trial(&s, 8, 600.0).unwrap();
+    assert_ne!(a.clusters, c.clusters, "another seed, another run");
+}
+
+#[test]
+fn a_killed_cluster_fails_with_its_cause_and_never_stands_up() {
+    let mut s = Scenario::resolve("sae3").expect("built-in scenario");
+    s.timeline
+        .push(scenarios::parse_at("20:kill:cluster:2").unwrap());
+    for seed in [1u64, 2, 3] {
+        let r = sae::run_trial(&s, seed, 400.0).unwrap();
+        assert_eq!(r.outcome, sae::Outcome::Failed, "seed {seed}");
+        assert_eq!(r.cause, Some(sae::Cause::ClusterDead));
+        let torso = &r.clusters[0];
+        assert!(
+            !torso
+                .phases
+                .iter()
+                .any(|p| p.sim_s > 20.0 && p.phase == submodule_actor::sae::Phase::Standing),
+            "seed {seed}: the torso never stands up on one leg"
+        );
+    }
+}
