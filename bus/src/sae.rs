@@ -140,9 +140,61 @@ pub mod led {
         (0..BITS).any(|r| pattern.rotate_right(r) == bits)
     }
 
-    /// Which known pattern an 8-frame history is, if any.
+    /// Which known pattern an 8-frame history is, if any (the clusters' own patterns, the
+    /// torso's second, and our controller's claim and calls).
     pub fn decode(bits: u8) -> Option<u8> {
-        ALL.into_iter().find(|p| same_under_rotation(*p, bits))
+        ALL.into_iter()
+            .chain(CLAIMS)
+            .chain(CALLS.into_iter().flatten())
+            .find(|p| same_under_rotation(*p, bits))
+    }
+
+    /// Our controller (identical software on every cluster): cluster `i` says "I am the
+    /// torso" (before it calls anyone) with `CLAIMS[i]`, so a torso knows whom it sees.
+    pub const CLAIMS: [u8; 5] = [
+        0b0000_0111,
+        0b0011_0111,
+        0b0011_1011,
+        0b0011_1101,
+        0b0101_1011,
+    ];
+    /// Our controller's torso calling cluster `i` to its face on port 3 (`CALLS[i][0]`) or
+    /// port 5 (`CALLS[i][1]`): the LED tells that cluster where to dock (and the others to
+    /// wait). Lyndon words of 8 bits with 3 to 5 lit, distinct from every other pattern.
+    pub const CALLS: [[u8; 2]; 5] = [
+        [0b0000_1111, 0b0001_0011],
+        [0b0001_0101, 0b0001_1001],
+        [0b0001_1101, 0b0001_1111],
+        [0b0010_0101, 0b0010_1011],
+        [0b0010_1101, 0b0010_1111],
+    ];
+
+    /// The call pattern for cluster `i` to the torso's face on `port` (3 or 5).
+    pub fn call(i: u8, port: u8) -> Option<u8> {
+        CALLS
+            .get(i as usize)
+            .map(|c| if port == 3 { c[0] } else { c[1] })
+    }
+
+    /// (cluster called, torso face port) of a call pattern.
+    pub fn parse_call(pattern: u8) -> Option<(u8, u8)> {
+        CALLS.iter().enumerate().find_map(|(i, c)| {
+            if c[0] == pattern {
+                Some((i as u8, 3))
+            } else if c[1] == pattern {
+                Some((i as u8, 5))
+            } else {
+                None
+            }
+        })
+    }
+
+    /// A torso's pattern of either controller (the seed's two, our claim and calls).
+    pub fn is_torso(pattern: u8) -> bool {
+        pattern == TORSO
+            || pattern == TORSO_HALF
+            || CLAIMS.contains(&pattern)
+            || parse_call(pattern).is_some()
     }
 
     /// The pattern cluster `index` shows at start.
@@ -166,6 +218,27 @@ pub mod led {
             p if p == EXTRA[1] => Some(4),
             _ => None,
         }
+    }
+}
+
+/// Our controller's shared sightings: a joined leg relays "I see a free cluster in sector
+/// `s`" (bearing `s * 22.5 - 180` degrees in its own frame, 16 sectors) through the docked
+/// faces as one relay code, `SIGHT_BASE + s` (seed 5.3's relay carries one byte).
+pub mod hint {
+    pub const SIGHT_BASE: u8 = 0xE0;
+    pub const SECTORS: u8 = 16;
+    pub const SECTOR_DEG: f64 = 360.0 / SECTORS as f64;
+
+    pub fn sight(bearing_deg: f64) -> u8 {
+        let s = ((bearing_deg + 180.0) / SECTOR_DEG).round() as i64;
+        SIGHT_BASE + s.rem_euclid(SECTORS as i64) as u8
+    }
+
+    /// The bearing of a sight code, if it is one.
+    pub fn bearing(code: u8) -> Option<f64> {
+        (SIGHT_BASE..SIGHT_BASE + SECTORS)
+            .contains(&code)
+            .then(|| (code - SIGHT_BASE) as f64 * SECTOR_DEG - 180.0)
     }
 }
 
@@ -368,6 +441,9 @@ pub struct SaeParams {
     pub false_blob_rate: f64,
     /// Columns a blob may move between frames and still be the same track.
     pub track_tolerance_px: f64,
+    /// Pattern periods that must agree before the camera decodes a blink pattern (1: the
+    /// seed's camera; 2: the upgraded one of seed 5.5, which a lost frame never fools).
+    pub decode_periods: u32,
     /// Frames a track may miss its blob before the camera reports the target lost.
     pub lost_after_frames: u32,
     /// `r_Threshold` of fig 5.7: closer than this the camera says "close enough for docking".
@@ -444,6 +520,7 @@ impl Default for SaeParams {
             per_camera_calibration: true,
             false_blob_rate: 0.05,
             track_tolerance_px: 24.0,
+            decode_periods: 1,
             lost_after_frames: 12,
             close_enough_m: 0.45,
             occlusion_halfwidth_m: 0.10,
@@ -586,12 +663,17 @@ mod tests {
 
     #[test]
     fn led_patterns_are_distinct_under_rotation_and_aperiodic() {
-        for (i, a) in led::ALL.iter().enumerate() {
+        let every: Vec<u8> = led::ALL
+            .into_iter()
+            .chain(led::CLAIMS)
+            .chain(led::CALLS.into_iter().flatten())
+            .collect();
+        for (i, a) in every.iter().enumerate() {
             assert!(a.count_ones() >= 3 && a.count_ones() <= 5, "{a:#010b}");
             for r in 1..led::BITS {
                 assert_ne!(a.rotate_right(r), *a, "{a:#010b} has a shorter period");
             }
-            for b in &led::ALL[i + 1..] {
+            for b in &every[i + 1..] {
                 assert!(!led::same_under_rotation(*a, *b), "{a:#010b} ~ {b:#010b}");
             }
             for r in 0..led::BITS {

@@ -204,6 +204,7 @@ pub struct Camera {
 impl Camera {
     /// A camera from its configuration; a bad parameter set, gain or bias is refused.
     pub fn new(config: CameraConfig) -> Result<Self, ConfigError> {
+        let strict = config.params.decode_periods >= 2;
         let cluster = config.cluster;
         config
             .params
@@ -225,7 +226,10 @@ impl Camera {
             led: config.initial_led(),
             config,
             started: false,
-            tracker: Tracker::default(),
+            tracker: Tracker {
+                tracks: Vec::new(),
+                strict,
+            },
             published: Vec::new(),
             acquired: Vec::new(),
             band: None,

@@ -41,11 +41,18 @@ pub struct Track {
     pub pattern: Option<u8>,
     /// Consecutive frames without a blob.
     pub missed: u32,
+    /// The last sixteen frames (bit 15 the newest): two whole periods.
+    pub history2: u16,
+    /// Decode only when two whole periods agree (a frame lost to noise then never reads as
+    /// another valid pattern, which one period can: the patterns are one bit apart).
+    pub strict: bool,
 }
 
 impl Track {
-    fn new(blob: &Blob) -> Self {
+    fn new(blob: &Blob, strict: bool) -> Self {
         let mut t = Track {
+            history2: 0,
+            strict,
             column: blob.column as f64,
             history: 0,
             frames: 0,
@@ -60,6 +67,7 @@ impl Track {
     /// Shifts one frame in: lit with `blob`, or dark.
     fn push(&mut self, blob: Option<&Blob>) {
         self.history = (self.history >> 1) | if blob.is_some() { 0x80 } else { 0 };
+        self.history2 = (self.history2 >> 1) | if blob.is_some() { 0x8000 } else { 0 };
         self.samples.rotate_left(1);
         self.samples[WINDOW - 1] = blob.map(|b| LitSample {
             pixels: b.pixels as f64,
@@ -77,6 +85,13 @@ impl Track {
 
     /// The known pattern the last eight frames are, if the history is whole and is one.
     pub fn decoded(&self) -> Option<u8> {
+        if self.strict {
+            let whole = self.frames >= 2 * WINDOW as u32;
+            let agree = (self.history2 >> 8) as u8 == self.history2 as u8;
+            return (whole && agree)
+                .then(|| led::decode(self.history))
+                .flatten();
+        }
         (self.frames >= WINDOW as u32)
             .then(|| led::decode(self.history))
             .flatten()
@@ -109,6 +124,8 @@ pub struct Update {
 #[derive(Clone, Debug, Default)]
 pub struct Tracker {
     pub tracks: Vec<Track>,
+    /// New tracks decode only on two agreeing periods.
+    pub strict: bool,
 }
 
 impl Tracker {
@@ -157,7 +174,7 @@ impl Tracker {
         });
         for (bi, b) in blobs.iter().enumerate() {
             if !taken[bi] {
-                self.tracks.push(Track::new(b));
+                self.tracks.push(Track::new(b, self.strict));
             }
         }
         update

@@ -56,6 +56,13 @@ pub struct SaeSpec {
     /// The robot starts assembled (the legs docked, standing).
     pub assembled: bool,
     pub dead_after_periods: f64,
+    /// Clusters of the robot.
+    #[serde(default = "three")]
+    pub clusters: u8,
+}
+
+fn three() -> u8 {
+    3
 }
 
 fn default_method() -> String {
@@ -200,7 +207,7 @@ impl Shell for SubmoduleShell {
         if let (Brain::Sae(c), Some(RoleStats::Submodule(s))) = (&self.brain, &mut stats.role) {
             s.phase = c.phase().name().to_string();
             s.sae = Some(bus::stats::SaeControllerStats {
-                role: c.role().name().to_string(),
+                role: c.role().map_or("free", |r| r.name()).to_string(),
                 phase: c.phase().name().to_string(),
                 docked_ports: c.docked_ports().to_vec(),
                 events: self
@@ -238,6 +245,7 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
             assembled: sae.assembled,
             seed: spec.seed,
             dead_after_periods: sae.dead_after_periods,
+            clusters: sae.clusters,
         }))),
         None => {
             let config = spec.config()?;

@@ -8,7 +8,13 @@ fn main() {
     let seeds: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(10);
     let until: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(900.0);
     let verbose = args.iter().any(|a| a == "-v");
-    let s = Scenario::resolve(&name).unwrap();
+    let mut s = Scenario::resolve(&name).unwrap();
+    if args.iter().any(|a| a == "ours")
+        && let Some(sae) = &mut s.sae
+    {
+        sae.params.controller = bus::sae::ControllerKind::Ours;
+        sae.params.decode_periods = 2;
+    }
     let mut ok = 0;
     let mut times = Vec::new();
     for seed in 1..=seeds {

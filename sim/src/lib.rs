@@ -258,6 +258,7 @@ impl Sim {
                     assembled: sae.assembled,
                     seed: config.seed,
                     dead_after_periods: s.dead_after_periods,
+                    clusters: sae.clusters.len() as u8,
                 };
                 sim.clusters.insert(
                     c.index,

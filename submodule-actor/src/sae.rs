@@ -39,11 +39,13 @@ use serde::{Deserialize, Serialize};
 
 use bus::catalog::{CAMERA_NODE, CONTROLLER_NODE, Message, relay_code, sensor_op, timing};
 use bus::rng::Rng;
-use bus::sae::{Role, SaeParams, attitude, gait, led};
+use bus::sae::{ControllerKind, Role, SaeParams, attitude, gait, led};
 use bus::{CanFrame, NodeId, SimTime};
 use recognition::Library;
 
 use crate::controller::{Controller, ControllerConfig, Event, Input, Output, Plan};
+
+mod ours;
 
 /// What an SAE controller is told at start.
 #[derive(Clone, Debug)]
@@ -55,6 +57,8 @@ pub struct SaeConfig {
     pub assembled: bool,
     pub seed: u64,
     pub dead_after_periods: f64,
+    /// Clusters of the robot (ours looks for that many identities).
+    pub clusters: u8,
 }
 
 /// The phases of fig 5.7.
@@ -119,7 +123,7 @@ pub enum SaeEvent {
 
 /// A sighting as the controller keeps it.
 #[derive(Clone, Copy, Debug)]
-struct Seen {
+pub(super) struct Seen {
     at: SimTime,
     /// Metres (None: farther than the calibration reaches).
     distance_m: Option<f64>,
@@ -141,7 +145,7 @@ pub struct SaeCounters {
 }
 
 /// How long a sighting counts as fresh: two pattern periods.
-fn fresh_us(p: &SaeParams) -> u64 {
+pub(super) fn fresh_us(p: &SaeParams) -> u64 {
     2 * led::BITS as u64 * p.frame_period_us + timing::GAIT_STEP_US
 }
 
@@ -154,7 +158,7 @@ const RELAY_REFRESH_US: u64 = 3_000_000;
 const JOIN_SILENCE_US: u64 = 15_000_000;
 /// How long the torso collects its legs' answers to a verification blink (a burst and the
 /// answer's burst, with a margin).
-const VERIFY_US: u64 = 4_000_000;
+pub(super) const VERIFY_US: u64 = 4_000_000;
 
 pub struct SaeController {
     config: SaeConfig,
@@ -198,6 +202,16 @@ pub struct SaeController {
     walk_steps: u32,
     /// A joined leg has seen the robot upright (so leaving the band is a kick).
     was_upright: bool,
+    /// Ours: the role chosen at run time (None: free), the cluster the torso calls and to
+    /// which face, since when it has seen a free cluster without a torso in sight, and the
+    /// latest sighting a joined leg shared (torso frame bearing, when).
+    role: Option<Role>,
+    calling: Option<(u8, u8)>,
+    alone_since: Option<SimTime>,
+    shared: Option<(f64, SimTime)>,
+    last_share: Option<SimTime>,
+    called_at: Option<SimTime>,
+    claim_cooldown: Option<SimTime>,
     led_shown: Option<u8>,
     pub counters: SaeCounters,
     /// Every event so far (the stats and the summary's phase timeline).
@@ -251,6 +265,13 @@ impl SaeController {
             relay_heard: None,
             walk_steps: 0,
             was_upright: config.assembled,
+            role: None,
+            calling: None,
+            alone_since: None,
+            shared: None,
+            last_share: None,
+            called_at: None,
+            claim_cooldown: None,
             led_shown: None,
             counters: SaeCounters::default(),
             events: Vec::new(),
@@ -258,8 +279,21 @@ impl SaeController {
         }
     }
 
-    pub fn role(&self) -> Role {
-        self.config.role
+    /// The role now: the seed's is fixed by the scenario; ours is chosen at run time (`None`
+    /// while free).
+    pub fn role(&self) -> Option<Role> {
+        match self.config.params.controller {
+            ControllerKind::Seed => Some(self.config.role),
+            ControllerKind::Ours => self.role,
+        }
+    }
+
+    fn is_torso(&self) -> bool {
+        self.role() == Some(Role::Torso)
+    }
+
+    fn ours(&self) -> bool {
+        self.config.params.controller == ControllerKind::Ours
     }
 
     pub fn phase(&self) -> Phase {
@@ -371,14 +405,18 @@ impl SaeController {
             // reassembly goes on where it was.
             return;
         }
-        if self.config.assembled && self.events.is_empty() {
+        if self.ours() {
+            // Identical software everywhere: who this cluster is docked to (if anyone) is
+            // learnt by IR, which also brings a restarted controller back where it was.
+            self.start_probe(now, out, format!("{decision}; probe the faces by IR"));
+        } else if self.config.assembled && self.events.is_empty() {
             // The robot starts as the seed's experiment does: assembled, standing, walking.
             self.docked_ports = match self.config.role {
                 Role::Torso => vec![3, 5],
                 Role::Left => vec![5],
                 Role::Right => vec![3],
             };
-            let to = if self.config.role == Role::Torso {
+            let to = if self.is_torso() {
                 Phase::Walking
             } else {
                 Phase::Joined
@@ -456,7 +494,10 @@ impl SaeController {
         port: u8,
         out: &mut Vec<Output>,
     ) {
-        match (self.config.role, byte) {
+        if self.ours() && self.on_report_ours(now, end_module, byte, port, out) {
+            return;
+        }
+        match (self.role().unwrap_or(Role::Left), byte) {
             (Role::Torso, relay_code::END_MODULE_VID)
                 if self.phase == Phase::Verifying && !self.docked_ports.contains(&port) =>
             {
@@ -521,6 +562,8 @@ impl SaeController {
                     });
                     self.attempt_started = None;
                     self.selected = Some(gait::HOLD);
+                    // Joined lying down: standing up comes later.
+                    self.was_upright = false;
                     self.set_phase(
                         now,
                         Phase::Joined,
@@ -551,10 +594,13 @@ impl SaeController {
     }
 
     /// The patterns this cluster looks for: a leg looks for the torso, the torso for legs.
-    fn targets(&self) -> &'static [u8] {
+    fn targets(&self) -> Vec<u8> {
+        if self.ours() {
+            return self.ours_targets();
+        }
         match self.config.role {
-            Role::Torso => &[led::LEFT, led::RIGHT],
-            _ => &[led::TORSO, led::TORSO_HALF],
+            Role::Torso => vec![led::LEFT, led::RIGHT],
+            _ => vec![led::TORSO, led::TORSO_HALF],
         }
     }
 
@@ -576,7 +622,10 @@ impl SaeController {
     /// face, the right leg its port 3 face.
     fn face_bearing(&self) -> f64 {
         let n = self.config.params.face_normal_deg;
-        match self.config.role {
+        if let (true, Some((_, port))) = (self.is_torso() && self.ours(), self.calling) {
+            return if port == 3 { n } else { -n };
+        }
+        match self.role().unwrap_or(Role::Left) {
             Role::Torso if !self.docked_ports.contains(&3) => n,
             Role::Torso => -n,
             Role::Left => -n,
@@ -623,8 +672,11 @@ impl SaeController {
                 s.bearing_deg += delta;
             }
         }
-        if self.config.role == Role::Torso && !self.docked_ports.is_empty() {
+        if self.is_torso() && !self.docked_ports.is_empty() {
             self.relay(now, code, out);
+        }
+        if self.ours() && self.phase == Phase::Joined {
+            self.share_sighting(now, out);
         }
     }
 
@@ -652,7 +704,7 @@ impl SaeController {
     fn decide(&mut self, now: SimTime, out: &mut Vec<Output>) -> u8 {
         let p = self.config.params.clone();
         let assembled_phase = matches!(self.phase, Phase::Walking | Phase::Standing)
-            || (self.phase == Phase::Joined && self.config.role != Role::Torso);
+            || (self.phase == Phase::Joined && !self.is_torso());
         // A kick: the assembled robot is no longer upright (or lies on a side).
         let kicked = match self.phase {
             Phase::Walking => !attitude::upright(self.pitch_deg),
@@ -674,6 +726,12 @@ impl SaeController {
             self.relayed = None;
             self.selected = None;
             self.seen.clear();
+            if self.ours() {
+                self.role = None;
+                self.calling = None;
+                self.shared = None;
+                self.alone_since = None;
+            }
             self.set_phase(
                 now,
                 Phase::SelfRighting,
@@ -683,7 +741,12 @@ impl SaeController {
                 ),
             );
         }
-        if self.config.role == Role::Torso && self.docked_ports.is_empty() {
+        if self.ours() {
+            self.ours_led(out);
+            if let Some(code) = self.ours_decide(now, &p, out) {
+                return code;
+            }
+        } else if self.is_torso() && self.docked_ports.is_empty() {
             self.show_led(led::TORSO, out);
         }
         match self.phase {
@@ -799,6 +862,14 @@ impl SaeController {
                 self.backoff -= 1;
                 gait::REVERSE
             }
+            Phase::BackingOff if self.ours() && self.target(now).is_some() => {
+                self.set_phase(
+                    now,
+                    Phase::Approaching,
+                    "backed off: try again, target in sight",
+                );
+                gait::HOLD
+            }
             Phase::BackingOff => {
                 self.set_phase(now, Phase::Searching, "backed off: look again");
                 self.search(now)
@@ -812,7 +883,7 @@ impl SaeController {
                 None => {
                     // A torso with a leg in tow does not reverse: the leg follows the relayed
                     // code late, and reversing against it would pull the dock apart.
-                    let towing = self.config.role == Role::Torso && !self.docked_ports.is_empty();
+                    let towing = self.is_torso() && !self.docked_ports.is_empty();
                     if p.reverse_when_lost && !towing {
                         self.backoff = p.reverse_cycles * gait::ROWS as u32;
                         self.set_phase(
@@ -892,11 +963,18 @@ impl SaeController {
                 attempt: self.counters.attempts,
             });
             self.attempt_started = None;
-            let towing = self.config.role == Role::Torso && !self.docked_ports.is_empty();
+            let towing = self.is_torso() && !self.docked_ports.is_empty();
+            // Ours backs off a little more after each failed try (and keeps its target)
+            // instead of a fixed retreat and a new search.
+            let cycles = if self.ours() {
+                (1 + self.counters.failed_attempts).min(p.reverse_cycles.max(1))
+            } else {
+                p.reverse_cycles
+            };
             self.backoff = if towing {
                 0
             } else {
-                p.reverse_cycles * gait::ROWS as u32
+                cycles * gait::ROWS as u32
             };
             self.set_phase(
                 now,
@@ -909,7 +987,7 @@ impl SaeController {
             return gait::REVERSE;
         }
         // Table 5.1: the torso searches for the connection, its end module blinking 0x04.
-        if self.config.role == Role::Torso
+        if self.is_torso()
             && self
                 .last_blink
                 .is_none_or(|t| now.since(t) >= BLINK_EVERY_US)

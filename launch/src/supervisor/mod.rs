@@ -221,6 +221,7 @@ impl Supervisor {
                         params: sae.params.clone(),
                         assembled: sae.assembled,
                         dead_after_periods: scenario.dead_after_periods,
+                        clusters: sae.clusters.len() as u8,
                     }),
                 };
                 children.push(Child::new(

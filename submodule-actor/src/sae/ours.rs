@@ -1,0 +1,455 @@
+//! Our self-reassembly controller (`controller = "ours"`), the seed's own next step (5.5):
+//! identical software on every cluster. What differs from fig 5.7:
+//!
+//! * **Roles at run time, from who sees whom.** A free cluster shows its own LED pattern. One
+//!   that sees two free clusters (or one, for long enough, with no torso in sight) and none
+//!   with a lower identity claims the torso: it shows its [`led::CLAIMS`] pattern. A cluster
+//!   that sees a torso waits to be called. Of two torsos in sight of each other the lower
+//!   identity keeps the role.
+//! * **The LED says where to dock.** The torso picks the nearest free cluster and a free face
+//!   and shows `CALLS[that cluster][face]`; the called cluster approaches with the face that
+//!   makes the seed's assembly (a leg on port 3 uses its port-5 face: the left leg), the
+//!   others hold still out of the way. So two legs never race for one face nor dock to each
+//!   other.
+//! * **Shared sightings.** A joined leg relays what its camera sees of the free cluster through
+//!   the docked faces ([`hint`]); the torso turns the bearing into its own frame (the dock's
+//!   geometry is known) and turns toward it instead of a random search.
+//! * **Retries back off** a little more after each failed attempt and keep their target.
+//! * **Recovery from a restart**, and the assembled start, by probing: after Algorithm 1 every
+//!   controller blinks its end module's virtual id and listens: answers on two faces make it
+//!   the torso, on one a leg (by the port), none a free cluster. A leg that hears relayed gait
+//!   codes knows it is joined.
+
+use bus::catalog::{Message, relay_code};
+use bus::sae::{Role, SaeParams, attitude, gait, hint, led};
+use bus::{NodeId, SimTime};
+
+use super::{Phase, SaeController, VERIFY_US, fresh_us};
+use crate::controller::Output;
+
+/// A free cluster that has seen one other cluster, and no torso, for this long claims the
+/// torso itself (two clusters of three may never see the third).
+const CLAIM_AFTER_US: u64 = 15_000_000;
+/// A joined leg shares what it sees this often.
+const SHARE_EVERY_US: u64 = 2_000_000;
+/// A shared sighting counts this long.
+const SHARED_FRESH_US: u64 = 6_000_000;
+/// A waiting cluster closer than this to the torso backs off to clear the way.
+const CLEAR_M: f64 = 0.6;
+/// A torso that yielded to another does not claim again for this long.
+const CLAIM_COOLDOWN_US: u64 = 30_000_000;
+/// A called leg that has not seen its call for this long stops its approach.
+const CALL_GRACE_US: u64 = 5_000_000;
+/// Chance per step that one of two torsos in sight of each other yields (small, so one
+/// yields first and the other sees it free before it does too).
+const YIELD_CHANCE: f64 = 0.1;
+
+/// Most clusters a robot has (the patterns' table).
+const MAX_CLUSTERS: u8 = 5;
+
+impl SaeController {
+    /// Blinks the end module's virtual id and collects who answers (see the module doc).
+    pub(super) fn start_probe(&mut self, now: SimTime, out: &mut Vec<Output>, why: String) {
+        self.docked_ports.clear();
+        self.verify_until = now.plus_us(VERIFY_US);
+        if let Some(front) = self.front {
+            self.send(
+                Message::RelayCommand {
+                    end_module: front,
+                    code: relay_code::BLINK_VIRTUAL_ID,
+                },
+                out,
+            );
+        }
+        self.set_phase(now, Phase::Verifying, why);
+        self.next_step = now;
+    }
+
+    fn me(&self) -> u8 {
+        self.config.cluster
+    }
+
+    fn identities(&self) -> impl Iterator<Item = u8> + '_ {
+        (0..self.config.clusters.clamp(1, MAX_CLUSTERS))
+            .filter(move |i| *i != self.me())
+            .map(led::of_cluster)
+    }
+
+    /// Patterns ours looks for, by role.
+    pub(super) fn ours_targets(&self) -> Vec<u8> {
+        match self.role {
+            Some(Role::Torso) => match self.calling {
+                Some((j, _)) => vec![led::of_cluster(j)],
+                None => self.identities().collect(),
+            },
+            Some(_) => [3, 5]
+                .into_iter()
+                .filter_map(|p| led::call(self.me(), p))
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
+    /// The LED: a free cluster or a leg shows its own pattern; the torso its claim or call.
+    pub(super) fn ours_led(&mut self, out: &mut Vec<Output>) {
+        let pattern = match (self.role, self.calling) {
+            (Some(Role::Torso), Some((j, port))) => {
+                led::call(j, port).unwrap_or(led::CLAIMS[self.me() as usize % 5])
+            }
+            (Some(Role::Torso), None) => led::CLAIMS[self.me() as usize % 5],
+            _ => led::of_cluster(self.me()),
+        };
+        self.show_led(pattern, out);
+    }
+
+    fn fresh(&self, now: SimTime, pattern: u8) -> Option<super::Seen> {
+        let fresh = fresh_us(&self.config.params);
+        self.seen
+            .get(&pattern)
+            .copied()
+            .filter(|s| now.since(s.at) <= fresh)
+    }
+
+    /// A torso in sight: (its pattern, the sighting).
+    fn torso_in_sight(&self, now: SimTime) -> Option<(u8, super::Seen)> {
+        let fresh = fresh_us(&self.config.params);
+        self.seen
+            .iter()
+            .filter(|(p, s)| led::is_torso(**p) && now.since(s.at) <= fresh)
+            .map(|(p, s)| (*p, *s))
+            .min_by(|a, b| {
+                let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
+                d(&a.1).total_cmp(&d(&b.1))
+            })
+    }
+
+    /// What the front end module heard that only ours reads; true when it was taken.
+    pub(super) fn on_report_ours(
+        &mut self,
+        now: SimTime,
+        end_module: NodeId,
+        byte: u8,
+        port: u8,
+        out: &mut Vec<Output>,
+    ) -> bool {
+        let _ = (end_module, out);
+        if self.phase == Phase::Verifying {
+            if byte == relay_code::END_MODULE_VID && !self.docked_ports.contains(&port) {
+                self.docked_ports.push(port);
+            }
+            return byte == relay_code::END_MODULE_VID;
+        }
+        if let Some(b) = hint::bearing(byte) {
+            if self.is_torso() {
+                let bearing = leg_to_torso_bearing(&self.config.params, port, b);
+                self.shared = Some((bearing, now));
+            }
+            return true;
+        }
+        // A relayed gait code reaches only a joined face: a restarted leg learns it is on.
+        if byte >= relay_code::FIRST_GAIT
+            && !self.is_torso()
+            && !matches!(self.phase, Phase::Joined | Phase::Discovering)
+        {
+            self.role = Some(if port == 5 { Role::Left } else { Role::Right });
+            self.was_upright = attitude::upright(self.pitch_deg);
+            self.docked_ports = vec![port];
+            self.selected = Some(byte);
+            self.relay_heard = Some(now);
+            self.set_phase(
+                now,
+                Phase::Joined,
+                format!("heard the torso's gait relayed through port {port}: joined"),
+            );
+            return true;
+        }
+        false
+    }
+
+    /// A joined leg tells the torso where it sees a free cluster.
+    pub(super) fn share_sighting(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        if self
+            .last_share
+            .is_some_and(|t| now.since(t) < SHARE_EVERY_US)
+        {
+            return;
+        }
+        let fresh = fresh_us(&self.config.params);
+        let seen = self
+            .identities()
+            .filter_map(|p| self.seen.get(&p).copied())
+            .filter(|s| now.since(s.at) <= fresh)
+            .min_by(|a, b| {
+                let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
+                d(a).total_cmp(&d(b))
+            });
+        if let (Some(s), Some(front)) = (seen, self.front) {
+            self.last_share = Some(now);
+            self.counters.relays_sent += 1;
+            self.send(
+                Message::RelayCommand {
+                    end_module: front,
+                    code: hint::sight(s.bearing_deg),
+                },
+                out,
+            );
+        }
+    }
+
+    /// Ours' part of the decision; `None` leaves it to the fig 5.7 logic (approach, dock,
+    /// joined, stand, walk), which reads the role and targets chosen here.
+    pub(super) fn ours_decide(
+        &mut self,
+        now: SimTime,
+        p: &SaeParams,
+        out: &mut Vec<Output>,
+    ) -> Option<u8> {
+        if self.phase == Phase::Verifying {
+            if now < self.verify_until {
+                return Some(gait::HOLD);
+            }
+            let ports = self.docked_ports.clone();
+            match ports.len() {
+                0 => {
+                    self.role = None;
+                    self.set_phase(now, Phase::Searching, "no face answered: a free cluster");
+                }
+                1 => {
+                    let port = ports[0];
+                    self.role = Some(if port == 5 { Role::Left } else { Role::Right });
+                    self.was_upright = attitude::upright(self.pitch_deg);
+                    self.selected = Some(gait::HOLD);
+                    self.relay_heard = Some(now);
+                    self.set_phase(
+                        now,
+                        Phase::Joined,
+                        format!("one face answered (port {port}): a leg, joined"),
+                    );
+                }
+                _ => {
+                    self.role = Some(Role::Torso);
+                    self.calling = None;
+                    self.stand_steps = 0;
+                    let to = if attitude::upright(self.pitch_deg) {
+                        Phase::Walking
+                    } else {
+                        Phase::Standing
+                    };
+                    self.set_phase(
+                        now,
+                        to,
+                        format!("two faces answered ({ports:?}): the torso with both legs"),
+                    );
+                }
+            }
+            self.ours_led(out);
+            return Some(gait::HOLD);
+        }
+        if !matches!(
+            self.phase,
+            Phase::Searching | Phase::Approaching | Phase::Docking | Phase::BackingOff
+        ) || attitude::needs_self_right(self.roll_deg)
+        {
+            return None;
+        }
+        match self.role {
+            None => Some(self.free(now)),
+            Some(Role::Torso) => self.torso(now, p),
+            Some(_) => {
+                // Still called? (A torso that changed its mind calls someone else now.)
+                let called = [3, 5]
+                    .into_iter()
+                    .filter_map(|port| led::call(self.me(), port))
+                    .any(|c| self.fresh(now, c).is_some());
+                if called {
+                    self.called_at = Some(now);
+                }
+                let lapsed = self.called_at.is_none_or(|t| now.since(t) >= CALL_GRACE_US);
+                if lapsed && self.phase != Phase::Docking {
+                    self.role = None;
+                    self.set_phase(now, Phase::Searching, "no longer called: wait");
+                    return Some(gait::HOLD);
+                }
+                None
+            }
+        }
+    }
+
+    /// A free cluster: wait for a call, claim the torso, or look around.
+    fn free(&mut self, now: SimTime) -> u8 {
+        let p = self.config.params.clone();
+        if let Some((pattern, seen)) = self.torso_in_sight(now) {
+            self.alone_since = None;
+            if let Some((j, port)) = led::parse_call(pattern)
+                && j == self.me()
+            {
+                self.role = Some(if port == 3 { Role::Left } else { Role::Right });
+                self.called_at = Some(now);
+                self.set_phase(
+                    now,
+                    Phase::Approaching,
+                    format!(
+                        "the torso calls me to its port {port} face: a leg, approach with my port {} face",
+                        if port == 3 { 5 } else { 3 }
+                    ),
+                );
+                return gait::HOLD;
+            }
+            // Another is called (or none yet): out of the way, then still.
+            if seen.distance_m.is_some_and(|d| d < CLEAR_M) {
+                return gait::REVERSE;
+            }
+            return gait::HOLD;
+        }
+        let free: Vec<u8> = self
+            .identities()
+            .filter(|i| self.fresh(now, *i).is_some())
+            .collect();
+        let alone_long = free.len() == 1
+            && self
+                .alone_since
+                .get_or_insert(now)
+                .to_owned()
+                .plus_us(CLAIM_AFTER_US)
+                <= now;
+        if free.is_empty() {
+            self.alone_since = None;
+        }
+        let cooling = self.claim_cooldown.is_some_and(|t| now < t);
+        // Who sees whom: the lowest identity in sight takes the torso (a free cluster with a
+        // lower identity will claim it; this one waits to be called).
+        let lower_in_sight = free
+            .iter()
+            .filter_map(|p| led::cluster_of(*p))
+            .any(|j| j < self.me());
+        if (free.len() >= 2 || alone_long) && !cooling && !lower_in_sight {
+            self.role = Some(Role::Torso);
+            self.calling = None;
+            self.set_phase(
+                now,
+                Phase::Searching,
+                if free.len() >= 2 {
+                    "sees two free clusters and no torso: claims the torso".to_string()
+                } else {
+                    format!(
+                        "sees one free cluster and no torso for {:.0} s: claims the torso",
+                        CLAIM_AFTER_US as f64 / 1e6
+                    )
+                },
+            );
+            return gait::HOLD;
+        }
+        let _ = p;
+        self.search(now)
+    }
+
+    /// The torso: settle a second torso, pick whom to call, use shared sightings.
+    fn torso(&mut self, now: SimTime, p: &SaeParams) -> Option<u8> {
+        if self.docked_ports.is_empty()
+            && let Some((pattern, _)) = self.torso_in_sight(now)
+        {
+            // Two torsos: the lower identity keeps it (a claim says whose; a call does not, so
+            // a call makes every torso but cluster 0 yield).
+            let claim_of = led::CLAIMS.iter().position(|c| *c == pattern);
+            let yields = match claim_of {
+                Some(k) => (k as u8) < self.me(),
+                None => self.me() > 0 || self.rng.chance(YIELD_CHANCE),
+            };
+            if yields {
+                self.role = None;
+                self.calling = None;
+                self.claim_cooldown = Some(now.plus_us(CLAIM_COOLDOWN_US));
+                self.set_phase(now, Phase::Searching, "another torso in sight: yield to it");
+                return Some(gait::HOLD);
+            }
+        }
+        // The face called before is taken: choose again.
+        if let Some((_, port)) = self.calling
+            && self.docked_ports.contains(&port)
+        {
+            self.calling = None;
+        }
+        if self.calling.is_none() {
+            let free_face = [3u8, 5]
+                .into_iter()
+                .find(|f| !self.docked_ports.contains(f))?;
+            let nearest = self
+                .identities()
+                .filter_map(|i| self.fresh(now, i).map(|s| (i, s)))
+                .min_by(|a, b| {
+                    let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
+                    d(&a.1).total_cmp(&d(&b.1))
+                });
+            if let Some((pattern, seen)) = nearest
+                && let Some(j) = led::cluster_of(pattern)
+            {
+                self.calling = Some((j, free_face));
+                self.set_phase(
+                    now,
+                    Phase::Approaching,
+                    format!(
+                        "calls cluster {j} ({}) to the port {free_face} face",
+                        match seen.distance_m {
+                            Some(d) => format!("{d:.2} m"),
+                            None => "far".into(),
+                        }
+                    ),
+                );
+            }
+        }
+        if self.target(now).is_none() {
+            if let Some((bearing, at)) = self.shared
+                && now.since(at) <= SHARED_FRESH_US
+            {
+                // A joined leg sees the free cluster: turn toward it (no random search).
+                let error = bearing - self.face_bearing();
+                if error.abs() > p.align_tolerance_deg {
+                    return Some(if error > 0.0 {
+                        gait::TURN_LEFT_10
+                    } else {
+                        gait::TURN_RIGHT_10
+                    });
+                }
+                return Some(gait::HOLD);
+            }
+            if self.phase != Phase::Docking {
+                return Some(self.search(now));
+            }
+        }
+        None
+    }
+}
+
+/// The bearing in the torso's frame of what a leg docked on the torso's `port` face sees at
+/// `bearing` in its own frame (taken 1 m away): the leg's pose follows from the faces' geometry
+/// (faces together, normals opposite; the leg on port 3 docks with its port-5 face).
+fn leg_to_torso_bearing(p: &SaeParams, port: u8, bearing_deg: f64) -> f64 {
+    let (l, w, n) = (p.cluster_length_m / 2.0, p.face_offset_m, p.face_normal_deg);
+    let side = if port == 3 { 1.0 } else { -1.0 };
+    let (pt, nt) = ((l, side * w), side * n);
+    let (pl, nl) = ((l, -side * w), -side * n);
+    let theta = (nt + 180.0 - nl).to_radians();
+    let rot = |a: f64, (x, y): (f64, f64)| (a.cos() * x - a.sin() * y, a.sin() * x + a.cos() * y);
+    let (rx, ry) = rot(theta, pl);
+    let origin = (pt.0 - rx, pt.1 - ry);
+    let (dx, dy) = rot(theta + bearing_deg.to_radians(), (1.0, 0.0));
+    let q = (origin.0 + dx, origin.1 + dy);
+    q.1.atan2(q.0).to_degrees()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_legs_straight_ahead_is_behind_its_face_seen_from_the_torso() {
+        let p = SaeParams::default();
+        // The leg on port 3 faces back along the torso's port-3 normal rotated by its own face
+        // normal: what it sees straight ahead lies on the torso's far right-back side.
+        let b = leg_to_torso_bearing(&p, 3, 0.0);
+        assert!(b < -90.0 || b > 90.0, "{b}");
+        // Symmetric for the other side.
+        let c = leg_to_torso_bearing(&p, 5, 0.0);
+        assert!((b + c).abs() < 1e-9, "{b} {c}");
+    }
+}
