@@ -47,12 +47,33 @@ pub fn wall_of_sim(clock: &SimClock, sim_s: f64) -> f64 {
 }
 
 /// The short prefix of a process in merged views: `m12` (module 0x12), `w0` (wire can0),
-/// `world`, or the name itself.
+/// `sub0` (submodule-0), `cam0` (camera-0), `world`, or the name itself.
 pub fn short_name(name: &str) -> String {
     match name.parse::<ProcessName>() {
         Ok(ProcessName::Module(n)) => format!("m{n:02x}"),
         Ok(ProcessName::Wire(seg)) => format!("w{seg}"),
+        // Short enough for the logs' 8-column prefix, as `m12` and `w0` are.
+        Ok(ProcessName::Submodule(c)) => format!("sub{c}"),
+        Ok(ProcessName::Camera(c)) => format!("cam{c}"),
         _ => name.to_string(),
+    }
+}
+
+/// Who shows LED pattern `p`, as the SAE views name it: `torso`, `left leg`, `right leg`,
+/// `torso (one leg on)` for the torso's second pattern, `dark` for 0.
+pub fn pattern_name(p: u8) -> String {
+    use bus::sae::{Role, led};
+    match p {
+        0 => "dark".into(),
+        led::TORSO_HALF => "torso (one leg on)".into(),
+        _ => match led::cluster_of(p) {
+            Some(c) => match Role::of_index(c) {
+                Some(Role::Torso) => "torso".into(),
+                Some(r) => format!("{} leg", r.name()),
+                None => format!("cluster {c}"),
+            },
+            None => format!("pattern {p:#010b}"),
+        },
     }
 }
 
@@ -220,6 +241,10 @@ mod tests {
         assert_eq!(short_name("module-0x12"), "m12");
         assert_eq!(short_name("wire-can0"), "w0");
         assert_eq!(short_name("world"), "world");
+        assert_eq!(short_name("submodule-2"), "sub2");
+        assert_eq!(short_name("camera-1"), "cam1");
+        assert!(matches_node("cam1", "camera-1") && matches_node("camera-1", "camera-1"));
+        assert!(!matches_node("cam1", "camera-0"));
         assert!(matches_node("0x12", "module-0x12"));
         assert!(matches_node("18", "module-0x12"));
         assert!(matches_node("m12", "module-0x12"));
