@@ -1,7 +1,10 @@
-//! `ckbot dump [--bus NAME] [-f]`: bus traffic in candump `-l` format,
+//! `ckbot dump [--bus NAME] [-f] [--decode]`: bus traffic in candump `-l` format,
 //! `(1436509052.249713) can0 3A1#08`. Without `-f` it prints what the wires recorded
 //! (`<run>/bus/<bus>.log`); with `-f` it attaches to the live bus as one more listener of the
 //! wire's fan-out and prints every frame as the wire delivers it, until the wire goes away.
+//! `--decode` appends what the catalog reads in each frame after two spaces and `;`
+//! (`... can1 3A1#08  ; relay 0xa1 <- blink virtual id`); the candump parser stops after the
+//! frame, so a decoded dump still replays.
 //!
 //! `ckbot replay <file> [--speed F]`: plays a candump log onto a live run's bus (through its
 //! wire, like any node), keeping the recorded gaps divided by `F`.
@@ -33,6 +36,9 @@ pub struct DumpArgs {
     /// Follow the live bus (attach to the wire's fan-out) until the run ends or Ctrl-C.
     #[arg(short = 'f', long)]
     pub follow: bool,
+    /// Append each frame's catalog message in words (`; relay 0xa1 <- blink virtual id`).
+    #[arg(short = 'd', long)]
+    pub decode: bool,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -90,7 +96,7 @@ pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
         Err(e) => return super::bad_input(e),
     };
     if args.follow {
-        return follow(&dir, &chosen);
+        return follow(&dir, &chosen, args.decode);
     }
     // The recordings, merged by timestamp (a stable sort keeps each bus's own order).
     let mut lines: Vec<(u64, String)> = Vec::new();
@@ -98,8 +104,13 @@ pub fn dump(args: &DumpArgs) -> anyhow::Result<i32> {
         let path = dir.bus_log_path(name);
         let text = std::fs::read_to_string(&path).unwrap_or_default();
         for l in text.lines() {
-            if let Ok((ts, _, _)) = bus::candump::parse_line(l) {
-                lines.push((ts, l.to_string()));
+            if let Ok((ts, _, frame)) = bus::candump::parse_line(l) {
+                let line = if args.decode {
+                    decorate(l, &frame)
+                } else {
+                    l.to_string()
+                };
+                lines.push((ts, line));
             }
         }
     }
@@ -122,7 +133,7 @@ fn wire_pid(dir: &RunDir, seg: u8) -> Option<u32> {
     dir.processes().ok()?.row(ProcessName::Wire(seg))?.pid
 }
 
-fn follow(dir: &RunDir, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
+fn follow(dir: &RunDir, chosen: &[(String, u8)], decode: bool) -> anyhow::Result<i32> {
     let prefix = match dir.processes() {
         Ok(p) => p.prefix,
         Err(e) => return super::bad_input(format!("ckbot dump -f: {e}")),
@@ -181,9 +192,11 @@ fn follow(dir: &RunDir, chosen: &[(String, u8)]) -> anyhow::Result<i32> {
                         .map(|c| c.unix_us_at(SimTime(env.sim_us)))
                         .unwrap_or(env.sim_us);
                     if !broken_pipe {
-                        broken_pipe =
-                            writeln!(out, "{}", bus::candump::format_line(ts, name, &frame))
-                                .is_err();
+                        let mut line = bus::candump::format_line(ts, name, &frame);
+                        if decode {
+                            line = decorate(&line, &frame);
+                        }
+                        broken_pipe = writeln!(out, "{line}").is_err();
                         printed += 1;
                     }
                 }
@@ -449,4 +462,325 @@ impl Delivered {
 fn frame_text(f: &bus::CanFrame) -> String {
     let line = bus::candump::format_line(0, "x", f);
     line.rsplit(' ').next().unwrap_or_default().to_string()
+}
+
+/// A candump line with the frame's message in words after it.
+fn decorate(line: &str, frame: &bus::CanFrame) -> String {
+    format!("{}  ; {}", line.trim_end(), describe_frame(frame))
+}
+
+/// What the catalog reads in a frame, in words (`? ...` for a frame it does not know).
+pub fn describe_frame(frame: &bus::CanFrame) -> String {
+    match bus::catalog::Message::from_frame(frame) {
+        Ok(m) => describe(&m),
+        Err(e) => format!("? {e}"),
+    }
+}
+
+/// An IR relay code in words: the three relay commands of table 5.1, else an SAE gait.
+fn relay_code_name(code: u8) -> String {
+    use bus::catalog::relay_code;
+    match code {
+        relay_code::BLINK_VIRTUAL_ID => "blink virtual id".into(),
+        relay_code::SET_VIRTUAL_ID_1 => "set virtual id 1".into(),
+        relay_code::SET_VIRTUAL_ID_4 => "set virtual id 4".into(),
+        c => format!("gait {}", bus::sae::gait::describe(c)),
+    }
+}
+
+fn centi(v: i16) -> f64 {
+    v as f64 / 100.0
+}
+
+/// One catalog message in words, ids in hex as the rest of the views show them.
+pub fn describe(m: &bus::catalog::Message) -> String {
+    use bus::catalog::{Message as M, ir_command, sensor_op};
+    match *m {
+        M::Heartbeat { node, state, vote } => match vote {
+            Some(v) => format!(
+                "heartbeat {node:#04x} state {state:#04x} vote {}",
+                ir_command::describe(v)
+            ),
+            None => format!("heartbeat {node:#04x} state {state:#04x}"),
+        },
+        M::ServoCommand { target, centideg } => {
+            format!("servo {target:#04x} -> {:.2} deg", centi(centideg))
+        }
+        M::PositionReport { node, centideg } => {
+            format!("position {node:#04x} at {:.2} deg", centi(centideg))
+        }
+        M::Observation { node, byte } => {
+            format!("observation {node:#04x} saw {}", ir_command::describe(byte))
+        }
+        M::VoteVector {
+            node,
+            command,
+            chunk,
+            bits,
+        } => format!(
+            "vote vector {node:#04x} {} chunk {chunk} bits {bits:#x}",
+            ir_command::describe(command)
+        ),
+        M::State {
+            node,
+            command,
+            step,
+        } => match step {
+            Some(s) => format!(
+                "state {node:#04x} acts on {} step {s}",
+                ir_command::describe(command)
+            ),
+            None => format!(
+                "state {node:#04x} acts on {}",
+                ir_command::describe(command)
+            ),
+        },
+        M::Go {
+            coordinator,
+            command,
+            step,
+        } => format!(
+            "go from {coordinator:#04x}: {} step {step}",
+            ir_command::describe(command)
+        ),
+        M::Talk {
+            target,
+            epoch,
+            dwells,
+        } => format!("talk {target:#04x} epoch {epoch} for {dwells} dwells"),
+        M::Listen {
+            target,
+            epoch,
+            talker,
+            dwells,
+        } => {
+            let who = if talker == 0 {
+                "anyone".to_string()
+            } else {
+                format!("{talker:#04x}")
+            };
+            format!("listen {target:#04x} epoch {epoch} for {who}, {dwells} dwells")
+        }
+        M::ReportRequest { target, epoch } => {
+            format!("report request {target:#04x} epoch {epoch}")
+        }
+        M::NeighbourReport {
+            node,
+            epoch,
+            sighted,
+        } => {
+            let seen: Vec<String> = sighted
+                .iter()
+                .enumerate()
+                .filter(|(_, id)| **id != 0)
+                .map(|(p, id)| format!("p{} {id:#04x}", p + 1))
+                .collect();
+            format!(
+                "neighbours of {node:#04x} epoch {epoch}: {}",
+                if seen.is_empty() {
+                    "none".to_string()
+                } else {
+                    seen.join(", ")
+                }
+            )
+        }
+        M::GaitPeriodic {
+            target,
+            gait,
+            amplitude,
+            frequency_centirad,
+            phase,
+        } => format!(
+            "gait {gait} column {target:#04x}: periodic amplitude {amplitude} frequency {:.2} phase {phase}",
+            centi(frequency_centirad)
+        ),
+        M::GaitKeyframe {
+            target,
+            gait,
+            row,
+            rows,
+            centideg,
+            period_cs,
+        } => format!(
+            "gait {gait} column {target:#04x}: row {row}/{rows} {:.2} deg, period {period_cs} cs",
+            centi(centideg)
+        ),
+        M::GaitStart { controller, gait } => format!("gait start {gait} from {controller:#04x}"),
+        M::GaitStop { controller } => format!("gait stop from {controller:#04x}"),
+        M::DiscoveryBegin { controller, epoch } => {
+            format!("discovery begin epoch {epoch} from {controller:#04x}")
+        }
+        M::SaeStep {
+            controller,
+            code,
+            step,
+        } => format!(
+            "sae step {step} of {} from {controller:#04x}",
+            bus::sae::gait::describe(code)
+        ),
+        M::RelayCommand { end_module, code } => {
+            format!("relay {end_module:#04x} <- {}", relay_code_name(code))
+        }
+        M::RelayReport {
+            end_module,
+            byte,
+            port,
+        } => format!("relay {end_module:#04x} heard {byte:#04x} on port {port}"),
+        M::SetLed { camera, pattern } => {
+            format!(
+                "camera {camera:#04x} shows {}: {pattern:#010b}",
+                super::pattern_name(pattern)
+            )
+        }
+        M::Sighting {
+            camera: _,
+            pattern,
+            distance_mm,
+            bearing_cdeg,
+            pixels,
+        } => {
+            let distance = if distance_mm == sensor_op::DISTANCE_FAR {
+                "far".to_string()
+            } else {
+                format!("{:.2} m", distance_mm as f64 / 1000.0)
+            };
+            format!(
+                "camera sighting {} {distance} {:.1} deg ({pixels} px)",
+                super::pattern_name(pattern),
+                centi(bearing_cdeg)
+            )
+        }
+        M::Attitude {
+            camera: _,
+            pitch_cdeg,
+            roll_cdeg,
+        } => format!(
+            "camera attitude pitch {:.1} deg roll {:.1} deg",
+            centi(pitch_cdeg),
+            centi(roll_cdeg)
+        ),
+        M::CloseEnough { camera: _, pattern } => {
+            format!(
+                "camera close enough for docking: {}",
+                super::pattern_name(pattern)
+            )
+        }
+        M::Lost { camera: _, pattern } => format!("camera lost {}", super::pattern_name(pattern)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::catalog::{CAMERA_NODE, Message, relay_code};
+
+    fn round_trip(m: Message) -> String {
+        describe_frame(&m.to_frame())
+    }
+
+    #[test]
+    fn sae_frames_read_in_words() {
+        assert_eq!(
+            round_trip(Message::RelayCommand {
+                end_module: 0xa1,
+                code: relay_code::BLINK_VIRTUAL_ID
+            }),
+            "relay 0xa1 <- blink virtual id"
+        );
+        assert_eq!(
+            round_trip(Message::RelayCommand {
+                end_module: 0xa1,
+                code: bus::sae::gait::STAND_UP
+            }),
+            "relay 0xa1 <- gait stand-up"
+        );
+        assert_eq!(
+            round_trip(Message::RelayReport {
+                end_module: 0xb2,
+                byte: 0x04,
+                port: 3
+            }),
+            "relay 0xb2 heard 0x04 on port 3"
+        );
+        assert_eq!(
+            round_trip(Message::Sighting {
+                camera: CAMERA_NODE,
+                pattern: bus::sae::led::LEFT,
+                distance_mm: 430,
+                bearing_cdeg: -2150,
+                pixels: 512
+            }),
+            "camera sighting left leg 0.43 m -21.5 deg (512 px)"
+        );
+        let far = round_trip(Message::Sighting {
+            camera: CAMERA_NODE,
+            pattern: bus::sae::led::TORSO,
+            distance_mm: bus::catalog::sensor_op::DISTANCE_FAR,
+            bearing_cdeg: 100,
+            pixels: 90,
+        });
+        assert!(
+            far.starts_with("camera sighting torso far 1.0 deg"),
+            "{far}"
+        );
+        for (m, want) in [
+            (
+                Message::SaeStep {
+                    controller: 0x01,
+                    code: bus::sae::gait::CRAWL,
+                    step: 2,
+                },
+                "sae step 2 of crawl",
+            ),
+            (
+                Message::SetLed {
+                    camera: CAMERA_NODE,
+                    pattern: bus::sae::led::TORSO_HALF,
+                },
+                "torso (one leg on)",
+            ),
+            (
+                Message::Attitude {
+                    camera: CAMERA_NODE,
+                    pitch_cdeg: 9000,
+                    roll_cdeg: -150,
+                },
+                "camera attitude pitch 90.0 deg roll -1.5 deg",
+            ),
+            (
+                Message::CloseEnough {
+                    camera: CAMERA_NODE,
+                    pattern: bus::sae::led::RIGHT,
+                },
+                "close enough for docking: right leg",
+            ),
+            (
+                Message::Lost {
+                    camera: CAMERA_NODE,
+                    pattern: bus::sae::led::LEFT,
+                },
+                "camera lost left leg",
+            ),
+        ] {
+            let text = round_trip(m);
+            assert!(text.contains(want), "{m:?}: {text}");
+        }
+    }
+
+    #[test]
+    fn a_decoded_line_still_parses_as_candump() {
+        let f = Message::RelayReport {
+            end_module: 0xb2,
+            byte: 0x04,
+            port: 3,
+        }
+        .to_frame();
+        let line = decorate(&bus::candump::format_line(1_000_000, "can1", &f), &f);
+        assert!(
+            line.ends_with("; relay 0xb2 heard 0x04 on port 3"),
+            "{line}"
+        );
+        let (ts, iface, back) = bus::candump::parse_line(&line).unwrap();
+        assert_eq!((ts, iface.as_str(), back), (1_000_000, "can1", f));
+    }
 }
