@@ -16,6 +16,14 @@
 //! end); a finished run shows the summary's verdict at the end. A module's segment is the bus
 //! its heartbeats are recorded on.
 //!
+//! A self-reassembly run (chapter 5) adds a panel below the table: a row per cluster with its
+//! role, the controller's fig 5.7 phase and since when, its docked ports, docking attempts
+//! (failed ones too), the camera's LED pattern and what it sees now (from the camera's
+//! stats, with distance and bearing from the last `Sighting` frame on the cluster's bus: the
+//! camera's stats carry only the patterns), and the cluster's pose in the world's truth;
+//! under it the docks that hold (faces `0xa1:3-0xb2:5`) and the kicks. The module table
+//! stays as it is.
+//!
 //! Keys: Up/Down (or j) select, `k` kill, `p` pause (SIGSTOP), `c` resume (SIGCONT),
 //! `r` restart, `q` quit. `k` and `r` ask the launcher (a request in `<run>/requests/`, as
 //! `ckbot chaos restart` does), since only it owns its children: `k` kills the process and the
@@ -92,6 +100,272 @@ pub struct Snapshot {
     pub active_faults: Vec<String>,
     /// Per bus: its modules' membership now (a finished run: at its end).
     pub membership: Vec<BusMembership>,
+    /// The self-reassembly clusters, docks and kicks (`null` for a run without SAE).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sae: Option<SaeView>,
+}
+
+/// One SAE cluster: its controller, its camera and its truth.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct SaeCluster {
+    pub cluster: u8,
+    pub role: String,
+    /// The controller's phase now and the sim time it entered it.
+    pub phase: Option<String>,
+    pub since_s: Option<f64>,
+    pub docked_ports: Vec<u8>,
+    pub attempts: Option<u64>,
+    pub failed_attempts: Option<u64>,
+    pub docks_confirmed: Option<u64>,
+    /// The LED pattern its camera box shows.
+    pub led: Option<u8>,
+    /// What the camera sees: `left leg 0.43 m -21.5 deg` (distance and bearing when a
+    /// sighting of it was on the bus), else the pattern's name.
+    pub sees: Vec<String>,
+    pub tracks: Option<usize>,
+    /// `x, y` in metres and heading in degrees, from the world's truth.
+    pub pose: Option<(f64, f64, f64)>,
+}
+
+/// What the SAE panel shows.
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct SaeView {
+    pub clusters: Vec<SaeCluster>,
+    /// The docks that hold: `0xa1:3-0xb2:5 torso-left since 12.3s`.
+    pub docks: Vec<String>,
+    /// `12.0s x1.00` per kick.
+    pub kicks: Vec<String>,
+    pub stood_s: Option<f64>,
+    pub walked_m: f64,
+}
+
+/// The last sighting of one pattern on a cluster's bus: candump time, distance, bearing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BusSighting {
+    pub ts: u64,
+    pub distance_mm: u16,
+    pub bearing_cdeg: i16,
+}
+
+/// What the SAE panel is built from, gathered per refresh (or by hand in a test).
+#[derive(Default)]
+pub struct SaeSources<'a> {
+    pub truth: Option<&'a bus::sae::SaeTruth>,
+    pub controllers: BTreeMap<u8, &'a bus::stats::SaeControllerStats>,
+    pub cameras: BTreeMap<u8, &'a bus::stats::CameraStats>,
+    /// Per cluster, per pattern: the last sighting on its bus not followed by a `Lost`.
+    pub sightings: BTreeMap<u8, BTreeMap<u8, BusSighting>>,
+}
+
+/// The faces of a dock as the views write them: `0xa1:3-0xb2:5`.
+pub fn dock_faces(d: &bus::sae::DockRecord) -> String {
+    format!("{:#04x}:{}-{:#04x}:{}", d.a.0, d.a.1, d.b.0, d.b.1)
+}
+
+fn role_of_cluster(c: u8) -> String {
+    bus::sae::Role::of_index(c)
+        .map(|r| r.name().to_string())
+        .unwrap_or_else(|| format!("cluster {c}"))
+}
+
+fn counter(v: &serde_json::Value, key: &str) -> Option<u64> {
+    v.get(key).and_then(serde_json::Value::as_u64)
+}
+
+/// The SAE panel from its sources: `None` when the run has no SAE cluster at all.
+pub fn sae_view(src: &SaeSources) -> Option<SaeView> {
+    let mut ids: std::collections::BTreeSet<u8> = src.controllers.keys().copied().collect();
+    ids.extend(src.cameras.keys().copied());
+    if let Some(t) = src.truth {
+        ids.extend(t.clusters.iter().map(|c| c.index));
+    }
+    if ids.is_empty() && src.truth.is_none() {
+        return None;
+    }
+    let clusters = ids
+        .into_iter()
+        .map(|c| {
+            let ctl = src.controllers.get(&c);
+            let cam = src.cameras.get(&c);
+            let truth = src
+                .truth
+                .and_then(|t| t.clusters.iter().find(|k| k.index == c));
+            // The phase entered last: the newest phase event of any life of the controller.
+            let since_s = ctl.and_then(|s| {
+                s.events
+                    .iter()
+                    .rev()
+                    .find(|e| e.get("event").and_then(|v| v.as_str()) == Some("phase"))
+                    .and_then(|e| e.get("sim_s")?.as_f64())
+            });
+            let seen = src.sightings.get(&c);
+            let sees = match cam {
+                Some(cam) => cam
+                    .seen
+                    .iter()
+                    .map(|p| describe_seen(*p, seen.and_then(|s| s.get(p))))
+                    .collect(),
+                // No camera stats (yet): what its bus says it sees.
+                None => seen
+                    .map(|s| s.iter().map(|(p, b)| describe_seen(*p, Some(b))).collect())
+                    .unwrap_or_default(),
+            };
+            SaeCluster {
+                cluster: c,
+                role: ctl
+                    .map(|s| s.role.clone())
+                    .filter(|r| !r.is_empty())
+                    .or_else(|| truth.map(|t| t.role.name().to_string()))
+                    .unwrap_or_else(|| role_of_cluster(c)),
+                phase: ctl.map(|s| s.phase.clone()),
+                since_s,
+                docked_ports: ctl.map(|s| s.docked_ports.clone()).unwrap_or_default(),
+                attempts: ctl.and_then(|s| counter(&s.counters, "attempts")),
+                failed_attempts: ctl.and_then(|s| counter(&s.counters, "failed_attempts")),
+                docks_confirmed: ctl.and_then(|s| counter(&s.counters, "docks_confirmed")),
+                led: cam.map(|c| c.led),
+                sees,
+                tracks: cam.map(|c| c.tracks),
+                pose: truth.map(|t| (t.x, t.y, t.heading_deg)),
+            }
+        })
+        .collect();
+    let (docks, kicks, stood_s, walked_m) = match src.truth {
+        Some(t) => (
+            t.current_docks()
+                .map(|d| {
+                    format!(
+                        "{} {}-{} since {:.1}s",
+                        dock_faces(d),
+                        role_of_cluster(d.clusters.0),
+                        role_of_cluster(d.clusters.1),
+                        d.sim_s
+                    )
+                })
+                .collect(),
+            t.kicks
+                .iter()
+                .map(|(s, k)| format!("{s:.1}s x{k:.2}"))
+                .collect(),
+            t.stood_s,
+            t.walked_m,
+        ),
+        None => Default::default(),
+    };
+    Some(SaeView {
+        clusters,
+        docks,
+        kicks,
+        stood_s,
+        walked_m,
+    })
+}
+
+fn describe_seen(pattern: u8, at: Option<&BusSighting>) -> String {
+    let name = super::pattern_name(pattern);
+    match at {
+        Some(s) if s.distance_mm == bus::catalog::sensor_op::DISTANCE_FAR => {
+            format!("{name} far {:.1} deg", s.bearing_cdeg as f64 / 100.0)
+        }
+        Some(s) => format!(
+            "{name} {:.2} m {:.1} deg",
+            s.distance_mm as f64 / 1000.0,
+            s.bearing_cdeg as f64 / 100.0
+        ),
+        None => name,
+    }
+}
+
+const SAE_HEADERS: [&str; 9] = [
+    "CLUSTER", "ROLE", "PHASE", "SINCE", "DOCKED", "ATTEMPTS", "LED", "SEES", "POSE",
+];
+
+fn sae_cells(c: &SaeCluster) -> Vec<String> {
+    let ports = if c.docked_ports.is_empty() {
+        "-".to_string()
+    } else {
+        c.docked_ports
+            .iter()
+            .map(|p| format!("p{p}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let attempts = match (c.attempts, c.failed_attempts) {
+        (Some(a), Some(f)) => format!("{a} ({f} failed)"),
+        (Some(a), None) => a.to_string(),
+        _ => "-".into(),
+    };
+    let sees = match (c.sees.is_empty(), c.tracks) {
+        (true, Some(t)) if t > 0 => format!("{t} undecoded tracks"),
+        (true, _) => "nothing".into(),
+        (false, _) => c.sees.join("; "),
+    };
+    vec![
+        c.cluster.to_string(),
+        c.role.clone(),
+        opt(&c.phase),
+        c.since_s
+            .map(|t| format!("{t:.1}s"))
+            .unwrap_or_else(|| "-".into()),
+        ports,
+        attempts,
+        c.led
+            .map(|p| format!("{p:#010b} {}", super::pattern_name(p)))
+            .unwrap_or_else(|| "-".into()),
+        sees,
+        c.pose
+            .map(|(x, y, h)| format!("({x:.2}, {y:.2}) m {h:.0} deg"))
+            .unwrap_or_else(|| "-".into()),
+    ]
+}
+
+/// The SAE panel as aligned text lines: the cluster table, then docks and kicks. The plain
+/// snapshot prints them and the TUI draws them, so a test of these is a test of both.
+pub fn sae_lines(v: &SaeView) -> Vec<String> {
+    let rows: Vec<Vec<String>> = v.clusters.iter().map(sae_cells).collect();
+    let mut out = aligned(&SAE_HEADERS, &rows);
+    let list = |l: &[String]| {
+        if l.is_empty() {
+            "none".to_string()
+        } else {
+            l.join("; ")
+        }
+    };
+    out.push(format!("docks holding: {}", list(&v.docks)));
+    let mut kicks = format!("kicks: {}", list(&v.kicks));
+    if let Some(s) = v.stood_s {
+        kicks.push_str(&format!(
+            "  stood up at {s:.1}s, walked {:.2} m",
+            v.walked_m
+        ));
+    }
+    out.push(kicks);
+    out
+}
+
+/// Left-aligned columns, a space apart, the header first.
+fn aligned(headers: &[&str], rows: &[Vec<String>]) -> Vec<String> {
+    let mut widths: Vec<usize> = headers.iter().map(|h| h.len()).collect();
+    for r in rows {
+        for (i, c) in r.iter().enumerate() {
+            widths[i] = widths[i].max(c.chars().count());
+        }
+    }
+    let line = |cells: &[String]| {
+        cells
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{c:<w$}", w = widths[i]))
+            .collect::<Vec<_>>()
+            .join(" ")
+            .trim_end()
+            .to_string()
+    };
+    let mut out = vec![line(
+        &headers.iter().map(|h| h.to_string()).collect::<Vec<_>>(),
+    )];
+    out.extend(rows.iter().map(|r| line(r)));
+    out
 }
 
 /// A bus's live modules and the membership list each holds (`None`: none written yet).
@@ -124,6 +398,8 @@ pub struct Model {
     bus_of_node: BTreeMap<u8, String>,
     cpu_prev: HashMap<u32, (u64, Instant)>,
     clk_tck: f64,
+    /// SAE runs: per bus, the last camera sighting of each pattern (`Lost` removes it).
+    sightings: BTreeMap<String, BTreeMap<u8, BusSighting>>,
 }
 
 /// What a robot process is doing when it has no IR decision: the controller's phase and
@@ -168,6 +444,7 @@ impl Model {
             bus_of_node: BTreeMap::new(),
             cpu_prev: HashMap::new(),
             clk_tck: if tck > 0 { tck as f64 } else { 100.0 },
+            sightings: BTreeMap::new(),
         }
     }
 
@@ -179,10 +456,38 @@ impl Model {
                     tail.frames += 1;
                     tail.recent.push_back(ts);
                     tail.last_ts = tail.last_ts.max(ts);
-                    if bus::catalog::class_of(frame.id()) == bus::catalog::class::HEARTBEAT {
+                    let class = bus::catalog::class_of(frame.id());
+                    if class == bus::catalog::class::HEARTBEAT {
                         let node = (frame.id() & 0xFF) as u8;
                         self.last_heartbeat.insert(node, ts);
                         self.bus_of_node.insert(node, name.clone());
+                    } else if class == bus::catalog::class::SENSOR {
+                        // The camera's stats say which patterns it sees, not where: the
+                        // distance and bearing are in its sighting frames.
+                        use bus::catalog::Message;
+                        match Message::from_frame(&frame) {
+                            Ok(Message::Sighting {
+                                pattern,
+                                distance_mm,
+                                bearing_cdeg,
+                                ..
+                            }) => {
+                                self.sightings.entry(name.clone()).or_default().insert(
+                                    pattern,
+                                    BusSighting {
+                                        ts,
+                                        distance_mm,
+                                        bearing_cdeg,
+                                    },
+                                );
+                            }
+                            Ok(Message::Lost { pattern, .. }) => {
+                                if let Some(m) = self.sightings.get_mut(&name) {
+                                    m.remove(&pattern);
+                                }
+                            }
+                            _ => {}
+                        }
                     }
                 }
             }
@@ -214,6 +519,8 @@ impl Model {
             .unwrap_or_default();
         let mut rows = Vec::new();
         let mut module_drops = 0;
+        // Stats of the SAE panel's processes, kept past the row loop.
+        let mut sae_stats: Vec<(ProcessName, ProcessStats)> = Vec::new();
         // Per bus: its live modules and the list each holds.
         let mut lists: BTreeMap<String, BusLists> = self
             .tails
@@ -224,6 +531,15 @@ impl Model {
             let name = p.name.to_string();
             let stats = self.dir.stats(p.name).unwrap_or_default();
             let state = p.observed_state();
+            let sae_part = match p.name {
+                ProcessName::World => stats.world().is_some_and(|w| w.sae.is_some()),
+                ProcessName::Submodule(_) => stats.submodule().is_some_and(|s| s.sae.is_some()),
+                ProcessName::Camera(_) => stats.camera().is_some(),
+                _ => false,
+            };
+            if sae_part {
+                sae_stats.push((p.name, stats.clone()));
+            }
             if let Some(node) = p.node_id
                 && state == ProcessState::Running
                 && robot_state(&stats).as_deref() != Some("unplugged")
@@ -350,7 +666,34 @@ impl Model {
                 })
                 .unwrap_or_default()
         };
+        let mut src = SaeSources::default();
+        for (name, stats) in &sae_stats {
+            match name {
+                ProcessName::World => {
+                    src.truth = stats.world().and_then(|w| w.sae.as_ref()).map(|f| &f.truth)
+                }
+                ProcessName::Submodule(c) => {
+                    if let Some(sae) = stats.submodule().and_then(|s| s.sae.as_ref()) {
+                        src.controllers.insert(*c, sae);
+                    }
+                }
+                ProcessName::Camera(c) => {
+                    if let Some(cam) = stats.camera() {
+                        src.cameras.insert(*c, cam);
+                    }
+                }
+                _ => {}
+            }
+        }
+        // A cluster's camera is on its own segment: cluster c on can<c>.
+        for (bus, seen) in &self.sightings {
+            if let Some(seg) = super::segment_of_bus(bus) {
+                src.sightings.insert(seg, seen.clone());
+            }
+        }
+        let sae = sae_view(&src);
         Snapshot {
+            sae,
             membership,
             run_dir: self.dir.path().display().to_string(),
             live,
@@ -467,37 +810,32 @@ fn header_line(s: &Snapshot) -> String {
 }
 
 fn print_plain(s: &Snapshot) {
-    println!("{}", header_line(s));
-    let rows: Vec<Vec<String>> = s.processes.iter().map(cells).collect();
-    let mut widths: Vec<usize> = HEADERS.iter().map(|h| h.len()).collect();
-    for r in &rows {
-        for (i, c) in r.iter().enumerate() {
-            widths[i] = widths[i].max(c.len());
-        }
+    for l in plain_lines(s) {
+        println!("{l}");
     }
-    let line = |cells: Vec<String>| {
-        cells
-            .iter()
-            .enumerate()
-            .map(|(i, c)| format!("{c:<w$}", w = widths[i]))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
-    println!("{}", line(HEADERS.iter().map(|h| h.to_string()).collect()));
-    for r in rows {
-        println!("{}", line(r));
+}
+
+/// The plain snapshot, line by line: header, process table, SAE panel, buses, faults.
+pub fn plain_lines(s: &Snapshot) -> Vec<String> {
+    let mut out = vec![header_line(s)];
+    let rows: Vec<Vec<String>> = s.processes.iter().map(cells).collect();
+    out.extend(aligned(&HEADERS, &rows));
+    if let Some(v) = &s.sae {
+        out.push("self-reassembly:".into());
+        out.extend(sae_lines(v).into_iter().map(|l| format!("  {l}")));
     }
     for b in &s.buses {
-        println!("{}", bus_cells(b));
+        out.push(bus_cells(b));
     }
-    println!(
+    out.push(format!(
         "active faults: {}",
         if s.active_faults.is_empty() {
             "none".to_string()
         } else {
             s.active_faults.join("; ")
         }
-    );
+    ));
+    out
 }
 
 /// Pauses or resumes a process of the run and records it in `faults.jsonl`; kills and
@@ -641,14 +979,32 @@ mod tui {
 
     fn draw(f: &mut ratatui::Frame, s: &Snapshot, state: &mut TableState, status: &str) {
         let buses = s.buses.len().max(1) as u16;
+        let sae = s.sae.as_ref().map(sae_lines).unwrap_or_default();
+        // No SAE clusters: a zero-height panel, the layout of every other run unchanged.
+        let sae_h = if sae.is_empty() {
+            0
+        } else {
+            sae.len() as u16 + 2
+        };
         let areas = Layout::vertical([
             Constraint::Length(1),
             Constraint::Min(5),
+            Constraint::Length(sae_h),
             Constraint::Length(buses + 2),
             Constraint::Length(3),
             Constraint::Length(1),
         ])
         .split(f.area());
+        if !sae.is_empty() {
+            f.render_widget(
+                Paragraph::new(sae.into_iter().map(Line::from).collect::<Vec<_>>()).block(
+                    Block::default()
+                        .borders(Borders::ALL)
+                        .title(" self-reassembly clusters "),
+                ),
+                areas[2],
+            );
+        }
         f.render_widget(
             Paragraph::new(header_line(s)).style(Style::default().add_modifier(Modifier::BOLD)),
             areas[0],
@@ -702,7 +1058,7 @@ mod tui {
         f.render_widget(
             Paragraph::new(bus_lines)
                 .block(Block::default().borders(Borders::ALL).title(" buses ")),
-            areas[2],
+            areas[3],
         );
         let faults = if s.active_faults.is_empty() {
             "none".to_string()
@@ -715,14 +1071,183 @@ mod tui {
                     .borders(Borders::ALL)
                     .title(" active faults "),
             ),
-            areas[3],
+            areas[4],
         );
         f.render_widget(
             Paragraph::new(format!(
                 "[Up/Down] select  [k] kill  [p] pause  [c] resume  [r] restart  [q] quit   | {status}"
             ))
             .style(Style::default().fg(Color::Cyan)),
-            areas[4],
+            areas[5],
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::sae::{ClusterTruth, DockRecord, Role, SaeTruth, led};
+    use bus::stats::{CameraStats, SaeControllerStats};
+    use serde_json::json;
+
+    fn truth() -> SaeTruth {
+        let cluster = |index, role, x| ClusterTruth {
+            index,
+            role,
+            x,
+            y: 0.5,
+            heading_deg: 90.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+        };
+        SaeTruth {
+            clusters: vec![
+                cluster(0, Role::Torso, 0.0),
+                cluster(1, Role::Left, -0.3),
+                cluster(2, Role::Right, 0.4),
+            ],
+            docks: vec![
+                DockRecord {
+                    sim_s: 20.0,
+                    a: (0xa1, 3),
+                    b: (0xb2, 5),
+                    clusters: (0, 1),
+                    ended_s: None,
+                },
+                // Pulled apart: no dock that holds.
+                DockRecord {
+                    sim_s: 9.0,
+                    a: (0xa1, 4),
+                    b: (0xc2, 5),
+                    clusters: (0, 2),
+                    ended_s: Some(10.0),
+                },
+            ],
+            kicks: vec![(5.0, 1.0)],
+            stood_s: None,
+            walked_m: 0.0,
+            path: vec![],
+        }
+    }
+
+    #[test]
+    fn the_sae_panel_shows_each_cluster_its_docks_and_kicks() {
+        let t = truth();
+        let torso = SaeControllerStats {
+            role: "torso".into(),
+            phase: "searching".into(),
+            docked_ports: vec![3],
+            events: vec![
+                json!({"event": "phase", "sim_s": 6.0, "from": "discovering", "to": "searching", "decision": "kicked"}),
+                json!({"event": "docked", "sim_s": 20.0, "end_module": 0xa1, "port": 3, "attempt": 1}),
+                json!({"event": "phase", "sim_s": 21.5, "from": "docking", "to": "searching", "decision": "one leg on"}),
+            ],
+            counters: json!({"attempts": 2, "failed_attempts": 1, "docks_confirmed": 1}),
+        };
+        let left = SaeControllerStats {
+            role: "left".into(),
+            phase: "joined".into(),
+            docked_ports: vec![5],
+            events: vec![],
+            counters: json!({"attempts": 1, "failed_attempts": 0}),
+        };
+        let cam0 = CameraStats {
+            cluster: 0,
+            led: led::TORSO_HALF,
+            seen: vec![led::RIGHT],
+            tracks: 1,
+            ..Default::default()
+        };
+        let cam2 = CameraStats {
+            cluster: 2,
+            led: led::RIGHT,
+            seen: vec![],
+            tracks: 0,
+            ..Default::default()
+        };
+        let mut src = SaeSources {
+            truth: Some(&t),
+            ..Default::default()
+        };
+        src.controllers.insert(0, &torso);
+        src.controllers.insert(1, &left);
+        src.cameras.insert(0, &cam0);
+        src.cameras.insert(2, &cam2);
+        src.sightings.entry(0).or_default().insert(
+            led::RIGHT,
+            BusSighting {
+                ts: 1,
+                distance_mm: 430,
+                bearing_cdeg: -2150,
+            },
+        );
+        let view = sae_view(&src).expect("an SAE run has a panel");
+        assert_eq!(view.clusters.len(), 3);
+        let lines = sae_lines(&view);
+        let text = lines.join("\n");
+        assert!(lines[0].starts_with("CLUSTER ROLE"), "{text}");
+        let row = |role: &str| {
+            lines
+                .iter()
+                .find(|l| l.split_whitespace().nth(1) == Some(role))
+                .unwrap_or_else(|| panic!("no {role} row in\n{text}"))
+                .clone()
+        };
+        let torso_row = row("torso");
+        for want in [
+            "searching",
+            "21.5s",
+            "p3",
+            "2 (1 failed)",
+            "0b00110101 torso (one leg on)",
+            "right leg 0.43 m -21.5 deg",
+            "(0.00, 0.50) m 90 deg",
+        ] {
+            assert!(torso_row.contains(want), "{want} not in {torso_row}");
+        }
+        let left_row = row("left");
+        assert!(
+            left_row.contains("joined") && left_row.contains("p5"),
+            "{left_row}"
+        );
+        // No camera stats for the left cluster: no LED shown, nothing seen.
+        assert!(left_row.contains("nothing"), "{left_row}");
+        // The right cluster has no controller stats: its role from the truth.
+        assert!(row("right").contains("0b00011011 right leg"), "{text}");
+        assert!(
+            text.contains("docks holding: 0xa1:3-0xb2:5 torso-left since 20.0s\n"),
+            "{text}"
+        );
+        assert!(!text.contains("0xc2"), "an ended dock is not held: {text}");
+        assert!(text.contains("kicks: 5.0s x1.00"), "{text}");
+
+        // The plain snapshot carries the panel under the module table.
+        let snap = Snapshot {
+            sae: Some(view),
+            processes: vec![Row {
+                name: "module-0xa1".into(),
+                role: "module".into(),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let plain = plain_lines(&snap);
+        let table = plain.iter().position(|l| l.starts_with("NAME")).unwrap();
+        let panel = plain.iter().position(|l| l == "self-reassembly:").unwrap();
+        assert!(table < panel, "{plain:?}");
+        assert!(
+            plain
+                .iter()
+                .any(|l| l.contains("docks holding: 0xa1:3-0xb2:5"))
+        );
+    }
+
+    #[test]
+    fn a_run_without_sae_has_no_panel() {
+        assert!(sae_view(&SaeSources::default()).is_none());
+        let plain = plain_lines(&Snapshot::default());
+        assert!(!plain.iter().any(|l| l.contains("self-reassembly")));
+        let json = serde_json::to_value(Snapshot::default()).unwrap();
+        assert!(json.get("sae").is_none());
     }
 }
