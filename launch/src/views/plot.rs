@@ -6,7 +6,15 @@
 //!    bars labelled with the value), servo goals (ticks), and fault windows shaded (kill until
 //!    restart, pause until resume; a restart is a vertical bar);
 //! 3. bus traffic, frames per second by message class, per bus;
-//! 4. for a robot with a submodule controller, the last discovered shape as a graph
+//! 4. for a self-reassembly run (chapter 5), the floor seen from above, metres on both axes
+//!    at equal scale: each cluster's path from the world's truth (one colour per cluster,
+//!    legend by role) from the last kick (or the start) to the end, the kick marked where
+//!    each cluster was, each dock since then at the midpoint of its two clusters (the faces
+//!    touch there, a cluster length apart from either centre) labelled with its time and
+//!    faces (`0xa1:3-0xb2:5 at 31.2s`, a dock that came apart in grey), and a triangle where
+//!    a cluster was each time its controller went to `approaching` (its camera saw its
+//!    target);
+//! 5. for a robot with a submodule controller, the last discovered shape as a graph
 //!    ([`super::shape`]).
 
 use std::collections::BTreeMap;
@@ -51,6 +59,144 @@ pub struct PlotData {
     pub bin_s: f64,
     /// The last discovery of the robot's controller, if the run has one.
     pub shape: Option<super::shape::ShapeData>,
+    /// The SAE floor, for a self-reassembly run.
+    pub floor: Option<FloorData>,
+}
+
+/// A cluster's role name and its floor path, `(sim s, x, y)` in time order.
+pub type FloorPath = (String, Vec<(f64, f64, f64)>);
+
+/// The floor panel of a self-reassembly run: everything in metres and sim seconds.
+#[derive(Default, Debug)]
+pub struct FloorData {
+    /// Where the paths start: the last kick, else 0.
+    pub from_s: f64,
+    /// Per cluster: its role's name and its path `(sim s, x, y)` from `from_s`.
+    pub paths: BTreeMap<u8, FloorPath>,
+    /// The last kick: sim seconds and strength.
+    pub kick: Option<(f64, f64)>,
+    /// Docks made since `from_s`.
+    pub docks: Vec<FloorDock>,
+    /// `(cluster, sim s)`: each time a controller went to `approaching` since `from_s`.
+    pub sightings: Vec<(u8, f64)>,
+}
+
+#[derive(Debug, Clone)]
+pub struct FloorDock {
+    pub sim_s: f64,
+    /// `0xa1:3-0xb2:5`.
+    pub faces: String,
+    pub clusters: (u8, u8),
+    pub ended: bool,
+}
+
+impl FloorData {
+    /// From the world's truth and each controller's SAE events (`None`: no path recorded).
+    pub fn from_truth(
+        truth: &bus::sae::SaeTruth,
+        events: &BTreeMap<u8, Vec<serde_json::Value>>,
+    ) -> Option<FloorData> {
+        if truth.path.is_empty() {
+            return None;
+        }
+        let kick = truth
+            .kicks
+            .iter()
+            .copied()
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        let from_s = kick.map_or(0.0, |k| k.0);
+        let mut paths: BTreeMap<u8, FloorPath> = BTreeMap::new();
+        for c in &truth.clusters {
+            paths.insert(c.index, (c.role.name().to_string(), Vec::new()));
+        }
+        for p in &truth.path {
+            // The sample at (or just before) the kick starts the path where the kick hit.
+            paths
+                .entry(p.cluster)
+                .or_insert_with(|| {
+                    let role = bus::sae::Role::of_index(p.cluster)
+                        .map(|r| r.name().to_string())
+                        .unwrap_or_else(|| format!("cluster {}", p.cluster));
+                    (role, Vec::new())
+                })
+                .1
+                .push((p.sim_s, p.x, p.y));
+        }
+        for (_, pts) in paths.values_mut() {
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let first = pts.iter().rposition(|p| p.0 <= from_s).unwrap_or(0);
+            pts.drain(..first);
+        }
+        let docks = truth
+            .docks
+            .iter()
+            .filter(|d| d.sim_s >= from_s)
+            .map(|d| FloorDock {
+                sim_s: d.sim_s,
+                faces: super::top::dock_faces(d),
+                clusters: d.clusters,
+                ended: d.ended_s.is_some(),
+            })
+            .collect();
+        let mut sightings = Vec::new();
+        for (c, list) in events {
+            for e in list {
+                let s = |k: &str| e.get(k).and_then(|v| v.as_str());
+                if s("event") == Some("phase")
+                    && s("to") == Some("approaching")
+                    && let Some(t) = e.get("sim_s").and_then(|v| v.as_f64())
+                    && t >= from_s
+                {
+                    sightings.push((*c, t));
+                }
+            }
+        }
+        Some(FloorData {
+            from_s,
+            paths,
+            kick,
+            docks,
+            sightings,
+        })
+    }
+
+    /// Where cluster `c` was at `t` (linear between path samples, held at the ends).
+    pub fn at(&self, c: u8, t: f64) -> Option<(f64, f64)> {
+        let pts = &self.paths.get(&c)?.1;
+        let i = pts.partition_point(|p| p.0 <= t);
+        match (i.checked_sub(1).map(|j| pts[j]), pts.get(i)) {
+            (Some(a), Some(b)) if b.0 > a.0 => {
+                let f = (t - a.0) / (b.0 - a.0);
+                Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
+            }
+            (Some(a), _) => Some((a.1, a.2)),
+            (None, Some(b)) => Some((b.1, b.2)),
+            (None, None) => None,
+        }
+    }
+
+    /// The x and y ranges of everything drawn, with a margin, widened so that one metre is
+    /// as many pixels on both axes of a `w` x `h` plotting area.
+    fn ranges(&self, w: u32, h: u32) -> ((f64, f64), (f64, f64)) {
+        let pts = self.paths.values().flat_map(|(_, p)| p.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for p in pts {
+            x0 = x0.min(p.1);
+            x1 = x1.max(p.1);
+            y0 = y0.min(p.2);
+            y1 = y1.max(p.2);
+        }
+        if x0 > x1 {
+            (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
+        }
+        let pad = 0.15 * (x1 - x0).max(y1 - y0).max(0.2);
+        let (mut x0, mut x1, mut y0, mut y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+        let per_px = ((x1 - x0) / w as f64).max((y1 - y0) / h as f64);
+        let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+        let (hw, hh) = (per_px * w as f64 / 2.0, per_px * h as f64 / 2.0);
+        (x0, x1, y0, y1) = (cx - hw, cx + hw, cy - hh, cy + hh);
+        ((x0, x1), (y0, y1))
+    }
 }
 
 const FINE_S: f64 = 0.1;
@@ -163,6 +309,22 @@ pub fn gather(dir: &RunDir) -> Result<PlotData, String> {
                 .and_then(|s| serde_json::to_value(&s.submodule()?.recognition).ok())
         });
     d.shape = super::shape::ShapeData::from_entries(&Recognition::list(entries.as_ref()));
+    // The SAE floor: the world's truth and each controller's phase changes.
+    if let Some(world) = dir.stats(ProcessName::World).ok()
+        && let Some(sae) = world.world().and_then(|w| w.sae.as_ref())
+    {
+        let mut events = BTreeMap::new();
+        for c in &sae.truth.clusters {
+            if let Some(ctl) = dir
+                .stats(ProcessName::Submodule(c.index))
+                .ok()
+                .and_then(|s| s.submodule()?.sae.clone())
+            {
+                events.insert(c.index, ctl.events);
+            }
+        }
+        d.floor = FloorData::from_truth(&sae.truth, &events);
+    }
     d.rows = rows;
     d.end_s = end.max(1.0);
     Ok(d)
@@ -223,8 +385,15 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
     let timeline_h = 90 + row_h * d.rows.len().max(1) as u32;
     let traffic_h = 320u32;
     let shape_h = if d.shape.is_some() { 380u32 } else { 0 };
-    let root = SVGBackend::new(out, (W, angles_h + timeline_h + traffic_h + shape_h + 40))
-        .into_drawing_area();
+    let floor_h = if d.floor.is_some() { FLOOR_H } else { 0 };
+    let root = SVGBackend::new(
+        out,
+        (
+            W,
+            angles_h + timeline_h + traffic_h + floor_h + shape_h + 40,
+        ),
+    )
+    .into_drawing_area();
     root.fill(&WHITE)?;
     let (title, rest) = root.split_vertically(40);
     title.draw(&Text::new(
@@ -234,7 +403,11 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
     ))?;
     let (top, rest) = rest.split_vertically(angles_h);
     let (mid, rest) = rest.split_vertically(timeline_h);
-    let (bottom, shape_area) = rest.split_vertically(traffic_h);
+    let (bottom, rest) = rest.split_vertically(traffic_h);
+    let (floor_area, shape_area) = rest.split_vertically(floor_h);
+    if let Some(f) = &d.floor {
+        draw_floor(&floor_area, f, d.end_s)?;
+    }
     if let Some(s) = &d.shape {
         super::shape::draw(&shape_area, s)?;
     }
@@ -420,8 +593,29 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
         )?;
     }
     legend(&tl_legend, RGBColor(30, 30, 30), "servo goal", true)?;
-    for (text, colour) in &decision_colours {
-        legend(&tl_legend, *colour, &format!("decision {text}"), false)?;
+    // An SAE controller's decisions are sentences, dozens of them: the legend shows what fits
+    // in the panel (the bars carry their own labels) and says how many it left out.
+    // Four entries above (three faults, the servo goal) from y = 40.
+    let fit = ((timeline_h as i32 - 120 - 20) / 20).max(0) as usize;
+    let shown = if decision_colours.len() > fit {
+        fit.saturating_sub(1)
+    } else {
+        fit
+    };
+    for (text, colour) in decision_colours.iter().take(shown) {
+        let mut text = format!("decision {text}");
+        if text.chars().count() > 28 {
+            text = text.chars().take(27).chain(std::iter::once('…')).collect();
+        }
+        legend(&tl_legend, *colour, &text, false)?;
+    }
+    if decision_colours.len() > shown {
+        let more = decision_colours.len() - shown;
+        tl_legend.draw(&Text::new(
+            format!("+{more} more decisions"),
+            (8, ly - 7),
+            label_font.clone(),
+        ))?;
     }
 
     // 3. Bus traffic.
@@ -469,6 +663,164 @@ fn draw(d: &PlotData, out: &std::path::Path) -> DrawResult<()> {
         ))?;
     }
     root.present()?;
+    Ok(())
+}
+
+/// Height of the floor panel.
+const FLOOR_H: u32 = 700;
+
+/// Panel 4: the SAE floor from above, one metre as long on both axes.
+fn draw_floor(
+    area: &DrawingArea<SVGBackend, plotters::coord::Shift>,
+    f: &FloorData,
+    end_s: f64,
+) -> DrawResult<()> {
+    const LEGEND_W: u32 = 260;
+    const CAPTION_H: u32 = 34;
+    const MARGIN: u32 = 12;
+    const X_LABELS: u32 = 40;
+    const Y_LABELS: u32 = 60;
+    let (w, h) = area.dim_in_pixel();
+    let (caption, body) = area.split_vertically(CAPTION_H);
+    let from = match f.kick {
+        Some((t, k)) => format!("from the kick at {t:.1}s (strength {k:.2})"),
+        None => "from the start".to_string(),
+    };
+    caption.draw(&Text::new(
+        format!(
+            "Floor (self-reassembly): cluster paths {from} to {end_s:.1}s, docks and sightings"
+        ),
+        (20, 8),
+        ("sans-serif", 18).into_font(),
+    ))?;
+    // Any shape of plot keeps the scale equal: the ranges widen to the plot's aspect.
+    let plot_w = w - LEGEND_W;
+    let (plot_area, legend_area) = body.split_horizontally(plot_w);
+    let (px, py) = (
+        plot_w - 2 * MARGIN - Y_LABELS,
+        h - CAPTION_H - 2 * MARGIN - X_LABELS,
+    );
+    let ((x0, x1), (y0, y1)) = f.ranges(px, py);
+    let mut chart = ChartBuilder::on(&plot_area)
+        .margin(MARGIN)
+        .x_label_area_size(X_LABELS)
+        .y_label_area_size(Y_LABELS)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    let font = ("sans-serif", 12).into_font();
+    let colour_of = |c: u8| {
+        let i = f.paths.keys().position(|k| *k == c).unwrap_or(c as usize);
+        module_colour(i)
+    };
+    for (c, (_, pts)) in &f.paths {
+        let colour = colour_of(*c);
+        chart.draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.1, p.2)),
+            colour.stroke_width(2),
+        ))?;
+        if let Some(last) = pts.last() {
+            chart.draw_series(std::iter::once(Circle::new(
+                (last.1, last.2),
+                5,
+                colour.filled(),
+            )))?;
+        }
+    }
+    if let Some((t, _)) = f.kick {
+        for c in f.paths.keys() {
+            if let Some(p) = f.at(*c, t) {
+                chart.draw_series(std::iter::once(Cross::new(p, 7, BLACK.stroke_width(2))))?;
+            }
+        }
+        if let Some(p) = f.paths.keys().next().and_then(|c| f.at(*c, t)) {
+            chart.draw_series(std::iter::once(Text::new(
+                format!("kick {t:.1}s"),
+                p,
+                font.clone(),
+            )))?;
+        }
+    }
+    for (c, t) in &f.sightings {
+        if let Some(p) = f.at(*c, *t) {
+            chart.draw_series(std::iter::once(TriangleMarker::new(
+                p,
+                6,
+                colour_of(*c).mix(0.8).filled(),
+            )))?;
+        }
+    }
+    for (i, dock) in f.docks.iter().enumerate() {
+        let (Some(a), Some(b)) = (
+            f.at(dock.clusters.0, dock.sim_s),
+            f.at(dock.clusters.1, dock.sim_s),
+        ) else {
+            continue;
+        };
+        let p = ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0);
+        let colour = if dock.ended {
+            RGBColor(150, 150, 150)
+        } else {
+            RGBColor(20, 20, 20)
+        };
+        chart.draw_series(std::iter::once(
+            EmptyElement::at(p)
+                + Rectangle::new([(-5, -5), (5, 5)], colour.filled())
+                // Labels of docks made near each other step down so they do not overlap.
+                + Text::new(
+                    format!(
+                        "{} at {:.1}s{}",
+                        dock.faces,
+                        dock.sim_s,
+                        if dock.ended { " (came apart)" } else { "" }
+                    ),
+                    (9, -6 + 14 * (i as i32 % 3)),
+                    font.clone().color(&colour),
+                ),
+        ))?;
+    }
+    // Legend: a line per cluster by role, then the markers.
+    let mut y = 30;
+    for (c, (role, _)) in &f.paths {
+        legend_area.draw(&PathElement::new(
+            vec![(8, y), (36, y)],
+            colour_of(*c).stroke_width(3),
+        ))?;
+        legend_area.draw(&Text::new(
+            format!("{role} (cluster {c})"),
+            (44, y - 7),
+            ("sans-serif", 14).into_font(),
+        ))?;
+        y += 22;
+    }
+    y += 10;
+    legend_area.draw(&Cross::new((22, y), 6, BLACK.stroke_width(2)))?;
+    legend_area.draw(&Text::new("kick", (44, y - 7), font.clone()))?;
+    y += 20;
+    legend_area.draw(&Rectangle::new(
+        [(17, y - 5), (27, y + 5)],
+        RGBColor(20, 20, 20).filled(),
+    ))?;
+    legend_area.draw(&Text::new("dock (faces, time)", (44, y - 7), font.clone()))?;
+    y += 20;
+    legend_area.draw(&TriangleMarker::new(
+        (22, y),
+        6,
+        RGBColor(90, 90, 90).filled(),
+    ))?;
+    legend_area.draw(&Text::new(
+        "saw its target (approaching)",
+        (44, y - 7),
+        font.clone(),
+    ))?;
+    y += 20;
+    legend_area.draw(&Circle::new((22, y), 5, RGBColor(90, 90, 90).filled()))?;
+    legend_area.draw(&Text::new("where it ended", (44, y - 7), font))?;
     Ok(())
 }
 
@@ -532,4 +884,150 @@ pub fn run(args: &PlotArgs) -> anyhow::Result<i32> {
         );
     }
     Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::sae::{ClusterTruth, DockRecord, PathSample, Role, SaeTruth};
+    use serde_json::json;
+
+    /// Three clusters kicked apart at 5 s, the left leg crawling back to the torso and
+    /// docking at 20 s.
+    fn truth() -> SaeTruth {
+        let mut path = Vec::new();
+        for i in 0..=50 {
+            let t = i as f64 * 0.5;
+            let f = ((t - 5.0) / 15.0).clamp(0.0, 1.0);
+            path.push(PathSample {
+                sim_s: t,
+                cluster: 0,
+                x: 0.0,
+                y: 0.0,
+            });
+            path.push(PathSample {
+                sim_s: t,
+                cluster: 1,
+                x: -0.9 + f * 0.64,
+                y: 0.3 - f * 0.3,
+            });
+            path.push(PathSample {
+                sim_s: t,
+                cluster: 2,
+                x: 0.8,
+                y: 0.6 - 0.01 * t,
+            });
+        }
+        let cluster = |index, role| ClusterTruth {
+            index,
+            role,
+            x: 0.0,
+            y: 0.0,
+            heading_deg: 0.0,
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+        };
+        SaeTruth {
+            clusters: vec![
+                cluster(0, Role::Torso),
+                cluster(1, Role::Left),
+                cluster(2, Role::Right),
+            ],
+            docks: vec![
+                // Before the kick: not on this panel.
+                DockRecord {
+                    sim_s: 1.0,
+                    a: (0xa1, 4),
+                    b: (0xc2, 5),
+                    clusters: (0, 2),
+                    ended_s: Some(5.0),
+                },
+                DockRecord {
+                    sim_s: 20.0,
+                    a: (0xa1, 3),
+                    b: (0xb2, 5),
+                    clusters: (0, 1),
+                    ended_s: None,
+                },
+            ],
+            kicks: vec![(5.0, 1.0)],
+            stood_s: None,
+            walked_m: 0.0,
+            path,
+        }
+    }
+
+    fn events() -> BTreeMap<u8, Vec<serde_json::Value>> {
+        let phase = |t: f64, to: &str| json!({"event": "phase", "sim_s": t, "from": "searching", "to": to, "decision": "x"});
+        BTreeMap::from([
+            (
+                1,
+                vec![phase(2.0, "approaching"), phase(8.0, "approaching")],
+            ),
+            (2, vec![phase(9.0, "searching")]),
+        ])
+    }
+
+    #[test]
+    fn the_floor_starts_at_the_last_kick_and_places_docks_between_their_clusters() {
+        let f = FloorData::from_truth(&truth(), &events()).unwrap();
+        assert_eq!(f.from_s, 5.0);
+        assert_eq!(f.kick, Some((5.0, 1.0)));
+        assert_eq!(f.paths[&1].0, "left");
+        assert_eq!(f.paths[&1].1.first().unwrap().0, 5.0);
+        // Only the approach after the kick.
+        assert_eq!(f.sightings, vec![(1, 8.0)]);
+        assert_eq!(f.docks.len(), 1);
+        assert_eq!(f.docks[0].faces, "0xa1:3-0xb2:5");
+        let (x, y) = f.at(1, 12.5).unwrap();
+        assert!((x - (-0.9 + 0.5 * 0.64)).abs() < 1e-9 && (y - 0.15).abs() < 1e-9);
+        // Equal scale: a metre as many pixels on both axes.
+        let ((x0, x1), (y0, y1)) = f.ranges(1000, 500);
+        assert!(((x1 - x0) / 1000.0 - (y1 - y0) / 500.0).abs() < 1e-12);
+        assert!(x0 < -0.9 && x1 > 0.8 && y0 < 0.0 && y1 > 0.6);
+        // No path: no panel.
+        assert!(FloorData::from_truth(&SaeTruth::default(), &BTreeMap::new()).is_none());
+    }
+
+    #[test]
+    fn an_sae_plot_draws_the_floor_with_roles_and_dock_labels() {
+        let dir = std::env::temp_dir().join(format!("ckbot-plot-floor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("plot.svg");
+        let d = PlotData {
+            end_s: 25.0,
+            bin_s: 1.0,
+            rows: vec!["submodule-0".into(), "camera-0".into()],
+            floor: FloorData::from_truth(&truth(), &events()),
+            ..Default::default()
+        };
+        draw(&d, &out).unwrap();
+        let svg = std::fs::read_to_string(&out).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(svg.starts_with("<svg"), "{}", &svg[..80.min(svg.len())]);
+        for want in [
+            "Floor (self-reassembly)",
+            "torso (cluster 0)",
+            "left (cluster 1)",
+            "right (cluster 2)",
+            "0xa1:3-0xb2:5 at 20.0s",
+            "kick 5.0s",
+            "x (m)",
+        ] {
+            assert!(svg.contains(want), "{want} not in the SVG");
+        }
+        assert!(!svg.contains("0xc2"), "a dock before the kick is not drawn");
+        // A run without SAE: no floor panel.
+        let plain = PlotData {
+            end_s: 10.0,
+            bin_s: 1.0,
+            ..Default::default()
+        };
+        let out2 =
+            std::env::temp_dir().join(format!("ckbot-plot-plain-{}.svg", std::process::id()));
+        draw(&plain, &out2).unwrap();
+        let svg = std::fs::read_to_string(&out2).unwrap();
+        std::fs::remove_file(&out2).ok();
+        assert!(!svg.contains("Floor"));
+    }
 }
