@@ -189,6 +189,12 @@ pub mod led {
         })
     }
 
+    /// A torso's pattern of our controller (a claim or a call; the clusters' own patterns,
+    /// the seed's torso pattern among them, are identities there).
+    pub fn is_ours_torso(pattern: u8) -> bool {
+        CLAIMS.contains(&pattern) || parse_call(pattern).is_some()
+    }
+
     /// A torso's pattern of either controller (the seed's two, our claim and calls).
     pub fn is_torso(pattern: u8) -> bool {
         pattern == TORSO
@@ -348,6 +354,10 @@ pub struct SaeTruth {
     pub stood_s: Option<f64>,
     /// How far the torso moved while upright with both legs docked since it last stood up.
     pub walked_m: f64,
+    /// The torso's cluster: the one with two clusters on its front faces (else the
+    /// scenario's torso).
+    #[serde(default)]
+    pub torso: Option<u8>,
     /// The floor paths, one sample per cluster every half sim second (and at every dock).
     pub path: Vec<PathSample>,
 }

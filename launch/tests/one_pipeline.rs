@@ -159,7 +159,7 @@ proptest! {
                     children.push(ChildState {
                         name,
                         segment: 0,
-                        running: true,
+                        running: !down.contains(&name),
                         stopped: false,
                     });
                 }
@@ -184,6 +184,13 @@ proptest! {
             for e in &live {
                 match e {
                     Effect::Signal { process: p @ (ProcessName::Wire(_) | ProcessName::World), signal: action::Signal::Kill } => {
+                        down.insert(*p);
+                    }
+                    // A self-reassembly cluster's controller and camera, killed, stay down too.
+                    Effect::Signal {
+                        process: p @ (ProcessName::Submodule(c) | ProcessName::Camera(c)),
+                        signal: action::Signal::Kill,
+                    } if clusters.contains(c) => {
                         down.insert(*p);
                     }
                     Effect::Restart(p) => {

@@ -32,6 +32,19 @@ fn main() {
             r.clusters.iter().map(|c| c.attempts).collect::<Vec<_>>(),
             r.shape_recognised
         );
+        if std::env::var("SAE_TRUTH").is_ok() && seed == seeds {
+            let mut sim = sim::Sim::new(&sim::SimConfig::new(s.clone(), seed));
+            sim.schedule_timeline(&s.timeline);
+            sim.run_until(bus::SimTime::from_secs_f64(until));
+            let t = sim.world.sae().unwrap().truth();
+            println!(
+                "torso {:?} stood {:?} walked {:.3}",
+                t.torso, t.stood_s, t.walked_m
+            );
+            for c in &t.clusters {
+                println!("  {c:?}");
+            }
+        }
         if verbose && seed == 1 {
             for c in &r.clusters {
                 for p in &c.phases {

@@ -189,12 +189,19 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
     let last_kick = i.truth.kicks.last().map(|k| k.0);
     let since = last_kick.unwrap_or(0.0);
     let current: Vec<_> = i.truth.current_docks().collect();
-    // Docks of a leg on the torso (a leg on the other leg is no step toward the robot).
+    // Docks of a leg on the torso (a leg on the other leg is no step toward the robot). The
+    // torso is whichever cluster the world finds with two on its front faces.
+    let torso_index = i.truth.torso.unwrap_or(0);
     let on_torso = current
         .iter()
-        .filter(|d| d.clusters.0 == 0 || d.clusters.1 == 0)
+        .filter(|d| d.clusters.0 == torso_index || d.clusters.1 == torso_index)
         .count();
-    let torso = i.truth.clusters.iter().find(|c| c.role == Role::Torso);
+    let torso = i
+        .truth
+        .clusters
+        .iter()
+        .find(|c| Some(c.index) == i.truth.torso)
+        .or_else(|| i.truth.clusters.iter().find(|c| c.role == Role::Torso));
     // When the goal first held after the last kick.
     let reassembled_at = if n >= 3 {
         reassembled_at(i.truth, since)
@@ -273,7 +280,11 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
         .docks
         .iter()
         .map(|d| {
-            let leg = if d.clusters.0 == 0 { d.clusters.1 } else { d.clusters.0 };
+            let leg = if d.clusters.0 == torso_index {
+                d.clusters.1
+            } else {
+                d.clusters.0
+            };
             DockReport {
                 sim_s: d.sim_s,
                 faces: [hex_face(d.a), hex_face(d.b)],
@@ -345,7 +356,8 @@ fn reassembled_at(truth: &SaeTruth, since: f64) -> Option<f64> {
     if truth.current_docks().count() < 2 {
         return None;
     }
-    let torso: Vec<_> = truth.path.iter().filter(|p| p.cluster == 0).collect();
+    let t = truth.torso.unwrap_or(0);
+    let torso: Vec<_> = truth.path.iter().filter(|p| p.cluster == t).collect();
     let start = torso
         .iter()
         .rev()

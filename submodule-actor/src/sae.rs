@@ -146,7 +146,8 @@ pub struct SaeCounters {
 
 /// How long a sighting counts as fresh: two pattern periods.
 pub(super) fn fresh_us(p: &SaeParams) -> u64 {
-    2 * led::BITS as u64 * p.frame_period_us + timing::GAIT_STEP_US
+    (1 + p.decode_periods.max(1) as u64) * led::BITS as u64 * p.frame_period_us
+        + timing::GAIT_STEP_US
 }
 
 /// The end module re-blinks its virtual id this often while docking (its burst lasts about

@@ -34,6 +34,11 @@ const CLAIM_AFTER_US: u64 = 15_000_000;
 const SHARE_EVERY_US: u64 = 2_000_000;
 /// A shared sighting counts this long.
 const SHARED_FRESH_US: u64 = 6_000_000;
+/// How long a free cluster remembers having seen a lower identity (it then leaves the torso
+/// to that one).
+const REMEMBER_US: u64 = 30_000_000;
+/// A target seen this recently is waited for, not searched for.
+const LOOK_US: u64 = 4_000_000;
 /// A waiting cluster closer than this to the torso backs off to clear the way.
 const CLEAR_M: f64 = 0.6;
 /// A torso that yielded to another does not claim again for this long.
@@ -97,6 +102,8 @@ impl SaeController {
                 led::call(j, port).unwrap_or(led::CLAIMS[self.me() as usize % 5])
             }
             (Some(Role::Torso), None) => led::CLAIMS[self.me() as usize % 5],
+            // A joined leg goes dark: no other torso calls a cluster that is taken.
+            (Some(_), _) if self.phase == Phase::Joined => 0,
             _ => led::of_cluster(self.me()),
         };
         self.show_led(pattern, out);
@@ -115,7 +122,7 @@ impl SaeController {
         let fresh = fresh_us(&self.config.params);
         self.seen
             .iter()
-            .filter(|(p, s)| led::is_torso(**p) && now.since(s.at) <= fresh)
+            .filter(|(p, s)| led::is_ours_torso(**p) && now.since(s.at) <= fresh)
             .map(|(p, s)| (*p, *s))
             .min_by(|a, b| {
                 let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
@@ -264,10 +271,23 @@ impl SaeController {
                 if called {
                     self.called_at = Some(now);
                 }
+                // The face the torso calls to decides which of ours this cluster docks with
+                // (the torso's port 3 takes a port-5 face: the left leg of fig 5.4).
+                for (port, role) in [(3u8, Role::Left), (5, Role::Right)] {
+                    if led::call(self.me(), port).is_some_and(|c| self.fresh(now, c).is_some())
+                        && self.phase != Phase::Docking
+                    {
+                        self.role = Some(role);
+                    }
+                }
                 let lapsed = self.called_at.is_none_or(|t| now.since(t) >= CALL_GRACE_US);
                 if lapsed && self.phase != Phase::Docking {
                     self.role = None;
                     self.set_phase(now, Phase::Searching, "no longer called: wait");
+                    return Some(gait::HOLD);
+                }
+                // The call out of sight a moment: hold still and look, do not reverse away.
+                if self.target(now).is_none() && self.phase == Phase::Approaching {
                     return Some(gait::HOLD);
                 }
                 None
@@ -305,6 +325,13 @@ impl SaeController {
             .identities()
             .filter(|i| self.fresh(now, *i).is_some())
             .collect();
+        let cooling = self.claim_cooldown.is_some_and(|t| now < t);
+        // Who sees whom: the lowest identity seen lately takes the torso (a free cluster with
+        // a lower identity will claim it; this one waits to be called).
+        let lower_seen_lately = self.seen.iter().any(|(p, s)| {
+            now.since(s.at) <= REMEMBER_US
+                && led::cluster_of(*p).is_some_and(|j| j < self.me() && !led::is_ours_torso(*p))
+        });
         let alone_long = free.len() == 1
             && self
                 .alone_since
@@ -312,17 +339,21 @@ impl SaeController {
                 .to_owned()
                 .plus_us(CLAIM_AFTER_US)
                 <= now;
-        if free.is_empty() {
+        if free.is_empty() && self.alone_since.is_some_and(|t| now.since(t) > REMEMBER_US) {
             self.alone_since = None;
         }
-        let cooling = self.claim_cooldown.is_some_and(|t| now < t);
-        // Who sees whom: the lowest identity in sight takes the torso (a free cluster with a
-        // lower identity will claim it; this one waits to be called).
-        let lower_in_sight = free
+        let lower_in_sight = lower_seen_lately && !alone_long;
+        // A torso seen lately (out of sight for now): wait for it, do not make a second one.
+        let torso_seen_lately = self
+            .seen
             .iter()
-            .filter_map(|p| led::cluster_of(*p))
-            .any(|j| j < self.me());
-        if (free.len() >= 2 || alone_long) && !cooling && !lower_in_sight {
+            .any(|(p, s)| led::is_ours_torso(*p) && now.since(s.at) <= REMEMBER_US);
+        if (!free.is_empty() && !lower_in_sight
+            || free.len() >= 2 && !lower_seen_lately
+            || alone_long)
+            && !cooling
+            && !torso_seen_lately
+        {
             self.role = Some(Role::Torso);
             self.calling = None;
             self.set_phase(
@@ -410,6 +441,14 @@ impl SaeController {
                         gait::TURN_RIGHT_10
                     });
                 }
+                return Some(gait::HOLD);
+            }
+            // Seen a moment ago: hold still and look (a turn would lose it for good).
+            let called_seen_at = self
+                .calling
+                .and_then(|(j, _)| self.seen.get(&led::of_cluster(j)))
+                .map(|s| s.at);
+            if called_seen_at.is_some_and(|t| now.since(t) <= LOOK_US) {
                 return Some(gait::HOLD);
             }
             if self.phase != Phase::Docking {

@@ -643,6 +643,7 @@ impl Clusters {
             kicks: self.kicks.clone(),
             stood_s: self.stood_s,
             walked_m: self.walked_m,
+            torso: self.torso_index(),
             path: self
                 .path
                 .iter()
@@ -660,25 +661,44 @@ impl Clusters {
 
     // ---- internals ----
 
+    /// The torso is a body, not a name: the cluster with two other clusters docked to both of
+    /// its front faces (whatever role its software claims); before any such assembly, the
+    /// scenario's torso.
     fn torso(&self) -> Option<usize> {
-        self.bodies.iter().position(|b| b.role == Role::Torso)
+        (0..self.bodies.len())
+            .find(|c| self.front_partners(*c).len() >= 2)
+            .or_else(|| self.bodies.iter().position(|b| b.role == Role::Torso))
     }
 
-    /// Both legs (the Left and Right clusters) are docked directly to the torso.
-    fn legs_docked(&self) -> bool {
-        let Some(t) = self.torso() else { return false };
-        [Role::Left, Role::Right].into_iter().all(|role| {
-            self.joints.iter().any(|j| {
-                let other = if j.a.0 == t {
-                    j.b.0
-                } else if j.b.0 == t {
-                    j.a.0
+    /// The clusters docked to cluster `c`'s two front faces (distinct).
+    fn front_partners(&self, c: usize) -> Vec<usize> {
+        let mut partners: Vec<usize> = self
+            .joints
+            .iter()
+            .filter_map(|j| {
+                if j.a.0 == c && j.a.1.front {
+                    Some(j.b.0)
+                } else if j.b.0 == c && j.b.1.front {
+                    Some(j.a.0)
                 } else {
-                    return false;
-                };
-                self.bodies[other].role == role
+                    None
+                }
             })
-        })
+            .collect();
+        partners.sort_unstable();
+        partners.dedup();
+        partners
+    }
+
+    /// Two legs are docked to the torso's front faces.
+    fn legs_docked(&self) -> bool {
+        self.torso()
+            .is_some_and(|t| self.front_partners(t).len() >= 2)
+    }
+
+    /// The torso's cluster index now (the judge's reference).
+    pub fn torso_index(&self) -> Option<u8> {
+        self.torso().map(|t| self.bodies[t].index)
     }
 
     fn is_standing(&self) -> bool {
