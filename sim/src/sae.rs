@@ -300,6 +300,8 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
         .collect();
     let walked_m = i.truth.walked_m;
     let (outcome, cause) = match reassembled_at {
+        // A robot standing with a dead cluster on it is no success: the cluster is gone.
+        Some(_) if !i.dead.is_empty() => (Outcome::Failed, Some(Cause::ClusterDead)),
         Some(_) => (Outcome::Reassembled, None),
         None => {
             let had_docking = i.events.values().any(|ev| {
@@ -340,8 +342,10 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
         kicks: i.truth.kicks.iter().map(|k| k.0).collect(),
         outcome,
         cause,
-        kick_to_walking_s: reassembled_at.map(|t| t - since),
-        reassembled_at_s: reassembled_at,
+        kick_to_walking_s: reassembled_at
+            .filter(|_| outcome == Outcome::Reassembled)
+            .map(|t| t - since),
+        reassembled_at_s: reassembled_at.filter(|_| outcome == Outcome::Reassembled),
         docks,
         clusters,
         shape_recognised: n >= 3 && is_sae_shape(i.setup, i.links),
@@ -486,6 +490,7 @@ mod tests {
             kicks: vec![(10.0, 1.0)],
             stood_s: Some(90.0),
             walked_m: 0.2,
+            torso: None,
             path: (0..40)
                 .map(|k| PathSample {
                     sim_s: 80.0 + k as f64 * 0.5,

@@ -1126,6 +1126,7 @@ mod tests {
             kicks: vec![(5.0, 1.0)],
             stood_s: None,
             walked_m: 0.0,
+            torso: None,
             path: vec![],
         }
     }
