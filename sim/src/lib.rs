@@ -13,6 +13,7 @@ pub mod chaos;
 pub mod discovery;
 pub mod experiments;
 pub mod sae;
+pub mod sae_experiment;
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, BinaryHeap};

@@ -404,6 +404,15 @@ pub fn judge_sim(sim: &crate::Sim) -> Option<SaeReport> {
 /// Runs an SAE scenario's timeline on virtual time until `until` sim seconds or until the
 /// judge says reassembled (checked once a sim second), and judges it.
 pub fn run_trial(scenario: &scenarios::Scenario, seed: u64, until: f64) -> Option<SaeReport> {
+    run_trial_with_truth(scenario, seed, until).map(|(r, _)| r)
+}
+
+/// [`run_trial`], also returning the world's truth at the end (the floor paths for a plot).
+pub fn run_trial_with_truth(
+    scenario: &scenarios::Scenario,
+    seed: u64,
+    until: f64,
+) -> Option<(SaeReport, SaeTruth)> {
     let mut sim = crate::Sim::new(&crate::SimConfig::new(scenario.clone(), seed));
     sim.schedule_timeline(&scenario.timeline);
     let mut next_check = 1.0;
@@ -415,7 +424,8 @@ pub fn run_trial(scenario: &scenarios::Scenario, seed: u64, until: f64) -> Optio
         next_check = t + 1.0;
         judge_sim(s).is_none_or(|r| r.outcome != Outcome::Reassembled)
     });
-    judge_sim(&sim)
+    let report = judge_sim(&sim)?;
+    Some((report, sim.world.sae()?.truth()))
 }
 
 #[cfg(test)]
