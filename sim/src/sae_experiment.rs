@@ -59,8 +59,13 @@ pub fn describe(name: &str) -> Option<&'static str> {
 
 /// The constants the seed leaves open that both seed profiles share, tuned once (see the
 /// README's "Self-reassembly measured": fitted to the seed's figures, not predicted by them).
+/// Tuned: `crawl_cycle_m` 0.04 -> 0.03 and `reverse_cycles` 3 -> 7 (the back-off after a
+/// failed attempt or a lost target), which brought `seed-late` from about 65 % in a median of
+/// about 4 minutes to about 70-78 % in 5-6; every other shared field is [`SaeParams::default`].
 fn tuned() -> SaeParams {
     SaeParams {
+        crawl_cycle_m: 0.03,
+        reverse_cycles: 7,
         controller: ControllerKind::Seed,
         ..SaeParams::default()
     }
@@ -114,8 +119,9 @@ fn seed_early() -> SaeParams {
         // Ambient IR through an unfiltered lens: a false blob in this share of frames.
         false_blob_rate: 0.30,
         notch_and_groove: false,
-        // Unpainted faces: IR reaches a near undocked face this often per byte.
-        ir_scatter: 0.05,
+        // Unpainted faces: IR reaches a near undocked face this often per byte. Tuned (0.10:
+        // ~33 %, 0.15: ~23 %, 0.20: ~12 % over 120 trials) to land on the seed's 7 of 40.
+        ir_scatter: 0.18,
         ..tuned()
     }
 }
