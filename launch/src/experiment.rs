@@ -28,6 +28,9 @@ pub enum Kind {
     /// Configuration discovery (Algorithm 1): time and CAN frames against module count, for
     /// every library configuration and generated chains and trees, sequential and parallel.
     Discovery,
+    /// Self-reassembly after explosion (chapter 5): kick-to-walking cycles of `sae3` per
+    /// profile, success with its Wilson interval, cycle times, attempts per dock, causes.
+    Sae,
 }
 
 #[derive(Args, Debug)]
@@ -58,6 +61,19 @@ pub struct ExperimentArgs {
     /// Write an SVG plot here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// SAE: one profile (seed-early, seed-late, ours); default all, one row each.
+    #[arg(long)]
+    pub profile: Option<String>,
+    /// SAE: clusters of the robot (only 3: five clusters are not built yet).
+    #[arg(long, default_value_t = 3)]
+    pub clusters: usize,
+    /// SAE: from seed-early, switch on one of the seed's fixes at a time.
+    #[arg(long)]
+    pub ablate: bool,
+    /// SAE: the chaos rows (a cluster killed, a controller restarted, a dead LED, a blind
+    /// camera, a second kick) on each profile.
+    #[arg(long)]
+    pub chaos: bool,
 }
 
 fn progress(quiet: bool) -> impl FnMut(usize, usize) {
@@ -105,6 +121,8 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
         return Ok(crate::EXIT_BAD_INPUT as i32);
     }
     let value = match args.kind {
+        // Its own module: profiles, parallel trials, its own table and plot.
+        Kind::Sae => return crate::experiment_sae::run(args),
         Kind::Binomial => {
             let ns: Vec<usize> = args.n.map(|n| vec![n]).unwrap_or_else(|| vec![3, 7, 16]);
             let trials = args.trials.unwrap_or(10_000);
@@ -335,7 +353,7 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
     Ok(0)
 }
 
-fn svg_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
+pub(crate) fn svg_err<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow::anyhow!("plot: {e}")
 }
 

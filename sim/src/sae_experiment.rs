@@ -414,9 +414,9 @@ pub fn summarise(spec: &RowSpec, trials: &[TrialSummary]) -> SaeRow {
             *causes.entry(kebab(&c)).or_insert(0) += 1;
         }
     }
-    let (attempts, docks) = trials
-        .iter()
-        .fold((0u64, 0u64), |(a, d), t| (a + t.attempts as u64, d + t.docks as u64));
+    let (attempts, docks) = trials.iter().fold((0u64, 0u64), |(a, d), t| {
+        (a + t.attempts as u64, d + t.docks as u64)
+    });
     SaeRow {
         name: spec.name.clone(),
         group: spec.group.clone(),
@@ -558,17 +558,29 @@ mod tests {
 
     #[test]
     fn wilson_matches_known_intervals() {
-        // 7 of 40 (the seed's first trials): 0.0874 .. 0.3206.
+        // 7 of 40 (the seed's first trials): 0.0874 .. 0.3195.
         let (lo, hi) = wilson(7, 40);
-        assert!((lo - 0.0874).abs() < 5e-4 && (hi - 0.3206).abs() < 5e-4, "{lo} {hi}");
-        // 28 of 40: 0.5457 .. 0.8253.
+        assert!(
+            (lo - 0.0874).abs() < 5e-4 && (hi - 0.3195).abs() < 5e-4,
+            "{lo} {hi}"
+        );
+        // 28 of 40: 0.5457 .. 0.8193.
         let (lo, hi) = wilson(28, 40);
-        assert!((lo - 0.5457).abs() < 5e-4 && (hi - 0.8253).abs() < 5e-4, "{lo} {hi}");
+        assert!(
+            (lo - 0.5457).abs() < 5e-4 && (hi - 0.8193).abs() < 5e-4,
+            "{lo} {hi}"
+        );
+        // 50 of 100: 0.4038 .. 0.5962.
+        let (lo, hi) = wilson(50, 100);
+        assert!(
+            (lo - 0.4038).abs() < 5e-4 && (hi - 0.5962).abs() < 5e-4,
+            "{lo} {hi}"
+        );
         // The edges stay in 0..=1: 0 of 10 is 0 .. 0.2775, 10 of 10 is 0.7225 .. 1.
         let (lo, hi) = wilson(0, 10);
         assert!(lo == 0.0 && (hi - 0.2775).abs() < 5e-4, "{lo} {hi}");
         let (lo, hi) = wilson(10, 10);
-        assert!((lo - 0.7225).abs() < 5e-4 && hi == 1.0, "{lo} {hi}");
+        assert!((lo - 0.7225).abs() < 5e-4 && (hi - 1.0).abs() < 1e-12, "{lo} {hi}");
         assert_eq!(wilson(0, 0), (0.0, 1.0));
     }
 
@@ -580,8 +592,14 @@ mod tests {
             assert!(describe(p).is_some());
         }
         assert_eq!(profile("nosuch"), None);
-        assert_eq!(profile("seed-early").unwrap().controller, ControllerKind::Seed);
-        assert_eq!(profile("seed-late").unwrap().controller, ControllerKind::Seed);
+        assert_eq!(
+            profile("seed-early").unwrap().controller,
+            ControllerKind::Seed
+        );
+        assert_eq!(
+            profile("seed-late").unwrap().controller,
+            ControllerKind::Seed
+        );
         assert_eq!(profile("ours").unwrap().controller, ControllerKind::Ours);
         let rows = ablation_rows(1);
         assert_eq!(rows.len(), FIXES.len() + 2);
@@ -595,6 +613,44 @@ mod tests {
                 scenario_of(&r).unwrap();
             }
         }
+    }
+
+    /// The fitted bands on a fixed seed (120 trials each; about a minute in debug, so ignored
+    /// by default: `cargo test -p sim --lib -- --ignored seed_profiles`).
+    #[test]
+    #[ignore]
+    fn seed_profiles_land_in_their_bands() {
+        let specs = [
+            profile_row("seed-early", 120).unwrap(),
+            profile_row("seed-late", 120).unwrap(),
+        ];
+        let rows = run_rows(&specs, 1, default_threads(), |_, _| {}).unwrap();
+        let (lo, hi) = wilson(SEED_EARLY_SUCCESSES.0, SEED_EARLY_SUCCESSES.1);
+        assert!(
+            (lo..=hi).contains(&rows[0].success_rate),
+            "seed-early {}",
+            rows[0].success_rate
+        );
+        assert!(
+            (0.55..=0.85).contains(&rows[1].success_rate),
+            "seed-late {}",
+            rows[1].success_rate
+        );
+        let p50 = rows[1].p50_s.unwrap();
+        assert!((300.0..=480.0).contains(&p50), "seed-late median {p50}");
+    }
+
+    /// A short deterministic check of the same ordering: the fixes help.
+    #[test]
+    fn the_fixes_help_on_a_few_fixed_trials() {
+        let specs = [
+            profile_row("seed-early", 6).unwrap(),
+            profile_row("seed-late", 6).unwrap(),
+        ];
+        let rows = run_rows(&specs, 1, default_threads(), |_, _| {}).unwrap();
+        assert!(rows[1].successes >= rows[0].successes, "{rows:?}");
+        assert!(rows[1].successes >= 3, "{rows:?}");
+        assert_eq!(rows.iter().map(|r| r.violations).sum::<usize>(), 0);
     }
 
     #[test]
