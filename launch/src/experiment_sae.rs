@@ -496,8 +496,7 @@ fn paths_panel(
             truth
                 .path
                 .iter()
-                .filter(|p| p.cluster == 0 && p.sim_s <= d.sim_s + 1e-9)
-                .next_back()
+                .rfind(|p| p.cluster == 0 && p.sim_s <= d.sim_s + 1e-9)
                 .map(|p| (p.x, p.y))
         })
         .collect();
