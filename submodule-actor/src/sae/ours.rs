@@ -486,7 +486,7 @@ mod tests {
         // The leg on port 3 faces back along the torso's port-3 normal rotated by its own face
         // normal: what it sees straight ahead lies on the torso's far right-back side.
         let b = leg_to_torso_bearing(&p, 3, 0.0);
-        assert!(b < -90.0 || b > 90.0, "{b}");
+        assert!(!(-90.0..=90.0).contains(&b), "{b}");
         // Symmetric for the other side.
         let c = leg_to_torso_bearing(&p, 5, 0.0);
         assert!((b + c).abs() < 1e-9, "{b} {c}");
