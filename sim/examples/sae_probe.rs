@@ -9,11 +9,15 @@ fn main() {
     let until: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(900.0);
     let verbose = args.iter().any(|a| a == "-v");
     let mut s = Scenario::resolve(&name).unwrap();
+    if args.iter().any(|a| a == "late")
+        && let Some(sae) = &mut s.sae
+    {
+        sae.params = sim::sae_experiment::profile("seed-late").unwrap();
+    }
     if args.iter().any(|a| a == "ours")
         && let Some(sae) = &mut s.sae
     {
-        sae.params.controller = bus::sae::ControllerKind::Ours;
-        sae.params.decode_periods = 2;
+        sae.params = sim::sae_experiment::profile("ours").unwrap();
     }
     let mut ok = 0;
     let mut times = Vec::new();

@@ -131,8 +131,11 @@ pub fn profile(name: &str) -> Option<SaeParams> {
     match name {
         "seed-early" => Some(seed_early()),
         "seed-late" => Some(seed_late()),
+        // The same hardware and noise; our software: the controller, and the camera's decoder
+        // that wants two agreeing pattern periods (ours' LED calls are one bit apart).
         "ours" => Some(SaeParams {
             controller: ControllerKind::Ours,
+            decode_periods: 2,
             ..seed_late()
         }),
         _ => None,
