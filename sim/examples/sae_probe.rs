@@ -38,9 +38,23 @@ fn main() {
         );
         if std::env::var("SAE_TRUTH").is_ok() && seed == seeds {
             let mut sim = sim::Sim::new(&sim::SimConfig::new(s.clone(), seed));
+            sim.record_can = true;
             sim.schedule_timeline(&s.timeline);
             sim.run_until(bus::SimTime::from_secs_f64(until));
             let t = sim.world.sae().unwrap().truth();
+            let (from, to): (f64, f64) = std::env::var("SAE_WINDOW")
+                .ok()
+                .and_then(|w| {
+                    w.split_once(':')
+                        .map(|(a, b)| (a.parse().unwrap(), b.parse().unwrap()))
+                })
+                .unwrap_or((0.0, 0.0));
+            for (at, seg, _, f) in &sim.can_log {
+                let ts = at.as_secs_f64();
+                if ts >= from && ts <= to && (f.id() & 0x700) == 0x300 {
+                    println!("  {ts:8.3} can{seg} {}", bus::candump::format_frame(f));
+                }
+            }
             println!(
                 "torso {:?} stood {:?} walked {:.3}",
                 t.torso, t.stood_s, t.walked_m
@@ -49,7 +63,7 @@ fn main() {
                 println!("  {c:?}");
             }
         }
-        if verbose && seed == 1 {
+        if verbose && seed == seeds {
             for c in &r.clusters {
                 for p in &c.phases {
                     println!(
