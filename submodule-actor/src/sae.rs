@@ -213,6 +213,10 @@ pub struct SaeController {
     last_share: Option<SimTime>,
     called_at: Option<SimTime>,
     claim_cooldown: Option<SimTime>,
+    /// When Algorithm 1 last finished.
+    discovered_at: SimTime,
+    /// Ours: since when it has had neither a target in sight nor a dock.
+    fruitless_since: Option<SimTime>,
     led_shown: Option<u8>,
     pub counters: SaeCounters,
     /// Every event so far (the stats and the summary's phase timeline).
@@ -273,6 +277,8 @@ impl SaeController {
             last_share: None,
             called_at: None,
             claim_cooldown: None,
+            discovered_at: SimTime::ZERO,
+            fruitless_since: None,
             led_shown: None,
             counters: SaeCounters::default(),
             events: Vec::new(),
@@ -376,6 +382,7 @@ impl SaeController {
         }
         self.front = front;
         self.back = back;
+        self.discovered_at = now;
         let rediscovery = self.phase != Phase::Discovering;
         if let Some(f) = front {
             self.send(
@@ -541,8 +548,16 @@ impl SaeController {
                 }
             }
             (Role::Torso, _) => {}
+            // Ours: a joined leg answers only through the face it joined by (a cluster docked
+            // to its other face is not the torso), and an answer is no relay from the torso.
+            (_, relay_code::END_MODULE_VID)
+                if self.ours()
+                    && self.phase == Phase::Joined
+                    && !self.docked_ports.contains(&port) => {}
             (_, relay_code::END_MODULE_VID) => {
-                self.relay_heard = Some(now);
+                if !self.ours() || self.phase != Phase::Joined {
+                    self.relay_heard = Some(now);
+                }
                 // Table 5.1: "Connected to an End Module through Port p": confirm (table 5.2).
                 self.send(
                     Message::RelayCommand {
@@ -572,6 +587,13 @@ impl SaeController {
                     );
                 }
             }
+            // Ours: only what arrives through the joined face is the torso's (scatter reaches
+            // any port).
+            (_, code)
+                if code >= relay_code::FIRST_GAIT
+                    && self.phase == Phase::Joined
+                    && self.ours()
+                    && !self.docked_ports.contains(&port) => {}
             (_, code) if code >= relay_code::FIRST_GAIT && self.phase == Phase::Joined => {
                 // Table 5.3: the torso selected a gait; play it until the next.
                 self.selected = Some(code);
@@ -805,7 +827,7 @@ impl SaeController {
                 if now.since(heard) >= JOIN_SILENCE_US {
                     self.docked_ports.clear();
                     self.selected = None;
-                    self.backoff = p.reverse_cycles * gait::ROWS as u32;
+                    self.backoff = p.reverse_cycles.max(2) * gait::ROWS as u32;
                     self.set_phase(
                         now,
                         Phase::BackingOff,

@@ -30,6 +30,11 @@ use crate::controller::Output;
 /// A free cluster that has seen one other cluster, and no torso, for this long claims the
 /// torso itself (two clusters of three may never see the third).
 const CLAIM_AFTER_US: u64 = 15_000_000;
+/// A controller that finds itself joined by hearing relayed gait codes (a restart) does so only
+/// this soon after its discovery; later a stray code is IR scatter, not a dock.
+const RECOVER_US: u64 = 30_000_000;
+/// A cluster with no target and no dock for this long reverses once (a stray dock holds it?).
+const SHAKE_AFTER_US: u64 = 40_000_000;
 /// A joined leg shares what it sees this often.
 const SHARE_EVERY_US: u64 = 2_000_000;
 /// A shared sighting counts this long.
@@ -139,7 +144,6 @@ impl SaeController {
         port: u8,
         out: &mut Vec<Output>,
     ) -> bool {
-        let _ = (end_module, out);
         if self.phase == Phase::Verifying {
             if byte == relay_code::END_MODULE_VID && !self.docked_ports.contains(&port) {
                 self.docked_ports.push(port);
@@ -148,6 +152,11 @@ impl SaeController {
         }
         if let Some(b) = hint::bearing(byte) {
             if self.is_torso() {
+                // Only a joined leg shares through a face: one the torso has not confirmed yet
+                // confirms it (its 0x04 answer may have been lost to the IR).
+                if !self.docked_ports.contains(&port) {
+                    self.on_report(now, end_module, relay_code::END_MODULE_VID, port, out);
+                }
                 let bearing = leg_to_torso_bearing(&self.config.params, port, b);
                 self.shared = Some((bearing, now));
             }
@@ -157,6 +166,7 @@ impl SaeController {
         if byte >= relay_code::FIRST_GAIT
             && !self.is_torso()
             && !matches!(self.phase, Phase::Joined | Phase::Discovering)
+            && now.since(self.discovered_at) <= RECOVER_US
         {
             self.role = Some(if port == 5 { Role::Left } else { Role::Right });
             self.was_upright = attitude::upright(self.pitch_deg);
@@ -175,9 +185,11 @@ impl SaeController {
 
     /// A joined leg tells the torso where it sees a free cluster.
     pub(super) fn share_sighting(&mut self, now: SimTime, out: &mut Vec<Output>) {
+        // Not while the confirmation burst is on the IR: a new relay command would cut it.
         if self
             .last_share
             .is_some_and(|t| now.since(t) < SHARE_EVERY_US)
+            || now.since(self.phase_since) < SHARE_EVERY_US + 1_000_000
         {
             return;
         }
@@ -252,12 +264,36 @@ impl SaeController {
             self.ours_led(out);
             return Some(gait::HOLD);
         }
+        // Backing off plays its reverse steps out (pulling a wrong dock apart takes a whole
+        // cycle against a still partner).
         if !matches!(
             self.phase,
             Phase::Searching | Phase::Approaching | Phase::Docking | Phase::BackingOff
         ) || attitude::needs_self_right(self.roll_deg)
+            || (self.phase == Phase::BackingOff && self.backoff > 0)
         {
             return None;
+        }
+        // Looking in vain for long with no confirmed dock: a stray magnet (a face met while
+        // turning or reversing, never confirmed) may hold this cluster; reversing against it
+        // pulls it off.
+        if self.target(now).is_none() && self.docked_ports.is_empty() {
+            let since = *self.fruitless_since.get_or_insert(now);
+            if now.since(since) >= SHAKE_AFTER_US {
+                self.fruitless_since = None;
+                self.backoff = 2 * gait::ROWS as u32;
+                self.set_phase(
+                    now,
+                    Phase::BackingOff,
+                    format!(
+                        "nothing to dock with for {:.0} s: reverse to shake off a stray dock",
+                        SHAKE_AFTER_US as f64 / 1e6
+                    ),
+                );
+                return Some(gait::REVERSE);
+            }
+        } else {
+            self.fruitless_since = None;
         }
         match self.role {
             None => Some(self.free(now)),
