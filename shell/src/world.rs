@@ -67,6 +67,41 @@ struct WorldShell {
     camera_out: BTreeMap<u8, Sender>,
     /// Blobs left out of frame samples (more than [`bus::MAX_FRAME_BLOBS`] in one frame).
     blobs_truncated: u64,
+    /// The robot's pose as last logged, and when: the `pose` log lines are the run's record
+    /// of the path (the stats file holds only the pose now), for `ckbot view` and the MCAP
+    /// export of a finished run.
+    pose_logged: Option<(SimTime, PoseStats)>,
+    /// The sim time of the last step (the final pose line is stamped with it).
+    last_step: SimTime,
+}
+
+/// A moving robot's pose is logged at most this often (sim time): 4 lines a second of walking.
+const POSE_LOG_PERIOD_US: u64 = 250_000;
+
+impl WorldShell {
+    /// Logs the pose if it changed and the last line is old enough (or `force`, at the end).
+    fn log_pose(&mut self, now: SimTime, force: bool) {
+        let Some(f) = self.world.floor() else { return };
+        let pose = PoseStats {
+            x: f.pose.x,
+            y: f.pose.y,
+            heading_deg: f.pose.heading_deg,
+        };
+        let due = match &self.pose_logged {
+            None => true,
+            Some((at, last)) => *last != pose && (force || now.since(*at) >= POSE_LOG_PERIOD_US),
+        };
+        if due {
+            tracing::info!(
+                sim_s = now.as_secs_f64(),
+                x = pose.x,
+                y = pose.y,
+                heading_deg = pose.heading_deg,
+                "pose"
+            );
+            self.pose_logged = Some((now, pose));
+        }
+    }
 }
 
 impl Shell for WorldShell {
@@ -205,11 +240,14 @@ impl Shell for WorldShell {
                 tx.notify()?;
             }
         }
+        self.last_step = now;
+        self.log_pose(now, false);
         // What a control changed (boards, a new shape) is in the stats at once for the views.
         Ok(self.control_received != controls_before)
     }
 
     fn finish(&mut self) -> anyhow::Result<()> {
+        self.log_pose(self.last_step, true);
         if self.blobs_truncated > 0 {
             tracing::info!(
                 blobs_truncated = self.blobs_truncated,
@@ -390,6 +428,8 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         control_received: 0,
         camera_out,
         blobs_truncated: 0,
+        pose_logged: None,
+        last_step: SimTime::ZERO,
     };
     event_loop::run(&mut spec.ctx, inputs, shell)
 }
