@@ -115,7 +115,13 @@ fn nemesis(root: &Path, seed: u64, speed: f64) -> SeedResult {
     let dir = root.join(format!("nemesis-{seed}"));
     let started = Instant::now();
     let out = Command::new(CKBOT)
-        .args(["launch", "quadruped16", "--json", "--run-dir"])
+        .args([
+            "launch",
+            "quadruped16",
+            "--no-timeline",
+            "--json",
+            "--run-dir",
+        ])
         .arg(&dir)
         .args(["--speed", &speed.to_string(), "--seed", &seed.to_string()])
         .args(["--duration", &plan.end_s.to_string()])
@@ -190,7 +196,13 @@ fn leftovers(root: &Path) -> Leftovers {
     let mut l = Leftovers::default();
     let dir = root.join("sigkill");
     let mut child = Command::new(CKBOT)
-        .args(["launch", "quadruped16", "--json", "--run-dir"])
+        .args([
+            "launch",
+            "quadruped16",
+            "--no-timeline",
+            "--json",
+            "--run-dir",
+        ])
         .arg(&dir)
         .args([
             "--speed",

@@ -289,6 +289,8 @@ impl Run {
             .arg("--duration")
             .arg(format!("{sim_s:.3}"))
             .arg("--json")
+            // The benches bring their own broadcasts (`at`), the scenario's are left out.
+            .arg("--no-timeline")
             .arg("--run-dir")
             .arg(&dir);
         for a in at {

@@ -97,7 +97,8 @@ pub fn run(args: &ChaosPlanArgs) -> anyhow::Result<i32> {
         );
         println!("{}", plan.toml());
     } else {
-        println!("--duration\n{}", plan.end_s);
+        // The plan brings its own broadcasts: the scenario's timeline would add others.
+        println!("--duration\n{}\n--no-timeline", plan.end_s);
         for a in &plan.timeline {
             println!("--at\n{}", a.text);
         }

@@ -42,6 +42,10 @@ pub struct LaunchArgs {
     /// 7:restart:cluster:1.
     #[arg(long = "at", value_name = "T:ACTION[:ARG...]")]
     pub at: Vec<String>,
+    /// Leave out the scenario's own timeline (quadruped16's walk, turn and stop broadcasts,
+    /// sae3's kick); the --at entries still play.
+    #[arg(long)]
+    pub no_timeline: bool,
     /// CAN bit timing of the wires: ideal (instant) or real (250 kbit/s).
     #[arg(long, value_enum)]
     pub can_timing: Option<crate::args::TimingArg>,
@@ -320,6 +324,9 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         Ok(s) => s,
         Err(e) => return bad_input(e),
     };
+    if args.no_timeline {
+        scenario.timeline.clear();
+    }
     for at in &args.at {
         match scenarios::parse_at(at) {
             Ok(a) => scenario.timeline.push(a),
@@ -488,7 +495,11 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     }
     install_stop_handlers();
     let mut sup = Supervisor::new(&scenario, &run_dir, &prefix, speed, timing, args.seed)?;
-    let result = sup.run(duration, quiet);
+    let narration = crate::supervisor::Narration {
+        story_on_stderr: args.json,
+        status_line: !quiet,
+    };
+    let result = sup.run(duration, narration);
     let stopped_by = match &result {
         Ok(s) => s.clone(),
         Err(e) => format!("error: {e:#}"),

@@ -36,6 +36,75 @@ pub struct ModuleSummary {
     pub steps: u64,
     #[serde(default)]
     pub last_step_sim_s: Option<f64>,
+    /// Plugged into the robot at the end (a robot's unplugged spare runs but takes no part; its
+    /// virtual id is from its last plugged life).
+    #[serde(default = "plugged_by_default")]
+    pub plugged_at_end: bool,
+}
+
+/// A module of an older summary, which did not say, was plugged in.
+fn plugged_by_default() -> bool {
+    true
+}
+
+/// The robot's way over the floor, from the world's pose log (`logs/world.jsonl`, its `pose`
+/// events): what the end summary tells as "walked" and "turned".
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RobotPath {
+    /// Length of the path, metres (the sum of the logged poses' chords).
+    pub walked_m: f64,
+    /// Sum of the heading changes, degrees (positive: to the left).
+    pub turned_deg: f64,
+    /// Where it ended, metres, and its heading, degrees.
+    pub x: f64,
+    pub y: f64,
+    pub heading_deg: f64,
+    /// Pose lines read.
+    pub poses: usize,
+}
+
+/// Heading change from `from` to `to` degrees, in (-180, 180].
+fn heading_step(from: f64, to: f64) -> f64 {
+    (to - from + 540.0).rem_euclid(360.0) - 180.0
+}
+
+/// One line of a world log as a pose: (sim s, where the robot was), `None` for any other line
+/// (another event, a torn line).
+pub fn pose_line(line: &str) -> Option<(f64, bus::stats::PoseStats)> {
+    let v = serde_json::from_str::<serde_json::Value>(line).ok()?;
+    if v["message"] != "pose" {
+        return None;
+    }
+    let f = &v["fields"];
+    Some((
+        f["sim_s"].as_f64()?,
+        bus::stats::PoseStats {
+            x: f["x"].as_f64()?,
+            y: f["y"].as_f64()?,
+            heading_deg: f["heading_deg"].as_f64()?,
+        },
+    ))
+}
+
+/// The robot's path from the text of a world log, `None` when it logged no pose (no robot on
+/// a floor). A line that is not a pose event is skipped, a torn last line with it.
+pub fn robot_path(world_log: &str) -> Option<RobotPath> {
+    let mut path: Option<RobotPath> = None;
+    for (_, pose) in world_log.lines().filter_map(pose_line) {
+        let p = path.get_or_insert(RobotPath {
+            x: pose.x,
+            y: pose.y,
+            heading_deg: pose.heading_deg,
+            ..RobotPath::default()
+        });
+        p.walked_m += ((pose.x - p.x).powi(2) + (pose.y - p.y).powi(2)).sqrt();
+        p.turned_deg += heading_step(p.heading_deg, pose.heading_deg);
+        p.x = pose.x;
+        p.y = pose.y;
+        p.heading_deg = pose.heading_deg;
+        p.poses += 1;
+    }
+    path
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -144,6 +213,8 @@ pub struct Summary {
     /// whether the final shape is the SAE configuration (judged from the world's truth).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sae: Option<sim::sae::SaeReport>,
+    /// The robot's way over the floor (a robot on a floor that logged its pose).
+    pub robot: Option<RobotPath>,
 }
 
 impl Summary {
@@ -354,6 +425,29 @@ pub fn describe_views(views: &[MembershipView]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_robot_path_sums_the_logged_poses_and_skips_other_and_torn_lines() {
+        let pose = |x: f64, h: f64| {
+            format!(
+                r#"{{"fields":{{"heading_deg":{h},"sim_s":1.0,"x":{x},"y":0.0}},"message":"pose"}}"#
+            )
+        };
+        let log = [
+            r#"{"fields":{},"message":"started"}"#.to_string(),
+            pose(0.0, 350.0),
+            pose(0.5, 350.0),
+            pose(1.0, 10.0),
+            "{\"fields\":{\"x\":".to_string(),
+        ]
+        .join("\n");
+        let p = robot_path(&log).expect("poses logged");
+        assert_eq!(p.poses, 3);
+        assert!((p.walked_m - 1.0).abs() < 1e-9, "{p:?}");
+        assert!((p.turned_deg - 20.0).abs() < 1e-9, "across north: {p:?}");
+        assert_eq!((p.x, p.heading_deg), (1.0, 10.0));
+        assert_eq!(robot_path(r#"{"message":"started"}"#), None);
+    }
 
     fn some(ids: &[u8]) -> Option<Vec<u8>> {
         Some(ids.to_vec())

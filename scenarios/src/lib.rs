@@ -29,6 +29,9 @@ pub use robot::{Placement, Robot};
 // The world's plain types: a scenario is parsed into them, the world runs on them.
 pub use world::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose};
 
+/// The stem of the crate's `Cargo.toml`, which shares the folder with the scenarios.
+const CRATE_MANIFEST: &str = "Cargo";
+
 /// Folder of the built-in scenario files.
 pub fn builtin_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -591,8 +594,9 @@ impl Scenario {
         if arg.ends_with(".toml") || as_path.components().count() > 1 {
             return Scenario::load(as_path);
         }
+        // The scenarios crate's own manifest sits beside the scenario files; it is not one.
         let builtin = builtin_dir().join(format!("{arg}.toml"));
-        if builtin.exists() {
+        if builtin.exists() && arg != CRATE_MANIFEST {
             return Scenario::load(&builtin);
         }
         let mut known: Vec<String> = std::fs::read_dir(builtin_dir())
@@ -602,6 +606,7 @@ impl Scenario {
                         e.file_name()
                             .to_str()?
                             .strip_suffix(".toml")
+                            .filter(|name| *name != CRATE_MANIFEST)
                             .map(str::to_string)
                     })
                     .collect()
@@ -1860,6 +1865,31 @@ pub fn parse_at(text: &str) -> Result<TimedAction, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unknown_scenario_lists_the_scenarios_and_not_the_crate_manifest() {
+        let e = Scenario::resolve("nosuch").unwrap_err().to_string();
+        assert!(e.contains("quadruped16") && e.contains("sae3"), "{e}");
+        assert!(!e.contains("Cargo"), "{e}");
+        assert!(
+            Scenario::resolve("Cargo").is_err(),
+            "Cargo.toml is not a scenario"
+        );
+    }
+
+    #[test]
+    fn quadruped16_plays_the_dissertation_experiment_walk_turn_stop() {
+        let s = Scenario::resolve("quadruped16").unwrap();
+        let plan: Vec<&str> = s.timeline.iter().map(|a| a.text.as_str()).collect();
+        assert_eq!(
+            plan,
+            [
+                "3:broadcast:walk",
+                "12:broadcast:turn-left",
+                "22:broadcast:stop"
+            ]
+        );
+    }
 
     /// Each `(file, text, at, words)`: `text` read as `file` is refused with an error that
     /// starts with `at` (the file and line) and holds every one of `words`.

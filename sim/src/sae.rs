@@ -30,6 +30,35 @@ pub enum Outcome {
     Failed,
 }
 
+impl Outcome {
+    /// The word `summary.json` uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Reassembled => "reassembled",
+            Outcome::Timeout => "timeout",
+            Outcome::Failed => "failed",
+        }
+    }
+}
+
+impl Cause {
+    /// The word `summary.json` uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Cause::ClusterDead => "cluster-dead",
+            Cause::CameraBlind => "camera-blind",
+            Cause::LedDead => "led-dead",
+            Cause::Undocked => "undocked",
+            Cause::NoSighting => "no-sighting",
+            Cause::DockFailed => "dock-failed",
+            Cause::NotDocked => "not-docked",
+            Cause::NotUpright => "not-upright",
+            Cause::NoWalk => "no-walk",
+            Cause::Unconfirmed => "unconfirmed",
+        }
+    }
+}
+
 /// Why a run did not reassemble (a fixed list, first match wins in this order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

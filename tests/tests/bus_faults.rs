@@ -84,7 +84,7 @@ fn random_bytes_on_the_bus_are_counted_as_decode_errors_and_crash_nothing() {
 #[test]
 fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     let dir = run_dir("ir");
-    let flags = "--duration 600 --log-level debug";
+    let flags = "--duration 600 --log-level debug --no-timeline";
     let swarm = Swarm::formed(EXE, &dir, "quadruped16", flags, &QUADRUPED_IDS);
     let prefix = run_prefix(&dir);
     let node = transport::create_node(&prefix, "test-ir").unwrap();

@@ -297,7 +297,11 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     // A seeded schedule: 20 events in 5..55 s sim on virtual ids v1..v16.
     let mut rng = bus::rng::Rng::new(0x5EED);
     let mut next = || rng.next_u64();
-    let mut at: Vec<String> = vec!["--at".into(), "3:broadcast:walk".into()];
+    let mut at: Vec<String> = vec![
+        "--no-timeline".into(),
+        "--at".into(),
+        "3:broadcast:walk".into(),
+    ];
     let mut events = 0;
     while events < 20 {
         let t = 5.0 + (next() % 5000) as f64 / 100.0;
@@ -370,7 +374,9 @@ fn a_cut_quadruped_walks_on_its_majority_side_the_minority_holds_still_and_heal_
         EXE,
         &dir,
         "quadruped16",
-        &format!("--speed 6 --duration 32 --at 3:broadcast:walk --at {cut} --at 22:heal"),
+        &format!(
+            "--speed 6 --duration 32 --no-timeline --at 3:broadcast:walk --at {cut} --at 22:heal"
+        ),
         &QUADRUPED_IDS,
     );
     // The cut at 8 s; 2.5 heartbeat periods later each side has lost the other.
@@ -545,7 +551,7 @@ fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
 
 /// The rejoin tests' runs: long enough for a slow machine, short enough that a failed test's
 /// launcher ends by itself.
-const REJOIN_RUN: &str = "--speed 2 --duration 90 --at 3:broadcast:walk";
+const REJOIN_RUN: &str = "--speed 2 --duration 90 --no-timeline --at 3:broadcast:walk";
 
 fn steps_of(dir: &Path, ids: &[u8]) -> Vec<u64> {
     ids.iter()

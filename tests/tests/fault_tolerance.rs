@@ -62,7 +62,7 @@ fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_column
 #[test]
 fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
     let dir = run_dir("ft-quadruped");
-    let flags = "--speed 4 --duration 14 --at 3:broadcast:walk --at 8:broadcast:stop";
+    let flags = "--speed 4 --duration 14 --no-timeline --at 3:broadcast:walk --at 8:broadcast:stop";
     let s = summary(&dir, "quadruped16", flags);
     let decisions = s["decisions"].as_array().unwrap();
     assert_eq!(strings(&s["decisions"], "command"), ["walk", "stop"]);

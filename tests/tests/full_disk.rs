@@ -127,7 +127,7 @@ fn a_full_disk_costs_the_recording_but_the_swarm_agrees_walks_and_the_summary_na
         EXE,
         &run,
         "quadruped16",
-        "--speed 2 --duration 600 --at 9:restart:wire:0 --at 11:broadcast:walk",
+        "--speed 2 --duration 600 --no-timeline --at 9:restart:wire:0 --at 11:broadcast:walk",
         &QUADRUPED_IDS,
     );
     let filler = disk.fill();

@@ -63,6 +63,7 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
         seed.to_string(),
         "--duration".into(),
         plan.end_s.to_string(),
+        "--no-timeline".into(),
     ];
     args.extend(plan.at_args());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();

@@ -140,7 +140,7 @@ fn two_swarms_with_different_prefixes_never_see_each_other() {
     // Both robots use node id 0x12: any leak would show up in the other's membership.
     let dq = run_dir("iso-q");
     let dc = run_dir("iso-c");
-    let flags = "--speed 4 --duration 8";
+    let flags = "--speed 4 --duration 8 --no-timeline";
     let q = Swarm::launch(EXE, &dq, "quadruped16", flags);
     let c = Swarm::launch(EXE, &dc, "caterpillar7", flags);
     let qs = q.summary(Duration::from_secs(90));

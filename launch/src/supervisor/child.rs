@@ -157,10 +157,10 @@ impl Supervisor {
             if !c.wait(block) {
                 continue;
             }
-            if !block {
-                eprintln!(
-                    "\nckbot launch: {} ({}) ended: {}",
-                    c.name, pid, c.last_exit
+            if !block && !self.stopping {
+                self.story.say(
+                    now,
+                    format!("{} (pid {pid}) ended: {}", c.name, c.last_exit),
                 );
             }
             let how = if c.last_exit.is_clean() {
@@ -231,6 +231,13 @@ impl Supervisor {
                 ),
                 targets: vec![c.name.to_string()],
             };
+            self.story.say(
+                now,
+                format!(
+                    "supervisor: restarted {} (it had ended: {})",
+                    self.children[i].name, self.children[i].last_exit
+                ),
+            );
             self.spawn(i)?;
             crate::views::faults::append(self.run_dir(), &record);
             self.record.faults.push(record);

@@ -21,6 +21,7 @@ mod child;
 mod report;
 pub mod restart;
 mod sae;
+mod story;
 mod timeline;
 mod watch;
 
@@ -31,10 +32,12 @@ use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
 
 use ::bus::ProcessName;
+use ::bus::stats::ProcessStats;
 use ::bus::wire::Timing;
 use scenarios::{Scenario, Supervision};
 use shell::wire::WireSpec;
 use shell::{Context, SimClock};
+use sim::sae::SaeReport;
 
 use crate::rundir::{ProcessRow, ProcessState, ProcessesFile, Role, RunDir};
 
@@ -101,6 +104,16 @@ struct Setup {
     segment_of: BTreeMap<u8, u8>,
     /// Self-reassembly: the clusters the judge checks (the run ends once it has reassembled).
     sae: Option<world::sae::SaeSetup>,
+    /// Heartbeat periods before a silent module counts as gone (how long membership settles).
+    dead_after_periods: f64,
+}
+
+/// Where the story goes: stdout beside the end report, or stderr when stdout is for the JSON
+/// summary alone; and whether stderr is a terminal that shows the status line.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Narration {
+    pub(crate) story_on_stderr: bool,
+    pub(crate) status_line: bool,
 }
 
 pub(crate) struct Supervisor {
@@ -121,6 +134,10 @@ pub(crate) struct Supervisor {
     failed: Option<String>,
     /// The run is ending: nothing restarts.
     stopping: bool,
+    /// The story told so far, one line per event ([`story`]).
+    story: story::Story,
+    /// How far the story has read the world's log (its pose lines).
+    world_log_offset: u64,
 }
 
 impl Supervisor {
@@ -262,6 +279,7 @@ impl Supervisor {
                     .collect(),
                 segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
                 sae: scenario.sae.clone(),
+                dead_after_periods: scenario.dead_after_periods,
             },
             clock,
             children,
@@ -272,6 +290,8 @@ impl Supervisor {
             started: Instant::now(),
             failed: None,
             stopping: false,
+            story: story::Story::default(),
+            world_log_offset: 0,
         })
     }
 
@@ -286,7 +306,8 @@ impl Supervisor {
 
     /// Starts every child, powers the swarm on and runs until `duration` sim seconds, a stop
     /// signal or a failure; returns what stopped it.
-    pub(crate) fn run(&mut self, duration: f64, quiet: bool) -> anyhow::Result<String> {
+    pub(crate) fn run(&mut self, duration: f64, out: Narration) -> anyhow::Result<String> {
+        let quiet = !out.status_line;
         for i in 0..self.children.len() {
             self.spawn(i)?;
         }
@@ -297,33 +318,34 @@ impl Supervisor {
         loop {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
-                self.poll_membership();
+                self.last_words(out);
                 return Ok(stop_signal_name(sig).into());
             }
             self.reap(false);
             let now = self.clock.now().as_secs_f64();
             if let Some(why) = self.failed.take() {
-                self.poll_membership();
+                self.last_words(out);
                 anyhow::bail!("{why}");
             }
             self.restart_due(now)?;
             self.take_requests(now)?;
             if now >= duration {
-                self.poll_membership();
-                if !quiet {
-                    eprintln!();
-                }
+                self.last_words(out);
                 return Ok("duration".into());
             }
             while let Some(a) = self.timeline.next_due(now) {
                 self.execute(&a, now)?;
             }
-            // Poll the stats files often until the swarm has formed, then once a second (a big
-            // swarm's files are many; the launcher must stay cheap).
-            let poll_every = if self.watch.membership_agreed.is_some() {
-                1000
-            } else {
+            // Poll the stats files often until the swarm has formed, then five times a second so
+            // that the story tells a change while it is news (a coordinator's 1.5 s sim absence
+            // at 4x is 0.4 s wall); a big swarm's files are many and the launcher must stay
+            // cheap, so past 64 modules once a second.
+            let poll_every = if self.watch.membership_agreed.is_none() {
                 100
+            } else if self.children.len() <= 64 + 8 {
+                200
+            } else {
+                1000
             };
             if last_poll.elapsed() >= Duration::from_millis(poll_every) {
                 last_poll = Instant::now();
@@ -335,29 +357,34 @@ impl Supervisor {
                     .sae
                     .as_ref()
                     .and_then(|s| self.sae_report(s, now, |c| c.pid.is_none()));
+                let segments = self.segments_seen(now);
+                self.observe(now, &segments, sae.as_ref(), false);
+                if self.tell(out) {
+                    last_progress.clear();
+                }
                 if let Some(r) = &sae
                     && r.outcome == sim::sae::Outcome::Reassembled
                     && self.timeline.is_done()
                 {
-                    self.poll_membership();
-                    if !quiet {
-                        eprintln!();
-                    }
+                    self.last_words(out);
                     return Ok("reassembled".into());
                 }
                 if !quiet {
-                    let state = match (&sae, self.watch.membership_agreed) {
-                        (Some(r), _) => sae_progress(r),
-                        (None, Some(t)) => format!("membership agreed at {t:.2} s sim"),
-                        (None, None) => format!("membership {agreeing}/{alive} modules agree"),
-                    };
-                    let line = format!("\r[{now:7.1}/{duration:.0} s sim] {state}   ");
+                    let mut line = self.story.status(now, duration, &segments);
+                    if let Some(r) = &sae {
+                        line = format!("{line}; {}", sae_progress(r));
+                    } else if self.watch.membership_agreed.is_none() {
+                        line = format!("{line}; membership {agreeing}/{alive} modules agree");
+                    }
+                    let line = format!("\r{line}\x1b[K");
                     if line != last_progress {
                         eprint!("{line}");
                         let _ = std::io::stderr().flush();
                         last_progress = line;
                     }
                 }
+            } else if self.tell(out) {
+                last_progress.clear();
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -475,6 +502,123 @@ impl Supervisor {
         }
         self.reap(true);
         self.write_processes();
+    }
+}
+
+impl Supervisor {
+    /// Each segment as this poll sees it: membership, split (disagreeing longer than it takes
+    /// to settle), and whether its wire runs.
+    fn segments_seen(&self, now: f64) -> Vec<story::SegmentSeen> {
+        let settle = report::settle_s(self.setup.dead_after_periods, self.clock.speed);
+        self.watch
+            .segments
+            .iter()
+            .map(|(seg, w)| story::SegmentSeen {
+                segment: *seg,
+                bus: format!("can{seg}"),
+                membership: w.now.clone(),
+                split: w.disagreeing_since.is_some_and(|t| now - t > settle),
+                wire_up: self
+                    .index_of(ProcessName::Wire(*seg))
+                    .is_none_or(|i| self.children[i].running()),
+            })
+            .collect()
+    }
+
+    /// Lets the story compare this poll with what it told: module decisions (read only while
+    /// a broadcast's decision is untold), recognitions, the robot's pose, the reassembly.
+    fn observe(
+        &mut self,
+        now: f64,
+        segments: &[story::SegmentSeen],
+        sae: Option<&SaeReport>,
+        last: bool,
+    ) {
+        let mut broadcasts = self.record.broadcasts.clone();
+        broadcasts.extend(
+            crate::cmd_broadcast::read(&self.setup.dir)
+                .into_iter()
+                .map(|b| (b.sim_s, b.byte)),
+        );
+        broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let modules: Vec<(ProcessName, ProcessStats)> = if self.story.untold(&broadcasts) {
+            self.children
+                .iter()
+                .filter(|c| c.name.node().is_some())
+                .map(|c| (c.name, self.lifetime_stats(c.name)))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        // The world's log, not its stats (written once a wall second, several sim seconds
+        // apart at speed), has every pose while the robot moves.
+        let poses: Vec<(f64, ::bus::stats::PoseStats)> = crate::views::read_new_lines(
+            &self.setup.dir.log_path(ProcessName::World),
+            &mut self.world_log_offset,
+        )
+        .iter()
+        .filter_map(|l| crate::summary::pose_line(l))
+        .collect();
+        let recognitions = self
+            .index_of(ProcessName::Submodule(0))
+            .filter(|_| self.setup.sae.is_none())
+            .and_then(|_| self.read_stats(ProcessName::Submodule(0)))
+            .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
+            .unwrap_or_default();
+        let deciders = self
+            .alive_by_segment()
+            .values()
+            .map(Vec::len)
+            .sum::<usize>();
+        let seen = story::Seen {
+            now_s: now,
+            segments: segments.to_vec(),
+            modules: modules.iter().map(|(n, s)| (*n, s)).collect(),
+            deciders,
+            broadcasts: &broadcasts,
+            poses: &poses,
+            recognitions: &recognitions,
+            sae,
+            last,
+        };
+        self.story.observe(&seen);
+    }
+
+    /// Prints the story's new lines; says whether it printed (the status line must be redrawn).
+    fn tell(&mut self, out: Narration) -> bool {
+        let lines = self.story.take();
+        if lines.is_empty() {
+            return false;
+        }
+        if out.status_line {
+            // Clear the status line first: the story scrolls above it.
+            eprint!("\r\x1b[K");
+        }
+        for l in lines {
+            if out.story_on_stderr {
+                eprintln!("{l}");
+            } else {
+                println!("{l}");
+            }
+        }
+        true
+    }
+
+    /// The last poll of a run that ends: the story's last lines, and the status line closed.
+    fn last_words(&mut self, out: Narration) {
+        self.poll_membership();
+        let now = self.clock.now().as_secs_f64();
+        let segments = self.segments_seen(now);
+        let sae = self
+            .setup
+            .sae
+            .as_ref()
+            .and_then(|s| self.sae_report(s, now, |c| c.pid.is_none()));
+        self.observe(now, &segments, sae.as_ref(), true);
+        if out.status_line {
+            eprint!("\r\x1b[K");
+        }
+        self.tell(out);
     }
 }
 

@@ -22,7 +22,7 @@ use crate::summary::{
 /// period), and the lists written to the stats files and polled, once a wall second each (so
 /// `speed` sim seconds each). Shorter, and a fault late in a run is a membership still
 /// settling, not a split.
-fn settle_s(dead_after_periods: f64, speed: f64) -> f64 {
+pub(super) fn settle_s(dead_after_periods: f64, speed: f64) -> f64 {
     dead_after_periods + 3.0 + 2.0 * speed
 }
 
@@ -105,18 +105,8 @@ fn print_sae(r: &sim::sae::SaeReport) {
                 "the last kick"
             }
         ),
-        (o, Some(c)) => format!(
-            "{} ({})",
-            serde_json::to_value(o)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default(),
-            serde_json::to_value(c)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default()
-        ),
-        (o, None) => format!("{o:?}"),
+        (o, Some(c)) => format!("{} ({})", o.name(), c.name()),
+        (o, None) => o.name().to_string(),
     };
     println!(
         "self-reassembly: {outcome}; kicks at {}; shape {}the SAE configuration; walked {:.2} m",
@@ -208,44 +198,36 @@ pub(crate) fn print_report(s: &Summary) {
             );
         }
     }
-    println!(
-        "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8}",
-        "node", "vid", "alive", "tx", "rx", "dropped", "decerr", "cpu s"
-    );
-    for m in &s.modules {
-        println!(
-            "{:>6} {:>4} {:>6} {:>8} {:>8} {:>7} {:>7} {:>8.3}",
-            format!("{:#04x}", m.node_id),
-            m.virtual_id.map(|v| v.to_string()).unwrap_or("-".into()),
-            m.alive_at_end,
-            m.frames_tx,
-            m.frames_rx,
-            m.rx_dropped,
-            m.decode_errors,
-            m.cpu_seconds
-        );
-    }
+    print_modules(s);
     if let Some(shape) = s.shape.as_ref().filter(|_| !s.recognition.is_empty()) {
-        println!("shape     {} (epoch {})", shape["name"], shape["epoch"]);
+        let name = shape["name"].as_str().unwrap_or("unknown");
+        println!("shape     {name} (epoch {})", shape["epoch"]);
     }
     // A self-reassembly cluster's discovery is its controller's own business (its four
     // modules); the reassembly below is what the run is about.
     for r in s.recognition.iter().filter(|_| s.sae.is_none()) {
+        let matched = match r["matched"].as_str() {
+            Some(m) => format!("matched {m}"),
+            None => "no library shape matched".to_string(),
+        };
+        let missing = r["missing_sightings"].as_array().map_or(0, Vec::len);
         println!(
-            "recognition at {:.2} s sim: matched {} ({} modules, {} CAN frames, missing sightings {})",
+            "recognition: discovery of {} modules started at {:.2} s sim and took {:.2} s ({} CAN frames{}): {matched}",
+            r["node_ids"].as_array().map_or(0, Vec::len),
+            r["started_sim_s"].as_f64().unwrap_or(f64::NAN),
             r["discovery_sim_s"].as_f64().unwrap_or(f64::NAN),
-            r["matched"],
-            r["node_ids"].as_array().map(|a| a.len()).unwrap_or(0),
-            r["can_frames"],
-            r["missing_sightings"]
-                .as_array()
-                .map(|a| a.len())
-                .unwrap_or(0)
+            r["can_frames"].as_u64().unwrap_or(0),
+            if missing > 0 {
+                format!(", {missing} sightings missing")
+            } else {
+                String::new()
+            }
         );
     }
     if let Some(r) = &s.sae {
         print_sae(r);
     }
+    print_what_happened(s);
     println!(
         "total cpu {:.3} s; leftover processes {}, leftover shm files {}",
         s.total_cpu_seconds,
@@ -254,6 +236,104 @@ pub(crate) fn print_report(s: &Summary) {
     );
     for line in unwritten_lines(s) {
         println!("{line}");
+    }
+}
+
+/// The per-module table, headers in words and a legend below it.
+fn print_modules(s: &Summary) {
+    println!(
+        "{:>6} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6}",
+        "module",
+        "virtual",
+        "alive",
+        "sent",
+        "received",
+        "dropped",
+        "bad frame",
+        "restarts",
+        "cpu s"
+    );
+    for m in &s.modules {
+        // A spare's virtual id is from its last plugged life: shown, it would repeat another's.
+        let (alive, vid) = match (m.alive_at_end, m.plugged_at_end) {
+            (true, true) => ("yes", m.virtual_id.map(|v| v.to_string())),
+            (true, false) => ("spare", None),
+            (false, _) => ("no", None),
+        };
+        println!(
+            "{:>6} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6.2}",
+            format!("{:#04x}", m.node_id),
+            vid.unwrap_or_else(|| "-".into()),
+            alive,
+            m.frames_tx,
+            m.frames_rx,
+            m.rx_dropped,
+            m.decode_errors,
+            m.restarts,
+            m.cpu_seconds
+        );
+    }
+    println!(
+        "  (CAN frames each module sent and received; dropped: frames lost because its queue was \
+         full; bad frame: frames it could not decode; spare: running but unplugged)"
+    );
+}
+
+/// The end of the summary: each broadcast and what the modules made of it, the robot's way,
+/// the faults and restarts.
+fn print_what_happened(s: &Summary) {
+    if s.decisions.is_empty() && s.robot.is_none() && s.faults.is_empty() {
+        return;
+    }
+    println!("what happened");
+    for d in &s.decisions {
+        let decided = d.decided_sim_s.values().copied().fold(f64::NAN, f64::max);
+        let outcome = if d.decided_sim_s.is_empty() {
+            "no module decided it".to_string()
+        } else {
+            format!(
+                "{}/{} modules agreed within {:.2} s{}",
+                d.decided_sim_s.len(),
+                s.modules.iter().filter(|m| m.plugged_at_end).count(),
+                decided - d.sim_s,
+                d.step_skew_ms
+                    .map(|k| format!(", stepping together within {k:.0} ms"))
+                    .unwrap_or_default()
+            )
+        };
+        println!("  {:>7.2} s  broadcast {}: {outcome}", d.sim_s, d.command);
+    }
+    if let Some(p) = &s.robot {
+        let turned = match p.turned_deg {
+            t if t.abs() < 0.5 => "did not turn".to_string(),
+            t if t > 0.0 => format!("turned {t:.0} deg left"),
+            t => format!("turned {:.0} deg right", -t),
+        };
+        println!(
+            "  robot      walked {:.2} m and {turned}; ends at ({:.2}, {:.2}) m, heading {:.0} deg",
+            p.walked_m, p.x, p.y, p.heading_deg
+        );
+    }
+    for f in &s.faults {
+        println!(
+            "  {:>7.2} s  fault {}{}",
+            f.sim_s,
+            f.action,
+            if f.targets.is_empty() {
+                String::new()
+            } else {
+                format!(" -> {}", f.targets.join(", "))
+            }
+        );
+    }
+    let restarted: Vec<String> = s
+        .processes
+        .iter()
+        .filter(|p| p.restarts > 0)
+        .map(|p| format!("{} x{}", p.name, p.restarts))
+        .collect();
+    if !restarted.is_empty() {
+        println!("  restarted  {}", restarted.join(", "));
     }
 }
 
@@ -352,7 +432,7 @@ impl Supervisor {
 
     /// The counters of `name` over all its lives (other fields: its last life's). A stats file
     /// an earlier life left (the last life wrote none) counts once, in the ended lives.
-    fn lifetime_stats(&self, name: ProcessName) -> ProcessStats {
+    pub(super) fn lifetime_stats(&self, name: ProcessName) -> ProcessStats {
         let lives = self.record.lives.get(&name).cloned().unwrap_or_default();
         let mut last = self
             .read_stats(name)
@@ -404,11 +484,11 @@ impl Supervisor {
     /// Per broadcast: when each module decided on it and when it first stepped on it.
     fn decisions(&self) -> Vec<crate::summary::Decision> {
         // Every life's decisions: a module restarted after it walked has still walked.
-        let stats: Vec<(String, ProcessStats)> = self
+        let stats: Vec<(ProcessName, ProcessStats)> = self
             .children
             .iter()
             .filter(|c| c.name.node().is_some())
-            .map(|c| (c.name.to_string(), self.lifetime_stats(c.name)))
+            .map(|c| (c.name, self.lifetime_stats(c.name)))
             .collect();
         let bus_log =
             if self.record.broadcasts.is_empty() && !self.setup.dir.broadcasts_path().exists() {
@@ -418,45 +498,23 @@ impl Supervisor {
             };
         // Timeline broadcasts plus those `ckbot broadcast` made on the live run.
         let mut broadcasts = self.record.broadcasts.clone();
-        if let Ok(text) = std::fs::read_to_string(self.setup.dir.broadcasts_path()) {
-            for line in text.lines() {
-                if let Ok(v) = serde_json::from_str::<serde_json::Value>(line)
-                    && let (Some(t), Some(b)) = (v["sim_s"].as_f64(), v["byte"].as_u64())
-                {
-                    broadcasts.push((t, b as u8));
-                }
-            }
-        }
+        broadcasts.extend(
+            crate::cmd_broadcast::read(&self.setup.dir)
+                .into_iter()
+                .map(|b| (b.sim_s, b.byte)),
+        );
         broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let named: Vec<(ProcessName, &ProcessStats)> = stats.iter().map(|(n, s)| (*n, s)).collect();
         let mut out = Vec::new();
         for (i, (t, byte)) in broadcasts.iter().enumerate() {
             let until = broadcasts.get(i + 1).map(|b| b.0).unwrap_or(f64::INFINITY);
             let name = bus::catalog::ir_command::describe(*byte);
-            let mut decided = BTreeMap::new();
-            let mut acted = BTreeMap::new();
-            let mut first_steps: Vec<(u16, f64)> = Vec::new();
-            for (module, s) in &stats {
-                let Some(d) = s.decisions.iter().find(|d| {
-                    d.command == name && d.decided_sim_s >= *t - 1e-6 && d.decided_sim_s < until
-                }) else {
-                    continue;
-                };
-                decided.insert(module.clone(), d.decided_sim_s);
-                if let (Some(step), Some(at)) = (d.first_step, d.first_step_sim_s) {
-                    acted.insert(module.clone(), at);
-                    first_steps.push((step, at));
-                }
-            }
-            // Skew: spread of the moments the modules played the same (most common) first step.
-            let mut by_step: BTreeMap<u16, Vec<f64>> = BTreeMap::new();
-            for (step, at) in &first_steps {
-                by_step.entry(*step).or_default().push(*at);
-            }
-            let step_skew_ms = by_step.values().max_by_key(|v| v.len()).map(|v| {
-                let lo = v.iter().cloned().fold(f64::INFINITY, f64::min);
-                let hi = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-                (hi - lo) * 1000.0
-            });
+            let super::story::DecisionOf {
+                decided,
+                acted,
+                skew_ms: step_skew_ms,
+                ..
+            } = super::story::decision_of(&name, *t, until, &named);
             // CAN frames the decision cost: votes and Go frames on the recorded bus between
             // the broadcast and the last module's first step.
             let done = acted
@@ -570,6 +628,7 @@ impl Supervisor {
                     ir_rx: s.ir_rx,
                     steps: s.steps,
                     last_step_sim_s: s.last_step_sim_s,
+                    plugged_at_end: self.watch.plugged.contains(&node),
                 });
             }
             processes.push(ProcessSummary {
@@ -609,8 +668,14 @@ impl Supervisor {
             .sae
             .as_ref()
             .and_then(|s| self.sae_report(s, sim_at_stop, |c| !c.last_exit.is_clean()));
+        // The world logs its pose a few times a sim second while the robot moves: a few hundred
+        // lines, read once at the end.
+        let robot = std::fs::read_to_string(self.setup.dir.log_path(ProcessName::World))
+            .ok()
+            .and_then(|log| crate::summary::robot_path(&log));
         Summary {
             sae,
+            robot,
             recognition,
             shape,
             reconfigurations,

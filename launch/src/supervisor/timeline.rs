@@ -82,6 +82,31 @@ fn subjects(effects: &[Effect]) -> Vec<String> {
     out
 }
 
+/// A timeline action or a tool's request as the story tells it: `boards broadcast walk`,
+/// `timeline: kill:coordinator -> module-0x12`.
+fn tell_action(action: &Action, text: &str, effects: &[Effect], source: &str) -> String {
+    // The timeline's text starts with its time (`8:kill:coordinator`); the line has it already.
+    let what =
+        text.split_once(':').map_or(
+            text,
+            |(t, rest)| {
+                if t.parse::<f64>().is_ok() { rest } else { text }
+            },
+        );
+    if let Action::Broadcast(byte) = action {
+        return format!(
+            "{source}: the boards broadcast {}",
+            bus::catalog::ir_command::describe(*byte)
+        );
+    }
+    let targets = subjects(effects);
+    if targets.is_empty() {
+        format!("{source}: {what} (nothing to do)")
+    } else {
+        format!("{source}: {what} -> {}", targets.join(", "))
+    }
+}
+
 impl Supervisor {
     /// Runs one timeline entry: resolved against the supervisor's view, carried out, recorded.
     pub(super) fn execute(&mut self, a: &TimedAction, now: f64) -> anyhow::Result<()> {
@@ -94,6 +119,8 @@ impl Supervisor {
             }
         };
         tracing::info!(sim_s = now, action = %a.text, effects = ?effects, "timeline");
+        self.story
+            .say(now, tell_action(&a.action, &a.text, &effects, "timeline"));
         self.carry_out(&effects, Source::Timeline, now)?;
         let record = FaultRecord {
             sim_s: now,
@@ -249,6 +276,20 @@ impl Supervisor {
                     } else {
                         Source::Chaos
                     };
+                    match &answer.refused {
+                        Some(why) => self
+                            .story
+                            .say(now, format!("{}: {} refused: {why}", req.source, req.text)),
+                        None => self.story.say(
+                            now,
+                            tell_action(
+                                actions.first().unwrap_or(&Action::Heal),
+                                &req.text,
+                                &effects,
+                                &req.source,
+                            ),
+                        ),
+                    }
                     if let Err(e) = self.carry_out(&effects, source, now) {
                         answer.failed = Some(format!("{e:#}"));
                     }

@@ -123,7 +123,7 @@ impl Supervisor {
     /// the robot (spares are silent; a paused module cannot heart-beat), in ascending id order
     /// (virtual ids and the coordinator follow the ids). Every segment of the scenario has an
     /// entry, empty when none of its modules is live.
-    fn alive_by_segment(&self) -> BTreeMap<u8, Vec<u8>> {
+    pub(super) fn alive_by_segment(&self) -> BTreeMap<u8, Vec<u8>> {
         let mut by: BTreeMap<u8, Vec<u8>> = self
             .setup
             .segment_of
