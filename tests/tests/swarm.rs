@@ -201,3 +201,52 @@ fn a_malformed_scenario_is_rejected_with_exit_2_naming_the_line() {
     assert_eq!(code, Some(2));
     assert!(err.contains("quadruped16"), "lists the built-in scenarios");
 }
+
+/// The README's first command, as a newcomer runs it (piped, no --json): the run tells the
+/// dissertation's experiment as it happens, one line per event, and the end summary says what
+/// happened in words.
+#[test]
+fn the_main_command_tells_the_walk_turn_stop_experiment_as_it_happens() {
+    let dir = run_dir("story");
+    let child = std::process::Command::new(EXE)
+        .args(["launch", "quadruped16", "--speed", "4", "--run-dir"])
+        .arg(&*dir)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start ckbot launch");
+    let (code, out, err) = finish(child, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "{out}\n{err}");
+    let story: Vec<&str> = out
+        .lines()
+        .take_while(|l| !l.starts_with("run "))
+        .collect();
+    let told = |what: &str| story.iter().any(|l| l.contains(what));
+    for (what, why) in [
+        ("membership: 16 modules agree, coordinator 0x12", "membership formed"),
+        ("timeline: the boards broadcast walk", "the broadcast"),
+        ("walk: 16/16 modules agreed", "the walk decision"),
+        ("turn-left: 16/16 modules agreed", "the turn decision"),
+        ("stop: 16/16 modules agreed", "the stop decision"),
+        ("robot stopped at", "the walk's end"),
+    ] {
+        assert!(told(what), "{why} is told: {what:?} not in\n{out}");
+    }
+    // Each story line is "<sim s> s  <event>": a time a person can read.
+    for l in &story {
+        let t = l.trim_start().split(" s  ").next().unwrap_or("");
+        assert!(t.parse::<f64>().is_ok(), "a story line starts with its time: {l:?}");
+    }
+    assert!(!out.contains("Some("), "no Rust debug text: {out}");
+    assert!(out.contains("what happened"), "{out}");
+    let s = summary_file(&dir);
+    let walked = s["robot"]["walked_m"].as_f64().expect("the robot's path");
+    let turned = s["robot"]["turned_deg"].as_f64().unwrap();
+    assert!(walked > 0.5, "the robot walked {walked} m");
+    assert!(turned > 90.0, "the robot turned {turned} deg left");
+    assert!(
+        out.contains(&format!("walked {walked:.2} m")),
+        "the summary tells the distance: {out}"
+    );
+}
