@@ -11,6 +11,7 @@ pub mod cmd_clean;
 pub mod cmd_recognize;
 pub mod experiment;
 pub mod experiment_sae;
+pub mod export;
 pub mod nemesis;
 pub mod ps;
 pub mod requests;
@@ -78,6 +79,9 @@ pub enum Command {
     Top(views::top::TopArgs),
     /// SVG plot: joint angles, decisions with fault windows, bus traffic.
     Plot(views::plot::PlotArgs),
+    /// The run as an MCAP file (CAN frames, module states, pose, decisions, faults, logs) for
+    /// Foxglove and Lichtblick: `ckbot export --mcap run.mcap`.
+    Export(export::ExportArgs),
     /// (internal) Run the wire of one CAN segment.
     #[command(hide = true)]
     Wire { spec: String },
@@ -202,6 +206,7 @@ fn dispatch() -> ExitCode {
         Command::Trace(args) => exit(views::trace::run(&args)),
         Command::Top(args) => exit(views::top::run(&args)),
         Command::Plot(args) => exit(views::plot::run(&args)),
+        Command::Export(args) => exit(export::run(&args)),
     }
 }
 

@@ -79,15 +79,16 @@ pub fn append_line(run_dir: &Path, line: &FaultLine) {
 
 /// Every fault of a run, in time order.
 pub fn read(run_dir: &Path) -> Vec<FaultLine> {
-    let mut out: Vec<FaultLine> = match std::fs::read_to_string(path(run_dir)) {
-        Ok(text) => text
-            .lines()
-            .filter_map(|l| serde_json::from_str(l).ok())
-            .collect(),
-        Err(_) => Vec::new(),
-    };
+    read_counted(run_dir, false).lines
+}
+
+/// Every fault of a run in time order, with the lines of `faults.jsonl` that did not parse
+/// (`ckbot export` reports them; `live`: see [`super::read_lines`]).
+pub(crate) fn read_counted(run_dir: &Path, live: bool) -> super::Read<FaultLine> {
+    let mut read = super::read_lines(&path(run_dir), live, |l| serde_json::from_str(l).ok());
+    let out = &mut read.lines;
     let Ok(run) = RunDir::open(run_dir) else {
-        return out;
+        return read;
     };
     if out.is_empty()
         && let Ok(summary) = run.summary()
@@ -118,7 +119,7 @@ pub fn read(run_dir: &Path) -> Vec<FaultLine> {
         });
     }
     out.sort_by(|a, b| a.sim_s.total_cmp(&b.sim_s));
-    out
+    read
 }
 
 /// Whether a kind is a command rather than a fault (no window).

@@ -189,17 +189,63 @@ impl LogLine {
 pub fn read_all_logs(dir: &RunDir) -> Vec<LogLine> {
     let mut all = Vec::new();
     for (name, path) in dir.log_files() {
-        let Ok(text) = std::fs::read_to_string(&path) else {
-            continue;
-        };
-        for line in text.lines() {
-            if let Some(l) = LogLine::parse(line, &name) {
-                all.push(l);
-            }
-        }
+        all.extend(read_log_file(&path, &name, false).lines);
     }
     all.sort_by_key(|l| l.wall_us);
     all
+}
+
+/// What one recorded file of a run holds, and what of it could not be read.
+#[derive(Debug, Default)]
+pub(crate) struct Read<T> {
+    /// Its lines that parsed, in file order.
+    pub lines: Vec<T>,
+    /// Non-empty lines that are not what the file holds (corrupt, hand-edited).
+    pub corrupt: usize,
+    /// A last line without its newline that was left for later: a live run is writing it.
+    pub partial: bool,
+}
+
+/// Parses the lines of `path` with `parse`, counting what does not parse (a missing or
+/// unreadable file holds nothing). With `live` a last line without a newline is left alone,
+/// since its writer has not finished it; a finished run's file has no such line but a torn
+/// one, which counts as corrupt if it does not parse.
+pub(crate) fn read_lines<T>(path: &Path, live: bool, parse: impl Fn(&str) -> Option<T>) -> Read<T> {
+    let mut read = Read {
+        lines: Vec::new(),
+        corrupt: 0,
+        partial: false,
+    };
+    let Ok(bytes) = std::fs::read(path) else {
+        return read;
+    };
+    let text = String::from_utf8_lossy(&bytes);
+    let mut body: &str = &text;
+    if live && !body.is_empty() && !body.ends_with('\n') {
+        let cut = body.rfind('\n').map_or(0, |i| i + 1);
+        read.partial = true;
+        body = &body[..cut];
+    }
+    for line in body.lines().filter(|l| !l.trim().is_empty()) {
+        match parse(line) {
+            Some(t) => read.lines.push(t),
+            None => read.corrupt += 1,
+        }
+    }
+    read
+}
+
+/// One process's log file (`name` is its file stem, the process name).
+pub(crate) fn read_log_file(path: &Path, name: &str, live: bool) -> Read<LogLine> {
+    read_lines(path, live, |l| LogLine::parse(l, name))
+}
+
+/// One candump recording: (unix microseconds as stamped, interface, frame, the line).
+pub(crate) fn read_candump(path: &Path, live: bool) -> Read<(u64, String, bus::CanFrame, String)> {
+    read_lines(path, live, |l| {
+        let (ts, iface, frame) = bus::candump::parse_line(l).ok()?;
+        Some((ts, iface, frame, l.trim_end().to_string()))
+    })
 }
 
 /// Reads what was appended to a file since `offset`, returning complete lines only and
