@@ -59,13 +59,22 @@ pub fn parse_line(line: &str) -> Result<(u64, String, CanFrame), ParseError> {
     if data.len() % 2 != 0 {
         return Err(ParseError("odd number of data digits"));
     }
+    // Hex digits are ASCII: anything else would split a character below.
+    if !data.is_ascii() {
+        return Err(ParseError("bad data"));
+    }
     let bytes: Result<Vec<u8>, _> = (0..data.len())
         .step_by(2)
         .map(|i| u8::from_str_radix(&data[i..i + 2], 16))
         .collect();
     let bytes = bytes.map_err(|_| ParseError("bad data"))?;
     let frame = CanFrame::new(id, &bytes).map_err(|_| ParseError("id or length out of range"))?;
-    Ok((secs * 1_000_000 + micros, iface, frame))
+    // A stamp past u64 microseconds (a corrupt line) is an error, not an overflow.
+    let us = secs
+        .checked_mul(1_000_000)
+        .and_then(|s| s.checked_add(micros))
+        .ok_or(ParseError("timestamp out of range"))?;
+    Ok((us, iface, frame))
 }
 
 #[cfg(test)]
@@ -94,6 +103,9 @@ mod tests {
         assert!(parse_line("(1.5) can0 123#").is_err());
         assert!(parse_line("(1.000000) can0 800#").is_err());
         assert!(parse_line("(1.000000) can0 123#0").is_err());
+        // Corrupt lines that once panicked: a stamp past u64 microseconds, non-ASCII data.
+        assert!(parse_line("(99999999999999.999999) can0 712#05").is_err());
+        assert!(parse_line("(1.000000) can0 123#a\u{e9}a").is_err());
     }
 
     proptest::proptest! {

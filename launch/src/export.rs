@@ -23,9 +23,13 @@
 //! or a truth sample (sim time) goes through the run's clock (`clock.json`: wall = sim zero +
 //! sim / speed). Every message also keeps its sim time (`sim_s`).
 //!
-//! A line of a run file that does not parse is skipped and counted (`skipped` in the summary),
-//! never a panic; on a live run the last line a process is still writing is left for later,
-//! and the summary says the run was live. The whole run is gathered in memory before it is
+//! A line of a run file that does not parse (torn by a crash, hand-edited) is skipped with a
+//! warning on stderr that names the file and the line, and counted (`skipped` in the summary,
+//! the first [`MAX_NAMED`] by file and line in `skipped_lines`): one bad line should not cost
+//! the rest of a run, and the counts say exactly what is missing. Never a panic. A run file
+//! that is there but cannot be read fails the export naming it (exit 2), since a file left out
+//! silently would make every count wrong. On a live run the last line a process is still
+//! writing is left for later, and the summary says the run was live. The whole run is gathered in memory before it is
 //! written, so the file's messages are in log-time order, the order a reader that streams the
 //! file expects (the zstd chunks stay small in time, so seeking in a viewer is cheap too).
 
@@ -61,6 +65,11 @@ pub struct ExportArgs {
 pub enum ExportError {
     #[error(transparent)]
     Run(#[from] RunDirError),
+    #[error("cannot read {}: {source}", .path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot write {}: {source}", .path.display())]
     Create {
         path: PathBuf,
@@ -74,9 +83,13 @@ pub enum ExportError {
 }
 
 impl ExportError {
-    /// The command line's fault (no such run, an output that cannot be written), exit 2.
+    /// The command line's fault (no such run, a run file that cannot be read, an output that
+    /// cannot be written), exit 2.
     pub fn is_bad_input(&self) -> bool {
-        matches!(self, ExportError::Run(_) | ExportError::Create { .. })
+        matches!(
+            self,
+            ExportError::Run(_) | ExportError::Read { .. } | ExportError::Create { .. }
+        )
     }
 }
 
@@ -99,6 +112,8 @@ pub struct ExportSummary {
     pub end_sim_s: Option<f64>,
     /// Lines of the run's files that could not be read, by file kind.
     pub skipped: Skipped,
+    /// The first [`MAX_NAMED`] of those lines, by file and line number.
+    pub skipped_lines: Vec<SkippedLine>,
     /// Last lines of a live run's files left for later (still being written).
     pub partial_lines: u64,
     /// Size of the file written.
@@ -128,6 +143,38 @@ impl Skipped {
     }
 }
 
+/// How many skipped lines the summary and the warnings name one by one: enough to find the
+/// damage, while a file of garbage does not bury the output (the counts have them all).
+pub const MAX_NAMED: usize = 20;
+
+/// One line of a run file that was skipped.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct SkippedLine {
+    pub file: String,
+    /// From 1, as editors count.
+    pub line: usize,
+    /// What the line should have been and is not.
+    pub why: &'static str,
+}
+
+/// The warnings for the skipped lines, one per named line and one for the rest: what `ckbot
+/// export` prints on stderr.
+pub fn warnings(s: &ExportSummary) -> Vec<String> {
+    let mut w: Vec<String> = s
+        .skipped_lines
+        .iter()
+        .map(|l| format!("warning: {}:{}: {}; skipped", l.file, l.line, l.why))
+        .collect();
+    let more = s
+        .skipped
+        .total()
+        .saturating_sub(s.skipped_lines.len() as u64);
+    if more > 0 {
+        w.push(format!("warning: and {more} more corrupt lines skipped"));
+    }
+    w
+}
+
 pub fn run(args: &ExportArgs) -> anyhow::Result<i32> {
     let dir = match views::run_dir(&args.run_dir, "export") {
         Ok(d) => d,
@@ -146,6 +193,9 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<i32> {
         Err(e) if e.is_bad_input() => return views::bad_input(format!("ckbot export: {e}")),
         Err(e) => return Err(e.into()),
     };
+    for w in warnings(&summary) {
+        eprintln!("ckbot export: {w}");
+    }
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -210,7 +260,7 @@ pub fn export(dir: &RunDir, out: &Path) -> Result<ExportSummary, ExportError> {
     // Whether the launcher lives decides how the files are read (a live run's last lines may
     // be half-written), so it is asked before anything is read.
     let live = dir.is_live();
-    let mut b = gather(dir, live);
+    let mut b = gather(dir, live)?;
     let file = std::fs::File::create(out).map_err(|source| ExportError::Create {
         path: out.to_path_buf(),
         source,
@@ -284,6 +334,33 @@ struct Builder {
 }
 
 impl Builder {
+    /// Takes in what reading one run file found besides its lines: its corrupt lines (named,
+    /// the first [`MAX_NAMED`]; returns how many), a last line left for later. A file that is
+    /// there but cannot be read is an error.
+    fn note<T>(
+        &mut self,
+        path: &Path,
+        why: &'static str,
+        read: &mut views::Read<T>,
+    ) -> Result<u64, ExportError> {
+        if let Some(source) = read.unreadable.take() {
+            return Err(ExportError::Read {
+                path: path.to_path_buf(),
+                source,
+            });
+        }
+        self.summary.partial_lines += read.partial as u64;
+        let room = MAX_NAMED.saturating_sub(self.summary.skipped_lines.len());
+        self.summary
+            .skipped_lines
+            .extend(read.corrupt.iter().take(room).map(|&line| SkippedLine {
+                file: path.display().to_string(),
+                line,
+                why,
+            }));
+        Ok(read.corrupt.len() as u64)
+    }
+
     fn channel(&mut self, topic: &str, schema: &'static str) -> usize {
         if let Some(&i) = self.by_topic.get(topic) {
             return i;
@@ -325,8 +402,11 @@ fn stamp(ns: u64) -> Value {
 /// whole nanoseconds: Unix nanoseconds are past what an f64 holds exactly, so only the offset
 /// from sim zero is a float).
 fn wall_ns(clock: &SimClock, sim_s: f64) -> u64 {
+    // A float cast saturates (NaN is 0) and the sum saturates too: a stamp from a corrupt
+    // line lands at an end of the timeline instead of panicking.
     let offset_ns = (sim_s * 1e9 / clock.speed).round() as i128;
-    (clock.epoch_unix_us as i128 * 1000 + offset_ns).max(0) as u64
+    let ns = (clock.epoch_unix_us as i128 * 1000).saturating_add(offset_ns);
+    ns.clamp(0, u64::MAX as i128) as u64
 }
 
 /// Foxglove's log level of a tracing level.
@@ -352,7 +432,7 @@ fn hex(data: &[u8]) -> String {
 }
 
 /// Reads everything the run has into channels and messages.
-fn gather(dir: &RunDir, live: bool) -> Builder {
+fn gather(dir: &RunDir, live: bool) -> Result<Builder, ExportError> {
     let mut b = Builder::default();
     let clock = dir.clock().ok();
     let processes = dir.processes().map(|p| p.names()).unwrap_or_default();
@@ -374,16 +454,15 @@ fn gather(dir: &RunDir, live: bool) -> Builder {
 
     for (bus_name, path) in &buses {
         let chan = b.channel(&format!("/can/{bus_name}"), CAN_FRAME);
-        let read = views::read_candump(path, live);
-        b.summary.skipped.bus += read.corrupt as u64;
-        b.summary.partial_lines += read.partial as u64;
+        let mut read = views::read_candump(path, live);
+        b.summary.skipped.bus += b.note(path, "not a candump -l line", &mut read)?;
         for (ts, _iface, frame, line) in read.lines {
             let sim_s = clock.map(|c| views::sim_of_candump(&c, ts));
             // A stamp is sim zero's Unix time plus sim time: through the clock it becomes
             // the wall time the frame was on the bus (without a clock, the stamp as is).
             let log_ns = match (&clock, sim_s) {
                 (Some(c), Some(t)) => wall_ns(c, t),
-                _ => ts * 1000,
+                _ => ts.saturating_mul(1000),
             };
             let (decoded, error) = match bus::catalog::Message::from_frame(&frame) {
                 Ok(m) => (views::dump::describe(&m), false),
@@ -408,22 +487,21 @@ fn gather(dir: &RunDir, live: bool) -> Builder {
 
     let mut states: BTreeMap<u8, ModuleState> = BTreeMap::new();
     for (name, path) in dir.log_files() {
-        let read = views::read_log_file(&path, &name, live);
-        b.summary.skipped.logs += read.corrupt as u64;
-        b.summary.partial_lines += read.partial as u64;
+        let mut read = views::read_log_file(&path, &name, live);
+        b.summary.skipped.logs += b.note(&path, "not a log line", &mut read)?;
         for l in &read.lines {
             log_line(&mut b, &mut states, l);
         }
     }
 
-    let faults = views::faults::read_counted(dir.path(), live);
-    b.summary.skipped.faults += faults.corrupt as u64;
-    b.summary.partial_lines += faults.partial as u64;
+    let mut faults = views::faults::read_counted(dir.path(), live);
+    let faults_path = views::faults::path(dir.path());
+    b.summary.skipped.faults += b.note(&faults_path, "not a fault line", &mut faults)?;
     let chan = b.channel("/faults", FAULT);
     for f in &faults.lines {
         let log_ns = match (f.wall_us, &clock) {
             (0, Some(c)) => wall_ns(c, f.sim_s),
-            (us, _) => us * 1000,
+            (us, _) => us.saturating_mul(1000),
         };
         let msg = json!({
             "sim_s": f.sim_s,
@@ -439,7 +517,7 @@ fn gather(dir: &RunDir, live: bool) -> Builder {
     if let Some(clock) = &clock {
         sae(&mut b, dir, clock);
     }
-    b
+    Ok(b)
 }
 
 /// What a module's state channel shows: the state so far, from its log.
@@ -494,7 +572,7 @@ impl ModuleState {
 
 /// One log line onto `/log`, and what it says onto the state, decision and pose channels.
 fn log_line(b: &mut Builder, states: &mut BTreeMap<u8, ModuleState>, l: &LogLine) {
-    let log_ns = l.wall_us * 1000;
+    let log_ns = l.wall_us.saturating_mul(1000);
     let (_, _, text) = views::logs::format_plain(l);
     let chan = b.channel("/log", LOG);
     let msg = json!({
@@ -1302,6 +1380,95 @@ mod tests {
         let text = text_summary(&s);
         assert!(text.contains("/can/can0"), "{text}");
         assert!(text.contains("skipped 3 corrupt lines"), "{text}");
+
+        // Each skipped line is named by file and line number, and warned about.
+        let named: Vec<(String, usize)> = s
+            .skipped_lines
+            .iter()
+            .map(|l| (l.file.clone(), l.line))
+            .collect();
+        let file = |p: PathBuf| p.display().to_string();
+        assert_eq!(
+            named,
+            [
+                (file(run.bus_log_path("can0")), 3),
+                (file(run.log_path(ProcessName::Module(0x12))), 7),
+                (file(crate::views::faults::path(run.path())), 2),
+            ]
+        );
+        let w = warnings(&s);
+        assert_eq!(w.len(), 3, "{w:?}");
+        assert!(
+            w[0].ends_with("bus/can0.log:3: not a candump -l line; skipped"),
+            "{w:?}"
+        );
+        assert!(w[2].contains("faults.jsonl:2: not a fault line"), "{w:?}");
+    }
+
+    #[test]
+    fn a_file_of_garbage_is_counted_whole_and_named_in_part() {
+        let (tmp, run) = fixture(u32::MAX - 1);
+        let garbage: String = (0..100).map(|i| format!("garbage {i}\n")).collect();
+        std::fs::write(run.bus_log_path("can1"), garbage).unwrap();
+        // Also past what a float or a u64 of nanoseconds holds: no overflow, no panic.
+        let mut world = std::fs::OpenOptions::new()
+            .append(true)
+            .open(run.log_path(ProcessName::World))
+            .unwrap();
+        std::io::Write::write_all(
+            &mut world,
+            log(
+                "world",
+                u64::MAX,
+                1e300,
+                "INFO",
+                "pose",
+                json!({"x": 1.0, "y": 2.0, "heading_deg": 3.0}),
+            )
+            .as_bytes(),
+        )
+        .unwrap();
+        std::fs::write(
+            run.bus_log_path("can2"),
+            "(18446744073709.551615) can2 712#05\n(99999999999999.999999) can2 712#05\n",
+        )
+        .unwrap();
+        let out = tmp.path().join("garbage.mcap");
+        let s = export(&run, &out).unwrap();
+        assert_eq!(
+            s.skipped.bus, 102,
+            "the garbage, the bus's own, a stamp past u64"
+        );
+        assert_eq!(s.skipped_lines.len(), MAX_NAMED);
+        let w = warnings(&s);
+        assert_eq!(w.len(), MAX_NAMED + 1);
+        assert_eq!(
+            w.last().unwrap(),
+            &format!(
+                "warning: and {} more corrupt lines skipped",
+                104 - MAX_NAMED
+            )
+        );
+        assert_eq!(
+            s.channels["/can/can1"].messages, 0,
+            "an empty channel stays"
+        );
+        assert_eq!(s.channels["/can/can2"].messages, 1);
+        assert_eq!(s.channels["/robot/pose"].messages, 3);
+        assert_eq!(read_back(&out).len() as u64, s.messages);
+    }
+
+    #[test]
+    fn a_run_file_that_cannot_be_read_fails_naming_it() {
+        let (tmp, run) = fixture(u32::MAX - 1);
+        // A folder where a log file would be: listed as a log, unreadable as one.
+        let odd = run.path().join("logs").join("odd.jsonl");
+        std::fs::create_dir(&odd).unwrap();
+        let out = tmp.path().join("odd.mcap");
+        let e = export(&run, &out).unwrap_err();
+        assert!(e.is_bad_input(), "{e}");
+        assert!(e.to_string().contains("logs/odd.jsonl"), "{e}");
+        assert!(!out.exists(), "nothing written");
     }
 
     #[test]

@@ -200,24 +200,34 @@ pub fn read_all_logs(dir: &RunDir) -> Vec<LogLine> {
 pub(crate) struct Read<T> {
     /// Its lines that parsed, in file order.
     pub lines: Vec<T>,
-    /// Non-empty lines that are not what the file holds (corrupt, hand-edited).
-    pub corrupt: usize,
+    /// Line numbers (from 1) of the non-empty lines that are not what the file holds
+    /// (corrupt, hand-edited), so whoever skips them can say which.
+    pub corrupt: Vec<usize>,
     /// A last line without its newline that was left for later: a live run is writing it.
     pub partial: bool,
+    /// The file is there but could not be read (a missing file is no error: it holds nothing).
+    pub unreadable: Option<std::io::Error>,
 }
 
-/// Parses the lines of `path` with `parse`, counting what does not parse (a missing or
-/// unreadable file holds nothing). With `live` a last line without a newline is left alone,
+/// Parses the lines of `path` with `parse`, noting the lines that do not parse (a missing or
+/// unreadable file holds nothing; an unreadable one says why). With `live` a last line without a newline is left alone,
 /// since its writer has not finished it; a finished run's file has no such line but a torn
 /// one, which counts as corrupt if it does not parse.
 pub(crate) fn read_lines<T>(path: &Path, live: bool, parse: impl Fn(&str) -> Option<T>) -> Read<T> {
     let mut read = Read {
         lines: Vec::new(),
-        corrupt: 0,
+        corrupt: Vec::new(),
         partial: false,
+        unreadable: None,
     };
-    let Ok(bytes) = std::fs::read(path) else {
-        return read;
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) => {
+            if e.kind() != std::io::ErrorKind::NotFound {
+                read.unreadable = Some(e);
+            }
+            return read;
+        }
     };
     let text = String::from_utf8_lossy(&bytes);
     let mut body: &str = &text;
@@ -226,10 +236,13 @@ pub(crate) fn read_lines<T>(path: &Path, live: bool, parse: impl Fn(&str) -> Opt
         read.partial = true;
         body = &body[..cut];
     }
-    for line in body.lines().filter(|l| !l.trim().is_empty()) {
+    for (i, line) in body.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
         match parse(line) {
             Some(t) => read.lines.push(t),
-            None => read.corrupt += 1,
+            None => read.corrupt.push(i + 1),
         }
     }
     read
