@@ -1,13 +1,13 @@
 """Reads an MCAP file with the Python `mcap` package (Foxglove's reader) and prints one JSON
-object:
+object (`read_mcap.py FILE [TOPIC...]`):
 
     {"mcap": version,
      "profile": str, "library": str,
      "channels": {topic: {"schema": name, "schema_encoding": str, "message_encoding": str,
                           "messages": n}},
      "statistics": {topic: n}, "messages": n,
-     "first": {topic: first message as JSON}, "metadata": {name: {key: value}},
-     "unordered": n, "not_json": n}
+     "first": {topic: first message as JSON}, "all": {TOPIC: [every message as JSON]},
+     "metadata": {name: {key: value}}, "unordered": n, "not_json": n}
 
 `messages` per channel is counted by reading every message (CRCs checked); `statistics` is what
 the file's summary says. Used by tests/tests/mcap.rs to check that `ckbot export --mcap` writes
@@ -23,6 +23,8 @@ from mcap.reader import make_reader
 
 def main() -> None:
     path = sys.argv[1]
+    # Only the topics asked for are kept whole: a run's /log is too long to print.
+    kept = {topic: [] for topic in sys.argv[2:]}
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         header = reader.get_header()
@@ -58,6 +60,8 @@ def main() -> None:
                 not_json += 1
                 continue
             first.setdefault(channel.topic, value)
+            if channel.topic in kept:
+                kept[channel.topic].append(value)
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     print(
         json.dumps(
@@ -69,6 +73,7 @@ def main() -> None:
                 "statistics": statistics,
                 "messages": total,
                 "first": first,
+                "all": kept,
                 "metadata": metadata,
                 "unordered": unordered,
                 "not_json": not_json,

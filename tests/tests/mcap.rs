@@ -5,6 +5,10 @@
 //! one per log line, `/faults` one per line of `faults.jsonl`, a module's state channel one per
 //! state event of its log, and the export's own `--json` summary says the same.
 //!
+//! The test does not count on the timeline holding only its own broadcast (a scenario's
+//! default timeline may add walk, turn and stop): it compares with whatever `faults.jsonl` has.
+//! A corrupt line added to the finished run's files is skipped with a warning naming it.
+//!
 //! CI installs `mcap` from PyPI (`.ci/run`). Without it the reading back is skipped with a
 //! message, except under CI (`CI` set), where it fails.
 
@@ -18,16 +22,24 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-/// `ckbot export --mcap <out> --json` on a run: its summary.
-fn export(dir: &Path, out: &Path) -> Value {
+/// `ckbot export --mcap <out> --json` on a run: its summary and its stderr.
+fn export_with_stderr(dir: &Path, out: &Path) -> (Value, String) {
     let (code, stdout, stderr) = ckbot_on(
         EXE,
         dir,
         &["export", "--mcap", out.to_str().unwrap(), "--json"],
     );
     assert_eq!(code, Some(0), "export failed: {stderr}");
-    serde_json::from_str(stdout.trim())
-        .unwrap_or_else(|e| panic!("export --json is not one JSON object ({e}): {stdout}"))
+    let summary = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("export --json is not one JSON object ({e}): {stdout}"));
+    (summary, stderr)
+}
+
+/// [`export_with_stderr`] of a run whose files are all sound: no warning.
+fn export(dir: &Path, out: &Path) -> Value {
+    let (summary, stderr) = export_with_stderr(dir, out);
+    assert!(!stderr.contains("warning"), "{stderr}");
+    summary
 }
 
 /// The lines of a run file that are JSON objects (every line of a finished run's log is).
@@ -48,12 +60,14 @@ fn python_mcap_available() -> bool {
         .is_ok_and(|s| s.success())
 }
 
-/// What Foxglove's Python reader reads in the file (see `tests/python/read_mcap.py`).
+/// What Foxglove's Python reader reads in the file, every message of `/faults` kept (see
+/// `tests/python/read_mcap.py`).
 fn read_with_python(file: &Path) -> Value {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_mcap.py");
     let out = Command::new("python3")
         .arg(&script)
         .arg(file)
+        .arg("/faults")
         .output()
         .expect("python3");
     assert!(
@@ -74,25 +88,59 @@ fn counts(summary: &Value) -> BTreeMap<String, u64> {
         .collect()
 }
 
+/// The actions of a run's `faults.jsonl`, in file order.
+fn fault_actions_of(dir: &Path) -> Vec<String> {
+    json_lines(&dir.join("faults.jsonl"))
+        .iter()
+        .map(|l| l["action"].as_str().unwrap().to_string())
+        .collect()
+}
+
+const WALK: &str = "1:broadcast:walk";
+
 #[test]
 fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
+    // Asked first: under CI a missing reader fails before a swarm is started for nothing.
+    let python = python_mcap_available();
+    assert!(
+        python || std::env::var_os("CI").is_none(),
+        "the Python mcap package is missing under CI (.ci/run installs it)"
+    );
     let dir = run_dir("mcap");
+    // 20 s sim at speed 4 is 5 s wall: room to export once the broadcast is out while the
+    // run still goes on.
     let swarm = Swarm::formed(
         EXE,
         &dir,
         "quadruped16",
-        "--speed 4 --duration 12 --at 1:broadcast:walk",
+        &format!("--speed 4 --duration 20 --at {WALK}"),
         &QUADRUPED_IDS,
     );
 
-    // While it runs: what is there so far, and the summary says the run is live.
-    let live = export(&dir, &dir.scratch("live.mcap"));
+    // While it runs, once the launcher has broadcast: what is there so far, and the summary
+    // says the run is live.
+    assert!(
+        wait_for(Duration::from_secs(60), || fault_actions_of(&dir)
+            .iter()
+            .any(|a| a == WALK)),
+        "the launcher broadcast walk"
+    );
+    let live_file = dir.scratch("live.mcap");
+    let live = export(&dir, &live_file);
     assert_eq!(live["live"], true, "{live}");
     assert!(live["messages"].as_u64().unwrap() > 0, "{live}");
-    assert_eq!(live["skipped"]["bus"], 0, "{live}");
-    assert_eq!(live["skipped"]["logs"], 0, "{live}");
+    for kind in ["bus", "logs", "faults"] {
+        assert_eq!(
+            live["skipped"][kind], 0,
+            "a live {kind} file is sound: {live}"
+        );
+    }
+    assert!(
+        live["channels"]["/faults"]["messages"].as_u64().unwrap() >= 1,
+        "{live}"
+    );
 
-    swarm.summary(Duration::from_secs(120));
+    let run_summary = swarm.summary(Duration::from_secs(120));
     let file = dir.scratch("run.mcap");
     let s = export(&dir, &file);
     assert_eq!(s["live"], false);
@@ -137,7 +185,8 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         faults.lines().count() as u64,
         "one per faults.jsonl line"
     );
-    assert_eq!(n["/faults"], 1, "the timeline's broadcast");
+    let actions = fault_actions_of(&dir);
+    assert!(actions.iter().any(|a| a == WALK), "{actions:?}");
     let events = || {
         logs.iter()
             .flat_map(|(name, lines)| lines.iter().map(move |l| (name, l)))
@@ -176,7 +225,45 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         s["start_unix_ns"].as_u64().unwrap() < s["end_unix_ns"].as_u64().unwrap(),
         "{s}"
     );
-    assert!(s["end_sim_s"].as_f64().unwrap() >= 12.0, "{s}");
+    let sim_seconds = run_summary["sim_seconds"].as_f64().unwrap();
+    assert!(
+        s["end_sim_s"].as_f64().unwrap() >= sim_seconds - 0.5,
+        "the export reaches the run's end ({sim_seconds} s): {s}"
+    );
+
+    // The live export was a part of the whole: no channel the finished run lacks, none with
+    // more messages than it has now.
+    for (topic, count) in counts(&live) {
+        let now = n.get(&topic).copied();
+        assert!(
+            now.is_some_and(|now| count <= now),
+            "{topic}: {count} live, {now:?} at the end"
+        );
+    }
+    assert!(
+        live["messages"].as_u64() < s["messages"].as_u64(),
+        "the run went on"
+    );
+
+    // Without --run-dir: the newest run under ./runs, as the other views take.
+    let cwd = dir.scratch("cwd");
+    std::fs::create_dir_all(cwd.join("runs").join("0-older")).unwrap();
+    std::os::unix::fs::symlink(dir.path(), cwd.join("runs").join("9-newest")).unwrap();
+    let out = Command::new(EXE)
+        .args(["export", "--mcap", "default.mcap", "--json"])
+        .current_dir(&cwd)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run ckbot");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let by_default: Value = serde_json::from_slice(&out.stdout).expect("--json");
+    assert_eq!(by_default["run_dir"], "runs/9-newest", "{by_default}");
+    assert_eq!(counts(&by_default), n, "the same run, the same channels");
+    assert!(cwd.join("default.mcap").is_file());
 
     // The text summary names the file and every channel.
     let (code, text, err) = ckbot_on(EXE, &dir, &["export", "--mcap", file.to_str().unwrap()]);
@@ -186,14 +273,16 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         assert!(text.contains(topic.as_str()), "{topic} missing: {text}");
     }
 
-    if !python_mcap_available() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "the Python mcap package is missing under CI (.ci/run installs it)"
-        );
-        println!("skipped reading the file back: python3 -m pip install mcap to run it");
+    corrupt_lines_are_skipped_naming_them(&dir, &run, &n);
+
+    if !python {
+        println!("skipped reading the files back: python3 -m pip install mcap to run it");
         return;
     }
+    // The live file is a whole MCAP file too.
+    let py_live = read_with_python(&live_file);
+    assert_eq!(py_live["messages"], live["messages"], "{py_live}");
+    assert_eq!(py_live["not_json"], 0);
     let py = read_with_python(&file);
     assert_eq!(py["not_json"], 0, "every message is JSON");
     assert_eq!(py["unordered"], 0, "messages are in log-time order");
@@ -232,8 +321,64 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
     ] {
         assert!(log.get(key).is_some(), "/log lacks {key}: {log}");
     }
-    assert_eq!(py["first"]["/faults"]["action"], "1:broadcast:walk");
+    // Every action read back, in time order, is one of faults.jsonl's (which is in the order
+    // they were done).
+    let read_back: Vec<&str> = py["all"]["/faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["action"].as_str().unwrap())
+        .collect();
+    assert_eq!(read_back, actions, "the actions of faults.jsonl, in order");
     assert_eq!(py["metadata"]["ckbot.run"]["scenario"], "quadruped16");
+}
+
+/// A torn line at the end of a module's log and a garbage line in the middle of a bus log (a
+/// crash, a hand edit): the export goes on without them, warns naming each file and line, and
+/// counts them; every other message is still there.
+fn corrupt_lines_are_skipped_naming_them(
+    dir: &RunDir,
+    run: &launch::rundir::RunDir,
+    before: &BTreeMap<String, u64>,
+) {
+    let log = run.log_path(ProcessName::Module(QUADRUPED_IDS[0]));
+    let log_lines = std::fs::read_to_string(&log).unwrap().lines().count();
+    let mut text = std::fs::read_to_string(&log).unwrap();
+    text.push_str("{\"kind\":\"event\",\"wall_us\":17");
+    std::fs::write(&log, text).unwrap();
+    let (bus, bus_path) = &run.bus_logs()[0];
+    let mut lines: Vec<String> = std::fs::read_to_string(bus_path)
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect();
+    lines.insert(2, "(17000.0) can0 garbage".into());
+    std::fs::write(bus_path, lines.join("\n") + "\n").unwrap();
+
+    let (s, stderr) = export_with_stderr(dir, &dir.scratch("corrupt.mcap"));
+    assert_eq!(s["skipped"]["logs"], 1, "{s}");
+    assert_eq!(s["skipped"]["bus"], 1, "{s}");
+    assert!(
+        stderr.contains(&format!(
+            "{}:{}: not a log line; skipped",
+            log.display(),
+            log_lines + 1
+        )),
+        "the warning names the log and its line: {stderr}"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "{}:3: not a candump -l line; skipped",
+            bus_path.display()
+        )),
+        "the warning names the bus log and its line: {stderr}"
+    );
+    let after = counts(&s);
+    assert_eq!(
+        after[&format!("/can/{bus}")],
+        before[&format!("/can/{bus}")]
+    );
+    assert_eq!(after, *before, "nothing else is lost");
 }
 
 #[test]
