@@ -375,15 +375,29 @@ impl Builder {
         self.chans.len() - 1
     }
 
-    /// Queues `msg` on `chan`; `sim_s` widens the summary's sim span.
+    /// Queues `msg` on `chan`; `sim_s` widens the summary's sim span. A top-level field that
+    /// is null (no sim time yet, no coordinator yet) is left out: the schemas give every field
+    /// one type, which is all Foxglove's schema reader takes (a `["number", "null"]` union
+    /// makes it refuse the whole channel), and a field that may be missing is not `required`.
     fn push(&mut self, chan: usize, log_ns: u64, sim_s: Option<f64>, msg: &Value) {
         let c = &mut self.chans[chan];
         c.sequence += 1;
+        let data = match msg {
+            Value::Object(m) => {
+                let present: Map<String, Value> = m
+                    .iter()
+                    .filter(|(_, v)| !v.is_null())
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect();
+                Value::Object(present).to_string()
+            }
+            other => other.to_string(),
+        };
         self.msgs.push(Pending {
             log_ns,
             chan,
             sequence: c.sequence,
-            data: msg.to_string().into_bytes(),
+            data: data.into_bytes(),
         });
         if let Some(t) = sim_s.filter(|t| t.is_finite()) {
             let s = &mut self.summary;
@@ -789,6 +803,11 @@ fn run_metadata(dir: &RunDir, live: bool) -> BTreeMap<String, String> {
 
 // JSON Schemas of the messages. Foxglove's well-known ones have the shape of its published
 // schemas (its panels read the fields by these names); ours describe every field we write.
+// Foxglove reads a schema into its message paths and refuses a channel whose schema it cannot
+// read, so every schema keeps to what its reader takes (`foxglove_reads` in the tests holds
+// them to it): each property one `type` (no unions, no `null`) or a `oneOf` of number
+// constants, every object with `properties` (a free-form one has none listed and says
+// `additionalProperties`), every array's `items` one type.
 
 fn time_schema(what: &str) -> Value {
     json!({
@@ -840,10 +859,17 @@ fn object(title: &str, description: &str, properties: Value, required: &[&str]) 
 
 const SIM_S: &str = "sim time of the event (seconds since the run's sim zero)";
 
+/// A free-form object (a log event's own fields).
+fn free_object(what: &str) -> Value {
+    json!({"type": "object", "description": what, "properties": {}, "additionalProperties": true})
+}
+
 /// The JSON Schema of a schema name.
 pub(crate) fn schema_of(name: &str) -> Value {
-    let sim = || json!({"type": ["number", "null"], "description": SIM_S});
-    let node = || json!({"type": ["integer", "null"], "minimum": 0, "maximum": 255});
+    let sim = || json!({"type": "number", "description": SIM_S});
+    let node = || json!({"type": "integer", "minimum": 0, "maximum": 255});
+    let opt_str = |what: &str| json!({"type": "string", "description": what});
+    let opt_int = |what: &str| json!({"type": "integer", "description": what});
     match name {
         CAN_FRAME => object(
             name,
@@ -861,9 +887,10 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "error": {"type": "boolean", "description": "the catalog cannot read this frame"},
                 "candump": {"type": "string", "description": "the recorded candump -l line"}
             }),
+            // `sim_s` only with the run's clock.json.
             &[
-                "sim_s", "bus", "id", "id_hex", "class", "dlc", "data", "data_hex", "decoded",
-                "error", "candump",
+                "bus", "id", "id_hex", "class", "dlc", "data", "data_hex", "decoded", "error",
+                "candump",
             ],
         ),
         MODULE_STATE => object(
@@ -871,36 +898,22 @@ pub(crate) fn schema_of(name: &str) -> Value {
             "a module's state after one event of its log",
             json!({
                 "sim_s": sim(),
-                "node": {"type": "integer", "minimum": 0, "maximum": 255},
+                "node": node(),
                 "event": {"type": "string", "description": "the log event that changed the state"},
-                "fields": {"type": "object", "description": "that event's own fields"},
-                "peers": {"type": "array", "items": {"type": "integer"}, "description": "the peers it sees (joined, not left)"},
-                "live_nodes": {"type": "integer", "description": "peers and itself"},
+                "fields": free_object("that event's own fields"),
+                "peers": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}, "description": "the peers it sees (joined, not left)"},
+                "live_nodes": {"type": "integer", "minimum": 1, "description": "peers and itself"},
                 "coordinator": node(),
-                "vote": {"type": ["string", "null"]},
-                "decision": {"type": ["string", "null"]},
-                "agreeing": {"type": ["integer", "null"]},
-                "total": {"type": ["integer", "null"]},
-                "gait": {"type": ["string", "null"]},
-                "step": {"type": ["integer", "null"], "description": "the last gait step played"},
-                "servo_goal": {"type": ["integer", "null"], "description": "centidegrees"}
+                "vote": opt_str("the last command it observed (until the first: absent)"),
+                "decision": opt_str("the last decision"),
+                "agreeing": opt_int("modules that agreed to it"),
+                "total": opt_int("modules that voted"),
+                "gait": opt_str("the gait of the last step"),
+                "step": opt_int("the last gait step played"),
+                "servo_goal": opt_int("centidegrees")
             }),
-            &[
-                "sim_s",
-                "node",
-                "event",
-                "fields",
-                "peers",
-                "live_nodes",
-                "coordinator",
-                "vote",
-                "decision",
-                "agreeing",
-                "total",
-                "gait",
-                "step",
-                "servo_goal",
-            ],
+            // What the module has not seen yet (a coordinator, a vote, ...) is absent.
+            &["node", "event", "fields", "peers", "live_nodes"],
         ),
         DECISION => object(
             name,
@@ -911,10 +924,11 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "node": node(),
                 "decision": {"type": "string"},
                 "message": {"type": "string"},
-                "agreeing": {"type": ["integer", "null"]},
-                "total": {"type": ["integer", "null"]}
+                "agreeing": opt_int("modules that agreed to it"),
+                "total": opt_int("modules that voted")
             }),
-            &["sim_s", "process", "node", "decision", "message"],
+            // `node` only for a module; `agreeing` and `total` only for a vote's decision.
+            &["process", "decision", "message"],
         ),
         FAULT => object(
             name,
@@ -952,7 +966,7 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
                 "sim_s": sim(),
                 "kind": {"type": "string", "description": "event or span"},
-                "fields": {"type": "object", "description": "the event's own fields"}
+                "fields": free_object("the event's own fields")
             }),
             &["timestamp", "level", "message", "name", "file", "line"],
         ),
@@ -1002,7 +1016,7 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "y": {"type": "number"},
                 "heading_deg": {"type": "number", "description": "counterclockwise from +x"}
             }),
-            &["sim_s", "x", "y", "heading_deg"],
+            &["x", "y", "heading_deg"],
         ),
         SAE_POSE => object(
             name,
@@ -1025,10 +1039,10 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "a_node": {"type": "integer"}, "a_port": {"type": "integer"},
                 "b_node": {"type": "integer"}, "b_port": {"type": "integer"},
                 "clusters": {"type": "array", "items": {"type": "integer"}},
-                "ended_s": {"type": ["number", "null"], "description": "when it came apart"}
+                "ended_s": {"type": "number", "description": "when it came apart (absent: it holds)"}
             }),
             &[
-                "sim_s", "faces", "a_node", "a_port", "b_node", "b_port", "clusters", "ended_s",
+                "sim_s", "faces", "a_node", "a_port", "b_node", "b_port", "clusters",
             ],
         ),
         SAE_KICK => object(
@@ -1040,7 +1054,7 @@ pub(crate) fn schema_of(name: &str) -> Value {
             }),
             &["sim_s", "strength"],
         ),
-        other => json!({"title": other, "type": "object"}),
+        other => json!({"title": other, "type": "object", "properties": {}}),
     }
 }
 
@@ -1247,7 +1261,8 @@ mod tests {
         for k in schema["required"].as_array().into_iter().flatten() {
             assert!(v.get(k.as_str().unwrap()).is_some(), "{at}: no {k} in {v}");
         }
-        if let (Some(props), Some(obj)) = (schema.get("properties"), v.as_object()) {
+        let free = schema.get("additionalProperties") == Some(&Value::Bool(true));
+        if let (Some(props), Some(obj), false) = (schema.get("properties"), v.as_object(), free) {
             for (k, x) in obj {
                 let sub = props
                     .get(k)
@@ -1262,8 +1277,66 @@ mod tests {
         }
     }
 
+    /// Whether Foxglove's JSON Schema reader (`parseJsonSchema` of its `mcap-support`, which
+    /// Lichtblick shares) takes `schema` as the message definition of a channel: an object with
+    /// `properties`, each of them a `oneOf` of number constants or of one type (a string, not
+    /// a union; never `null`), objects recursively so, array items of one type. A schema it
+    /// does not take makes the viewer refuse the channel.
+    fn foxglove_reads(schema: &Value, at: &str) {
+        assert_eq!(schema["type"], "object", "{at}: not an object schema");
+        let props = schema["properties"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{at}: an object schema without properties"));
+        for (name, field) in props {
+            let at = format!("{at}.{name}");
+            if let Some(one) = field.get("oneOf") {
+                let alts = one.as_array().unwrap();
+                assert!(alts.iter().all(|a| a["const"].is_number()), "{at}: oneOf");
+                continue;
+            }
+            match field["type"].as_str() {
+                Some("boolean" | "number" | "integer") => {}
+                Some("string") => assert!(field.get("contentEncoding").is_none(), "{at}"),
+                Some("object") => foxglove_reads(field, &at),
+                Some("array") => match field["items"]["type"].as_str() {
+                    Some("boolean" | "string" | "number" | "integer") => {}
+                    Some("object") => foxglove_reads(&field["items"], &format!("{at}[]")),
+                    t => panic!("{at}: array items of type {t:?}"),
+                },
+                t => panic!("{at}: type {t:?} ({})", field["type"]),
+            }
+        }
+    }
+
+    #[test]
+    fn every_schema_is_one_foxglove_reads() {
+        for name in [
+            CAN_FRAME,
+            MODULE_STATE,
+            DECISION,
+            FAULT,
+            LOG,
+            POSE_IN_FRAME,
+            FRAME_TRANSFORM,
+            POSE_2D,
+            SAE_POSE,
+            SAE_DOCK,
+            SAE_KICK,
+            "ckbot.Unknown",
+        ] {
+            let schema = schema_of(name);
+            assert_eq!(schema["title"], name);
+            foxglove_reads(&schema, name);
+            // What a message must have, it can have.
+            for k in schema["required"].as_array().into_iter().flatten() {
+                let k = k.as_str().unwrap();
+                assert!(schema["properties"].get(k).is_some(), "{name}: {k}");
+            }
+        }
+    }
+
     /// Every message of an MCAP file: (topic, schema name, log time, JSON), checked against
-    /// its channel's schema.
+    /// its channel's schema (which Foxglove's reader takes).
     fn read_back(path: &Path) -> Vec<(String, String, u64, Value)> {
         let bytes = std::fs::read(path).unwrap();
         let mut out = Vec::new();
@@ -1278,6 +1351,7 @@ mod tests {
             assert_eq!(m.channel.message_encoding, "json");
             let doc: Value = serde_json::from_slice(&schema.data).unwrap();
             assert_eq!(doc["title"], schema.name.as_str());
+            foxglove_reads(&doc, &schema.name);
             let v: Value = serde_json::from_slice(&m.data).unwrap();
             conforms(&doc, &v, &m.channel.topic);
             out.push((m.channel.topic.clone(), schema.name.clone(), m.log_time, v));
@@ -1359,6 +1433,10 @@ mod tests {
         assert_eq!(last["agreeing"], 2);
         assert_eq!(last["step"], 1);
         assert_eq!(on(&all, "/decisions")[0].3["node"], 0x12);
+        // What it had not seen yet is absent, not null (Foxglove's schemas have no null).
+        assert_eq!(st[0].3["event"], "module up");
+        assert!(st[0].3.get("vote").is_none(), "{}", st[0].3);
+        assert!(st[0].3.get("coordinator").is_none(), "{}", st[0].3);
 
         let logs = on(&all, "/log");
         let warn = logs.iter().find(|m| m.3["name"] == "module-0x15").unwrap();

@@ -310,15 +310,7 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
     assert_eq!(channels["/robot/pose"]["schema"], "foxglove.PoseInFrame");
     assert_eq!(channels["/tf"]["schema"], "foxglove.FrameTransform");
     let log = &py["first"]["/log"];
-    for key in [
-        "timestamp",
-        "level",
-        "message",
-        "name",
-        "file",
-        "line",
-        "sim_s",
-    ] {
+    for key in ["timestamp", "level", "message", "name", "file", "line"] {
         assert!(log.get(key).is_some(), "/log lacks {key}: {log}");
     }
     // Every action read back, in time order, is one of faults.jsonl's (which is in the order
