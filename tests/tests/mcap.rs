@@ -88,11 +88,14 @@ fn counts(summary: &Value) -> BTreeMap<String, u64> {
         .collect()
 }
 
-/// The actions of a run's `faults.jsonl`, in file order.
+/// The actions of a run's `faults.jsonl`, in file order (a line the launcher is still writing
+/// is not one yet).
 fn fault_actions_of(dir: &Path) -> Vec<String> {
-    json_lines(&dir.join("faults.jsonl"))
-        .iter()
-        .map(|l| l["action"].as_str().unwrap().to_string())
+    std::fs::read_to_string(dir.join("faults.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter_map(|l| Some(l["action"].as_str()?.to_string()))
         .collect()
 }
 
@@ -107,13 +110,13 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         "the Python mcap package is missing under CI (.ci/run installs it)"
     );
     let dir = run_dir("mcap");
-    // 20 s sim at speed 4 is 5 s wall: room to export once the broadcast is out while the
-    // run still goes on.
+    // A run that goes on until it is stopped, so the live export is one however slow the
+    // machine is.
     let swarm = Swarm::formed(
         EXE,
         &dir,
         "quadruped16",
-        &format!("--speed 4 --duration 20 --at {WALK}"),
+        &format!("--speed 4 --duration 600 --at {WALK}"),
         &QUADRUPED_IDS,
     );
 
@@ -140,7 +143,12 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         "{live}"
     );
 
-    let run_summary = swarm.summary(Duration::from_secs(120));
+    // A few seconds of walking (poses on the floor), then the run ends as Ctrl-C ends it.
+    assert!(
+        wait_for(Duration::from_secs(60), || sim_now(&dir) >= 6.0),
+        "the run reached 6 s sim"
+    );
+    let run_summary = swarm.stop_and_summary();
     let file = dir.scratch("run.mcap");
     let s = export(&dir, &file);
     assert_eq!(s["live"], false);
