@@ -40,6 +40,10 @@ pub struct RecognizeArgs {
     /// Print one JSON object on stdout and nothing else.
     #[arg(long)]
     pub json: bool,
+    /// Print every warning of the file (without it, several are summed up in one line; the
+    /// JSON always lists them all).
+    #[arg(long)]
+    pub warnings: bool,
 }
 
 /// What the command decided, before printing.
@@ -130,7 +134,16 @@ pub fn evaluate(args: &RecognizeArgs) -> Outcome {
             "agrees": agrees,
         });
     }
-    stderr.extend(warnings.iter().map(|w| format!("warning: {w}")));
+    // Real .ckbot files often hold short gait rows (one per module row): one line says so,
+    // `--warnings` lists them.
+    match (warnings.as_slice(), args.warnings) {
+        ([first, _, ..], false) => stderr.push(format!(
+            "warning: {} warnings in {}, the first: {first} (--warnings lists them all)",
+            warnings.len(),
+            args.file.display()
+        )),
+        _ => stderr.extend(warnings.iter().map(|w| format!("warning: {w}"))),
+    }
     let mut text = Vec::new();
     match r.matched {
         Some(i) => {
@@ -212,7 +225,22 @@ mod tests {
             library: None,
             method,
             json: true,
+            warnings: false,
         }
+    }
+
+    #[test]
+    fn many_warnings_make_one_line_unless_asked_and_the_json_keeps_them_all() {
+        let mut a = args(lib_file("Plus2.ckbot"), MethodArg::Exact);
+        let out = evaluate(&a);
+        let n = out.json["warnings"].as_array().map_or(0, Vec::len);
+        assert!(n > 1, "Plus2.ckbot has short gait rows: {}", out.json);
+        let said: Vec<&String> = out.stderr.iter().filter(|l| l.starts_with("warning")).collect();
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].contains(&format!("{n} warnings")), "{said:?}");
+        a.warnings = true;
+        let out = evaluate(&a);
+        assert_eq!(out.stderr.iter().filter(|l| l.starts_with("warning")).count(), n);
     }
 
     fn temp_file(tag: &str, text: &str) -> PathBuf {

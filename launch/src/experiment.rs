@@ -171,12 +171,14 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                 let rows = experiments::angle(b, 5.0, args.seed);
                 if !args.json {
                     println!(
-                        "{} ({b:#04x}): heading correct misread missed",
-                        ir_command::describe(b)
+                        "{} ({b:#04x}): modules of {} that read it right, misread it, missed it, by heading (mean over the trials)",
+                        ir_command::describe(b),
+                        rows.first().map_or(0.0, |r| r.correct + r.misread + r.missed).round()
                     );
+                    println!("  heading  right  misread  missed");
                     for r in rows.iter().step_by(3) {
                         println!(
-                            "  {:>5.0}  {:>3} {:>3} {:>3}",
+                            "  {:>5.0} deg {:>5.1} {:>8.1} {:>7.1}",
                             r.heading_deg, r.correct, r.misread, r.missed
                         );
                     }

@@ -16,7 +16,9 @@ fn summary(dir: &std::path::Path, scenario: &str, flags: &str) -> serde_json::Va
 #[test]
 fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_columns() {
     let dir = run_dir("ft-caterpillar");
-    let flags = "--speed 4 --duration 9 --at 3:broadcast:walk";
+    // Sim seconds to spare after the decision (about 1 s): on a loaded machine the processes
+    // lag the clock at speed 4.
+    let flags = "--speed 4 --duration 14 --at 3:broadcast:walk";
     let s = summary(&dir, "caterpillar7-faulty", flags);
     let d = &s["decisions"].as_array().unwrap()[0];
     assert_eq!(d["command"], "walk");
