@@ -185,6 +185,46 @@ pub struct FloorStats {
     /// Per module (ascending id), how the boards' bursts arrived. A list, not a map keyed by
     /// id: serde cannot read integer map keys back from a flattened part.
     pub reception: Vec<ReceptionStats>,
+    /// Where the modules sit in the body and where the boards and the jammer stand: what
+    /// `ckbot view` draws the floor from (a stats file of an older run has none).
+    #[serde(default)]
+    pub layout: FloorLayout,
+}
+
+/// The floor's fixed geometry as the scenario placed it (units of one module length).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct FloorLayout {
+    /// Per module (ascending id), its place in the body frame.
+    pub modules: Vec<BodyPlace>,
+    pub boards: Vec<BoardPlace>,
+    pub jammer: Option<JammerPlace>,
+}
+
+/// A module's place in the body frame (x along the torso, y to the left) and which way its
+/// face ports look (as the scenario's `facing_deg` and `hanging` say).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BodyPlace {
+    pub node: NodeId,
+    pub x: f64,
+    pub y: f64,
+    pub facing_deg: f64,
+    pub hanging: bool,
+}
+
+/// A broadcaster board on the floor (world frame).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BoardPlace {
+    pub name: String,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// The hand-held jammer: where it is held and how far it reaches (world frame).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct JammerPlace {
+    pub x: f64,
+    pub y: f64,
+    pub range: f64,
 }
 
 /// The robot's pose on the floor.

@@ -78,6 +78,9 @@ pub enum Command {
     Top(views::top::TopArgs),
     /// SVG plot: joint angles, decisions with fault windows, bus traffic.
     Plot(views::plot::PlotArgs),
+    /// Live web page of a run on 127.0.0.1: the floor, the buses, the events; a time slider
+    /// replays a finished run (`--port 0` picks a free port; the URL is printed first).
+    View(views::web::ViewArgs),
     /// (internal) Run the wire of one CAN segment.
     #[command(hide = true)]
     Wire { spec: String },
@@ -202,6 +205,7 @@ fn dispatch() -> ExitCode {
         Command::Trace(args) => exit(views::trace::run(&args)),
         Command::Top(args) => exit(views::top::run(&args)),
         Command::Plot(args) => exit(views::plot::run(&args)),
+        Command::View(args) => exit(views::web::run(&args)),
     }
 }
 

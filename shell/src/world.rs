@@ -26,7 +26,7 @@ use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::stats::{
-    FloorStats, IrRouting, LinkStats, PoseStats, ProcessStats, ReceptionStats, Reconfiguration,
+    BoardPlace, BodyPlace, FloorLayout, FloorStats, IrRouting, JammerPlace, LinkStats, PoseStats, ProcessStats, ReceptionStats, Reconfiguration,
     RoleStats, ShapeStats, WorldStats,
 };
 use bus::{AckOutcome, Body, NodeId, Origin, Refusal, SimTime};
@@ -314,6 +314,7 @@ impl Shell for WorldShell {
                         missed: r.missed,
                     })
                     .collect(),
+                layout: floor_layout(f),
             }),
             control_received: self.control_received,
             shape: shape_stats(world.shape()),
@@ -343,6 +344,36 @@ fn refusal(e: &ReconfigureError) -> Refusal {
             needs: small(*needs),
             pool: small(*pool),
         },
+    }
+}
+
+/// The floor's geometry as the stats file gives it (for `ckbot view`).
+fn floor_layout(f: &world::floor::Floor) -> FloorLayout {
+    FloorLayout {
+        modules: f
+            .bodies()
+            .map(|(node, b)| BodyPlace {
+                node,
+                x: b.pos[0],
+                y: b.pos[1],
+                facing_deg: b.facing_deg,
+                hanging: b.hanging,
+            })
+            .collect(),
+        boards: f
+            .boards()
+            .iter()
+            .map(|b| BoardPlace {
+                name: b.name.clone(),
+                x: b.x,
+                y: b.y,
+            })
+            .collect(),
+        jammer: f.jammer().map(|j| JammerPlace {
+            x: j.x,
+            y: j.y,
+            range: j.range,
+        }),
     }
 }
 

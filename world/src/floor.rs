@@ -240,6 +240,19 @@ impl Floor {
         self.pose.heading_deg = heading_deg;
     }
 
+    /// Every module's body (its place in the body frame), ascending id.
+    pub fn bodies(&self) -> impl Iterator<Item = (NodeId, &ModuleBody)> {
+        self.modules.iter().map(|(id, b)| (*id, b))
+    }
+
+    pub fn boards(&self) -> &[Board] {
+        &self.boards
+    }
+
+    pub fn jammer(&self) -> Option<&JammerSpec> {
+        self.jammer.as_ref()
+    }
+
     pub fn board_byte(&self) -> Option<u8> {
         self.board_byte
     }

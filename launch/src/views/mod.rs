@@ -1,4 +1,5 @@
-//! Views of a run, live or finished: `ckbot logs`, `dump`, `replay`, `trace`, `top`, `plot`.
+//! Views of a run, live or finished: `ckbot logs`, `dump`, `replay`, `trace`, `top`, `plot`,
+//! `view` (the web page).
 //!
 //! Every view reads the run folder through [`crate::rundir::RunDir`] (`--run-dir DIR`, default
 //! the newest under `runs/`): `logs/*.jsonl` (the [`bus::logfmt`] lines of every process),
@@ -13,6 +14,7 @@ pub mod plot;
 pub mod shape;
 pub mod top;
 pub mod trace;
+pub mod web;
 
 use std::path::{Path, PathBuf};
 

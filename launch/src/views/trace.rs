@@ -43,7 +43,7 @@ const STEP_TID: u64 = 1;
 const FAULT_TID: u64 = 2;
 const COUNTER_TID: u64 = 3;
 
-fn class_name(id: u16) -> &'static str {
+pub(crate) fn class_name(id: u16) -> &'static str {
     match bus::catalog::class_of(id) {
         bus::catalog::class::NMT => "nmt",
         bus::catalog::class::COMMAND => "command",
