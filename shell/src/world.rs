@@ -26,8 +26,8 @@ use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::stats::{
-    BoardPlace, BodyPlace, FloorLayout, FloorStats, IrRouting, JammerPlace, LinkStats, PoseStats, ProcessStats, ReceptionStats, Reconfiguration,
-    RoleStats, ShapeStats, WorldStats,
+    BoardPlace, BodyPlace, FloorLayout, FloorStats, IrRouting, JammerPlace, LinkStats, PoseStats,
+    ProcessStats, ReceptionStats, Reconfiguration, RoleStats, ShapeStats, WorldStats,
 };
 use bus::{AckOutcome, Body, NodeId, Origin, Refusal, SimTime};
 use world::{ReconfigureError, World, WorldInput, WorldOutput, WorldSetup};

@@ -55,8 +55,12 @@ const KEEPALIVE: Duration = Duration::from_secs(15);
 #[derive(Debug, PartialEq, Eq)]
 pub enum Route {
     Page,
-    State { cursor: Option<String> },
-    Events { cursor: Option<String> },
+    State {
+        cursor: Option<String>,
+    },
+    Events {
+        cursor: Option<String>,
+    },
     NotFound,
     /// Not a GET (or HEAD).
     Method,
@@ -234,7 +238,9 @@ fn handle(request: tiny_http::Request, shared: &Shared) -> anyhow::Result<()> {
                 .or(cursor);
             stream(request, shared, last)?
         }
-        Route::NotFound => request.respond(Response::from_string("not found\n").with_status_code(404))?,
+        Route::NotFound => {
+            request.respond(Response::from_string("not found\n").with_status_code(404))?
+        }
         Route::Method => request.respond(
             Response::from_string("only GET\n")
                 .with_status_code(405)
@@ -245,7 +251,11 @@ fn handle(request: tiny_http::Request, shared: &Shared) -> anyhow::Result<()> {
 }
 
 /// An event stream: an update now, then one whenever the model changes.
-fn stream(request: tiny_http::Request, shared: &Shared, last: Option<String>) -> anyhow::Result<()> {
+fn stream(
+    request: tiny_http::Request,
+    shared: &Shared,
+    last: Option<String>,
+) -> anyhow::Result<()> {
     let mut w = request.into_writer();
     w.write_all(
         b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\n\
@@ -291,7 +301,10 @@ mod tests {
                 cursor: Some("ab:1:2:3:4:5".into())
             }
         );
-        assert_eq!(route("GET", "/state?cursor="), Route::State { cursor: None });
+        assert_eq!(
+            route("GET", "/state?cursor="),
+            Route::State { cursor: None }
+        );
         assert_eq!(route("GET", "/favicon.ico"), Route::NotFound);
         assert_eq!(route("POST", "/"), Route::Method);
     }

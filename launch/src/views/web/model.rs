@@ -442,7 +442,9 @@ impl Model {
                     y,
                     heading_deg,
                 }),
-                _ => self.skip(format!("world: a pose line without x, y, heading_deg at {t}s")),
+                _ => self.skip(format!(
+                    "world: a pose line without x, y, heading_deg at {t}s"
+                )),
             }
             return;
         }
@@ -538,7 +540,10 @@ impl Model {
             for text in read_new_lines(&path, &mut tail.offset) {
                 let Ok((ts, _, frame)) = bus::candump::parse_line(&text) else {
                     if !text.trim().is_empty() {
-                        self.skip(format!("{}: not a candump line: {text:.60}", path.display()));
+                        self.skip(format!(
+                            "{}: not a candump line: {text:.60}",
+                            path.display()
+                        ));
                     }
                     continue;
                 };
@@ -655,7 +660,10 @@ impl Model {
                     if let Some(c) = stats.as_ref().and_then(|s| s.camera()) {
                         camera_sees.insert(
                             c.cluster,
-                            c.seen.iter().map(|&p| crate::views::pattern_name(p)).collect(),
+                            c.seen
+                                .iter()
+                                .map(|&p| crate::views::pattern_name(p))
+                                .collect(),
                         );
                     }
                     if let (ProcessName::Wire(seg), Some(s)) = (other, stats) {
@@ -951,11 +959,7 @@ mod tests {
             epoch_unix_us: EPOCH_US,
             speed: 4.0,
         };
-        std::fs::write(
-            shell::clock_path(dir),
-            serde_json::to_vec(&clock).unwrap(),
-        )
-        .unwrap();
+        std::fs::write(shell::clock_path(dir), serde_json::to_vec(&clock).unwrap()).unwrap();
         for d in ["logs", "bus", "stats"] {
             std::fs::create_dir_all(dir.join(d)).unwrap();
         }
@@ -1012,22 +1016,76 @@ mod tests {
             .to_string()
         };
         let w = [
-            line("world", 0.0, "INFO", "process start", serde_json::json!({"pid": 1})),
-            line("world", 1.0, "INFO", "pose", serde_json::json!({"sim_s": 1.0, "x": 0.0, "y": 0.0, "heading_deg": 0.0})),
-            line("world", 2.0, "INFO", "pose", serde_json::json!({"sim_s": 2.0, "x": 0.25, "y": 0.0, "heading_deg": 0.0})),
-            line("world", 3.0, "INFO", "pose", serde_json::json!({"sim_s": 3.0, "x": 0.5, "y": 0.0, "heading_deg": 0.0})),
+            line(
+                "world",
+                0.0,
+                "INFO",
+                "process start",
+                serde_json::json!({"pid": 1}),
+            ),
+            line(
+                "world",
+                1.0,
+                "INFO",
+                "pose",
+                serde_json::json!({"sim_s": 1.0, "x": 0.0, "y": 0.0, "heading_deg": 0.0}),
+            ),
+            line(
+                "world",
+                2.0,
+                "INFO",
+                "pose",
+                serde_json::json!({"sim_s": 2.0, "x": 0.25, "y": 0.0, "heading_deg": 0.0}),
+            ),
+            line(
+                "world",
+                3.0,
+                "INFO",
+                "pose",
+                serde_json::json!({"sim_s": 3.0, "x": 0.5, "y": 0.0, "heading_deg": 0.0}),
+            ),
         ];
         std::fs::write(dir.join("logs/world.jsonl"), w.join("\n") + "\n").unwrap();
         for (node, lives) in [(0x12u8, 1), (0x15, 2)] {
             let name = ProcessName::Module(node).to_string();
             let mut l = Vec::new();
             for life in 0..lives {
-                l.push(line(&name, life as f64 * 1.5, "INFO", "process start", serde_json::json!({"pid": 100 + life})));
+                l.push(line(
+                    &name,
+                    life as f64 * 1.5,
+                    "INFO",
+                    "process start",
+                    serde_json::json!({"pid": 100 + life}),
+                ));
             }
-            l.push(line(&name, 1.0, "INFO", "peer joined", serde_json::json!({"peer": 0x12})));
-            l.push(line(&name, 2.0, "INFO", "vote", serde_json::json!({"vote": "walk"})));
-            l.push(line(&name, 2.1, "INFO", "decided", serde_json::json!({"decision": "walk", "agreeing": 2, "total": 2})));
-            l.push(line(&name, 2.5, "INFO", "gait step", serde_json::json!({"step": 3})));
+            l.push(line(
+                &name,
+                1.0,
+                "INFO",
+                "peer joined",
+                serde_json::json!({"peer": 0x12}),
+            ));
+            l.push(line(
+                &name,
+                2.0,
+                "INFO",
+                "vote",
+                serde_json::json!({"vote": "walk"}),
+            ));
+            l.push(line(
+                &name,
+                2.1,
+                "INFO",
+                "decided",
+                serde_json::json!({"decision": "walk", "agreeing": 2, "total": 2}),
+            ));
+            l.push(line(
+                &name,
+                2.5,
+                "INFO",
+                "gait step",
+                serde_json::json!({"step": 3}),
+            ));
             std::fs::write(dir.join(format!("logs/{name}.jsonl")), l.join("\n") + "\n").unwrap();
         }
         // Heartbeats (0x7xx) in seconds 0 and 1, a sensor frame in second 1.
@@ -1064,19 +1122,39 @@ mod tests {
         assert_eq!(now.layout.modules.len(), 2);
         assert_eq!(now.layout.boards[0].name, "north");
         assert_eq!(now.floor.board_command.as_deref(), Some("walk"));
-        assert_eq!(now.modules.iter().map(|m| m.node).collect::<Vec<_>>(), [0x12, 0x15]);
-        assert_eq!(now.modules[0].state, "dead", "a finished run's modules are gone");
+        assert_eq!(
+            now.modules.iter().map(|m| m.node).collect::<Vec<_>>(),
+            [0x12, 0x15]
+        );
+        assert_eq!(
+            now.modules[0].state, "dead",
+            "a finished run's modules are gone"
+        );
         assert_eq!(now.processes.len(), 2);
         // The path, in order, and the pose is its last point.
-        assert_eq!(m.path.iter().map(|p| p.x).collect::<Vec<_>>(), [0.0, 0.25, 0.5]);
+        assert_eq!(
+            m.path.iter().map(|p| p.x).collect::<Vec<_>>(),
+            [0.0, 0.25, 0.5]
+        );
         assert_eq!(now.floor.pose.unwrap().x, 0.5);
         // Changes: a vote, a decision and a step per module, two lives of 0x15.
-        let of = |node: u8, key: &str| m.changes.iter().filter(|c| c.node == node && c.key == key).count();
-        assert_eq!((of(0x12, "vote"), of(0x12, "decision"), of(0x12, "step")), (1, 1, 1));
+        let of = |node: u8, key: &str| {
+            m.changes
+                .iter()
+                .filter(|c| c.node == node && c.key == key)
+                .count()
+        };
+        assert_eq!(
+            (of(0x12, "vote"), of(0x12, "decision"), of(0x12, "step")),
+            (1, 1, 1)
+        );
         assert_eq!((of(0x12, "start"), of(0x15, "start")), (1, 2));
         // Events: joins, decisions and the restart of 0x15 (its second life).
         let kinds: Vec<&str> = m.events.iter().map(|e| e.kind).collect();
-        assert!(kinds.contains(&"membership") && kinds.contains(&"decision"), "{kinds:?}");
+        assert!(
+            kinds.contains(&"membership") && kinds.contains(&"decision"),
+            "{kinds:?}"
+        );
         assert_eq!(m.events.iter().filter(|e| e.kind == "restart").count(), 1);
         let d = m.events.iter().find(|e| e.kind == "decision").unwrap();
         assert_eq!(d.text, "decided walk (2 of 2 agreeing)");
@@ -1154,7 +1232,11 @@ mod tests {
         let m = model_of(dir);
         assert_eq!(m.now.skipped.lines, 4, "{:?}", m.now.skipped);
         assert_eq!(m.now.skipped.files.len(), 1);
-        assert!(m.now.skipped.files[0].contains("module-0x12.json"), "{:?}", m.now.skipped);
+        assert!(
+            m.now.skipped.files[0].contains("module-0x12.json"),
+            "{:?}",
+            m.now.skipped
+        );
         assert!(m.now.skipped.last.as_deref().unwrap().contains("candump"));
         // What did parse is all there.
         assert_eq!(m.path.len(), 3);
@@ -1163,7 +1245,13 @@ mod tests {
         std::fs::write(dir.join("processes.json"), "[").unwrap();
         let m = model_of(dir);
         assert!(m.now.modules.is_empty());
-        assert!(m.now.skipped.files.iter().any(|f| f.contains("processes.json")));
+        assert!(
+            m.now
+                .skipped
+                .files
+                .iter()
+                .any(|f| f.contains("processes.json"))
+        );
         assert!(serde_json::to_string(&m.update(None)).is_ok());
     }
 
@@ -1173,7 +1261,11 @@ mod tests {
         let m = model_of(tmp.path());
         assert!(!m.now.run.live);
         assert!(m.now.modules.is_empty() && m.path.is_empty() && m.bins.is_empty());
-        assert_eq!(m.now.skipped, Skipped::default(), "absent files are not corrupt ones");
+        assert_eq!(
+            m.now.skipped,
+            Skipped::default(),
+            "absent files are not corrupt ones"
+        );
     }
 
     #[test]
