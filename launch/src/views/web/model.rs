@@ -401,13 +401,26 @@ impl Model {
         }
         // One batch in time order: files are read one after the other.
         fresh.sort_by(|a, b| {
-            let ta = a.sim_s.unwrap_or(-1.0);
-            let tb = b.sim_s.unwrap_or(-1.0);
-            ta.total_cmp(&tb).then(a.wall_us.cmp(&b.wall_us))
+            self.time_of(a)
+                .total_cmp(&self.time_of(b))
+                .then(a.wall_us.cmp(&b.wall_us))
         });
         for l in &fresh {
             self.take_line(l);
         }
+    }
+
+    /// A line's sim time. A process logs its start before the launcher's clock reaches it
+    /// (no `sim_s`): its wall time on the run's clock places it (0 before power-on), so a
+    /// restart is seen when it happened.
+    fn time_of(&self, l: &LogLine) -> f64 {
+        l.sim_s()
+            .or_else(|| {
+                let c = self.clock?;
+                let us = l.wall_us.saturating_sub(c.epoch_unix_us) as f64;
+                Some(us * c.speed / 1e6)
+            })
+            .unwrap_or(0.0)
     }
 
     /// Sorts one log line into the histories it belongs to.
@@ -415,7 +428,7 @@ impl Model {
         if l.kind() != "event" {
             return;
         }
-        let Some(t) = l.sim_s() else { return };
+        let t = self.time_of(l);
         let f = &l.fields;
         let node = l.name.parse::<ProcessName>().ok().and_then(|p| p.node());
         let src = short_name(&l.name);
