@@ -15,7 +15,9 @@
 //! * `GET /state[?cursor=C]`: one update as JSON (everything, or what came after cursor `C`);
 //! * `GET /events[?cursor=C]`: the same updates as server-sent events (`event: update`, the
 //!   cursor as the event id, so a reconnecting page, which sends `Last-Event-ID`, gets only
-//!   what it missed), a comment every 15 s to keep the connection open.
+//!   what it missed). A stream of a live run ends after [`STREAM_SPAN`] and the page
+//!   reconnects [`RETRY_MS`] later with its cursor, losing nothing; a stream of a finished run
+//!   ends after its one update (the page then closes it).
 //!
 //! `--port 0` picks a free port; the first line on stdout is always
 //! `ckbot view: serving http://127.0.0.1:PORT/`.
@@ -25,7 +27,7 @@ pub mod model;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
@@ -48,8 +50,14 @@ pub struct ViewArgs {
 /// The page: HTML, CSS, JS and SVG in one file, no build step.
 pub const PAGE: &str = include_str!("page.html");
 
-/// How long an idle event stream waits before a keep-alive comment.
-const KEEPALIVE: Duration = Duration::from_secs(15);
+/// How long one event stream of a live run lasts. Why it ends at all: a page that went away
+/// without a word (a closed laptop) holds its thread only this long, and a headless browser,
+/// whose virtual time stands still while a fetch is open, gets on with the page (the end to
+/// end test's `--virtual-time-budget`).
+pub const STREAM_SPAN: Duration = Duration::from_secs(2);
+
+/// How long the page waits before it reconnects a stream that ended (the SSE `retry:`).
+pub const RETRY_MS: u64 = 500;
 
 /// What the page asked for.
 #[derive(Debug, PartialEq, Eq)]
@@ -104,14 +112,29 @@ impl Shared {
         self.model.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The update after `cursor` (a cursor of ours, else everything) as JSON, and its cursor.
-    fn update_json(&self, cursor: Option<&str>) -> anyhow::Result<(String, Cursor, String)> {
+    /// The update after `cursor` (a cursor of ours, else everything).
+    fn update_json(&self, cursor: Option<&str>) -> anyhow::Result<Json> {
         let m = self.lock();
         let from = cursor.and_then(|c| m.parse_cursor(c));
         let u = m.update(from);
         let json = serde_json::to_string(&u).context("serialising the page state")?;
-        Ok((u.cursor.clone(), m.cursor(), json))
+        Ok(Json {
+            id: u.cursor.clone(),
+            at: m.cursor(),
+            live: m.is_live(),
+            json,
+        })
     }
+}
+
+/// One update, serialised.
+struct Json {
+    /// The cursor after it, as the page gets it (the SSE id).
+    id: String,
+    at: Cursor,
+    /// The run still runs (else nothing will come after this).
+    live: bool,
+    json: String,
 }
 
 pub fn run(args: &ViewArgs) -> anyhow::Result<i32> {
@@ -221,9 +244,9 @@ fn handle(request: tiny_http::Request, shared: &Shared) -> anyhow::Result<()> {
                 .with_header(header("Cache-Control", "no-cache")),
         )?,
         Route::State { cursor } => {
-            let (_, _, json) = shared.update_json(cursor.as_deref())?;
+            let u = shared.update_json(cursor.as_deref())?;
             request.respond(
-                Response::from_string(json)
+                Response::from_string(u.json)
                     .with_header(header("Content-Type", "application/json"))
                     .with_header(header("Cache-Control", "no-store")),
             )?
@@ -250,40 +273,69 @@ fn handle(request: tiny_http::Request, shared: &Shared) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// An event stream: an update now, then one whenever the model changes.
+/// An event stream: an update now, then one whenever the model changes, for
+/// [`STREAM_SPAN`] (a live run) or just the one (a finished run).
+///
+/// The body is chunked (HTTP/1.1), one chunk a frame: the stream has an end the browser
+/// sees while the connection stays open for its reconnect. An HTTP/1.0 client, which knows
+/// no chunks, gets the one update as a whole response.
 fn stream(
     request: tiny_http::Request,
     shared: &Shared,
     last: Option<String>,
 ) -> anyhow::Result<()> {
+    let http11 = *request.http_version() >= tiny_http::HTTPVersion(1, 1);
+    if !http11 {
+        let u = shared.update_json(last.as_deref())?;
+        let body = format!("retry: {RETRY_MS}\n\n{}", sse_frame(&u.id, &u.json));
+        request.respond(
+            tiny_http::Response::from_string(body)
+                .with_header(header("Content-Type", "text/event-stream"))
+                .with_header(header("Cache-Control", "no-store")),
+        )?;
+        return Ok(());
+    }
+    let deadline = Instant::now() + STREAM_SPAN;
     let mut w = request.into_writer();
     w.write_all(
         b"HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-store\r\n\
-          Connection: keep-alive\r\n\r\nretry: 1000\n\n",
+          Transfer-Encoding: chunked\r\n\r\n",
     )?;
-    w.flush()?;
+    write_chunk(&mut w, format!("retry: {RETRY_MS}\n\n").as_bytes())?;
     let mut cursor = last;
     let mut sent: Option<Cursor> = None;
     loop {
-        let (id, at, json) = shared.update_json(cursor.as_deref())?;
-        if sent != Some(at) {
-            w.write_all(sse_frame(&id, &json).as_bytes())?;
-            w.flush()?;
-            sent = Some(at);
-            cursor = Some(id);
+        let u = shared.update_json(cursor.as_deref())?;
+        if sent != Some(u.at) {
+            write_chunk(&mut w, sse_frame(&u.id, &u.json).as_bytes())?;
+            sent = Some(u.at);
+            cursor = Some(u.id);
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        // A finished run changes no more: its one update is all.
+        if !u.live || left.is_zero() {
+            break;
         }
         let m = shared.lock();
         let version = m.version();
-        let (m, timeout) = shared
-            .changed
-            .wait_timeout_while(m, KEEPALIVE, |m| m.version() == version)
-            .unwrap_or_else(|e| e.into_inner());
-        drop(m);
-        if timeout.timed_out() {
-            w.write_all(b": keepalive\n\n")?;
-            w.flush()?;
-        }
+        drop(
+            shared
+                .changed
+                .wait_timeout_while(m, left, |m| m.version() == version)
+                .unwrap_or_else(|e| e.into_inner()),
+        );
     }
+    w.write_all(b"0\r\n\r\n")?;
+    w.flush()?;
+    Ok(())
+}
+
+/// One chunk of a chunked body, sent at once.
+fn write_chunk(w: &mut impl Write, bytes: &[u8]) -> std::io::Result<()> {
+    write!(w, "{:x}\r\n", bytes.len())?;
+    w.write_all(bytes)?;
+    w.write_all(b"\r\n")?;
+    w.flush()
 }
 
 #[cfg(test)]

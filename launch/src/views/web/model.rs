@@ -109,16 +109,107 @@ pub struct Layout {
     pub boards: Vec<BoardPlace>,
     pub jammer: Option<JammerPlace>,
     pub links: Vec<LinkStats>,
+    /// Where the page draws each module (body frame, ascending id): see [`spread_hanging`].
+    pub drawn: Vec<Drawn>,
     /// The places are the world's (else the modules stand in a row: a run without a floor,
     /// or one from before the world wrote its layout).
     pub from_world: bool,
+}
+
+/// Where the page draws one module, in the body frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Drawn {
+    pub node: u8,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// How far apart the page draws a hanging module from the one it hangs from (module lengths).
+pub const DRAWN_STEP: f64 = 0.8;
+
+/// The places to draw the modules at. A leg hangs down from the torso: seen from above its
+/// modules stand a tenth of a length apart and would be drawn one on top of the other. So a
+/// hanging module is drawn [`DRAWN_STEP`] beyond the module it is linked to (first the ones
+/// nearest the standing ones), in the direction the world places it from that module: each
+/// leg is laid out flat, pointing the way it hangs. Standing modules are drawn where they
+/// are; a hanging module linked to nothing drawn stays where the world has it.
+pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> {
+    let at: BTreeMap<u8, &BodyPlace> = modules.iter().map(|m| (m.node, m)).collect();
+    let mut drawn: BTreeMap<u8, Drawn> = modules
+        .iter()
+        .filter(|m| !m.hanging)
+        .map(|m| {
+            let d = Drawn {
+                node: m.node,
+                x: m.x,
+                y: m.y,
+            };
+            (m.node, d)
+        })
+        .collect();
+    // The way each drawn module points (a leg keeps its direction where two of its
+    // modules stand at one spot).
+    let mut way: BTreeMap<u8, (f64, f64)> = BTreeMap::new();
+    // Breadth first from the standing modules: every round draws the hanging modules linked
+    // to one drawn in the round before.
+    loop {
+        let mut next: Vec<(u8, u8)> = Vec::new();
+        for l in links {
+            for (from, to) in [(l.a.0, l.b.0), (l.b.0, l.a.0)] {
+                let hangs = at.get(&to).is_some_and(|m| m.hanging);
+                if hangs && drawn.contains_key(&from) && !drawn.contains_key(&to) {
+                    next.push((from, to));
+                }
+            }
+        }
+        if next.is_empty() {
+            break;
+        }
+        for (from, to) in next {
+            if drawn.contains_key(&to) {
+                continue;
+            }
+            let (Some(f), Some(t)) = (at.get(&from), at.get(&to)) else {
+                continue;
+            };
+            let (dx, dy) = (t.x - f.x, t.y - f.y);
+            let len = dx.hypot(dy);
+            let dir = if len > 1e-9 {
+                (dx / len, dy / len)
+            } else {
+                way.get(&from).copied().unwrap_or((0.0, 1.0))
+            };
+            let base = drawn[&from];
+            drawn.insert(
+                to,
+                Drawn {
+                    node: to,
+                    x: base.x + DRAWN_STEP * dir.0,
+                    y: base.y + DRAWN_STEP * dir.1,
+                },
+            );
+            way.insert(to, dir);
+        }
+    }
+    modules
+        .iter()
+        .map(|m| {
+            drawn.get(&m.node).copied().unwrap_or(Drawn {
+                node: m.node,
+                x: m.x,
+                y: m.y,
+            })
+        })
+        .collect()
 }
 
 /// A module as its stats and the launcher's table say it is now.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ModuleNow {
     pub node: u8,
-    /// `alive`, `restarted` (alive, in a later life), `paused` or `dead`.
+    /// `alive`, `restarted` (alive, in a later life), `paused`, `dead` (killed, crashed, or
+    /// waiting for the supervisor) or `stopped` (ended cleanly: the way every process ends
+    /// when the run does, which is no failure to paint red).
     pub state: &'static str,
     pub restarts: u32,
     pub vote: Option<String>,
@@ -644,6 +735,7 @@ impl Model {
                 ProcessState::Running if p.restarts > 0 => "restarted",
                 ProcessState::Running => "alive",
                 ProcessState::Paused => "paused",
+                ProcessState::Exited if p.last_exit.is_clean() => "stopped",
                 ProcessState::Backoff | ProcessState::Exited => "dead",
             };
             // A stats file of an earlier life says nothing of this one's vote or decision.
@@ -694,12 +786,13 @@ impl Model {
         modules.sort_by_key(|m| m.node);
         let floor_stats = world.as_ref().and_then(|w| w.world()?.floor.clone());
         let shape = world.as_ref().and_then(|w| w.world()).map(|w| &w.shape);
-        let layout = match &floor_stats {
+        let mut layout = match &floor_stats {
             Some(f) if !f.layout.modules.is_empty() => Layout {
                 modules: f.layout.modules.clone(),
                 boards: f.layout.boards.clone(),
                 jammer: f.layout.jammer.clone(),
                 links: shape.map(|s| s.links.clone()).unwrap_or_default(),
+                drawn: Vec::new(),
                 from_world: true,
             },
             _ => Layout {
@@ -719,6 +812,7 @@ impl Model {
                 ..Default::default()
             },
         };
+        layout.drawn = spread_hanging(&layout.modules, &layout.links);
         let stats_pose = floor_stats.as_ref().map(|f| PoseSample {
             t: world.as_ref().map_or(0.0, |w| w.sim_s),
             x: f.pose.x,
@@ -939,7 +1033,7 @@ mod tests {
 
     const EPOCH_US: u64 = 1_700_000_000_000_000;
 
-    fn row(name: ProcessName, pid: Option<u32>, restarts: u32) -> ProcessRow {
+    fn row(name: ProcessName, pid: Option<u32>, restarts: u32, exit: ExitStatus) -> ProcessRow {
         ProcessRow {
             name,
             role: Role::of(name),
@@ -947,7 +1041,7 @@ mod tests {
             node_id: name.node(),
             restarts,
             state: crate::rundir::ProcessState::Running,
-            last_exit: ExitStatus::Running,
+            last_exit: exit,
         }
     }
 
@@ -959,10 +1053,11 @@ mod tests {
             launcher_pid: u32::MAX - 1,
             prefix: "ckbot_test_".into(),
             processes: vec![
-                row(ProcessName::Wire(0), gone, 0),
-                row(ProcessName::World, gone, 0),
-                row(ProcessName::Module(0x12), gone, 0),
-                row(ProcessName::Module(0x15), gone, 1),
+                row(ProcessName::Wire(0), gone, 0, ExitStatus::Exited(0)),
+                row(ProcessName::World, gone, 0, ExitStatus::Exited(0)),
+                // Stopped with the run; killed at the end (a signal is no clean end).
+                row(ProcessName::Module(0x12), gone, 0, ExitStatus::Exited(0)),
+                row(ProcessName::Module(0x15), gone, 1, ExitStatus::Signalled(9)),
             ],
         }
         .write_to(dir)
@@ -1133,6 +1228,7 @@ mod tests {
         assert!(!now.run.live);
         assert!(now.layout.from_world);
         assert_eq!(now.layout.modules.len(), 2);
+        assert_eq!(now.layout.drawn.len(), 2);
         assert_eq!(now.layout.boards[0].name, "north");
         assert_eq!(now.floor.board_command.as_deref(), Some("walk"));
         assert_eq!(
@@ -1140,8 +1236,9 @@ mod tests {
             [0x12, 0x15]
         );
         assert_eq!(
-            now.modules[0].state, "dead",
-            "a finished run's modules are gone"
+            (now.modules[0].state, now.modules[1].state),
+            ("stopped", "dead"),
+            "a finished run's modules are gone: cleanly, or by a signal"
         );
         assert_eq!(now.processes.len(), 2);
         // The path, in order, and the pose is its last point.
@@ -1266,6 +1363,43 @@ mod tests {
                 .any(|f| f.contains("processes.json"))
         );
         assert!(serde_json::to_string(&m.update(None)).is_ok());
+    }
+
+    #[test]
+    fn hanging_legs_are_drawn_spread_out() {
+        let place = |node, x, y, hanging| BodyPlace {
+            node,
+            x,
+            y,
+            facing_deg: 90.0,
+            hanging,
+        };
+        let link = |a, b| LinkStats {
+            a: (a, 3),
+            b: (b, 1),
+        };
+        // A torso module, a leg of two hanging to its left (a tenth apart as seen from
+        // above, the second right under the first), a lone hanging module linked to nothing.
+        let modules = [
+            place(1, 0.0, 0.0, false),
+            place(2, 0.0, 0.6, true),
+            place(3, 0.0, 0.6, true),
+            place(4, 5.0, 5.0, true),
+        ];
+        let d = spread_hanging(&modules, &[link(3, 2), link(1, 2)]);
+        let at = |n: u8| {
+            let p = d.iter().find(|p| p.node == n).unwrap();
+            ((p.x * 10.0).round() / 10.0, (p.y * 10.0).round() / 10.0)
+        };
+        assert_eq!(d.len(), 4);
+        assert_eq!(at(1), (0.0, 0.0), "standing modules stay");
+        assert_eq!(at(2), (0.0, DRAWN_STEP));
+        assert_eq!(at(3), (0.0, 2.0 * DRAWN_STEP), "the leg keeps its way");
+        assert_eq!(
+            at(4),
+            (5.0, 5.0),
+            "linked to nothing: where the world has it"
+        );
     }
 
     #[test]
