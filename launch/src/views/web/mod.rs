@@ -11,7 +11,9 @@
 //! the page streams when something changed. The server is `tiny_http`, blocking, one thread
 //! per request:
 //!
-//! * `GET /`: the page, static HTML/JS/SVG embedded in the binary (`page.html`);
+//! * `GET /`: the page, static HTML/JS/SVG embedded in the binary (`page.html`); `/?still`
+//!   draws the run as it stands and does not follow it (for screenshots: a headless browser
+//!   draws once the network is quiet, which a followed live run never is);
 //! * `GET /state[?cursor=C]`: one update as JSON (everything, or what came after cursor `C`);
 //! * `GET /events[?cursor=C]`: the same updates as server-sent events (`event: update`, the
 //!   cursor as the event id, so a reconnecting page, which sends `Last-Event-ID`, gets only
