@@ -13,7 +13,8 @@
 //!
 //! * `GET /`: the page, static HTML/JS/SVG embedded in the binary (`page.html`); `/?still`
 //!   draws the run as it stands and does not follow it (for screenshots: a headless browser
-//!   draws once the network is quiet, which a followed live run never is);
+//!   draws once the network is quiet, which a followed live run never is); `/?t=S` opens a
+//!   finished run at sim second `S`;
 //! * `GET /state[?cursor=C]`: one update as JSON (everything, or what came after cursor `C`);
 //! * `GET /events[?cursor=C]`: the same updates as server-sent events (`event: update`, the
 //!   cursor as the event id, so a reconnecting page, which sends `Last-Event-ID`, gets only
@@ -151,6 +152,15 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<i32> {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.subsec_nanos())
     );
+    if !dir.processes_path().exists() {
+        // Served all the same: a launcher may be starting there (the page fills in when it
+        // writes its table); but a mistyped folder should not look like an empty run.
+        eprintln!(
+            "ckbot view: {} has no processes.json (yet): not a run folder, or its launcher \
+             has not started its children",
+            dir.path().display()
+        );
+    }
     let mut model = Model::new(&dir, &token);
     model.poll();
     for f in &model.now.skipped.files {
