@@ -132,7 +132,14 @@ fn get(port: u16, path: &str) -> (u16, String) {
     let chunked = head
         .to_ascii_lowercase()
         .contains("transfer-encoding: chunked");
-    (code, if chunked { dechunk(body) } else { body.to_string() })
+    (
+        code,
+        if chunked {
+            dechunk(body)
+        } else {
+            body.to_string()
+        },
+    )
 }
 
 /// A chunked body's content (the server chunks a large body).
@@ -211,7 +218,10 @@ fn check_live_stream(port: u16) {
         if last.is_some() {
             // Resumed: not everything again, only what came after our cursor.
             assert_eq!(first["full"], false, "a reconnect with an id resumes");
-            assert_eq!(first["path"]["from"], have_path, "the path goes on where it was");
+            assert_eq!(
+                first["path"]["from"], have_path,
+                "the path goes on where it was"
+            );
             resumed = true;
         } else {
             assert_eq!(first["full"], true);
@@ -267,7 +277,12 @@ fn out_dir() -> PathBuf {
 fn browse(chromium: &Path, url: &str, args: &[&str]) -> Option<String> {
     let profile = tempfile::tempdir().unwrap();
     let child = Command::new(chromium)
-        .args(["--headless", "--disable-gpu", "--no-sandbox", "--hide-scrollbars"])
+        .args([
+            "--headless",
+            "--disable-gpu",
+            "--no-sandbox",
+            "--hide-scrollbars",
+        ])
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .args(args)
         .arg(url)
@@ -288,12 +303,7 @@ fn browse(chromium: &Path, url: &str, args: &[&str]) -> Option<String> {
 /// The page's DOM after it has read `/state` and (live) one event stream: Chromium's virtual
 /// time waits for the network to go quiet, which a live stream is every 2 s.
 fn dump(chromium: &Path, url: &str) -> Option<Dom> {
-    browse(
-        chromium,
-        url,
-        &["--virtual-time-budget=100", "--dump-dom"],
-    )
-    .map(Dom)
+    browse(chromium, url, &["--virtual-time-budget=100", "--dump-dom"]).map(Dom)
 }
 
 fn screenshot(chromium: &Path, url: &str, name: &str) -> Option<PathBuf> {
@@ -443,7 +453,10 @@ fn the_page_follows_a_live_run_and_replays_it_when_finished() {
                 break;
             }
         }
-        assert!(live_x.is_some(), "no live dump showed the robot walking: {seen}");
+        assert!(
+            live_x.is_some(),
+            "no live dump showed the robot walking: {seen}"
+        );
         // A still of the live page (it does not follow, so the browser can draw it).
         if let Some(f) = screenshot(chromium, &format!("{}?still", view.url), "live.png") {
             eprintln!("screenshot of the live run: {}", f.display());
@@ -467,7 +480,10 @@ fn the_page_follows_a_live_run_and_replays_it_when_finished() {
     assert_eq!(now["layout"]["drawn"].as_array().unwrap().len(), 16);
     assert_eq!(now["layout"]["from_world"], true);
     assert!(s["path"]["items"].as_array().unwrap().len() > 1);
-    assert!(!s["bins"]["items"].as_array().unwrap().is_empty(), "bus rates");
+    assert!(
+        !s["bins"]["items"].as_array().unwrap().is_empty(),
+        "bus rates"
+    );
     assert!(now["buses"][0]["frames"].as_u64().unwrap() > 0);
     assert_eq!(now["skipped"]["lines"], 0, "{}", now["skipped"]);
     // A finished run's stream: its one update, then the end (read_to_end returned).
@@ -528,11 +544,20 @@ fn a_missing_run_folder_or_a_taken_port_is_a_clear_error() {
     let os = std::ffi::OsStr::new;
     let (code, out, err) = ckbot(
         EXE,
-        &[os("view"), os("--port"), os("0"), os("--run-dir"), missing.as_os_str()],
+        &[
+            os("view"),
+            os("--port"),
+            os("0"),
+            os("--run-dir"),
+            missing.as_os_str(),
+        ],
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(out.is_empty(), "{out}");
-    assert!(err.contains("ckbot view") && err.contains("no-such-run"), "{err}");
+    assert!(
+        err.contains("ckbot view") && err.contains("no-such-run"),
+        "{err}"
+    );
     assert!(!err.contains("panicked"), "{err}");
 
     std::fs::create_dir_all(dir.path()).unwrap();
@@ -540,7 +565,13 @@ fn a_missing_run_folder_or_a_taken_port_is_a_clear_error() {
     let port = taken.local_addr().unwrap().port().to_string();
     let (code, out, err) = ckbot(
         EXE,
-        &[os("view"), os("--port"), os(&port), os("--run-dir"), dir.path().as_os_str()],
+        &[
+            os("view"),
+            os("--port"),
+            os(&port),
+            os("--run-dir"),
+            dir.path().as_os_str(),
+        ],
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(out.is_empty(), "{out}");
