@@ -199,15 +199,26 @@ fn stream(port: u16, last: Option<&str>) -> Vec<(String, Value)> {
     out
 }
 
-fn pose_x(u: &Value) -> Option<f64> {
-    u["now"]["floor"]["pose"]["x"].as_f64()
+/// The robot's pose in an update: x, y, heading.
+fn pose(u: &Value) -> Option<(f64, f64, f64)> {
+    let p = &u["now"]["floor"]["pose"];
+    Some((
+        p["x"].as_f64()?,
+        p["y"].as_f64()?,
+        p["heading_deg"].as_f64()?,
+    ))
+}
+
+/// Two poses apart (walking moves x and y, turning the heading).
+fn differ(a: (f64, f64, f64), b: (f64, f64, f64)) -> bool {
+    (a.0 - b.0).abs() > 1e-3 || (a.1 - b.1).abs() > 1e-3 || (a.2 - b.2).abs() > 0.05
 }
 
 /// The live part without a browser: the stream shows the robot moving, and a reconnect with
 /// the last id gets only what came after it.
 fn check_live_stream(port: u16) {
     let deadline = Instant::now() + Duration::from_secs(120);
-    let mut xs: Vec<f64> = Vec::new();
+    let mut poses: Vec<(f64, f64, f64)> = Vec::new();
     let mut last: Option<String> = None;
     let mut resumed = false;
     let mut have_path = 0;
@@ -231,13 +242,13 @@ fn check_live_stream(port: u16) {
             have_path = u["path"]["from"].as_u64().unwrap() as usize
                 + u["path"]["items"].as_array().unwrap().len();
             if u["now"]["run"]["live"] == true
-                && let Some(x) = pose_x(u)
+                && let Some(p) = pose(u)
             {
-                xs.push(x);
+                poses.push(p);
             }
             last = Some(id.clone());
         }
-        let moved = xs.iter().any(|x| (x - xs[0]).abs() > 1e-6);
+        let moved = poses.iter().any(|p| differ(*p, poses[0]));
         if moved && resumed {
             return;
         }
@@ -245,7 +256,7 @@ fn check_live_stream(port: u16) {
             break;
         }
     }
-    panic!("the live stream never showed the robot move and a resume (live poses {xs:?})");
+    panic!("the live stream never showed the robot move and a resume (live poses {poses:?})");
 }
 
 /// Chromium (`chromium` on Debian) or `None` with a message; under `CI` it must be there.
@@ -347,6 +358,14 @@ impl Dom {
         tag[at..].split('"').next()
     }
 
+    /// The text right inside the element with this id (up to its first child or its end).
+    fn text(&self, id: &str) -> Option<&str> {
+        let at = self.0.find(&format!("id=\"{id}\""))?;
+        let t = &self.0[at..];
+        let t = &t[t.find('>')? + 1..];
+        Some(&t[..t.find('<').unwrap_or(t.len())])
+    }
+
     fn id_attr(&self, id: &str, name: &str) -> Option<&str> {
         Dom::attr(self.by_id(id)?, name)
     }
@@ -372,8 +391,17 @@ impl Dom {
             .unwrap_or(0)
     }
 
-    fn robot_x(&self) -> Option<f64> {
-        self.id_attr("robot", "data-x")?.parse().ok()
+    /// The robot's pose as drawn: x, y, heading (world frame).
+    fn robot(&self) -> Option<(f64, f64, f64)> {
+        let n = |a: &str| self.id_attr("robot", a)?.parse::<f64>().ok();
+        Some((n("data-x")?, n("data-y")?, n("data-heading")?))
+    }
+
+    /// The path's first point (world frame; the SVG's y points down).
+    fn path_start(&self) -> Option<(f64, f64)> {
+        let first = self.id_attr("path", "points")?.split_whitespace().next()?;
+        let (x, y) = first.split_once(',')?;
+        Some((x.parse().ok()?, -y.parse::<f64>().ok()?))
     }
 
     /// The event list's lines (text only).
@@ -392,11 +420,11 @@ impl Dom {
 
     fn summary(&self) -> String {
         format!(
-            "status {:?}, modules {:?}, path {}, robot x {:?}, updates {:?}, {} events",
+            "status {:?}, modules {:?}, path {}, robot {:?}, updates {:?}, {} events",
             self.status(),
             self.module_states(),
             self.path_points(),
-            self.robot_x(),
+            self.robot(),
             self.id_attr("feed", "data-updates"),
             self.events().len()
         )
@@ -421,13 +449,16 @@ fn the_page_follows_a_live_run_and_replays_it_when_finished() {
     // The stream is read beside the browser: both need the run live.
     let live_stream = std::thread::spawn(move || check_live_stream(port));
 
-    let mut live_x = None;
+    let mut live_pose = None;
     if let Some(chromium) = &browser {
         // Live: dumps until one shows the whole robot walking (deadline, not a fixed wait).
         let deadline = Instant::now() + Duration::from_secs(180);
         let mut seen = String::from("no dump");
+        let mut failures = 0;
         while Instant::now() < deadline {
             let Some(dom) = dump(chromium, &view.url) else {
+                failures += 1;
+                assert!(failures < 3, "chromium failed three times (see above)");
                 continue;
             };
             seen = dom.summary();
@@ -448,13 +479,16 @@ fn the_page_follows_a_live_run_and_replays_it_when_finished() {
                 && dom.path_points() > 1
                 && updates >= 1
             {
-                live_x = dom.robot_x();
-                assert!(live_x.is_some(), "{seen}");
+                // Moving: it stands elsewhere than where its path began.
+                let p = dom.robot().expect("the robot's pose");
+                let (x0, y0) = dom.path_start().expect("the path's first point");
+                assert!(differ(p, (x0, y0, p.2)), "{seen}; path from {x0},{y0}");
+                live_pose = Some(p);
                 break;
             }
         }
         assert!(
-            live_x.is_some(),
+            live_pose.is_some(),
             "no live dump showed the robot walking: {seen}"
         );
         // A still of the live page (it does not follow, so the browser can draw it).
@@ -508,24 +542,27 @@ fn the_page_follows_a_live_run_and_replays_it_when_finished() {
         assert!(walk_decided(&dom), "{seen}");
         let points = dom.path_points();
         assert!(points > 1, "{seen}");
-        let end_x = dom.robot_x().expect("the robot");
-        let live_x = live_x.unwrap();
-        assert!(
-            (end_x - live_x).abs() > 1e-6,
-            "the pose moved between the live and the finished dump ({live_x} -> {end_x})"
+        let end_pose = dom.robot().expect("the robot");
+        // (Not asserted: a scenario timeline that stops the robot early may have stopped it
+        // before the live dump; the replayed middle below must differ.)
+        eprintln!(
+            "pose live {:?}, at the end {end_pose:?}",
+            live_pose.unwrap()
         );
         // The slider's middle: every module alive then, and less of the path walked.
-        let mid = format!("{}?t={:.1}", view.url, end / 2.0);
+        let mid_t = format!("{:.1}", end / 2.0);
+        let mid = format!("{}?t={mid_t}", view.url);
         let dom = dump(chromium, &mid).expect("a dump of the replayed middle");
         let seen = dom.summary();
         let states = dom.module_states();
         assert_eq!(states.len(), 16, "{seen}");
         assert!(states.iter().all(|s| *s == "alive"), "{seen}");
         assert!(dom.path_points() < points, "{seen}");
-        assert_eq!(
-            dom.by_id("slider-t").map(|_| ()),
-            Some(()),
-            "the slider's time"
+        assert_eq!(dom.text("slider-t"), Some(format!("{mid_t} s").as_str()));
+        let mid_pose = dom.robot().expect("the robot");
+        assert!(
+            differ(mid_pose, end_pose),
+            "two moments of the run, two poses: {mid_pose:?} at {mid_t} s, {end_pose:?} at the end"
         );
         let shot = screenshot(chromium, &view.url, "finished.png")
             .expect("a screenshot of the finished run");
