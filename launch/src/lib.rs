@@ -82,6 +82,9 @@ pub enum Command {
     /// The run as an MCAP file (CAN frames, module states, pose, decisions, faults, logs) for
     /// Foxglove and Lichtblick: `ckbot export --mcap run.mcap`.
     Export(export::ExportArgs),
+    /// Live web page of a run on 127.0.0.1: the floor, the buses, the events; a time slider
+    /// replays a finished run (`--port 0` picks a free port; the URL is printed first).
+    View(views::web::ViewArgs),
     /// (internal) Run the wire of one CAN segment.
     #[command(hide = true)]
     Wire { spec: String },
@@ -207,6 +210,7 @@ fn dispatch() -> ExitCode {
         Command::Top(args) => exit(views::top::run(&args)),
         Command::Plot(args) => exit(views::plot::run(&args)),
         Command::Export(args) => exit(export::run(&args)),
+        Command::View(args) => exit(views::web::run(&args)),
     }
 }
 
