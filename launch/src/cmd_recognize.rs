@@ -235,12 +235,22 @@ mod tests {
         let out = evaluate(&a);
         let n = out.json["warnings"].as_array().map_or(0, Vec::len);
         assert!(n > 1, "Plus2.ckbot has short gait rows: {}", out.json);
-        let said: Vec<&String> = out.stderr.iter().filter(|l| l.starts_with("warning")).collect();
+        let said: Vec<&String> = out
+            .stderr
+            .iter()
+            .filter(|l| l.starts_with("warning"))
+            .collect();
         assert_eq!(said.len(), 1, "{said:?}");
         assert!(said[0].contains(&format!("{n} warnings")), "{said:?}");
         a.warnings = true;
         let out = evaluate(&a);
-        assert_eq!(out.stderr.iter().filter(|l| l.starts_with("warning")).count(), n);
+        assert_eq!(
+            out.stderr
+                .iter()
+                .filter(|l| l.starts_with("warning"))
+                .count(),
+            n
+        );
     }
 
     fn temp_file(tag: &str, text: &str) -> PathBuf {

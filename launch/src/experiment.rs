@@ -173,7 +173,9 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                     println!(
                         "{} ({b:#04x}): modules of {} that read it right, misread it, missed it, by heading (mean over the trials)",
                         ir_command::describe(b),
-                        rows.first().map_or(0.0, |r| r.correct + r.misread + r.missed).round()
+                        rows.first()
+                            .map_or(0.0, |r| r.correct + r.misread + r.missed)
+                            .round()
                     );
                     println!("  heading  right  misread  missed");
                     for r in rows.iter().step_by(3) {

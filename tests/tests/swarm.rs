@@ -218,13 +218,13 @@ fn the_main_command_tells_the_walk_turn_stop_experiment_as_it_happens() {
         .expect("start ckbot launch");
     let (code, out, err) = finish(child, Duration::from_secs(120));
     assert_eq!(code, Some(0), "{out}\n{err}");
-    let story: Vec<&str> = out
-        .lines()
-        .take_while(|l| !l.starts_with("run "))
-        .collect();
+    let story: Vec<&str> = out.lines().take_while(|l| !l.starts_with("run ")).collect();
     let told = |what: &str| story.iter().any(|l| l.contains(what));
     for (what, why) in [
-        ("membership: 16 modules agree, coordinator 0x12", "membership formed"),
+        (
+            "membership: 16 modules agree, coordinator 0x12",
+            "membership formed",
+        ),
         ("timeline: the boards broadcast walk", "the broadcast"),
         ("walk: 16/16 modules agreed", "the walk decision"),
         ("turn-left: 16/16 modules agreed", "the turn decision"),
@@ -236,7 +236,10 @@ fn the_main_command_tells_the_walk_turn_stop_experiment_as_it_happens() {
     // Each story line is "<sim s> s  <event>": a time a person can read.
     for l in &story {
         let t = l.trim_start().split(" s  ").next().unwrap_or("");
-        assert!(t.parse::<f64>().is_ok(), "a story line starts with its time: {l:?}");
+        assert!(
+            t.parse::<f64>().is_ok(),
+            "a story line starts with its time: {l:?}"
+        );
     }
     assert!(!out.contains("Some("), "no Rust debug text: {out}");
     assert!(out.contains("what happened"), "{out}");

@@ -534,7 +534,10 @@ mod tests {
     use super::*;
     use bus::stats::DecisionStat;
 
-    fn module(node: u8, decided: &[(&str, f64, Option<(u16, f64)>)]) -> ProcessStats {
+    /// A module's decision: command, when, and its first step (step, when) if it stepped.
+    type Decided<'a> = (&'a str, f64, Option<(u16, f64)>);
+
+    fn module(node: u8, decided: &[Decided]) -> ProcessStats {
         ProcessStats {
             node_id: Some(node),
             decisions: decided
