@@ -534,13 +534,7 @@ impl Supervisor {
         sae: Option<&SaeReport>,
         last: bool,
     ) {
-        let mut broadcasts = self.record.broadcasts.clone();
-        broadcasts.extend(
-            crate::cmd_broadcast::read(&self.setup.dir)
-                .into_iter()
-                .map(|b| (b.sim_s, b.byte)),
-        );
-        broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let broadcasts = self.broadcasts();
         let modules: Vec<(ProcessName, ProcessStats)> = if self.story.untold(&broadcasts) {
             self.children
                 .iter()

@@ -399,6 +399,19 @@ pub(crate) fn unwritten_lines(s: &Summary) -> Vec<String> {
 }
 
 impl Supervisor {
+    /// The boards' broadcasts so far, (sim s, byte), in time order: the timeline's plus those
+    /// `ckbot broadcast` made on the live run.
+    pub(super) fn broadcasts(&self) -> Vec<(f64, u8)> {
+        let mut broadcasts = self.record.broadcasts.clone();
+        broadcasts.extend(
+            crate::cmd_broadcast::read(&self.setup.dir)
+                .into_iter()
+                .map(|b| (b.sim_s, b.byte)),
+        );
+        broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        broadcasts
+    }
+
     /// Child `i` is about to start (again): the life that ended is folded into its totals
     /// before the new one overwrites its stats file. A wire's recording is flushed every batch
     /// while its stats are written every wall second, so a SIGKILLed wire's last stats miss up
@@ -496,14 +509,7 @@ impl Supervisor {
             } else {
                 self.bus_frames()
             };
-        // Timeline broadcasts plus those `ckbot broadcast` made on the live run.
-        let mut broadcasts = self.record.broadcasts.clone();
-        broadcasts.extend(
-            crate::cmd_broadcast::read(&self.setup.dir)
-                .into_iter()
-                .map(|b| (b.sim_s, b.byte)),
-        );
-        broadcasts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let broadcasts = self.broadcasts();
         let named: Vec<(ProcessName, &ProcessStats)> = stats.iter().map(|(n, s)| (*n, s)).collect();
         let mut out = Vec::new();
         for (i, (t, byte)) in broadcasts.iter().enumerate() {
