@@ -109,11 +109,11 @@ fn print_sae(r: &sim::sae::SaeReport) {
         (o, None) => o.name().to_string(),
     };
     println!(
-        "self-reassembly: {outcome}; kicks at {}; shape {}the SAE configuration; walked {:.2} m",
+        "self-reassembly: {outcome}; {}; shape {}the SAE configuration; walked {:.2} m",
         if kicks.is_empty() {
-            "none".to_string()
+            "no kick".to_string()
         } else {
-            kicks.join(", ")
+            format!("kicks at {}", kicks.join(", "))
         },
         if r.shape_recognised { "is " } else { "is not " },
         r.walked_m
@@ -282,7 +282,7 @@ fn print_modules(s: &Summary) {
 /// The end of the summary: each broadcast and what the modules made of it, the robot's way,
 /// the faults and restarts.
 fn print_what_happened(s: &Summary) {
-    if s.decisions.is_empty() && s.robot.is_none() && s.faults.is_empty() {
+    if s.decisions.is_empty() && (s.robot.is_none() || s.sae.is_some()) && s.faults.is_empty() {
         return;
     }
     println!("what happened");
@@ -303,7 +303,8 @@ fn print_what_happened(s: &Summary) {
         };
         println!("  {:>7.2} s  broadcast {}: {outcome}", d.sim_s, d.command);
     }
-    if let Some(p) = &s.robot {
+    // A self-reassembly run's walk is the judge's (above), not the quadruped floor's.
+    if let Some(p) = s.robot.as_ref().filter(|_| s.sae.is_none()) {
         let turned = match p.turned_deg {
             t if t.abs() < 0.5 => "did not turn".to_string(),
             t if t > 0.0 => format!("turned {t:.0} deg left"),

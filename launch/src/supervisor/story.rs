@@ -101,7 +101,8 @@ pub(crate) struct Story {
     walked_m: f64,
     docks_told: usize,
     docks_ended_told: BTreeSet<usize>,
-    sae_phase: BTreeMap<u8, String>,
+    /// Per cluster, how many of its phases were told.
+    sae_phases_told: BTreeMap<u8, usize>,
     sae_outcome: Option<String>,
 }
 
@@ -369,17 +370,21 @@ impl Story {
     }
 
     fn observe_sae(&mut self, now_s: f64, r: &sim::sae::SaeReport) {
+        // Every phase change since the last poll (a poll may come after several).
         for c in &r.clusters {
-            let Some(p) = c.phases.last() else { continue };
-            let phase = p.phase.name().to_string();
-            let before = self.sae_phase.insert(c.index, phase.clone());
-            if before.as_ref() != Some(&phase) {
-                let from = before.map(|b| format!("{b} -> ")).unwrap_or_default();
+            let told = self.sae_phases_told.entry(c.index).or_default();
+            for (i, p) in c.phases.iter().enumerate().skip(*told) {
+                let from = i
+                    .checked_sub(1)
+                    .and_then(|j| c.phases.get(j))
+                    .map(|b| format!("{} -> ", b.phase.name()))
+                    .unwrap_or_default();
                 self.pending.push(line(
                     p.sim_s,
-                    &format!("cluster {}: {from}{phase}", c.role.name()),
+                    &format!("cluster {}: {from}{}", c.role.name(), p.phase.name()),
                 ));
             }
+            *told = c.phases.len();
         }
         for d in r.docks.iter().skip(self.docks_told) {
             self.pending.push(line(
