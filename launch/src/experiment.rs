@@ -133,7 +133,7 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                     return Ok(crate::EXIT_BAD_INPUT as i32);
                 }
                 if !quiet {
-                    eprintln!("binomial n = {n}, p = {}, {:?}", args.p, mode);
+                    eprintln!("binomial n = {n}, p = {}, {}", args.p, mode.name());
                 }
                 let r = experiments::binomial(n, args.p, mode, trials, args.seed, progress(quiet));
                 if !args.json {
@@ -215,7 +215,7 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
                     println!(
                         "  {:>3} {}",
                         "k",
-                        modes.map(|m| format!("{:>15}", format!("{m:?}"))).join("")
+                        modes.map(|m| format!("{:>15}", m.name())).join("")
                     );
                     for k in 0..=n {
                         let cells: String = modes
@@ -569,7 +569,7 @@ fn plot_faulty(path: &Path, rows: &[experiments::FaultyRow]) -> anyhow::Result<(
             chart
                 .draw_series(LineSeries::new(pts, c.stroke_width(2)))
                 .map_err(svg_err)?
-                .label(format!("{m:?}"))
+                .label(m.name())
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], c));
         }
         chart

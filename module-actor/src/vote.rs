@@ -30,6 +30,19 @@ pub enum VoteMode {
     Enthusiasm,
 }
 
+impl VoteMode {
+    /// The mode as a scenario file and the command line name it.
+    pub fn name(self) -> &'static str {
+        match self {
+            VoteMode::Centralized => "centralized",
+            VoteMode::Majority => "majority",
+            VoteMode::TwoThirds => "two-thirds",
+            VoteMode::Unanimous => "unanimous",
+            VoteMode::Enthusiasm => "enthusiasm",
+        }
+    }
+}
+
 impl std::str::FromStr for VoteMode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
