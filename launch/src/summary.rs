@@ -36,6 +36,9 @@ pub struct ModuleSummary {
     pub steps: u64,
     #[serde(default)]
     pub last_step_sim_s: Option<f64>,
+    /// Proportional set size, kB, just before the run stopped it (`None`: not running then).
+    #[serde(default)]
+    pub pss_kb: Option<u64>,
     /// Plugged into the robot at the end (a robot's unplugged spare runs but takes no part; its
     /// virtual id is from its last plugged life).
     #[serde(default = "plugged_by_default")]
@@ -120,6 +123,9 @@ pub struct ProcessSummary {
     pub frames_rx: u64,
     pub decode_errors: u64,
     pub rx_dropped: u64,
+    /// Proportional set size, kB, just before the run stopped it.
+    #[serde(default)]
+    pub pss_kb: Option<u64>,
     pub extra: serde_json::Value,
     /// Frames its bus recording is missing (a full disk; the wire delivered them all the same).
     #[serde(default)]
@@ -187,6 +193,8 @@ pub struct Summary {
     pub faults: Vec<FaultRecord>,
     pub processes: Vec<ProcessSummary>,
     pub total_cpu_seconds: f64,
+    /// The swarm's memory: every process's PSS summed, kB (shared memory counted once).
+    pub total_pss_kb: u64,
     pub leftover_processes: Vec<u32>,
     pub leftover_shm_files: Vec<String>,
     /// Files the run could not write all of (a full disk costs recording, not the run): the

@@ -68,7 +68,13 @@ fn quadruped16_agrees_on_membership_and_writes_a_complete_summary() {
         assert_eq!(m["decode_errors"], 0);
         assert!(m["frames_rx"].as_u64().unwrap() > 0);
         assert!(m["cpu_seconds"].as_f64().unwrap() > 0.0);
+        let pss = m["pss_kb"].as_u64().expect("PSS read before the stop");
+        assert!(pss > 100, "a module process maps more than 100 kB: {pss}");
     }
+    let total = s["total_pss_kb"].as_u64().unwrap();
+    let processes = s["processes"].as_array().unwrap();
+    let sum: u64 = processes.iter().filter_map(|p| p["pss_kb"].as_u64()).sum();
+    assert_eq!(total, sum, "the swarm's PSS is its processes' sum");
     assert_eq!(s["leftover_processes"].as_array().unwrap().len(), 0);
     assert_eq!(s["leftover_shm_files"].as_array().unwrap().len(), 0);
     let prefix = s["prefix"].as_str().unwrap();

@@ -28,6 +28,10 @@ pub(super) struct Child {
     /// Over all its lives, from wait4's rusage.
     pub(super) cpu_seconds: f64,
     pub(super) max_rss_kb: u64,
+    /// Its proportional set size (shared pages split among their users: the shared-memory
+    /// services count once over the swarm), read from `/proc/<pid>/smaps_rollup` just before
+    /// the run stops it; `None` if it was not running then.
+    pub(super) pss_kb: Option<u64>,
     pub(super) last_exit: ExitStatus,
     /// SIGSTOPped by the supervisor.
     pub(super) paused: bool,
@@ -35,7 +39,24 @@ pub(super) struct Child {
     pub(super) restart: RestartState,
 }
 
+/// The `Pss:` line of a `/proc/<pid>/smaps_rollup` text, kB.
+pub(super) fn pss_of_smaps_rollup(text: &str) -> Option<u64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix("Pss:"))
+        .and_then(|rest| rest.trim().strip_suffix("kB"))
+        .and_then(|kb| kb.trim().parse().ok())
+}
+
 impl Child {
+    /// Reads its PSS now (see [`Child::pss_kb`]).
+    pub(super) fn sample_pss(&mut self) {
+        if let Some(pid) = self.pid {
+            self.pss_kb = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup"))
+                .ok()
+                .and_then(|t| pss_of_smaps_rollup(&t));
+        }
+    }
+
     pub(super) fn new(name: ProcessName, spec_json: String, policy: RestartPolicy) -> Self {
         Child {
             name,
@@ -43,6 +64,7 @@ impl Child {
             pid: None,
             cpu_seconds: 0.0,
             max_rss_kb: 0,
+            pss_kb: None,
             last_exit: ExitStatus::Running,
             paused: false,
             restart: RestartState::new(policy),
@@ -259,5 +281,17 @@ impl Supervisor {
             self.spawn(*i)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pss_is_read_from_its_line_of_smaps_rollup() {
+        let text = "55d0c0a00000-7ffd1b3f1000 ---p 00000000 00:00 0 [rollup]\nRss:    6320 kB\nPss:    2114 kB\nPss_Anon: 900 kB\n";
+        assert_eq!(pss_of_smaps_rollup(text), Some(2114));
+        assert_eq!(pss_of_smaps_rollup("Rss: 1 kB\n"), None);
     }
 }

@@ -472,6 +472,10 @@ impl Supervisor {
 
     /// SIGTERM in reverse start order, then SIGKILL whatever is left after a grace period.
     pub(crate) fn stop_all(&mut self) {
+        // Memory as the run left it, before any child starts to exit.
+        for c in &mut self.children {
+            c.sample_pss();
+        }
         self.stopping = true;
         self.bus.close();
         // A camera (a sensor of the robot) would stop with the controller, before the modules.

@@ -229,8 +229,10 @@ pub(crate) fn print_report(s: &Summary) {
     }
     print_what_happened(s);
     println!(
-        "total cpu {:.3} s; leftover processes {}, leftover shm files {}",
+        "total cpu {:.3} s, memory {:.1} MiB PSS ({} processes); leftover processes {}, leftover shm files {}",
         s.total_cpu_seconds,
+        s.total_pss_kb as f64 / 1024.0,
+        s.processes.len(),
         s.leftover_processes.len(),
         s.leftover_shm_files.len()
     );
@@ -636,6 +638,7 @@ impl Supervisor {
                     steps: s.steps,
                     last_step_sim_s: s.last_step_sim_s,
                     plugged_at_end: self.watch.plugged.contains(&node),
+                    pss_kb: c.pss_kb,
                 });
             }
             processes.push(ProcessSummary {
@@ -650,6 +653,7 @@ impl Supervisor {
                 frames_rx: s.frames_rx,
                 decode_errors: s.decode_errors,
                 rx_dropped: s.rx_dropped,
+                pss_kb: c.pss_kb,
                 // The role's part of the stats, as the summary's `extra` has always held it.
                 extra: serde_json::to_value(&s.role).unwrap_or_default(),
                 unrecorded_frames,
@@ -696,6 +700,7 @@ impl Supervisor {
             prefix: self.setup.prefix.clone(),
             run_dir: self.run_dir().display().to_string(),
             total_cpu_seconds: processes.iter().map(|p| p.cpu_seconds).sum(),
+            total_pss_kb: processes.iter().filter_map(|p| p.pss_kb).sum(),
             modules,
             membership_agreed_sim_s: self.watch.membership_agreed,
             coordinator: self.watch.agreed_coordinator,
