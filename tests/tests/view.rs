@@ -618,3 +618,50 @@ fn a_missing_run_folder_or_a_taken_port_is_a_clear_error() {
     );
     assert!(!err.contains("panicked"), "{err}");
 }
+
+/// A finished self-reassembly run (`sae-dock`: torso and left leg dock once) on the page: each
+/// cluster a bar of its four modules from the back to the front end module, its controller's
+/// phase, its path, and the dock between them.
+#[test]
+fn the_page_draws_a_self_reassembly_floor_with_its_clusters_and_the_dock() {
+    let dir = run_dir("view-sae");
+    let launch = std::process::Command::new(EXE)
+        .args(["launch", "sae-dock", "--speed", "10", "--json", "--run-dir"])
+        .arg(&*dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start ckbot launch");
+    let (code, _, err) = finish(launch, Duration::from_secs(180));
+    assert_eq!(code, Some(0), "sae-dock reassembles: {err}");
+    let view = View::start(&dir);
+    let now = &state(view.port)["now"];
+    let clusters = now["sae"]["clusters"].as_array().expect("an SAE floor");
+    let torso = clusters.iter().find(|c| c["role"] == "torso").unwrap();
+    // T1..T4 are 0xa4..0xa1 (fig 5.4): T4 = 0xa1 is the front end module, which docked.
+    assert_eq!(
+        torso["modules"],
+        serde_json::json!([0xa4, 0xa3, 0xa2, 0xa1])
+    );
+    assert_eq!(
+        now["sae"]["docks"].as_array().map(Vec::len),
+        Some(1),
+        "{now}"
+    );
+    let Some(chromium) = chromium() else { return };
+    let dom = dump(&chromium, &format!("{}?still", view.url)).expect("chromium dumps the page");
+    for role in ["torso", "left"] {
+        let g = dom
+            .by_id(&format!("cluster-{role}"))
+            .unwrap_or_else(|| panic!("cluster {role} drawn"));
+        assert!(
+            Dom::attr(g, "data-phase").is_some_and(|p| !p.is_empty()),
+            "{g}"
+        );
+    }
+    assert_eq!(dom.tags("<g class=\"module").len(), 8, "8 modules drawn");
+    assert_eq!(dom.tags("<line class=\"dock").len(), 1, "the dock drawn");
+    screenshot(&chromium, &format!("{}?still", view.url), "sae.png");
+    view.stop();
+}

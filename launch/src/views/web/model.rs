@@ -287,7 +287,56 @@ pub struct ClusterNow {
     pub heading_deg: f64,
     /// The LED patterns its camera sees now (from the camera's stats), by who shows them.
     pub sees: Vec<String>,
+    /// Its controller's phase now (`searching`, `docking`, `joined`, ...).
+    pub phase: Option<String>,
+    /// Its four modules from the back (module 1) to the front end module (module 4), as its
+    /// controller's discovery found the chain ([`chain_back_to_front`]).
+    pub modules: Vec<u8>,
+    /// Where it went on the floor, (x, y) metres, the last samples up to now.
+    pub path: Vec<(f64, f64)>,
 }
+
+/// A discovered chain from its back end to its front end (the end that sees its only
+/// neighbour through port 1, as the SAE controller names module 4), from a discovery's
+/// `node_ids` and port `matrix` (entry (i, j): the port through which i sees j, 0 none). Not a
+/// chain (a branch, a gap): the ids as they are.
+pub fn chain_back_to_front(node_ids: &[u8], matrix: &[Vec<u8>]) -> Vec<u8> {
+    let n = node_ids.len();
+    let neighbours = |i: usize| -> Vec<usize> {
+        (0..n)
+            .filter(|&j| {
+                matrix
+                    .get(i)
+                    .and_then(|r| r.get(j))
+                    .is_some_and(|&p| p != 0)
+            })
+            .collect()
+    };
+    let front = (0..n).find(|&i| {
+        let nb = neighbours(i);
+        nb.len() == 1 && matrix[i][nb[0]] == 1
+    });
+    let Some(front) = front.filter(|_| n > 1) else {
+        return node_ids.to_vec();
+    };
+    let mut order = vec![front];
+    while order.len() < n {
+        let last = order[order.len() - 1];
+        let next: Vec<usize> = neighbours(last)
+            .into_iter()
+            .filter(|j| !order.contains(j))
+            .collect();
+        match next.as_slice() {
+            [one] => order.push(*one),
+            _ => return node_ids.to_vec(),
+        }
+    }
+    order.iter().rev().map(|&i| node_ids[i]).collect()
+}
+
+/// Path samples a cluster carries to the page (the newest ones): a long run's path is drawn
+/// well enough from these and the snapshot stays small.
+const CLUSTER_PATH_POINTS: usize = 400;
 
 /// A dock that holds now: `(node, port)` of each face and the two clusters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -728,6 +777,8 @@ impl Model {
         let mut module_drops = 0;
         let mut wire_stats: BTreeMap<u8, ProcessStats> = BTreeMap::new();
         let mut camera_sees: BTreeMap<u8, Vec<String>> = BTreeMap::new();
+        // Per cluster: its controller's phase and the modules its discovery found.
+        let mut controllers: BTreeMap<u8, (Option<String>, Vec<u8>)> = BTreeMap::new();
         for p in &procs {
             let stats = stats_of(p.name);
             let observed = p.observed_state();
@@ -762,6 +813,17 @@ impl Model {
                     });
                 }
                 other => {
+                    if let (ProcessName::Submodule(c), Some(sub)) =
+                        (other, current.and_then(|s| s.submodule()))
+                    {
+                        let nodes = sub
+                            .recognition
+                            .last()
+                            .map(|r| chain_back_to_front(&r.node_ids, &r.matrix))
+                            .unwrap_or_default();
+                        let phase = sub.sae.as_ref().map(|s| s.phase.clone());
+                        controllers.insert(c, (phase, nodes));
+                    }
                     if let Some(c) = stats.as_ref().and_then(|s| s.camera()) {
                         camera_sees.insert(
                             c.cluster,
@@ -889,6 +951,21 @@ impl Model {
                         y: c.y,
                         heading_deg: c.heading_deg,
                         sees: camera_sees.get(&c.index).cloned().unwrap_or_default(),
+                        phase: controllers.get(&c.index).and_then(|(p, _)| p.clone()),
+                        modules: controllers
+                            .get(&c.index)
+                            .map(|(_, n)| n.clone())
+                            .unwrap_or_default(),
+                        path: {
+                            let mine: Vec<(f64, f64)> = sae
+                                .truth
+                                .path
+                                .iter()
+                                .filter(|p| p.cluster == c.index)
+                                .map(|p| (p.x, p.y))
+                                .collect();
+                            mine[mine.len().saturating_sub(CLUSTER_PATH_POINTS)..].to_vec()
+                        },
                     })
                     .collect(),
                 docks: sae
@@ -1026,6 +1103,27 @@ fn fields_text(f: &serde_json::Map<String, Value>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_discovered_chain_reads_from_its_back_to_the_end_whose_port_1_sees_its_neighbour() {
+        // a1 -port 1-> a2 -> a3 -> a4: a1 is the front end (module 4), a4 the back.
+        let ids = [0xa1, 0xa2, 0xa3, 0xa4];
+        let m = vec![
+            vec![0, 1, 0, 0],
+            vec![7, 0, 1, 0],
+            vec![0, 7, 0, 1],
+            vec![0, 0, 7, 0],
+        ];
+        assert_eq!(chain_back_to_front(&ids, &m), vec![0xa4, 0xa3, 0xa2, 0xa1]);
+        // A branch is no chain: the ids as they came.
+        let star = vec![
+            vec![0, 1, 3, 5],
+            vec![7, 0, 0, 0],
+            vec![7, 0, 0, 0],
+            vec![7, 0, 0, 0],
+        ];
+        assert_eq!(chain_back_to_front(&ids, &star), ids.to_vec());
+    }
     use crate::rundir::{ExitStatus, ProcessRow, ProcessesFile, Role};
     use bus::stats::{FloorLayout, FloorStats, PoseStats, RoleStats, WorldStats};
     use std::io::Write;
