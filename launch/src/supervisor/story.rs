@@ -76,7 +76,14 @@ struct Walk {
     since_s: f64,
     path_m: f64,
     turned_deg: f64,
+    /// Turning in place (the turn gaits), not walking.
+    turning: bool,
 }
+
+/// A step of the pose turns in place when it turns more than this many degrees a centimetre
+/// it moves (the quadruped's turn gait: about 5 degrees for a third of a millimetre; its walk:
+/// 5 cm and no degree).
+const TURN_DEG_PER_CM: f64 = 2.0;
 
 /// The robot has stopped once the world logged no new pose for this long (sim s): it logs
 /// one up to 4 times a sim second while the robot moves, and a walk stalls for a moment when
@@ -333,10 +340,16 @@ impl Story {
                 let step = ((p.x - last.x).powi(2) + (p.y - last.y).powi(2)).sqrt();
                 let turn = heading_change(last.heading_deg, p.heading_deg);
                 if step >= MOVED_M || turn.abs() >= TURNED_DEG {
+                    let turning = turn.abs() > TURN_DEG_PER_CM * step * 100.0;
+                    // A walk and the turn after it are two stretches, told apart.
+                    if self.walk.as_ref().is_some_and(|w| w.turning != turning) {
+                        self.tell_walk(last_t, &last, "then");
+                    }
                     let walk = self.walk.get_or_insert(Walk {
                         since_s: *t,
                         path_m: 0.0,
                         turned_deg: 0.0,
+                        turning,
                     });
                     walk.path_m += step;
                     walk.turned_deg += turn;
@@ -354,18 +367,30 @@ impl Story {
         }
     }
 
-    /// Tells the walk in progress, if any, as ended at `at` in pose `p`.
-    fn tell_walk(&mut self, at: f64, p: &PoseStats, what: &str) {
+    /// Tells the stretch in progress, if any, as ended at `at` in pose `p`: `then` when the
+    /// robot goes on with another gait, else how it ended (stopped, still moving at the end).
+    fn tell_walk(&mut self, at: f64, p: &PoseStats, how: &str) {
         let Some(walk) = self.walk.take() else { return };
-        let turned = match walk.turned_deg {
-            t if t.abs() < 0.5 => String::new(),
-            t if t > 0.0 => format!(" and turned {t:.0} deg left"),
-            t => format!(" and turned {:.0} deg right", -t),
+        let turn = match walk.turned_deg {
+            t if t.abs() < 0.5 => None,
+            t if t > 0.0 => Some(format!("{t:.0} deg left")),
+            t => Some(format!("{:.0} deg right", -t)),
         };
-        let text = format!(
-            "{what} at ({:.2}, {:.2}) m, heading {:.0} deg: walked {:.2} m{turned} since {:.1} s",
-            p.x, p.y, p.heading_deg, walk.path_m, walk.since_s
-        );
+        let did = match (walk.turning, turn) {
+            (true, Some(turn)) => format!("turned {turn} in place"),
+            (false, Some(turn)) => format!("walked {:.2} m, turning {turn}", walk.path_m),
+            (_, None) => format!("walked {:.2} m", walk.path_m),
+        };
+        let text = match how {
+            "then" => format!(
+                "robot {did} ({:.1} .. {at:.1} s), now at ({:.2}, {:.2}) m, heading {:.0} deg",
+                walk.since_s, p.x, p.y, p.heading_deg
+            ),
+            how => format!(
+                "{how} at ({:.2}, {:.2}) m, heading {:.0} deg: {did} since {:.1} s",
+                p.x, p.y, p.heading_deg, walk.since_s
+            ),
+        };
         self.pending.push(line(at, &text));
     }
 
@@ -693,7 +718,7 @@ mod tests {
         let lines = story.take();
         assert_eq!(lines.len(), 1, "{lines:?}");
         assert!(lines[0].contains("walked 0.25 m"), "{lines:?}");
-        assert!(lines[0].contains("turned 10 deg left"), "{lines:?}");
+        assert!(lines[0].contains("turning 10 deg left"), "{lines:?}");
         assert!(
             lines[0].contains("since 1.2 s"),
             "from its first move: {lines:?}"
@@ -712,5 +737,44 @@ mod tests {
         });
         let lines = story.take();
         assert!(lines[0].contains("still moving at the end"), "{lines:?}");
+    }
+
+    #[test]
+    fn a_walk_and_the_turn_in_place_after_it_are_told_as_two_stretches() {
+        let mut story = Story::default();
+        let pose = |x: f64, h: f64| PoseStats {
+            x,
+            y: 0.0,
+            heading_deg: h,
+        };
+        let mut logged: Vec<(f64, PoseStats)> = (0..=10)
+            .map(|i| (i as f64 * 0.3, pose(i as f64 * 0.05, 0.0)))
+            .collect();
+        logged.extend((1..=6).map(|i| {
+            (
+                3.0 + i as f64 * 0.3,
+                pose(0.5 + i as f64 * 0.0003, i as f64 * 5.0),
+            )
+        }));
+        story.observe(&Seen {
+            now_s: 5.0,
+            poses: &logged,
+            ..Default::default()
+        });
+        story.observe(&Seen {
+            now_s: 7.0,
+            ..Default::default()
+        });
+        let lines = story.take();
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(
+            lines[0].contains("robot walked 0.50 m (0.3 .. 3.0 s)"),
+            "{lines:?}"
+        );
+        assert!(lines[1].contains("robot stopped"), "{lines:?}");
+        assert!(
+            lines[1].contains("turned 30 deg left in place since 3.3 s"),
+            "{lines:?}"
+        );
     }
 }
