@@ -65,7 +65,8 @@ pub enum Command {
     /// Remove the shared memory (/dev/shm, /tmp/iceoryx2) of runs whose launcher is gone; says
     /// what it removed and which live runs it left.
     Clean(cmd_clean::CleanArgs),
-    /// Run an IR fault-tolerance experiment on the deterministic simulation.
+    /// Run an experiment on the deterministic simulation: IR fault tolerance (chapter 4),
+    /// configuration discovery (chapter 3), self-reassembly (chapter 5).
     Experiment(experiment::ExperimentArgs),
     /// Merged JSON logs of every process in time order ([m12] prefixes); -f follows.
     Logs(views::logs::LogsArgs),
