@@ -16,11 +16,15 @@ fn main() {
     let mut show = Vec::new();
     let mut chaos = None;
     let mut overrides = Vec::new();
+    let mut trace = None;
+    let mut every = 5.0;
     let mut it = args.iter().skip(3);
     while let Some(a) = it.next() {
         match a.as_str() {
             "--show" => show.push(it.next().and_then(|s| s.parse::<u64>().ok()).unwrap()),
             "--chaos" => chaos = it.next().cloned(),
+            "--trace" => trace = it.next().and_then(|s| s.parse::<u64>().ok()),
+            "--every" => every = it.next().and_then(|s| s.parse::<f64>().ok()).unwrap(),
             kv => overrides.push(kv.to_string()),
         }
     }
@@ -39,6 +43,10 @@ fn main() {
     }
     spec.params = serde_json::from_value(v).expect("fields");
     let scenario = x::scenario_of(&spec).unwrap();
+    if let Some(seed) = trace {
+        trace_trial(&scenario, seed, spec.until_s, every);
+        return;
+    }
     let seeds: Vec<u64> = if show.is_empty() {
         (first..first + trials).collect()
     } else {
@@ -109,4 +117,53 @@ fn main() {
         sim::percentile(&times, 0.5),
         sim::percentile(&times, 0.9)
     );
+}
+
+/// Steps one trial and prints, every `every` sim seconds, each cluster's pose, phase, role,
+/// LED and what its camera decodes, with the true distance and bearing to the others.
+fn trace_trial(scenario: &scenarios::Scenario, seed: u64, until: f64, every: f64) {
+    let mut sim = sim::Sim::new(&sim::SimConfig::new(scenario.clone(), seed));
+    sim.schedule_timeline(&scenario.timeline);
+    let mut t = 0.0;
+    while t < until {
+        t += every;
+        sim.run_until(bus::SimTime::from_secs_f64(t));
+        let truth = sim.world.sae().unwrap().truth();
+        let docks: Vec<String> = truth
+            .current_docks()
+            .map(|d| format!("{}:{:#x}:{}-{}:{:#x}:{}", d.clusters.0, d.a.0, d.a.1, d.clusters.1, d.b.0, d.b.1))
+            .collect();
+        println!("t={t:.0} docks {docks:?}");
+        for c in &truth.clusters {
+            let cl = &sim.clusters[&c.index];
+            let others: Vec<String> = truth
+                .clusters
+                .iter()
+                .filter(|o| o.index != c.index)
+                .map(|o| {
+                    let (dx, dy) = (o.x - c.x, o.y - c.y);
+                    let b = (dy.atan2(dx).to_degrees() - c.heading_deg + 540.0) % 360.0 - 180.0;
+                    format!("{}@{:.2}m/{:.0}", o.index, (dx * dx + dy * dy).sqrt(), b)
+                })
+                .collect();
+            println!(
+                "  c{} ({:.2},{:.2}) h{:.0} r{:.0} p{:.0} {:?} role {:?} led {:#010b} sees {:?} | {}",
+                c.index,
+                c.x,
+                c.y,
+                c.heading_deg,
+                c.roll_deg,
+                c.pitch_deg,
+                cl.controller.phase(),
+                cl.controller.role(),
+                cl.camera.led(),
+                cl.camera
+                    .seen()
+                    .iter()
+                    .map(|p| format!("{p:#010b}"))
+                    .collect::<Vec<_>>(),
+                others.join(" ")
+            );
+        }
+    }
 }

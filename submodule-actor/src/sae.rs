@@ -217,6 +217,11 @@ pub struct SaeController {
     discovered_at: SimTime,
     /// Ours: since when it has had neither a target in sight nor a dock.
     fruitless_since: Option<SimTime>,
+    /// Ours, torso: which cluster joined through which port (port, cluster), so a joined
+    /// leg (dark, but still fresh in the camera's memory) is never called again.
+    joined_ids: Vec<(u8, u8)>,
+    /// Ours, torso: when the cluster it calls was last seen (or the call began).
+    call_seen_at: Option<SimTime>,
     led_shown: Option<u8>,
     pub counters: SaeCounters,
     /// Every event so far (the stats and the summary's phase timeline).
@@ -279,6 +284,8 @@ impl SaeController {
             claim_cooldown: None,
             discovered_at: SimTime::ZERO,
             fruitless_since: None,
+            joined_ids: Vec::new(),
+            call_seen_at: None,
             led_shown: None,
             counters: SaeCounters::default(),
             events: Vec::new(),
@@ -754,6 +761,8 @@ impl SaeController {
                 self.calling = None;
                 self.shared = None;
                 self.alone_since = None;
+                self.joined_ids.clear();
+                self.call_seen_at = None;
             }
             self.set_phase(
                 now,

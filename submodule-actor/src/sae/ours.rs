@@ -50,6 +50,8 @@ const CLEAR_M: f64 = 0.6;
 const CLAIM_COOLDOWN_US: u64 = 30_000_000;
 /// A called leg that has not seen its call for this long stops its approach.
 const CALL_GRACE_US: u64 = 5_000_000;
+/// A torso's call lapses when the called cluster has not been seen for this long.
+const CALL_LAPSE_US: u64 = 15_000_000;
 /// Chance per step that one of two torsos in sight of each other yields (small, so one
 /// yields first and the other sees it free before it does too).
 const YIELD_CHANCE: f64 = 0.1;
@@ -90,7 +92,13 @@ impl SaeController {
         match self.role {
             Some(Role::Torso) => match self.calling {
                 Some((j, _)) => vec![led::of_cluster(j)],
-                None => self.identities().collect(),
+                None => self
+                    .identities()
+                    .filter(|i| {
+                        led::cluster_of(*i)
+                            .is_some_and(|j| !self.joined_ids.iter().any(|(_, k)| *k == j))
+                    })
+                    .collect(),
             },
             Some(_) => [3, 5]
                 .into_iter()
@@ -430,18 +438,47 @@ impl SaeController {
                 return Some(gait::HOLD);
             }
         }
+        // Who joined where: a port confirmed since the last look is the called cluster's
+        // (whichever face it found); a port no longer confirmed (a verification that found
+        // it gone) frees its cluster again.
+        let docked = self.docked_ports.clone();
+        self.joined_ids.retain(|(port, _)| docked.contains(port));
+        for port in docked {
+            if !self.joined_ids.iter().any(|(p, _)| *p == port)
+                && let Some((j, _)) = self.calling
+            {
+                self.joined_ids.push((port, j));
+                self.calling = None;
+            }
+        }
         // The face called before is taken: choose again.
         if let Some((_, port)) = self.calling
             && self.docked_ports.contains(&port)
         {
             self.calling = None;
         }
+        // The called cluster out of sight for long (hidden, gone, taken by another torso):
+        // the call lapses and the torso calls whom it sees.
+        if let Some((j, _)) = self.calling {
+            if let Some(s) = self.fresh(now, led::of_cluster(j)) {
+                self.call_seen_at = Some(s.at);
+            }
+            if self.phase != Phase::Docking
+                && self
+                    .call_seen_at
+                    .is_some_and(|t| now.since(t) >= CALL_LAPSE_US)
+            {
+                self.calling = None;
+            }
+        }
         if self.calling.is_none() {
             let free_face = [3u8, 5]
                 .into_iter()
                 .find(|f| !self.docked_ports.contains(f))?;
+            let joined: Vec<u8> = self.joined_ids.iter().map(|(_, j)| *j).collect();
             let nearest = self
                 .identities()
+                .filter(|i| led::cluster_of(*i).is_some_and(|j| !joined.contains(&j)))
                 .filter_map(|i| self.fresh(now, i).map(|s| (i, s)))
                 .min_by(|a, b| {
                     let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
@@ -451,6 +488,7 @@ impl SaeController {
                 && let Some(j) = led::cluster_of(pattern)
             {
                 self.calling = Some((j, free_face));
+                self.call_seen_at = Some(now);
                 self.set_phase(
                     now,
                     Phase::Approaching,
