@@ -230,7 +230,14 @@ pub mod led {
 /// Our controller's shared sightings: a joined leg relays "I see a free cluster in sector
 /// `s`" (bearing `s * 22.5 - 180` degrees in its own frame, 16 sectors) through the docked
 /// faces as one relay code, `SIGHT_BASE + s` (seed 5.3's relay carries one byte).
+///
+/// `PROBE` is our controller's "who is docked to me?": a restarted controller, and the torso
+/// checking its legs, blink it; a joined leg (or a probing neighbour) answers with the
+/// virtual id. It is distinct from the docking blink (0x04) so a leg the torso already
+/// confirmed can stop answering docking blinks: its answers scattered onto the torso's free
+/// face were taken for the second leg.
 pub mod hint {
+    pub const PROBE: u8 = 0xF0;
     pub const SIGHT_BASE: u8 = 0xE0;
     pub const SECTORS: u8 = 16;
     pub const SECTOR_DEG: f64 = 360.0 / SECTORS as f64;

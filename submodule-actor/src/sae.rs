@@ -222,6 +222,12 @@ pub struct SaeController {
     joined_ids: Vec<(u8, u8)>,
     /// Ours, torso: when the cluster it calls was last seen (or the call began).
     call_seen_at: Option<SimTime>,
+    /// Ours, leg: the torso has relayed a gait code since it joined (the torso confirmed it),
+    /// so docking blinks no longer need an answer.
+    leg_confirmed: bool,
+    /// Ours: the Verifying phase is the start's probe (who am I docked to?), not the torso's
+    /// check of its legs after a stand-up that did not lift it.
+    probing: bool,
     led_shown: Option<u8>,
     pub counters: SaeCounters,
     /// Every event so far (the stats and the summary's phase timeline).
@@ -286,6 +292,8 @@ impl SaeController {
             fruitless_since: None,
             joined_ids: Vec::new(),
             call_seen_at: None,
+            probing: false,
+            leg_confirmed: false,
             led_shown: None,
             counters: SaeCounters::default(),
             events: Vec::new(),
@@ -808,7 +816,12 @@ impl SaeController {
                         self.send(
                             Message::RelayCommand {
                                 end_module: front,
-                                code: relay_code::BLINK_VIRTUAL_ID,
+                                // Ours asks with its probe: a confirmed leg answers only that.
+                                code: if self.ours() {
+                                    bus::sae::hint::PROBE
+                                } else {
+                                    relay_code::BLINK_VIRTUAL_ID
+                                },
                             },
                             out,
                         );
@@ -1016,7 +1029,13 @@ impl SaeController {
                     p.dock_timeout_us as f64 / 1e6
                 ),
             );
-            return gait::REVERSE;
+            // Ours with a leg in tow holds: one reverse step the leg follows late strains the
+            // dock, and the strain of a few failed attempts adds up to pulling it apart.
+            return if self.ours() && towing {
+                gait::HOLD
+            } else {
+                gait::REVERSE
+            };
         }
         // Table 5.1: the torso searches for the connection, its end module blinking 0x04.
         if self.is_torso()

@@ -68,13 +68,26 @@ impl SaeController {
             self.send(
                 Message::RelayCommand {
                     end_module: front,
-                    code: relay_code::BLINK_VIRTUAL_ID,
+                    code: hint::PROBE,
                 },
                 out,
             );
         }
+        self.probing = true;
         self.set_phase(now, Phase::Verifying, why);
         self.next_step = now;
+    }
+
+    /// Table 5.2's answer: blink the end module's virtual id.
+    fn answer(&mut self, end_module: NodeId, out: &mut Vec<Output>) {
+        self.counters.relays_sent += 1;
+        self.send(
+            Message::RelayCommand {
+                end_module,
+                code: relay_code::BLINK_VIRTUAL_ID,
+            },
+            out,
+        );
     }
 
     fn me(&self) -> u8 {
@@ -153,22 +166,78 @@ impl SaeController {
         out: &mut Vec<Output>,
     ) -> bool {
         if self.phase == Phase::Verifying {
-            if byte == relay_code::END_MODULE_VID && !self.docked_ports.contains(&port) {
+            // An answer, or a neighbour probing at the same time (the assembled start): both
+            // say the face is docked.
+            let docked = matches!(byte, relay_code::END_MODULE_VID | hint::PROBE);
+            if docked && !self.docked_ports.contains(&port) {
                 self.docked_ports.push(port);
             }
-            return byte == relay_code::END_MODULE_VID;
+            return docked;
+        }
+        if byte == hint::PROBE {
+            // Who is docked to me? A joined leg answers through its face, the torso through a
+            // confirmed one (a restarted leg learns it is on).
+            let answer = if self.is_torso() {
+                self.docked_ports.contains(&port)
+            } else {
+                self.phase == Phase::Joined && self.docked_ports.contains(&port)
+            };
+            if answer {
+                self.answer(end_module, out);
+            }
+            return true;
+        }
+        if !self.is_torso() && byte == relay_code::END_MODULE_VID {
+            if self.phase == Phase::Joined {
+                // A docking blink through the joined face: answer until the torso confirmed
+                // this leg (its first answer may have been lost), then stay quiet (a
+                // confirmed leg's answers scatter onto the torso's free face).
+                if self.docked_ports.contains(&port) && !self.leg_confirmed {
+                    self.relay_heard = Some(now);
+                    self.answer(end_module, out);
+                }
+                return true;
+            }
+            // Joining (the fig 5.7 logic): not confirmed yet.
+            self.leg_confirmed = false;
+            return false;
         }
         if let Some(b) = hint::bearing(byte) {
             if self.is_torso() {
                 // Only a joined leg shares through a face: one the torso has not confirmed yet
                 // confirms it (its 0x04 answer may have been lost to the IR).
-                if !self.docked_ports.contains(&port) {
+                // Not otherwise: a share scattered onto the torso's free face from the leg's
+                // other face is no second leg.
+                // Not otherwise: a share scattered onto the torso's free face from the leg's
+                // other face is no second leg.
+                if !self.docked_ports.contains(&port) && self.phase == Phase::Docking {
                     self.on_report(now, end_module, relay_code::END_MODULE_VID, port, out);
                 }
                 let bearing = leg_to_torso_bearing(&self.config.params, port, b);
                 self.shared = Some((bearing, now));
             }
+            // A cluster docking that hears a share touches a joined leg's free face, not the
+            // torso's: pull off at once (the torso's confirmation will never come).
+            if !self.is_torso() && self.phase == Phase::Docking {
+                self.attempt_started = None;
+                self.backoff = self.config.params.reverse_cycles.max(2) * gait::ROWS as u32;
+                self.set_phase(
+                    now,
+                    Phase::BackingOff,
+                    format!("heard a leg's share through port {port}: docked to a leg, pull off"),
+                );
+            }
             return true;
+        }
+        // A joined leg: what arrives through its face is the torso's relay, which also says the
+        // torso confirmed it.
+        if byte >= relay_code::FIRST_GAIT
+            && self.phase == Phase::Joined
+            && !self.is_torso()
+            && self.docked_ports.contains(&port)
+        {
+            self.leg_confirmed = true;
+            return false;
         }
         // A relayed gait code reaches only a joined face: a restarted leg learns it is on.
         if byte >= relay_code::FIRST_GAIT
@@ -179,6 +248,7 @@ impl SaeController {
             self.role = Some(if port == 5 { Role::Left } else { Role::Right });
             self.was_upright = attitude::upright(self.pitch_deg);
             self.docked_ports = vec![port];
+            self.leg_confirmed = true;
             self.selected = Some(byte);
             self.relay_heard = Some(now);
             self.set_phase(
@@ -231,10 +301,41 @@ impl SaeController {
         p: &SaeParams,
         out: &mut Vec<Output>,
     ) -> Option<u8> {
+        if self.phase == Phase::Verifying && !self.probing {
+            // The torso checks its legs after a stand-up that did not lift it: it stays the
+            // torso whatever answers (a leg that answers is joined; one that does not is not).
+            if now < self.verify_until {
+                return Some(gait::HOLD);
+            }
+            let ports = self.docked_ports.clone();
+            if ports.len() >= 2 {
+                self.stand_steps = 0;
+                self.set_phase(
+                    now,
+                    Phase::Standing,
+                    format!("verified: legs answer through ports {ports:?}, stand up"),
+                );
+            } else if ports.is_empty() {
+                // No leg at all (the kick came while it stood up): free, like the others.
+                self.role = None;
+                self.calling = None;
+                self.set_phase(now, Phase::Searching, "verified: no leg answers, a free cluster");
+            } else {
+                self.calling = None;
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    format!("verified: a leg answers through port {ports:?}, look for the other"),
+                );
+            }
+            self.ours_led(out);
+            return Some(gait::HOLD);
+        }
         if self.phase == Phase::Verifying {
             if now < self.verify_until {
                 return Some(gait::HOLD);
             }
+            self.probing = false;
             let ports = self.docked_ports.clone();
             match ports.len() {
                 0 => {
@@ -247,6 +348,7 @@ impl SaeController {
                     self.was_upright = attitude::upright(self.pitch_deg);
                     self.selected = Some(gait::HOLD);
                     self.relay_heard = Some(now);
+                    self.leg_confirmed = true;
                     self.set_phase(
                         now,
                         Phase::Joined,
