@@ -441,6 +441,19 @@ impl SaeController {
         }
     }
 
+    /// The torso with a leg on: the one cluster of the robot neither it nor joined.
+    fn last_free_cluster(&self) -> Option<u8> {
+        if self.joined_ids.is_empty() {
+            return None;
+        }
+        let mut left = (0..self.config.clusters.clamp(1, MAX_CLUSTERS))
+            .filter(|i| *i != self.me() && !self.joined_ids.iter().any(|(_, j)| j == i));
+        match (left.next(), left.next()) {
+            (Some(j), None) => Some(j),
+            _ => None,
+        }
+    }
+
     /// A free cluster: wait for a call, claim the torso, or look around.
     fn free(&mut self, now: SimTime) -> u8 {
         let p = self.config.params.clone();
@@ -566,6 +579,7 @@ impl SaeController {
                 self.call_seen_at = Some(s.at);
             }
             if self.phase != Phase::Docking
+                && self.last_free_cluster() != Some(j)
                 && self
                     .call_seen_at
                     .is_some_and(|t| now.since(t) >= CALL_LAPSE_US)
@@ -586,6 +600,21 @@ impl SaeController {
                     let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
                     d(&a.1).total_cmp(&d(&b.1))
                 });
+            // One leg on and one cluster left: call it unseen. Its camera finds the torso's LED
+            // while the torso still turns to find it (the leg's search and the torso's run
+            // at once instead of one after the other).
+            let last = self.last_free_cluster();
+            if nearest.is_none()
+                && let Some(j) = last
+            {
+                self.calling = Some((j, free_face));
+                self.call_seen_at = Some(now);
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    format!("calls cluster {j}, the last one free, unseen, to the port {free_face} face"),
+                );
+            }
             if let Some((pattern, seen)) = nearest
                 && let Some(j) = led::cluster_of(pattern)
             {
