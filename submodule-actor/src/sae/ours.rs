@@ -46,6 +46,8 @@ const REMEMBER_US: u64 = 30_000_000;
 const LOOK_US: u64 = 4_000_000;
 /// A waiting cluster closer than this to the torso backs off to clear the way.
 const CLEAR_M: f64 = 0.6;
+/// A cluster waiting for its call comes this near to the torso meanwhile.
+const WAIT_NEAR_M: f64 = 1.0;
 /// A torso that yielded to another does not claim again for this long.
 const CLAIM_COOLDOWN_US: u64 = 30_000_000;
 /// A called leg that has not seen its call for this long stops its approach.
@@ -477,6 +479,18 @@ impl SaeController {
             // Another is called (or none yet): out of the way, then still.
             if seen.distance_m.is_some_and(|d| d < CLEAR_M) {
                 return gait::REVERSE;
+            }
+            // Far off: come nearer meanwhile (the crawl is slow; its turn comes next), but stop
+            // well clear of the dock under way.
+            if seen.distance_m.is_none_or(|d| d > WAIT_NEAR_M) {
+                let error = seen.bearing_deg;
+                return if error > p.align_tolerance_deg {
+                    gait::TURN_LEFT_10
+                } else if error < -p.align_tolerance_deg {
+                    gait::TURN_RIGHT_10
+                } else {
+                    gait::CRAWL
+                };
             }
             return gait::HOLD;
         }
