@@ -98,7 +98,10 @@ fn main() {
         if show.contains(seed) {
             for c in &r.clusters {
                 for p in &c.phases {
-                    println!("   c{} {:7.1} {:?}: {}", c.index, p.sim_s, p.phase, p.decision);
+                    println!(
+                        "   c{} {:7.1} {:?}: {}",
+                        c.index, p.sim_s, p.phase, p.decision
+                    );
                 }
             }
             for d in &r.docks {
@@ -131,7 +134,12 @@ fn trace_trial(scenario: &scenarios::Scenario, seed: u64, until: f64, every: f64
         let truth = sim.world.sae().unwrap().truth();
         let docks: Vec<String> = truth
             .current_docks()
-            .map(|d| format!("{}:{:#x}:{}-{}:{:#x}:{}", d.clusters.0, d.a.0, d.a.1, d.clusters.1, d.b.0, d.b.1))
+            .map(|d| {
+                format!(
+                    "{}:{:#x}:{}-{}:{:#x}:{}",
+                    d.clusters.0, d.a.0, d.a.1, d.clusters.1, d.b.0, d.b.1
+                )
+            })
             .collect();
         println!("t={t:.0} docks {docks:?}");
         for c in &truth.clusters {

@@ -321,7 +321,11 @@ impl SaeController {
                 // No leg at all (the kick came while it stood up): free, like the others.
                 self.role = None;
                 self.calling = None;
-                self.set_phase(now, Phase::Searching, "verified: no leg answers, a free cluster");
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    "verified: no leg answers, a free cluster",
+                );
             } else {
                 self.calling = None;
                 self.set_phase(
@@ -626,7 +630,9 @@ impl SaeController {
                 self.set_phase(
                     now,
                     Phase::Searching,
-                    format!("calls cluster {j}, the last one free, unseen, to the port {free_face} face"),
+                    format!(
+                        "calls cluster {j}, the last one free, unseen, to the port {free_face} face"
+                    ),
                 );
             }
             if let Some((pattern, seen)) = nearest
