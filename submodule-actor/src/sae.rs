@@ -220,6 +220,8 @@ pub struct SaeController {
     /// Ours, torso: which cluster joined through which port (port, cluster), so a joined
     /// leg (dark, but still fresh in the camera's memory) is never called again.
     joined_ids: Vec<(u8, u8)>,
+    /// Ours, torso: when the latest of them joined.
+    joined_at: Option<SimTime>,
     /// Ours, torso: when the cluster it calls was last seen (or the call began).
     call_seen_at: Option<SimTime>,
     /// Ours, leg: the torso has relayed a gait code since it joined (the torso confirmed it),
@@ -291,6 +293,7 @@ impl SaeController {
             discovered_at: SimTime::ZERO,
             fruitless_since: None,
             joined_ids: Vec::new(),
+            joined_at: None,
             call_seen_at: None,
             probing: false,
             leg_confirmed: false,

@@ -46,6 +46,8 @@ const REMEMBER_US: u64 = 30_000_000;
 const LOOK_US: u64 = 4_000_000;
 /// A waiting cluster closer than this to the torso backs off to clear the way.
 const CLEAR_M: f64 = 0.6;
+/// A leg that joined goes dark; its pattern seen this long after the join means it is off.
+const JOINED_DARK_US: u64 = 5_000_000;
 /// A cluster waiting for its call comes this near to the torso meanwhile.
 const WAIT_NEAR_M: f64 = 1.0;
 /// A torso that yielded to another does not claim again for this long.
@@ -581,8 +583,32 @@ impl SaeController {
                 && let Some((j, _)) = self.calling
             {
                 self.joined_ids.push((port, j));
+                self.joined_at = Some(now);
                 self.calling = None;
             }
+        }
+        // A joined leg is dark: one whose own pattern shows again well after it joined is
+        // free (a second kick, a pull): forget its dock.
+        let lit_again: Vec<(u8, u8)> = self
+            .joined_ids
+            .iter()
+            .copied()
+            .filter(|(_, j)| {
+                self.fresh(now, led::of_cluster(*j)).is_some_and(|s| {
+                    self.joined_at
+                        .is_some_and(|t| s.at > t.plus_us(JOINED_DARK_US))
+                })
+            })
+            .collect();
+        for (port, j) in lit_again {
+            self.joined_ids.retain(|(p, _)| *p != port);
+            self.docked_ports.retain(|p| *p != port);
+            self.relayed = None;
+            self.set_phase(
+                now,
+                Phase::Searching,
+                format!("cluster {j}, joined on port {port}, shows its pattern again: it is off"),
+            );
         }
         // The face called before is taken: choose again.
         if let Some((_, port)) = self.calling
