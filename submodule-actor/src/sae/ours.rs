@@ -46,10 +46,16 @@ const REMEMBER_US: u64 = 30_000_000;
 const LOOK_US: u64 = 4_000_000;
 /// A waiting cluster closer than this to the torso backs off to clear the way.
 const CLEAR_M: f64 = 0.6;
+/// A leg that joined goes dark; its pattern seen this long after the join means it is off.
+const JOINED_DARK_US: u64 = 5_000_000;
+/// A cluster waiting for its call comes this near to the torso meanwhile.
+const WAIT_NEAR_M: f64 = 1.0;
 /// A torso that yielded to another does not claim again for this long.
 const CLAIM_COOLDOWN_US: u64 = 30_000_000;
 /// A called leg that has not seen its call for this long stops its approach.
 const CALL_GRACE_US: u64 = 5_000_000;
+/// A torso's call lapses when the called cluster has not been seen for this long.
+const CALL_LAPSE_US: u64 = 15_000_000;
 /// Chance per step that one of two torsos in sight of each other yields (small, so one
 /// yields first and the other sees it free before it does too).
 const YIELD_CHANCE: f64 = 0.1;
@@ -66,13 +72,26 @@ impl SaeController {
             self.send(
                 Message::RelayCommand {
                     end_module: front,
-                    code: relay_code::BLINK_VIRTUAL_ID,
+                    code: hint::PROBE,
                 },
                 out,
             );
         }
+        self.probing = true;
         self.set_phase(now, Phase::Verifying, why);
         self.next_step = now;
+    }
+
+    /// Table 5.2's answer: blink the end module's virtual id.
+    fn answer(&mut self, end_module: NodeId, out: &mut Vec<Output>) {
+        self.counters.relays_sent += 1;
+        self.send(
+            Message::RelayCommand {
+                end_module,
+                code: relay_code::BLINK_VIRTUAL_ID,
+            },
+            out,
+        );
     }
 
     fn me(&self) -> u8 {
@@ -90,7 +109,13 @@ impl SaeController {
         match self.role {
             Some(Role::Torso) => match self.calling {
                 Some((j, _)) => vec![led::of_cluster(j)],
-                None => self.identities().collect(),
+                None => self
+                    .identities()
+                    .filter(|i| {
+                        led::cluster_of(*i)
+                            .is_some_and(|j| !self.joined_ids.iter().any(|(_, k)| *k == j))
+                    })
+                    .collect(),
             },
             Some(_) => [3, 5]
                 .into_iter()
@@ -145,22 +170,78 @@ impl SaeController {
         out: &mut Vec<Output>,
     ) -> bool {
         if self.phase == Phase::Verifying {
-            if byte == relay_code::END_MODULE_VID && !self.docked_ports.contains(&port) {
+            // An answer, or a neighbour probing at the same time (the assembled start): both
+            // say the face is docked.
+            let docked = matches!(byte, relay_code::END_MODULE_VID | hint::PROBE);
+            if docked && !self.docked_ports.contains(&port) {
                 self.docked_ports.push(port);
             }
-            return byte == relay_code::END_MODULE_VID;
+            return docked;
+        }
+        if byte == hint::PROBE {
+            // Who is docked to me? A joined leg answers through its face, the torso through a
+            // confirmed one (a restarted leg learns it is on).
+            let answer = if self.is_torso() {
+                self.docked_ports.contains(&port)
+            } else {
+                self.phase == Phase::Joined && self.docked_ports.contains(&port)
+            };
+            if answer {
+                self.answer(end_module, out);
+            }
+            return true;
+        }
+        if !self.is_torso() && byte == relay_code::END_MODULE_VID {
+            if self.phase == Phase::Joined {
+                // A docking blink through the joined face: answer until the torso confirmed
+                // this leg (its first answer may have been lost), then stay quiet (a
+                // confirmed leg's answers scatter onto the torso's free face).
+                if self.docked_ports.contains(&port) && !self.leg_confirmed {
+                    self.relay_heard = Some(now);
+                    self.answer(end_module, out);
+                }
+                return true;
+            }
+            // Joining (the fig 5.7 logic): not confirmed yet.
+            self.leg_confirmed = false;
+            return false;
         }
         if let Some(b) = hint::bearing(byte) {
             if self.is_torso() {
                 // Only a joined leg shares through a face: one the torso has not confirmed yet
                 // confirms it (its 0x04 answer may have been lost to the IR).
-                if !self.docked_ports.contains(&port) {
+                // Not otherwise: a share scattered onto the torso's free face from the leg's
+                // other face is no second leg.
+                // Not otherwise: a share scattered onto the torso's free face from the leg's
+                // other face is no second leg.
+                if !self.docked_ports.contains(&port) && self.phase == Phase::Docking {
                     self.on_report(now, end_module, relay_code::END_MODULE_VID, port, out);
                 }
                 let bearing = leg_to_torso_bearing(&self.config.params, port, b);
                 self.shared = Some((bearing, now));
             }
+            // A cluster docking that hears a share touches a joined leg's free face, not the
+            // torso's: pull off at once (the torso's confirmation will never come).
+            if !self.is_torso() && self.phase == Phase::Docking {
+                self.attempt_started = None;
+                self.backoff = self.config.params.reverse_cycles.max(2) * gait::ROWS as u32;
+                self.set_phase(
+                    now,
+                    Phase::BackingOff,
+                    format!("heard a leg's share through port {port}: docked to a leg, pull off"),
+                );
+            }
             return true;
+        }
+        // A joined leg: what arrives through its face is the torso's relay, which also says the
+        // torso confirmed it.
+        if byte >= relay_code::FIRST_GAIT
+            && self.phase == Phase::Joined
+            && !self.is_torso()
+            && self.docked_ports.contains(&port)
+        {
+            self.leg_confirmed = true;
+            return false;
         }
         // A relayed gait code reaches only a joined face: a restarted leg learns it is on.
         if byte >= relay_code::FIRST_GAIT
@@ -171,6 +252,7 @@ impl SaeController {
             self.role = Some(if port == 5 { Role::Left } else { Role::Right });
             self.was_upright = attitude::upright(self.pitch_deg);
             self.docked_ports = vec![port];
+            self.leg_confirmed = true;
             self.selected = Some(byte);
             self.relay_heard = Some(now);
             self.set_phase(
@@ -223,10 +305,45 @@ impl SaeController {
         p: &SaeParams,
         out: &mut Vec<Output>,
     ) -> Option<u8> {
+        if self.phase == Phase::Verifying && !self.probing {
+            // The torso checks its legs after a stand-up that did not lift it: it stays the
+            // torso whatever answers (a leg that answers is joined; one that does not is not).
+            if now < self.verify_until {
+                return Some(gait::HOLD);
+            }
+            let ports = self.docked_ports.clone();
+            if ports.len() >= 2 {
+                self.stand_steps = 0;
+                self.set_phase(
+                    now,
+                    Phase::Standing,
+                    format!("verified: legs answer through ports {ports:?}, stand up"),
+                );
+            } else if ports.is_empty() {
+                // No leg at all (the kick came while it stood up): free, like the others.
+                self.role = None;
+                self.calling = None;
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    "verified: no leg answers, a free cluster",
+                );
+            } else {
+                self.calling = None;
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    format!("verified: a leg answers through port {ports:?}, look for the other"),
+                );
+            }
+            self.ours_led(out);
+            return Some(gait::HOLD);
+        }
         if self.phase == Phase::Verifying {
             if now < self.verify_until {
                 return Some(gait::HOLD);
             }
+            self.probing = false;
             let ports = self.docked_ports.clone();
             match ports.len() {
                 0 => {
@@ -239,6 +356,7 @@ impl SaeController {
                     self.was_upright = attitude::upright(self.pitch_deg);
                     self.selected = Some(gait::HOLD);
                     self.relay_heard = Some(now);
+                    self.leg_confirmed = true;
                     self.set_phase(
                         now,
                         Phase::Joined,
@@ -331,6 +449,19 @@ impl SaeController {
         }
     }
 
+    /// The torso with a leg on: the one cluster of the robot neither it nor joined.
+    fn last_free_cluster(&self) -> Option<u8> {
+        if self.joined_ids.is_empty() {
+            return None;
+        }
+        let mut left = (0..self.config.clusters.clamp(1, MAX_CLUSTERS))
+            .filter(|i| *i != self.me() && !self.joined_ids.iter().any(|(_, j)| j == i));
+        match (left.next(), left.next()) {
+            (Some(j), None) => Some(j),
+            _ => None,
+        }
+    }
+
     /// A free cluster: wait for a call, claim the torso, or look around.
     fn free(&mut self, now: SimTime) -> u8 {
         let p = self.config.params.clone();
@@ -354,6 +485,18 @@ impl SaeController {
             // Another is called (or none yet): out of the way, then still.
             if seen.distance_m.is_some_and(|d| d < CLEAR_M) {
                 return gait::REVERSE;
+            }
+            // Far off: come nearer meanwhile (the crawl is slow; its turn comes next), but stop
+            // well clear of the dock under way.
+            if seen.distance_m.is_none_or(|d| d > WAIT_NEAR_M) {
+                let error = seen.bearing_deg;
+                return if error > p.align_tolerance_deg {
+                    gait::TURN_LEFT_10
+                } else if error < -p.align_tolerance_deg {
+                    gait::TURN_RIGHT_10
+                } else {
+                    gait::CRAWL
+                };
             }
             return gait::HOLD;
         }
@@ -430,27 +573,99 @@ impl SaeController {
                 return Some(gait::HOLD);
             }
         }
+        // Who joined where: a port confirmed since the last look is the called cluster's
+        // (whichever face it found); a port no longer confirmed (a verification that found
+        // it gone) frees its cluster again.
+        let docked = self.docked_ports.clone();
+        self.joined_ids.retain(|(port, _)| docked.contains(port));
+        for port in docked {
+            if !self.joined_ids.iter().any(|(p, _)| *p == port)
+                && let Some((j, _)) = self.calling
+            {
+                self.joined_ids.push((port, j));
+                self.joined_at = Some(now);
+                self.calling = None;
+            }
+        }
+        // A joined leg is dark: one whose own pattern shows again well after it joined is
+        // free (a second kick, a pull): forget its dock.
+        let lit_again: Vec<(u8, u8)> = self
+            .joined_ids
+            .iter()
+            .copied()
+            .filter(|(_, j)| {
+                self.fresh(now, led::of_cluster(*j)).is_some_and(|s| {
+                    self.joined_at
+                        .is_some_and(|t| s.at > t.plus_us(JOINED_DARK_US))
+                })
+            })
+            .collect();
+        for (port, j) in lit_again {
+            self.joined_ids.retain(|(p, _)| *p != port);
+            self.docked_ports.retain(|p| *p != port);
+            self.relayed = None;
+            self.set_phase(
+                now,
+                Phase::Searching,
+                format!("cluster {j}, joined on port {port}, shows its pattern again: it is off"),
+            );
+        }
         // The face called before is taken: choose again.
         if let Some((_, port)) = self.calling
             && self.docked_ports.contains(&port)
         {
             self.calling = None;
         }
+        // The called cluster out of sight for long (hidden, gone, taken by another torso):
+        // the call lapses and the torso calls whom it sees.
+        if let Some((j, _)) = self.calling {
+            if let Some(s) = self.fresh(now, led::of_cluster(j)) {
+                self.call_seen_at = Some(s.at);
+            }
+            if self.phase != Phase::Docking
+                && self.last_free_cluster() != Some(j)
+                && self
+                    .call_seen_at
+                    .is_some_and(|t| now.since(t) >= CALL_LAPSE_US)
+            {
+                self.calling = None;
+            }
+        }
         if self.calling.is_none() {
             let free_face = [3u8, 5]
                 .into_iter()
                 .find(|f| !self.docked_ports.contains(f))?;
+            let joined: Vec<u8> = self.joined_ids.iter().map(|(_, j)| *j).collect();
             let nearest = self
                 .identities()
+                .filter(|i| led::cluster_of(*i).is_some_and(|j| !joined.contains(&j)))
                 .filter_map(|i| self.fresh(now, i).map(|s| (i, s)))
                 .min_by(|a, b| {
                     let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
                     d(&a.1).total_cmp(&d(&b.1))
                 });
+            // One leg on and one cluster left: call it unseen. Its camera finds the torso's LED
+            // while the torso still turns to find it (the leg's search and the torso's run
+            // at once instead of one after the other).
+            let last = self.last_free_cluster();
+            if nearest.is_none()
+                && let Some(j) = last
+            {
+                self.calling = Some((j, free_face));
+                self.call_seen_at = Some(now);
+                self.set_phase(
+                    now,
+                    Phase::Searching,
+                    format!(
+                        "calls cluster {j}, the last one free, unseen, to the port {free_face} face"
+                    ),
+                );
+            }
             if let Some((pattern, seen)) = nearest
                 && let Some(j) = led::cluster_of(pattern)
             {
                 self.calling = Some((j, free_face));
+                self.call_seen_at = Some(now);
                 self.set_phase(
                     now,
                     Phase::Approaching,
