@@ -560,6 +560,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_sae3_ours_scenario_runs_the_ours_profile_live() {
+        let s = scenarios::Scenario::resolve("sae3-ours").expect("built-in scenario");
+        let live = s.sae.expect("an SAE scenario").params;
+        assert_eq!(live, profile("ours").unwrap(), "ckbot launch sae3-ours = --profile ours");
+    }
+
+    #[test]
     fn wilson_matches_known_intervals() {
         // 7 of 40 (the seed's first trials): 0.0874 .. 0.3195.
         let (lo, hi) = wilson(7, 40);
