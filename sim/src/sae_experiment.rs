@@ -563,7 +563,11 @@ mod tests {
     fn the_sae3_ours_scenario_runs_the_ours_profile_live() {
         let s = scenarios::Scenario::resolve("sae3-ours").expect("built-in scenario");
         let live = s.sae.expect("an SAE scenario").params;
-        assert_eq!(live, profile("ours").unwrap(), "ckbot launch sae3-ours = --profile ours");
+        assert_eq!(
+            live,
+            profile("ours").unwrap(),
+            "ckbot launch sae3-ours = --profile ours"
+        );
     }
 
     #[test]
