@@ -138,6 +138,8 @@ pub(crate) struct Supervisor {
     story: story::Story,
     /// How far the story has read the world's log (its pose lines).
     world_log_offset: u64,
+    /// `processes.json` as last written (a write happens only on a change).
+    processes_written: std::cell::RefCell<Option<crate::rundir::ProcessesFile>>,
 }
 
 impl Supervisor {
@@ -292,6 +294,7 @@ impl Supervisor {
             stopping: false,
             story: story::Story::default(),
             world_log_offset: 0,
+            processes_written: std::cell::RefCell::new(None),
         })
     }
 
@@ -315,6 +318,7 @@ impl Supervisor {
         self.power_on(quiet)?;
         let mut last_progress = String::new();
         let mut last_poll = Instant::now() - Duration::from_secs(1);
+        let (mut said, mut news_until) = (0, Instant::now());
         loop {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
@@ -336,13 +340,19 @@ impl Supervisor {
             while let Some(a) = self.timeline.next_due(now) {
                 self.execute(&a, now)?;
             }
-            // Poll the stats files often until the swarm has formed, then five times a second so
-            // that the story tells a change while it is news (a coordinator's 1.5 s sim absence
-            // at 4x is 0.4 s wall); a big swarm's files are many and the launcher must stay
-            // cheap, so past 64 modules once a second.
+            // Poll the stats files often until the swarm has formed; then five times a second
+            // while news may come (for 5 s after an action, a request, a restart, or while a
+            // broadcast's decision is untold), so that the story tells a change while it is
+            // news (a coordinator's 1.5 s sim absence at 4x is 0.4 s wall); else once a
+            // second, as always past 64 modules: reading every stats file costs the launcher.
+            if self.story.said() != said {
+                said = self.story.said();
+                news_until = Instant::now() + Duration::from_secs(5);
+            }
+            let news = Instant::now() < news_until || self.story.untold(&self.record.broadcasts);
             let poll_every = if self.watch.membership_agreed.is_none() {
                 100
-            } else if self.children.len() <= 64 + 8 {
+            } else if news && self.children.len() <= 64 + 8 {
                 200
             } else {
                 1000
@@ -462,8 +472,15 @@ impl Supervisor {
             prefix: self.setup.prefix.clone(),
             processes,
         };
+        // Only a change is written: the run loop asks every 20 ms, and a temp file and a rename
+        // 100 times a second cost the launcher more CPU than the whole idle swarm.
+        if self.processes_written.borrow().as_ref() == Some(&file) {
+            return;
+        }
         // Best effort: a view's file must never fail a run.
-        let _ = file.write_to(self.run_dir());
+        if file.write_to(self.run_dir()).is_ok() {
+            *self.processes_written.borrow_mut() = Some(file);
+        }
     }
 
     fn index_of(&self, name: ProcessName) -> Option<usize> {

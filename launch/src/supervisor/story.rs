@@ -95,6 +95,8 @@ const STILL_FOR_S: f64 = 1.5;
 pub(crate) struct Story {
     /// Lines to print, with their sim time (a poll's lines go out in time order).
     pending: Vec<(f64, String)>,
+    /// Lines the supervisor said itself ([`Story::say`]).
+    said: usize,
     segments: BTreeMap<u8, Told>,
     /// Broadcasts whose decision has been told.
     decisions_told: usize,
@@ -138,6 +140,14 @@ impl Story {
     /// Something the supervisor did or saw itself, told at once.
     pub(crate) fn say(&mut self, sim_s: f64, text: impl Into<String>) {
         self.pending.push(line(sim_s, &text.into()));
+        self.said += 1;
+    }
+
+    /// How many things the supervisor told itself so far (actions, requests, restarts): a
+    /// change means news may follow (a membership change, a decision) and is worth a closer
+    /// look.
+    pub(crate) fn said(&self) -> usize {
+        self.said
     }
 
     /// The lines to print since the last call.
