@@ -1080,11 +1080,22 @@ impl SaeController {
             self.search_look -= 1;
             return gait::HOLD;
         }
+        let period = led::BITS as u64 * self.config.params.frame_period_us;
+        if self.ours() {
+            // A sweep, not a random walk: always the same way round, a fixed three quarters
+            // of the field of view between looks, so every bearing passes the camera within
+            // one revolution (the random search's back-and-forth revisits the same arc). The
+            // camera decodes while turning slowly too; the look catches what it could not.
+            let p = &self.config.params;
+            let per_step = p.turn_cycle_deg / gait::ROWS as f64;
+            self.search_turns = ((0.75 * p.camera_fov_deg / per_step).round() as u32).max(1);
+            self.search_look = period.div_ceil(timing::GAIT_STEP_US) as u32 + 1;
+            return gait::HOLD;
+        }
         let max = self.config.params.search_turn_cycles.max(1) as u64 * gait::ROWS as u64;
         self.search_turns = 1 + self.rng.below(max) as u32;
         self.search_left = self.rng.chance(0.5);
         // One pattern period still: the camera decodes 8 frames.
-        let period = led::BITS as u64 * self.config.params.frame_period_us;
         self.search_look = period.div_ceil(timing::GAIT_STEP_US) as u32 + 1;
         gait::HOLD
     }
