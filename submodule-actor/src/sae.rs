@@ -1090,7 +1090,7 @@ impl SaeController {
             // 200/200, 154 s and 154 s).
             let p = &self.config.params;
             let per_step = p.turn_cycle_deg / gait::ROWS as f64;
-            self.search_turns = ((1.0 * p.camera_fov_deg / per_step).round() as u32).max(1);
+            self.search_turns = ((p.camera_fov_deg / per_step).round() as u32).max(1);
             self.search_look = period.div_ceil(timing::GAIT_STEP_US) as u32 + 1;
             return gait::HOLD;
         }
