@@ -1082,15 +1082,16 @@ impl SaeController {
         }
         let period = led::BITS as u64 * self.config.params.frame_period_us;
         if self.ours() {
-            // A sweep, not a random walk: always the same way round, one field of view
-            // between looks, so every bearing passes the camera within one revolution (the
-            // random search's back-and-forth revisits the same arc). The camera decodes while
-            // turning slowly too, so the looks need not overlap (three quarters of the field
-            // measured 194/200 and 200/200, medians 150 s and 159 s; a whole one 198/200 and
-            // 200/200, 154 s and 154 s).
+            // A sweep, not a random walk: always the same way round, one and a half fields
+            // of view between looks, so every bearing passes the camera within one revolution
+            // (the random search's back-and-forth revisits the same arc). The camera decodes
+            // while turning slowly too, so the looks need not even meet (seeds 1 and 1001,
+            // 200 trials each: three quarters of the field 194 and 200 of 200, medians 150 s
+            // and 159 s; a whole one 198 and 200, 154 s and 154 s; one and a half 200 and
+            // 199, 148 s and 154 s).
             let p = &self.config.params;
             let per_step = p.turn_cycle_deg / gait::ROWS as f64;
-            self.search_turns = ((p.camera_fov_deg / per_step).round() as u32).max(1);
+            self.search_turns = ((1.5 * p.camera_fov_deg / per_step).round() as u32).max(1);
             self.search_look = period.div_ceil(timing::GAIT_STEP_US) as u32 + 1;
             return gait::HOLD;
         }
