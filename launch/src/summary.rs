@@ -67,7 +67,7 @@ pub struct RobotPath {
 }
 
 /// Heading change from `from` to `to` degrees, in (-180, 180].
-fn heading_step(from: f64, to: f64) -> f64 {
+pub(crate) fn heading_step(from: f64, to: f64) -> f64 {
     (to - from + 540.0).rem_euclid(360.0) - 180.0
 }
 

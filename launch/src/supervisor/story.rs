@@ -132,10 +132,6 @@ fn plural(n: usize, one: &str, many: &str) -> String {
     format!("{n} {}", if n == 1 { one } else { many })
 }
 
-fn heading_change(from: f64, to: f64) -> f64 {
-    (to - from + 540.0).rem_euclid(360.0) - 180.0
-}
-
 impl Story {
     /// Something the supervisor did or saw itself, told at once.
     pub(crate) fn say(&mut self, sim_s: f64, text: impl Into<String>) {
@@ -348,7 +344,7 @@ impl Story {
                     self.tell_walk(last_t, &last, "robot stopped");
                 }
                 let step = ((p.x - last.x).powi(2) + (p.y - last.y).powi(2)).sqrt();
-                let turn = heading_change(last.heading_deg, p.heading_deg);
+                let turn = crate::summary::heading_step(last.heading_deg, p.heading_deg);
                 if step >= MOVED_M || turn.abs() >= TURNED_DEG {
                     let turning = turn.abs() > TURN_DEG_PER_CM * step * 100.0;
                     // A walk and the turn after it are two stretches, told apart.
