@@ -114,6 +114,9 @@ pub mod relay_code {
     pub const FIRST_GAIT: u8 = 0x0B;
     /// The virtual id every end module blinks: "I'm an End Module" (table 5.1).
     pub const END_MODULE_VID: u8 = 0x04;
+    /// What a back end module (virtual id 1, set by `0x09`) blinks instead: a five-cluster
+    /// torso docks its hind legs on its back faces, and they hear this one.
+    pub const BACK_END_MODULE_VID: u8 = 0x01;
 }
 
 /// The smart camera's node id on its cluster's segment (the seed names cameras TC, LC, RC;

@@ -14,13 +14,17 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which role a cluster plays in the assembled robot (fig 5.4).
+/// Which role a cluster plays in the assembled robot: fig 5.4's torso and two legs on the
+/// torso's front faces, and the two hind legs on its back faces of the five-cluster quadruped
+/// the seed planned (5.5) and never built.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Role {
     Torso,
     Left,
     Right,
+    HindLeft,
+    HindRight,
 }
 
 impl Role {
@@ -29,26 +33,39 @@ impl Role {
             Role::Torso => "torso",
             Role::Left => "left",
             Role::Right => "right",
+            Role::HindLeft => "hind-left",
+            Role::HindRight => "hind-right",
         }
     }
 
-    /// The letter of the seed's module labels (T1-T4, L1-L4, R1-R4; cameras TC, LC, RC).
-    pub fn letter(self) -> char {
+    /// The prefix of the seed's module labels (T1-T4, L1-L4, R1-R4; cameras TC, LC, RC), and
+    /// ours for the hind legs (HL1-HL4, HR1-HR4).
+    pub fn prefix(self) -> &'static str {
         match self {
-            Role::Torso => 'T',
-            Role::Left => 'L',
-            Role::Right => 'R',
+            Role::Torso => "T",
+            Role::Left => "L",
+            Role::Right => "R",
+            Role::HindLeft => "HL",
+            Role::HindRight => "HR",
         }
     }
 
-    /// The role of cluster `index` in a three-cluster robot (0 torso, 1 left, 2 right).
+    /// The role of cluster `index` (0 torso, 1 left, 2 right; 3 hind-left and 4 hind-right
+    /// in a five-cluster robot).
     pub fn of_index(index: u8) -> Option<Role> {
         match index {
             0 => Some(Role::Torso),
             1 => Some(Role::Left),
             2 => Some(Role::Right),
+            3 => Some(Role::HindLeft),
+            4 => Some(Role::HindRight),
             _ => None,
         }
+    }
+
+    /// A leg docked on the torso's back faces.
+    pub fn is_hind(self) -> bool {
+        matches!(self, Role::HindLeft | Role::HindRight)
     }
 }
 
@@ -59,7 +76,11 @@ impl std::str::FromStr for Role {
             "torso" => Ok(Role::Torso),
             "left" => Ok(Role::Left),
             "right" => Ok(Role::Right),
-            other => Err(format!("unknown role '{other}' (torso, left or right)")),
+            "hind-left" => Ok(Role::HindLeft),
+            "hind-right" => Ok(Role::HindRight),
+            other => Err(format!(
+                "unknown role '{other}' (torso, left, right, hind-left or hind-right)"
+            )),
         }
     }
 }

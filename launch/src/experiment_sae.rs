@@ -59,16 +59,24 @@ pub fn measure(
     progress: impl FnMut(usize, usize),
     quiet: bool,
 ) -> Result<Measured, String> {
-    match args.clusters {
-        3 => {}
-        5 => return Err("--clusters 5: five clusters are not built yet (only 3)".into()),
+    let five = match args.clusters {
+        3 => false,
+        5 => true,
         n => {
             return Err(format!(
-                "--clusters {n}: only 3 clusters (five are not built yet)"
+                "--clusters {n}: 3 (fig 5.4's torso and two legs) or 5 (the quadruped)"
             ));
         }
+    };
+    if five && args.ablate {
+        return Err(
+            "--clusters 5 with --ablate: the ablation switches on the seed's fixes under the seed's controller, which knows three clusters only"
+                .into(),
+        );
     }
     let profiles: Vec<&'static str> = match &args.profile {
+        // Only ours knows hind legs.
+        None if five => vec!["ours"],
         None => x::PROFILES.to_vec(),
         Some(p) => match x::PROFILES.iter().find(|q| **q == p.as_str()) {
             Some(q) => vec![*q],
@@ -97,13 +105,20 @@ pub fn measure(
             specs.extend(x::chaos_rows(p, side_trials).into_iter().flatten());
         }
     }
+    if five {
+        specs = specs
+            .into_iter()
+            .map(x::five_clusters)
+            .collect::<Result<_, _>>()?;
+    }
+    let scenario = specs.first().map_or(x::SCENARIO, |s| s.scenario);
     let threads = x::default_threads();
     if !quiet {
         let n: usize = specs.iter().map(|s| s.trials).sum();
         eprintln!(
             "{} rows, {n} kick-to-walking cycles of {} on {threads} threads (trial k: seed {} + k)",
             specs.len(),
-            x::SCENARIO,
+            scenario,
             args.seed
         );
     }
@@ -121,7 +136,7 @@ pub fn measure(
         .collect();
     let json = serde_json::json!({
         "experiment": "sae",
-        "scenario": x::SCENARIO,
+        "scenario": scenario,
         "seed": args.seed,
         "trial_seed": "trial k of every row uses seed + k",
         "trial_after_kick_s": x::TRIAL_AFTER_KICK_S,
@@ -151,7 +166,10 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<i32> {
     };
     if let Some(path) = &args.plot {
         // The floor paths of the first success among the first profile row's trials.
-        let spec = x::profile_row(m.profiles[0], m.rows[0].trials).expect("a known profile");
+        let mut spec = x::profile_row(m.profiles[0], m.rows[0].trials).expect("a known profile");
+        if args.clusters == 5 {
+            spec = x::five_clusters(spec).map_err(anyhow::Error::msg)?;
+        }
         let example = x::example_trial(&spec, args.seed).map_err(anyhow::Error::msg)?;
         plot(path, &m.rows, example.as_ref())?;
     }
@@ -581,14 +599,22 @@ mod tests {
             .err()
             .unwrap();
         assert!(e.contains("--trials 0"), "{e}");
-        let e = measure(&args(None, Some(1), 5), |_, _| {}, true)
+        let e = measure(&args(Some("seed-late"), Some(1), 5), |_, _| {}, true)
             .err()
             .unwrap();
-        assert!(e.contains("five clusters are not built yet"), "{e}");
+        assert!(e.contains("five clusters run with 'ours'"), "{e}");
+        let e = measure(&args(None, Some(1), 4), |_, _| {}, true)
+            .err()
+            .unwrap();
+        assert!(e.contains("--clusters 4: 3"), "{e}");
+        let mut ablate5 = args(None, Some(1), 5);
+        ablate5.ablate = true;
         for a in [
             args(Some("nosuch"), Some(1), 3),
             args(None, Some(0), 3),
-            args(None, Some(1), 5),
+            args(Some("seed-early"), Some(1), 5),
+            args(None, Some(1), 4),
+            ablate5,
         ] {
             assert_eq!(run(&a).unwrap(), crate::EXIT_BAD_INPUT as i32);
         }

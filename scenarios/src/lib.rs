@@ -1599,12 +1599,13 @@ fn sae_clusters(
         if !roles.insert(role) {
             return Err(err(at, format!("role {} appears twice", role.name())));
         }
-        // The cluster's index is its segment and picks its LED pattern: torso 0, left 1, right 2.
+        // The cluster's index is its segment and picks its LED pattern: torso 0, left 1, right 2,
+        // hind-left 3, hind-right 4.
         if bus::sae::Role::of_index(index as u8) != Some(role) {
             return Err(err(
                 at,
                 format!(
-                    "[[cluster]] {} is cluster {index}: clusters are listed torso, left, right",
+                    "[[cluster]] {} is cluster {index}: clusters are listed torso, left, right, hind-left, hind-right",
                     role.name()
                 ),
             ));
@@ -1652,7 +1653,7 @@ fn sae_clusters(
             nodes[i] = id;
             modules.push(ModuleSpec {
                 id,
-                label: Some(format!("{}{}", role.letter(), i + 1)),
+                label: Some(format!("{}{}", role.prefix(), i + 1)),
                 segment: index as u8,
                 body: ModuleBody::default(),
             });
@@ -1671,6 +1672,17 @@ fn sae_clusters(
             roll_deg: c.roll,
             pitch_deg: 0.0,
         });
+    }
+    // The seed's fig 5.7 controller knows one torso and two legs (its patterns, its two front
+    // faces); the hind legs of a five-cluster robot need ours.
+    if clusters.len() > 3 && params.controller == bus::sae::ControllerKind::Seed {
+        return Err(err(
+            raw.cluster[3].span().start,
+            format!(
+                "{} clusters need our controller: the seed's (fig 5.7) knows a torso and two legs; add `controller = \"ours\"` to [sae]",
+                clusters.len()
+            ),
+        ));
     }
     Ok(Some(world::sae::SaeSetup {
         params,
@@ -1901,6 +1913,37 @@ mod tests {
                 assert!(e.contains(w), "{file}: want {w:?}: {e}");
             }
         }
+    }
+
+    #[test]
+    fn sae5_is_a_torso_and_four_legs_and_needs_our_controller() {
+        let s = Scenario::resolve("sae5").unwrap();
+        let sae = s.sae.as_ref().expect("clusters");
+        let roles: Vec<&str> = sae.clusters.iter().map(|c| c.role.name()).collect();
+        assert_eq!(roles, ["torso", "left", "right", "hind-left", "hind-right"]);
+        let labels: Vec<String> = s
+            .modules
+            .iter()
+            .filter_map(|m| m.label.clone())
+            .filter(|l| l.ends_with('1'))
+            .collect();
+        assert_eq!(labels, ["T1", "L1", "R1", "HL1", "HR1"]);
+        // The same five clusters under the seed's controller: refused at the fourth cluster.
+        let text = std::fs::read_to_string(builtin_dir().join("sae5.toml")).unwrap();
+        let seed = text.replace("controller = \"ours\"", "controller = \"seed\"");
+        let line = seed
+            .lines()
+            .position(|l| l.contains("hind-left"))
+            .expect("a hind-left cluster")
+            + 1;
+        // The error names the [[cluster]] table's line (the one before its role).
+        let at = format!("sae5.toml:{}", line - 1);
+        assert_refused(&[(
+            "sae5.toml",
+            &seed,
+            &at,
+            &["5 clusters need our controller", "controller = \"ours\""],
+        )]);
     }
 
     #[test]

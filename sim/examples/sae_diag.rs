@@ -1,6 +1,6 @@
 //! Development diagnostic for the SAE controllers: why trials fail.
 //!
-//! `sae_diag PROFILE FIRST_SEED TRIALS [--show SEED]... [--chaos ROW] [field=json ...]` runs
+//! `sae_diag PROFILE FIRST_SEED TRIALS [--show SEED]... [--chaos ROW] [--five] [field=json ...]` runs
 //! the profile's row (as `ckbot experiment sae` does, trial `k` with seed `FIRST_SEED + k`),
 //! prints one line per trial (outcome, cause, time, docks, attempts per cluster) and the
 //! totals; `--show SEED` prints that trial's phase timeline of every cluster, its docks and
@@ -18,6 +18,7 @@ fn main() {
     let mut overrides = Vec::new();
     let mut trace = None;
     let mut every = 5.0;
+    let mut five = false;
     let mut it = args.iter().skip(3);
     while let Some(a) = it.next() {
         match a.as_str() {
@@ -25,6 +26,7 @@ fn main() {
             "--chaos" => chaos = it.next().cloned(),
             "--trace" => trace = it.next().and_then(|s| s.parse::<u64>().ok()),
             "--every" => every = it.next().and_then(|s| s.parse::<f64>().ok()).unwrap(),
+            "--five" => five = true,
             kv => overrides.push(kv.to_string()),
         }
     }
@@ -36,6 +38,9 @@ fn main() {
             .expect("chaos row"),
         None => x::profile_row(&name, 1).expect("profile"),
     };
+    if five {
+        spec = x::five_clusters(spec).expect("ours");
+    }
     let mut v = serde_json::to_value(&spec.params).unwrap();
     for kv in &overrides {
         let (k, val) = kv.split_once('=').expect("field=json");

@@ -149,7 +149,9 @@ pub struct JudgeInputs<'a> {
 
 /// The assembled robot of fig 5.4: three chains, the left leg's module-4 port 5 face on T4's
 /// port 3 face, the right leg's module-4 port 3 face on T4's port 5 face (what an assembled
-/// start and a clean reassembly make; another face pairing is another configuration).
+/// start and a clean reassembly make; another face pairing is another configuration). Five
+/// clusters add the hind legs as their mirror image on T1: hind-left port 3 on T1 port 3,
+/// hind-right port 5 on T1 port 5.
 pub fn expected_links(setup: &SaeSetup) -> Vec<Link> {
     let mut links: Vec<Link> = setup
         .clusters
@@ -161,25 +163,21 @@ pub fn expected_links(setup: &SaeSetup) -> Vec<Link> {
             })
         })
         .collect();
-    let end = |role: Role| {
-        setup
-            .clusters
-            .iter()
-            .find(|c| c.role == role)
-            .map(|c| c.modules[3])
-    };
-    if let Some(t) = end(Role::Torso) {
-        if let Some(l) = end(Role::Left) {
-            links.push(Link {
-                a: (t, 3),
-                b: (l, 5),
-            });
-        }
-        if let Some(r) = end(Role::Right) {
-            links.push(Link {
-                a: (t, 5),
-                b: (r, 3),
-            });
+    let cluster = |role: Role| setup.clusters.iter().find(|c| c.role == role);
+    if let Some(t) = cluster(Role::Torso) {
+        let (t4, t1) = (t.modules[3], t.modules[0]);
+        for (role, torso_face, leg_port) in [
+            (Role::Left, (t4, 3), 5),
+            (Role::Right, (t4, 5), 3),
+            (Role::HindLeft, (t1, 3), 3),
+            (Role::HindRight, (t1, 5), 5),
+        ] {
+            if let Some(l) = cluster(role) {
+                links.push(Link {
+                    a: torso_face,
+                    b: (l.modules[3], leg_port),
+                });
+            }
         }
     }
     links
@@ -386,7 +384,7 @@ pub fn judge(i: &JudgeInputs) -> SaeReport {
 /// (after `since`), from the world's path samples.
 fn reassembled_at(truth: &SaeTruth, since: f64) -> Option<f64> {
     let stood = truth.stood_s.filter(|s| *s >= since)?;
-    if truth.current_docks().count() < 2 {
+    if truth.current_docks().count() < truth.clusters.len().saturating_sub(1).max(2) {
         return None;
     }
     let t = truth.torso.unwrap_or(0);
@@ -574,6 +572,28 @@ mod tests {
         // Only two of three clusters joined: not the shape.
         let two = &expected_links(&s)[..expected_links(&s).len() - 1];
         assert!(!is_sae_shape(&s, two));
+    }
+
+    #[test]
+    fn five_clusters_expect_the_hind_legs_on_t1_and_need_four_docks() {
+        let s = scenarios::Scenario::resolve("sae5").unwrap().sae.unwrap();
+        let links = expected_links(&s);
+        // Three chain links in each of five clusters, four legs on the torso.
+        assert_eq!(links.len(), 5 * 3 + 4);
+        for (a, b) in [((0xA1, 3), (0xB2, 5)), ((0xA1, 5), (0xC2, 3))] {
+            assert!(links.contains(&Link { a, b }), "{a:?}-{b:?}");
+        }
+        for (a, b) in [((0xA4, 3), (0xD2, 3)), ((0xA4, 5), (0xE2, 5))] {
+            assert!(links.contains(&Link { a, b }), "{a:?}-{b:?}");
+        }
+        assert!(is_sae_shape(&s, &links));
+        // Standing with three legs docked is not the quadruped reassembled.
+        let mut t = truth_reassembled();
+        t.clusters = (0..5).map(|_| t.clusters[0].clone()).collect();
+        t.docks.push(dock(85.0, (0xA4, 3), (0xD2, 3), (0, 3)));
+        assert_eq!(reassembled_at(&t, 10.0), None);
+        t.docks.push(dock(88.0, (0xA4, 5), (0xE2, 5), (0, 4)));
+        assert!(reassembled_at(&t, 10.0).is_some());
     }
 
     #[test]

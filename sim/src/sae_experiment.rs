@@ -28,11 +28,17 @@ use crate::sae::{Cause, Outcome, SaeReport};
 
 /// The scenario every row starts from: assembled, walking, kicked at [`KICK_S`].
 pub const SCENARIO: &str = "sae3";
+/// The five-cluster quadruped's (`--clusters 5`): the same kick, our controller only.
+pub const SCENARIO_5: &str = "sae5";
 /// When `sae3` kicks.
 pub const KICK_S: f64 = 10.0;
 /// A trial ends (timeout) this long after the kick if it has not reassembled: twice the
 /// seed's 6-7 minute cycle and a half, long enough that a slow success is not cut off.
 pub const TRIAL_AFTER_KICK_S: f64 = 890.0;
+
+/// The five-cluster quadruped's trial ends this long after the kick: twice the three-cluster
+/// one (two more legs to find, one at a time).
+pub const TRIAL_AFTER_KICK_5_S: f64 = 1790.0;
 
 /// The seed's figures (5.4, 5.5), printed beside ours.
 pub const SEED_EARLY_SUCCESSES: (usize, usize) = (7, 40);
@@ -160,12 +166,14 @@ pub enum Check {
 #[derive(Clone, Debug, Serialize)]
 pub struct RowSpec {
     pub name: String,
+    /// The scenario it starts from ([`SCENARIO`] or [`SCENARIO_5`]).
+    pub scenario: &'static str,
     /// `profile`, `ablation` or `chaos`.
     pub group: String,
     /// The profile the parameters start from.
     pub profile: String,
     pub params: SaeParams,
-    /// `T:ACTION` texts added to `sae3`'s timeline (its kick at 10 s stays).
+    /// `T:ACTION` texts added to the scenario's timeline (its kick at 10 s stays).
     pub actions: Vec<String>,
     /// The trial's end, sim seconds (unless it reassembled earlier).
     pub until_s: f64,
@@ -177,6 +185,7 @@ pub struct RowSpec {
 pub fn profile_row(name: &str, trials: usize) -> Option<RowSpec> {
     Some(RowSpec {
         name: name.into(),
+        scenario: SCENARIO,
         group: "profile".into(),
         profile: name.into(),
         params: profile(name)?,
@@ -192,6 +201,7 @@ pub fn ablation_rows(trials: usize) -> Vec<RowSpec> {
     let late = seed_late();
     let row = |name: String, params: SaeParams| RowSpec {
         name,
+        scenario: SCENARIO,
         group: "ablation".into(),
         profile: "seed-early".into(),
         params,
@@ -231,6 +241,7 @@ pub fn chaos_rows(name: &str, trials: usize) -> Option<Vec<RowSpec>> {
     let until = KICK_S + TRIAL_AFTER_KICK_S;
     let row = |what: &str, action: String, until_s: f64, check: Check| RowSpec {
         name: format!("{name}: {what}"),
+        scenario: SCENARIO,
         group: "chaos".into(),
         profile: name.into(),
         params: params.clone(),
@@ -443,15 +454,30 @@ pub fn summarise(spec: &RowSpec, trials: &[TrialSummary]) -> SaeRow {
     }
 }
 
-/// `sae3` with the row's parameters and extra actions.
+/// The same row on the five-cluster quadruped ([`SCENARIO_5`]); only our controller knows
+/// hind legs, so a seed profile's row is refused.
+pub fn five_clusters(mut row: RowSpec) -> Result<RowSpec, String> {
+    if row.params.controller != ControllerKind::Ours {
+        return Err(format!(
+            "--clusters 5 with profile '{}': the seed's controller (fig 5.7) knows a torso and two legs; five clusters run with 'ours'",
+            row.profile
+        ));
+    }
+    row.scenario = SCENARIO_5;
+    row.until_s = row.until_s.max(KICK_S + TRIAL_AFTER_KICK_5_S);
+    row.name = format!("{} (5 clusters)", row.name);
+    Ok(row)
+}
+
+/// The row's scenario with the row's parameters and extra actions.
 pub fn scenario_of(spec: &RowSpec) -> Result<Scenario, String> {
-    let mut s = Scenario::resolve(SCENARIO).map_err(|e| e.to_string())?;
+    let mut s = Scenario::resolve(spec.scenario).map_err(|e| e.to_string())?;
     spec.params
         .validate()
         .map_err(|e| format!("{}: {e}", spec.name))?;
     s.sae
         .as_mut()
-        .ok_or(format!("{SCENARIO} has no clusters"))?
+        .ok_or(format!("{} has no clusters", spec.scenario))?
         .params = spec.params.clone();
     for a in &spec.actions {
         s.timeline
@@ -568,6 +594,31 @@ mod tests {
             profile("ours").unwrap(),
             "ckbot launch sae3-ours = --profile ours"
         );
+    }
+
+    #[test]
+    fn five_clusters_reassemble_a_torso_and_four_legs_and_refuse_the_seed_controller() {
+        let live = scenarios::Scenario::resolve(SCENARIO_5).expect("built-in scenario");
+        let sae = live.sae.expect("an SAE scenario");
+        assert_eq!(sae.clusters.len(), 5);
+        assert_eq!(
+            sae.params,
+            profile("ours").unwrap(),
+            "ckbot launch sae5 = --clusters 5"
+        );
+        let row = five_clusters(profile_row("ours", 1).unwrap()).unwrap();
+        assert_eq!(row.scenario, SCENARIO_5);
+        assert!(row.until_s >= KICK_S + TRIAL_AFTER_KICK_5_S);
+        // Trial seed 6 reassembles (the whole cycle on virtual time: kick, five free clusters,
+        // a torso chosen at run time, two front legs, two hind legs, stand, walk).
+        let r = crate::sae::run_trial(&scenario_of(&row).unwrap(), 6, row.until_s).unwrap();
+        assert_eq!(r.outcome, Outcome::Reassembled, "{:?}", r.cause);
+        assert_eq!(r.clusters_n, 5);
+        assert!(r.kick_to_walking_s.is_some_and(|t| t > 0.0));
+        let e = five_clusters(profile_row("seed-late", 1).unwrap())
+            .err()
+            .unwrap();
+        assert!(e.contains("seed's controller"), "{e}");
     }
 
     #[test]

@@ -152,7 +152,7 @@ pub(super) fn fresh_us(p: &SaeParams) -> u64 {
 
 /// The end module re-blinks its virtual id this often while docking (its burst lasts about
 /// seven IR dwells, so a scanning receiver meets it on any port).
-const BLINK_EVERY_US: u64 = 1_600_000;
+pub(super) const BLINK_EVERY_US: u64 = 1_600_000;
 /// A selected gait is relayed again this often (a relayed code can be lost to the IR).
 const RELAY_REFRESH_US: u64 = 3_000_000;
 /// A joined leg that hears no relay for this long pulls off (several refresh periods).
@@ -160,6 +160,34 @@ const JOIN_SILENCE_US: u64 = 15_000_000;
 /// How long the torso collects its legs' answers to a verification blink (a burst and the
 /// answer's burst, with a margin).
 pub(super) const VERIFY_US: u64 = 4_000_000;
+
+/// A torso's faces are named by the port of the end module they belong to: 3 and 5 of its
+/// front end module (virtual id 4), and with this bit 3 and 5 of its back end module (virtual
+/// id 1), where a five-cluster torso docks its hind legs.
+pub(super) const BACK_FACE: u8 = 0x10;
+
+/// The IR port of a torso face.
+pub(super) fn face_port(face: u8) -> u8 {
+    face & !BACK_FACE
+}
+
+/// The bearing of a torso face's outward normal (degrees, left positive): the front faces at
+/// `+-face_normal_deg`, the back ones mirrored behind (port 3 on the left side both ends).
+pub(super) fn torso_face_normal(p: &SaeParams, face: u8) -> f64 {
+    let n = p.face_normal_deg;
+    match (face & BACK_FACE != 0, face_port(face)) {
+        (false, 3) => n,
+        (false, _) => -n,
+        (true, 3) => 180.0 - n,
+        (true, _) => -(180.0 - n),
+    }
+}
+
+/// An angle brought into (-180, 180].
+pub(super) fn wrap_deg(a: f64) -> f64 {
+    let w = a.rem_euclid(360.0);
+    if w > 180.0 { w - 360.0 } else { w }
+}
 
 pub struct SaeController {
     config: SaeConfig,
@@ -227,6 +255,16 @@ pub struct SaeController {
     /// Ours, leg: the torso has relayed a gait code since it joined (the torso confirmed it),
     /// so docking blinks no longer need an answer.
     leg_confirmed: bool,
+    /// Ours, leg: the blink it is joining by was the back end module's (virtual id 1): it
+    /// becomes a hind leg.
+    joining_back: bool,
+    /// Ours, torso: the clusters it called unseen whose call lapsed, oldest first (the next
+    /// unseen call goes to another).
+    lapsed_calls: Vec<u8>,
+    /// Ours, five clusters: every cluster's latest sighting, kept when the camera reports it
+    /// lost and turned by dead reckoning (a torso presenting a back face has turned it out of
+    /// view).
+    remembered: BTreeMap<u8, Seen>,
     /// Ours: the Verifying phase is the start's probe (who am I docked to?), not the torso's
     /// check of its legs after a stand-up that did not lift it.
     probing: bool,
@@ -297,6 +335,9 @@ impl SaeController {
             call_seen_at: None,
             probing: false,
             leg_confirmed: false,
+            joining_back: false,
+            lapsed_calls: Vec::new(),
+            remembered: BTreeMap::new(),
             led_shown: None,
             counters: SaeCounters::default(),
             events: Vec::new(),
@@ -439,8 +480,8 @@ impl SaeController {
             // The robot starts as the seed's experiment does: assembled, standing, walking.
             self.docked_ports = match self.config.role {
                 Role::Torso => vec![3, 5],
-                Role::Left => vec![5],
-                Role::Right => vec![3],
+                Role::Left | Role::HindRight => vec![5],
+                Role::Right | Role::HindLeft => vec![3],
             };
             let to = if self.is_torso() {
                 Phase::Walking
@@ -474,16 +515,17 @@ impl SaeController {
             }) => {
                 self.counters.sightings += 1;
                 let close_at = self.seen.get(&pattern).and_then(|s| s.close_at);
-                self.seen.insert(
-                    pattern,
-                    Seen {
-                        at: now,
-                        distance_m: (distance_mm != sensor_op::DISTANCE_FAR)
-                            .then(|| distance_mm as f64 / 1000.0),
-                        bearing_deg: bearing_cdeg as f64 / 100.0,
-                        close_at,
-                    },
-                );
+                let seen = Seen {
+                    at: now,
+                    distance_m: (distance_mm != sensor_op::DISTANCE_FAR)
+                        .then(|| distance_mm as f64 / 1000.0),
+                    bearing_deg: bearing_cdeg as f64 / 100.0,
+                    close_at,
+                };
+                self.seen.insert(pattern, seen);
+                if self.ours() && self.config.clusters > 3 {
+                    self.remembered.insert(pattern, seen);
+                }
             }
             Ok(Message::CloseEnough {
                 camera: CAMERA_NODE,
@@ -507,6 +549,16 @@ impl SaeController {
                 self.counters.reports_heard += 1;
                 self.on_report(now, end_module, byte, port, out);
             }
+            // A five-cluster torso hears its hind legs through its back end module (and a
+            // probe asks there too); the face is named with the back bit.
+            Ok(Message::RelayReport {
+                end_module,
+                byte,
+                port,
+            }) if Some(end_module) == self.back && self.hears_back() => {
+                self.counters.reports_heard += 1;
+                self.on_report(now, end_module, byte, port | BACK_FACE, out);
+            }
             _ => {}
         }
     }
@@ -520,6 +572,21 @@ impl SaeController {
         port: u8,
         out: &mut Vec<Output>,
     ) {
+        // A five-cluster torso's back end module blinks virtual id 1: a leg that hears it is
+        // joining the torso's back, as a hind leg; otherwise it is table 5.1's end module.
+        let byte = if self.ours()
+            && self.config.clusters > 3
+            && byte == relay_code::BACK_END_MODULE_VID
+            && !self.is_torso()
+        {
+            self.joining_back = true;
+            relay_code::END_MODULE_VID
+        } else {
+            if byte == relay_code::END_MODULE_VID && !self.is_torso() {
+                self.joining_back = false;
+            }
+            byte
+        };
         if self.ours() && self.on_report_ours(now, end_module, byte, port, out) {
             return;
         }
@@ -535,16 +602,28 @@ impl SaeController {
                 if self.docked_ports.contains(&port) {
                     return;
                 }
+                // Ours presenting one back face hears a leg on the other: it came in head-on
+                // (its face on the wrong side of the torso's back), a place that blocks the
+                // way to the face it was called to. Unconfirmed, it pulls off by itself (no
+                // relay reaches it).
+                if self.ours()
+                    && port & BACK_FACE != 0
+                    && self
+                        .calling
+                        .is_some_and(|(_, f)| f & BACK_FACE != 0 && f != port)
+                {
+                    return;
+                }
                 self.docked_ports.push(port);
                 self.counters.docks_confirmed += 1;
                 self.events.push(SaeEvent::Docked {
                     sim_s: now.as_secs_f64(),
                     end_module,
-                    port,
+                    port: face_port(port),
                     attempt: self.counters.attempts,
                 });
                 self.attempt_started = None;
-                if self.docked_ports.len() >= 2 {
+                if self.docked_ports.len() >= self.legs_needed() {
                     self.stand_steps = 0;
                     self.set_phase(
                         now,
@@ -586,6 +665,15 @@ impl SaeController {
                 );
                 self.counters.relays_sent += 1;
                 if self.phase != Phase::Joined {
+                    if self.joining_back {
+                        // Called by its own port-5 face it docks on the torso's back port 5:
+                        // the hind-right leg (and port 3 the hind-left).
+                        self.role = match self.role {
+                            Some(Role::Left) => Some(Role::HindRight),
+                            Some(Role::Right) => Some(Role::HindLeft),
+                            r => r,
+                        };
+                    }
                     self.docked_ports = vec![port];
                     self.counters.docks_confirmed += 1;
                     self.events.push(SaeEvent::Docked {
@@ -662,16 +750,44 @@ impl SaeController {
     /// normal. The torso uses a free front face (port 3, left, first); the left leg its port 5
     /// face, the right leg its port 3 face.
     fn face_bearing(&self) -> f64 {
-        let n = self.config.params.face_normal_deg;
-        if let (true, Some((_, port))) = (self.is_torso() && self.ours(), self.calling) {
-            return if port == 3 { n } else { -n };
+        let p = &self.config.params;
+        let n = p.face_normal_deg;
+        if self.is_torso() && self.ours() {
+            let face = match self.calling {
+                Some((_, face)) => Some(face),
+                None => self.free_face(),
+            };
+            return torso_face_normal(p, face.unwrap_or(3));
         }
         match self.role().unwrap_or(Role::Left) {
             Role::Torso if !self.docked_ports.contains(&3) => n,
             Role::Torso => -n,
-            Role::Left => -n,
-            Role::Right => n,
+            // A leg docks with its port-5 face (the left and hind-right legs) or its port-3
+            // face (the right and hind-left legs).
+            Role::Left | Role::HindRight => -n,
+            Role::Right | Role::HindLeft => n,
         }
+    }
+
+    /// How many legs the torso stands up with: two on its front faces, and two more on its
+    /// back faces in a five-cluster robot.
+    pub(super) fn legs_needed(&self) -> usize {
+        (self.config.clusters.saturating_sub(1)).max(2) as usize
+    }
+
+    /// Reports of the back end module count (a five-cluster torso, or anyone probing).
+    fn hears_back(&self) -> bool {
+        self.ours() && self.config.clusters > 3 && (self.is_torso() || self.probing)
+    }
+
+    /// The end modules a relay goes through: the front one, and the back one when a hind leg
+    /// is docked there (or `with_back`: a five-cluster probe).
+    fn relay_ends(&self, with_back: bool) -> Vec<NodeId> {
+        let back = with_back || self.docked_ports.iter().any(|f| f & BACK_FACE != 0);
+        self.front
+            .into_iter()
+            .chain(self.back.filter(|_| back))
+            .collect()
     }
 
     /// One step of the gait clock: decide, then send the row.
@@ -712,6 +828,16 @@ impl SaeController {
             for s in self.seen.values_mut() {
                 s.bearing_deg += delta;
             }
+            // A five-cluster torso turns far to present a back face: what its legs shared
+            // turns with it (the three-cluster figures were measured without this).
+            if self.config.clusters > 3 {
+                if let Some((b, at)) = self.shared {
+                    self.shared = Some((b + delta, at));
+                }
+                for s in self.remembered.values_mut() {
+                    s.bearing_deg += delta;
+                }
+            }
         }
         if self.is_torso() && !self.docked_ports.is_empty() {
             self.relay(now, code, out);
@@ -728,16 +854,12 @@ impl SaeController {
             Some((c, at)) => c != code || now.since(at) >= RELAY_REFRESH_US,
             None => true,
         };
-        if due && let Some(front) = self.front {
-            self.relayed = Some((code, now));
-            self.counters.relays_sent += 1;
-            self.send(
-                Message::RelayCommand {
-                    end_module: front,
-                    code,
-                },
-                out,
-            );
+        if due {
+            for end_module in self.relay_ends(false) {
+                self.relayed = Some((code, now));
+                self.counters.relays_sent += 1;
+                self.send(Message::RelayCommand { end_module, code }, out);
+            }
         }
     }
 
@@ -774,6 +896,9 @@ impl SaeController {
                 self.alone_since = None;
                 self.joined_ids.clear();
                 self.call_seen_at = None;
+                self.lapsed_calls.clear();
+                self.joining_back = false;
+                self.remembered.clear();
             }
             self.set_phase(
                 now,
@@ -815,10 +940,10 @@ impl SaeController {
                     self.docked_ports.clear();
                     self.relayed = None;
                     self.verify_until = now.plus_us(VERIFY_US);
-                    if let Some(front) = self.front {
+                    for end_module in self.relay_ends(self.config.clusters > 3 && self.ours()) {
                         self.send(
                             Message::RelayCommand {
-                                end_module: front,
+                                end_module,
                                 // Ours asks with its probe: a confirmed leg answers only that.
                                 code: if self.ours() {
                                     bus::sae::hint::PROBE
@@ -868,7 +993,7 @@ impl SaeController {
             Phase::Verifying => {
                 if now >= self.verify_until {
                     let ports = self.docked_ports.clone();
-                    let next = if ports.len() >= 2 {
+                    let next = if ports.len() >= self.legs_needed() {
                         self.stand_steps = 0;
                         Phase::Standing
                     } else {
@@ -986,7 +1111,7 @@ impl SaeController {
 
     /// Turn toward the face bearing, else play `forward`.
     fn steer(&self, p: &SaeParams, seen: Seen, forward: u8) -> u8 {
-        let error = seen.bearing_deg - self.face_bearing();
+        let error = wrap_deg(seen.bearing_deg - self.face_bearing());
         if error > p.align_tolerance_deg {
             gait::TURN_LEFT_10
         } else if error < -p.align_tolerance_deg {
@@ -1114,7 +1239,7 @@ fn pattern_name(pattern: u8) -> &'static str {
     }
 }
 
-fn distance_text(d: Option<f64>) -> String {
+pub(super) fn distance_text(d: Option<f64>) -> String {
     match d {
         Some(m) => format!("{m:.2} m"),
         None => "far".into(),

@@ -24,7 +24,9 @@ use bus::catalog::{Message, relay_code};
 use bus::sae::{Role, SaeParams, attitude, gait, hint, led};
 use bus::{NodeId, SimTime};
 
-use super::{Phase, SaeController, VERIFY_US, fresh_us};
+use super::{
+    BACK_FACE, Phase, SaeController, VERIFY_US, face_port, fresh_us, torso_face_normal, wrap_deg,
+};
 use crate::controller::Output;
 
 /// A free cluster that has seen one other cluster, and no torso, for this long claims the
@@ -60,18 +62,45 @@ const CALL_LAPSE_US: u64 = 15_000_000;
 /// yields first and the other sees it free before it does too).
 const YIELD_CHANCE: f64 = 0.1;
 
+/// A five-cluster torso with one leg and no new one for this long gives its clusters back
+/// ([`SaeController::merge_reason`]); with two legs it waits longer.
+const STALL_ONE_LEG_US: u64 = 120_000_000;
+const STALL_TWO_LEGS_US: u64 = 300_000_000;
+
 /// Most clusters a robot has (the patterns' table).
 const MAX_CLUSTERS: u8 = 5;
+/// A torso aligning a back face (its camera looks the other way) trusts its last own sighting
+/// of the called cluster, turned by dead reckoning, this long.
+const DEAD_RECKON_US: u64 = 40_000_000;
+/// A torso calling to a back face first crawls (front first) to within this of the called
+/// cluster.
+const BACK_CALL_NEAR_M: f64 = 1.0;
+
+/// The faces a torso fills, in order: its front faces first (fig 5.4's legs), then with five
+/// clusters its back faces. The front legs' cameras look back over the torso, so once they
+/// are on, the group sees all round while it presents a back face.
+const FACES: [u8; 4] = [3, 5, 3 | BACK_FACE, 5 | BACK_FACE];
+
+/// The port of the call a torso shows for `face`: calls name the torso's front port, and the
+/// leg answers with the opposite own face (the torso's port 3 takes a leg's port-5 face). A
+/// back face takes a leg's same-numbered face, so back port 3 shows the call of front port 5.
+fn call_port(face: u8) -> u8 {
+    match (face & BACK_FACE != 0, face_port(face)) {
+        (false, p) => p,
+        (true, 3) => 5,
+        (true, _) => 3,
+    }
+}
 
 impl SaeController {
     /// Blinks the end module's virtual id and collects who answers (see the module doc).
     pub(super) fn start_probe(&mut self, now: SimTime, out: &mut Vec<Output>, why: String) {
         self.docked_ports.clear();
         self.verify_until = now.plus_us(VERIFY_US);
-        if let Some(front) = self.front {
+        for end_module in self.relay_ends(self.config.clusters > 3) {
             self.send(
                 Message::RelayCommand {
-                    end_module: front,
+                    end_module,
                     code: hint::PROBE,
                 },
                 out,
@@ -128,8 +157,8 @@ impl SaeController {
     /// The LED: a free cluster or a leg shows its own pattern; the torso its claim or call.
     pub(super) fn ours_led(&mut self, out: &mut Vec<Output>) {
         let pattern = match (self.role, self.calling) {
-            (Some(Role::Torso), Some((j, port))) => {
-                led::call(j, port).unwrap_or(led::CLAIMS[self.me() as usize % 5])
+            (Some(Role::Torso), Some((j, face))) => {
+                led::call(j, call_port(face)).unwrap_or(led::CLAIMS[self.me() as usize % 5])
             }
             (Some(Role::Torso), None) => led::CLAIMS[self.me() as usize % 5],
             // A joined leg goes dark: no other torso calls a cluster that is taken.
@@ -196,7 +225,10 @@ impl SaeController {
                 // A docking blink through the joined face: answer until the torso confirmed
                 // this leg (its first answer may have been lost), then stay quiet (a
                 // confirmed leg's answers scatter onto the torso's free face).
-                if self.docked_ports.contains(&port) && !self.leg_confirmed {
+                // A hind leg always answers the back end module: the torso blinks there only
+                // while a back face is unconfirmed, and the relays to the other hind leg that
+                // made this one think itself confirmed reach it too.
+                if self.docked_ports.contains(&port) && (!self.leg_confirmed || self.joining_back) {
                     self.relay_heard = Some(now);
                     self.answer(end_module, out);
                 }
@@ -214,15 +246,31 @@ impl SaeController {
                 // other face is no second leg.
                 // Not otherwise: a share scattered onto the torso's free face from the leg's
                 // other face is no second leg.
-                if !self.docked_ports.contains(&port) && self.phase == Phase::Docking {
+                let presenting_back = self.config.clusters > 3
+                    && port & BACK_FACE != 0
+                    && self.calling.is_some_and(|(_, f)| f & BACK_FACE != 0);
+                if !self.docked_ports.contains(&port)
+                    && (self.phase == Phase::Docking || presenting_back)
+                {
                     self.on_report(now, end_module, relay_code::END_MODULE_VID, port, out);
                 }
                 let bearing = leg_to_torso_bearing(&self.config.params, port, b);
+                if self.calling.is_some() && self.config.clusters > 3 {
+                    // A five-cluster torso presenting a back face cannot see whom it calls;
+                    // the legs can, and the called cluster is most likely the nearest (the
+                    // others wait clear of the dock): the call has not lapsed.
+                    self.call_seen_at = Some(now);
+                }
                 self.shared = Some((bearing, now));
             }
             // A cluster docking that hears a share touches a joined leg's free face, not the
             // torso's: pull off at once (the torso's confirmation will never come).
-            if !self.is_torso() && self.phase == Phase::Docking {
+            let on_the_way = self.config.clusters > 3
+                && matches!(
+                    self.phase,
+                    Phase::Approaching | Phase::Searching | Phase::BackingOff
+                );
+            if !self.is_torso() && (self.phase == Phase::Docking || on_the_way) {
                 self.attempt_started = None;
                 self.backoff = self.config.params.reverse_cycles.max(2) * gait::ROWS as u32;
                 self.set_phase(
@@ -284,12 +332,20 @@ impl SaeController {
                 let d = |s: &super::Seen| s.distance_m.unwrap_or(f64::INFINITY);
                 d(a).total_cmp(&d(b))
             });
-        if let (Some(s), Some(front)) = (seen, self.front) {
-            self.last_share = Some(now);
+        let Some(s) = seen else { return };
+        self.last_share = Some(now);
+        // With five clusters the back end module says it too: a cluster that snapped onto
+        // this leg's back face while crawling past hears it is on a leg, not the torso.
+        let ends: Vec<NodeId> = if self.config.clusters > 3 {
+            self.front.into_iter().chain(self.back).collect()
+        } else {
+            self.front.into_iter().collect()
+        };
+        for end_module in ends {
             self.counters.relays_sent += 1;
             self.send(
                 Message::RelayCommand {
-                    end_module: front,
+                    end_module,
                     code: hint::sight(s.bearing_deg),
                 },
                 out,
@@ -312,7 +368,7 @@ impl SaeController {
                 return Some(gait::HOLD);
             }
             let ports = self.docked_ports.clone();
-            if ports.len() >= 2 {
+            if ports.len() >= self.legs_needed() {
                 self.stand_steps = 0;
                 self.set_phase(
                     now,
@@ -345,6 +401,7 @@ impl SaeController {
             }
             self.probing = false;
             let ports = self.docked_ports.clone();
+            let needed = self.legs_needed();
             match ports.len() {
                 0 => {
                     self.role = None;
@@ -363,6 +420,17 @@ impl SaeController {
                         format!("one face answered (port {port}): a leg, joined"),
                     );
                 }
+                n if n < needed => {
+                    // Two legs of four (a restart of a five-cluster torso mid-assembly): the
+                    // torso, calling the rest.
+                    self.role = Some(Role::Torso);
+                    self.calling = None;
+                    self.set_phase(
+                        now,
+                        Phase::Searching,
+                        format!("{n} faces answered ({ports:?}): the torso, {needed} legs wanted"),
+                    );
+                }
                 _ => {
                     self.role = Some(Role::Torso);
                     self.calling = None;
@@ -375,7 +443,10 @@ impl SaeController {
                     self.set_phase(
                         now,
                         to,
-                        format!("two faces answered ({ports:?}): the torso with both legs"),
+                        format!(
+                            "{} faces answered ({ports:?}): the torso with every leg",
+                            ports.len()
+                        ),
                     );
                 }
             }
@@ -415,7 +486,7 @@ impl SaeController {
         }
         match self.role {
             None => Some(self.free(now)),
-            Some(Role::Torso) => self.torso(now, p),
+            Some(Role::Torso) => self.torso(now, p, out),
             Some(_) => {
                 // Still called? (A torso that changed its mind calls someone else now.)
                 let called = [3, 5]
@@ -446,6 +517,209 @@ impl SaeController {
                 }
                 None
             }
+        }
+    }
+
+    /// Five clusters may make two torsos far apart, each with a leg or two, each waiting for
+    /// clusters the other holds. The smaller one gives up: a torso with one leg that another
+    /// torso calls (only a torso with a leg calls a cluster it has not seen, and a torso shows
+    /// no identity of its own, so the caller has a leg too), or a torso that has gained no leg
+    /// for long (longer the more legs it has, so the bigger group outlasts the smaller).
+    fn merge_reason(&self, now: SimTime) -> Option<String> {
+        let legs = self.docked_ports.len();
+        if self.config.clusters <= 3 || legs == 0 || legs >= self.legs_needed() {
+            return None;
+        }
+        let fresh = fresh_us(&self.config.params);
+        let called = self.seen.iter().any(|(pattern, s)| {
+            now.since(s.at) <= fresh
+                && led::parse_call(*pattern).is_some_and(|(j, _)| j == self.me())
+        });
+        if called && legs == 1 {
+            return Some(
+                "another torso calls me and I have one leg: the smaller group gives way".into(),
+            );
+        }
+        let stall_us = match legs {
+            1 => STALL_ONE_LEG_US,
+            2 => STALL_TWO_LEGS_US,
+            _ => return None,
+        };
+        // Since the latest confirmed dock (or the discovery, after a restart).
+        let last_dock = self.events.iter().rev().find_map(|e| match e {
+            super::SaeEvent::Docked { sim_s, .. } => Some(SimTime::from_secs_f64(*sim_s)),
+            _ => None,
+        });
+        let progress = last_dock
+            .unwrap_or(self.discovered_at)
+            .max(self.discovered_at);
+        (now.since(progress) >= stall_us).then(|| {
+            format!(
+                "no new leg in {:.0} s with {legs} of {}: give the clusters back",
+                stall_us as f64 / 1e6,
+                self.legs_needed()
+            )
+        })
+    }
+
+    /// The torso becomes a free cluster: it forgets its legs and reverses off them (they pull
+    /// off themselves when its relays stop), and does not claim again soon.
+    fn give_up_torso(&mut self, now: SimTime, p: &SaeParams, why: String) -> u8 {
+        self.role = None;
+        self.calling = None;
+        self.docked_ports.clear();
+        self.joined_ids.clear();
+        self.joined_at = None;
+        self.lapsed_calls.clear();
+        self.relayed = None;
+        self.claim_cooldown = Some(now.plus_us(CLAIM_COOLDOWN_US));
+        self.backoff = p.reverse_cycles.max(2) * gait::ROWS as u32;
+        self.set_phase(now, Phase::BackingOff, why);
+        gait::REVERSE
+    }
+
+    /// The torso's next face to fill (None: every leg is on).
+    pub(super) fn free_face(&self) -> Option<u8> {
+        let faces = if self.config.clusters > 3 { 4 } else { 2 };
+        FACES[..faces]
+            .iter()
+            .copied()
+            .find(|f| !self.docked_ports.contains(f))
+    }
+
+    /// A five-cluster torso with a leg on and nobody in sight calls a free cluster unseen
+    /// (its camera will find the torso's LED while the torso turns): the first whose unseen
+    /// call has not lapsed yet, or else the one that lapsed longest ago.
+    fn unseen_candidate(&self) -> Option<u8> {
+        if self.config.clusters <= 3 || self.docked_ports.is_empty() {
+            return None;
+        }
+        let free: Vec<u8> = (0..self.config.clusters.clamp(1, MAX_CLUSTERS))
+            .filter(|i| *i != self.me() && !self.joined_ids.iter().any(|(_, j)| j == i))
+            .collect();
+        free.iter()
+            .copied()
+            .find(|j| !self.lapsed_calls.contains(j))
+            .or_else(|| self.lapsed_calls.iter().copied().find(|j| free.contains(j)))
+    }
+
+    /// A five-cluster torso calling to a back face: its camera looks forward, so it turns the
+    /// face toward where the called cluster is (its own sighting while it lasts, what a joined
+    /// last own sighting turned by dead reckoning, what a joined leg sees), and once the face points
+    /// there it holds still while the called leg crawls in, its back end module blinking
+    /// virtual id 1 (table 5.1 at the torso's other end). It never docks forward.
+    fn present_back_face(
+        &mut self,
+        now: SimTime,
+        p: &SaeParams,
+        j: u8,
+        face: u8,
+        out: &mut Vec<Output>,
+    ) -> u8 {
+        let pattern = led::of_cluster(j);
+        let own = self.fresh(now, pattern).map(|s| s.bearing_deg);
+        let shared = self
+            .shared
+            .filter(|(_, at)| now.since(*at) <= SHARED_FRESH_US)
+            .map(|(b, _)| b);
+        let reckoned = self
+            .remembered
+            .get(&pattern)
+            .filter(|s| now.since(s.at) <= DEAD_RECKON_US)
+            .map(|s| s.bearing_deg);
+        // Its own sighting turned by dead reckoning is the sharper (the turn's slip averages
+        // out over a half turn; a share is a sixteenth of a circle, seen from a leg).
+        let Some(bearing) = own.or(reckoned).or(shared) else {
+            // Nowhere to be seen: perhaps it joined already and its answer to the blink was
+            // lost (a joined leg is dark, so the torso would look for it for ever). A probe
+            // through the back end module makes a joined leg answer, which confirms it.
+            if self
+                .last_blink
+                .is_none_or(|t| now.since(t) >= 2 * super::BLINK_EVERY_US)
+                && let Some(back) = self.back
+            {
+                self.last_blink = Some(now);
+                self.counters.relays_sent += 1;
+                self.send(
+                    Message::RelayCommand {
+                        end_module: back,
+                        code: hint::PROBE,
+                    },
+                    out,
+                );
+            }
+            return self.search(now);
+        };
+        // Far off (or beyond the calibration): go nearer front first, the legs in tow (a
+        // cluster that far may not make out the call), then turn round.
+        if let Some(s) = self.fresh(now, pattern)
+            && s.distance_m.is_none_or(|d| d > BACK_CALL_NEAR_M)
+        {
+            if self.phase != Phase::Approaching {
+                self.set_phase(
+                    now,
+                    Phase::Approaching,
+                    format!(
+                        "cluster {j} for its {} face is {}: go nearer first",
+                        face_name(face),
+                        super::distance_text(s.distance_m)
+                    ),
+                );
+            }
+            return self.steer_front(p, s.bearing_deg);
+        }
+        let error = wrap_deg(bearing - torso_face_normal(p, face));
+        if error.abs() > p.align_tolerance_deg {
+            if self.phase != Phase::Approaching {
+                self.set_phase(
+                    now,
+                    Phase::Approaching,
+                    format!(
+                        "turns its {} face toward cluster {j} ({error:.0} deg off)",
+                        face_name(face)
+                    ),
+                );
+            }
+            return if error > 0.0 {
+                gait::TURN_LEFT_10
+            } else {
+                gait::TURN_RIGHT_10
+            };
+        }
+        if self.phase != Phase::Approaching {
+            self.set_phase(
+                now,
+                Phase::Approaching,
+                format!("its {} face points at cluster {j}: hold", face_name(face)),
+            );
+        }
+        if self
+            .last_blink
+            .is_none_or(|t| now.since(t) >= super::BLINK_EVERY_US)
+            && let Some(back) = self.back
+        {
+            self.last_blink = Some(now);
+            self.counters.relays_sent += 1;
+            self.send(
+                Message::RelayCommand {
+                    end_module: back,
+                    code: relay_code::BLINK_VIRTUAL_ID,
+                },
+                out,
+            );
+        }
+        gait::HOLD
+    }
+
+    /// Turn until `bearing` is dead ahead, then crawl.
+    fn steer_front(&self, p: &SaeParams, bearing: f64) -> u8 {
+        let error = wrap_deg(bearing);
+        if error > p.align_tolerance_deg {
+            gait::TURN_LEFT_10
+        } else if error < -p.align_tolerance_deg {
+            gait::TURN_RIGHT_10
+        } else {
+            gait::CRAWL
         }
     }
 
@@ -523,6 +797,7 @@ impl SaeController {
         }
         let lower_in_sight = lower_seen_lately && !alone_long;
         // A torso seen lately (out of sight for now): wait for it, do not make a second one.
+        // A torso seen lately (out of sight for now): wait for it, do not make a second one.
         let torso_seen_lately = self
             .seen
             .iter()
@@ -554,7 +829,7 @@ impl SaeController {
     }
 
     /// The torso: settle a second torso, pick whom to call, use shared sightings.
-    fn torso(&mut self, now: SimTime, p: &SaeParams) -> Option<u8> {
+    fn torso(&mut self, now: SimTime, p: &SaeParams, out: &mut Vec<Output>) -> Option<u8> {
         if self.docked_ports.is_empty()
             && let Some((pattern, _)) = self.torso_in_sight(now)
         {
@@ -572,6 +847,9 @@ impl SaeController {
                 self.set_phase(now, Phase::Searching, "another torso in sight: yield to it");
                 return Some(gait::HOLD);
             }
+        }
+        if let Some(why) = self.merge_reason(now) {
+            return Some(self.give_up_torso(now, p, why));
         }
         // Who joined where: a port confirmed since the last look is the called cluster's
         // (whichever face it found); a port no longer confirmed (a verification that found
@@ -629,12 +907,12 @@ impl SaeController {
                     .is_some_and(|t| now.since(t) >= CALL_LAPSE_US)
             {
                 self.calling = None;
+                self.lapsed_calls.retain(|k| *k != j);
+                self.lapsed_calls.push(j);
             }
         }
         if self.calling.is_none() {
-            let free_face = [3u8, 5]
-                .into_iter()
-                .find(|f| !self.docked_ports.contains(f))?;
+            let free_face = self.free_face()?;
             let joined: Vec<u8> = self.joined_ids.iter().map(|(_, j)| *j).collect();
             let nearest = self
                 .identities()
@@ -647,7 +925,7 @@ impl SaeController {
             // One leg on and one cluster left: call it unseen. Its camera finds the torso's LED
             // while the torso still turns to find it (the leg's search and the torso's run
             // at once instead of one after the other).
-            let last = self.last_free_cluster();
+            let last = self.last_free_cluster().or_else(|| self.unseen_candidate());
             if nearest.is_none()
                 && let Some(j) = last
             {
@@ -657,7 +935,8 @@ impl SaeController {
                     now,
                     Phase::Searching,
                     format!(
-                        "calls cluster {j}, the last one free, unseen, to the port {free_face} face"
+                        "calls cluster {j}, free and unseen, to the {} face",
+                        face_name(free_face)
                     ),
                 );
             }
@@ -670,14 +949,20 @@ impl SaeController {
                     now,
                     Phase::Approaching,
                     format!(
-                        "calls cluster {j} ({}) to the port {free_face} face",
+                        "calls cluster {j} ({}) to the {} face",
                         match seen.distance_m {
                             Some(d) => format!("{d:.2} m"),
                             None => "far".into(),
-                        }
+                        },
+                        face_name(free_face)
                     ),
                 );
             }
+        }
+        if let Some((j, face)) = self.calling
+            && face & BACK_FACE != 0
+        {
+            return Some(self.present_back_face(now, p, j, face, out));
         }
         if self.target(now).is_none() {
             if let Some((bearing, at)) = self.shared
@@ -710,14 +995,28 @@ impl SaeController {
     }
 }
 
-/// The bearing in the torso's frame of what a leg docked on the torso's `port` face sees at
+/// A torso face for a decision's words.
+fn face_name(face: u8) -> String {
+    if face & BACK_FACE != 0 {
+        format!("back port {}", face_port(face))
+    } else {
+        format!("port {face}")
+    }
+}
+
+/// The bearing in the torso's frame of what a leg docked on the torso's `face` sees at
 /// `bearing` in its own frame (taken 1 m away): the leg's pose follows from the faces' geometry
-/// (faces together, normals opposite; the leg on port 3 docks with its port-5 face).
-fn leg_to_torso_bearing(p: &SaeParams, port: u8, bearing_deg: f64) -> f64 {
+/// (faces together, normals opposite; a leg on front port 3 docks with its port-5 face, one
+/// on a back face with its same-numbered face).
+fn leg_to_torso_bearing(p: &SaeParams, face: u8, bearing_deg: f64) -> f64 {
     let (l, w, n) = (p.cluster_length_m / 2.0, p.face_offset_m, p.face_normal_deg);
-    let side = if port == 3 { 1.0 } else { -1.0 };
-    let (pt, nt) = ((l, side * w), side * n);
-    let (pl, nl) = ((l, -side * w), -side * n);
+    let side = if face_port(face) == 3 { 1.0 } else { -1.0 };
+    let back = face & BACK_FACE != 0;
+    let pt = (if back { -l } else { l }, side * w);
+    let nt = torso_face_normal(p, face);
+    // The leg's own front face: the other port for a front face, the same for a back one.
+    let leg_side = if back { side } else { -side };
+    let (pl, nl) = ((l, leg_side * w), leg_side * n);
     let theta = (nt + 180.0 - nl).to_radians();
     let rot = |a: f64, (x, y): (f64, f64)| (a.cos() * x - a.sin() * y, a.sin() * x + a.cos() * y);
     let (rx, ry) = rot(theta, pl);
@@ -741,5 +1040,27 @@ mod tests {
         // Symmetric for the other side.
         let c = leg_to_torso_bearing(&p, 5, 0.0);
         assert!((b + c).abs() < 1e-9, "{b} {c}");
+    }
+
+    #[test]
+    fn a_hind_leg_looks_toward_the_torso_and_calls_name_the_legs_face() {
+        let p = SaeParams::default();
+        // A hind leg on the back port 3 face points forward-right, over the torso: straight
+        // ahead of it lies ahead of the torso's back, on the right (its faces meet head to
+        // tail), and the two hind legs mirror each other.
+        let b = leg_to_torso_bearing(&p, 3 | BACK_FACE, 0.0);
+        let c = leg_to_torso_bearing(&p, 5 | BACK_FACE, 0.0);
+        assert!((b + c).abs() < 1e-9, "{b} {c}");
+        assert!(b < 0.0 && b > -90.0, "{b}");
+        // The torso's faces and the calls that bring a leg to them: a front port 3 call
+        // takes the leg's port-5 face, and so does the back port 5 face (the mirror).
+        assert_eq!(
+            FACES.map(|f| torso_face_normal(&p, f)),
+            [30.0, -30.0, 150.0, -150.0]
+        );
+        assert_eq!(FACES.map(call_port), [3, 5, 5, 3]);
+        assert_eq!(face_name(5 | BACK_FACE), "back port 5");
+        assert_eq!(wrap_deg(190.0), -170.0);
+        assert_eq!(wrap_deg(-180.0), 180.0);
     }
 }

@@ -26,13 +26,15 @@
 //!   moved is the one pulled home. A dock record names the lower cluster index's face as `a`;
 //! * the assembled robot has the left leg's module-4 **port 5** on T4 port 3 and the right
 //!   leg's module-4 **port 3** on T4 port 5 (the legs splay symmetrically; table 5.1's leg hears
-//!   T4 on its port 5). A head-on approach with the centres on one line docks a same-numbered
+//!   T4 on its port 5); a five-cluster robot's hind legs mirror them on T1 (hind-left port 3
+//!   on T1 port 3, hind-right port 5 on T1 port 5). A head-on approach with the centres on one line docks a same-numbered
 //!   pair instead (3 on 3 or 5 on 5): 3-on-5 normals are `2 * face_normal_deg` from opposite;
 //! * CRAWL / REVERSE / DOCK push along the acting module's own cluster axis, WALK along the
 //!   torso's, turns rotate the group about its clusters' mean position; a stand-up share is
 //!   `90 / stand_cycles` per cycle spread over every module of the group;
 //! * "standing" (what `stood_s` marks and `walked_m` counts in) is the torso's pitch in the
-//!   upright band (45, 135) with both legs docked directly to it;
+//!   upright band (45, 135) with every leg docked directly to it (two on its front faces; a
+//!   five-cluster robot's hind legs on its back faces);
 //! * a kick throws each cluster away from its group's centre (+-45 degrees of jitter; a free
 //!   cluster in a random direction), the torso half as far; it lands pitch 0 and camera-up
 //!   45%, on either side 25% each, on its back 5%;
@@ -242,12 +244,18 @@ impl Clusters {
     /// right leg's module-4 port 3 face on T4 port 5. With the faces' normals at
     /// +-`face_normal_deg` this splays the legs symmetrically (a V behind the torso's front),
     /// and it is the pairing the seed's table 5.1 shows (the leg hears T4 on its port 5).
+    /// A five-cluster robot adds the hind legs on T1 as the front legs' mirror image across
+    /// the torso's waist: the hind-left leg's module-4 port 3 on T1 port 3, the hind-right's
+    /// port 5 on T1 port 5 (a mirror turns a port-5 face into a port-3 one).
     fn assemble(&mut self) {
         let p = self.setup.params.clone();
         let Some(t) = self.torso() else { return };
+        let [front3, front5, back3, back5] = FaceSlot::ALL;
         let legs = [
-            (Role::Left, FaceSlot::ALL[0], FaceSlot::ALL[1]),
-            (Role::Right, FaceSlot::ALL[1], FaceSlot::ALL[0]),
+            (Role::Left, front3, front5),
+            (Role::Right, front5, front3),
+            (Role::HindLeft, back3, front3),
+            (Role::HindRight, back5, front5),
         ];
         self.bodies[t].pitch_deg = 90.0;
         self.bodies[t].roll_deg = 0.0;
@@ -307,7 +315,7 @@ impl Clusters {
             .collect()
     }
 
-    /// The torso upright with both legs docked to it.
+    /// The torso upright with every leg docked to it.
     pub fn standing(&self) -> bool {
         self.standing
     }
@@ -666,19 +674,20 @@ impl Clusters {
     /// scenario's torso.
     fn torso(&self) -> Option<usize> {
         (0..self.bodies.len())
-            .find(|c| self.front_partners(*c).len() >= 2)
+            .find(|c| self.partners(*c, true).len() >= 2)
             .or_else(|| self.bodies.iter().position(|b| b.role == Role::Torso))
     }
 
-    /// The clusters docked to cluster `c`'s two front faces (distinct).
-    fn front_partners(&self, c: usize) -> Vec<usize> {
+    /// The clusters docked to cluster `c`'s two front faces, or to any of its four faces when
+    /// `front_only` is false (distinct).
+    fn partners(&self, c: usize, front_only: bool) -> Vec<usize> {
         let mut partners: Vec<usize> = self
             .joints
             .iter()
             .filter_map(|j| {
-                if j.a.0 == c && j.a.1.front {
+                if j.a.0 == c && (j.a.1.front || !front_only) {
                     Some(j.b.0)
-                } else if j.b.0 == c && j.b.1.front {
+                } else if j.b.0 == c && (j.b.1.front || !front_only) {
                     Some(j.a.0)
                 } else {
                     None
@@ -690,10 +699,14 @@ impl Clusters {
         partners
     }
 
-    /// Two legs are docked to the torso's front faces.
+    /// Every leg is docked to the torso: two on its front faces (three clusters), and with
+    /// five clusters the other two on its faces as well (the back ones, the front being
+    /// taken).
     fn legs_docked(&self) -> bool {
-        self.torso()
-            .is_some_and(|t| self.front_partners(t).len() >= 2)
+        let legs = self.bodies.len().saturating_sub(1);
+        self.torso().is_some_and(|t| {
+            self.partners(t, true).len() >= 2 && self.partners(t, false).len() >= legs
+        })
     }
 
     /// The torso's cluster index now (the judge's reference).

@@ -740,3 +740,34 @@ fn a_head_on_approach_on_the_axis_docks_a_same_numbered_pair() {
     assert_eq!((l.a.0, l.b.0), (4, 14));
     assert_eq!(l.a.1, l.b.1, "{l:?}");
 }
+
+#[test]
+fn five_clusters_assemble_with_the_hind_legs_on_the_torsos_back_faces_and_stand() {
+    let clusters = (0..5)
+        .map(|i| cluster(i, at(3.0 * i as f64, 3.0, 0.0)))
+        .collect();
+    let w = world(sae(SaeParams::default(), clusters, true), 5);
+    let c = w.sae().unwrap();
+    let mut links = c.dock_links();
+    links.sort_by_key(|l| (l.a, l.b));
+    let link = |a, b| Link { a, b };
+    let mut expect = vec![
+        // Fig 5.4's legs on T4 (module 4), the hind legs on T1 (module 1) as their mirror.
+        link((4, 3), (14, 5)),
+        link((4, 5), (24, 3)),
+        link((1, 3), (34, 3)),
+        link((1, 5), (44, 5)),
+    ];
+    expect.sort_by_key(|l| (l.a, l.b));
+    assert_eq!(links, expect);
+    assert_eq!(c.truth().current_docks().count(), 4);
+    assert_eq!(c.truth().stood_s, Some(0.0));
+    assert!(c.standing());
+    // The hind legs splay away from the front legs: no two legs in one place.
+    let t = c.truth();
+    for a in 1..5 {
+        for b in a + 1..5 {
+            assert!(dist(&t, a, b) > 0.1, "legs {a} and {b} overlap");
+        }
+    }
+}
