@@ -58,6 +58,8 @@ const CLAIM_COOLDOWN_US: u64 = 30_000_000;
 const CALL_GRACE_US: u64 = 5_000_000;
 /// A torso's call lapses when the called cluster has not been seen for this long.
 const CALL_LAPSE_US: u64 = 15_000_000;
+/// The same for a call to a back face, which the torso's camera cannot watch.
+const CALL_LAPSE_BACK_US: u64 = 60_000_000;
 /// Chance per step that one of two torsos in sight of each other yields (small, so one
 /// yields first and the other sees it free before it does too).
 const YIELD_CHANCE: f64 = 0.1;
@@ -896,15 +898,19 @@ impl SaeController {
         }
         // The called cluster out of sight for long (hidden, gone, taken by another torso):
         // the call lapses and the torso calls whom it sees.
-        if let Some((j, _)) = self.calling {
+        if let Some((j, face)) = self.calling {
             if let Some(s) = self.fresh(now, led::of_cluster(j)) {
                 self.call_seen_at = Some(s.at);
             }
+            // A back face's call: the torso has turned its camera away on purpose.
+            let lapse_us = if face & BACK_FACE != 0 {
+                CALL_LAPSE_BACK_US
+            } else {
+                CALL_LAPSE_US
+            };
             if self.phase != Phase::Docking
                 && self.last_free_cluster() != Some(j)
-                && self
-                    .call_seen_at
-                    .is_some_and(|t| now.since(t) >= CALL_LAPSE_US)
+                && self.call_seen_at.is_some_and(|t| now.since(t) >= lapse_us)
             {
                 self.calling = None;
                 self.lapsed_calls.retain(|k| *k != j);
