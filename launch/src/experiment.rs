@@ -64,7 +64,7 @@ pub struct ExperimentArgs {
     /// SAE: one profile (seed-early, seed-late, ours); default all, one row each.
     #[arg(long)]
     pub profile: Option<String>,
-    /// SAE: clusters of the robot (only 3: five clusters are not built yet).
+    /// SAE: clusters of the robot: 3 (`sae3`, fig 5.4) or 5 (`sae5`, the quadruped; `ours` only).
     #[arg(long, default_value_t = 3)]
     pub clusters: usize,
     /// SAE: from seed-early, switch on one of the seed's fixes at a time.

@@ -1491,7 +1491,8 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
 }
 
 /// The clusters a target or an SAE fault names, by index or role.
-const CLUSTERS: &str = "0 or torso, 1 or left, 2 or right";
+const CLUSTERS: &str =
+    "0 or torso, 1 or left, 2 or right; five clusters add 3 or hind-left, 4 or hind-right";
 
 /// Parses a cluster of the self-reassembly robot, by index (`1`) or role (`left`); `what` names
 /// whose cluster it is in the message.
@@ -1499,7 +1500,7 @@ fn parse_cluster(what: &str, token: Option<&&str>) -> Result<u8, String> {
     let token = token
         .filter(|t| !t.is_empty())
         .ok_or(format!("{what} needs a cluster ({CLUSTERS})"))?;
-    (0..=2u8)
+    (0..=4u8)
         .find(|c| bus::sae::Role::of_index(*c).map(|r| r.name()) == Some(*token))
         .or_else(|| parse_u8(token).filter(|c| bus::sae::Role::of_index(*c).is_some()))
         .ok_or(format!("{what}: '{token}' is not a cluster ({CLUSTERS})"))
@@ -2207,6 +2208,10 @@ mod tests {
             parse_action("kill:cluster:1"),
             Ok(Action::Kill(Target::Cluster(1)))
         );
+        assert_eq!(
+            parse_action("kill:cluster:hind-right"),
+            Ok(Action::Kill(Target::Cluster(4)))
+        );
         for (text, words) in [
             ("kick:-1", &["kick strength '-1'", "positive factor"][..]),
             ("kick:abc", &["kick strength 'abc'"]),
@@ -2224,7 +2229,7 @@ mod tests {
             ("undock", &["undock needs a cluster"]),
             ("undock:1:2", &["too many arguments"]),
             ("kill:camera", &["camera target needs a cluster"]),
-            ("kill:camera:3", &["camera target: '3' is not a cluster"]),
+            ("kill:camera:5", &["camera target: '5' is not a cluster"]),
             ("kill:cluster:x", &["cluster target: 'x' is not a cluster"]),
             ("explode", &["kick, camera-blind, led-dead, undock"]),
         ] {
