@@ -249,6 +249,15 @@ fn print_table(rows: &[SaeRow]) {
     }
 }
 
+/// The floor paths' colours, cluster by cluster (the first three are [`PALETTE`]'s).
+const PATH_COLOURS: [RGBColor; 5] = [
+    PALETTE[0],
+    PALETTE[1],
+    PALETTE[2],
+    RGBColor(150, 80, 170),
+    RGBColor(220, 140, 30),
+];
+
 const PALETTE: [RGBColor; 3] = [
     RGBColor(200, 60, 40),
     RGBColor(40, 110, 200),
@@ -487,8 +496,16 @@ fn paths_panel(
         .y_desc("y (m)")
         .draw()
         .map_err(svg_err)?;
-    for (c, name) in [(0u8, "torso"), (1, "left leg"), (2, "right leg")] {
-        let colour = PALETTE[c as usize];
+    // Named by the clusters' start places (ours picks the roles at run time).
+    let names = [
+        "torso",
+        "left leg",
+        "right leg",
+        "hind-left leg",
+        "hind-right leg",
+    ];
+    for (c, name) in (0u8..).zip(names) {
+        let colour = PATH_COLOURS[c as usize];
         let pts: Vec<(f64, f64)> = truth
             .path
             .iter()

@@ -623,13 +623,22 @@ impl SaeController {
                     attempt: self.counters.attempts,
                 });
                 self.attempt_started = None;
-                if self.docked_ports.len() >= self.legs_needed() {
+                // Five clusters count their legs; three keep fig 5.7's words.
+                let (legs, needed) = (self.docked_ports.len(), self.legs_needed());
+                let (nth, face) = if needed > 2 {
+                    (format!("leg {legs} of {needed}"), ours::face_name(port))
+                } else if legs >= 2 {
+                    ("second leg".to_string(), format!("port {port}"))
+                } else {
+                    ("leg".to_string(), format!("port {port}"))
+                };
+                if legs >= needed {
                     self.stand_steps = 0;
                     self.set_phase(
                         now,
                         Phase::Standing,
                         format!(
-                            "second leg confirmed through port {port}; pitch {:.0} deg: select the stand gait",
+                            "{nth} confirmed through {face}; pitch {:.0} deg: select the stand gait",
                             self.pitch_deg
                         ),
                     );
@@ -639,7 +648,8 @@ impl SaeController {
                         now,
                         Phase::Searching,
                         format!(
-                            "leg confirmed through port {port}; LED to the second pattern, look for the other leg"
+                            "{nth} confirmed through {face}; LED to the second pattern, look for the {}",
+                            if needed > 2 { "next" } else { "other leg" }
                         ),
                     );
                 }

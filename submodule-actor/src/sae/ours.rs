@@ -1002,7 +1002,7 @@ impl SaeController {
 }
 
 /// A torso face for a decision's words.
-fn face_name(face: u8) -> String {
+pub(super) fn face_name(face: u8) -> String {
     if face & BACK_FACE != 0 {
         format!("back port {}", face_port(face))
     } else {
