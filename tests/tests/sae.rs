@@ -129,14 +129,25 @@ fn sae3_reassembles_live_on_seeds_that_reassemble_in_the_simulation() {
             assert!(phases.iter().any(|p| p["phase"] == "searching"), "{c}");
             assert!(phases.iter().all(|p| p["decision"].is_string()), "{c}");
         }
-        // Table 5.3 on the wire: the torso's end module relays Stand Up (3A1#15), a leg's
-        // end module reports it with its port (3B2#15<port>).
+        // Table 5.3 on the wire: the torso's end module relays Stand Up (3A1#15), and the
+        // legs' end modules report the relayed gait codes with their port (3B2#15<port>,
+        // 3C2#50<port>). One relayed burst can be lost to the IR (the torso relays again
+        // every few seconds, and a robot stands even if one leg missed the first Stand Up:
+        // a CI run saw that), so what must be on the wire is Stand Up or Walk at a leg.
         let torso = candump(&dir, 0);
         assert!(first_line(&torso, "3A1#15").is_some(), "3A1#15 on can0");
-        let leg = candump(&dir, 1);
+        let reports: Vec<String> = [(1u8, "3B2#"), (2, "3C2#")]
+            .into_iter()
+            .flat_map(|(seg, id)| {
+                candump(&dir, seg)
+                    .into_iter()
+                    .map(|(_, f)| f)
+                    .filter(move |f| f.starts_with(id) && f.len() == 8)
+            })
+            .collect();
         assert!(
-            leg.iter()
-                .any(|(_, f)| f.starts_with("3B2#15") && f.len() == 8)
+            reports.iter().any(|f| &f[4..6] == "15" || &f[4..6] == "50"),
+            "no leg reported Stand Up or Walk relayed: {reports:?}"
         );
         return;
     }
