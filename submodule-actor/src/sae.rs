@@ -183,6 +183,18 @@ pub(super) fn torso_face_normal(p: &SaeParams, face: u8) -> f64 {
     }
 }
 
+/// Turn while `error_deg` (target bearing minus the wanted one, left positive) is past the
+/// alignment tolerance, else play `aligned`.
+pub(super) fn turn_toward(p: &SaeParams, error_deg: f64, aligned: u8) -> u8 {
+    if error_deg > p.align_tolerance_deg {
+        gait::TURN_LEFT_10
+    } else if error_deg < -p.align_tolerance_deg {
+        gait::TURN_RIGHT_10
+    } else {
+        aligned
+    }
+}
+
 /// An angle brought into (-180, 180].
 pub(super) fn wrap_deg(a: f64) -> f64 {
     let w = a.rem_euclid(360.0);
@@ -1121,13 +1133,25 @@ impl SaeController {
 
     /// Turn toward the face bearing, else play `forward`.
     fn steer(&self, p: &SaeParams, seen: Seen, forward: u8) -> u8 {
-        let error = wrap_deg(seen.bearing_deg - self.face_bearing());
-        if error > p.align_tolerance_deg {
-            gait::TURN_LEFT_10
-        } else if error < -p.align_tolerance_deg {
-            gait::TURN_RIGHT_10
-        } else {
-            forward
+        turn_toward(p, wrap_deg(seen.bearing_deg - self.face_bearing()), forward)
+    }
+
+    /// Sends `code` through `end_module` if the last such burst is `every_us` old: one timer
+    /// for the torso's docking blinks (table 5.1) and its back face's blinks and probes.
+    pub(super) fn burst_due(
+        &mut self,
+        now: SimTime,
+        every_us: u64,
+        end_module: Option<NodeId>,
+        code: u8,
+        out: &mut Vec<Output>,
+    ) {
+        if let Some(end_module) = end_module
+            && self.last_blink.is_none_or(|t| now.since(t) >= every_us)
+        {
+            self.last_blink = Some(now);
+            self.counters.relays_sent += 1;
+            self.send(Message::RelayCommand { end_module, code }, out);
         }
     }
 
@@ -1176,19 +1200,13 @@ impl SaeController {
             };
         }
         // Table 5.1: the torso searches for the connection, its end module blinking 0x04.
-        if self.is_torso()
-            && self
-                .last_blink
-                .is_none_or(|t| now.since(t) >= BLINK_EVERY_US)
-            && let Some(front) = self.front
-        {
-            self.last_blink = Some(now);
-            self.counters.relays_sent += 1;
-            self.send(
-                Message::RelayCommand {
-                    end_module: front,
-                    code: relay_code::BLINK_VIRTUAL_ID,
-                },
+        if self.is_torso() {
+            let front = self.front;
+            self.burst_due(
+                now,
+                BLINK_EVERY_US,
+                front,
+                relay_code::BLINK_VIRTUAL_ID,
                 out,
             );
         }

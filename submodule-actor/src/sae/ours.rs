@@ -25,7 +25,8 @@ use bus::sae::{Role, SaeParams, attitude, gait, hint, led};
 use bus::{NodeId, SimTime};
 
 use super::{
-    BACK_FACE, Phase, SaeController, VERIFY_US, face_port, fresh_us, torso_face_normal, wrap_deg,
+    BACK_FACE, Phase, SaeController, VERIFY_US, face_port, fresh_us, torso_face_normal,
+    turn_toward, wrap_deg,
 };
 use crate::controller::Output;
 
@@ -338,12 +339,7 @@ impl SaeController {
         self.last_share = Some(now);
         // With five clusters the back end module says it too: a cluster that snapped onto
         // this leg's back face while crawling past hears it is on a leg, not the torso.
-        let ends: Vec<NodeId> = if self.config.clusters > 3 {
-            self.front.into_iter().chain(self.back).collect()
-        } else {
-            self.front.into_iter().collect()
-        };
-        for end_module in ends {
+        for end_module in self.relay_ends(self.config.clusters > 3) {
             self.counters.relays_sent += 1;
             self.send(
                 Message::RelayCommand {
@@ -635,21 +631,8 @@ impl SaeController {
             // Nowhere to be seen: perhaps it joined already and its answer to the blink was
             // lost (a joined leg is dark, so the torso would look for it for ever). A probe
             // through the back end module makes a joined leg answer, which confirms it.
-            if self
-                .last_blink
-                .is_none_or(|t| now.since(t) >= 2 * super::BLINK_EVERY_US)
-                && let Some(back) = self.back
-            {
-                self.last_blink = Some(now);
-                self.counters.relays_sent += 1;
-                self.send(
-                    Message::RelayCommand {
-                        end_module: back,
-                        code: hint::PROBE,
-                    },
-                    out,
-                );
-            }
+            let back = self.back;
+            self.burst_due(now, 2 * super::BLINK_EVERY_US, back, hint::PROBE, out);
             return self.search(now);
         };
         // Far off (or beyond the calibration): go nearer front first, the legs in tow (a
@@ -668,10 +651,11 @@ impl SaeController {
                     ),
                 );
             }
-            return self.steer_front(p, s.bearing_deg);
+            return turn_toward(p, wrap_deg(s.bearing_deg), gait::CRAWL);
         }
         let error = wrap_deg(bearing - torso_face_normal(p, face));
-        if error.abs() > p.align_tolerance_deg {
+        let turn = turn_toward(p, error, gait::HOLD);
+        if turn != gait::HOLD {
             if self.phase != Phase::Approaching {
                 self.set_phase(
                     now,
@@ -682,11 +666,7 @@ impl SaeController {
                     ),
                 );
             }
-            return if error > 0.0 {
-                gait::TURN_LEFT_10
-            } else {
-                gait::TURN_RIGHT_10
-            };
+            return turn;
         }
         if self.phase != Phase::Approaching {
             self.set_phase(
@@ -695,34 +675,15 @@ impl SaeController {
                 format!("its {} face points at cluster {j}: hold", face_name(face)),
             );
         }
-        if self
-            .last_blink
-            .is_none_or(|t| now.since(t) >= super::BLINK_EVERY_US)
-            && let Some(back) = self.back
-        {
-            self.last_blink = Some(now);
-            self.counters.relays_sent += 1;
-            self.send(
-                Message::RelayCommand {
-                    end_module: back,
-                    code: relay_code::BLINK_VIRTUAL_ID,
-                },
-                out,
-            );
-        }
+        let back = self.back;
+        self.burst_due(
+            now,
+            super::BLINK_EVERY_US,
+            back,
+            relay_code::BLINK_VIRTUAL_ID,
+            out,
+        );
         gait::HOLD
-    }
-
-    /// Turn until `bearing` is dead ahead, then crawl.
-    fn steer_front(&self, p: &SaeParams, bearing: f64) -> u8 {
-        let error = wrap_deg(bearing);
-        if error > p.align_tolerance_deg {
-            gait::TURN_LEFT_10
-        } else if error < -p.align_tolerance_deg {
-            gait::TURN_RIGHT_10
-        } else {
-            gait::CRAWL
-        }
     }
 
     /// The torso with a leg on: the one cluster of the robot neither it nor joined.
@@ -765,14 +726,7 @@ impl SaeController {
             // Far off: come nearer meanwhile (the crawl is slow; its turn comes next), but stop
             // well clear of the dock under way.
             if seen.distance_m.is_none_or(|d| d > WAIT_NEAR_M) {
-                let error = seen.bearing_deg;
-                return if error > p.align_tolerance_deg {
-                    gait::TURN_LEFT_10
-                } else if error < -p.align_tolerance_deg {
-                    gait::TURN_RIGHT_10
-                } else {
-                    gait::CRAWL
-                };
+                return turn_toward(&p, seen.bearing_deg, gait::CRAWL);
             }
             return gait::HOLD;
         }
@@ -975,15 +929,7 @@ impl SaeController {
                 && now.since(at) <= SHARED_FRESH_US
             {
                 // A joined leg sees the free cluster: turn toward it (no random search).
-                let error = bearing - self.face_bearing();
-                if error.abs() > p.align_tolerance_deg {
-                    return Some(if error > 0.0 {
-                        gait::TURN_LEFT_10
-                    } else {
-                        gait::TURN_RIGHT_10
-                    });
-                }
-                return Some(gait::HOLD);
+                return Some(turn_toward(p, bearing - self.face_bearing(), gait::HOLD));
             }
             // Seen a moment ago: hold still and look (a turn would lose it for good).
             let called_seen_at = self
