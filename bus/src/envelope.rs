@@ -97,6 +97,13 @@ pub enum Body {
     /// Camera -> world (`ckbot/camera/led`): the camera box's LED shows `pattern` from now on
     /// (0 = dark); the sender's `Origin::Camera(c)` says whose.
     Led { pattern: u8 },
+    /// A receiver -> its segment's wire (the wire's control channel): "deliver me only what
+    /// this acceptance filter accepts" ([`crate::acceptance::AcceptanceFilter::to_bytes`]);
+    /// the sender's `Origin::Node(id)` says whose. Sent at start and again whenever the
+    /// wire restarted (a new wire has an empty table).
+    Accept {
+        filter: [u8; crate::acceptance::FILTER_BYTES],
+    },
 }
 
 /// Most blobs one camera-frame sample carries. Eight fixed-size blobs are what fits an
@@ -509,6 +516,14 @@ mod tests {
                 seq: 5,
                 sim_us: 6,
                 body: Body::Led { pattern: 0xFF },
+            },
+            Envelope {
+                origin: Origin::Tool(u32::MAX),
+                seq: u32::MAX,
+                sim_us: u64::MAX,
+                body: Body::Accept {
+                    filter: [0xFF; crate::acceptance::FILTER_BYTES],
+                },
             },
         ]
     }

@@ -8,6 +8,8 @@
 //! * [`time`]: sim time, the timeline every actor runs on.
 //! * [`membership`]: heartbeat-driven list of live nodes, virtual ids and the coordinator.
 //! * [`names`]: the typed name of each process of a run (`module-0x12`, `wire-can0` ...).
+//! * [`acceptance`]: acceptance filters (which frames a receiver wants) and the wire's
+//!   routing of each frame to the shared fan-out, personal lanes or the monitors.
 //! * [`wire`]: the sans-IO model of one CAN segment (arbitration, bit timing, counters).
 //! * [`candump`]: the `candump -l` line format the wire records.
 //! * [`logfmt`]: the JSON-lines log format of every process (`<run>/logs/<name>.jsonl`).
@@ -23,6 +25,7 @@
 //! transport, the shared clock and the process shells (the wire's among them) are the `shell`
 //! crate's.
 
+pub mod acceptance;
 pub mod appender;
 pub mod candump;
 pub mod catalog;

@@ -125,6 +125,40 @@ pub struct WireStats {
     pub control_received: u64,
     /// The cut in force (`null` while the segment is whole).
     pub cut: Option<CutStats>,
+    /// How acceptance filters routed the segment's frames.
+    #[serde(default)]
+    pub lanes: LaneStats,
+}
+
+/// What the wire's acceptance routing did ([`crate::acceptance::Lanes`]).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LaneStats {
+    /// Receivers whose filter the wire holds.
+    pub registered: u64,
+    /// Filter registrations taken (a restarted module registers again).
+    pub registrations: u64,
+    /// Registrations refused (a filter that did not parse, a sender that is no module).
+    pub refused: u64,
+    /// Per id class (`0x000` .. `0x700`): what the class costs the segment.
+    pub by_class: Vec<ClassLoad>,
+}
+
+/// One id class's share of a segment's traffic.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ClassLoad {
+    /// `0x000`, `0x100`, ... `0x700`.
+    pub class: u16,
+    /// Frames of the class the segment carried.
+    pub frames: u64,
+    /// Of them, on the shared fan-out (every receiver woken and reading it).
+    pub shared: u64,
+    /// Samples on personal lanes (one per receiver that took a frame only some take).
+    pub personal: u64,
+    /// Frames no registered receiver takes: the monitors' lane only.
+    pub monitors_only: u64,
+    /// Module deliveries the filters saved: receivers that did not get a frame the shared
+    /// fan-out would have handed them.
+    pub saved: u64,
 }
 
 /// The two sides of a cut, by node id (`b` empty: every node not in `a`).
@@ -288,6 +322,10 @@ pub struct Reconfiguration {
 /// One CKBot module: what the common counters do not say.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ModuleStats {
+    /// CAN frames its acceptance filter kept from the state machine (most never reach it:
+    /// the wire routes them away).
+    #[serde(default)]
+    pub frames_filtered: u64,
     pub coordinator_changes: u64,
     pub observations_shared: u64,
     pub go_sent: u64,

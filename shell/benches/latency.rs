@@ -183,6 +183,7 @@ fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
                 name: spec.name.clone(),
             },
             segment,
+            members: Vec::new(),
             timing: Timing::Ideal,
         }),
         Role::LeanWire { segment } => lean_wire(&spec, segment),

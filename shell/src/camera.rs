@@ -7,8 +7,6 @@
 //! [`Output::Led`] as `Body::Led` on `ckbot/camera/led`, the channel the world shell listens
 //! on. The camera has no deadline of its own once its LED is on: frames drive it.
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::sae::led;
@@ -21,7 +19,7 @@ use camera_actor::{Camera, Event, Input, Output};
 use crate::clock::SimClock;
 use crate::context::Context;
 use crate::event_loop::{self, Shell};
-use crate::transport::{self, Receiver, Sender, Shape};
+use crate::transport::{self, BusTap, Receiver, Sender, Shape};
 
 /// What the launcher tells a camera process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -37,7 +35,7 @@ pub struct CameraSpec {
 
 /// What the camera sleeps on: its cluster's segment and its frames.
 pub struct CameraInputs {
-    can: Receiver,
+    can: BusTap,
     frames: Receiver,
 }
 
@@ -58,8 +56,9 @@ struct CameraShell {
 impl Shell for CameraShell {
     type Inputs = CameraInputs;
 
-    fn listeners(inputs: &CameraInputs) -> Vec<&Listener<ipc::Service>> {
-        vec![inputs.can.listener(), inputs.frames.listener()]
+    fn receivers(inputs: &CameraInputs) -> Vec<&Receiver> {
+        let [shared, rest] = inputs.can.receivers();
+        vec![shared, rest, &inputs.frames]
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
@@ -163,7 +162,7 @@ pub fn run(mut spec: CameraSpec) -> anyhow::Result<()> {
     let me = Origin::Camera(spec.cluster);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inputs = CameraInputs {
-        can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
+        can: BusTap::open(&node, spec.segment)?,
         frames: Receiver::open(
             &node,
             &transport::camera_frames(spec.cluster),

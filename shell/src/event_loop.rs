@@ -17,16 +17,13 @@
 
 use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
-
 use bus::SimTime;
 use bus::appender::{Unit, Unwritten};
 use bus::stats::ProcessStats;
 
 use crate::clock::SimClock;
 use crate::context::Context;
-use crate::transport::{self, DeadlineTimer, Woken};
+use crate::transport::{self, DeadlineTimer, Receiver, Woken};
 
 /// How often the stats file is rewritten when nothing else asks for it.
 const STATS_INTERVAL: Duration = Duration::from_secs(1);
@@ -41,8 +38,8 @@ pub trait Shell {
     /// borrows their listeners for the whole loop while a step needs the shell mutably.
     type Inputs;
 
-    /// The listeners of `inputs` whose notifications wake the loop.
-    fn listeners(inputs: &Self::Inputs) -> Vec<&Listener<ipc::Service>>;
+    /// The receivers of `inputs` whose notifications wake the loop.
+    fn receivers(inputs: &Self::Inputs) -> Vec<&Receiver>;
 
     /// When the state machine must run next if nothing arrives (`None`: only an input wakes it).
     fn next_deadline(&self) -> Option<SimTime>;
@@ -140,11 +137,21 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     // bus) wake the loop through a timerfd at their exact monotonic time: the WaitSet's own
     // timeout counts whole milliseconds.
     let timer = DeadlineTimer::new()?;
+    let receivers = S::receivers(&inputs);
     let mut guards = Vec::new();
-    for listener in S::listeners(&inputs) {
-        guards.push(waitset.attach_notification(listener).map_err(|e| ws(&e))?);
+    for r in &receivers {
+        guards.push(
+            waitset
+                .attach_notification(r.listener())
+                .map_err(|e| ws(&e))?,
+        );
     }
+    // Last: the timer, so `fired[i]` of a receiver is `fired[i]` of its guard.
     guards.push(waitset.attach_notification(&timer).map_err(|e| ws(&e))?);
+    let mut fired = vec![false; guards.len()];
+    // The deadline the timer is armed at: re-armed only when it changes (one syscall less a
+    // wake-up), cleared only when it fired.
+    let mut armed: Option<u64> = None;
     let stats_tick = waitset
         .attach_interval(STATS_INTERVAL)
         .map_err(|e| ws(&e))?;
@@ -167,22 +174,36 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         let deadline = shell.next_deadline();
         let mut timeout = match deadline {
             Some(t) => {
-                timer.arm_at(clock.mono_ns_at(t));
+                let at = clock.mono_ns_at(t);
+                if armed != Some(at) {
+                    timer.arm_at(at);
+                    armed = Some(at);
+                }
                 clock.wall_until(t) + BACKSTOP_SLACK
             }
             None => {
-                timer.disarm();
+                if armed.take().is_some() {
+                    timer.disarm();
+                }
                 IDLE_BACKSTOP
             }
         };
         if let Some(wake) = shell.wall_wake() {
             timeout = timeout.min(wake);
         }
-        let stats_due = match transport::wait_once(&waitset, &stats_tick, timeout)? {
-            Woken::Stop => break,
-            Woken::Run { stats_due } => stats_due,
-        };
-        timer.clear();
+        let stats_due =
+            match transport::wait_once(&waitset, &stats_tick, &guards, &mut fired, timeout)? {
+                Woken::Stop => break,
+                Woken::Run { stats_due } => stats_due,
+            };
+        for (r, f) in receivers.iter().zip(&fired) {
+            r.set_woken(*f);
+        }
+        if fired[receivers.len()] {
+            timer.clear();
+            // A one-shot timer that fired is disarmed: the next deadline arms it again.
+            armed = None;
+        }
         let now = clock.now();
         let changed = shell.step(now, &clock, &inputs)?;
         if stats_due || changed {

@@ -1,15 +1,17 @@
 //! The module's process shell: iceoryx2 in, [`Module`] state machine, iceoryx2 out.
 //!
-//! It sleeps on three channels (the wire's fan-out of its CAN segment, the world's IR
-//! deliveries and power to this module, its faults) and the state machine's next deadline. Being
+//! It sleeps on four channels (the wire's fan-out of its CAN segment and its own personal lane
+//! of it, the world's IR deliveries and power to this module, its faults) and the state
+//! machine's next deadline. It tells the wire its acceptance filter at start and again when
+//! the wire restarted, and applies the same filter to what it reads, as a CAN controller does:
+//! another module's command or a position report never reaches the state machine. Being
 //! plugged in or unplugged arrives from the world as `Body::Power` and goes into the state
 //! machine as [`Input::Power`], like any other input. Each sample of its control channel is
 //! acknowledged to its sender on the ack channel (a fault is done; anything else refused).
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
+use bus::acceptance::AcceptanceFilter;
 use bus::catalog::ir_command;
 use bus::stats::{DecisionStat, DiscoveryStats, GaitStats, ModuleStats, ProcessStats, RoleStats};
 use bus::{AckOutcome, Body, FaultCmd, NodeId, Origin, Refusal, SimTime};
@@ -65,6 +67,8 @@ impl ModuleSpec {
 /// What a module sleeps on: its segment's fan-out, the world's IR and power, its faults.
 pub struct ModuleInputs {
     can: Receiver,
+    /// The wire's personal lane to this module (frames only some modules take).
+    own: Receiver,
     ir: Receiver,
     ctl: Receiver,
 }
@@ -77,6 +81,15 @@ struct ModuleShell {
     can_out: Sender,
     ir_out: Sender,
     acker: Acker,
+    filter: AcceptanceFilter,
+    /// The wire's control channel, where the filter is registered.
+    wire_ctl: Sender,
+    /// Wire restarts seen when the filter was last sent (`None`: not sent yet).
+    registered_at: Option<u64>,
+    /// Frames the filter kept from the state machine (the wire routes most of them away).
+    filtered: u64,
+    /// One step's CAN samples of both lanes, merged (kept for its capacity).
+    inbox: Vec<bus::Envelope>,
     out: Vec<Output>,
     frames_rx: u64,
     faults_applied: u64,
@@ -89,12 +102,8 @@ struct ModuleShell {
 impl Shell for ModuleShell {
     type Inputs = ModuleInputs;
 
-    fn listeners(inputs: &ModuleInputs) -> Vec<&Listener<ipc::Service>> {
-        vec![
-            inputs.can.listener(),
-            inputs.ir.listener(),
-            inputs.ctl.listener(),
-        ]
+    fn receivers(inputs: &ModuleInputs) -> Vec<&Receiver> {
+        vec![&inputs.can, &inputs.own, &inputs.ir, &inputs.ctl]
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
@@ -130,17 +139,51 @@ impl Shell for ModuleShell {
             _ => {}
         });
         let frames_rx = &mut self.frames_rx;
-        inputs.can.drain(|env| {
+        let (filter, filtered) = (&self.filter, &mut self.filtered);
+        let mut on_can = |env: bus::Envelope| {
             // A cut wire addresses its deliveries: `delivered_to` keeps those for our side.
             if let Some((from, frame)) = env.body.delivered_to(node)
                 && from != me
                 && module.is_plugged()
             {
+                if !filter.takes(&frame) {
+                    *filtered += 1;
+                    return;
+                }
                 *frames_rx += 1;
                 taken += 1;
                 module.handle(now, Input::Can { from, frame }, out);
             }
-        });
+        };
+        // The two lanes in the wire's delivery order: by delivery time, and within one batch
+        // by CAN priority as the wire sent it (a gait column on the personal lane must come
+        // before the next batch's gait start on the shared one).
+        let inbox = &mut self.inbox;
+        inputs.can.drain(|env| inbox.push(env));
+        let shared = inbox.len();
+        inputs.own.drain(|env| inbox.push(env));
+        if shared > 0 && inbox.len() > shared {
+            inbox.sort_by_key(|env| {
+                let id = env.body.delivered_to(node).map_or(0, |(_, f)| f.id());
+                (env.sim_us, id)
+            });
+        }
+        for env in inbox.drain(..) {
+            on_can(env);
+        }
+        // A wire that restarted holds no filter: tell it again (its sequence starting over
+        // on the fan-out is how a restart shows).
+        let wire_lives = inputs.can.counters().sender_restarts;
+        if self.registered_at != Some(wire_lives) {
+            self.registered_at = Some(wire_lives);
+            self.wire_ctl.publish(
+                now.micros(),
+                Body::Accept {
+                    filter: self.filter.to_bytes(),
+                },
+            )?;
+            self.wire_ctl.notify()?;
+        }
         let faults_applied = &mut self.faults_applied;
         let acker = &mut self.acker;
         inputs.ctl.drain(|env| {
@@ -208,15 +251,13 @@ impl Shell for ModuleShell {
     }
 
     fn fill_stats(&self, stats: &mut ProcessStats, now: SimTime, inputs: &ModuleInputs) {
-        fill_module_stats(
-            stats,
-            &self.module,
-            inputs,
-            self.frames_rx,
-            self.can_out.sent + self.ir_out.sent,
-            self.faults_applied,
-            now.as_secs_f64(),
-        );
+        let counts = ShellCounts {
+            frames_rx: self.frames_rx,
+            frames_tx: self.can_out.sent + self.ir_out.sent,
+            faults_applied: self.faults_applied,
+            frames_filtered: self.filtered,
+        };
+        fill_module_stats(stats, &self.module, inputs, &counts, now.as_secs_f64());
     }
 
     fn started(&self) {
@@ -243,6 +284,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inputs = ModuleInputs {
         can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
+        own: Receiver::open(
+            &node,
+            &transport::can_rx_node(spec.segment, spec.node),
+            Shape::OneToOne,
+        )?,
         ir: Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?,
         // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
         ctl: Receiver::open(&node, &transport::module_ctl(spec.node), Shape::ManyToOne)?,
@@ -259,6 +305,16 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             me,
         )?,
         ir_out: Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?,
+        filter: AcceptanceFilter::module(spec.node),
+        wire_ctl: Sender::open(
+            &node,
+            &transport::wire_ctl(spec.segment),
+            Shape::ManyToOne,
+            me,
+        )?,
+        registered_at: None,
+        filtered: 0,
+        inbox: Vec::new(),
         acker: Acker::new(node, me),
         out: Vec::new(),
         frames_rx: 0,
@@ -318,16 +374,35 @@ fn log_event(node: NodeId, e: &module_actor::Event) {
     }
 }
 
+/// What the shell itself counted (the state machine counts the rest).
+#[derive(Clone, Copy)]
+struct ShellCounts {
+    frames_rx: u64,
+    frames_tx: u64,
+    faults_applied: u64,
+    frames_filtered: u64,
+}
+
 fn fill_module_stats(
     stats: &mut ProcessStats,
     module: &Module,
     inputs: &ModuleInputs,
-    frames_rx: u64,
-    frames_tx: u64,
-    faults_applied: u64,
+    counts: &ShellCounts,
     sim_s: f64,
 ) {
-    let can = inputs.can.counters();
+    let ShellCounts {
+        frames_rx,
+        frames_tx,
+        faults_applied,
+        frames_filtered,
+    } = *counts;
+    let (shared, own) = (inputs.can.counters(), inputs.own.counters());
+    let can = transport::RxCounters {
+        received: shared.received + own.received,
+        decode_errors: shared.decode_errors + own.decode_errors,
+        dropped: shared.dropped + own.dropped,
+        sender_restarts: shared.sender_restarts,
+    };
     let ir = inputs.ir.counters();
     stats.node_id = Some(module.node());
     stats.sim_s = sim_s;
@@ -367,6 +442,7 @@ fn fill_module_stats(
     let c = &module.counters;
     let (drop_ppm, corrupt_ppm, lie) = module.faults();
     stats.role = Some(RoleStats::Module(ModuleStats {
+        frames_filtered,
         coordinator_changes: c.coordinator_changes,
         observations_shared: c.observations_shared,
         go_sent: c.go_sent,

@@ -5,8 +5,6 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::stats::{ProcessStats, RecognitionEntry, RoleStats, SubmoduleStats};
@@ -20,7 +18,7 @@ use submodule_actor::{
 use crate::clock::SimClock;
 use crate::context::Context;
 use crate::event_loop::{self, Shell};
-use crate::transport::{self, Receiver, Sender, Shape};
+use crate::transport::{self, BusTap, Receiver, Sender, Shape};
 
 /// What the launcher tells a submodule controller process.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -85,7 +83,7 @@ impl SubmoduleSpec {
 
 /// What the controller sleeps on: its cluster's segment.
 pub struct SubmoduleInputs {
-    can: Receiver,
+    can: BusTap,
 }
 
 /// What the process runs: the recognition controller (chapter 3) or a self-reassembly
@@ -139,8 +137,8 @@ struct SubmoduleShell {
 impl Shell for SubmoduleShell {
     type Inputs = SubmoduleInputs;
 
-    fn listeners(inputs: &SubmoduleInputs) -> Vec<&Listener<ipc::Service>> {
-        vec![inputs.can.listener()]
+    fn receivers(inputs: &SubmoduleInputs) -> Vec<&Receiver> {
+        inputs.can.receivers().to_vec()
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
@@ -266,7 +264,7 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
     let me = Origin::Submodule(spec.cluster);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inputs = SubmoduleInputs {
-        can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
+        can: BusTap::open(&node, spec.segment)?,
     };
     let can_out = Sender::open(
         &node,
@@ -386,7 +384,7 @@ fn fill(
     stats: &mut ProcessStats,
     controller: &Controller,
     earlier: &[RecognitionEntry],
-    can_in: &Receiver,
+    can_in: &BusTap,
     frames_rx: u64,
     frames_tx: u64,
     sim_s: f64,

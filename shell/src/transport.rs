@@ -7,7 +7,11 @@
 //!
 //! Channels of one run (one `prefix`):
 //! * `ckbot/can<N>/tx`   nodes -> wire of segment N (many publishers, one subscriber);
-//! * `ckbot/can<N>/rx`   wire -> every node of segment N (fan-out);
+//! * `ckbot/can<N>/rx`   wire -> every node of segment N (fan-out of what every registered
+//!   acceptance filter takes);
+//! * `ckbot/can<N>/rx/<id>` wire -> module `<id>` (its personal lane: frames only some take);
+//! * `ckbot/can<N>/mon`  wire -> monitors (every frame not on the fan-out: position reports,
+//!   addressed commands, what no module takes); see [`BusTap`];
 //! * `ckbot/ir/tx`       modules -> world (IR blinks);
 //! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
 //! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
@@ -28,7 +32,7 @@
 //! per run, few subscribers, and acks are rare (one per control sample), so every waiter
 //! seeing every ack costs nothing.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -96,6 +100,16 @@ pub fn can_tx(segment: u8) -> String {
 }
 pub fn can_rx(segment: u8) -> String {
     format!("ckbot/can{segment}/rx")
+}
+/// Segment `segment`'s personal lane of node `node` (wire -> that module): the frames only
+/// some registered acceptance filters take, a command addressed to it among them.
+pub fn can_rx_node(segment: u8, node: u8) -> String {
+    format!("ckbot/can{segment}/rx/{node:02x}")
+}
+/// Segment `segment`'s monitors' lane (wire -> dump, views, the cluster's controller): every
+/// frame that is not on the shared fan-out, so shared + monitors is the whole bus.
+pub fn can_monitor(segment: u8) -> String {
+    format!("ckbot/can{segment}/mon")
 }
 pub fn ir_tx() -> String {
     "ckbot/ir/tx".to_string()
@@ -171,17 +185,24 @@ pub enum Woken {
 }
 
 /// Blocks in `waitset` until a notification, the `stats_tick` interval or `timeout`: the one
-/// wait every process shell (module, wire, world, controller) does per step.
+/// wait every process shell (module, wire, world, controller) does per step. `fired[i]` is set
+/// when `watched[i]` woke it (the others are cleared).
 pub fn wait_once(
     waitset: &IpcWaitSet,
     stats_tick: &iceoryx2::waitset::WaitSetGuard<ipc::Service>,
+    watched: &[iceoryx2::waitset::WaitSetGuard<ipc::Service>],
+    fired: &mut [bool],
     timeout: Duration,
 ) -> Result<Woken, TransportError> {
     let mut stats_due = false;
+    fired.iter_mut().for_each(|f| *f = false);
     let result = waitset
         .wait_and_process_once_with_timeout(
             |id| {
                 stats_due |= id.has_event_from(stats_tick);
+                for (f, g) in fired.iter_mut().zip(watched) {
+                    *f |= id.has_event_from(g);
+                }
                 CallbackProgression::Continue
             },
             timeout,
@@ -345,6 +366,8 @@ pub struct RxCounters {
     pub decode_errors: u64,
     /// Samples lost before we read them (gaps in a sender's sequence numbers).
     pub dropped: u64,
+    /// Times a sender's sequence started again (the sender restarted: a new life).
+    pub sender_restarts: u64,
 }
 
 /// The receiving end of a channel: subscriber + listener, decoding and counting.
@@ -356,6 +379,9 @@ pub struct Receiver {
     // so draining must work through a shared reference.
     last_seq: RefCell<HashMap<Origin, u32>>,
     counters: RefCell<RxCounters>,
+    /// Set by the event loop that sleeps on this receiver: whether its listener fired in the
+    /// last wait. A receiver nobody manages always consumes its wake-ups (tools, tests).
+    woken: Cell<Option<bool>>,
 }
 
 impl Receiver {
@@ -381,6 +407,7 @@ impl Receiver {
             listener,
             last_seq: RefCell::new(HashMap::new()),
             counters: RefCell::new(RxCounters::default()),
+            woken: Cell::new(None),
         })
     }
 
@@ -389,9 +416,23 @@ impl Receiver {
         &self.listener
     }
 
+    /// The event loop says whether this receiver's listener fired in its last wait: a drain
+    /// then reads the listener's socket only when it did (one syscall less per channel that
+    /// stayed quiet; the samples themselves are always read, they cost no syscall).
+    pub fn set_woken(&self, fired: bool) {
+        self.woken.set(Some(fired));
+    }
+
     /// Consumes pending wake-ups and every waiting sample. Valid envelopes go to `on_envelope`;
     /// malformed ones are counted and dropped. Returns how many samples were read.
     pub fn drain(&self, mut on_envelope: impl FnMut(Envelope)) -> usize {
+        // A managed receiver whose listener stayed quiet has nothing new: every sender
+        // notifies after its batch (the wire's lazy frames too, within its deferral), so the
+        // samples are read at that wake-up. Looking anyway would scan every publisher slot of
+        // the service for nothing, once per channel per wake-up.
+        if self.woken.get() == Some(false) {
+            return 0;
+        }
         // Reset the event so the WaitSet blocks again; the count itself does not matter.
         let _ = self.listener.try_wait(|_| {});
         let mut n = 0;
@@ -430,7 +471,46 @@ impl Receiver {
             // A restarted sender starts again at 1: that is a new life, not a loss.
             if env.seq > prev && gap < u32::MAX / 2 {
                 self.counters.borrow_mut().dropped += gap as u64;
+            } else if env.seq <= prev {
+                self.counters.borrow_mut().sender_restarts += 1;
             }
+        }
+    }
+}
+
+/// A monitor of a whole segment (dump, views, a cluster's controller, the camera): the
+/// shared fan-out and the monitors' lane together carry every frame the wire delivers once.
+pub struct BusTap {
+    pub shared: Receiver,
+    pub rest: Receiver,
+}
+
+impl BusTap {
+    pub fn open(node: &IpcNode, segment: u8) -> Result<Self, TransportError> {
+        Ok(BusTap {
+            shared: Receiver::open(node, &can_rx(segment), Shape::OneToMany)?,
+            rest: Receiver::open(node, &can_monitor(segment), Shape::OneToMany)?,
+        })
+    }
+
+    /// Both receivers, for an event loop to sleep on.
+    pub fn receivers(&self) -> [&Receiver; 2] {
+        [&self.shared, &self.rest]
+    }
+
+    /// Drains both lanes (the shared fan-out first).
+    pub fn drain(&self, mut on_envelope: impl FnMut(Envelope)) -> usize {
+        self.shared.drain(&mut on_envelope) + self.rest.drain(&mut on_envelope)
+    }
+
+    /// Both lanes' counters added up.
+    pub fn counters(&self) -> RxCounters {
+        let (a, b) = (self.shared.counters(), self.rest.counters());
+        RxCounters {
+            received: a.received + b.received,
+            decode_errors: a.decode_errors + b.decode_errors,
+            dropped: a.dropped + b.dropped,
+            sender_restarts: a.sender_restarts + b.sender_restarts,
         }
     }
 }

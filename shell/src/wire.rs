@@ -15,14 +15,14 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use bus::appender::{LineAppender, Outcome, Unit, Unwritten};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
+use bus::acceptance::{AcceptanceFilter, Lanes, Route};
 use bus::catalog::{self, class};
+use bus::stats::{ClassLoad, LaneStats};
 use bus::stats::{CutStats, ProcessStats, RoleStats, WireStats};
 use bus::wire::{Control, ControlOutcome, Delivery, Timing, Wire};
-use bus::{AckOutcome, Body, Origin, Refusal, SimTime, candump};
+use bus::{AckOutcome, Body, NodeId, Origin, Refusal, SimTime, candump};
 
 use crate::clock::SimClock;
 use crate::context::Context;
@@ -35,6 +35,11 @@ pub struct WireSpec {
     pub ctx: Context,
     pub segment: u8,
     pub timing: Timing,
+    /// The modules of the segment: each gets a personal lane, and until it registers its
+    /// acceptance filter the wire hands it everything (so nothing is kept from a module that
+    /// just started, or from every module after this wire restarted).
+    #[serde(default)]
+    pub members: Vec<NodeId>,
 }
 
 /// Interface name of a segment in recordings (`can0`, `can1`, ...).
@@ -48,9 +53,18 @@ pub fn bus_log_path(run_dir: &Path, segment: u8) -> PathBuf {
 }
 
 /// Frames nobody has to act on at once (heartbeats, position reports) do not wake the segment
-/// by themselves: they ride along with the next wake-up, at most this much later. Every wake-up
-/// costs every node a context switch; in a big swarm those frames are most of the traffic.
-const LAZY_WAKE: Duration = Duration::from_millis(20);
+/// by themselves: they ride along with the next wake-up, at most a quarter of a heartbeat
+/// period of sim time later (membership waits 2.5 periods), but never less than 20 ms or
+/// more than 250 ms of wall time. Every wake-up costs every node a context switch; in a big
+/// swarm those frames are most of the traffic, and an idle swarm has nothing else.
+const LAZY_WAKE_SIM_S: f64 = 0.25;
+const LAZY_WAKE_MIN: Duration = Duration::from_millis(20);
+const LAZY_WAKE_MAX: Duration = Duration::from_millis(250);
+
+/// The wall-time deferral of lazy frames at `speed`.
+fn lazy_wake(speed: f64) -> Duration {
+    Duration::from_secs_f64(LAZY_WAKE_SIM_S / speed.max(1e-3)).clamp(LAZY_WAKE_MIN, LAZY_WAKE_MAX)
+}
 
 /// What the wire sleeps on: frames from the nodes, commands from the launcher and tools.
 pub struct WireInputs {
@@ -63,6 +77,13 @@ struct WireShell {
     timing: Timing,
     wire: Wire,
     fanout: Sender,
+    /// The monitors' lane: every frame that is not on the shared fan-out.
+    monitors: Sender,
+    /// Each member's personal lane, and whether it has samples not yet notified.
+    personal: std::collections::BTreeMap<NodeId, (Sender, bool)>,
+    lanes: Lanes,
+    lane_stats: LaneStats,
+    monitors_pending: bool,
     acker: Acker,
     record: LineAppender,
     /// The batch's candump lines, built whole before the one write (kept for its capacity).
@@ -76,13 +97,48 @@ struct WireShell {
     control_received: u64,
     last_notify: Instant,
     lazy_pending: bool,
+    lazy_wake: Duration,
+}
+
+impl WireShell {
+    /// Takes a receiver's acceptance filter: only a member of the segment registers (it has
+    /// a personal lane); anything else is refused and counted.
+    fn register(
+        &mut self,
+        from: &Origin,
+        filter: &[u8; bus::acceptance::FILTER_BYTES],
+    ) -> AckOutcome {
+        let Origin::Node(n) = *from else {
+            self.lane_stats.refused += 1;
+            return AckOutcome::Refused(Refusal::NotForMe);
+        };
+        if !self.personal.contains_key(&n) {
+            self.lane_stats.refused += 1;
+            return AckOutcome::Refused(Refusal::OutOfRange);
+        }
+        match AcceptanceFilter::from_bytes(filter) {
+            Ok(f) => {
+                if self.lanes.register(n, f) {
+                    tracing::debug!(node = n, "acceptance filter registered");
+                }
+                self.lane_stats.registrations += 1;
+                self.lane_stats.registered = self.lanes.registered() as u64;
+                AckOutcome::Done
+            }
+            Err(e) => {
+                tracing::warn!(node = n, error = %e, "acceptance filter refused");
+                self.lane_stats.refused += 1;
+                AckOutcome::Refused(Refusal::OutOfRange)
+            }
+        }
+    }
 }
 
 impl Shell for WireShell {
     type Inputs = WireInputs;
 
-    fn listeners(inputs: &WireInputs) -> Vec<&Listener<ipc::Service>> {
-        vec![inputs.inbox.listener(), inputs.ctl.listener()]
+    fn receivers(inputs: &WireInputs) -> Vec<&Receiver> {
+        vec![&inputs.inbox, &inputs.ctl]
     }
 
     fn next_deadline(&self) -> Option<SimTime> {
@@ -91,7 +147,7 @@ impl Shell for WireShell {
 
     fn wall_wake(&self) -> Option<Duration> {
         self.lazy_pending
-            .then(|| LAZY_WAKE.saturating_sub(self.last_notify.elapsed()))
+            .then(|| self.lazy_wake.saturating_sub(self.last_notify.elapsed()))
     }
 
     fn step(
@@ -101,8 +157,15 @@ impl Shell for WireShell {
         inputs: &WireInputs,
     ) -> anyhow::Result<bool> {
         let _step = tracing::debug_span!("step").entered();
+        // The run's clock arrives at the power-on barrier, after the shell was made.
+        self.lazy_wake = lazy_wake(clock.speed);
         let controls_before = self.control_received;
         inputs.ctl.drain(|env| {
+            if let Body::Accept { filter } = env.body {
+                let outcome = self.register(&env.origin, &filter);
+                self.acker.ack(&env, outcome);
+                return;
+            }
             let Some(control) = Control::from_body(&env.body) else {
                 self.unexpected += 1;
                 self.acker
@@ -141,20 +204,54 @@ impl Shell for WireShell {
         let sent_before = self.fanout.sent;
         for d in &self.deliveries {
             let class = catalog::class_of(d.frame.id());
-            urgent |= class != class::HEARTBEAT && class != class::SENSOR;
+            let lazy = class == class::HEARTBEAT || class == class::SENSOR;
+            let load = &mut self.lane_stats.by_class[usize::from(class >> 8)];
+            load.frames += 1;
             match self.wire.audience(d.from) {
-                None => {
-                    self.fanout.publish(
-                        d.at.micros(),
-                        Body::CanDelivered {
+                // The segment is whole: acceptance filters choose the lanes.
+                None => match self.lanes.route(&d.frame) {
+                    Route::Shared => {
+                        load.shared += 1;
+                        urgent |= !lazy;
+                        self.fanout.publish(
+                            d.at.micros(),
+                            Body::CanDelivered {
+                                from: d.from,
+                                frame: d.frame,
+                            },
+                        )?;
+                    }
+                    route => {
+                        let takers = match route {
+                            Route::Some(takers) => takers,
+                            _ => Vec::new(),
+                        };
+                        let body = Body::CanDelivered {
                             from: d.from,
                             frame: d.frame,
-                        },
-                    )?;
-                }
+                        };
+                        load.personal += takers.len() as u64;
+                        load.saved += (self.personal.len() - takers.len()) as u64;
+                        if takers.is_empty() {
+                            load.monitors_only += 1;
+                        }
+                        for n in takers {
+                            if let Some((lane, pending)) = self.personal.get_mut(&n) {
+                                lane.publish(d.at.micros(), body)?;
+                                *pending = true;
+                            }
+                        }
+                        self.monitors.publish(d.at.micros(), body)?;
+                        self.monitors_pending = true;
+                        urgent |= !lazy;
+                    }
+                },
                 // Cut: the one fan-out carries it addressed to the sender's side only, one
-                // sample per window of node ids that has a listener there.
+                // sample per window of node ids that has a listener there (each module's own
+                // filter still applies when it reads them).
                 Some(to) => {
+                    load.shared += 1;
+                    urgent |= !lazy;
                     for (window, mask) in to.0.iter().enumerate().filter(|(_, m)| **m != 0) {
                         self.fanout.publish(
                             d.at.micros(),
@@ -172,8 +269,17 @@ impl Shell for WireShell {
         if self.fanout.sent > sent_before {
             self.lazy_pending = true;
         }
+        // Personal lanes wake one module each: at once, they carry what only it takes.
+        for (lane, pending) in self.personal.values_mut() {
+            if std::mem::take(pending) {
+                lane.notify().ok();
+            }
+        }
+        if std::mem::take(&mut self.monitors_pending) {
+            self.monitors.notify().ok();
+        }
         // Wake the nodes first; the recording is written after, off the latency path.
-        if self.lazy_pending && (urgent || self.last_notify.elapsed() >= LAZY_WAKE) {
+        if self.lazy_pending && (urgent || self.last_notify.elapsed() >= self.lazy_wake) {
             self.fanout.notify().ok();
             self.last_notify = Instant::now();
             self.lazy_pending = false;
@@ -219,6 +325,7 @@ impl Shell for WireShell {
                 a: c.a.clone(),
                 b: c.b.clone(),
             }),
+            lanes: self.lane_stats.clone(),
         }));
     }
 
@@ -260,11 +367,40 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
     if let Some(e) = record.failing() {
         tracing::warn!(path = %record.path().display(), error = %e, "bus recording cannot be opened yet; retried every second");
     }
+    let monitors = Sender::open(
+        &node,
+        &transport::can_monitor(spec.segment),
+        Shape::OneToMany,
+        Origin::Wire(spec.segment),
+    )?;
+    let mut personal = std::collections::BTreeMap::new();
+    for &n in &spec.members {
+        let lane = Sender::open(
+            &node,
+            &transport::can_rx_node(spec.segment, n),
+            Shape::OneToOne,
+            Origin::Wire(spec.segment),
+        )?;
+        personal.insert(n, (lane, false));
+    }
     let shell = WireShell {
         segment: spec.segment,
         timing: spec.timing,
         wire: Wire::new(spec.timing),
         fanout,
+        monitors,
+        lanes: Lanes::with_members(spec.members.iter().copied()),
+        personal,
+        lane_stats: LaneStats {
+            by_class: (0..8u16)
+                .map(|c| ClassLoad {
+                    class: c << 8,
+                    ..ClassLoad::default()
+                })
+                .collect(),
+            ..LaneStats::default()
+        },
+        monitors_pending: false,
         acker: Acker::new(node, Origin::Wire(spec.segment)),
         record,
         lines: String::new(),
@@ -275,6 +411,7 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         control_received: 0,
         last_notify: Instant::now(),
         lazy_pending: false,
+        lazy_wake: LAZY_WAKE_MIN,
     };
     event_loop::run(&mut spec.ctx, inputs, shell)
 }

@@ -21,8 +21,6 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
 use bus::stats::{
@@ -107,9 +105,9 @@ impl WorldShell {
 impl Shell for WorldShell {
     type Inputs = WorldInputs;
 
-    fn listeners(inputs: &WorldInputs) -> Vec<&Listener<ipc::Service>> {
-        let mut l = vec![inputs.ir.listener(), inputs.ctl.listener()];
-        l.extend(inputs.led.as_ref().map(Receiver::listener));
+    fn receivers(inputs: &WorldInputs) -> Vec<&Receiver> {
+        let mut l = vec![&inputs.ir, &inputs.ctl];
+        l.extend(inputs.led.as_ref());
         l
     }
 

@@ -18,6 +18,7 @@ pub mod sae_experiment;
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
 
+use bus::acceptance::AcceptanceFilter;
 use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
 use bus::wire::{Control, Delivery, Timing, Wire};
@@ -702,6 +703,9 @@ impl Sim {
                                 .get_mut(&segment)
                                 .is_some_and(|w| w.reaches(from, n))
                             && !lost
+                            // The module's CAN controller: what its acceptance filter rejects
+                            // never reaches it, as in the process shell.
+                            && AcceptanceFilter::module(n).takes(&frame)
                         {
                             self.step_module(n, Input::Can { from, frame });
                         }

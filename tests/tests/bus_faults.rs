@@ -172,3 +172,60 @@ fn a_wire_killed_and_restarted_resumes_the_segment() {
     assert_eq!(summary_process(&s, "wire")["restarts"], 1);
     assert_eq!(fault_actions(&s), ["3:kill:wire:0", "8:restart:wire:0"]);
 }
+
+/// Acceptance filters on real processes: every module tells the wire its filter, servo
+/// commands reach only their module (its personal lane), position reports reach no module
+/// (the monitors' lane), heartbeats reach all; a restarted wire is told again, and the
+/// servos still follow their commands after it.
+#[test]
+fn modules_register_acceptance_filters_and_a_restarted_wire_is_told_again() {
+    let dir = run_dir("acceptance");
+    let s = Swarm::launch(
+        EXE,
+        &dir,
+        "caterpillar7",
+        "--speed 2 --duration 14 --no-timeline --at 1:servo:all:4000 --at 5:kill:wire:0 \
+         --at 6:restart:wire:0 --at 9:servo:all:-4000",
+    )
+    .summary(Duration::from_secs(120));
+    let wire = stats(&dir, ProcessName::Wire(0)).expect("wire stats");
+    let lanes = &wire["lanes"];
+    // The second life of the wire: every module registered again after the restart.
+    assert_eq!(lanes["registered"], 7, "{lanes}");
+    assert!(lanes["registrations"].as_u64().unwrap() >= 7, "{lanes}");
+    assert_eq!(lanes["refused"], 0);
+    let class = |c: u64| {
+        lanes["by_class"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|l| l["class"] == c)
+            .cloned()
+            .unwrap()
+    };
+    let (commands, sensors, heartbeats) = (class(0x100), class(0x200), class(0x700));
+    // The second life saw the -4000 command to each of the seven, one lane each.
+    assert!(commands["personal"].as_u64().unwrap() >= 7, "{commands}");
+    assert_eq!(
+        commands["shared"], 0,
+        "no command woke every module: {commands}"
+    );
+    assert!(
+        sensors["monitors_only"].as_u64().unwrap() > 0,
+        "position reports: {sensors}"
+    );
+    assert!(heartbeats["shared"].as_u64().unwrap() > 0, "{heartbeats}");
+    assert!(commands["saved"].as_u64().unwrap() >= 6 * 7, "{commands}");
+    for id in CATERPILLAR_IDS {
+        let m = module_stats(&dir, id);
+        assert_eq!(
+            m["position_centideg"], -4000,
+            "{id:#04x} followed the command after the restart"
+        );
+        // The wire kept (nearly) everything the filter rejects away; what reached the
+        // module before its registration or after the wire's restart is dropped by it.
+        let filtered = m["frames_filtered"].as_u64().unwrap();
+        assert!(filtered < 50, "{id:#04x} filtered {filtered}");
+    }
+    assert_eq!(s["leftover_shm_files"].as_array().unwrap().len(), 0);
+}

@@ -404,7 +404,9 @@ fn live_run_logs_follow_dump_follow_and_replay() {
     // Replay five unknown frames onto the live bus.
     let file = dir.join("replay.log");
     let lines: Vec<String> = (0..5)
-        .map(|i| format!("(1000.{:06}) can0 555#DEADBE{i:02X}", i * 10_000))
+        // Heartbeat class (every module's acceptance filter takes it) with a payload no
+        // heartbeat has: unknown to the catalog.
+        .map(|i| format!("(1000.{:06}) can0 755#DEADBE{i:02X}", i * 10_000))
         .collect();
     std::fs::write(&file, lines.join("\n") + "\n").unwrap();
     let (code, _, err) = view(&dir, &["replay", file.to_str().unwrap(), "--speed", "4"]);
@@ -415,7 +417,7 @@ fn live_run_logs_follow_dump_follow_and_replay() {
                 .lock()
                 .unwrap()
                 .iter()
-                .filter(|l| l.contains(" can0 555#DEADBE"))
+                .filter(|l| l.contains(" can0 755#DEADBE"))
                 .count()
                 == 5
         }),

@@ -168,6 +168,12 @@ impl Supervisor {
                 ctx: ctx(name),
                 segment: seg,
                 timing,
+                members: scenario
+                    .modules
+                    .iter()
+                    .filter(|m| m.segment == seg)
+                    .map(|m| m.id)
+                    .collect(),
             };
             children.push(Child::new(name, serde_json::to_string(&spec)?, sv.wire));
         }

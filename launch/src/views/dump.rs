@@ -148,8 +148,11 @@ fn follow(dir: &RunDir, chosen: &[(String, u8)], decode: bool) -> anyhow::Result
     let node = transport::create_node(&prefix, &format!("dump-{}", std::process::id()))?;
     let mut rx = Vec::new();
     for (name, seg) in chosen {
-        let r = Receiver::open(&node, &transport::can_rx(*seg), Shape::OneToMany)?;
-        rx.push((name.clone(), *seg, r));
+        // The shared fan-out and the monitors' lane: together, every frame once.
+        for lane in [transport::can_rx(*seg), transport::can_monitor(*seg)] {
+            let r = Receiver::open(&node, &lane, Shape::OneToMany)?;
+            rx.push((name.clone(), *seg, r));
+        }
     }
     let waitset = transport::create_waitset()?;
     let mut guards = Vec::new();
