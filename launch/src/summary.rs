@@ -13,6 +13,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct ModuleSummary {
     pub node_id: u8,
+    /// The CAN segment (bus) the module is on.
+    #[serde(default)]
+    pub segment: u8,
     pub label: Option<String>,
     pub virtual_id: Option<u8>,
     pub alive_at_end: bool,

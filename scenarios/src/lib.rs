@@ -575,17 +575,38 @@ fn line_of(text: &str, offset: usize) -> usize {
 impl Scenario {
     /// Resolves a scenario argument: `chain:N`, a path to a file, or a built-in name.
     pub fn resolve(arg: &str) -> Result<Scenario, ScenarioError> {
-        if let Some(n) = arg.strip_prefix("chain:") {
+        if let Some(spec) = arg.strip_prefix("chain:") {
+            let bad = |msg: &str| ScenarioError::Invalid {
+                path: arg.to_string(),
+                line: 1,
+                msg: msg.into(),
+            };
+            let (n, segments) = match spec.split_once('x') {
+                None => (spec, "1"),
+                Some((n, s)) => (n, s),
+            };
             let n: usize = n
                 .parse()
                 .ok()
                 .filter(|n| (1..=256).contains(n))
-                .ok_or_else(|| ScenarioError::Invalid {
-                    path: arg.to_string(),
-                    line: 1,
-                    msg: "chain:N needs N in 1..=256 (node ids are one byte)".into(),
-                })?;
-            return Ok(Scenario::chain(n));
+                .ok_or_else(|| bad("chain:N[xS] needs N in 1..=256 (node ids are one byte)"))?;
+            let segments: usize = segments
+                .parse()
+                .ok()
+                .filter(|s| (1..=256).contains(s))
+                .ok_or_else(|| bad("chain:NxS needs S, the number of segments, in 1..=256"))?;
+            if n * segments > 256 {
+                return Err(bad(&format!(
+                    "chain:{n}x{segments} is {} modules, but node ids are unique in a run and \
+                     one byte: N x S must be at most 256",
+                    n * segments
+                )));
+            }
+            return Ok(if segments == 1 {
+                Scenario::chain(n)
+            } else {
+                Scenario::chains(n, segments)
+            });
         }
         let as_path = Path::new(arg);
         if arg.ends_with(".ckbot") {
@@ -1071,6 +1092,40 @@ impl Scenario {
             robot: None,
             placement: None,
             sae: None,
+        }
+    }
+
+    /// `segments` chains of `n` modules each, chain `k` on CAN segment `k` (its own bus,
+    /// membership and coordinator) with node ids `k * n ..`, side by side on the floor.
+    pub fn chains(n: usize, segments: usize) -> Scenario {
+        let one = Scenario::chain(n);
+        let segments = segments.clamp(1, 256 / one.modules.len());
+        let n = one.modules.len();
+        let mut modules = Vec::new();
+        let mut links = Vec::new();
+        for k in 0..segments {
+            let base = k * n;
+            for m in &one.modules {
+                let mut m = m.clone();
+                m.id = (base + m.id as usize) as u8;
+                m.segment = k as u8;
+                m.body.pos[1] = 3.0 * k as f64;
+                modules.push(m);
+            }
+            links.extend(one.links.iter().map(|l| Link {
+                a: ((base + l.a.0 as usize) as u8, l.a.1),
+                b: ((base + l.b.0 as usize) as u8, l.b.1),
+            }));
+        }
+        Scenario {
+            name: format!("chain{n}x{segments}"),
+            description: format!(
+                "{segments} generated chains of {n} modules, one CAN segment each"
+            ),
+            source: format!("chain:{n}x{segments}"),
+            modules,
+            links,
+            ..one
         }
     }
 
@@ -2313,6 +2368,20 @@ mod tests {
         assert_eq!(c.modules.len(), 256);
         assert_eq!(c.links.len(), 255);
         assert!(Scenario::resolve("chain:257").is_err());
+        let two = Scenario::resolve("chain:128x2").unwrap();
+        assert_eq!(two.modules.len(), 256);
+        assert_eq!(two.segments(), vec![0, 1]);
+        assert_eq!(two.modules[128].id, 128);
+        assert_eq!(two.modules[128].segment, 1);
+        assert_eq!(two.links.len(), 2 * 127);
+        assert!(
+            two.links.iter().all(|l| (l.a.0 < 128) == (l.b.0 < 128)),
+            "no link between chains"
+        );
+        for bad in ["chain:256x2", "chain:4x0", "chain:4x", "chain:x2"] {
+            let e = Scenario::resolve(bad).unwrap_err().to_string();
+            assert!(e.contains(bad), "{bad}: {e}");
+        }
     }
 
     #[test]

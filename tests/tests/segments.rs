@@ -187,3 +187,31 @@ fn chaos_and_broadcast_on_a_finished_run_exit_2_at_once_and_leave_no_shared_memo
         );
     }
 }
+
+/// `chain:NxS`: S generated chains, each on its own segment with its own membership and
+/// coordinator; the summary names each module's segment.
+#[test]
+fn chain_4x2_forms_two_segments_each_with_its_own_coordinator() {
+    let dir = run_dir("chain4x2");
+    let s = Swarm::launch(EXE, &dir, "chain:4x2", "--speed 4 --duration 6")
+        .summary(Duration::from_secs(90));
+    let modules = s["modules"].as_array().unwrap();
+    assert_eq!(modules.len(), 8);
+    for m in modules {
+        let id = m["node_id"].as_u64().unwrap();
+        assert_eq!(m["segment"], id / 4, "module {id:#04x}");
+        assert_eq!(
+            m["coordinator"],
+            (id / 4) * 4,
+            "module {id:#04x}: lowest id of its chain"
+        );
+    }
+    let segments = s["segments"].as_array().unwrap();
+    assert_eq!(segments.len(), 2);
+    for (k, g) in segments.iter().enumerate() {
+        assert_eq!(g["segment"], k as u64);
+        assert_eq!(g["agreed_at_end"], true, "{g}");
+        assert_eq!(g["coordinator"], 4 * k as u64);
+    }
+    assert_eq!(s["leftover_shm_files"].as_array().unwrap().len(), 0);
+}

@@ -618,6 +618,7 @@ impl Supervisor {
             if let Some(node) = c.name.node() {
                 modules.push(ModuleSummary {
                     node_id: node,
+                    segment: self.setup.segment_of.get(&node).copied().unwrap_or(0),
                     label: self.setup.labels.get(&node).cloned().flatten(),
                     virtual_id: s.virtual_id,
                     alive_at_end: c.last_exit.is_clean(),
