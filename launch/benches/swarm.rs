@@ -51,9 +51,11 @@
 //! Goal: >= 20x.
 //!
 //! # 5. Largest chain (`scale`)
-//! `chain:N` at speed 1 with the same servo timeline, for `10 s + N / 16 s` sim (start-up of N
-//! processes eats into the run). Pass rule as in 4, plus `membership_agreed_sim_s` not null.
-//! N grows up to the first failure, then once half-way. Memory per N: sum of `max_rss_kb` in the
+//! `chain:N` (and `chain:NxS`, S segments of N) at speed 1 with the same servo timeline, for
+//! `10 s + N / 16 s` sim (start-up of N processes eats into the run). Pass rule as in 4, plus
+//! `membership_agreed_sim_s` not null. Every size of `CKBOT_BENCH_CHAINS` is run (default
+//! `16,64,128,192,256,128x2`); a plot of cores, missed ticks and PSS per module per size goes
+//! to `results/swarm-scale.svg`. Memory per N: sum of `max_rss_kb` in the
 //! summary (RSS counts the shared mappings in every process, so this over-counts), the sum of
 //! `Pss` from `/proc/<pid>/smaps_rollup` sampled at ~70% of the run (shared pages split between
 //! their users), and the run's `/dev/shm/<prefix>*` footprint (allocated blocks and apparent
@@ -919,7 +921,7 @@ struct ScaleResult {
     met: bool,
 }
 
-fn bench_scale(root: &Path, chains: &[usize]) -> ScaleResult {
+fn bench_scale(root: &Path, chains: &[String]) -> ScaleResult {
     let mut res = ScaleResult {
         goal: GOAL_MODULES,
         ..Default::default()
@@ -929,44 +931,34 @@ fn bench_scale(root: &Path, chains: &[usize]) -> ScaleResult {
     let per_module = |r: &MovingRun| {
         (r.sum_max_rss_kb as f64 + r.shm_alloc_bytes_max as f64 / 1024.0) / r.modules as f64
     };
-    for &n in chains {
+    // Every size is run (a table per N, not only the largest that passes): `N` or `NxS`.
+    for spec in chains {
+        let (n, segments) = match spec.split_once('x') {
+            Some((n, s)) => (n.parse().unwrap_or(0), s.parse().unwrap_or(1)),
+            None => (spec.parse().unwrap_or(0), 1usize),
+        };
+        let modules: usize = n * segments;
+        if modules == 0 {
+            log(format!("scale: '{spec}' is not N or NxS; skipped"));
+            continue;
+        }
         let r = moving_run(
             root,
-            &format!("chain-{n}"),
-            &format!("chain:{n}"),
-            n,
+            &format!("chain-{spec}"),
+            &format!("chain:{spec}"),
+            modules,
             1.0,
             sim_for(n),
         );
         let pass = r.pass;
-        if n == 16 {
+        if modules == 16 {
             res.anchor_rss_kb_per_module_at_16 = per_module(&r);
         }
         res.runs.push(r);
-        if pass {
-            last_pass = Some(n);
-        } else {
-            res.first_failure = Some(n);
-            break;
-        }
-    }
-    if let (Some(lo), Some(hi)) = (last_pass, res.first_failure) {
-        let mid = (lo + hi) / 2;
-        if mid > lo && mid < hi {
-            let r = moving_run(
-                root,
-                &format!("chain-{mid}"),
-                &format!("chain:{mid}"),
-                mid,
-                1.0,
-                sim_for(mid),
-            );
-            if r.pass {
-                last_pass = Some(mid);
-            } else {
-                res.first_failure = Some(mid);
-            }
-            res.runs.push(r);
+        if pass && segments == 1 {
+            last_pass = last_pass.max(Some(modules));
+        } else if !pass && res.first_failure.is_none() {
+            res.first_failure = Some(modules);
         }
     }
     res.largest = last_pass;
@@ -1226,12 +1218,15 @@ fn main() {
             "speed" => {
                 let speeds = env_list(
                     "CKBOT_BENCH_SPEEDS",
-                    &[1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 50.0],
+                    &[1.0, 10.0, 20.0, 30.0, 50.0, 75.0, 100.0],
                 );
                 results.speed = Some(bench_speed(&root, &speeds));
             }
             "scale" => {
-                let chains = env_list("CKBOT_BENCH_CHAINS", &[16, 32, 64, 128, 192, 256]);
+                let chains = env_list(
+                    "CKBOT_BENCH_CHAINS",
+                    &["16", "64", "128", "192", "256", "128x2"].map(String::from),
+                );
                 results.scale = Some(bench_scale(&root, &chains));
             }
             other => log(format!(
@@ -1240,6 +1235,10 @@ fn main() {
         }
     }
     std::fs::create_dir_all(&results_dir).expect("creating benches/results");
+    if let Some(scale) = &results.scale {
+        std::fs::write(results_dir.join("swarm-scale.svg"), scale_svg(scale))
+            .expect("writing swarm-scale.svg");
+    }
     std::fs::write(
         &json_path,
         serde_json::to_vec_pretty(&results).expect("serialising results"),
@@ -1257,4 +1256,83 @@ fn main() {
         json_path.display()
     ));
     eprintln!("{}", markdown(&results));
+}
+
+/// The scale runs as one picture: per size, bars of cores used (of 2), missed servo ticks in
+/// per mille and PSS per module in MiB, each on the same 0..max axis of its own panel.
+fn scale_svg(scale: &ScaleResult) -> String {
+    use std::fmt::Write as _;
+    let runs = &scale.runs;
+    let panels: [(&str, Box<dyn Fn(&MovingRun) -> f64>, &str); 3] = [
+        (
+            "cores used (machine has 2)",
+            Box::new(|r| r.cores_used),
+            "#3b6ea8",
+        ),
+        (
+            "missed servo ticks, per mille (limit 10)",
+            Box::new(|r| r.missed_ratio * 1000.0),
+            "#c0504d",
+        ),
+        (
+            "PSS per module, MiB",
+            Box::new(|r| r.sum_pss_kb as f64 / 1024.0 / r.modules.max(1) as f64),
+            "#4f8f4f",
+        ),
+    ];
+    let (w, ph, left) = (760.0, 150.0, 150.0);
+    let h = 40.0 + ph * panels.len() as f64 + 30.0;
+    let mut svg = String::new();
+    let _ = write!(
+        svg,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = write!(
+        svg,
+        r#"<rect width="100%" height="100%" fill="white"/><text x="10" y="22" font-size="15">ckbot swarm scale: chain:N at 1x, servos swinging (cargo bench -p launch --bench swarm -- scale)</text>"#
+    );
+    let slot = (w - left - 20.0) / runs.len().max(1) as f64;
+    for (k, (title, value, colour)) in panels.iter().enumerate() {
+        let top = 40.0 + ph * k as f64;
+        let max = runs
+            .iter()
+            .map(|r| value(r))
+            .fold(0.0f64, f64::max)
+            .max(1e-9)
+            * 1.15;
+        let _ = write!(svg, r#"<text x="10" y="{}">{title}</text>"#, top + 20.0);
+        let base = top + ph - 25.0;
+        let _ = write!(
+            svg,
+            r##"<line x1="{left}" y1="{base}" x2="{}" y2="{base}" stroke="#888"/>"##,
+            w - 20.0
+        );
+        for (i, r) in runs.iter().enumerate() {
+            let v = value(r);
+            let bh = (ph - 45.0) * v / max;
+            let x = left + slot * i as f64 + slot * 0.2;
+            let _ = write!(
+                svg,
+                r#"<rect x="{x:.1}" y="{:.1}" width="{:.1}" height="{bh:.1}" fill="{colour}"/>"#,
+                base - bh,
+                slot * 0.6
+            );
+            let _ = write!(
+                svg,
+                r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{v:.2}</text>"#,
+                x + slot * 0.3,
+                base - bh - 3.0
+            );
+            let _ = write!(
+                svg,
+                r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}{}</text>"#,
+                x + slot * 0.3,
+                base + 14.0,
+                r.scenario,
+                if r.pass { "" } else { " (fail)" }
+            );
+        }
+    }
+    svg.push_str("</svg>\n");
+    svg
 }
