@@ -1263,7 +1263,8 @@ fn main() {
 fn scale_svg(scale: &ScaleResult) -> String {
     use std::fmt::Write as _;
     let runs = &scale.runs;
-    let panels: [(&str, Box<dyn Fn(&MovingRun) -> f64>, &str); 3] = [
+    type Panel<'a> = (&'a str, Box<dyn Fn(&MovingRun) -> f64>, &'a str);
+    let panels: [Panel; 3] = [
         (
             "cores used (machine has 2)",
             Box::new(|r| r.cores_used),
@@ -1294,12 +1295,7 @@ fn scale_svg(scale: &ScaleResult) -> String {
     let slot = (w - left - 20.0) / runs.len().max(1) as f64;
     for (k, (title, value, colour)) in panels.iter().enumerate() {
         let top = 40.0 + ph * k as f64;
-        let max = runs
-            .iter()
-            .map(|r| value(r))
-            .fold(0.0f64, f64::max)
-            .max(1e-9)
-            * 1.15;
+        let max = runs.iter().map(value).fold(0.0f64, f64::max).max(1e-9) * 1.15;
         let _ = write!(svg, r#"<text x="10" y="{}">{title}</text>"#, top + 20.0);
         let base = top + ph - 25.0;
         let _ = write!(
