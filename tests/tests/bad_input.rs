@@ -344,9 +344,21 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
         "chain:0",
         &["launch", "chain:0"],
         2,
-        &["chain:N needs N in 1..=256"],
+        &["chain:N[xS] needs N in 1..=256"],
     ));
     cases.push(case("chain:999", &["launch", "chain:999"], 2, &["chain:N"]));
+    cases.push(case(
+        "chain:256x2",
+        &["launch", "chain:256x2"],
+        2,
+        &["chain:256x2", "N x S must be at most 256"],
+    ));
+    cases.push(case(
+        "chain:4x0",
+        &["launch", "chain:4x0"],
+        2,
+        &["number of segments"],
+    ));
     cases.push(case("unknown verb", &["explode"], 2, &["explode"]));
     cases.push(case(
         "experiment --trials 0",
