@@ -1327,6 +1327,15 @@ impl Scenario {
         let s: BTreeSet<u8> = self.modules.iter().map(|m| m.segment).collect();
         s.into_iter().collect()
     }
+
+    /// Node ids of the modules on CAN segment `segment`, in scenario order.
+    pub fn segment_members(&self, segment: u8) -> Vec<u8> {
+        self.modules
+            .iter()
+            .filter(|m| m.segment == segment)
+            .map(|m| m.id)
+            .collect()
+    }
 }
 
 /// Seed a scenario's robot is placed with until the launcher places it for the run's seed

@@ -355,33 +355,20 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         inbox: Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?,
         ctl: Receiver::open(&node, &transport::wire_ctl(spec.segment), Shape::ManyToOne)?,
     };
-    let fanout = Sender::open(
-        &node,
-        &transport::can_rx(spec.segment),
-        Shape::OneToMany,
-        Origin::Wire(spec.segment),
-    )?;
+    // Every lane the wire delivers on: the shared fan-out, the monitors', one per member.
+    let lane = |name: String, shape| Sender::open(&node, &name, shape, Origin::Wire(spec.segment));
+    let fanout = lane(transport::can_rx(spec.segment), Shape::OneToMany)?;
     // Never fails: a recording that cannot be opened (a full disk) is counted, not fatal, or
     // the wire would die again at every restart and take the segment with it.
     let record = LineAppender::open(bus_log_path(&ctx.run_dir, spec.segment), Unit::Frames);
     if let Some(e) = record.failing() {
         tracing::warn!(path = %record.path().display(), error = %e, "bus recording cannot be opened yet; retried every second");
     }
-    let monitors = Sender::open(
-        &node,
-        &transport::can_monitor(spec.segment),
-        Shape::OneToMany,
-        Origin::Wire(spec.segment),
-    )?;
+    let monitors = lane(transport::can_monitor(spec.segment), Shape::OneToMany)?;
     let mut personal = std::collections::BTreeMap::new();
     for &n in &spec.members {
-        let lane = Sender::open(
-            &node,
-            &transport::can_rx_node(spec.segment, n),
-            Shape::OneToOne,
-            Origin::Wire(spec.segment),
-        )?;
-        personal.insert(n, (lane, false));
+        let own = lane(transport::can_rx_node(spec.segment, n), Shape::OneToOne)?;
+        personal.insert(n, (own, false));
     }
     let shell = WireShell {
         segment: spec.segment,

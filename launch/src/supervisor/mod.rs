@@ -168,12 +168,7 @@ impl Supervisor {
                 ctx: ctx(name),
                 segment: seg,
                 timing,
-                members: scenario
-                    .modules
-                    .iter()
-                    .filter(|m| m.segment == seg)
-                    .map(|m| m.id)
-                    .collect(),
+                members: scenario.segment_members(seg),
             };
             children.push(Child::new(name, serde_json::to_string(&spec)?, sv.wire));
         }

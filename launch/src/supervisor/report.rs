@@ -478,12 +478,7 @@ impl Supervisor {
                 SegmentSummary {
                     segment: seg,
                     bus: shell::wire::iface(seg),
-                    modules: scenario
-                        .modules
-                        .iter()
-                        .filter(|m| m.segment == seg)
-                        .map(|m| m.id)
-                        .collect(),
+                    modules: scenario.segment_members(seg),
                     membership_agreed_sim_s: w.agreed,
                     coordinator: w.coordinator,
                     coordinator_changes: w.coordinator_changes,
