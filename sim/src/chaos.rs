@@ -843,6 +843,63 @@ fn all_walking(
         .map(|v| v.into_iter().max().unwrap_or(since))
 }
 
+/// When, after `heal` and before `window` ends, the next round's plan stops `node` from
+/// stepping: a kill, pause or restart of it, a cut with it on the cut-off side, or the wire
+/// killed (the whole swarm holds still). `None`: nothing does.
+fn next_round_stops(
+    nemesis: &Nemesis,
+    node: NodeId,
+    heal: SimTime,
+    window: SimTime,
+) -> Option<SimTime> {
+    nemesis
+        .timeline
+        .iter()
+        .filter(|e| {
+            let t = SimTime::from_secs_f64(e.t);
+            t > heal && t <= window
+        })
+        .find(|e| match &e.action {
+            Action::Kill(Target::Node(n))
+            | Action::Pause(Target::Node(n))
+            | Action::Restart(Target::Node(n)) => *n == node,
+            Action::Cut { a, .. } => a.contains(&node),
+            Action::Kill(Target::Wire(_)) => true,
+            _ => false,
+        })
+        .map(|e| SimTime::from_secs_f64(e.t))
+}
+
+/// When every module has played a walk step after `heal` (by `window`), a module the next
+/// round's plan stops first ([`next_round_stops`]) excused: the next round starts 0.8 s after
+/// a heal, so a module that was still rejoining (a wire restarted just before the heal boots
+/// for a while on real processes) may be killed before it could step; the next heal judges it.
+fn walking_again(
+    nemesis: &Nemesis,
+    record: &Record,
+    heal: SimTime,
+    window: SimTime,
+) -> Option<SimTime> {
+    let mut last = heal;
+    for &n in &nemesis.ids {
+        let cutoff = next_round_stops(nemesis, n, heal, window);
+        let first = record
+            .steps
+            .iter()
+            .filter(|r| {
+                r.node == n && r.command == WALK && r.at > heal && r.at <= cutoff.unwrap_or(window)
+            })
+            .map(|r| r.at)
+            .min();
+        match (first, cutoff) {
+            (Some(t), _) => last = last.max(t),
+            (None, Some(_)) => {}
+            (None, None) => return None,
+        }
+    }
+    Some(last)
+}
+
 /// The plan's rounds, judged on the record: after each heal the swarm walks again within
 /// [`LIVENESS_US`] (the last round's heal is followed by the stop within that: the end check
 /// rules on it).
@@ -862,7 +919,7 @@ fn rounds(nemesis: &Nemesis, record: &Record) -> Vec<Round> {
         }
         let heal = SimTime::from_secs_f64(a.t);
         let window = heal.plus_us(LIVENESS_US).min(stop);
-        let again = all_walking(record, &nemesis.ids, heal, window);
+        let again = walking_again(nemesis, record, heal, window);
         let last_restart = record
             .restarts
             .iter()
@@ -1200,6 +1257,57 @@ mod tests {
         let a = nemesis(1, &ids, NemesisSize::default()).timeline;
         assert_eq!(a, nemesis(1, &ids, NemesisSize::default()).timeline);
         assert_ne!(a, nemesis(2, &ids, NemesisSize::default()).timeline);
+    }
+
+    /// A round's liveness excuses a module only when the next round's plan stops it before
+    /// it stepped (seed 1's heal at 69.5 s: 0x23 is killed at 70.582 s, 1.1 s later; a live CI
+    /// run failed there while the restarted wire was still booting). Any other module that
+    /// does not step within the window still fails the round.
+    #[test]
+    fn a_module_the_next_round_kills_before_it_steps_is_excused_and_no_other() {
+        let plan = nemesis(
+            LIVE_SEED,
+            &nemesis_scenario().module_ids(),
+            NemesisSize::default(),
+        );
+        let heal = SimTime::from_secs_f64(69.5);
+        let window = heal.plus_us(LIVENESS_US);
+        assert!(
+            plan.timeline
+                .iter()
+                .any(|a| a.t == 69.5 && a.action == Action::Heal)
+        );
+        let killed = SimTime::from_secs_f64(70.582);
+        assert_eq!(next_round_stops(&plan, 0x23, heal, window), Some(killed));
+        let free = plan
+            .ids
+            .iter()
+            .copied()
+            .find(|n| next_round_stops(&plan, *n, heal, window).is_none())
+            .expect("a module the next round leaves alone");
+        let step = |node, at: SimTime| StepRecord {
+            at,
+            node,
+            command: WALK,
+            step: 0,
+        };
+        // Everyone steps 0.1 s after the heal, except 0x23 (killed first) ...
+        let mut record = Record::default();
+        for &n in plan.ids.iter().filter(|n| **n != 0x23) {
+            record.steps.push(step(n, heal.plus_us(100_000)));
+        }
+        // ... whose only step after the heal came after its kill: not counted, but excused.
+        record.steps.push(step(0x23, killed.plus_us(100_000)));
+        assert_eq!(
+            walking_again(&plan, &record, heal, window),
+            Some(heal.plus_us(100_000))
+        );
+        // A module nothing stopped that does not step: the round is not recovered.
+        record.steps.retain(|r| r.node != free);
+        assert_eq!(walking_again(&plan, &record, heal, window), None);
+        // Nor is a step after the window enough.
+        record.steps.push(step(free, window.plus_us(1)));
+        assert_eq!(walking_again(&plan, &record, heal, window), None);
     }
 
     #[test]

@@ -33,6 +33,12 @@ use world::{World, WorldInput, WorldOutput};
 /// Transport latencies of the simulated shared memory (one wake-up each), sim microseconds.
 pub const CAN_LATENCY_US: u64 = 100;
 pub const IR_LATENCY_US: u64 = 50;
+/// How long a restarted wire or world takes to come up: a process start (exec, opening its
+/// iceoryx2 services, the clock barrier). A live restart took 0.9 s wall in a debug build at
+/// speed 2 (1.8 s sim) before the dependencies were optimised in test builds, and a CI run
+/// failed on it; the simulation started them at once and never saw the swarm still holding
+/// still after the heal. 1 s sim models a slow start.
+pub const PROCESS_BOOT_US: u64 = 1_000_000;
 /// The simulated cluster's controller on the bus.
 const CONTROLLER_ORIGIN: Origin = Origin::Submodule(0);
 
@@ -173,6 +179,9 @@ pub struct Sim {
     /// Processes other than modules that a `kill` took down (a wire, the world) until their
     /// `restart`: a dead wire carries nothing, a dead world routes no IR and sends no board.
     pub down: BTreeSet<ProcessName>,
+    /// Restarted wires and worlds still booting, with when they come up (they stay in
+    /// `down` until then): a process start is not instant on real processes.
+    booting: BTreeMap<ProcessName, SimTime>,
     /// What a restarted world process starts from (the launcher's spec for it).
     world_setup: world::WorldSetup,
     world_library: Option<std::sync::Arc<recognition::Library>>,
@@ -217,6 +226,7 @@ impl Sim {
             world_setup: s.world_setup(config.seed),
             world_library: None,
             down: BTreeSet::new(),
+            booting: BTreeMap::new(),
             timing: config.timing,
             wires: s
                 .segments()
@@ -450,6 +460,7 @@ impl Sim {
                 signal: Signal::Kill,
             } => {
                 self.down.insert(*p);
+                self.booting.remove(p);
                 if let ProcessName::Wire(seg) = p {
                     // What it held in its queue dies with it.
                     self.wires.insert(*seg, Wire::new(self.timing));
@@ -457,16 +468,10 @@ impl Sim {
             }
             // A restarted wire is a new cable (uncut, nothing in flight); a restarted world
             // starts from its spec, as the process does.
-            Effect::Restart(p @ ProcessName::Wire(seg)) => {
-                self.down.remove(p);
-                self.wires.insert(*seg, Wire::new(self.timing));
-            }
-            Effect::Restart(ProcessName::World) => {
-                self.down.remove(&ProcessName::World);
-                self.world = World::from_setup(&self.world_setup);
-                if let Some(l) = &self.world_library {
-                    self.world.set_library(l.clone());
-                }
+            // Both come up after PROCESS_BOOT_US ([`Sim::come_up`]).
+            Effect::Restart(p @ (ProcessName::Wire(_) | ProcessName::World)) => {
+                self.down.insert(*p);
+                self.booting.insert(*p, self.now.plus_us(PROCESS_BOOT_US));
             }
             // An SAE cluster's controller: killed it is silent; restarted it boots afresh (its
             // discovery runs again and it must find out where the reassembly stands).
@@ -602,6 +607,7 @@ impl Sim {
         if !self.down.contains(&ProcessName::World) {
             take(self.world.next_deadline());
         }
+        take(self.booting.values().min().copied());
         for w in self.wires.values() {
             take(w.next_deadline());
         }
@@ -659,7 +665,34 @@ impl Sim {
         self.now = self.now.max(until);
     }
 
+    /// Restarted processes whose boot is over come up.
+    fn come_up(&mut self) {
+        let up: Vec<ProcessName> = self
+            .booting
+            .iter()
+            .filter(|(_, t)| **t <= self.now)
+            .map(|(p, _)| *p)
+            .collect();
+        for p in up {
+            self.booting.remove(&p);
+            self.down.remove(&p);
+            match p {
+                ProcessName::Wire(seg) => {
+                    self.wires.insert(seg, Wire::new(self.timing));
+                }
+                ProcessName::World => {
+                    self.world = World::from_setup(&self.world_setup);
+                    if let Some(l) = &self.world_library {
+                        self.world.set_library(l.clone());
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
     fn run_instant(&mut self) {
+        self.come_up();
         let now = self.now;
         while let Some(Reverse((t, _, id))) = self.queue.peek().copied() {
             if t > now {
