@@ -4,8 +4,8 @@
 //! Only the launcher owns its children (it spawned them, it reaps them, it counts their
 //! restarts) and only it holds the view of the swarm that actions resolve against, so a tool
 //! that wants an action done (every `ckbot chaos` action, the `r` key of `ckbot top`) asks it
-//! rather than doing it. The supervisor already wakes every 20 ms to reap and run the
-//! timeline; it reads this folder on the same loop, resolves each request as it resolves a
+//! rather than doing it. The supervisor's loop wakes when a file is renamed into the
+//! folder (an inotify watch, [`crate::supervisor`]'s wakeup) and reads it there, resolves each request as it resolves a
 //! timeline entry, carries it out, records it in `faults`, writes the answer (the effects in
 //! words, or why there were none) if one is wanted, and removes the request: the removal is
 //! the acknowledgement the tool waits for. A file (not an iceoryx2 service) because the

@@ -387,9 +387,10 @@ impl Sim {
                 }
             })
             .collect();
+        // A booting process is alive (its process runs), only not on the bus yet.
         let running = |name| ProcessView {
             name,
-            alive: !self.down.contains(&name),
+            alive: !self.down.contains(&name) || self.booting.contains_key(&name),
             paused: false,
         };
         let mut others: Vec<ProcessView> = self

@@ -32,7 +32,9 @@ fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_de
         EXE,
         &dir,
         "caterpillar7",
-        "--speed 4 --duration 10 --at 2.2:corrupt:0x12:0.2 --at 3:broadcast:walk",
+        // Healed 2 s sim before the end: a frame corrupted as the run stops could still be on
+        // its way when the others write their last stats, and the count below is exact.
+        "--speed 4 --duration 10 --at 2.2:corrupt:0x12:0.2 --at 3:broadcast:walk --at 8:heal",
     )
     .summary(RUN_END);
     let crc: u64 = CATERPILLAR_IDS

@@ -23,6 +23,7 @@ pub mod restart;
 mod sae;
 mod story;
 mod timeline;
+mod wakeup;
 mod watch;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -55,12 +56,14 @@ static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
 
 extern "C" fn on_stop_signal(sig: libc::c_int) {
     STOP_SIGNAL.store(sig, Ordering::SeqCst);
+    wakeup::poke();
 }
 
 /// Ctrl-C, SIGTERM and SIGHUP end the run loop (the run is then stopped and summarised as
 /// usual) instead of killing the launcher before it has stopped its children.
 pub(crate) fn install_stop_handlers() {
-    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    // SAFETY: the handler only stores into an atomic and writes to the self-pipe
+    // ([`wakeup::poke`]), both async-signal-safe.
     unsafe {
         libc::signal(
             libc::SIGINT,
@@ -320,6 +323,11 @@ impl Supervisor {
         let mut last_progress = String::new();
         let mut last_poll = Instant::now() - Duration::from_secs(1);
         let (mut said, mut news_until) = (0, Instant::now());
+        // Sleeps until a child ends, a stop signal, a request or the next thing due; without
+        // it (no pipe could be made) the loop looks every 20 ms, as it once always did.
+        let wakeup = wakeup::Wakeup::new(&self.setup.dir.requests_dir())
+            .inspect_err(|e| tracing::warn!(error = %e, "the launcher polls every 20 ms"))
+            .ok();
         loop {
             let sig = STOP_SIGNAL.load(Ordering::SeqCst);
             if sig != 0 {
@@ -397,8 +405,28 @@ impl Supervisor {
             } else if self.tell(out) {
                 last_progress.clear();
             }
-            std::thread::sleep(Duration::from_millis(20));
+            match &wakeup {
+                Some(w) => {
+                    let next_poll =
+                        Duration::from_millis(poll_every).saturating_sub(last_poll.elapsed());
+                    w.wait(self.until_next_due(duration).min(next_poll));
+                }
+                None => std::thread::sleep(Duration::from_millis(20)),
+            }
         }
+    }
+
+    /// Wall time until the next thing due in sim time: a timeline entry, a supervisor
+    /// restart, the run's end (`duration`).
+    fn until_next_due(&self, duration: f64) -> Duration {
+        let next = self
+            .children
+            .iter()
+            .filter_map(|c| c.restart.restart_at())
+            .chain(self.timeline.next_at())
+            .fold(duration, f64::min);
+        let wait_s = (next - self.clock.now().as_secs_f64()).max(0.0) / self.clock.speed;
+        Duration::from_secs_f64(wait_s.min(wakeup::MAX_SLEEP.as_secs_f64()))
     }
 
     /// Waits until every child has its ports open, then starts sim time for all of them at

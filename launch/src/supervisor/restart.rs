@@ -124,6 +124,11 @@ impl RestartState {
         Verdict::RestartAt { at, backoff_s }
     }
 
+    /// When the pending supervisor restart is due (sim seconds), if one is.
+    pub fn restart_at(&self) -> Option<f64> {
+        self.restart_at
+    }
+
     /// Whether a supervisor restart is due at `now`.
     pub fn due(&self, now: f64) -> bool {
         self.restart_at.is_some_and(|t| t <= now)

@@ -36,6 +36,11 @@ impl Timeline {
         Some(a)
     }
 
+    /// When the next entry is due (sim seconds), if any is left.
+    pub(super) fn next_at(&self) -> Option<f64> {
+        self.entries.get(self.next).map(|a| a.t)
+    }
+
     /// Every entry has been carried out.
     pub(super) fn is_done(&self) -> bool {
         self.next >= self.entries.len()
