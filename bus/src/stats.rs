@@ -24,6 +24,11 @@ use crate::wire::WireCounters;
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ProcessStats {
+    /// The torn-read guard of a file rewritten in place ([`StatsWriter`]): the number of the
+    /// write, first and last in the file (`write_seq_end`); a reader that finds them unequal
+    /// read while a write was under way. 0 in a file written whole ([`ProcessStats::write_to`]).
+    #[serde(default)]
+    pub write_seq: u64,
     pub name: String,
     pub pid: u32,
     pub node_id: Option<u8>,
@@ -75,6 +80,9 @@ pub struct ProcessStats {
     /// its stats (a reader's default for a missing file).
     #[serde(flatten, deserialize_with = "role_part")]
     pub role: Option<RoleStats>,
+    /// See [`ProcessStats::write_seq`].
+    #[serde(default)]
+    pub write_seq_end: u64,
 }
 
 /// Reads the flattened role part strictly: serde reads a flattened `Option` that fails to
@@ -510,23 +518,120 @@ pub struct DecisionStat {
     pub first_step_sim_s: Option<f64>,
 }
 
+/// Spaces after the text of a stats file written whole, for the counters to grow into.
+pub const STATS_SLACK: usize = 256;
+
+/// How often [`ProcessStats::read_from`] reads a file again that a write was tearing.
+pub const TORN_READ_RETRIES: u32 = 20;
+
+/// A process's own stats file, rewritten in place every second.
+///
+/// Writing a new file and renaming it over the old one (what [`ProcessStats::write_to`] does)
+/// cost an idle module most of its CPU: an `openat` that creates an inode and a `rename` that
+/// makes ext4 flush the new file's blocks (its replace-by-rename heuristic), 16 times a second
+/// for the quadruped. This writer keeps the file open and overwrites it from offset 0
+/// (`pwrite`), with the text padded by spaces to the file's length (JSON allows trailing
+/// white space): the file keeps one length, no tail to cut. A reader may meet a write under
+/// way: the text then does not parse or its write numbers differ (the first and the last field
+/// of the file, see [`ProcessStats::write_seq`]; both copies are written in file order, so a
+/// read that overtakes the write sees a new head and an old tail), and
+/// [`ProcessStats::read_from`] reads it again.
+///
+/// A text longer than the file is written whole, by temp file and rename, with
+/// [`STATS_SLACK`] bytes of padding to grow into: growing a file is what a full disk can
+/// refuse, and then the previous file stays as it was, as before. An overwrite within the
+/// file's length needs no new blocks.
+pub struct StatsWriter {
+    path: std::path::PathBuf,
+    /// The file as this writer last left it, and its length.
+    file: Option<(std::fs::File, u64)>,
+    seq: u64,
+}
+
+impl StatsWriter {
+    pub fn new(path: &Path) -> Self {
+        StatsWriter {
+            path: path.to_path_buf(),
+            file: None,
+            seq: 0,
+        }
+    }
+
+    pub fn write(&mut self, stats: &ProcessStats) -> std::io::Result<()> {
+        use std::os::unix::fs::FileExt;
+        self.seq += 1;
+        let mut numbered = stats.clone();
+        numbered.write_seq = self.seq;
+        numbered.write_seq_end = self.seq;
+        let mut bytes = serde_json::to_vec_pretty(&numbered).map_err(std::io::Error::other)?;
+        if let Some((file, file_len)) = &mut self.file
+            && bytes.len() as u64 <= *file_len
+        {
+            bytes.resize(*file_len as usize, b' ');
+            match file.write_all_at(&bytes, 0) {
+                Ok(()) => return Ok(()),
+                // Opened again (and written whole) next time.
+                Err(e) => {
+                    self.file = None;
+                    return Err(e);
+                }
+            }
+        }
+        bytes.resize(bytes.len() + STATS_SLACK, b' ');
+        write_whole(&self.path, &bytes)?;
+        let len = bytes.len() as u64;
+        self.file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&self.path)
+            .ok()
+            .map(|f| (f, len));
+        Ok(())
+    }
+}
+
+/// Writes `bytes` as the file at `path` by temp file and rename; a failure leaves the
+/// previous file as it was and no temp file behind.
+fn write_whole(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        // Half a temp file would hold space on the full disk and lie around afterwards.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
 impl ProcessStats {
     /// Writes atomically (temp file + rename), so a reader never sees half a file. A failed
     /// write (a full disk) leaves the previous file as it was and no temp file behind.
     pub fn write_to(&self, path: &Path) -> std::io::Result<()> {
-        let tmp = path.with_extension("json.tmp");
         let bytes = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
-        let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
-        if written.is_err() {
-            // Half a temp file would hold space on the full disk and lie around afterwards.
-            let _ = std::fs::remove_file(&tmp);
-        }
-        written
+        write_whole(path, &bytes)
     }
 
+    /// Reads a stats file. A read that met a write under way (it does not parse, or its two
+    /// write numbers differ: see [`StatsWriter`]) is read again, up to [`TORN_READ_RETRIES`]
+    /// times 1 ms apart; what still does not parse then is the error.
     pub fn read_from(path: &Path) -> std::io::Result<Self> {
-        let bytes = std::fs::read(path)?;
-        serde_json::from_slice(&bytes).map_err(std::io::Error::other)
+        let mut attempt = 0;
+        loop {
+            let bytes = std::fs::read(path)?;
+            let error = match serde_json::from_slice::<ProcessStats>(&bytes) {
+                Ok(s) if s.write_seq == s.write_seq_end => return Ok(s),
+                Ok(s) => std::io::Error::other(format!(
+                    "{}: a write under way (write {} begun, {} ended)",
+                    path.display(),
+                    s.write_seq,
+                    s.write_seq_end
+                )),
+                Err(e) => std::io::Error::other(e),
+            };
+            attempt += 1;
+            if attempt > TORN_READ_RETRIES {
+                return Err(error);
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
     }
 
     /// The wire's part, if this is a wire's stats.
@@ -675,6 +780,98 @@ mod tests {
         assert!(bare.get("role").is_none());
         std::fs::write(&path, bare.to_string()).unwrap();
         assert_eq!(ProcessStats::read_from(&path).unwrap().role, None);
+    }
+
+    #[test]
+    fn a_stats_writer_overwrites_in_place_pads_a_shorter_text_and_grows_by_rename() {
+        use std::os::unix::fs::MetadataExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("module-0x12.json");
+        let mut w = StatsWriter::new(&path);
+        let mut s = ProcessStats {
+            name: "module-0x12".into(),
+            frames_rx: 123_456,
+            ..Default::default()
+        };
+        w.write(&s).unwrap();
+        let inode = std::fs::metadata(&path).unwrap().ino();
+        let back = ProcessStats::read_from(&path).unwrap();
+        assert_eq!((back.write_seq, back.write_seq_end), (1, 1));
+        assert_eq!(back.frames_rx, 123_456);
+        let len = std::fs::metadata(&path).unwrap().len();
+        // Shorter: the same file of the same length, the text padded (no old bytes after it).
+        s.frames_rx = 7;
+        w.write(&s).unwrap();
+        assert_eq!(std::fs::metadata(&path).unwrap().ino(), inode, "in place");
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), len);
+        let back = ProcessStats::read_from(&path).unwrap();
+        assert_eq!((back.write_seq, back.frames_rx), (2, 7));
+        // Longer than the file: written whole (a new file renamed over it).
+        s.name = "a much longer name than before ".repeat(10);
+        w.write(&s).unwrap();
+        let back = ProcessStats::read_from(&path).unwrap();
+        assert_eq!((back.write_seq, back.write_seq_end), (3, 3));
+        assert_eq!(back.name, s.name);
+        // And in place again after that.
+        let inode = std::fs::metadata(&path).unwrap().ino();
+        s.frames_rx = 8;
+        w.write(&s).unwrap();
+        assert_eq!(std::fs::metadata(&path).unwrap().ino(), inode);
+        assert_eq!(ProcessStats::read_from(&path).unwrap().frames_rx, 8);
+    }
+
+    #[test]
+    fn a_read_that_met_a_write_under_way_is_an_error_naming_both_write_numbers() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("wire-can0.json");
+        // A new head and an old tail: what a read overtaking a write sees.
+        let torn = ProcessStats {
+            write_seq: 5,
+            write_seq_end: 4,
+            ..Default::default()
+        };
+        std::fs::write(&path, serde_json::to_vec_pretty(&torn).unwrap()).unwrap();
+        let e = ProcessStats::read_from(&path).unwrap_err().to_string();
+        assert!(e.contains("write 5 begun, 4 ended"), "{e}");
+        // A new short text with the old one's tail after it does not parse either.
+        let mut bytes = serde_json::to_vec_pretty(&ProcessStats::default()).unwrap();
+        bytes.extend_from_slice(b"\n  \"frames_rx\": 9\n}");
+        std::fs::write(&path, bytes).unwrap();
+        assert!(ProcessStats::read_from(&path).is_err());
+    }
+
+    #[test]
+    fn a_reader_racing_the_writer_never_gets_a_torn_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("module-0x15.json");
+        let mut w = StatsWriter::new(&path);
+        w.write(&ProcessStats {
+            frames_rx: 1,
+            ..Default::default()
+        })
+        .unwrap();
+        let reader_path = path.clone();
+        let reader = std::thread::spawn(move || {
+            let mut last = 0;
+            for _ in 0..2000 {
+                let s = ProcessStats::read_from(&reader_path).expect("a whole file");
+                // A counter that always equals the write number: a mix of two writes shows.
+                assert_eq!(s.frames_rx, s.write_seq, "one write's text");
+                assert!(s.write_seq >= last, "never an older file");
+                last = s.write_seq;
+            }
+        });
+        // Lengths that change both ways (digits and a list), so cuts and growth both happen.
+        for i in 1..=3000u64 {
+            let s = ProcessStats {
+                frames_rx: i + 1,
+                decisions: Vec::new(),
+                name: "x".repeat((i % 7) as usize),
+                ..Default::default()
+            };
+            w.write(&s).unwrap();
+        }
+        reader.join().unwrap();
     }
 
     #[test]

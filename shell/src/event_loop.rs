@@ -15,7 +15,7 @@
 //! Blocking, never spinning: the loop sleeps until a notification, the deadline or the stats
 //! interval, then runs one step at the sim time it woke at.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use bus::SimTime;
 use bus::appender::{Unit, Unwritten};
@@ -25,10 +25,14 @@ use crate::clock::SimClock;
 use crate::context::Context;
 use crate::transport::{self, DeadlineTimer, Receiver, Woken};
 
-/// How often the stats file is rewritten when nothing else asks for it.
-const STATS_INTERVAL: Duration = Duration::from_secs(1);
+/// The stats file is rewritten at the first wake-up at least this long after the last write
+/// (a heartbeat, a frame: at speed 1 an idle module wakes for its own heartbeat every second),
+/// so a rewrite costs no wake-up of its own ...
+const STATS_EVERY: Duration = Duration::from_millis(750);
+/// ... and the loop wakes for one only when none came for this long.
+const STATS_LATEST: Duration = Duration::from_millis(1500);
 /// The WaitSet timeout is only a backstop behind the `timerfd`: a little past the deadline,
-/// and at most a second when nothing is due (the stats interval wakes the loop anyway).
+/// and at most a second when nothing is due.
 const BACKSTOP_SLACK: Duration = Duration::from_millis(2);
 const IDLE_BACKSTOP: Duration = Duration::from_secs(1);
 
@@ -152,18 +156,17 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     // The deadline the timer is armed at: re-armed only when it changes (one syscall less a
     // wake-up), cleared only when it fired.
     let mut armed: Option<u64> = None;
-    let stats_tick = waitset
-        .attach_interval(STATS_INTERVAL)
-        .map_err(|e| ws(&e))?;
     ctx.ready_and_await_clock()?;
     shell.started();
     let clock = ctx.clock;
     let stats_path = ctx.stats_path();
+    let mut stats_file = bus::stats::StatsWriter::new(&stats_path);
     let mut stats = ProcessStats {
         name: ctx.name.clone(),
         pid: std::process::id(),
         ..Default::default()
     };
+    let mut last_stats = Instant::now();
     let mut writes = StatsWrites {
         path: stats_path.display().to_string(),
         failed: 0,
@@ -191,11 +194,10 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         if let Some(wake) = shell.wall_wake() {
             timeout = timeout.min(wake);
         }
-        let stats_due =
-            match transport::wait_once(&waitset, &stats_tick, &guards, &mut fired, timeout)? {
-                Woken::Stop => break,
-                Woken::Run { stats_due } => stats_due,
-            };
+        timeout = timeout.min(STATS_LATEST.saturating_sub(last_stats.elapsed()));
+        if let Woken::Stop = transport::wait_once(&waitset, &guards, &mut fired, timeout)? {
+            break;
+        }
         for (r, f) in receivers.iter().zip(&fired) {
             r.set_woken(*f);
         }
@@ -206,14 +208,15 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         }
         let now = clock.now();
         let changed = shell.step(now, &clock, &inputs)?;
-        if stats_due || changed {
+        if changed || last_stats.elapsed() >= STATS_EVERY {
+            last_stats = Instant::now();
             fill(&shell, &mut stats, now, &inputs, &writes);
             // A lost write is retried at the next interval; the run goes on.
-            writes.record(stats.write_to(&stats_path));
+            writes.record(stats_file.write(&stats));
         }
     }
     fill(&shell, &mut stats, clock.now(), &inputs, &writes);
-    writes.record(stats.write_to(&stats_path));
+    writes.record(stats_file.write(&stats));
     drop(guards);
     shell.finish()
 }

@@ -180,26 +180,23 @@ pub fn create_waitset() -> Result<IpcWaitSet, TransportError> {
 pub enum Woken {
     /// SIGTERM/SIGINT: the process should stop.
     Stop,
-    /// Something arrived or the timeout passed; `stats_due` when the stats interval fired.
-    Run { stats_due: bool },
+    /// Something arrived or the timeout passed.
+    Run,
 }
 
-/// Blocks in `waitset` until a notification, the `stats_tick` interval or `timeout`: the one
+/// Blocks in `waitset` until a notification or `timeout`: the one
 /// wait every process shell (module, wire, world, controller) does per step. `fired[i]` is set
 /// when `watched[i]` woke it (the others are cleared).
 pub fn wait_once(
     waitset: &IpcWaitSet,
-    stats_tick: &iceoryx2::waitset::WaitSetGuard<ipc::Service>,
     watched: &[iceoryx2::waitset::WaitSetGuard<ipc::Service>],
     fired: &mut [bool],
     timeout: Duration,
 ) -> Result<Woken, TransportError> {
-    let mut stats_due = false;
     fired.iter_mut().for_each(|f| *f = false);
     let result = waitset
         .wait_and_process_once_with_timeout(
             |id| {
-                stats_due |= id.has_event_from(stats_tick);
                 for (f, g) in fired.iter_mut().zip(watched) {
                     *f |= id.has_event_from(g);
                 }
@@ -211,7 +208,7 @@ pub fn wait_once(
     Ok(match result {
         iceoryx2::waitset::WaitSetRunResult::TerminationRequest
         | iceoryx2::waitset::WaitSetRunResult::StopRequest => Woken::Stop,
-        _ => Woken::Run { stats_due },
+        _ => Woken::Run,
     })
 }
 

@@ -257,9 +257,13 @@ pub fn alive(pid: u32) -> bool {
 
 /// Stats file of one process of a run, as the JSON users read (the common counters and the
 /// role's own part side by side: `s["live_nodes"]`, `s["lie"]`, `s["shape"]`).
+///
+/// `None` also for a read that met a write under way (see `bus::stats::StatsWriter`): the
+/// callers wait for a condition and read again.
 pub fn stats(dir: &Path, name: ProcessName) -> Option<serde_json::Value> {
     let text = std::fs::read_to_string(typed(dir)?.stats_path(name)).ok()?;
-    serde_json::from_str(&text).ok()
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    (v.get("write_seq") == v.get("write_seq_end")).then_some(v)
 }
 
 /// Waits until every module of `expected` reports `expected` as its live list, each from its
