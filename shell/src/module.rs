@@ -291,7 +291,9 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
         )?,
         ir: Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?,
         // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
-        ctl: Receiver::open(&node, &transport::module_ctl(spec.node), Shape::ManyToOne)?,
+        // Few senders (the launcher, side ports): a receiver sized for 288 would hold 1.5 MB
+        // of connection slots.
+        ctl: Receiver::open(&node, &transport::module_ctl(spec.node), Shape::OneToOne)?,
     };
     let shell = ModuleShell {
         me,

@@ -51,6 +51,8 @@ pub type IpcWaitSet = WaitSet<ipc::Service>;
 pub const MAX_PROCESSES: usize = 288;
 /// Samples a subscriber can hold per publisher before the oldest is lost.
 pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Connection slots a subscriber keeps for publishers gone while it held their samples.
+const EXPIRED_CONNECTION_SLOTS: usize = 4;
 /// Side ports a channel allows beside its main senders or receivers (dump, replay, tests).
 const SIDE_PORTS: usize = 8;
 
@@ -81,7 +83,7 @@ pub enum Shape {
     ManyToOne,
     /// Few senders, many receivers (wire fan-out).
     OneToMany,
-    /// Few senders, few receivers (world -> one module).
+    /// Few senders, few receivers (world -> one module, launcher -> one module's control).
     OneToOne,
 }
 
@@ -148,6 +150,14 @@ pub fn acks() -> String {
 /// The iceoryx2 config of a run: everything lives under `prefix`.
 pub fn config_for(prefix: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();
+    // Each subscriber keeps slots for the connections of publishers that left while it still
+    // held their samples, beside one per possible publisher; iceoryx2's default of 128 slots
+    // of ~3.6 kB was 0.46 MB of every subscriber's heap, most of a module's memory. Ours hold
+    // no sample past a drain. A process-local setting: no service's static config changes.
+    config
+        .defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_CONNECTION_SLOTS;
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| TransportError::Name(prefix.to_string()))?;
     Ok(config)

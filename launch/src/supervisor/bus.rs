@@ -32,13 +32,13 @@ impl LauncherBus {
         }
     }
 
-    fn sender(&mut self, service: &str) -> anyhow::Result<&mut Sender> {
+    fn sender(&mut self, service: &str, shape: Shape) -> anyhow::Result<&mut Sender> {
         if self.node.is_none() {
             self.node = Some(transport::create_node(&self.prefix, "launcher")?);
         }
         if !self.senders.contains_key(service) {
             let node = self.node.as_ref().expect("created above");
-            let tx = Sender::open(node, service, Shape::ManyToOne, Origin::Launcher)?;
+            let tx = Sender::open(node, service, shape, Origin::Launcher)?;
             self.senders.insert(service.to_string(), tx);
         }
         Ok(self.senders.get_mut(service).expect("opened above"))
@@ -53,7 +53,13 @@ impl LauncherBus {
         now_us: u64,
         body: Body,
     ) -> anyhow::Result<()> {
-        let tx = self.sender(service)?;
+        // A module's control channel has the launcher alone as sender (every tool asks the
+        // launcher); a wire's and the world's take many (modules register their filters).
+        let shape = match to {
+            ProcessName::Module(_) => Shape::OneToOne,
+            _ => Shape::ManyToOne,
+        };
+        let tx = self.sender(service, shape)?;
         let seq = tx.publish(now_us, body)?;
         tx.notify()?;
         self.sent.push(crate::requests::SentControl { to, seq });
@@ -91,7 +97,7 @@ impl LauncherBus {
     pub(super) fn can(&mut self, segment: u8, now_us: u64, msg: Message) -> anyhow::Result<()> {
         let service = transport::can_tx(segment);
         self.can.insert(service.clone());
-        self.sender(&service)?
+        self.sender(&service, Shape::ManyToOne)?
             .publish(now_us, Body::Can(msg.to_frame()))?;
         Ok(())
     }
