@@ -1,5 +1,6 @@
 //! Per-process counters, written to `<run>/stats/<name>.json` so the launcher can summarise a
-//! run even for processes that were killed (the file is rewritten every sim second, atomically).
+//! run even for processes that were killed (the file is rewritten in place about every second,
+//! see [`StatsWriter`]).
 //!
 //! The file is one [`ProcessStats`]: the counters every process has, then the part only its
 //! role has ([`RoleStats`]: a wire's cut, the world's truth, a module's faults and gait, a
