@@ -156,6 +156,8 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     // The deadline the timer is armed at: re-armed only when it changes (one syscall less a
     // wake-up), cleared only when it fired.
     let mut armed: Option<u64> = None;
+    // The timer fired and was not set again since.
+    let mut expired = false;
     ctx.ready_and_await_clock()?;
     shell.started();
     let clock = ctx.clock;
@@ -185,12 +187,13 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
                 clock.wall_until(t) + BACKSTOP_SLACK
             }
             None => {
-                if armed.take().is_some() {
+                if armed.take().is_some() || expired {
                     timer.disarm();
                 }
                 IDLE_BACKSTOP
             }
         };
+        expired = false;
         if let Some(wake) = shell.wall_wake() {
             timeout = timeout.min(wake);
         }
@@ -202,9 +205,12 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
             r.set_woken(*f);
         }
         if fired[receivers.len()] {
-            timer.clear();
-            // A one-shot timer that fired is disarmed: the next deadline arms it again.
+            // A one-shot timer that fired stays readable until read or set again. It is always
+            // set again before the next wait (armed at the next deadline, or disarmed), and
+            // setting a timerfd resets its count of expiries: no read needed, one syscall less
+            // a wake-up (`DeadlineTimer`'s test holds the kernel to that).
             armed = None;
+            expired = true;
         }
         let now = clock.now();
         let changed = shell.step(now, &clock, &inputs)?;

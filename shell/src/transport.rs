@@ -776,6 +776,39 @@ mod tests {
         Prefix(format!("ckbot_t_{test}_{}_", std::process::id()))
     }
 
+    /// The event loop never reads a fired timer: it relies on setting it again (arming or
+    /// disarming) to reset the expiry count, so the descriptor stops being readable.
+    #[test]
+    fn setting_a_fired_timer_again_makes_it_unreadable_without_a_read() {
+        let readable = |t: &DeadlineTimer| {
+            let mut p = libc::pollfd {
+                fd: t.raw(),
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd, no wait.
+            unsafe { libc::poll(&mut p, 1, 0) == 1 }
+        };
+        let timer = DeadlineTimer::new().unwrap();
+        let fire = |t: &DeadlineTimer| {
+            t.arm_at(crate::clock::monotonic_ns() + 1_000_000);
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while !readable(t) && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            assert!(readable(t), "the timer fired");
+        };
+        fire(&timer);
+        timer.arm_at(crate::clock::monotonic_ns() + 60_000_000_000);
+        assert!(!readable(&timer), "re-armed: not readable");
+        fire(&timer);
+        timer.disarm();
+        assert!(!readable(&timer), "disarmed: not readable");
+        fire(&timer);
+        timer.clear();
+        assert!(!readable(&timer), "read: not readable");
+    }
+
     #[test]
     fn a_control_sample_is_acknowledged_to_its_sender_by_origin_and_sequence() {
         let guard = prefix("ack");
