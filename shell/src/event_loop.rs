@@ -12,8 +12,9 @@
 //! written says how many rewrites were lost, next to what the log and the shell's own recording
 //! lost ([`ProcessStats::unwritten`]).
 //!
-//! Blocking, never spinning: the loop sleeps until a notification, the deadline or the stats
-//! interval, then runs one step at the sim time it woke at.
+//! Blocking, never spinning: the loop sleeps until a notification, the deadline or (when
+//! nothing woke it for 1.5 s) the stats file's turn, then runs one step at the sim time it woke
+//! at.
 
 use std::time::{Duration, Instant};
 
@@ -154,7 +155,7 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     guards.push(waitset.attach_notification(&timer).map_err(|e| ws(&e))?);
     let mut fired = vec![false; guards.len()];
     // The deadline the timer is armed at: re-armed only when it changes (one syscall less a
-    // wake-up), cleared only when it fired.
+    // wake-up), and always after it fired.
     let mut armed: Option<u64> = None;
     // The timer fired and was not set again since.
     let mut expired = false;
