@@ -4,7 +4,8 @@
 //! the world, a module and a submodule controller is only which channels it drains into its
 //! state machine and how it carries out the outputs ([`Shell::step`]); everything else is here,
 //! once: the WaitSet with one notification per input channel, a `timerfd` armed at the state
-//! machine's next deadline, the 1 s stats interval, the power-on barrier, the stats file, and a
+//! machine's next deadline, the power-on barrier, the stats file (rewritten in place about every
+//! second, on wake-ups that happen anyway), and a
 //! clean stop on SIGTERM/SIGINT.
 //!
 //! A stats file that cannot be written (a full disk) costs that rewrite, never the process:
