@@ -5,8 +5,7 @@
 //! state machine and how it carries out the outputs ([`Shell::step`]); everything else is here,
 //! once: the WaitSet with one notification per input channel, a `timerfd` armed at the state
 //! machine's next deadline, the power-on barrier, the stats file (rewritten in place about every
-//! second, on wake-ups that happen anyway), and a
-//! clean stop on SIGTERM/SIGINT.
+//! second, on wake-ups that happen anyway), and a clean stop on SIGTERM/SIGINT.
 //!
 //! A stats file that cannot be written (a full disk) costs that rewrite, never the process:
 //! the previous file stays whole, the next interval tries again, and the first file that gets
