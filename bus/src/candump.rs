@@ -7,22 +7,62 @@ use crate::frame::CanFrame;
 
 /// Formats one log line (without the newline).
 pub fn format_line(unix_us: u64, iface: &str, frame: &CanFrame) -> String {
-    format!(
-        "({}.{:06}) {} {}",
-        unix_us / 1_000_000,
-        unix_us % 1_000_000,
-        iface,
-        format_frame(frame)
-    )
+    let mut s = String::with_capacity(48);
+    write_line(&mut s, unix_us, iface, frame);
+    s.pop();
+    s
+}
+
+/// Appends [`format_line`]'s text and a newline to `out`, allocating nothing when `out` has
+/// room: the wire records every frame it delivers, and eleven small `format!`s a frame were
+/// ~8 % of its CPU per frame.
+pub fn write_line(out: &mut String, unix_us: u64, iface: &str, frame: &CanFrame) {
+    out.push('(');
+    push_decimal(out, unix_us / 1_000_000, 1);
+    out.push('.');
+    push_decimal(out, unix_us % 1_000_000, 6);
+    out.push_str(") ");
+    out.push_str(iface);
+    out.push(' ');
+    push_frame(out, frame);
+    out.push('\n');
 }
 
 /// The frame part of a line, `3A1#08`, as candump and the seed's tables write it.
 pub fn format_frame(frame: &CanFrame) -> String {
-    let mut s = format!("{:03X}#", frame.id());
-    for b in frame.data() {
-        s.push_str(&format!("{b:02X}"));
-    }
+    let mut s = String::with_capacity(20);
+    push_frame(&mut s, frame);
     s
+}
+
+fn push_frame(out: &mut String, frame: &CanFrame) {
+    let id = frame.id();
+    for shift in [8, 4, 0] {
+        out.push(hex_digit((id >> shift) as u8 & 0xF));
+    }
+    out.push('#');
+    for b in frame.data() {
+        out.push(hex_digit(b >> 4));
+        out.push(hex_digit(b & 0xF));
+    }
+}
+
+fn hex_digit(nibble: u8) -> char {
+    char::from(b"0123456789ABCDEF"[nibble as usize])
+}
+
+/// `value` in decimal, zero-padded to at least `width` digits.
+fn push_decimal(out: &mut String, mut value: u64, width: usize) {
+    let mut digits = [0u8; 20];
+    let mut n = 0;
+    while value > 0 || n < width {
+        digits[n] = b'0' + (value % 10) as u8;
+        value /= 10;
+        n += 1;
+    }
+    for d in digits[..n].iter().rev() {
+        out.push(char::from(*d));
+    }
 }
 
 /// A line that is not a candump log line.
@@ -106,6 +146,29 @@ mod tests {
         // Corrupt lines that once panicked: a stamp past u64 microseconds, non-ASCII data.
         assert!(parse_line("(99999999999999.999999) can0 712#05").is_err());
         assert!(parse_line("(1.000000) can0 123#a\u{e9}a").is_err());
+    }
+
+    proptest::proptest! {
+        /// The allocation-free writer says exactly what the `format!` form said.
+        #[test]
+        fn write_line_matches_the_formatted_form(
+            unix_us in proptest::prelude::any::<u64>(),
+            id in 0u16..=0x7FF,
+            data in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..=8),
+        ) {
+            let f = CanFrame::new(id, &data).unwrap();
+            let hex: String = data.iter().map(|b| format!("{b:02X}")).collect();
+            let expected = format!(
+                "({}.{:06}) can3 {:03X}#{hex}\n",
+                unix_us / 1_000_000,
+                unix_us % 1_000_000,
+                id
+            );
+            let mut out = String::from("before\n");
+            write_line(&mut out, unix_us, "can3", &f);
+            proptest::prop_assert_eq!(out, format!("before\n{expected}"));
+            proptest::prop_assert_eq!(format_line(unix_us, "can3", &f), expected.trim_end());
+        }
     }
 
     proptest::proptest! {

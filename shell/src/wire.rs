@@ -10,7 +10,6 @@
 //! of the file is counted as unrecorded frames in the stats file, while the frames go on being
 //! delivered. The recording starts again by itself when there is room.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -289,8 +288,12 @@ impl Shell for WireShell {
             let count = self.deliveries.len() as u64;
             self.frames_delivered += count;
             for d in self.deliveries.drain(..) {
-                let line = candump::format_line(clock.unix_us_at(d.at), &self.iface, &d.frame);
-                let _ = writeln!(self.lines, "{line}");
+                candump::write_line(
+                    &mut self.lines,
+                    clock.unix_us_at(d.at),
+                    &self.iface,
+                    &d.frame,
+                );
             }
             // Written every batch: a SIGKILLed wire loses no recorded frame.
             match self.record.append(self.lines.as_bytes(), count) {
