@@ -399,11 +399,10 @@ fn fill_module_stats(
         frames_filtered,
     } = *counts;
     let (shared, own) = (inputs.can.counters(), inputs.own.counters());
+    // The wire's restarts show on the fan-out's sequence; its personal lane restarts with it.
     let can = transport::RxCounters {
-        received: shared.received + own.received,
-        decode_errors: shared.decode_errors + own.decode_errors,
-        dropped: shared.dropped + own.dropped,
         sender_restarts: shared.sender_restarts,
+        ..shared + own
     };
     let ir = inputs.ir.counters();
     stats.node_id = Some(module.node());

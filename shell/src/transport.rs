@@ -377,6 +377,19 @@ pub struct RxCounters {
     pub sender_restarts: u64,
 }
 
+/// Two receivers' counters added up (one process reading two lanes of one segment).
+impl std::ops::Add for RxCounters {
+    type Output = RxCounters;
+    fn add(self, b: RxCounters) -> RxCounters {
+        RxCounters {
+            received: self.received + b.received,
+            decode_errors: self.decode_errors + b.decode_errors,
+            dropped: self.dropped + b.dropped,
+            sender_restarts: self.sender_restarts + b.sender_restarts,
+        }
+    }
+}
+
 /// The receiving end of a channel: subscriber + listener, decoding and counting.
 pub struct Receiver {
     name: String,
@@ -514,13 +527,7 @@ impl BusTap {
 
     /// Both lanes' counters added up.
     pub fn counters(&self) -> RxCounters {
-        let (a, b) = (self.shared.counters(), self.rest.counters());
-        RxCounters {
-            received: a.received + b.received,
-            decode_errors: a.decode_errors + b.decode_errors,
-            dropped: a.dropped + b.dropped,
-            sender_restarts: a.sender_restarts + b.sender_restarts,
-        }
+        self.shared.counters() + self.rest.counters()
     }
 }
 
@@ -782,23 +789,21 @@ mod tests {
     /// disarming) to reset the expiry count, so the descriptor stops being readable.
     #[test]
     fn setting_a_fired_timer_again_makes_it_unreadable_without_a_read() {
-        let readable = |t: &DeadlineTimer| {
+        // Whether the descriptor becomes readable within `wait_ms` (blocking in poll, no sleep).
+        let readable_within = |t: &DeadlineTimer, wait_ms: i32| {
             let mut p = libc::pollfd {
                 fd: t.raw(),
                 events: libc::POLLIN,
                 revents: 0,
             };
-            // SAFETY: one valid pollfd, no wait.
-            unsafe { libc::poll(&mut p, 1, 0) == 1 }
+            // SAFETY: one valid pollfd.
+            unsafe { libc::poll(&mut p, 1, wait_ms) == 1 }
         };
+        let readable = |t: &DeadlineTimer| readable_within(t, 0);
         let timer = DeadlineTimer::new().unwrap();
         let fire = |t: &DeadlineTimer| {
             t.arm_at(crate::clock::monotonic_ns() + 1_000_000);
-            let deadline = Instant::now() + Duration::from_secs(5);
-            while !readable(t) && Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(1));
-            }
-            assert!(readable(t), "the timer fired");
+            assert!(readable_within(t, 5_000), "the timer fired within 5 s");
         };
         fire(&timer);
         timer.arm_at(crate::clock::monotonic_ns() + 60_000_000_000);

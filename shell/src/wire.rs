@@ -78,8 +78,11 @@ struct WireShell {
     fanout: Sender,
     /// The monitors' lane: every frame that is not on the shared fan-out.
     monitors: Sender,
-    /// Each member's personal lane, and whether it has samples not yet notified.
-    personal: std::collections::BTreeMap<NodeId, (Sender, bool)>,
+    /// Each member's personal lane.
+    personal: std::collections::BTreeMap<NodeId, Sender>,
+    /// The members whose lane got samples this step, to notify once each (not a walk over
+    /// every member's lane at every wake-up).
+    personal_pending: Vec<NodeId>,
     lanes: Lanes,
     lane_stats: LaneStats,
     monitors_pending: bool,
@@ -235,9 +238,11 @@ impl Shell for WireShell {
                             load.monitors_only += 1;
                         }
                         for n in takers {
-                            if let Some((lane, pending)) = self.personal.get_mut(&n) {
+                            if let Some(lane) = self.personal.get_mut(&n) {
                                 lane.publish(d.at.micros(), body)?;
-                                *pending = true;
+                                if !self.personal_pending.contains(&n) {
+                                    self.personal_pending.push(n);
+                                }
                             }
                         }
                         self.monitors.publish(d.at.micros(), body)?;
@@ -269,8 +274,8 @@ impl Shell for WireShell {
             self.lazy_pending = true;
         }
         // Personal lanes wake one module each: at once, they carry what only it takes.
-        for (lane, pending) in self.personal.values_mut() {
-            if std::mem::take(pending) {
+        for n in self.personal_pending.drain(..) {
+            if let Some(lane) = self.personal.get(&n) {
                 lane.notify().ok();
             }
         }
@@ -371,7 +376,7 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
     let mut personal = std::collections::BTreeMap::new();
     for &n in &spec.members {
         let own = lane(transport::can_rx_node(spec.segment, n), Shape::OneToOne)?;
-        personal.insert(n, (own, false));
+        personal.insert(n, own);
     }
     let shell = WireShell {
         segment: spec.segment,
@@ -381,6 +386,7 @@ pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
         monitors,
         lanes: Lanes::with_members(spec.members.iter().copied()),
         personal,
+        personal_pending: Vec::new(),
         lane_stats: LaneStats {
             by_class: (0..8u16)
                 .map(|c| ClassLoad {
