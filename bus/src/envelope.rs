@@ -13,6 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::frame::{CanFrame, IrFrame, NodeId, PortSet};
+use crate::names::ModuleAddr;
 
 /// Largest encoded envelope; sizes the shared-memory slices.
 pub const MAX_ENVELOPE_LEN: usize = 64;
@@ -20,8 +21,9 @@ pub const MAX_ENVELOPE_LEN: usize = 64;
 /// Which process a sample comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Origin {
-    /// A CKBot module, by CAN node id.
-    Node(NodeId),
+    /// A CKBot module, by its address in the run (segment and CAN node id): unique on the
+    /// run-wide channels (IR, acknowledgements), where node ids of two segments meet.
+    Node(ModuleAddr),
     /// The wire process of a CAN segment.
     Wire(u8),
     /// The world process (floor, light, IR).
@@ -234,12 +236,25 @@ impl std::fmt::Display for Refusal {
 }
 
 impl Origin {
+    /// The origin of module `node` on segment 0 (a single robot's one bus).
+    pub fn node(node: NodeId) -> Origin {
+        Origin::Node(ModuleAddr::from(node))
+    }
+
+    /// The CAN node id of a module's origin.
+    pub fn node_id(&self) -> Option<NodeId> {
+        match self {
+            Origin::Node(a) => Some(a.node),
+            _ => None,
+        }
+    }
+
     /// The origin the process `name` stamps on what it sends (every role has one; `None` is
     /// kept for roles to come).
     pub fn of_process(name: crate::ProcessName) -> Option<Origin> {
         use crate::ProcessName as P;
         match name {
-            P::Module(id) => Some(Origin::Node(id)),
+            P::Module(a) => Some(Origin::Node(a)),
             P::Wire(seg) => Some(Origin::Wire(seg)),
             P::World => Some(Origin::World),
             P::Submodule(c) => Some(Origin::Submodule(c)),
@@ -275,7 +290,7 @@ impl Body {
                 window,
                 ..
             } => match from {
-                Origin::Node(n) if crate::wire::NodeMask::window_of(n) != window => None,
+                Origin::Node(n) if crate::wire::NodeMask::window_of(n.node) != window => None,
                 _ => Some((from, frame)),
             },
             _ => None,
@@ -417,7 +432,7 @@ mod tests {
         let f = CanFrame::new(0x7FF, &[0xFF; 8]).unwrap();
         vec![
             Envelope {
-                origin: Origin::Node(0x12),
+                origin: Origin::node(0x12),
                 seq: 1,
                 sim_us: 5,
                 body: Body::Can(f),
@@ -432,7 +447,7 @@ mod tests {
                 },
             },
             Envelope {
-                origin: Origin::Node(0xFF),
+                origin: Origin::node(0xFF),
                 seq: 7,
                 sim_us: 9,
                 body: Body::IrTx {
@@ -482,7 +497,7 @@ mod tests {
                 },
             },
             Envelope {
-                origin: Origin::Node(u8::MAX),
+                origin: Origin::node(u8::MAX),
                 seq: u32::MAX,
                 sim_us: u64::MAX,
                 body: Body::Ack {
@@ -604,7 +619,7 @@ mod tests {
     fn an_addressed_delivery_reaches_its_window_only_and_tools_see_it_once() {
         let f = CanFrame::new(0x712, &[5]).unwrap();
         let to = |window, mask| Body::CanDeliveredTo {
-            from: Origin::Node(0x12),
+            from: Origin::node(0x12),
             frame: f,
             window,
             mask,
@@ -643,8 +658,8 @@ mod tests {
     fn every_process_with_a_control_channel_has_an_origin_to_acknowledge_from() {
         use crate::ProcessName as P;
         assert_eq!(
-            Origin::of_process(P::Module(0x12)),
-            Some(Origin::Node(0x12))
+            Origin::of_process(P::module(0x12)),
+            Some(Origin::node(0x12))
         );
         assert_eq!(Origin::of_process(P::Wire(2)), Some(Origin::Wire(2)));
         assert_eq!(Origin::of_process(P::World), Some(Origin::World));
@@ -698,7 +713,7 @@ mod tests {
                 _ => AckOutcome::Refused(Refusal::TooLarge { needs, pool }),
             };
             let env = Envelope {
-                origin: Origin::Node(origin),
+                origin: Origin::node(origin),
                 seq,
                 sim_us: u64::from(seq),
                 body: Body::Ack { to: Origin::Tool(to), seq: seq ^ to, outcome },

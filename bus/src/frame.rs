@@ -276,7 +276,7 @@ mod tests {
         // The CRC survives the envelope: a corrupted frame decodes and is caught after.
         let bad = f.with_bit_flipped(12);
         let e = crate::Envelope {
-            origin: crate::Origin::Node(1),
+            origin: crate::Origin::node(1),
             seq: 0,
             sim_us: 0,
             body: crate::Body::Can(bad),

@@ -58,11 +58,12 @@ fn sim_s() -> Value {
     }
 }
 
-/// Node id from a process name `module-0x12` (other roles have none).
+/// Node id from a process name `module-0x12` or `module-can1-0x12` (other roles have none).
 pub fn node_of_name(name: &str) -> Option<u8> {
     name.parse::<crate::names::ProcessName>()
         .ok()
-        .and_then(|p| p.node())
+        .and_then(|p| p.module_addr())
+        .map(|a| a.node)
 }
 
 struct Fields<'a>(&'a mut Map<String, Value>, Option<&'a mut String>);

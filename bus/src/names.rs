@@ -1,8 +1,14 @@
-//! Names of the processes of a run: `wire-can0`, `world`, `module-0x12`, `submodule-0`, `camera-0`.
+//! Names of the processes of a run: `wire-can0`, `world`, `module-0x12`, `module-can1-0x12`,
+//! `submodule-0`, `camera-0`, and the address of a module in a run ([`ModuleAddr`]).
 //!
 //! A name is how the launcher, the run folder (`logs/<name>.jsonl`, `stats/<name>.json`), the views
 //! and the fault pipeline refer to one process. It is a type so that a name is built in one place
 //! and read back in one place: `Display` writes it, `FromStr` parses it, and the two round-trip.
+//!
+//! A CAN node id is one byte and unique on its segment only (a segment holds at most 256
+//! modules), so what names a module in a run is its segment and its node id together. A module
+//! of segment 0 is written as before (`0x12`, `module-0x12`): a single robot's names do not
+//! change; one of segment N is `canN-0x12` (`module-canN-0x12`).
 
 use std::fmt;
 use std::str::FromStr;
@@ -11,6 +17,66 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::frame::NodeId;
 
+/// A module's address in a run: its CAN segment and its node id there.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ModuleAddr {
+    pub segment: u8,
+    pub node: NodeId,
+}
+
+impl ModuleAddr {
+    pub const fn new(segment: u8, node: NodeId) -> ModuleAddr {
+        ModuleAddr { segment, node }
+    }
+}
+
+/// A bare node id is a module of segment 0 (a single robot's one bus).
+impl From<NodeId> for ModuleAddr {
+    fn from(node: NodeId) -> ModuleAddr {
+        ModuleAddr { segment: 0, node }
+    }
+}
+
+/// `0x12` on segment 0, `can1-0x12` on segment 1.
+impl fmt::Display for ModuleAddr {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.segment != 0 {
+            write!(f, "can{}-", self.segment)?;
+        }
+        write!(f, "{:#04x}", self.node)
+    }
+}
+
+/// A string that is not a module address.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("'{0}' is not a module address (expected 0x<id> or can<N>-0x<id>)")]
+pub struct BadModuleAddr(pub String);
+
+impl FromStr for ModuleAddr {
+    type Err = BadModuleAddr;
+
+    /// `0x12`, `12` (hex, segment 0), `can1-0x12`, `can0-12`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || BadModuleAddr(s.to_string());
+        let (segment, hex) = match s.strip_prefix("can") {
+            Some(rest) => {
+                let (seg, hex) = rest.split_once('-').ok_or_else(bad)?;
+                if seg.is_empty() || !seg.bytes().all(|b| b.is_ascii_digit()) {
+                    return Err(bad());
+                }
+                (seg.parse::<u8>().map_err(|_| bad())?, hex)
+            }
+            None => (0, s),
+        };
+        let hex = hex.strip_prefix("0x").unwrap_or(hex);
+        if hex.is_empty() || hex.len() > 2 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(bad());
+        }
+        let node = u8::from_str_radix(hex, 16).map_err(|_| bad())?;
+        Ok(ModuleAddr { segment, node })
+    }
+}
+
 /// One process of a run, by role and identity.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum ProcessName {
@@ -18,8 +84,8 @@ pub enum ProcessName {
     Wire(u8),
     /// The world: floor, light, IR (`world`).
     World,
-    /// One CKBot module, by its CAN node id (`module-0x12`).
-    Module(NodeId),
+    /// One CKBot module, by its segment and CAN node id (`module-0x12`, `module-can1-0x12`).
+    Module(ModuleAddr),
     /// The submodule controller of cluster N (`submodule-N`).
     Submodule(u8),
     /// The smart camera of cluster N (`camera-N`).
@@ -38,10 +104,15 @@ impl ProcessName {
         }
     }
 
-    /// The module's node id, for module processes.
-    pub fn node(self) -> Option<NodeId> {
+    /// The module process of `node` on segment 0 (a single robot's modules).
+    pub fn module(node: NodeId) -> ProcessName {
+        ProcessName::Module(ModuleAddr::from(node))
+    }
+
+    /// The module's address, for module processes.
+    pub fn module_addr(self) -> Option<ModuleAddr> {
         match self {
-            ProcessName::Module(id) => Some(id),
+            ProcessName::Module(a) => Some(a),
             _ => None,
         }
     }
@@ -60,7 +131,7 @@ impl fmt::Display for ProcessName {
         match self {
             ProcessName::Wire(seg) => write!(f, "wire-can{seg}"),
             ProcessName::World => f.write_str("world"),
-            ProcessName::Module(id) => write!(f, "module-{id:#04x}"),
+            ProcessName::Module(a) => write!(f, "module-{a}"),
             ProcessName::Submodule(c) => write!(f, "submodule-{c}"),
             ProcessName::Camera(c) => write!(f, "camera-{c}"),
         }
@@ -70,7 +141,7 @@ impl fmt::Display for ProcessName {
 /// A string that is not the name of a process of a run.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "'{0}' is not a process name (expected wire-can<N>, world, module-0x<id>, submodule-<N> or camera-<N>)"
+    "'{0}' is not a process name (expected wire-can<N>, world, module-0x<id>, module-can<N>-0x<id>, submodule-<N> or camera-<N>)"
 )]
 pub struct BadProcessName(pub String);
 
@@ -86,14 +157,8 @@ impl FromStr for ProcessName {
         if let Some(seg) = s.strip_prefix("wire-can") {
             return number(seg).map(ProcessName::Wire);
         }
-        if let Some(hex) = s.strip_prefix("module-") {
-            let hex = hex.strip_prefix("0x").unwrap_or(hex);
-            if hex.is_empty() || hex.len() > 2 {
-                return Err(bad());
-            }
-            return u8::from_str_radix(hex, 16)
-                .map(ProcessName::Module)
-                .map_err(|_| bad());
+        if let Some(addr) = s.strip_prefix("module-") {
+            return addr.parse().map(ProcessName::Module).map_err(|_| bad());
         }
         if let Some(c) = s.strip_prefix("submodule-") {
             return number(c).map(ProcessName::Submodule);
@@ -129,32 +194,65 @@ mod tests {
             ProcessName::Wire(0),
             ProcessName::Wire(12),
             ProcessName::World,
-            ProcessName::Module(0x12),
-            ProcessName::Module(0),
-            ProcessName::Module(0xff),
+            ProcessName::module(0x12),
+            ProcessName::module(0),
+            ProcessName::module(0xff),
+            ProcessName::Module(ModuleAddr::new(1, 0x12)),
+            ProcessName::Module(ModuleAddr::new(255, 0)),
             ProcessName::Submodule(2),
             ProcessName::Camera(1),
         ];
         for n in names {
             assert_eq!(n.to_string().parse::<ProcessName>(), Ok(n), "{n}");
         }
-        assert_eq!(ProcessName::Module(0x12).to_string(), "module-0x12");
+        assert_eq!(ProcessName::module(0x12).to_string(), "module-0x12");
+        assert_eq!(
+            ProcessName::Module(ModuleAddr::new(1, 0x12)).to_string(),
+            "module-can1-0x12"
+        );
         assert_eq!(ProcessName::Wire(0).to_string(), "wire-can0");
     }
 
     #[test]
     fn a_module_name_without_0x_still_parses_and_junk_is_refused() {
-        assert_eq!("module-ff".parse(), Ok(ProcessName::Module(0xff)));
+        assert_eq!("module-ff".parse(), Ok(ProcessName::module(0xff)));
+        assert_eq!("module-can0-0x12".parse(), Ok(ProcessName::module(0x12)));
         for junk in [
             "",
             "module-",
             "module-0x123",
+            "module-can-0x12",
+            "module-can1",
+            "module-can256-0x12",
+            "module-can+1-0x12",
+            "module-0x+1",
             "wire-",
             "wire-can",
             "cam-1",
             "worlds",
         ] {
             assert!(junk.parse::<ProcessName>().is_err(), "{junk}");
+        }
+    }
+
+    #[test]
+    fn a_module_address_reads_back_and_segment_zero_keeps_the_bare_id() {
+        assert_eq!(ModuleAddr::new(0, 0x12).to_string(), "0x12");
+        assert_eq!(ModuleAddr::new(1, 0x05).to_string(), "can1-0x05");
+        assert_eq!("can0-0x12".parse(), Ok(ModuleAddr::from(0x12)));
+        assert_eq!("12".parse(), Ok(ModuleAddr::from(0x12)));
+        for junk in ["", "can1-", "can-0x1", "canx-0x1", "can1-0x100", "0x", "can1_0x12"] {
+            assert!(junk.parse::<ModuleAddr>().is_err(), "{junk}");
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn every_module_address_round_trips(segment: u8, node: u8) {
+            let a = ModuleAddr::new(segment, node);
+            proptest::prop_assert_eq!(a.to_string().parse::<ModuleAddr>(), Ok(a));
+            let p = ProcessName::Module(a);
+            proptest::prop_assert_eq!(p.to_string().parse::<ProcessName>(), Ok(p));
         }
     }
 }

@@ -170,6 +170,7 @@ impl Cut {
     /// Whether a frame from `from` reaches node `to` across this cut.
     pub fn passes(&self, from: Origin, to: crate::NodeId) -> bool {
         let Origin::Node(f) = from else { return true };
+        let f = f.node;
         match (self.side(f), self.side(to)) {
             (Some(x), Some(y)) => x == y,
             _ => true,
@@ -278,7 +279,7 @@ impl Wire {
             self.counters.crc_errors += 1;
         }
         if let Origin::Node(n) = from {
-            self.seen.insert(n);
+            self.seen.insert(n.node);
         }
         self.arrivals += 1;
         self.pending
@@ -436,7 +437,7 @@ mod tests {
     fn ideal_orders_a_batch_by_priority() {
         let mut w = Wire::new(Timing::Ideal);
         for id in [0x723, 0x112, 0x200, 0x112] {
-            w.submit(SimTime(5), Origin::Node(id as u8), f(id));
+            w.submit(SimTime(5), Origin::node(id as u8), f(id));
         }
         let mut out = vec![];
         w.poll(SimTime(5), &mut out);
@@ -450,8 +451,8 @@ mod tests {
     #[test]
     fn real_timing_serialises_frames_at_250_kbit() {
         let mut w = Wire::new(Timing::Real);
-        w.submit(SimTime(0), Origin::Node(1), f(0x701));
-        w.submit(SimTime(0), Origin::Node(2), f(0x102));
+        w.submit(SimTime(0), Origin::node(1), f(0x701));
+        w.submit(SimTime(0), Origin::node(2), f(0x102));
         let mut out = vec![];
         w.poll(SimTime(0), &mut out);
         assert!(out.is_empty());
@@ -477,16 +478,16 @@ mod tests {
             a: [1, 2].into(),
             b: Default::default(),
         }));
-        assert!(w.reaches(Origin::Node(1), 2));
-        assert!(!w.reaches(Origin::Node(1), 3));
-        assert!(!w.reaches(Origin::Node(4), 2));
-        assert!(w.reaches(Origin::Node(4), 3));
+        assert!(w.reaches(Origin::node(1), 2));
+        assert!(!w.reaches(Origin::node(1), 3));
+        assert!(!w.reaches(Origin::node(4), 2));
+        assert!(w.reaches(Origin::node(4), 3));
         assert!(w.reaches(Origin::Launcher, 1));
         assert_eq!(w.counters.cut_deliveries, 2);
         w.set_cut(None);
-        assert!(w.reaches(Origin::Node(1), 3));
-        w.submit(SimTime(0), Origin::Node(1), f(0x301).with_bit_flipped(3));
-        w.submit(SimTime(0), Origin::Node(1), f(0x301));
+        assert!(w.reaches(Origin::node(1), 3));
+        w.submit(SimTime(0), Origin::node(1), f(0x301).with_bit_flipped(3));
+        w.submit(SimTime(0), Origin::node(1), f(0x301));
         assert_eq!(w.counters.crc_errors, 1);
     }
 
@@ -532,16 +533,16 @@ mod tests {
     fn audience_of_a_cut_is_the_senders_side() {
         let mut w = Wire::new(Timing::Ideal);
         for n in [1, 2, 3, 4, 200] {
-            w.submit(SimTime(0), Origin::Node(n), f(0x700 | n as u16));
+            w.submit(SimTime(0), Origin::node(n), f(0x700 | n as u16));
         }
-        assert_eq!(w.audience(Origin::Node(1)), None, "no cut: everyone");
+        assert_eq!(w.audience(Origin::node(1)), None, "no cut: everyone");
         w.set_cut(Some(Cut {
             a: [1, 2].into(),
             b: Default::default(),
         }));
-        let side_a = w.audience(Origin::Node(1)).unwrap();
+        let side_a = w.audience(Origin::node(1)).unwrap();
         assert_eq!(side_a.iter().collect::<Vec<_>>(), vec![1, 2]);
-        let rest = w.audience(Origin::Node(200)).unwrap();
+        let rest = w.audience(Origin::node(200)).unwrap();
         assert_eq!(rest.iter().collect::<Vec<_>>(), vec![3, 4, 200]);
         assert_eq!(w.audience(Origin::Launcher), None, "tools reach both sides");
         assert_eq!(w.counters.cut_deliveries, 3 + 2);
@@ -550,7 +551,7 @@ mod tests {
             a: [1].into(),
             b: [2].into(),
         }));
-        let from_b = w.audience(Origin::Node(2)).unwrap();
+        let from_b = w.audience(Origin::node(2)).unwrap();
         assert_eq!(from_b.iter().collect::<Vec<_>>(), vec![2, 3, 4, 200]);
         let (a, b) = w.cut().unwrap().masks();
         assert_eq!(Cut::from_masks(&a, &b), *w.cut().unwrap());
