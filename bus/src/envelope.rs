@@ -349,9 +349,9 @@ pub enum FaultCmd {
     /// Module: report `byte` as its observation.
     Lie { byte: u8 },
     /// World: `node`'s receivers on `ports` hear nothing (empty set: all of them).
-    IrBreak { node: NodeId, ports: PortSet },
+    IrBreak { node: ModuleAddr, ports: PortSet },
     /// World: `node`'s receivers misread with this extra probability.
-    IrNoise { node: NodeId, rate_ppm: u32 },
+    IrNoise { node: ModuleAddr, rate_ppm: u32 },
     /// Undo every fault this process carries.
     Heal,
 }

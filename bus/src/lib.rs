@@ -45,5 +45,5 @@ pub use envelope::{
     ShortName,
 };
 pub use frame::{CanFrame, FrameError, IrFrame, NodeId, PortSet};
-pub use names::{ModuleAddr, ProcessName};
+pub use names::{MAX_RUN_MODULES, ModuleAddr, ProcessName};
 pub use time::SimTime;

@@ -17,8 +17,12 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::frame::NodeId;
 
+/// Most modules one run holds: two full segments. The run-wide channels (IR to the world,
+/// acknowledgements to the launcher) take one sender per module, and are sized for this.
+pub const MAX_RUN_MODULES: usize = 512;
+
 /// A module's address in a run: its CAN segment and its node id there.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct ModuleAddr {
     pub segment: u8,
     pub node: NodeId,
@@ -74,6 +78,30 @@ impl FromStr for ModuleAddr {
         }
         let node = u8::from_str_radix(hex, 16).map_err(|_| bad())?;
         Ok(ModuleAddr { segment, node })
+    }
+}
+
+// In JSON (stats, summaries) an address is its text (`"0x12"`, `"can1-0x12"`), readable and a
+// map key; in postcard (envelopes on shared memory) it is its two bytes.
+impl Serialize for ModuleAddr {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if s.is_human_readable() {
+            s.collect_str(self)
+        } else {
+            (self.segment, self.node).serialize(s)
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ModuleAddr {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        if d.is_human_readable() {
+            let text = String::deserialize(d)?;
+            text.parse().map_err(serde::de::Error::custom)
+        } else {
+            let (segment, node) = <(u8, NodeId)>::deserialize(d)?;
+            Ok(ModuleAddr { segment, node })
+        }
     }
 }
 
@@ -244,6 +272,17 @@ mod tests {
         for junk in ["", "can1-", "can-0x1", "canx-0x1", "can1-0x100", "0x", "can1_0x12"] {
             assert!(junk.parse::<ModuleAddr>().is_err(), "{junk}");
         }
+    }
+
+    #[test]
+    fn an_address_is_text_in_json_and_two_bytes_in_postcard() {
+        let a = ModuleAddr::new(1, 0x12);
+        assert_eq!(serde_json::to_string(&a).unwrap(), "\"can1-0x12\"");
+        assert_eq!(serde_json::from_str::<ModuleAddr>("\"0x05\"").unwrap(), ModuleAddr::from(5));
+        assert!(serde_json::from_str::<ModuleAddr>("\"can1\"").is_err());
+        let bytes = postcard::to_allocvec(&a).unwrap();
+        assert_eq!(bytes, [1, 0x12]);
+        assert_eq!(postcard::from_bytes::<ModuleAddr>(&bytes).unwrap(), a);
     }
 
     proptest::proptest! {

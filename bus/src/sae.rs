@@ -341,8 +341,8 @@ pub enum SaeFault {
 pub struct DockRecord {
     pub sim_s: f64,
     /// (node, port) of each face.
-    pub a: (crate::NodeId, u8),
-    pub b: (crate::NodeId, u8),
+    pub a: (crate::ModuleAddr, u8),
+    pub b: (crate::ModuleAddr, u8),
     /// Cluster indices of `a` and `b`.
     pub clusters: (u8, u8),
     /// When it came apart (a kick, an undock), if it did.

@@ -247,7 +247,7 @@ pub struct FloorLayout {
 /// face ports look (as the scenario's `facing_deg` and `hanging` say).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BodyPlace {
-    pub node: NodeId,
+    pub node: crate::ModuleAddr,
     pub x: f64,
     pub y: f64,
     pub facing_deg: f64,
@@ -281,7 +281,7 @@ pub struct PoseStats {
 /// Reception of the boards' bursts at one module.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ReceptionStats {
-    pub node: NodeId,
+    pub node: crate::ModuleAddr,
     /// Bursts in which at least one port got the byte right.
     pub correct: u64,
     /// Bursts in which a port got a wrong byte (and none the right one).
@@ -298,9 +298,9 @@ pub struct ShapeStats {
     /// 0 as the scenario starts; +1 per reconfiguration.
     pub epoch: u32,
     /// Node id playing each row of the configuration's matrix.
-    pub node_ids: Vec<NodeId>,
+    pub node_ids: Vec<crate::ModuleAddr>,
     /// The plugged modules, ascending.
-    pub plugged: Vec<NodeId>,
+    pub plugged: Vec<crate::ModuleAddr>,
     /// `matrix_by_node_id[i][j]`: the port of the i-th plugged module touching the j-th.
     pub matrix_by_node_id: Vec<Vec<u8>>,
     /// Touching ports, `(node, port)` pairs.
@@ -310,8 +310,8 @@ pub struct ShapeStats {
 /// Two touching ports, each `[node, port]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LinkStats {
-    pub a: (NodeId, u8),
-    pub b: (NodeId, u8),
+    pub a: (crate::ModuleAddr, u8),
+    pub b: (crate::ModuleAddr, u8),
 }
 
 /// One reconfiguration the world was asked for.
@@ -321,9 +321,9 @@ pub struct Reconfiguration {
     pub name: String,
     /// The epoch reached (`null`: refused).
     pub epoch: Option<u32>,
-    pub node_ids: Vec<NodeId>,
-    pub powered_on: Vec<NodeId>,
-    pub powered_off: Vec<NodeId>,
+    pub node_ids: Vec<crate::ModuleAddr>,
+    pub powered_on: Vec<crate::ModuleAddr>,
+    pub powered_off: Vec<crate::ModuleAddr>,
     /// Why it was refused.
     pub error: Option<String>,
 }
@@ -688,10 +688,10 @@ mod tests {
             role: Some(RoleStats::World(WorldStats {
                 shape: ShapeStats {
                     name: "Tee".into(),
-                    plugged: vec![0x12, 0x15],
+                    plugged: vec![0x12.into(), 0x15.into()],
                     links: vec![LinkStats {
-                        a: (0x12, 1),
-                        b: (0x15, 3),
+                        a: (0x12.into(), 1),
+                        b: (0x15.into(), 3),
                     }],
                     ..Default::default()
                 },
@@ -707,7 +707,7 @@ mod tests {
                         ..Default::default()
                     },
                     reception: vec![ReceptionStats {
-                        node: 0x12,
+                        node: 0x12.into(),
                         correct: 4,
                         ..Default::default()
                     }],
@@ -724,8 +724,8 @@ mod tests {
         let v = serde_json::to_value(world_stats()).unwrap();
         assert_eq!(v["role"], "world");
         assert_eq!(v["frames_rx"], 3);
-        assert_eq!(v["shape"]["plugged"], serde_json::json!([0x12, 0x15]));
-        assert_eq!(v["shape"]["links"][0]["a"], serde_json::json!([0x12, 1]));
+        assert_eq!(v["shape"]["plugged"], serde_json::json!(["0x12", "0x15"]));
+        assert_eq!(v["shape"]["links"][0]["a"], serde_json::json!(["0x12", 1]));
         assert_eq!(v["reconfigure_errors"], 1);
         assert!(v.get("extra").is_none());
     }

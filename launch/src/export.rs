@@ -1107,8 +1107,8 @@ mod tests {
             processes: [
                 ProcessName::Wire(0),
                 ProcessName::World,
-                ProcessName::Module(0x12),
-                ProcessName::Module(0x15),
+                ProcessName::module(0x12),
+                ProcessName::module(0x15),
             ]
             .into_iter()
             .map(row)
@@ -1186,9 +1186,9 @@ mod tests {
             ),
         ]
         .concat();
-        std::fs::write(run.log_path(ProcessName::Module(0x12)), m12 + "{\"torn").unwrap();
+        std::fs::write(run.log_path(ProcessName::module(0x12)), m12 + "{\"torn").unwrap();
         std::fs::write(
-            run.log_path(ProcessName::Module(0x15)),
+            run.log_path(ProcessName::module(0x15)),
             log(
                 "module-0x15",
                 w(0.5),
@@ -1470,7 +1470,7 @@ mod tests {
             named,
             [
                 (file(run.bus_log_path("can0")), 3),
-                (file(run.log_path(ProcessName::Module(0x12))), 7),
+                (file(run.log_path(ProcessName::module(0x12))), 7),
                 (file(crate::views::faults::path(run.path())), 2),
             ]
         );

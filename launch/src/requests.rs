@@ -236,7 +236,7 @@ mod tests {
             top.actions().unwrap(),
             [
                 Action::Restart(Target::Wire(0)),
-                Action::Restart(Target::Node(0x15)),
+                Action::Restart(Target::node(0x15)),
                 Action::Restart(Target::Camera(2))
             ]
         );

@@ -504,7 +504,7 @@ mod tests {
                     last_exit: ExitStatus::Running,
                 },
                 ProcessRow {
-                    name: ProcessName::Module(0x12),
+                    name: ProcessName::module(0x12),
                     role: Role::Module,
                     pid: None,
                     node_id: Some(0x12),
@@ -526,7 +526,7 @@ mod tests {
         assert_eq!(run.processes().unwrap(), file);
         assert!(run.is_live());
         let m12 = run.processes().unwrap();
-        let m12 = m12.row(ProcessName::Module(0x12)).unwrap();
+        let m12 = m12.row(ProcessName::module(0x12)).unwrap();
         assert_eq!(m12.observed_state(), ProcessState::Backoff);
         assert_eq!(m12.last_exit.to_string(), "signal 9");
         // The wire row's pid is this process: running.
@@ -550,9 +550,9 @@ mod tests {
             ..Default::default()
         };
         stats
-            .write_to(&run.stats_path(ProcessName::Module(0x12)))
+            .write_to(&run.stats_path(ProcessName::module(0x12)))
             .unwrap();
-        assert_eq!(run.stats(ProcessName::Module(0x12)).unwrap(), stats);
+        assert_eq!(run.stats(ProcessName::module(0x12)).unwrap(), stats);
         assert!(run.stats(ProcessName::World).unwrap_err().is_absent());
 
         assert!(
@@ -716,7 +716,7 @@ mod tests {
             .unwrap();
         let pid = child.id();
         let row = ProcessRow {
-            name: ProcessName::Module(0x15),
+            name: ProcessName::module(0x15),
             role: Role::Module,
             pid: Some(pid),
             node_id: Some(0x15),

@@ -43,7 +43,7 @@ use std::fmt;
 use bus::rng::Rng;
 use bus::sae::SaeFault;
 use bus::wire::Cut;
-use bus::{FaultCmd, NodeId, PortSet, ProcessName};
+use bus::{FaultCmd, ModuleAddr, NodeId, PortSet, ProcessName};
 
 use crate::{Action, Target};
 
@@ -62,6 +62,11 @@ pub struct ModuleView {
 }
 
 impl ModuleView {
+    /// Its address in the run.
+    pub fn addr(&self) -> ModuleAddr {
+        ModuleAddr::new(self.segment, self.node)
+    }
+
     /// Heard on the bus: the swarm's membership counts it (alive, running, plugged in).
     pub fn heartbeating(&self) -> bool {
         self.alive && !self.paused && self.plugged
@@ -84,7 +89,8 @@ pub struct ProcessView {
 /// One view of the swarm: every module and every other process of the run.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct SwarmView {
-    /// In ascending node id order (virtual ids and the coordinator follow it).
+    /// In ascending address order, segment then node id (virtual ids and the coordinator
+    /// follow it).
     pub modules: Vec<ModuleView>,
     /// Wires, the world, controllers, cameras, in ascending name order.
     pub others: Vec<ProcessView>,
@@ -94,30 +100,50 @@ impl SwarmView {
     /// A view from modules and other processes in any order (sorted here, so that two
     /// carriers listing the same swarm differently build the same view).
     pub fn new(mut modules: Vec<ModuleView>, mut others: Vec<ProcessView>) -> Self {
-        modules.sort_by_key(|m| m.node);
+        modules.sort_by_key(|m| m.addr());
         others.sort_by_key(|p| p.name);
         SwarmView { modules, others }
     }
 
-    pub fn module(&self, node: NodeId) -> Option<&ModuleView> {
-        self.modules.iter().find(|m| m.node == node)
+    pub fn module(&self, addr: ModuleAddr) -> Option<&ModuleView> {
+        self.modules.iter().find(|m| m.addr() == addr)
+    }
+
+    /// The module a target's address names: that very module, or, for a bare node id (an
+    /// address on segment 0) that no module of segment 0 has, the one module of the run with
+    /// that node id (a run whose clusters have ids of their own, as the seed's chapter 5
+    /// robots do, is written with bare ids). `None` if it names none or more than one.
+    pub fn named(&self, addr: ModuleAddr) -> Option<&ModuleView> {
+        if let Some(m) = self.module(addr) {
+            return Some(m);
+        }
+        if addr.segment != 0 {
+            return None;
+        }
+        let mut same = self.modules.iter().filter(|m| m.node == addr.node);
+        match (same.next(), same.next()) {
+            (Some(m), None) => Some(m),
+            _ => None,
+        }
     }
 
     pub fn process(&self, name: ProcessName) -> Option<&ProcessView> {
         self.others.iter().find(|p| p.name == name)
     }
 
-    /// The heart-beating modules' ids, ascending (the live ids of dissertation 4.4).
-    pub fn live_ids(&self) -> Vec<NodeId> {
+    /// The heart-beating modules, ascending (the live ids of dissertation 4.4; segment by
+    /// segment when the run has more than one).
+    pub fn live_ids(&self) -> Vec<ModuleAddr> {
         self.modules
             .iter()
             .filter(|m| m.heartbeating())
-            .map(|m| m.node)
+            .map(|m| m.addr())
             .collect()
     }
 
-    /// The module the live swarm treats as coordinator: the lowest heart-beating id.
-    pub fn coordinator(&self) -> Option<NodeId> {
+    /// The module the live swarm treats as coordinator: the lowest heart-beating id (of the
+    /// lowest segment with one).
+    pub fn coordinator(&self) -> Option<ModuleAddr> {
         self.live_ids().first().copied()
     }
 
@@ -178,7 +204,7 @@ pub enum Effect {
     Restart(ProcessName),
     /// A send fault (`Drop`, `Corrupt`, `Lie`) or `Heal` on the module's control channel.
     Module {
-        node: NodeId,
+        module: ModuleAddr,
         fault: FaultCmd,
     },
     Wire {
@@ -200,7 +226,10 @@ impl Effect {
     pub fn subject(&self) -> ProcessName {
         match self {
             Effect::Signal { process, .. } | Effect::Restart(process) => *process,
-            Effect::Module { node, .. } | Effect::Servo { node, .. } => ProcessName::Module(*node),
+            Effect::Module { module, .. } => ProcessName::Module(*module),
+            Effect::Servo { node, segment, .. } => {
+                ProcessName::Module(ModuleAddr::new(*segment, *node))
+            }
             Effect::World(WorldCommand::Fault(
                 FaultCmd::IrBreak { node, .. } | FaultCmd::IrNoise { node, .. },
             )) => ProcessName::Module(*node),
@@ -245,8 +274,8 @@ impl fmt::Display for Effect {
                 write!(f, "{word} {process} ({sig})")
             }
             Effect::Restart(p) => write!(f, "restart {p}"),
-            Effect::Module { node, fault } => {
-                let m = ProcessName::Module(*node);
+            Effect::Module { module, fault } => {
+                let m = ProcessName::Module(*module);
                 match fault {
                     FaultCmd::Drop { rate_ppm, seed } => {
                         write!(
@@ -283,18 +312,18 @@ impl fmt::Display for Effect {
                 WorldCommand::Fault(FaultCmd::IrBreak { node, ports }) => {
                     let ports: Vec<String> = ports.iter().map(|p| p.to_string()).collect();
                     if ports.is_empty() {
-                        write!(f, "world: every IR receiver of {node:#04x} breaks")
+                        write!(f, "world: every IR receiver of {node} breaks")
                     } else {
                         write!(
                             f,
-                            "world: IR receivers {} of {node:#04x} break",
+                            "world: IR receivers {} of {node} break",
                             ports.join(",")
                         )
                     }
                 }
                 WorldCommand::Fault(FaultCmd::IrNoise { node, rate_ppm }) => write!(
                     f,
-                    "world: the IR receivers of {node:#04x} misread {} more",
+                    "world: the IR receivers of {node} misread {} more",
                     ppm(*rate_ppm)
                 ),
                 WorldCommand::Fault(FaultCmd::Heal) => write!(f, "world: every receiver heals"),
@@ -357,9 +386,10 @@ pub fn rng_for(seed: u64) -> Rng {
 }
 
 /// The coin one module's send fault flips, from the action's coin: distinct per module, the
-/// same for the same seed live and on virtual time.
-pub fn fault_seed(coin: u64, node: NodeId) -> u64 {
-    coin ^ (node as u64).wrapping_mul(bus::rng::GOLDEN)
+/// same for the same seed live and on virtual time (segment 0's as before segments had ids).
+pub fn fault_seed(coin: u64, module: ModuleAddr) -> u64 {
+    let key = (module.segment as u64) << 8 | module.node as u64;
+    coin ^ key.wrapping_mul(bus::rng::GOLDEN)
 }
 
 /// Which processes an action can reach.
@@ -424,15 +454,20 @@ fn choose(
             .into_iter()
             .collect())
     };
-    let pool: Vec<NodeId> = view
+    let pool: Vec<ModuleAddr> = view
         .modules
         .iter()
         .filter(|m| m.plugged && reach.module(m))
-        .map(|m| m.node)
+        .map(|m| m.addr())
         .collect();
-    let reachable = |n: NodeId| view.module(n).is_some_and(|m| reach.module(m));
-    let nodes: Vec<NodeId> = match target {
-        Target::Node(n) => vec![*n].into_iter().filter(|n| reachable(*n)).collect(),
+    let reachable = |n: ModuleAddr| view.module(n).is_some_and(|m| reach.module(m));
+    let nodes: Vec<ModuleAddr> = match target {
+        Target::Node(n) => view
+            .named(*n)
+            .map(|m| m.addr())
+            .filter(|n| reachable(*n))
+            .into_iter()
+            .collect(),
         Target::Virtual(v) => view
             .live_ids()
             .get((*v as usize).wrapping_sub(1))
@@ -458,7 +493,7 @@ fn choose(
                 .modules
                 .iter()
                 .filter(|m| m.segment == *c && reach.module(m))
-                .map(|m| ProcessName::Module(m.node));
+                .map(|m| ProcessName::Module(m.addr()));
             // Its controller and camera, unless the action only goes to modules.
             let others = view
                 .others
@@ -476,8 +511,8 @@ fn choose(
 }
 
 /// A module's send fault or a receiver fault for the world, per target module.
-fn fault_for(action: &Action, node: NodeId, coin: u64) -> Option<Effect> {
-    let module = |fault| Some(Effect::Module { node, fault });
+fn fault_for(action: &Action, node: ModuleAddr, coin: u64) -> Option<Effect> {
+    let module = |fault| Some(Effect::Module { module: node, fault });
     let seed = fault_seed(coin, node);
     match action {
         Action::Drop { rate, .. } => module(FaultCmd::Drop {
@@ -556,7 +591,7 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
             if let Some(n) = a
                 .iter()
                 .chain(b)
-                .find(|n| view.module(**n).is_none_or(|m| m.segment != *segment))
+                .find(|n| view.module(ModuleAddr::new(*segment, **n)).is_none())
             {
                 return Err(Refusal::NotOnSegment {
                     node: *n,
@@ -577,7 +612,7 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
                 .modules
                 .iter()
                 .filter(|m| m.alive && m.paused)
-                .map(|m| ProcessName::Module(m.node))
+                .map(|m| ProcessName::Module(m.addr()))
                 .chain(
                     view.others
                         .iter()
@@ -594,7 +629,7 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
                     .iter()
                     .filter(|m| m.alive)
                     .map(|m| Effect::Module {
-                        node: m.node,
+                        module: m.addr(),
                         fault: FaultCmd::Heal,
                     }),
             );
@@ -630,7 +665,7 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
                     Action::Resume(_) => out.push(signal(Signal::Cont)),
                     Action::Restart(_) => out.push(Effect::Restart(process)),
                     Action::Servo { centideg, .. } => {
-                        if let Some(m) = process.node().and_then(|n| view.module(n)) {
+                        if let Some(m) = process.module_addr().and_then(|n| view.module(n)) {
                             out.push(Effect::Servo {
                                 node: m.node,
                                 segment: m.segment,
@@ -638,7 +673,11 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
                             });
                         }
                     }
-                    _ => out.extend(process.node().and_then(|n| fault_for(action, n, coin))),
+                    _ => out.extend(
+                        process
+                            .module_addr()
+                            .and_then(|n| fault_for(action, n, coin)),
+                    ),
                 }
             }
         }
@@ -703,17 +742,18 @@ mod tests {
 
     #[test]
     fn the_coordinator_is_the_lowest_heart_beating_id_never_a_paused_spare_or_dead_module() {
-        assert_eq!(swarm().coordinator(), Some(0x13));
+        assert_eq!(swarm().coordinator(), Some(0x13.into()));
         assert_eq!(subjects("kill:coordinator"), ["module-0x13"]);
         assert_eq!(
             run("kill:coordinator").unwrap(),
             [Effect::Signal {
-                process: ProcessName::Module(0x13),
+                process: ProcessName::module(0x13),
                 signal: Signal::Kill
             }]
         );
         // v3 is the third heart-beating id.
-        assert_eq!(swarm().live_ids(), [0x13, 0x14, 0x15, 0x16]);
+        let live: Vec<NodeId> = swarm().live_ids().iter().map(|a| a.node).collect();
+        assert_eq!(live, [0x13, 0x14, 0x15, 0x16]);
         assert_eq!(subjects("pause:v3"), ["module-0x15"]);
         assert!(matches!(
             run("kill:v5"),
@@ -820,7 +860,7 @@ mod tests {
         assert_eq!(
             e[0],
             Effect::Signal {
-                process: ProcessName::Module(0x10),
+                process: ProcessName::module(0x10),
                 signal: Signal::Cont
             }
         );
@@ -829,9 +869,9 @@ mod tests {
             .iter()
             .filter_map(|e| match e {
                 Effect::Module {
-                    node,
+                    module,
                     fault: FaultCmd::Heal,
-                } => Some(*node),
+                } => Some(module.node),
                 _ => None,
             })
             .collect();
@@ -954,26 +994,26 @@ mod tests {
         // The dead module and the dead camera of cluster 1 take no signal but a restart.
         assert_eq!(
             sae_subjects("pause:cluster:1"),
-            ["module-0x20", "submodule-1"]
+            ["module-can1-0x20", "submodule-1"]
         );
         assert_eq!(
             sae_run("restart:cluster:left").unwrap(),
             [
-                Effect::Restart(ProcessName::Module(0x20)),
-                Effect::Restart(ProcessName::Module(0x21)),
+                Effect::Restart(ProcessName::Module(ModuleAddr::new(1, 0x20))),
+                Effect::Restart(ProcessName::Module(ModuleAddr::new(1, 0x21))),
                 Effect::Restart(ProcessName::Submodule(1)),
                 Effect::Restart(ProcessName::Camera(1)),
             ]
         );
         assert_eq!(
             sae_subjects("resume:cluster:2"),
-            ["module-0x30", "module-0x31", "submodule-2", "camera-2"]
+            ["module-can2-0x30", "module-can2-0x31", "submodule-2", "camera-2"]
         );
         // A send fault reaches the running modules only, never the controller or the camera.
-        assert_eq!(sae_subjects("drop:cluster:2:0.5"), ["module-0x31"]);
+        assert_eq!(sae_subjects("drop:cluster:2:0.5"), ["module-can2-0x31"]);
         assert_eq!(
             sae_subjects("ir-break:cluster:1"),
-            ["module-0x20", "module-0x21"],
+            ["module-can1-0x20", "module-can1-0x21"],
             "receivers are hardware"
         );
         assert_eq!(
@@ -1076,20 +1116,64 @@ mod tests {
         assert_eq!(
             e,
             [Effect::World(WorldCommand::Fault(FaultCmd::IrNoise {
-                node: 0x12,
+                node: 0x12.into(),
                 rate_ppm: 50_000
             }))]
         );
-        assert_eq!(e[0].subject(), ProcessName::Module(0x12));
+        assert_eq!(e[0].subject(), ProcessName::module(0x12));
         assert_eq!(
             resolve(&Action::Jam(None), &SwarmView::default(), &mut rng_for(1)).unwrap(),
             [Effect::World(WorldCommand::Jam(None))]
         );
         let d = Action::Drop {
-            target: Target::Node(0x13),
+            target: Target::node(0x13),
             rate: Rate(1),
         };
         let e = resolve(&d, &swarm(), &mut rng_for(1)).unwrap();
         assert!(e[0].to_string().contains("module-0x13 drops"), "{}", e[0]);
+    }
+
+    /// Two chains that both have node 0x05: a bare id is segment 0's, `can1-` the other's.
+    #[test]
+    fn a_bare_id_is_segment_zeros_and_a_segment_prefix_names_the_other() {
+        let m = |segment, node| ModuleView {
+            node,
+            segment,
+            alive: true,
+            paused: false,
+            plugged: true,
+        };
+        let wire = |s| ProcessView {
+            name: ProcessName::Wire(s),
+            alive: true,
+            paused: false,
+        };
+        let view = SwarmView::new(
+            vec![m(1, 0x05), m(0, 0x05), m(1, 0x06)],
+            vec![wire(0), wire(1)],
+        );
+        let subjects = |text: &str| -> Vec<String> {
+            resolve(&parse_action(text).unwrap(), &view, &mut rng_for(3))
+                .unwrap()
+                .iter()
+                .map(|e| e.subject().to_string())
+                .collect()
+        };
+        assert_eq!(subjects("kill:0x05"), ["module-0x05"]);
+        assert_eq!(subjects("kill:can1-0x05"), ["module-can1-0x05"]);
+        assert_eq!(subjects("kill:0x06"), ["module-can1-0x06"], "the run's only 0x06");
+        assert!(resolve(&parse_action("kill:can2-0x05").unwrap(), &view, &mut rng_for(3)).is_err());
+        // A cut names node ids of its own segment.
+        assert!(resolve(&parse_action("cut:1:0x06:rest").unwrap(), &view, &mut rng_for(3)).is_ok());
+        assert_eq!(
+            resolve(&parse_action("cut:0:0x06:rest").unwrap(), &view, &mut rng_for(3)),
+            Err(Refusal::NotOnSegment { node: 0x06, segment: 0 })
+        );
+        // Send-fault coins differ between the two modules 0x05.
+        assert_ne!(
+            fault_seed(9, ModuleAddr::new(0, 5)),
+            fault_seed(9, ModuleAddr::new(1, 5))
+        );
+        assert_eq!(view.coordinator(), Some(ModuleAddr::new(0, 5)));
     }
 }

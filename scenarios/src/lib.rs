@@ -68,10 +68,19 @@ pub struct ModuleSpec {
     pub body: ModuleBody,
 }
 
+impl ModuleSpec {
+    /// Its address in the run (node ids are unique per segment only).
+    pub fn addr(&self) -> bus::ModuleAddr {
+        bus::ModuleAddr::new(self.segment, self.id)
+    }
+}
+
 /// Who a timeline action is aimed at.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Target {
-    Node(u8),
+    /// A module by address: a bare id (`0x15`) is segment 0's module, or the run's only
+    /// module with that id ([`action::SwarmView::named`]); `can1-0x15` is segment 1's.
+    Node(bus::ModuleAddr),
     /// 1-based virtual id.
     Virtual(u8),
     Coordinator,
@@ -95,7 +104,7 @@ pub enum Target {
 impl std::fmt::Display for Target {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Target::Node(n) => write!(f, "{n:#04x}"),
+            Target::Node(n) => write!(f, "{n}"),
             Target::Virtual(v) => write!(f, "v{v}"),
             Target::Coordinator => f.write_str("coordinator"),
             Target::Random => f.write_str("random"),
@@ -112,6 +121,11 @@ impl std::fmt::Display for Target {
 }
 
 impl Target {
+    /// The module `node` of segment 0 (or the run's only module with that id).
+    pub fn node(node: bus::NodeId) -> Target {
+        Target::Node(bus::ModuleAddr::from(node))
+    }
+
     /// The target that names one process of a run (`module-0x15` is `0x15`, `camera-1` is
     /// `camera:1`); `None` for a process no target names (none today; the `Option` lets a
     /// new kind of process come before its target).
@@ -595,11 +609,13 @@ impl Scenario {
                 .ok()
                 .filter(|s| (1..=256).contains(s))
                 .ok_or_else(|| bad("chain:NxS needs S, the number of segments, in 1..=256"))?;
-            if n * segments > 256 {
+            if n * segments > bus::MAX_RUN_MODULES {
                 return Err(bad(&format!(
-                    "chain:{n}x{segments} is {} modules, but node ids are unique in a run and \
-                     one byte: N x S must be at most 256",
-                    n * segments
+                    "chain:{n}x{segments} is {} modules, but a run holds at most {} \
+                     (two full segments): N x S must be at most {}",
+                    n * segments,
+                    bus::MAX_RUN_MODULES,
+                    bus::MAX_RUN_MODULES
                 )));
             }
             return Ok(if segments == 1 {
@@ -704,11 +720,14 @@ impl Scenario {
                     format!("module id {} is not a one-byte CAN node id (0..=255)", m.id),
                 )
             })?;
-            if !ids.insert(id) {
-                return Err(err(at, format!("module id {id:#04x} appears twice")));
-            }
             let segment = u8::try_from(m.segment)
                 .map_err(|_| err(at, format!("segment {} out of range 0..=255", m.segment)))?;
+            if !ids.insert(bus::ModuleAddr::new(segment, id)) {
+                return Err(err(
+                    at,
+                    format!("module id {id:#04x} appears twice on segment {segment}"),
+                ));
+            }
             if !(0.0..=1.0).contains(&m.body.noise) {
                 return Err(err(
                     at,
@@ -739,19 +758,31 @@ impl Scenario {
                 body: m.body.clone(),
             });
         }
-        let mut used_ports: BTreeMap<(u8, u8), usize> = BTreeMap::new();
+        let mut used_ports: BTreeMap<(bus::ModuleAddr, u8), usize> = BTreeMap::new();
         for l in &raw.links {
             let at = l.span().start;
-            let end = |(node, port): (i64, i64)| -> Result<(u8, u8), ScenarioError> {
-                let node = u8::try_from(node)
-                    .ok()
-                    .filter(|n| ids.contains(n))
-                    .ok_or_else(|| {
-                        err(
+            // A link names node ids; a file whose segments repeat an id cannot name that one.
+            let end = |(node, port): (i64, i64)| -> Result<(bus::ModuleAddr, u8), ScenarioError> {
+                let mut same = ids.iter().filter(|a| i64::from(a.node) == node);
+                let node = match (same.next(), same.next()) {
+                    (Some(a), None) => *a,
+                    (Some(a), Some(b)) => {
+                        return Err(err(
+                            at,
+                            format!(
+                                "link names module {node:#x}, which is on segments {} and {}: \
+                                 a link names a node id the file has once",
+                                a.segment, b.segment
+                            ),
+                        ));
+                    }
+                    (None, _) => {
+                        return Err(err(
                             at,
                             format!("link names module {node:#x}, which is not in modules"),
-                        )
-                    })?;
+                        ));
+                    }
+                };
                 let port = u8::try_from(port)
                     .ok()
                     .filter(|p| (1..=10).contains(p))
@@ -761,14 +792,14 @@ impl Scenario {
             let a = end(l.get_ref().a)?;
             let b = end(l.get_ref().b)?;
             if a.0 == b.0 {
-                return Err(err(at, format!("module {:#04x} cannot touch itself", a.0)));
+                return Err(err(at, format!("module {} cannot touch itself", a.0)));
             }
             for p in [a, b] {
                 if let Some(prev) = used_ports.insert(p, line_of(text, at)) {
                     return Err(err(
                         at,
                         format!(
-                            "port {} of module {:#04x} is already linked on line {prev}",
+                            "port {} of module {} is already linked on line {prev}",
                             p.1, p.0
                         ),
                     ));
@@ -952,7 +983,7 @@ impl Scenario {
                     Some(d) => Some(
                         u8::try_from(*d.get_ref())
                             .ok()
-                            .filter(|n| ids.contains(n))
+                            .filter(|n| ids.iter().any(|a| a.node == *n))
                             .ok_or_else(|| {
                                 err(
                                     d.span().start,
@@ -1062,8 +1093,8 @@ impl Scenario {
             .collect();
         let links = (1..n)
             .map(|i| Link {
-                a: ((i - 1) as u8, 7),
-                b: (i as u8, 1),
+                a: (((i - 1) as u8).into(), 7),
+                b: ((i as u8).into(), 1),
             })
             .collect();
         Scenario {
@@ -1096,25 +1127,23 @@ impl Scenario {
     }
 
     /// `segments` chains of `n` modules each, chain `k` on CAN segment `k` (its own bus,
-    /// membership and coordinator) with node ids `k * n ..`, side by side on the floor.
+    /// membership and coordinator) with node ids `0..n` there, side by side on the floor.
     pub fn chains(n: usize, segments: usize) -> Scenario {
         let one = Scenario::chain(n);
-        let segments = segments.clamp(1, 256 / one.modules.len());
         let n = one.modules.len();
+        let segments = segments.clamp(1, (bus::MAX_RUN_MODULES / n).min(256));
         let mut modules = Vec::new();
         let mut links = Vec::new();
         for k in 0..segments {
-            let base = k * n;
             for m in &one.modules {
                 let mut m = m.clone();
-                m.id = (base + m.id as usize) as u8;
                 m.segment = k as u8;
                 m.body.pos[1] = 3.0 * k as f64;
                 modules.push(m);
             }
             links.extend(one.links.iter().map(|l| Link {
-                a: ((base + l.a.0 as usize) as u8, l.a.1),
-                b: ((base + l.b.0 as usize) as u8, l.b.1),
+                a: (bus::ModuleAddr::new(k as u8, l.a.0.node), l.a.1),
+                b: (bus::ModuleAddr::new(k as u8, l.b.0.node), l.b.1),
             }));
         }
         Scenario {
@@ -1169,7 +1198,8 @@ impl Scenario {
             return self;
         };
         let pool = robot::pool_ids(r.pool, seed);
-        let placement = robot::assign(&r.rows, &pool, seed, 0);
+        let pool_addrs: Vec<bus::ModuleAddr> = pool.iter().map(|&n| n.into()).collect();
+        let placement = robot::assign(&r.rows, &pool_addrs, seed, 0);
         self.modules = pool
             .iter()
             .enumerate()
@@ -1276,7 +1306,7 @@ impl Scenario {
     }
 
     /// The modules plugged in at start (all of them, except a robot's spares).
-    pub fn plugged(&self) -> Vec<u8> {
+    pub fn plugged(&self) -> Vec<bus::ModuleAddr> {
         match &self.placement {
             Some(p) => {
                 let mut ids = p.ids.clone();
@@ -1301,7 +1331,7 @@ impl Scenario {
             modules: self
                 .modules
                 .iter()
-                .map(|m| (m.id, m.body.clone()))
+                .map(|m| (m.addr(), m.body.clone()))
                 .collect(),
             links: self.links.clone(),
             node_ids: match &self.placement {
@@ -1317,8 +1347,9 @@ impl Scenario {
         }
     }
 
-    pub fn module_ids(&self) -> Vec<u8> {
-        let mut v: Vec<u8> = self.modules.iter().map(|m| m.id).collect();
+    /// Every module's address, ascending (segment, then node id).
+    pub fn module_ids(&self) -> Vec<bus::ModuleAddr> {
+        let mut v: Vec<bus::ModuleAddr> = self.modules.iter().map(|m| m.addr()).collect();
         v.sort_unstable();
         v
     }
@@ -1517,6 +1548,17 @@ fn build_robot(
     })
 }
 
+/// A module address as targets write it: a node id (`0x15`, `21`) or `can<N>-<id>`.
+fn parse_module(s: &str) -> Option<bus::ModuleAddr> {
+    match s.strip_prefix("can").and_then(|r| r.split_once('-')) {
+        Some((seg, node)) if !seg.is_empty() && seg.bytes().all(|b| b.is_ascii_digit()) => {
+            Some(bus::ModuleAddr::new(seg.parse().ok()?, parse_u8(node)?))
+        }
+        Some(_) => None,
+        None => parse_u8(s).map(bus::ModuleAddr::from),
+    }
+}
+
 fn parse_u8(s: &str) -> Option<u8> {
     match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         Some(hex) => u8::from_str_radix(hex, 16).ok(),
@@ -1547,8 +1589,8 @@ fn parse_target(tokens: &[&str]) -> Result<(Target, usize), String> {
         v if v.starts_with('v') && v.len() > 1 => {
             Target::Virtual(v[1..].parse().ok().filter(|n| *n >= 1).ok_or(format!("bad virtual id '{v}' (v1, v2, ...)"))?)
         }
-        n => Target::Node(parse_u8(n).ok_or(format!(
-            "unknown target '{n}' (node id like 0x15 or 21, v3, coordinator, random, minority, majority, all, wire:N, world, submodule:N, camera:C, cluster:C)"
+        n => Target::Node(parse_module(n).ok_or(format!(
+            "unknown target '{n}' (node id like 0x15 or 21, can1-0x15 on segment 1, v3, coordinator, random, minority, majority, all, wire:N, world, submodule:N, camera:C, cluster:C)"
         ))?),
     };
     Ok((t, 1))
@@ -1614,7 +1656,7 @@ fn sae_clusters(
     raw: &RawScenario,
     err: &dyn Fn(usize, String) -> ScenarioError,
     modules: &mut Vec<ModuleSpec>,
-    ids: &mut BTreeSet<u8>,
+    ids: &mut BTreeSet<bus::ModuleAddr>,
     links: &mut Vec<Link>,
 ) -> Result<Option<world::sae::SaeSetup>, ScenarioError> {
     if raw.cluster.is_empty() {
@@ -1696,7 +1738,7 @@ fn sae_clusters(
                 ),
             ));
         };
-        let mut nodes = [0u8; 4];
+        let mut nodes = [bus::ModuleAddr::default(); 4];
         for (i, id) in chain.iter().enumerate() {
             let id = u8::try_from(*id)
                 .ok()
@@ -1712,10 +1754,13 @@ fn sae_clusters(
                         ),
                     )
                 })?;
-            if !ids.insert(id) {
+            // Chapter 5's clusters have ids of their own across segments (the links and
+            // targets of a file name modules by bare id).
+            if ids.iter().any(|a| a.node == id) {
                 return Err(err(at, format!("module id {id:#04x} appears twice")));
             }
-            nodes[i] = id;
+            ids.insert(bus::ModuleAddr::new(index as u8, id));
+            nodes[i] = bus::ModuleAddr::new(index as u8, id);
             modules.push(ModuleSpec {
                 id,
                 label: Some(format!("{}{}", role.prefix(), i + 1)),
@@ -2059,7 +2104,7 @@ mod tests {
         assert_eq!(c.modules.len(), 7);
         let ids = q.module_ids();
         assert!(
-            ids.windows(2).any(|w| w[1] - w[0] > 1),
+            ids.windows(2).any(|w| w[1].node - w[0].node > 1),
             "ids are not contiguous"
         );
     }
@@ -2225,7 +2270,7 @@ mod tests {
         assert_eq!(a.to_string(), "drop:0x15:0.2");
         for ppm in [0, 1, 7, 123_456, 999_999, 1_000_000] {
             let a = Action::Corrupt {
-                target: Target::Node(1),
+                target: Target::node(1),
                 rate: Rate(ppm),
             };
             assert_eq!(parse_action(&a.to_string()), Ok(a));
@@ -2319,7 +2364,7 @@ mod tests {
         assert_eq!(
             parse_at("1.5:servo:0x15:4500").unwrap().action,
             Action::Servo {
-                target: Target::Node(0x15),
+                target: Target::node(0x15),
                 centideg: 4500
             }
         );
@@ -2339,8 +2384,8 @@ mod tests {
     #[test]
     fn every_target_prints_as_it_parses() {
         for t in [
-            Target::Node(0x15),
-            Target::Node(0),
+            Target::node(0x15),
+            Target::node(0),
             Target::Virtual(3),
             Target::Coordinator,
             Target::Random,
@@ -2363,7 +2408,7 @@ mod tests {
         }
         assert_eq!(
             Target::of_process("module-0x15".parse().unwrap()),
-            Some(Target::Node(0x15))
+            Some(Target::node(0x15))
         );
         assert_eq!(
             Target::of_process(bus::ProcessName::Camera(2)),
@@ -2380,14 +2425,21 @@ mod tests {
         let two = Scenario::resolve("chain:128x2").unwrap();
         assert_eq!(two.modules.len(), 256);
         assert_eq!(two.segments(), vec![0, 1]);
-        assert_eq!(two.modules[128].id, 128);
+        assert_eq!(two.modules[128].id, 0, "node ids start again on each segment");
         assert_eq!(two.modules[128].segment, 1);
         assert_eq!(two.links.len(), 2 * 127);
         assert!(
-            two.links.iter().all(|l| (l.a.0 < 128) == (l.b.0 < 128)),
+            two.links.iter().all(|l| l.a.0.segment == l.b.0.segment),
             "no link between chains"
         );
-        for bad in ["chain:256x2", "chain:4x0", "chain:4x", "chain:x2"] {
+        let full = Scenario::resolve("chain:256x2").unwrap();
+        assert_eq!(full.modules.len(), 512);
+        assert_eq!(
+            full.module_ids().iter().collect::<BTreeSet<_>>().len(),
+            512,
+            "every address is distinct"
+        );
+        for bad in ["chain:256x3", "chain:4x0", "chain:4x", "chain:x2", "chain:257"] {
             let e = Scenario::resolve(bad).unwrap_err().to_string();
             assert!(e.contains(bad), "{bad}: {e}");
         }
@@ -2428,7 +2480,7 @@ mod tests {
     #[test]
     fn fault_actions_parse() {
         let a = |t: &str| parse_at(t).unwrap().action;
-        assert_eq!(a("1:pause:0x15"), Action::Pause(Target::Node(0x15)));
+        assert_eq!(a("1:pause:0x15"), Action::Pause(Target::node(0x15)));
         assert_eq!(a("1:resume:all"), Action::Resume(Target::All));
         assert_eq!(
             a("12:corrupt:minority:0.1"),
@@ -2447,14 +2499,14 @@ mod tests {
         assert_eq!(
             a("3:lie:0x12:turn-left"),
             Action::Lie {
-                target: Target::Node(0x12),
+                target: Target::node(0x12),
                 byte: bus::catalog::ir_command::TURN_LEFT
             }
         );
         assert_eq!(
             a("9:ir-break:0x15"),
             Action::IrBreak {
-                target: Target::Node(0x15),
+                target: Target::node(0x15),
                 ports: vec![]
             }
         );
@@ -2516,7 +2568,7 @@ mod tests {
         assert_eq!(
             s.timeline[0].action,
             Action::Corrupt {
-                target: Target::Node(1),
+                target: Target::node(1),
                 rate: Rate(200_000)
             }
         );
@@ -2539,8 +2591,9 @@ mod tests {
         assert_eq!((r.pool, r.method, r.gait), (6, Method::Exact, 1));
         assert_eq!(s.modules.len(), 6);
         assert_eq!(s.links.len(), 5, "a tree of 6 modules");
-        assert!(s.module_ids().iter().all(|id| (0x01..=0x7E).contains(id)));
-        assert_ne!(s.module_ids(), vec![1, 2, 3, 4, 5, 6]);
+        assert!(s.module_ids().iter().all(|id| (0x01..=0x7E).contains(&id.node)));
+        let nodes: Vec<u8> = s.module_ids().iter().map(|a| a.node).collect();
+        assert_ne!(nodes, vec![1, 2, 3, 4, 5, 6]);
         // The run's seed decides the ids; the same seed gives the same placement.
         let mut a = s.clone();
         a.configure_robot(&RobotOptions::default(), 42).unwrap();

@@ -108,7 +108,7 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     .unwrap();
     ir.notify().unwrap();
     let arrived = wait_for(Duration::from_secs(20), || {
-        stats(&dir, ProcessName::Module(0x31)).is_some_and(|s| s["ir_rx"] == 1)
+        stats(&dir, ProcessName::module(0x31)).is_some_and(|s| s["ir_rx"] == 1)
     });
     assert!(arrived, "leg-fl-1 received the byte");
     // The world delivered it to port 1 of 0x31 (its debug log names every delivery); the

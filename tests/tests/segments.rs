@@ -160,7 +160,7 @@ fn the_summary_counts_every_life_of_a_restarted_wire_and_module() {
     assert!(walk["decided_sim_s"].get("module-0x1c").is_some(), "{walk}");
     let m = summary_module(&s, 0x1c);
     assert_eq!(m["restarts"], 1);
-    let own = stats(&dir, ProcessName::Module(0x1c)).unwrap();
+    let own = stats(&dir, ProcessName::module(0x1c)).unwrap();
     assert!(
         m["servo_ticks"].as_u64().unwrap() > own["servo_ticks"].as_u64().unwrap(),
         "both lives' servo ticks: {m} vs {own}"

@@ -425,7 +425,7 @@ fn live_run_logs_follow_dump_follow_and_replay() {
     );
     // The modules received them too (unknown to the catalog, counted).
     assert!(wait_for(Duration::from_secs(10), || {
-        stats(&dir, ProcessName::Module(0x12))
+        stats(&dir, ProcessName::module(0x12))
             .and_then(|s| s["unknown_messages"].as_u64())
             .is_some_and(|n| n >= 5)
     }));
@@ -570,7 +570,7 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     let names = process_names(&dir);
     let idx = names
         .iter()
-        .position(|n| *n == ProcessName::Module(0x17))
+        .position(|n| *n == ProcessName::module(0x17))
         .unwrap();
     let pid = child_pids(&dir)[idx];
     for _ in 0..idx {
@@ -597,7 +597,7 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     // `r` on the killed row: the launcher starts it again with the same identity.
     tmux(&socket, &["send-keys", "-t", "top", "r"]);
     let restarted = wait_for(Duration::from_secs(15), || {
-        process_row(&dir, ProcessName::Module(0x17)).is_some_and(|p| {
+        process_row(&dir, ProcessName::module(0x17)).is_some_and(|p| {
             p.restarts == 1
                 && p.state == ProcessState::Running
                 && p.pid.is_some_and(|n| n != pid && alive(n))
@@ -605,9 +605,9 @@ fn top_in_a_real_terminal_pauses_resumes_kills_and_restarts_the_selected_process
     });
     // Back means the new life says so: until it writes its first stats, the file is the
     // killed life's (with the old full list), which the launcher rightly ignores.
-    let new_pid = process_row(&dir, ProcessName::Module(0x17)).and_then(|p| p.pid);
+    let new_pid = process_row(&dir, ProcessName::module(0x17)).and_then(|p| p.pid);
     let rejoined = wait_for(Duration::from_secs(30), || {
-        stats(&dir, ProcessName::Module(0x17))
+        stats(&dir, ProcessName::module(0x17))
             .is_some_and(|s| s["pid"].as_u64() == new_pid.map(u64::from))
     }) && wait_membership(&dir, &CATERPILLAR_IDS, Duration::from_secs(30));
     // top appends its own lines and the launcher its restart line, each in its own process:

@@ -24,7 +24,7 @@ use std::collections::BTreeMap;
 use crate::ground::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, WorldSetup};
 use bus::catalog::{ir_command, timing};
 use bus::rng::Rng;
-use bus::{NodeId, SimTime};
+use bus::{ModuleAddr, SimTime};
 
 /// What one port of one module got from one burst.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -53,8 +53,8 @@ pub struct ReceptionCounts {
 }
 
 pub struct Floor {
-    modules: BTreeMap<NodeId, ModuleBody>,
-    free_ports: BTreeMap<NodeId, Vec<u8>>,
+    modules: BTreeMap<ModuleAddr, ModuleBody>,
+    free_ports: BTreeMap<ModuleAddr, Vec<u8>>,
     boards: Vec<Board>,
     jammer: Option<JammerSpec>,
     ir: IrParams,
@@ -64,13 +64,13 @@ pub struct Floor {
     board_until: SimTime,
     jammer_byte: Option<u8>,
     next_burst: Option<SimTime>,
-    fates: Option<BTreeMap<NodeId, Fate>>,
-    pub reception: BTreeMap<NodeId, ReceptionCounts>,
+    fates: Option<BTreeMap<ModuleAddr, Fate>>,
+    pub reception: BTreeMap<ModuleAddr, ReceptionCounts>,
     pub bursts: u64,
     /// Receivers broken by an `ir-break` fault on some ports only.
-    broken_ports: BTreeMap<NodeId, Vec<u8>>,
+    broken_ports: BTreeMap<ModuleAddr, Vec<u8>>,
     /// The bodies as the scenario built them, for `heal`.
-    healthy: BTreeMap<NodeId, ModuleBody>,
+    healthy: BTreeMap<ModuleAddr, ModuleBody>,
 }
 
 fn norm_deg(a: f64) -> f64 {
@@ -128,15 +128,15 @@ fn faces_or_self(port: u8) -> &'static [u8] {
 
 /// Per module, the face ports no neighbour covers (those alone can see a board).
 fn free_ports_of(
-    modules: impl Iterator<Item = NodeId>,
+    modules: impl Iterator<Item = ModuleAddr>,
     links: &[Link],
-) -> BTreeMap<NodeId, Vec<u8>> {
-    let mut used: BTreeMap<NodeId, Vec<u8>> = BTreeMap::new();
+) -> BTreeMap<ModuleAddr, Vec<u8>> {
+    let mut used: BTreeMap<ModuleAddr, Vec<u8>> = BTreeMap::new();
     for l in links {
         used.entry(l.a.0).or_default().push(l.a.1);
         used.entry(l.b.0).or_default().push(l.b.1);
     }
-    let covered = |node: NodeId, port: u8| {
+    let covered = |node: ModuleAddr, port: u8| {
         let u = used.get(&node).map(Vec::as_slice).unwrap_or(&[]);
         // A two-face link covers both of its faces.
         u.contains(&port)
@@ -150,7 +150,7 @@ fn free_ports_of(
 
 impl Floor {
     pub fn new(setup: &WorldSetup) -> Self {
-        let bodies: BTreeMap<NodeId, ModuleBody> = setup.modules.iter().cloned().collect();
+        let bodies: BTreeMap<ModuleAddr, ModuleBody> = setup.modules.iter().cloned().collect();
         Floor {
             free_ports: free_ports_of(bodies.keys().copied(), &setup.links),
             modules: bodies.clone(),
@@ -182,7 +182,7 @@ impl Floor {
 
     /// Whether the module's receiver on `port` works (not broken by the scenario or an
     /// `ir-break`). A two-face port (8-10) hears while either of its faces does.
-    pub fn hears(&self, node: NodeId, port: u8) -> bool {
+    pub fn hears(&self, node: ModuleAddr, port: u8) -> bool {
         if self.modules.get(&node).is_some_and(|b| b.broken) {
             return false;
         }
@@ -193,7 +193,7 @@ impl Floor {
     }
 
     /// An `ir-break` fault: the module's receivers on `ports` hear nothing (empty: all).
-    pub fn break_ports(&mut self, node: NodeId, ports: &[u8]) {
+    pub fn break_ports(&mut self, node: ModuleAddr, ports: &[u8]) {
         if ports.is_empty() {
             self.set_broken(node, true);
         } else {
@@ -206,7 +206,7 @@ impl Floor {
     }
 
     /// An `ir-noise` fault: the module's receivers misread with this extra probability.
-    pub fn set_noise(&mut self, node: NodeId, noise: f64) {
+    pub fn set_noise(&mut self, node: ModuleAddr, noise: f64) {
         if let Some(b) = self.modules.get_mut(&node) {
             b.noise = noise.clamp(0.0, 1.0);
         }
@@ -225,12 +225,12 @@ impl Floor {
     }
 
     /// Replaces the reception model by fixed per-module fates (binomial experiments).
-    pub fn set_fates(&mut self, fates: BTreeMap<NodeId, Fate>) {
+    pub fn set_fates(&mut self, fates: BTreeMap<ModuleAddr, Fate>) {
         self.fates = Some(fates);
     }
 
     /// Marks a module's receiver broken or repaired.
-    pub fn set_broken(&mut self, node: NodeId, broken: bool) {
+    pub fn set_broken(&mut self, node: ModuleAddr, broken: bool) {
         if let Some(b) = self.modules.get_mut(&node) {
             b.broken = broken;
         }
@@ -241,7 +241,7 @@ impl Floor {
     }
 
     /// Every module's body (its place in the body frame), ascending id.
-    pub fn bodies(&self) -> impl Iterator<Item = (NodeId, &ModuleBody)> {
+    pub fn bodies(&self) -> impl Iterator<Item = (ModuleAddr, &ModuleBody)> {
         self.modules.iter().map(|(id, b)| (*id, b))
     }
 
@@ -289,7 +289,7 @@ impl Floor {
     }
 
     /// Runs the bursts due by `now`; pushes (module, port, byte) deliveries.
-    pub fn run(&mut self, now: SimTime, out: &mut Vec<(NodeId, u8, u8)>) {
+    pub fn run(&mut self, now: SimTime, out: &mut Vec<(ModuleAddr, u8, u8)>) {
         while let Some(t) = self.next_burst {
             if t > now {
                 return;
@@ -318,9 +318,9 @@ impl Floor {
         source: (f64, f64),
         byte: u8,
         range: Option<f64>,
-        out: &mut Vec<(NodeId, u8, u8)>,
+        out: &mut Vec<(ModuleAddr, u8, u8)>,
     ) {
-        let ids: Vec<NodeId> = self.modules.keys().copied().collect();
+        let ids: Vec<ModuleAddr> = self.modules.keys().copied().collect();
         for id in ids {
             let body = self.modules[&id].clone();
             if body.broken {
@@ -447,7 +447,7 @@ impl Floor {
 
     /// Which modules a burst of `byte` from the boards would reach right now, per module the
     /// outcome over many bursts (no delivery, no side effects on the run's own RNG stream).
-    pub fn survey(&self, byte: u8, bursts: u32, seed: u64) -> BTreeMap<NodeId, ReceptionCounts> {
+    pub fn survey(&self, byte: u8, bursts: u32, seed: u64) -> BTreeMap<ModuleAddr, ReceptionCounts> {
         let mut probe = Floor {
             rng: Rng::new(seed),
             reception: BTreeMap::new(),

@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use bus::NodeId;
+use bus::ModuleAddr;
 
 /// A module's place in the body frame (x forward along the torso, y to the left, units of one
 /// module length) and the state of its IR receivers.
@@ -124,8 +124,8 @@ impl Default for Pose {
 /// Port `a.1` of module `a.0` touches port `b.1` of module `b.0`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Link {
-    pub a: (u8, u8),
-    pub b: (u8, u8),
+    pub a: (ModuleAddr, u8),
+    pub b: (ModuleAddr, u8),
 }
 
 /// Everything the world starts from: the resolved topology and placement of a run, and the
@@ -138,13 +138,13 @@ pub struct WorldSetup {
     pub seed: u64,
     /// Every module process of the run in pool order (a robot's pool order decides its
     /// placements), with its body.
-    pub modules: Vec<(NodeId, ModuleBody)>,
+    pub modules: Vec<(ModuleAddr, ModuleBody)>,
     /// Which port touches which as the run starts.
     pub links: Vec<Link>,
     /// The node id playing each row of the shape's matrix.
-    pub node_ids: Vec<NodeId>,
+    pub node_ids: Vec<ModuleAddr>,
     /// Modules plugged into the robot at start (a robot's spares are not).
-    pub plugged: Vec<NodeId>,
+    pub plugged: Vec<ModuleAddr>,
     pub boards: Vec<Board>,
     pub jammer: Option<JammerSpec>,
     pub ir: IrParams,
@@ -157,7 +157,7 @@ pub struct WorldSetup {
 impl WorldSetup {
     /// A bare topology: every module of `links` plugged in, default floor, no boards.
     pub fn of_links(name: &str, links: &[Link]) -> Self {
-        let mut ids: Vec<NodeId> = links.iter().flat_map(|l| [l.a.0, l.b.0]).collect();
+        let mut ids: Vec<ModuleAddr> = links.iter().flat_map(|l| [l.a.0, l.b.0]).collect();
         ids.sort_unstable();
         ids.dedup();
         WorldSetup {

@@ -24,7 +24,7 @@ pub mod sae;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
-use bus::{IrFrame, NodeId, PortSet, SimTime};
+use bus::{IrFrame, ModuleAddr, PortSet, SimTime};
 
 pub use ground::{Board, IrParams, JammerSpec, Link, ModuleBody, Pose, WorldSetup};
 pub use placement::Placement;
@@ -37,14 +37,14 @@ pub struct Shape {
     /// 0 as the scenario starts; +1 per reconfiguration.
     pub epoch: u32,
     /// Node id playing each row of the configuration's matrix.
-    pub node_ids: Vec<NodeId>,
+    pub node_ids: Vec<ModuleAddr>,
     pub links: Vec<Link>,
 }
 
 impl Shape {
     /// The plugged modules in ascending node-id order and the port adjacency matrix among them
     /// in that order (`rows[i][j]`: the port of the i-th lowest id that touches the j-th).
-    pub fn matrix_by_node_id(&self) -> (Vec<NodeId>, Vec<Vec<u8>>) {
+    pub fn matrix_by_node_id(&self) -> (Vec<ModuleAddr>, Vec<Vec<u8>>) {
         placement::matrix_by_node_id(&self.links, &self.node_ids)
     }
 
@@ -82,7 +82,7 @@ pub enum ReconfigureError {
 /// An IR byte to deliver to one module's port.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct IrDelivery {
-    pub to: NodeId,
+    pub to: ModuleAddr,
     pub frame: IrFrame,
 }
 
@@ -92,7 +92,7 @@ pub enum WorldOutput {
     /// An IR byte arrives on one module's port.
     Ir(IrDelivery),
     /// Plug a module into the robot (`on`: it boots afresh) or unplug it (it falls silent).
-    Power { to: NodeId, on: bool },
+    Power { to: ModuleAddr, on: bool },
     /// A reconfiguration was carried out or refused (kept in [`World::reconfigurations`]).
     Reconfigured(ReconfigureRecord),
     /// A camera frame for the camera of cluster `cluster` (SAE worlds).
@@ -109,9 +109,9 @@ pub struct ReconfigureRecord {
     pub name: String,
     /// The epoch reached, or None if refused.
     pub epoch: Option<u32>,
-    pub node_ids: Vec<NodeId>,
-    pub powered_on: Vec<NodeId>,
-    pub powered_off: Vec<NodeId>,
+    pub node_ids: Vec<ModuleAddr>,
+    pub powered_on: Vec<ModuleAddr>,
+    pub powered_off: Vec<ModuleAddr>,
     /// Why it was refused (typed: the world's shell acknowledges the request with it).
     pub error: Option<ReconfigureError>,
 }
@@ -130,15 +130,15 @@ pub struct WorldCounters {
 }
 
 pub struct World {
-    touching: BTreeMap<(NodeId, u8), (NodeId, u8)>,
+    touching: BTreeMap<(ModuleAddr, u8), (ModuleAddr, u8)>,
     pub counters: WorldCounters,
     /// Boards, reception and kinematics (absent for a topology-only world).
     floor: Option<floor::Floor>,
     modules: usize,
     /// Every module process, in pool order (a robot's pool order decides its placements).
-    pool: Vec<NodeId>,
+    pool: Vec<ModuleAddr>,
     /// Modules plugged into the robot; the others are silent spares.
-    plugged: BTreeSet<NodeId>,
+    plugged: BTreeSet<ModuleAddr>,
     shape: Shape,
     seed: u64,
     /// Where a reconfiguration finds its shapes by name (robots only).
@@ -156,13 +156,13 @@ pub struct World {
 pub enum WorldInput {
     /// A module blinks `byte` on `ports` (module-to-module IR).
     IrTx {
-        from: NodeId,
+        from: ModuleAddr,
         ports: PortSet,
         byte: u8,
     },
     /// A module's joints played a gait step.
     Actuation {
-        from: NodeId,
+        from: ModuleAddr,
         command: u8,
         step: u16,
     },
@@ -196,7 +196,7 @@ fn faces_of(port: u8) -> &'static [u8] {
 
 impl World {
     pub fn new(links: &[Link]) -> Self {
-        let mut nodes: Vec<NodeId> = links.iter().flat_map(|l| [l.a.0, l.b.0]).collect();
+        let mut nodes: Vec<ModuleAddr> = links.iter().flat_map(|l| [l.a.0, l.b.0]).collect();
         nodes.sort_unstable();
         nodes.dedup();
         let mut w = World {
@@ -301,7 +301,7 @@ impl World {
     }
 
     /// Whether a module is plugged into the robot (spares are not).
-    pub fn is_plugged(&self, node: NodeId) -> bool {
+    pub fn is_plugged(&self, node: ModuleAddr) -> bool {
         self.plugged.contains(&node)
     }
 
@@ -353,7 +353,7 @@ impl World {
         &mut self,
         name: &str,
         rows: &[Vec<u8>],
-    ) -> Result<Vec<(NodeId, bool)>, ReconfigureError> {
+    ) -> Result<Vec<(ModuleAddr, bool)>, ReconfigureError> {
         if rows.len() > self.pool.len() {
             return Err(ReconfigureError::TooLarge {
                 name: name.to_string(),
@@ -363,9 +363,9 @@ impl World {
         }
         let epoch = self.shape.epoch + 1;
         let placement = placement::assign(rows, &self.pool, self.seed, epoch);
-        let now: BTreeSet<NodeId> = placement.ids.iter().copied().collect();
-        let connections = |links: &[Link], n: NodeId| {
-            let mut c: Vec<((NodeId, u8), (NodeId, u8))> = links
+        let now: BTreeSet<ModuleAddr> = placement.ids.iter().copied().collect();
+        let connections = |links: &[Link], n: ModuleAddr| {
+            let mut c: Vec<((ModuleAddr, u8), (ModuleAddr, u8))> = links
                 .iter()
                 .flat_map(|l| [(l.a, l.b), (l.b, l.a)])
                 .filter(|(me, _)| me.0 == n)
@@ -373,7 +373,7 @@ impl World {
             c.sort_unstable();
             c
         };
-        let mut power: Vec<(NodeId, bool)> =
+        let mut power: Vec<(ModuleAddr, bool)> =
             self.plugged.difference(&now).map(|n| (*n, false)).collect();
         power.extend(
             now.iter()
@@ -508,14 +508,14 @@ impl World {
     }
 
     /// Which (module, port) the port `port` of `node` touches, if any.
-    pub fn neighbour(&self, node: NodeId, port: u8) -> Option<(NodeId, u8)> {
+    pub fn neighbour(&self, node: ModuleAddr, port: u8) -> Option<(ModuleAddr, u8)> {
         self.touching.get(&(node, port)).copied()
     }
 
     /// Module `from` blinks `byte` on `ports`: deliver it to every touching port, once each.
-    pub fn transmit(&mut self, from: NodeId, ports: PortSet, byte: u8, out: &mut Vec<WorldOutput>) {
+    pub fn transmit(&mut self, from: ModuleAddr, ports: PortSet, byte: u8, out: &mut Vec<WorldOutput>) {
         self.counters.ir_tx += 1;
-        let mut reached: Vec<(NodeId, u8)> = Vec::new();
+        let mut reached: Vec<(ModuleAddr, u8)> = Vec::new();
         for p in ports.iter() {
             let mut candidates = vec![p];
             // A face port also lights the two-face link that spans it, and vice versa.
@@ -541,7 +541,7 @@ impl World {
         // An undocked magnet face leaks light onto near faces of other clusters (seed 5.4:
         // "inter-cluster IR message scattering during docking"). A docked face's light goes
         // into its peer alone, which `touching` already delivers.
-        let mut scattered: Vec<(NodeId, u8)> = Vec::new();
+        let mut scattered: Vec<(ModuleAddr, u8)> = Vec::new();
         if let Some(c) = &mut self.sae {
             let mut faces: Vec<u8> = ports
                 .iter()
@@ -649,7 +649,7 @@ mod tests {
         let power = w.reshape("Pair", &[vec![0, 3], vec![1, 0]]).unwrap();
         assert_eq!(w.shape().epoch, 1);
         assert_eq!(w.shape().node_ids.len(), 2);
-        let off: Vec<NodeId> = power.iter().filter(|p| !p.1).map(|p| p.0).collect();
+        let off: Vec<ModuleAddr> = power.iter().filter(|p| !p.1).map(|p| p.0).collect();
         assert_eq!(off.len(), 1);
         assert!(!w.is_plugged(off[0]));
     }

@@ -14,6 +14,8 @@
 
 use std::collections::BTreeMap;
 
+use bus::ModuleAddr;
+
 use crate::ground::Link;
 
 /// Lowest node id a robot module gets (0 is the CAN broadcast address, never a module).
@@ -26,8 +28,8 @@ pub const MAX_POOL: usize = (LAST_ID - FIRST_ID + 1) as usize;
 /// Which module plays which row of a shape, and the links that makes.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Placement {
-    /// `ids[i]`: the node id playing row `i`.
-    pub ids: Vec<u8>,
+    /// `ids[i]`: the module playing row `i`.
+    pub ids: Vec<ModuleAddr>,
     /// One link per non-zero pair of the matrix.
     pub links: Vec<Link>,
 }
@@ -61,7 +63,7 @@ pub fn pool_ids(n: usize, seed: u64) -> Vec<u8> {
 /// seeded choice of `n` pool modules in a fresh order, as a person re-plugging modules would
 /// pick them up. `rows.len()` must not exceed `pool.len()` (the caller checks; extra rows are
 /// dropped rather than panicking).
-pub fn assign(rows: &[Vec<u8>], pool: &[u8], seed: u64, epoch: u32) -> Placement {
+pub fn assign(rows: &[Vec<u8>], pool: &[ModuleAddr], seed: u64, epoch: u32) -> Placement {
     let mut order = pool.to_vec();
     if epoch > 0 {
         shuffle(&mut order, mix(seed ^ mix(epoch as u64)));
@@ -74,7 +76,7 @@ pub fn assign(rows: &[Vec<u8>], pool: &[u8], seed: u64, epoch: u32) -> Placement
 
 /// One link per non-zero pair `(M[i][j], M[j][i])`, `i < j`: port `M[i][j]` of `ids[i]` touches
 /// port `M[j][i]` of `ids[j]`. A one-sided entry (the loader rejects those) is skipped.
-pub fn links_of(rows: &[Vec<u8>], ids: &[u8]) -> Vec<Link> {
+pub fn links_of(rows: &[Vec<u8>], ids: &[ModuleAddr]) -> Vec<Link> {
     let n = rows.len().min(ids.len());
     let mut links = Vec::new();
     for i in 0..n {
@@ -97,11 +99,14 @@ pub fn links_of(rows: &[Vec<u8>], ids: &[u8]) -> Vec<Link> {
 /// The port adjacency matrix of `links` among `nodes`, rows and columns in ascending node-id
 /// order (the order a controller that sorts the modules it hears discovers them in).
 /// Returns (the sorted ids, the rows).
-pub fn matrix_by_node_id(links: &[Link], nodes: &[u8]) -> (Vec<u8>, Vec<Vec<u8>>) {
+pub fn matrix_by_node_id(
+    links: &[Link],
+    nodes: &[ModuleAddr],
+) -> (Vec<ModuleAddr>, Vec<Vec<u8>>) {
     let mut ids = nodes.to_vec();
     ids.sort_unstable();
     ids.dedup();
-    let index: BTreeMap<u8, usize> = ids.iter().enumerate().map(|(i, n)| (*n, i)).collect();
+    let index: BTreeMap<ModuleAddr, usize> = ids.iter().enumerate().map(|(i, n)| (*n, i)).collect();
     let mut rows = vec![vec![0u8; ids.len()]; ids.len()];
     for l in links {
         if let (Some(&i), Some(&j)) = (index.get(&l.a.0), index.get(&l.b.0)) {

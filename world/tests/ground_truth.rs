@@ -6,7 +6,7 @@
 
 use bus::catalog::ir_command::{self, LIMP, STOP};
 use bus::catalog::timing;
-use bus::{IrFrame, NodeId, PortSet, SimTime};
+use bus::{IrFrame, ModuleAddr, PortSet, SimTime};
 use scenarios::Scenario;
 use world::floor::Floor;
 use world::{IrDelivery, World, WorldInput, WorldOutput, WorldSetup};
@@ -29,7 +29,7 @@ fn quadruped() -> Floor {
     Floor::new(&setup("quadruped16", 1))
 }
 
-fn receiving(f: &Floor, byte: u8) -> Vec<NodeId> {
+fn receiving(f: &Floor, byte: u8) -> Vec<ModuleAddr> {
     f.survey(byte, 50, 3)
         .into_iter()
         .filter(|(_, c)| c.correct + c.misread > 0)
@@ -44,7 +44,7 @@ fn parallel_to_the_boards_13_of_16_receive_and_3_torso_modules_are_shadowed() {
         f.set_heading(heading);
         let r = receiving(&f, LIMP);
         assert_eq!(r.len(), 13, "heading {heading}: {r:x?}");
-        let torso: Vec<NodeId> = [0x12, 0x15, 0x23, 0x2A]
+        let torso: Vec<ModuleAddr> = [0x12, 0x15, 0x23, 0x2A]
             .into_iter()
             .filter(|t| r.contains(t))
             .collect();
@@ -95,7 +95,7 @@ fn broken_receivers_hear_nothing_and_the_jammer_reaches_only_its_range() {
     let mut out = Vec::new();
     f.jam(SimTime::ZERO, Some(ir_command::TURN_LEFT));
     f.run(SimTime::ZERO, &mut out);
-    let reached: std::collections::BTreeSet<NodeId> = out.iter().map(|(n, _, _)| *n).collect();
+    let reached: std::collections::BTreeSet<ModuleAddr> = out.iter().map(|(n, _, _)| *n).collect();
     assert!(!reached.is_empty());
     assert!(
         reached
@@ -150,7 +150,7 @@ fn a_blink_reaches_only_the_touching_port() {
     out.clear();
     // all faces of the front shoulder: torso-2 (port 1), two legs (port 1 each)
     w.transmit(0x12, PortSet::ALL_FACES, 0x01, &mut out);
-    let mut to: Vec<NodeId> = ir(&out).iter().map(|d| d.to).collect();
+    let mut to: Vec<ModuleAddr> = ir(&out).iter().map(|d| d.to).collect();
     to.sort();
     assert_eq!(to, vec![0x15, 0x31, 0x41]);
     out.clear();
@@ -189,7 +189,7 @@ fn a_broken_receiver_hears_no_blink_on_that_port_only() {
 }
 
 /// The power changes of one reconfiguration, and its record.
-fn reconfigure(w: &mut World, name: &str) -> (Vec<(NodeId, bool)>, world::ReconfigureRecord) {
+fn reconfigure(w: &mut World, name: &str) -> (Vec<(ModuleAddr, bool)>, world::ReconfigureRecord) {
     let mut out = vec![];
     w.handle(
         SimTime::from_secs_f64(10.0),
@@ -218,7 +218,7 @@ fn reconfiguration_replaces_the_truth_and_plugs_spares() {
     w.set_library(std::sync::Arc::new(library));
     assert_eq!(w.shape().name, "Snake");
     assert_eq!(w.shape().node_ids, s.placement.as_ref().unwrap().ids);
-    let spares: Vec<NodeId> = s
+    let spares: Vec<ModuleAddr> = s
         .module_ids()
         .into_iter()
         .filter(|id| !w.is_plugged(*id))
@@ -232,7 +232,7 @@ fn reconfiguration_replaces_the_truth_and_plugs_spares() {
     assert_eq!(rec.epoch, Some(1));
     assert_eq!(rec.node_ids, w.shape().node_ids);
     assert_eq!(w.shape().links.len(), 5);
-    let on: Vec<NodeId> = power.iter().filter(|p| p.1).map(|p| p.0).collect();
+    let on: Vec<ModuleAddr> = power.iter().filter(|p| p.1).map(|p| p.0).collect();
     assert_eq!(on, rec.powered_on);
     assert!(
         spares.iter().all(|s| on.contains(s)),

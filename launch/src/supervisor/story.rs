@@ -606,7 +606,7 @@ mod tests {
         let b = module(0x15, &[("walk", 3.9, Some((1, 4.004)))]);
         let broadcasts = [(3.0, bus::catalog::ir_command::WALK)];
         let mut story = Story::default();
-        let half = [(ProcessName::Module(0x12), &a)];
+        let half = [(ProcessName::module(0x12), &a)];
         story.observe(&Seen {
             now_s: 4.0,
             modules: half.to_vec(),
@@ -616,8 +616,8 @@ mod tests {
         });
         assert!(story.take().is_empty(), "waits for the second module");
         let both = [
-            (ProcessName::Module(0x12), &a),
-            (ProcessName::Module(0x15), &b),
+            (ProcessName::module(0x12), &a),
+            (ProcessName::module(0x15), &b),
         ];
         story.observe(&Seen {
             now_s: 5.0,
@@ -649,8 +649,8 @@ mod tests {
         let broadcasts = [(3.0, bus::catalog::ir_command::WALK)];
         let mut story = Story::default();
         let both = [
-            (ProcessName::Module(0x12), &a),
-            (ProcessName::Module(0x15), &b),
+            (ProcessName::module(0x12), &a),
+            (ProcessName::module(0x15), &b),
         ];
         story.observe(&Seen {
             now_s: 9.5,

@@ -9,7 +9,7 @@
 
 use nalgebra::{Isometry2, Point2, UnitComplex, Vector2};
 
-use bus::NodeId;
+use bus::ModuleAddr;
 use bus::rng::Rng;
 use bus::sae::SaeParams;
 
@@ -63,7 +63,7 @@ impl FaceSlot {
 pub struct Body {
     pub index: u8,
     pub role: bus::sae::Role,
-    pub modules: [NodeId; 4],
+    pub modules: [ModuleAddr; 4],
     /// Floor pose: translation = the camera box (the body's centre), rotation = heading.
     pub pose: Isometry2<f64>,
     /// Attitude, degrees (roll 0 = camera up; pitch 90 = standing).
@@ -91,7 +91,7 @@ impl Body {
     }
 
     /// The node of a face's module (module 4 in front, module 1 at the back).
-    pub fn face_node(&self, slot: FaceSlot) -> NodeId {
+    pub fn face_node(&self, slot: FaceSlot) -> ModuleAddr {
         if slot.front {
             self.modules[3]
         } else {
@@ -100,7 +100,7 @@ impl Body {
     }
 
     /// Which face `(node, port)` is, if it is one of this cluster's four.
-    pub fn slot_of(&self, node: NodeId, port: u8) -> Option<FaceSlot> {
+    pub fn slot_of(&self, node: ModuleAddr, port: u8) -> Option<FaceSlot> {
         FaceSlot::ALL
             .into_iter()
             .find(|s| self.face_node(*s) == node && s.port == port)

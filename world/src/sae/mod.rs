@@ -58,7 +58,7 @@ use serde::{Deserialize, Serialize};
 use bus::rng::Rng;
 use bus::sae::{CameraFrame, Role, SaeParams, attitude, gait, led};
 pub use bus::sae::{ClusterTruth, DockRecord, FloorFaults, PathSample, SaeFault, SaeTruth};
-use bus::{NodeId, SimTime};
+use bus::{ModuleAddr, SimTime};
 
 use crate::ground::Link;
 use body::{Body, FaceSlot, gauss, rot_deg, thrown_roll};
@@ -70,7 +70,7 @@ pub struct ClusterSetup {
     pub index: u8,
     pub role: Role,
     /// Node ids of modules 1..=4 of the chain (module 4 is the end module with the front faces).
-    pub modules: [NodeId; 4],
+    pub modules: [ModuleAddr; 4],
     pub x: f64,
     pub y: f64,
     pub heading_deg: f64,
@@ -144,7 +144,7 @@ pub struct Clusters {
     setup: SaeSetup,
     seed: u64,
     bodies: Vec<Body>,
-    node_cluster: BTreeMap<NodeId, usize>,
+    node_cluster: BTreeMap<ModuleAddr, usize>,
     docks: Vec<DockRecord>,
     joints: Vec<Joint>,
     kicks: Vec<(f64, f64)>,
@@ -286,7 +286,7 @@ impl Clusters {
     }
 
     /// Which cluster module `node` belongs to.
-    pub fn cluster_of(&self, node: NodeId) -> Option<u8> {
+    pub fn cluster_of(&self, node: ModuleAddr) -> Option<u8> {
         self.node_cluster.get(&node).map(|i| self.bodies[*i].index)
     }
 
@@ -322,7 +322,7 @@ impl Clusters {
 
     /// Module `from` played `step` of SAE gait `code`. Returns true when the docks changed
     /// (the world then rebuilds which port touches which).
-    pub fn actuate(&mut self, now: SimTime, from: NodeId, code: u8, step: u16) -> bool {
+    pub fn actuate(&mut self, now: SimTime, from: ModuleAddr, code: u8, step: u16) -> bool {
         self.sample_path(now, false);
         let Some(&c) = self.node_cluster.get(&from) else {
             return false;
@@ -559,7 +559,7 @@ impl Clusters {
 
     /// The faces near (within `ir_scatter_range_m`) the undocked face `(node, port)` that an IR
     /// byte from it reaches by scatter this time (seeded coin per face).
-    pub fn scatter(&mut self, node: NodeId, port: u8) -> Vec<(NodeId, u8)> {
+    pub fn scatter(&mut self, node: ModuleAddr, port: u8) -> Vec<(ModuleAddr, u8)> {
         let Some(&c) = self.node_cluster.get(&node) else {
             return Vec::new();
         };

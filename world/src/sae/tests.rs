@@ -663,7 +663,7 @@ fn undocking_a_leg_ends_its_dock_and_the_robot_falls() {
 }
 
 /// What a scripted run leaves: the truth, every frame, one scatter's faces.
-type Run = (SaeTruth, Vec<(u8, CameraFrame)>, Vec<(NodeId, u8)>);
+type Run = (SaeTruth, Vec<(u8, CameraFrame)>, Vec<(ModuleAddr, u8)>);
 
 /// One scripted run: kick, frames, motion, scatter.
 fn scripted(seed: u64) -> Run {

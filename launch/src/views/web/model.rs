@@ -1154,8 +1154,8 @@ mod tests {
                 row(ProcessName::Wire(0), gone, 0, ExitStatus::Exited(0)),
                 row(ProcessName::World, gone, 0, ExitStatus::Exited(0)),
                 // Stopped with the run; killed at the end (a signal is no clean end).
-                row(ProcessName::Module(0x12), gone, 0, ExitStatus::Exited(0)),
-                row(ProcessName::Module(0x15), gone, 1, ExitStatus::Signalled(9)),
+                row(ProcessName::module(0x12), gone, 0, ExitStatus::Exited(0)),
+                row(ProcessName::module(0x15), gone, 1, ExitStatus::Signalled(9)),
             ],
         }
         .write_to(dir)
