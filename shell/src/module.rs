@@ -280,7 +280,8 @@ impl Shell for ModuleShell {
 /// Runs one module until SIGTERM/SIGINT.
 pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let ctx = spec.ctx.clone();
-    let me = Origin::Node(spec.node);
+    let addr = bus::ModuleAddr::new(spec.segment, spec.node);
+    let me = Origin::Node(addr);
     let node = transport::create_node(&ctx.prefix, &ctx.name)?;
     let inputs = ModuleInputs {
         can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
@@ -289,11 +290,11 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             &transport::can_rx_node(spec.segment, spec.node),
             Shape::OneToOne,
         )?,
-        ir: Receiver::open(&node, &transport::ir_rx(spec.node), Shape::OneToOne)?,
+        ir: Receiver::open(&node, &transport::ir_rx(addr), Shape::OneToOne)?,
         // Faults for this module (launcher timeline, `ckbot chaos`): same name after a restart.
         // Few senders (the launcher, side ports): a receiver sized for 288 would hold 1.5 MB
         // of connection slots.
-        ctl: Receiver::open(&node, &transport::module_ctl(spec.node), Shape::OneToOne)?,
+        ctl: Receiver::open(&node, &transport::module_ctl(addr), Shape::OneToOne)?,
     };
     let shell = ModuleShell {
         me,
@@ -306,7 +307,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
             Shape::ManyToOne,
             me,
         )?,
-        ir_out: Sender::open(&node, &transport::ir_tx(), Shape::ManyToOne, me)?,
+        ir_out: Sender::open(&node, &transport::ir_tx(), Shape::RunToOne, me)?,
         filter: AcceptanceFilter::module(spec.node),
         wire_ctl: Sender::open(
             &node,

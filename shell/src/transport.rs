@@ -12,12 +12,12 @@
 //! * `ckbot/can<N>/rx/<id>` wire -> module `<id>` (its personal lane: frames only some take);
 //! * `ckbot/can<N>/mon`  wire -> monitors (every frame not on the fan-out: position reports,
 //!   addressed commands, what no module takes); see [`BusTap`];
-//! * `ckbot/ir/tx`       modules -> world (IR blinks);
-//! * `ckbot/ir/rx/<id>`  world -> module `<id>` (IR bytes arriving on its ports);
+//! * `ckbot/ir/tx`       modules -> world (IR blinks; every module of the run sends on it);
+//! * `ckbot/ir/rx/<N>/<id>` world -> module `<id>` of segment N (IR bytes on its ports);
 //! * `ckbot/world/ctl`   user -> world (what the broadcaster boards and the jammer send);
 //! * `ckbot/camera/<c>/frames` world -> camera of cluster `<c>` (rendered frames);
 //! * `ckbot/camera/led`  every camera -> world (its LED pattern, `Body::Led`);
-//! * `ckbot/ctl/<id>`    launcher or `ckbot chaos` -> module `<id>` (its faults);
+//! * `ckbot/ctl/<N>/<id>` launcher or `ckbot chaos` -> module `<id>` of segment N (faults);
 //! * `ckbot/can<N>/ctl`  launcher or `ckbot chaos` -> wire of segment N (cut and heal);
 //! * `ckbot/ack`         every process with a control channel -> the launcher and the tools:
 //!   one [`Body::Ack`] per control sample taken, naming the sample by its sender's origin and
@@ -47,8 +47,12 @@ use bus::envelope::{AckOutcome, Body, DecodeError, Envelope, MAX_ENVELOPE_LEN, O
 pub type IpcNode = Node<ipc::Service>;
 pub type IpcWaitSet = WaitSet<ipc::Service>;
 
-/// Upper bound of processes on one channel: 256 modules plus the wire, world, launcher, tools.
+/// Upper bound of processes on one segment's channel: 256 modules plus the wire, world,
+/// launcher, tools.
 pub const MAX_PROCESSES: usize = 288;
+/// Upper bound of processes on a run-wide channel (IR to the world, acknowledgements): every
+/// module of the run plus the same few others.
+pub const MAX_RUN_PROCESSES: usize = bus::MAX_RUN_MODULES + (MAX_PROCESSES - 256);
 /// Samples a subscriber can hold per publisher before the oldest is lost.
 pub const SUBSCRIBER_BUFFER: usize = 256;
 /// Connection slots a subscriber keeps for publishers gone while it held their samples.
@@ -85,14 +89,22 @@ pub enum Shape {
     OneToMany,
     /// Few senders, few receivers (world -> one module, launcher -> one module's control).
     OneToOne,
+    /// Every module of the run sends, few receive (modules -> world, acknowledgements).
+    RunToOne,
 }
 
 impl Shape {
-    fn limits(self) -> (usize, usize) {
+    /// (senders, receivers, nodes) the channel's services are sized for.
+    fn limits(self) -> (usize, usize, usize) {
         match self {
-            Shape::ManyToOne => (MAX_PROCESSES, SIDE_PORTS),
-            Shape::OneToMany => (SIDE_PORTS, MAX_PROCESSES),
-            Shape::OneToOne => (SIDE_PORTS, SIDE_PORTS),
+            Shape::ManyToOne => (MAX_PROCESSES, SIDE_PORTS, MAX_PROCESSES + SIDE_PORTS),
+            Shape::OneToMany => (SIDE_PORTS, MAX_PROCESSES, MAX_PROCESSES + SIDE_PORTS),
+            Shape::OneToOne => (SIDE_PORTS, SIDE_PORTS, MAX_PROCESSES + SIDE_PORTS),
+            Shape::RunToOne => (
+                MAX_RUN_PROCESSES,
+                SIDE_PORTS,
+                MAX_RUN_PROCESSES + SIDE_PORTS,
+            ),
         }
     }
 }
@@ -116,8 +128,8 @@ pub fn can_monitor(segment: u8) -> String {
 pub fn ir_tx() -> String {
     "ckbot/ir/tx".to_string()
 }
-pub fn ir_rx(node: u8) -> String {
-    format!("ckbot/ir/rx/{node:02x}")
+pub fn ir_rx(module: bus::ModuleAddr) -> String {
+    format!("ckbot/ir/rx/{}/{:02x}", module.segment, module.node)
 }
 /// Rendered frames for the camera of cluster `cluster` (world -> camera).
 pub fn camera_frames(cluster: u8) -> String {
@@ -128,8 +140,8 @@ pub fn camera_led() -> String {
     "ckbot/camera/led".to_string()
 }
 /// Faults for one module (launcher or `ckbot chaos` -> module).
-pub fn module_ctl(node: u8) -> String {
-    format!("ckbot/ctl/{node:02x}")
+pub fn module_ctl(module: bus::ModuleAddr) -> String {
+    format!("ckbot/ctl/{}/{:02x}", module.segment, module.node)
 }
 /// Control of the world by the user: board commands, the jammer.
 pub fn world_ctl() -> String {
@@ -251,13 +263,13 @@ type Event = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
 fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, TransportError> {
     let service_name =
         ServiceName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
-    let (pubs, subs) = shape.limits();
+    let (pubs, subs, nodes) = shape.limits();
     retry(name, || {
         node.service_builder(&service_name)
             .publish_subscribe::<[u8]>()
             .max_publishers(pubs)
             .max_subscribers(subs)
-            .max_nodes(MAX_PROCESSES + SIDE_PORTS)
+            .max_nodes(nodes)
             .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
             .history_size(0)
             .enable_safe_overflow(true)
@@ -270,13 +282,13 @@ fn open_event(node: &IpcNode, name: &str, shape: Shape) -> Result<Event, Transpo
     let ev_name = format!("{name}.ev");
     let service_name =
         ServiceName::new(&ev_name).map_err(|_| TransportError::Name(ev_name.clone()))?;
-    let (pubs, subs) = shape.limits();
+    let (pubs, subs, nodes) = shape.limits();
     retry(&ev_name, || {
         node.service_builder(&service_name)
             .event()
             .max_notifiers(pubs)
             .max_listeners(subs)
-            .max_nodes(MAX_PROCESSES + SIDE_PORTS)
+            .max_nodes(nodes)
             .open_or_create()
             .map_err(|e| ipc_err("event open", &ev_name, e))
     })
@@ -571,7 +583,7 @@ impl Acker {
             return;
         }
         if self.sender.is_none() {
-            match Sender::open(&self.node, &acks(), Shape::ManyToOne, self.origin) {
+            match Sender::open(&self.node, &acks(), Shape::RunToOne, self.origin) {
                 Ok(s) => self.sender = Some(s),
                 Err(e) => {
                     tracing::warn!(error = %e, dropped = self.pending.len(), "acks not sent");
@@ -613,7 +625,7 @@ pub struct AckReceiver {
 impl AckReceiver {
     pub fn open(node: &IpcNode) -> Result<Self, TransportError> {
         Ok(AckReceiver {
-            rx: Receiver::open(node, &acks(), Shape::ManyToOne)?,
+            rx: Receiver::open(node, &acks(), Shape::RunToOne)?,
             seen: Vec::new(),
         })
     }

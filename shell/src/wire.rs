@@ -110,10 +110,15 @@ impl WireShell {
         from: &Origin,
         filter: &[u8; bus::acceptance::FILTER_BYTES],
     ) -> AckOutcome {
-        let Origin::Node(n) = *from else {
+        let Origin::Node(addr) = *from else {
             self.lane_stats.refused += 1;
             return AckOutcome::Refused(Refusal::NotForMe);
         };
+        if addr.segment != self.segment {
+            self.lane_stats.refused += 1;
+            return AckOutcome::Refused(Refusal::NotForMe);
+        }
+        let n = addr.node;
         if !self.personal.contains_key(&n) {
             self.lane_stats.refused += 1;
             return AckOutcome::Refused(Refusal::OutOfRange);

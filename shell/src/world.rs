@@ -27,7 +27,7 @@ use bus::stats::{
     BoardPlace, BodyPlace, FloorLayout, FloorStats, IrRouting, JammerPlace, LinkStats, PoseStats,
     ProcessStats, ReceptionStats, Reconfiguration, RoleStats, ShapeStats, WorldStats,
 };
-use bus::{AckOutcome, Body, NodeId, Origin, Refusal, SimTime};
+use bus::{AckOutcome, Body, ModuleAddr, Origin, Refusal, SimTime};
 use world::{ReconfigureError, World, WorldInput, WorldOutput, WorldSetup};
 
 use crate::clock::SimClock;
@@ -57,7 +57,7 @@ pub struct WorldInputs {
 struct WorldShell {
     world: World,
     /// Each module's own IR channel (deliveries and power).
-    ir_out: BTreeMap<NodeId, Sender>,
+    ir_out: BTreeMap<ModuleAddr, Sender>,
     out: Vec<WorldOutput>,
     acker: Acker,
     control_received: u64,
@@ -175,13 +175,13 @@ impl Shell for WorldShell {
             });
         }
         world.handle(now, WorldInput::Timer, out);
-        let mut woken: Vec<NodeId> = Vec::new();
+        let mut woken: Vec<ModuleAddr> = Vec::new();
         for o in self.out.drain(..) {
             match o {
                 WorldOutput::Ir(d) => {
                     if let Some(tx) = self.ir_out.get_mut(&d.to) {
                         tracing::debug!(
-                            to = d.to,
+                            to = %d.to,
                             port = d.frame.port(),
                             byte = d.frame.byte(),
                             "ir delivery"
@@ -413,7 +413,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
         .map(|s| s.clusters.iter().map(|c| c.index).collect())
         .unwrap_or_default();
     let inputs = WorldInputs {
-        ir: Receiver::open(&node, &transport::ir_tx(), Shape::ManyToOne)?,
+        ir: Receiver::open(&node, &transport::ir_tx(), Shape::RunToOne)?,
         ctl: Receiver::open(&node, &transport::world_ctl(), Shape::ManyToOne)?,
         led: if clusters.is_empty() {
             None

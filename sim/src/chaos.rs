@@ -140,7 +140,7 @@ impl Kind {
     /// The timeline entries of this fault on `m` from `t`; `d` is how long a kill or a
     /// pause lasts, `rate` the share of frames a drop or corruption takes.
     pub fn episode(self, m: u8, t: f64, d: f64, rate: Rate) -> Vec<TimedAction> {
-        let node = Target::Node(m);
+        let node = Target::node(m);
         let target = node.clone();
         match self {
             Kind::KillRestart => vec![
@@ -175,6 +175,11 @@ impl Kind {
     }
 }
 
+/// The node ids of a one-segment scenario (the generated chains the schedules run on).
+fn node_ids(scenario: &Scenario) -> Vec<NodeId> {
+    scenario.module_ids().iter().map(|a| a.node).collect()
+}
+
 fn round_ms(t: f64) -> f64 {
     (t * 1000.0).round() / 1000.0
 }
@@ -184,7 +189,7 @@ pub fn schedule(seed: u64) -> Schedule {
     let mut rng = Rng::new(seed ^ 0x0C4A_0500);
     let n = 4 + rng.below(4) as usize;
     let scenario = Scenario::chain(n);
-    let ids = scenario.module_ids();
+    let ids = node_ids(&scenario);
     let k = 1 + rng.below(((n - 1) / 2) as u64) as usize;
     let faulty = rng.pick(&ids, k);
     let mut timeline = vec![
@@ -239,7 +244,7 @@ pub fn schedule(seed: u64) -> Schedule {
         rng.pick(&ids, k)
     };
     for &m in &rejoiners {
-        let node = Target::Node(m);
+        let node = Target::node(m);
         timeline.push(at(REJOIN_S, Action::Kill(node.clone())));
         let d = round_ms(0.1 + rng.unit() * 2.9);
         timeline.push(at(REJOIN_S + d, Action::Restart(node)));
@@ -474,7 +479,7 @@ pub fn byzantine(seed: u64, mode: module_actor::VoteMode, liars: Option<usize>) 
         _ => (n - 1) / 2,
     });
     let scenario = Scenario::chain(n);
-    let ids = scenario.module_ids();
+    let ids = node_ids(&scenario);
     let liar_ids = rng.pick(&ids, f);
     let correct: Vec<u8> = ids
         .iter()
@@ -496,7 +501,7 @@ pub fn byzantine(seed: u64, mode: module_actor::VoteMode, liars: Option<usize>) 
             timeline.push(at(
                 *t,
                 Action::Lie {
-                    target: Target::Node(*l),
+                    target: Target::node(*l),
                     byte,
                 },
             ));
@@ -862,7 +867,7 @@ fn next_round_stops(
         .find(|e| match &e.action {
             Action::Kill(Target::Node(n))
             | Action::Pause(Target::Node(n))
-            | Action::Restart(Target::Node(n)) => *n == node,
+            | Action::Restart(Target::Node(n)) => n.node == node,
             Action::Cut { a, .. } => a.contains(&node),
             Action::Kill(Target::Wire(_)) => true,
             _ => false,
@@ -929,7 +934,7 @@ fn rounds(nemesis: &Nemesis, record: &Record) -> Vec<Round> {
         let mut held: Vec<NodeId> = Vec::new();
         for e in &entries {
             match &e.action {
-                Action::Pause(Target::Node(n)) => held.push(*n),
+                Action::Pause(Target::Node(n)) => held.push(n.node),
                 Action::Cut { a, .. } => held.extend(a),
                 _ => {}
             }
@@ -1120,7 +1125,7 @@ pub fn nemesis_scenario() -> Scenario {
 /// Plays the seed's nemesis on the quadruped on virtual time and judges it.
 pub fn run_nemesis(seed: u64, size: NemesisSize) -> (Nemesis, NemesisOutcome) {
     let scenario = nemesis_scenario();
-    let plan = nemesis(seed, &scenario.module_ids(), size);
+    let plan = nemesis(seed, &node_ids(&scenario), size);
     let mut sim = Sim::new(&SimConfig::new(scenario, seed));
     sim.record_steps = true;
     sim.schedule_timeline(&plan.timeline);
@@ -1136,11 +1141,11 @@ pub fn run_nemesis(seed: u64, size: NemesisSize) -> (Nemesis, NemesisOutcome) {
     for (t, _, effects) in &sim.applied {
         for e in effects {
             match e {
-                Effect::Restart(ProcessName::Module(n)) => record.restarts.push((*t, *n)),
+                Effect::Restart(ProcessName::Module(n)) => record.restarts.push((*t, n.node)),
                 Effect::Signal {
                     process: ProcessName::Module(n),
                     signal: Signal::Kill,
-                } => record.kills.push((*t, *n)),
+                } => record.kills.push((*t, n.node)),
                 _ => {}
             }
         }

@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use bus::{NodeId, SimTime};
+use bus::{ModuleAddr, NodeId, SimTime};
 
 use recognition::{Library, Method, PortAdjacencyMatrix};
 use scenarios::Scenario;
@@ -22,7 +22,8 @@ pub fn robot_scenario(matrix: &PortAdjacencyMatrix, ids: &[NodeId]) -> Scenario 
         m.id = *id;
         m.label = None;
     }
-    s.links = scenarios::robot::links_of(&matrix.to_rows(), ids);
+    let addrs: Vec<ModuleAddr> = ids.iter().map(|&n| n.into()).collect();
+    s.links = scenarios::robot::links_of(&matrix.to_rows(), &addrs);
     s.name = "discovery".into();
     s
 }
@@ -51,7 +52,7 @@ pub fn discover(
     let mut sim = Sim::new(&SimConfig::new(scenario, seed));
     if let Some(floor) = sim.world.floor_setup() {
         for (row, port) in broken {
-            floor.break_ports(ids[*row], &[*port]);
+            floor.break_ports(ids[*row].into(), &[*port]);
         }
     }
     let config = ControllerConfig {
@@ -67,7 +68,9 @@ pub fn discover(
         .controller
         .as_ref()
         .and_then(|c| c.reports.first().cloned());
-    let (truth_ids, truth_rows) = scenarios::robot::matrix_by_node_id(&scenario_links, &ids);
+    let addrs: Vec<ModuleAddr> = ids.iter().map(|&n| n.into()).collect();
+    let (truth, truth_rows) = scenarios::robot::matrix_by_node_id(&scenario_links, &addrs);
+    let truth_ids = truth.iter().map(|a| a.node).collect();
     Outcome {
         report,
         truth_ids,

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 
 use bus::catalog::ir_command::WALK;
 use bus::rng::Rng;
-use bus::{NodeId, SimTime};
+use bus::{ModuleAddr, SimTime};
 use module_actor::VoteMode;
 use scenarios::Scenario;
 use serde::Serialize;
@@ -95,7 +95,7 @@ pub fn binomial(
             } else {
                 Fate::Misread(WALK ^ (1 << rng.below(8)))
             };
-            fates.insert(m.id, fate);
+            fates.insert(m.addr(), fate);
         }
         sim.world
             .floor_setup()
@@ -153,7 +153,7 @@ pub fn angle(byte: u8, step_deg: f64, seed: u64) -> Vec<AngleRow> {
         let bursts = floor.bursts.max(1) as f64 * 2.0; // two boards per burst
         let (mut correct, mut misread) = (0.0, 0.0);
         for id in sim.modules.keys() {
-            if let Some(c) = floor.reception.get(id) {
+            if let Some(c) = floor.reception.get(&ModuleAddr::from(*id)) {
                 correct += c.correct as f64 / bursts;
                 misread += c.misread as f64 / bursts;
             }
@@ -195,7 +195,7 @@ pub fn faulty(
     mut progress: impl FnMut(usize, usize),
 ) -> Vec<FaultyRow> {
     let base = Scenario::chain(n);
-    let ids: Vec<NodeId> = base.module_ids();
+    let ids: Vec<ModuleAddr> = base.module_ids();
     let mut rng = Rng::new(seed);
     let mut rows = Vec::new();
     let total = modes.len() * (n + 1);
@@ -221,7 +221,7 @@ pub fn faulty(
                 let others_received = sim
                     .modules
                     .values()
-                    .filter(|s| !broken.contains(&s.module.node()))
+                    .filter(|s| !broken.contains(&ModuleAddr::from(s.module.node())))
                     .all(|s| s.module.vote() == Some(WALK));
                 if others_received {
                     received += 1;

@@ -22,7 +22,7 @@ use bus::acceptance::AcceptanceFilter;
 use bus::catalog::{Message, class_of};
 use bus::rng::Rng;
 use bus::wire::{Control, Delivery, Timing, Wire};
-use bus::{CanFrame, FaultCmd, IrFrame, NodeId, Origin, ProcessName, SimTime};
+use bus::{CanFrame, FaultCmd, IrFrame, ModuleAddr, NodeId, Origin, ProcessName, SimTime};
 use module_actor::{Fault, Input, Module, ModuleConfig, Output, VoteMode};
 use scenarios::action::{
     self, Effect, ModuleView, ProcessView, Signal, SwarmView, WireControl, WorldCommand,
@@ -189,8 +189,16 @@ pub struct Sim {
 }
 
 impl Sim {
+    /// Panics if a node id repeats across the scenario's segments: the simulation keys its
+    /// modules by node id, so it runs robots whose ids are unique in the run (every scenario
+    /// but a generated `chain:NxS`, which runs as processes; see [`Sim::runs`]).
     pub fn new(config: &SimConfig) -> Self {
         let s = &config.scenario;
+        assert!(
+            Sim::runs(s),
+            "the simulation needs node ids unique in the run; {} repeats one across segments",
+            s.source
+        );
         let gaits = s.gaits.library(s.modules.len());
         // A robot's spares start unplugged: silent until a reconfiguration plugs them in.
         let plugged = s.plugged();
@@ -205,7 +213,7 @@ impl Sim {
                     designated: s.designated,
                     gaits: gaits.clone(),
                     scan_phase_us: module_actor::scan_phase(m.id, config.seed),
-                    plugged: plugged.contains(&m.id),
+                    plugged: plugged.contains(&m.addr()),
                 };
                 (
                     m.id,
@@ -342,6 +350,19 @@ impl Sim {
         self.push(at, Pending::World(WorldInput::Jammer(byte)));
     }
 
+    /// Whether the simulation can run `scenario`: its node ids are unique in the run.
+    pub fn runs(scenario: &Scenario) -> bool {
+        let ids: std::collections::BTreeSet<NodeId> =
+            scenario.modules.iter().map(|m| m.id).collect();
+        ids.len() == scenario.modules.len()
+    }
+
+    /// The address of module `node` (its segment from the scenario).
+    fn addr(&self, node: NodeId) -> ModuleAddr {
+        let segment = self.modules.get(&node).map_or(0, |s| s.segment);
+        ModuleAddr::new(segment, node)
+    }
+
     /// Kills a module now: it stops heart-beating and hears nothing more.
     pub fn kill(&mut self, node: NodeId) {
         if let Some(s) = self.modules.get_mut(&node) {
@@ -375,7 +396,7 @@ impl Sim {
             .modules
             .iter()
             .map(|(n, s)| {
-                let plugged = self.world.is_plugged(*n);
+                let plugged = self.world.is_plugged(ModuleAddr::new(s.segment, *n));
                 let alive = s.alive || !plugged;
                 ModuleView {
                     node: *n,
@@ -437,20 +458,20 @@ impl Sim {
                 process: ProcessName::Module(n),
                 signal,
             } => match signal {
-                Signal::Kill => self.kill(*n),
+                Signal::Kill => self.kill(n.node),
                 Signal::Stop => {
-                    if let Some(s) = self.modules.get_mut(n) {
+                    if let Some(s) = self.modules.get_mut(&n.node) {
                         s.paused = true;
                     }
                 }
-                Signal::Cont => self.resume(*n),
+                Signal::Cont => self.resume(n.node),
             },
             // A restarted spare boots unplugged: silent, as its process is live.
             Effect::Restart(ProcessName::Module(n)) if self.world.is_plugged(*n) => {
-                self.restart(*n)
+                self.restart(n.node)
             }
             Effect::Restart(ProcessName::Module(n)) => {
-                if let Some(s) = self.modules.get_mut(n) {
+                if let Some(s) = self.modules.get_mut(&n.node) {
                     s.module = Module::new(s.config.clone());
                     s.paused = false;
                 }
@@ -515,7 +536,7 @@ impl Sim {
                 self.step_camera(c, camera_actor::Input::Timer);
             }
             Effect::Signal { .. } | Effect::Restart(_) | Effect::Servo { .. } => {}
-            Effect::Module { node, fault } => {
+            Effect::Module { module, fault } => {
                 let f = match *fault {
                     FaultCmd::Drop { rate_ppm, seed } => Fault::Drop { rate_ppm, seed },
                     FaultCmd::Corrupt { rate_ppm, seed } => Fault::Corrupt { rate_ppm, seed },
@@ -524,7 +545,7 @@ impl Sim {
                     // Receiver faults are the world's; the resolver never sends them here.
                     FaultCmd::IrBreak { .. } | FaultCmd::IrNoise { .. } => return,
                 };
-                self.fault_to(*node, f);
+                self.fault_to(module.node, f);
             }
             // The wire's own control path, as the wire process takes it: four windows, the
             // last applies the cut.
@@ -561,7 +582,7 @@ impl Sim {
     /// A fresh process with the same identity boots now (a supervisor's restart), plugged in
     /// or not as the robot is now: the world's truth, which the launcher follows too.
     pub fn restart(&mut self, node: NodeId) {
-        let plugged = self.world.is_plugged(node);
+        let plugged = self.world.is_plugged(self.addr(node));
         let Some(s) = self.modules.get_mut(&node) else {
             return;
         };
@@ -730,7 +751,7 @@ impl Sim {
                             .rx_loss
                             .get(&n)
                             .is_some_and(|ppm| self.rx_rng.below(1_000_000) < *ppm as u64);
-                        if Origin::Node(n) != from
+                        if Origin::Node(ModuleAddr::new(segment, n)) != from
                             && self.modules[&n].running()
                             && self
                                 .wires
@@ -805,15 +826,15 @@ impl Sim {
                 WorldOutput::Ir(d) => self.push(
                     self.now.plus_us(IR_LATENCY_US),
                     Pending::Ir {
-                        to: d.to,
+                        to: d.to.node,
                         frame: d.frame,
                     },
                 ),
                 // A re-plug reaches a module whose process runs (a dead one boots as the
                 // robot is when it is restarted, see [`Sim::restart`]).
                 WorldOutput::Power { to, on } => {
-                    if self.modules.get(&to).is_some_and(|s| s.alive) {
-                        self.step_module(to, Input::Power(on));
+                    if self.modules.get(&to.node).is_some_and(|s| s.alive) {
+                        self.step_module(to.node, Input::Power(on));
                     }
                 }
                 WorldOutput::Frame { cluster, frame } => {
@@ -849,16 +870,16 @@ impl Sim {
                         }
                         _ => {}
                     }
-                    let segment = self.modules.get(&node).map_or(0, |s| s.segment);
-                    self.submit(segment, Origin::Node(node), frame);
+                    let addr = self.addr(node);
+                    self.submit(addr.segment, Origin::Node(addr), frame);
                 }
                 Output::Ir { ports, byte } => self.step_world(WorldInput::IrTx {
-                    from: node,
+                    from: self.addr(node),
                     ports,
                     byte,
                 }),
                 Output::Actuate { command, step } => self.step_world(WorldInput::Actuation {
-                    from: node,
+                    from: self.addr(node),
                     command,
                     step,
                 }),

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use bus::NodeId;
+use bus::ModuleAddr;
 use bus::sae::Role;
 use submodule_actor::SaeEvent;
 use submodule_actor::sae::Phase;
@@ -184,8 +184,8 @@ pub fn expected_links(setup: &SaeSetup) -> Vec<Link> {
 }
 
 /// The shape of `links` over `nodes` as a port adjacency matrix (None: not one robot).
-fn matrix(nodes: &[NodeId], links: &[Link]) -> Option<recognition::PortAdjacencyMatrix> {
-    let index = |n: NodeId| nodes.iter().position(|m| *m == n);
+fn matrix(nodes: &[ModuleAddr], links: &[Link]) -> Option<recognition::PortAdjacencyMatrix> {
+    let index = |n: ModuleAddr| nodes.iter().position(|m| *m == n);
     let l: Option<Vec<(usize, usize, u8, u8)>> = links
         .iter()
         .map(|l| Some((index(l.a.0)?, index(l.b.0)?, l.a.1, l.b.1)))
@@ -195,7 +195,7 @@ fn matrix(nodes: &[NodeId], links: &[Link]) -> Option<recognition::PortAdjacency
 
 /// Whether `links` make the SAE configuration of `setup` (same canonical form).
 pub fn is_sae_shape(setup: &SaeSetup, links: &[Link]) -> bool {
-    let nodes: Vec<NodeId> = setup.clusters.iter().flat_map(|c| c.modules).collect();
+    let nodes: Vec<ModuleAddr> = setup.clusters.iter().flat_map(|c| c.modules).collect();
     match (
         matrix(&nodes, links),
         matrix(&nodes, &expected_links(setup)),
@@ -207,8 +207,9 @@ pub fn is_sae_shape(setup: &SaeSetup, links: &[Link]) -> bool {
     }
 }
 
-fn hex_face((n, p): (NodeId, u8)) -> String {
-    format!("{n:#04x}:{p}")
+/// A face as `0x21:3`: chapter 5's clusters have node ids of their own, so the id names it.
+fn hex_face((n, p): (ModuleAddr, u8)) -> String {
+    format!("{:#04x}:{p}", n.node)
 }
 
 pub fn judge(i: &JudgeInputs) -> SaeReport {
@@ -426,7 +427,7 @@ pub fn judge_sim(sim: &crate::Sim) -> Option<SaeReport> {
                     .clusters
                     .iter()
                     .find(|s| s.index == **c)
-                    .is_some_and(|s| s.modules.iter().all(|m| !sim.modules[m].alive))
+                    .is_some_and(|s| s.modules.iter().all(|m| !sim.modules[&m.node].alive))
         })
         .map(|(c, _)| *c)
         .collect();

@@ -93,8 +93,8 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
     let mut ir = Sender::open(
         &node,
         &transport::ir_tx(),
-        Shape::ManyToOne,
-        Origin::Node(0x12),
+        Shape::RunToOne,
+        Origin::node(0x12),
     )
     .unwrap();
     // Port 3 of 0x12 touches port 1 of 0x31 (quadruped16.toml).

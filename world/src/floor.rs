@@ -447,7 +447,12 @@ impl Floor {
 
     /// Which modules a burst of `byte` from the boards would reach right now, per module the
     /// outcome over many bursts (no delivery, no side effects on the run's own RNG stream).
-    pub fn survey(&self, byte: u8, bursts: u32, seed: u64) -> BTreeMap<ModuleAddr, ReceptionCounts> {
+    pub fn survey(
+        &self,
+        byte: u8,
+        bursts: u32,
+        seed: u64,
+    ) -> BTreeMap<ModuleAddr, ReceptionCounts> {
         let mut probe = Floor {
             rng: Rng::new(seed),
             reception: BTreeMap::new(),

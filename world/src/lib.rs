@@ -513,7 +513,13 @@ impl World {
     }
 
     /// Module `from` blinks `byte` on `ports`: deliver it to every touching port, once each.
-    pub fn transmit(&mut self, from: ModuleAddr, ports: PortSet, byte: u8, out: &mut Vec<WorldOutput>) {
+    pub fn transmit(
+        &mut self,
+        from: ModuleAddr,
+        ports: PortSet,
+        byte: u8,
+        out: &mut Vec<WorldOutput>,
+    ) {
         self.counters.ir_tx += 1;
         let mut reached: Vec<(ModuleAddr, u8)> = Vec::new();
         for p in ports.iter() {
@@ -584,19 +590,24 @@ mod tests {
     //! `tests/ground_truth.rs`.
     use super::*;
 
+    /// The module of node id `n` on segment 0.
+    fn m(n: u8) -> ModuleAddr {
+        ModuleAddr::from(n)
+    }
+
     #[test]
     fn two_face_links_are_lit_by_either_face() {
         let links = [Link {
-            a: (1, 8),
-            b: (2, 8),
+            a: (m(1), 8),
+            b: (m(2), 8),
         }];
         let mut w = World::new(&links);
         let mut out = vec![];
-        w.transmit(1, PortSet::single(2).unwrap(), 9, &mut out);
+        w.transmit(m(1), PortSet::single(2).unwrap(), 9, &mut out);
         assert_eq!(
             out,
             vec![WorldOutput::Ir(IrDelivery {
-                to: 2,
+                to: m(2),
                 frame: IrFrame::new(8, 9).unwrap()
             })]
         );
@@ -606,8 +617,8 @@ mod tests {
     fn chain_setup(n: u8) -> WorldSetup {
         let links: Vec<Link> = (1..n)
             .map(|i| Link {
-                a: (i, 3),
-                b: (i + 1, 1),
+                a: (m(i), 3),
+                b: (m(i + 1), 1),
             })
             .collect();
         WorldSetup::of_links("chain", &links)

@@ -99,10 +99,7 @@ pub fn links_of(rows: &[Vec<u8>], ids: &[ModuleAddr]) -> Vec<Link> {
 /// The port adjacency matrix of `links` among `nodes`, rows and columns in ascending node-id
 /// order (the order a controller that sorts the modules it hears discovers them in).
 /// Returns (the sorted ids, the rows).
-pub fn matrix_by_node_id(
-    links: &[Link],
-    nodes: &[ModuleAddr],
-) -> (Vec<ModuleAddr>, Vec<Vec<u8>>) {
+pub fn matrix_by_node_id(links: &[Link], nodes: &[ModuleAddr]) -> (Vec<ModuleAddr>, Vec<Vec<u8>>) {
     let mut ids = nodes.to_vec();
     ids.sort_unstable();
     ids.dedup();
@@ -127,6 +124,14 @@ mod tests {
         SNAKE.iter().map(|r| r.to_vec()).collect()
     }
 
+    /// A pool of `n` modules on segment 0, node ids from [`pool_ids`].
+    fn pool(n: usize, seed: u64) -> Vec<ModuleAddr> {
+        pool_ids(n, seed)
+            .into_iter()
+            .map(ModuleAddr::from)
+            .collect()
+    }
+
     #[test]
     fn pool_ids_are_distinct_nonzero_seeded_and_stable() {
         let a = pool_ids(126, 7);
@@ -144,7 +149,7 @@ mod tests {
 
     #[test]
     fn rows_become_links_between_the_assigned_ids() {
-        let pool = pool_ids(6, 3);
+        let pool = pool(6, 3);
         let p = assign(&snake(), &pool, 3, 0);
         assert_eq!(p.ids, pool[..4].to_vec(), "epoch 0: row i is pool[i]");
         assert_eq!(p.links.len(), 3);
@@ -171,7 +176,7 @@ mod tests {
 
     #[test]
     fn later_epochs_pick_other_modules_deterministically() {
-        let pool = pool_ids(6, 3);
+        let pool = pool(6, 3);
         let e1 = assign(&snake(), &pool, 3, 1);
         assert_eq!(e1, assign(&snake(), &pool, 3, 1));
         let differs = (1..6).any(|e| assign(&snake(), &pool, 3, e).ids != pool[..4].to_vec());

@@ -11,6 +11,11 @@ use scenarios::Scenario;
 use world::floor::Floor;
 use world::{IrDelivery, World, WorldInput, WorldOutput, WorldSetup};
 
+/// The module of node id `n` on segment 0 (the scenarios here are single robots).
+fn m(n: u8) -> ModuleAddr {
+    ModuleAddr::from(n)
+}
+
 /// The world a named scenario resolves to (a robot placed for the loader's default seed).
 fn setup(name: &str, seed: u64) -> WorldSetup {
     Scenario::resolve(name).unwrap().world_setup(seed)
@@ -46,6 +51,7 @@ fn parallel_to_the_boards_13_of_16_receive_and_3_torso_modules_are_shadowed() {
         assert_eq!(r.len(), 13, "heading {heading}: {r:x?}");
         let torso: Vec<ModuleAddr> = [0x12, 0x15, 0x23, 0x2A]
             .into_iter()
+            .map(m)
             .filter(|t| r.contains(t))
             .collect();
         assert_eq!(torso.len(), 1, "3 of the 4 torso modules are shadowed");
@@ -58,7 +64,7 @@ fn across_the_boards_only_the_end_torso_modules_receive() {
     for heading in [90.0, 270.0] {
         f.set_heading(heading);
         let r = receiving(&f, LIMP);
-        assert_eq!(r, vec![0x12, 0x2A], "heading {heading}");
+        assert_eq!(r, vec![m(0x12), m(0x2A)], "heading {heading}");
     }
 }
 
@@ -90,8 +96,8 @@ fn limp_is_never_misread_and_stop_is_at_glancing_and_dead_on_angles() {
 #[test]
 fn broken_receivers_hear_nothing_and_the_jammer_reaches_only_its_range() {
     let mut f = quadruped();
-    f.set_broken(0x31, true);
-    assert!(!receiving(&f, LIMP).contains(&0x31));
+    f.set_broken(m(0x31), true);
+    assert!(!receiving(&f, LIMP).contains(&m(0x31)));
     let mut out = Vec::new();
     f.jam(SimTime::ZERO, Some(ir_command::TURN_LEFT));
     f.run(SimTime::ZERO, &mut out);
@@ -100,7 +106,9 @@ fn broken_receivers_hear_nothing_and_the_jammer_reaches_only_its_range() {
     assert!(
         reached
             .iter()
-            .all(|n| [0x2A, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C, 0x23].contains(n)),
+            .all(|n| [0x2A, 0x52, 0x56, 0x5B, 0x63, 0x66, 0x6C, 0x23]
+                .map(m)
+                .contains(n)),
         "{reached:x?}"
     );
     assert!(out.iter().all(|(_, _, b)| *b != LIMP));
@@ -139,22 +147,22 @@ fn a_blink_reaches_only_the_touching_port() {
     let mut w = World::new(&q.links);
     let mut out = vec![];
     // front shoulder's port 3 touches leg-fl-1's port 1
-    w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
+    w.transmit(m(0x12), PortSet::single(3).unwrap(), 0xAB, &mut out);
     assert_eq!(
         out,
         vec![WorldOutput::Ir(IrDelivery {
-            to: 0x31,
+            to: m(0x31),
             frame: IrFrame::new(1, 0xAB).unwrap()
         })]
     );
     out.clear();
     // all faces of the front shoulder: torso-2 (port 1), two legs (port 1 each)
-    w.transmit(0x12, PortSet::ALL_FACES, 0x01, &mut out);
+    w.transmit(m(0x12), PortSet::ALL_FACES, 0x01, &mut out);
     let mut to: Vec<ModuleAddr> = ir(&out).iter().map(|d| d.to).collect();
     to.sort();
-    assert_eq!(to, vec![0x15, 0x31, 0x41]);
+    assert_eq!(to, vec![m(0x15), m(0x31), m(0x41)]);
     out.clear();
-    w.transmit(0x15, PortSet::single(2).unwrap(), 1, &mut out);
+    w.transmit(m(0x15), PortSet::single(2).unwrap(), 1, &mut out);
     assert!(out.is_empty(), "port 2 of torso-2 touches nothing");
     assert_eq!(w.counters.ir_into_air, 5);
 }
@@ -167,16 +175,16 @@ fn a_broken_receiver_hears_no_blink_on_that_port_only() {
     w.handle(
         SimTime::ZERO,
         WorldInput::Fault(bus::FaultCmd::IrBreak {
-            node: 0x31,
+            node: m(0x31),
             ports: PortSet::single(1).unwrap(),
         }),
         &mut out,
     );
-    w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
+    w.transmit(m(0x12), PortSet::single(3).unwrap(), 0xAB, &mut out);
     assert!(out.is_empty(), "{out:?}");
     assert_eq!(w.counters.ir_lost_broken, 1);
     // The other direction still works: 0x31 blinking reaches 0x12.
-    w.transmit(0x31, PortSet::single(1).unwrap(), 0xCD, &mut out);
+    w.transmit(m(0x31), PortSet::single(1).unwrap(), 0xCD, &mut out);
     assert_eq!(out.len(), 1);
     w.handle(
         SimTime::ZERO,
@@ -184,7 +192,7 @@ fn a_broken_receiver_hears_no_blink_on_that_port_only() {
         &mut out,
     );
     out.clear();
-    w.transmit(0x12, PortSet::single(3).unwrap(), 0xAB, &mut out);
+    w.transmit(m(0x12), PortSet::single(3).unwrap(), 0xAB, &mut out);
     assert_eq!(out.len(), 1, "healed");
 }
 

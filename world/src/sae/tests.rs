@@ -8,13 +8,18 @@ use nalgebra::{Isometry2, Vector2};
 use super::body::{FaceSlot, rot_deg};
 use super::*;
 use crate::{World, WorldInput, WorldOutput, WorldSetup};
-use bus::PortSet;
 use bus::sae::calibration;
+use bus::{ModuleAddr, PortSet};
 
 const T3: FaceSlot = FaceSlot::ALL[0];
 const T5: FaceSlot = FaceSlot::ALL[1];
 const L3: FaceSlot = FaceSlot::ALL[0];
 const L5: FaceSlot = FaceSlot::ALL[1];
+
+/// The module of node id `n` on segment 0.
+fn m(n: u8) -> ModuleAddr {
+    ModuleAddr::from(n)
+}
 
 /// The defaults with every source of noise off.
 fn quiet() -> SaeParams {
@@ -36,7 +41,7 @@ fn cluster(index: u8, pose: Isometry2<f64>) -> ClusterSetup {
     ClusterSetup {
         index,
         role: Role::of_index(index).unwrap_or(Role::Left),
-        modules: [base + 1, base + 2, base + 3, base + 4],
+        modules: [base + 1, base + 2, base + 3, base + 4].map(m),
         x: pose.translation.x,
         y: pose.translation.y,
         heading_deg: pose.rotation.angle().to_degrees(),
@@ -85,8 +90,8 @@ fn play(c: &mut Clusters, now: &mut SimTime, which: &[u8], code: u8, cycles: u32
     for _ in 0..cycles {
         for step in 0..gait::ROWS {
             for &k in which {
-                for m in 1..=4 {
-                    changed |= c.actuate(*now, k * 10 + m, code, step);
+                for j in 1..=4 {
+                    changed |= c.actuate(*now, m(k * 10 + j), code, step);
                 }
             }
             *now = now.plus_us(100_000);
@@ -147,8 +152,8 @@ fn a_face_docks_just_inside_the_snap_window_and_not_just_outside() {
     assert_eq!(
         inside,
         vec![Link {
-            a: (4, 3),
-            b: (14, 5)
+            a: (m(4), 3),
+            b: (m(14), 5)
         }]
     );
     assert!(docks_with(leg_near(&p, T3, L5, d + 0.001, 0.0)).is_empty());
@@ -186,37 +191,37 @@ fn after_a_dock_ir_flows_only_between_the_two_docked_ports() {
     let mut w = world(three(quiet(), true), 5);
     let mut out = Vec::new();
     let single = |p| PortSet::single(p).unwrap();
-    w.transmit(4, single(3), 0x04, &mut out);
+    w.transmit(m(4), single(3), 0x04, &mut out);
     assert_eq!(
         out,
         vec![WorldOutput::Ir(crate::IrDelivery {
-            to: 14,
+            to: m(14),
             frame: bus::IrFrame::new(5, 0x04).unwrap()
         })]
     );
     out.clear();
-    w.transmit(4, single(5), 0x04, &mut out);
-    let to: Vec<(u8, u8)> = out
+    w.transmit(m(4), single(5), 0x04, &mut out);
+    let to: Vec<(ModuleAddr, u8)> = out
         .iter()
         .map(|o| match o {
             WorldOutput::Ir(d) => (d.to, d.frame.port()),
             other => panic!("{other:?}"),
         })
         .collect();
-    assert_eq!(to, vec![(24, 3)]);
+    assert_eq!(to, vec![(m(24), 3)]);
     // From another port of the same end module: its own chain neighbour only.
     out.clear();
-    w.transmit(4, single(1), 0x04, &mut out);
+    w.transmit(m(4), single(1), 0x04, &mut out);
     assert_eq!(out.len(), 1);
-    assert!(matches!(out[0], WorldOutput::Ir(d) if d.to == 3 && d.frame.port() == 7));
+    assert!(matches!(out[0], WorldOutput::Ir(d) if d.to == m(3) && d.frame.port() == 7));
     // From a free face of a leg: nothing (scatter off).
     out.clear();
-    w.transmit(14, single(3), 0x04, &mut out);
+    w.transmit(m(14), single(3), 0x04, &mut out);
     assert!(out.is_empty());
     // All faces of T4: across clusters only the two docked peers.
     out.clear();
-    w.transmit(4, PortSet::ALL_FACES, 0x04, &mut out);
-    let mut to: Vec<(u8, u8)> = out
+    w.transmit(m(4), PortSet::ALL_FACES, 0x04, &mut out);
+    let mut to: Vec<(ModuleAddr, u8)> = out
         .iter()
         .filter_map(|o| match o {
             WorldOutput::Ir(d) => Some((d.to, d.frame.port())),
@@ -224,7 +229,7 @@ fn after_a_dock_ir_flows_only_between_the_two_docked_ports() {
         })
         .collect();
     to.sort_unstable();
-    assert_eq!(to, vec![(3, 7), (14, 5), (24, 3)]);
+    assert_eq!(to, vec![(m(3), 7), (m(14), 5), (m(24), 3)]);
 }
 
 #[test]
@@ -244,10 +249,10 @@ fn a_scattering_face_reaches_near_free_faces_and_is_counted() {
         2,
     );
     let mut out = Vec::new();
-    w.transmit(4, PortSet::single(3).unwrap(), 0x04, &mut out);
+    w.transmit(m(4), PortSet::single(3).unwrap(), 0x04, &mut out);
     assert!(
         out.iter()
-            .any(|o| matches!(o, WorldOutput::Ir(d) if d.to == 14 && d.frame.port() == 5))
+            .any(|o| matches!(o, WorldOutput::Ir(d) if d.to == m(14) && d.frame.port() == 5))
     );
     assert!(w.counters.ir_scattered >= 1);
 }
@@ -266,8 +271,8 @@ fn a_kick_removes_every_inter_cluster_link_and_the_clusters_move_apart() {
     let c = w.sae().unwrap();
     assert!(c.dock_links().is_empty());
     assert_eq!(w.shape().links.len(), 9, "only the chains are left");
-    assert_eq!(w.neighbour(4, 3), None);
-    assert_eq!(w.neighbour(4, 5), None);
+    assert_eq!(w.neighbour(m(4), 3), None);
+    assert_eq!(w.neighbour(m(4), 5), None);
     let t = c.truth();
     assert!(t.docks.iter().all(|d| d.ended_s == Some(1.0)));
     assert_eq!(t.kicks, vec![(1.0, 1.0)]);
@@ -483,8 +488,8 @@ fn two_free_clusters_facing_each_other_both_docking_end_up_docked_on_the_right_p
     assert_eq!(
         c.dock_links(),
         vec![Link {
-            a: (4, 3),
-            b: (14, 5)
+            a: (m(4), 3),
+            b: (m(14), 5)
         }]
     );
     // Docked, they move as one body: the faces stay together, no new dock forms.
@@ -511,12 +516,12 @@ fn the_assembled_setup_starts_docked_and_upright_and_walk_moves_it() {
             c.dock_links(),
             vec![
                 Link {
-                    a: (4, 3),
-                    b: (14, 5)
+                    a: (m(4), 3),
+                    b: (m(14), 5)
                 },
                 Link {
-                    a: (4, 5),
-                    b: (24, 3)
+                    a: (m(4), 5),
+                    b: (m(24), 3)
                 }
             ]
         );
@@ -538,7 +543,7 @@ fn the_assembled_setup_starts_docked_and_upright_and_walk_moves_it() {
                 w.handle(
                     now,
                     WorldInput::Actuation {
-                        from: node,
+                        from: m(node),
                         command: gait::WALK,
                         step,
                     },
@@ -635,7 +640,7 @@ fn turning_rotates_a_free_cluster_by_the_cycle_angle() {
     let r = rot_deg(h) * Vector2::x() * (2.0 * p.crawl_cycle_m);
     assert!((t.clusters[0].x - r.x).abs() < 1e-9 && (t.clusters[0].y - r.y).abs() < 1e-9);
     // Unknown codes (chapter 4's) do nothing.
-    assert!(!c.actuate(now, 1, 0xA5, 0));
+    assert!(!c.actuate(now, m(1), 0xA5, 0));
     assert_eq!(c.truth().clusters, t.clusters);
 }
 
@@ -652,12 +657,12 @@ fn undocking_a_leg_ends_its_dock_and_the_robot_falls() {
     assert_eq!(
         c.dock_links(),
         vec![Link {
-            a: (4, 5),
-            b: (24, 3)
+            a: (m(4), 5),
+            b: (m(24), 3)
         }]
     );
-    assert_eq!(w.neighbour(4, 3), None);
-    assert_eq!(w.neighbour(4, 5), Some((24, 3)));
+    assert_eq!(w.neighbour(m(4), 3), None);
+    assert_eq!(w.neighbour(m(4), 5), Some((m(24), 3)));
     assert!(!c.standing());
     assert_eq!(c.truth().clusters[0].pitch_deg, 0.0);
 }
@@ -681,7 +686,7 @@ fn scripted(seed: u64) -> Run {
         play(&mut c, &mut now, &[0, 1, 2], code, 3);
         c.run(now, &mut frames);
     }
-    let scattered = c.scatter(4, 3);
+    let scattered = c.scatter(m(4), 3);
     (c.truth(), frames, scattered)
 }
 
@@ -737,7 +742,7 @@ fn a_head_on_approach_on_the_axis_docks_a_same_numbered_pair() {
         assert!(cycles < 60, "no dock");
     }
     let l = c.dock_links()[0];
-    assert_eq!((l.a.0, l.b.0), (4, 14));
+    assert_eq!((l.a.0, l.b.0), (m(4), m(14)));
     assert_eq!(l.a.1, l.b.1, "{l:?}");
 }
 
@@ -753,10 +758,10 @@ fn five_clusters_assemble_with_the_hind_legs_on_the_torsos_back_faces_and_stand(
     let link = |a, b| Link { a, b };
     let mut expect = vec![
         // Fig 5.4's legs on T4 (module 4), the hind legs on T1 (module 1) as their mirror.
-        link((4, 3), (14, 5)),
-        link((4, 5), (24, 3)),
-        link((1, 3), (34, 3)),
-        link((1, 5), (44, 5)),
+        link((m(4), 3), (m(14), 5)),
+        link((m(4), 5), (m(24), 3)),
+        link((m(1), 3), (m(34), 3)),
+        link((m(1), 5), (m(44), 5)),
     ];
     expect.sort_by_key(|l| (l.a, l.b));
     assert_eq!(links, expect);
