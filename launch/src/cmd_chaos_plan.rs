@@ -67,7 +67,7 @@ pub fn run(args: &ChaosPlanArgs) -> anyhow::Result<i32> {
             scenario.segments()
         ));
     }
-    let ids = scenario.plugged();
+    let ids: Vec<u8> = scenario.plugged().iter().map(|a| a.node).collect();
     if ids.len() < 3 {
         return bad(format!(
             "--scenario {}: {} modules have no minority to fault (3 at least)",

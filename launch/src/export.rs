@@ -459,7 +459,7 @@ fn gather(dir: &RunDir, live: bool) -> Result<Builder, ExportError> {
     }
     for name in &processes {
         if let ProcessName::Module(n) = name {
-            b.channel(&format!("/modules/{n:#04x}/state"), MODULE_STATE);
+            b.channel(&format!("/modules/{n}/state"), MODULE_STATE);
         }
     }
     b.channel("/log", LOG);
@@ -499,7 +499,7 @@ fn gather(dir: &RunDir, live: bool) -> Result<Builder, ExportError> {
         }
     }
 
-    let mut states: BTreeMap<u8, ModuleState> = BTreeMap::new();
+    let mut states: BTreeMap<bus::ModuleAddr, ModuleState> = BTreeMap::new();
     for (name, path) in dir.log_files() {
         let mut read = views::read_log_file(&path, &name, live);
         b.summary.skipped.logs += b.note(&path, "not a log line", &mut read)?;
@@ -585,7 +585,7 @@ impl ModuleState {
 }
 
 /// One log line onto `/log`, and what it says onto the state, decision and pose channels.
-fn log_line(b: &mut Builder, states: &mut BTreeMap<u8, ModuleState>, l: &LogLine) {
+fn log_line(b: &mut Builder, states: &mut BTreeMap<bus::ModuleAddr, ModuleState>, l: &LogLine) {
     let log_ns = l.wall_us.saturating_mul(1000);
     let (_, _, text) = views::logs::format_plain(l);
     let chan = b.channel("/log", LOG);
@@ -611,10 +611,11 @@ fn log_line(b: &mut Builder, states: &mut BTreeMap<u8, ModuleState>, l: &LogLine
     {
         let st = states.entry(node).or_default();
         st.apply(&l.message, &l.fields);
-        let chan = b.channel(&format!("/modules/{node:#04x}/state"), MODULE_STATE);
+        let chan = b.channel(&format!("/modules/{node}/state"), MODULE_STATE);
         let msg = json!({
             "sim_s": l.sim_s,
-            "node": node,
+            "node": node.node,
+            "segment": node.segment,
             "event": l.message,
             "fields": l.fields,
             "peers": st.peers,
@@ -635,7 +636,8 @@ fn log_line(b: &mut Builder, states: &mut BTreeMap<u8, ModuleState>, l: &LogLine
         let msg = json!({
             "sim_s": l.sim_s,
             "process": l.name,
-            "node": process.and_then(|p| p.node()),
+            "node": process.and_then(|p| p.module_addr()).map(|a| a.node),
+            "segment": process.and_then(|p| p.module_addr()).map(|a| a.segment),
             "decision": d.as_str().map(str::to_string).unwrap_or_else(|| d.to_string()),
             "message": l.message,
             "agreeing": l.fields.get("agreeing"),
@@ -899,6 +901,7 @@ pub(crate) fn schema_of(name: &str) -> Value {
             json!({
                 "sim_s": sim(),
                 "node": node(),
+                "segment": {"type": "integer", "minimum": 0, "maximum": 255, "description": "its CAN segment"},
                 "event": {"type": "string", "description": "the log event that changed the state"},
                 "fields": free_object("that event's own fields"),
                 "peers": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}, "description": "the peers it sees (joined, not left)"},
@@ -922,6 +925,7 @@ pub(crate) fn schema_of(name: &str) -> Value {
                 "sim_s": sim(),
                 "process": {"type": "string"},
                 "node": node(),
+                "segment": {"type": "integer", "minimum": 0, "maximum": 255, "description": "a module's CAN segment"},
                 "decision": {"type": "string"},
                 "message": {"type": "string"},
                 "agreeing": opt_int("modules that agreed to it"),

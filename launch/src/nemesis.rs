@@ -24,7 +24,7 @@ pub fn record(dir: &RunDir, summary: &Summary) -> Result<Record, RunDirError> {
         ..Record::default()
     };
     for m in &summary.modules {
-        let name = ProcessName::Module(m.node_id);
+        let name = ProcessName::Module(bus::ModuleAddr::new(m.segment, m.node_id));
         let path = dir.log_path(name);
         let text = std::fs::read_to_string(&path).map_err(|source| RunDirError::Read {
             path: path.clone(),
@@ -85,7 +85,7 @@ pub fn record(dir: &RunDir, summary: &Summary) -> Result<Record, RunDirError> {
         };
         for target in &f.targets {
             if let Ok(ProcessName::Module(n)) = target.parse() {
-                list.push((SimTime::from_secs_f64(f.sim_s), n));
+                list.push((SimTime::from_secs_f64(f.sim_s), n.node));
             }
         }
     }

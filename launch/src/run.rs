@@ -3,7 +3,6 @@
 //! [`crate::supervisor`], which starts, drives and stops the processes; at the end it writes
 //! `summary.json` and prints the report (or the summary as JSON).
 
-use std::collections::BTreeSet;
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
 
@@ -352,7 +351,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     if let Err(e) = scenario.configure_robot(&opts, args.seed) {
         return bad_input(e);
     }
-    let ids: BTreeSet<u8> = scenario.module_ids().into_iter().collect();
+    let ids: Vec<bus::ModuleAddr> = scenario.module_ids();
     let segments = scenario.segments();
     for a in &scenario.timeline {
         if let Action::Cut {
@@ -405,7 +404,7 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
             continue;
         };
         let ok = match target {
-            Target::Node(n) => ids.contains(n),
+            Target::Node(n) => scenarios::action::named_among(ids.iter().copied(), *n).is_some(),
             Target::Virtual(v) => (*v as usize) <= ids.len(),
             Target::Wire(s) => segments.contains(s),
             // One controller per robot scenario, cluster 0; one per self-reassembly cluster.

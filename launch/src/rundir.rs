@@ -266,7 +266,7 @@ impl ProcessesFile {
             if r.role != Role::of(r.name) {
                 return Err(format!("{} has role {}", r.name, r.role));
             }
-            if r.node_id != r.name.node() {
+            if r.node_id != r.name.module_addr().map(|a| a.node) {
                 return Err(format!(
                     "{} has node_id {}",
                     r.name,

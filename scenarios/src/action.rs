@@ -114,17 +114,8 @@ impl SwarmView {
     /// that node id (a run whose clusters have ids of their own, as the seed's chapter 5
     /// robots do, is written with bare ids). `None` if it names none or more than one.
     pub fn named(&self, addr: ModuleAddr) -> Option<&ModuleView> {
-        if let Some(m) = self.module(addr) {
-            return Some(m);
-        }
-        if addr.segment != 0 {
-            return None;
-        }
-        let mut same = self.modules.iter().filter(|m| m.node == addr.node);
-        match (same.next(), same.next()) {
-            (Some(m), None) => Some(m),
-            _ => None,
-        }
+        let found = named_among(self.modules.iter().map(|m| m.addr()), addr)?;
+        self.module(found)
     }
 
     pub fn process(&self, name: ProcessName) -> Option<&ProcessView> {
@@ -153,6 +144,25 @@ impl SwarmView {
             .iter()
             .filter_map(|p| p.name.segment())
             .collect()
+    }
+}
+
+/// The module of `modules` that the address `addr` names: that very one, or for a bare id
+/// (segment 0) that no module of segment 0 has, the only module with that node id.
+pub fn named_among(
+    modules: impl Iterator<Item = ModuleAddr> + Clone,
+    addr: ModuleAddr,
+) -> Option<ModuleAddr> {
+    if modules.clone().any(|m| m == addr) {
+        return Some(addr);
+    }
+    if addr.segment != 0 {
+        return None;
+    }
+    let mut same = modules.filter(|m| m.node == addr.node);
+    match (same.next(), same.next()) {
+        (Some(m), None) => Some(m),
+        _ => None,
     }
 }
 

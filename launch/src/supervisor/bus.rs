@@ -66,11 +66,16 @@ impl LauncherBus {
         Ok(())
     }
 
-    /// A fault for one module over its control channel `ckbot/ctl/<id>`.
-    pub(super) fn module_ctl(&mut self, node: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
+    /// A fault for one module over its control channel `ckbot/ctl/<segment>/<id>`.
+    pub(super) fn module_ctl(
+        &mut self,
+        module: bus::ModuleAddr,
+        now_us: u64,
+        body: Body,
+    ) -> anyhow::Result<()> {
         self.send(
-            ProcessName::Module(node),
-            &transport::module_ctl(node),
+            ProcessName::Module(module),
+            &transport::module_ctl(module),
             now_us,
             body,
         )

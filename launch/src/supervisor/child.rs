@@ -91,11 +91,16 @@ impl Child {
 
     /// Starts it (again: same name, node id and services). `plugged`: the modules plugged into
     /// the robot now.
-    fn spawn(&mut self, dir: &RunDir, prefix: &str, plugged: &BTreeSet<u8>) -> anyhow::Result<()> {
+    fn spawn(
+        &mut self,
+        dir: &RunDir,
+        prefix: &str,
+        plugged: &BTreeSet<bus::ModuleAddr>,
+    ) -> anyhow::Result<()> {
         let exe = std::env::current_exe().context("locating the ckbot binary")?;
         // A module started again boots plugged in or not as the robot is now, which a
         // reconfiguration may have changed since its spec was written.
-        if let Some(node) = self.name.node()
+        if let Some(node) = self.name.module_addr()
             && let Ok(mut v) = serde_json::from_str::<serde_json::Value>(&self.spec_json)
         {
             v["powered"] = serde_json::Value::Bool(plugged.contains(&node));

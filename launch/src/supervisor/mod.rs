@@ -103,8 +103,8 @@ struct Setup {
     prefix: String,
     seed: u64,
     supervision: Supervision,
-    labels: BTreeMap<u8, Option<String>>,
-    segment_of: BTreeMap<u8, u8>,
+    labels: BTreeMap<::bus::ModuleAddr, Option<String>>,
+    segments: Vec<u8>,
     /// Self-reassembly: the clusters the judge checks (the run ends once it has reassembled).
     sae: Option<world::sae::SaeSetup>,
     /// Heartbeat periods before a silent module counts as gone (how long membership settles).
@@ -187,9 +187,9 @@ impl Supervisor {
             serde_json::to_string(&world)?,
             sv.world,
         ));
-        let plugged: BTreeSet<u8> = scenario.plugged().into_iter().collect();
+        let plugged: BTreeSet<::bus::ModuleAddr> = scenario.plugged().into_iter().collect();
         for m in &scenario.modules {
-            let name = ProcessName::Module(m.id);
+            let name = ProcessName::Module(m.addr());
             let spec = shell::module::ModuleSpec {
                 ctx: ctx(name),
                 node: m.id,
@@ -201,7 +201,7 @@ impl Supervisor {
                 modules: scenario.modules.len(),
                 seed,
                 // A robot's spares wait unplugged until the world plugs them in.
-                powered: plugged.contains(&m.id),
+                powered: plugged.contains(&m.addr()),
             };
             children.push(Child::new(name, serde_json::to_string(&spec)?, sv.modules));
         }
@@ -281,9 +281,9 @@ impl Supervisor {
                 labels: scenario
                     .modules
                     .iter()
-                    .map(|m| (m.id, m.label.clone()))
+                    .map(|m| (m.addr(), m.label.clone()))
                     .collect(),
-                segment_of: scenario.modules.iter().map(|m| (m.id, m.segment)).collect(),
+                segments: scenario.segments(),
                 sae: scenario.sae.clone(),
                 dead_after_periods: scenario.dead_after_periods,
             },
@@ -485,7 +485,7 @@ impl Supervisor {
                 name: c.name,
                 role: c.role(),
                 pid: c.pid,
-                node_id: c.name.node(),
+                node_id: c.name.module_addr().map(|a| a.node),
                 restarts: c.restart.restarts(),
                 state: match (c.running(), c.paused, c.restart.restart_pending()) {
                     (true, true, _) => ProcessState::Paused,
@@ -588,7 +588,7 @@ impl Supervisor {
         let modules: Vec<(ProcessName, ProcessStats)> = if self.story.untold(&broadcasts) {
             self.children
                 .iter()
-                .filter(|c| c.name.node().is_some())
+                .filter(|c| c.name.module_addr().is_some())
                 .map(|c| (c.name, self.lifetime_stats(c.name)))
                 .collect()
         } else {

@@ -498,7 +498,7 @@ impl Supervisor {
         let stats: Vec<(ProcessName, ProcessStats)> = self
             .children
             .iter()
-            .filter(|c| c.name.node().is_some())
+            .filter(|c| c.name.module_addr().is_some())
             .map(|c| (c.name, self.lifetime_stats(c.name)))
             .collect();
         let bus_log =
@@ -610,11 +610,11 @@ impl Supervisor {
                 process: c.name.to_string(),
                 file: u.clone(),
             }));
-            if let Some(node) = c.name.node() {
+            if let Some(addr) = c.name.module_addr() {
                 modules.push(ModuleSummary {
-                    node_id: node,
-                    segment: self.setup.segment_of.get(&node).copied().unwrap_or(0),
-                    label: self.setup.labels.get(&node).cloned().flatten(),
+                    node_id: addr.node,
+                    segment: addr.segment,
+                    label: self.setup.labels.get(&addr).cloned().flatten(),
                     virtual_id: s.virtual_id,
                     alive_at_end: c.last_exit.is_clean(),
                     restarts: c.restart.restarts(),
@@ -633,7 +633,7 @@ impl Supervisor {
                     ir_rx: s.ir_rx,
                     steps: s.steps,
                     last_step_sim_s: s.last_step_sim_s,
-                    plugged_at_end: self.watch.plugged.contains(&node),
+                    plugged_at_end: self.watch.plugged.contains(&addr),
                     pss_kb: c.pss_kb,
                 });
             }

@@ -558,10 +558,10 @@ pub(crate) fn decision_of(
     out
 }
 
-/// A module's name as the story says it: its hex id.
+/// A module's name as the story says it: its address (`0x12`, `can1-0x12`).
 fn short(name: ProcessName) -> String {
-    name.node()
-        .map(|n| format!("{n:#04x}"))
+    name.module_addr()
+        .map(|a| a.to_string())
         .unwrap_or_else(|| name.to_string())
 }
 

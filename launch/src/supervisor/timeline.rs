@@ -170,9 +170,9 @@ impl Supervisor {
                         self.restart_now(&[i])?;
                     }
                 }
-                Effect::Module { node, fault } => {
+                Effect::Module { module, fault } => {
                     self.bus
-                        .module_ctl(*node, self.now_us(), Body::Fault(*fault))?
+                        .module_ctl(*module, self.now_us(), Body::Fault(*fault))?
                 }
                 Effect::Wire { segment, control } => match control {
                     WireControl::Cut(cut) => {

@@ -17,11 +17,16 @@ use scenarios::action::{self, SwarmView};
 use super::Supervisor;
 use crate::summary::{Membership, judge};
 
+/// The process of module `node` on segment `segment`.
+fn module(segment: u8, node: u8) -> ProcessName {
+    ProcessName::Module(bus::ModuleAddr::new(segment, node))
+}
+
 /// The swarm as last polled.
 pub(super) struct Watch {
     /// Modules plugged into the robot now (a robot's spares are running but silent and take no
     /// part in membership), from the world's truth once it reports it.
-    pub(super) plugged: BTreeSet<u8>,
+    pub(super) plugged: BTreeSet<bus::ModuleAddr>,
     /// Sim time at which every segment's live modules had first agreed (the last segment's
     /// first agreement).
     pub(super) membership_agreed: Option<f64>,
@@ -91,7 +96,7 @@ impl SegmentWatch {
 
 impl Watch {
     /// Starting from the modules the scenario plugs in.
-    pub(super) fn new(plugged: BTreeSet<u8>) -> Self {
+    pub(super) fn new(plugged: BTreeSet<bus::ModuleAddr>) -> Self {
         Watch {
             plugged,
             membership_agreed: None,
@@ -126,18 +131,19 @@ impl Supervisor {
     pub(super) fn alive_by_segment(&self) -> BTreeMap<u8, Vec<u8>> {
         let mut by: BTreeMap<u8, Vec<u8>> = self
             .setup
-            .segment_of
-            .values()
+            .segments
+            .iter()
             .map(|seg| (*seg, Vec::new()))
             .collect();
         for c in &self.children {
-            let Some(n) = c.name.node() else { continue };
+            let Some(a) = c.name.module_addr() else {
+                continue;
+            };
             if c.running()
                 && !(c.paused || c.pid.is_some_and(stopped))
-                && self.watch.plugged.contains(&n)
+                && self.watch.plugged.contains(&a)
             {
-                let seg = self.setup.segment_of.get(&n).copied().unwrap_or(0);
-                by.entry(seg).or_default().push(n);
+                by.entry(a.segment).or_default().push(a.node);
             }
         }
         for ids in by.values_mut() {
@@ -151,7 +157,7 @@ impl Supervisor {
         if let Some(s) = self.read_stats(ProcessName::World)
             && let Some(w) = s.world()
         {
-            let now: BTreeSet<u8> = w.shape.plugged.iter().copied().collect();
+            let now: BTreeSet<bus::ModuleAddr> = w.shape.plugged.iter().copied().collect();
             if !now.is_empty() {
                 self.watch.plugged = now;
             }
@@ -168,11 +174,11 @@ impl Supervisor {
         for (seg, alive) in self.alive_by_segment() {
             let stats: Vec<ProcessStats> = alive
                 .iter()
-                .filter_map(|n| self.read_stats(ProcessName::Module(*n)))
+                .filter_map(|n| self.read_stats(module(seg, *n)))
                 .collect();
             // A stats file of an earlier life (the new one has not written yet) is no list.
             let pid_of = |n: u8| {
-                self.index_of(ProcessName::Module(n))
+                self.index_of(module(seg, n))
                     .and_then(|i| self.children[i].pid)
             };
             let lists: Vec<(u8, Option<Vec<u8>>)> = stats
@@ -206,11 +212,7 @@ impl Supervisor {
             .iter()
             .map(|c| ChildState {
                 name: c.name,
-                segment: c
-                    .name
-                    .node()
-                    .and_then(|n| self.setup.segment_of.get(&n).copied())
-                    .unwrap_or(0),
+                segment: c.name.module_addr().map_or(0, |a| a.segment),
                 running: c.running(),
                 // `ckbot top` signals processes itself: ask the kernel too.
                 stopped: c.paused || c.pid.is_some_and(stopped),
@@ -239,18 +241,18 @@ pub struct ChildState {
 
 /// The supervisor's view of the swarm from its children and the world's truth of which modules
 /// are plugged in: pure, so a test can hold it against the simulation's `Sim::view`.
-pub fn swarm_view(children: &[ChildState], plugged: &BTreeSet<u8>) -> SwarmView {
+pub fn swarm_view(children: &[ChildState], plugged: &BTreeSet<bus::ModuleAddr>) -> SwarmView {
     let mut modules = Vec::new();
     let mut others = Vec::new();
     for c in children {
         match c.name {
-            ProcessName::Module(node) => modules.push(action::ModuleView {
-                node,
-                segment: c.segment,
+            ProcessName::Module(addr) => modules.push(action::ModuleView {
+                node: addr.node,
+                segment: addr.segment,
                 alive: c.running,
                 // A reaped process is no longer stopped, whatever the last signal was.
                 paused: c.running && c.stopped,
-                plugged: plugged.contains(&node),
+                plugged: plugged.contains(&addr),
             }),
             name => others.push(action::ProcessView {
                 name,

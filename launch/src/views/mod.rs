@@ -48,11 +48,13 @@ pub fn wall_of_sim(clock: &SimClock, sim_s: f64) -> f64 {
     clock.epoch_unix_us as f64 + sim_s * 1e6 / clock.speed
 }
 
-/// The short prefix of a process in merged views: `m12` (module 0x12), `w0` (wire can0),
+/// The short prefix of a process in merged views: `m12` (module 0x12; `1m12` on segment 1),
+/// `w0` (wire can0),
 /// `sub0` (submodule-0), `cam0` (camera-0), `world`, or the name itself.
 pub fn short_name(name: &str) -> String {
     match name.parse::<ProcessName>() {
-        Ok(ProcessName::Module(n)) => format!("m{n:02x}"),
+        Ok(ProcessName::Module(a)) if a.segment == 0 => format!("m{:02x}", a.node),
+        Ok(ProcessName::Module(a)) => format!("{}m{:02x}", a.segment, a.node),
         Ok(ProcessName::Wire(seg)) => format!("w{seg}"),
         // Short enough for the logs' 8-column prefix, as `m12` and `w0` are.
         Ok(ProcessName::Submodule(c)) => format!("sub{c}"),
@@ -86,10 +88,14 @@ pub fn matches_node(selector: &str, name: &str) -> bool {
     if sel.eq_ignore_ascii_case(name) || sel.eq_ignore_ascii_case(&short_name(name)) {
         return true;
     }
-    let Some(node) = name.parse::<ProcessName>().ok().and_then(|p| p.node()) else {
+    let Some(addr) = name.parse::<ProcessName>().ok().and_then(|p| p.module_addr()) else {
         return false;
     };
-    parse_node(sel) == Some(node)
+    // A bare node id selects that id on every segment; `can1-0x12` only segment 1's.
+    match sel.parse::<bus::ModuleAddr>() {
+        Ok(a) if sel.starts_with("can") => a == addr,
+        _ => parse_node(sel) == Some(addr.node),
+    }
 }
 
 /// A node id written as `0x12`, `18` or `m12`.

@@ -265,13 +265,13 @@ pub fn gather(dir: &RunDir) -> Result<PlotData, String> {
     }
     let mut names: Vec<ProcessName> = dir.processes().map(|p| p.names()).unwrap_or_default();
     for node in d.angles.keys() {
-        let name = ProcessName::Module(*node);
+        let name = ProcessName::module(*node);
         if !names.contains(&name) {
             names.push(name);
         }
     }
     // Modules first (in id order), then the others by name (controller, wires, world).
-    names.sort_by_key(|n| (n.node().is_none(), n.to_string()));
+    names.sort_by_key(|n| (n.module_addr().is_none(), n.to_string()));
     let rows: Vec<String> = names.iter().map(ToString::to_string).collect();
     for l in super::read_all_logs(dir) {
         let Some(t) = l.sim_s() else { continue };

@@ -157,9 +157,13 @@ pub struct SaeSources<'a> {
     pub sightings: BTreeMap<u8, BTreeMap<u8, BusSighting>>,
 }
 
-/// The faces of a dock as the views write them: `0xa1:3-0xb2:5`.
+/// The faces of a dock as the views write them: `0xa1:3-0xb2:5` (chapter 5's clusters have
+/// node ids of their own, so the id names the module).
 pub fn dock_faces(d: &bus::sae::DockRecord) -> String {
-    format!("{:#04x}:{}-{:#04x}:{}", d.a.0, d.a.1, d.b.0, d.b.1)
+    format!(
+        "{:#04x}:{}-{:#04x}:{}",
+        d.a.0.node, d.a.1, d.b.0.node, d.b.1
+    )
 }
 
 fn role_of_cluster(c: u8) -> String {

@@ -22,7 +22,7 @@
 
 use std::collections::BTreeMap;
 
-use bus::ProcessName;
+use bus::{ModuleAddr, ProcessName};
 use bus::stats::{BoardPlace, BodyPlace, JammerPlace, LinkStats, ProcessStats};
 use serde::Serialize;
 use serde_json::Value;
@@ -134,13 +134,13 @@ pub const DRAWN_STEP: f64 = 0.8;
 /// leg is laid out flat, pointing the way it hangs. Standing modules are drawn where they
 /// are; a hanging module linked to nothing drawn stays where the world has it.
 pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> {
-    let at: BTreeMap<u8, &BodyPlace> = modules.iter().map(|m| (m.node, m)).collect();
-    let mut drawn: BTreeMap<u8, Drawn> = modules
+    let at: BTreeMap<ModuleAddr, &BodyPlace> = modules.iter().map(|m| (m.node, m)).collect();
+    let mut drawn: BTreeMap<ModuleAddr, Drawn> = modules
         .iter()
         .filter(|m| !m.hanging)
         .map(|m| {
             let d = Drawn {
-                node: m.node,
+                node: m.node.node,
                 x: m.x,
                 y: m.y,
             };
@@ -149,11 +149,11 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
         .collect();
     // The way each drawn module points (a leg keeps its direction where two of its
     // modules stand at one spot).
-    let mut way: BTreeMap<u8, (f64, f64)> = BTreeMap::new();
+    let mut way: BTreeMap<ModuleAddr, (f64, f64)> = BTreeMap::new();
     // Breadth first from the standing modules: every round draws the hanging modules linked
     // to one drawn in the round before.
     loop {
-        let mut next: Vec<(u8, u8)> = Vec::new();
+        let mut next: Vec<(ModuleAddr, ModuleAddr)> = Vec::new();
         for l in links {
             for (from, to) in [(l.a.0, l.b.0), (l.b.0, l.a.0)] {
                 let hangs = at.get(&to).is_some_and(|m| m.hanging);
@@ -183,7 +183,7 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
             drawn.insert(
                 to,
                 Drawn {
-                    node: to,
+                    node: to.node,
                     x: base.x + DRAWN_STEP * dir.0,
                     y: base.y + DRAWN_STEP * dir.1,
                 },
@@ -195,7 +195,7 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
         .iter()
         .map(|m| {
             drawn.get(&m.node).copied().unwrap_or(Drawn {
-                node: m.node,
+                node: m.node.node,
                 x: m.x,
                 y: m.y,
             })
@@ -570,7 +570,12 @@ impl Model {
         }
         let t = self.time_of(l);
         let f = &l.fields;
-        let node = l.name.parse::<ProcessName>().ok().and_then(|p| p.node());
+        let node = l
+            .name
+            .parse::<ProcessName>()
+            .ok()
+            .and_then(|p| p.module_addr())
+            .map(|a| a.node);
         let src = short_name(&l.name);
         let text_of = |k: &str| {
             f.get(k).and_then(|v| match v {
@@ -794,12 +799,12 @@ impl Model {
                 .as_ref()
                 .filter(|s| p.pid.is_none() || Some(s.pid) == p.pid);
             match p.name {
-                ProcessName::Module(node) => {
+                ProcessName::Module(addr) => {
                     if let Some(s) = &stats {
                         module_drops += s.rx_dropped;
                     }
                     modules.push(ModuleNow {
-                        node,
+                        node: addr.node,
                         state,
                         restarts: p.restarts,
                         vote: current.and_then(|s| s.vote.clone()),
@@ -863,7 +868,7 @@ impl Model {
                     .iter()
                     .enumerate()
                     .map(|(i, m)| BodyPlace {
-                        node: m.node,
+                        node: m.node.into(),
                         x: i as f64,
                         y: 0.0,
                         facing_deg: 90.0,
@@ -972,8 +977,8 @@ impl Model {
                     .truth
                     .current_docks()
                     .map(|d| DockNow {
-                        a: d.a,
-                        b: d.b,
+                        a: (d.a.0.node, d.a.1),
+                        b: (d.b.0.node, d.b.1),
                         clusters: d.clusters,
                         since_s: d.sim_s,
                     })
