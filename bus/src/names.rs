@@ -269,7 +269,15 @@ mod tests {
         assert_eq!(ModuleAddr::new(1, 0x05).to_string(), "can1-0x05");
         assert_eq!("can0-0x12".parse(), Ok(ModuleAddr::from(0x12)));
         assert_eq!("12".parse(), Ok(ModuleAddr::from(0x12)));
-        for junk in ["", "can1-", "can-0x1", "canx-0x1", "can1-0x100", "0x", "can1_0x12"] {
+        for junk in [
+            "",
+            "can1-",
+            "can-0x1",
+            "canx-0x1",
+            "can1-0x100",
+            "0x",
+            "can1_0x12",
+        ] {
             assert!(junk.parse::<ModuleAddr>().is_err(), "{junk}");
         }
     }
@@ -278,7 +286,10 @@ mod tests {
     fn an_address_is_text_in_json_and_two_bytes_in_postcard() {
         let a = ModuleAddr::new(1, 0x12);
         assert_eq!(serde_json::to_string(&a).unwrap(), "\"can1-0x12\"");
-        assert_eq!(serde_json::from_str::<ModuleAddr>("\"0x05\"").unwrap(), ModuleAddr::from(5));
+        assert_eq!(
+            serde_json::from_str::<ModuleAddr>("\"0x05\"").unwrap(),
+            ModuleAddr::from(5)
+        );
         assert!(serde_json::from_str::<ModuleAddr>("\"can1\"").is_err());
         let bytes = postcard::to_allocvec(&a).unwrap();
         assert_eq!(bytes, [1, 0x12]);

@@ -107,11 +107,13 @@ struct Results {
 }
 
 fn nemesis(root: &Path, seed: u64, speed: f64) -> SeedResult {
-    let plan = sim::chaos::nemesis(
-        seed,
-        &sim::chaos::nemesis_scenario().module_ids(),
-        NemesisSize::default(),
-    );
+    // The quadruped is one segment: its modules' node ids are what the plan names.
+    let ids: Vec<u8> = sim::chaos::nemesis_scenario()
+        .module_ids()
+        .iter()
+        .map(|a| a.node)
+        .collect();
+    let plan = sim::chaos::nemesis(seed, &ids, NemesisSize::default());
     let dir = root.join(format!("nemesis-{seed}"));
     let started = Instant::now();
     let out = Command::new(CKBOT)
@@ -184,7 +186,7 @@ fn quadruped_formed(dir: &Path) -> bool {
     let modules: Vec<_> = procs
         .names()
         .into_iter()
-        .filter(|n| n.node().is_some())
+        .filter(|n| n.module_addr().is_some())
         .collect();
     modules.len() == 16
         && modules

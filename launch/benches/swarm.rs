@@ -54,7 +54,7 @@
 //! `chain:N` (and `chain:NxS`, S segments of N) at speed 1 with the same servo timeline, for
 //! `10 s + N / 16 s` sim (start-up of N processes eats into the run). Pass rule as in 4, plus
 //! `membership_agreed_sim_s` not null. Every size of `CKBOT_BENCH_CHAINS` is run (default
-//! `16,64,128,192,256,128x2`); a plot of cores, missed ticks and PSS per module per size goes
+//! `16,64,128,192,256,128x2,256x2`); a plot of cores, missed ticks and PSS per module per size goes
 //! to `results/swarm-scale.svg`. Memory per N: sum of `max_rss_kb` in the
 //! summary (RSS counts the shared mappings in every process, so this over-counts), the sum of
 //! `Pss` from `/proc/<pid>/smaps_rollup` sampled at ~70% of the run (shared pages split between
@@ -1225,7 +1225,7 @@ fn main() {
             "scale" => {
                 let chains = env_list(
                     "CKBOT_BENCH_CHAINS",
-                    &["16", "64", "128", "192", "256", "128x2"].map(String::from),
+                    &["16", "64", "128", "192", "256", "128x2", "256x2"].map(String::from),
                 );
                 results.scale = Some(bench_scale(&root, &chains));
             }

@@ -710,7 +710,7 @@ fn sae(b: &mut Builder, dir: &RunDir, clock: &SimClock) {
         let msg = json!({
             "sim_s": d.sim_s,
             "faces": views::top::dock_faces(d),
-            "a_node": d.a.0, "a_port": d.a.1, "b_node": d.b.0, "b_port": d.b.1,
+            "a_node": d.a.0.node, "a_port": d.a.1, "b_node": d.b.0.node, "b_port": d.b.1,
             "clusters": [d.clusters.0, d.clusters.1],
             "ended_s": d.ended_s,
         });
@@ -1074,7 +1074,7 @@ mod tests {
             name,
             role: Role::of(name),
             pid: None,
-            node_id: name.node(),
+            node_id: name.module_addr().map(|a| a.node),
             restarts: 0,
             state: ProcessState::Exited,
             last_exit: ExitStatus::Exited(0),
@@ -1570,8 +1570,8 @@ mod tests {
             ],
             docks: vec![bus::sae::DockRecord {
                 sim_s: 2.0,
-                a: (0xa1, 3),
-                b: (0xb2, 5),
+                a: (0xa1.into(), 3),
+                b: (0xb2.into(), 5),
                 clusters: (0, 1),
                 ended_s: None,
             }],

@@ -13,17 +13,17 @@ use std::collections::BTreeSet;
 
 use proptest::prelude::*;
 
-use bus::ProcessName;
 use bus::sae::SaeFault;
+use bus::{ModuleAddr, ProcessName};
 use launch::supervisor::{ChildState, swarm_view};
 use scenarios::action::{self, Effect};
 use scenarios::{Action, Rate, RobotOptions, Scenario, Target};
 use sim::{Sim, SimConfig};
 
-fn target(ids: Vec<u8>) -> impl Strategy<Value = Target> {
+fn target(ids: Vec<ModuleAddr>) -> impl Strategy<Value = Target> {
     prop_oneof![
         proptest::sample::select(ids).prop_map(Target::Node),
-        any::<u8>().prop_map(Target::Node),
+        any::<u8>().prop_map(Target::node),
         (1u8..=9).prop_map(Target::Virtual),
         Just(Target::Coordinator),
         Just(Target::Random),
@@ -38,7 +38,7 @@ fn target(ids: Vec<u8>) -> impl Strategy<Value = Target> {
     ]
 }
 
-fn action(ids: Vec<u8>) -> impl Strategy<Value = Action> {
+fn action(ids: Vec<ModuleAddr>) -> impl Strategy<Value = Action> {
     let t = move || target(ids.clone());
     let rate = || (0u32..=1_000_000).prop_map(Rate);
     let group = || proptest::collection::vec(0u8..12, 0..4);
@@ -123,10 +123,10 @@ proptest! {
         let mut down: BTreeSet<ProcessName> = BTreeSet::new();
         for (truth, a) in steps {
             // The world's truth of which modules are plugged in, polled by both sides.
-            let plugged: BTreeSet<u8> = s
+            let plugged: BTreeSet<ModuleAddr> = s
                 .module_ids()
                 .into_iter()
-                .filter(|n| sim.world.is_plugged(*n))
+                .filter(|a| sim.world.is_plugged(*a))
                 .collect();
             let mut children: Vec<ChildState> = s
                 .segments()
@@ -166,15 +166,15 @@ proptest! {
             }
             for (m, (alive, stopped)) in s.modules.iter().zip(&truth) {
                 // A spare's process runs live, unplugged; the simulation keeps its slot down.
-                let alive = *alive || !plugged.contains(&m.id);
+                let alive = *alive || !plugged.contains(&m.addr());
                 children.push(ChildState {
-                    name: ProcessName::Module(m.id),
+                    name: ProcessName::Module(m.addr()),
                     segment: m.segment,
                     running: alive,
                     stopped: *stopped,
                 });
                 let slot = sim.modules.get_mut(&m.id).expect("a slot per module");
-                slot.alive = alive && plugged.contains(&m.id);
+                slot.alive = alive && plugged.contains(&m.addr());
                 slot.paused = *stopped;
             }
             let live_view = swarm_view(&children, &plugged);

@@ -5,7 +5,7 @@ use bus::catalog::ir_command::{LIMP, STOP, TURN_LEFT, TURN_RIGHT, WALK};
 
 fn hb(node: NodeId) -> Input {
     Input::Can {
-        from: Origin::Node(node),
+        from: Origin::node(node),
         frame: Message::Heartbeat {
             node,
             state: 5,
@@ -17,7 +17,7 @@ fn hb(node: NodeId) -> Input {
 
 fn hb_voting(node: NodeId, vote: Option<u8>) -> Input {
     Input::Can {
-        from: Origin::Node(node),
+        from: Origin::node(node),
         frame: Message::Heartbeat {
             node,
             state: 5,
@@ -29,14 +29,14 @@ fn hb_voting(node: NodeId, vote: Option<u8>) -> Input {
 
 fn obs(node: NodeId, byte: u8) -> Input {
     Input::Can {
-        from: Origin::Node(node),
+        from: Origin::node(node),
         frame: Message::Observation { node, byte }.to_frame(),
     }
 }
 
 fn go(coordinator: NodeId, command: u8, step: u16) -> Input {
     Input::Can {
-        from: Origin::Node(coordinator),
+        from: Origin::node(coordinator),
         frame: Message::Go {
             coordinator,
             command,
@@ -230,7 +230,7 @@ fn unknown_frames_are_counted_not_fatal() {
     m.handle(
         SimTime(0),
         Input::Can {
-            from: Origin::Node(9),
+            from: Origin::node(9),
             frame: f,
         },
         &mut out,
@@ -512,7 +512,7 @@ fn corrupted_frames_are_rejected_and_counted() {
     m.handle(
         secs(3.0),
         Input::Can {
-            from: Origin::Node(2),
+            from: Origin::node(2),
             frame: bad,
         },
         &mut out,
@@ -731,7 +731,7 @@ fn an_unplugged_module_is_silent_and_deaf_until_plugged_in_and_then_boots_afresh
 
 fn boot_hb(node: NodeId) -> Input {
     Input::Can {
-        from: Origin::Node(node),
+        from: Origin::node(node),
         frame: Message::Heartbeat {
             node,
             state: node_state::BOOTING,
@@ -743,7 +743,7 @@ fn boot_hb(node: NodeId) -> Input {
 
 fn state(node: NodeId, command: u8, step: u16) -> Input {
     Input::Can {
-        from: Origin::Node(node),
+        from: Origin::node(node),
         frame: Message::State {
             node,
             command,

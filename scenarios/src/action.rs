@@ -324,11 +324,7 @@ impl fmt::Display for Effect {
                     if ports.is_empty() {
                         write!(f, "world: every IR receiver of {node} breaks")
                     } else {
-                        write!(
-                            f,
-                            "world: IR receivers {} of {node} break",
-                            ports.join(",")
-                        )
+                        write!(f, "world: IR receivers {} of {node} break", ports.join(","))
                     }
                 }
                 WorldCommand::Fault(FaultCmd::IrNoise { node, rate_ppm }) => write!(
@@ -522,7 +518,12 @@ fn choose(
 
 /// A module's send fault or a receiver fault for the world, per target module.
 fn fault_for(action: &Action, node: ModuleAddr, coin: u64) -> Option<Effect> {
-    let module = |fault| Some(Effect::Module { module: node, fault });
+    let module = |fault| {
+        Some(Effect::Module {
+            module: node,
+            fault,
+        })
+    };
     let seed = fault_seed(coin, node);
     match action {
         Action::Drop { rate, .. } => module(FaultCmd::Drop {
@@ -1017,7 +1018,12 @@ mod tests {
         );
         assert_eq!(
             sae_subjects("resume:cluster:2"),
-            ["module-can2-0x30", "module-can2-0x31", "submodule-2", "camera-2"]
+            [
+                "module-can2-0x30",
+                "module-can2-0x31",
+                "submodule-2",
+                "camera-2"
+            ]
         );
         // A send fault reaches the running modules only, never the controller or the camera.
         assert_eq!(sae_subjects("drop:cluster:2:0.5"), ["module-can2-0x31"]);
@@ -1171,13 +1177,38 @@ mod tests {
         };
         assert_eq!(subjects("kill:0x05"), ["module-0x05"]);
         assert_eq!(subjects("kill:can1-0x05"), ["module-can1-0x05"]);
-        assert_eq!(subjects("kill:0x06"), ["module-can1-0x06"], "the run's only 0x06");
-        assert!(resolve(&parse_action("kill:can2-0x05").unwrap(), &view, &mut rng_for(3)).is_err());
-        // A cut names node ids of its own segment.
-        assert!(resolve(&parse_action("cut:1:0x06:rest").unwrap(), &view, &mut rng_for(3)).is_ok());
         assert_eq!(
-            resolve(&parse_action("cut:0:0x06:rest").unwrap(), &view, &mut rng_for(3)),
-            Err(Refusal::NotOnSegment { node: 0x06, segment: 0 })
+            subjects("kill:0x06"),
+            ["module-can1-0x06"],
+            "the run's only 0x06"
+        );
+        assert!(
+            resolve(
+                &parse_action("kill:can2-0x05").unwrap(),
+                &view,
+                &mut rng_for(3)
+            )
+            .is_err()
+        );
+        // A cut names node ids of its own segment.
+        assert!(
+            resolve(
+                &parse_action("cut:1:0x06:rest").unwrap(),
+                &view,
+                &mut rng_for(3)
+            )
+            .is_ok()
+        );
+        assert_eq!(
+            resolve(
+                &parse_action("cut:0:0x06:rest").unwrap(),
+                &view,
+                &mut rng_for(3)
+            ),
+            Err(Refusal::NotOnSegment {
+                node: 0x06,
+                segment: 0
+            })
         );
         // Send-fault coins differ between the two modules 0x05.
         assert_ne!(

@@ -2425,7 +2425,10 @@ mod tests {
         let two = Scenario::resolve("chain:128x2").unwrap();
         assert_eq!(two.modules.len(), 256);
         assert_eq!(two.segments(), vec![0, 1]);
-        assert_eq!(two.modules[128].id, 0, "node ids start again on each segment");
+        assert_eq!(
+            two.modules[128].id, 0,
+            "node ids start again on each segment"
+        );
         assert_eq!(two.modules[128].segment, 1);
         assert_eq!(two.links.len(), 2 * 127);
         assert!(
@@ -2439,7 +2442,13 @@ mod tests {
             512,
             "every address is distinct"
         );
-        for bad in ["chain:256x3", "chain:4x0", "chain:4x", "chain:x2", "chain:257"] {
+        for bad in [
+            "chain:256x3",
+            "chain:4x0",
+            "chain:4x",
+            "chain:x2",
+            "chain:257",
+        ] {
             let e = Scenario::resolve(bad).unwrap_err().to_string();
             assert!(e.contains(bad), "{bad}: {e}");
         }
@@ -2591,7 +2600,11 @@ mod tests {
         assert_eq!((r.pool, r.method, r.gait), (6, Method::Exact, 1));
         assert_eq!(s.modules.len(), 6);
         assert_eq!(s.links.len(), 5, "a tree of 6 modules");
-        assert!(s.module_ids().iter().all(|id| (0x01..=0x7E).contains(&id.node)));
+        assert!(
+            s.module_ids()
+                .iter()
+                .all(|id| (0x01..=0x7E).contains(&id.node))
+        );
         let nodes: Vec<u8> = s.module_ids().iter().map(|a| a.node).collect();
         assert_ne!(nodes, vec![1, 2, 3, 4, 5, 6]);
         // The run's seed decides the ids; the same seed gives the same placement.

@@ -437,7 +437,7 @@ impl Out {
 
 /// The sending module: probes each wire, then sends `rounds` samples on every path.
 fn driver(spec: &ChildSpec, d: &DriverSpec) -> anyhow::Result<()> {
-    let me = Origin::Node(DRIVER_NODE);
+    let me = Origin::node(DRIVER_NODE);
     let node = transport::create_node(&spec.prefix, &spec.name)?;
     let mut outs = Vec::new();
     // Like any module, the driver hears each segment it sends on (its own frames come back).

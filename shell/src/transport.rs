@@ -868,7 +868,7 @@ mod tests {
         // Another process's ack of the same number, or an ack to another sender, is not it.
         let started = Instant::now();
         let brief = started + Duration::from_millis(100);
-        assert_eq!(acks.wait_for(Origin::Node(1), tool, first, brief), None);
+        assert_eq!(acks.wait_for(Origin::node(1), tool, first, brief), None);
         assert_eq!(
             acks.wait_for(Origin::World, Origin::Launcher, first, brief),
             None
@@ -890,7 +890,7 @@ mod tests {
             let prefix = guard.0.clone();
             move || {
                 let node = create_node(&prefix, "module").unwrap();
-                let mut acker = Acker::new(node, Origin::Node(0x12));
+                let mut acker = Acker::new(node, Origin::node(0x12));
                 // "Later": the waiter is blocked by then (it is the point of the test).
                 std::thread::sleep(Duration::from_millis(150));
                 let env = Envelope {
@@ -907,7 +907,7 @@ mod tests {
         });
         let started = Instant::now();
         let got = acks.wait_for(
-            Origin::Node(0x12),
+            Origin::node(0x12),
             Origin::Launcher,
             9,
             started + Duration::from_secs(5),

@@ -141,7 +141,7 @@ fn trace_trial(scenario: &scenarios::Scenario, seed: u64, until: f64, every: f64
             .current_docks()
             .map(|d| {
                 format!(
-                    "{}:{:#x}:{}-{}:{:#x}:{}",
+                    "{}:{}:{}-{}:{}:{}",
                     d.clusters.0, d.a.0, d.a.1, d.clusters.1, d.b.0, d.b.1
                 )
             })

@@ -1180,7 +1180,7 @@ mod tests {
     #[test]
     fn a_nemesis_has_the_issue_s_size_on_a_minority_and_its_text_reads_back() {
         for seed in 0..50 {
-            let ids: Vec<u8> = nemesis_scenario().module_ids();
+            let ids: Vec<u8> = node_ids(&nemesis_scenario());
             let n = nemesis(seed, &ids, NemesisSize::default());
             assert_eq!(n.faults, 100, "seed {seed}");
             let in_window: Vec<&TimedAction> = n
@@ -1230,7 +1230,9 @@ mod tests {
             for a in &in_window {
                 match &a.action {
                     Action::Heal => touched.clear(),
-                    Action::Cut { a, .. } => touched.extend(a.iter().copied()),
+                    Action::Cut { segment, a, .. } => {
+                        touched.extend(a.iter().map(|n| bus::ModuleAddr::new(*segment, *n)))
+                    }
                     other => {
                         if let Some(Target::Node(m)) = other.target() {
                             touched.insert(*m);
@@ -1258,7 +1260,7 @@ mod tests {
             assert_eq!(kills, paired, "seed {seed}");
         }
         // Another seed, another nemesis; the same seed, the same one.
-        let ids = nemesis_scenario().module_ids();
+        let ids = node_ids(&nemesis_scenario());
         let a = nemesis(1, &ids, NemesisSize::default()).timeline;
         assert_eq!(a, nemesis(1, &ids, NemesisSize::default()).timeline);
         assert_ne!(a, nemesis(2, &ids, NemesisSize::default()).timeline);
@@ -1272,7 +1274,7 @@ mod tests {
     fn a_module_the_next_round_kills_before_it_steps_is_excused_and_no_other() {
         let plan = nemesis(
             LIVE_SEED,
-            &nemesis_scenario().module_ids(),
+            &node_ids(&nemesis_scenario()),
             NemesisSize::default(),
         );
         let heal = SimTime::from_secs_f64(69.5);

@@ -145,6 +145,11 @@ mod tests {
         Arc::new(lib)
     }
 
+    /// The addresses of node ids of segment 0, the one segment a discovery runs on.
+    fn addrs(ids: &[NodeId]) -> Vec<ModuleAddr> {
+        ids.iter().map(|&n| ModuleAddr::from(n)).collect()
+    }
+
     #[test]
     fn every_library_shape_is_discovered_exactly_and_matched() {
         let lib = shared_library();
@@ -211,7 +216,7 @@ mod tests {
         let names: Vec<Option<&str>> = reports.iter().map(|r| r.matched.as_deref()).collect();
         assert_eq!(names, [Some("Snake"), Some("Tee"), Some("Snake")]);
         for (r, (ids, rows)) in reports.iter().zip(&truths) {
-            assert_eq!(&r.node_ids, ids);
+            assert_eq!(&addrs(&r.node_ids), ids);
             assert_eq!(&r.matrix, rows);
         }
         // The modules the last Snake left out are unplugged and silent (their processes run on);
@@ -237,7 +242,7 @@ mod tests {
                 let ids = scenarios::robot::pool_ids(m.len(), seed);
                 let scenario = robot_scenario(&m, &ids);
                 let (truth_ids, truth_rows) =
-                    scenarios::robot::matrix_by_node_id(&scenario.links, &ids);
+                    scenarios::robot::matrix_by_node_id(&scenario.links, &addrs(&ids));
                 let mut sim = Sim::new(&SimConfig::new(scenario, seed));
                 // Two modules lose a quarter of what the wire delivers to them: listen and
                 // report commands among it.
@@ -249,7 +254,7 @@ mod tests {
                 });
                 let r = sim.controller.as_ref().unwrap().reports[0].clone();
                 if r.missing_sightings.is_empty() {
-                    assert_eq!((&r.node_ids, &r.matrix), (&truth_ids, &truth_rows));
+                    assert_eq!((&addrs(&r.node_ids), &r.matrix), (&truth_ids, &truth_rows));
                     assert_eq!(r.matched.as_deref(), Some(*name));
                     exact += 1;
                 } else {
@@ -280,7 +285,7 @@ mod tests {
             .matrix
             .clone();
         let ids: Vec<NodeId> = scenarios::robot::pool_ids(twist.len(), 9);
-        let links = scenarios::robot::links_of(&twist.to_rows(), &ids);
+        let links = scenarios::robot::links_of(&twist.to_rows(), &addrs(&ids));
         o.sim.world.set_links(&links);
         let config = ControllerConfig::new(0);
         o.sim.attach_controller(Controller::new(config, lib));
@@ -289,8 +294,8 @@ mod tests {
             s.controller.as_ref().is_some_and(|c| c.reports.is_empty())
         });
         let r = o.sim.controller.as_ref().unwrap().reports[0].clone();
-        let (truth_ids, truth_rows) = scenarios::robot::matrix_by_node_id(&links, &ids);
-        assert_eq!((r.node_ids, r.matrix), (truth_ids, truth_rows));
+        let (truth_ids, truth_rows) = scenarios::robot::matrix_by_node_id(&links, &addrs(&ids));
+        assert_eq!((addrs(&r.node_ids), r.matrix), (truth_ids, truth_rows));
         assert_eq!(r.matched.as_deref(), Some("Twist"));
     }
 

@@ -478,10 +478,11 @@ mod tests {
     use world::sae::{ClusterSetup, ClusterTruth, DockRecord, PathSample};
 
     fn setup() -> SaeSetup {
+        // A cluster's modules are on its own CAN segment, the cluster's index.
         let cluster = |index: u8, role, base: u8| ClusterSetup {
             index,
             role,
-            modules: [base + 3, base + 2, base + 1, base],
+            modules: [base + 3, base + 2, base + 1, base].map(|n| ModuleAddr::new(index, n)),
             x: 0.0,
             y: 0.0,
             heading_deg: 0.0,
@@ -499,11 +500,17 @@ mod tests {
         }
     }
 
+    /// Face `port` of module `node` of cluster (and segment) `segment`.
+    fn face(segment: u8, node: u8, port: u8) -> (ModuleAddr, u8) {
+        (ModuleAddr::new(segment, node), port)
+    }
+
+    /// A dock of face `a` of cluster `clusters.0` and face `b` of cluster `clusters.1`.
     fn dock(at: f64, a: (u8, u8), b: (u8, u8), clusters: (u8, u8)) -> DockRecord {
         DockRecord {
             sim_s: at,
-            a,
-            b,
+            a: face(clusters.0, a.0, a.1),
+            b: face(clusters.1, b.0, b.1),
             clusters,
             ended_s: None,
         }
@@ -566,8 +573,8 @@ mod tests {
         // The left leg on its back end module instead of its front one.
         let last = wrong.len() - 2;
         wrong[last] = Link {
-            a: (0xA1, 3),
-            b: (0xB5, 5),
+            a: face(0, 0xA1, 3),
+            b: face(1, 0xB5, 5),
         };
         assert!(!is_sae_shape(&s, &wrong));
         // Only two of three clusters joined: not the shape.
@@ -581,10 +588,16 @@ mod tests {
         let links = expected_links(&s);
         // Three chain links in each of five clusters, four legs on the torso.
         assert_eq!(links.len(), 5 * 3 + 4);
-        for (a, b) in [((0xA1, 3), (0xB2, 5)), ((0xA1, 5), (0xC2, 3))] {
+        for (a, b) in [
+            (face(0, 0xA1, 3), face(1, 0xB2, 5)),
+            (face(0, 0xA1, 5), face(2, 0xC2, 3)),
+        ] {
             assert!(links.contains(&Link { a, b }), "{a:?}-{b:?}");
         }
-        for (a, b) in [((0xA4, 3), (0xD2, 3)), ((0xA4, 5), (0xE2, 5))] {
+        for (a, b) in [
+            (face(0, 0xA4, 3), face(3, 0xD2, 3)),
+            (face(0, 0xA4, 5), face(4, 0xE2, 5)),
+        ] {
             assert!(links.contains(&Link { a, b }), "{a:?}-{b:?}");
         }
         assert!(is_sae_shape(&s, &links));

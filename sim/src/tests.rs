@@ -58,7 +58,7 @@ fn three_broken_receivers_of_seven_are_outvoted() {
     let s = Scenario::resolve("caterpillar7").unwrap();
     let mut sim = Sim::new(&SimConfig::new(s, 9));
     for n in [0x12, 0x1C, 0x30] {
-        sim.world.floor_setup().unwrap().set_broken(n, true);
+        sim.world.floor_setup().unwrap().set_broken(n.into(), true);
     }
     sim.broadcast_at(secs(2.5), WALK);
     sim.run_until(secs(6.0));
@@ -453,7 +453,11 @@ fn sae_dock_docks_and_confirms_in_the_order_of_tables_5_1_and_5_2() {
     let truth = sim.world.sae().unwrap().truth();
     let docks: Vec<_> = truth.current_docks().collect();
     assert_eq!(docks.len(), 1);
-    assert_eq!((docks[0].a.0, docks[0].b.0), (0xA1, 0xB2));
+    // The torso's end module on its segment 0, the leg's on its segment 1.
+    assert_eq!(
+        (docks[0].a.0, docks[0].b.0),
+        (bus::ModuleAddr::new(0, 0xA1), bus::ModuleAddr::new(1, 0xB2))
+    );
     let report = sae::judge_sim(&sim).unwrap();
     assert_eq!(report.outcome, sae::Outcome::Reassembled);
 }

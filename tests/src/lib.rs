@@ -266,6 +266,19 @@ pub fn stats(dir: &Path, name: ProcessName) -> Option<serde_json::Value> {
     (v.get("write_seq") == v.get("write_seq_end")).then_some(v)
 }
 
+/// The process of module `id`: the run's only module with that node id (the runs these tests
+/// make give each module an id of its own, on whatever segment), else segment 0's.
+pub fn module_name(dir: &Path, id: u8) -> ProcessName {
+    let names = typed(dir)
+        .and_then(|run| run.processes().ok())
+        .map(|rows| rows.names())
+        .unwrap_or_default();
+    let addrs = names.iter().filter_map(|n| n.module_addr());
+    let addr = scenarios::action::named_among(addrs, bus::ModuleAddr::from(id))
+        .unwrap_or(bus::ModuleAddr::from(id));
+    ProcessName::Module(addr)
+}
+
 /// Waits until every module of `expected` reports `expected` as its live list, each from its
 /// current life: a restarted module's stats file is its killed life's until the new process
 /// writes its own, and that old list proves nothing.
@@ -278,7 +291,7 @@ pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
             return false;
         };
         expected.iter().all(|id| {
-            let name = ProcessName::Module(*id);
+            let name = module_name(dir, *id);
             let pid = rows.row(name).and_then(|r| r.pid);
             run.stats(name)
                 .ok()
@@ -298,13 +311,13 @@ pub fn expect_membership(dir: &Path, expected: &[u8], timeout: Duration, what: &
 
 /// The stats of module `id`, which must exist by now.
 pub fn module_stats(dir: &Path, id: u8) -> serde_json::Value {
-    stats(dir, ProcessName::Module(id)).unwrap_or_else(|| panic!("no stats of module {id:#04x}"))
+    stats(dir, module_name(dir, id)).unwrap_or_else(|| panic!("no stats of module {id:#04x}"))
 }
 
 /// Whether the stats of every module of `ids` exist now and satisfy `cond`.
 pub fn all_modules(dir: &Path, ids: &[u8], cond: impl Fn(&serde_json::Value) -> bool) -> bool {
     ids.iter()
-        .all(|id| stats(dir, ProcessName::Module(*id)).is_some_and(|s| cond(&s)))
+        .all(|id| stats(dir, module_name(dir, *id)).is_some_and(|s| cond(&s)))
 }
 
 /// Waits until the stats of every module of `ids` satisfy `cond`; returns whether they did.
@@ -584,18 +597,23 @@ pub fn world_shape(dir: &Path) -> Option<serde_json::Value> {
 
 /// Each module's downloaded gait (`gait` of its stats; null before a download).
 pub fn module_gait(dir: &Path, node: u8) -> serde_json::Value {
-    stats(dir, ProcessName::Module(node))
+    stats(dir, module_name(dir, node))
         .map(|s| s["gait"].clone())
         .unwrap_or(serde_json::Value::Null)
 }
 
 /// A JSON array of small numbers as bytes (node ids, matrix rows).
 pub fn bytes_of(v: &serde_json::Value) -> Vec<u8> {
+    // Strict: an element that is not a byte (a module address is text, "0x12") is a test
+    // reading the wrong field, not something to skip.
     v.as_array()
         .map(|a| {
             a.iter()
-                .filter_map(|x| x.as_u64())
-                .map(|x| x as u8)
+                .map(|x| {
+                    x.as_u64()
+                        .and_then(|n| u8::try_from(n).ok())
+                        .unwrap_or_else(|| panic!("{x} in {v} is not a byte"))
+                })
                 .collect()
         })
         .unwrap_or_default()

@@ -122,9 +122,13 @@ fn an_ir_byte_reaches_only_the_touching_port_of_the_topology_neighbour() {
         .collect();
     assert_eq!(deliveries.len(), 1, "exactly one delivery: {deliveries:?}");
     let f = &deliveries[0]["fields"];
+    // `to` is the module's address in the run, as text (`0x31`: segment 0).
+    let to = f["to"]
+        .as_str()
+        .and_then(|t| t.parse::<bus::ModuleAddr>().ok());
     assert_eq!(
-        (f["to"].as_u64(), f["port"].as_u64(), f["byte"].as_u64()),
-        (Some(0x31), Some(1), Some(0xA5)),
+        (to, f["port"].as_u64(), f["byte"].as_u64()),
+        (Some(bus::ModuleAddr::from(0x31)), Some(1), Some(0xA5)),
         "{f}"
     );
     // Give any stray delivery a chance to show, then check nobody else heard it.

@@ -340,7 +340,10 @@ fn twenty_random_kill_pause_resume_events_on_the_quadruped_leave_no_hang_no_orph
     assert!(restarted > 0, "kills were restarted");
     // Every module, restarted or not, is back in everyone's membership at the end.
     for m in modules {
-        let name = ProcessName::Module(m["node_id"].as_u64().unwrap() as u8);
+        let name = ProcessName::Module(bus::ModuleAddr::new(
+            m["segment"].as_u64().unwrap() as u8,
+            m["node_id"].as_u64().unwrap() as u8,
+        ));
         let st = stats(&dir, name).unwrap();
         assert_eq!(
             st["live_nodes"].as_array().unwrap().len(),
@@ -518,7 +521,7 @@ fn ckbot_chaos_restart_brings_back_a_module_with_policy_never_with_its_ids_and_t
 /// restarts them), waits until every one runs again with the stats of its new life, and
 /// returns the sim time by which the last of them was back.
 fn sigkill_and_wait_for_restarts(dir: &Path, ids: &[u8]) -> f64 {
-    let names: Vec<ProcessName> = ids.iter().map(|id| ProcessName::Module(*id)).collect();
+    let names: Vec<ProcessName> = ids.iter().map(|id| module_name(dir, *id)).collect();
     let pids: Vec<u32> = names
         .iter()
         .map(|n| {

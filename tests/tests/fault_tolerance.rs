@@ -31,7 +31,7 @@ fn the_caterpillar_with_three_broken_receivers_decides_walk_and_plays_its_column
     let walk = GaitLibrary::chain(7).gaits[&bus::catalog::ir_command::WALK].clone();
     let mut goals = Vec::new();
     for (i, id) in CATERPILLAR_IDS.iter().enumerate() {
-        let st = stats(&dir, ProcessName::Module(*id)).unwrap();
+        let st = stats(&dir, ProcessName::module(*id)).unwrap();
         assert_eq!(st["decision"], "walk");
         assert_eq!(st["virtual_id"], i as u64 + 1);
         let step = st["gait_step"].as_u64().expect("a gait step") as u16;
@@ -77,7 +77,7 @@ fn the_quadruped_decides_walk_then_stop_all_16_agreeing() {
         assert_eq!(m["alive_at_end"], true);
     }
     for id in QUADRUPED_IDS {
-        let st = stats(&dir, ProcessName::Module(id)).unwrap();
+        let st = stats(&dir, ProcessName::module(id)).unwrap();
         let cmds = strings(&st["decisions"], "command");
         assert_eq!(cmds, ["walk", "stop"], "module {id:#04x}");
     }
@@ -124,7 +124,7 @@ fn a_lying_third_in_two_thirds_mode_never_moves_a_correct_module_off_walk() {
     let s = summary(&dir, scenario.to_str().unwrap(), &flags);
     let mut vectors = 0;
     for id in CATERPILLAR_IDS {
-        let st = stats(&dir, ProcessName::Module(id)).expect("stats");
+        let st = stats(&dir, ProcessName::module(id)).expect("stats");
         vectors += st["vectors_sent"].as_u64().unwrap();
         if liars.contains(&id) {
             continue;

@@ -207,7 +207,7 @@ fn a_walking_quadruped_exports_to_mcap_channel_for_channel() {
         "a /decisions message per log event with a decision"
     );
     for id in QUADRUPED_IDS {
-        let name = ProcessName::Module(id).to_string();
+        let name = ProcessName::module(id).to_string();
         let states = events()
             .filter(|(n, _)| **n == name)
             .filter(|(_, l)| {
@@ -341,7 +341,7 @@ fn corrupt_lines_are_skipped_naming_them(
     run: &launch::rundir::RunDir,
     before: &BTreeMap<String, u64>,
 ) {
-    let log = run.log_path(ProcessName::Module(QUADRUPED_IDS[0]));
+    let log = run.log_path(ProcessName::module(QUADRUPED_IDS[0]));
     let log_lines = std::fs::read_to_string(&log).unwrap().lines().count();
     let mut text = std::fs::read_to_string(&log).unwrap();
     text.push_str("{\"kind\":\"event\",\"wall_us\":17");

@@ -116,7 +116,7 @@ fn a_hundred_seeded_faults_on_the_walking_quadruped_then_heal_and_stop_leave_all
     assert_eq!(summary.modules.len(), 16);
     for m in &summary.modules {
         if !m.alive_at_end {
-            let name = bus::ProcessName::Module(m.node_id);
+            let name = bus::ProcessName::Module(bus::ModuleAddr::new(m.segment, m.node_id));
             let exit = summary
                 .processes
                 .iter()

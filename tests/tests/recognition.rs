@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Duration;
 
+use bus::ModuleAddr;
 use recognition::{GaitMotion, Library, PortAdjacencyMatrix};
 use serde_json::Value;
 use tests::*;
@@ -31,6 +32,37 @@ fn one_swarm() -> std::sync::MutexGuard<'static, ()> {
 
 fn library() -> Library {
     Library::load_dir(&Library::default_dir()).unwrap().0
+}
+
+/// A JSON array of module addresses, as the world's stats write them (`node_ids`, `plugged`:
+/// `"0x12"`, `"can1-0x12"`); every element must be one.
+fn addrs_of(v: &Value) -> Vec<ModuleAddr> {
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .map(|x| {
+                    x.as_str()
+                        .and_then(|t| t.parse().ok())
+                        .unwrap_or_else(|| panic!("not a module address: {x}"))
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The downloaded gait of the module at `id` (null before a download).
+fn gait_at(dir: &Path, id: ModuleAddr) -> Value {
+    stats(dir, ProcessName::Module(id))
+        .map(|s| s["gait"].clone())
+        .unwrap_or_default()
+}
+
+/// The modules of a controller's entry (node ids of its segment, 0) as addresses in the run.
+fn entry_addrs(entry: &Value) -> Vec<ModuleAddr> {
+    bytes_of(&entry["node_ids"])
+        .into_iter()
+        .map(ModuleAddr::from)
+        .collect()
 }
 
 /// Why a module's downloaded gait is not the one the mapping gives it (None: it is).
@@ -116,8 +148,8 @@ fn columns_ok(dir: &Path, lib: &Library, entry: &Value) -> Result<(), String> {
 /// the identity) and its match and mapping are right for `config`.
 fn check_entry(lib: &Library, entry: &Value, shape: &Value, config: &str) {
     assert_eq!(
-        bytes_of(&entry["node_ids"]),
-        bytes_of(&shape["plugged"]),
+        entry_addrs(entry),
+        addrs_of(&shape["plugged"]),
         "discovered modules are the plugged ones"
     );
     let found = rows_of(&entry["matrix"]);
@@ -220,9 +252,9 @@ fn every_library_configuration_is_discovered_recognised_and_plays_its_mapped_col
         assert_eq!(shape["name"], config.as_str());
         // Random ids: never the library's 0, 1, 2 ... order.
         assert!(
-            bytes_of(&shape["node_ids"])
+            addrs_of(&shape["node_ids"])
                 .iter()
-                .all(|id| (0x01..=0x7E).contains(id))
+                .all(|id| (0x01..=0x7E).contains(&id.node))
         );
         check_entry(&lib, entry, shape, &config);
         if let Err(why) = columns_ok(&dir, &lib, entry) {
@@ -356,7 +388,7 @@ fn a_broken_ir_port_is_reported_as_a_missing_sighting_not_a_wrong_shape() {
     // The receiver of link.b's port that faces link.a: link.b never sees link.a.
     let (broken, port) = link.b;
     let neighbour = link.a.0;
-    let at = format!("0:ir-break:{broken:#04x}:{port}");
+    let at = format!("0:ir-break:{broken}:{port}");
     let dir = run_dir("broken-port");
     let seed_text = seed.to_string();
     let (summary, _) = run_until(
@@ -382,7 +414,11 @@ fn a_broken_ir_port_is_reported_as_a_missing_sighting_not_a_wrong_shape() {
         .iter()
         .filter_map(|v| v.as_str())
         .collect();
-    let (b, n) = (format!("{broken:#04x}"), format!("{neighbour:#04x}"));
+    // The controller names the node ids of its segment.
+    let (b, n) = (
+        format!("{:#04x}", broken.node),
+        format!("{:#04x}", neighbour.node),
+    );
     assert!(
         missing.iter().any(|m| m.contains(&b) && m.contains(&n)),
         "the missing sighting names {b} and its neighbour {n}: {missing:?}"
@@ -392,10 +428,10 @@ fn a_broken_ir_port_is_reported_as_a_missing_sighting_not_a_wrong_shape() {
         "no shape claimed from a matrix with a hole: {entry}"
     );
     for id in s.plugged() {
-        let g = module_gait(&dir, id);
+        let g = gait_at(&dir, id);
         assert!(
             g.is_null() || g["playing"] != true,
-            "{id:#04x} plays a gait: {g}"
+            "{id} plays a gait: {g}"
         );
     }
     assert!(fault_actions(&summary).contains(&at));
@@ -412,9 +448,10 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
     });
     let entry = recognition_entries(&dir).first().cloned();
     // Watch the joints for 5 s sim after the verdict: no module moves.
-    let ids = bytes_of(&world_shape(&dir).unwrap_or_default()["plugged"]);
-    let position =
-        |id: u8| stats(&dir, ProcessName::Module(id)).map(|s| s["position_centideg"].clone());
+    let ids = addrs_of(&world_shape(&dir).unwrap_or_default()["plugged"]);
+    let position = |id: ModuleAddr| {
+        stats(&dir, ProcessName::Module(id)).map(|s| s["position_centideg"].clone())
+    };
     let before: Vec<_> = ids.iter().map(|id| position(*id)).collect();
     let sim_now = || {
         stats(&dir, ProcessName::World)
@@ -449,7 +486,7 @@ fn a_shape_not_in_the_library_is_reported_unknown_and_the_modules_stay_still() {
     );
     assert_eq!(entry["missing_sightings"].as_array().map(Vec::len), Some(0));
     for id in &ids {
-        assert!(module_gait(&dir, *id).is_null(), "{id:#04x} got a gait");
+        assert!(gait_at(&dir, *id).is_null(), "{id} got a gait");
     }
 }
 

@@ -76,9 +76,10 @@ fn every_process_logs_json_lines_and_logs_merges_them_in_time_order() {
             }
             assert_eq!(l["name"], name.to_string());
             assert!(l["wall_us"].as_u64().unwrap() > 1_600_000_000_000_000);
-            if let ProcessName::Module(id) = name {
+            if let ProcessName::Module(addr) = name {
                 assert_eq!(l["role"], "module");
-                assert_eq!(l["node"], id);
+                // A log line's `node` is the CAN node id; the name carries the segment.
+                assert_eq!(l["node"], addr.node);
             } else {
                 assert!(l["node"].is_null());
             }

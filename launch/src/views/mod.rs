@@ -88,7 +88,11 @@ pub fn matches_node(selector: &str, name: &str) -> bool {
     if sel.eq_ignore_ascii_case(name) || sel.eq_ignore_ascii_case(&short_name(name)) {
         return true;
     }
-    let Some(addr) = name.parse::<ProcessName>().ok().and_then(|p| p.module_addr()) else {
+    let Some(addr) = name
+        .parse::<ProcessName>()
+        .ok()
+        .and_then(|p| p.module_addr())
+    else {
         return false;
     };
     // A bare node id selects that id on every segment; `can1-0x12` only segment 1's.

@@ -937,15 +937,15 @@ mod tests {
                 // Before the kick: not on this panel.
                 DockRecord {
                     sim_s: 1.0,
-                    a: (0xa1, 4),
-                    b: (0xc2, 5),
+                    a: (0xa1.into(), 4),
+                    b: (0xc2.into(), 5),
                     clusters: (0, 2),
                     ended_s: Some(5.0),
                 },
                 DockRecord {
                     sim_s: 20.0,
-                    a: (0xa1, 3),
-                    b: (0xb2, 5),
+                    a: (0xa1.into(), 3),
+                    b: (0xb2.into(), 5),
                     clusters: (0, 1),
                     ended_s: None,
                 },

@@ -22,8 +22,8 @@
 
 use std::collections::BTreeMap;
 
-use bus::{ModuleAddr, ProcessName};
 use bus::stats::{BoardPlace, BodyPlace, JammerPlace, LinkStats, ProcessStats};
+use bus::{ModuleAddr, ProcessName};
 use serde::Serialize;
 use serde_json::Value;
 use shell::SimClock;
@@ -1141,7 +1141,7 @@ mod tests {
             name,
             role: Role::of(name),
             pid,
-            node_id: name.node(),
+            node_id: name.module_addr().map(|a| a.node),
             restarts,
             state: crate::rundir::ProcessState::Running,
             last_exit: exit,
@@ -1188,14 +1188,14 @@ mod tests {
                     layout: FloorLayout {
                         modules: vec![
                             BodyPlace {
-                                node: 0x12,
+                                node: 0x12.into(),
                                 x: 0.0,
                                 y: 0.0,
                                 facing_deg: 90.0,
                                 hanging: false,
                             },
                             BodyPlace {
-                                node: 0x15,
+                                node: 0x15.into(),
                                 x: 1.0,
                                 y: 0.0,
                                 facing_deg: 90.0,
@@ -1258,7 +1258,7 @@ mod tests {
         ];
         std::fs::write(dir.join("logs/world.jsonl"), w.join("\n") + "\n").unwrap();
         for (node, lives) in [(0x12u8, 1), (0x15, 2)] {
-            let name = ProcessName::Module(node).to_string();
+            let name = ProcessName::module(node).to_string();
             let mut l = Vec::new();
             for life in 0..lives {
                 l.push(line(
@@ -1470,16 +1470,16 @@ mod tests {
 
     #[test]
     fn hanging_legs_are_drawn_spread_out() {
-        let place = |node, x, y, hanging| BodyPlace {
-            node,
+        let place = |node: u8, x, y, hanging| BodyPlace {
+            node: node.into(),
             x,
             y,
             facing_deg: 90.0,
             hanging,
         };
-        let link = |a, b| LinkStats {
-            a: (a, 3),
-            b: (b, 1),
+        let link = |a: u8, b: u8| LinkStats {
+            a: (a.into(), 3),
+            b: (b.into(), 1),
         };
         // A torso module, a leg of two hanging to its left (a tenth apart as seen from
         // above, the second right under the first), a lone hanging module linked to nothing.
