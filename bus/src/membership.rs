@@ -115,13 +115,15 @@ impl Membership {
         node == self.me || self.last_seen.contains_key(&node)
     }
 
-    /// 1-based position of `node` among the live ids.
+    /// 1-based position of `node` among the live ids. Virtual ids are one byte, as the gait
+    /// tables index them: of a full segment's 256 live modules the last has none (`None`, as
+    /// a module no row names), where it had wrapped to 0 (a debug build panicked on it).
     pub fn virtual_id(&self, node: NodeId) -> Option<u8> {
         if !self.is_alive(node) {
             return None;
         }
         let below = self.last_seen.range(..node).count() + usize::from(self.me < node);
-        Some(below as u8 + 1)
+        u8::try_from(below + 1).ok()
     }
 
     /// The lowest live id.
@@ -187,5 +189,17 @@ mod tests {
             let next = naive.values().map(|s| s.plus_us(2_500_001)).min();
             assert_eq!(m.next_expiry(), next);
         }
+    }
+
+    #[test]
+    fn the_256th_live_module_of_a_full_segment_has_no_one_byte_virtual_id() {
+        let mut m = Membership::new(0xff, 2.5);
+        for n in 0..=0xfe {
+            m.observe(n, SimTime::ZERO);
+        }
+        assert_eq!(m.live().len(), 256);
+        assert_eq!(m.virtual_id(0xfe), Some(255));
+        assert_eq!(m.virtual_id(0xff), None);
+        assert_eq!(m.virtual_id(0x00), Some(1));
     }
 }

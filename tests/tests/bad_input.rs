@@ -348,10 +348,10 @@ fn bad_files_flags_timelines_and_run_folders_are_refused_with_exit_2_and_their_r
     ));
     cases.push(case("chain:999", &["launch", "chain:999"], 2, &["chain:N"]));
     cases.push(case(
-        "chain:256x2",
-        &["launch", "chain:256x2"],
+        "chain:256x3",
+        &["launch", "chain:256x3"],
         2,
-        &["chain:256x2", "N x S must be at most 256"],
+        &["chain:256x3", "N x S must be at most 512"],
     ));
     cases.push(case(
         "chain:4x0",

@@ -189,29 +189,48 @@ fn chaos_and_broadcast_on_a_finished_run_exit_2_at_once_and_leave_no_shared_memo
 }
 
 /// `chain:NxS`: S generated chains, each on its own segment with its own membership and
-/// coordinator; the summary names each module's segment.
+/// coordinator, node ids 0..N on every segment; the summary names each module's segment, and
+/// `can1-0x00` names segment 1's module 0 alone (segment 0's 0x00 lives on).
 #[test]
-fn chain_4x2_forms_two_segments_each_with_its_own_coordinator() {
+fn chain_4x2_repeats_ids_per_segment_and_a_segment_address_names_one_module() {
     let dir = run_dir("chain4x2");
-    let s = Swarm::launch(EXE, &dir, "chain:4x2", "--speed 4 --duration 6")
-        .summary(Duration::from_secs(90));
+    let s = Swarm::launch(
+        EXE,
+        &dir,
+        "chain:4x2",
+        "--speed 4 --duration 8 --at 3:kill:can1-0x00",
+    )
+    .summary(Duration::from_secs(90));
     let modules = s["modules"].as_array().unwrap();
     assert_eq!(modules.len(), 8);
+    let mut addrs = std::collections::BTreeSet::new();
     for m in modules {
-        let id = m["node_id"].as_u64().unwrap();
-        assert_eq!(m["segment"], id / 4, "module {id:#04x}");
-        assert_eq!(
-            m["coordinator"],
-            (id / 4) * 4,
-            "module {id:#04x}: lowest id of its chain"
+        let (id, seg) = (
+            m["node_id"].as_u64().unwrap(),
+            m["segment"].as_u64().unwrap(),
         );
+        assert!(id < 4 && seg < 2, "{m}");
+        assert!(addrs.insert((seg, id)), "segment {seg} id {id:#04x} twice");
+        let killed = (seg, id) == (1, 0);
+        assert_eq!(m["alive_at_end"], !killed, "segment {seg} module {id:#04x}");
+        if !killed {
+            assert_eq!(
+                m["coordinator"], seg,
+                "segment {seg} module {id:#04x}: the lowest live id of its chain"
+            );
+        }
     }
     let segments = s["segments"].as_array().unwrap();
     assert_eq!(segments.len(), 2);
     for (k, g) in segments.iter().enumerate() {
         assert_eq!(g["segment"], k as u64);
         assert_eq!(g["agreed_at_end"], true, "{g}");
-        assert_eq!(g["coordinator"], 4 * k as u64);
+        // Segment 1 lost its 0x00 to the kill: 0x01 coordinates what is left.
+        assert_eq!(g["coordinator"], k as u64, "{g}");
     }
+    let faults = s["faults"].to_string();
+    assert!(faults.contains("module-can1-0x00"), "{faults}");
+    assert!(dir.join("logs/module-can1-0x00.jsonl").exists());
+    assert!(dir.join("logs/module-0x00.jsonl").exists());
     assert_eq!(s["leftover_shm_files"].as_array().unwrap().len(), 0);
 }

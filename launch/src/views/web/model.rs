@@ -105,15 +105,40 @@ pub struct RunInfo {
 /// jammer on the floor, the IR links between modules.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Layout {
+    #[serde(serialize_with = "page_places")]
     pub modules: Vec<BodyPlace>,
     pub boards: Vec<BoardPlace>,
     pub jammer: Option<JammerPlace>,
+    #[serde(serialize_with = "page_links")]
     pub links: Vec<LinkStats>,
     /// Where the page draws each module (body frame, ascending id): see [`spread_hanging`].
     pub drawn: Vec<Drawn>,
     /// The places are the world's (else the modules stand in a row: a run without a floor,
     /// or one from before the world wrote its layout).
     pub from_world: bool,
+}
+
+// The page names a module by its node id, a number (the robot it draws is one segment's):
+// the stats' addresses are text ("0x12"), so places and links go to it with the id alone.
+fn page_places<S: serde::Serializer>(places: &[BodyPlace], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(places.iter().map(|p| {
+        serde_json::json!({
+            "node": p.node.node,
+            "x": p.x,
+            "y": p.y,
+            "facing_deg": p.facing_deg,
+            "hanging": p.hanging,
+        })
+    }))
+}
+
+fn page_links<S: serde::Serializer>(links: &[LinkStats], s: S) -> Result<S::Ok, S::Error> {
+    s.collect_seq(links.iter().map(|l| {
+        serde_json::json!({
+            "a": [l.a.0.node, l.a.1],
+            "b": [l.b.0.node, l.b.1],
+        })
+    }))
 }
 
 /// Where the page draws one module, in the body frame.
