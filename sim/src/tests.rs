@@ -549,3 +549,18 @@ fn a_killed_cluster_fails_with_its_cause_and_never_stands_up() {
         );
     }
 }
+
+/// A full segment (every one-byte node id): the swarm forms and every module but the 256th
+/// live one has its virtual id. The real processes found the 256th's id wrapping (a debug
+/// build panicked on it); the simulation had never run a full segment.
+#[test]
+fn a_full_segment_of_256_forms_and_the_last_module_has_no_virtual_id() {
+    let s = Scenario::resolve("chain:256").unwrap();
+    let mut sim = Sim::new(&SimConfig::new(s, 3));
+    sim.run_until(secs(2.0));
+    for (node, slot) in &sim.modules {
+        assert_eq!(slot.module.live().len(), 256, "module {node:#04x}");
+        let expected = u8::try_from(*node as usize + 1).ok();
+        assert_eq!(slot.module.virtual_id(), expected, "module {node:#04x}");
+    }
+}

@@ -532,10 +532,16 @@ impl Supervisor {
             Role::World,
             Role::Wire,
         ] {
+            let mut of_role = 0u32;
             for c in self.children.iter().rev().filter(|c| c.role() == role) {
                 c.signal(crate::signal::Signal::Term);
+                of_role += 1;
             }
-            let deadline = Instant::now() + Duration::from_secs(3);
+            // Exits queue for 2 cores: 512 modules did not all leave in 3 s (chain:256x2,
+            // all SIGKILLed and counted dead at the end), so the wait grows with the count.
+            let deadline =
+                Instant::now() + Duration::from_secs(3) + Duration::from_millis(20) * of_role;
+            let t0 = Instant::now();
             while Instant::now() < deadline
                 && self
                     .children
@@ -545,6 +551,12 @@ impl Supervisor {
                 self.reap_quiet();
                 std::thread::sleep(Duration::from_millis(10));
             }
+            tracing::info!(
+                ?role,
+                processes = of_role,
+                wall_s = t0.elapsed().as_secs_f64(),
+                "stopped"
+            );
         }
         for c in &self.children {
             // Whatever ignored SIGTERM.

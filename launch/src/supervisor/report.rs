@@ -264,7 +264,7 @@ fn print_modules(s: &Summary) {
         };
         println!(
             "{:>6} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6.2}",
-            format!("{:#04x}", m.node_id),
+            bus::ModuleAddr::new(m.segment, m.node_id).to_string(),
             vid.unwrap_or_else(|| "-".into()),
             alive,
             m.frames_tx,
@@ -656,7 +656,7 @@ impl Supervisor {
                 log_lines_lost,
             });
         }
-        modules.sort_by_key(|m| m.node_id);
+        modules.sort_by_key(|m| (m.segment, m.node_id));
         let recognition = self
             .read_stats(ProcessName::Submodule(0))
             .and_then(|s| s.submodule().map(|s| s.recognition.clone()))
