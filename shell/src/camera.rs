@@ -160,7 +160,7 @@ pub fn run(mut spec: CameraSpec) -> anyhow::Result<()> {
     let camera = Camera::new(spec.config.clone())?;
     let ctx = spec.ctx.clone();
     let me = Origin::Camera(spec.cluster);
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let node = ctx.create_node()?;
     let inputs = CameraInputs {
         can: BusTap::open(&node, spec.segment)?,
         frames: Receiver::open(

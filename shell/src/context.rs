@@ -35,6 +35,19 @@ pub fn ready_path(run_dir: &Path, name: &str) -> PathBuf {
 }
 
 impl Context {
+    /// Whether this process starts again after the run's power-on (its clock exists): then a
+    /// node of the run may be dead, and its node looks for dead ones when it is created.
+    pub fn restarted(&self) -> bool {
+        clock_path(&self.run_dir).exists()
+    }
+
+    /// This process's iceoryx2 node (see [`Context::restarted`]).
+    pub fn create_node(
+        &self,
+    ) -> Result<crate::transport::IpcNode, crate::transport::TransportError> {
+        crate::transport::create_node_with(&self.prefix, &self.name, self.restarted())
+    }
+
     /// Power-on barrier: says "my ports are open" and waits for the launcher's clock, so every
     /// module of a run boots at the same sim instant (the seed's 2 s boot window assumes the
     /// robot is switched on at once). A restarted process finds the clock already there.

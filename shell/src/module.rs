@@ -282,7 +282,7 @@ pub fn run(mut spec: ModuleSpec) -> anyhow::Result<()> {
     let ctx = spec.ctx.clone();
     let addr = bus::ModuleAddr::new(spec.segment, spec.node);
     let me = Origin::Node(addr);
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let node = ctx.create_node()?;
     let inputs = ModuleInputs {
         can: Receiver::open(&node, &transport::can_rx(spec.segment), Shape::OneToMany)?,
         own: Receiver::open(

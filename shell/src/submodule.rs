@@ -262,7 +262,7 @@ pub fn run(mut spec: SubmoduleSpec) -> anyhow::Result<()> {
     };
     let ctx = spec.ctx.clone();
     let me = Origin::Submodule(spec.cluster);
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let node = ctx.create_node()?;
     let inputs = SubmoduleInputs {
         can: BusTap::open(&node, spec.segment)?,
     };

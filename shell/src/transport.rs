@@ -170,14 +170,34 @@ pub fn config_for(prefix: &str) -> Result<Config, TransportError> {
         .defaults
         .publish_subscribe
         .subscriber_expired_connection_buffer = EXPIRED_CONNECTION_SLOTS;
+    // A node leaving cleanly does not look through every other node of the run for dead ones:
+    // that is a few files per node (iceoryx2's node monitors), so O(N) per exit and O(N^2)
+    // for a swarm's stop. A module of chain:256x2 spent 7.5 s in it after SIGTERM (strace:
+    // 2,900 stats and 1,300 opens of /tmp/iceoryx2/nodes). Dead nodes are cleaned when a
+    // process is started again (`create_node`) and by every launch for dead runs.
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
     config.global.prefix =
         FileName::new(prefix.as_bytes()).map_err(|_| TransportError::Name(prefix.to_string()))?;
     Ok(config)
 }
 
-/// Creates this process's iceoryx2 node under the run's prefix.
+/// Creates this process's iceoryx2 node under the run's prefix, first removing what dead
+/// nodes of the run left behind (a tool, a restarted process).
 pub fn create_node(prefix: &str, name: &str) -> Result<IpcNode, TransportError> {
-    let config = config_for(prefix)?;
+    create_node_with(prefix, name, true)
+}
+
+/// [`create_node`]; `scan_for_dead: false` skips the look for dead nodes, for a process that
+/// starts with its run, when none can be dead yet (the scan is O(N) per process, so O(N^2)
+/// for a swarm's start).
+pub fn create_node_with(
+    prefix: &str,
+    name: &str,
+    scan_for_dead: bool,
+) -> Result<IpcNode, TransportError> {
+    let mut config = config_for(prefix)?;
+    config.global.node.cleanup_dead_nodes_on_creation = scan_for_dead;
+    config.global.service.cleanup_dead_nodes_on_open = scan_for_dead;
     let node_name = NodeName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
     retry(name, || {
         NodeBuilder::new()

@@ -363,7 +363,7 @@ impl Shell for WireShell {
 /// Runs a wire until SIGTERM/SIGINT.
 pub fn run(mut spec: WireSpec) -> anyhow::Result<()> {
     let ctx = &spec.ctx;
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let node = ctx.create_node()?;
     let inputs = WireInputs {
         inbox: Receiver::open(&node, &transport::can_tx(spec.segment), Shape::ManyToOne)?,
         ctl: Receiver::open(&node, &transport::wire_ctl(spec.segment), Shape::ManyToOne)?,

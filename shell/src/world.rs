@@ -404,7 +404,7 @@ pub fn run(mut spec: WorldSpec) -> anyhow::Result<()> {
             Err(e) => tracing::warn!(library = %dir.display(), error = %e, "library unreadable"),
         }
     }
-    let node = transport::create_node(&ctx.prefix, &ctx.name)?;
+    let node = ctx.create_node()?;
     // Cameras exist only on an SAE floor: no camera channels otherwise.
     let clusters: Vec<u8> = spec
         .setup
