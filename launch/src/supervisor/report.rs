@@ -243,8 +243,18 @@ pub(crate) fn print_report(s: &Summary) {
 
 /// The per-module table, headers in words and a legend below it.
 fn print_modules(s: &Summary) {
+    let name =
+        |m: &crate::summary::ModuleSummary| bus::ModuleAddr::new(m.segment, m.node_id).to_string();
+    // `0x12` on one segment, `can1-0x12` beside it on more.
+    let w = s
+        .modules
+        .iter()
+        .map(|m| name(m).len())
+        .max()
+        .unwrap_or(0)
+        .max(6);
     println!(
-        "{:>6} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6}",
+        "{:>w$} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6}",
         "module",
         "virtual",
         "alive",
@@ -263,8 +273,8 @@ fn print_modules(s: &Summary) {
             (false, _) => ("no", None),
         };
         println!(
-            "{:>6} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6.2}",
-            bus::ModuleAddr::new(m.segment, m.node_id).to_string(),
+            "{:>w$} {:>7} {:>6} {:>8} {:>9} {:>8} {:>9} {:>8} {:>6.2}",
+            name(m),
             vid.unwrap_or_else(|| "-".into()),
             alive,
             m.frames_tx,
