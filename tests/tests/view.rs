@@ -640,9 +640,19 @@ fn the_page_draws_a_self_reassembly_floor_with_its_clusters_and_the_dock() {
     let clusters = now["sae"]["clusters"].as_array().expect("an SAE floor");
     let torso = clusters.iter().find(|c| c["role"] == "torso").unwrap();
     // T1..T4 are 0xa4..0xa1 (fig 5.4): T4 = 0xa1 is the front end module, which docked.
+    // Modules by address: the torso is segment 0, the left leg segment 1 (`can1-0x..`).
     assert_eq!(
         torso["modules"],
-        serde_json::json!([0xa4, 0xa3, 0xa2, 0xa1])
+        serde_json::json!(["0xa4", "0xa3", "0xa2", "0xa1"])
+    );
+    let left = clusters.iter().find(|c| c["role"] == "left").unwrap();
+    let left_modules = left["modules"].as_array().expect("the left leg's modules");
+    assert!(
+        left_modules.len() == 4
+            && left_modules
+                .iter()
+                .all(|m| m.as_str().is_some_and(|t| t.starts_with("can1-0x"))),
+        "{left}"
     );
     assert_eq!(
         now["sae"]["docks"].as_array().map(Vec::len),

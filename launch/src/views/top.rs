@@ -397,9 +397,9 @@ struct BusTail {
 pub struct Model {
     dir: RunDir,
     tails: BTreeMap<String, BusTail>,
-    last_heartbeat: HashMap<u8, u64>,
+    last_heartbeat: HashMap<bus::ModuleAddr, u64>,
     /// The bus each module's heartbeats are recorded on: its segment.
-    bus_of_node: BTreeMap<u8, String>,
+    bus_of_node: BTreeMap<bus::ModuleAddr, String>,
     cpu_prev: HashMap<u32, (u64, Instant)>,
     clk_tck: f64,
     /// SAE runs: per bus, the last camera sighting of each pattern (`Lost` removes it).
@@ -462,7 +462,9 @@ impl Model {
                     tail.last_ts = tail.last_ts.max(ts);
                     let class = bus::catalog::class_of(frame.id());
                     if class == bus::catalog::class::HEARTBEAT {
-                        let node = (frame.id() & 0xFF) as u8;
+                        // Node ids are a segment's: the bus says which.
+                        let segment = super::segment_of_bus(&name).unwrap_or(0);
+                        let node = bus::ModuleAddr::new(segment, (frame.id() & 0xFF) as u8);
                         self.last_heartbeat.insert(node, ts);
                         self.bus_of_node.insert(node, name.clone());
                     } else if class == bus::catalog::class::SENSOR {
@@ -544,16 +546,16 @@ impl Model {
             if sae_part {
                 sae_stats.push((p.name, stats.clone()));
             }
-            if let Some(node) = p.node_id
+            if let Some(addr) = p.name.module_addr()
                 && state == ProcessState::Running
                 && robot_state(&stats).as_deref() != Some("unplugged")
-                && let Some(bus) = self.bus_of_node.get(&node)
+                && let Some(bus) = self.bus_of_node.get(&addr)
             {
                 let (alive, held) = lists.entry(bus.clone()).or_default();
-                alive.push(node);
+                alive.push(addr.node);
                 // A stats file of an earlier life is no list of this one.
                 let list = (Some(stats.pid) == p.pid).then(|| stats.live_nodes.clone());
-                held.push((node, list));
+                held.push((addr.node, list));
             }
             let cpu = match p.pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
                 Some((pid, (st, ticks))) if st != 'Z' => {
@@ -568,7 +570,8 @@ impl Model {
                 _ => None,
             };
             let heartbeat_age_s = p
-                .node_id
+                .name
+                .module_addr()
                 .and_then(|n| self.last_heartbeat.get(&n))
                 .map(|ts| now_us.saturating_sub(*ts) as f64 / 1e6);
             if p.node_id.is_some() {

@@ -61,7 +61,8 @@ pub struct PoseSample {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Change {
     pub t: f64,
-    pub node: u8,
+    /// The module, by address (`"0x12"`, `"can1-0x12"` in the page's JSON).
+    pub node: ModuleAddr,
     pub key: &'static str,
     pub value: Value,
 }
@@ -105,11 +106,9 @@ pub struct RunInfo {
 /// jammer on the floor, the IR links between modules.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Layout {
-    #[serde(serialize_with = "page_places")]
     pub modules: Vec<BodyPlace>,
     pub boards: Vec<BoardPlace>,
     pub jammer: Option<JammerPlace>,
-    #[serde(serialize_with = "page_links")]
     pub links: Vec<LinkStats>,
     /// Where the page draws each module (body frame, ascending id): see [`spread_hanging`].
     pub drawn: Vec<Drawn>,
@@ -118,33 +117,10 @@ pub struct Layout {
     pub from_world: bool,
 }
 
-// The page names a module by its node id, a number (the robot it draws is one segment's):
-// the stats' addresses are text ("0x12"), so places and links go to it with the id alone.
-fn page_places<S: serde::Serializer>(places: &[BodyPlace], s: S) -> Result<S::Ok, S::Error> {
-    s.collect_seq(places.iter().map(|p| {
-        serde_json::json!({
-            "node": p.node.node,
-            "x": p.x,
-            "y": p.y,
-            "facing_deg": p.facing_deg,
-            "hanging": p.hanging,
-        })
-    }))
-}
-
-fn page_links<S: serde::Serializer>(links: &[LinkStats], s: S) -> Result<S::Ok, S::Error> {
-    s.collect_seq(links.iter().map(|l| {
-        serde_json::json!({
-            "a": [l.a.0.node, l.a.1],
-            "b": [l.b.0.node, l.b.1],
-        })
-    }))
-}
-
 /// Where the page draws one module, in the body frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Drawn {
-    pub node: u8,
+    pub node: ModuleAddr,
     pub x: f64,
     pub y: f64,
 }
@@ -165,7 +141,7 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
         .filter(|m| !m.hanging)
         .map(|m| {
             let d = Drawn {
-                node: m.node.node,
+                node: m.node,
                 x: m.x,
                 y: m.y,
             };
@@ -208,7 +184,7 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
             drawn.insert(
                 to,
                 Drawn {
-                    node: to.node,
+                    node: to,
                     x: base.x + DRAWN_STEP * dir.0,
                     y: base.y + DRAWN_STEP * dir.1,
                 },
@@ -220,7 +196,7 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
         .iter()
         .map(|m| {
             drawn.get(&m.node).copied().unwrap_or(Drawn {
-                node: m.node.node,
+                node: m.node,
                 x: m.x,
                 y: m.y,
             })
@@ -231,7 +207,8 @@ pub fn spread_hanging(modules: &[BodyPlace], links: &[LinkStats]) -> Vec<Drawn> 
 /// A module as its stats and the launcher's table say it is now.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct ModuleNow {
-    pub node: u8,
+    /// By address: the page's key for a module (`"0x12"`; `"can1-0x12"` on segment 1).
+    pub node: ModuleAddr,
     /// `alive`, `restarted` (alive, in a later life), `paused`, `dead` (killed, crashed, or
     /// waiting for the supervisor) or `stopped` (ended cleanly: the way every process ends
     /// when the run does, which is no failure to paint red).
@@ -316,7 +293,7 @@ pub struct ClusterNow {
     pub phase: Option<String>,
     /// Its four modules from the back (module 1) to the front end module (module 4), as its
     /// controller's discovery found the chain ([`chain_back_to_front`]).
-    pub modules: Vec<u8>,
+    pub modules: Vec<ModuleAddr>,
     /// Where it went on the floor, (x, y) metres, the last samples up to now.
     pub path: Vec<(f64, f64)>,
 }
@@ -366,8 +343,8 @@ const CLUSTER_PATH_POINTS: usize = 400;
 /// A dock that holds now: `(node, port)` of each face and the two clusters.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct DockNow {
-    pub a: (u8, u8),
-    pub b: (u8, u8),
+    pub a: (ModuleAddr, u8),
+    pub b: (ModuleAddr, u8),
     pub clusters: (u8, u8),
     pub since_s: f64,
 }
@@ -599,8 +576,7 @@ impl Model {
             .name
             .parse::<ProcessName>()
             .ok()
-            .and_then(|p| p.module_addr())
-            .map(|a| a.node);
+            .and_then(|p| p.module_addr());
         let src = short_name(&l.name);
         let text_of = |k: &str| {
             f.get(k).and_then(|v| match v {
@@ -808,7 +784,7 @@ impl Model {
         let mut wire_stats: BTreeMap<u8, ProcessStats> = BTreeMap::new();
         let mut camera_sees: BTreeMap<u8, Vec<String>> = BTreeMap::new();
         // Per cluster: its controller's phase and the modules its discovery found.
-        let mut controllers: BTreeMap<u8, (Option<String>, Vec<u8>)> = BTreeMap::new();
+        let mut controllers: BTreeMap<u8, (Option<String>, Vec<ModuleAddr>)> = BTreeMap::new();
         for p in &procs {
             let stats = stats_of(p.name);
             let observed = p.observed_state();
@@ -829,7 +805,7 @@ impl Model {
                         module_drops += s.rx_dropped;
                     }
                     modules.push(ModuleNow {
-                        node: addr.node,
+                        node: addr,
                         state,
                         restarts: p.restarts,
                         vote: current.and_then(|s| s.vote.clone()),
@@ -850,7 +826,11 @@ impl Model {
                             .recognition
                             .last()
                             .map(|r| chain_back_to_front(&r.node_ids, &r.matrix))
-                            .unwrap_or_default();
+                            .unwrap_or_default()
+                            .into_iter()
+                            // A cluster's controller sees its own segment, the cluster's index.
+                            .map(|n| ModuleAddr::new(c, n))
+                            .collect();
                         let phase = sub.sae.as_ref().map(|s| s.phase.clone());
                         controllers.insert(c, (phase, nodes));
                     }
@@ -893,7 +873,7 @@ impl Model {
                     .iter()
                     .enumerate()
                     .map(|(i, m)| BodyPlace {
-                        node: m.node.into(),
+                        node: m.node,
                         x: i as f64,
                         y: 0.0,
                         facing_deg: 90.0,
@@ -1002,8 +982,8 @@ impl Model {
                     .truth
                     .current_docks()
                     .map(|d| DockNow {
-                        a: (d.a.0.node, d.a.1),
-                        b: (d.b.0.node, d.b.1),
+                        a: d.a,
+                        b: d.b,
                         clusters: d.clusters,
                         since_s: d.sim_s,
                     })
@@ -1361,7 +1341,7 @@ mod tests {
         assert_eq!(now.floor.board_command.as_deref(), Some("walk"));
         assert_eq!(
             now.modules.iter().map(|m| m.node).collect::<Vec<_>>(),
-            [0x12, 0x15]
+            [ModuleAddr::from(0x12), ModuleAddr::from(0x15)]
         );
         assert_eq!(
             (now.modules[0].state, now.modules[1].state),
@@ -1379,7 +1359,7 @@ mod tests {
         let of = |node: u8, key: &str| {
             m.changes
                 .iter()
-                .filter(|c| c.node == node && c.key == key)
+                .filter(|c| c.node == ModuleAddr::from(node) && c.key == key)
                 .count()
         };
         assert_eq!(
@@ -1444,7 +1424,10 @@ mod tests {
         // The update is JSON the page reads.
         let json = serde_json::to_value(m.update(None)).unwrap();
         assert_eq!(json["path"]["items"].as_array().unwrap().len(), 4);
-        assert_eq!(json["now"]["modules"][1]["node"], 0x15);
+        assert_eq!(
+            json["now"]["modules"][1]["node"], "0x15",
+            "a module by its address"
+        );
     }
 
     #[test]
@@ -1516,7 +1499,7 @@ mod tests {
         ];
         let d = spread_hanging(&modules, &[link(3, 2), link(1, 2)]);
         let at = |n: u8| {
-            let p = d.iter().find(|p| p.node == n).unwrap();
+            let p = d.iter().find(|p| p.node == ModuleAddr::from(n)).unwrap();
             ((p.x * 10.0).round() / 10.0, (p.y * 10.0).round() / 10.0)
         };
         assert_eq!(d.len(), 4);
