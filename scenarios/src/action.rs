@@ -1168,8 +1168,9 @@ mod tests {
             vec![m(1, 0x05), m(0, 0x05), m(1, 0x06)],
             vec![wire(0), wire(1)],
         );
+        let outcome = |text: &str| resolve(&parse_action(text).unwrap(), &view, &mut rng_for(3));
         let subjects = |text: &str| -> Vec<String> {
-            resolve(&parse_action(text).unwrap(), &view, &mut rng_for(3))
+            outcome(text)
                 .unwrap()
                 .iter()
                 .map(|e| e.subject().to_string())
@@ -1182,29 +1183,11 @@ mod tests {
             ["module-can1-0x06"],
             "the run's only 0x06"
         );
-        assert!(
-            resolve(
-                &parse_action("kill:can2-0x05").unwrap(),
-                &view,
-                &mut rng_for(3)
-            )
-            .is_err()
-        );
+        assert!(outcome("kill:can2-0x05").is_err(), "no segment 2");
         // A cut names node ids of its own segment.
-        assert!(
-            resolve(
-                &parse_action("cut:1:0x06:rest").unwrap(),
-                &view,
-                &mut rng_for(3)
-            )
-            .is_ok()
-        );
+        assert!(outcome("cut:1:0x06:rest").is_ok());
         assert_eq!(
-            resolve(
-                &parse_action("cut:0:0x06:rest").unwrap(),
-                &view,
-                &mut rng_for(3)
-            ),
+            outcome("cut:0:0x06:rest"),
             Err(Refusal::NotOnSegment {
                 node: 0x06,
                 segment: 0
