@@ -241,14 +241,6 @@ impl Origin {
         Origin::Node(ModuleAddr::from(node))
     }
 
-    /// The CAN node id of a module's origin.
-    pub fn node_id(&self) -> Option<NodeId> {
-        match self {
-            Origin::Node(a) => Some(a.node),
-            _ => None,
-        }
-    }
-
     /// The origin the process `name` stamps on what it sends (every role has one; `None` is
     /// kept for roles to come).
     pub fn of_process(name: crate::ProcessName) -> Option<Origin> {

@@ -32,6 +32,22 @@ impl ModuleAddr {
     pub const fn new(segment: u8, node: NodeId) -> ModuleAddr {
         ModuleAddr { segment, node }
     }
+
+    /// An address with the node part read by `node` (`canN-<node>`, or `<node>` on segment 0):
+    /// one grammar for the segment, while each context keeps its own way of writing an id
+    /// (a target takes `21` as decimal, a process name `ff` as hex).
+    pub fn parse_with(s: &str, node: impl Fn(&str) -> Option<NodeId>) -> Option<ModuleAddr> {
+        match s.strip_prefix("can") {
+            Some(rest) => {
+                let (seg, id) = rest.split_once('-')?;
+                if seg.is_empty() || !seg.bytes().all(|b| b.is_ascii_digit()) {
+                    return None;
+                }
+                Some(ModuleAddr::new(seg.parse().ok()?, node(id)?))
+            }
+            None => node(s).map(ModuleAddr::from),
+        }
+    }
 }
 
 /// A bare node id is a module of segment 0 (a single robot's one bus).
@@ -61,23 +77,14 @@ impl FromStr for ModuleAddr {
 
     /// `0x12`, `12` (hex, segment 0), `can1-0x12`, `can0-12`.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || BadModuleAddr(s.to_string());
-        let (segment, hex) = match s.strip_prefix("can") {
-            Some(rest) => {
-                let (seg, hex) = rest.split_once('-').ok_or_else(bad)?;
-                if seg.is_empty() || !seg.bytes().all(|b| b.is_ascii_digit()) {
-                    return Err(bad());
-                }
-                (seg.parse::<u8>().map_err(|_| bad())?, hex)
+        let hex = |id: &str| {
+            let hex = id.strip_prefix("0x").unwrap_or(id);
+            if hex.is_empty() || hex.len() > 2 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+                return None;
             }
-            None => (0, s),
+            u8::from_str_radix(hex, 16).ok()
         };
-        let hex = hex.strip_prefix("0x").unwrap_or(hex);
-        if hex.is_empty() || hex.len() > 2 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return Err(bad());
-        }
-        let node = u8::from_str_radix(hex, 16).map_err(|_| bad())?;
-        Ok(ModuleAddr { segment, node })
+        ModuleAddr::parse_with(s, hex).ok_or_else(|| BadModuleAddr(s.to_string()))
     }
 }
 
@@ -269,6 +276,17 @@ mod tests {
         assert_eq!(ModuleAddr::new(1, 0x05).to_string(), "can1-0x05");
         assert_eq!("can0-0x12".parse(), Ok(ModuleAddr::from(0x12)));
         assert_eq!("12".parse(), Ok(ModuleAddr::from(0x12)));
+        // The segment's grammar is shared; the id is read the way the caller writes ids.
+        let decimal = |id: &str| id.parse::<u8>().ok();
+        assert_eq!(
+            ModuleAddr::parse_with("can1-21", decimal),
+            Some(ModuleAddr::new(1, 21))
+        );
+        assert_eq!(
+            ModuleAddr::parse_with("21", decimal),
+            Some(ModuleAddr::from(21))
+        );
+        assert_eq!(ModuleAddr::parse_with("can-21", decimal), None);
         for junk in [
             "",
             "can1-",

@@ -133,21 +133,18 @@ proptest! {
                 .into_iter()
                 .map(|seg| ChildState {
                     name: ProcessName::Wire(seg),
-                    segment: 0,
                     running: !down.contains(&ProcessName::Wire(seg)),
                     stopped: false,
                 })
                 .collect();
             children.push(ChildState {
                 name: ProcessName::World,
-                segment: 0,
                 running: !down.contains(&ProcessName::World),
                 stopped: false,
             });
             if robot {
                 children.push(ChildState {
                     name: ProcessName::Submodule(0),
-                    segment: 0,
                     running: true,
                     stopped: false,
                 });
@@ -158,7 +155,6 @@ proptest! {
                 for name in [ProcessName::Submodule(*c), ProcessName::Camera(*c)] {
                     children.push(ChildState {
                         name,
-                        segment: 0,
                         running: !down.contains(&name),
                         stopped: false,
                     });
@@ -169,7 +165,6 @@ proptest! {
                 let alive = *alive || !plugged.contains(&m.addr());
                 children.push(ChildState {
                     name: ProcessName::Module(m.addr()),
-                    segment: m.segment,
                     running: alive,
                     stopped: *stopped,
                 });

@@ -1550,13 +1550,7 @@ fn build_robot(
 
 /// A module address as targets write it: a node id (`0x15`, `21`) or `can<N>-<id>`.
 fn parse_module(s: &str) -> Option<bus::ModuleAddr> {
-    match s.strip_prefix("can").and_then(|r| r.split_once('-')) {
-        Some((seg, node)) if !seg.is_empty() && seg.bytes().all(|b| b.is_ascii_digit()) => {
-            Some(bus::ModuleAddr::new(seg.parse().ok()?, parse_u8(node)?))
-        }
-        Some(_) => None,
-        None => parse_u8(s).map(bus::ModuleAddr::from),
-    }
+    bus::ModuleAddr::parse_with(s, parse_u8)
 }
 
 fn parse_u8(s: &str) -> Option<u8> {

@@ -273,6 +273,11 @@ pub fn module_name(dir: &Path, id: u8) -> ProcessName {
         .and_then(|run| run.processes().ok())
         .map(|rows| rows.names())
         .unwrap_or_default();
+    module_among(&names, id)
+}
+
+/// [`module_name`] among the run's process names, already read.
+fn module_among(names: &[ProcessName], id: u8) -> ProcessName {
     let addrs = names.iter().filter_map(|n| n.module_addr());
     let addr = scenarios::action::named_among(addrs, bus::ModuleAddr::from(id))
         .unwrap_or(bus::ModuleAddr::from(id));
@@ -290,8 +295,9 @@ pub fn wait_membership(dir: &Path, expected: &[u8], timeout: Duration) -> bool {
         let Ok(rows) = run.processes() else {
             return false;
         };
+        let names = rows.names();
         expected.iter().all(|id| {
-            let name = module_name(dir, *id);
+            let name = module_among(&names, *id);
             let pid = rows.row(name).and_then(|r| r.pid);
             run.stats(name)
                 .ok()

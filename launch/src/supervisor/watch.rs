@@ -212,7 +212,6 @@ impl Supervisor {
             .iter()
             .map(|c| ChildState {
                 name: c.name,
-                segment: c.name.module_addr().map_or(0, |a| a.segment),
                 running: c.running(),
                 // `ckbot top` signals processes itself: ask the kernel too.
                 stopped: c.paused || c.pid.is_some_and(stopped),
@@ -230,9 +229,8 @@ fn stopped(pid: u32) -> bool {
 /// What the supervisor knows of one child when it builds its view of the swarm.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ChildState {
+    /// A module's name carries its segment.
     pub name: ProcessName,
-    /// A module's CAN segment (0 for the other processes).
-    pub segment: u8,
     /// It has a pid (spawned and not reaped).
     pub running: bool,
     /// SIGSTOPped (by the supervisor, or seen stopped by the kernel).

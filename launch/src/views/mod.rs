@@ -96,9 +96,10 @@ pub fn matches_node(selector: &str, name: &str) -> bool {
         return false;
     };
     // A bare node id selects that id on every segment; `can1-0x12` only segment 1's.
-    match sel.parse::<bus::ModuleAddr>() {
-        Ok(a) if sel.starts_with("can") => a == addr,
-        _ => parse_node(sel) == Some(addr.node),
+    match bus::ModuleAddr::parse_with(sel, parse_node) {
+        Some(a) if sel.starts_with("can") => a == addr,
+        Some(a) => a.node == addr.node,
+        None => false,
     }
 }
 
@@ -319,6 +320,15 @@ mod tests {
         assert!(matches_node("0x12", "module-0x12"));
         assert!(matches_node("18", "module-0x12"));
         assert!(matches_node("m12", "module-0x12"));
+        // Segments: a bare id selects it on every segment, a `canN-` prefix one segment's.
+        assert_eq!(short_name("module-can1-0x12"), "1m12");
+        assert!(matches_node("0x12", "module-can1-0x12"));
+        assert!(matches_node("can1-0x12", "module-can1-0x12"));
+        assert!(
+            matches_node("can1-18", "module-can1-0x12"),
+            "ids as -n writes them"
+        );
+        assert!(!matches_node("can1-0x12", "module-0x12"));
         assert!(matches_node("wire-can0", "wire-can0"));
         assert!(matches_node("w0", "wire-can0"));
         assert!(!matches_node("0x13", "module-0x12"));
