@@ -37,6 +37,8 @@ pub enum Origin {
     /// The smart camera box of a cluster (by cluster number), seed section 5.3. On its
     /// cluster's segment its frames carry [`crate::catalog::CAMERA_NODE`].
     Camera(u8),
+    /// The bridge of host N of a run across hosts (issue 16).
+    Bridge(u8),
 }
 
 /// What a sample carries.
@@ -106,6 +108,10 @@ pub enum Body {
     Accept {
         filter: [u8; crate::acceptance::FILTER_BYTES],
     },
+    /// The launcher -> a host's bridge (`ckbot chaos partition:<host>` and `heal`): stop
+    /// carrying the robot's traffic (CAN, IR, cameras) to and from the other hosts, or carry
+    /// it again. Control and acknowledgements still cross, so the heal can reach it.
+    Partition { on: bool },
 }
 
 /// Most blobs one camera-frame sample carries. Eight fixed-size blobs are what fits an
@@ -251,6 +257,7 @@ impl Origin {
             P::World => Some(Origin::World),
             P::Submodule(c) => Some(Origin::Submodule(c)),
             P::Camera(c) => Some(Origin::Camera(c)),
+            P::Bridge(h) => Some(Origin::Bridge(h)),
         }
     }
 }

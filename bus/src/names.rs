@@ -125,6 +125,9 @@ pub enum ProcessName {
     Submodule(u8),
     /// The smart camera of cluster N (`camera-N`).
     Camera(u8),
+    /// The bridge of emulated or real host N (`bridge-N`): carries the run's services
+    /// between that host's iceoryx2 instance and the others' (`--hosts`, issue 16).
+    Bridge(u8),
 }
 
 impl ProcessName {
@@ -136,6 +139,7 @@ impl ProcessName {
             ProcessName::Module(_) => "module",
             ProcessName::Submodule(_) => "submodule",
             ProcessName::Camera(_) => "camera",
+            ProcessName::Bridge(_) => "bridge",
         }
     }
 
@@ -169,6 +173,7 @@ impl fmt::Display for ProcessName {
             ProcessName::Module(a) => write!(f, "module-{a}"),
             ProcessName::Submodule(c) => write!(f, "submodule-{c}"),
             ProcessName::Camera(c) => write!(f, "camera-{c}"),
+            ProcessName::Bridge(h) => write!(f, "bridge-{h}"),
         }
     }
 }
@@ -176,7 +181,7 @@ impl fmt::Display for ProcessName {
 /// A string that is not the name of a process of a run.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error(
-    "'{0}' is not a process name (expected wire-can<N>, world, module-0x<id>, module-can<N>-0x<id>, submodule-<N> or camera-<N>)"
+    "'{0}' is not a process name (expected wire-can<N>, world, module-0x<id>, module-can<N>-0x<id>, submodule-<N>, camera-<N> or bridge-<N>)"
 )]
 pub struct BadProcessName(pub String);
 
@@ -200,6 +205,9 @@ impl FromStr for ProcessName {
         }
         if let Some(c) = s.strip_prefix("camera-") {
             return number(c).map(ProcessName::Camera);
+        }
+        if let Some(h) = s.strip_prefix("bridge-") {
+            return number(h).map(ProcessName::Bridge);
         }
         Err(bad())
     }

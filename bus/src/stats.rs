@@ -108,6 +108,7 @@ pub enum RoleStats {
     Module(ModuleStats),
     Submodule(SubmoduleStats),
     Camera(CameraStats),
+    Bridge(BridgeStats),
 }
 
 impl RoleStats {
@@ -119,8 +120,44 @@ impl RoleStats {
             RoleStats::Module(_) => "module",
             RoleStats::Submodule(_) => "submodule",
             RoleStats::Camera(_) => "camera",
+            RoleStats::Bridge(_) => "bridge",
         }
     }
+}
+
+/// A host's bridge of a run across hosts (`--hosts`): what it carried over Zenoh, counted at
+/// the carrier (every crossing sample or notification is one frame there).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct BridgeStats {
+    /// This host (0 is the launcher's).
+    pub host: u8,
+    /// Frames sent to the other hosts and taken from them (samples and notifications).
+    pub frames_out: u64,
+    pub frames_in: u64,
+    /// Of those, notifications (event services).
+    pub events_out: u64,
+    pub events_in: u64,
+    /// Frames the carrier failed to send (a Zenoh put that failed).
+    pub send_errors: u64,
+    /// Robot traffic not carried while partitioned, each way.
+    pub partitioned_out: u64,
+    pub partitioned_in: u64,
+    /// Whether the bridge is partitioned now, and how many partitions it has had.
+    pub partitioned: bool,
+    pub partitions: u64,
+    /// Channels bridged (crossing services, both patterns) and channels held.
+    pub channels_open: u64,
+    pub services_held: u64,
+    /// Other hosts' bridges this one has a Zenoh session with now, and how many times a
+    /// session to one came up (the first time and every reconnect).
+    pub peers: u64,
+    pub peer_connects: u64,
+    /// Discovery cycles run and those that failed; propagation cycles that failed.
+    pub discoveries: u64,
+    pub discovery_errors: u64,
+    pub propagate_errors: u64,
+    /// Wake-ups of the bridge's loop.
+    pub wakeups: u64,
 }
 
 /// A CAN segment's wire.

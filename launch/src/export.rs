@@ -1076,6 +1076,7 @@ mod tests {
             pid: None,
             node_id: name.module_addr().map(|a| a.node),
             restarts: 0,
+            host: 0,
             state: ProcessState::Exited,
             last_exit: ExitStatus::Exited(0),
         }

@@ -12,6 +12,7 @@ pub mod cmd_recognize;
 pub mod experiment;
 pub mod experiment_sae;
 pub mod export;
+pub mod hosts;
 pub mod nemesis;
 pub mod ps;
 pub mod requests;
@@ -101,6 +102,9 @@ pub enum Command {
     /// (internal) Run the smart camera box of one cluster.
     #[command(hide = true)]
     Camera { spec: String },
+    /// (internal) Run one host's bridge of a run across hosts (`--features hosts`).
+    #[command(hide = true)]
+    Bridge { spec: String },
 }
 
 /// Runs one child process: its shell from the `shell` crate, with the spec the launcher wrote.
@@ -132,6 +136,7 @@ fn child<T: for<'de> serde::Deserialize<'de>>(
 /// so the panic hook keeps that panic silent and the unwind stops below; a verb that writes
 /// with `?` returns the `BrokenPipe` error, which [`exit`] treats the same way.
 pub fn main_entry() -> ExitCode {
+    shell::iox_log::install();
     let default_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
         if !is_broken_pipe_panic(info.payload()) {
@@ -196,6 +201,18 @@ fn dispatch() -> ExitCode {
             |s: &shell::camera::CameraSpec| &s.ctx,
             shell::camera::run,
         ),
+        #[cfg(feature = "hosts")]
+        Command::Bridge { spec } => child(
+            &spec,
+            "bridge",
+            |s: &hosts::BridgeSpec| &s.ctx,
+            hosts::bridge::run,
+        ),
+        #[cfg(not(feature = "hosts"))]
+        Command::Bridge { .. } => {
+            eprintln!("ckbot bridge: {}", hosts::NOT_BUILT);
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),

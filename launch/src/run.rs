@@ -75,6 +75,14 @@ pub struct LaunchArgs {
     /// Robot scenarios: module processes in the pool (at least the largest shape).
     #[arg(long)]
     pub modules: Option<usize>,
+    /// Emulate a run across N hosts on this machine: each host its own iceoryx2 instance and
+    /// bridge, Zenoh over 127.0.0.1 between them; the modules split across the hosts in
+    /// scenario order (needs a ckbot built with `--features hosts`).
+    #[arg(long, default_value_t = 1)]
+    pub hosts: u8,
+    /// With --hosts: the host the wires run on (default 0, beside the world and the launcher).
+    #[arg(long, default_value_t = 0)]
+    pub wire_host: u8,
 }
 
 /// Points stdout and stderr at `/dev/null` where they are a terminal (files and pipes still
@@ -326,6 +334,23 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     if args.no_timeline {
         scenario.timeline.clear();
     }
+    let plan = if args.hosts == 1 && args.wire_host == 0 {
+        crate::hosts::HostPlan::single()
+    } else if !crate::hosts::BUILT_WITH_HOSTS {
+        return bad_input(format!(
+            "--hosts {}: {}",
+            args.hosts,
+            crate::hosts::NOT_BUILT
+        ));
+    } else {
+        let modules: Vec<bus::ModuleAddr> = scenario.modules.iter().map(|m| m.addr()).collect();
+        let endpoints = crate::hosts::loopback_endpoints(args.hosts.min(crate::hosts::MAX_HOSTS))
+            .context("picking loopback ports for the bridges")?;
+        match crate::hosts::HostPlan::split(&modules, args.hosts, args.wire_host, endpoints) {
+            Ok(p) => p,
+            Err(e) => return bad_input(e),
+        }
+    };
     for at in &args.at {
         match scenarios::parse_at(at) {
             Ok(a) => scenario.timeline.push(a),
@@ -493,7 +518,9 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         unsafe { std::env::set_var("RUST_LOG", level) };
     }
     install_stop_handlers();
-    let mut sup = Supervisor::new(&scenario, &run_dir, &prefix, speed, timing, args.seed)?;
+    let mut sup = Supervisor::new(
+        &scenario, &run_dir, &prefix, speed, timing, args.seed, &plan,
+    )?;
     let narration = crate::supervisor::Narration {
         story_on_stderr: args.json,
         status_line: !quiet,

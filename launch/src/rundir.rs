@@ -173,6 +173,8 @@ pub enum Role {
     Module,
     Submodule,
     Camera,
+    /// A host's bridge (`--hosts`, built with `--features hosts`).
+    Bridge,
 }
 
 impl Role {
@@ -184,6 +186,7 @@ impl Role {
             ProcessName::Module(_) => Role::Module,
             ProcessName::Submodule(_) => Role::Submodule,
             ProcessName::Camera(_) => Role::Camera,
+            ProcessName::Bridge(_) => Role::Bridge,
         }
     }
 }
@@ -197,8 +200,13 @@ impl fmt::Display for Role {
             Role::Module => "module",
             Role::Submodule => "submodule",
             Role::Camera => "camera",
+            Role::Bridge => "bridge",
         })
     }
+}
+
+fn is_zero(h: &u8) -> bool {
+    *h == 0
 }
 
 /// One child of the launcher in `processes.json`.
@@ -211,6 +219,9 @@ pub struct ProcessRow {
     pub node_id: Option<NodeId>,
     /// Times it was started again (by the supervisor or on request).
     pub restarts: u32,
+    /// The host it runs on in a run across hosts (`--hosts`); 0 on one machine.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub host: u8,
     pub state: ProcessState,
     /// How its last life ended.
     pub last_exit: ExitStatus,
@@ -500,6 +511,7 @@ mod tests {
                     pid: Some(std::process::id()),
                     node_id: None,
                     restarts: 0,
+                    host: 0,
                     state: ProcessState::Running,
                     last_exit: ExitStatus::Running,
                 },
@@ -509,6 +521,7 @@ mod tests {
                     pid: None,
                     node_id: Some(0x12),
                     restarts: 2,
+                    host: 0,
                     state: ProcessState::Backoff,
                     last_exit: ExitStatus::Signalled(9),
                 },
@@ -721,6 +734,7 @@ mod tests {
             pid: Some(pid),
             node_id: Some(0x15),
             restarts: 0,
+            host: 0,
             state: ProcessState::Running,
             last_exit: ExitStatus::Running,
         };

@@ -129,6 +129,9 @@ pub struct ProcessSummary {
     /// Proportional set size, kB, just before the run stopped it.
     #[serde(default)]
     pub pss_kb: Option<u64>,
+    /// The host it ran on (`--hosts`; 0 on one machine).
+    #[serde(default)]
+    pub host: u8,
     pub extra: serde_json::Value,
     /// Frames its bus recording is missing (a full disk; the wire delivered them all the same).
     #[serde(default)]
@@ -226,6 +229,23 @@ pub struct Summary {
     pub sae: Option<sim::sae::SaeReport>,
     /// The robot's way over the floor (a robot on a floor that logged its pose).
     pub robot: Option<RobotPath>,
+    /// A run across hosts (`--hosts`): each host's prefix, its processes and what its bridge
+    /// carried (empty on one machine).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hosts: Vec<HostSummary>,
+}
+
+/// One host of a run across hosts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HostSummary {
+    pub host: u8,
+    /// Its iceoryx2 prefix.
+    pub prefix: String,
+    /// The processes that ran on it, by name.
+    pub processes: Vec<String>,
+    /// Its bridge's counters at the end (samples and notifications each way, drops while
+    /// partitioned, sessions with the other hosts, reconnects).
+    pub bridge: Option<bus::stats::BridgeStats>,
 }
 
 impl Summary {

@@ -127,8 +127,8 @@ impl Target {
     }
 
     /// The target that names one process of a run (`module-0x15` is `0x15`, `camera-1` is
-    /// `camera:1`); `None` for a process no target names (none today; the `Option` lets a
-    /// new kind of process come before its target).
+    /// `camera:1`); `None` for a process no target names (a host's bridge: the robot has no
+    /// such part; chaos reaches it as `partition:<host>`).
     pub fn of_process(name: bus::ProcessName) -> Option<Target> {
         Some(match name {
             bus::ProcessName::Module(n) => Target::Node(n),
@@ -136,6 +136,7 @@ impl Target {
             bus::ProcessName::World => Target::World,
             bus::ProcessName::Submodule(c) => Target::Submodule(c),
             bus::ProcessName::Camera(c) => Target::Camera(c),
+            bus::ProcessName::Bridge(_) => return None,
         })
     }
 }

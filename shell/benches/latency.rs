@@ -181,6 +181,7 @@ fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
                 run_dir: spec.run_dir.clone(),
                 clock: spec.clock,
                 name: spec.name.clone(),
+                host: 0,
             },
             segment,
             members: Vec::new(),

@@ -308,6 +308,7 @@ mod tests {
                 run_dir: dir.path().to_path_buf(),
                 clock,
                 name: "camera-1".into(),
+                host: 0,
             },
             cluster: 1,
             segment,

@@ -51,6 +51,24 @@ impl SimClock {
         }
     }
 
+    /// This clock as another machine reads it: the same sim zero, found from its Unix time
+    /// (`epoch_unix_us`, CLOCK_REALTIME) on this machine's monotonic clock. A process of a
+    /// run across hosts does this once when it gets the clock; from then on sim time runs on
+    /// its own CLOCK_MONOTONIC (no jumps when NTP steps the wall clock), and the hosts agree
+    /// on sim time as far as their wall clocks agree (NTP, or PTP for tighter).
+    pub fn localized(self) -> SimClock {
+        let unix_now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as i128)
+            .unwrap_or(0);
+        let mono_now_ns = monotonic_ns() as i128;
+        let epoch_mono = mono_now_ns + (self.epoch_unix_us as i128 * 1000 - unix_now_ns);
+        SimClock {
+            epoch_mono_ns: epoch_mono.clamp(0, u64::MAX as i128) as u64,
+            ..self
+        }
+    }
+
     /// Current sim time (zero before the epoch).
     pub fn now(&self) -> SimTime {
         let wall = monotonic_ns().saturating_sub(self.epoch_mono_ns);
@@ -99,6 +117,18 @@ mod tests {
         assert!(wait <= Duration::from_micros(50));
         assert!(a <= clock.now());
         assert_eq!(clock.wall_span(1_000_000), Duration::from_millis(1));
+    }
+
+    #[test]
+    fn a_localized_clock_keeps_sim_zero_within_the_wall_clocks_agreement() {
+        let clock = SimClock::starting_in(Duration::from_millis(50), 1.0);
+        let here = clock.localized();
+        // Both were read off this machine's clocks: they agree to the microsecond rounding of
+        // the Unix epoch and the few microseconds between the two clock reads.
+        let skew = here.epoch_mono_ns.abs_diff(clock.epoch_mono_ns);
+        assert!(skew < 1_000_000, "skew {skew} ns");
+        assert_eq!(here.epoch_unix_us, clock.epoch_unix_us);
+        assert_eq!(here.speed, clock.speed);
     }
 
     #[test]

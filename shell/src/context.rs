@@ -22,6 +22,10 @@ pub struct Context {
     pub clock: SimClock,
     /// Process name, e.g. `module-0x12`, `wire-can0`, `world`.
     pub name: String,
+    /// The host it runs on in a run across hosts (`--hosts`); 0 is the launcher's. A process
+    /// of another host reads sim zero off the wall clock ([`SimClock::localized`]).
+    #[serde(default)]
+    pub host: u8,
 }
 
 /// Path of the run's clock file, written once by the launcher when every child is ready.
@@ -72,7 +76,12 @@ impl Context {
             if let Ok(text) = std::fs::read_to_string(&path)
                 && let Ok(clock) = serde_json::from_str::<SimClock>(&text)
             {
-                self.clock = clock;
+                self.clock = if self.host == 0 {
+                    clock
+                } else {
+                    clock.localized()
+                };
+                let clock = self.clock;
                 bus::logfmt::set_clock(Box::new(move || clock.now().as_secs_f64()));
                 tracing::info!(speed = clock.speed, "clock received");
                 return Ok(());

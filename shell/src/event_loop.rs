@@ -46,6 +46,17 @@ pub trait Shell {
     /// The receivers of `inputs` whose notifications wake the loop.
     fn receivers(inputs: &Self::Inputs) -> Vec<&Receiver>;
 
+    /// Listeners that wake the loop beside the receivers' (event services the shell has no
+    /// subscriber on: a host's bridge sleeps on every channel of its host). Most have none.
+    fn listeners(
+        _inputs: &Self::Inputs,
+    ) -> Vec<&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>> {
+        Vec::new()
+    }
+
+    /// Which of [`Shell::listeners`] woke the last wait (in their order), before the step.
+    fn listeners_fired(&mut self, _inputs: &Self::Inputs, _fired: &[bool]) {}
+
     /// When the state machine must run next if nothing arrives (`None`: only an input wakes it).
     fn next_deadline(&self) -> Option<SimTime>;
 
@@ -151,8 +162,13 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
                 .map_err(|e| ws(&e))?,
         );
     }
+    let listeners = S::listeners(&inputs);
+    for l in &listeners {
+        guards.push(waitset.attach_notification(*l).map_err(|e| ws(&e))?);
+    }
     // Last: the timer, so `fired[i]` of a receiver is `fired[i]` of its guard.
     guards.push(waitset.attach_notification(&timer).map_err(|e| ws(&e))?);
+    let timer_slot = receivers.len() + listeners.len();
     let mut fired = vec![false; guards.len()];
     // The deadline the timer is armed at: re-armed only when it changes (one syscall less a
     // wake-up), and always after it fired.
@@ -205,7 +221,10 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         for (r, f) in receivers.iter().zip(&fired) {
             r.set_woken(*f);
         }
-        if fired[receivers.len()] {
+        if !listeners.is_empty() {
+            shell.listeners_fired(&inputs, &fired[receivers.len()..timer_slot]);
+        }
+        if fired[timer_slot] {
             // A one-shot timer that fired stays readable until read or set again. It is always
             // set again before the next wait (armed at the next deadline, or disarmed), and
             // setting a timerfd resets its count of expiries: no read needed, one syscall less

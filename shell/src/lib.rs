@@ -8,6 +8,7 @@
 //! * [`transport`]: iceoryx2 publish-subscribe + event plumbing, service names and sizing.
 //! * [`clock`]: the shared simulated clock every process reads off CLOCK_MONOTONIC.
 //! * [`context`]: the run context a child gets, the power-on barrier, logging, its spec.
+//! * [`iox_log`]: iceoryx2's own log lines into tracing (so into each process's JSON log).
 //! * [`event_loop`]: the one WaitSet loop every shell runs ([`Shell`]: drain the inputs into
 //!   the state machine, carry out its outputs, sleep until the next deadline).
 //! * [`wire`], [`world`], [`module`], [`submodule`], [`camera`]: the five shells, each only
@@ -20,6 +21,7 @@ pub mod camera;
 pub mod clock;
 pub mod context;
 pub mod event_loop;
+pub mod iox_log;
 pub mod module;
 pub mod submodule;
 pub mod transport;

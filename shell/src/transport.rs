@@ -159,6 +159,102 @@ pub fn acks() -> String {
     "ckbot/ack".to_string()
 }
 
+/// Control of host `host`'s bridge (launcher or `ckbot chaos` -> that bridge): partition and
+/// heal of a run across hosts.
+pub fn bridge_ctl(host: u8) -> String {
+    format!("ckbot/bridge/{host}/ctl")
+}
+
+/// Whether a channel carries the robot's own traffic (CAN, IR, cameras), which a partitioned
+/// host's bridge stops carrying; the rest is the run's control plane (faults, cut and heal,
+/// the world's commands, acknowledgements), which crosses a partition so the heal can too.
+pub fn is_robot_traffic(channel: &str) -> bool {
+    let channel = channel.strip_suffix(".ev").unwrap_or(channel);
+    !(channel.ends_with("/ctl") || channel == acks())
+}
+
+/// What a run is made of, as far as its channels go.
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
+pub struct RunLayout {
+    /// Each CAN segment with the node ids of its members (their personal lanes).
+    pub segments: Vec<(u8, Vec<u8>)>,
+    /// Every module of the run.
+    pub modules: Vec<bus::ModuleAddr>,
+    /// The self-reassembly clusters that have a camera.
+    pub cameras: Vec<u8>,
+    /// Hosts of a run across hosts (1 on one machine).
+    pub hosts: u8,
+}
+
+/// Every channel of a run with the shape its services are sized for: what a host's bridge
+/// opens before its link looks at the services, so that each one exists with the run's
+/// sizing on every host (a link creates a service it finds only on the other side with
+/// iceoryx2's defaults, and a run's process would then fail to open it).
+pub fn run_channels(layout: &RunLayout) -> Vec<(String, Shape)> {
+    let mut out = Vec::new();
+    for (segment, members) in &layout.segments {
+        out.push((can_tx(*segment), Shape::ManyToOne));
+        out.push((can_rx(*segment), Shape::OneToMany));
+        out.push((can_monitor(*segment), Shape::OneToMany));
+        out.push((wire_ctl(*segment), Shape::ManyToOne));
+        for n in members {
+            out.push((can_rx_node(*segment, *n), Shape::OneToOne));
+        }
+    }
+    for m in &layout.modules {
+        out.push((ir_rx(*m), Shape::OneToOne));
+        out.push((module_ctl(*m), Shape::OneToOne));
+    }
+    for c in &layout.cameras {
+        out.push((camera_frames(*c), Shape::OneToOne));
+    }
+    out.push((camera_led(), Shape::ManyToOne));
+    out.push((ir_tx(), Shape::RunToOne));
+    out.push((world_ctl(), Shape::ManyToOne));
+    out.push((acks(), Shape::RunToOne));
+    for h in 0..layout.hosts {
+        out.push((bridge_ctl(h), Shape::ManyToOne));
+    }
+    out
+}
+
+/// A channel held open with its run sizing by a process that neither sends nor receives on
+/// it (a host's bridge), with a listener on its event service to wake when a local process
+/// notifies on it.
+pub struct HeldChannel {
+    _pubsub: PubSub,
+    _event: Event,
+    listener: Listener<ipc::Service>,
+}
+
+impl HeldChannel {
+    pub fn open(node: &IpcNode, name: &str, shape: Shape) -> Result<Self, TransportError> {
+        let pubsub = open_pubsub(node, name, shape)?;
+        let event = open_event(node, name, shape)?;
+        let listener = retry(name, || {
+            event
+                .listener_builder()
+                .create()
+                .map_err(|e| ipc_err("listener create", name, e))
+        })?;
+        Ok(HeldChannel {
+            _pubsub: pubsub,
+            _event: event,
+            listener,
+        })
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-ups without blocking.
+    pub fn consume(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
+
 /// The iceoryx2 config of a run: everything lives under `prefix`.
 pub fn config_for(prefix: &str) -> Result<Config, TransportError> {
     let mut config = Config::default();

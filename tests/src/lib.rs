@@ -71,6 +71,11 @@ impl AsRef<std::ffi::OsStr> for RunDir {
 
 impl Drop for RunDir {
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            // The folder goes with this value, and a CI machine with its run: what a failing
+            // test saw is printed now, and kept whole where `CKBOT_KEEP_FAILED` says.
+            post_mortem(self.path());
+        }
         let mut prefixes: Vec<String> = processes(self.path())
             .map(|p| p.prefix)
             .into_iter()
@@ -102,6 +107,68 @@ impl Drop for RunDir {
         }
         // The TempDir field removes the folder after this.
     }
+}
+
+/// Prints what a failing test's run looked like (to stderr, which libtest shows with the
+/// failure): every process's row, every module's membership and decision, and the last
+/// warnings of each log. With `CKBOT_KEEP_FAILED=<dir>` the run folder is copied there too.
+fn post_mortem(dir: &Path) {
+    let Some(run) = typed(dir) else {
+        eprintln!("post-mortem: no run folder at {}", dir.display());
+        return;
+    };
+    eprintln!("---- post-mortem of {} ----", dir.display());
+    if let Ok(rows) = run.processes() {
+        for name in rows.names() {
+            let row = rows.row(name);
+            let stats = run.stats(name).ok();
+            eprintln!(
+                "{name}: state {:?} pid {:?} restarts {:?} | stats pid {:?} sim {:?} live {:02x?} coordinator {:?} decision {:?} missed {:?} dropped {:?}",
+                row.map(|r| r.observed_state()),
+                row.and_then(|r| r.pid),
+                row.map(|r| r.restarts),
+                stats.as_ref().map(|s| s.pid),
+                stats.as_ref().map(|s| s.sim_s),
+                stats.as_ref().map(|s| s.live_nodes.clone()),
+                stats.as_ref().and_then(|s| s.coordinator),
+                stats.as_ref().and_then(|s| s.decision.clone()),
+                stats.as_ref().map(|s| s.servo_ticks_missed),
+                stats.as_ref().map(|s| s.rx_dropped),
+            );
+        }
+    }
+    for (stem, path) in run.log_files() {
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let warnings: Vec<&str> = text
+            .lines()
+            .filter(|l| l.contains("\"WARN\"") || l.contains("\"ERROR\""))
+            .collect();
+        for line in &warnings[warnings.len().saturating_sub(6)..] {
+            eprintln!("{stem}: {line}");
+        }
+    }
+    if let Some(keep) = std::env::var_os("CKBOT_KEEP_FAILED") {
+        let to = Path::new(&keep).join(
+            dir.parent()
+                .and_then(|p| p.file_name())
+                .unwrap_or(std::ffi::OsStr::new("run")),
+        );
+        let copied = std::fs::create_dir_all(&to).and_then(|_| {
+            Command::new("cp")
+                .arg("-a")
+                .arg(dir)
+                .arg(&to)
+                .status()
+                .map(|_| ())
+        });
+        eprintln!(
+            "post-mortem: run folder copied to {} ({copied:?})",
+            to.display()
+        );
+    }
+    eprintln!("---- end of post-mortem ----");
 }
 
 /// Run folders kept in statics (shared by several tests of one binary): statics are never

@@ -37,6 +37,9 @@ pub(super) struct Child {
     pub(super) paused: bool,
     /// Its restart policy, the restarts so far and any pending one.
     pub(super) restart: RestartState,
+    /// The host it runs on (`--hosts`; 0 on one machine) and that host's iceoryx2 prefix.
+    pub(super) host: u8,
+    pub(super) prefix: String,
 }
 
 /// The `Pss:` line of a `/proc/<pid>/smaps_rollup` text, kB.
@@ -68,6 +71,8 @@ impl Child {
             last_exit: ExitStatus::Running,
             paused: false,
             restart: RestartState::new(policy),
+            host: 0,
+            prefix: String::new(),
         }
     }
 
@@ -91,12 +96,7 @@ impl Child {
 
     /// Starts it (again: same name, node id and services). `plugged`: the modules plugged into
     /// the robot now.
-    fn spawn(
-        &mut self,
-        dir: &RunDir,
-        prefix: &str,
-        plugged: &BTreeSet<bus::ModuleAddr>,
-    ) -> anyhow::Result<()> {
+    fn spawn(&mut self, dir: &RunDir, plugged: &BTreeSet<bus::ModuleAddr>) -> anyhow::Result<()> {
         let exe = std::env::current_exe().context("locating the ckbot binary")?;
         // A module started again boots plugged in or not as the robot is now, which a
         // reconfiguration may have changed since its spec was written.
@@ -113,7 +113,7 @@ impl Child {
         let mut cmd = Command::new(exe);
         cmd.arg(self.role().to_string())
             .arg(&self.spec_json)
-            .env("CKBOT_PREFIX", prefix)
+            .env("CKBOT_PREFIX", &self.prefix)
             .env("CKBOT_PARENT_PID", std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -168,7 +168,7 @@ impl Supervisor {
             watch,
             ..
         } = self;
-        children[i].spawn(&setup.dir, &setup.prefix, &watch.plugged)?;
+        children[i].spawn(&setup.dir, &watch.plugged)?;
         self.life_started(i);
         Ok(())
     }

@@ -153,18 +153,55 @@ impl Supervisor {
         speed: f64,
         timing: Timing,
         seed: u64,
+        plan: &crate::hosts::HostPlan,
     ) -> anyhow::Result<Self> {
         // A placeholder with the right speed: sim zero is set by `power_on` once every child is
         // ready, and children read it from the run's clock file.
         let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
-        let ctx = |name: ProcessName| Context {
-            prefix: prefix.to_string(),
-            run_dir: run_dir.to_path_buf(),
-            clock,
-            name: name.to_string(),
+        // Each process on its host's iceoryx2 instance (one prefix per host).
+        let ctx = |name: ProcessName| {
+            let host = plan.host_of(name);
+            Context {
+                prefix: crate::hosts::host_prefix(prefix, host),
+                run_dir: run_dir.to_path_buf(),
+                clock,
+                name: name.to_string(),
+                host,
+            }
         };
         let sv = &scenario.supervisor;
         let mut children: Vec<Child> = Vec::new();
+        if plan.spans_hosts() {
+            // The bridges first: a host's processes find its channels held with the run's
+            // sizing, and nothing crosses before they are up.
+            let layout = shell::transport::RunLayout {
+                segments: scenario
+                    .segments()
+                    .into_iter()
+                    .map(|s| (s, scenario.segment_members(s)))
+                    .collect(),
+                modules: scenario.modules.iter().map(|m| m.addr()).collect(),
+                cameras: scenario
+                    .sae
+                    .as_ref()
+                    .map(|sae| sae.clusters.iter().map(|c| c.index).collect())
+                    .unwrap_or_default(),
+                hosts: plan.hosts,
+            };
+            for h in 0..plan.hosts {
+                let name = ProcessName::Bridge(h);
+                let spec = crate::hosts::BridgeSpec {
+                    ctx: ctx(name),
+                    host: h,
+                    hosts: plan.hosts,
+                    namespace: format!("ckbot/{}", prefix.trim_end_matches('_')),
+                    listen: plan.endpoints[h as usize].clone(),
+                    connect: plan.endpoints[..h as usize].to_vec(),
+                    layout: layout.clone(),
+                };
+                children.push(Child::new(name, serde_json::to_string(&spec)?, sv.wire));
+            }
+        }
         for seg in scenario.segments() {
             let name = ProcessName::Wire(seg);
             let spec = WireSpec {
@@ -271,6 +308,10 @@ impl Supervisor {
                     sv.submodule,
                 ));
             }
+        }
+        for c in &mut children {
+            c.host = plan.host_of(c.name);
+            c.prefix = crate::hosts::host_prefix(prefix, c.host);
         }
         Ok(Supervisor {
             setup: Setup {
@@ -487,6 +528,7 @@ impl Supervisor {
                 pid: c.pid,
                 node_id: c.name.module_addr().map(|a| a.node),
                 restarts: c.restart.restarts(),
+                host: c.host,
                 state: match (c.running(), c.paused, c.restart.restart_pending()) {
                     (true, true, _) => ProcessState::Paused,
                     (true, false, _) => ProcessState::Running,
@@ -531,6 +573,7 @@ impl Supervisor {
             Role::Module,
             Role::World,
             Role::Wire,
+            Role::Bridge,
         ] {
             let mut of_role = 0u32;
             for c in self.children.iter().rev().filter(|c| c.role() == role) {

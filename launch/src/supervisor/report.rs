@@ -228,6 +228,38 @@ pub(crate) fn print_report(s: &Summary) {
         print_sae(r);
     }
     print_what_happened(s);
+    for h in &s.hosts {
+        let modules = h
+            .processes
+            .iter()
+            .filter(|p| p.starts_with("module-"))
+            .count();
+        let others: Vec<&str> = h
+            .processes
+            .iter()
+            .filter(|p| !p.starts_with("module-") && !p.starts_with("bridge-"))
+            .map(String::as_str)
+            .collect();
+        let bridge = match &h.bridge {
+            Some(b) => format!(
+                "bridge carried {} frames out, {} in ({} send errors, {} held back while partitioned), {} peer session(s), {} connect(s)",
+                b.frames_out,
+                b.frames_in,
+                b.send_errors,
+                b.partitioned_out + b.partitioned_in,
+                b.peers,
+                b.peer_connects
+            ),
+            None => "bridge wrote no stats".to_string(),
+        };
+        println!(
+            "host {} ({}): {modules} modules{}{}; {bridge}",
+            h.host,
+            h.prefix,
+            if others.is_empty() { "" } else { ", " },
+            others.join(", ")
+        );
+    }
     println!(
         "total cpu {:.3} s, memory {:.1} MiB PSS ({} processes); leftover processes {}, leftover shm files {}",
         s.total_cpu_seconds,
@@ -660,6 +692,7 @@ impl Supervisor {
                 decode_errors: s.decode_errors,
                 rx_dropped: s.rx_dropped,
                 pss_kb: c.pss_kb,
+                host: c.host,
                 // The role's part of the stats, as the summary's `extra` has always held it.
                 extra: serde_json::to_value(&s.role).unwrap_or_default(),
                 unrecorded_frames,
@@ -690,7 +723,31 @@ impl Supervisor {
         let robot = std::fs::read_to_string(self.setup.dir.log_path(ProcessName::World))
             .ok()
             .and_then(|log| crate::summary::robot_path(&log));
+        let host_count = self.children.iter().map(|c| c.host).max().unwrap_or(0) + 1;
+        let hosts = if host_count > 1 {
+            (0..host_count)
+                .map(|h| crate::summary::HostSummary {
+                    host: h,
+                    prefix: crate::hosts::host_prefix(&self.setup.prefix, h),
+                    processes: self
+                        .children
+                        .iter()
+                        .filter(|c| c.host == h)
+                        .map(|c| c.name.to_string())
+                        .collect(),
+                    bridge: self
+                        .read_stats(ProcessName::Bridge(h))
+                        .and_then(|s| match s.role {
+                            Some(bus::stats::RoleStats::Bridge(b)) => Some(b),
+                            _ => None,
+                        }),
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         Summary {
+            hosts,
             sae,
             robot,
             recognition,

@@ -1148,6 +1148,7 @@ mod tests {
             pid,
             node_id: name.module_addr().map(|a| a.node),
             restarts,
+            host: 0,
             state: crate::rundir::ProcessState::Running,
             last_exit: exit,
         }

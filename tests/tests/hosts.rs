@@ -1,0 +1,139 @@
+//! Runs across hosts (issue 16), emulated on this machine: `--hosts N` gives each host its own
+//! iceoryx2 prefix (nothing shared through memory between them) and a bridge that carries the
+//! run's channels over Zenoh on 127.0.0.1. Real processes, real Zenoh sessions, real SIGKILL.
+//!
+//! Built only with `--features hosts` (`cargo test -p tests --features hosts --test hosts`).
+#![cfg(feature = "hosts")]
+
+use std::time::Duration;
+
+use tests::*;
+
+const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
+
+/// The stats of host `h`'s bridge, once written.
+fn bridge_stats(dir: &std::path::Path, h: u8) -> Option<serde_json::Value> {
+    stats(dir, ProcessName::Bridge(h))
+}
+
+/// quadruped16 split 8 + 8 over two hosts, the wire on `wire_host`: the modules agree on
+/// membership across the bridge, the broadcast walk is decided by all 16 and they walk; the
+/// summary lists each host's processes and its bridge's counters; nothing is left behind.
+fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
+    let dir = run_dir(test);
+    let flags = format!("--hosts 2 --wire-host {wire_host} --speed 2 --duration 600");
+    let swarm = Swarm::launch(EXE, &dir, "quadruped16", &flags);
+    swarm.expect_membership(
+        &QUADRUPED_IDS,
+        Duration::from_secs(90),
+        "membership across hosts",
+    );
+    // The modules of both hosts are where the plan put them.
+    assert_eq!(
+        swarm.ps_row("module-0x12")["host"],
+        serde_json::Value::Null,
+        "host 0 is implied"
+    );
+    assert_eq!(swarm.ps_row("module-0x6c")["host"], 1);
+    assert_eq!(swarm.ps_row("bridge-1")["host"], 1);
+    if wire_host == 1 {
+        assert_eq!(swarm.ps_row("wire-can0")["host"], 1);
+    }
+    // quadruped16's own timeline broadcasts walk at 3 s sim.
+    assert!(
+        swarm.wait_decided(&QUADRUPED_IDS, "walk", Duration::from_secs(90)),
+        "all 16 decided walk"
+    );
+    assert!(
+        wait_modules(&dir, &QUADRUPED_IDS, Duration::from_secs(60), |s| {
+            s["steps"].as_u64().is_some_and(|n| n >= 3)
+        }),
+        "every module steps"
+    );
+    for h in 0..2 {
+        let b = bridge_stats(&dir, h).expect("bridge stats");
+        assert!(
+            b["frames_out"].as_u64().unwrap() > 0,
+            "bridge-{h} sent: {b}"
+        );
+        assert!(b["frames_in"].as_u64().unwrap() > 0, "bridge-{h} took: {b}");
+        assert_eq!(
+            b["peers"], 1,
+            "bridge-{h} has a session with the other: {b}"
+        );
+        assert_eq!(b["send_errors"], 0, "{b}");
+    }
+    let s = swarm.stop_and_summary();
+    let hosts = s["hosts"].as_array().expect("hosts in the summary");
+    assert_eq!(hosts.len(), 2, "{hosts:?}");
+    let on = |h: usize| hosts[h]["processes"].as_array().unwrap().clone();
+    let modules_on = |h: usize| {
+        on(h)
+            .iter()
+            .filter(|p| p.as_str().unwrap().starts_with("module-"))
+            .count()
+    };
+    assert_eq!((modules_on(0), modules_on(1)), (8, 8));
+    assert!(on(wire_host as usize).iter().any(|p| p == "wire-can0"));
+    assert!(hosts[1]["prefix"].as_str().unwrap().ends_with("h1_"));
+    assert!(hosts[1]["bridge"]["frames_in"].as_u64().unwrap() > 0);
+    assert!(no_leftover_shm(&s), "no leftover shm of any host");
+}
+
+#[test]
+fn quadruped16_on_two_hosts_agrees_and_walks_with_the_wire_on_host_0() {
+    quadruped_across_two_hosts("hosts-wire0", 0);
+}
+
+#[test]
+fn quadruped16_on_two_hosts_agrees_and_walks_with_the_wire_on_host_1() {
+    quadruped_across_two_hosts("hosts-wire1", 1);
+}
+
+#[test]
+fn a_sigkilled_bridge_is_restarted_and_the_hosts_agree_again() {
+    let dir = run_dir("hosts-bridge-kill");
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "quadruped16",
+        "--hosts 2 --speed 2 --duration 600 --no-timeline",
+        &QUADRUPED_IDS,
+    );
+    let row = swarm.ps_row("bridge-1");
+    let pid = row["pid"].as_u64().unwrap() as u32;
+    launch::signal::send(pid, launch::signal::Signal::Kill).expect("SIGKILL to the bridge");
+    assert!(
+        wait_for(Duration::from_secs(60), || {
+            let r = swarm.ps_row("bridge-1");
+            r["restarts"] == 1 && r["state"] == "running" && r["pid"].as_u64() != Some(pid as u64)
+        }),
+        "the supervisor restarted the bridge: {}",
+        swarm.ps_row("bridge-1")
+    );
+    swarm.expect_membership(
+        &QUADRUPED_IDS,
+        Duration::from_secs(90),
+        "one swarm again after the bridge's restart",
+    );
+    let s = swarm.stop_and_summary();
+    assert!(no_leftover_shm(&s), "no leftover shm");
+}
+
+#[test]
+fn hosts_are_refused_with_their_reason() {
+    let dir = run_dir("hosts-refused");
+    for (flags, why) in [
+        ("--hosts 9", "1 to 8 hosts"),
+        ("--hosts 2 --wire-host 2", "--wire-host 2"),
+        ("--hosts 0", "1 to 8 hosts"),
+    ] {
+        let mut args = vec!["launch", "caterpillar7", "--run-dir"];
+        let d = dir.scratch("never");
+        args.push(d.to_str().unwrap());
+        args.extend(flags.split(' '));
+        let (code, _out, err) = ckbot(EXE, &args);
+        assert_eq!(code, Some(2), "{flags}: {err}");
+        assert!(err.contains(why), "{flags}: {err}");
+    }
+}
