@@ -34,6 +34,8 @@ pub struct PsRow {
     /// running / paused (SIGSTOP) / backoff (the supervisor restarts it soon) / exited.
     pub state: ProcessState,
     pub restarts: u32,
+    /// The host it runs on (`--hosts`; 0 on one machine).
+    pub host: u8,
     pub last_exit: ExitStatus,
     pub sim_s: Option<f64>,
     pub frames_tx: Option<u64>,
@@ -63,6 +65,7 @@ pub fn rows(dir: &RunDir) -> Result<Vec<PsRow>, crate::rundir::RunDirError> {
                 virtual_id: stats.as_ref().and_then(|s| s.virtual_id),
                 state: p.observed_state(),
                 restarts: p.restarts,
+                host: p.host,
                 last_exit: p.last_exit,
                 sim_s: stats.as_ref().map(|s| s.sim_s),
                 frames_tx: stats.as_ref().map(|s| s.frames_tx),

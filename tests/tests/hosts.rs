@@ -11,9 +11,13 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-/// The stats of host `h`'s bridge, once written.
-fn bridge_stats(dir: &std::path::Path, h: u8) -> Option<serde_json::Value> {
-    stats(dir, ProcessName::Bridge(h))
+/// No file of the run's prefix, which every host's prefix extends, is left in shared memory,
+/// and the summary found none either.
+fn no_leftover_shm(s: &serde_json::Value) -> bool {
+    shm_files(s["prefix"].as_str().unwrap()).is_empty()
+        && s["leftover_shm_files"]
+            .as_array()
+            .is_some_and(|f| f.is_empty())
 }
 
 /// quadruped16 split 8 + 8 over two hosts, the wire on `wire_host`: the modules agree on
@@ -29,11 +33,7 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
         "membership across hosts",
     );
     // The modules of both hosts are where the plan put them.
-    assert_eq!(
-        swarm.ps_row("module-0x12")["host"],
-        serde_json::Value::Null,
-        "host 0 is implied"
-    );
+    assert_eq!(swarm.ps_row("module-0x12")["host"], 0);
     assert_eq!(swarm.ps_row("module-0x6c")["host"], 1);
     assert_eq!(swarm.ps_row("bridge-1")["host"], 1);
     if wire_host == 1 {
@@ -50,19 +50,6 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
         }),
         "every module steps"
     );
-    for h in 0..2 {
-        let b = bridge_stats(&dir, h).expect("bridge stats");
-        assert!(
-            b["frames_out"].as_u64().unwrap() > 0,
-            "bridge-{h} sent: {b}"
-        );
-        assert!(b["frames_in"].as_u64().unwrap() > 0, "bridge-{h} took: {b}");
-        assert_eq!(
-            b["peers"], 1,
-            "bridge-{h} has a session with the other: {b}"
-        );
-        assert_eq!(b["send_errors"], 0, "{b}");
-    }
     let s = swarm.stop_and_summary();
     let hosts = s["hosts"].as_array().expect("hosts in the summary");
     assert_eq!(hosts.len(), 2, "{hosts:?}");
@@ -76,7 +63,20 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
     assert_eq!((modules_on(0), modules_on(1)), (8, 8));
     assert!(on(wire_host as usize).iter().any(|p| p == "wire-can0"));
     assert!(hosts[1]["prefix"].as_str().unwrap().ends_with("h1_"));
-    assert!(hosts[1]["bridge"]["frames_in"].as_u64().unwrap() > 0);
+    // The bridges' counters as they wrote them last, at their stop.
+    for (h, host) in hosts.iter().enumerate() {
+        let b = &host["bridge"];
+        assert!(
+            b["frames_out"].as_u64().unwrap() > 0,
+            "bridge-{h} sent: {b}"
+        );
+        assert!(b["frames_in"].as_u64().unwrap() > 0, "bridge-{h} took: {b}");
+        assert_eq!(
+            b["peers"], 1,
+            "bridge-{h} had a session with the other: {b}"
+        );
+        assert_eq!(b["send_errors"], 0, "{b}");
+    }
     assert!(no_leftover_shm(&s), "no leftover shm of any host");
 }
 
