@@ -228,6 +228,12 @@ pub enum Effect {
         segment: u8,
         centideg: i16,
     },
+    /// A run across hosts: host `host`'s bridge stops carrying the robot's traffic, or
+    /// carries it again.
+    Bridge {
+        host: u8,
+        partitioned: bool,
+    },
 }
 
 impl Effect {
@@ -247,6 +253,7 @@ impl Effect {
             Effect::World(WorldCommand::Sae(SaeFault::CameraBlind(c))) => ProcessName::Camera(*c),
             Effect::World(_) => ProcessName::World,
             Effect::Wire { segment, .. } => ProcessName::Wire(*segment),
+            Effect::Bridge { host, .. } => ProcessName::Bridge(*host),
         }
     }
 }
@@ -358,6 +365,17 @@ impl fmt::Display for Effect {
                 f,
                 "servo {node:#04x} to {centideg} centidegrees (on can{segment})"
             ),
+            Effect::Bridge {
+                host,
+                partitioned: true,
+            } => write!(
+                f,
+                "bridge-{host}: host {host} is cut off from the others (robot traffic stops crossing)"
+            ),
+            Effect::Bridge {
+                host,
+                partitioned: false,
+            } => write!(f, "bridge-{host}: host {host} joins the others again"),
         }
     }
 }
@@ -383,6 +401,10 @@ pub enum Refusal {
     NoFloor(&'static str),
     #[error("{action}: the run has no cluster {cluster} (no camera-{cluster})")]
     NoCluster { action: &'static str, cluster: u8 },
+    #[error(
+        "partition: the run has no host {0} with a live bridge (runs across hosts: ckbot launch --hosts N)"
+    )]
+    NoHost(u8),
 }
 
 /// The run's one random stream for target choices and fault coins: the simulation and the
@@ -617,7 +639,32 @@ pub fn resolve(action: &Action, view: &SwarmView, rng: &mut Rng) -> Result<Vec<E
                 }),
             });
         }
+        Action::Partition(host) => {
+            if !view
+                .process(ProcessName::Bridge(*host))
+                .is_some_and(|b| b.alive)
+            {
+                return Err(Refusal::NoHost(*host));
+            }
+            out.push(Effect::Bridge {
+                host: *host,
+                partitioned: true,
+            });
+        }
         Action::Heal => {
+            // A partitioned host joins the others again first: all that follows crosses.
+            out.extend(
+                view.others
+                    .iter()
+                    .filter(|p| p.alive)
+                    .filter_map(|p| match p.name {
+                        ProcessName::Bridge(host) => Some(Effect::Bridge {
+                            host,
+                            partitioned: false,
+                        }),
+                        _ => None,
+                    }),
+            );
             // Paused processes run on first, so each hears the heal that follows.
             let paused = view
                 .modules
@@ -863,6 +910,47 @@ mod tests {
             Err(Refusal::NotAModule { .. })
         ));
         assert!(matches!(run("kill:wire:3"), Err(Refusal::NoMatch { .. })));
+    }
+
+    #[test]
+    fn a_partition_reaches_a_hosts_bridge_and_heal_joins_every_host_again_first() {
+        // One machine: no bridge, so no host to cut off.
+        assert_eq!(run("partition:1"), Err(Refusal::NoHost(1)));
+        let mut view = swarm();
+        view.others.extend([
+            process(ProcessName::Bridge(0)),
+            process(ProcessName::Bridge(1)),
+        ]);
+        let on = |text: &str| resolve(&parse_action(text).unwrap(), &view, &mut rng_for(7));
+        assert_eq!(
+            on("partition:1").unwrap(),
+            [Effect::Bridge {
+                host: 1,
+                partitioned: true
+            }]
+        );
+        assert_eq!(on("partition:2"), Err(Refusal::NoHost(2)));
+        let heal = on("heal").unwrap();
+        assert_eq!(
+            heal[..2],
+            [
+                Effect::Bridge {
+                    host: 0,
+                    partitioned: false
+                },
+                Effect::Bridge {
+                    host: 1,
+                    partitioned: false
+                }
+            ],
+            "the hosts join first, so every other heal crosses"
+        );
+        assert_eq!(
+            parse_action("partition:1").unwrap().to_string(),
+            "partition:1"
+        );
+        assert!(parse_action("partition").is_err());
+        assert!(parse_action("partition:x").is_err());
     }
 
     #[test]

@@ -174,6 +174,9 @@ pub enum Action {
     Cut { segment: u8, a: Vec<u8>, b: Vec<u8> },
     /// Undo every fault still active (paused processes resume, dead ones are not revived).
     Heal,
+    /// A run across hosts: host `h`'s bridge stops carrying the robot's traffic (CAN, IR,
+    /// cameras) to and from the other hosts until `heal`.
+    Partition(u8),
     /// A person re-plugs the robot's modules into the shape of this `.ckbot` ConfigName (looked
     /// up in the scenario's library folder); the world's truth changes, the modules do not know.
     Reconfigure(String),
@@ -230,6 +233,7 @@ impl Action {
             Action::IrNoise { .. } => "ir-noise",
             Action::Cut { .. } => "cut",
             Action::Heal => "heal",
+            Action::Partition(_) => "partition",
             Action::Reconfigure(_) => "reconfigure",
             Action::Kick { .. } => "kick",
             Action::Sae(SaeFault::CameraBlind(_)) => "camera-blind",
@@ -255,6 +259,7 @@ impl Action {
             | Action::Jam(_)
             | Action::Cut { .. }
             | Action::Heal
+            | Action::Partition(_)
             | Action::Reconfigure(_)
             | Action::Kick { .. }
             | Action::Sae(_) => None,
@@ -311,6 +316,7 @@ impl std::fmt::Display for Action {
             }
             Action::Cut { segment, a, b } => write!(f, "{name}:{segment}:{}:{}", ids(a), ids(b)),
             Action::Heal => f.write_str(name),
+            Action::Partition(h) => write!(f, "{name}:{h}"),
             Action::Reconfigure(config) => write!(f, "{name}:{config}"),
             // The shortest decimal factor that reads back to the same whole percent.
             Action::Kick { strength_pct } => write!(f, "{name}:{}", *strength_pct as f64 / 100.0),
@@ -1874,6 +1880,18 @@ pub fn parse_action(text: &str) -> Result<Action, String> {
                 "led-dead" => SaeFault::LedDead(c),
                 _ => SaeFault::Undock(c),
             }));
+        }
+        "partition" => {
+            let host = rest
+                .first()
+                .and_then(|h| h.parse::<u8>().ok())
+                .ok_or_else(|| {
+                    format!("partition needs a host number: partition:<host> (in '{text}')")
+                })?;
+            if rest.len() > 1 {
+                return Err(format!("too many arguments in '{text}'"));
+            }
+            return Ok(Action::Partition(host));
         }
         "heal" => {
             if !rest.is_empty() {

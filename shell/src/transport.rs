@@ -170,7 +170,7 @@ pub fn bridge_ctl(host: u8) -> String {
 /// the world's commands, acknowledgements), which crosses a partition so the heal can too.
 pub fn is_robot_traffic(channel: &str) -> bool {
     let channel = channel.strip_suffix(".ev").unwrap_or(channel);
-    !(channel.ends_with("/ctl") || channel == acks())
+    !(channel.ends_with("/ctl") || channel.starts_with("ckbot/ctl/") || channel == acks())
 }
 
 /// What a run is made of, as far as its channels go.
@@ -216,6 +216,39 @@ pub fn run_channels(layout: &RunLayout) -> Vec<(String, Shape)> {
         out.push((bridge_ctl(h), Shape::ManyToOne));
     }
     out
+}
+
+#[cfg(test)]
+mod robot_traffic {
+    use super::*;
+
+    #[test]
+    fn a_partition_stops_the_robots_traffic_and_lets_control_and_acks_through() {
+        let m = bus::ModuleAddr::new(0, 0x12);
+        for robot in [
+            can_tx(0),
+            can_rx(0),
+            can_rx_node(0, 0x12),
+            can_monitor(0),
+            ir_tx(),
+            ir_rx(m),
+            camera_frames(1),
+            camera_led(),
+        ] {
+            assert!(is_robot_traffic(&robot), "{robot}");
+            assert!(is_robot_traffic(&format!("{robot}.ev")), "{robot}.ev");
+        }
+        for control in [
+            module_ctl(m),
+            wire_ctl(0),
+            world_ctl(),
+            acks(),
+            bridge_ctl(1),
+        ] {
+            assert!(!is_robot_traffic(&control), "{control}");
+            assert!(!is_robot_traffic(&format!("{control}.ev")), "{control}.ev");
+        }
+    }
 }
 
 /// A channel held open with its run sizing by a process that neither sends nor receives on

@@ -564,6 +564,9 @@ impl Sim {
                     }
                 }
             }
+            // One machine on virtual time has no hosts: the pipeline refuses a partition for
+            // want of a bridge, and a heal finds none to reach.
+            Effect::Bridge { .. } => {}
             Effect::World(cmd) => match cmd {
                 WorldCommand::Broadcast(b) => self.step_world(WorldInput::BoardCommand(*b)),
                 WorldCommand::Jam(b) => self.step_world(WorldInput::Jammer(*b)),

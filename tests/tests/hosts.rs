@@ -137,3 +137,105 @@ fn hosts_are_refused_with_their_reason() {
         assert!(err.contains(why), "{flags}: {err}");
     }
 }
+
+/// The steps of every module of `ids` now.
+fn steps_of(dir: &std::path::Path, ids: &[u8]) -> Vec<u64> {
+    ids.iter()
+        .map(|id| module_stats(dir, *id)["steps"].as_u64().unwrap_or(0))
+        .collect()
+}
+
+/// Waits until every module of `ids` has stepped at least `more` times past `before`.
+fn all_step_on(dir: &std::path::Path, ids: &[u8], before: &[u64], more: u64) -> bool {
+    wait_for(Duration::from_secs(60), || {
+        steps_of(dir, ids)
+            .iter()
+            .zip(before)
+            .all(|(now, then)| *now >= then + more)
+    })
+}
+
+#[test]
+fn a_partitioned_host_holds_still_while_the_majority_walks_and_all_walk_again_after_heal() {
+    let dir = run_dir("hosts-partition");
+    // quadruped16 on 3 hosts: 6 + 5 + 5 modules, the wire on host 0; host 2 is the minority.
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "quadruped16",
+        "--hosts 3 --speed 2 --duration 600 --no-timeline",
+        &QUADRUPED_IDS,
+    );
+    // Broadcast once the swarm has formed across the hosts (a broadcast the bridges had not
+    // yet linked would reach only some of the modules).
+    let (code, out, err) = swarm.ckbot(&["broadcast", "walk"]);
+    assert_eq!(code, Some(0), "broadcast: {out} {err}");
+    assert!(swarm.wait_decided(&QUADRUPED_IDS, "walk", Duration::from_secs(60)));
+    let (majority, minority) = QUADRUPED_IDS.split_at(11);
+    assert_eq!(swarm.ps_row("module-0x56")["host"], 2);
+    assert_eq!(swarm.ps_row("module-0x52")["host"], 1);
+    swarm.chaos_ok(&["partition", "2"]);
+    // The minority hears only itself (each module alone: the wire is on host 0).
+    assert!(
+        wait_modules(&dir, minority, Duration::from_secs(30), |s| s["live_nodes"]
+            .as_array()
+            .is_some_and(|l| l.len() == 1)),
+        "host 2's modules are cut off"
+    );
+    swarm.expect_membership(
+        majority,
+        Duration::from_secs(30),
+        "the majority hears itself",
+    );
+    // 5 s sim of partition: the majority steps on, the minority holds still.
+    let held = steps_of(&dir, minority);
+    let walking = steps_of(&dir, majority);
+    assert!(
+        all_step_on(&dir, majority, &walking, 5),
+        "the majority walks on"
+    );
+    let clock = launch::rundir::RunDir::open(dir.path())
+        .unwrap()
+        .clock()
+        .unwrap();
+    let t0 = clock.now().as_secs_f64();
+    assert!(wait_for(Duration::from_secs(30), || clock
+        .now()
+        .as_secs_f64()
+        >= t0 + 5.0));
+    assert_eq!(
+        steps_of(&dir, minority),
+        held,
+        "the partitioned minority held still"
+    );
+    let b = stats(&dir, ProcessName::Bridge(2)).expect("bridge-2 stats");
+    assert_eq!(b["partitioned"], true, "{b}");
+    swarm.chaos_ok(&["heal"]);
+    swarm.expect_membership(
+        &QUADRUPED_IDS,
+        Duration::from_secs(60),
+        "one swarm again after heal",
+    );
+    let before = steps_of(&dir, &QUADRUPED_IDS);
+    assert!(
+        all_step_on(&dir, &QUADRUPED_IDS, &before, 3),
+        "all 16 walk again: {:?} -> {:?}",
+        before,
+        steps_of(&dir, &QUADRUPED_IDS)
+    );
+    let s = swarm.stop_and_summary();
+    let bridge2 = &s["hosts"][2]["bridge"];
+    assert_eq!(bridge2["partitions"], 1, "{bridge2}");
+    assert_eq!(bridge2["partitioned"], false, "{bridge2}");
+    assert!(
+        bridge2["partitioned_out"].as_u64().unwrap() + bridge2["partitioned_in"].as_u64().unwrap()
+            > 0,
+        "{bridge2}"
+    );
+    let actions = fault_actions(&s);
+    assert!(
+        actions.iter().any(|a| a.contains("partition:2")),
+        "{actions:?}"
+    );
+    assert!(no_leftover_shm(&s), "no leftover shm");
+}

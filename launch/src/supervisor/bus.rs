@@ -91,6 +91,17 @@ impl LauncherBus {
         )
     }
 
+    /// A partition or its heal for host `host`'s bridge over `ckbot/bridge/<host>/ctl` (on
+    /// host 0; the bridges carry it there, as control crosses a partition).
+    pub(super) fn bridge_ctl(&mut self, host: u8, now_us: u64, body: Body) -> anyhow::Result<()> {
+        self.send(
+            ProcessName::Bridge(host),
+            &transport::bridge_ctl(host),
+            now_us,
+            body,
+        )
+    }
+
     /// The user's hand on the world: board commands, the jammer, reconfigurations, faults,
     /// the kick and the self-reassembly floor's faults.
     pub(super) fn world_ctl(&mut self, now_us: u64, body: Body) -> anyhow::Result<()> {

@@ -185,6 +185,11 @@ impl Supervisor {
                             .wire_ctl(*segment, self.now_us(), Body::Fault(FaultCmd::Heal))?
                     }
                 },
+                Effect::Bridge { host, partitioned } => self.bus.bridge_ctl(
+                    *host,
+                    self.now_us(),
+                    Body::Partition { on: *partitioned },
+                )?,
                 Effect::World(cmd) => match cmd {
                     WorldCommand::Broadcast(byte) => {
                         self.bus
