@@ -71,6 +71,8 @@ fn start_bridges(dir: &Path, base: &str, layout: &RunLayout) -> Bridges {
             listen: endpoints[h as usize].clone(),
             connect: endpoints[..h as usize].to_vec(),
             layout: layout.clone(),
+            module_hosts: vec![(ModuleAddr::new(0, 1), 1)],
+            wire_host: 0,
         };
         let child = Command::new(CKBOT)
             .arg("bridge")

@@ -173,7 +173,8 @@ pub fn is_robot_traffic(channel: &str) -> bool {
     !(channel.ends_with("/ctl") || channel.starts_with("ckbot/ctl/") || channel == acks())
 }
 
-/// What a run is made of, as far as its channels go.
+/// What a run is made of, as far as its channels go (a host's bridge holds and carries the
+/// channels of it that cross hosts, each with the shape its services are sized for).
 #[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct RunLayout {
     /// Each CAN segment with the node ids of its members (their personal lanes).
@@ -184,38 +185,6 @@ pub struct RunLayout {
     pub cameras: Vec<u8>,
     /// Hosts of a run across hosts (1 on one machine).
     pub hosts: u8,
-}
-
-/// Every channel of a run with the shape its services are sized for: what a host's bridge
-/// opens before its link looks at the services, so that each one exists with the run's
-/// sizing on every host (a link creates a service it finds only on the other side with
-/// iceoryx2's defaults, and a run's process would then fail to open it).
-pub fn run_channels(layout: &RunLayout) -> Vec<(String, Shape)> {
-    let mut out = Vec::new();
-    for (segment, members) in &layout.segments {
-        out.push((can_tx(*segment), Shape::ManyToOne));
-        out.push((can_rx(*segment), Shape::OneToMany));
-        out.push((can_monitor(*segment), Shape::OneToMany));
-        out.push((wire_ctl(*segment), Shape::ManyToOne));
-        for n in members {
-            out.push((can_rx_node(*segment, *n), Shape::OneToOne));
-        }
-    }
-    for m in &layout.modules {
-        out.push((ir_rx(*m), Shape::OneToOne));
-        out.push((module_ctl(*m), Shape::OneToOne));
-    }
-    for c in &layout.cameras {
-        out.push((camera_frames(*c), Shape::OneToOne));
-    }
-    out.push((camera_led(), Shape::ManyToOne));
-    out.push((ir_tx(), Shape::RunToOne));
-    out.push((world_ctl(), Shape::ManyToOne));
-    out.push((acks(), Shape::RunToOne));
-    for h in 0..layout.hosts {
-        out.push((bridge_ctl(h), Shape::ManyToOne));
-    }
-    out
 }
 
 #[cfg(test)]

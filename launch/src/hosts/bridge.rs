@@ -6,7 +6,7 @@
 //! * **Sizing.** A link creates a service it finds only on the other side with iceoryx2's
 //!   defaults, and a run process would then fail to open it with the run's sizing (288
 //!   publishers on a segment's tx). So the bridge first opens every channel of the run
-//!   ([`shell::transport::run_channels`]) with the run's sizing, on a node of its own that
+//!   that crosses hosts ([`super::host_channels`]) with the run's sizing, on a node of its own that
 //!   is not the link's: every service then exists on every host and the link exports it.
 //! * **Wake-ups, never a spin.** The loop sleeps in the shared event loop's WaitSet on the
 //!   event service of every held channel (a local process notified) and on a local event a
@@ -384,7 +384,11 @@ fn remote_wake_name(host: u8) -> String {
 pub fn run(mut spec: BridgeSpec) -> anyhow::Result<()> {
     let ctx = spec.ctx.clone();
     let keeper = ctx.create_node()?;
-    let channels = transport::run_channels(&spec.layout);
+    let channels = spec.channels();
+    let carried: std::collections::BTreeSet<String> = channels
+        .iter()
+        .flat_map(|(n, _)| [n.clone(), format!("{n}.ev")])
+        .collect();
     let mut held = Vec::with_capacity(channels.len());
     for (name, shape) in &channels {
         held.push(HeldChannel::open(&keeper, name, *shape)?);
@@ -411,7 +415,7 @@ pub fn run(mut spec: BridgeSpec) -> anyhow::Result<()> {
         &config,
     );
     let mut link: BridgeLink =
-        Link::new(link_node, tunnel).with_filter(|name| name.as_str().starts_with("ckbot/"));
+        Link::new(link_node, tunnel).with_filter(move |name| carried.contains(name.as_str()));
     let wake = link
         .listener()
         .map_err(|e| anyhow::anyhow!("the link's wake listener: {e:?}"))?;

@@ -129,6 +129,50 @@ pub fn loopback_endpoints(hosts: u8) -> std::io::Result<Vec<String>> {
         .collect()
 }
 
+/// The channels host `host`'s bridge holds and carries: the segments' and the run-wide ones
+/// (every host has a part of them), and a module's own channels only where they cross: its
+/// IR input and its control (the world and the launcher publish them, on host 0) when the
+/// module runs on another host, on its host and on host 0; its personal CAN lane (from the
+/// wire) when the module and the wire are on different hosts, on those two. A channel both of
+/// whose ends are on one host is not held there, nor anywhere: nothing is mirrored that no one
+/// on the other side uses (each mirror is a publisher and a subscriber sized for the channel).
+pub fn host_channels(
+    layout: &shell::transport::RunLayout,
+    module_hosts: &BTreeMap<ModuleAddr, u8>,
+    wire_host: u8,
+    host: u8,
+) -> Vec<(String, shell::transport::Shape)> {
+    use shell::transport::{self as t, Shape};
+    let on = |m: &ModuleAddr| module_hosts.get(m).copied().unwrap_or(0);
+    let mut out = Vec::new();
+    for (segment, members) in &layout.segments {
+        out.push((t::can_tx(*segment), Shape::ManyToOne));
+        out.push((t::can_rx(*segment), Shape::OneToMany));
+        out.push((t::can_monitor(*segment), Shape::OneToMany));
+        out.push((t::wire_ctl(*segment), Shape::ManyToOne));
+        for n in members {
+            let m = on(&ModuleAddr::new(*segment, *n));
+            if m != wire_host && (host == m || host == wire_host) {
+                out.push((t::can_rx_node(*segment, *n), Shape::OneToOne));
+            }
+        }
+    }
+    for m in &layout.modules {
+        let h = on(m);
+        if h != 0 && (host == h || host == 0) {
+            out.push((t::ir_rx(*m), Shape::OneToOne));
+            out.push((t::module_ctl(*m), Shape::OneToOne));
+        }
+    }
+    out.push((t::ir_tx(), Shape::RunToOne));
+    out.push((t::world_ctl(), Shape::ManyToOne));
+    out.push((t::acks(), Shape::RunToOne));
+    for h in 0..layout.hosts {
+        out.push((t::bridge_ctl(h), Shape::ManyToOne));
+    }
+    out
+}
+
 /// What the launcher hands a host's bridge.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct BridgeSpec {
@@ -144,6 +188,18 @@ pub struct BridgeSpec {
     pub connect: Vec<String>,
     /// The run's channels (held open on this host with the run's sizing).
     pub layout: shell::transport::RunLayout,
+    /// Each module's host and the wires' host, for the channels that cross
+    /// ([`host_channels`]).
+    pub module_hosts: Vec<(ModuleAddr, u8)>,
+    pub wire_host: u8,
+}
+
+impl BridgeSpec {
+    /// The channels this bridge holds and carries.
+    pub fn channels(&self) -> Vec<(String, shell::transport::Shape)> {
+        let hosts: BTreeMap<ModuleAddr, u8> = self.module_hosts.iter().copied().collect();
+        host_channels(&self.layout, &hosts, self.wire_host, self.host)
+    }
 }
 
 #[cfg(test)]
@@ -167,6 +223,48 @@ mod tests {
                 .map(|h| plan.modules.values().filter(|x| **x == h).count())
                 .collect::<Vec<_>>(),
             vec![6, 5, 5]
+        );
+    }
+
+    #[test]
+    fn a_modules_own_channels_are_held_only_where_they_cross() {
+        use shell::transport as t;
+        let a = ModuleAddr::new(0, 0x12); // host 0
+        let b = ModuleAddr::new(0, 0x6c); // host 1
+        let layout = t::RunLayout {
+            segments: vec![(0, vec![0x12, 0x6c])],
+            modules: vec![a, b],
+            cameras: vec![],
+            hosts: 2,
+        };
+        let hosts: BTreeMap<ModuleAddr, u8> = [(a, 0), (b, 1)].into_iter().collect();
+        let names = |wire_host, host| -> Vec<String> {
+            host_channels(&layout, &hosts, wire_host, host)
+                .into_iter()
+                .map(|(n, _)| n)
+                .collect()
+        };
+        for host in [0, 1] {
+            let held = names(0, host);
+            assert!(
+                held.contains(&t::can_tx(0)) && held.contains(&t::acks()),
+                "{held:?}"
+            );
+            assert!(
+                held.contains(&t::ir_rx(b)) && held.contains(&t::module_ctl(b)),
+                "{held:?}"
+            );
+            assert!(held.contains(&t::can_rx_node(0, 0x6c)), "{held:?}");
+            // Module 0x12 and everything that feeds it live on host 0.
+            assert!(
+                !held.contains(&t::ir_rx(a)) && !held.contains(&t::can_rx_node(0, 0x12)),
+                "{held:?}"
+            );
+        }
+        // The wire on host 1: 0x12's lane crosses, 0x6c's does not.
+        let held = names(1, 0);
+        assert!(
+            held.contains(&t::can_rx_node(0, 0x12)) && !held.contains(&t::can_rx_node(0, 0x6c))
         );
     }
 

@@ -198,6 +198,8 @@ impl Supervisor {
                     listen: plan.endpoints[h as usize].clone(),
                     connect: plan.endpoints[..h as usize].to_vec(),
                     layout: layout.clone(),
+                    module_hosts: plan.modules.iter().map(|(m, h)| (*m, *h)).collect(),
+                    wire_host: plan.wire_host,
                 };
                 children.push(Child::new(name, serde_json::to_string(&spec)?, sv.wire));
             }
