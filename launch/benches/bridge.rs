@@ -10,7 +10,8 @@
 //! A sender publishes a CAN envelope on `can0/tx` and waits in a WaitSet for its echo on
 //! `can0/rx`: from host 0 (the local path: one iceoryx2 hop each way) and from host 1 (across:
 //! host 1 -> bridge-1 -> Zenoh -> bridge-0 -> echo -> bridge-0 -> Zenoh -> bridge-1 -> host 1),
-//! alternating in the same run, 2,000 round trips each. Ratio = across / local (p50).
+//! alternating in the same run, 2,000 round trips each, after the bridges' start-up phase of
+//! frequent discovery (11 s). Ratio = across / local (p50).
 //!
 //! **Throughput.** Host 1 publishes IR envelopes on `ckbot/ir/tx` at a paced rate for 2 s; a
 //! sink on host 0 counts what arrives and what it lost (gaps in the sender's sequence numbers,
@@ -238,6 +239,12 @@ fn main() {
             Instant::now() < linked,
             "no round trip across the bridges in 30 s"
         );
+    }
+    // The bridges look for new services four times a second while a run starts (10 s), then
+    // every 2 s: the figures are of the steady state, after that.
+    let warm = Instant::now() + Duration::from_secs(11);
+    while Instant::now() < warm {
+        std::thread::sleep(Duration::from_millis(100));
     }
     let mut rtt: Vec<Vec<f64>> = vec![Vec::new(), Vec::new()];
     let mut lost = [0usize; 2];

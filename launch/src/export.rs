@@ -1109,6 +1109,7 @@ mod tests {
         ProcessesFile {
             launcher_pid,
             prefix: "ckbot_test_".into(),
+            agents: Vec::new(),
             processes: [
                 ProcessName::Wire(0),
                 ProcessName::World,

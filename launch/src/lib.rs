@@ -102,6 +102,10 @@ pub enum Command {
     /// (internal) Run the smart camera box of one cluster.
     #[command(hide = true)]
     Camera { spec: String },
+    /// The agent of one host of a run across hosts: starts that host's processes, carries out
+    /// the signals chaos sends there, reports their ends (JSON lines on stdin and stdout; the
+    /// launcher starts one per host for `--hosts`).
+    Host(hosts::agent::HostArgs),
     /// (internal) Run one host's bridge of a run across hosts (`--features hosts`).
     #[command(hide = true)]
     Bridge { spec: String },
@@ -213,6 +217,7 @@ fn dispatch() -> ExitCode {
             eprintln!("ckbot bridge: {}", hosts::NOT_BUILT);
             ExitCode::from(EXIT_BAD_INPUT)
         }
+        Command::Host(args) => exit(hosts::agent::run(&args)),
         Command::Launch(args) => exit(run::launch(&args)),
         Command::Ps(args) => exit(ps::ps(&args)),
         Command::Recognize(args) => exit(cmd_recognize::run(&args)),

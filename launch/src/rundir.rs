@@ -249,6 +249,17 @@ pub struct ProcessesFile {
     /// The iceoryx2 prefix of the run's services (tools attach with it).
     pub prefix: String,
     pub processes: Vec<ProcessRow>,
+    /// The host agents of a run across hosts (`ckbot host`, hosts 1 and up).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub agents: Vec<AgentRow>,
+}
+
+/// One host agent in `processes.json`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentRow {
+    pub host: u8,
+    pub pid: u32,
+    pub alive: bool,
 }
 
 impl ProcessesFile {
@@ -504,6 +515,7 @@ mod tests {
         ProcessesFile {
             launcher_pid,
             prefix: "ckbot_test_".into(),
+            agents: Vec::new(),
             processes: vec![
                 ProcessRow {
                     name: ProcessName::Wire(0),

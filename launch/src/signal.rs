@@ -24,7 +24,7 @@ pub enum Signal {
 }
 
 impl Signal {
-    fn number(self) -> libc::c_int {
+    pub fn number(self) -> libc::c_int {
         match self {
             Signal::Kill => libc::SIGKILL,
             Signal::Term => libc::SIGTERM,

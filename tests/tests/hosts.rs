@@ -239,3 +239,63 @@ fn a_partitioned_host_holds_still_while_the_majority_walks_and_all_walk_again_af
     );
     assert!(no_leftover_shm(&s), "no leftover shm");
 }
+
+#[test]
+fn a_sigkilled_host_agent_takes_its_hosts_processes_and_leaves_nothing_in_shared_memory() {
+    let dir = run_dir("hosts-agent-kill");
+    let swarm = Swarm::formed(
+        EXE,
+        &dir,
+        "quadruped16",
+        "--hosts 2 --speed 2 --duration 600 --no-timeline",
+        &QUADRUPED_IDS,
+    );
+    let run = launch::rundir::RunDir::open(dir.path()).unwrap();
+    let file = run.processes().unwrap();
+    let agent = file
+        .agents
+        .iter()
+        .find(|a| a.host == 1)
+        .expect("host 1's agent")
+        .pid;
+    let host1: Vec<(ProcessName, u32)> = file
+        .processes
+        .iter()
+        .filter(|p| p.host == 1)
+        .map(|p| (p.name, p.pid.expect("running")))
+        .collect();
+    assert_eq!(host1.len(), 9, "8 modules and the bridge: {host1:?}");
+    let prefix1 = format!("{}h1_", file.prefix);
+    assert!(
+        !shm_files(&prefix1).is_empty(),
+        "host 1 has its files while it runs"
+    );
+    launch::signal::send(agent, launch::signal::Signal::Kill).expect("SIGKILL to the agent");
+    assert!(
+        wait_for(Duration::from_secs(30), || host1
+            .iter()
+            .all(|(_, pid)| !launch::rundir::pid_alive(*pid))),
+        "host 1's processes died with their agent"
+    );
+    assert!(
+        wait_for(Duration::from_secs(30), || shm_files(&prefix1).is_empty()),
+        "nothing left of host 1's prefix: {:?}",
+        shm_files(&prefix1)
+    );
+    // Host 0 goes on: its 8 modules agree among themselves (the wire is there).
+    swarm.expect_membership(
+        &QUADRUPED_IDS[..8],
+        Duration::from_secs(60),
+        "host 0 goes on alone",
+    );
+    assert!(
+        wait_for(
+            Duration::from_secs(30),
+            || swarm.ps_row("module-0x6c")["state"] == "exited"
+        ),
+        "{}",
+        swarm.ps_row("module-0x6c")
+    );
+    let s = swarm.stop_and_summary();
+    assert!(no_leftover_shm(&s), "no leftover shm");
+}

@@ -9,6 +9,7 @@
 //! launcher unless told otherwise (`--wire-host`); modules are split across the hosts in
 //! scenario order.
 
+pub mod agent;
 #[cfg(feature = "hosts")]
 pub mod bridge;
 

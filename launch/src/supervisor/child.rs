@@ -40,6 +40,9 @@ pub(super) struct Child {
     /// The host it runs on (`--hosts`; 0 on one machine) and that host's iceoryx2 prefix.
     pub(super) host: u8,
     pub(super) prefix: String,
+    /// The agent of its host, which starts, signals and reaps it (a run across hosts, host
+    /// 1 and up); `None`: the launcher's own child.
+    pub(super) agent: Option<super::agents::SharedAgent>,
 }
 
 /// The `Pss:` line of a `/proc/<pid>/smaps_rollup` text, kB.
@@ -73,6 +76,7 @@ impl Child {
             restart: RestartState::new(policy),
             host: 0,
             prefix: String::new(),
+            agent: None,
         }
     }
 
@@ -87,6 +91,10 @@ impl Child {
     /// Signals it if it runs. Our own unreaped child always takes a signal (a zombie too), so
     /// a failure is only logged.
     pub(super) fn signal(&self, signal: Signal) {
+        if let (Some(pid), Some(agent)) = (self.pid, &self.agent) {
+            agent.borrow_mut().signal(pid, signal.number());
+            return;
+        }
         if let Some(pid) = self.pid
             && let Err(e) = crate::signal::send(pid, signal)
         {
@@ -105,6 +113,25 @@ impl Child {
         {
             v["powered"] = serde_json::Value::Bool(plugged.contains(&node));
             self.spec_json = v.to_string();
+        }
+        if let Some(agent) = &self.agent {
+            // Started by its host's agent; a host whose agent is gone stays down.
+            let started = agent.borrow_mut().spawn(
+                &self.name.to_string(),
+                &self.role().to_string(),
+                &self.spec_json,
+                &dir.stderr_path(self.name),
+            );
+            match started {
+                Ok(pid) => {
+                    self.pid = Some(pid);
+                    self.paused = false;
+                }
+                Err(e) => {
+                    tracing::warn!(process = %self.name, error = format!("{e:#}"), "not started")
+                }
+            }
+            return Ok(());
         }
         let stderr = std::fs::OpenOptions::new()
             .create(true)
@@ -140,6 +167,9 @@ impl Child {
     /// from wait4's rusage, records how it ended, clears the pid. True if reaped.
     fn wait(&mut self, block: bool) -> bool {
         let Some(pid) = self.pid else { return false };
+        if let Some(agent) = self.agent.clone() {
+            return self.wait_remote(pid, &agent, block);
+        }
         let mut status = 0;
         // SAFETY: rusage is plain old data; zero is a valid value.
         let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
@@ -154,6 +184,36 @@ impl Child {
         self.last_exit = ExitStatus::from_wait(status);
         self.pid = None;
         true
+    }
+}
+
+impl Child {
+    /// [`Child::wait`] for a child of a host agent: its end as the agent reported it, or
+    /// SIGKILL when the agent is gone (its children died with it).
+    fn wait_remote(&mut self, pid: u32, agent: &super::agents::SharedAgent, block: bool) -> bool {
+        let deadline =
+            std::time::Instant::now() + std::time::Duration::from_secs(if block { 5 } else { 0 });
+        loop {
+            let mut a = agent.borrow_mut();
+            a.poll();
+            if let Some(e) = a.take_exit(pid) {
+                self.cpu_seconds += e.cpu_seconds;
+                self.max_rss_kb = self.max_rss_kb.max(e.max_rss_kb);
+                self.last_exit = ExitStatus::from_wait(e.status);
+                self.pid = None;
+                return true;
+            }
+            if !a.alive {
+                self.last_exit = ExitStatus::Signalled(libc::SIGKILL);
+                self.pid = None;
+                return true;
+            }
+            if std::time::Instant::now() >= deadline {
+                return false;
+            }
+            drop(a);
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
     }
 }
 
@@ -178,6 +238,7 @@ impl Supervisor {
     /// a backoff, or fail the run when the restart intensity is exceeded.
     pub(super) fn reap(&mut self, block: bool) {
         let now = self.clock.now().as_secs_f64();
+        self.mourn_agents(now);
         let sv = &self.setup.supervision;
         for c in &mut self.children {
             let Some(pid) = c.pid else { continue };
@@ -221,6 +282,41 @@ impl Supervisor {
         }
         if !block {
             self.write_processes();
+        }
+    }
+
+    /// A host whose agent is gone: its processes died with it (PR_SET_PDEATHSIG), unable to
+    /// clean up; their shared-memory files go now (on one machine the launcher can; a new agent
+    /// on a real host does it at its start), and the host stays down.
+    fn mourn_agents(&mut self, now: f64) {
+        for a in &self.agents {
+            let mut a = a.borrow_mut();
+            a.poll();
+            if a.alive || a.mourned {
+                continue;
+            }
+            a.mourned = true;
+            let host = a.host;
+            let prefix = a.prefix.clone();
+            drop(a);
+            // Its processes are SIGKILLed by the kernel as it dies; their files go once the
+            // last of them is gone.
+            let gone = std::time::Instant::now() + std::time::Duration::from_secs(5);
+            while !crate::shm::processes_of(&prefix).is_empty() && std::time::Instant::now() < gone
+            {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            let removed = crate::shm::remove(&prefix);
+            tracing::warn!(
+                sim_s = now,
+                host,
+                removed,
+                "host agent gone: its processes died with it; the host stays down"
+            );
+            self.story.say(
+                now,
+                format!("host {host}: its agent is gone, and its processes with it ({removed} shared-memory files removed); the host stays down"),
+            );
         }
     }
 

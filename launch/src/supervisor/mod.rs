@@ -16,6 +16,7 @@
 //! launcher's own publishers on the run's iceoryx2 services). This file holds the state and
 //! the run loop.
 
+mod agents;
 mod bus;
 mod child;
 mod report;
@@ -124,6 +125,8 @@ pub(crate) struct Supervisor {
     /// A placeholder with the run's speed until [`Supervisor::power_on`] sets sim zero.
     pub(crate) clock: SimClock,
     children: Vec<Child>,
+    /// The agents of hosts 1 and up of a run across hosts (index = host - 1).
+    agents: Vec<agents::SharedAgent>,
     /// The launcher's own ports on the bus (CAN segments, the world's, modules' and wires'
     /// control channels), opened on first use.
     bus: LauncherBus,
@@ -311,9 +314,20 @@ impl Supervisor {
                 ));
             }
         }
+        // Hosts 1 and up start their processes through their agents (`ckbot host`).
+        let mut agents: Vec<agents::SharedAgent> = Vec::new();
+        for h in 1..plan.hosts {
+            let link = agents::AgentLink::start(
+                h,
+                &crate::hosts::host_prefix(prefix, h),
+                &run_dir.join("logs").join(format!("host-{h}.stderr")),
+            )?;
+            agents.push(std::rc::Rc::new(std::cell::RefCell::new(link)));
+        }
         for c in &mut children {
             c.host = plan.host_of(c.name);
             c.prefix = crate::hosts::host_prefix(prefix, c.host);
+            c.agent = agents.get((c.host as usize).wrapping_sub(1)).cloned();
         }
         Ok(Supervisor {
             setup: Setup {
@@ -332,6 +346,7 @@ impl Supervisor {
             },
             clock,
             children,
+            agents,
             bus: LauncherBus::new(prefix),
             timeline: Timeline::new(scenario.timeline.clone(), seed),
             watch: Watch::new(plugged),
@@ -544,6 +559,18 @@ impl Supervisor {
             launcher_pid: std::process::id(),
             prefix: self.setup.prefix.clone(),
             processes,
+            agents: self
+                .agents
+                .iter()
+                .map(|a| {
+                    let a = a.borrow();
+                    crate::rundir::AgentRow {
+                        host: a.host,
+                        pid: a.pid(),
+                        alive: a.alive,
+                    }
+                })
+                .collect(),
         };
         // Only a change is written: the run loop asks every 20 ms, and a temp file and a rename
         // 100 times a second cost the launcher more CPU than the whole idle swarm.
@@ -608,6 +635,9 @@ impl Supervisor {
             c.signal(crate::signal::Signal::Kill);
         }
         self.reap(true);
+        for a in &self.agents {
+            a.borrow_mut().close();
+        }
         self.write_processes();
     }
 }

@@ -1161,6 +1161,7 @@ mod tests {
         ProcessesFile {
             launcher_pid: u32::MAX - 1,
             prefix: "ckbot_test_".into(),
+            agents: Vec::new(),
             processes: vec![
                 row(ProcessName::Wire(0), gone, 0, ExitStatus::Exited(0)),
                 row(ProcessName::World, gone, 0, ExitStatus::Exited(0)),
