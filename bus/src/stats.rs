@@ -158,6 +158,10 @@ pub struct BridgeStats {
     pub propagate_errors: u64,
     /// Wake-ups of the bridge's loop.
     pub wakeups: u64,
+    /// Times it woke a channel's receivers after the link published samples from another
+    /// host on it.
+    #[serde(default)]
+    pub wakes_after_samples: u64,
 }
 
 /// A CAN segment's wire.

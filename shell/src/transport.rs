@@ -227,6 +227,7 @@ pub struct HeldChannel {
     _pubsub: PubSub,
     _event: Event,
     listener: Listener<ipc::Service>,
+    notifier: Notifier<ipc::Service>,
 }
 
 impl HeldChannel {
@@ -239,11 +240,24 @@ impl HeldChannel {
                 .create()
                 .map_err(|e| ipc_err("listener create", name, e))
         })?;
+        let notifier = retry(name, || {
+            event
+                .notifier_builder()
+                .create()
+                .map_err(|e| ipc_err("notifier create", name, e))
+        })?;
         Ok(HeldChannel {
             _pubsub: pubsub,
             _event: event,
             listener,
+            notifier,
         })
+    }
+
+    /// Wakes the channel's receivers (samples were published on it by someone who may not
+    /// have notified after them).
+    pub fn notify(&self) {
+        let _ = self.notifier.notify();
     }
 
     /// The listener to attach to a WaitSet.

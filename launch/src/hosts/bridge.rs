@@ -64,6 +64,9 @@ struct Shared {
     partitioned_out: AtomicU64,
     partitioned_in: AtomicU64,
     channels_open: AtomicU64,
+    /// Channels a sample from another host was taken on since the loop last looked (their
+    /// names), so the loop can wake their receivers after the link published the samples.
+    touched: std::sync::Mutex<std::collections::BTreeSet<String>>,
 }
 
 fn bump(c: &AtomicU64) {
@@ -83,6 +86,8 @@ struct CountedChannel<C> {
     robot: bool,
     /// An event service's channel (notifications), else samples.
     event: bool,
+    /// The channel's name.
+    name: String,
     shared: Arc<Shared>,
 }
 
@@ -124,6 +129,10 @@ impl<C: Channel> Channel for CountedChannel<C> {
             bump(&s.frames_in);
             if self.event {
                 bump(&s.events_in);
+            } else if let Ok(mut t) = s.touched.lock()
+                && !t.contains(&self.name)
+            {
+                t.insert(self.name.clone());
             }
         }
         Ok(got)
@@ -159,6 +168,7 @@ impl Carrier for Counted {
             inner,
             robot: transport::is_robot_traffic(&name),
             event: name.ends_with(".ev"),
+            name,
             shared: self.shared.clone(),
         })
     }
@@ -227,6 +237,8 @@ struct BridgeShell {
     /// Held channels whose listener fired in the last wait (consumed in the step).
     fired: Vec<bool>,
     stats: BridgeStats,
+    /// Held channels by name.
+    index: std::collections::BTreeMap<String, usize>,
     peers_seen: std::collections::BTreeSet<String>,
     session: zenoh::Session,
 }
@@ -334,6 +346,17 @@ impl shell::Shell for BridgeShell {
         if let Err(e) = self.link.propagate() {
             self.stats.propagate_errors += 1;
             tracing::debug!(error = %e, "link propagation failed on some bridges");
+        }
+        // The link carries a sample and its notification on two Zenoh channels and publishes
+        // each when it is taken; a notification taken before its sample woke the receivers
+        // too early, and they would sleep on the sample (measured: a p99 of 100 ms, the bench
+        // echo's idle timeout). So every channel that got samples is woken after them.
+        let touched = std::mem::take(&mut *self.shared.touched.lock().expect("not poisoned"));
+        for name in touched {
+            if let Some(i) = self.index.get(&name) {
+                inputs.held[*i].notify();
+                self.stats.wakes_after_samples += 1;
+            }
         }
         Ok(changed)
     }
@@ -458,6 +481,11 @@ pub fn run(mut spec: BridgeSpec) -> anyhow::Result<()> {
         up_since: Instant::now(),
         fired,
         stats: BridgeStats::default(),
+        index: channels
+            .iter()
+            .enumerate()
+            .map(|(i, (n, _))| (n.clone(), i))
+            .collect(),
         peers_seen: Default::default(),
         session,
     };
