@@ -234,18 +234,8 @@ impl HeldChannel {
     pub fn open(node: &IpcNode, name: &str, shape: Shape) -> Result<Self, TransportError> {
         let pubsub = open_pubsub(node, name, shape)?;
         let event = open_event(node, name, shape)?;
-        let listener = retry(name, || {
-            event
-                .listener_builder()
-                .create()
-                .map_err(|e| ipc_err("listener create", name, e))
-        })?;
-        let notifier = retry(name, || {
-            event
-                .notifier_builder()
-                .create()
-                .map_err(|e| ipc_err("notifier create", name, e))
-        })?;
+        let listener = listener_of(&event, name)?;
+        let notifier = notifier_of(&event, name)?;
         Ok(HeldChannel {
             _pubsub: pubsub,
             _event: event,
@@ -426,6 +416,26 @@ fn open_event(node: &IpcNode, name: &str, shape: Shape) -> Result<Event, Transpo
     })
 }
 
+/// A listener on a channel's event service (what a WaitSet sleeps on).
+fn listener_of(event: &Event, name: &str) -> Result<Listener<ipc::Service>, TransportError> {
+    retry(name, || {
+        event
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("listener create", name, e))
+    })
+}
+
+/// A notifier on a channel's event service (what wakes its receivers).
+fn notifier_of(event: &Event, name: &str) -> Result<Notifier<ipc::Service>, TransportError> {
+    retry(name, || {
+        event
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("notifier create", name, e))
+    })
+}
+
 /// The sending end of a channel: publisher + notifier, stamping origin and sequence numbers.
 pub struct Sender {
     name: String,
@@ -452,12 +462,7 @@ impl Sender {
                 .create()
                 .map_err(|e| ipc_err("publisher create", name, e))
         })?;
-        let notifier = retry(name, || {
-            event
-                .notifier_builder()
-                .create()
-                .map_err(|e| ipc_err("notifier create", name, e))
-        })?;
+        let notifier = notifier_of(&event, name)?;
         Ok(Sender {
             name: name.to_string(),
             origin,
@@ -561,12 +566,7 @@ impl Receiver {
                 .create()
                 .map_err(|e| ipc_err("subscriber create", name, e))
         })?;
-        let listener = retry(name, || {
-            event
-                .listener_builder()
-                .create()
-                .map_err(|e| ipc_err("listener create", name, e))
-        })?;
+        let listener = listener_of(&event, name)?;
         Ok(Receiver {
             name: name.to_string(),
             subscriber,

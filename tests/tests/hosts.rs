@@ -90,16 +90,21 @@ fn quadruped16_on_two_hosts_agrees_and_walks_with_the_wire_on_host_1() {
     quadruped_across_two_hosts("hosts-wire1", 1);
 }
 
-#[test]
-fn a_sigkilled_bridge_is_restarted_and_the_hosts_agree_again() {
-    let dir = run_dir("hosts-bridge-kill");
-    let swarm = Swarm::formed(
+/// quadruped16 on two hosts, idle (no timeline), once every module sees all 16.
+fn quadruped_formed_on_two_hosts(dir: &RunDir) -> Swarm<'_> {
+    Swarm::formed(
         EXE,
-        &dir,
+        dir,
         "quadruped16",
         "--hosts 2 --speed 2 --duration 600 --no-timeline",
         &QUADRUPED_IDS,
-    );
+    )
+}
+
+#[test]
+fn a_sigkilled_bridge_is_restarted_and_the_hosts_agree_again() {
+    let dir = run_dir("hosts-bridge-kill");
+    let swarm = quadruped_formed_on_two_hosts(&dir);
     let row = swarm.ps_row("bridge-1");
     let pid = row["pid"].as_u64().unwrap() as u32;
     launch::signal::send(pid, launch::signal::Signal::Kill).expect("SIGKILL to the bridge");
@@ -243,13 +248,7 @@ fn a_partitioned_host_holds_still_while_the_majority_walks_and_all_walk_again_af
 #[test]
 fn a_sigkilled_host_agent_takes_its_hosts_processes_and_leaves_nothing_in_shared_memory() {
     let dir = run_dir("hosts-agent-kill");
-    let swarm = Swarm::formed(
-        EXE,
-        &dir,
-        "quadruped16",
-        "--hosts 2 --speed 2 --duration 600 --no-timeline",
-        &QUADRUPED_IDS,
-    );
+    let swarm = quadruped_formed_on_two_hosts(&dir);
     let run = launch::rundir::RunDir::open(dir.path()).unwrap();
     let file = run.processes().unwrap();
     let agent = file

@@ -191,11 +191,10 @@ fn zenoh_config(spec: &BridgeSpec) -> anyhow::Result<zenoh::Config> {
         c.insert_json5(key, &value)
             .map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
     };
-    let json = |v: &dyn erased_json::Json| v.json();
-    set("mode", json(&"peer"))?;
-    set("namespace", json(&spec.namespace))?;
-    set("listen/endpoints", json(&vec![spec.listen.clone()]))?;
-    set("connect/endpoints", json(&spec.connect))?;
+    set("mode", serde_json::to_string("peer")?)?;
+    set("namespace", serde_json::to_string(&spec.namespace)?)?;
+    set("listen/endpoints", serde_json::to_string(&[&spec.listen])?)?;
+    set("connect/endpoints", serde_json::to_string(&spec.connect)?)?;
     set("connect/timeout_ms", "10000".into())?;
     set("connect/exit_on_failure", "false".into())?;
     set(
@@ -205,18 +204,6 @@ fn zenoh_config(spec: &BridgeSpec) -> anyhow::Result<zenoh::Config> {
     set("scouting/multicast/enabled", "false".into())?;
     set("scouting/gossip/enabled", "false".into())?;
     Ok(c)
-}
-
-/// JSON text of a config value.
-mod erased_json {
-    pub trait Json {
-        fn json(&self) -> String;
-    }
-    impl<T: serde::Serialize> Json for T {
-        fn json(&self) -> String {
-            serde_json::to_string(self).expect("plain values serialise")
-        }
-    }
 }
 
 /// The bridge's inputs: its control channel and every held channel of the host.
