@@ -51,6 +51,14 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
         "every module steps"
     );
     let s = swarm.stop_and_summary();
+    // The broadcast walk, decided by all 16, with the spread of their first steps reported
+    // (how far the hosts' sim clocks and the bridge's delay set them apart).
+    let walk = s["decisions"]
+        .as_array()
+        .and_then(|d| d.iter().find(|d| d["command"] == "walk"))
+        .expect("the walk decision in the summary");
+    assert_eq!(walk["agreeing_modules"], 16, "{walk}");
+    assert!(walk["step_skew_ms"].as_f64().is_some(), "step skew reported: {walk}");
     let hosts = s["hosts"].as_array().expect("hosts in the summary");
     assert_eq!(hosts.len(), 2, "{hosts:?}");
     let on = |h: usize| hosts[h]["processes"].as_array().unwrap().clone();
