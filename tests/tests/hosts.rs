@@ -58,7 +58,10 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
         .and_then(|d| d.iter().find(|d| d["command"] == "walk"))
         .expect("the walk decision in the summary");
     assert_eq!(walk["agreeing_modules"], 16, "{walk}");
-    assert!(walk["step_skew_ms"].as_f64().is_some(), "step skew reported: {walk}");
+    assert!(
+        walk["step_skew_ms"].as_f64().is_some(),
+        "step skew reported: {walk}"
+    );
     let hosts = s["hosts"].as_array().expect("hosts in the summary");
     assert_eq!(hosts.len(), 2, "{hosts:?}");
     let on = |h: usize| hosts[h]["processes"].as_array().unwrap().clone();
