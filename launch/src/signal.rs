@@ -83,6 +83,20 @@ pub fn send(pid: u32, signal: Signal) -> std::io::Result<()> {
     }
 }
 
+/// Makes the process `cmd` starts die (SIGKILL) when this one does (`PR_SET_PDEATHSIG`): no
+/// child outlives a SIGKILLed launcher or host agent.
+pub fn dies_with_this_process(cmd: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: the hook runs in the child between fork and exec and only calls prctl, which is
+    // async-signal-safe.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

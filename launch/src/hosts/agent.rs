@@ -12,7 +12,6 @@
 
 use std::collections::BTreeSet;
 use std::io::{BufRead, Write};
-use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -210,13 +209,7 @@ fn spawn_child(
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err);
-    // SAFETY: prctl is async-signal-safe; the child dies with this agent.
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-            Ok(())
-        });
-    }
+    crate::signal::dies_with_this_process(&mut cmd);
     let child = cmd.spawn()?;
     let pid = child.id();
     // Reaped by the reaper thread with wait4 (for the rusage).

@@ -7,7 +7,6 @@
 use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
-use std::os::unix::process::CommandExt;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::rc::Rc;
 use std::sync::mpsc;
@@ -61,13 +60,7 @@ impl AgentLink {
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(err);
-        // SAFETY: prctl is async-signal-safe; the agent dies with the launcher.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
+        crate::signal::dies_with_this_process(&mut cmd);
         let mut process = cmd
             .spawn()
             .with_context(|| format!("starting the agent of host {host}"))?;

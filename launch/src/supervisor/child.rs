@@ -4,7 +4,6 @@
 //! the answer out.
 
 use std::collections::BTreeSet;
-use std::os::unix::process::CommandExt;
 use std::process::{Command, Stdio};
 
 use anyhow::Context as _;
@@ -145,13 +144,7 @@ impl Child {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(stderr);
-        // SAFETY: prctl is async-signal-safe; it makes the child die when the launcher dies.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
+        crate::signal::dies_with_this_process(&mut cmd);
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {}", self.name))?;
