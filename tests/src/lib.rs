@@ -586,6 +586,12 @@ pub fn fault_actions(s: &serde_json::Value) -> Vec<String> {
         .collect()
 }
 
+/// Whether the run of summary `s` left no shared memory behind (files of its prefix, which
+/// every host's prefix of a run across hosts extends).
+pub fn no_leftover_shm(s: &serde_json::Value) -> bool {
+    shm_files(s["prefix"].as_str().unwrap()).is_empty()
+}
+
 /// Files of an iceoryx2 prefix in `/dev/shm` and under `/tmp/iceoryx2`.
 pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
     launch::shm::files_of(prefix)

@@ -20,11 +20,6 @@ fn one_quadruped_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     QUADRUPED.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Whether the run of summary `s` left no shared memory behind.
-fn no_leftover_shm(s: &serde_json::Value) -> bool {
-    shm_files(s["prefix"].as_str().unwrap()).is_empty()
-}
-
 #[test]
 fn a_module_corrupting_a_fifth_of_its_frames_is_rejected_by_crc_and_the_swarm_decides_walk() {
     let dir = run_dir("chaos-corrupt");

@@ -11,10 +11,9 @@ use tests::*;
 
 const EXE: &str = env!("CARGO_BIN_EXE_ckbot-e2e");
 
-/// No file of the run's prefix, which every host's prefix extends, is left in shared memory,
-/// and the summary found none either.
-fn no_leftover_shm(s: &serde_json::Value) -> bool {
-    shm_files(s["prefix"].as_str().unwrap()).is_empty()
+/// No file of any host's prefix is left in shared memory, and the summary found none either.
+fn nothing_left_of_any_host(s: &serde_json::Value) -> bool {
+    no_leftover_shm(s)
         && s["leftover_shm_files"]
             .as_array()
             .is_some_and(|f| f.is_empty())
@@ -88,7 +87,7 @@ fn quadruped_across_two_hosts(test: &str, wire_host: u8) {
         );
         assert_eq!(b["send_errors"], 0, "{b}");
     }
-    assert!(no_leftover_shm(&s), "no leftover shm of any host");
+    assert!(nothing_left_of_any_host(&s), "no leftover shm of any host");
 }
 
 #[test]
@@ -133,7 +132,7 @@ fn a_sigkilled_bridge_is_restarted_and_the_hosts_agree_again() {
         "one swarm again after the bridge's restart",
     );
     let s = swarm.stop_and_summary();
-    assert!(no_leftover_shm(&s), "no leftover shm");
+    assert!(nothing_left_of_any_host(&s), "no leftover shm");
 }
 
 #[test]
@@ -253,7 +252,7 @@ fn a_partitioned_host_holds_still_while_the_majority_walks_and_all_walk_again_af
         actions.iter().any(|a| a.contains("partition:2")),
         "{actions:?}"
     );
-    assert!(no_leftover_shm(&s), "no leftover shm");
+    assert!(nothing_left_of_any_host(&s), "no leftover shm");
 }
 
 #[test]
@@ -307,5 +306,5 @@ fn a_sigkilled_host_agent_takes_its_hosts_processes_and_leaves_nothing_in_shared
         swarm.ps_row("module-0x6c")
     );
     let s = swarm.stop_and_summary();
-    assert!(no_leftover_shm(&s), "no leftover shm");
+    assert!(nothing_left_of_any_host(&s), "no leftover shm");
 }
