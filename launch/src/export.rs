@@ -1077,6 +1077,7 @@ mod tests {
             node_id: name.module_addr().map(|a| a.node),
             restarts: 0,
             host: 0,
+            remote: false,
             state: ProcessState::Exited,
             last_exit: ExitStatus::Exited(0),
         }

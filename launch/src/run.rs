@@ -5,6 +5,7 @@
 
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::Context as _;
 use clap::Args;
@@ -83,6 +84,14 @@ pub struct LaunchArgs {
     /// With --hosts: the host the wires run on (default 0, beside the world and the launcher).
     #[arg(long, default_value_t = 0)]
     pub wire_host: u8,
+    /// With --hosts: hosts 1 and up are machines of their own: wait for their agents to
+    /// connect at ADDR (`ip:port`; each runs `ckbot host --connect <this machine>:<port>
+    /// --host K`) instead of emulating them here.
+    #[arg(long, value_name = "ADDR")]
+    pub agents_at: Option<String>,
+    /// With --agents-at: how long to wait for every agent, seconds.
+    #[arg(long, default_value_t = 300.0)]
+    pub agents_wait: f64,
 }
 
 /// Points stdout and stderr at `/dev/null` where they are a terminal (files and pipes still
@@ -334,6 +343,9 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
     if args.no_timeline {
         scenario.timeline.clear();
     }
+    if args.agents_at.is_some() && args.hosts < 2 {
+        return bad_input("--agents-at: give --hosts N (2 or more) for the agents to serve");
+    }
     let plan = if args.hosts == 1 && args.wire_host == 0 {
         crate::hosts::HostPlan::single()
     } else if !crate::hosts::BUILT_WITH_HOSTS {
@@ -344,12 +356,25 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         ));
     } else {
         let modules: Vec<bus::ModuleAddr> = scenario.modules.iter().map(|m| m.addr()).collect();
-        let endpoints = crate::hosts::loopback_endpoints(args.hosts.min(crate::hosts::MAX_HOSTS))
-            .context("picking loopback ports for the bridges")?;
+        // Machines of their own say where their bridges listen when their agents connect.
+        let endpoints = if args.agents_at.is_some() {
+            Vec::new()
+        } else {
+            crate::hosts::loopback_endpoints(args.hosts.min(crate::hosts::MAX_HOSTS))
+                .context("picking loopback ports for the bridges")?
+        };
         match crate::hosts::HostPlan::split(&modules, args.hosts, args.wire_host, endpoints) {
             Ok(p) => p,
             Err(e) => return bad_input(e),
         }
+    };
+    // Taken now, so a port in use fails the launch before anything starts.
+    let agents_listener = match &args.agents_at {
+        None => None,
+        Some(addr) => match std::net::TcpListener::bind(addr.as_str()) {
+            Ok(l) => Some(l),
+            Err(e) => return bad_input(format!("--agents-at {addr}: {e}")),
+        },
     };
     for at in &args.at {
         match scenarios::parse_at(at) {
@@ -518,8 +543,30 @@ pub fn launch(args: &LaunchArgs) -> anyhow::Result<i32> {
         unsafe { std::env::set_var("RUST_LOG", level) };
     }
     install_stop_handlers();
+    let mut plan = plan;
+    let connected = match &agents_listener {
+        None => Vec::new(),
+        Some(listener) => {
+            let wait = Duration::from_secs_f64(args.agents_wait.max(0.0));
+            let connected = crate::supervisor::accept_agents(
+                listener, plan.hosts, &prefix, &run_dir, wait, args.json,
+            )?;
+            // Host 0's bridge listens on the launcher's address toward the agents.
+            let ip = connected[0].local_ip;
+            let port = std::net::TcpListener::bind((ip, 0))?.local_addr()?.port();
+            plan.endpoints =
+                std::iter::once(format!("tcp/{}", std::net::SocketAddr::new(ip, port)))
+                    .chain(connected.iter().map(|a| a.bridge_at.clone()))
+                    .collect();
+            connected
+        }
+    };
+    let hosts = crate::supervisor::Hosts {
+        plan: &plan,
+        connected,
+    };
     let mut sup = Supervisor::new(
-        &scenario, &run_dir, &prefix, speed, timing, args.seed, &plan,
+        &scenario, &run_dir, &prefix, speed, timing, args.seed, hosts,
     )?;
     let narration = crate::supervisor::Narration {
         story_on_stderr: args.json,

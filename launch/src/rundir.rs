@@ -222,6 +222,10 @@ pub struct ProcessRow {
     /// The host it runs on in a run across hosts (`--hosts`); 0 on one machine.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub host: u8,
+    /// Its host is a machine of its own (`ckbot host --connect`): `pid` is of that machine,
+    /// and its state is the launcher's word (this machine's `/proc` does not know it).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub remote: bool,
     pub state: ProcessState,
     /// How its last life ended.
     pub last_exit: ExitStatus,
@@ -232,6 +236,9 @@ impl ProcessRow {
     /// finished run's file says "running" for children that died with the launcher, and a
     /// process paused behind the launcher's back (`ckbot top`'s `p`) is only seen in `/proc`.
     pub fn observed_state(&self) -> ProcessState {
+        if self.remote {
+            return self.state;
+        }
         match (self.pid.and_then(proc_state), self.state) {
             (Some('Z' | 'X') | None, ProcessState::Backoff) => ProcessState::Backoff,
             (Some('Z' | 'X') | None, _) => ProcessState::Exited,
@@ -258,8 +265,13 @@ pub struct ProcessesFile {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AgentRow {
     pub host: u8,
+    /// Its pid on its machine.
     pub pid: u32,
     pub alive: bool,
+    /// Where a connected agent (`ckbot host --connect`) connected from; `None` for an emulated
+    /// host's agent, a child of the launcher: then every pid of its host is of this machine.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peer: Option<String>,
 }
 
 impl ProcessesFile {
@@ -524,6 +536,7 @@ mod tests {
                     node_id: None,
                     restarts: 0,
                     host: 0,
+                    remote: false,
                     state: ProcessState::Running,
                     last_exit: ExitStatus::Running,
                 },
@@ -534,6 +547,7 @@ mod tests {
                     node_id: Some(0x12),
                     restarts: 2,
                     host: 0,
+                    remote: false,
                     state: ProcessState::Backoff,
                     last_exit: ExitStatus::Signalled(9),
                 },
@@ -747,6 +761,7 @@ mod tests {
             node_id: Some(0x15),
             restarts: 0,
             host: 0,
+            remote: false,
             state: ProcessState::Running,
             last_exit: ExitStatus::Running,
         };

@@ -142,6 +142,7 @@ fn hosts_are_refused_with_their_reason() {
         ("--hosts 9", "1 to 8 hosts"),
         ("--hosts 2 --wire-host 2", "--wire-host 2"),
         ("--hosts 0", "1 to 8 hosts"),
+        ("--agents-at 127.0.0.1:9", "give --hosts N"),
     ] {
         let mut args = vec!["launch", "caterpillar7", "--run-dir"];
         let d = dir.scratch("never");
@@ -306,5 +307,115 @@ fn a_sigkilled_host_agent_takes_its_hosts_processes_and_leaves_nothing_in_shared
         swarm.ps_row("module-0x6c")
     );
     let s = swarm.stop_and_summary();
+    assert!(nothing_left_of_any_host(&s), "no leftover shm");
+}
+
+/// A `ckbot host --connect` this test started in a folder of its own (another machine's
+/// stand-in): killed at the end of the test if it is still there.
+struct ConnectedAgent(Option<std::process::Child>);
+
+impl ConnectedAgent {
+    fn start(cwd: &std::path::Path, addr: &str, host: u8) -> Self {
+        let child = std::process::Command::new(EXE)
+            .args(["host", "--connect", addr, "--host", &host.to_string()])
+            .current_dir(cwd)
+            .env_remove("CKBOT_PREFIX")
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("start ckbot host --connect");
+        ConnectedAgent(Some(child))
+    }
+
+    /// Its exit code and stderr once it ends.
+    fn finish(mut self, timeout: Duration) -> (Option<i32>, String) {
+        let (code, _out, err) = finish(self.0.take().unwrap(), timeout);
+        (code, err)
+    }
+}
+
+impl Drop for ConnectedAgent {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// A free port on 127.0.0.1 (asked of the kernel, then released for the launcher to take).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind(("127.0.0.1", 0))
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The real multi-machine form on loopback: the launcher waits at `--agents-at`, host 1's
+/// agent connects from a folder of its own (another build or host number is refused first),
+/// its processes write there and the agent mirrors it into the run folder; the walk crosses.
+#[test]
+fn a_host_agent_that_connects_from_its_own_folder_serves_its_host_and_mirrors_its_files() {
+    let dir = run_dir("hosts-connect");
+    let elsewhere = dir.scratch("machine-1");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let addr = format!("127.0.0.1:{}", free_port());
+    let flags = format!("--hosts 2 --agents-at {addr} --agents-wait 120 --speed 2 --duration 600");
+    let swarm = Swarm::launch(EXE, &dir, "quadruped16", &flags);
+    // A host number the run does not have is refused, with why, and the launcher waits on.
+    let (code, err) = ConnectedAgent::start(&elsewhere, &addr, 5).finish(Duration::from_secs(60));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("hosts 1 to 1"), "{err}");
+    let agent = ConnectedAgent::start(&elsewhere, &addr, 1);
+    swarm.expect_membership(
+        &QUADRUPED_IDS,
+        Duration::from_secs(120),
+        "membership across a connected host",
+    );
+    let file = processes(&dir).expect("processes.json");
+    let row = file
+        .agents
+        .iter()
+        .find(|a| a.host == 1)
+        .expect("host 1's agent");
+    assert!(
+        row.peer
+            .as_deref()
+            .is_some_and(|p| p.starts_with("127.0.0.1:")),
+        "{row:?}"
+    );
+    let remote: Vec<&ProcessRow> = file.processes.iter().filter(|p| p.host == 1).collect();
+    assert_eq!(remote.len(), 9, "8 modules and the bridge");
+    assert!(remote.iter().all(|p| p.remote), "{remote:?}");
+    // Host 1's processes write in its own folder, and the launcher's has the same files.
+    let part = elsewhere.join("runs").join(format!(
+        "{}-host1",
+        dir.file_name().unwrap().to_string_lossy()
+    ));
+    assert!(
+        part.join("clock.json").is_file(),
+        "the clock reached host 1: {part:?}"
+    );
+    for p in &remote {
+        let stats = format!("stats/{}.json", p.name);
+        assert!(part.join(&stats).is_file(), "{stats} on host 1");
+        assert!(dir.join(&stats).is_file(), "{stats} mirrored");
+    }
+    assert!(
+        swarm.wait_decided(&QUADRUPED_IDS, "walk", Duration::from_secs(90)),
+        "all 16 decided walk"
+    );
+    let s = swarm.stop_and_summary();
+    let walk = summary_decision(&s, "walk");
+    assert_eq!(walk["agreeing_modules"], 16, "{walk}");
+    // Host 1's modules' last stats and their logs came back before the agent left.
+    let m = summary_module(&s, 0x6c);
+    assert!(m["steps"].as_u64().is_some_and(|n| n > 0), "{m}");
+    let log = std::fs::read_to_string(dir.join("logs/module-0x6c.jsonl")).expect("mirrored log");
+    assert!(log.contains("clock received"), "the log of host 1's module");
+    let (code, err) = agent.finish(Duration::from_secs(30));
+    assert_eq!(code, Some(0), "the agent ends with the run: {err}");
     assert!(nothing_left_of_any_host(&s), "no leftover shm");
 }

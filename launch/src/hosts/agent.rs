@@ -2,21 +2,40 @@
 //! for the launcher, carries out the signals chaos needs there (kill, pause, resume cannot
 //! cross a network as signals) and reports every end back with its CPU time and peak memory.
 //!
-//! It speaks JSON lines on its stdin and stdout: commands in ([`ToAgent`]), events out
-//! ([`FromAgent`]). Over the two pipes of a local child in the emulation (`--hosts N`), and
-//! over any byte stream between machines (`ssh <host> ckbot host --host 1 --prefix ...`).
+//! It speaks JSON lines: commands in ([`ToAgent`]), events out ([`FromAgent`]). Two ways:
+//! - **emulated host** (`--hosts N` on one machine): the launcher starts it with `--prefix`
+//!   and speaks over its stdin and stdout; every host shares the run folder.
+//! - **a machine of its own** (`ckbot host --connect <launcher>:<port> --host K`, the launcher
+//!   run with `--agents-at`): it connects over TCP, says hello (its host number, its build,
+//!   where its bridge listens), is told the run's prefix, keeps its part of the run folder in
+//!   `runs/<run>-host<K>/` and mirrors what its processes write there to the launcher
+//!   ([`super::mirror`]); the launcher sends it the run's clock file the same way.
+//!
 //! Its children die with it (`PR_SET_PDEATHSIG`): a SIGKILLed agent takes its host's
 //! processes down, and a new agent first removes what they left in that host's shared memory.
-//! When its stdin closes (the launcher is gone) it stops its children (SIGTERM, then SIGKILL)
-//! and exits.
+//! When its input closes (the launcher is gone, or done) it stops its children (SIGTERM, then
+//! SIGKILL), sends what is left of its folder, and exits.
 
 use std::collections::BTreeSet;
 use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
+use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
+
+use super::mirror::{self, Change, Outbox};
+
+/// The version of this protocol: an agent and a launcher of different ones do not talk (the
+/// launcher refuses the hello), nor do different builds of ckbot (their specs may differ).
+pub const PROTOCOL: u32 = 1;
+
+/// This build, as an agent says it in its hello.
+pub fn build_id() -> String {
+    format!("ckbot {} protocol {PROTOCOL}", env!("CARGO_PKG_VERSION"))
+}
 
 /// A command for an agent.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -35,6 +54,20 @@ pub enum ToAgent {
     },
     /// Send `signal` (a signal number) to one of the agent's own children.
     Signal { pid: u32, signal: i32 },
+    /// The answer to a hello: the run this agent serves (a connected agent only).
+    Welcome {
+        /// This host's iceoryx2 prefix.
+        prefix: String,
+        /// The run folder's name (the agent keeps its part in `<runs>/<run>-host<k>/`).
+        run: String,
+        /// The launcher's run folder, as paths in specs name it.
+        run_dir: String,
+    },
+    /// The launcher does not take this agent, and why.
+    Refused { why: String },
+    /// Write `data` to `path` (relative) in the agent's part of the run folder: the run's
+    /// clock file, which its processes wait for at power-on.
+    Put { path: String, data: String },
 }
 
 /// What an agent reports.
@@ -56,6 +89,27 @@ pub enum FromAgent {
         cpu_seconds: f64,
         max_rss_kb: u64,
     },
+    /// The first line of a connected agent.
+    Hello {
+        host: u8,
+        /// [`build_id`].
+        build: String,
+        /// The Zenoh endpoint its host's bridge will listen on.
+        bridge_at: String,
+    },
+    /// A file of its part of the run folder is now `data` ([`mirror`]).
+    Put { path: String, data: String },
+    /// Whole lines were appended to a file of its part of the run folder.
+    Append { path: String, data: String },
+}
+
+impl From<Change> for FromAgent {
+    fn from(c: Change) -> Self {
+        match c {
+            Change::Put { path, data } => FromAgent::Put { path, data },
+            Change::Append { path, data } => FromAgent::Append { path, data },
+        }
+    }
 }
 
 /// `ckbot host` arguments.
@@ -64,9 +118,23 @@ pub struct HostArgs {
     /// This host's number in the run (1 and up; 0 is the launcher's).
     #[arg(long)]
     pub host: u8,
-    /// This host's iceoryx2 prefix (the launcher's `<run prefix>h<k>_`).
-    #[arg(long)]
-    pub prefix: String,
+    /// Connect to the launcher at ADDR (`host:port`; the first machine runs `ckbot launch
+    /// <scenario> --hosts N --agents-at <addr>:<port>`), retrying for --wait seconds.
+    #[arg(long, value_name = "ADDR", conflicts_with = "prefix")]
+    pub connect: Option<String>,
+    /// With --connect: the Zenoh endpoint this host's bridge listens on (default
+    /// `tcp/<this machine's address toward the launcher>:<a free port>`).
+    #[arg(long, value_name = "ENDPOINT", requires = "connect")]
+    pub bridge_at: Option<String>,
+    /// With --connect: where this host keeps its part of the run folder.
+    #[arg(long, default_value = crate::rundir::RUNS, requires = "connect")]
+    pub runs: PathBuf,
+    /// With --connect: how long to try to reach the launcher, seconds.
+    #[arg(long, default_value_t = 120.0, requires = "connect")]
+    pub wait: f64,
+    /// (set by the launcher of an emulated host) This host's iceoryx2 prefix.
+    #[arg(long, required_unless_present = "connect")]
+    pub prefix: Option<String>,
 }
 
 /// The children this agent started and has not reaped.
@@ -75,36 +143,173 @@ struct Children {
     pids: BTreeSet<u32>,
 }
 
-fn say(out: &Mutex<std::io::Stdout>, event: &FromAgent) {
-    if let Ok(mut out) = out.lock() {
-        let _ = writeln!(
-            out,
-            "{}",
-            serde_json::to_string(event).expect("plain events")
-        );
-        let _ = out.flush();
+/// Where the agent's events go (its stdout, or its connection to the launcher).
+type Out = Arc<Mutex<Box<dyn Write + Send>>>;
+
+/// Sends one event; false once the other end is gone.
+fn say(out: &Mutex<Box<dyn Write + Send>>, event: &FromAgent) -> bool {
+    let Ok(mut out) = out.lock() else {
+        return false;
+    };
+    let line = serde_json::to_string(event).expect("plain events");
+    writeln!(out, "{line}").and_then(|()| out.flush()).is_ok()
+}
+
+/// A connected agent's part of the run folder: its own, and the launcher's it stands for.
+struct Part {
+    outbox: Arc<Mutex<Outbox>>,
+    launcher_dir: PathBuf,
+}
+
+impl Part {
+    /// `path` of the launcher's run folder, in this part.
+    fn local(&self, path: &Path) -> PathBuf {
+        match path.strip_prefix(&self.launcher_dir) {
+            Ok(rest) => self.root().join(rest),
+            Err(_) => path.to_path_buf(),
+        }
+    }
+
+    fn root(&self) -> PathBuf {
+        self.outbox
+            .lock()
+            .map(|o| o.root().to_path_buf())
+            .unwrap_or_default()
     }
 }
 
-/// Runs the agent until its stdin closes.
+/// Runs the agent until its input closes.
 pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
-    shell::die_with_parent();
+    match (&args.connect, &args.prefix) {
+        (Some(addr), _) => run_connected(args, addr),
+        (None, Some(prefix)) => {
+            shell::die_with_parent();
+            let out: Out = Arc::new(Mutex::new(Box::new(std::io::stdout())));
+            serve(args.host, prefix, std::io::stdin().lock(), out, None)
+        }
+        (None, None) => anyhow::bail!("ckbot host: give --connect ADDR (or --prefix)"),
+    }
+}
+
+/// `ckbot host --connect`: reaches the launcher, says hello, serves the run it is welcomed to.
+fn run_connected(args: &HostArgs, addr: &str) -> anyhow::Result<i32> {
+    let deadline = Instant::now() + Duration::from_secs_f64(args.wait.max(0.0));
+    let stream = loop {
+        match std::net::TcpStream::connect(addr) {
+            Ok(s) => break s,
+            Err(e) if Instant::now() < deadline => {
+                eprintln!(
+                    "ckbot host {}: waiting for the launcher at {addr} ({e})",
+                    args.host
+                );
+                std::thread::sleep(Duration::from_secs(1));
+            }
+            Err(e) => {
+                eprintln!("ckbot host {}: no launcher at {addr}: {e}", args.host);
+                return Ok(crate::EXIT_BAD_INPUT.into());
+            }
+        }
+    };
+    stream.set_nodelay(true)?;
+    let bridge_at = match &args.bridge_at {
+        Some(b) => b.clone(),
+        None => {
+            // This machine's address on the way to the launcher, and a port free on it now.
+            let ip = stream.local_addr()?.ip();
+            let port = std::net::TcpListener::bind((ip, 0))?.local_addr()?.port();
+            format!("tcp/{}", std::net::SocketAddr::new(ip, port))
+        }
+    };
+    let out: Out = Arc::new(Mutex::new(Box::new(stream.try_clone()?)));
+    say(
+        &out,
+        &FromAgent::Hello {
+            host: args.host,
+            build: build_id(),
+            bridge_at: bridge_at.clone(),
+        },
+    );
+    let mut input = std::io::BufReader::new(stream);
+    let mut line = String::new();
+    input
+        .read_line(&mut line)
+        .with_context(|| format!("reading the launcher's answer from {addr}"))?;
+    let (prefix, run, run_dir) = match serde_json::from_str::<ToAgent>(&line) {
+        Ok(ToAgent::Welcome {
+            prefix,
+            run,
+            run_dir,
+        }) => (prefix, run, run_dir),
+        Ok(ToAgent::Refused { why }) => {
+            eprintln!(
+                "ckbot host {}: the launcher at {addr} refused: {why}",
+                args.host
+            );
+            return Ok(crate::EXIT_BAD_INPUT.into());
+        }
+        other => anyhow::bail!(
+            "the launcher at {addr} did not welcome host {}: {other:?}",
+            args.host
+        ),
+    };
+    // A run name from another machine becomes one folder name here, nothing more.
+    let safe: String = run
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let root = args.runs.join(format!("{safe}-host{}", args.host));
+    let outbox = Outbox::new(&root).with_context(|| format!("creating {}", root.display()))?;
+    let root = root.canonicalize()?;
+    eprintln!(
+        "ckbot host {}: serving run {run} of {addr}, bridge at {bridge_at}, folder {}",
+        args.host,
+        root.display()
+    );
+    let part = Part {
+        outbox: Arc::new(Mutex::new(outbox)),
+        launcher_dir: PathBuf::from(run_dir),
+    };
+    serve(args.host, &prefix, input, out, Some(part))
+}
+
+/// Serves the launcher: starts, signals and reaps this host's processes until `input` ends.
+fn serve(
+    host: u8,
+    prefix: &str,
+    input: impl BufRead,
+    out: Out,
+    part: Option<Part>,
+) -> anyhow::Result<i32> {
     // What a previous agent's children left (they died with it, unable to clean up).
-    let removed = crate::shm::remove(&args.prefix);
-    let out = Arc::new(Mutex::new(std::io::stdout()));
+    let removed = crate::shm::remove(prefix);
     let children = Arc::new((Mutex::new(Children::default()), Condvar::new()));
+    if let Some(part) = &part {
+        let outbox = part.outbox.clone();
+        let out = out.clone();
+        std::thread::Builder::new()
+            .name("mirror".into())
+            .spawn(move || {
+                if let Err(e) = mirror::watch(&outbox, |c| say(&out, &c.into())) {
+                    eprintln!("ckbot host {host}: mirror stopped: {e}");
+                }
+            })?;
+    }
     say(
         &out,
         &FromAgent::Ready {
-            host: args.host,
+            host,
             pid: std::process::id(),
         },
     );
     eprintln!(
-        "ckbot host {}: agent up (pid {}), removed {removed} files of {}",
-        args.host,
+        "ckbot host {host}: agent up (pid {}), removed {removed} files of {prefix}",
         std::process::id(),
-        args.prefix
     );
     // The reaper: blocks in wait4 while there are children, on the condvar while there are
     // none (wait4 would return ECHILD at once): never a spin.
@@ -116,7 +321,7 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
             .spawn(move || reap_forever(&out, &children))?;
     }
     let exe = std::env::current_exe()?;
-    for line in std::io::stdin().lock().lines() {
+    for line in input.lines() {
         let Ok(line) = line else { break };
         if line.trim().is_empty() {
             continue;
@@ -124,7 +329,7 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
         let cmd: ToAgent = match serde_json::from_str(&line) {
             Ok(c) => c,
             Err(e) => {
-                eprintln!("ckbot host {}: not a command: {e}: {line}", args.host);
+                eprintln!("ckbot host {host}: not a command: {e}: {line}");
                 continue;
             }
         };
@@ -136,6 +341,14 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
                 prefix,
                 stderr,
             } => {
+                // A connected agent's processes write to its own part of the run folder.
+                let (spec, stderr) = match &part {
+                    Some(part) => (
+                        local_spec(&spec, &part.root()),
+                        stderr.map(|p| part.local(Path::new(&p)).display().to_string()),
+                    ),
+                    None => (spec, stderr),
+                };
                 let started = spawn_child(&exe, &role, &spec, &prefix, stderr.as_deref());
                 let (pid, error) = match started {
                     Ok(pid) => {
@@ -156,6 +369,23 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
                     // SAFETY: kill(2) on a child of this agent.
                     unsafe { libc::kill(pid as i32, signal) };
                 }
+            }
+            ToAgent::Put { path, data } => {
+                let Some(part) = &part else { continue };
+                // Only the clock file: the one thing the launcher writes that processes read.
+                if path != "clock.json" {
+                    eprintln!("ckbot host {host}: not written (only clock.json is): {path}");
+                    continue;
+                }
+                let to = part.root().join("clock.json");
+                let tmp = to.with_extension("json.tmp");
+                if let Err(e) = std::fs::write(&tmp, data).and_then(|()| std::fs::rename(&tmp, &to))
+                {
+                    eprintln!("ckbot host {host}: writing {}: {e}", to.display());
+                }
+            }
+            ToAgent::Welcome { .. } | ToAgent::Refused { .. } => {
+                eprintln!("ckbot host {host}: unexpected: {line}");
             }
         }
     }
@@ -182,7 +412,32 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
         // SAFETY: as above.
         unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     }
+    if let Some(part) = &part {
+        // What its processes wrote last (final stats, the ends of logs) reaches the launcher
+        // before the connection closes.
+        let left = part
+            .outbox
+            .lock()
+            .map(|mut o| o.sweep())
+            .unwrap_or_default();
+        for c in left {
+            if !say(&out, &c.into()) {
+                break;
+            }
+        }
+    }
     Ok(0)
+}
+
+/// A process spec with its context's run folder (`ctx.run_dir`) moved to `root`.
+fn local_spec(spec: &str, root: &Path) -> String {
+    match serde_json::from_str::<serde_json::Value>(spec) {
+        Ok(mut v) if v["ctx"]["run_dir"].is_string() => {
+            v["ctx"]["run_dir"] = serde_json::Value::String(root.display().to_string());
+            v.to_string()
+        }
+        _ => spec.to_string(),
+    }
 }
 
 fn spawn_child(
@@ -217,7 +472,7 @@ fn spawn_child(
     Ok(pid)
 }
 
-fn reap_forever(out: &Mutex<std::io::Stdout>, children: &(Mutex<Children>, Condvar)) {
+fn reap_forever(out: &Mutex<Box<dyn Write + Send>>, children: &(Mutex<Children>, Condvar)) {
     let (lock, wake) = children;
     loop {
         {

@@ -12,6 +12,7 @@
 pub mod agent;
 #[cfg(feature = "hosts")]
 pub mod bridge;
+pub mod mirror;
 
 use std::collections::BTreeMap;
 

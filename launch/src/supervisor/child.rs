@@ -42,6 +42,8 @@ pub(super) struct Child {
     /// The agent of its host, which starts, signals and reaps it (a run across hosts, host
     /// 1 and up); `None`: the launcher's own child.
     pub(super) agent: Option<super::agents::SharedAgent>,
+    /// Its agent connected from a machine of its own: its pid is not of this machine.
+    pub(super) remote: bool,
 }
 
 /// The `Pss:` line of a `/proc/<pid>/smaps_rollup` text, kB.
@@ -55,7 +57,8 @@ pub(super) fn pss_of_smaps_rollup(text: &str) -> Option<u64> {
 impl Child {
     /// Reads its PSS now (see [`Child::pss_kb`]).
     pub(super) fn sample_pss(&mut self) {
-        if let Some(pid) = self.pid {
+        // The PSS of a process of another machine is not in this one's /proc.
+        if let Some(pid) = self.pid.filter(|_| !self.remote) {
             self.pss_kb = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup"))
                 .ok()
                 .and_then(|t| pss_of_smaps_rollup(&t));
@@ -76,6 +79,7 @@ impl Child {
             host: 0,
             prefix: String::new(),
             agent: None,
+            remote: false,
         }
     }
 

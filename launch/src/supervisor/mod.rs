@@ -17,6 +17,7 @@
 //! the run loop.
 
 mod agents;
+pub(crate) use agents::accept as accept_agents;
 mod bus;
 mod child;
 mod report;
@@ -148,6 +149,14 @@ pub(crate) struct Supervisor {
     processes_written: std::cell::RefCell<Option<crate::rundir::ProcessesFile>>,
 }
 
+/// Where a run's processes go: the plan, and the agents that connected from machines of their
+/// own (`--agents-at`; none: hosts 1 and up are emulated here, their agents started by
+/// [`Supervisor::new`]).
+pub(crate) struct Hosts<'a> {
+    pub(crate) plan: &'a crate::hosts::HostPlan,
+    pub(crate) connected: Vec<agents::Accepted>,
+}
+
 impl Supervisor {
     pub(crate) fn new(
         scenario: &Scenario,
@@ -156,8 +165,9 @@ impl Supervisor {
         speed: f64,
         timing: Timing,
         seed: u64,
-        plan: &crate::hosts::HostPlan,
+        hosts: Hosts<'_>,
     ) -> anyhow::Result<Self> {
+        let Hosts { plan, connected } = hosts;
         // A placeholder with the right speed: sim zero is set by `power_on` once every child is
         // ready, and children read it from the run's clock file.
         let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
@@ -314,20 +324,28 @@ impl Supervisor {
                 ));
             }
         }
-        // Hosts 1 and up start their processes through their agents (`ckbot host`).
+        // Hosts 1 and up start their processes through their agents (`ckbot host`): the ones
+        // that connected from their machines (`--agents-at`), else one started here per host.
         let mut agents: Vec<agents::SharedAgent> = Vec::new();
-        for h in 1..plan.hosts {
-            let link = agents::AgentLink::start(
-                h,
-                &crate::hosts::host_prefix(prefix, h),
-                &run_dir.join("logs").join(format!("host-{h}.stderr")),
-            )?;
-            agents.push(std::rc::Rc::new(std::cell::RefCell::new(link)));
+        if connected.is_empty() {
+            for h in 1..plan.hosts {
+                let link = agents::AgentLink::start(
+                    h,
+                    &crate::hosts::host_prefix(prefix, h),
+                    &run_dir.join("logs").join(format!("host-{h}.stderr")),
+                )?;
+                agents.push(std::rc::Rc::new(std::cell::RefCell::new(link)));
+            }
+        } else {
+            for a in connected {
+                agents.push(std::rc::Rc::new(std::cell::RefCell::new(a.link)));
+            }
         }
         for c in &mut children {
             c.host = plan.host_of(c.name);
             c.prefix = crate::hosts::host_prefix(prefix, c.host);
             c.agent = agents.get((c.host as usize).wrapping_sub(1)).cloned();
+            c.remote = c.agent.as_ref().is_some_and(|a| a.borrow().peer.is_some());
         }
         Ok(Supervisor {
             setup: Setup {
@@ -528,8 +546,12 @@ impl Supervisor {
         }
         self.clock = SimClock::starting_in(Duration::from_millis(20), self.clock.speed);
         let tmp = self.run_dir().join("clock.json.tmp");
-        std::fs::write(&tmp, serde_json::to_vec(&self.clock)?)?;
+        let clock = serde_json::to_string(&self.clock)?;
+        std::fs::write(&tmp, &clock)?;
         std::fs::rename(&tmp, shell::clock_path(self.run_dir()))?;
+        for a in &self.agents {
+            a.borrow_mut().put_clock(&clock);
+        }
         self.started = Instant::now();
         Ok(())
     }
@@ -546,6 +568,7 @@ impl Supervisor {
                 node_id: c.name.module_addr().map(|a| a.node),
                 restarts: c.restart.restarts(),
                 host: c.host,
+                remote: c.remote,
                 state: match (c.running(), c.paused, c.restart.restart_pending()) {
                     (true, true, _) => ProcessState::Paused,
                     (true, false, _) => ProcessState::Running,
@@ -568,6 +591,7 @@ impl Supervisor {
                         host: a.host,
                         pid: a.pid(),
                         alive: a.alive,
+                        peer: a.peer.map(|p| p.to_string()),
                     }
                 })
                 .collect(),

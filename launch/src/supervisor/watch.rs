@@ -214,7 +214,7 @@ impl Supervisor {
                 name: c.name,
                 running: c.running(),
                 // `ckbot top` signals processes itself: ask the kernel too.
-                stopped: c.paused || c.pid.is_some_and(stopped),
+                stopped: c.paused || (!c.remote && c.pid.is_some_and(stopped)),
             })
             .collect();
         swarm_view(&states, &self.watch.plugged)

@@ -63,6 +63,9 @@ pub struct Row {
     pub name: String,
     pub role: String,
     pub pid: Option<u32>,
+    /// Its pid is of another machine (`ckbot host --connect`): signals go through the launcher.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub remote: bool,
     pub node_id: Option<u8>,
     pub virtual_id: Option<u8>,
     pub state: String,
@@ -557,7 +560,9 @@ impl Model {
                 let list = (Some(stats.pid) == p.pid).then(|| stats.live_nodes.clone());
                 held.push((addr.node, list));
             }
-            let cpu = match p.pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
+            // A process of another machine (`ckbot host --connect`) is not in this /proc.
+            let local_pid = p.pid.filter(|_| !p.remote);
+            let cpu = match local_pid.and_then(|pid| cpu_ticks(pid).map(|c| (pid, c))) {
                 Some((pid, (st, ticks))) if st != 'Z' => {
                     let now = Instant::now();
                     let cpu = self.cpu_prev.get(&pid).map(|(t0, i0)| {
@@ -580,6 +585,7 @@ impl Model {
             rows.push(Row {
                 role: p.role.to_string(),
                 pid: p.pid,
+                remote: p.remote,
                 node_id: p.node_id,
                 virtual_id: stats.virtual_id,
                 // Paused by a signal is "paused" here whoever sent it (`/proc` state T).
@@ -851,6 +857,9 @@ fn act(dir: &RunDir, row: &Row, key: char, sim_s: Option<f64>) -> String {
     match key {
         'r' => return ask_launcher(dir, row, "restart"),
         'k' => return ask_launcher(dir, row, "kill"),
+        // Its agent signals a process of another machine.
+        'p' if row.remote => return ask_launcher(dir, row, "pause"),
+        'c' if row.remote => return ask_launcher(dir, row, "resume"),
         _ => {}
     }
     let Some(pid) = row.pid.filter(|p| super::pid_alive(*p)) else {
@@ -893,10 +902,11 @@ fn ask_launcher(dir: &RunDir, row: &Row, action: &str) -> String {
         answer: false,
         hold: action == "kill",
     };
-    let done = if action == "kill" {
-        "killed"
-    } else {
-        "restarted"
+    let done = match action {
+        "kill" => "killed",
+        "pause" => "paused",
+        "resume" => "resumed",
+        _ => "restarted",
     };
     match crate::requests::submit(dir.path(), &req) {
         Ok(path) if crate::requests::wait_taken(&path, Duration::from_secs(2)) => {

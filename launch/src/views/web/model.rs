@@ -1149,6 +1149,7 @@ mod tests {
             node_id: name.module_addr().map(|a| a.node),
             restarts,
             host: 0,
+            remote: false,
             state: crate::rundir::ProcessState::Running,
             last_exit: exit,
         }
