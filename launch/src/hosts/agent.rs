@@ -32,6 +32,10 @@ use super::mirror::{self, Change, Outbox};
 /// launcher refuses the hello), nor do different builds of ckbot (their specs may differ).
 pub const PROTOCOL: u32 = 1;
 
+/// The roles an agent starts (`ckbot <role> <spec>`): the run's processes, nothing else of
+/// ckbot, whatever a launcher asks.
+pub const ROLES: [&str; 6] = ["module", "wire", "world", "submodule", "camera", "bridge"];
+
 /// This build, as an agent says it in its hello.
 pub fn build_id() -> String {
     format!("ckbot {} protocol {PROTOCOL}", env!("CARGO_PKG_VERSION"))
@@ -155,19 +159,26 @@ fn say(out: &Mutex<Box<dyn Write + Send>>, event: &FromAgent) -> bool {
     writeln!(out, "{line}").and_then(|()| out.flush()).is_ok()
 }
 
-/// A connected agent's part of the run folder: its own, and the launcher's it stands for.
+/// A connected agent's part of the run folder.
 struct Part {
     outbox: Arc<Mutex<Outbox>>,
-    launcher_dir: PathBuf,
 }
 
 impl Part {
-    /// `path` of the launcher's run folder, in this part.
-    fn local(&self, path: &Path) -> PathBuf {
-        match path.strip_prefix(&self.launcher_dir) {
-            Ok(rest) => self.root().join(rest),
-            Err(_) => path.to_path_buf(),
-        }
+    /// The stderr file of process `name` in this part (`logs/<name>.stderr`; a name from the
+    /// launcher is one file name here, whatever it holds).
+    fn stderr_of(&self, name: &str) -> PathBuf {
+        let safe: String = name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "-_".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        self.root().join("logs").join(format!("{safe}.stderr"))
     }
 
     fn root(&self) -> PathBuf {
@@ -267,13 +278,12 @@ fn run_connected(args: &HostArgs, addr: &str) -> anyhow::Result<i32> {
     let outbox = Outbox::new(&root).with_context(|| format!("creating {}", root.display()))?;
     let root = root.canonicalize()?;
     eprintln!(
-        "ckbot host {}: serving run {run} of {addr}, bridge at {bridge_at}, folder {}",
+        "ckbot host {}: serving run {run} of {addr} (its folder there: {run_dir}), bridge at {bridge_at}, this host's part of the folder: {}",
         args.host,
         root.display()
     );
     let part = Part {
         outbox: Arc::new(Mutex::new(outbox)),
-        launcher_dir: PathBuf::from(run_dir),
     };
     serve(args.host, &prefix, input, out, Some(part))
 }
@@ -345,11 +355,15 @@ fn serve(
                 let (spec, stderr) = match &part {
                     Some(part) => (
                         local_spec(&spec, &part.root()),
-                        stderr.map(|p| part.local(Path::new(&p)).display().to_string()),
+                        Some(part.stderr_of(&name).display().to_string()),
                     ),
                     None => (spec, stderr),
                 };
-                let started = spawn_child(&exe, &role, &spec, &prefix, stderr.as_deref());
+                let started = if ROLES.contains(&role.as_str()) {
+                    spawn_child(&exe, &role, &spec, &prefix, stderr.as_deref())
+                } else {
+                    Err(anyhow::anyhow!("{role}: not a role of a run's process"))
+                };
                 let (pid, error) = match started {
                     Ok(pid) => {
                         let (lock, wake) = &*children;
@@ -534,5 +548,26 @@ mod tests {
         let line = serde_json::to_string(&ev).unwrap();
         assert_eq!(serde_json::from_str::<FromAgent>(&line).unwrap(), ev);
         assert!(serde_json::from_str::<ToAgent>("{\"op\":\"format\"}").is_err());
+    }
+
+    #[test]
+    fn a_connected_agents_processes_write_to_its_part_of_the_run_folder() {
+        let spec = r#"{"ctx":{"prefix":"p_","run_dir":"/launcher/runs/r","name":"module-0x6c"},"segment":0}"#;
+        let local: serde_json::Value =
+            serde_json::from_str(&local_spec(spec, Path::new("/here/runs/r-host1"))).unwrap();
+        assert_eq!(local["ctx"]["run_dir"], "/here/runs/r-host1");
+        assert_eq!(local["ctx"]["prefix"], "p_");
+        assert_eq!(local["segment"], 0);
+        // Not a spec with a context: left as it came.
+        assert_eq!(local_spec("{\"a\":1}", Path::new("/x")), "{\"a\":1}");
+        let dir = tempfile::tempdir().unwrap();
+        let part = Part {
+            outbox: Arc::new(Mutex::new(Outbox::new(dir.path()).unwrap())),
+        };
+        assert_eq!(
+            part.stderr_of("../../etc/passwd"),
+            dir.path().join("logs").join("______etc_passwd.stderr")
+        );
+        assert!(!ROLES.contains(&"launch") && !ROLES.contains(&"clean"));
     }
 }

@@ -174,6 +174,15 @@ impl Outbox {
 
     /// Everything not sent yet, partial last lines too (the agent is stopping).
     pub fn sweep(&mut self) -> Vec<Change> {
+        self.every_file(true)
+    }
+
+    /// Every file as it is now, whole lines only (inotify lost events).
+    pub fn rescan(&mut self) -> Vec<Change> {
+        self.every_file(false)
+    }
+
+    fn every_file(&mut self, flush: bool) -> Vec<Change> {
         let mut out = Vec::new();
         for d in MIRRORED {
             let Ok(entries) = std::fs::read_dir(self.root.join(d)) else {
@@ -184,7 +193,7 @@ impl Outbox {
                 .collect();
             names.sort();
             for n in names {
-                out.extend(self.changes_of(&format!("{d}/{n}"), true));
+                out.extend(self.changes_of(&format!("{d}/{n}"), flush));
             }
         }
         out
@@ -232,9 +241,15 @@ pub fn watch(
     let mut due: Option<Instant> = None;
     let mut buf = vec![0u8; 64 * 1024];
     loop {
+        // With appends waiting, what else is written meanwhile waits in the kernel's queue
+        // until they are due: a wire's log growing a line per frame costs one wake-up per
+        // APPEND_EVERY, not one per line. Without, block until something is written.
         let timeout_ms = match due {
             None => -1,
-            Some(t) => t.saturating_duration_since(Instant::now()).as_millis() as i32,
+            Some(t) => {
+                std::thread::sleep(t.saturating_duration_since(Instant::now()));
+                0
+            }
         };
         let mut pfd = libc::pollfd {
             fd: fd.as_raw_fd(),
@@ -251,6 +266,7 @@ pub fn watch(
             return Err(e);
         }
         let mut puts: BTreeSet<String> = BTreeSet::new();
+        let mut rescan = false;
         if ready > 0 {
             // SAFETY: reads into our buffer, at most its length.
             let n = unsafe { libc::read(fd.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
@@ -273,6 +289,11 @@ pub fn watch(
                 let Ok(name) = std::str::from_utf8(&name_bytes[..name_end]) else {
                     continue;
                 };
+                if ev.mask & libc::IN_Q_OVERFLOW != 0 {
+                    // Events were lost: look at every file.
+                    rescan = true;
+                    continue;
+                }
                 let Some(dir) = dirs.get(&ev.wd) else {
                     continue;
                 };
@@ -301,6 +322,9 @@ pub fn watch(
             return Ok(());
         };
         let mut changes: Vec<Change> = puts.iter().flat_map(|r| out.changes_of(r, false)).collect();
+        if rescan {
+            changes.extend(out.rescan());
+        }
         if appends_due {
             for rel in std::mem::take(&mut pending) {
                 changes.extend(out.changes_of(&rel, false));
@@ -346,6 +370,28 @@ mod tests {
             Err(PathError::NotMirrored("clock.json/x".into()))
         );
         assert!(checked_path(root, "summary.json").is_err());
+    }
+
+    proptest::proptest! {
+        /// Whatever another machine sends, a path taken is a file right inside one of the
+        /// four folders of the run folder.
+        #[test]
+        fn a_path_taken_from_another_machine_stays_in_a_mirrored_folder(path in "\\PC{0,40}") {
+            let root = Path::new("/r/run");
+            if let Ok(p) = checked_path(root, &path) {
+                let rest = p.strip_prefix(root).expect("inside the run folder");
+                let parts: Vec<_> = rest.components().collect();
+                proptest::prop_assert_eq!(parts.len(), 2);
+                proptest::prop_assert!(parts.iter().all(|c| matches!(c, Component::Normal(_))));
+                proptest::prop_assert!(MIRRORED.iter().any(|d| parts[0].as_os_str() == *d));
+            }
+        }
+
+        #[test]
+        fn dot_dot_paths_are_never_taken(a in "[a-z./]{0,12}", b in "[a-z./]{0,12}") {
+            let path = format!("{a}/../{b}");
+            proptest::prop_assert!(checked_path(Path::new("/r"), &path).is_err());
+        }
     }
 
     #[test]

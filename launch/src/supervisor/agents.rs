@@ -353,6 +353,12 @@ pub(crate) fn accept(
         eprintln!("  ckbot host --connect {shown} --host {h}");
     }
     while taken.len() + 1 < hosts as usize {
+        if super::stop_signal() != 0 {
+            anyhow::bail!(
+                "stopped while waiting for the agents of hosts 1 to {}",
+                hosts - 1
+            );
+        }
         let (stream, peer) = match listener.accept() {
             Ok(c) => c,
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
