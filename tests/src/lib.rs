@@ -123,7 +123,7 @@ fn post_mortem(dir: &Path) {
             let row = rows.row(name);
             let stats = run.stats(name).ok();
             eprintln!(
-                "{name}: state {:?} pid {:?} restarts {:?} | stats pid {:?} sim {:?} live {:02x?} coordinator {:?} decision {:?} missed {:?} dropped {:?}",
+                "{name}: state {:?} pid {:?} restarts {:?} | stats pid {:?} sim {:?} live {:02x?} coordinator {:?} decision {:?} missed {:?} dropped {:?} frames tx {:?} rx {:?}",
                 row.map(|r| r.observed_state()),
                 row.and_then(|r| r.pid),
                 row.map(|r| r.restarts),
@@ -134,6 +134,9 @@ fn post_mortem(dir: &Path) {
                 stats.as_ref().and_then(|s| s.decision.clone()),
                 stats.as_ref().map(|s| s.servo_ticks_missed),
                 stats.as_ref().map(|s| s.rx_dropped),
+                // A wire that relays nothing shows as frames in and none out (or none in).
+                stats.as_ref().map(|s| s.frames_tx),
+                stats.as_ref().map(|s| s.frames_rx),
             );
         }
     }

@@ -315,23 +315,29 @@ fn a_sigkilled_host_agent_takes_its_hosts_processes_and_leaves_nothing_in_shared
 struct ConnectedAgent(Option<std::process::Child>);
 
 impl ConnectedAgent {
-    fn start(cwd: &std::path::Path, addr: &str, host: u8) -> Self {
+    /// Started in `cwd`, its stderr appended to `stderr` (beside the launcher's own agents'
+    /// in the run folder, where a failed test's post-mortem finds it).
+    fn start(cwd: &std::path::Path, addr: &str, host: u8, stderr: &std::path::Path) -> Self {
+        let err = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(stderr)
+            .expect("the agent's stderr file");
         let child = std::process::Command::new(EXE)
             .args(["host", "--connect", addr, "--host", &host.to_string()])
             .current_dir(cwd)
             .env_remove("CKBOT_PREFIX")
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
+            .stderr(err)
             .spawn()
             .expect("start ckbot host --connect");
         ConnectedAgent(Some(child))
     }
 
-    /// Its exit code and stderr once it ends.
-    fn finish(mut self, timeout: Duration) -> (Option<i32>, String) {
-        let (code, _out, err) = finish(self.0.take().unwrap(), timeout);
-        (code, err)
+    /// Its exit code once it ends.
+    fn finish(mut self, timeout: Duration) -> Option<i32> {
+        finish(self.0.take().unwrap(), timeout).0
     }
 }
 
@@ -362,13 +368,23 @@ fn a_host_agent_that_connects_from_its_own_folder_serves_its_host_and_mirrors_it
     let elsewhere = dir.scratch("machine-1");
     std::fs::create_dir_all(&elsewhere).unwrap();
     let addr = format!("127.0.0.1:{}", free_port());
-    let flags = format!("--hosts 2 --agents-at {addr} --agents-wait 120 --speed 2 --duration 600");
+    let flags = format!(
+        "--hosts 2 --agents-at {addr} --agents-wait 120 --speed 2 --duration 600 --no-timeline"
+    );
     let swarm = Swarm::launch(EXE, &dir, "quadruped16", &flags);
+    let logs = dir.join("logs");
+    assert!(
+        wait_for(Duration::from_secs(30), || logs.is_dir()),
+        "the launcher made its run folder"
+    );
     // A host number the run does not have is refused, with why, and the launcher waits on.
-    let (code, err) = ConnectedAgent::start(&elsewhere, &addr, 5).finish(Duration::from_secs(60));
+    let refused = dir.scratch("host-5.stderr");
+    let code =
+        ConnectedAgent::start(&elsewhere, &addr, 5, &refused).finish(Duration::from_secs(60));
+    let err = std::fs::read_to_string(&refused).unwrap_or_default();
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("hosts 1 to 1"), "{err}");
-    let agent = ConnectedAgent::start(&elsewhere, &addr, 1);
+    let agent = ConnectedAgent::start(&elsewhere, &addr, 1, &logs.join("host-1.stderr"));
     swarm.expect_membership(
         &QUADRUPED_IDS,
         Duration::from_secs(120),
@@ -403,6 +419,22 @@ fn a_host_agent_that_connects_from_its_own_folder_serves_its_host_and_mirrors_it
         assert!(part.join(&stats).is_file(), "{stats} on host 1");
         assert!(dir.join(&stats).is_file(), "{stats} mirrored");
     }
+    // Host 1's stats reach the launcher's folder as they are rewritten, not only at the end.
+    let mirrored = |name| {
+        stats(&dir, name)
+            .and_then(|s| s["sim_s"].as_f64())
+            .unwrap_or(0.0)
+    };
+    let module = ProcessName::Module(bus::ModuleAddr::new(0, 0x6c));
+    let (was, bridge_was) = (mirrored(module), mirrored(ProcessName::Bridge(1)));
+    assert!(
+        wait_for(Duration::from_secs(30), || mirrored(module) >= was + 3.0
+            && mirrored(ProcessName::Bridge(1)) >= bridge_was + 3.0),
+        "host 1's stats are mirrored live: {was} -> {}",
+        mirrored(module)
+    );
+    let (code, out, err) = swarm.ckbot(&["broadcast", "walk"]);
+    assert_eq!(code, Some(0), "broadcast: {out} {err}");
     assert!(
         swarm.wait_decided(&QUADRUPED_IDS, "walk", Duration::from_secs(90)),
         "all 16 decided walk"
@@ -415,7 +447,10 @@ fn a_host_agent_that_connects_from_its_own_folder_serves_its_host_and_mirrors_it
     assert!(m["steps"].as_u64().is_some_and(|n| n > 0), "{m}");
     let log = std::fs::read_to_string(dir.join("logs/module-0x6c.jsonl")).expect("mirrored log");
     assert!(log.contains("clock received"), "the log of host 1's module");
-    let (code, err) = agent.finish(Duration::from_secs(30));
-    assert_eq!(code, Some(0), "the agent ends with the run: {err}");
+    assert_eq!(
+        agent.finish(Duration::from_secs(30)),
+        Some(0),
+        "the agent ends with the run"
+    );
     assert!(nothing_left_of_any_host(&s), "no leftover shm");
 }

@@ -168,16 +168,7 @@ impl Part {
     /// The stderr file of process `name` in this part (`logs/<name>.stderr`; a name from the
     /// launcher is one file name here, whatever it holds).
     fn stderr_of(&self, name: &str) -> PathBuf {
-        let safe: String = name
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || "-_".contains(c) {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
+        let safe = one_file_name(name);
         self.root().join("logs").join(format!("{safe}.stderr"))
     }
 
@@ -264,16 +255,7 @@ fn run_connected(args: &HostArgs, addr: &str) -> anyhow::Result<i32> {
         ),
     };
     // A run name from another machine becomes one folder name here, nothing more.
-    let safe: String = run
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
+    let safe = one_file_name(&run);
     let root = args.runs.join(format!("{safe}-host{}", args.host));
     let outbox = Outbox::new(&root).with_context(|| format!("creating {}", root.display()))?;
     let root = root.canonicalize()?;
@@ -443,6 +425,20 @@ fn serve(
     Ok(0)
 }
 
+/// `text` (from the launcher) as one plain file name: anything but letters, digits, `-`, `_`
+/// and `.` becomes `_`, so no `/` makes it a path.
+fn one_file_name(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
 /// A process spec with its context's run folder (`ctx.run_dir`) moved to `root`.
 fn local_spec(spec: &str, root: &Path) -> String {
     match serde_json::from_str::<serde_json::Value>(spec) {
@@ -566,7 +562,7 @@ mod tests {
         };
         assert_eq!(
             part.stderr_of("../../etc/passwd"),
-            dir.path().join("logs").join("______etc_passwd.stderr")
+            dir.path().join("logs").join(".._.._etc_passwd.stderr")
         );
         assert!(!ROLES.contains(&"launch") && !ROLES.contains(&"clean"));
     }

@@ -8,7 +8,7 @@
 //! | where | how it changes | what is sent |
 //! |---|---|---|
 //! | `ready/<name>` | created once | the file as soon as it exists ([`Change::Put`]) |
-//! | `stats/<name>.json` | rewritten (temp file + rename) every sim second | the whole file |
+//! | `stats/<name>.json` | rewritten in place every sim second | the whole file, when whole, at most every [`APPEND_EVERY`] |
 //! | `logs/*`, `bus/*` | appended | the new whole lines, at most every [`APPEND_EVERY`] |
 //!
 //! The agent learns of changes from inotify (it blocks in `poll` on it: nothing is looked at
@@ -93,6 +93,14 @@ pub fn apply(root: &Path, change: &Change) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Whether `bytes` is a stats file written whole: it parses and its two write numbers agree
+/// (the writer bumps the first before it rewrites and the last after, see
+/// [`bus::stats::ProcessStats::read_from`]).
+fn is_whole_stats(bytes: &[u8]) -> bool {
+    serde_json::from_slice::<serde_json::Value>(bytes)
+        .is_ok_and(|v| v.get("write_seq").is_some() && v["write_seq"] == v["write_seq_end"])
+}
+
 /// A temp file a process renames into place (not mirrored: its rename is).
 fn is_temp(name: &str) -> bool {
     name.ends_with(".tmp")
@@ -132,13 +140,18 @@ impl Outbox {
         }
         let path = self.root.join(rel);
         if dir == "ready" || dir == "stats" {
-            return match std::fs::read(&path) {
-                Ok(bytes) => vec![Change::Put {
-                    path: rel.to_string(),
-                    data: String::from_utf8_lossy(&bytes).into_owned(),
-                }],
-                Err(_) => Vec::new(),
+            let Ok(bytes) = std::fs::read(&path) else {
+                return Vec::new();
             };
+            // A stats file read while its writer rewrites it is not sent: its next rewrite
+            // (a sim second later) or the last sweep is.
+            if dir == "stats" && !is_whole_stats(&bytes) {
+                return Vec::new();
+            }
+            return vec![Change::Put {
+                path: rel.to_string(),
+                data: String::from_utf8_lossy(&bytes).into_owned(),
+            }];
         }
         let Ok(mut file) = std::fs::File::open(&path) else {
             return Vec::new();
@@ -307,11 +320,9 @@ pub fn watch(
                     if ev.mask & (libc::IN_CREATE | libc::IN_CLOSE_WRITE) != 0 {
                         puts.insert(rel);
                     }
-                } else if *dir == "stats" {
-                    if ev.mask & (libc::IN_CLOSE_WRITE | libc::IN_MOVED_TO) != 0 {
-                        puts.insert(rel);
-                    }
                 } else {
+                    // Logs grow; a stats file is rewritten in place by a writer that keeps it
+                    // open (`bus::stats::StatsWriter`): both go with the next batch.
                     pending.insert(rel);
                     due.get_or_insert_with(|| Instant::now() + APPEND_EVERY);
                 }
@@ -416,8 +427,15 @@ mod tests {
                 data: "two\n".into()
             }]
         );
-        std::fs::write(dir.path().join("stats/world.json"), "{}").unwrap();
+        let whole = r#"{"write_seq":3,"write_seq_end":3}"#;
+        std::fs::write(dir.path().join("stats/world.json"), whole).unwrap();
         std::fs::write(dir.path().join("stats/world.json.tmp"), "{").unwrap();
+        // Caught halfway through a rewrite: not sent.
+        std::fs::write(
+            dir.path().join("stats/wire-can0.json"),
+            r#"{"write_seq":4,"write_seq_end":3}"#,
+        )
+        .unwrap();
         let swept = out.sweep();
         assert!(swept.contains(&Change::Append {
             path: "logs/module-0x12.jsonl".into(),
@@ -425,7 +443,7 @@ mod tests {
         }));
         assert!(swept.contains(&Change::Put {
             path: "stats/world.json".into(),
-            data: "{}".into()
+            data: whole.into()
         }));
         assert_eq!(swept.len(), 2, "{swept:?}");
         // The launcher's side writes them back where they were.
@@ -435,7 +453,7 @@ mod tests {
         }
         assert_eq!(
             std::fs::read_to_string(theirs.path().join("stats/world.json")).unwrap(),
-            "{}"
+            whole
         );
         assert!(
             apply(
@@ -449,6 +467,8 @@ mod tests {
         );
     }
 
+    const STATS: &str = r#"{"write_seq":1,"n":1,"write_seq_end":1}"#;
+
     #[test]
     fn the_watcher_sends_what_processes_write() {
         let dir = tempfile::tempdir().unwrap();
@@ -461,14 +481,13 @@ mod tests {
         // Give the watcher its watches: a put repeated until it is seen.
         let deadline = Instant::now() + Duration::from_secs(20);
         let mut seen = Vec::new();
-        while Instant::now() < deadline && !seen.iter().any(|c| matches!(c, Change::Append { .. }))
-        {
-            std::fs::write(dir.path().join("stats/a.json.tmp"), "{\"n\":1}").unwrap();
-            std::fs::rename(
-                dir.path().join("stats/a.json.tmp"),
-                dir.path().join("stats/a.json"),
-            )
-            .unwrap();
+        let both = |seen: &[Change]| {
+            seen.iter().any(|c| matches!(c, Change::Append { .. }))
+                && seen.iter().any(|c| matches!(c, Change::Put { .. }))
+        };
+        while Instant::now() < deadline && !both(&seen) {
+            // Rewritten in place, as a stats writer does.
+            std::fs::write(dir.path().join("stats/a.json"), STATS).unwrap();
             std::fs::write(dir.path().join("logs/a.jsonl"), "line\n").unwrap();
             if let Ok(c) = rx.recv_timeout(Duration::from_millis(500)) {
                 seen.push(c);
@@ -477,7 +496,7 @@ mod tests {
         assert!(
             seen.contains(&Change::Put {
                 path: "stats/a.json".into(),
-                data: "{\"n\":1}".into()
+                data: STATS.into()
             }),
             "{seen:?}"
         );
