@@ -103,8 +103,9 @@ pub enum Command {
     #[command(hide = true)]
     Camera { spec: String },
     /// The agent of one host of a run across hosts: starts that host's processes, carries out
-    /// the signals chaos sends there, reports their ends (JSON lines on stdin and stdout; the
-    /// launcher starts one per host for `--hosts`).
+    /// the signals chaos sends there, reports their ends and mirrors their files. On a machine of
+    /// its own: `ckbot host --connect <launcher>:<port> --host K` (the launcher run with
+    /// `--agents-at`); for an emulated host (`--hosts N`) the launcher starts it itself.
     Host(hosts::agent::HostArgs),
     /// (internal) Run one host's bridge of a run across hosts (`--features hosts`).
     #[command(hide = true)]

@@ -116,7 +116,8 @@ impl From<Change> for FromAgent {
     }
 }
 
-/// `ckbot host` arguments.
+/// `ckbot host` arguments: `--connect` on a machine of its own, `--prefix` when the launcher
+/// starts it for an emulated host.
 #[derive(Clone, Debug, clap::Args)]
 pub struct HostArgs {
     /// This host's number in the run (1 and up; 0 is the launcher's).
@@ -137,7 +138,7 @@ pub struct HostArgs {
     #[arg(long, default_value_t = 120.0, requires = "connect")]
     pub wait: f64,
     /// (set by the launcher of an emulated host) This host's iceoryx2 prefix.
-    #[arg(long, required_unless_present = "connect")]
+    #[arg(long)]
     pub prefix: Option<String>,
 }
 
@@ -189,7 +190,12 @@ pub fn run(args: &HostArgs) -> anyhow::Result<i32> {
             let out: Out = Arc::new(Mutex::new(Box::new(std::io::stdout())));
             serve(args.host, prefix, std::io::stdin().lock(), out, None)
         }
-        (None, None) => anyhow::bail!("ckbot host: give --connect ADDR (or --prefix)"),
+        (None, None) => {
+            eprintln!(
+                "ckbot host: give --connect <launcher>:<port> (the launcher runs `ckbot launch <scenario> --hosts N --agents-at <addr>:<port>`)"
+            );
+            Ok(crate::EXIT_BAD_INPUT.into())
+        }
     }
 }
 
