@@ -631,9 +631,10 @@ impl StatsWriter {
     }
 }
 
-/// Writes `bytes` as the file at `path` by temp file and rename; a failure leaves the
-/// previous file as it was and no temp file behind.
-fn write_whole(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+/// Writes `bytes` as the file at `path` by temp file and rename (a reader never sees half of
+/// it); a failure leaves the previous file as it was and no temp file behind. Stats files at
+/// their first write, the run's clock file, the files a host's agent mirrors.
+pub fn write_whole(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = path.with_extension("json.tmp");
     let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
     if written.is_err() {

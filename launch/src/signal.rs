@@ -36,6 +36,23 @@ impl Signal {
     }
 }
 
+impl Signal {
+    /// The signal of number `n`, if it is one the runtime sends (a host's agent takes only
+    /// these from its launcher).
+    pub fn from_number(n: libc::c_int) -> Option<Signal> {
+        [
+            Signal::Kill,
+            Signal::Term,
+            Signal::Interrupt,
+            Signal::Hangup,
+            Signal::Stop,
+            Signal::Continue,
+        ]
+        .into_iter()
+        .find(|s| s.number() == n)
+    }
+}
+
 /// The signals an action's effect asks for ([`scenarios::action::Signal`]).
 impl From<scenarios::action::Signal> for Signal {
     fn from(s: scenarios::action::Signal) -> Self {
@@ -117,5 +134,13 @@ mod tests {
         // Reaped: the pid no longer names a process of ours.
         assert!(send(pid, Signal::Term).is_err());
         assert!(send(0, Signal::Kill).is_err());
+    }
+
+    #[test]
+    fn a_signal_number_names_a_signal_only_if_the_runtime_sends_it() {
+        assert_eq!(Signal::from_number(libc::SIGSTOP), Some(Signal::Stop));
+        assert_eq!(Signal::from_number(libc::SIGKILL), Some(Signal::Kill));
+        assert_eq!(Signal::from_number(libc::SIGSEGV), None);
+        assert_eq!(Signal::from_number(0), None);
     }
 }

@@ -27,6 +27,7 @@ use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
 use super::mirror::{self, Change, Outbox};
+use crate::signal::Signal;
 
 /// The version of this protocol: an agent and a launcher of different ones do not talk (the
 /// launcher refuses the hello), nor do different builds of ckbot (their specs may differ).
@@ -160,8 +161,9 @@ fn say(out: &Mutex<Box<dyn Write + Send>>, event: &FromAgent) -> bool {
     writeln!(out, "{line}").and_then(|()| out.flush()).is_ok()
 }
 
-/// A connected agent's part of the run folder.
+/// A connected agent's part of the run folder: where it is, and what of it is sent.
 struct Part {
+    root: PathBuf,
     outbox: Arc<Mutex<Outbox>>,
 }
 
@@ -170,14 +172,7 @@ impl Part {
     /// launcher is one file name here, whatever it holds).
     fn stderr_of(&self, name: &str) -> PathBuf {
         let safe = one_file_name(name);
-        self.root().join("logs").join(format!("{safe}.stderr"))
-    }
-
-    fn root(&self) -> PathBuf {
-        self.outbox
-            .lock()
-            .map(|o| o.root().to_path_buf())
-            .unwrap_or_default()
+        self.root.join("logs").join(format!("{safe}.stderr"))
     }
 }
 
@@ -263,14 +258,17 @@ fn run_connected(args: &HostArgs, addr: &str) -> anyhow::Result<i32> {
     // A run name from another machine becomes one folder name here, nothing more.
     let safe = one_file_name(&run);
     let root = args.runs.join(format!("{safe}-host{}", args.host));
-    let outbox = Outbox::new(&root).with_context(|| format!("creating {}", root.display()))?;
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    // Absolute: its processes' specs name it, and they must not depend on the agent's cwd.
     let root = root.canonicalize()?;
+    let outbox = Outbox::new(&root).with_context(|| format!("creating {}", root.display()))?;
     eprintln!(
         "ckbot host {}: serving run {run} of {addr} (its folder there: {run_dir}), bridge at {bridge_at}, this host's part of the folder: {}",
         args.host,
         root.display()
     );
     let part = Part {
+        root,
         outbox: Arc::new(Mutex::new(outbox)),
     };
     serve(args.host, &prefix, input, out, Some(part))
@@ -342,7 +340,7 @@ fn serve(
                 // A connected agent's processes write to its own part of the run folder.
                 let (spec, stderr) = match &part {
                     Some(part) => (
-                        local_spec(&spec, &part.root()),
+                        local_spec(&spec, &part.root),
                         Some(part.stderr_of(&name).display().to_string()),
                     ),
                     None => (spec, stderr),
@@ -367,9 +365,15 @@ fn serve(
             }
             ToAgent::Signal { pid, signal } => {
                 let ours = children.0.lock().is_ok_and(|c| c.pids.contains(&pid));
-                if ours {
-                    // SAFETY: kill(2) on a child of this agent.
-                    unsafe { libc::kill(pid as i32, signal) };
+                match Signal::from_number(signal) {
+                    Some(s) if ours => {
+                        if let Err(e) = crate::signal::send(pid, s) {
+                            eprintln!("ckbot host {host}: {s} to {pid}: {e}");
+                        }
+                    }
+                    _ => eprintln!(
+                        "ckbot host {host}: signal {signal} to {pid}: not sent (not a child of this agent, or not a signal the runtime sends)"
+                    ),
                 }
             }
             ToAgent::Put { path, data } => {
@@ -379,10 +383,8 @@ fn serve(
                     eprintln!("ckbot host {host}: not written (only clock.json is): {path}");
                     continue;
                 }
-                let to = part.root().join("clock.json");
-                let tmp = to.with_extension("json.tmp");
-                if let Err(e) = std::fs::write(&tmp, data).and_then(|()| std::fs::rename(&tmp, &to))
-                {
+                let to = shell::clock_path(&part.root);
+                if let Err(e) = bus::stats::write_whole(&to, data.as_bytes()) {
                     eprintln!("ckbot host {host}: writing {}: {e}", to.display());
                 }
             }
@@ -391,29 +393,26 @@ fn serve(
             }
         }
     }
-    // The launcher is gone: stop what it started here.
-    let pids: Vec<u32> = children
-        .0
-        .lock()
-        .map(|c| c.pids.iter().copied().collect())
-        .unwrap_or_default();
-    for pid in &pids {
-        // SAFETY: kill(2) on our own children.
-        unsafe { libc::kill(*pid as i32, libc::SIGTERM) };
-    }
-    let deadline = Instant::now() + Duration::from_secs(3);
-    while Instant::now() < deadline && children.0.lock().is_ok_and(|c| !c.pids.is_empty()) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for pid in children
-        .0
-        .lock()
-        .map(|c| c.pids.clone())
-        .unwrap_or_default()
+    // The launcher is gone: stop what it started here (SIGTERM, then SIGKILL after 3 s).
+    let signal_all = |signal| {
+        let pids = children
+            .0
+            .lock()
+            .map(|c| c.pids.clone())
+            .unwrap_or_default();
+        for pid in pids {
+            let _ = crate::signal::send(pid, signal);
+        }
+    };
+    signal_all(Signal::Term);
     {
-        // SAFETY: as above.
-        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+        // The reaper wakes this when it takes one.
+        let (lock, reaped) = &*children;
+        if let Ok(c) = lock.lock() {
+            let _ = reaped.wait_timeout_while(c, Duration::from_secs(3), |c| !c.pids.is_empty());
+        }
     }
+    signal_all(Signal::Kill);
     if let Some(part) = &part {
         // What its processes wrote last (final stats, the ends of logs) reaches the launcher
         // before the connection closes.
@@ -512,6 +511,8 @@ fn reap_forever(out: &Mutex<Box<dyn Write + Send>>, children: &(Mutex<Children>,
         if let Ok(mut c) = lock.lock() {
             c.pids.remove(&(pid as u32));
         }
+        // The agent's stop waits for its children to be gone.
+        wake.notify_all();
         let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
         say(
             out,
@@ -564,6 +565,7 @@ mod tests {
         assert_eq!(local_spec("{\"a\":1}", Path::new("/x")), "{\"a\":1}");
         let dir = tempfile::tempdir().unwrap();
         let part = Part {
+            root: dir.path().to_path_buf(),
             outbox: Arc::new(Mutex::new(Outbox::new(dir.path()).unwrap())),
         };
         assert_eq!(

@@ -76,9 +76,7 @@ pub fn apply(root: &Path, change: &Change) -> anyhow::Result<()> {
         Change::Put { path, data } => {
             let to = checked_path(root, path)?;
             std::fs::create_dir_all(to.parent().expect("two parts"))?;
-            let tmp = to.with_extension("mirror.tmp");
-            std::fs::write(&tmp, data)?;
-            std::fs::rename(&tmp, &to)?;
+            bus::stats::write_whole(&to, data.as_bytes())?;
         }
         Change::Append { path, data } => {
             let to = checked_path(root, path)?;

@@ -192,39 +192,48 @@ impl AgentLink {
         }
     }
 
-    /// The end of `pid`, once reported.
-    pub(super) fn take_exit(&mut self, pid: u32) -> Option<RemoteExit> {
-        self.exits.remove(&pid)
+    /// The end of `pid` as reported by `deadline` (blocking on the agent's events until then);
+    /// `None` when it has not come or the agent is gone.
+    pub(super) fn wait_exit(&mut self, pid: u32, deadline: Instant) -> Option<RemoteExit> {
+        loop {
+            if let Some(e) = self.exits.remove(&pid) {
+                return Some(e);
+            }
+            if !self.alive {
+                return None;
+            }
+            let _ = self.next_event(deadline);
+            if let Some(e) = self.exits.remove(&pid) {
+                return Some(e);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+        }
     }
 
     /// Closes its input (it stops its children, sends what is left of its files and exits)
     /// and waits for it.
     pub(super) fn close(&mut self) {
         self.input = None;
+        if let Reach::Connected { stream, .. } = &self.reach {
+            // Dropping our handle would not end a connection its reader thread still holds.
+            let _ = stream.shutdown(std::net::Shutdown::Write);
+        }
+        // Its output ends when it exits; a connected agent's last files come before that.
         let deadline = Instant::now() + Duration::from_secs(6);
+        while self.alive && Instant::now() < deadline {
+            let _ = self.next_event(deadline);
+        }
         match &mut self.reach {
             Reach::Child(process) => {
-                while Instant::now() < deadline {
-                    if let Ok(Some(_)) = process.try_wait() {
-                        return;
-                    }
-                    std::thread::sleep(Duration::from_millis(20));
+                if self.alive {
+                    let _ = process.kill();
                 }
-                let _ = process.kill();
                 let _ = process.wait();
             }
             Reach::Connected { stream, .. } => {
-                let stream = stream.try_clone();
-                if let Ok(s) = &stream {
-                    let _ = s.shutdown(std::net::Shutdown::Write);
-                }
-                // Its last files arrive before its end of the connection closes.
-                while self.alive && Instant::now() < deadline {
-                    let _ = self.next_event(deadline);
-                }
-                if let Ok(s) = &stream {
-                    let _ = s.shutdown(std::net::Shutdown::Both);
-                }
+                let _ = stream.shutdown(std::net::Shutdown::Both);
             }
         }
     }

@@ -190,27 +190,18 @@ impl Child {
     fn wait_remote(&mut self, pid: u32, agent: &super::agents::SharedAgent, block: bool) -> bool {
         let deadline =
             std::time::Instant::now() + std::time::Duration::from_secs(if block { 5 } else { 0 });
-        loop {
-            let mut a = agent.borrow_mut();
-            a.poll();
-            if let Some(e) = a.take_exit(pid) {
-                self.cpu_seconds += e.cpu_seconds;
-                self.max_rss_kb = self.max_rss_kb.max(e.max_rss_kb);
-                self.last_exit = ExitStatus::from_wait(e.status);
-                self.pid = None;
-                return true;
-            }
-            if !a.alive {
-                self.last_exit = ExitStatus::Signalled(libc::SIGKILL);
-                self.pid = None;
-                return true;
-            }
-            if std::time::Instant::now() >= deadline {
-                return false;
-            }
-            drop(a);
-            std::thread::sleep(std::time::Duration::from_millis(10));
+        let mut a = agent.borrow_mut();
+        if let Some(e) = a.wait_exit(pid, deadline) {
+            self.cpu_seconds += e.cpu_seconds;
+            self.max_rss_kb = self.max_rss_kb.max(e.max_rss_kb);
+            self.last_exit = ExitStatus::from_wait(e.status);
+        } else if !a.alive {
+            self.last_exit = ExitStatus::Signalled(libc::SIGKILL);
+        } else {
+            return false;
         }
+        self.pid = None;
+        true
     }
 }
 

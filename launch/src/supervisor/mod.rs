@@ -545,10 +545,8 @@ impl Supervisor {
             std::thread::sleep(Duration::from_millis(10));
         }
         self.clock = SimClock::starting_in(Duration::from_millis(20), self.clock.speed);
-        let tmp = self.run_dir().join("clock.json.tmp");
         let clock = serde_json::to_string(&self.clock)?;
-        std::fs::write(&tmp, &clock)?;
-        std::fs::rename(&tmp, shell::clock_path(self.run_dir()))?;
+        ::bus::stats::write_whole(&shell::clock_path(self.run_dir()), clock.as_bytes())?;
         for a in &self.agents {
             a.borrow_mut().put_clock(&clock);
         }
