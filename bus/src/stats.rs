@@ -39,6 +39,11 @@ pub struct ProcessStats {
     pub frames_rx: u64,
     /// Samples the subscriber lost to overflow, found from gaps in the wire's sequence numbers.
     pub rx_dropped: u64,
+    /// Wake-ups that found samples waiting on a channel whose listener had not fired (a
+    /// notification deferred by its sender, or one iceoryx2 lost): read all the same, so a
+    /// lost wake-up costs a delay, never the samples or the channel.
+    #[serde(default)]
+    pub rx_unnotified: u64,
     pub decode_errors: u64,
     /// Frames that decoded but are not catalog messages.
     pub unknown_messages: u64,

@@ -120,6 +120,7 @@ impl Shell for CameraShell {
         stats.frames_tx = self.can_out.sent + self.led_out.sent;
         stats.frames_rx = self.frames_rx;
         stats.rx_dropped = can.dropped + frames.dropped;
+        stats.rx_unnotified = can.unnotified + frames.unnotified;
         stats.decode_errors = can.decode_errors + frames.decode_errors;
         stats.unknown_messages = c.decode_errors;
         stats.role = Some(RoleStats::Camera(CameraStats {

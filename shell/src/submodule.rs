@@ -394,6 +394,7 @@ fn fill(
     stats.frames_tx = frames_tx;
     stats.frames_rx = frames_rx;
     stats.rx_dropped = can.dropped;
+    stats.rx_unnotified = can.unnotified;
     stats.decode_errors = can.decode_errors;
     stats.live_nodes = controller.modules();
     stats.role = Some(RoleStats::Submodule(SubmoduleStats {

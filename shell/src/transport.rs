@@ -524,6 +524,10 @@ pub struct RxCounters {
     pub dropped: u64,
     /// Times a sender's sequence started again (the sender restarted: a new life).
     pub sender_restarts: u64,
+    /// Wake-ups in which samples were waiting on this channel although its listener had not
+    /// fired: a notification still deferred by its sender (the wire's lazy frames), or one
+    /// iceoryx2 lost (see [`Receiver::drain`]). Those samples were read all the same.
+    pub unnotified: u64,
 }
 
 /// Two receivers' counters added up (one process reading two lanes of one segment).
@@ -535,6 +539,7 @@ impl std::ops::Add for RxCounters {
             decode_errors: self.decode_errors + b.decode_errors,
             dropped: self.dropped + b.dropped,
             sender_restarts: self.sender_restarts + b.sender_restarts,
+            unnotified: self.unnotified + b.unnotified,
         }
     }
 }
@@ -592,12 +597,21 @@ impl Receiver {
     /// Consumes pending wake-ups and every waiting sample. Valid envelopes go to `on_envelope`;
     /// malformed ones are counted and dropped. Returns how many samples were read.
     pub fn drain(&self, mut on_envelope: impl FnMut(Envelope)) -> usize {
-        // A managed receiver whose listener stayed quiet has nothing new: every sender
-        // notifies after its batch (the wire's lazy frames too, within its deferral), so the
-        // samples are read at that wake-up. Looking anyway would scan every publisher slot of
-        // the service for nothing, once per channel per wake-up.
+        // A managed receiver whose listener stayed quiet reads its listener's socket only if
+        // samples are waiting (looking costs no syscall, the socket read does). It must look:
+        // iceoryx2 0.10's listener can lose a wake-up for good. Its state word goes
+        // notified -> idle *before* the socket is emptied, so a notifier that notifies in
+        // between sets the state to notified again and its datagram is read with the old
+        // ones; the socket is then empty, the state says notified, and every later notifier
+        // skips its datagram. Only a `try_wait` resets it, and a quiet listener is never
+        // waited on again: the channel goes deaf (found at --speed 40: the wire's inbox went
+        // deaf and all 16 modules lost their peers at once). Reading the samples anyway at
+        // the next wake-up (and the `try_wait` that comes with it) ends the deafness.
         if self.woken.get() == Some(false) {
-            return 0;
+            if !self.subscriber.has_samples().unwrap_or(false) {
+                return 0;
+            }
+            self.counters.borrow_mut().unnotified += 1;
         }
         // Reset the event so the WaitSet blocks again; the count itself does not matter.
         let _ = self.listener.try_wait(|_| {});
@@ -958,6 +972,73 @@ mod tests {
         fire(&timer);
         timer.clear();
         assert!(!readable(&timer), "read: not readable");
+    }
+
+    /// iceoryx2 0.10's listener can be left "notified" with an empty socket (a notifier that
+    /// notified while the listener emptied its socket); every later notifier then skips its
+    /// datagram and the listener never fires again. This puts a listener in that state (the
+    /// race's outcome, made by reading the datagram off the socket before the listener does)
+    /// and holds the kernel and iceoryx2 to it, then shows that the receiver's next drain at
+    /// a wake-up of its process for anything else finds the samples, counts them and ends the
+    /// deafness.
+    #[test]
+    fn a_wake_up_lost_by_iceoryx2_is_found_at_the_next_wake_up_and_ends_the_deafness() {
+        let guard = prefix("lost");
+        let node = create_node(&guard.0, "wire").unwrap();
+        let inbox = Receiver::open(&node, &can_tx(0), Shape::ManyToOne).unwrap();
+        let mut tx = Sender::open(&node, &can_tx(0), Shape::ManyToOne, Origin::node(0x12)).unwrap();
+        let fd = unsafe { inbox.listener().file_descriptor().native_handle() };
+        let readable = || {
+            let mut p = libc::pollfd {
+                fd,
+                events: libc::POLLIN,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd, no wait.
+            unsafe { libc::poll(&mut p, 1, 0) == 1 }
+        };
+        let frame = |n: u8| Body::Can(bus::CanFrame::new(0x700 + n as u16, &[n]).unwrap());
+        let mut taken = Vec::new();
+
+        tx.publish(1, frame(1)).unwrap();
+        tx.notify().unwrap();
+        assert!(readable(), "a notification makes the listener readable");
+        inbox.set_woken(true);
+        inbox.drain(|env| taken.push(env));
+        assert_eq!(taken.len(), 1);
+        assert!(!readable(), "drained: quiet");
+
+        // The race's outcome: notified, and the datagram gone from the socket.
+        tx.publish(2, frame(2)).unwrap();
+        tx.notify().unwrap();
+        let mut byte = [0u8; 16];
+        // SAFETY: reads into a local buffer of its length.
+        let got =
+            unsafe { libc::recv(fd, byte.as_mut_ptr().cast(), byte.len(), libc::MSG_DONTWAIT) };
+        assert!(got > 0, "the notification's datagram was on the socket");
+        tx.publish(3, frame(3)).unwrap();
+        tx.notify().unwrap();
+        assert!(
+            !readable(),
+            "iceoryx2 skips the datagram of a listener it thinks notified: deaf"
+        );
+
+        // The process wakes for something else (its timer): this channel did not fire.
+        inbox.set_woken(false);
+        inbox.drain(|env| taken.push(env));
+        assert_eq!(taken.len(), 3, "the two waiting samples were read");
+        assert_eq!(inbox.counters().unnotified, 1);
+        assert_eq!(inbox.counters().dropped, 0);
+
+        // And the listener fires again.
+        tx.publish(4, frame(4)).unwrap();
+        tx.notify().unwrap();
+        assert!(readable(), "the drain's try_wait reset the listener");
+        inbox.set_woken(false);
+        assert_eq!(inbox.drain(|_| {}), 1, "a quiet drain reads what waits");
+        inbox.set_woken(false);
+        assert_eq!(inbox.drain(|_| {}), 0, "and nothing when nothing waits");
+        assert_eq!(inbox.counters().unnotified, 2);
     }
 
     #[test]

@@ -329,6 +329,7 @@ impl Shell for WireShell {
         stats.frames_rx = rx.received;
         stats.decode_errors = rx.decode_errors;
         stats.rx_dropped = rx.dropped;
+        stats.rx_unnotified = rx.unnotified + inputs.ctl.counters().unnotified;
         stats.sim_s = now.as_secs_f64();
         stats.role = Some(RoleStats::Wire(WireStats {
             wire: self.wire.counters.clone(),

@@ -271,6 +271,7 @@ impl Shell for WorldShell {
         stats.frames_rx = rx.received;
         stats.decode_errors = rx.decode_errors;
         stats.rx_dropped = rx.dropped;
+        stats.rx_unnotified = rx.unnotified + inputs.ctl.counters().unnotified;
         stats.ir_tx = world.counters.ir_delivered;
         let c = &world.counters;
         let reconfigurations: Vec<Reconfiguration> = world
