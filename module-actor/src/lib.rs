@@ -66,6 +66,12 @@ pub struct ModuleConfig {
     pub gaits: GaitLibrary,
     /// Offset of this module's RX port scan (real modules do not scan in lockstep).
     pub scan_phase_us: u64,
+    /// Where in its 60 Hz period this module's servo ticks fall (0..one period, from the node
+    /// id and the run's seed, [`servo_phase`]). Each CKBot module's PWM runs off its own
+    /// oscillator, so the modules' ticks are spread over the period instead of all falling
+    /// on the instant the broadcast that moved them arrived; in the swarm that spreads the
+    /// processes' wake-ups instead of waking all of them at once on two cores.
+    pub servo_phase_us: u64,
     /// Plugged into the robot at power-on. A spare starts unplugged: silent until
     /// [`Input::Power`] plugs it in.
     pub plugged: bool,
@@ -80,6 +86,7 @@ impl ModuleConfig {
             designated: None,
             gaits: GaitLibrary::default(),
             scan_phase_us: scan_phase(node, 0),
+            servo_phase_us: servo_phase(node, 0),
             plugged: true,
         }
     }
@@ -91,6 +98,16 @@ pub fn scan_phase(node: NodeId, seed: u64) -> u64 {
     bus::rng::finalise(seed ^ (node as u64).wrapping_mul(bus::rng::GOLDEN))
         % (7 * timing::IR_PORT_DWELL_US)
 }
+
+/// A deterministic per-module servo tick phase in 0..one servo period from the node id and
+/// the run's seed (a different stream of the same generator than [`scan_phase`]).
+pub fn servo_phase(node: NodeId, seed: u64) -> u64 {
+    bus::rng::finalise((seed ^ SERVO_PHASE_STREAM) ^ (node as u64).wrapping_mul(bus::rng::GOLDEN))
+        % SERVO_PERIOD_US
+}
+
+/// Keeps the servo phase independent of the scan phase drawn from the same (seed, node).
+const SERVO_PHASE_STREAM: u64 = 0x5e7f_0a5e_0000_0001;
 
 /// Inputs of the state machine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -349,7 +366,8 @@ impl Module {
             next_servo: SimTime::ZERO,
             last_reported: None,
             ticks_since_report: 0,
-            servo_resting: false,
+            // Powered on holding its position: at its goal, nothing to tick until one comes.
+            servo_resting: true,
             last_shared: None,
             confirming: None,
             votes: BTreeMap::new(),
@@ -468,7 +486,7 @@ impl Module {
             self.booted = true;
             self.boot_at = now;
             self.next_heartbeat = now;
-            self.next_servo = now;
+            self.next_servo = self.servo_tick_from(now);
             self.membership_changed_at = now;
             self.rejoin.boot(now);
         }
@@ -830,7 +848,7 @@ impl Module {
                 if self.gait_player.start(now, gait) {
                     self.limp = false;
                     self.servo_resting = false;
-                    self.next_servo = now;
+                    self.next_servo = self.servo_tick_from(now);
                     out.push(Output::Event(Event::GaitStarted(gait)));
                 }
             }
@@ -876,9 +894,9 @@ impl Module {
         self.limp = false;
         let goal = self.servo.set_goal(centideg);
         if self.servo_resting && goal != self.servo.position() {
-            // Wake from rest: re-align the tick grid to now, nothing was missed.
+            // Wake from rest: the next tick of this module's grid, nothing was missed.
             self.servo_resting = false;
-            self.next_servo = now;
+            self.next_servo = self.servo_tick_from(now);
         }
         goal
     }
@@ -1300,6 +1318,17 @@ impl Module {
             // Not ours to take; look again a step later.
             self.go_heard = Some((now, silent));
         }
+    }
+
+    /// The first tick of this module's servo grid (its phase plus whole periods) at or after
+    /// `now`.
+    fn servo_tick_from(&self, now: SimTime) -> SimTime {
+        let phase = self.config.servo_phase_us % SERVO_PERIOD_US;
+        let t = now.micros();
+        if t <= phase {
+            return SimTime(phase);
+        }
+        SimTime(phase + (t - phase).div_ceil(SERVO_PERIOD_US) * SERVO_PERIOD_US)
     }
 
     fn run_servo(&mut self, now: SimTime, out: &mut Vec<Output>) {

@@ -36,6 +36,13 @@ const STATS_LATEST: Duration = Duration::from_millis(1500);
 /// and at most a second when nothing is due.
 const BACKSTOP_SLACK: Duration = Duration::from_millis(2);
 const IDLE_BACKSTOP: Duration = Duration::from_secs(1);
+/// How long (sim time) a shell sleeps at most without a wake-up in which its quiet channels
+/// are looked at: a wake-up iceoryx2 lost is found at the next wake-up of the process
+/// ([`crate::transport::Receiver::drain`]), and this bounds how late that is for a process
+/// that may sleep long (the wire between frames, the world). A quarter heartbeat period, as
+/// the wire's deferral of lazy frames: well inside the 2.5 periods after which peers count
+/// a silent node dead.
+pub const QUIET_LOOK_EVERY_US: u64 = bus::catalog::timing::HEARTBEAT_PERIOD_US / 4;
 
 /// One actor's shell: its channels in, its state machine, its channels out.
 pub trait Shell {
@@ -59,6 +66,13 @@ pub trait Shell {
 
     /// When the state machine must run next if nothing arrives (`None`: only an input wakes it).
     fn next_deadline(&self) -> Option<SimTime>;
+
+    /// The longest sleep (sim microseconds) after which the loop wakes to look at its quiet
+    /// channels even with nothing due ([`QUIET_LOOK_EVERY_US`]); `None` for a shell whose own
+    /// deadlines come that often anyway.
+    fn quiet_look_every(&self) -> Option<u64> {
+        Some(QUIET_LOOK_EVERY_US)
+    }
 
     /// A wall-time bound on the sleep besides the deadline (the wire's deferred wake-up of its
     /// nodes). Most shells have none.
@@ -176,6 +190,11 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
     // The timer fired and was not set again since.
     let mut expired = false;
     ctx.ready_and_await_clock()?;
+    // After the start-up (which is CPU work, not deadlines): from here on every wake-up is a
+    // short step due at a deadline, so ask for the short slice that lets it preempt sooner.
+    if let Err(e) = crate::sched::request_short_slice() {
+        tracing::debug!(error = %e, "no short scheduler slice; the default one stays");
+    }
     shell.started();
     let clock = ctx.clock;
     let stats_path = ctx.stats_path();
@@ -192,8 +211,16 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
         error: String::new(),
         failing: false,
     };
+    // The sim time of the last step, from which the next look at quiet channels is due.
+    let mut last_step = clock.now();
     loop {
-        let deadline = shell.next_deadline();
+        let deadline = match shell.quiet_look_every() {
+            Some(every) => {
+                let look = last_step.plus_us(every);
+                Some(shell.next_deadline().map_or(look, |d| d.min(look)))
+            }
+            None => shell.next_deadline(),
+        };
         let mut timeout = match deadline {
             Some(t) => {
                 let at = clock.mono_ns_at(t);
@@ -233,6 +260,7 @@ pub fn run<S: Shell>(ctx: &mut Context, inputs: S::Inputs, mut shell: S) -> anyh
             expired = true;
         }
         let now = clock.now();
+        last_step = now;
         let changed = shell.step(now, &clock, &inputs)?;
         if changed || last_stats.elapsed() >= STATS_EVERY {
             last_stats = Instant::now();

@@ -9,6 +9,7 @@
 //! * [`clock`]: the shared simulated clock every process reads off CLOCK_MONOTONIC.
 //! * [`context`]: the run context a child gets, the power-on barrier, logging, its spec.
 //! * [`iox_log`]: iceoryx2's own log lines into tracing (so into each process's JSON log).
+//! * [`sched`]: a short scheduler slice for the deadline-bound wake-ups of a running shell.
 //! * [`event_loop`]: the one WaitSet loop every shell runs ([`Shell`]: drain the inputs into
 //!   the state machine, carry out its outputs, sleep until the next deadline).
 //! * [`wire`], [`world`], [`module`], [`submodule`], [`camera`]: the five shells, each only
@@ -23,6 +24,7 @@ pub mod context;
 pub mod event_loop;
 pub mod iox_log;
 pub mod module;
+pub mod sched;
 pub mod submodule;
 pub mod transport;
 pub mod wire;

@@ -59,6 +59,7 @@ impl ModuleSpec {
             designated: self.designated,
             gaits: GaitLibrary::named(&self.gaits, self.modules),
             scan_phase_us: module_actor::scan_phase(self.node, self.seed),
+            servo_phase_us: module_actor::servo_phase(self.node, self.seed),
             plugged: self.powered,
         }
     }
@@ -109,6 +110,13 @@ impl Shell for ModuleShell {
     fn next_deadline(&self) -> Option<SimTime> {
         // An unplugged module has nothing due.
         Some(self.module.next_deadline()).filter(|t| *t != SimTime::MAX)
+    }
+
+    /// A plugged-in module wakes for its own heartbeat every period anyway (and 60 times a
+    /// second while its servo moves): that is its look at quiet channels, at no extra
+    /// wake-up. An unplugged one waits for the world's power (1 s backstop).
+    fn quiet_look_every(&self) -> Option<u64> {
+        None
     }
 
     fn step(&mut self, now: SimTime, _: &SimClock, inputs: &ModuleInputs) -> anyhow::Result<bool> {
@@ -411,6 +419,7 @@ fn fill_module_stats(
     stats.frames_tx = frames_tx;
     stats.frames_rx = frames_rx;
     stats.rx_dropped = can.dropped + ir.dropped;
+    stats.rx_unnotified = can.unnotified + ir.unnotified + inputs.ctl.counters().unnotified;
     stats.decode_errors = can.decode_errors + ir.decode_errors;
     stats.unknown_messages = module.counters.unknown_frames;
     stats.ir_rx = module.counters.ir_rx;

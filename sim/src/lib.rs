@@ -213,6 +213,7 @@ impl Sim {
                     designated: s.designated,
                     gaits: gaits.clone(),
                     scan_phase_us: module_actor::scan_phase(m.id, config.seed),
+                    servo_phase_us: module_actor::servo_phase(m.id, config.seed),
                     plugged: plugged.contains(&m.addr()),
                 };
                 (
