@@ -39,11 +39,13 @@
 //! never rest (a full swing takes 0.6 s at 300 deg/s). Missed ratio =
 //! `sum servo_ticks_missed / sum (servo_ticks + servo_ticks_missed)` over the summary's modules
 //! (the whole run). A speed passes with missed < 1%, membership agreed, all modules alive at
-//! the end and no leftovers. Speeds are tried in increasing order up to the first failure, then
-//! once half-way between the last pass and the first failure. The steady-state ratio (deltas of
+//! the end and each hearing its whole segment, at least 54 ticks run or missed per module per
+//! sim second after the first command (servos that rest hide their misses: a module that went
+//! deaf stops moving) and no leftovers. Every speed of the list is run (default 1 to 100x, so
+//! the table shows the misses all the way up); the highest speed is the last pass below the
+//! first failure, refined once half-way between the two. The steady-state ratio (deltas of
 //! the stats files between 40% and 90% of the run) is reported beside it.
-//! Note: the launcher executes its timeline in a 20 ms loop, so above ~25x several commands can
-//! land in one batch and a servo may briefly rest; rest is not counted as ticks or misses.
+//! Rest is not counted as ticks or misses, which is why the coverage is a pass condition.
 //!
 //! **Anchor**: the CPU-bound ceiling predicted from the 1x run of the same search: cores used at
 //! 1x (`total_cpu_seconds / wall_seconds`) scale linearly with speed, so the machine's cores
@@ -81,6 +83,9 @@ const GOAL_IDLE_PCT: f64 = 2.0;
 const GOAL_SPEED: f64 = 20.0;
 const GOAL_MODULES: usize = 256;
 const MISS_LIMIT: f64 = 0.01;
+/// Ticks run or missed per module per sim second a run must cover (of 60): servos that went
+/// still because their module went deaf hide their misses from the ratio.
+const MIN_TICK_COVERAGE_HZ: f64 = 54.0;
 const SWING_PERIOD_S: f64 = 0.4;
 
 fn log(msg: impl std::fmt::Display) {
@@ -681,6 +686,15 @@ struct MovingRun {
     steady_missed_ratio: Option<f64>,
     alive_at_end: usize,
     membership_agreed_sim_s: Option<f64>,
+    /// Modules that at the end heard every module of their segment (a module that went deaf
+    /// loses its peers; its servo then rests and its ticks are neither run nor missed).
+    #[serde(default)]
+    hearing_all_at_end: usize,
+    /// Ticks run or missed per module per sim second after the first servo command: 60 when
+    /// every servo moved all the time, as the timeline asks. A lower figure means servos
+    /// rested, which the missed ratio cannot see.
+    #[serde(default)]
+    tick_coverage_hz: f64,
     total_cpu_seconds: f64,
     cores_used: f64,
     rx_dropped: u64,
@@ -770,6 +784,17 @@ fn moving_run(
             r.missed_ratio = miss_ratio(ticks, missed);
             r.alive_at_end = s.modules.iter().filter(|m| m.alive_at_end).count();
             r.membership_agreed_sim_s = s.membership_agreed_sim_s;
+            r.hearing_all_at_end = s
+                .modules
+                .iter()
+                .filter(|m| {
+                    let on_segment = s.modules.iter().filter(|o| o.segment == m.segment).count();
+                    m.live_nodes.len() == on_segment
+                })
+                .count();
+            r.tick_coverage_hz = (ticks + missed) as f64
+                / modules.max(1) as f64
+                / (s.sim_seconds - SWING_PERIOD_S).max(1e-9);
             r.total_cpu_seconds = s.total_cpu_seconds;
             r.cores_used = s.total_cpu_seconds / s.wall_seconds.max(1e-9);
             r.other_load_cores = (busy_cores(ja, jb) - r.cores_used).max(0.0);
@@ -785,6 +810,18 @@ fn moving_run(
             }
             if r.membership_agreed_sim_s.is_none() {
                 why.push("membership never agreed".to_string());
+            }
+            if r.hearing_all_at_end != modules {
+                why.push(format!(
+                    "{} of {modules} modules heard their whole segment at the end",
+                    r.hearing_all_at_end
+                ));
+            }
+            if r.tick_coverage_hz < MIN_TICK_COVERAGE_HZ {
+                why.push(format!(
+                    "servos rested: {:.1} ticks/s per module < {MIN_TICK_COVERAGE_HZ}",
+                    r.tick_coverage_hz
+                ));
             }
             if r.alive_at_end != modules {
                 why.push(format!(
@@ -858,11 +895,15 @@ fn bench_speed(root: &Path, speeds: &[f64]) -> SpeedResult {
             res.anchor_cores_at_1x = r.cores_used;
         }
         res.runs.push(r);
+        // Every speed of the list is run (the table shows the misses up to 100x); the
+        // highest speed is the last one below the first failure.
+        if res.first_failure.is_some() {
+            continue;
+        }
         if pass {
             last_pass = Some(speed);
         } else {
             res.first_failure = Some(speed);
-            break;
         }
     }
     if let (Some(lo), Some(hi)) = (last_pass, res.first_failure) {
@@ -1123,10 +1164,10 @@ fn markdown(r: &Results) -> String {
         .chain(r.scale.iter().flat_map(|x| &x.runs))
         .collect();
     if !runs.is_empty() {
-        s.push_str("\n## Runs with moving servos\n\n| scenario | speed | sim s | wall s | ticks | missed | missed % | steady missed % | cores used | other load cores |rx dropped | sum RSS MiB | sum PSS MiB | shm MiB (files) | membership agreed s | result |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        s.push_str("\n## Runs with moving servos\n\n| scenario | speed | sim s | wall s | ticks | missed | missed % | steady missed % | ticks/s per module | hearing all at end | cores used | other load cores | rx dropped | sum RSS MiB | sum PSS MiB | shm MiB (files) | membership agreed s | result |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
         for m in runs {
             s.push_str(&format!(
-                "| {} | {} | {:.1} | {:.1} | {} | {} | {:.3} | {} | {:.2} | {:.2} | {} | {:.0} | {:.0} | {:.0} ({}) | {} | {} |\n",
+                "| {} | {} | {:.1} | {:.1} | {} | {} | {:.3} | {} | {:.1} | {}/{} | {:.2} | {:.2} | {} | {:.0} | {:.0} | {:.0} ({}) | {} | {} |\n",
                 m.scenario,
                 m.speed,
                 m.sim_s,
@@ -1135,6 +1176,9 @@ fn markdown(r: &Results) -> String {
                 m.servo_ticks_missed,
                 m.missed_ratio * 100.0,
                 m.steady_missed_ratio.map(|x| format!("{:.3}", x * 100.0)).unwrap_or("-".into()),
+                m.tick_coverage_hz,
+                m.hearing_all_at_end,
+                m.modules,
                 m.cores_used,
                 m.other_load_cores,
                 m.rx_dropped,
