@@ -294,11 +294,17 @@ impl shell::Shell for BridgeShell {
     ) -> anyhow::Result<bool> {
         self.stats.wakeups += 1;
         // Consume the wake-ups that woke us (a listener left readable would wake every wait).
+        // A wake-up with none fired (the loop's look at quiet channels, every quarter
+        // heartbeat period) consumes all: iceoryx2 0.10 can leave a listener "notified" with
+        // an empty socket, and only a consume resets it (see `shell::transport::Receiver::
+        // drain`). Until then the link still carries that channel's samples at every other
+        // wake-up; the consume ends the delay.
+        let quiet_look = !self.fired.iter().any(|f| *f);
         for (h, f) in std::iter::once(&inputs.remote)
             .chain(&inputs.held)
             .zip(&self.fired)
         {
-            if *f {
+            if *f || quiet_look {
                 h.consume();
             }
         }
