@@ -65,6 +65,7 @@ fn start_bridges(dir: &Path, base: &str, layout: &RunLayout) -> Bridges {
                 clock: SimClock::starting_in(Duration::from_secs(3600), 1.0),
                 name: name.to_string(),
                 host: h,
+                sizing: Default::default(),
             },
             host: h,
             hosts: 2,

@@ -173,7 +173,16 @@ fn say(line: &str) {
     let _ = out.flush();
 }
 
+/// The channels of a quadruped16 run, as its launcher sizes them: every process of the bench
+/// creates its services so, whichever comes first (the fan-out's 16 receivers and the driver
+/// fit in its spare ports).
+const BENCH_SIZING: shell::transport::ChannelSizing = shell::transport::ChannelSizing {
+    segment_modules: 16,
+    run_modules: 16,
+};
+
 fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
+    shell::transport::size_channels(BENCH_SIZING);
     match spec.role.clone() {
         Role::Wire { segment } => shell::wire::run(WireSpec {
             ctx: Context {
@@ -182,6 +191,7 @@ fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
                 clock: spec.clock,
                 name: spec.name.clone(),
                 host: 0,
+                sizing: BENCH_SIZING,
             },
             segment,
             members: Vec::new(),

@@ -310,6 +310,7 @@ mod tests {
                 clock,
                 name: "camera-1".into(),
                 host: 0,
+                sizing: Default::default(),
             },
             cluster: 1,
             segment,

@@ -26,6 +26,9 @@ pub struct Context {
     /// of another host reads sim zero off the wall clock ([`SimClock::localized`]).
     #[serde(default)]
     pub host: u8,
+    /// What the run's channels hold: the services this process creates are sized for it.
+    #[serde(default)]
+    pub sizing: crate::transport::ChannelSizing,
 }
 
 /// Path of the run's clock file, written once by the launcher when every child is ready.
@@ -49,6 +52,7 @@ impl Context {
     pub fn create_node(
         &self,
     ) -> Result<crate::transport::IpcNode, crate::transport::TransportError> {
+        crate::transport::size_channels(self.sizing);
         crate::transport::create_node_with(&self.prefix, &self.name, self.restarted())
     }
 

@@ -34,6 +34,7 @@
 
 use std::cell::{Cell, RefCell};
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
@@ -47,12 +48,51 @@ use bus::envelope::{AckOutcome, Body, DecodeError, Envelope, MAX_ENVELOPE_LEN, O
 pub type IpcNode = Node<ipc::Service>;
 pub type IpcWaitSet = WaitSet<ipc::Service>;
 
-/// Upper bound of processes on one segment's channel: 256 modules plus the wire, world,
-/// launcher, tools.
-pub const MAX_PROCESSES: usize = 288;
+/// Ports a channel holds beside its modules: the wire, world, launcher, a cluster's controller
+/// and camera, tools, and a restarted process whose dead predecessor's port is not yet swept.
+pub const SPARE_PROCESSES: usize = 32;
+/// Upper bound of processes on one segment's channel: 256 modules plus the spare.
+pub const MAX_PROCESSES: usize = 256 + SPARE_PROCESSES;
 /// Upper bound of processes on a run-wide channel (IR to the world, acknowledgements): every
-/// module of the run plus the same few others.
-pub const MAX_RUN_PROCESSES: usize = bus::MAX_RUN_MODULES + (MAX_PROCESSES - 256);
+/// module of the run plus the spare.
+pub const MAX_RUN_PROCESSES: usize = bus::MAX_RUN_MODULES + SPARE_PROCESSES;
+
+/// What a run's channels must hold: the modules of its largest segment and of the whole run.
+///
+/// Every process of a run is told it (its [`crate::Context`]) and sets it before it opens a
+/// channel ([`size_channels`]), so the services it creates hold the run's modules plus
+/// [`SPARE_PROCESSES`], not the 288 and 544 of the largest run possible: iceoryx2 walks every
+/// subscriber and listener slot of a service at each publish (returned chunks) and notify,
+/// and a publisher's shared memory holds a buffer per possible subscriber. A process opens an
+/// existing service as it finds it (tools need not know the run's size); only a creator sizes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ChannelSizing {
+    pub segment_modules: usize,
+    pub run_modules: usize,
+}
+
+impl Default for ChannelSizing {
+    /// The largest run: what a process that was told nothing creates.
+    fn default() -> Self {
+        ChannelSizing {
+            segment_modules: 256,
+            run_modules: bus::MAX_RUN_MODULES,
+        }
+    }
+}
+
+static SEGMENT_MODULES: AtomicUsize = AtomicUsize::new(256);
+static RUN_MODULES: AtomicUsize = AtomicUsize::new(bus::MAX_RUN_MODULES);
+
+/// Sizes the channels this process creates from now on (at least one module, at most the
+/// largest run).
+pub fn size_channels(sizing: ChannelSizing) {
+    SEGMENT_MODULES.store(sizing.segment_modules.clamp(1, 256), Ordering::Relaxed);
+    RUN_MODULES.store(
+        sizing.run_modules.clamp(1, bus::MAX_RUN_MODULES),
+        Ordering::Relaxed,
+    );
+}
 /// Samples a subscriber can hold per publisher before the oldest is lost.
 pub const SUBSCRIBER_BUFFER: usize = 256;
 /// Connection slots a subscriber keeps for publishers gone while it held their samples.
@@ -96,15 +136,13 @@ pub enum Shape {
 impl Shape {
     /// (senders, receivers, nodes) the channel's services are sized for.
     fn limits(self) -> (usize, usize, usize) {
+        let segment = SEGMENT_MODULES.load(Ordering::Relaxed) + SPARE_PROCESSES;
+        let run = RUN_MODULES.load(Ordering::Relaxed) + SPARE_PROCESSES;
         match self {
-            Shape::ManyToOne => (MAX_PROCESSES, SIDE_PORTS, MAX_PROCESSES + SIDE_PORTS),
-            Shape::OneToMany => (SIDE_PORTS, MAX_PROCESSES, MAX_PROCESSES + SIDE_PORTS),
-            Shape::OneToOne => (SIDE_PORTS, SIDE_PORTS, MAX_PROCESSES + SIDE_PORTS),
-            Shape::RunToOne => (
-                MAX_RUN_PROCESSES,
-                SIDE_PORTS,
-                MAX_RUN_PROCESSES + SIDE_PORTS,
-            ),
+            Shape::ManyToOne => (segment, SIDE_PORTS, segment + SIDE_PORTS),
+            Shape::OneToMany => (SIDE_PORTS, segment, segment + SIDE_PORTS),
+            Shape::OneToOne => (SIDE_PORTS, SIDE_PORTS, segment + SIDE_PORTS),
+            Shape::RunToOne => (run, SIDE_PORTS, run + SIDE_PORTS),
         }
     }
 }
@@ -387,6 +425,14 @@ fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, Trans
         ServiceName::new(name).map_err(|_| TransportError::Name(name.to_string()))?;
     let (pubs, subs, nodes) = shape.limits();
     retry(name, || {
+        // Opened as found (see `ChannelSizing`); created, sized, only when it is not there.
+        // Two creators at once: the second fails with "exists" and its retry opens.
+        let builder = node.service_builder(&service_name);
+        match builder.publish_subscribe::<[u8]>().open() {
+            Ok(s) => return Ok(s),
+            Err(iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::DoesNotExist) => {}
+            Err(e) => return Err(ipc_err("publish-subscribe open", name, e)),
+        }
         node.service_builder(&service_name)
             .publish_subscribe::<[u8]>()
             .max_publishers(pubs)
@@ -395,8 +441,8 @@ fn open_pubsub(node: &IpcNode, name: &str, shape: Shape) -> Result<PubSub, Trans
             .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
             .history_size(0)
             .enable_safe_overflow(true)
-            .open_or_create()
-            .map_err(|e| ipc_err("publish-subscribe open", name, e))
+            .create()
+            .map_err(|e| ipc_err("publish-subscribe create", name, e))
     })
 }
 
@@ -406,13 +452,19 @@ fn open_event(node: &IpcNode, name: &str, shape: Shape) -> Result<Event, Transpo
         ServiceName::new(&ev_name).map_err(|_| TransportError::Name(ev_name.clone()))?;
     let (pubs, subs, nodes) = shape.limits();
     retry(&ev_name, || {
+        // As `open_pubsub`: opened as found, sized only by its creator.
+        match node.service_builder(&service_name).event().open() {
+            Ok(e) => return Ok(e),
+            Err(iceoryx2::service::builder::event::EventOpenError::DoesNotExist) => {}
+            Err(e) => return Err(ipc_err("event open", &ev_name, e)),
+        }
         node.service_builder(&service_name)
             .event()
             .max_notifiers(pubs)
             .max_listeners(subs)
             .max_nodes(nodes)
-            .open_or_create()
-            .map_err(|e| ipc_err("event open", &ev_name, e))
+            .create()
+            .map_err(|e| ipc_err("event create", &ev_name, e))
     })
 }
 
