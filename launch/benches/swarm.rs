@@ -1,9 +1,9 @@
 //! Benchmarks 3, 4 and 5 of issue 2: idle CPU, highest speed and largest swarm, measured on the
 //! real release binary (`ckbot launch ... --json --run-dir <tmp>`) as real OS processes.
 //!
-//! `cargo bench -p launch --bench swarm` runs all three (about 5 minutes on 2 cores) and writes
-//! `launch/benches/results/swarm.json` and `swarm.md`. Choose a subset with
-//! `CKBOT_BENCH=cpu,speed,scale` (or positional arguments after `--`, e.g.
+//! `cargo bench -p launch --bench swarm` runs them and benchmark 6 of issue 15 (about 5 minutes on
+//! 2 cores) and writes `launch/benches/results/swarm.json` and `swarm.md`. Choose a subset with
+//! `CKBOT_BENCH=cpu,wake,speed,scale` (or positional arguments after `--`, e.g.
 //! `cargo bench -p launch --bench swarm -- speed`); the results files keep the sections of earlier
 //! runs that were not re-run. Without `--bench` on the command line (`cargo test --benches`) and
 //! without `CKBOT_BENCH` it does nothing. Progress goes to stderr.
@@ -65,6 +65,14 @@
 //!
 //! **Anchor**: `chain:16` in the same search: ratio = memory per module at the largest passing N
 //! / memory per module at 16. Goal: N >= 256 modules.
+//!
+//! # 6. One wake-up (`wake`)
+//! `quadruped16` at speed 1 with the servo timeline (every module ticks at 60 Hz), sampled over
+//! an 8 s window after 5 s: the modules' CPU (schedstat) over their voluntary context switches,
+//! the CPU of one wake-up with its step. **Anchor**: 16 processes of this harness re-executed as
+//! bare 60 Hz tickers (a timerfd armed at the next absolute tick, `epoll_wait` on it), sampled over
+//! the same window: the floor of a wake-up on this machine. Ratio = module / anchor (no goal; the
+//! floor analysis of issue 15).
 
 use std::collections::BTreeMap;
 use std::os::unix::fs::MetadataExt;
@@ -79,6 +87,8 @@ use serde::{Deserialize, Serialize};
 
 const CKBOT: &str = env!("CARGO_BIN_EXE_ckbot");
 const SLEEPER_ENV: &str = "CKBOT_SWARM_SLEEPER";
+/// Re-executed as a bare 60 Hz ticker (the wake-up anchor of [`bench_wake`]).
+const TICKER_ENV: &str = "CKBOT_SWARM_TICKER";
 const GOAL_IDLE_PCT: f64 = 2.0;
 const GOAL_SPEED: f64 = 20.0;
 const GOAL_MODULES: usize = 256;
@@ -503,6 +513,143 @@ fn sleeper() -> ! {
     loop {
         std::thread::sleep(Duration::from_secs(1));
     }
+}
+
+/// The floor of a 60 Hz wake-up on this machine: a timerfd armed at the next absolute tick and
+/// `epoll_wait` on it, nothing else (a module's wake-up has the same two syscalls, beside
+/// iceoryx2's WaitSet, the state machine step and its channels).
+fn ticker() -> ! {
+    const PERIOD_NS: u64 = 1_000_000_000 / 60;
+    // SAFETY: plain syscalls on descriptors this process creates and owns; every struct
+    // passed is initialised and lives across the call.
+    unsafe {
+        let tfd = libc::timerfd_create(libc::CLOCK_MONOTONIC, 0);
+        let ep = libc::epoll_create1(0);
+        let mut ev = libc::epoll_event {
+            events: libc::EPOLLIN as u32,
+            u64: 0,
+        };
+        libc::epoll_ctl(ep, libc::EPOLL_CTL_ADD, tfd, &mut ev);
+        let mut next = shell::monotonic_ns();
+        loop {
+            next += PERIOD_NS;
+            let its = libc::itimerspec {
+                it_interval: libc::timespec {
+                    tv_sec: 0,
+                    tv_nsec: 0,
+                },
+                it_value: libc::timespec {
+                    tv_sec: (next / 1_000_000_000) as i64,
+                    tv_nsec: (next % 1_000_000_000) as i64,
+                },
+            };
+            libc::timerfd_settime(tfd, libc::TFD_TIMER_ABSTIME, &its, std::ptr::null_mut());
+            let mut out = libc::epoll_event { events: 0, u64: 0 };
+            libc::epoll_wait(ep, &mut out, 1, -1);
+        }
+    }
+}
+
+/// Benchmark 6 (`wake`): the CPU of one wake-up of a moving module against the machine's floor.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct WakeResult {
+    window_wall_s: f64,
+    module_us_per_wakeup: f64,
+    module_wakeups_per_s: f64,
+    anchor_us_per_wakeup: f64,
+    anchor_wakeups_per_s: f64,
+    ratio: f64,
+}
+
+/// quadruped16 at 1x with every servo swinging, beside 16 [`ticker`]s, sampled over the same
+/// window: CPU (schedstat) over voluntary context switches, per group.
+fn bench_wake(root: &Path, window_s: f64) -> Result<WakeResult, String> {
+    let sim = window_s + 8.0;
+    log(format!(
+        "wake: quadruped16 moving at speed 1 for {sim:.0} s sim, window {window_s:.0} s; anchor 16 bare 60 Hz tickers"
+    ));
+    let run = Run::start(
+        root,
+        "wake-quadruped16",
+        "quadruped16",
+        1.0,
+        sim,
+        &servo_timeline(sim),
+    );
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let mut tickers: Vec<Child> = (0..16)
+        .map(|_| {
+            let mut cmd = Command::new(&exe);
+            cmd.env(TICKER_ENV, "1")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null());
+            // SAFETY: prctl only sets a flag of the child.
+            unsafe {
+                cmd.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                    Ok(())
+                });
+            }
+            cmd.spawn().expect("starting a ticker")
+        })
+        .collect();
+    // Settle: past the power-on and the first servo command.
+    let settle_deadline = Instant::now() + Duration::from_secs(20);
+    while run.started.elapsed() < Duration::from_secs(5) && Instant::now() < settle_deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let procs = run.processes().ok_or("wake: no processes.json")?;
+    let modules: Vec<u32> = procs
+        .processes
+        .iter()
+        .filter(|p| p.role == "module")
+        .filter_map(|p| p.pid)
+        .collect();
+    let anchor: Vec<u32> = tickers.iter().map(|c| c.id()).collect();
+    let (ma, ta) = (sample_all(&modules), sample_all(&anchor));
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_secs_f64(window_s));
+    let (mb, tb) = (sample_all(&modules), sample_all(&anchor));
+    let wall = t0.elapsed().as_secs_f64();
+    for t in &mut tickers {
+        let _ = t.kill();
+        let _ = t.wait();
+    }
+    let per_wake = |a: &BTreeMap<u32, ProcSample>, b: &BTreeMap<u32, ProcSample>| {
+        let (mut ns, mut wakes, mut n) = (0u64, 0u64, 0usize);
+        for (pid, x) in a {
+            if let Some(y) = b.get(pid) {
+                ns += y.exec_ns.saturating_sub(x.exec_ns);
+                wakes += y.voluntary.saturating_sub(x.voluntary);
+                n += 1;
+            }
+        }
+        (
+            ns as f64 / 1e3 / wakes.max(1) as f64,
+            wakes as f64 / wall / n.max(1) as f64,
+        )
+    };
+    let (module_us, module_rate) = per_wake(&ma, &mb);
+    let (anchor_us, anchor_rate) = per_wake(&ta, &tb);
+    let _ = run.finish(root, Duration::from_secs_f64(sim + 60.0));
+    let r = WakeResult {
+        window_wall_s: wall,
+        module_us_per_wakeup: module_us,
+        module_wakeups_per_s: module_rate,
+        anchor_us_per_wakeup: anchor_us,
+        anchor_wakeups_per_s: anchor_rate,
+        ratio: module_us / anchor_us.max(1e-9),
+    };
+    log(format!(
+        "wake: module {:.1} us per wake-up ({:.1}/s each), bare ticker {:.1} us ({:.1}/s each): {:.2}x",
+        r.module_us_per_wakeup,
+        r.module_wakeups_per_s,
+        r.anchor_us_per_wakeup,
+        r.anchor_wakeups_per_s,
+        r.ratio
+    ));
+    Ok(r)
 }
 
 fn sample_all(pids: &[u32]) -> BTreeMap<u32, ProcSample> {
@@ -1039,6 +1186,8 @@ struct Results {
     #[serde(default)]
     scale: Option<ScaleResult>,
     #[serde(default)]
+    wake: Option<WakeResult>,
+    #[serde(default)]
     errors: Vec<String>,
 }
 
@@ -1085,6 +1234,12 @@ fn markdown(r: &Results) -> String {
             .join(", ")
     ));
     s.push_str("| figure | measured | anchor | ratio | goal | met? |\n|---|---|---|---|---|---|\n");
+    if let Some(w) = &r.wake {
+        s.push_str(&format!(
+            "| 6. CPU of one wake-up of a moving module, quadruped16 at 1x, {:.0} s window | {:.1} us ({:.1} wake-ups/s each) | 16 bare 60 Hz timerfd + epoll_wait tickers: {:.1} us ({:.1}/s each) | {:.2}x | - | - |\n",
+            w.window_wall_s, w.module_us_per_wakeup, w.module_wakeups_per_s, w.anchor_us_per_wakeup, w.anchor_wakeups_per_s, w.ratio
+        ));
+    }
     if let Some(c) = &r.cpu {
         s.push_str(&format!(
             "| 3. idle CPU, quadruped16 at 1x, steady {:.0} s window, processes.json summed | {:.3}% of one core | 16 processes in a 1 Hz sleep loop: {:.4}% | {:.0}x | <= {}% | {} |\n",
@@ -1205,11 +1360,15 @@ fn main() {
         shell::die_with_parent();
         sleeper();
     }
+    if std::env::var_os(TICKER_ENV).is_some() {
+        shell::die_with_parent();
+        ticker();
+    }
     let args: Vec<String> = std::env::args().skip(1).collect();
     let positional: Vec<&str> = args
         .iter()
         .map(String::as_str)
-        .filter(|a| ["cpu", "speed", "scale"].contains(a))
+        .filter(|a| ["cpu", "speed", "scale", "wake"].contains(a))
         .collect();
     let selected: Vec<String> = if !positional.is_empty() {
         positional.iter().map(|s| s.to_string()).collect()
@@ -1219,7 +1378,7 @@ fn main() {
             .filter(|s| !s.is_empty())
             .collect()
     } else if args.iter().any(|a| a == "--bench") {
-        vec!["cpu".into(), "speed".into(), "scale".into()]
+        vec!["cpu".into(), "wake".into(), "speed".into(), "scale".into()]
     } else {
         eprintln!(
             "swarm bench: not run as a benchmark (use `cargo bench -p launch --bench swarm`)"
@@ -1273,8 +1432,15 @@ fn main() {
                 );
                 results.scale = Some(bench_scale(&root, &chains));
             }
+            "wake" => match bench_wake(&root, 8.0) {
+                Ok(w) => results.wake = Some(w),
+                Err(e) => {
+                    log(format!("wake: {e}"));
+                    results.errors.push(e);
+                }
+            },
             other => log(format!(
-                "unknown benchmark '{other}' (known: cpu, speed, scale)"
+                "unknown benchmark '{other}' (known: cpu, wake, speed, scale)"
             )),
         }
     }
