@@ -488,12 +488,14 @@ struct CpuResult {
     leftovers: Leftovers,
 }
 
-fn spawn_sleepers(n: usize) -> Vec<Child> {
+/// `n` copies of this harness re-executed as anchors: 1 Hz sleepers ([`SLEEPER_ENV`]) or bare
+/// 60 Hz tickers ([`TICKER_ENV`]).
+fn spawn_anchors(n: usize, role: &str) -> Vec<Child> {
     let exe = std::env::current_exe().expect("locating the bench binary");
     (0..n)
         .map(|_| {
             let mut cmd = Command::new(&exe);
-            cmd.env(SLEEPER_ENV, "1")
+            cmd.env(role, "1")
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
                 .stderr(Stdio::null());
@@ -504,7 +506,7 @@ fn spawn_sleepers(n: usize) -> Vec<Child> {
                     Ok(())
                 });
             }
-            cmd.spawn().expect("starting a sleeper")
+            cmd.spawn().expect("starting an anchor process")
         })
         .collect()
 }
@@ -576,24 +578,7 @@ fn bench_wake(root: &Path, window_s: f64) -> Result<WakeResult, String> {
         sim,
         &servo_timeline(sim),
     );
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let mut tickers: Vec<Child> = (0..16)
-        .map(|_| {
-            let mut cmd = Command::new(&exe);
-            cmd.env(TICKER_ENV, "1")
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(Stdio::null());
-            // SAFETY: prctl only sets a flag of the child.
-            unsafe {
-                cmd.pre_exec(|| {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                    Ok(())
-                });
-            }
-            cmd.spawn().expect("starting a ticker")
-        })
-        .collect();
+    let mut tickers = spawn_anchors(16, TICKER_ENV);
     // Settle: past the power-on and the first servo command.
     let settle_deadline = Instant::now() + Duration::from_secs(20);
     while run.started.elapsed() < Duration::from_secs(5) && Instant::now() < settle_deadline {
@@ -664,7 +649,7 @@ fn bench_cpu(root: &Path, window_s: f64) -> Result<CpuResult, String> {
         "cpu: quadruped16 idle at speed 1 for {sim:.0} s sim, window {window_s:.0} s; anchor 16 sleepers at 1 Hz"
     ));
     let run = Run::start(root, "cpu-quadruped16", "quadruped16", 1.0, sim, &[]);
-    let mut sleepers = spawn_sleepers(16);
+    let mut sleepers = spawn_anchors(16, SLEEPER_ENV);
     // Settle: every module lists all 16, and at least 3 s wall.
     let settle_deadline = Instant::now() + Duration::from_secs(15);
     loop {
