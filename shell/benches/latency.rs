@@ -176,10 +176,8 @@ fn say(line: &str) {
 /// The channels of a quadruped16 run, as its launcher sizes them: every process of the bench
 /// creates its services so, whichever comes first (the fan-out's 16 receivers and the driver
 /// fit in its spare ports).
-const BENCH_SIZING: shell::transport::ChannelSizing = shell::transport::ChannelSizing {
-    segment_modules: 16,
-    run_modules: 16,
-};
+const BENCH_SIZING: shell::transport::ChannelSizing =
+    shell::transport::ChannelSizing { modules: 16 };
 
 fn run_child(spec: ChildSpec) -> anyhow::Result<()> {
     shell::transport::size_channels(BENCH_SIZING);

@@ -51,45 +51,45 @@ pub type IpcWaitSet = WaitSet<ipc::Service>;
 /// Ports a channel holds beside its modules: the wire, world, launcher, a cluster's controller
 /// and camera, tools, and a restarted process whose dead predecessor's port is not yet swept.
 pub const SPARE_PROCESSES: usize = 32;
-/// Upper bound of processes on one segment's channel: 256 modules plus the spare.
-pub const MAX_PROCESSES: usize = 256 + SPARE_PROCESSES;
+/// Modules one CAN segment holds at most (node ids are one byte).
+const FULL_SEGMENT: usize = 256;
+/// Upper bound of processes on one segment's channel: a full segment plus the spare.
+pub const MAX_PROCESSES: usize = FULL_SEGMENT + SPARE_PROCESSES;
 /// Upper bound of processes on a run-wide channel (IR to the world, acknowledgements): every
 /// module of the run plus the spare.
 pub const MAX_RUN_PROCESSES: usize = bus::MAX_RUN_MODULES + SPARE_PROCESSES;
 
-/// What a run's channels must hold: the modules of its largest segment and of the whole run.
+/// What a run's channels must hold: its modules.
 ///
 /// Every process of a run is told it (its [`crate::Context`]) and sets it before it opens a
-/// channel ([`size_channels`]), so the services it creates hold the run's modules plus
-/// [`SPARE_PROCESSES`], not the 288 and 544 of the largest run possible: iceoryx2 walks every
-/// subscriber and listener slot of a service at each publish (returned chunks) and notify,
-/// and a publisher's shared memory holds a buffer per possible subscriber. A process opens an
-/// existing service as it finds it (tools need not know the run's size); only a creator sizes.
+/// channel ([`size_channels`]), so the services it creates hold the run's modules (a segment's
+/// at most a full segment: clusters that dock share a bus, so any segment may come to carry
+/// every module) plus [`SPARE_PROCESSES`], not the 288 and 544 ports of the largest run: a
+/// publisher's shared memory holds a buffer per possible subscriber (quadruped16: 47 -> 37.5 MiB
+/// PSS). A process opens an existing service as it finds it (tools need not know the run's
+/// size); only a creator sizes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ChannelSizing {
-    pub segment_modules: usize,
-    pub run_modules: usize,
+    pub modules: usize,
 }
 
 impl Default for ChannelSizing {
     /// The largest run: what a process that was told nothing creates.
     fn default() -> Self {
         ChannelSizing {
-            segment_modules: 256,
-            run_modules: bus::MAX_RUN_MODULES,
+            modules: bus::MAX_RUN_MODULES,
         }
     }
 }
 
-static SEGMENT_MODULES: AtomicUsize = AtomicUsize::new(256);
+/// The modules of this process's run ([`size_channels`]); the largest run until it is told.
 static RUN_MODULES: AtomicUsize = AtomicUsize::new(bus::MAX_RUN_MODULES);
 
 /// Sizes the channels this process creates from now on (at least one module, at most the
 /// largest run).
 pub fn size_channels(sizing: ChannelSizing) {
-    SEGMENT_MODULES.store(sizing.segment_modules.clamp(1, 256), Ordering::Relaxed);
     RUN_MODULES.store(
-        sizing.run_modules.clamp(1, bus::MAX_RUN_MODULES),
+        sizing.modules.clamp(1, bus::MAX_RUN_MODULES),
         Ordering::Relaxed,
     );
 }
@@ -136,8 +136,9 @@ pub enum Shape {
 impl Shape {
     /// (senders, receivers, nodes) the channel's services are sized for.
     fn limits(self) -> (usize, usize, usize) {
-        let segment = SEGMENT_MODULES.load(Ordering::Relaxed) + SPARE_PROCESSES;
-        let run = RUN_MODULES.load(Ordering::Relaxed) + SPARE_PROCESSES;
+        let modules = RUN_MODULES.load(Ordering::Relaxed);
+        let segment = modules.min(FULL_SEGMENT) + SPARE_PROCESSES;
+        let run = modules + SPARE_PROCESSES;
         match self {
             Shape::ManyToOne => (segment, SIDE_PORTS, segment + SIDE_PORTS),
             Shape::OneToMany => (SIDE_PORTS, segment, segment + SIDE_PORTS),

@@ -172,12 +172,8 @@ impl Supervisor {
         // ready, and children read it from the run's clock file.
         let clock = SimClock::starting_in(Duration::from_secs(3600), speed);
         // The run's channels hold what it has (the launcher's own ones too).
-        // A segment's channels are sized for every module of the run (at most a full
-        // segment): clusters that dock share a bus, so a segment can come to carry more
-        // than it started with.
         let sizing = shell::transport::ChannelSizing {
-            segment_modules: scenario.modules.len(),
-            run_modules: scenario.modules.len(),
+            modules: scenario.modules.len(),
         };
         shell::transport::size_channels(sizing);
         // Each process on its host's iceoryx2 instance (one prefix per host).
